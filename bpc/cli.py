@@ -1,0 +1,163 @@
+"""The `bpc` command line.  Exit codes: 0 ok, 1 violation, 2 input error, 3 incomplete, 70 internal."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import traceback
+from collections.abc import Sequence
+from typing import Any
+
+from . import __version__
+from .compiler.check import parse_override
+from .compiler.diagnostics import CompileError, Diagnostic, Sources, render_all
+from .compiler.types import Value
+
+EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3, 70
+
+EPILOG = """exit codes:
+  0   checked, no violation
+  1   a violation was found (deadlock, assertion, hot, blocked modification, dead rule)
+  2   usage or input error (bad .bp file, bad option)
+  3   incomplete (state bound, timeout, or a z3 `unknown` left the result undecided)
+  70  internal error (a bug in bpc: please report it)
+"""
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> Any:  # argparse would exit 2 with its own text; keep the code, improve the words
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f"{self.prog}: error: {message}\n  help: run `{self.prog} --help` for the options\n")
+        raise SystemExit(EXIT_INPUT)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="bpc", description="Compile, model-check and run scenario-based override rules "
+                "(.bp files) that guard neural-network controllers.",
+                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"bpc {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    c = sub.add_parser("check", help="prove a .bp program free of deadlocks and violations, or show a counterexample",
+                       description="Parse and check a .bp program, abstract its event payloads with z3 and explore "
+                       "every reachable state.  Reports deadlocks, assertion, hot and modifier violations and dead "
+                       "rules, each with a shortest trace and concrete witness payloads.",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("file", metavar="FILE.bp", help="the program to check")
+    c.add_argument("--json", action="store_true", help="print the report as JSON (schema in docs/) on stdout")
+    c.add_argument("--sarif", metavar="FILE", help="also write the report as SARIF 2.1.0 to FILE")
+    c.add_argument("--dot", metavar="DIR", help="write the product graph (small programs) as DOT into DIR")
+    c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="override a `const` (repeatable), e.g. --set FRONT=0.3")
+    c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
+    c.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds (exit 3)")
+    c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
+    c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
+
+    g = sub.add_parser("graph", help="draw each scenario's automaton as DOT (and PNG when graphviz is installed)")
+    g.add_argument("file", metavar="FILE.bp")
+    g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
+    g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[])
+    g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
+    return p
+
+
+def parse_sets(items: Sequence[str]) -> dict[str, Value]:
+    out: dict[str, Value] = {}
+    for item in items:
+        if "=" not in item:
+            raise UsageError(f"--set expects NAME=VALUE, got `{item}`")
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = parse_override(value)
+        except ValueError as exc:
+            raise UsageError(f"--set {name}: {exc}") from None
+    return out
+
+
+def emit_diagnostics(diags: Sequence[Diagnostic], sources: Sources, as_json: bool, file: str) -> None:
+    ordered = sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column))
+    if as_json:
+        json.dump({"file": file, "complete": False, "stats": {}, "violations": [], "warnings": [],
+                   "diagnostics": [d.to_json() for d in ordered]}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    elif ordered:
+        sys.stderr.write(render_all(ordered, sources) + "\n")
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from .compiler.frontend import load
+
+    sources = Sources()
+    overrides = parse_sets(args.set)
+    try:
+        text, checked = load(args.file, overrides)
+    except CompileError as exc:
+        try:
+            sources.add(args.file, open(args.file, encoding="utf-8", errors="replace").read())
+        except OSError:
+            pass
+        emit_diagnostics(exc.diagnostics, sources, args.json, args.file)
+        return EXIT_INPUT
+    sources.add(args.file, text)
+    if args.front_end_only or not _has_verifier():
+        emit_diagnostics(checked.warnings, sources, args.json, args.file)
+        if not args.json:
+            n = len(checked.scenarios) + len(checked.rules) + len(checked.dnns)
+            print(f"{args.file}: front end ok ({len(checked.events)} events, {n} scenarios, rules and dnns)")
+        return EXIT_OK
+    from .verify.report import run_check  # the verifier issue plugs in here
+
+    return int(run_check(args, checked, sources))
+
+
+def _has_verifier() -> bool:
+    try:
+        import importlib
+
+        importlib.import_module("bpc.verify.report")
+        return True
+    except ImportError:
+        return False
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_INPUT
+    try:
+        if args.command == "check":
+            return cmd_check(args)
+        if args.command == "graph":
+            from .graphcmd import cmd_graph
+
+            return cmd_graph(args)
+    except UsageError as exc:
+        sys.stderr.write(f"bpc: error: {exc}\n")
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        sys.stderr.write("bpc: interrupted\n")
+        return 130
+    except Exception as exc:  # a bug in bpc, never the user's input
+        sys.stderr.write(f"bpc: internal error: {type(exc).__name__}: {exc}\n"
+                         "  this is a bug in bpc; please report it with the input file\n")
+        if os.environ.get("BPC_DEBUG"):
+            traceback.print_exc()
+        return EXIT_INTERNAL
+    parser.print_help()
+    return EXIT_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

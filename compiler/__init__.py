@@ -1,0 +1,1 @@
+"""The compiler: `.bp` source -> AST -> checked program -> transition systems (IR)."""

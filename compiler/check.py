@@ -1,0 +1,1198 @@
+"""Name resolution, types and the paper's conventions: AST -> checked program.
+
+The checker reports every problem it can find in one pass (it does not stop at the first), then
+raises :class:`CompileError` if any was an error.  It never evaluates user text: constants are
+folded by :func:`fold`, a small interpreter over the AST.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from . import ast as A
+from .diagnostics import CompileError, Diagnostic, Label, Span, did_you_mean, error, warning
+from .types import (
+    BoolT,
+    EnumT,
+    EnumVal,
+    EventT,
+    IntT,
+    RealT,
+    StrT,
+    Type,
+    Value,
+    VecT,
+    contains,
+    is_finite,
+    is_numeric,
+    show,
+)
+
+BUILTINS = {"min": (1, None), "max": (1, None), "abs": (1, 1), "exp": (1, 1), "log": (1, 1),
+            "clip": (3, 3), "len": (1, 1)}
+DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
+               "layers": "layer widths, e.g. `layers 9, 32, 32, 3`",
+               "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`"}
+STRATEGIES = ("uniform", "priority")
+
+
+# ---------------------------------------------------------------- checked program
+
+@dataclass(frozen=True)
+class FieldInfo:
+    name: str
+    type: Type
+    span: Span
+
+
+@dataclass(frozen=True)
+class EventInfo:
+    name: str
+    direction: str                  # internal | input | output
+    fields: tuple[FieldInfo, ...]
+    span: Span
+
+    def field(self, name: str) -> FieldInfo | None:
+        return next((f for f in self.fields if f.name == name), None)
+
+    @property
+    def finite(self) -> bool:
+        """A family: every field is finite, so each value combination is one concrete event."""
+        return all(is_finite(f.type) for f in self.fields)
+
+
+@dataclass(frozen=True)
+class DnnInfo:
+    decl: A.DnnDecl
+    input: str
+    outputs: tuple[str, ...]
+    model: str | None
+    select: str
+    options: Mapping[str, tuple[Value, ...]]
+    classifier: tuple[str, str] | None   # (enum field, score field) when the output is a classifier
+
+
+@dataclass(frozen=True)
+class Checked:
+    module: A.Module
+    consts: Mapping[str, Value]
+    enums: Mapping[str, EnumT]
+    events: Mapping[str, EventInfo]
+    sets: Mapping[str, tuple[A.Pattern, ...]]
+    scenarios: tuple[A.ScenarioDecl, ...]
+    rules: tuple[A.RuleDecl, ...]
+    dnns: tuple[DnnInfo, ...]
+    strategy: str
+    environment: str | None
+    warnings: tuple[Diagnostic, ...] = ()
+    overrides: Mapping[str, Value] = field(default_factory=dict)
+
+    @property
+    def dnn_outputs(self) -> frozenset[str]:
+        return frozenset(o for d in self.dnns for o in d.outputs)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return tuple(n for n, e in self.events.items() if e.direction == "input")
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        return tuple(n for n, e in self.events.items() if e.direction == "output")
+
+
+# ---------------------------------------------------------------- constant folding
+
+class FoldError(Exception):
+    """An expression is not constant, or its value is undefined (division by zero...)."""
+
+    def __init__(self, message: str, span: Span):
+        super().__init__(message)
+        self.span = span
+
+
+def num(v: Value) -> Fraction:
+    if isinstance(v, bool) or not isinstance(v, int | Fraction):
+        raise TypeError(f"not a number: {v!r}")
+    return Fraction(v)
+
+
+def normalize(v: Fraction) -> int | Fraction:
+    """Integral fractions become ints so `3` and `6/2` are the same value."""
+    return int(v) if v.denominator == 1 else v
+
+
+def apply_binop(op: str, a: Value, b: Value, span: Span) -> Value:
+    """Exact semantics of a binary operator on concrete values (shared by checker, lowering, runtime)."""
+    if op == "and":
+        return bool(a) and bool(b)
+    if op == "or":
+        return bool(a) or bool(b)
+    if op == "==":
+        return _eq(a, b)
+    if op == "!=":
+        return not _eq(a, b)
+    x, y = num(a), num(b)
+    if op == "+":
+        return normalize(x + y)
+    if op == "-":
+        return normalize(x - y)
+    if op == "*":
+        return normalize(x * y)
+    if op == "/":
+        if y == 0:
+            raise FoldError("division by zero", span)
+        return normalize(x / y)
+    if op == "%":
+        if y == 0:
+            raise FoldError("modulo by zero", span)
+        return normalize(x - y * math.floor(x / y))
+    if op == "**":
+        if y.denominator == 1:
+            if x == 0 and y < 0:
+                raise FoldError("zero to a negative power", span)
+            return normalize(x ** int(y))
+        return normalize(Fraction(float(x) ** float(y)))
+    if op == "<":
+        return x < y
+    if op == "<=":
+        return x <= y
+    if op == ">":
+        return x > y
+    if op == ">=":
+        return x >= y
+    raise FoldError(f"unknown operator {op}", span)
+
+
+def _eq(a: Value, b: Value) -> bool:
+    if isinstance(a, EnumVal) or isinstance(b, EnumVal) or isinstance(a, str) or isinstance(b, str):
+        return a == b
+    if isinstance(a, bool) or isinstance(b, bool):
+        return bool(a) == bool(b) if isinstance(a, bool) and isinstance(b, bool) else False
+    return Fraction(a) == Fraction(b)
+
+
+def apply_call(func: str, args: list[Value], span: Span) -> Value:
+    if func == "min":
+        return min(args, key=num)
+    if func == "max":
+        return max(args, key=num)
+    if func == "abs":
+        return normalize(abs(num(args[0])))
+    if func == "clip":
+        x, lo, hi = (num(a) for a in args)
+        return normalize(min(max(x, lo), hi))
+    if func == "exp":
+        return Fraction(math.exp(float(num(args[0]))))
+    if func == "log":
+        if num(args[0]) <= 0:
+            raise FoldError("log of a non-positive number", span)
+        return Fraction(math.log(float(num(args[0]))))
+    raise FoldError(f"`{func}` cannot be folded", span)
+
+
+def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Value:
+    """Value of a constant expression; names resolve in ``env`` then as enum literals."""
+    if isinstance(e, A.Num):
+        return normalize(e.value)
+    if isinstance(e, A.Bool):
+        return e.value
+    if isinstance(e, A.Str):
+        return e.value
+    if isinstance(e, A.Name):
+        if e.id in env:
+            return env[e.id]
+        owners = [t for t in enums.values() if e.id in t.members]
+        if len(owners) == 1:
+            return EnumVal(owners[0].name, e.id)
+        raise FoldError(f"`{e.id}` is not a constant", e.span)
+    if isinstance(e, A.Attr) and isinstance(e.obj, A.Name) and e.obj.id in enums:
+        if e.name in enums[e.obj.id].members:
+            return EnumVal(e.obj.id, e.name)
+        raise FoldError(f"`{e.obj.id}` has no member `{e.name}`", e.span)
+    if isinstance(e, A.Unary):
+        v = fold(e.operand, env, enums)
+        return (not v) if e.op == "not" else normalize(-num(v))
+    if isinstance(e, A.BinOp):
+        a = fold(e.left, env, enums)
+        if e.op == "and" and not a:
+            return False
+        if e.op == "or" and a:
+            return True
+        return apply_binop(e.op, a, fold(e.right, env, enums), e.span)
+    if isinstance(e, A.Cond):
+        return fold(e.then if fold(e.test, env, enums) else e.orelse, env, enums)
+    if isinstance(e, A.Call) and e.func in ("min", "max", "abs", "clip", "exp", "log"):
+        return apply_call(e.func, [fold(a, env, enums) for a in e.args], e.span)
+    raise FoldError("this expression is not constant", e.span)
+
+
+def parse_override(text: str) -> Value:
+    """A `--set NAME=VALUE` value: a number, `true` or `false`."""
+    t = text.strip()
+    if t in ("true", "false"):
+        return t == "true"
+    try:
+        return normalize(Fraction(t))
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"`{text}` is not a number, `true` or `false`") from None
+
+
+# ---------------------------------------------------------------- the checker
+
+@dataclass
+class Binding:
+    kind: str        # const | param | local | event
+    type: Type
+    span: Span
+    value: Value | None = None
+
+
+class Scope:
+    def __init__(self, parent: Scope | None = None):
+        self.names: dict[str, Binding] = {}
+        self.parent = parent
+
+    def get(self, name: str) -> Binding | None:
+        s: Scope | None = self
+        while s is not None:
+            if name in s.names:
+                return s.names[name]
+            s = s.parent
+        return None
+
+    def all_names(self) -> set[str]:
+        out: set[str] = set()
+        s: Scope | None = self
+        while s is not None:
+            out |= set(s.names)
+            s = s.parent
+        return out
+
+    def child(self) -> Scope:
+        return Scope(self)
+
+
+class Checker:
+    def __init__(self, module: A.Module, overrides: Mapping[str, Value]):
+        self.module = module
+        self.overrides = dict(overrides)
+        self.diags: list[Diagnostic] = []
+        self.consts: dict[str, Value] = {}
+        self.const_types: dict[str, Type] = {}
+        self.enums: dict[str, EnumT] = {}
+        self.events: dict[str, EventInfo] = {}
+        self.sets: dict[str, tuple[A.Pattern, ...]] = {}
+        self.dnn_outputs: dict[str, str] = {}
+        self.globals: dict[str, Span] = {}
+        self.scenario_kind = "scenario"
+        self.loop_depth = 0
+
+    # -- helpers
+    def err(self, code: str, msg: str, span: Span, **kw: object) -> None:
+        self.diags.append(error(code, msg, span, **kw))  # type: ignore[arg-type]
+
+    def warn(self, code: str, msg: str, span: Span, **kw: object) -> None:
+        self.diags.append(warning(code, msg, span, **kw))  # type: ignore[arg-type]
+
+    def declare_global(self, name: str, span: Span, what: str) -> bool:
+        if name in self.globals:
+            self.err("duplicate", f"{what} `{name}` is already declared", span, label="declared again here",
+                     labels=[Label(self.globals[name], "first declared here")],
+                     help="names are global: rename one of them")
+            return False
+        self.globals[name] = span
+        return True
+
+    def const_env(self) -> dict[str, Value]:
+        return dict(self.consts)
+
+    def fold_in(self, e: A.Expr, env: Mapping[str, Value], what: str) -> Value | None:
+        try:
+            return fold(e, env, self.enums)
+        except FoldError as exc:
+            self.err("not-constant", f"{what} must be a constant expression: {exc}", exc.span,
+                     help="use numbers, `const` names and arithmetic; events and locals are not known here")
+        except TypeError as exc:
+            self.err("type", f"{what}: {exc}", e.span)
+        return None
+
+    def fold_int(self, e: A.Expr, env: Mapping[str, Value], what: str) -> int | None:
+        v = self.fold_in(e, env, what)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.err("type", f"{what} must be an integer, found `{show(v)}`", e.span)
+            return None
+        return v
+
+    def fold_num(self, e: A.Expr, env: Mapping[str, Value], what: str) -> Fraction | None:
+        v = self.fold_in(e, env, what)
+        if v is None:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int | Fraction):
+            self.err("type", f"{what} must be a number, found `{show(v)}`", e.span)
+            return None
+        return Fraction(v)
+
+    # -- declarations
+    def run(self) -> Checked:
+        decls = self.module.decls
+        strategy = "uniform"
+        environment: str | None = None
+        for d in decls:
+            if isinstance(d, A.EnumDecl):
+                self.check_enum(d)
+        for d in decls:
+            if isinstance(d, A.Const):
+                self.declare_global(d.name, d.name_span, "constant")
+        # constants may refer to each other in any order: fold until no progress
+        pending = [d for d in decls if isinstance(d, A.Const)]
+        while pending:
+            progress = False
+            for d in list(pending):
+                if d.name in self.overrides:
+                    self.consts[d.name] = self.overrides[d.name]
+                    pending.remove(d)
+                    progress = True
+                    continue
+                try:
+                    self.consts[d.name] = fold(d.value, self.consts, self.enums)
+                    pending.remove(d)
+                    progress = True
+                except FoldError:
+                    continue
+                except TypeError as exc:
+                    self.err("type", f"constant `{d.name}`: {exc}", d.value.span)
+                    pending.remove(d)
+            if not progress:
+                for d in pending:
+                    self.fold_in(d.value, self.consts, f"the value of constant `{d.name}`")
+                    self.consts.setdefault(d.name, 0)
+                break
+        known = {d.name for d in decls if isinstance(d, A.Const)}
+        for name in self.overrides:
+            if name not in known:
+                self.err("unknown-const", f"`--set {name}=...` names no constant of this program",
+                         Span(self.module.file, 1, 1, 1, 2), help=did_you_mean(name, known)
+                         or ["declare it with `const NAME = VALUE`"])
+        for name, v in self.consts.items():
+            self.const_types[name] = _type_of_value(v, self.enums)
+        for d in decls:
+            if isinstance(d, A.EventDecl):
+                self.check_event(d)
+            elif isinstance(d, A.Strategy):
+                if d.name not in STRATEGIES:
+                    self.err("unknown-strategy", f"unknown strategy `{d.name}`", d.span,
+                             help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
+                strategy = d.name
+            elif isinstance(d, A.Environment):
+                environment = d.name
+        for d in decls:
+            if isinstance(d, A.SetDecl) and self.declare_global(d.name, d.name_span, "set"):
+                self.sets[d.name] = d.patterns
+        for d in decls:
+            if isinstance(d, A.SetDecl):
+                self.check_patterns(d.patterns, Scope(), "set", seen_sets=(d.name,))
+        dnns = [self.check_dnn(d) for d in decls if isinstance(d, A.DnnDecl)]
+        scenarios: list[A.ScenarioDecl] = []
+        rules: list[A.RuleDecl] = []
+        for d in decls:
+            if isinstance(d, A.ScenarioDecl):
+                if self.declare_global(d.name, d.name_span, d.kind):
+                    self.check_scenario(d)
+                    scenarios.append(d)
+            elif isinstance(d, A.RuleDecl):
+                if self.declare_global(d.name, d.name_span, "rule"):
+                    self.check_rule(d)
+                    rules.append(d)
+        errors = [d for d in self.diags if d.severity == "error"]
+        if errors:
+            raise CompileError(self.diags)
+        return Checked(self.module, dict(self.consts), dict(self.enums), dict(self.events), dict(self.sets),
+                       tuple(scenarios), tuple(rules), tuple(x for x in dnns if x is not None), strategy,
+                       environment, tuple(self.diags), dict(self.overrides))
+
+    def check_enum(self, d: A.EnumDecl) -> None:
+        if not self.declare_global(d.name, d.name_span, "enum"):
+            return
+        seen: dict[str, Span] = {}
+        for m, sp in zip(d.members, d.member_spans, strict=True):
+            if m in seen:
+                self.err("duplicate", f"enum `{d.name}` lists `{m}` twice", sp,
+                         labels=[Label(seen[m], "first listed here")])
+            seen[m] = sp
+        self.enums[d.name] = EnumT(d.name, tuple(dict.fromkeys(d.members)))
+
+    def resolve_type(self, t: A.TypeExpr, what: str) -> Type | None:
+        env = self.const_env()
+        if isinstance(t, A.BoolType):
+            return BoolT()
+        if isinstance(t, A.IntType):
+            lo = self.fold_int(t.lo, env, f"the lower bound of {what}")
+            hi = self.fold_int(t.hi, env, f"the upper bound of {what}")
+            if lo is None or hi is None:
+                return None
+            if lo > hi:
+                self.err("empty-range", f"the range {lo}..{hi} of {what} is empty", t.span,
+                         help="write the lower bound first: `int LO..HI`")
+                return None
+            return IntT(lo, hi)
+        if isinstance(t, A.RealType):
+            rlo = self.fold_num(t.lo, env, f"the lower bound of {what}") if t.lo is not None else None
+            rhi = self.fold_num(t.hi, env, f"the upper bound of {what}") if t.hi is not None else None
+            if rlo is not None and rhi is not None and rlo > rhi:
+                self.err("empty-range", f"the range {show(rlo)}..{show(rhi)} of {what} is empty", t.span)
+                return None
+            if t.size is not None:
+                size = self.fold_int(t.size, env, f"the length of {what}")
+                if size is None:
+                    return None
+                if size < 1:
+                    self.err("empty-range", f"a vector needs at least one element, `{what}` has {size}", t.size.span)
+                    return None
+                return VecT(size, rlo, rhi)
+            return RealT(rlo, rhi)
+        if isinstance(t, A.NamedType):
+            if t.name in self.enums:
+                return self.enums[t.name]
+            if t.name in ("float", "number", "double"):
+                self.err("unknown-type", f"unknown type `{t.name}`", t.span, help="use `real` (exact rationals)")
+                return None
+            if t.name in ("integer",):
+                self.err("unknown-type", f"unknown type `{t.name}`", t.span, help="use `int LO..HI`")
+                return None
+            self.err("unknown-type", f"unknown type `{t.name}`", t.span,
+                     help=did_you_mean(t.name, list(self.enums)) or
+                     ["field types are `bool`, `int LO..HI`, an enum name, `real`, `real LO..HI`, `real[K]`"])
+        return None
+
+    def check_event(self, d: A.EventDecl) -> None:
+        if not self.declare_global(d.name, d.name_span, "event"):
+            return
+        fields: list[FieldInfo] = []
+        seen: dict[str, Span] = {}
+        for f in d.fields:
+            if f.name in seen:
+                self.err("duplicate", f"event `{d.name}` has two fields named `{f.name}`", f.span,
+                         labels=[Label(seen[f.name], "first declared here")])
+                continue
+            seen[f.name] = f.span
+            t = self.resolve_type(f.type, f"field `{d.name}.{f.name}`")
+            if t is None:
+                t = RealT()
+            if isinstance(t, IntT) and t.lo is None:
+                t = IntT(0, 0)
+            fields.append(FieldInfo(f.name, t, f.span))
+        self.events[d.name] = EventInfo(d.name, d.direction, tuple(fields), d.span)
+
+    def check_dnn(self, d: A.DnnDecl) -> DnnInfo | None:
+        if not self.declare_global(d.name, d.name_span, "dnn"):
+            return None
+        ok = True
+        inp = self.events.get(d.input)
+        if inp is None:
+            self.err("unknown-event", f"unknown event `{d.input}`", d.input_span,
+                     help=did_you_mean(d.input, self.events) or ["declare it: `input event NAME(...)`"])
+            ok = False
+        elif inp.direction != "input":
+            self.err("dnn-input", f"the input of dnn `{d.name}` must be an `input event`; `{d.input}` is "
+                     f"{'an output' if inp.direction == 'output' else 'an internal'} event", d.input_span,
+                     labels=[Label(inp.span, "declared here")], help=f"declare it as `input event {d.input}(...)`")
+            ok = False
+        classifier: tuple[str, str] | None = None
+        for o, sp in zip(d.outputs, d.output_spans, strict=True):
+            ev = self.events.get(o)
+            if ev is None:
+                self.err("unknown-event", f"unknown event `{o}`", sp,
+                         help=did_you_mean(o, self.events) or ["declare it: `output event NAME(...)`"])
+                ok = False
+                continue
+            if ev.direction != "output":
+                self.err("dnn-output", f"the outputs of dnn `{d.name}` must be `output event`s; `{o}` is not", sp,
+                         labels=[Label(ev.span, "declared here")], help=f"declare it as `output event {o}(...)`")
+                ok = False
+            if o in self.dnn_outputs:
+                self.err("dnn-output", f"`{o}` is already the output of dnn `{self.dnn_outputs[o]}`", sp)
+                ok = False
+            self.dnn_outputs[o] = d.name
+            enum_fields = [f for f in ev.fields if isinstance(f.type, EnumT)]
+            score = ev.field("score")
+            if len(enum_fields) == 1 and score is not None and isinstance(score.type, RealT):
+                classifier = (enum_fields[0].name, "score")
+        opts: dict[str, tuple[Value, ...]] = {}
+        for opt in d.options:
+            if opt.name not in DNN_OPTIONS:
+                self.err("dnn-option", f"unknown dnn option `{opt.name}`", opt.span,
+                         help=did_you_mean(opt.name, DNN_OPTIONS) or
+                         ["options are " + ", ".join(f"`{k}` ({v})" for k, v in DNN_OPTIONS.items())])
+                continue
+            values: list[Value] = []
+            for v in opt.values:
+                if isinstance(v, A.Name):
+                    values.append(v.id)
+                else:
+                    fv = self.fold_in(v, self.const_env(), f"dnn option `{opt.name}`")
+                    if fv is not None:
+                        values.append(fv)
+            opts[opt.name] = tuple(values)
+        model = opts.get("model", (None,))[0]
+        if model is not None and not isinstance(model, str):
+            self.err("dnn-option", "`model` takes a path in double quotes", d.span,
+                     help='model "models/agent.pt"')
+            model = None
+        select = str(opts.get("select", ("argmax",))[0])
+        if select not in ("sample", "argmax"):
+            self.err("dnn-option", f"`select {select}` is not a selection", d.span,
+                     help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
+        if not ok:
+            return None
+        return DnnInfo(d, d.input, d.outputs, model, select, opts, classifier)
+
+    # -- patterns
+    def event_or_set(self, name: str, span: Span) -> str | None:
+        if name in self.events or name in self.sets:
+            return name
+        cands = list(self.events) + list(self.sets)
+        self.err("unknown-event", f"unknown event `{name}`", span, label="not an event or a set",
+                 help=did_you_mean(name, cands) or [f"declare it: `event {name}`"])
+        return None
+
+    def names_of(self, p: A.EventPattern, seen: tuple[str, ...] = ()) -> list[str]:
+        """The events an (already checked) event pattern names, without reporting anything."""
+        if p.name in self.events:
+            return [p.name]
+        out: list[str] = []
+        for q in self.sets.get(p.name, ()):
+            if isinstance(q, A.EventPattern) and q.name not in seen:
+                out.extend(self.names_of(q, seen + (p.name,)))
+        return out
+
+    def check_patterns(self, pats: Iterable[A.Pattern], scope: Scope, role: str,
+                       seen_sets: tuple[str, ...] = ()) -> list[str]:
+        """Check a pattern list; returns the event names it can match (empty list = any)."""
+        names: list[str] = []
+        for p in pats:
+            if isinstance(p, A.AnyPattern):
+                for ex in p.excepts:
+                    self.check_event_pattern(ex, scope, "except", seen_sets)
+                return []
+            names.extend(self.check_event_pattern(p, scope, role, seen_sets))
+        return names
+
+    def check_event_pattern(self, p: A.EventPattern, scope: Scope, role: str,
+                            seen_sets: tuple[str, ...] = ()) -> list[str]:
+        name = self.event_or_set(p.name, p.name_span)
+        if name is None:
+            return []
+        if name in self.sets:
+            if p.has_args:
+                self.err("set-args", f"`{name}` is a set of events and takes no arguments", p.span,
+                         help=f"write `{name}` alone, or name the event itself")
+            if name in seen_sets:
+                self.err("set-cycle", f"set `{name}` contains itself", p.span)
+                return []
+            out: list[str] = []
+            for q in self.sets[name]:
+                if isinstance(q, A.EventPattern):
+                    if q.name in self.sets and q.name not in seen_sets + (name,):
+                        out.extend(self.check_event_pattern(q, Scope(), role, seen_sets + (name,)))
+                    elif q.name in self.events:
+                        out.append(q.name)
+            return out
+        ev = self.events[name]
+        self.check_args(ev, p.args, p.span, scope, role)
+        return [name]
+
+    def check_args(self, ev: EventInfo, args: tuple[A.PatArg, ...], span: Span, scope: Scope, role: str) -> None:
+        if len([a for a in args if a.field is None]) > len(ev.fields):
+            self.err("arity", f"event `{ev.name}` has {len(ev.fields)} field{'s' if len(ev.fields) != 1 else ''}, "
+                     f"{len(args)} given", span, labels=[Label(ev.span, "declared here")],
+                     help=_fields_help(ev))
+            return
+        seen_kw = False
+        used: set[str] = set()
+        for i, a in enumerate(args):
+            if a.field is None:
+                if seen_kw:
+                    self.err("arity", "a positional argument cannot follow a keyword argument", a.span,
+                             help="put positional arguments first")
+                    continue
+                f = ev.fields[i]
+            else:
+                seen_kw = True
+                found = ev.field(a.field)
+                if found is None:
+                    self.err("unknown-field", f"event `{ev.name}` has no field `{a.field}`", a.span,
+                             labels=[Label(ev.span, "declared here")],
+                             help=did_you_mean(a.field, [x.name for x in ev.fields]) or [_fields_help(ev)])
+                    continue
+                f = found
+            if f.name in used:
+                self.err("arity", f"field `{f.name}` is given twice", a.span)
+            used.add(f.name)
+            if a.value is None:
+                continue
+            t = self.expr_type(a.value, scope, f.type)
+            if t is not None and not _assignable(f.type, t):
+                self.err("type", f"field `{ev.name}.{f.name}` is `{f.type}`, this is `{t}`", a.value.span,
+                         help=_type_help(f.type, self.enums))
+                continue
+            if role != "except":
+                try:
+                    v = fold(a.value, self.const_env(), self.enums)
+                except (FoldError, TypeError):
+                    continue
+                if not isinstance(v, str) and not contains(f.type, v) and not isinstance(f.type, VecT):
+                    self.err("domain", f"`{show(v)}` is outside the domain `{f.type}` of `{ev.name}.{f.name}`",
+                             a.value.span, labels=[Label(f.span, "declared here")],
+                             help="no event of this program can carry that value")
+
+    # -- expressions
+    def expr_type(self, e: A.Expr, scope: Scope, expected: Type | None = None) -> Type | None:
+        """The type of an expression, or None after reporting an error."""
+        if isinstance(e, A.Num):
+            return IntT() if e.value.denominator == 1 else RealT()
+        if isinstance(e, A.Bool):
+            return BoolT()
+        if isinstance(e, A.Str):
+            return StrT()
+        if isinstance(e, A.Name):
+            return self.name_type(e, scope, expected)
+        if isinstance(e, A.Attr):
+            return self.attr_type(e, scope)
+        if isinstance(e, A.Index):
+            base = self.expr_type(e.obj, scope)
+            it = self.expr_type(e.index, scope)
+            if base is None:
+                return None
+            if not isinstance(base, VecT):
+                self.err("type", f"only vectors can be indexed; this is `{base}`", e.obj.span)
+                return None
+            if it is not None and not isinstance(it, IntT):
+                self.err("type", f"a vector index must be an integer, this is `{it}`", e.index.span)
+                return None
+            try:
+                idx = fold(e.index, self._scope_consts(scope), self.enums)
+            except (FoldError, TypeError):
+                return base.element
+            if not isinstance(idx, int) or isinstance(idx, bool) or not 0 <= idx < base.size:
+                self.err("index-range", f"index {show(idx)} is out of range for `{base}`", e.index.span,
+                         help=f"valid indices are 0..{base.size - 1}")
+                return None
+            return base.element
+        if isinstance(e, A.Call):
+            return self.call_type(e, scope)
+        if isinstance(e, A.Unary):
+            t = self.expr_type(e.operand, scope)
+            if t is None:
+                return None
+            if e.op == "not":
+                if not isinstance(t, BoolT):
+                    self.err("type", f"`not` needs a bool, this is `{t}`", e.operand.span)
+                    return None
+                return BoolT()
+            if not is_numeric(t):
+                self.err("type", f"`-` needs a number, this is `{t}`", e.operand.span)
+                return None
+            return IntT() if isinstance(t, IntT) else RealT()
+        if isinstance(e, A.BinOp):
+            return self.binop_type(e, scope)
+        if isinstance(e, A.Cond):
+            tt = self.expr_type(e.test, scope)
+            if tt is not None and not isinstance(tt, BoolT):
+                self.err("type", f"the condition of `if ... then ... else` must be a bool, this is `{tt}`", e.test.span)
+            a = self.expr_type(e.then, scope, expected)
+            b = self.expr_type(e.orelse, scope, expected)
+            if a is None or b is None:
+                return None
+            if is_numeric(a) and is_numeric(b):
+                return IntT() if isinstance(a, IntT) and isinstance(b, IntT) else RealT()
+            if type(a) is not type(b) or (isinstance(a, EnumT) and a != b):
+                self.err("type", f"the branches of `if ... then ... else` differ: `{a}` and `{b}`", e.span)
+                return None
+            return a
+        if isinstance(e, A.Is):
+            vt = self.expr_type(e.value, scope)
+            if vt is not None and not isinstance(vt, EventT):
+                self.err("type", f"`is` tests a bound event against a pattern; this is `{vt}`", e.value.span,
+                         help="bind the event first: `x = wait E` or `wait E as x`")
+            if isinstance(e.pattern, A.EventPattern):
+                self.check_event_pattern(e.pattern, scope, "is")
+            return BoolT()
+        return None
+
+    def _scope_consts(self, scope: Scope) -> dict[str, Value]:
+        env = self.const_env()
+        s: Scope | None = scope
+        chain: list[Scope] = []
+        while s is not None:
+            chain.append(s)
+            s = s.parent
+        for sc in reversed(chain):
+            for n, b in sc.names.items():
+                if b.kind == "const" and b.value is not None:
+                    env[n] = b.value
+                elif n in env:
+                    del env[n]
+        return env
+
+    def name_type(self, e: A.Name, scope: Scope, expected: Type | None) -> Type | None:
+        b = scope.get(e.id)
+        if b is not None:
+            return b.type
+        if e.id in self.consts:
+            return self.const_types[e.id]
+        owners = [t for t in self.enums.values() if e.id in t.members]
+        if isinstance(expected, EnumT) and expected in owners:
+            return expected
+        if len(owners) == 1:
+            return owners[0]
+        if len(owners) > 1:
+            self.err("ambiguous", f"`{e.id}` is a member of several enums: "
+                     + ", ".join(f"`{o.name}`" for o in owners), e.span,
+                     help=f"write `{owners[0].name}.{e.id}`")
+            return None
+        if e.id in self.events:
+            self.err("type", f"`{e.id}` is an event, not a value", e.span,
+                     help=f"bind it to test it: `x = wait {e.id}` then `x is {e.id}(...)`")
+            return None
+        cands = scope.all_names() | set(self.consts) | {m for t in self.enums.values() for m in t.members}
+        self.err("unknown-name", f"unknown name `{e.id}`", e.span, label="not declared",
+                 help=did_you_mean(e.id, cands) or ["declare it with `const`, `var`, or bind an event with `as`"])
+        return None
+
+    def attr_type(self, e: A.Attr, scope: Scope) -> Type | None:
+        if isinstance(e.obj, A.Name) and e.obj.id in self.enums and scope.get(e.obj.id) is None:
+            enum = self.enums[e.obj.id]
+            if e.name not in enum.members:
+                self.err("unknown-member", f"enum `{enum.name}` has no member `{e.name}`", e.span,
+                         help=did_you_mean(e.name, enum.members) or ["members: " + ", ".join(enum.members)])
+                return None
+            return enum
+        base = self.expr_type(e.obj, scope)
+        if base is None:
+            return None
+        if not isinstance(base, EventT):
+            self.err("type", f"`{base}` has no fields", e.obj.span)
+            return None
+        if not base.names:
+            self.err("unknown-field", f"`{_src_name(e.obj)}` may be any event, so it has no field `{e.name}`",
+                     e.span, help="bind a specific event: `wait E as x`")
+            return None
+        types: list[Type] = []
+        for n in base.names:
+            f = self.events[n].field(e.name)
+            if f is None:
+                ev = self.events[n]
+                self.err("unknown-field", f"event `{n}` has no field `{e.name}`", e.span,
+                         labels=[Label(ev.span, "declared here")],
+                         help=did_you_mean(e.name, [x.name for x in ev.fields]) or [_fields_help(ev)])
+                return None
+            types.append(f.type)
+        if any(t != types[0] for t in types):
+            self.err("type", f"field `{e.name}` has different types in " + ", ".join(base.names), e.span)
+            return None
+        return types[0]
+
+    def call_type(self, e: A.Call, scope: Scope) -> Type | None:
+        if e.func not in BUILTINS:
+            self.err("unknown-function", f"unknown function `{e.func}`", e.span,
+                     help=did_you_mean(e.func, BUILTINS) or ["functions: " + ", ".join(sorted(BUILTINS))])
+            return None
+        lo, hi = BUILTINS[e.func]
+        if len(e.args) < lo or (hi is not None and len(e.args) > hi):
+            want = f"{lo}" if lo == hi else f"at least {lo}"
+            self.err("arity", f"`{e.func}` takes {want} argument{'s' if lo != 1 else ''}, {len(e.args)} given",
+                     e.span)
+            return None
+        ts = [self.expr_type(a, scope) for a in e.args]
+        if any(t is None for t in ts):
+            return None
+        if e.func == "len":
+            if not isinstance(ts[0], VecT):
+                self.err("type", f"`len` needs a vector, this is `{ts[0]}`", e.args[0].span)
+                return None
+            return IntT()
+        for a, t in zip(e.args, ts, strict=True):
+            if not (t is not None and is_numeric(t)):
+                self.err("type", f"`{e.func}` needs numbers, this is `{t}`", a.span)
+                return None
+        if e.func in ("exp", "log"):
+            return RealT()
+        return IntT() if all(isinstance(t, IntT) for t in ts) else RealT()
+
+    def binop_type(self, e: A.BinOp, scope: Scope) -> Type | None:
+        if e.op in ("and", "or"):
+            for side in (e.left, e.right):
+                t = self.expr_type(side, scope)
+                if t is not None and not isinstance(t, BoolT):
+                    self.err("type", f"`{e.op}` needs bools, this is `{t}`", side.span)
+            return BoolT()
+        a = self.expr_type(e.left, scope)
+        b = self.expr_type(e.right, scope, a if isinstance(a, EnumT) else None)
+        if isinstance(b, EnumT) and a is None and isinstance(e.left, A.Name):
+            a = self.expr_type(e.left, scope, b)
+        if a is None or b is None:
+            return None
+        if e.op in ("==", "!="):
+            if is_numeric(a) and is_numeric(b):
+                return BoolT()
+            if type(a) is not type(b) or (isinstance(a, EnumT) and a != b):
+                self.err("type", f"cannot compare `{a}` with `{b}`", e.span)
+                return None
+            if isinstance(a, EventT | VecT):
+                self.err("type", f"`{e.op}` does not apply to `{a}`", e.span,
+                         help="test an event with `x is Pattern`" if isinstance(a, EventT) else "compare elements")
+                return None
+            return BoolT()
+        for side, t in ((e.left, a), (e.right, b)):
+            if not is_numeric(t):
+                self.err("type", f"`{e.op}` needs numbers, this is `{t}`", side.span)
+                return None
+        if e.op in ("<", "<=", ">", ">="):
+            return BoolT()
+        if e.op in ("+", "-", "*", "%") and isinstance(a, IntT) and isinstance(b, IntT):
+            return IntT()
+        if e.op == "**" and isinstance(a, IntT) and isinstance(b, IntT):
+            return IntT()
+        return RealT()
+
+    def check_bool(self, e: A.Expr | None, scope: Scope, what: str) -> None:
+        if e is None:
+            return
+        t = self.expr_type(e, scope)
+        if t is not None and not isinstance(t, BoolT):
+            self.err("type", f"{what} must be a bool, this is `{t}`", e.span,
+                     help="compare it: `x > 0`, `x == Left`")
+
+    # -- scenarios
+    def param_scope(self, params: tuple[A.Param, ...], owner: str) -> Scope:
+        scope = Scope()
+        for p in params:
+            t = self.resolve_type(p.type, f"parameter `{p.name}` of `{owner}`")
+            if t is None:
+                t = IntT(0, 0)
+            if not is_finite(t):
+                self.err("param-type", f"parameter `{p.name}` must have a finite type (a range, an enum or bool)",
+                         p.span, help=f"write `{p.name}: 0..N-1`")
+                t = IntT(0, 0)
+            if scope.get(p.name) is not None:
+                self.err("duplicate", f"parameter `{p.name}` is declared twice", p.span)
+            scope.names[p.name] = Binding("param", t, p.span)
+        return scope
+
+    def check_scenario(self, d: A.ScenarioDecl) -> None:
+        self.scenario_kind = d.kind
+        self.loop_depth = 0
+        scope = self.param_scope(d.params, d.name)
+        if d.states:
+            self.check_state_form(d, scope)
+        else:
+            if d.kind == "modifier":
+                self.err("modifier-form", f"modifier `{d.name}` must be written in state form", d.name_span,
+                         help="write `state NAME { modify P -> R; on E -> NEXT }` blocks")
+                return
+            self.check_block(d.body, scope)
+
+    def check_block(self, body: tuple[A.Stmt, ...], scope: Scope) -> None:
+        for s in body:
+            self.check_stmt(s, scope)
+
+    def check_stmt(self, s: A.Stmt, scope: Scope) -> None:
+        if isinstance(s, A.Sync):
+            self.check_sync(s.point, scope, state_form=False)
+        elif isinstance(s, A.VarDecl):
+            t = self.resolve_type(s.type, f"local `{s.name}`")
+            if t is None:
+                return
+            if isinstance(t, VecT):
+                self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
+                         help="use scalar locals")
+                return
+            if scope.get(s.name) is not None and scope.get(s.name).kind != "const":  # type: ignore[union-attr]
+                self.err("duplicate", f"`{s.name}` is already declared in this scenario", s.span)
+            it = self.expr_type(s.init, scope, t)
+            if it is not None and not _assignable(t, it):
+                self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
+            try:
+                v = fold(s.init, self._scope_consts(scope), self.enums)
+                if not contains(t, v):
+                    self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
+                             s.init.span)
+            except (FoldError, TypeError):
+                pass
+            scope.names[s.name] = Binding("local", t, s.span)
+        elif isinstance(s, A.Assign):
+            b = scope.get(s.name)
+            if b is None or b.kind != "local":
+                what = {"param": "a parameter", "event": "a bound event", "const": "a constant"}.get(
+                    b.kind if b else "", None)
+                if what is None and s.name in self.consts:
+                    what = "a constant"
+                msg = f"cannot assign to `{s.name}`: it is {what}" if what else f"`{s.name}` is not declared"
+                self.err("assign", msg, s.span, help=f"declare a local first: `var {s.name}: int 0..9 = 0`")
+                self.expr_type(s.value, scope)
+                return
+            t = self.expr_type(s.value, scope, b.type)
+            if t is not None and not _assignable(b.type, t):
+                self.err("type", f"`{s.name}` is `{b.type}`, this is `{t}`", s.value.span)
+        elif isinstance(s, A.Loop):
+            self.loop_depth += 1
+            self.check_block(s.body, scope)
+            self.loop_depth -= 1
+        elif isinstance(s, A.Repeat):
+            t = self.expr_type(s.count, scope)
+            if t is not None and not isinstance(t, IntT):
+                self.err("type", f"`repeat` needs an integer count, this is `{t}`", s.count.span)
+            else:
+                try:
+                    n = fold(s.count, self._scope_consts(scope), self.enums)
+                    if isinstance(n, int) and n < 0:
+                        self.err("domain", f"`repeat {n}`: the count cannot be negative", s.count.span)
+                except (FoldError, TypeError):
+                    if not _depends_only_on(s.count, scope, ("param", "const")):
+                        self.err("not-constant", "`repeat` count must be known at compile time", s.count.span,
+                                 help="use a `const` or a parameter; for a data-dependent loop use `loop` with `if`/`break`")
+            self.loop_depth += 1
+            self.check_block(s.body, scope)
+            self.loop_depth -= 1
+        elif isinstance(s, A.If):
+            self.check_bool(s.test, scope, "the condition of `if`")
+            self.check_block(s.then, scope)
+            self.check_block(s.orelse, scope)
+        elif isinstance(s, A.Break):
+            if self.loop_depth == 0:
+                self.err("break", "`break` outside a loop", s.span, help="`break` leaves the innermost `loop` or `repeat`")
+        elif isinstance(s, A.Assert):
+            self.check_bool(s.test, scope, "an assertion")
+
+    def check_sync(self, p: A.SyncPoint, scope: Scope, *, state_form: bool) -> None:
+        kind = self.scenario_kind
+        if not p.requests and not p.waits and not p.blocks and not state_form:
+            self.err("empty-sync", "this synchronization point requests, waits for and blocks nothing", p.span,
+                     help="add `request E`, `wait E` or `block E`")
+        if kind in ("modifier", "property") and (p.requests or p.blocks):
+            what = "request" if p.requests else "block"
+            self.err(f"{kind}-sync", f"a {kind} cannot {what} events", p.request_span or p.block_span or p.span,
+                     help="a modifier only maps events with `modify`; a property only waits and asserts"
+                     if kind == "modifier" else "use a `scenario` to request or block; a property only waits and asserts")
+        if state_form and p.waits:
+            self.err("state-wait", "`wait` is not allowed in a state; waits are the `on` clauses", p.waits[0].span,
+                     help="write `on E -> next` (or `on E -> <this state>` to stay)")
+        names: list[str] = []
+        inner = scope
+        if p.binder is not None:
+            inner = scope.child()
+        for r in p.requests:
+            names.extend(self.check_request(r, scope, p.replay))
+        for w in p.waits:
+            names.extend(self.check_patterns(w.patterns, scope, "wait") or ["*"])
+        if p.binder is not None:
+            evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
+            inner.names[p.binder] = Binding("event", EventT(evs), p.span)
+            scope.names[p.binder] = Binding("event", EventT(evs), p.span)
+        for w in p.waits:
+            self.check_bool(w.guard, inner, "a `wait` guard")
+        self.check_blocks(p.blocks, inner)
+        if p.priority is not None:
+            self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
+        if p.replay and not p.requests:
+            self.err("replay", "`replay` only follows `request`", p.span)
+
+    def check_request(self, r: A.EventPattern, scope: Scope, replay: bool) -> list[str]:
+        names = self.check_event_pattern(r, scope, "request")
+        for n in names:
+            ev = self.events.get(n)
+            if ev is None:
+                continue
+            if n in self.dnn_outputs:
+                self.err("request-dnn-output", f"only dnn `{self.dnn_outputs[n]}` may request its output `{n}`",
+                         r.span, label="requested by a scenario",
+                         notes=["the DNN decides its outputs (O_DNN); scenarios may wait for or block them"],
+                         help="block the outputs you want to forbid, or change them with a `modify` rule")
+            if ev.direction == "input" and not replay:
+                self.err("request-input", f"`{n}` is an input event; only the environment produces it", r.span,
+                         help=f"to re-query the environment with the last input, write `request {n} replay`")
+            if ev.direction != "input" and replay:
+                self.err("replay", f"`replay` re-issues an input event; `{n}` is not one", r.span)
+        return names
+
+    def check_blocks(self, pats: tuple[A.Pattern, ...], scope: Scope) -> None:
+        for b in pats:
+            names = self.check_patterns((b,), scope, "block")
+            for n in names:
+                ev = self.events.get(n)
+                if ev is not None and ev.direction == "input":
+                    self.err("block-input", f"`{n}` is an input event and cannot be blocked", b.span,
+                             label="blocks an input", labels=[Label(ev.span, "declared as input here")],
+                             notes=["inputs come from the environment (the sensor); a scenario may wait for them"],
+                             help="block the outputs that should not follow this input instead")
+
+    def check_state_form(self, d: A.ScenarioDecl, scope: Scope) -> None:
+        for s in d.body:
+            if isinstance(s, A.VarDecl):
+                self.check_stmt(s, scope)
+            else:
+                self.err("mixed-form", "a scenario in state form holds only `var` declarations and `state` blocks",
+                         s.span, help="move this into a state, or write the whole scenario in sequential form")
+        names: dict[str, Span] = {}
+        for st in d.states:
+            if st.name in names:
+                self.err("duplicate", f"state `{st.name}` is declared twice", st.name_span,
+                         labels=[Label(names[st.name], "first declared here")])
+            names[st.name] = st.name_span
+        for st in d.states:
+            requested: list[tuple[str, A.EventPattern]] = []
+            for p in st.points:
+                self.check_sync(p, scope, state_form=True)
+                for r in p.requests:
+                    requested.extend((n, r) for n in self.names_of(r))
+            handled: list[str] = []
+            any_on = False
+            for on in st.ons:
+                ons = self.check_patterns(on.patterns, scope, "wait")
+                if not ons:
+                    any_on = True
+                handled.extend(ons)
+                inner = scope.child()
+                if on.binder is not None:
+                    inner.names[on.binder] = Binding("event", EventT(tuple(dict.fromkeys(ons))), on.span)
+                self.check_bool(on.guard, inner, "an `on` guard")
+                for u in on.updates:
+                    self.check_stmt(u, inner)
+                if on.target not in names:
+                    self.err("unknown-state", f"unknown state `{on.target}`", on.target_span,
+                             help=did_you_mean(on.target, names) or ["states: " + ", ".join(names)])
+            if d.kind != "modifier":
+                for n, r in requested:
+                    if not any_on and n not in handled:
+                        self.err("request-without-on", f"state `{st.name}` requests `{n}` but has no `on` clause for it",
+                                 r.span, labels=[Label(st.name_span, "in this state")],
+                                 notes=["in state form the scenario must say where it goes when its request is granted"],
+                                 help=f"add `on {n} -> <next state>`")
+            for m in st.modifies:
+                if d.kind != "modifier":
+                    self.err("modify-outside-modifier", "`modify` is only allowed in a `modifier` or a `rule`", m.span,
+                             help=f"declare `modifier {d.name}` instead of `{d.kind} {d.name}`")
+                self.check_modify(m, scope)
+            for a in st.asserts:
+                self.check_stmt(a, scope)
+
+    def check_modify(self, m: A.Modify, scope: Scope) -> None:
+        names = self.check_patterns(m.patterns, scope, "wait")
+        inner = scope.child()
+        if m.binder is not None:
+            inner.names[m.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), m.span)
+        self.check_bool(m.guard, inner, "a `modify` condition")
+        self.check_replacement(m.replacement, inner)
+
+    def check_replacement(self, r: A.Replacement, scope: Scope) -> None:
+        if isinstance(r, A.Replace):
+            ev = r.event
+            b = scope.get(ev.name)
+            if b is not None and b.kind == "event" and not ev.has_args:
+                return  # the bound event itself: `else a`
+            names = self.check_event_pattern(ev, scope, "replace")
+            for n in names:
+                e = self.events.get(n)
+                if e is not None and e.direction == "input":
+                    self.err("modify-input", f"a modifier cannot produce the input event `{n}`", ev.span)
+            return
+        names = self.check_patterns(r.patterns, scope, "wait")
+        inner = scope.child()
+        if r.binder is not None:
+            inner.names[r.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), r.span)
+        self.check_bool(r.guard, inner, "a `pick` condition")
+        if r.orelse is not None:
+            self.check_replacement(r.orelse, scope)
+
+    def check_rule(self, d: A.RuleDecl) -> None:
+        self.scenario_kind = "rule"
+        scope = self.param_scope(d.params, d.name)
+        inner = scope
+        if d.when is not None:
+            names = self.check_patterns(d.when.patterns, scope, "wait")
+            inner = scope.child()
+            if d.when.binder is not None:
+                inner.names[d.when.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), d.when.span)
+            self.check_bool(d.when.guard, inner, "the condition of `when`")
+        if not d.blocks and not d.modifies:
+            self.err("empty-rule", f"rule `{d.name}` neither blocks nor modifies anything", d.name_span,
+                     help="add `block E` (⟨P, Q, α⟩) or `modify E -> R` (⟨P, Q, f⟩)")
+        if d.blocks and d.modifies:
+            self.err("rule-form", f"rule `{d.name}` both blocks and modifies", d.span,
+                     help="split it into two rules: one that blocks, one that modifies")
+        self.check_blocks(d.blocks, inner)
+        for m in d.modifies:
+            self.check_modify(m, inner)
+
+
+# ---------------------------------------------------------------- helpers
+
+def _type_of_value(v: Value, enums: Mapping[str, EnumT]) -> Type:
+    if isinstance(v, bool):
+        return BoolT()
+    if isinstance(v, int):
+        return IntT()
+    if isinstance(v, Fraction):
+        return RealT()
+    if isinstance(v, EnumVal):
+        return enums[v.enum]
+    return StrT()
+
+
+def _assignable(target: Type, source: Type) -> bool:
+    if isinstance(target, RealT | VecT):
+        return is_numeric(source) if isinstance(target, RealT) else isinstance(source, VecT)
+    if isinstance(target, IntT):
+        return isinstance(source, IntT)
+    if isinstance(target, EnumT):
+        return source == target
+    return type(target) is type(source)
+
+
+def _type_help(t: Type, enums: Mapping[str, EnumT]) -> str:
+    if isinstance(t, EnumT):
+        return f"values of `{t.name}`: " + ", ".join(t.members)
+    return f"give a value of type `{t}`"
+
+
+def _fields_help(ev: EventInfo) -> str:
+    if not ev.fields:
+        return f"`{ev.name}` has no fields: write `{ev.name}`"
+    return f"`{ev.name}(" + ", ".join(f"{f.name}: {f.type}" for f in ev.fields) + ")`"
+
+
+def _src_name(e: A.Expr) -> str:
+    return e.id if isinstance(e, A.Name) else "this"
+
+
+def _depends_only_on(e: A.Expr, scope: Scope, kinds: tuple[str, ...]) -> bool:
+    if isinstance(e, A.Name):
+        b = scope.get(e.id)
+        return b is None or b.kind in kinds
+    return all(_depends_only_on(c, scope, kinds) for c in _children(e))
+
+
+def _children(e: A.Expr) -> list[A.Expr]:
+    if isinstance(e, A.BinOp):
+        return [e.left, e.right]
+    if isinstance(e, A.Unary):
+        return [e.operand]
+    if isinstance(e, A.Cond):
+        return [e.test, e.then, e.orelse]
+    if isinstance(e, A.Call):
+        return list(e.args)
+    if isinstance(e, A.Attr):
+        return [e.obj]
+    if isinstance(e, A.Index):
+        return [e.obj, e.index]
+    return []
+
+
+def check(module: A.Module, overrides: Mapping[str, Value] | None = None) -> Checked:
+    """Resolve and type-check a module; raises CompileError listing every error found."""
+    return Checker(module, overrides or {}).run()

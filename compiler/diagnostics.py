@@ -1,0 +1,167 @@
+"""Diagnostics: one structured record, rendered as rustc-style text, JSON or SARIF.
+
+Every stage reports problems as :class:`Diagnostic` values; nothing prints on its own.  A stage
+that cannot go on raises :class:`CompileError` holding everything it collected.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from difflib import get_close_matches
+from typing import Any, Literal
+
+Severity = Literal["error", "warning", "note"]
+
+
+@dataclass(frozen=True, slots=True)
+class Span:
+    """A region of a source file: 1-based line and column, end column exclusive."""
+
+    file: str
+    line: int
+    column: int
+    end_line: int
+    end_column: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.column}"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"file": self.file, "line": self.line, "column": self.column,
+                "end_line": self.end_line, "end_column": self.end_column}
+
+
+NO_SPAN = Span("<builtin>", 0, 0, 0, 0)
+
+
+@dataclass(frozen=True, slots=True)
+class Label:
+    span: Span
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostic:
+    code: str
+    severity: Severity
+    message: str
+    span: Span
+    labels: tuple[Label, ...] = ()
+    notes: tuple[str, ...] = ()
+    help: tuple[str, ...] = ()
+    primary_label: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "code": self.code, "severity": self.severity, "message": self.message,
+            "span": self.span.to_json(), "label": self.primary_label,
+            "labels": [{"span": lb.span.to_json(), "message": lb.message} for lb in self.labels],
+            "notes": list(self.notes), "help": list(self.help),
+        }
+
+
+def error(code: str, message: str, span: Span, *, label: str = "", labels: Sequence[Label] = (),
+          notes: Sequence[str] = (), help: Sequence[str] | str = ()) -> Diagnostic:
+    helps = (help,) if isinstance(help, str) else tuple(help)
+    return Diagnostic(code, "error", message, span, tuple(labels), tuple(notes), helps, label)
+
+
+def warning(code: str, message: str, span: Span, *, label: str = "", labels: Sequence[Label] = (),
+            notes: Sequence[str] = (), help: Sequence[str] | str = ()) -> Diagnostic:
+    helps = (help,) if isinstance(help, str) else tuple(help)
+    return Diagnostic(code, "warning", message, span, tuple(labels), tuple(notes), helps, label)
+
+
+class CompileError(Exception):
+    """Raised when a stage found errors; carries every diagnostic collected so far."""
+
+    def __init__(self, diagnostics: Iterable[Diagnostic]):
+        self.diagnostics = tuple(diagnostics)
+        first = self.diagnostics[0] if self.diagnostics else None
+        super().__init__(f"{first.span}: {first.message}" if first else "compile error")
+
+
+def did_you_mean(name: str, candidates: Iterable[str]) -> list[str]:
+    """A `help:` line suggesting the closest known names, or nothing."""
+    close = get_close_matches(name, sorted(set(candidates)), n=3, cutoff=0.6)
+    if not close:
+        return []
+    return ["did you mean " + " or ".join(f"`{c}`" for c in close) + "?"]
+
+
+# ---------------------------------------------------------------- rendering
+
+class Sources:
+    """File name -> text, for quoting source lines under diagnostics."""
+
+    def __init__(self, files: dict[str, str] | None = None):
+        self.files: dict[str, str] = dict(files or {})
+
+    def add(self, name: str, text: str) -> None:
+        self.files[name] = text
+
+    def line(self, name: str, lineno: int) -> str | None:
+        text = self.files.get(name)
+        if text is None:
+            return None
+        lines = text.splitlines()
+        if 1 <= lineno <= len(lines):
+            return lines[lineno - 1].expandtabs(4)
+        if lineno == len(lines) + 1:
+            return ""
+        return None
+
+
+_COLORS = {"error": "\x1b[1;31m", "warning": "\x1b[1;33m", "note": "\x1b[1;36m",
+           "help": "\x1b[1;36m", "bold": "\x1b[1m", "blue": "\x1b[1;34m", "reset": "\x1b[0m"}
+
+
+def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
+    """`file:line:col: error[code]: message`, the source line, a caret span, then notes and help."""
+    def c(key: str, text: str) -> str:
+        return f"{_COLORS[key]}{text}{_COLORS['reset']}" if color else text
+
+    out = [f"{c('bold', str(diag.span))}: {c(diag.severity, f'{diag.severity}[{diag.code}]')}: "
+           f"{c('bold', diag.message)}"]
+    quoted = [(diag.span, diag.primary_label, True)] + [(lb.span, lb.message, False) for lb in diag.labels]
+    width = max((len(str(s.line)) for s, _, _ in quoted if s.line > 0), default=1)
+    for span, text, primary in quoted:
+        src = sources.line(span.file, span.line) if span.line > 0 else None
+        if src is None:
+            if not primary:
+                out.append(f"{' ' * width} = {c('note', 'note')}: {span}: {text}")
+            continue
+        if not primary:
+            out.append(f"{' ' * width} {c('blue', '-->')} {span}")
+        gutter = c("blue", f"{span.line:>{width}} |")
+        out.append(f"{gutter} {src}")
+        start = max(span.column - 1, 0)
+        end = span.end_column - 1 if span.end_line == span.line else len(src)
+        length = max(1, min(end, max(len(src), start + 1)) - start)
+        mark = ("^" if primary else "-") * length
+        key = diag.severity if primary else "blue"
+        out.append(f"{' ' * width} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))
+    for note in diag.notes:
+        out.append(f"{' ' * width} = {c('note', 'note')}: {note}")
+    for hint in diag.help:
+        out.append(f"{' ' * width} = {c('help', 'help')}: {hint}")
+    return "\n".join(out)
+
+
+def render_all(diags: Iterable[Diagnostic], sources: Sources, *, color: bool | None = None) -> str:
+    if color is None:
+        color = sys.stderr.isatty()
+    items = list(diags)
+    parts = [render(d, sources, color=color) for d in items]
+    errors = sum(d.severity == "error" for d in items)
+    warnings = sum(d.severity == "warning" for d in items)
+    if errors or warnings:
+        summary = []
+        if errors:
+            summary.append(f"{errors} error{'s' if errors != 1 else ''}")
+        if warnings:
+            summary.append(f"{warnings} warning{'s' if warnings != 1 else ''}")
+        parts.append(", ".join(summary) + " found")
+    return "\n\n".join(parts[:-1]) + ("\n\n" if len(parts) > 1 else "") + parts[-1] if parts else ""

@@ -1,0 +1,1117 @@
+"""Abstract events as the feasible cubes of guard predicates (the *predicate cover*), found with z3.
+
+An event type whose payload carries real (or integer) fields is abstracted into finitely many abstract
+events: the sign vectors σ ∈ {0,1}^k for which ``Dom(x⃗) ∧ ⋀ p_i^σi`` is satisfiable.  Because the cubes
+partition the payload space, request/wait/block on guarded patterns become exact set operations on
+cube ids.  This module is independent of the rest of bpc: it works on z3 terms only.
+
+Enumeration (TECHNIQUES.md §2.2): one incremental solver, indicator Booleans ``b_i == p_i`` asserted once,
+depth-first prefix splitting with ``check(assumptions)``, model-guided (the branch the current model
+already satisfies needs no query).  ``unknown`` counts as feasible and marks the cube ``"unknown"``: a
+sound over-approximation whose consequences are "possibly spurious".  Single-variable threshold
+predicates take a solver-free fast path that yields exactly the same cubes.
+
+Everything stays exact: constants and witnesses are :class:`fractions.Fraction`, never floats.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Literal
+
+import z3
+
+Status = Literal["sat", "unknown"]
+Value = Fraction | bool | int | str
+Env = dict[str, Value]
+Fn = Callable[[Env], Value]
+
+__all__ = [
+    "Combinations",
+    "Cube",
+    "CubeSet",
+    "cache_clear",
+    "cache_info",
+    "enumerate_combinations",
+    "enumerate_cubes",
+    "feasible_combinations",
+    "literal_text",
+    "simplest_between",
+    "simplex",
+]
+
+
+# --------------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cube:
+    """One abstract event: a feasible sign vector over the predicates, with a concrete payload.
+
+    ``witness`` maps variable names to an exact model of the cube (``Fraction`` for reals, ``int`` for
+    integers, ``bool`` for Booleans, ``str`` for other sorts).  ``exact`` is False when the witness is
+    only an approximation (an algebraic irrational rounded with ``approx(12)``) or missing (an
+    ``"unknown"`` cube has no model, so its witness is empty).
+    """
+
+    signs: tuple[bool, ...]
+    status: Status
+    witness: dict[str, Value] = field(hash=False)
+    exact: bool = True
+    description: str = field(default="", compare=False)
+
+    def __str__(self) -> str:
+        """The cube as a readable conjunction, e.g. ``score < 1/5 ∧ x ≥ 0``."""
+        return self.description
+
+
+@dataclass(eq=False)
+class CubeSet:
+    """The feasible cubes of ``predicates`` under ``domain``, in ascending order of ``signs``.
+
+    The cube index (position in ``cubes``) is the abstract event id used by the checker and runtime.
+    ``method`` says how they were found: ``"threshold"`` (solver-free fast path) or ``"dfs"`` (z3).
+    """
+
+    domain: list[z3.BoolRef]
+    predicates: list[z3.BoolRef]
+    variables: list[z3.ExprRef]
+    cubes: list[Cube]
+    n_queries: int
+    seconds: float
+    method: str = "dfs"
+    unknown_reason: str | None = None
+    _index: dict[tuple[bool, ...], int] = field(default_factory=dict, init=False, repr=False)
+    _preds: _Formulas | None = field(default=None, init=False, repr=False)
+    _dom: _Formulas | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._index = {c.signs: i for i, c in enumerate(self.cubes)}
+
+    @property
+    def any_unknown(self) -> bool:
+        """Whether some cube rests on an ``unknown`` answer (results using it are possibly spurious)."""
+        return any(c.status == "unknown" for c in self.cubes)
+
+    def __len__(self) -> int:
+        return len(self.cubes)
+
+    def __iter__(self) -> Iterator[Cube]:
+        return iter(self.cubes)
+
+    def __getitem__(self, i: int) -> Cube:
+        return self.cubes[i]
+
+    def index(self, signs: Sequence[bool]) -> int:
+        """The id of the cube with these signs; ``KeyError`` when that cube is infeasible."""
+        return self._index[tuple(bool(s) for s in signs)]
+
+    def formula(self, i: int) -> z3.BoolRef:
+        """The cube's conjunction of signed predicates (domain not included), for re-checking traces."""
+        lits = [p if s else z3.Not(p) for p, s in zip(self.predicates, self.cubes[i].signs, strict=True)]
+        return z3.And(lits) if lits else z3.BoolVal(True)
+
+    def signs_of(self, assignment: dict[str, Value | float]) -> tuple[bool, ...]:
+        """Exact truth values of every predicate at a concrete payload (why: classify without a solver)."""
+        if self._preds is None:
+            self._preds = _Formulas(self.predicates)
+        env = _env(assignment)
+        out = []
+        for i in range(len(self.predicates)):
+            v = self._preds.value(i, env)
+            if v is None:
+                raise ValueError(f"cannot decide predicate {literal_text(self.predicates[i])} at {assignment}")
+            out.append(v)
+        return tuple(out)
+
+    def classify(self, assignment: dict[str, Value | float], *, check_domain: bool = True) -> int:
+        """The index of the cube a concrete payload falls into, evaluated exactly.
+
+        Floats are converted exactly (their binary value).  Raises ``ValueError`` when the payload is
+        outside the domain (with ``check_domain``) or its signs match no feasible cube.
+        """
+        env = _env(assignment)
+        if check_domain and self.domain:
+            if self._dom is None:
+                self._dom = _Formulas(self.domain)
+            for j in range(len(self.domain)):
+                if self._dom.value(j, env) is not True:
+                    raise ValueError(f"payload {assignment} violates domain constraint {self.domain[j]}")
+        signs = self.signs_of(assignment)
+        try:
+            return self._index[signs]
+        except KeyError:
+            raise ValueError(f"payload {assignment} has signs {signs}, which no feasible cube has") from None
+
+    def substitute(self, pairs: Sequence[tuple[z3.ExprRef, z3.ExprRef]]) -> CubeSet:
+        """The same cubes over renamed variables (why: one Act cube set reused per enum value).
+
+        Witness keys follow renamed constants; cube signs and ids are unchanged.
+        """
+        pairs = list(pairs)
+        names = {str(a): str(b) for a, b in pairs if z3.is_const(b)}
+
+        def sub(e: z3.ExprRef) -> z3.ExprRef:
+            return z3.substitute(e, *pairs) if pairs else e
+
+        preds = [_as_bool(sub(p)) for p in self.predicates]
+        texts = _texts(preds)
+        cubes = [
+            Cube(c.signs, c.status, {names.get(k, k): v for k, v in c.witness.items()}, c.exact,
+                 _describe(texts, c.signs))
+            for c in self.cubes
+        ]  # fmt: skip
+        return CubeSet(
+            domain=[_as_bool(sub(d)) for d in self.domain],
+            predicates=preds,
+            variables=[sub(v) for v in self.variables],
+            cubes=cubes,
+            n_queries=0,
+            seconds=0.0,
+            method=self.method,
+            unknown_reason=self.unknown_reason,
+        )
+
+    def summary(self) -> str:
+        """One line per cube: id, status and description (for ``--stats`` and debugging)."""
+        lines = [
+            f"{len(self.cubes)} cubes over {len(self.predicates)} predicates "
+            f"({self.method}, {self.n_queries} queries, {self.seconds * 1000:.1f} ms)"
+        ]
+        for i, c in enumerate(self.cubes):
+            mark = "" if c.status == "sat" else "  [unknown: possibly spurious]"
+            lines.append(f"  #{i}: {c.description}{mark}")
+        return "\n".join(lines)
+
+
+@dataclass(eq=False)
+class Combinations:
+    """Jointly feasible tuples of cube ids, one per group, with their statuses and witnesses."""
+
+    combos: list[tuple[int, ...]]
+    status: list[Status]
+    witnesses: list[dict[str, Value]]
+    n_queries: int
+    seconds: float
+
+    @property
+    def any_unknown(self) -> bool:
+        """Whether some tuple rests on an ``unknown`` answer."""
+        return any(s == "unknown" for s in self.status)
+
+
+# --------------------------------------------------------------------------------------------------
+# Exact evaluation of z3 terms at concrete points
+# --------------------------------------------------------------------------------------------------
+
+
+class _Undecided(Exception):
+    """The exact evaluator cannot decide this term (unsupported operator, division by zero, ...)."""
+
+
+def _const(v: Value) -> Fn:
+    return lambda env: v
+
+
+def _num(v: Value) -> Fraction | int:
+    if isinstance(v, bool) or isinstance(v, str):
+        raise _Undecided(f"not a number: {v!r}")
+    return v
+
+
+def _div(a: Fraction | int, b: Fraction | int) -> Fraction:
+    if b == 0:
+        raise _Undecided("division by zero is unspecified in z3")
+    return Fraction(a) / b
+
+
+def _idiv(a: Fraction | int, b: Fraction | int) -> int:
+    if b == 0:
+        raise _Undecided("division by zero is unspecified in z3")
+    ai, bi = int(a), int(b)
+    r = ai % abs(bi)
+    return (ai - r) // bi
+
+
+def _mod(a: Fraction | int, b: Fraction | int) -> int:
+    if b == 0:
+        raise _Undecided("mod by zero is unspecified in z3")
+    return int(a) % abs(int(b))
+
+
+def _rem(a: Fraction | int, b: Fraction | int) -> int:
+    m = _mod(a, b)
+    return m if b >= 0 else -m
+
+
+def _power(a: Fraction | int, b: Fraction | int, integral: bool) -> Fraction | int:
+    fb = Fraction(b)
+    if fb.denominator != 1 or (fb < 0 and a == 0):
+        raise _Undecided("non-integral or undefined power")
+    r = Fraction(a) ** int(fb)
+    return int(r) if integral and r.denominator == 1 else r
+
+
+def _abs(v: Fraction | int) -> Fraction | int:
+    return -v if v < 0 else v
+
+
+def _distinct(vals: list[Value]) -> bool:
+    return all(vals[i] != vals[j] for i in range(len(vals)) for j in range(i + 1, len(vals)))
+
+
+def _build(kind: int, fs: list[Fn], e: z3.ExprRef) -> Fn:
+    """A Python closure computing one z3 operator exactly (Fraction/int/bool)."""
+    n = len(fs)
+    if kind == z3.Z3_OP_AND:
+        return lambda env: all(f(env) for f in fs)
+    if kind == z3.Z3_OP_OR:
+        return lambda env: any(f(env) for f in fs)
+    if kind == z3.Z3_OP_NOT:
+        return lambda env: not fs[0](env)
+    if kind == z3.Z3_OP_IMPLIES:
+        return lambda env: (not fs[0](env)) or bool(fs[1](env))
+    if kind in (z3.Z3_OP_XOR, getattr(z3, "Z3_OP_XOR", -1)):
+        return lambda env: bool(fs[0](env)) != bool(fs[1](env))
+    if kind == z3.Z3_OP_ITE:
+        return lambda env: fs[1](env) if fs[0](env) else fs[2](env)
+    if kind in (z3.Z3_OP_EQ, getattr(z3, "Z3_OP_IFF", -1)):
+        return lambda env: fs[0](env) == fs[1](env)
+    if kind == z3.Z3_OP_DISTINCT:
+        return lambda env: _distinct([f(env) for f in fs])
+    if kind == z3.Z3_OP_LT:
+        return lambda env: _num(fs[0](env)) < _num(fs[1](env))
+    if kind == z3.Z3_OP_LE:
+        return lambda env: _num(fs[0](env)) <= _num(fs[1](env))
+    if kind == z3.Z3_OP_GT:
+        return lambda env: _num(fs[0](env)) > _num(fs[1](env))
+    if kind == z3.Z3_OP_GE:
+        return lambda env: _num(fs[0](env)) >= _num(fs[1](env))
+    if kind == z3.Z3_OP_ADD:
+        return lambda env: sum((_num(f(env)) for f in fs), start=0)
+    if kind == z3.Z3_OP_SUB:
+
+        def sub(env: Env) -> Value:
+            acc = _num(fs[0](env))
+            for f in fs[1:]:
+                acc = acc - _num(f(env))
+            return acc
+
+        return sub
+    if kind == z3.Z3_OP_MUL:
+
+        def mul(env: Env) -> Value:
+            acc: Fraction | int = 1
+            for f in fs:
+                acc = acc * _num(f(env))
+            return acc
+
+        return mul
+    if kind == z3.Z3_OP_UMINUS:
+        return lambda env: -_num(fs[0](env))
+    if kind == z3.Z3_OP_DIV and n == 2:
+        return lambda env: _div(_num(fs[0](env)), _num(fs[1](env)))
+    if kind == z3.Z3_OP_IDIV and n == 2:
+        return lambda env: _idiv(_num(fs[0](env)), _num(fs[1](env)))
+    if kind == z3.Z3_OP_MOD and n == 2:
+        return lambda env: _mod(_num(fs[0](env)), _num(fs[1](env)))
+    if kind == z3.Z3_OP_REM and n == 2:
+        return lambda env: _rem(_num(fs[0](env)), _num(fs[1](env)))
+    if kind == z3.Z3_OP_POWER and n == 2:
+        integral = z3.is_int(e)
+        return lambda env: _power(_num(fs[0](env)), _num(fs[1](env)), integral)
+    if kind == z3.Z3_OP_TO_REAL:
+        return lambda env: Fraction(_num(fs[0](env)))
+    if kind == z3.Z3_OP_TO_INT:
+        return lambda env: math.floor(_num(fs[0](env)))
+    if kind == z3.Z3_OP_IS_INT:
+        return lambda env: Fraction(_num(fs[0](env))).denominator == 1
+    if kind == getattr(z3, "Z3_OP_ABS", -1):
+        return lambda env: _abs(_num(fs[0](env)))
+    raise _Undecided(f"unsupported operator {e.decl()}")
+
+
+def _compile(e: z3.ExprRef, memo: dict[int, Fn] | None = None) -> Fn:
+    """Compile a quantifier-free z3 term to an exact Python evaluator; ``_Undecided`` if unsupported."""
+    memo = {} if memo is None else memo
+    key = e.get_id()
+    if key in memo:
+        return memo[key]
+    fn: Fn
+    if z3.is_true(e):
+        fn = _const(True)
+    elif z3.is_false(e):
+        fn = _const(False)
+    elif z3.is_int_value(e):
+        fn = _const(e.as_long())
+    elif z3.is_rational_value(e):
+        fn = _const(Fraction(e.numerator_as_long(), e.denominator_as_long()))
+    elif _is_var(e):
+        name = e.decl().name()
+
+        def var(env: Env) -> Value:
+            return env[name]
+
+        fn = var
+    elif z3.is_app(e) and not z3.is_algebraic_value(e):
+        fn = _build(e.decl().kind(), [_compile(c, memo) for c in e.children()], e)
+    else:
+        raise _Undecided(f"cannot evaluate {e}")
+    memo[key] = fn
+    return fn
+
+
+def _z3_value(v: Value, sort: z3.SortRef) -> z3.ExprRef:
+    """A z3 literal for a concrete value of the given sort (exact: via the Fraction's string)."""
+    if sort.kind() == z3.Z3_BOOL_SORT:
+        return z3.BoolVal(bool(v))
+    if isinstance(v, str):
+        raise _Undecided("no z3 literal for an uninterpreted value")
+    if sort.kind() == z3.Z3_INT_SORT:
+        f = Fraction(v)
+        if f.denominator != 1:
+            raise _Undecided("non-integral value for an Int variable")
+        return z3.IntVal(int(f))
+    return z3.RealVal(str(Fraction(v)))
+
+
+def _z3_fn(e: z3.ExprRef, consts: dict[str, z3.ExprRef]) -> Fn:
+    """Fallback evaluator through z3 substitute + simplify (slow, but handles anything z3 folds)."""
+
+    def run(env: Env) -> Value:
+        pairs = [(c, _z3_value(env[n], c.sort())) for n, c in consts.items()]
+        r = z3.simplify(z3.substitute(e, *pairs)) if pairs else z3.simplify(e)
+        if z3.is_true(r):
+            return True
+        if z3.is_false(r):
+            return False
+        raise _Undecided(f"{e} does not fold to a constant")
+
+    return run
+
+
+class _Formulas:
+    """Exact evaluation of a fixed list of Boolean formulas at concrete points, without the solver."""
+
+    def __init__(self, formulas: Sequence[z3.ExprRef]) -> None:
+        self.fns: list[Fn] = []
+        self.deps: list[frozenset[str]] = []
+        memo: dict[int, Fn] = {}
+        for f in formulas:
+            consts = _collect_consts([f])
+            try:
+                fn = _compile(f, memo)
+            except _Undecided:
+                fn = _z3_fn(f, consts)
+            self.fns.append(fn)
+            self.deps.append(frozenset(consts))
+
+    def value(self, i: int, env: Env) -> bool | None:
+        """Truth value of formula ``i`` at ``env``; None when it cannot be decided exactly."""
+        try:
+            return bool(self.fns[i](env))
+        except (_Undecided, KeyError, ZeroDivisionError, TypeError, ValueError):
+            return None
+
+
+def _env(assignment: dict[str, Value | float]) -> Env:
+    """Normalise a payload to exact values (floats converted exactly, numeral strings parsed)."""
+    out: Env = {}
+    for k, v in assignment.items():
+        if isinstance(v, bool | int | Fraction):
+            out[k] = v
+        elif isinstance(v, float):
+            out[k] = Fraction(v)
+        elif isinstance(v, str):
+            try:
+                out[k] = Fraction(v)
+            except ValueError:
+                out[k] = v
+        else:
+            out[k] = Fraction(v)
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Small helpers on z3 terms
+# --------------------------------------------------------------------------------------------------
+
+
+def _is_var(e: z3.ExprRef) -> bool:
+    return z3.is_const(e) and e.decl().kind() == z3.Z3_OP_UNINTERPRETED
+
+
+def _as_bool(e: z3.ExprRef) -> z3.BoolRef:
+    assert z3.is_bool(e)
+    return e
+
+
+def _collect_consts(exprs: Sequence[z3.ExprRef]) -> dict[str, z3.ExprRef]:
+    """The uninterpreted constants (payload variables) occurring in ``exprs``, by name."""
+    out: dict[str, z3.ExprRef] = {}
+    seen: set[int] = set()
+    stack = list(exprs)
+    while stack:
+        e = stack.pop()
+        if e.get_id() in seen:
+            continue
+        seen.add(e.get_id())
+        if _is_var(e):
+            out.setdefault(e.decl().name(), e)
+        elif z3.is_app(e):
+            stack.extend(e.children())
+        elif z3.is_quantifier(e):
+            stack.append(e.body())
+    return out
+
+
+def _value_of(val: z3.ExprRef) -> tuple[Value, bool]:
+    """A model value as an exact Python value, and whether it is exact (algebraics are approximated)."""
+    if z3.is_true(val):
+        return True, True
+    if z3.is_false(val):
+        return False, True
+    if z3.is_int_value(val):
+        return val.as_long(), True
+    if z3.is_rational_value(val):
+        return Fraction(val.numerator_as_long(), val.denominator_as_long()), True
+    if z3.is_algebraic_value(val):
+        a = val.approx(12)
+        return Fraction(a.numerator_as_long(), a.denominator_as_long()), False
+    return str(val), True
+
+
+def _default(sort: z3.SortRef) -> Value:
+    """Value for a variable no predicate constrains (what z3's model completion would pick)."""
+    if sort.kind() == z3.Z3_BOOL_SORT:
+        return False
+    if sort.kind() == z3.Z3_INT_SORT:
+        return 0
+    return Fraction(0)
+
+
+_OPS = {z3.Z3_OP_LT: "<", z3.Z3_OP_LE: "≤", z3.Z3_OP_GT: ">", z3.Z3_OP_GE: "≥", z3.Z3_OP_EQ: "=",
+        z3.Z3_OP_DISTINCT: "≠"}  # fmt: skip
+_NEG_OPS = {z3.Z3_OP_LT: "≥", z3.Z3_OP_LE: ">", z3.Z3_OP_GT: "≤", z3.Z3_OP_GE: "<", z3.Z3_OP_EQ: "≠",
+            z3.Z3_OP_DISTINCT: "="}  # fmt: skip
+
+
+_INFIX = {z3.Z3_OP_ADD: " + ", z3.Z3_OP_SUB: " - ", z3.Z3_OP_MUL: "*", z3.Z3_OP_DIV: "/", z3.Z3_OP_IDIV: " div ",
+          z3.Z3_OP_MOD: " mod ", z3.Z3_OP_POWER: "**"}  # fmt: skip
+_TIGHT = (z3.Z3_OP_MUL, z3.Z3_OP_DIV, z3.Z3_OP_POWER)
+
+
+def _term_text(e: z3.ExprRef) -> str:
+    """Infix text of an arithmetic term (why: z3's pretty printer costs about 1 ms per call)."""
+    if z3.is_int_value(e):
+        return str(e.as_long())
+    if z3.is_rational_value(e):
+        return str(Fraction(e.numerator_as_long(), e.denominator_as_long()))
+    if _is_var(e):
+        return str(e.decl().name())
+    if z3.is_app(e) and not z3.is_algebraic_value(e):
+        kind = e.decl().kind()
+        if kind == z3.Z3_OP_TO_REAL:
+            return _term_text(e.arg(0))
+        if kind == z3.Z3_OP_UMINUS:
+            return "-" + _paren(e.arg(0), tight=True)
+        if kind in _INFIX and e.num_args() >= 2:
+            tight = kind in _TIGHT
+            text = _INFIX[kind].join(_paren(c, tight) for c in e.children())
+            return text.replace("+ -", "- ")
+    return " ".join(str(e).split())
+
+
+def _paren(e: z3.ExprRef, tight: bool) -> str:
+    t = _term_text(e)
+    compound = z3.is_app(e) and e.decl().kind() in (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *(_TIGHT if tight else ()))
+    negative = z3.is_rational_value(e) and t.startswith("-")
+    return f"({t})" if (tight and (compound or negative)) else t
+
+
+def literal_text(p: z3.ExprRef, positive: bool = True) -> str:
+    """Readable text of a predicate or its negation: ``x < 1/5``, negated ``x ≥ 1/5``, ``¬(...)``.
+
+    A comparison written constant-first (``RealVal(c) > x``, which is what ``x < RealVal(c)`` builds
+    through Python's reflected operators) is shown variable-first.
+    """
+    while z3.is_not(p):
+        p = p.arg(0)
+        positive = not positive
+    if z3.is_app(p) and p.decl().kind() in _OPS and p.num_args() == 2:
+        kind = p.decl().kind()
+        lhs, rhs = p.arg(0), p.arg(1)
+        if _is_value(lhs) and not _is_value(rhs) and kind in _FLIP:
+            lhs, rhs, kind = rhs, lhs, _FLIP[kind]
+        op = (_OPS if positive else _NEG_OPS)[kind]
+        return f"{_term_text(lhs)} {op} {_term_text(rhs)}"
+    if _is_var(p):
+        return _term_text(p) if positive else f"¬{_term_text(p)}"
+    text = " ".join(str(p).split())
+    return text if positive else f"¬({text})"
+
+
+def _is_value(e: z3.ExprRef) -> bool:
+    return z3.is_int_value(e) or z3.is_rational_value(e) or z3.is_algebraic_value(e)
+
+
+def _describe(texts: Sequence[tuple[str, str]], signs: Sequence[bool]) -> str:
+    """Conjunction text from per-predicate ``(negated text, positive text)`` pairs, duplicates dropped."""
+    parts: list[str] = []
+    for (neg, pos), s in zip(texts, signs, strict=True):
+        t = pos if s else neg
+        if t not in parts:
+            parts.append(t)
+    return " ∧ ".join(parts) if parts else "⊤"
+
+
+def _texts(predicates: Sequence[z3.ExprRef]) -> list[tuple[str, str]]:
+    return [(literal_text(p, False), literal_text(p, True)) for p in predicates]
+
+
+# --------------------------------------------------------------------------------------------------
+# Nice rationals
+# --------------------------------------------------------------------------------------------------
+
+
+def simplest_between(lo: Fraction | None, hi: Fraction | None) -> Fraction:
+    """The simplest rational strictly inside ``(lo, hi)`` (None = unbounded): least denominator, then
+    the integer nearest 0.  Why: witnesses like 1/5 read better than 1717/8589."""
+    if lo is not None and hi is not None and not lo < hi:
+        raise ValueError(f"empty interval ({lo}, {hi})")
+    if (lo is None or lo < 0) and (hi is None or hi > 0):
+        return Fraction(0)
+    if hi is not None and hi <= 0:
+        return -simplest_between(-hi, None if lo is None else -lo)
+    assert lo is not None  # here 0 <= lo
+    n = math.floor(lo) + 1
+    if hi is None or n < hi:
+        return Fraction(n)
+    fl = math.floor(lo)  # fl <= lo < hi <= fl + 1: recurse on the continued fraction
+    y_lo = 1 / (hi - fl)
+    y_hi = None if lo == fl else 1 / (lo - fl)
+    return fl + 1 / simplest_between(y_lo, y_hi)
+
+
+def _complexity(v: Fraction | int) -> tuple[int, int]:
+    f = Fraction(v)
+    return f.denominator, abs(f.numerator)
+
+
+_DELTAS: tuple[Fraction | None, ...] = (
+    None, Fraction(64), Fraction(8), Fraction(1), Fraction(1, 2), Fraction(1, 10), Fraction(1, 100),
+    Fraction(1, 1000), Fraction(1, 10**4), Fraction(1, 10**6),
+)  # fmt: skip
+
+
+def _candidates(w: Fraction | int, integral: bool) -> Iterator[Fraction | int]:
+    """Simpler values near ``w``, simplest first, stopping before any as complex as ``w`` itself."""
+    prev: Fraction | None = None
+    for d in _DELTAS:
+        if d is None:
+            c = Fraction(0)
+        elif integral:
+            lo, hi = math.floor(w - d) + 1, math.ceil(w + d) - 1
+            c = Fraction(0 if lo <= 0 <= hi else (lo if lo > 0 else hi))
+        else:
+            c = simplest_between(w - d, w + d)
+        if _complexity(c) >= _complexity(w):
+            return
+        if c != prev:
+            prev = c
+            yield int(c) if integral else c
+
+
+# --------------------------------------------------------------------------------------------------
+# Predicate normalisation (dedupe, negations, constants)
+# --------------------------------------------------------------------------------------------------
+
+
+def _normalise(predicates: Sequence[z3.BoolRef]) -> tuple[list[z3.BoolRef], list[tuple[int, bool]]]:
+    """Distinct atoms after ``simplify`` and, per predicate, ``(atom index, negated)``.
+
+    A predicate that simplifies to a constant maps to ``(-1, value)``.  Why: duplicated or negated
+    guards (``x < 5`` and ``x >= 5``) must not double the enumeration.
+    """
+    atoms: list[z3.BoolRef] = []
+    index: dict[str, int] = {}
+    mapping: list[tuple[int, bool]] = []
+    for p in predicates:
+        q = z3.simplify(p, arith_lhs=True)
+        if z3.is_true(q) or z3.is_false(q):
+            mapping.append((-1, z3.is_true(q)))
+            continue
+        neg = False
+        while z3.is_not(q):
+            q = q.arg(0)
+            neg = not neg
+        key = q.sexpr()
+        if key not in index:
+            index[key] = len(atoms)
+            atoms.append(q)
+        mapping.append((index[key], neg))
+    return atoms, mapping
+
+
+def _lift(base: tuple[bool, ...], mapping: list[tuple[int, bool]]) -> tuple[bool, ...]:
+    return tuple(flag if i < 0 else base[i] != flag for i, flag in mapping)
+
+
+# --------------------------------------------------------------------------------------------------
+# Fast path: thresholds on one real variable
+# --------------------------------------------------------------------------------------------------
+
+_FLIP = {z3.Z3_OP_LT: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LT, z3.Z3_OP_LE: z3.Z3_OP_GE, z3.Z3_OP_GE: z3.Z3_OP_LE,
+         z3.Z3_OP_EQ: z3.Z3_OP_EQ}  # fmt: skip
+
+
+def _threshold(lit: z3.ExprRef) -> tuple[str, int, Fraction, bool] | None:
+    """``(var, op, c, negated)`` for a literal ``[¬] var op c`` on a Real variable, else None."""
+    neg = False
+    while z3.is_not(lit):
+        lit = lit.arg(0)
+        neg = not neg
+    if not (z3.is_app(lit) and lit.decl().kind() in _FLIP and lit.num_args() == 2):
+        return None
+    a, b = lit.arg(0), lit.arg(1)
+    op = lit.decl().kind()
+    if not _is_var(a):
+        a, b, op = b, a, _FLIP[op]
+    if not (_is_var(a) and a.sort().kind() == z3.Z3_REAL_SORT):
+        return None
+    if not z3.is_rational_value(b):
+        b = z3.simplify(b)
+        if not z3.is_rational_value(b):
+            return None
+    return a.decl().name(), op, Fraction(b.numerator_as_long(), b.denominator_as_long()), neg
+
+
+def _holds(t: tuple[str, int, Fraction, bool], x: Fraction) -> bool:
+    _, op, c, neg = t
+    if op == z3.Z3_OP_LT:
+        r = x < c
+    elif op == z3.Z3_OP_LE:
+        r = x <= c
+    elif op == z3.Z3_OP_GT:
+        r = x > c
+    elif op == z3.Z3_OP_GE:
+        r = x >= c
+    else:
+        r = x == c
+    return r != neg
+
+
+def _flatten_and(fs: Sequence[z3.BoolRef]) -> list[z3.BoolRef]:
+    out: list[z3.BoolRef] = []
+    stack = list(reversed(fs))
+    while stack:
+        f = stack.pop()
+        if z3.is_and(f):
+            stack.extend(reversed(f.children()))
+        else:
+            out.append(f)
+    return out
+
+
+def _threshold_cubes(
+    domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef]
+) -> tuple[str, list[tuple[tuple[bool, ...], Fraction]]] | None:
+    """Solver-free cubes when every atom and domain conjunct thresholds the same Real variable.
+
+    The constants split the line into at most 2m+1 cells (open intervals and points); each predicate
+    is constant on a cell, so evaluating it at one exact representative per cell is exact.
+    Returns the variable name and ``(base signs, simplest witness)`` per feasible sign vector.
+    """
+    ts = [_threshold(a) for a in atoms]
+    doms: list[tuple[str, int, Fraction, bool]] = []
+    for d in _flatten_and(domain):
+        d = z3.simplify(d, arith_lhs=True)
+        if z3.is_true(d):
+            continue
+        t = _threshold(d)
+        if t is None:
+            return None
+        doms.append(t)
+    names = {t[0] for t in ts if t is not None} | {t[0] for t in doms}
+    if any(t is None for t in ts) or len(names) != 1:
+        return None
+    (name,) = names
+    tts = [t for t in ts if t is not None]
+    consts = sorted({t[2] for t in tts} | {t[2] for t in doms})
+    cells: list[Fraction] = []
+    bounds: list[Fraction | None] = [None, *consts, None]
+    for i in range(len(bounds) - 1):
+        cells.append(simplest_between(bounds[i], bounds[i + 1]))
+        if i < len(consts):
+            cells.append(consts[i])
+    best: dict[tuple[bool, ...], Fraction] = {}
+    for x in cells:
+        if not all(_holds(t, x) for t in doms):
+            continue
+        signs = tuple(_holds(t, x) for t in tts)
+        if signs not in best or _complexity(x) < _complexity(best[signs]):
+            best[signs] = x
+    return name, sorted(best.items())
+
+
+# --------------------------------------------------------------------------------------------------
+# Cache
+# --------------------------------------------------------------------------------------------------
+
+_CACHE_MAX = 512
+_CACHE: OrderedDict[tuple[object, ...], object] = OrderedDict()
+_STATS = {"hits": 0, "misses": 0}
+
+
+def _cache_get(key: tuple[object, ...]) -> object | None:
+    hit = _CACHE.get(key)
+    if hit is not None:
+        _CACHE.move_to_end(key)
+        _STATS["hits"] += 1
+    else:
+        _STATS["misses"] += 1
+    return hit
+
+
+def _cache_put(key: tuple[object, ...], value: object) -> None:
+    _CACHE[key] = value
+    while len(_CACHE) > _CACHE_MAX:
+        _CACHE.popitem(last=False)
+
+
+def cache_clear() -> None:
+    """Forget every cached enumeration (tests, or after changing z3 settings)."""
+    _CACHE.clear()
+    _STATS.update(hits=0, misses=0)
+
+
+def cache_info() -> dict[str, int]:
+    """Hits, misses and current size of the enumeration cache."""
+    return {**_STATS, "size": len(_CACHE)}
+
+
+def _sig(e: z3.ExprRef) -> str:
+    return e.sexpr()
+
+
+def _vars_sig(vs: Sequence[z3.ExprRef]) -> tuple[tuple[str, str], ...]:
+    return tuple((str(v), v.sort().sexpr()) for v in vs)
+
+
+# --------------------------------------------------------------------------------------------------
+# Enumeration
+# --------------------------------------------------------------------------------------------------
+
+
+def _witness_from_model(m: z3.ModelRef, variables: Sequence[z3.ExprRef]) -> tuple[Env, bool]:
+    env: Env = {}
+    exact = True
+    for v in variables:
+        val, ok = _value_of(m.eval(v, model_completion=True))
+        env[str(v)] = val
+        exact = exact and ok
+    return env, exact
+
+
+class _CubeChecker:
+    """Exact membership test "this point satisfies domain ∧ cube", used to verify and simplify witnesses."""
+
+    def __init__(self, domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef]) -> None:
+        self.dom = _Formulas(domain)
+        self.atoms = _Formulas(atoms)
+        names = set().union(*self.dom.deps, *self.atoms.deps) if (domain or atoms) else set()
+        self.dom_by_var = {n: [j for j, d in enumerate(self.dom.deps) if n in d] for n in names}
+        self.atoms_by_var = {n: [i for i, d in enumerate(self.atoms.deps) if n in d] for n in names}
+
+    def ok(self, env: Env, signs: tuple[bool, ...]) -> bool:
+        """Full check of every domain constraint and every signed atom."""
+        return all(self.dom.value(j, env) is True for j in range(len(self.dom.fns))) and all(
+            self.atoms.value(i, env) is s for i, s in enumerate(signs)
+        )
+
+    def ok_after(self, env: Env, signs: tuple[bool, ...], name: str) -> bool:
+        """Check only what depends on ``name`` (the rest held before it changed)."""
+        return all(self.dom.value(j, env) is True for j in self.dom_by_var.get(name, ())) and all(
+            self.atoms.value(i, env) is signs[i] for i in self.atoms_by_var.get(name, ())
+        )
+
+    def nicen(self, env: Env, signs: tuple[bool, ...], variables: Sequence[z3.ExprRef], exact: bool) -> bool:
+        """Replace each numeric coordinate by the simplest nearby value that keeps the point in the cube.
+
+        Mutates ``env``; returns whether ``env`` is now an exact witness.
+        """
+        for v in variables:
+            kind = v.sort().kind()
+            name = str(v)
+            w = env.get(name)
+            if kind not in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT) or not isinstance(w, Fraction | int):
+                continue
+            if isinstance(w, bool):
+                continue
+            for c in _candidates(w, kind == z3.Z3_INT_SORT):
+                env[name] = c
+                if self.ok_after(env, signs, name) if exact else self.ok(env, signs):
+                    exact = True
+                    break
+                env[name] = w
+        return exact
+
+
+def _dfs(
+    solver: z3.Solver, bs: Sequence[z3.BoolRef]
+) -> tuple[list[tuple[tuple[bool, ...], z3.ModelRef | None]], int, str | None]:
+    """All feasible sign vectors over the indicators ``bs``, by model-guided DFS with assumptions.
+
+    Returns ``(signs, model or None if it rests on unknown)`` per leaf, the query count, and the first
+    ``reason_unknown`` seen.
+    """
+    nots = [z3.Not(b) for b in bs]
+    k = len(bs)
+    n_queries = 0
+    reason: str | None = None
+
+    def check(lits: list[z3.BoolRef]) -> tuple[bool, z3.ModelRef | None]:
+        nonlocal n_queries, reason
+        n_queries += 1
+        r = solver.check(*lits)
+        if r == z3.sat:
+            return True, solver.model()
+        if r == z3.unknown:
+            reason = reason or solver.reason_unknown()
+            return True, None
+        return False, None
+
+    feasible, model = check([])
+    if not feasible:
+        return [], n_queries, reason
+    leaves: list[tuple[tuple[bool, ...], z3.ModelRef | None]] = []
+    stack: list[tuple[tuple[bool, ...], list[z3.BoolRef], z3.ModelRef | None]] = [((), [], model)]
+    while stack:
+        signs, lits, m = stack.pop()
+        d = len(signs)
+        if d == k:
+            leaves.append((signs, m))
+            continue
+        guided: bool | None = None
+        if m is not None:
+            val = m.eval(bs[d], model_completion=False)
+            guided = True if z3.is_true(val) else False if z3.is_false(val) else None
+        for sign in (False, True):
+            lit = bs[d] if sign else nots[d]
+            if guided is not None and sign == guided:
+                stack.append(((*signs, sign), [*lits, lit], m))
+                continue
+            ok, m2 = check([*lits, lit])
+            if ok:
+                stack.append(((*signs, sign), [*lits, lit], m2))
+    return leaves, n_queries, reason
+
+
+def enumerate_cubes(
+    domain: Sequence[z3.BoolRef],
+    predicates: Sequence[z3.BoolRef],
+    *,
+    timeout_ms: int = 2000,
+    variables: Sequence[z3.ExprRef] | None = None,
+    fast_path: bool = True,
+    nice: bool = True,
+) -> CubeSet:
+    """All sign vectors σ with ``domain ∧ ⋀ p_i^σi`` satisfiable (``unknown`` counts as satisfiable).
+
+    ``variables`` names the payload fields that witnesses report (default: every constant in the
+    formulas, by name).  ``timeout_ms`` bounds each solver query.  ``fast_path`` allows the solver-free
+    path for single-variable thresholds; ``nice`` simplifies witnesses (1/5 rather than 1717/8589).
+    Results are cached on the formulas' s-expressions, so a repeated call returns the same object.
+    """
+    domain = list(domain)
+    predicates = list(predicates)
+    if variables is None:
+        found = _collect_consts([*domain, *predicates])
+        variables = [found[n] for n in sorted(found)]
+    variables = list(variables)
+    key = (
+        "cubes",
+        tuple(_sig(d) for d in domain),
+        tuple(_sig(p) for p in predicates),
+        _vars_sig(variables),
+        timeout_ms,
+        fast_path,
+        nice,
+    )
+    hit = _cache_get(key)
+    if isinstance(hit, CubeSet):
+        return hit
+
+    t0 = time.perf_counter()
+    atoms, mapping = _normalise(predicates)
+    leaves: list[tuple[tuple[bool, ...], Status, Env, bool]] = []
+    n_queries = 0
+    reason: str | None = None
+    method = "dfs"
+    fast = _threshold_cubes(domain, atoms) if fast_path and all(
+        v.sort().kind() in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT, z3.Z3_BOOL_SORT) for v in variables
+    ) else None
+    if fast is not None:
+        method = "threshold"
+        name, cells = fast
+        for base, x in cells:
+            env: Env = {str(v): _default(v.sort()) for v in variables}
+            env[name] = x
+            leaves.append((base, "sat", env, True))
+    else:
+        solver = z3.Solver()
+        solver.set("timeout", int(timeout_ms))
+        solver.add(*domain)
+        bs = [z3.FreshBool("cube_b") for _ in atoms]
+        for b, a in zip(bs, atoms, strict=True):
+            solver.add(b == a)
+        raw, n_queries, reason = _dfs(solver, bs)
+        checker = _CubeChecker(domain, atoms)
+        for base, m in raw:
+            if m is None:
+                leaves.append((base, "unknown", {}, False))
+                continue
+            env, exact = _witness_from_model(m, variables)
+            exact = exact and checker.ok(env, base)
+            if nice:
+                exact = checker.nicen(env, base, variables, exact)
+            leaves.append((base, "sat", env, exact))
+
+    cubes = []
+    texts = _texts(predicates)
+    for base, status, env, exact in leaves:
+        signs = _lift(base, mapping)
+        cubes.append(Cube(signs, status, env, exact, _describe(texts, signs)))
+    cubes.sort(key=lambda c: c.signs)
+    result = CubeSet(
+        domain=domain,
+        predicates=predicates,
+        variables=variables,
+        cubes=cubes,
+        n_queries=n_queries,
+        seconds=time.perf_counter() - t0,
+        method=method,
+        unknown_reason=reason,
+    )
+    _cache_put(key, result)
+    return result
+
+
+# --------------------------------------------------------------------------------------------------
+# Joint feasibility across events (DNN classifier outputs)
+# --------------------------------------------------------------------------------------------------
+
+
+def simplex(scores: Sequence[z3.ArithRef]) -> list[z3.BoolRef]:
+    """Constraints making ``scores`` a probability vector: each in [0, 1] and their sum exactly 1."""
+    zero, one = z3.RealVal(0), z3.RealVal(1)
+    out: list[z3.BoolRef] = []
+    for s in scores:
+        out += [s >= zero, s <= one]
+    out.append(z3.Sum(list(scores)) == one)
+    return out
+
+
+def enumerate_combinations(
+    groups: Sequence[tuple[Sequence[z3.BoolRef], CubeSet]],
+    coupling: Sequence[z3.BoolRef],
+    *,
+    timeout_ms: int = 2000,
+) -> Combinations:
+    """Tuples of cube ids (one per group) jointly satisfiable under ``coupling``, with witnesses.
+
+    Each group is ``(extra domain, cube set)``; the cube set's own domain is asserted too.  Groups must
+    use distinct variables (see :meth:`CubeSet.substitute`).  Same technique as the cube enumeration:
+    one solver, indicators, model-guided DFS over groups with assumptions; ``unknown`` counts feasible.
+    """
+    key = (
+        "combos",
+        tuple(
+            (tuple(_sig(d) for d in dom), tuple(_sig(d) for d in cs.domain), tuple(_sig(p) for p in cs.predicates),
+             tuple(c.signs for c in cs.cubes))
+            for dom, cs in groups
+        ),
+        tuple(_sig(c) for c in coupling),
+        timeout_ms,
+    )  # fmt: skip
+    hit = _cache_get(key)
+    if isinstance(hit, Combinations):
+        return hit
+    t0 = time.perf_counter()
+    solver = z3.Solver()
+    solver.set("timeout", int(timeout_ms))
+    solver.add(*coupling)
+    g_bs: list[list[z3.BoolRef]] = []
+    g_lits: list[list[list[z3.BoolRef]]] = []
+    variables: dict[str, z3.ExprRef] = {}
+    for g, (dom, cs) in enumerate(groups):
+        solver.add(*dom, *cs.domain)
+        bs = [z3.FreshBool(f"grp{g}_b") for _ in cs.predicates]
+        for b, p in zip(bs, cs.predicates, strict=True):
+            solver.add(b == p)
+        g_bs.append(bs)
+        g_lits.append([[b if s else z3.Not(b) for b, s in zip(bs, c.signs, strict=True)] for c in cs.cubes])
+        for v in cs.variables:
+            variables.setdefault(str(v), v)
+    variables.update({n: v for n, v in _collect_consts(list(coupling)).items() if n not in variables})
+    var_list = [variables[n] for n in sorted(variables)]
+    n_queries = 0
+
+    def check(lits: list[z3.BoolRef]) -> tuple[bool, z3.ModelRef | None]:
+        nonlocal n_queries
+        n_queries += 1
+        r = solver.check(*lits)
+        if r == z3.sat:
+            return True, solver.model()
+        return r == z3.unknown, None
+
+    found: list[tuple[tuple[int, ...], Status, dict[str, Value]]] = []
+    ok0, m0 = check([])
+    stack: list[tuple[tuple[int, ...], list[z3.BoolRef], z3.ModelRef | None]] = [((), [], m0)] if ok0 else []
+    while stack:
+        combo, lits, m = stack.pop()
+        g = len(combo)
+        if g == len(groups):
+            if m is None:
+                found.append((combo, "unknown", {}))
+            else:
+                found.append((combo, "sat", _witness_from_model(m, var_list)[0]))
+            continue
+        cs = groups[g][1]
+        free = -1
+        if m is not None:
+            vals = [m.eval(b, model_completion=True) for b in g_bs[g]]
+            free = cs._index.get(tuple(z3.is_true(v) for v in vals), -1)
+        for c in range(len(cs.cubes)):
+            if c == free:
+                stack.append(((*combo, c), [*lits, *g_lits[g][c]], m))
+                continue
+            ok, m2 = check([*lits, *g_lits[g][c]])
+            if ok:
+                stack.append(((*combo, c), [*lits, *g_lits[g][c]], m2))
+    found.sort(key=lambda t: t[0])
+    result = Combinations(
+        combos=[f[0] for f in found],
+        status=[f[1] for f in found],
+        witnesses=[f[2] for f in found],
+        n_queries=n_queries,
+        seconds=time.perf_counter() - t0,
+    )
+    _cache_put(key, result)
+    return result
+
+
+def feasible_combinations(
+    groups: Sequence[tuple[Sequence[z3.BoolRef], CubeSet]],
+    coupling: Sequence[z3.BoolRef],
+    timeout_ms: int = 2000,
+) -> list[tuple[int, ...]]:
+    """The jointly feasible tuples of cube ids, one per group (see :func:`enumerate_combinations`)."""
+    return enumerate_combinations(groups, coupling, timeout_ms=timeout_ms).combos
