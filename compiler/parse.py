@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from fractions import Fraction
-from typing import Any
+from typing import Any, NamedTuple
 
 from lark import Token, Transformer, Tree, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
@@ -163,6 +163,7 @@ class _ToAst(Transformer):
     def __init__(self, file: str):
         super().__init__()
         self.file = file
+        self.diags: list[Diagnostic] = []   # structural errors found while building (e.g. two `as`)
 
     def sp(self, meta: Any) -> Span:
         return _span(self.file, meta)
@@ -265,24 +266,24 @@ class _ToAst(Transformer):
 
     def on_clause(self, meta: Any, ch: list[Any]) -> A.On:
         pats, binder, guard, updates, target = ch
-        return A.On(pats, binder, guard, updates or (), str(target), self.tsp(target), self.sp(meta))
+        return A.On(pats, _name(binder), guard, updates or (), str(target), self.tsp(target), self.sp(meta))
 
     def do_clause(self, meta: Any, ch: list[Any]) -> tuple[A.Assign, ...]:
         return tuple(ch)
 
     def modify_clause(self, meta: Any, ch: list[Any]) -> A.Modify:
         pats, binder, guard, repl = ch
-        return A.Modify(pats, binder, guard, repl, self.sp(meta))
+        return A.Modify(pats, _name(binder), guard, repl, self.sp(meta))
 
     def pick(self, meta: Any, ch: list[Any]) -> A.Pick:
         pats, binder, guard, orelse = ch
-        return A.Pick(pats, binder, guard, orelse, self.sp(meta))
+        return A.Pick(pats, _name(binder), guard, orelse, self.sp(meta))
 
     def replace(self, meta: Any, ch: list[Any]) -> A.Replace:
         return A.Replace(ch[0], self.sp(meta))
 
-    def as_clause(self, meta: Any, ch: list[Any]) -> str:
-        return str(ch[0])
+    def as_clause(self, meta: Any, ch: list[Any]) -> _Binder:
+        return _Binder(str(ch[0]), self.sp(meta))
 
     def guard(self, meta: Any, ch: list[Any]) -> Any:
         return ch[0]
@@ -293,39 +294,81 @@ class _ToAst(Transformer):
         waits: list[A.WaitClause] = []
         blocks: list[A.Pattern] = []
         replay = False
-        binder: str | None = None
-        priority = None
+        binder: _Binder | None = None
+        priority: tuple[A.Expr, Span] | None = None
         hot = False
         req_span = blk_span = None
+        last_wait: int | None = None       # index in `waits` of a wait a following `if` may restrict
         for c in ch:
+            if isinstance(c, _Binder):
+                if binder is not None:
+                    self.duplicate_binder(binder, c)
+                binder = c
+                continue                    # `wait P as x if g`: the guard still restricts the wait
             kind, value, span = c
+            if kind == "guard":
+                if last_wait is None:
+                    self.diags.append(error(
+                        "guard-position", "a guard `if ...` must follow the `wait` it restricts", span,
+                        label="not after a `wait`",
+                        help="write `wait E if condition`; to branch, start a new statement with `if c { ... }`"))
+                elif waits[last_wait].guard is not None:
+                    self.diags.append(error(
+                        "duplicate-clause", "this `wait` already has a guard", span,
+                        labels=[Label(_expr_span(waits[last_wait].guard), "first guard")],
+                        help="combine the conditions with `and`"))
+                else:
+                    w = waits[last_wait]
+                    waits[last_wait] = A.WaitClause(w.patterns, value, _join(w.span, span))
+                last_wait = None
+                continue
+            last_wait = None
             if kind == "request":
                 requests.extend(value[0])
                 replay = replay or value[1]
                 req_span = req_span or span
             elif kind == "wait":
                 waits.append(value)
+                last_wait = len(waits) - 1
             elif kind == "block":
                 blocks.extend(value[0])
                 blk_span = blk_span or span
                 if value[1] is not None:
                     waits.append(A.WaitClause(value[1], None, span))
-            elif kind == "as":
-                binder = value
+                    last_wait = len(waits) - 1
             elif kind == "priority":
-                priority = value
+                if priority is not None:
+                    self.diags.append(error(
+                        "duplicate-clause", "this sync point already has a `priority`", span,
+                        labels=[Label(priority[1], "first `priority`")], help="give one `priority K`"))
+                priority = (value, span)
             elif kind == "hot":
                 hot = True
-        point = A.SyncPoint(tuple(requests), replay, tuple(waits), tuple(blocks), binder, priority, hot,
+        point = A.SyncPoint(tuple(requests), replay, tuple(waits), tuple(blocks),
+                            binder.name if binder else None, priority[0] if priority else None, hot,
                             self.sp(meta), req_span, blk_span)
         return A.Sync(point, self.sp(meta))
+
+    def duplicate_binder(self, first: _Binder, again: _Binder) -> None:
+        self.diags.append(error(
+            "duplicate-clause", f"this sync point already binds its event to `{first.name}`", again.span,
+            label="second binding", labels=[Label(first.span, "first bound here")],
+            help="a sync point binds the triggered event once: keep one `as x` (or `x = ...`)"))
 
     def bound_sync(self, meta: Any, ch: list[Any]) -> A.Sync:
         name, sync = ch
         p = sync.point
+        if p.binder is not None:
+            self.diags.append(error(
+                "duplicate-clause", f"this sync point binds its event both to `{name}` and to `{p.binder}`",
+                self.tsp(name), label="bound here",
+                help=f"keep one: `{name} = wait ...` or `wait ... as {p.binder}`"))
         point = A.SyncPoint(p.requests, p.replay, p.waits, p.blocks, str(name), p.priority, p.hot, p.span,
                             p.request_span, p.block_span)
         return A.Sync(point, self.sp(meta))
+
+    def guard_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
+        return ("guard", ch[0], self.sp(meta))
 
     def request_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
         replay = bool(ch and isinstance(ch[-1], Token) and ch[-1].type == "REPLAY")
@@ -333,7 +376,7 @@ class _ToAst(Transformer):
         return ("request", (events, replay), self.sp(meta))
 
     def wait_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
-        return ("wait", A.WaitClause(ch[0], ch[1], self.sp(meta)), self.sp(meta))
+        return ("wait", A.WaitClause(ch[0], None, self.sp(meta)), self.sp(meta))
 
     def block_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
         return ("block", (ch[0], ch[1]), self.sp(meta))
@@ -386,7 +429,7 @@ class _ToAst(Transformer):
         return A.RuleDecl(str(name), params, when, tuple(blocks), tuple(modifies), self.sp(meta), self.tsp(name))
 
     def when_clause(self, meta: Any, ch: list[Any]) -> A.When:
-        return A.When(ch[0], ch[1], ch[2], self.sp(meta))
+        return A.When(ch[0], _name(ch[1]), ch[2], self.sp(meta))
 
     def dnn_decl(self, meta: Any, ch: list[Any]) -> A.DnnDecl:
         name, inp, *rest = ch
@@ -467,7 +510,7 @@ class _ToAst(Transformer):
 
     def neg(self, meta: Any, ch: list[Any]) -> A.Expr:
         operand = ch[1]
-        if isinstance(operand, A.Num):
+        if isinstance(operand, A.Num) and not operand.text.startswith("-"):
             return A.Num(-operand.value, "-" + operand.text, self.sp(meta))
         return A.Unary("-", operand, self.sp(meta))
 
@@ -500,6 +543,25 @@ class _ToAst(Transformer):
         return A.Name(str(ch[0]), self.sp(meta))
 
 
+class _Binder(NamedTuple):
+    """An `as x` clause: the name and where it was written."""
+
+    name: str
+    span: Span
+
+
+def _name(b: _Binder | None) -> str | None:
+    return b.name if b is not None else None
+
+
+def _expr_span(e: Any) -> Span:
+    return e.span
+
+
+def _join(a: Span, b: Span) -> Span:
+    return Span(a.file, a.line, a.column, b.end_line, b.end_column)
+
+
 def _unquote(tok: Any) -> str:
     s = str(tok)[1:-1]
     return s.replace('\\"', '"').replace("\\n", "\n").replace("\\\\", "\\")
@@ -511,9 +573,12 @@ def parse(text: str, file: str = "<input>") -> A.Module:
         tree: Tree = parse_tree(text)
     except UnexpectedInput as exc:
         raise CompileError([syntax_diagnostic(exc, text, file)]) from None
+    builder = _ToAst(file)
     try:
-        module = _ToAst(file).transform(tree)
+        module = builder.transform(tree)
     except VisitError as exc:  # a bug in the builder, not the user's fault: let it surface
         raise exc.orig_exc from exc
+    if builder.diags:
+        raise CompileError(builder.diags)
     assert isinstance(module, A.Module)
     return module

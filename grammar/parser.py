@@ -2,7 +2,8 @@
 
 Newlines are significant only where a statement could end.  The post-lexer drops a newline
 inside brackets, after a token that cannot end a statement (an operator, `,`, `{`, `->`...), at
-the start of the file, and before a token that cannot start one (`}`, `else`, `then`, `)`).
+the start of the file, and before a token that cannot start one (`}`, `else`, `then`, `->`, `and`,
+`or`).
 """
 
 from __future__ import annotations
@@ -18,11 +19,11 @@ NEWLINE = "_NL"
 #: tokens after which a newline continues the statement
 _CONTINUES = frozenset({
     "LBRACE", "LPAR", "LSQB", "COMMA", "COLON", "EQUAL", "PLUS", "MINUS", "STAR", "SLASH", "PERCENT",
-    "COMP_OP", "DOTDOT", "DOT", "ARROW", "__ANON_POW", "AND", "OR", "NOT", "IS", "IF", "THEN", "ELSE",
+    "COMP_OP", "DOTDOT", "DOT", "ARROW", "POW", "AND", "OR", "NOT", "IS", "IF", "THEN", "ELSE",
     "DO", "AS", "EXCEPT", "UNTIL", "WHEN", "ON", "MODIFY", "PICK",
 })
-#: tokens before which a newline is not a statement end
-_NEVER_START = frozenset({"RBRACE", "RPAR", "RSQB", "ELSE", "THEN"})
+#: tokens that never start a statement: a newline before one continues the statement
+_NEVER_START = frozenset({"RBRACE", "RPAR", "RSQB", "ELSE", "THEN", "ARROW", "AND", "OR"})
 _OPEN = frozenset({"LPAR", "LSQB"})
 _CLOSE = frozenset({"RPAR", "RSQB"})
 

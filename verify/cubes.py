@@ -156,7 +156,7 @@ class CubeSet:
         Witness keys follow renamed constants; cube signs and ids are unchanged.
         """
         pairs = list(pairs)
-        names = {str(a): str(b) for a, b in pairs if z3.is_const(b)}
+        names = {_name(a): _name(b) for a, b in pairs if _is_var(a) and _is_var(b)}
 
         def sub(e: z3.ExprRef) -> z3.ExprRef:
             return z3.substitute(e, *pairs) if pairs else e
@@ -397,27 +397,174 @@ def _z3_fn(e: z3.ExprRef, consts: dict[str, z3.ExprRef]) -> Fn:
     return run
 
 
+_NEGATE = {z3.Z3_OP_LT: z3.Z3_OP_GE, z3.Z3_OP_LE: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LE, z3.Z3_OP_GE: z3.Z3_OP_LT,
+           z3.Z3_OP_EQ: z3.Z3_OP_DISTINCT, z3.Z3_OP_DISTINCT: z3.Z3_OP_EQ}  # fmt: skip
+
+
+def _linear_term(e: z3.ExprRef) -> tuple[dict[str, Fraction], Fraction] | None:
+    """``(coefficients, constant)`` when ``e`` is linear in Real/Int variables, else None."""
+    if z3.is_int_value(e):
+        return {}, Fraction(e.as_long())
+    if z3.is_rational_value(e):
+        return {}, Fraction(e.numerator_as_long(), e.denominator_as_long())
+    if _is_var(e):
+        if e.sort().kind() not in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT):
+            return None
+        return {_name(e): Fraction(1)}, Fraction(0)
+    if not z3.is_app(e) or z3.is_algebraic_value(e):
+        return None
+    kind = e.decl().kind()
+    parts = [_linear_term(c) for c in e.children()]
+    if any(q is None for q in parts):
+        return None
+    ps = [q for q in parts if q is not None]
+    if kind == z3.Z3_OP_TO_REAL:
+        return ps[0]
+    if kind == z3.Z3_OP_UMINUS:
+        return _scale(ps[0], Fraction(-1))
+    if kind in (z3.Z3_OP_ADD, z3.Z3_OP_SUB):
+        coeffs: dict[str, Fraction] = {}
+        const = Fraction(0)
+        for i, (cs, k) in enumerate(ps):
+            sign = -1 if kind == z3.Z3_OP_SUB and i > 0 else 1
+            for n, a in cs.items():
+                coeffs[n] = coeffs.get(n, Fraction(0)) + sign * a
+            const += sign * k
+        return {n: a for n, a in coeffs.items() if a != 0}, const
+    if kind == z3.Z3_OP_MUL:
+        acc: tuple[dict[str, Fraction], Fraction] = ({}, Fraction(1))
+        for q in ps:
+            if acc[0] and q[0]:
+                return None  # product of two non-constants
+            acc = _scale(q, acc[1]) if not acc[0] else _scale(acc, q[1])
+        return acc
+    if kind == z3.Z3_OP_DIV and not ps[1][0] and ps[1][1] != 0:
+        return _scale(ps[0], 1 / ps[1][1])
+    return None
+
+
+def _scale(t: tuple[dict[str, Fraction], Fraction], c: Fraction) -> tuple[dict[str, Fraction], Fraction]:
+    return ({n: a * c for n, a in t[0].items() if a * c != 0}, t[1] * c)
+
+
+class _Linear:
+    """A linear literal ``Σ a_i·x_i + k  op  0`` with integer a_i, k (scaled by a positive constant).
+
+    Why: evaluating it with integer arithmetic is an order of magnitude faster than Fraction
+    closures, and its bounds give each variable's exact interval inside a cube (nice witnesses).
+    """
+
+    __slots__ = ("coef", "k", "op")
+
+    def __init__(self, coeffs: dict[str, Fraction], const: Fraction, op: int) -> None:
+        scale = math.lcm(const.denominator, *(a.denominator for a in coeffs.values()))
+        self.coef = {n: int(a * scale) for n, a in coeffs.items()}
+        self.k = int(const * scale)
+        self.op = op
+
+    def negated(self) -> _Linear:
+        """The complementary literal (same sum, negated comparison)."""
+        out = object.__new__(_Linear)
+        out.coef, out.k, out.op = self.coef, self.k, _NEGATE[self.op]
+        return out
+
+    def holds(self, env: Env) -> bool:
+        """Exact truth value at ``env`` (integer arithmetic on numerators and denominators)."""
+        num, den = self.k, 1
+        for n, a in self.coef.items():
+            x = env[n]
+            if isinstance(x, bool) or not isinstance(x, int | Fraction):
+                raise _Undecided(f"not a number: {x!r}")
+            if isinstance(x, int):
+                num += a * x * den
+            else:
+                p, q = x.numerator, x.denominator
+                num = num * q + a * p * den
+                den *= q
+        return _cmp0(num, self.op)
+
+    def scaled_sum(self, xs: dict[str, int], d: int) -> int:
+        """``d·(Σ a_i·x_i + k)`` given the point scaled to integers ``xs = d·x``."""
+        return self.k * d + sum(a * xs[n] for n, a in self.coef.items())
+
+
+def _cmp0(num: int, op: int) -> bool:
+    if op == z3.Z3_OP_LT:
+        return num < 0
+    if op == z3.Z3_OP_LE:
+        return num <= 0
+    if op == z3.Z3_OP_GT:
+        return num > 0
+    if op == z3.Z3_OP_GE:
+        return num >= 0
+    if op == z3.Z3_OP_EQ:
+        return num == 0
+    return num != 0
+
+
+def _linear_literal(f: z3.ExprRef) -> _Linear | None:
+    """``f`` (possibly under ``Not``) as a linear literal, else None."""
+    neg = False
+    while z3.is_not(f):
+        f = f.arg(0)
+        neg = not neg
+    if not (z3.is_app(f) and f.decl().kind() in _NEGATE and f.num_args() == 2):
+        return None
+    if not (z3.is_arith(f.arg(0)) and z3.is_arith(f.arg(1))):
+        return None
+    lhs, rhs = _linear_term(f.arg(0)), _linear_term(f.arg(1))
+    if lhs is None or rhs is None:
+        return None
+    coeffs = dict(lhs[0])
+    for n, a in rhs[0].items():
+        coeffs[n] = coeffs.get(n, Fraction(0)) - a
+    op = f.decl().kind()
+    return _Linear({n: a for n, a in coeffs.items() if a != 0}, lhs[1] - rhs[1], _NEGATE[op] if neg else op)
+
+
 class _Formulas:
-    """Exact evaluation of a fixed list of Boolean formulas at concrete points, without the solver."""
+    """Exact evaluation of a fixed list of Boolean formulas at concrete points, without the solver.
+
+    Linear literals use integer arithmetic; anything else a Fraction closure, or z3 substitute +
+    simplify as the last resort.
+    """
 
     def __init__(self, formulas: Sequence[z3.ExprRef]) -> None:
         self.fns: list[Fn] = []
+        self.slow: list[Fn] = []
+        self.lin: list[_Linear | None] = []
         self.deps: list[frozenset[str]] = []
         memo: dict[int, Fn] = {}
         for f in formulas:
             consts = _collect_consts([f])
-            try:
-                fn = _compile(f, memo)
-            except _Undecided:
-                fn = _z3_fn(f, consts)
+            slow = _z3_fn(f, consts)
+            lin = _linear_literal(f)
+            if lin is not None:
+                fn: Fn = lin.holds
+            else:
+                try:
+                    fn = _compile(f, memo)
+                except _Undecided:
+                    fn = slow
             self.fns.append(fn)
+            self.slow.append(slow)
+            self.lin.append(lin)
             self.deps.append(frozenset(consts))
+
+    def __len__(self) -> int:
+        return len(self.fns)
 
     def value(self, i: int, env: Env) -> bool | None:
         """Truth value of formula ``i`` at ``env``; None when it cannot be decided exactly."""
         try:
             return bool(self.fns[i](env))
-        except (_Undecided, KeyError, ZeroDivisionError, TypeError, ValueError):
+        except KeyError:
+            return None
+        except (_Undecided, ZeroDivisionError, TypeError, ValueError):
+            pass
+        try:  # e.g. a power with a fractional exponent: let z3 fold it if it can
+            return bool(self.slow[i](env))
+        except (_Undecided, KeyError, z3.Z3Exception):
             return None
 
 
@@ -446,6 +593,11 @@ def _env(assignment: dict[str, Value | float]) -> Env:
 
 def _is_var(e: z3.ExprRef) -> bool:
     return z3.is_const(e) and e.decl().kind() == z3.Z3_OP_UNINTERPRETED
+
+
+def _name(v: z3.ExprRef) -> str:
+    """A payload variable's name as witnesses and assignments spell it (the z3 declaration name)."""
+    return str(v.decl().name())
 
 
 def _as_bool(e: z3.ExprRef) -> z3.BoolRef:
@@ -532,8 +684,7 @@ def _term_text(e: z3.ExprRef) -> str:
 def _paren(e: z3.ExprRef, tight: bool) -> str:
     t = _term_text(e)
     compound = z3.is_app(e) and e.decl().kind() in (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *(_TIGHT if tight else ()))
-    negative = z3.is_rational_value(e) and t.startswith("-")
-    return f"({t})" if (tight and (compound or negative)) else t
+    return f"({t})" if (tight and compound) else t
 
 
 def literal_text(p: z3.ExprRef, positive: bool = True) -> str:
@@ -802,7 +953,7 @@ def _sig(e: z3.ExprRef) -> str:
 
 
 def _vars_sig(vs: Sequence[z3.ExprRef]) -> tuple[tuple[str, str], ...]:
-    return tuple((str(v), v.sort().sexpr()) for v in vs)
+    return tuple((_name(v), v.sort().sexpr()) for v in vs)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -810,20 +961,30 @@ def _vars_sig(vs: Sequence[z3.ExprRef]) -> tuple[tuple[str, str], ...]:
 # --------------------------------------------------------------------------------------------------
 
 
-def _witness_from_model(m: z3.ModelRef, variables: Sequence[z3.ExprRef]) -> tuple[Env, bool]:
+def _witness_from_model(m: z3.ModelRef, variables: Sequence[tuple[str, z3.ExprRef]]) -> tuple[Env, bool]:
+    """The model's values of the ``(name, const)`` variables, and whether all are exact."""
     env: Env = {}
     exact = True
-    for v in variables:
+    for name, v in variables:
         val, ok = _value_of(m.eval(v, model_completion=True))
-        env[str(v)] = val
+        env[name] = val
         exact = exact and ok
     return env, exact
+
+
+def _named(variables: Sequence[z3.ExprRef]) -> list[tuple[str, z3.ExprRef]]:
+    """Variables paired with their names, computed once (z3 name lookups are slow)."""
+    return [(_name(v), v) for v in variables]
 
 
 class _CubeChecker:
     """Exact membership test "this point satisfies domain ∧ cube", used to verify and simplify witnesses."""
 
-    def __init__(self, domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef]) -> None:
+    def __init__(
+        self, domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef], variables: Sequence[z3.ExprRef]
+    ) -> None:
+        kinds = {z3.Z3_REAL_SORT: False, z3.Z3_INT_SORT: True}
+        self.numeric = [(_name(v), kinds[v.sort().kind()]) for v in variables if v.sort().kind() in kinds]
         self.dom = _Formulas(domain)
         self.atoms = _Formulas(atoms)
         names = set().union(*self.dom.deps, *self.atoms.deps) if (domain or atoms) else set()
@@ -832,7 +993,7 @@ class _CubeChecker:
 
     def ok(self, env: Env, signs: tuple[bool, ...]) -> bool:
         """Full check of every domain constraint and every signed atom."""
-        return all(self.dom.value(j, env) is True for j in range(len(self.dom.fns))) and all(
+        return all(self.dom.value(j, env) is True for j in range(len(self.dom))) and all(
             self.atoms.value(i, env) is s for i, s in enumerate(signs)
         )
 
@@ -842,35 +1003,248 @@ class _CubeChecker:
             self.atoms.value(i, env) is signs[i] for i in self.atoms_by_var.get(name, ())
         )
 
-    def nicen(self, env: Env, signs: tuple[bool, ...], variables: Sequence[z3.ExprRef], exact: bool) -> bool:
-        """Replace each numeric coordinate by the simplest nearby value that keeps the point in the cube.
+    def nicen(self, env: Env, signs: tuple[bool, ...], exact: bool) -> bool:
+        """Replace each numeric coordinate by the simplest value that keeps the point in the cube.
 
-        Mutates ``env``; returns whether ``env`` is now an exact witness.
+        Coordinate by coordinate: when everything depending on the variable is linear, its exact
+        interval inside the cube (others fixed) gives the simplest value directly; otherwise simpler
+        values near it are tried.  Mutates ``env``; returns whether ``env`` is now an exact witness.
         """
-        for v in variables:
-            kind = v.sort().kind()
-            name = str(v)
-            w = env.get(name)
-            if kind not in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT) or not isinstance(w, Fraction | int):
-                continue
-            if isinstance(w, bool):
-                continue
-            for c in _candidates(w, kind == z3.Z3_INT_SORT):
-                env[name] = c
-                if self.ok_after(env, signs, name) if exact else self.ok(env, signs):
-                    exact = True
-                    break
-                env[name] = w
+        numeric = self.numeric
+        exact = self._simplify(env, signs, numeric, exact)
+        if exact and _ugliness(env) > (_UGLY, 0):  # stuck near the boundary: centre, then retry
+            trial = dict(env)
+            self._center(trial, signs, numeric)
+            self._simplify(trial, signs, numeric, True)
+            if _ugliness(trial) < _ugliness(env):
+                env.update(trial)
         return exact
+
+    def _simplify(self, env: Env, signs: tuple[bool, ...], numeric: Sequence[tuple[str, bool]], exact: bool) -> bool:
+        """Coordinate-wise passes replacing values by simpler ones until nothing changes (3 at most)."""
+        for _ in range(3):  # a later coordinate's move can widen an earlier one's interval
+            changed = False
+            for name, integral in numeric:
+                w = env.get(name)
+                if isinstance(w, bool) or not isinstance(w, Fraction | int):
+                    continue
+                c = self._nicer(env, signs, name, w, integral, exact)
+                if c is not None:
+                    env[name] = c
+                    exact = changed = True
+            if not changed or _ugliness(env)[0] == 1:  # integers already: another pass gains little
+                break
+        return exact
+
+    def _center(self, env: Env, signs: tuple[bool, ...], numeric: Sequence[tuple[str, bool]]) -> None:
+        """Move real coordinates to the middle of their bounded intervals, twice round.
+
+        Why: solver models sit on the cube's boundary, where every coordinate's interval is tiny;
+        from the interior the simplest-value pass finds small denominators.
+        """
+        for _ in range(2):
+            for name, integral in numeric:
+                w = env.get(name)
+                if integral or not isinstance(w, Fraction):
+                    continue
+                lits = self._linear_constraints(name, signs)
+                iv = None if lits is None else _interval(lits, name, env)
+                if iv is None or iv.lo is None or iv.hi is None or not iv.lo < iv.hi:
+                    continue
+                env[name] = (iv.lo + iv.hi) / 2
+                if not self.ok_after(env, signs, name):
+                    env[name] = w
+
+    def _nicer(
+        self, env: Env, signs: tuple[bool, ...], name: str, w: Fraction | int, integral: bool, exact: bool
+    ) -> Fraction | int | None:
+        """A simpler value for ``name`` that keeps ``env`` in the cube, or None (``env`` is left as is)."""
+        if exact:
+            lits = self._linear_constraints(name, signs)
+            if lits is not None:
+                iv = _interval(lits, name, env)
+                c = None if iv is None else _simplest_in(iv, integral)
+                if c is None or _complexity(c) >= _complexity(w):
+                    return None
+                env[name] = c
+                ok = self.ok_after(env, signs, name)  # safety net: never leave the cube
+                env[name] = w
+                return c if ok else None
+        for c in _candidates(w, integral):
+            env[name] = c
+            ok = self.ok_after(env, signs, name) if exact else self.ok(env, signs)
+            env[name] = w
+            if ok:
+                return c
+        return None
+
+    def _linear_constraints(self, name: str, signs: tuple[bool, ...]) -> list[_Linear] | None:
+        """The linear literals (with the cube's polarity applied) that mention ``name``; None if any
+        formula mentioning it is not linear."""
+        out: list[_Linear] = []
+        for j in self.dom_by_var.get(name, ()):
+            lin = self.dom.lin[j]
+            if lin is None:
+                return None
+            out.append(lin)
+        for i in self.atoms_by_var.get(name, ()):
+            lin = self.atoms.lin[i]
+            if lin is None:
+                return None
+            out.append(lin if signs[i] else lin.negated())
+        return out
+
+
+@dataclass
+class _Interval:
+    """Where one variable may move inside a cube, the others fixed: bounds and excluded points."""
+
+    lo: Fraction | None = None
+    lo_strict: bool = False
+    hi: Fraction | None = None
+    hi_strict: bool = False
+    excluded: set[Fraction] = field(default_factory=set)
+
+    def contains(self, c: Fraction) -> bool:
+        return (
+            (self.lo is None or c > self.lo or (c == self.lo and not self.lo_strict))
+            and (self.hi is None or c < self.hi or (c == self.hi and not self.hi_strict))
+            and c not in self.excluded
+        )
+
+
+def _interval(lits: Sequence[_Linear], name: str, env: Env) -> _Interval | None:
+    """The interval of ``name`` allowed by the linear literals, other variables as in ``env``.
+
+    Each literal ``a·v + r op 0`` bounds ``v`` by ``-r/a``.  None when an equality pins the value.
+    """
+    iv = _Interval()
+    vals: dict[str, Fraction] = {}
+    for lin in lits:
+        for n in lin.coef:
+            if n not in vals:
+                v = env[n]
+                if isinstance(v, bool) or not isinstance(v, int | Fraction):
+                    return None
+                vals[n] = Fraction(v)
+    d = math.lcm(*(v.denominator for v in vals.values())) if vals else 1
+    xs = {n: v.numerator * (d // v.denominator) for n, v in vals.items()}
+    # bounds as integer pairs (numerator, positive denominator): Fractions only for the winners
+    lo: tuple[int, int] | None = None
+    hi: tuple[int, int] | None = None
+    for lin in lits:
+        a = lin.coef.get(name, 0)
+        if a == 0:
+            continue
+        num, den = -(lin.scaled_sum(xs, d) - a * xs[name]), a * d
+        if den < 0:
+            num, den = -num, -den
+        op = lin.op if a > 0 else _FLIP.get(lin.op, lin.op)
+        if op == z3.Z3_OP_EQ:
+            return None
+        if op == z3.Z3_OP_DISTINCT:
+            iv.excluded.add(Fraction(num, den))
+        elif op in (z3.Z3_OP_LT, z3.Z3_OP_LE):
+            strict = op == z3.Z3_OP_LT
+            if hi is None or num * hi[1] < hi[0] * den or (num * hi[1] == hi[0] * den and strict):
+                hi, iv.hi_strict = (num, den), strict
+        else:
+            strict = op == z3.Z3_OP_GT
+            if lo is None or num * lo[1] > lo[0] * den or (num * lo[1] == lo[0] * den and strict):
+                lo, iv.lo_strict = (num, den), strict
+    iv.lo = None if lo is None else Fraction(*lo)
+    iv.hi = None if hi is None else Fraction(*hi)
+    return iv
+
+
+def _simplest_in(iv: _Interval, integral: bool) -> Fraction | int | None:
+    """The simplest value in the interval (None if no candidate qualifies)."""
+    lo, hi = iv.lo, iv.hi
+    options: list[Fraction] = []
+    if integral:
+        ilo = None if lo is None else (math.floor(lo) + 1 if iv.lo_strict else math.ceil(lo))
+        ihi = None if hi is None else (math.ceil(hi) - 1 if iv.hi_strict else math.floor(hi))
+        if ilo is not None and ihi is not None and ilo > ihi:
+            return None
+        if (ilo is None or ilo <= 0) and (ihi is None or ihi >= 0):
+            best = 0
+        elif ilo is not None and ilo > 0:
+            best = ilo
+        else:
+            assert ihi is not None
+            best = ihi
+        options = [Fraction(best + d) for d in (0, 1, -1, 2, -2)]
+    else:
+        if lo is not None and hi is not None and not lo < hi:
+            return None
+        options = [simplest_between(lo, hi)]
+        if lo is not None and not iv.lo_strict:
+            options.append(lo)
+        if hi is not None and not iv.hi_strict:
+            options.append(hi)
+        options.sort(key=_complexity)
+    for c in options:
+        if iv.contains(c):
+            return int(c) if integral else c
+    return None
+
+
+_UGLY = 12  # witnesses with a larger denominator are worth one more solver query
+
+
+def _ugliness(env: Env) -> tuple[int, int]:
+    """(largest denominator, total numerator size) of a witness's numbers: smaller reads better."""
+    nums = [Fraction(v) for v in env.values() if isinstance(v, Fraction | int) and not isinstance(v, bool)]
+    return max((f.denominator for f in nums), default=1), sum(abs(f.numerator) for f in nums)
+
+
+def _strict(atom: z3.BoolRef, sign: bool) -> z3.BoolRef:
+    """The literal ``atom`` (or its negation) with non-strict comparisons made strict: its interior."""
+    lit = atom if sign else z3.Not(atom)
+    if not (z3.is_app(atom) and atom.num_args() == 2 and z3.is_arith(atom.arg(0))):
+        return lit
+    a, b = atom.arg(0), atom.arg(1)
+    kind = atom.decl().kind()
+    if sign:
+        return {z3.Z3_OP_LE: a < b, z3.Z3_OP_GE: a > b}.get(kind, lit)
+    return {z3.Z3_OP_LT: a > b, z3.Z3_OP_LE: a > b, z3.Z3_OP_GT: a < b, z3.Z3_OP_GE: a < b}.get(kind, lit)
+
+
+class _Interior:
+    """Finds points strictly inside a cube's non-strict boundaries (one query per stuck witness).
+
+    Why: solver models lie on vertices of the cube, where no coordinate can move; from an interior
+    point the coordinate-wise simplification reaches small denominators.
+    """
+
+    def __init__(self, domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef], timeout_ms: int) -> None:
+        self.solver = z3.Solver()
+        self.solver.set("timeout", timeout_ms)
+        self.solver.add(*domain)
+        self.pos = [z3.FreshBool("cube_in") for _ in atoms]
+        self.neg = [z3.FreshBool("cube_out") for _ in atoms]
+        for a, p, n in zip(atoms, self.pos, self.neg, strict=True):
+            self.solver.add(p == _strict(a, True), n == _strict(a, False))
+        self.n_queries = 0
+
+    def find(self, signs: tuple[bool, ...], variables: Sequence[tuple[str, z3.ExprRef]]) -> Env | None:
+        """An exact interior point of the cube, or None (no interior, or the query did not answer)."""
+        self.n_queries += 1
+        lits = [p if s else n for p, n, s in zip(self.pos, self.neg, signs, strict=True)]
+        if self.solver.check(*lits) != z3.sat:
+            return None
+        env, exact = _witness_from_model(self.solver.model(), variables)
+        return env if exact else None
 
 
 def _dfs(
-    solver: z3.Solver, bs: Sequence[z3.BoolRef]
+    solver: z3.Solver, bs: Sequence[z3.BoolRef], deadline: float | None = None
 ) -> tuple[list[tuple[tuple[bool, ...], z3.ModelRef | None]], int, str | None]:
     """All feasible sign vectors over the indicators ``bs``, by model-guided DFS with assumptions.
 
     Returns ``(signs, model or None if it rests on unknown)`` per leaf, the query count, and the first
-    ``reason_unknown`` seen.
+    ``reason_unknown`` seen.  Past ``deadline`` (a ``perf_counter`` time) no more queries are made and
+    every open branch counts as unknown: sound, but coarse.
     """
     nots = [z3.Not(b) for b in bs]
     k = len(bs)
@@ -879,6 +1253,9 @@ def _dfs(
 
     def check(lits: list[z3.BoolRef]) -> tuple[bool, z3.ModelRef | None]:
         nonlocal n_queries, reason
+        if deadline is not None and time.perf_counter() > deadline:
+            reason = reason or "total time budget exhausted"
+            return True, None
         n_queries += 1
         r = solver.check(*lits)
         if r == z3.sat:
@@ -922,11 +1299,13 @@ def enumerate_cubes(
     variables: Sequence[z3.ExprRef] | None = None,
     fast_path: bool = True,
     nice: bool = True,
+    total_timeout_ms: int | None = None,
 ) -> CubeSet:
     """All sign vectors σ with ``domain ∧ ⋀ p_i^σi`` satisfiable (``unknown`` counts as satisfiable).
 
     ``variables`` names the payload fields that witnesses report (default: every constant in the
-    formulas, by name).  ``timeout_ms`` bounds each solver query.  ``fast_path`` allows the solver-free
+    formulas, by name).  ``timeout_ms`` bounds each solver query; ``total_timeout_ms`` (optional) bounds
+    the enumeration, after which open branches count as unknown.  ``fast_path`` allows the solver-free
     path for single-variable thresholds; ``nice`` simplifies witnesses (1/5 rather than 1717/8589).
     Results are cached on the formulas' s-expressions, so a repeated call returns the same object.
     """
@@ -944,6 +1323,7 @@ def enumerate_cubes(
         timeout_ms,
         fast_path,
         nice,
+        total_timeout_ms,
     )
     hit = _cache_get(key)
     if isinstance(hit, CubeSet):
@@ -962,7 +1342,7 @@ def enumerate_cubes(
         method = "threshold"
         name, cells = fast
         for base, x in cells:
-            env: Env = {str(v): _default(v.sort()) for v in variables}
+            env: Env = {_name(v): _default(v.sort()) for v in variables}
             env[name] = x
             leaves.append((base, "sat", env, True))
     else:
@@ -972,17 +1352,28 @@ def enumerate_cubes(
         bs = [z3.FreshBool("cube_b") for _ in atoms]
         for b, a in zip(bs, atoms, strict=True):
             solver.add(b == a)
-        raw, n_queries, reason = _dfs(solver, bs)
-        checker = _CubeChecker(domain, atoms)
+        deadline = None if total_timeout_ms is None else t0 + total_timeout_ms / 1000
+        raw, n_queries, reason = _dfs(solver, bs, deadline)
+        checker = _CubeChecker(domain, atoms, variables)
+        named = _named(variables)
+        interior: _Interior | None = None
         for base, m in raw:
             if m is None:
                 leaves.append((base, "unknown", {}, False))
                 continue
-            env, exact = _witness_from_model(m, variables)
+            env, exact = _witness_from_model(m, named)
             exact = exact and checker.ok(env, base)
             if nice:
-                exact = checker.nicen(env, base, variables, exact)
+                exact = checker.nicen(env, base, exact)
+                if _ugliness(env) > (_UGLY, 0):  # stuck on a vertex: restart from an interior point
+                    interior = interior or _Interior(domain, atoms, min(int(timeout_ms), 200))
+                    env2 = interior.find(base, named)
+                    if env2 is not None and checker.ok(env2, base):
+                        checker.nicen(env2, base, True)
+                        if _ugliness(env2) < _ugliness(env) or not exact:
+                            env, exact = env2, True
             leaves.append((base, "sat", env, exact))
+        n_queries += interior.n_queries if interior else 0
 
     cubes = []
     texts = _texts(predicates)
@@ -1059,9 +1450,9 @@ def enumerate_combinations(
         g_bs.append(bs)
         g_lits.append([[b if s else z3.Not(b) for b, s in zip(bs, c.signs, strict=True)] for c in cs.cubes])
         for v in cs.variables:
-            variables.setdefault(str(v), v)
+            variables.setdefault(_name(v), v)
     variables.update({n: v for n, v in _collect_consts(list(coupling)).items() if n not in variables})
-    var_list = [variables[n] for n in sorted(variables)]
+    var_list = [(n, variables[n]) for n in sorted(variables)]
     n_queries = 0
 
     def check(lits: list[z3.BoolRef]) -> tuple[bool, z3.ModelRef | None]:

@@ -34,7 +34,7 @@ def observation_space() -> spaces.Box:
     return spaces.Box(low=np.zeros(OBS_DIM, dtype=np.float32), high=high, dtype=np.float32)
 
 
-class TurtlebotEnv(gym.Env[NDArray[np.float32], int]):
+class TurtlebotEnv(gym.Env[NDArray[Any], np.int64]):
     """Single-world gymnasium env: Box(9) observation, Discrete(3) actions (0 Forward, 1 Left, 2 Right)."""
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -52,7 +52,9 @@ class TurtlebotEnv(gym.Env[NDArray[np.float32], int]):
         obs = self.world.reset(rngs=[self.np_random])
         return obs[0].astype(np.float32), self._info()
 
-    def step(self, action: int) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: int | np.int64
+    ) -> tuple[NDArray[np.float32], SupportsFloat, bool, bool, dict[str, Any]]:
         """One action; ``info['outcome']`` names how the episode ended ('running' while it goes on)."""
         if self.world.done[0]:
             raise RuntimeError("episode is over: call reset()")

@@ -9,7 +9,8 @@
 * ``build_ladder`` evaluates the checkpoints of one run on fixed seeds and keeps a graded set of agents
   (``agent-XX.pt`` + ``agent-XX.json``), the paper's "agents of varying quality".
 
-Run ``python -m bpc.casestudies.turtlebot.train --out DIR --steps N`` for a run plus a ladder.
+Run ``python -m bpc.casestudies.turtlebot.train --out DIR --ladder models/turtlebot`` for a run plus a
+ladder (the shipped ladder came from exactly that: seed 0, 500k steps, a checkpoint per PPO update).
 """
 
 from __future__ import annotations
@@ -36,6 +37,10 @@ from .world import COLLISION, EVAL_STEP_LIMIT, FORWARD, GOAL, LEFT, RIGHT, TIMEO
 
 # Success rates of the paper's 20 graded agents (CASESTUDIES.md §B), used as ladder targets.
 PAPER_LADDER = (4, 6, 11, 16, 23, 30, 45, 48, 62, 63, 70, 75, 76, 78, 79, 82, 84, 88, 91, 96)
+
+# Training worlds draw their episodes from seeds far from the evaluation seeds (0.., held-out 100000..).
+TRAIN_WORLD_SEEDS = 1_000_000_000
+BC_WORLD_SEEDS = 2_000_000_000
 
 ProbFn = Callable[[NDArray[np.float32]], NDArray[np.float64]]
 
@@ -187,7 +192,7 @@ def behaviour_clone(
     """Fit the policy to teacher labels on states visited by an eps-noisy teacher; returns the accuracy."""
     rng = np.random.default_rng(seed + 10_000)
     env = TurtlebotVecEnv(n_envs, auto_reset=True)
-    obs, _ = env.reset(seed=seed + 20_000)
+    obs, _ = env.reset(seed=BC_WORLD_SEEDS + seed * 10_000)
     xs, ys = [], []
     for _ in range(math.ceil(n_samples / n_envs)):
         label = teacher_actions(obs)
@@ -297,9 +302,9 @@ def _ckpt_path(out: Path, steps: int) -> Path:
 
 def train(
     out_dir: str | Path,
-    total_steps: int = 2_000_000,
+    total_steps: int = 500_000,
     seed: int = 0,
-    checkpoint_every: int = 50_000,
+    checkpoint_every: int = 8192,
     *,
     ppo: PPOConfig | None = None,
     bc_samples: int = 0,
@@ -311,7 +316,7 @@ def train(
     Checkpoints ``ckpt-<steps>.pt`` hold ``policy.state_dict()``; the first is the policy before any
     PPO step (after the warm start, if any), the last the final one. ``train_log.json`` records the
     curve: steps, rolling success / collision rate of the last 200 training episodes (limit 300), and
-    the PPO losses.
+    the PPO losses. Sets ``torch.set_num_threads(1)``: these nets are too small to gain from threads.
     """
     cfg = ppo or PPOConfig()
     torch.set_num_threads(1)
@@ -324,7 +329,7 @@ def train(
     opt_v = torch.optim.Adam(value.parameters(), lr=cfg.value_lr)
     gen = torch.Generator().manual_seed(seed)
     env = TurtlebotVecEnv(cfg.n_envs, auto_reset=True)
-    obs_np, _ = env.reset(seed=seed * 1_000_003)
+    obs_np, _ = env.reset(seed=TRAIN_WORLD_SEEDS + seed * 10_000)
     obs = torch.as_tensor(obs_np)
     n, t_len = cfg.n_envs, cfg.rollout_len
     recent: deque[int] = deque(maxlen=200)
@@ -489,7 +494,8 @@ def build_ladder(
         {"checkpoint": p.name, "steps": steps_of(p), **r.summary()}
         for p, r in zip(paths, results, strict=True)
     ]
-    (out / "ladder_evals.json").write_text(json.dumps(all_evals, indent=1) + "\n")
+    # The evaluation of every checkpoint goes next to the checkpoints, so the ladder folder holds cards only.
+    (paths[0].parent / "ladder_evals.json").write_text(json.dumps(all_evals, indent=1) + "\n")
     return cards
 
 
@@ -498,9 +504,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--out", required=True, help="folder for checkpoints and the training log")
     ap.add_argument("--ladder", help="folder for agent-XX.pt/json (default: no ladder)")
-    ap.add_argument("--steps", type=int, default=2_000_000)
+    ap.add_argument("--steps", type=int, default=500_000)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--checkpoint-every", type=int, default=50_000)
+    ap.add_argument("--checkpoint-every", type=int, default=8192)
     ap.add_argument("--bc-samples", type=int, default=0)
     args = ap.parse_args(argv)
     ckpts = train(args.out, args.steps, args.seed, args.checkpoint_every, bc_samples=args.bc_samples)

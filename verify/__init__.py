@@ -1,0 +1,1 @@
+"""The verifier: predicate abstraction (z3), product exploration, reports."""

@@ -1,0 +1,163 @@
+"""A deliberately naive enumerator with the semantics of ``verify.explore``, for differential tests.
+
+States are tuples of local states (threads, then modifiers), events are Python sets, the visited set
+is a dict.  Nothing here is fast or clever, so that it is easy to check by reading.  The rules are the
+ones in ``explore``'s module docstring.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import deque
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from .tables import NONE, ModifierTable, ProductTables, ThreadTable, members
+
+State = tuple[int, ...]
+
+
+@dataclass
+class RefResult:
+    """Everything the tests compare: counts, violating states per kind, depths and coverage sets."""
+
+    states: int = 0
+    transitions: int = 0
+    terminal_states: int = 0
+    depth: int = 0
+    violations: dict[str, set[State]] = field(default_factory=dict)
+    first_depth: dict[str, int] = field(default_factory=dict)   # shortest trace length per kind
+    hot_cycle_sccs: int = 0
+    reached: list[set[int]] = field(default_factory=list)       # per component
+    applied: list[set[tuple[int, int]]] = field(default_factory=list)  # per modifier (q, e)
+    triggered: set[int] = field(default_factory=set)
+    selected: set[int] = field(default_factory=set)
+    dist: dict[State, int] = field(default_factory=dict)
+    edges: set[tuple[State, int, State]] = field(default_factory=set)
+
+
+def _events(mask: np.ndarray) -> set[int]:
+    return set(members(np.asarray(mask, dtype=np.uint64)))
+
+
+def _targets(nxt: np.ndarray, alts: tuple[tuple[int, ...], ...], s: int, e: int) -> list[int]:
+    v = int(nxt[s, e])
+    return [v] if v >= 0 else sorted(set(alts[-v - 1]))
+
+
+def _hot(t: ThreadTable, s: int) -> bool:
+    return t.hot is not None and bool(t.hot[s])
+
+
+def _error(t: ThreadTable, s: int) -> bool:
+    return t.error is not None and int(t.error[s]) != NONE
+
+
+def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[int],
+            applied: list[set[tuple[int, int]]]) -> set[int]:
+    """The final events for a selected e0: each modifier maps every current alternative in turn."""
+    current = {e0}
+    for j, m in enumerate(mods):
+        q = qs[j]
+        out: set[int] = set()
+        for e in current:
+            k = int(m.kind[q, e])
+            if k != 0:
+                applied[j].add((q, e))
+            if k == 0:
+                out.add(e)
+            elif k == 1:
+                out |= _events(m.mask[q, e])
+            else:
+                picks = _events(m.mask[q, e]) & enabled
+                if picks:
+                    out |= picks
+                elif _events(m.fallback[q, e]):
+                    out |= _events(m.fallback[q, e])
+                else:
+                    out.add(e)
+        current = out
+    return current
+
+
+def reference_explore(tables: ProductTables) -> RefResult:
+    """Breadth-first enumeration with a dict visited set."""
+    threads, mods = tables.threads, tables.modifiers
+    N = len(threads)
+    low = set() if tables.low is None else _events(tables.low)
+    res = RefResult()
+    res.reached = [set() for _ in range(N + len(mods))]
+    res.applied = [set() for _ in mods]
+    init: State = tuple(0 for _ in range(N + len(mods)))
+    dist = {init: 0}
+    queue = deque([init])
+    edges: set[tuple[State, int, State]] = set()
+
+    def hit(kind: str, s: State) -> None:
+        res.violations.setdefault(kind, set()).add(s)
+        res.first_depth[kind] = min(res.first_depth.get(kind, dist[s]), dist[s])
+
+    while queue:
+        s = queue.popleft()
+        for c, x in enumerate(s):
+            res.reached[c].add(x)
+        if any(_error(t, s[i]) for i, t in enumerate(threads)):
+            hit("assertion", s)
+            continue
+        req_by = [_events(t.req[s[i]]) for i, t in enumerate(threads)]
+        R = set().union(*req_by) if req_by else set()
+        B = set().union(*(_events(t.blk[s[i]]) for i, t in enumerate(threads))) if threads else set()
+        en = R - B
+        if not R:
+            res.terminal_states += 1
+            if any(_hot(t, s[i]) for i, t in enumerate(threads)):
+                hit("hot-termination", s)
+            continue
+        if not en:
+            hit("deadlock", s)
+            continue
+        cand = en - low if en - low else set(en)
+        if tables.priority:
+            prios = [int(t.prio[s[i]]) if t.prio is not None else 0 for i, t in enumerate(threads)]
+            touching = [i for i in range(N) if req_by[i] & cand]
+            top = max(prios[i] for i in touching)
+            cand = cand & set().union(*(req_by[i] for i in touching if prios[i] == top))
+        for e0 in sorted(cand):
+            res.selected.add(e0)
+            for f in sorted(_modify(mods, s[N:], e0, en, res.applied)):
+                if f in B:
+                    hit("blocked-modification", s)
+                    continue
+                res.triggered.add(f)
+                options = [_targets(np.asarray(t.nxt), t.alts, s[i], f) for i, t in enumerate(threads)]
+                options += [_targets(np.asarray(m.nxt), m.alts, s[N + j], f) for j, m in enumerate(mods)]
+                for succ in itertools.product(*options):
+                    edges.add((s, f, succ))
+                    if succ not in dist:
+                        dist[succ] = dist[s] + 1
+                        queue.append(succ)
+
+    res.states = len(dist)
+    res.transitions = len(edges)
+    res.depth = max(dist.values())
+    res.dist = dist
+    res.edges = edges
+
+    # hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle
+    for i, t in enumerate(threads):
+        if t.hot is None:
+            continue
+        g: nx.DiGraph = nx.DiGraph()
+        for a, _f, b in edges:
+            if _hot(t, a[i]) and _hot(t, b[i]):
+                g.add_edge(a, b)
+        for comp in nx.strongly_connected_components(g):
+            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+                res.hot_cycle_sccs += 1
+                for x in comp:
+                    res.violations.setdefault("hot-cycle", set()).add(x)
+                d = min(dist[x] for x in comp)
+                res.first_depth["hot-cycle"] = min(res.first_depth.get("hot-cycle", d), d)
+    return res
