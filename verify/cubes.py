@@ -917,7 +917,7 @@ def _threshold_cubes(
 # --------------------------------------------------------------------------------------------------
 
 _CACHE_MAX = 512
-_CACHE: OrderedDict[tuple[object, ...], object] = OrderedDict()
+_CACHE: OrderedDict[tuple[object, ...], tuple[object, tuple[object, ...]]] = OrderedDict()
 _STATS = {"hits": 0, "misses": 0}
 
 
@@ -926,13 +926,14 @@ def _cache_get(key: tuple[object, ...]) -> object | None:
     if hit is not None:
         _CACHE.move_to_end(key)
         _STATS["hits"] += 1
-    else:
-        _STATS["misses"] += 1
-    return hit
+        return hit[0]
+    _STATS["misses"] += 1
+    return None
 
 
-def _cache_put(key: tuple[object, ...], value: object) -> None:
-    _CACHE[key] = value
+def _cache_put(key: tuple[object, ...], value: object, keep: tuple[object, ...]) -> None:
+    """Store ``value``; ``keep`` holds the key's terms alive so their ids stay unique."""
+    _CACHE[key] = (value, keep)
     while len(_CACHE) > _CACHE_MAX:
         _CACHE.popitem(last=False)
 
@@ -948,12 +949,11 @@ def cache_info() -> dict[str, int]:
     return {**_STATS, "size": len(_CACHE)}
 
 
-def _sig(e: z3.ExprRef) -> str:
-    return e.sexpr()
-
-
-def _vars_sig(vs: Sequence[z3.ExprRef]) -> tuple[tuple[str, str], ...]:
-    return tuple((_name(v), v.sort().sexpr()) for v in vs)
+def _sig(e: z3.ExprRef) -> int:
+    """Cache key of a term: z3 hash-conses ASTs, so structurally equal terms (equal s-expressions) share
+    this id; the cached result keeps the terms alive, so the id cannot be reused meanwhile.  Why not
+    ``sexpr()``: printing costs about 0.1 ms per term, the id lookup nothing."""
+    return int(e.get_id())
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1307,19 +1307,15 @@ def enumerate_cubes(
     formulas, by name).  ``timeout_ms`` bounds each solver query; ``total_timeout_ms`` (optional) bounds
     the enumeration, after which open branches count as unknown.  ``fast_path`` allows the solver-free
     path for single-variable thresholds; ``nice`` simplifies witnesses (1/5 rather than 1717/8589).
-    Results are cached on the formulas' s-expressions, so a repeated call returns the same object.
+    Results are cached on the formulas (structurally), so a repeated call returns the same object.
     """
     domain = list(domain)
     predicates = list(predicates)
-    if variables is None:
-        found = _collect_consts([*domain, *predicates])
-        variables = [found[n] for n in sorted(found)]
-    variables = list(variables)
     key = (
         "cubes",
         tuple(_sig(d) for d in domain),
         tuple(_sig(p) for p in predicates),
-        _vars_sig(variables),
+        None if variables is None else tuple(_sig(v) for v in variables),
         timeout_ms,
         fast_path,
         nice,
@@ -1330,6 +1326,10 @@ def enumerate_cubes(
         return hit
 
     t0 = time.perf_counter()
+    if variables is None:
+        found = _collect_consts([*domain, *predicates])
+        variables = [found[n] for n in sorted(found)]
+    variables = list(variables)
     atoms, mapping = _normalise(predicates)
     leaves: list[tuple[tuple[bool, ...], Status, Env, bool]] = []
     n_queries = 0
@@ -1391,7 +1391,7 @@ def enumerate_cubes(
         method=method,
         unknown_reason=reason,
     )
-    _cache_put(key, result)
+    _cache_put(key, result, (domain, predicates, variables))
     return result
 
 
@@ -1495,7 +1495,7 @@ def enumerate_combinations(
         n_queries=n_queries,
         seconds=time.perf_counter() - t0,
     )
-    _cache_put(key, result)
+    _cache_put(key, result, (tuple(groups), tuple(coupling)))
     return result
 
 

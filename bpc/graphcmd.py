@@ -1,0 +1,80 @@
+"""`bpc graph`: one DOT (and PNG when graphviz's `dot` is installed) per lowered automaton."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from .compiler.diagnostics import CompileError, Sources, render_all
+from .compiler.ir import Automaton
+from .compiler.lower import lower
+
+_COLORS = {"scenario": "black", "rule": "firebrick", "modifier": "darkorchid", "dnn": "steelblue",
+           "property": "darkgreen", "environment": "gray40"}
+
+
+def _q(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def to_dot(a: Automaton) -> str:
+    """DOT text: states labelled with R/B, edges with their patterns; the initial state has an arrow in."""
+    color = _COLORS.get(a.kind, "black")
+    lines = [f"digraph {_q(a.name)} {{", f"  label={_q(f'{a.kind} {a.name}')}; labelloc=t;",
+             f"  node [shape=box, style=rounded, color={color}, fontname=Helvetica];",
+             "  edge [fontname=Helvetica, fontsize=10];", "  start [shape=point];", "  start -> s0;"]
+    for i, s in enumerate(a.states):
+        parts = [s.name]
+        if s.requests:
+            parts.append("R: " + ", ".join(map(str, s.requests)))
+        if s.blocks:
+            parts.append("B: " + ", ".join(map(str, s.blocks)))
+        for m in s.modifies:
+            parts.append("modify " + ", ".join(map(str, m.matches)) + f" -> {m.replacement}")
+        if s.error:
+            parts.append(f"assert fails: {s.error}")
+        extra = ", peripheries=2" if s.hot else ""
+        extra += ", style=\"rounded,filled\", fillcolor=mistyrose" if s.error else ""
+        lines.append(f"  s{i} [label={_q(chr(10).join(parts))}{extra}];")
+    for i, s in enumerate(a.states):
+        for e in s.edges:
+            for t in e.targets:
+                lines.append(f"  s{i} -> s{t} [label={_q(str(e.match))}];")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def cmd_graph(args: argparse.Namespace) -> int:
+    from .cli import parse_sets
+    from .compiler.frontend import load
+
+    sources = Sources()
+    try:
+        text, checked = load(args.file, parse_sets(args.set))
+        sources.add(args.file, text)
+        program = lower(checked)
+    except CompileError as exc:
+        try:
+            sources.add(args.file, Path(args.file).read_text(encoding="utf-8", errors="replace"))
+        except OSError:
+            pass
+        sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dot = shutil.which("dot")
+    written = []
+    for a in program.automata + program.modifiers:
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", a.name).strip("_")
+        path = out / f"{stem}.dot"
+        path.write_text(to_dot(a), encoding="utf-8")
+        written.append(path)
+        if dot:
+            subprocess.run([dot, "-Tpng", str(path), "-o", str(path.with_suffix(".png"))], check=False)
+    print(f"wrote {len(written)} DOT file{'s' if len(written) != 1 else ''} to {out}/"
+          + (" with PNGs" if dot else " (no PNGs: install graphviz for the `dot` command)"))
+    return 0

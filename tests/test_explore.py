@@ -1,0 +1,345 @@
+"""The product explorer: known answers on hand-built tables, and a differential test against the naive
+reference enumerator on random small programs (every count, every violation kind, shortest traces)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from bench import spin  # noqa: E402
+from bench.models import St, counters, hot_cold, modifier, program, random_model, thread  # noqa: E402
+
+try:
+    from bpc.verify.explore import ExploreResult, Violation, explore, state_space_size
+    from bpc.verify.reference import RefResult, reference_explore
+    from bpc.verify.tables import NONE, ModifierTable, ProductTables, ThreadTable, bitset, members, words
+except ImportError:  # source tree, not installed
+    from verify.explore import ExploreResult, Violation, explore, state_space_size
+    from verify.reference import RefResult, reference_explore
+    from verify.tables import NONE, ModifierTable, ProductTables, ThreadTable, bitset, members, words
+
+
+def labels_of(res: ExploreResult, v: Violation) -> list[str]:
+    assert res.tables is not None
+    assert v.trace is not None
+    return [res.tables.event_labels[s.event] for s in v.trace]
+
+
+# ---------------------------------------------------------------------------------------------
+# known answers
+
+
+def test_hot_cold_counts_and_deadlock_trace() -> None:
+    res = explore(hot_cold(), collect_all=True)
+    assert res.complete
+    assert (res.states, res.transitions, res.terminal_states) == (19, 21, 2)
+    dead = [v for v in res.violations if v.kind == "deadlock"]
+    assert len(dead) == 2 and res.deadlock_states == 2
+    first = explore(hot_cold()).first("deadlock")
+    assert first is not None
+    assert labels_of(res, first) == ["COLD", "COLD", "COLD", "HOT"]
+    assert first.blocked and first.blocked[0].event == 0          # HOT
+    assert first.blocked[0].requesters == (0,) and first.blocked[0].blockers == (2,)
+    assert "AddHot" in first.message and "Control" in first.message
+    assert res.trace(first)[-1].state == first.state == res.decode(first.code)
+
+
+@pytest.mark.parametrize(("n", "k"), [(1, 3), (2, 2), (3, 4), (4, 1)])
+@pytest.mark.parametrize("engine", ["dense", "hash"])
+def test_counters(n: int, k: int, engine: str) -> None:
+    res = explore(counters(n, k), engine=engine)
+    assert res.states == (k + 1) ** n
+    assert res.transitions == n * k * (k + 1) ** (n - 1)
+    assert res.terminal_states == 1 and not res.violations
+    assert res.depth == n * k and res.engine == engine
+
+
+def test_priority_picks_the_highest_requester() -> None:
+    labels = ["X", "Y", "Z"]
+    a = thread("A", labels, [St(req=["X", "Z"], on={"X": 1, "Z": 1}, prio=1), St()])
+    b = thread("B", labels, [St(req=["Y", "Z"], on={"Y": 1, "Z": 1}, prio=2), St()])
+    plain = explore(program(labels, [a, b]))
+    prio = explore(program(labels, [a, b], priority=True))
+    assert (plain.states, plain.transitions) == (4, 7)
+    # B (prio 2) goes first with Y or Z; Z moves both; after Y only A's X, Z remain
+    assert (prio.states, prio.transitions) == (3, 4)
+    assert members(prio.selected) == [0, 1, 2]
+    blk = thread("C", labels, [St(blk=["Y", "Z"])])      # B's requests all blocked: A's prio 1 wins
+    res = explore(program(labels, [a, b, blk], priority=True))
+    assert res.states == 2 and res.first("deadlock") is not None
+
+
+def test_modifier_replace_and_blocked_modification() -> None:
+    labels = ["A", "B", "C"]
+    t = thread("T", labels, [St(req=["A"], on={"A": 1, "B": 1}), St()])
+    blocker = thread("Blocker", labels, [St(blk=["C"])])
+    m = modifier("M", labels, 2, on={(0, "B"): 1}, replace={(0, "A"): ["B", "C"]})
+    res = explore(program(labels, [t, blocker], [m]))
+    assert (res.states, res.transitions, res.terminal_states) == (2, 1, 1)
+    v = res.first("blocked-modification")
+    assert v is not None and v.depth == 0 and (v.event, v.final_event) == (0, 2)
+    assert "blocked" in v.message
+    assert members(res.triggered) == [1] and members(res.selected) == [0]
+    assert res.applied_modifications[0][0, 0] and res.applied_modifications[0].sum() == 1
+    assert res.reached_modifier_states[0].tolist() == [True, True]
+
+
+def test_modifier_pick_uses_enabled_then_fallback() -> None:
+    labels = ["A", "B", "C"]
+    t = thread("T", labels, [St(req=["A"], on={"A": 1, "B": 1, "C": 1}),
+                             St(req=["A"], on={"A": 2, "B": 2, "C": 2}), St()])
+    u = thread("U", labels, [St(req=["B"], on={"B": 1}), St()])
+    for fallback, final in ((["C"], "C"), ([], "A")):
+        m = modifier("P", labels, 1, pick={(0, "A"): (["B", "C"], fallback)})
+        res = explore(program(labels, [t, u], [m]))
+        # init: A -> pick B (enabled); B -> B: one edge; then only A is enabled -> fallback
+        assert (res.states, res.transitions, res.terminal_states) == (3, 2, 1)
+        assert members(res.triggered) == sorted({1, labels.index(final)})
+        assert members(res.selected) == [0, 1]
+
+
+def test_nondeterministic_alternatives_cartesian() -> None:
+    labels = ["A"]
+    t = thread("T", labels, [St(req=["A"], on={"A": [1, 2]}), St(), St()])
+    u = thread("U", labels, [St(on={"A": [1, 2, 2]}), St(), St()])
+    res = explore(program(labels, [t, u]))
+    assert (res.states, res.transitions, res.terminal_states) == (5, 4, 4)
+
+
+def test_assertion_stops_the_run() -> None:
+    labels = ["A", "B"]
+    t = thread("T", labels, [St(req=["A"], on={"A": 1}), St(req=["B"], on={"B": 2}), St(req=["A"], on={"A": 0})])
+    p = thread("P", labels, [St(on={"B": 1}), St(error="x must stay positive")], kind="property")
+    res = explore(program(labels, [t, p]))
+    v = res.first("assertion")
+    assert v is not None and v.depth == 2 and v.threads == (1,)
+    assert labels_of(res, v) == ["A", "B"] and "x must stay positive" in v.message
+    assert res.states == 3 and res.terminal_states == 0 and res.transitions == 2
+
+
+def test_hot_termination() -> None:
+    labels = ["A", "B"]
+    t = thread("T", labels, [St(on={"A": 1}, hot=True), St()])
+    u = thread("U", labels, [St(req=["B"], on={"B": 1}), St()])
+    res = explore(program(labels, [t, u]))
+    v = res.first("hot-termination")
+    assert v is not None and v.depth == 1 and v.threads == (0,)
+    assert res.first("hot-cycle") is None
+
+
+def test_hot_cycle_with_cycle_steps() -> None:
+    labels = ["A", "B", "C"]
+    t = thread("T", labels, [St(req=["C"], on={"C": 1}), St(req=["A"], on={"A": 2}, hot=True),
+                             St(req=["B"], on={"B": 1}, hot=True)])
+    res = explore(program(labels, [t]))
+    v = res.first("hot-cycle")
+    assert v is not None and v.depth == 1 and v.threads == (0,)
+    assert [s.event for s in v.cycle] == [0, 1] and v.cycle[-1].state == v.state
+    # a hot state that is left for good is no hot cycle
+    t2 = thread("T", labels, [St(req=["A"], on={"A": 1}, hot=True), St(req=["B"], on={"B": 1})])
+    assert explore(program(labels, [t2])).first("hot-cycle") is None
+    assert explore(program(labels, [t]), store_edges=False).first("hot-cycle") is None
+
+
+def test_low_events_come_last() -> None:
+    labels = ["I", "O", "X"]
+    env = thread("Env", labels, [St(req=["I"], on={"I": 1}), St(on={"O": 0})], kind="environment")
+    ctl = thread("Ctl", labels, [St(on={"I": 1}), St(req=["O"], on={"O": 2}), St()])
+    other = thread("Other", labels, [St(req=["X"], on={"X": 1}), St()])
+    low = explore(program(labels, [env, ctl, other], low=["I"]))
+    plain = explore(program(labels, [env, ctl, other]))
+    for res in (low, plain):
+        ref = reference_explore(res.tables)  # type: ignore[arg-type]
+        assert (res.states, res.transitions) == (ref.states, ref.transitions)
+    # with low: X strictly before I, so the I-first interleavings disappear
+    assert (low.states, low.transitions) == (5, 4)
+    assert plain.states > low.states
+
+
+def test_events_beyond_64_use_two_words() -> None:
+    labels = [f"e{i}" for i in range(70)]
+    a = thread("A", labels, [St(req=["e65"], on={"e65": 1}), St(req=["e3"], on={"e3": 2}), St()])
+    b = thread("B", labels, [St(blk=["e3"], on={"e65": 1}), St()])
+    res = explore(program(labels, [a, b]))
+    assert (res.states, res.transitions, res.terminal_states) == (3, 2, 1)
+    assert members(res.triggered) == [3, 65]
+
+
+def test_limits_stop_cleanly() -> None:
+    res = explore(counters(3, 9), max_states=100)
+    assert not res.complete and res.stop_reason == "max_states" and res.states == 100
+    res = explore(counters(3, 9), timeout=0.0)
+    assert not res.complete and res.stop_reason == "timeout"
+    seen: list[dict[str, float]] = []
+    import verify.explore as ex_mod
+
+    old = ex_mod.PROGRESS_EVERY
+    ex_mod.PROGRESS_EVERY = 0.0
+    try:
+        explore(counters(3, 3), progress=seen.append)
+    finally:
+        ex_mod.PROGRESS_EVERY = old
+    assert seen and {"depth", "states", "frontier", "transitions", "states_per_s"} <= set(seen[0])
+
+
+def test_too_big_product_is_refused() -> None:
+    labels = ["A"]
+    big = [thread(f"T{i}", labels, [St() for _ in range(256)]) for i in range(8)]
+    tables = program(labels, big)
+    assert state_space_size(tables) == 2 ** 64
+    with pytest.raises(ValueError, match="2\\^63"):
+        explore(tables)
+
+
+def test_hash_engine_on_random_model() -> None:
+    t = random_model(5, seed=3)
+    a, b, c = explore(t, engine="dense"), explore(t, engine="hash"), explore(t, engine="dense-bool")
+    assert a.states == b.states == c.states and a.transitions == b.transitions == c.transitions
+    assert np.array_equal(np.sort(a.codes), np.sort(b.codes))
+
+
+# ---------------------------------------------------------------------------------------------
+# differential test against the reference enumerator
+
+
+def random_tables(seed: int) -> ProductTables:
+    """A random small program: threads with masks, alts, hot/error/prio, modifiers of all kinds, low."""
+    rng = np.random.default_rng(seed)
+    E = int(rng.integers(1, 6)) if rng.random() < 0.9 else int(rng.integers(64, 70))
+    W = words(E)
+    used = rng.choice(E, size=min(E, 5), replace=False)        # keep wide alphabets sparse
+
+    def mask(p: float) -> np.ndarray:
+        return bitset([int(e) for e in used if rng.random() < p], E)
+
+    def nxt_table(S: int) -> tuple[np.ndarray, tuple[tuple[int, ...], ...]]:
+        nxt = np.tile(np.arange(S, dtype=np.int32)[:, None], (1, E))
+        alts: list[tuple[int, ...]] = []
+        for s in range(S):
+            for e in used:
+                r = rng.random()
+                if r < 0.45:
+                    nxt[s, e] = rng.integers(S)
+                elif r < 0.55:
+                    alts.append(tuple(int(x) for x in rng.integers(S, size=int(rng.integers(1, 4)))))
+                    nxt[s, e] = -len(alts)
+        return nxt, tuple(alts)
+
+    threads = []
+    for i in range(int(rng.integers(1, 4))):
+        S = int(rng.integers(1, 5))
+        nxt, alts = nxt_table(S)
+        n_err = int(rng.integers(0, 2))
+        threads.append(ThreadTable(
+            name=f"T{i}", kind="scenario", state_names=tuple(map(str, range(S))),
+            req=np.array([mask(0.4) for _ in range(S)]).reshape(S, W),
+            blk=np.array([mask(0.2) for _ in range(S)]).reshape(S, W),
+            nxt=nxt, alts=alts,
+            prio=rng.integers(0, 3, size=S).astype(np.int32),
+            hot=rng.random(S) < 0.3,
+            error=np.where(rng.random(S) < 0.1 * n_err, 0, NONE).astype(np.int32),
+            errors=("boom",) if n_err else (),
+        ))
+    mods = []
+    for j in range(int(rng.integers(0, 3)) if rng.random() < 0.6 else 0):
+        Q = int(rng.integers(1, 4))
+        nxt, alts = nxt_table(Q)
+        kind = np.zeros((Q, E), dtype=np.int8)
+        kind[:, used] = rng.choice([0, 0, 1, 2], size=(Q, used.size))
+        m_mask = np.array([[mask(0.4) for _ in range(E)] for _ in range(Q)]).reshape(Q, E, W)
+        m_fb = np.array([[mask(0.3) for _ in range(E)] for _ in range(Q)]).reshape(Q, E, W)
+        mods.append(ModifierTable(name=f"M{j}", state_names=tuple(map(str, range(Q))), nxt=nxt, kind=kind,
+                                  mask=m_mask, fallback=m_fb, alts=alts))
+    return ProductTables(
+        event_labels=tuple(f"e{e}" for e in range(E)),
+        threads=tuple(threads),
+        modifiers=tuple(mods),
+        low=mask(0.3) if rng.random() < 0.3 else None,
+        priority=bool(rng.random() < 0.3),
+    )
+
+
+def check_trace(ref: RefResult, tables: ProductTables, v: Violation, res: ExploreResult) -> None:
+    """The trace is a path of real edges from the initial state to the violating state."""
+    assert v.trace is not None and len(v.trace) == v.depth
+    cur = tuple(0 for _ in res.sizes)
+    for step in v.trace:
+        assert (cur, step.event, step.state) in ref.edges
+        cur = step.state
+    assert cur == v.state
+    if v.kind == "hot-cycle":
+        i = v.threads[0]
+        hot = tables.threads[i].hot
+        assert hot is not None and v.cycle
+        for step in v.cycle:
+            assert (cur, step.event, step.state) in ref.edges and hot[cur[i]] and hot[step.state[i]]
+            cur = step.state
+        assert cur == v.state
+
+
+def compare(tables: ProductTables, engine: str = "auto") -> None:
+    ref = reference_explore(tables)
+    res = explore(tables, collect_all=True, engine=engine)
+    assert res.complete
+    assert res.states == ref.states
+    assert res.transitions == ref.transitions
+    assert res.terminal_states == ref.terminal_states
+    assert res.depth == ref.depth
+    assert res.kinds() == set(ref.violations)
+    for kind, states in ref.violations.items():
+        if kind == "hot-cycle":
+            assert res.violation_counts[kind] == ref.hot_cycle_sccs
+        else:
+            assert {v.state for v in res.violations if v.kind == kind} == states
+            assert res.violation_counts[kind] == len(states)
+    for c, r in enumerate(list(res.reached_thread_states) + list(res.reached_modifier_states)):
+        assert set(np.flatnonzero(r).tolist()) == ref.reached[c]
+    for j, a in enumerate(res.applied_modifications):
+        assert {(int(q), int(e)) for q, e in zip(*np.nonzero(a), strict=True)} == ref.applied[j]
+    assert set(members(res.triggered)) == ref.triggered
+    assert set(members(res.selected)) == ref.selected
+    for v in res.violations:
+        check_trace(ref, tables, v, res)
+    first = explore(tables, engine=engine)
+    assert first.kinds() == set(ref.violations)
+    for v in first.violations:
+        assert v.depth == ref.first_depth[v.kind], v.kind
+        check_trace(ref, tables, v, first)
+
+
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_matches_reference(seed: int) -> None:
+    compare(random_tables(seed))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_matches_reference_hash_engine(seed: int) -> None:
+    compare(random_tables(seed), engine="hash")
+
+
+def test_matches_reference_on_random_bp_model() -> None:
+    compare(random_model(3, n_states=4, n_events=8, alphabet=4, seed=5))
+
+
+# ---------------------------------------------------------------------------------------------
+# SPIN agrees on counts (+1 state for its init, +2 transitions: the init d_step and the first store)
+
+
+@pytest.mark.skipif(not spin.available(), reason="spin/gcc not on PATH")
+def test_spin_translation_agrees(tmp_path: Path) -> None:
+    tables = random_model(3, seed=1)
+    res = explore(tables)
+    run = spin.run(tables, tmp_path, expected_states=res.states)
+    assert run.errors == 0
+    assert run.states == res.states + 1
+    assert run.transitions == res.transitions + 2
