@@ -64,7 +64,6 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("file", metavar="FILE.bp")
     g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
     g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[])
-    g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
     return p
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from difflib import get_close_matches
 from fractions import Fraction
 
 from . import ast as A
@@ -106,11 +107,28 @@ class Checked:
 # ---------------------------------------------------------------- constant folding
 
 class FoldError(Exception):
-    """An expression is not constant, or its value is undefined (division by zero...)."""
+    """An expression is not constant, or its value is undefined (division by zero...).
 
-    def __init__(self, message: str, span: Span):
+    ``kind`` says which: ``"not-constant"`` (a name that is not a known constant, or an operation
+    that cannot be folded), ``"arith"`` (the operation is undefined or too large) or ``"type"`` (a
+    misuse the type checker explains better, such as a wrong number of arguments).
+    """
+
+    def __init__(self, message: str, span: Span, kind: str = "not-constant", name: str | None = None):
         super().__init__(message)
         self.span = span
+        self.kind = kind
+        self.name = name
+
+
+#: the largest magnitude a folded number may reach (a guard against `10 ** 10 ** 10`)
+MAX_BITS = 4096
+
+
+def _bounded(v: Fraction, span: Span) -> Fraction:
+    if v.numerator.bit_length() > MAX_BITS or v.denominator.bit_length() > MAX_BITS:
+        raise FoldError("the number is too large", span, "arith")
+    return v
 
 
 def num(v: Value) -> Fraction:
@@ -136,25 +154,33 @@ def apply_binop(op: str, a: Value, b: Value, span: Span) -> Value:
         return not _eq(a, b)
     x, y = num(a), num(b)
     if op == "+":
-        return normalize(x + y)
+        return normalize(_bounded(x + y, span))
     if op == "-":
-        return normalize(x - y)
+        return normalize(_bounded(x - y, span))
     if op == "*":
-        return normalize(x * y)
+        return normalize(_bounded(x * y, span))
     if op == "/":
         if y == 0:
-            raise FoldError("division by zero", span)
-        return normalize(x / y)
+            raise FoldError("division by zero", span, "arith")
+        return normalize(_bounded(x / y, span))
     if op == "%":
         if y == 0:
-            raise FoldError("modulo by zero", span)
+            raise FoldError("modulo by zero", span, "arith")
         return normalize(x - y * math.floor(x / y))
     if op == "**":
         if y.denominator == 1:
             if x == 0 and y < 0:
-                raise FoldError("zero to a negative power", span)
+                raise FoldError("zero to a negative power", span, "arith")
+            if x not in (0, 1, -1) and abs(y) * max(x.numerator.bit_length(), x.denominator.bit_length()) > MAX_BITS:
+                raise FoldError("the number is too large", span, "arith")
             return normalize(x ** int(y))
-        return normalize(Fraction(float(x) ** float(y)))
+        try:
+            r = float(x) ** float(y)
+            if isinstance(r, complex):
+                raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, "arith")
+            return normalize(_bounded(Fraction(r), span))
+        except (OverflowError, ValueError):
+            raise FoldError("the number is too large", span, "arith") from None
     if op == "<":
         return x < y
     if op == "<=":
@@ -175,6 +201,9 @@ def _eq(a: Value, b: Value) -> bool:
 
 
 def apply_call(func: str, args: list[Value], span: Span) -> Value:
+    least, most = BUILTINS.get(func, (0, None))
+    if len(args) < least or (most is not None and len(args) > most):
+        raise FoldError(f"`{func}` takes {least if least == most else f'at least {least}'} argument(s)", span, "type")
     if func == "min":
         return min(args, key=num)
     if func == "max":
@@ -185,12 +214,15 @@ def apply_call(func: str, args: list[Value], span: Span) -> Value:
         x, lo, hi = (num(a) for a in args)
         return normalize(min(max(x, lo), hi))
     if func == "exp":
-        return Fraction(math.exp(float(num(args[0]))))
+        try:
+            return _bounded(Fraction(math.exp(float(num(args[0])))), span)
+        except OverflowError:
+            raise FoldError("`exp` of this number is too large", span, "arith") from None
     if func == "log":
         if num(args[0]) <= 0:
-            raise FoldError("log of a non-positive number", span)
+            raise FoldError("`log` of a number that is not positive", span, "arith")
         return Fraction(math.log(float(num(args[0]))))
-    raise FoldError(f"`{func}` cannot be folded", span)
+    raise FoldError(f"`{func}` cannot be folded", span, "type" if func not in BUILTINS else "not-constant")
 
 
 def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Value:
@@ -207,7 +239,7 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
         owners = [t for t in enums.values() if e.id in t.members]
         if len(owners) == 1:
             return EnumVal(owners[0].name, e.id)
-        raise FoldError(f"`{e.id}` is not a constant", e.span)
+        raise FoldError(f"`{e.id}` is not a constant", e.span, "type" if owners else "not-constant", e.id)
     if isinstance(e, A.Attr) and isinstance(e.obj, A.Name) and e.obj.id in enums:
         if e.name in enums[e.obj.id].members:
             return EnumVal(e.obj.id, e.name)
@@ -226,6 +258,8 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
         return fold(e.then if fold(e.test, env, enums) else e.orelse, env, enums)
     if isinstance(e, A.Call) and e.func in ("min", "max", "abs", "clip", "exp", "log"):
         return apply_call(e.func, [fold(a, env, enums) for a in e.args], e.span)
+    if isinstance(e, A.Call) and e.func not in BUILTINS:
+        raise FoldError(f"unknown function `{e.func}`", e.span, "type")
     raise FoldError("this expression is not constant", e.span)
 
 
@@ -289,6 +323,7 @@ class Checker:
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
         self.loop_depth = 0
+        self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
 
     # -- helpers
     def err(self, code: str, msg: str, span: Span, **kw: object) -> None:
@@ -310,13 +345,27 @@ class Checker:
         return dict(self.consts)
 
     def fold_in(self, e: A.Expr, env: Mapping[str, Value], what: str) -> Value | None:
+        """The value of a constant expression, or None after reporting why it has none."""
         try:
             return fold(e, env, self.enums)
         except FoldError as exc:
-            self.err("not-constant", f"{what} must be a constant expression: {exc}", exc.span,
-                     help="use numbers, `const` names and arithmetic; events and locals are not known here")
-        except TypeError as exc:
-            self.err("type", f"{what}: {exc}", e.span)
+            if exc.name is not None and exc.name in self.bad_consts:
+                return None                         # already reported at the constant
+            if exc.kind == "arith":
+                self.err("arith", f"{what} is undefined: {exc}", exc.span, label=str(exc))
+                return None
+            before = len(self.diags)
+            if exc.kind == "type" or (exc.name is not None and exc.name not in self.events):
+                self.expr_type(e, Scope())          # explains unknown names, functions, arity
+            if len(self.diags) == before:
+                self.err("not-constant", f"{what} must be a constant: {exc}", exc.span,
+                         help="use numbers, `const` names, enum members and arithmetic; "
+                         "events and local variables have no value at compile time")
+        except TypeError:
+            before = len(self.diags)
+            self.expr_type(e, Scope())
+            if len(self.diags) == before:
+                self.err("type", f"{what} is not a valid constant expression", e.span)
         return None
 
     def fold_int(self, e: A.Expr, env: Mapping[str, Value], what: str) -> int | None:
@@ -348,42 +397,24 @@ class Checker:
         for d in decls:
             if isinstance(d, A.Const):
                 self.declare_global(d.name, d.name_span, "constant")
-        # constants may refer to each other in any order: fold until no progress
-        pending = [d for d in decls if isinstance(d, A.Const)]
-        while pending:
-            progress = False
-            for d in list(pending):
-                if d.name in self.overrides:
-                    self.consts[d.name] = self.overrides[d.name]
-                    pending.remove(d)
-                    progress = True
-                    continue
-                try:
-                    self.consts[d.name] = fold(d.value, self.consts, self.enums)
-                    pending.remove(d)
-                    progress = True
-                except FoldError:
-                    continue
-                except TypeError as exc:
-                    self.err("type", f"constant `{d.name}`: {exc}", d.value.span)
-                    pending.remove(d)
-            if not progress:
-                for d in pending:
-                    self.fold_in(d.value, self.consts, f"the value of constant `{d.name}`")
-                    self.consts.setdefault(d.name, 0)
-                break
-        known = {d.name for d in decls if isinstance(d, A.Const)}
+        consts = [d for d in decls if isinstance(d, A.Const)]
+        failed = self.fold_consts(consts)
+        known = {d.name: d for d in consts}
         for name in self.overrides:
             if name not in known:
-                self.err("unknown-const", f"`--set {name}=...` names no constant of this program",
-                         Span(self.module.file, 1, 1, 1, 2), help=did_you_mean(name, known)
-                         or ["declare it with `const NAME = VALUE`"])
-        for name, v in self.consts.items():
-            self.const_types[name] = _type_of_value(v, self.enums)
+                labels = [Label(known[c].name_span, "a constant with a similar name")
+                          for c in get_close_matches(name, sorted(known), n=1, cutoff=0.6)]
+                listing = ("its constants are " + ", ".join(f"`{k}`" for k in sorted(known))) if known else \
+                    "it declares no constants (`const NAME = VALUE`)"
+                self.err("unknown-const", f"`--set {name}=...`: this program has no constant `{name}`",
+                         _file_span(self.module.file), labels=labels,
+                         help=did_you_mean(name, known) or [listing])
         for d in decls:
             if isinstance(d, A.EventDecl):
                 self.check_event(d)
-            elif isinstance(d, A.Strategy):
+        self.check_const_types(consts, failed)
+        for d in decls:
+            if isinstance(d, A.Strategy):
                 if d.name not in STRATEGIES:
                     self.err("unknown-strategy", f"unknown strategy `{d.name}`", d.span,
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
@@ -414,6 +445,112 @@ class Checker:
         return Checked(self.module, dict(self.consts), dict(self.enums), dict(self.events), dict(self.sets),
                        tuple(scenarios), tuple(rules), tuple(x for x in dnns if x is not None), strategy,
                        environment, tuple(self.diags), dict(self.overrides))
+
+    def fold_consts(self, consts: list[A.Const]) -> dict[str, FoldError | None]:
+        """Fold the constants, in any order (until no progress); returns those that failed, and why."""
+        failed: dict[str, FoldError | None] = {}      # name -> why it could not be folded
+        pending = list(consts)
+        while pending:
+            progress = False
+            for d in list(pending):
+                if d.name in self.overrides:
+                    self.consts[d.name] = self.overrides[d.name]
+                    pending.remove(d)
+                    progress = True
+                    continue
+                try:
+                    self.consts[d.name] = fold(d.value, self.consts, self.enums)
+                except FoldError as exc:
+                    if exc.kind == "not-constant" and exc.name is not None and \
+                            any(p.name == exc.name for p in pending):
+                        continue                    # it needs a constant not folded yet
+                    failed[d.name] = exc
+                except TypeError:
+                    failed[d.name] = None           # the type check below explains it
+                else:
+                    pending.remove(d)
+                    progress = True
+                    continue
+                pending.remove(d)
+                progress = True
+            if not progress:
+                self.report_const_cycles(pending)
+                for d in pending:
+                    failed.setdefault(d.name, FoldError("cycle", d.value.span, "cycle"))
+                break
+        for d in consts:
+            if d.name in failed:
+                self.bad_consts.add(d.name)
+                self.consts.setdefault(d.name, 0)
+        for name, v in self.consts.items():
+            if name not in self.bad_consts:
+                self.const_types[name] = _type_of_value(v, self.enums)
+        return failed
+
+    def check_const_types(self, consts: list[A.Const], failed: dict[str, FoldError | None]) -> None:
+        """Type-check every constant's value; explain the ones that could not be folded."""
+        by_name = {d.name: d for d in consts}
+        for d in consts:
+            before = len(self.diags)
+            if d.name in self.overrides:
+                self.check_override(d)
+                continue
+            t = self.expr_type(d.value, Scope())
+            reported = len(self.diags) > before
+            why = failed.get(d.name)
+            if d.name in failed and not reported and why is not None and why.kind != "cycle":
+                if why.kind == "arith":
+                    self.err("arith", f"the value of constant `{d.name}` is undefined: {why}", why.span,
+                             label=str(why))
+                elif why.name is not None and why.name in self.bad_consts and why.name in by_name:
+                    pass                            # the constant it uses is already reported
+                else:
+                    self.err("not-constant", f"the value of constant `{d.name}` is not a constant: {why}",
+                             why.span, help="a constant is built from numbers, `true`/`false`, enum members, "
+                             "other constants, arithmetic and `min max abs exp log clip`")
+                self.bad_consts.add(d.name)
+            elif t is not None and isinstance(t, StrT | EventT | VecT):
+                self.err("type", f"a constant is a number, a bool or an enum member; `{d.name}` is `{t}`",
+                         d.value.span)
+
+    def report_const_cycles(self, pending: list[A.Const]) -> None:
+        """Constants that (directly or not) are defined in terms of themselves."""
+        names = {d.name: d for d in pending}
+        deps = {d.name: [n for n in _names_in(d.value) if n in names] for d in pending}
+        reported: set[str] = set()
+        for start in names:
+            if start in reported:
+                continue
+            path = [start]
+            seen = {start}
+            while deps[path[-1]]:
+                nxt = deps[path[-1]][0]
+                if nxt in seen:
+                    cycle = path[path.index(nxt):]
+                    if not reported & set(cycle):
+                        first = names[cycle[0]]
+                        chain = " -> ".join(f"`{n}`" for n in cycle + [cycle[0]])
+                        labels = [Label(names[n].name_span, f"`{n}` is defined here") for n in cycle[1:]]
+                        self.err("const-cycle", f"constant `{first.name}` is defined in terms of itself: {chain}",
+                                 first.name_span, label="defined in terms of itself", labels=labels,
+                                 help="give one of them a value that does not use the others")
+                    reported |= set(cycle)
+                    break
+                path.append(nxt)
+                seen.add(nxt)
+
+    def check_override(self, d: A.Const) -> None:
+        """`--set NAME=VALUE` must keep the constant's kind (a number stays a number)."""
+        v = self.overrides[d.name]
+        try:
+            declared = fold(d.value, {k: x for k, x in self.consts.items() if k != d.name}, self.enums)
+        except (FoldError, TypeError):
+            return
+        if isinstance(declared, bool) != isinstance(v, bool):
+            want = "`true` or `false`" if isinstance(declared, bool) else "a number"
+            self.err("override", f"`--set {d.name}={show(v)}`: constant `{d.name}` is {want}", _file_span(self.module.file),
+                     labels=[Label(d.name_span, f"declared as `{show(declared)}` here")],
+                     help=f"give {want}, e.g. `--set {d.name}={show(declared)}`")
 
     def check_enum(self, d: A.EnumDecl) -> None:
         if not self.declare_global(d.name, d.name_span, "enum"):
@@ -743,6 +880,8 @@ class Checker:
         b = scope.get(e.id)
         if b is not None:
             return b.type
+        if e.id in self.bad_consts:
+            return None                             # its error is reported at the constant
         if e.id in self.consts:
             return self.const_types[e.id]
         owners = [t for t in self.enums.values() if e.id in t.members]
@@ -1131,6 +1270,17 @@ class Checker:
 
 
 # ---------------------------------------------------------------- helpers
+
+def _file_span(file: str) -> Span:
+    """The whole file: for problems with no place in it (a command-line option)."""
+    return Span(file, 0, 0, 0, 0)
+
+
+def _names_in(e: A.Expr) -> list[str]:
+    if isinstance(e, A.Name):
+        return [e.id]
+    return [n for c in _children(e) for n in _names_in(c)]
+
 
 def _type_of_value(v: Value, enums: Mapping[str, EnumT]) -> Type:
     if isinstance(v, bool):

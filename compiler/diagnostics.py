@@ -118,35 +118,52 @@ _COLORS = {"error": "\x1b[1;31m", "warning": "\x1b[1;33m", "note": "\x1b[1;36m",
            "help": "\x1b[1;36m", "bold": "\x1b[1m", "blue": "\x1b[1;34m", "reset": "\x1b[0m"}
 
 
+def _marker(span: Span, src: str) -> tuple[int, int]:
+    """Start column (0-based) and width of the marker under ``src`` for ``span``."""
+    start = min(max(span.column - 1, 0), len(src))
+    end = span.end_column - 1 if span.end_line == span.line else len(src)
+    return start, max(1, min(end, max(len(src), start + 1)) - start)
+
+
 def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
-    """`file:line:col: error[code]: message`, the source line, a caret span, then notes and help."""
+    """`file:line:col: error[code]: message`, the quoted lines with markers, then notes and help.
+
+    The primary span is marked `^`, labels `-`; labels on the primary's line share its quote, other
+    labels get their own `--> file:line:col` header.  A span with line 0 is the whole file (a command
+    line or I/O problem): the header then names the file alone.
+    """
     def c(key: str, text: str) -> str:
         return f"{_COLORS[key]}{text}{_COLORS['reset']}" if color else text
 
-    out = [f"{c('bold', str(diag.span))}: {c(diag.severity, f'{diag.severity}[{diag.code}]')}: "
+    where = str(diag.span) if diag.span.line > 0 else diag.span.file
+    out = [f"{c('bold', where)}: {c(diag.severity, f'{diag.severity}[{diag.code}]')}: "
            f"{c('bold', diag.message)}"]
     quoted = [(diag.span, diag.primary_label, True)] + [(lb.span, lb.message, False) for lb in diag.labels]
     width = max((len(str(s.line)) for s, _, _ in quoted if s.line > 0), default=1)
+    pad = " " * width
+    # group the marks by source line, in order of first appearance (the primary's line first)
+    groups: dict[tuple[str, int], list[tuple[Span, str, bool]]] = {}
     for span, text, primary in quoted:
         src = sources.line(span.file, span.line) if span.line > 0 else None
         if src is None:
             if not primary:
-                out.append(f"{' ' * width} = {c('note', 'note')}: {span}: {text}")
+                out.append(f"{pad} = {c('note', 'note')}: {span}: {text}")
             continue
-        if not primary:
-            out.append(f"{' ' * width} {c('blue', '-->')} {span}")
-        gutter = c("blue", f"{span.line:>{width}} |")
-        out.append(f"{gutter} {src}")
-        start = max(span.column - 1, 0)
-        end = span.end_column - 1 if span.end_line == span.line else len(src)
-        length = max(1, min(end, max(len(src), start + 1)) - start)
-        mark = ("^" if primary else "-") * length
-        key = diag.severity if primary else "blue"
-        out.append(f"{' ' * width} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))
+        groups.setdefault((span.file, span.line), []).append((span, text, primary))
+    for (file, lineno), marks in groups.items():
+        src = sources.line(file, lineno) or ""
+        if not any(primary for _, _, primary in marks):
+            out.append(f"{pad} {c('blue', '-->')} {marks[0][0]}")
+        out.append(f"{c('blue', f'{lineno:>{width}} |')} {src}".rstrip())
+        for span, text, primary in marks:
+            start, length = _marker(span, src)
+            mark = ("^" if primary else "-") * length
+            key = diag.severity if primary else "blue"
+            out.append(f"{pad} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))
     for note in diag.notes:
-        out.append(f"{' ' * width} = {c('note', 'note')}: {note}")
+        out.append(f"{pad} = {c('note', 'note')}: {note}")
     for hint in diag.help:
-        out.append(f"{' ' * width} = {c('help', 'help')}: {hint}")
+        out.append(f"{pad} = {c('help', 'help')}: {hint}")
     return "\n".join(out)
 
 

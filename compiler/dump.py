@@ -26,8 +26,12 @@ def dump_automaton(a: Automaton) -> str:
         for m in s.modifies:
             lines.append("      modify " + ", ".join(map(str, m.matches)) + f" -> {m.replacement}")
         for e in s.edges:
-            upd = (" do " + ", ".join(f"{k} = {v}" for k, v in e.updates)) if e.updates else ""
-            lines.append(f"      on {e.match}{upd} -> " + " | ".join(str(t) for t in e.targets))
+            outs = []
+            for b in e.branches:
+                steps = "; ".join(map(str, b.steps))
+                outs.append(f"[{steps}] {b.target}" if steps else str(b.target))
+            skip = " (may skip)" if e.may_skip else ""
+            lines.append(f"      on {e.match}{skip} -> " + " | ".join(outs))
     return "\n".join(lines)
 
 

@@ -138,16 +138,55 @@ class ModifyRule:
 
 
 @dataclass(frozen=True, slots=True)
-class Edge:
-    """Leave the state when an event of ``match`` is triggered (first matching edge wins).
+class SetLocal:
+    """Assign a real-valued local (finite locals are part of the state and never assigned at run time)."""
 
-    Several ``targets`` mean the abstraction cannot decide between them (a test on a real local).
+    name: str
+    value: IExpr
+
+    def __str__(self) -> str:
+        return f"{self.name} = {self.value}"
+
+
+@dataclass(frozen=True, slots=True)
+class Require:
+    """A test on real-valued locals the lowering could not decide: the branch is taken only if it holds."""
+
+    cond: IExpr
+    expect: bool
+
+    def __str__(self) -> str:
+        return f"require {'' if self.expect else 'not '}{self.cond}"
+
+
+Step = Union[SetLocal, Require]
+
+
+@dataclass(frozen=True, slots=True)
+class Branch:
+    """One way an edge can go: run ``steps`` in order (all Requires must hold), then go to ``target``."""
+
+    target: int
+    steps: tuple[Step, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Edge:
+    """Leave the state when an event of ``match`` is triggered (the first matching edge wins).
+
+    The branches partition what can happen: at run time exactly one has all its Requires true; the
+    checker, which does not track real locals, takes every branch.  ``may_skip`` says the guard reads
+    a real local, so the checker also considers the edge not firing.
     """
 
     match: Match
-    targets: tuple[int, ...]
-    updates: tuple[tuple[str, IExpr], ...] = ()
+    branches: tuple[Branch, ...]
     span: Span | None = None
+    may_skip: bool = False
+
+    @property
+    def targets(self) -> tuple[int, ...]:
+        return tuple(dict.fromkeys(b.target for b in self.branches))
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,7 +213,7 @@ class Automaton:
     source: str                              # the declaration it came from (rule name for reports)
     span: Span | None = None
     locals: tuple[str, ...] = ()             # real-valued locals the runtime tracks
-    initial_locals: tuple[tuple[str, Value], ...] = ()
+    initial_locals: tuple[tuple[str, IExpr], ...] = ()    # real locals set before the first sync
 
     def graph(self) -> nx.DiGraph:
         """The automaton as a networkx graph, for drawing and analysis (never for the product)."""

@@ -13,134 +13,382 @@ from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, error
 
 # ---------------------------------------------------------------- syntax errors in words
+#
+# lark reports a syntax error as the token it could not use and the terminals it would have
+# accepted.  Token names mean nothing to a user, so the message is rebuilt from the tokens around
+# the error: what was found, what was wanted (in words, from the expected set and the token
+# before), the bracket left open, and a hint for the usual slips (`=` for `==`, `&&`, a missing
+# `->`, a keyword used as a name...).
 
-_WORDS = {
-    "NAME": "a name", "NUMBER": "a number", "STRING": "a string", "_NL": "a new line",
-    "SEMICOLON": "`;`", "$END": "the end of the file", "COMP_OP": "a comparison",
-    "LBRACE": "`{`", "RBRACE": "`}`", "LPAR": "`(`", "RPAR": "`)`", "LSQB": "`[`", "RSQB": "`]`",
-    "COMMA": "`,`", "COLON": "`:`", "EQUAL": "`=`", "DOT": "`.`", "DOTDOT": "`..`", "ARROW": "`->`",
-    "PLUS": "`+`", "MINUS": "`-`", "STAR": "`*`", "SLASH": "`/`", "PERCENT": "`%`",
+_PUNCT = {
+    "LBRACE": "{", "RBRACE": "}", "LPAR": "(", "RPAR": ")", "LSQB": "[", "RSQB": "]", "COMMA": ",",
+    "COLON": ":", "SEMICOLON": ";", "EQUAL": "=", "DOT": ".", "DOTDOT": "..", "ARROW": "->", "PLUS": "+",
+    "MINUS": "-", "STAR": "*", "SLASH": "/", "PERCENT": "%", "POW": "**",
 }
-_DECL_KEYWORDS = ("ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO",
-                  "RULE", "MODIFIER", "DNN", "PROPERTY")
-_EXPR_START = {"NAME", "NUMBER", "STRING", "TRUE", "FALSE", "LPAR", "MINUS", "NOT", "IF"}
+_KEYWORDS = frozenset({
+    "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO", "PROPERTY",
+    "MODIFIER", "RULE", "DNN", "STATE", "ON", "DO", "MODIFY", "PICK", "ELSE", "AS", "IF", "THEN", "REQUEST",
+    "WAIT", "BLOCK", "UNTIL", "VAR", "LOOP", "REPEAT", "BREAK", "ASSERT", "WHEN", "EXCEPT", "OR", "AND",
+    "NOT", "IS", "PRIORITY", "HOT", "REPLAY", "ANY", "BOOL", "INT", "REAL", "TRUE", "FALSE",
+})
+_DECL_KEYWORDS = frozenset({"ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET",
+                            "SCENARIO", "PROPERTY", "MODIFIER", "RULE", "DNN"})
+_CLAUSE_KEYWORDS = frozenset({"REQUEST", "WAIT", "BLOCK", "AS", "PRIORITY", "HOT", "REPLAY", "UNTIL", "IF", "DO"})
+_EXPR_START = frozenset({"NAME", "NUMBER", "STRING", "TRUE", "FALSE", "LPAR", "MINUS", "NOT", "IF"})
+_OPERATORS = frozenset({"COMP_OP", "PLUS", "MINUS", "STAR", "SLASH", "PERCENT", "POW", "AND", "OR", "IS",
+                        "DOT", "LSQB", "LPAR"})
+_END = frozenset({"_NL", "SEMICOLON", "$END"})
+_OPENERS = {"LBRACE": "RBRACE", "LPAR": "RPAR", "LSQB": "RSQB"}
+_CLOSERS = {v: k for k, v in _OPENERS.items()}
+_STMT_START = frozenset({"VAR", "LOOP", "REPEAT", "IF", "BREAK", "ASSERT", "STATE", "ON", "MODIFY", "WHEN"})
+_NAMED = {"SCENARIO", "PROPERTY", "MODIFIER", "RULE", "STATE", "ENUM", "DNN", "EVENT", "CONST", "SET"}
+
+#: what a name is for, by the token just before it
+_NAME_AFTER = {
+    "REQUEST": "an event to request", "WAIT": "an event to wait for", "BLOCK": "an event to block",
+    "UNTIL": "an event", "ON": "an event", "MODIFY": "an event", "PICK": "an event", "WHEN": "an event",
+    "EXCEPT": "an event", "IS": "an event pattern", "AS": "a name for the event",
+    "SCENARIO": "a name for the scenario", "PROPERTY": "a name for the property",
+    "MODIFIER": "a name for the modifier", "RULE": "a name for the rule", "STATE": "a name for the state",
+    "ENUM": "a name for the enum", "EVENT": "a name for the event", "CONST": "a name for the constant",
+    "SET": "a name for the set", "DNN": "a name for the dnn", "VAR": "a name for the variable",
+    "ENVIRONMENT": "the name of an environment", "STRATEGY": "`uniform` or `priority`",
+    "DO": "a variable to assign",
+}
+
+_CHAR_HINTS = {
+    "→": ("`→` is not an operator", "write `->`"), "≤": ("`≤` is not an operator", "write `<=`"),
+    "≥": ("`≥` is not an operator", "write `>=`"), "≠": ("`≠` is not an operator", "write `!=`"),
+    "×": ("`×` is not an operator", "write `*`"), "÷": ("`÷` is not an operator", "write `/`"),
+    "−": ("`−` (a Unicode minus) is not an operator", "write `-`"),
+    "“": ("curly quotes do not make a string", 'use straight double quotes: "..."'),
+    "”": ("curly quotes do not make a string", 'use straight double quotes: "..."'),
+    "‘": ("curly quotes do not make a string", 'use straight double quotes: "..."'),
+    "’": ("curly quotes do not make a string", 'use straight double quotes: "..."'),
+}
 
 
-def _word(term: str) -> str:
-    if term in _WORDS:
-        return _WORDS[term]
-    if term.startswith("__ANON"):
-        return "an operator"
-    return f"`{term.lower()}`"
+class _Ctx(NamedTuple):
+    """The tokens before a syntax error, as the parser saw them."""
+
+    tokens: list[Token]         # significant tokens before the error (newlines that end statements kept)
+    open: list[Token]           # brackets still open at the error, outermost first
+
+    @property
+    def prev(self) -> Token | None:
+        return self.tokens[-1] if self.tokens else None
+
+    def statement(self) -> list[Token]:
+        """The tokens of the statement the error is in (since the last newline, `;`, `{` or `}`)."""
+        out: list[Token] = []
+        depth = 0
+        for tok in reversed(self.tokens):
+            if tok.type in ("RPAR", "RSQB"):
+                depth += 1
+            elif tok.type in ("LPAR", "LSQB"):
+                if depth == 0:
+                    out.append(tok)
+                    continue
+                depth -= 1
+            elif depth == 0 and tok.type in ("_NL", "SEMICOLON", "LBRACE", "RBRACE"):
+                break
+            out.append(tok)
+        return out[::-1]
+
+    def starts_with(self, *types: str) -> bool:
+        st = self.statement()
+        return bool(st) and st[0].type in types
 
 
-def _expected_words(expected: set[str]) -> list[str]:
-    exp = set(expected)
-    words: list[str] = []
-    if _EXPR_START <= exp:
-        exp -= _EXPR_START
-        words.append("an expression")
-    if len(exp & set(_DECL_KEYWORDS)) >= 5:
-        exp -= set(_DECL_KEYWORDS)
-        words.append("a declaration (`scenario`, `event`, `rule`, `const`, ...)")
-    if {"_NL", "SEMICOLON"} <= exp:
-        exp -= {"_NL", "SEMICOLON"}
-        words.append("the end of the statement")
-    words.extend(sorted(_word(t) for t in exp if t != "WS"))
-    return words
+def _context(text: str, upto: int) -> _Ctx:
+    from ..grammar import parser
+
+    tokens: list[Token] = []
+    opened: list[Token] = []
+    try:
+        for tok in parser().lex(text):
+            if tok.start_pos is None or tok.start_pos >= upto:
+                break
+            tokens.append(tok)
+            if tok.type in _OPENERS:
+                opened.append(tok)
+            elif tok.type in _CLOSERS and opened and opened[-1].type == _CLOSERS[tok.type]:
+                opened.pop()
+    except UnexpectedInput:
+        pass
+    return _Ctx(tokens, opened)
 
 
-def _tok_text(tok: Token) -> str:
+def _show(tok: Token) -> str:
+    """A token as a user reads it in a message."""
     if tok.type == "_NL":
-        return "a new line"
+        return "the end of the line"
     if tok.type == "$END":
         return "the end of the file"
+    if tok.type == "SEMICOLON":
+        return "`;`"
+    if tok.type == "NAME":
+        return f"the name `{tok}`"
+    if tok.type == "NUMBER":
+        return f"the number `{tok}`"
+    if tok.type == "STRING":
+        return "a string"
+    if tok.type in _KEYWORDS:
+        return f"the keyword `{tok}`"
     return f"`{tok}`"
 
 
-def _unclosed_brace(text: str) -> tuple[int, int] | None:
-    """Line and column of the innermost `{` that is never closed, ignoring comments and strings."""
-    stack: list[tuple[int, int]] = []
-    line, col, i = 1, 1, 0
-    in_str = False
-    while i < len(text):
-        ch = text[i]
-        if in_str:
-            if ch == "\\":
-                i += 1
-                col += 1
-            elif ch == '"' or ch == "\n":
-                in_str = False
-        elif ch == "#":
-            while i < len(text) and text[i] != "\n":
-                i += 1
-            continue
-        elif ch == '"':
-            in_str = True
-        elif ch == "{":
-            stack.append((line, col))
-        elif ch == "}" and stack:
-            stack.pop()
-        if ch == "\n":
-            line, col = line + 1, 1
+def _join_words(words: list[str]) -> str:
+    if len(words) <= 1:
+        return "".join(words)
+    return ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
+    """The expected terminals in words, most useful first, at most four."""
+    exp = set(expected) - {"WS", "COMMENT"}
+    prev = ctx.prev.type if ctx.prev is not None else None
+    words: list[str] = []
+    ends = bool(exp & {"_NL", "SEMICOLON"})
+    # closing brackets and the arrow are the likeliest thing missing: name them first
+    for term in ("RPAR", "RSQB", "ARROW", "COLON", "DOTDOT", "EQUAL", "LBRACE"):
+        if term in exp:
+            words.append(f"`{_PUNCT[term]}`")
+    if exp & _EXPR_START == _EXPR_START or ({"NUMBER", "STRING", "TRUE", "NOT"} <= exp):
+        words.append("an expression")
+    elif "NAME" in exp:
+        if prev == "ARROW" and ctx.starts_with("ON"):
+            words.append("the name of the next state")
+        elif prev == "ARROW" and ctx.starts_with("DNN"):
+            words.append("an output event")
+        elif prev == "COLON" and ctx.starts_with("DNN"):
+            words.append("the input event")
+        elif prev == "COLON":
+            words.append("a type (`bool`, `int LO..HI`, `real`, `real[K]` or an enum)")
+            exp -= {"BOOL", "INT", "REAL"}
+        elif prev in _NAME_AFTER:
+            words.append(_NAME_AFTER[prev])
+            exp -= {"PRIORITY", "ANY"}
         else:
-            col += 1
-        i += 1
-    return stack[-1] if stack else None
+            words.append("a name")
+    elif "STRING" in exp:
+        words.append("a string")
+    elif "NUMBER" in exp:
+        words.append("a number")
+    if "ANY" in exp and "NAME" in exp:
+        words.append("`any`")
+    if "PICK" in exp:
+        words.append("`pick`")
+    if ends or "$END" in exp:
+        words.append("the end of the statement" if ends or prev not in (None, "_NL", "SEMICOLON")
+                     else "the end of the file")
+    elif "RBRACE" in exp:
+        words.append("`}`")
+    if "COMMA" in exp and not ends and exp & {"RPAR", "RSQB", "RBRACE"}:
+        words.insert(0, "`,`")             # inside a list: `,` or the closing bracket
+    if len(exp & _DECL_KEYWORDS) >= 5:
+        words.append("a declaration (`event`, `scenario`, `rule`, `const`, ...)")
+    clauses = sorted(exp & _CLAUSE_KEYWORDS - {"IF", "DO", "REPLAY"})
+    if not words and clauses:
+        words.append(_join_words([f"`{c.lower()}`" for c in clauses]))
+    others = sorted(exp & _KEYWORDS - _DECL_KEYWORDS - _CLAUSE_KEYWORDS - _EXPR_START
+                    - {"ANY", "PICK", "PRIORITY", "BOOL", "INT", "REAL", "OR", "AND", "IS", "NOT"})
+    for kw in others:
+        if len(words) < 4:
+            words.append(f"`{kw.lower()}`")
+    if not words and exp & _OPERATORS:
+        words.append("an operator")
+    if not words:
+        words.extend(sorted(f"`{_PUNCT[t]}`" for t in exp if t in _PUNCT))
+    return list(dict.fromkeys(words))[:4]
+
+
+def _opener_owner(ctx: _Ctx, opener: Token) -> str:
+    """`scenario S`, `loop`, `state go`...: what a `{` belongs to, for messages."""
+    i = next(k for k, t in enumerate(ctx.tokens) if t is opener)
+    j = i
+    while j > 0 and ctx.tokens[j - 1].type not in ("_NL", "SEMICOLON", "LBRACE", "RBRACE"):
+        j -= 1
+    head = ctx.tokens[j:i]
+    if not head:
+        if j > 0 and ctx.tokens[j - 1].type == "RBRACE":
+            return "this block"
+        return "this block"
+    first = head[0]
+    if first.type in ("INPUT", "OUTPUT") and len(head) > 1:
+        first, head = head[1], head[1:]
+    if first.type == "ELSE":
+        return "`else`"
+    if first.type in _NAMED and len(head) > 1 and head[1].type == "NAME":
+        return f"`{first} {head[1]}`"
+    if first.type in _KEYWORDS:
+        return f"`{first}`"
+    return "this block"
+
+
+def _after(tok: Token, file: str) -> Span:
+    """The one-character span just after a token (where something is missing)."""
+    line = tok.end_line or tok.line or 1
+    col = tok.end_column or ((tok.column or 1) + len(str(tok)))
+    return Span(file, line, col, line, col + 1)
+
+
+def _tok_span(tok: Token, file: str) -> Span:
+    line0, col0 = tok.line or 1, tok.column or 1
+    end_line = tok.end_line or line0
+    end_col = tok.end_column or (col0 + len(str(tok)))
+    if end_line != line0:               # a newline token: mark one column
+        end_line, end_col = line0, col0 + 1
+    return Span(file, line0, col0, end_line, end_col)
+
+
+def _eof_span(text: str, file: str) -> Span:
+    lines = text.splitlines() or [""]
+    line = len(lines)
+    while line > 1 and not lines[line - 1].strip():
+        line -= 1
+    src = lines[line - 1]
+    code = src.split("#", 1)[0].rstrip() if '"' not in src else src.rstrip()
+    col = len(code) + 1
+    return Span(file, line, col, line, col + 1)
+
+
+def _char_diagnostic(exc: UnexpectedCharacters, text: str, file: str) -> Diagnostic:
+    pos = exc.pos_in_stream or 0
+    ch = text[pos] if pos < len(text) else "?"
+    nxt = text[pos + 1] if pos + 1 < len(text) else ""
+    span = Span(file, exc.line, exc.column, exc.line, exc.column + 1)
+    if ch == "'":
+        end = text.find("'", pos + 1)
+        nl = text.find("\n", pos)
+        if end != -1 and (nl == -1 or end < nl):
+            span = Span(file, exc.line, exc.column, exc.line, exc.column + end - pos + 1)
+        return error("syntax", "single quotes do not make a string", span, label="use double quotes",
+                     help='write strings in double quotes: "..."')
+    if ch == '"':
+        return error("syntax", "this string is never closed", span, label="the string starts here",
+                     help='end it with `"` on the same line (write `\\"` for a quote inside it)')
+    if ch in "&|" and nxt == ch:
+        word = "and" if ch == "&" else "or"
+        return error("syntax", f"`{ch * 2}` is not an operator in `.bp`",
+                     Span(file, exc.line, exc.column, exc.line, exc.column + 2), label=f"write `{word}`",
+                     help=f"logical operators are words: `and`, `or`, `not`; write `{word}` here")
+    if ch in "&|":
+        word = "and" if ch == "&" else "or"
+        return error("syntax", f"`{ch}` is not an operator in `.bp`", span, label=f"write `{word}`",
+                     help="logical operators are words: `and`, `or`, `not`")
+    if ch == "!":
+        return error("syntax", "`!` is not an operator in `.bp`", span, label="write `not`",
+                     help="negate with `not x`; `!=` means not equal")
+    if ch in _CHAR_HINTS:
+        msg, hint = _CHAR_HINTS[ch]
+        return error("syntax", msg, span, label="not valid here", help=hint)
+    if ch == "`":
+        shown = "a backtick"
+    elif ch.isprintable() and not ch.isspace():
+        shown = f"`{ch}`"
+    else:
+        shown = f"U+{ord(ch):04X}"
+    return error("syntax", f"unexpected character {shown}", span, label="not part of the language",
+                 help="remove it (comments start with `#`)")
 
 
 def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
-    """One diagnostic for a lark syntax error, with the expected input named in words."""
+    """One diagnostic for a lark syntax error: what was found, what was expected, in words."""
     if isinstance(exc, UnexpectedCharacters):
-        pos = exc.pos_in_stream or 0
-        ch = text[pos] if pos < len(text) else "?"
-        span = Span(file, exc.line, exc.column, exc.line, exc.column + 1)
-        char_hints: list[str] = []
-        if ch == "'":
-            char_hints.append('strings use double quotes: "..."')
-        elif ch in "&|":
-            char_hints.append("write `and` / `or` for logical operators")
-        elif ch == "!":
-            char_hints.append("write `not` for negation, `!=` for inequality")
-        else:
-            char_hints.append("remove it; comments start with `#`")
-        return error("syntax", f"unexpected character `{ch}`", span, label="not valid here", help=char_hints)
+        return _char_diagnostic(exc, text, file)
     assert isinstance(exc, UnexpectedToken | UnexpectedEOF)
     tok: Token = exc.token if isinstance(exc, UnexpectedToken) else Token("$END", "")
-    expected = set(getattr(exc, "expected", None) or getattr(exc, "accepts", None) or ())
-    if isinstance(exc, UnexpectedToken) and exc.accepts:
-        expected = set(exc.accepts)
-    words = _expected_words(expected)
-    if tok.type == "$END" or getattr(tok, "line", None) is None:
-        lines = text.splitlines() or [""]
-        line = len(lines)
-        col = len(lines[-1]) + 1
-        span = Span(file, line, col, line, col + 1)
+    at_end = tok.type == "$END" or getattr(tok, "start_pos", None) is None
+    expected = set(getattr(exc, "accepts", None) or getattr(exc, "expected", None) or ())
+    ctx = _context(text, len(text) if at_end else tok.start_pos or 0)
+    prev = ctx.prev
+
+    # a bracket left open: the commonest syntax error, and the one lark explains worst
+    if at_end and ctx.open:
+        opener = ctx.open[-1]
+        closer = _PUNCT[_OPENERS[opener.type]]
+        owner = _opener_owner(ctx, opener) if opener.type == "LBRACE" else "this expression"
+        return error("syntax", f"the file ends before this `{opener}` is closed", _tok_span(opener, file),
+                     label=f"this `{opener}` has no matching `{closer}`",
+                     labels=[Label(_eof_span(text, file), "the file ends here")],
+                     help=f"add `{closer}` to end {owner}")
+    if tok.type in _DECL_KEYWORDS and ctx.open and ctx.open[-1].type == "LBRACE":
+        opener = ctx.open[-1]
+        owner = _opener_owner(ctx, opener)
+        last = next((t for t in reversed(ctx.tokens) if t.type != "_NL"), opener)
+        return error("syntax", f"missing `}}` before `{tok}`: {owner} is not closed", _tok_span(tok, file),
+                     label=f"a new declaration starts here, but {owner} is still open",
+                     labels=[Label(_tok_span(opener, file), "this `{` is not closed")],
+                     help=f"add `}}` to end {owner} (after line {last.end_line or last.line})")
+    if tok.type in _CLOSERS:
+        want = _CLOSERS[tok.type]
+        if not ctx.open or all(o.type != want for o in ctx.open):
+            return error("syntax", f"this `{tok}` has no matching `{_PUNCT[want]}`", _tok_span(tok, file),
+                         label="closes nothing", help="remove it, or add the missing opening bracket before it")
+        if ctx.open[-1].type != want:
+            inner = ctx.open[-1]
+            close = _PUNCT[_OPENERS[inner.type]]
+            return error("syntax", f"expected `{close}` before `{tok}`", _tok_span(tok, file),
+                         label=f"`{close}` expected before this",
+                         labels=[Label(_tok_span(inner, file), f"this `{inner}` is not closed")],
+                         help=f"add `{close}` to close the `{inner}`")
+
+    # where to point: at the token, or just after the previous one when the token is on a later line
+    if at_end or tok.type == "_NL" or (prev is not None and tok.line is not None and prev.end_line is not None
+                                       and tok.line > prev.end_line):
+        span = _after(prev, file) if prev is not None and prev.type != "_NL" else (
+            _eof_span(text, file) if at_end else _tok_span(tok, file))
+        found = "the end of the file" if at_end else (
+            "the end of the line" if tok.type == "_NL" else f"{_show(tok)} on line {tok.line}")
+        later_line = True
     else:
-        line0, col0 = tok.line or 1, tok.column or 1
-        end_col = tok.end_column or (col0 + len(str(tok)))
-        span = Span(file, line0, col0, tok.end_line or line0, end_col)
-    found = _tok_text(tok)
-    msg = f"unexpected {found}"
-    if words:
-        msg += "; expected " + (words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1])
+        span = _tok_span(tok, file)
+        found = _show(tok)
+        later_line = False
+    words = _expected_words(expected, ctx)
+    after = ""
+    if prev is not None and (prev.type in _KEYWORDS or prev.type in _PUNCT) and prev.type not in (
+            "RPAR", "RSQB", "RBRACE", "TRUE", "FALSE", "BREAK", "HOT", "REPLAY", "ANY", "SEMICOLON"):
+        after = f" after `{prev}`"
+    msg = f"expected {_join_words(words)}{after}, found {found}" if words else f"unexpected {found}"
+    label = f"expected {words[0]}" if words else "unexpected here"
     hints: list[str] = []
     labels: list[Label] = []
-    if tok.type in ("$END", "RBRACE") and "RBRACE" in expected or tok.type == "$END":
-        where = _unclosed_brace(text)
-        if where is not None:
-            labels.append(Label(Span(file, where[0], where[1], where[0], where[1] + 1), "this `{` is not closed"))
-            hints.append("add the missing `}`")
-    if tok.type == "NAME" and ({"_NL", "SEMICOLON"} & expected):
-        hints.append("put each statement on its own line, or separate them with `;`")
-    if tok.type == "EQUAL" and "COMP_OP" in expected:
-        hints.append("compare with `==`; `=` assigns")
-    if tok.type == "LBRACE" and "ARROW" in expected:
-        hints.append("an `on` clause names its target state: `on E -> next`")
-    kw = str(tok).lower()
-    if tok.type not in ("NAME", "$END") and kw.isalpha() and "NAME" in expected:
-        hints.append(f"`{kw}` is a keyword and cannot be used as a name")
-    return error("syntax", msg, span, label="unexpected here", labels=labels, help=hints)
+    kw = str(tok)
+    if tok.type in _KEYWORDS and "NAME" in expected and not later_line:
+        hints.append(f"`{kw}` is a keyword, so it cannot be a name; choose another name")
+    if tok.type == "EQUAL":
+        nxt = text[(tok.end_pos or 0):(tok.end_pos or 0) + 1]
+        if nxt == ">":
+            hints.append("write `->`")
+        else:
+            hints.append("to compare, write `==`; a single `=` only assigns (`x = e`) or names a field (`E(f = v)`)")
+    if "ARROW" in expected:
+        if ctx.starts_with("ON"):
+            hints.append("an `on` clause ends with the state to go to: `on E -> next`")
+        elif ctx.starts_with("MODIFY"):
+            hints.append("a `modify` clause ends with its replacement: `modify E -> E2` or `modify E -> pick P`")
+        elif ctx.starts_with("DNN"):
+            hints.append("a dnn binding reads `dnn NAME: INPUT -> OUTPUT { ... }`")
+    if tok.type == "COLON" and "LBRACE" in expected:
+        hints.append("blocks are written in braces: `if c { ... }`, `loop { ... }`")
+    elif tok.type == "LBRACE" and "THEN" in expected:
+        hints.append("an `if` inside an expression reads `if c then a else b`; an `if` statement starts its own line")
+    if tok.type == "ELSE" and not ctx.starts_with("MODIFY", "RULE"):
+        hints.append("`else` follows the `}` of an `if` statement, or a `pick` in a `modify` clause")
+    if not hints and expected & {"_NL", "SEMICOLON"} and (tok.type == "NAME" or tok.type in _STMT_START):
+        hints.append("end the statement before it: start a new line or write `;`")
+    if tok.type == "NAME" and "COMMA" in expected and "RBRACE" in expected and ctx.starts_with("ENUM"):
+        hints.append("separate enum members with `,`")
+    elif tok.type in ("NAME", "NUMBER") and "COMMA" in expected and "RPAR" in expected:
+        hints.append("separate arguments with `,`")
+    if tok.type == "NUMBER" and prev is not None and prev.type == "NUMBER" and "." in str(prev) + kw:
+        hints.append("write a range as `LO..HI` with two dots")
+    if ctx.open and ctx.open[-1].type in ("LPAR", "LSQB") and (at_end or tok.type in _DECL_KEYWORDS):
+        inner = ctx.open[-1]
+        labels.append(Label(_tok_span(inner, file), f"this `{inner}` is not closed"))
+    return error("syntax", msg, span, label=label, labels=labels, help=hints)
 
 
 # ---------------------------------------------------------------- tree -> AST

@@ -332,7 +332,7 @@ def test_simplex_combinations() -> None:
     base = C.enumerate_cubes([score >= 0, score <= 1], [score < q("0.2"), score < q("0.3")])
     assert len(base) == 3
     scores = [z3.Real(f"Act{i}.score") for i in range(3)]
-    groups = [([], base.substitute([(score, s)])) for s in scores]
+    groups: list[tuple[list[z3.BoolRef], C.CubeSet]] = [([], base.substitute([(score, s)])) for s in scores]
     combos = C.enumerate_combinations(groups, C.simplex(scores))
     low = base.index((True, True))  # score < 0.2
     mid = base.index((False, True))  # 0.2 <= score < 0.3

@@ -180,14 +180,7 @@ def test_limits_stop_cleanly() -> None:
     res = explore(counters(3, 9), timeout=0.0)
     assert not res.complete and res.stop_reason == "timeout"
     seen: list[dict[str, float]] = []
-    import verify.explore as ex_mod
-
-    old = ex_mod.PROGRESS_EVERY
-    ex_mod.PROGRESS_EVERY = 0.0
-    try:
-        explore(counters(3, 3), progress=seen.append)
-    finally:
-        ex_mod.PROGRESS_EVERY = old
+    explore(counters(3, 3), progress=seen.append, progress_every=0.0)
     assert seen and {"depth", "states", "frontier", "transitions", "states_per_s"} <= set(seen[0])
 
 
@@ -214,9 +207,11 @@ def test_hash_engine_on_random_model() -> None:
 def random_tables(seed: int) -> ProductTables:
     """A random small program: threads with masks, alts, hot/error/prio, modifiers of all kinds, low."""
     rng = np.random.default_rng(seed)
-    E = int(rng.integers(1, 6)) if rng.random() < 0.9 else int(rng.integers(64, 70))
+    E = int(rng.integers(2, 7)) if rng.random() < 0.9 else int(rng.integers(64, 70))
     W = words(E)
     used = rng.choice(E, size=min(E, 5), replace=False)        # keep wide alphabets sparse
+    rich = rng.random() < 0.5          # bigger spaces: few blocks, no errors, less hot
+    p_req, p_blk, p_hot = (0.6, 0.05, 0.1) if rich else (0.5, 0.12, 0.3)
 
     def mask(p: float) -> np.ndarray:
         return bitset([int(e) for e in used if rng.random() < p], E)
@@ -227,26 +222,26 @@ def random_tables(seed: int) -> ProductTables:
         for s in range(S):
             for e in used:
                 r = rng.random()
-                if r < 0.45:
-                    nxt[s, e] = rng.integers(S)
-                elif r < 0.55:
+                if r < 0.6:
+                    nxt[s, e] = (s + rng.integers(1, S)) % S if rich and S > 1 else rng.integers(S)
+                elif r < 0.7:
                     alts.append(tuple(int(x) for x in rng.integers(S, size=int(rng.integers(1, 4)))))
                     nxt[s, e] = -len(alts)
         return nxt, tuple(alts)
 
     threads = []
-    for i in range(int(rng.integers(1, 4))):
-        S = int(rng.integers(1, 5))
+    for i in range(int(rng.integers(1, 5))):
+        S = int(rng.integers(2 if rich else 1, 6))
         nxt, alts = nxt_table(S)
-        n_err = int(rng.integers(0, 2))
+        n_err = 0 if rich else int(rng.integers(0, 2))
         threads.append(ThreadTable(
             name=f"T{i}", kind="scenario", state_names=tuple(map(str, range(S))),
-            req=np.array([mask(0.4) for _ in range(S)]).reshape(S, W),
-            blk=np.array([mask(0.2) for _ in range(S)]).reshape(S, W),
+            req=np.array([mask(p_req) for _ in range(S)]).reshape(S, W),
+            blk=np.array([mask(p_blk) for _ in range(S)]).reshape(S, W),
             nxt=nxt, alts=alts,
             prio=rng.integers(0, 3, size=S).astype(np.int32),
-            hot=rng.random(S) < 0.3,
-            error=np.where(rng.random(S) < 0.1 * n_err, 0, NONE).astype(np.int32),
+            hot=rng.random(S) < p_hot,
+            error=np.where((rng.random(S) < 0.15 * n_err) & (np.arange(S) > 0), 0, NONE).astype(np.int32),
             errors=("boom",) if n_err else (),
         ))
     mods = []

@@ -510,8 +510,9 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
             decided: set[int] = set()
             for e in st.edges:
                 ids = set(alpha.ids(e.match)) - decided
-                decided |= ids
-                targets = e.targets
+                if not e.may_skip:  # a guard on a real local may not hold: later clauses still get the event
+                    decided |= ids
+                targets = e.targets + ((s,) if e.may_skip and s not in e.targets else ())
                 if combos is not None and s == 0:
                     targets = tuple(range(1, S))
                 elif combos is not None:

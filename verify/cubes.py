@@ -127,7 +127,9 @@ class CubeSet:
         for i in range(len(self.predicates)):
             v = self._preds.value(i, env)
             if v is None:
-                raise ValueError(f"cannot decide predicate {literal_text(self.predicates[i])} at {assignment}")
+                raise ValueError(
+                    f"cannot decide predicate {literal_text(self.predicates[i])} at {assignment}"
+                )
             out.append(v)
         return tuple(out)
 
@@ -673,18 +675,25 @@ def _term_text(e: z3.ExprRef) -> str:
         if kind == z3.Z3_OP_TO_REAL:
             return _term_text(e.arg(0))
         if kind == z3.Z3_OP_UMINUS:
-            return "-" + _paren(e.arg(0), tight=True)
+            return "-" + _paren(e.arg(0), z3.Z3_OP_MUL)
         if kind in _INFIX and e.num_args() >= 2:
-            tight = kind in _TIGHT
-            text = _INFIX[kind].join(_paren(c, tight) for c in e.children())
+            kids = e.children()
+            first = _term_text(kids[0]) if kind == z3.Z3_OP_SUB else _paren(kids[0], kind)
+            text = _INFIX[kind].join([first, *(_paren(c, kind) for c in kids[1:])])
             return text.replace("+ -", "- ")
     return " ".join(str(e).split())
 
 
-def _paren(e: z3.ExprRef, tight: bool) -> str:
+def _paren(e: z3.ExprRef, parent: int) -> str:
+    """Child text, parenthesised where the parent operator binds tighter."""
     t = _term_text(e)
-    compound = z3.is_app(e) and e.decl().kind() in (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *(_TIGHT if tight else ()))
-    return f"({t})" if (tight and compound) else t
+    if parent in (z3.Z3_OP_ADD,) or not z3.is_app(e):
+        return t
+    kind = e.decl().kind()
+    loose = (z3.Z3_OP_ADD, z3.Z3_OP_SUB) if parent == z3.Z3_OP_MUL else (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *_TIGHT)
+    if parent == z3.Z3_OP_SUB:
+        loose = (z3.Z3_OP_ADD, z3.Z3_OP_SUB)
+    return f"({t})" if kind in loose else t
 
 
 def literal_text(p: z3.ExprRef, positive: bool = True) -> str:
@@ -1020,7 +1029,9 @@ class _CubeChecker:
                 env.update(trial)
         return exact
 
-    def _simplify(self, env: Env, signs: tuple[bool, ...], numeric: Sequence[tuple[str, bool]], exact: bool) -> bool:
+    def _simplify(
+        self, env: Env, signs: tuple[bool, ...], numeric: Sequence[tuple[str, bool]], exact: bool
+    ) -> bool:
         """Coordinate-wise passes replacing values by simpler ones until nothing changes (3 at most)."""
         for _ in range(3):  # a later coordinate's move can widen an earlier one's interval
             changed = False
@@ -1335,9 +1346,12 @@ def enumerate_cubes(
     n_queries = 0
     reason: str | None = None
     method = "dfs"
-    fast = _threshold_cubes(domain, atoms) if fast_path and all(
-        v.sort().kind() in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT, z3.Z3_BOOL_SORT) for v in variables
-    ) else None
+    fast = (
+        _threshold_cubes(domain, atoms)
+        if fast_path
+        and all(v.sort().kind() in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT, z3.Z3_BOOL_SORT) for v in variables)
+        else None
+    )
     if fast is not None:
         method = "threshold"
         name, cells = fast

@@ -414,15 +414,20 @@ class _Model:
     # ---------------------------------------------------------------------------------------
 
     def decode(self, codes: np.ndarray) -> list[np.ndarray]:
-        """Per-component local states of a code array."""
+        """Per-component local states of a code array (shifts and masks where the radix allows)."""
         out: list[np.ndarray] = []
         for c in range(self.K):
             r, s = self.radix[c], self.sizes[c]
             if s == 1:
                 out.append(np.zeros(codes.size, dtype=I64))
+                continue
+            last = c == self.K - 1
+            if r & (r - 1) == 0 and s & (s - 1) == 0:      # bit field
+                x = codes >> (r.bit_length() - 1) if r > 1 else codes
+                out.append(x if last else x & (s - 1))
             elif r == 1:
                 out.append(codes % s)
-            elif c == self.K - 1:
+            elif last:
                 out.append(codes // r)
             else:
                 out.append((codes // r) % s)
@@ -556,7 +561,7 @@ class _Search:
 
     def __init__(self, tables: ProductTables, max_states: int | None, timeout: float | None,
                  collect_all: bool, progress: Callable[[dict[str, float]], None] | None,
-                 store_edges: bool | None, engine: str) -> None:
+                 store_edges: bool | None, engine: str, progress_every: float) -> None:
         self.t0 = time.monotonic()
         self.tables = tables
         self.model = _Model(tables)
@@ -564,6 +569,7 @@ class _Search:
         self.deadline = None if timeout is None else self.t0 + timeout
         self.collect_all = collect_all
         self.progress = progress
+        self.progress_every = progress_every
         self.visited = _make_visited(engine, self.model.product)
         self.keep_all_edges = bool(store_edges)
         self.keep_hot_edges = self.model.has_hot and store_edges is not False
@@ -584,7 +590,7 @@ class _Search:
     def report(self, frontier: int, states: int) -> None:
         """Call the progress callback (at most about every PROGRESS_EVERY seconds)."""
         now = time.monotonic()
-        if now - self.last_report < PROGRESS_EVERY:
+        if now - self.last_report < self.progress_every:
             return
         self.last_report = now
         if self.progress is not None:
@@ -899,6 +905,7 @@ def explore(
     progress: Callable[[dict[str, float]], None] | None = None,
     store_edges: bool | None = None,
     engine: str = "auto",
+    progress_every: float = PROGRESS_EVERY,
 ) -> ExploreResult:
     """Explore every reachable state breadth first; check deadlocks, assertions, hot states and
     modifier outputs.
@@ -909,7 +916,8 @@ def explore(
     thread has a hot state; True keeps all edges and returns them in ``ExploreResult.edges``; False
     keeps none (no hot-cycle check).  ``engine``: "auto", "dense", "dense-bool" or "hash".
     """
-    return _Search(tables, max_states, timeout, collect_all, progress, store_edges, engine).run()
+    return _Search(tables, max_states, timeout, collect_all, progress, store_edges, engine,
+                   progress_every).run()
 
 
 

@@ -1,0 +1,741 @@
+"""Scenarios -> automata: flatten to instructions, then find the states by running the code.
+
+Both forms go through the same machine.  The sequential form flattens its statements (loops,
+`repeat` counters, `if`, `break`, `assert`); the state form becomes one sync instruction per state
+whose `on` clauses continue at their own `do` code followed by a jump to the target state.
+
+A lowered state is (sync instruction, values of the finite locals live there, bound family
+events live there).  From each state, every clause is run on every event it matches:
+
+- a test on the triggering event's payload becomes a guard on the edge (the checker splits it
+  into abstract events; the runtime evaluates it);
+- a test on a real-valued local cannot be decided here: both branches are kept, each carrying a
+  :class:`Require` step the runtime checks (the checker explores both);
+- assignments to real locals become :class:`SetLocal` steps, which only the runtime executes.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from . import ast as A
+from .check import Checked, Checker, FoldError, fold
+from .diagnostics import CompileError, Diagnostic, Span, error, warning
+from .ir import (
+    AState,
+    Automaton,
+    Branch,
+    Edge,
+    EvField,
+    IExpr,
+    IsMatch,
+    Lit,
+    Local,
+    Match,
+    ModifyRule,
+    Op,
+    Replacement,
+    Request,
+    Require,
+    SetLocal,
+    Step,
+)
+from .types import EventT, IntT, Type, Value, contains, domain, is_finite, show
+
+MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
+MAX_STATES = 200_000        # local states of one automaton
+
+
+class _Unknown:
+    """A value the lowering does not track (real locals, payloads of earlier data events)."""
+
+    def __repr__(self) -> str:
+        return "?"
+
+
+UNKNOWN = _Unknown()
+
+
+@dataclass
+class Ctx:
+    """What names mean inside one scenario instance."""
+
+    checked: Checked
+    params: dict[str, Value]
+    locals: dict[str, Type] = field(default_factory=dict)
+    binders: dict[str, EventT] = field(default_factory=dict)
+    diags: list[Diagnostic] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------- instructions
+
+@dataclass(frozen=True)
+class Clause:
+    """One way to leave a sync point: the events of ``patterns`` (with ``guard``) continue at ``cont``."""
+
+    patterns: tuple[A.Pattern, ...]
+    guard: A.Expr | None
+    binder: str | None
+    cont: int
+    span: Span
+
+
+@dataclass(frozen=True)
+class SyncSpec:
+    requests: tuple[A.EventPattern, ...]
+    replay: bool
+    blocks: tuple[A.Pattern, ...]
+    clauses: tuple[Clause, ...]
+    hot: bool
+    priority: A.Expr | None
+    modifies: tuple[A.Modify, ...]
+    span: Span
+    request_span: Span | None
+    block_span: Span | None
+    name: str | None = None          # the state's name in state form
+
+
+@dataclass(frozen=True)
+class Ins:
+    kind: str                        # sync | assign | inc | branch | repeat | jump | assert | end
+    a: object = None
+    b: object = None
+    c: object = None
+    span: Span | None = None
+
+
+class Flattener:
+    def __init__(self, ctx: Ctx):
+        self.ctx = ctx
+        self.code: list[Ins] = []
+        self.counter = itertools.count()
+
+    def emit(self, ins: Ins) -> int:
+        self.code.append(ins)
+        return len(self.code) - 1
+
+    def patch(self, at: int, ins: Ins) -> None:
+        self.code[at] = ins
+
+    # -- sequential form
+    def sequential(self, body: tuple[A.Stmt, ...]) -> list[Ins]:
+        self.block(body, None)
+        self.emit(Ins("end"))
+        return self.code
+
+    def block(self, stmts: tuple[A.Stmt, ...], breaks: list[int] | None) -> None:
+        for s in stmts:
+            self.stmt(s, breaks)
+
+    def stmt(self, s: A.Stmt, breaks: list[int] | None) -> None:
+        if isinstance(s, A.Sync):
+            p = s.point
+            at = len(self.code)
+            clauses = [Clause((r,), None, p.binder, at + 1, r.span) for r in p.requests]
+            clauses += [Clause(w.patterns, w.guard, p.binder, at + 1, w.span) for w in p.waits]
+            self.emit(Ins("sync", SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
+                                           p.span, p.request_span, p.block_span), span=p.span))
+        elif isinstance(s, A.VarDecl):
+            self.emit(Ins("assign", s.name, s.init, span=s.span))
+        elif isinstance(s, A.Assign):
+            self.emit(Ins("assign", s.name, s.value, span=s.span))
+        elif isinstance(s, A.Assert):
+            self.emit(Ins("assert", s.test, s.message, span=s.span))
+        elif isinstance(s, A.Break):
+            if breaks is not None:
+                breaks.append(self.emit(Ins("jump", None, span=s.span)))
+        elif isinstance(s, A.Loop):
+            top = len(self.code)
+            inner: list[int] = []
+            self.block(s.body, inner)
+            self.emit(Ins("jump", top, span=s.span))
+            self._close(inner)
+        elif isinstance(s, A.Repeat):
+            name = f"#rep{next(self.counter)}"
+            try:
+                n = fold(s.count, {**self.ctx.checked.consts, **self.ctx.params}, self.ctx.checked.enums)
+            except (FoldError, TypeError):
+                self.ctx.diags.append(error("not-constant", "`repeat` count must be known at compile time",
+                                            s.count.span))
+                n = 0
+            count = n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else 0
+            self.ctx.locals[name] = IntT(0, count)
+            self.emit(Ins("assign", name, A.Num(Fraction(0), "0", s.span), span=s.span))
+            top = self.emit(Ins("repeat", name, count, None, span=s.span))
+            inner2: list[int] = []
+            self.block(s.body, inner2)
+            self.emit(Ins("inc", name, span=s.span))
+            self.emit(Ins("jump", top, span=s.span))
+            self.patch(top, Ins("repeat", name, count, len(self.code), span=s.span))
+            self._close(inner2)
+        elif isinstance(s, A.If):
+            at = self.emit(Ins("branch", s.test, None, None, span=s.span))
+            self.block(s.then, breaks)
+            if s.orelse:
+                j = self.emit(Ins("jump", None, span=s.span))
+                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+                self.block(s.orelse, breaks)
+                self.patch(j, Ins("jump", len(self.code), span=s.span))
+            else:
+                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+
+    def _close(self, breaks: list[int]) -> None:
+        for b in breaks:
+            self.patch(b, Ins("jump", len(self.code), span=self.code[b].span))
+
+    # -- state form
+    def states(self, decl: A.ScenarioDecl) -> tuple[list[Ins], dict[str, int]]:
+        for s in decl.body:
+            if isinstance(s, A.VarDecl):
+                self.emit(Ins("assign", s.name, s.init, span=s.span))
+        start = self.emit(Ins("jump", None))
+        entry: dict[str, int] = {}
+        pending: list[tuple[int, str]] = []
+        for st in decl.states:
+            entry[st.name] = len(self.code)
+            for a in st.asserts:
+                self.emit(Ins("assert", a.test, a.message, span=a.span))
+            at = self.emit(Ins("sync", None))
+            clauses = []
+            for on in st.ons:
+                cont = len(self.code)
+                for u in on.updates:
+                    self.emit(Ins("assign", u.name, u.value, span=u.span))
+                pending.append((self.emit(Ins("jump", None, span=on.span)), on.target))
+                clauses.append(Clause(on.patterns, on.guard, on.binder, cont, on.span))
+            reqs = tuple(r for p in st.points for r in p.requests)
+            blocks = tuple(b for p in st.points for b in p.blocks)
+            prio = next((p.priority for p in st.points if p.priority is not None), None)
+            self.patch(at, Ins("sync", SyncSpec(
+                reqs, any(p.replay for p in st.points), blocks, tuple(clauses), any(p.hot for p in st.points), prio,
+                st.modifies, st.span, next((p.request_span for p in st.points if p.request_span), None),
+                next((p.block_span for p in st.points if p.block_span), None), st.name), span=st.span))
+        for at, target in pending:
+            self.patch(at, Ins("jump", entry[target], span=self.code[at].span))
+        first = decl.states[0].name
+        self.patch(start, Ins("jump", entry[first]))
+        self.emit(Ins("end"))
+        return self.code, entry
+
+
+# ---------------------------------------------------------------- liveness
+
+def reads(x: object) -> set[str]:
+    """Names an AST fragment reads."""
+    out: set[str] = set()
+
+    def walk(n: object) -> None:
+        if isinstance(n, A.Name):
+            out.add(n.id)
+        elif isinstance(n, tuple | list):
+            for c in n:
+                walk(c)
+        elif hasattr(n, "__dataclass_fields__"):
+            for f in n.__dataclass_fields__:
+                if f not in ("span", "name_span", "target_span"):
+                    walk(getattr(n, f))
+    walk(x)
+    return out
+
+
+def successors(code: list[Ins], i: int) -> list[int]:
+    ins = code[i]
+    if ins.kind == "jump":
+        return [ins.a] if isinstance(ins.a, int) else []
+    if ins.kind == "branch":
+        return [x for x in (ins.b, ins.c) if isinstance(x, int)]
+    if ins.kind == "repeat":
+        return [i + 1] + ([ins.c] if isinstance(ins.c, int) else [])
+    if ins.kind == "sync":
+        spec = ins.a
+        assert isinstance(spec, SyncSpec)
+        return list(dict.fromkeys(c.cont for c in spec.clauses))
+    if ins.kind == "end":
+        return []
+    return [i + 1]
+
+
+def liveness(code: list[Ins]) -> list[set[str]]:
+    """live[i]: names read at or after instruction i before being written (backward dataflow)."""
+    live: list[set[str]] = [set() for _ in code]
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(code) - 1, -1, -1):
+            ins = code[i]
+            out: set[str] = set()
+            for s in successors(code, i):
+                out |= live[s]
+            if ins.kind == "assign":
+                new = (out - {str(ins.a)}) | reads(ins.b)
+            elif ins.kind in ("inc", "repeat"):
+                new = out | {str(ins.a)}
+            elif ins.kind in ("branch", "assert"):
+                new = out | reads(ins.a)
+            elif ins.kind == "sync":
+                spec = ins.a
+                assert isinstance(spec, SyncSpec)
+                binders = {c.binder for c in spec.clauses if c.binder}
+                own = reads((spec.requests, spec.blocks, spec.priority, spec.modifies,
+                             tuple((c.patterns, c.guard) for c in spec.clauses)))
+                new = (out - binders) | (own - binders)
+            else:
+                new = out
+            if new != live[i]:
+                live[i] = new
+                changed = True
+    return live
+
+
+# ---------------------------------------------------------------- expressions over the state
+
+def simplify(e: IExpr) -> IExpr:
+    from .lower import simplify as _s
+
+    return _s(e)
+
+
+def compile_expr(e: A.Expr, ctx: Ctx) -> IExpr:
+    from .lower import compile_expr as _c
+
+    return _c(e, ctx)
+
+
+def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard: A.Expr | None = None
+                     ) -> list[Match]:
+    from .lower import compile_patterns as _cp
+
+    return _cp(pats, ctx, var, guard)
+
+
+def event_only(x: IExpr) -> bool:
+    """True when an expression depends only on the triggering event's payload (it becomes an edge guard)."""
+    if isinstance(x, Lit):
+        return True
+    if isinstance(x, EvField):
+        return x.var == "e"
+    if isinstance(x, Local):
+        return False
+    if isinstance(x, IsMatch):
+        return True
+    return all(event_only(a) for a in x.args)
+
+
+def concrete_in(m: Match, name: str, payload: Mapping[str, Value]) -> bool:
+    if m.event is not None and m.event != name:
+        return False
+    if m.event is None:
+        return not any(concrete_in(x, name, payload) for x in m.excepts)
+    return all(_same(payload.get(k), v) for k, v in m.fixed) and m.guard is None
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, int | Fraction) or not isinstance(b, int | Fraction):
+        return a == b
+    return Fraction(a) == Fraction(b)
+
+
+def subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[str, dict[str, Value]] | None
+          ) -> IExpr:
+    """Replace known locals, captured family events and the concrete triggering event by literals."""
+    return simplify(_subst(x, env, binder, event))
+
+
+def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[str, dict[str, Value]] | None
+           ) -> IExpr:
+    if isinstance(x, Local):
+        if x.name in (binder, "@e"):
+            return Local("@e")
+        v = env.get(x.name, UNKNOWN)
+        return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
+    if isinstance(x, EvField):
+        if x.var in (binder, "e"):
+            if event is not None and x.field in event[1] and x.index is None:
+                return Lit(event[1][x.field])
+            return EvField(x.field, x.index, "e")
+        v = env.get(x.var, UNKNOWN)
+        if isinstance(v, tuple) and x.index is None:
+            return Lit(dict(v[1])[x.field])
+        return x
+    if isinstance(x, Op):
+        if x.op.startswith("is@"):
+            var = x.op[3:]
+            inner = x.args[0]
+            assert isinstance(inner, IsMatch)
+            m = inner.match
+            if var in (binder, "e"):
+                if event is not None:
+                    return Lit(concrete_in(m, event[0], event[1]))
+                return IsMatch(m)
+            v = env.get(var, UNKNOWN)
+            if isinstance(v, tuple):
+                return Lit(concrete_in(m, v[0], dict(v[1])))
+            return Local(var)  # an earlier data event: not tracked
+        return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args))
+    return x
+
+
+def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
+    if a is None:
+        return b
+    if b is None:
+        return a
+    return simplify(Op("and", (a, b)))
+
+
+def _reads_real_local(x: IExpr | None) -> bool:
+    if isinstance(x, Local):
+        return not x.name.startswith("@")
+    if isinstance(x, Op):
+        return any(_reads_real_local(a) for a in x.args)
+    return False
+
+
+# ---------------------------------------------------------------- the machine
+
+Out = list[tuple[IExpr | None, tuple[Step, ...], int]]
+
+
+class Machine:
+    """Finds the reachable (instruction, live finite locals) states of one scenario instance."""
+
+    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx):
+        self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
+        self.diags = ctx.diags
+        self._collect_locals()
+        flat = Flattener(ctx)
+        if decl.states:
+            self.code, _ = flat.states(decl)
+        else:
+            self.code = flat.sequential(decl.body)
+        self.live = liveness(self.code)
+        self.keys: dict[tuple[int, tuple[tuple[str, object], ...]], int] = {}
+        self.states: list[AState | None] = []
+        self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []
+
+    def _collect_locals(self) -> None:
+        ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
+        ck.consts, ck.enums = dict(self.ctx.checked.consts), dict(self.ctx.checked.enums)
+        for s in _walk_stmts(self.decl.body):
+            if isinstance(s, A.VarDecl):
+                t = ck.resolve_type(s.type, s.name)
+                if t is not None:
+                    self.ctx.locals[s.name] = t
+            elif isinstance(s, A.Sync) and s.point.binder:
+                self.ctx.binders[s.point.binder] = EventT(())
+        for st in self.decl.states:
+            for on in st.ons:
+                if on.binder:
+                    self.ctx.binders[on.binder] = EventT(())
+            for m in st.modifies:
+                for b in _modify_binders(m):
+                    self.ctx.binders[b] = EventT(())
+
+    def finite(self, name: str) -> bool:
+        if name in self.ctx.binders:
+            return True
+        t = self.ctx.locals.get(name)
+        return t is not None and is_finite(t)
+
+    def key(self, pc: int, env: dict[str, object]) -> int:
+        live = self.live[pc]
+        kept = tuple(sorted((k, v) for k, v in env.items()
+                            if k in live and v is not UNKNOWN and self.finite(k)))
+        k = (pc, kept)
+        if k not in self.keys:
+            if len(self.keys) >= MAX_STATES:
+                raise CompileError([error("too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} "
+                                          "local states", self.decl.span, help="shrink the ranges of its locals")])
+            self.keys[k] = len(self.states)
+            self.states.append(None)
+            self.work.append((self.keys[k], pc, kept))
+        return self.keys[k]
+
+    def run(self) -> Automaton:
+        init: Out = []
+        self._run(0, {}, None, None, None, (), init, 0)
+        if len({t for _, _, t in init}) != 1:
+            self.diags.append(warning("nondeterministic-start", f"scenario `{self.name}` starts with a test on a "
+                                      "real-valued local; the checker explores every branch", self.decl.span))
+        initial_steps = init[0][1]
+        while self.work:
+            idx, pc, kept = self.work.pop(0)
+            self.states[idx] = self.make_state(pc, dict(kept))
+        first = init[0][2]
+        states = [s for s in self.states if s is not None]
+        if first != 0:
+            order = [first] + [i for i in range(len(states)) if i != first]
+            remap = {old: new for new, old in enumerate(order)}
+            states = [remap_state(states[o], remap) for o in order]
+        reals = tuple(n for n, t in self.ctx.locals.items() if not is_finite(t))
+        init_vals = tuple((s.name, s.value) for s in initial_steps if isinstance(s, SetLocal))
+        return Automaton(self.name, self.kind, tuple(states), self.decl.name, self.decl.span, reals,
+                         init_vals)
+
+    # -- one state
+    def make_state(self, pc: int, env: dict[str, object]) -> AState:
+        ins = self.code[pc]
+        label = self.label(pc, env)
+        if ins.kind == "end":
+            return AState(label, span=self.decl.span)
+        if ins.kind == "assert":
+            return AState(label, error=str(ins.b or "assertion failed"), span=ins.span)
+        spec = ins.a
+        assert isinstance(spec, SyncSpec)
+        reqs: list[Request] = []
+        for r in spec.requests:
+            reqs.extend(self.request(r, env, spec.replay))
+        blocks = [self.subst_match(m, env) for m in compile_patterns(spec.blocks, self.ctx, None)]
+        edges: list[Edge] = []
+        for cl in spec.clauses:
+            binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
+                                                     or self._read_before_sync(cl.cont, cl.binder))
+            for m in compile_patterns(cl.patterns, self.ctx, cl.binder, cl.guard):
+                m = self.subst_match(m, env)
+                if isinstance(m.guard, Lit) and m.guard.value is False:
+                    continue
+                may_skip = _reads_real_local(m.guard)
+                if any(_covers(e.match, m) for e in edges if not e.may_skip):
+                    continue  # an earlier clause always takes these events first
+                for case in self.cases(m, binder_read):
+                    outs: Out = []
+                    self._run(cl.cont, dict(env), cl.binder, case, None, (), outs, 0)
+                    by_guard: dict[IExpr | None, list[Branch]] = {}
+                    for g, steps, t in outs:
+                        br = Branch(t, steps)
+                        if br not in by_guard.setdefault(g, []):
+                            by_guard[g].append(br)
+                    for g, branches in by_guard.items():
+                        mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
+                        edges.append(Edge(mm, tuple(branches), cl.span, may_skip))
+        prio = 0
+        if spec.priority is not None:
+            v = subst(compile_expr(spec.priority, self.ctx), env, None, None)
+            prio = int(v.value) if isinstance(v, Lit) and isinstance(v.value, int) else 0
+        mods = tuple(self.modify(m, env) for m in spec.modifies)
+        return AState(label, tuple(reqs), tuple(blocks), tuple(edges), spec.hot, prio, None, mods, False, spec.span,
+                      spec.request_span, spec.block_span)
+
+    def label(self, pc: int, env: dict[str, object]) -> str:
+        ins = self.code[pc]
+        spec = ins.a if ins.kind == "sync" else None
+        if ins.kind == "end":
+            where = "end"
+        elif isinstance(spec, SyncSpec) and spec.name:
+            where = spec.name
+        elif ins.span is not None and ins.span.line:
+            where = f"{ins.span.line}:{ins.span.column}"
+        else:
+            where = f"@{pc}"
+        if ins.kind == "assert":
+            where = f"assert@{where}"
+        shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
+                 if k in self.live[pc] and v is not UNKNOWN and self.finite(k)]
+        return where + (" [" + ", ".join(shown) + "]" if shown else "")
+
+    def request(self, r: A.EventPattern, env: dict[str, object], replay: bool) -> list[Request]:
+        from .lower import pattern_args
+
+        ck = self.ctx.checked
+        if r.name not in ck.events:
+            return [Request(m.event, m.fixed, (), replay) for m in compile_patterns((r,), self.ctx, None) if m.event]
+        fixed, computed = pattern_args(r, ck.events[r.name], self.ctx)
+        comp = tuple((k, subst(e, env, None, None)) for k, e in computed)
+        lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
+        rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
+        return [Request(r.name, fixed + lits, rest, replay)]
+
+    def modify(self, m: A.Modify, env: dict[str, object]) -> ModifyRule:
+        from .lower import lower_modify
+
+        rule = lower_modify(m, self.ctx)
+        return ModifyRule(tuple(self.subst_match(x, env) for x in rule.matches),
+                          _subst_replacement(rule.replacement, env, self), rule.span)
+
+    def subst_match(self, m: Match, env: Mapping[str, object]) -> Match:
+        if m.guard is None:
+            return m
+        g = subst(m.guard, env, None, None)
+        return Match(m.event, m.fixed, m.excepts, None if isinstance(g, Lit) and g.value is True else g)
+
+    def cases(self, m: Match, concrete: bool) -> list[Match]:
+        """Split a match into concrete family members when the continuation reads the event."""
+        ck = self.ctx.checked
+        if not concrete:
+            return [m]
+        names = [m.event] if m.event is not None else list(ck.events)
+        out = []
+        for n in names:
+            ev = ck.events[n]
+            if not ev.finite:
+                out.append(Match(n, m.fixed, (), m.guard) if m.event is None else m)
+                continue
+            fixed = dict(m.fixed)
+            doms = [(f.name, (fixed[f.name],) if f.name in fixed else domain(f.type)) for f in ev.fields]
+            for combo in itertools.product(*(d for _, d in doms)):
+                payload = {f: v for (f, _), v in zip(doms, combo, strict=True)}
+                if m.event is None and any(concrete_in(x, n, payload) for x in m.excepts):
+                    continue
+                g = subst(m.guard, {}, "e", (n, payload)) if m.guard is not None else None
+                if isinstance(g, Lit) and not g.value:
+                    continue
+                out.append(Match(n, tuple(payload.items()), (), None if isinstance(g, Lit) else g))
+        return out
+
+    def _read_before_sync(self, pc: int, name: str) -> bool:
+        seen: set[int] = set()
+        stack = [pc]
+        while stack:
+            i = stack.pop()
+            if i in seen or i >= len(self.code):
+                continue
+            seen.add(i)
+            ins = self.code[i]
+            if ins.kind == "sync":
+                continue
+            if ins.kind in ("branch", "assert") and name in reads(ins.a):
+                return True
+            if ins.kind == "assign" and name in reads(ins.b):
+                return True
+            stack.extend(successors(self.code, i))
+        return False
+
+    # -- running the code between sync points
+    def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
+             steps: tuple[Step, ...], out: Out, count: int) -> None:
+        if binder is not None and case is not None and count == 0:
+            ev = self.ctx.checked.events.get(case.event or "")
+            concrete = ev is not None and ev.finite and len(case.fixed) == len(ev.fields) and case.guard is None
+            env[binder] = (case.event, tuple(case.fixed)) if concrete else UNKNOWN
+        event = None if case is None or case.event is None else (case.event, dict(case.fixed))
+        while True:
+            count += 1
+            if count > MAX_STEPS:
+                raise CompileError([error("livelock", f"scenario `{self.name}` can loop forever without reaching "
+                                          "a synchronization point", self.code[pc].span or self.decl.span,
+                                          help="every `loop` needs a `request`, `wait` or `block` on each path")])
+            ins = self.code[pc]
+            if ins.kind in ("sync", "end"):
+                out.append((guard, steps, self.key(pc, env)))
+                return
+            if ins.kind == "jump":
+                pc = int(ins.a)  # type: ignore[call-overload]
+                continue
+            if ins.kind == "inc":
+                cur = env.get(str(ins.a))
+                env[str(ins.a)] = cur + 1 if isinstance(cur, int) else UNKNOWN
+                pc += 1
+                continue
+            if ins.kind == "repeat":
+                cur = env.get(str(ins.a))
+                pc = pc + 1 if isinstance(cur, int) and cur < int(ins.b) else int(ins.c)  # type: ignore[call-overload]
+                continue
+            if ins.kind == "assign":
+                name = str(ins.a)
+                val = subst(compile_expr(ins.b, self.ctx), env, binder, event)  # type: ignore[arg-type]
+                t = self.ctx.locals.get(name)
+                if t is None or not is_finite(t):
+                    env[name] = UNKNOWN
+                    steps = steps + (SetLocal(name, val),)
+                elif isinstance(val, Lit):
+                    if not contains(t, val.value):
+                        self.diags.append(error("domain", f"`{name}` gets the value `{show(val.value)}`, outside "
+                                                f"its domain `{t}`", ins.span or self.decl.span,
+                                                help="keep the value in range, e.g. with `if` or `%`"))
+                    env[name] = val.value
+                else:
+                    # a finite local computed from the payload or from a real local: one branch per value
+                    for v in domain(t):
+                        test = simplify(Op("==", (val, Lit(v))))
+                        if isinstance(test, Lit) and not test.value:
+                            continue
+                        env2 = dict(env)
+                        env2[name] = v
+                        if event_only(test):
+                            self._run(pc + 1, env2, binder, case, _and(guard, test), steps, out, count)
+                        else:
+                            self._run(pc + 1, env2, binder, case, guard, steps + (Require(test, True),), out, count)
+                    return
+                pc += 1
+                continue
+            if ins.kind in ("branch", "assert"):
+                test = subst(compile_expr(ins.a, self.ctx), env, binder, event)  # type: ignore[arg-type]
+                yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
+                if isinstance(test, Lit):
+                    if test.value:
+                        pc = yes
+                        continue
+                    if ins.kind == "assert":
+                        out.append((guard, steps, self.key(pc, env)))
+                        return
+                    pc = no
+                    continue
+                for outcome, target in ((True, yes), (False, no)):
+                    if event_only(test):
+                        g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
+                        s2 = steps
+                    else:
+                        g2, s2 = guard, steps + (Require(test, outcome),)
+                    if target == -1:
+                        out.append((g2, s2, self.key(pc, env)))
+                    else:
+                        self._run(target, dict(env), binder, case, g2, s2, out, count)
+                return
+            raise AssertionError(ins.kind)
+
+
+def _covers(first: Match, later: Match) -> bool:
+    """Whether every event of ``later`` is already taken by the unguarded match ``first``."""
+    if first.guard is not None:
+        return False
+    if first.event is None:
+        return not first.excepts
+    return first.event == later.event and set(first.fixed) <= set(later.fixed)
+
+
+def _modify_binders(m: A.Modify) -> list[str]:
+    out = [m.binder] if m.binder else []
+    r: A.Replacement | None = m.replacement
+    while isinstance(r, A.Pick):
+        if r.binder:
+            out.append(r.binder)
+        r = r.orelse
+    return out
+
+
+def _subst_replacement(r: Replacement, env: Mapping[str, object], machine: Machine) -> Replacement:
+    if r.kind == "pick":
+        return Replacement("pick", None, tuple(machine.subst_match(m, env) for m in r.pick),
+                           _subst_replacement(r.orelse, env, machine) if r.orelse else None)
+    if r.kind == "event" and r.request is not None:
+        comp = tuple((k, subst(e, env, None, None)) for k, e in r.request.computed)
+        lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
+        rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
+        return Replacement("event", Request(r.request.event, r.request.fixed + lits, rest, r.request.replay))
+    return r
+
+
+def _show_env(v: object) -> str:
+    if isinstance(v, tuple) and len(v) == 2 and isinstance(v[0], str):
+        return v[0] + ("(" + ", ".join(show(x) for _, x in v[1]) + ")" if v[1] else "")
+    return show(v)  # type: ignore[arg-type]
+
+
+def _walk_stmts(body: tuple[A.Stmt, ...]) -> Iterable[A.Stmt]:
+    for s in body:
+        yield s
+        if isinstance(s, A.Loop | A.Repeat):
+            yield from _walk_stmts(s.body)
+        elif isinstance(s, A.If):
+            yield from _walk_stmts(s.then)
+            yield from _walk_stmts(s.orelse)
+
+
+def remap_state(s: AState, remap: dict[int, int]) -> AState:
+    edges = tuple(Edge(e.match, tuple(Branch(remap[b.target], b.steps) for b in e.branches), e.span, e.may_skip)
+                  for e in s.edges)
+    return AState(s.name, s.requests, s.blocks, edges, s.hot, s.priority, s.error, s.modifies, s.dnn_choice, s.span,
+                  s.request_span, s.block_span)
