@@ -58,12 +58,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
     c.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds (exit 3)")
     c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
+    c.add_argument("--reduce", action="store_true",
+                   help="merge states with identical behaviour in each automaton first (counts then differ "
+                   "from the program as written; the report says so)")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
     g = sub.add_parser("graph", help="draw each scenario's automaton as DOT (and PNG when graphviz is installed)")
     g.add_argument("file", metavar="FILE.bp")
     g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
-    g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[])
+    g.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="override a `const` (repeatable)")
+    g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
     return p
 
 
@@ -145,6 +151,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         sys.stderr.write(f"bpc: error: {exc}\n")
         return EXIT_INPUT
+    except BrokenPipeError:  # `bpc check ... | head`: the reader left; not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115
+        except OSError:
+            pass
+        return EXIT_OK
     except KeyboardInterrupt:
         sys.stderr.write("bpc: interrupted\n")
         return 130

@@ -320,6 +320,7 @@ class Checker:
         self.events: dict[str, EventInfo] = {}
         self.sets: dict[str, tuple[A.Pattern, ...]] = {}
         self.dnn_outputs: dict[str, str] = {}
+        self.dnn_output_spans: dict[str, Span] = {}
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
         self.loop_depth = 0
@@ -416,7 +417,7 @@ class Checker:
         for d in decls:
             if isinstance(d, A.Strategy):
                 if d.name not in STRATEGIES:
-                    self.err("unknown-strategy", f"unknown strategy `{d.name}`", d.span,
+                    self.err("unknown-strategy", f"unknown strategy `{d.name}`", _tail_span(d.span, d.name),
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
                 strategy = d.name
             elif isinstance(d, A.Environment):
@@ -581,14 +582,16 @@ class Checker:
             rlo = self.fold_num(t.lo, env, f"the lower bound of {what}") if t.lo is not None else None
             rhi = self.fold_num(t.hi, env, f"the upper bound of {what}") if t.hi is not None else None
             if rlo is not None and rhi is not None and rlo > rhi:
-                self.err("empty-range", f"the range {show(rlo)}..{show(rhi)} of {what} is empty", t.span)
+                self.err("empty-range", f"the range {show(rlo)}..{show(rhi)} of {what} is empty", t.span,
+                         help="write the lower bound first: `real LO..HI`")
                 return None
             if t.size is not None:
                 size = self.fold_int(t.size, env, f"the length of {what}")
                 if size is None:
                     return None
                 if size < 1:
-                    self.err("empty-range", f"a vector needs at least one element, `{what}` has {size}", t.size.span)
+                    self.err("empty-range", f"{what} is a vector of length {size}; a vector needs at least one element",
+                             t.size.span, help="write `real[K]` with K >= 1")
                     return None
                 return VecT(size, rlo, rhi)
             return RealT(rlo, rhi)
@@ -652,37 +655,51 @@ class Checker:
                          labels=[Label(ev.span, "declared here")], help=f"declare it as `output event {o}(...)`")
                 ok = False
             if o in self.dnn_outputs:
-                self.err("dnn-output", f"`{o}` is already the output of dnn `{self.dnn_outputs[o]}`", sp)
+                self.err("dnn-output", f"`{o}` is already the output of dnn `{self.dnn_outputs[o]}`", sp,
+                         labels=[Label(self.dnn_output_spans[o], f"bound to `{self.dnn_outputs[o]}` here")],
+                         help="an output event belongs to one dnn; declare another output event for this one")
                 ok = False
-            self.dnn_outputs[o] = d.name
+            else:
+                self.dnn_outputs[o] = d.name
+                self.dnn_output_spans[o] = sp
             enum_fields = [f for f in ev.fields if isinstance(f.type, EnumT)]
             score = ev.field("score")
             if len(enum_fields) == 1 and score is not None and isinstance(score.type, RealT):
                 classifier = (enum_fields[0].name, "score")
         opts: dict[str, tuple[Value, ...]] = {}
+        opt_spans: dict[str, Span] = {}
         for opt in d.options:
+            name_span = _head_span(opt.span, opt.name)
             if opt.name not in DNN_OPTIONS:
-                self.err("dnn-option", f"unknown dnn option `{opt.name}`", opt.span,
+                self.err("dnn-option", f"unknown dnn option `{opt.name}`", name_span,
                          help=did_you_mean(opt.name, DNN_OPTIONS) or
                          ["options are " + ", ".join(f"`{k}` ({v})" for k, v in DNN_OPTIONS.items())])
                 continue
+            if opt.name in opts:
+                self.err("dnn-option", f"dnn option `{opt.name}` is given twice", name_span,
+                         labels=[Label(opt_spans[opt.name], "first given here")])
+                continue
+            opt_spans[opt.name] = name_span
             values: list[Value] = []
             for v in opt.values:
-                if isinstance(v, A.Name):
+                if opt.name == "model" and not isinstance(v, A.Str):
+                    self.err("dnn-option", "`model` takes a path in double quotes", v.span,
+                             label="not a string", help=f'write `model "models/{d.name.lower()}.pt"`')
+                elif isinstance(v, A.Name) and opt.name != "layers":
                     values.append(v.id)
                 else:
                     fv = self.fold_in(v, self.const_env(), f"dnn option `{opt.name}`")
                     if fv is not None:
                         values.append(fv)
             opts[opt.name] = tuple(values)
-        model = opts.get("model", (None,))[0]
+        model_opt = opts.get("model", (None,))
+        model = model_opt[0] if model_opt else None
         if model is not None and not isinstance(model, str):
-            self.err("dnn-option", "`model` takes a path in double quotes", d.span,
-                     help='model "models/agent.pt"')
             model = None
-        select = str(opts.get("select", ("argmax",))[0])
+        select_opt = opts.get("select", ("argmax",))
+        select = str(select_opt[0]) if select_opt else "argmax"
         if select not in ("sample", "argmax"):
-            self.err("dnn-option", f"`select {select}` is not a selection", d.span,
+            self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
                      help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
         if not ok:
             return None
@@ -745,12 +762,14 @@ class Checker:
 
     def check_args(self, ev: EventInfo, args: tuple[A.PatArg, ...], span: Span, scope: Scope, role: str) -> None:
         if len([a for a in args if a.field is None]) > len(ev.fields):
-            self.err("arity", f"event `{ev.name}` has {len(ev.fields)} field{'s' if len(ev.fields) != 1 else ''}, "
-                     f"{len(args)} given", span, labels=[Label(ev.span, "declared here")],
-                     help=_fields_help(ev))
+            n = len(ev.fields)
+            have = "has no fields" if n == 0 else f"has {n} field{'s' if n != 1 else ''}"
+            self.err("arity", f"event `{ev.name}` {have}, but {len(args)} value{'s are' if len(args) != 1 else ' is'} "
+                     "given", span, label=f"{len(args)} value{'s' if len(args) != 1 else ''}",
+                     labels=[Label(ev.span, "declared here")], help=_fields_help(ev))
             return
         seen_kw = False
-        used: set[str] = set()
+        used: dict[str, Span] = {}
         for i, a in enumerate(args):
             if a.field is None:
                 if seen_kw:
@@ -768,8 +787,12 @@ class Checker:
                     continue
                 f = found
             if f.name in used:
-                self.err("arity", f"field `{f.name}` is given twice", a.span)
-            used.add(f.name)
+                order = ", ".join(f"`{x.name}`" for x in ev.fields)
+                self.err("arity", f"field `{ev.name}.{f.name}` is given twice", a.span, label="given again",
+                         labels=[Label(used[f.name], "first given here")],
+                         help=f"positional values fill the fields in order ({order}); give each field once")
+                continue
+            used[f.name] = a.span
             if a.value is None:
                 continue
             t = self.expr_type(a.value, scope, f.type)
@@ -908,7 +931,8 @@ class Checker:
             enum = self.enums[e.obj.id]
             if e.name not in enum.members:
                 self.err("unknown-member", f"enum `{enum.name}` has no member `{e.name}`", e.span,
-                         help=did_you_mean(e.name, enum.members) or ["members: " + ", ".join(enum.members)])
+                         help=did_you_mean(e.name, enum.members) or
+                         [f"the members of `{enum.name}` are " + ", ".join(f"`{m}`" for m in enum.members)])
                 return None
             return enum
         base = self.expr_type(e.obj, scope)
@@ -939,7 +963,8 @@ class Checker:
     def call_type(self, e: A.Call, scope: Scope) -> Type | None:
         if e.func not in BUILTINS:
             self.err("unknown-function", f"unknown function `{e.func}`", e.span,
-                     help=did_you_mean(e.func, BUILTINS) or ["functions: " + ", ".join(sorted(BUILTINS))])
+                     help=did_you_mean(e.func, BUILTINS) or
+                     ["the functions are " + ", ".join(f"`{f}`" for f in sorted(BUILTINS))])
             return None
         lo, hi = BUILTINS[e.func]
         if len(e.args) < lo or (hi is not None and len(e.args) > hi):
@@ -1018,8 +1043,10 @@ class Checker:
                 self.err("param-type", f"parameter `{p.name}` must have a finite type (a range, an enum or bool)",
                          p.span, help=f"write `{p.name}: 0..N-1`")
                 t = IntT(0, 0)
-            if scope.get(p.name) is not None:
-                self.err("duplicate", f"parameter `{p.name}` is declared twice", p.span)
+            first = scope.names.get(p.name)
+            if first is not None:
+                self.err("duplicate", f"parameter `{p.name}` is declared twice", p.span,
+                         labels=[Label(first.span, "first declared here")], help="rename one of them")
             scope.names[p.name] = Binding("param", t, p.span)
         return scope
 
@@ -1051,8 +1078,12 @@ class Checker:
                 self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
                          help="use scalar locals")
                 return
-            if scope.get(s.name) is not None and scope.get(s.name).kind != "const":  # type: ignore[union-attr]
-                self.err("duplicate", f"`{s.name}` is already declared in this scenario", s.span)
+            first = scope.get(s.name)
+            if first is not None and first.kind != "const":
+                first_what = {"param": "a parameter", "event": "a bound event"}.get(first.kind, "a local")
+                self.err("duplicate", f"`{s.name}` is already declared in this scenario, as {first_what}", s.span,
+                         labels=[Label(first.span, "first declared here")],
+                         help=f"assign it instead: `{s.name} = ...`" if first.kind == "local" else "rename one of them")
             it = self.expr_type(s.init, scope, t)
             if it is not None and not _assignable(t, it):
                 self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
@@ -1067,12 +1098,21 @@ class Checker:
         elif isinstance(s, A.Assign):
             b = scope.get(s.name)
             if b is None or b.kind != "local":
-                what = {"param": "a parameter", "event": "a bound event", "const": "a constant"}.get(
-                    b.kind if b else "", None)
+                kinds = {"param": "a parameter", "event": "a bound event", "const": "a constant"}
+                what = kinds.get(b.kind) if b is not None else None
                 if what is None and s.name in self.consts:
                     what = "a constant"
-                msg = f"cannot assign to `{s.name}`: it is {what}" if what else f"`{s.name}` is not declared"
-                self.err("assign", msg, s.span, help=f"declare a local first: `var {s.name}: int 0..9 = 0`")
+                if what is None:
+                    locals_ = [n for n in scope.all_names() if getattr(scope.get(n), "kind", "") == "local"]
+                    self.err("assign", f"`{s.name}` is not declared", s.span, label="assigned here",
+                             help=did_you_mean(s.name, locals_)
+                             or [f"declare it first, with its type: `var {s.name}: int 0..9 = 0`"])
+                else:
+                    fixed = {"a constant": "constants are fixed; to change a value, declare a local: "
+                             f"`var x: int 0..9 = {s.name}`",
+                             "a parameter": "parameters are fixed for each instance; copy it into a local to change it",
+                             "a bound event": "a bound event cannot change; copy the field you need into a local"}
+                    self.err("assign", f"cannot assign to `{s.name}`: it is {what}", s.span, help=fixed[what])
                 self.expr_type(s.value, scope)
                 return
             t = self.expr_type(s.value, scope, b.type)
@@ -1111,13 +1151,13 @@ class Checker:
     def check_sync(self, p: A.SyncPoint, scope: Scope, *, state_form: bool) -> None:
         kind = self.scenario_kind
         if not p.requests and not p.waits and not p.blocks and not state_form:
-            self.err("empty-sync", "this synchronization point requests, waits for and blocks nothing", p.span,
+            self.err("empty-sync", "this sync point requests, waits for and blocks nothing", p.span,
                      help="add `request E`, `wait E` or `block E`")
         if kind in ("modifier", "property") and (p.requests or p.blocks):
             what = "request" if p.requests else "block"
             self.err(f"{kind}-sync", f"a {kind} cannot {what} events", p.request_span or p.block_span or p.span,
-                     help="a modifier only maps events with `modify`; a property only waits and asserts"
-                     if kind == "modifier" else "use a `scenario` to request or block; a property only waits and asserts")
+                     help="a modifier only changes events with `modify`; requesting and blocking belong in a "
+                     "`scenario` or a `rule`" if kind == "modifier" else "use a `scenario` to request or block; a property only waits and asserts")
         if state_form and p.waits:
             self.err("state-wait", "`wait` is not allowed in a state; waits are the `on` clauses", p.waits[0].span,
                      help="write `on E -> next` (or `on E -> <this state>` to stay)")
@@ -1147,7 +1187,7 @@ class Checker:
             ev = self.events.get(n)
             if ev is None:
                 continue
-            if n in self.dnn_outputs:
+            if n in self.dnn_outputs and not replay:
                 self.err("request-dnn-output", f"only dnn `{self.dnn_outputs[n]}` may request its output `{n}`",
                          r.span, label="requested by a scenario",
                          notes=["the DNN decides its outputs (O_DNN); scenarios may wait for or block them"],
@@ -1156,7 +1196,10 @@ class Checker:
                 self.err("request-input", f"`{n}` is an input event; only the environment produces it", r.span,
                          help=f"to re-query the environment with the last input, write `request {n} replay`")
             if ev.direction != "input" and replay:
-                self.err("replay", f"`replay` re-issues an input event; `{n}` is not one", r.span)
+                inputs = [e for e, x in self.events.items() if x.direction == "input"]
+                self.err("replay", f"`replay` re-issues an input event; `{n}` is {_direction(ev.direction)}", r.span,
+                         label="not an input", help=f"`replay` puts the last input back in play: `request {inputs[0]} replay`"
+                         if inputs else "this program has no input events to replay; remove `replay`")
         return names
 
     def check_blocks(self, pats: tuple[A.Pattern, ...], scope: Scope) -> None:
@@ -1204,7 +1247,8 @@ class Checker:
                     self.check_stmt(u, inner)
                 if on.target not in names:
                     self.err("unknown-state", f"unknown state `{on.target}`", on.target_span,
-                             help=did_you_mean(on.target, names) or ["states: " + ", ".join(names)])
+                             help=did_you_mean(on.target, names) or
+                             [f"the states of `{d.name}` are " + ", ".join(f"`{n}`" for n in names)])
             if d.kind != "modifier":
                 for n, r in requested:
                     if not any_on and n not in handled:
@@ -1238,7 +1282,9 @@ class Checker:
             for n in names:
                 e = self.events.get(n)
                 if e is not None and e.direction == "input":
-                    self.err("modify-input", f"a modifier cannot produce the input event `{n}`", ev.span)
+                    self.err("modify-input", f"a modification cannot produce the input event `{n}`", ev.span,
+                             label="an input", notes=["inputs come only from the environment"],
+                             help="replace the event by an output or an internal event")
             return
         names = self.check_patterns(r.patterns, scope, "wait")
         inner = scope.child()
@@ -1260,9 +1306,10 @@ class Checker:
             self.check_bool(d.when.guard, inner, "the condition of `when`")
         if not d.blocks and not d.modifies:
             self.err("empty-rule", f"rule `{d.name}` neither blocks nor modifies anything", d.name_span,
-                     help="add `block E` (⟨P, Q, α⟩) or `modify E -> R` (⟨P, Q, f⟩)")
+                     help="add `block E` to forbid events once the rule is armed, or `modify E -> R` to change them")
         if d.blocks and d.modifies:
-            self.err("rule-form", f"rule `{d.name}` both blocks and modifies", d.span,
+            self.err("rule-form", f"rule `{d.name}` both blocks and modifies", d.name_span,
+                     labels=[Label(d.blocks[0].span, "blocks here"), Label(d.modifies[0].span, "modifies here")],
                      help="split it into two rules: one that blocks, one that modifies")
         self.check_blocks(d.blocks, inner)
         for m in d.modifies:
@@ -1270,6 +1317,20 @@ class Checker:
 
 
 # ---------------------------------------------------------------- helpers
+
+def _direction(direction: str) -> str:
+    return {"input": "an input event", "output": "an output event"}.get(direction, "an internal event")
+
+
+def _tail_span(span: Span, text: str) -> Span:
+    """The last ``len(text)`` columns of a one-line span (a name at the end of a declaration)."""
+    return Span(span.file, span.end_line, max(1, span.end_column - len(text)), span.end_line, span.end_column)
+
+
+def _head_span(span: Span, text: str) -> Span:
+    """The first ``len(text)`` columns of a span (a name at its start)."""
+    return Span(span.file, span.line, span.column, span.line, span.column + len(text))
+
 
 def _file_span(file: str) -> Span:
     """The whole file: for problems with no place in it (a command-line option)."""
@@ -1306,14 +1367,14 @@ def _assignable(target: Type, source: Type) -> bool:
 
 def _type_help(t: Type, enums: Mapping[str, EnumT]) -> str:
     if isinstance(t, EnumT):
-        return f"values of `{t.name}`: " + ", ".join(t.members)
+        return f"the members of `{t.name}` are " + ", ".join(f"`{m}`" for m in t.members)
     return f"give a value of type `{t}`"
 
 
 def _fields_help(ev: EventInfo) -> str:
     if not ev.fields:
-        return f"`{ev.name}` has no fields: write `{ev.name}`"
-    return f"`{ev.name}(" + ", ".join(f"{f.name}: {f.type}" for f in ev.fields) + ")`"
+        return f"`{ev.name}` carries nothing: write `{ev.name}` without parentheses"
+    return f"the fields of `{ev.name}` are " + ", ".join(f"`{f.name}: {f.type}`" for f in ev.fields)
 
 
 def _src_name(e: A.Expr) -> str:

@@ -138,7 +138,10 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
     where = str(diag.span) if diag.span.line > 0 else diag.span.file
     out = [f"{c('bold', where)}: {c(diag.severity, f'{diag.severity}[{diag.code}]')}: "
            f"{c('bold', diag.message)}"]
-    quoted = [(diag.span, diag.primary_label, True)] + [(lb.span, lb.message, False) for lb in diag.labels]
+    merged: dict[Span, list[str]] = {}
+    for lb in diag.labels:  # several labels on one span read better as one line
+        merged.setdefault(lb.span, []).append(lb.message)
+    quoted = [(diag.span, diag.primary_label, True)] + [(sp, "; ".join(ms), False) for sp, ms in merged.items()]
     width = max((len(str(s.line)) for s, _, _ in quoted if s.line > 0), default=1)
     pad = " " * width
     # group the marks by source line, in order of first appearance (the primary's line first)

@@ -415,6 +415,8 @@ class Machine:
         self.keys: dict[tuple[int, tuple[tuple[str, object], ...]], int] = {}
         self.states: list[AState | None] = []
         self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []
+        self.clause_seen: set[Span] = set()
+        self.clause_used: set[Span] = set()
 
     def _collect_locals(self) -> None:
         ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
@@ -470,6 +472,10 @@ class Machine:
             order = [first] + [i for i in range(len(states)) if i != first]
             remap = {old: new for new, old in enumerate(order)}
             states = [remap_state(states[o], remap) for o in order]
+        for span in sorted(self.clause_seen - self.clause_used, key=lambda sp: (sp.line, sp.column)):
+            self.diags.append(warning("dead-clause", "this clause can never fire", span,
+                                      label="an earlier clause always takes these events, or its guard is false",
+                                      help="reorder the `on` clauses (the first matching one fires) or fix the guard"))
         reals = tuple(n for n, t in self.ctx.locals.items() if not is_finite(t))
         init_vals = tuple((s.name, s.value) for s in initial_steps if isinstance(s, SetLocal))
         return Automaton(self.name, self.kind, tuple(states), self.decl.name, self.decl.span, reals,
@@ -491,6 +497,8 @@ class Machine:
         blocks = [self.subst_match(m, env) for m in compile_patterns(spec.blocks, self.ctx, None)]
         edges: list[Edge] = []
         for cl in spec.clauses:
+            self.clause_seen.add(cl.span)
+            n_before = len(edges)
             binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
                                                      or self._read_before_sync(cl.cont, cl.binder))
             for m in compile_patterns(cl.patterns, self.ctx, cl.binder, cl.guard):
@@ -511,6 +519,8 @@ class Machine:
                     for g, branches in by_guard.items():
                         mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
                         edges.append(Edge(mm, tuple(branches), cl.span, may_skip))
+            if len(edges) > n_before:
+                self.clause_used.add(cl.span)
         prio = 0
         if spec.priority is not None:
             v = subst(compile_expr(spec.priority, self.ctx), env, None, None)

@@ -8,7 +8,7 @@ from typing import Any, NamedTuple
 from lark import Token, Transformer, Tree, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
 
-from ..grammar import parse_tree
+from ..grammar import parse_tree, parser
 from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, error
 
@@ -69,10 +69,11 @@ _CHAR_HINTS = {
 
 
 class _Ctx(NamedTuple):
-    """The tokens before a syntax error, as the parser saw them."""
+    """The tokens around a syntax error, as the parser saw them."""
 
     tokens: list[Token]         # significant tokens before the error (newlines that end statements kept)
     open: list[Token]           # brackets still open at the error, outermost first
+    after: list[Token]          # the token the parser choked on and a few after it
 
     @property
     def prev(self) -> Token | None:
@@ -99,16 +100,36 @@ class _Ctx(NamedTuple):
         st = self.statement()
         return bool(st) and st[0].type in types
 
+    def has(self, *types: str) -> bool:
+        return any(t.type in types for t in self.statement())
+
+    def block_kind(self) -> str | None:
+        """The keyword that opened the innermost `{` still open (`ENUM`, `SCENARIO`, `STATE`...)."""
+        braces = [o for o in self.open if o.type == "LBRACE"]
+        if not braces:
+            return None
+        i = next(k for k, t in enumerate(self.tokens) if t is braces[-1])
+        j = i
+        while j > 0 and self.tokens[j - 1].type not in ("_NL", "SEMICOLON", "LBRACE", "RBRACE"):
+            j -= 1
+        head = [t for t in self.tokens[j:i] if t.type not in ("INPUT", "OUTPUT")]
+        return head[0].type if head else None
+
+    def at_statement_start(self) -> bool:
+        return self.prev is None or self.prev.type in ("_NL", "SEMICOLON", "LBRACE", "RBRACE")
+
 
 def _context(text: str, upto: int) -> _Ctx:
-    from ..grammar import parser
-
     tokens: list[Token] = []
     opened: list[Token] = []
+    after: list[Token] = []
     try:
         for tok in parser().lex(text):
-            if tok.start_pos is None or tok.start_pos >= upto:
-                break
+            if tok.start_pos is not None and tok.start_pos >= upto:
+                after.append(tok)
+                if len(after) >= 3:
+                    break
+                continue
             tokens.append(tok)
             if tok.type in _OPENERS:
                 opened.append(tok)
@@ -116,7 +137,7 @@ def _context(text: str, upto: int) -> _Ctx:
                 opened.pop()
     except UnexpectedInput:
         pass
-    return _Ctx(tokens, opened)
+    return _Ctx(tokens, opened, after)
 
 
 def _show(tok: Token) -> str:
@@ -150,14 +171,25 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
     prev = ctx.prev.type if ctx.prev is not None else None
     words: list[str] = []
     ends = bool(exp & {"_NL", "SEMICOLON"})
-    # closing brackets and the arrow are the likeliest thing missing: name them first
+    # closing brackets and the arrow are the likeliest thing missing: name them first (but after an
+    # opening bracket or a comma, what comes first is the next item)
+    first_items = prev in ("LPAR", "COMMA", "LSQB")
     for term in ("RPAR", "RSQB", "ARROW", "COLON", "DOTDOT", "EQUAL", "LBRACE"):
-        if term in exp:
+        if term in exp and not (first_items and term in ("RPAR", "RSQB")):
             words.append(f"`{_PUNCT[term]}`")
-    if exp & _EXPR_START == _EXPR_START or ({"NUMBER", "STRING", "TRUE", "NOT"} <= exp):
+    if {"NUMBER", "TRUE", "LPAR"} <= exp:
         words.append("an expression")
     elif "NAME" in exp:
-        if prev == "ARROW" and ctx.starts_with("ON"):
+        header = ctx.block_kind() is None           # in a declaration's head, before its `{`
+        if first_items and header and ctx.has("EVENT"):
+            words.append("a field name")
+        elif first_items and header and ctx.has("SCENARIO", "PROPERTY", "MODIFIER", "RULE"):
+            words.append("a parameter name")
+        elif ctx.block_kind() == "ENUM":
+            words.append("a member name")
+        elif prev == "ARROW" and ctx.has("MODIFY"):
+            words.append("a replacement event")
+        elif prev == "ARROW" and ctx.starts_with("ON"):
             words.append("the name of the next state")
         elif prev == "ARROW" and ctx.starts_with("DNN"):
             words.append("an output event")
@@ -186,6 +218,10 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
         words.append("`}`")
     if "COMMA" in exp and not ends and exp & {"RPAR", "RSQB", "RBRACE"}:
         words.insert(0, "`,`")             # inside a list: `,` or the closing bracket
+    if first_items:
+        for term in ("RPAR", "RSQB"):
+            if term in exp:
+                words.append(f"`{_PUNCT[term]}`")
     if len(exp & _DECL_KEYWORDS) >= 5:
         words.append("a declaration (`event`, `scenario`, `rule`, `const`, ...)")
     clauses = sorted(exp & _CLAUSE_KEYWORDS - {"IF", "DO", "REPLAY"})
@@ -272,7 +308,7 @@ def _char_diagnostic(exc: UnexpectedCharacters, text: str, file: str) -> Diagnos
         word = "and" if ch == "&" else "or"
         return error("syntax", f"`{ch * 2}` is not an operator in `.bp`",
                      Span(file, exc.line, exc.column, exc.line, exc.column + 2), label=f"write `{word}`",
-                     help=f"logical operators are words: `and`, `or`, `not`; write `{word}` here")
+                     help="logical operators are words: `and`, `or`, `not`")
     if ch in "&|":
         word = "and" if ch == "&" else "or"
         return error("syntax", f"`{ch}` is not an operator in `.bp`", span, label=f"write `{word}`",
@@ -284,11 +320,9 @@ def _char_diagnostic(exc: UnexpectedCharacters, text: str, file: str) -> Diagnos
         msg, hint = _CHAR_HINTS[ch]
         return error("syntax", msg, span, label="not valid here", help=hint)
     if ch == "`":
-        shown = "a backtick"
-    elif ch.isprintable() and not ch.isspace():
-        shown = f"`{ch}`"
-    else:
-        shown = f"U+{ord(ch):04X}"
+        return error("syntax", "unexpected backtick", span, label="not part of the language",
+                     help="names are written without quotes: remove the backticks")
+    shown = f"`{ch}`" if ch.isprintable() and not ch.isspace() else f"U+{ord(ch):04X}"
     return error("syntax", f"unexpected character {shown}", span, label="not part of the language",
                  help="remove it (comments start with `#`)")
 
@@ -302,8 +336,75 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
     at_end = tok.type == "$END" or getattr(tok, "start_pos", None) is None
     expected = set(getattr(exc, "accepts", None) or getattr(exc, "expected", None) or ())
     ctx = _context(text, len(text) if at_end else tok.start_pos or 0)
+    special = _special_case(tok, at_end, expected, ctx, text, file)
+    if special is not None:
+        return special
     prev = ctx.prev
 
+    # where to point: at the token, or just after the previous one when the token is on a later line
+    later_line = False
+    if at_end or tok.type == "_NL" or (prev is not None and tok.line is not None and prev.end_line is not None
+                                       and tok.line > prev.end_line):
+        span = _after(prev, file) if prev is not None and prev.type != "_NL" else (
+            _eof_span(text, file) if at_end else _tok_span(tok, file))
+        found = "the end of the file" if at_end else (
+            "the end of the line" if tok.type == "_NL" else f"{_show(tok)} on line {tok.line}")
+        later_line = True
+    else:
+        span = _tok_span(tok, file)
+        found = _show(tok)
+    words = _expected_words(expected, ctx)
+    after = ""
+    if prev is not None and (prev.type in _KEYWORDS or prev.type in _PUNCT) and prev.type not in (
+            "RPAR", "RSQB", "RBRACE", "TRUE", "FALSE", "BREAK", "HOT", "REPLAY", "ANY", "SEMICOLON"):
+        after = f" after `{prev}`"
+    msg = f"expected {_join_words(words)}{after}, found {found}" if words else f"unexpected {found}"
+    label = f"expected {words[0]}" if words else "unexpected here"
+    hints: list[str] = []
+    labels: list[Label] = []
+    nxt = ctx.after[1] if len(ctx.after) > 1 else None
+    if tok.type in _KEYWORDS and "NAME" in expected and not later_line:
+        hints.append(f"`{tok}` is a keyword, so it cannot be a name; choose another name")
+    if "ARROW" in expected:
+        if ctx.starts_with("ON"):
+            hints.append("an `on` clause ends with the state to go to: `on E -> next`")
+        elif ctx.starts_with("MODIFY"):
+            hints.append("a `modify` clause ends with its replacement: `modify E -> E2` or `modify E -> pick P`")
+        elif ctx.starts_with("DNN"):
+            hints.append("a dnn binding reads `dnn NAME: INPUT -> OUTPUT { ... }`")
+    if tok.type == "COLON" and "LBRACE" in expected:
+        hints.append("blocks are written in braces: `if c { ... }`, `loop { ... }`")
+    elif tok.type == "LBRACE" and "THEN" in expected:
+        hints.append("an `if` inside an expression reads `if c then a else b`")
+    if "COLON" in expected and ctx.block_kind() is None and ctx.has("EVENT"):
+        hints.append("a field is written `name: type`, e.g. `phil: int 0..N-1`")
+    if "DOTDOT" in expected and prev is not None and prev.type == "NUMBER" and "." in str(prev):
+        hints.append(f"`{prev}` is one number; a range is written with two dots, `LO..HI`")
+    if ctx.starts_with("CONST") and prev is not None and prev.type == "EQUAL":
+        hints.append("a constant needs a value: `const N = 5`")
+    if tok.type == "NAME" and "COMMA" in expected and "RBRACE" in expected and ctx.block_kind() == "ENUM":
+        hints.append("separate enum members with `,`")
+    elif tok.type in ("NAME", "NUMBER") and "COMMA" in expected and "RPAR" in expected:
+        hints.append("separate arguments with `,`")
+    if not hints and expected & {"_NL", "SEMICOLON"} and not later_line and (
+            tok.type in ("NAME", "NUMBER", "STRING", "LPAR") or tok.type in _STMT_START | _DECL_KEYWORDS):
+        new_statement = tok.type in _STMT_START | _DECL_KEYWORDS or (tok.type == "NAME" and nxt is not None and nxt.type == "EQUAL")
+        if not new_statement and prev is not None and prev.type in ("NAME", "NUMBER", "RPAR", "RSQB"):
+            hints.append(f"is an operator missing between `{prev}` and `{tok}`?")
+        else:
+            hints.append("end the statement before it: start a new line or write `;`")
+    if ctx.open and ctx.open[-1].type in ("LPAR", "LSQB"):
+        inner = ctx.open[-1]
+        closer = f"`{_PUNCT[_OPENERS[inner.type]]}`"
+        if later_line and closer in words:
+            labels.append(Label(_tok_span(inner, file), f"this `{inner}` is not closed"))
+    return error("syntax", msg, span, label=label, labels=labels, help=hints)
+
+
+def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text: str,
+                  file: str) -> Diagnostic | None:
+    """The syntax errors that deserve their own message; None for the general one."""
+    prev = ctx.prev
     # a bracket left open: the commonest syntax error, and the one lark explains worst
     if at_end and ctx.open:
         opener = ctx.open[-1]
@@ -333,62 +434,32 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
                          label=f"`{close}` expected before this",
                          labels=[Label(_tok_span(inner, file), f"this `{inner}` is not closed")],
                          help=f"add `{close}` to close the `{inner}`")
-
-    # where to point: at the token, or just after the previous one when the token is on a later line
-    if at_end or tok.type == "_NL" or (prev is not None and tok.line is not None and prev.end_line is not None
-                                       and tok.line > prev.end_line):
-        span = _after(prev, file) if prev is not None and prev.type != "_NL" else (
-            _eof_span(text, file) if at_end else _tok_span(tok, file))
-        found = "the end of the file" if at_end else (
-            "the end of the line" if tok.type == "_NL" else f"{_show(tok)} on line {tok.line}")
-        later_line = True
-    else:
-        span = _tok_span(tok, file)
-        found = _show(tok)
-        later_line = False
-    words = _expected_words(expected, ctx)
-    after = ""
-    if prev is not None and (prev.type in _KEYWORDS or prev.type in _PUNCT) and prev.type not in (
-            "RPAR", "RSQB", "RBRACE", "TRUE", "FALSE", "BREAK", "HOT", "REPLAY", "ANY", "SEMICOLON"):
-        after = f" after `{prev}`"
-    msg = f"expected {_join_words(words)}{after}, found {found}" if words else f"unexpected {found}"
-    label = f"expected {words[0]}" if words else "unexpected here"
-    hints: list[str] = []
-    labels: list[Label] = []
-    kw = str(tok)
-    if tok.type in _KEYWORDS and "NAME" in expected and not later_line:
-        hints.append(f"`{kw}` is a keyword, so it cannot be a name; choose another name")
+    if at_end:
+        return None
+    span = _tok_span(tok, file)
     if tok.type == "EQUAL":
-        nxt = text[(tok.end_pos or 0):(tok.end_pos or 0) + 1]
-        if nxt == ">":
-            hints.append("write `->`")
-        else:
-            hints.append("to compare, write `==`; a single `=` only assigns (`x = e`) or names a field (`E(f = v)`)")
-    if "ARROW" in expected:
-        if ctx.starts_with("ON"):
-            hints.append("an `on` clause ends with the state to go to: `on E -> next`")
-        elif ctx.starts_with("MODIFY"):
-            hints.append("a `modify` clause ends with its replacement: `modify E -> E2` or `modify E -> pick P`")
-        elif ctx.starts_with("DNN"):
-            hints.append("a dnn binding reads `dnn NAME: INPUT -> OUTPUT { ... }`")
-    if tok.type == "COLON" and "LBRACE" in expected:
-        hints.append("blocks are written in braces: `if c { ... }`, `loop { ... }`")
-    elif tok.type == "LBRACE" and "THEN" in expected:
-        hints.append("an `if` inside an expression reads `if c then a else b`; an `if` statement starts its own line")
-    if tok.type == "ELSE" and not ctx.starts_with("MODIFY", "RULE"):
-        hints.append("`else` follows the `}` of an `if` statement, or a `pick` in a `modify` clause")
-    if not hints and expected & {"_NL", "SEMICOLON"} and (tok.type == "NAME" or tok.type in _STMT_START):
-        hints.append("end the statement before it: start a new line or write `;`")
-    if tok.type == "NAME" and "COMMA" in expected and "RBRACE" in expected and ctx.starts_with("ENUM"):
-        hints.append("separate enum members with `,`")
-    elif tok.type in ("NAME", "NUMBER") and "COMMA" in expected and "RPAR" in expected:
-        hints.append("separate arguments with `,`")
-    if tok.type == "NUMBER" and prev is not None and prev.type == "NUMBER" and "." in str(prev) + kw:
-        hints.append("write a range as `LO..HI` with two dots")
-    if ctx.open and ctx.open[-1].type in ("LPAR", "LSQB") and (at_end or tok.type in _DECL_KEYWORDS):
-        inner = ctx.open[-1]
-        labels.append(Label(_tok_span(inner, file), f"this `{inner}` is not closed"))
-    return error("syntax", msg, span, label=label, labels=labels, help=hints)
+        rest = text[(tok.end_pos or 0):(tok.end_pos or 0) + 1]
+        if rest == ">":
+            return error("syntax", "`=>` is not an arrow in `.bp`", Span(file, span.line, span.column, span.line,
+                         span.column + 2), label="write `->`", help="arrows are written `->`: `on E -> next`")
+        if prev is not None and prev.type in ("NAME", "NUMBER", "RPAR", "RSQB", "TRUE", "FALSE", "STRING"):
+            return error("syntax", "`=` assigns; to compare two values, write `==`", span, label="write `==`",
+                         help="a single `=` only assigns (`x = e`), binds (`e = wait E`) or names a field "
+                         "(`E(f = v)`)")
+    if tok.type == "ELSE" and not ctx.has("MODIFY", "PICK") and not ctx.has("IF"):
+        return error("syntax", "`else` without an `if`", span, label="nothing to be the `else` of",
+                     help="`else` follows the `}` of an `if` statement: `if c { ... } else { ... }`")
+    if ctx.block_kind() is None and ctx.at_statement_start() and tok.type not in _DECL_KEYWORDS \
+            and tok.type not in ("_NL", "SEMICOLON"):
+        what = _show(tok)
+        if tok.type in _CLAUSE_KEYWORDS | _STMT_START | {"LOOP", "REPEAT", "VAR", "BREAK", "ASSERT"}:
+            return error("syntax", f"expected a declaration, found {what}", span,
+                         label="a statement outside any scenario",
+                         help=f"statements such as `{tok}` go inside a scenario: `scenario NAME {{ ... }}`")
+        return error("syntax", f"expected a declaration, found {what}", span, label="expected a declaration",
+                     help="a file is a list of declarations: `event`, `enum`, `const`, `set`, `scenario`, "
+                     "`property`, `modifier`, `rule`, `dnn`, `strategy`, `environment`")
+    return None
 
 
 # ---------------------------------------------------------------- tree -> AST
@@ -568,7 +639,6 @@ class _ToAst(Transformer):
                 else:
                     w = waits[last_wait]
                     waits[last_wait] = A.WaitClause(w.patterns, value, _join(w.span, span))
-                last_wait = None
                 continue
             last_wait = None
             if kind == "request":
@@ -588,7 +658,8 @@ class _ToAst(Transformer):
                 if priority is not None:
                     self.diags.append(error(
                         "duplicate-clause", "this sync point already has a `priority`", span,
-                        labels=[Label(priority[1], "first `priority`")], help="give one `priority K`"))
+                        label="second `priority`", labels=[Label(priority[1], "first `priority`")],
+                        help="give one `priority K`"))
                 priority = (value, span)
             elif kind == "hot":
                 hot = True

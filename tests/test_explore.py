@@ -54,7 +54,7 @@ def test_hot_cold_counts_and_deadlock_trace() -> None:
 
 
 @pytest.mark.parametrize(("n", "k"), [(1, 3), (2, 2), (3, 4), (4, 1)])
-@pytest.mark.parametrize("engine", ["dense", "hash"])
+@pytest.mark.parametrize("engine", ["dense", "bits", "hash"])
 def test_counters(n: int, k: int, engine: str) -> None:
     res = explore(counters(n, k), engine=engine)
     assert res.states == (k + 1) ** n
@@ -184,6 +184,29 @@ def test_limits_stop_cleanly() -> None:
     assert seen and {"depth", "states", "frontier", "transitions", "states_per_s"} <= set(seen[0])
 
 
+def test_memory_guard_stops_cleanly() -> None:
+    res = explore(counters(3, 9), max_memory=1)
+    assert not res.complete and res.stop_reason == "memory" and res.states == 1
+
+
+def test_store_edges_returns_every_edge() -> None:
+    res = explore(hot_cold(), store_edges=True)
+    assert res.edges is not None
+    src, dst, e0, fin = res.edges
+    assert src.size == res.transitions == 21
+    assert np.array_equal(e0, fin)                      # no modifiers: selected == triggered
+    assert set(range(1, res.states)) <= set(dst.tolist())
+
+
+def test_violations_past_the_detail_limit_get_lazy_traces(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sys.modules[explore.__module__], "DETAIL_LIMIT", 1)
+    res = explore(hot_cold(), collect_all=True)
+    lazy = [v for v in res.violations if v.trace is None]
+    assert len(lazy) == 1 and lazy[0].kind == "deadlock"
+    steps = res.trace(lazy[0])
+    assert len(steps) == lazy[0].depth and steps[-1].state == lazy[0].state
+
+
 def test_too_big_product_is_refused() -> None:
     labels = ["A"]
     big = [thread(f"T{i}", labels, [St() for _ in range(256)]) for i in range(8)]
@@ -194,8 +217,8 @@ def test_too_big_product_is_refused() -> None:
 
 
 def test_hash_engine_on_random_model() -> None:
-    t = random_model(5, seed=3)
-    a, b, c = explore(t, engine="dense"), explore(t, engine="hash"), explore(t, engine="dense-bool")
+    t = random_model(6, alphabet=4, p_req=0.4, p_wait=0.5, p_blk=0.02, seed=6)   # 154k states: the hash grows
+    a, b, c = explore(t, engine="dense"), explore(t, engine="hash"), explore(t, engine="bits")
     assert a.states == b.states == c.states and a.transitions == b.transitions == c.transitions
     assert np.array_equal(np.sort(a.codes), np.sort(b.codes))
 

@@ -107,7 +107,7 @@ def test_error_golden(path: Path) -> None:
 
 # ---------------------------------------------------------------- properties of the whole corpus
 
-BAD_WORDS = re.compile(r"``|\b(?:NAME|NUMBER|STRING|LBRACE|RBRACE|LPAR|RPAR|LSQB|RSQB|COMMA|COLON|_NL|"
+BAD_WORDS = re.compile(r"\b(?:NAME|NUMBER|STRING|LBRACE|RBRACE|LPAR|RPAR|LSQB|RSQB|COMMA|COLON|_NL|"
                        r"SEMICOLON|ARROW|DOTDOT|COMP_OP|\$END|__ANON\w*)\b|unexpected the\b|None|\bTree\(|Token\(")
 
 
@@ -124,10 +124,14 @@ def test_error_text_is_for_people(path: Path) -> None:
     for d in diags:
         text = render_all([d], Sources({path.name: program}), color=False)
         header = text.splitlines()[0]
-        assert re.match(rf"{re.escape(path.name)}:\d+:\d+: (error|warning)\[[a-z-]+\]: \S", header), header
-        assert not BAD_WORDS.search(text), f"{path.name}: token name or doubled backticks in\n{text}"
-        assert "^" in text, f"{path.name}: no caret under the source\n{text}"
-        assert d.span.line >= 1 and d.span.column >= 1
+        where = r":\d+:\d+" if d.span.line > 0 else ""   # line 0: about the command line, not a place
+        assert re.match(rf"{re.escape(path.name)}{where}: (error|warning)\[[a-z-]+\]: \S", header), header
+        assert "``" not in text, f"{path.name}: doubled backticks in\n{text}"
+        prose = re.sub(r"`[^`]*`", "", text)           # placeholders such as `state NAME` are fine in quotes
+        assert not BAD_WORDS.search(prose), f"{path.name}: a token name in\n{text}"
+        if d.span.line > 0:
+            assert "^" in text, f"{path.name}: no caret under the source\n{text}"
+            assert d.span.column >= 1
         for hint in d.help:
             assert hint.strip() and hint.strip() not in ("help", "fix it"), hint
         assert text.count("`") % 2 == 0, f"{path.name}: unbalanced backticks in\n{text}"

@@ -54,3 +54,22 @@ def test_dot_golden(tmp_path: Path) -> None:
     if UPDATE or not expected.exists():
         expected.write_text(got, encoding="utf-8")
     assert got == expected.read_text(encoding="utf-8")
+
+
+def test_reduce_merges_identical_states() -> None:
+    from bpc.compiler.frontend import check_source
+    from bpc.compiler.reduce import reduce_program
+    from bpc.verify.report import check_program
+
+    src = "event A\nevent B\nscenario S {\n  var n: int 0..1 = 0\n  loop { wait A; n = 1 - n }\n}\n" \
+          "scenario T { loop { request A; request B } }\n"
+    p = lower(check_source(src, "t.bp"))
+    before = {a.name: len(a.states) for a in p.automata}
+    after = {a.name: len(a.states) for a in reduce_program(p).automata}
+    assert before == {"S": 2, "T": 2} and after == {"S": 1, "T": 2}
+    # a reduction never changes the verdicts, only counts
+    root = HERE.parent / "rules" / "examples"
+    plain = check_program(load(root / "hot_cold.bp")[1])
+    reduced = check_program(load(root / "hot_cold.bp")[1], reduce=True)
+    assert [v["kind"] for v in plain.violations] == [v["kind"] for v in reduced.violations]
+    assert reduced.reduced and reduced.result.states <= plain.result.states

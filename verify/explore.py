@@ -45,7 +45,7 @@ __all__ = [
 
 KINDS = ("assertion", "deadlock", "hot-termination", "hot-cycle", "blocked-modification")
 DETAIL_LIMIT = 1000        # violations that get an eager trace and deadlock details (collect_all)
-DENSE_MAX = 1 << 31        # largest product indexed by a dense visited array
+DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit array (1 GiB)
 PROGRESS_EVERY = 2.0       # seconds between progress callbacks
 
 I64 = np.int64
@@ -91,15 +91,15 @@ class Violation:
 class ExploreResult:
     """Statistics, violations and the BFS tree of one exploration."""
 
-    complete: bool                            # False: stopped by max_states / timeout
-    stop_reason: str | None                   # None | "max_states" | "timeout"
+    complete: bool                            # False: stopped by max_states / timeout / memory
+    stop_reason: str | None                   # None | "max_states" | "timeout" | "memory"
     states: int                               # reachable states stored
     transitions: int                          # distinct (state, final event, successor) edges
     terminal_states: int                      # states requesting nothing (not errors)
     deadlock_states: int
     depth: int                                # deepest BFS level reached
     seconds: float
-    engine: str                               # "dense" | "dense-bool" | "hash"
+    engine: str                               # visited set: "dense" | "bits" | "hash"
     violations: tuple[Violation, ...]         # first (shortest) per kind, or all with collect_all
     violation_counts: dict[str, int]          # violating states per kind (hot-cycle: cyclic SCCs)
     sizes: tuple[int, ...]                    # local state counts: threads, then modifiers
@@ -191,22 +191,24 @@ class _DenseTags:
         return fresh[self.mark[cand] == tag]
 
 
-class _DenseBool:
-    """A 1-byte-per-code seen array for products too big for tags; dedupes a batch with np.unique."""
+class _DenseBits:
+    """One bit per code (P/8 bytes) for products too big for tags; dedupes a batch with np.unique."""
 
-    name = "dense-bool"
+    name = "bits"
 
     def __init__(self, size: int) -> None:
-        self.seen = np.zeros(size, dtype=np.bool_)
+        self.bits = np.zeros((size + 7) // 8, dtype=np.uint8)
 
     def insert(self, keys: np.ndarray) -> np.ndarray:
-        fresh = np.flatnonzero(~self.seen[keys])
+        shift = (keys & 7).astype(np.uint8)
+        fresh = np.flatnonzero(((self.bits[keys >> 3] >> shift) & np.uint8(1)) == 0)
         if fresh.size == 0:
             return fresh
-        cand = keys[fresh]
-        _, first = np.unique(cand, return_index=True)
-        self.seen[cand] = True
-        return fresh[first]
+        _, first = np.unique(keys[fresh], return_index=True)
+        won = fresh[first]
+        k = keys[won]
+        np.bitwise_or.at(self.bits, k >> 3, np.left_shift(np.uint8(1), (k & 7).astype(np.uint8)))
+        return won
 
 
 _SM1 = U64(0x9E3779B97F4A7C15)
@@ -288,16 +290,16 @@ class _HashSet:
         return out
 
 
-def _available_memory() -> int:
-    """Bytes the visited set may use: half of MemAvailable (or 4 GiB when unknown)."""
+def _mem_available() -> int:
+    """MemAvailable in bytes (8 GiB when /proc/meminfo cannot be read)."""
     try:
         with open("/proc/meminfo") as fh:
             for line in fh:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024 // 2
+                    return int(line.split()[1]) * 1024
     except OSError:
         pass
-    return 4 << 30
+    return 8 << 30
 
 
 # --------------------------------------------------------------------------------------------
@@ -336,7 +338,7 @@ class _Model:
         self.product = r
         if r > (1 << 63) - 1:
             raise ValueError(
-                f"explore: the product of local state counts is {r} > 2^63; "
+                f"explore: the product of local state counts is {r} >= 2^63; "
                 "state codes do not fit in int64 (split the program or reduce the abstraction)"
             )
         self.radix = radix
@@ -520,20 +522,17 @@ class _Found:
             lst.append((int(i), None if extra is None else extra[n]))
 
 
-def _make_visited(engine: str, product: int) -> _DenseTags | _DenseBool | _HashSet:
-    """The visited set: dense tags, dense bytes or a hash set, by product size and free memory."""
-    budget = _available_memory()
+def _make_visited(engine: str, product: int) -> _DenseTags | _DenseBits | _HashSet:
+    """The visited set: one bit per code while the product allows (fastest in our measurements: it
+    stays in cache), else a hash set; "dense" (4-byte tags per code) on request."""
     if engine == "auto":
-        if product <= DENSE_MAX and 4 * product <= budget:
-            engine = "dense"
-        elif product <= DENSE_MAX and product <= budget:
-            engine = "dense-bool"
-        else:
-            engine = "hash"
+        engine = "bits" if product <= DENSE_MAX and product // 8 <= _mem_available() // 2 else "hash"
+    if engine in ("dense", "bits") and product > DENSE_MAX:
+        raise ValueError(f"explore: engine {engine!r} needs a product of at most {DENSE_MAX} codes")
     if engine == "dense":
         return _DenseTags(product)
-    if engine == "dense-bool":
-        return _DenseBool(product)
+    if engine == "bits":
+        return _DenseBits(product)
     if engine == "hash":
         return _HashSet()
     raise ValueError(f"explore: unknown engine {engine!r}")
@@ -561,11 +560,13 @@ class _Search:
 
     def __init__(self, tables: ProductTables, max_states: int | None, timeout: float | None,
                  collect_all: bool, progress: Callable[[dict[str, float]], None] | None,
-                 store_edges: bool | None, engine: str, progress_every: float) -> None:
+                 store_edges: bool | None, engine: str, progress_every: float,
+                 max_memory: int | None) -> None:
         self.t0 = time.monotonic()
         self.tables = tables
         self.model = _Model(tables)
         self.max_states = max_states
+        self.max_memory = int(0.8 * _mem_available()) if max_memory is None else max_memory
         self.deadline = None if timeout is None else self.t0 + timeout
         self.collect_all = collect_all
         self.progress = progress
@@ -597,6 +598,24 @@ class _Search:
             el = max(now - self.t0, 1e-9)
             self.progress({"depth": self.depth, "states": states, "frontier": frontier,
                            "transitions": self.transitions, "states_per_s": states / el, "seconds": el})
+
+    def _estimate(self, stored: int, frontier: int) -> int:
+        """Bytes the search will hold while expanding the next frontier: the stored BFS tree (24 B per
+        state), kept edges, the visited set, the frontier's masks and its successor arrays."""
+        m = self.model
+        expanded = max(1, stored - frontier)
+        branching = max(1.0, self.transitions / expanded)
+        edges = sum(p[0].size for p in self.edge_parts) * 24
+        per_frontier = m.K * 8 + 4 * m.W * 8 + int(branching * 48)
+        return stored * 24 + edges + self.visited_bytes() + frontier * per_frontier
+
+    def visited_bytes(self) -> int:
+        v = self.visited
+        if isinstance(v, _DenseBits):
+            return int(v.bits.nbytes)
+        if isinstance(v, _DenseTags):
+            return int(v.mark.nbytes)
+        return int(v.table.nbytes + v.claim.nbytes)
 
     def out_of_time(self) -> bool:
         return self.deadline is not None and time.monotonic() > self.deadline
@@ -804,6 +823,9 @@ class _Search:
             pcs = m.decode(frontier)
             for c in range(m.K):
                 self.reached[c][pcs[c]] = True
+            if self.max_memory is not None and self._estimate(offset + F, F) > self.max_memory:
+                self.stop_reason = "memory"
+                break
             lv = _Level(frontier, offset, pcs)
             finished = self.expand(lv)
             level = np.concatenate(lv.new_codes) if lv.new_codes else np.zeros(0, dtype=I64)
@@ -906,18 +928,20 @@ def explore(
     store_edges: bool | None = None,
     engine: str = "auto",
     progress_every: float = PROGRESS_EVERY,
+    max_memory: int | None = None,
 ) -> ExploreResult:
     """Explore every reachable state breadth first; check deadlocks, assertions, hot states and
     modifier outputs.
 
-    ``max_states`` / ``timeout`` (seconds) stop cleanly with ``complete=False``.  ``progress`` gets a
+    ``max_states`` / ``timeout`` (seconds) / ``max_memory`` (bytes; default 80% of MemAvailable,
+    checked against an estimate before each level) stop cleanly with ``complete=False``.  ``progress`` gets a
     dict (depth, states, frontier, transitions, states_per_s, seconds) about every 2 s.
     ``store_edges``: None keeps the edges leaving hot states (for the hot-cycle check) when some
     thread has a hot state; True keeps all edges and returns them in ``ExploreResult.edges``; False
-    keeps none (no hot-cycle check).  ``engine``: "auto", "dense", "dense-bool" or "hash".
+    keeps none (no hot-cycle check).  ``engine``: "auto", "dense", "bits" or "hash".
     """
     return _Search(tables, max_states, timeout, collect_all, progress, store_edges, engine,
-                   progress_every).run()
+                   progress_every, max_memory).run()
 
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..compiler.check import Checked
-from ..compiler.diagnostics import CompileError, Diagnostic, Sources, Span, render_all
+from ..compiler.diagnostics import CompileError, Diagnostic, Label, Sources, Span, render, render_all, warning
 from ..compiler.lower import lower
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
@@ -28,6 +28,7 @@ class Report:
     violations: list[dict[str, Any]]
     warnings: list[Diagnostic]
     seconds: float
+    reduced: bool = False
 
     @property
     def exit_code(self) -> int:
@@ -49,7 +50,10 @@ def _json_value(v: object) -> object:
 
 
 def _span_json(span: Span | None) -> dict[str, object] | None:
-    return None if span is None else {"file": span.file, "line": span.line, "column": span.column}
+    if span is None:
+        return None
+    return {"file": span.file, "line": span.line, "column": span.column, "end_line": span.end_line,
+            "end_column": span.end_column}
 
 
 def _state_dict(ab: Abstraction, res: ExploreResult, state: tuple[int, ...]) -> dict[str, str]:
@@ -73,8 +77,12 @@ def _trace_json(ab: Abstraction, steps: list[Any]) -> list[dict[str, object]]:
 def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, Any]:
     threads = ab.tables.threads
     steps = res.trace(v)
-    entry: dict[str, Any] = {"kind": v.kind, "message": v.message, "span": None,
+    n = len(steps)
+    after = f" after {n} event{'s' if n != 1 else ''}" if n else " in the initial state"
+    message = v.message.split(" [state:")[0]
+    entry: dict[str, Any] = {"kind": v.kind, "message": message, "span": None,
                              "trace": _trace_json(ab, steps), "state": _state_dict(ab, res, v.state)}
+    entry["possibly_spurious"] = any(ab.events[st.event].unknown for st in steps)
     if v.kind == "deadlock":
         blocked: list[dict[str, Any]] = []
         for b in v.blocked:
@@ -86,14 +94,27 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
                             "requested_by": [{"scenario": n, "span": _span_json(s)} for n, s in req],
                             "blocked_by": [{"scenario": n, "span": _span_json(s)} for n, s in blk]})
         entry["blocked"] = blocked
-        entry["message"] = "deadlock: events are requested but every one of them is blocked"
+        entry["message"] = f"deadlock{after}: every requested event is blocked"
         if blocked and blocked[0]["blocked_by"]:
             entry["span"] = blocked[0]["blocked_by"][0]["span"]
-    elif v.threads:
+    elif v.threads and v.threads[0] < len(threads):
         i = v.threads[0]
-        if i < len(threads):
-            entry["span"] = _span_json(ab.state_of[i][v.state[i]].span)
-            entry["scenario"] = threads[i].name
+        st = ab.state_of[i][v.state[i]]
+        entry["span"] = _span_json(st.span)
+        entry["scenario"] = threads[i].name
+        if v.kind == "assertion":
+            entry["message"] = f"assertion failed in {threads[i].name}{after}: {st.error}"
+        elif v.kind == "hot-termination":
+            entry["message"] = f"the program ends{after} while {threads[i].name} is hot"
+        elif v.kind == "hot-cycle":
+            entry["message"] = f"{threads[i].name} can stay hot forever{after}"
+            entry["cycle"] = [ab.events[c.event].label for c in v.cycle]
+    elif v.kind == "blocked-modification" and v.event is not None and v.final_event is not None:
+        entry["message"] = (f"a modifier turned {ab.events[v.event].label} into {ab.events[v.final_event].label}, "
+                            f"which is blocked{after}")
+        mods = [m for m in ab.modifiers]
+        if mods:
+            entry["span"] = _span_json(mods[0].span)
     return entry
 
 
@@ -111,23 +132,89 @@ def _dead_rules(ab: Abstraction, res: ExploreResult) -> list[dict[str, Any]]:
     return out
 
 
+def _unreached_warnings(ab: Abstraction, res: ExploreResult) -> list[Diagnostic]:
+    """States of written scenarios that no reachable product state visits (usually a bug)."""
+    out: list[Diagnostic] = []
+    seen: set[tuple[str, str]] = set()
+    for i, a in enumerate(ab.automata):
+        if a.kind not in ("scenario", "property"):
+            continue
+        reached = res.reached_thread_states[i]
+        for s, st in enumerate(ab.state_of[i]):
+            idle = not (st.requests or st.blocks or st.edges)  # the end of a scenario: never finishing is normal
+            if not reached[s] and st.span is not None and st.error is None and not idle:
+                key = (a.source, st.name)
+                if key in seen:
+                    continue
+                seen.add(key)
+                out.append(warning("unreached-state", f"`{a.name}` never reaches its state `{st.name}`", st.span,
+                                   label="never reached", help="no reachable run gets here: check the events it waits "
+                                   "for, or remove it"))
+    return out
+
+
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
-                  collect_all: bool = False, progress: bool = False) -> Report:
+                  collect_all: bool = False, progress: bool = False, reduce: bool = False,
+                  dot_dir: str | None = None) -> Report:
+    """Lower, abstract and explore one checked program."""
     t0 = time.perf_counter()
     program = lower(checked)
+    if reduce:
+        from ..compiler.reduce import reduce_program
+
+        program = reduce_program(program)
     ab = abstract(program)
+    tty = sys.stderr.isatty()
 
     def tick(info: dict[str, float]) -> None:
-        sys.stderr.write(f"  depth {int(info.get('depth', 0))}, {int(info.get('states', 0)):,} states, "
-                         f"{int(info.get('states_per_s', info.get('states/s', 0))):,} states/s\n")
+        line = (f"bpc: depth {int(info.get('depth', 0))}, {int(info.get('states', 0)):,} states, "
+                f"{int(info.get('frontier', 0)):,} in frontier, {int(info.get('transitions', 0)):,} transitions, "
+                f"{int(info.get('states_per_s', 0)):,} states/s")
+        sys.stderr.write(("\r" + line + "\x1b[K") if tty else line + "\n")
+        sys.stderr.flush()
 
     res = explore(ab.tables, max_states=max_states, timeout=timeout, collect_all=collect_all,
-                  progress=tick if progress else None)
+                  progress=tick if progress else None, store_edges=True if dot_dir else None)
+    if progress and tty:
+        sys.stderr.write("\r\x1b[K")
     violations = [_describe(ab, res, v) for v in res.violations]
     if res.complete:
         violations += _dead_rules(ab, res)
-    warnings = list(d for d in program.warnings if d.severity == "warning")
-    return Report(checked.module.file, ab, res, violations, warnings, time.perf_counter() - t0)
+    warnings = [d for d in program.warnings if d.severity == "warning"]
+    if res.complete:
+        warnings += _unreached_warnings(ab, res)
+    rep = Report(checked.module.file, ab, res, violations, warnings, time.perf_counter() - t0, reduce)
+    if dot_dir:
+        write_product_dot(rep, Path(dot_dir))
+    return rep
+
+
+DOT_CAP = 2000
+
+
+def write_product_dot(rep: Report, out: Path) -> Path | None:
+    """The product graph as DOT, when it has at most DOT_CAP states; the violating states are coloured."""
+    r = rep.result
+    if r.states > DOT_CAP or r.edges is None:
+        sys.stderr.write(f"bpc: the product has {r.states:,} states; --dot draws at most {DOT_CAP:,}\n")
+        return None
+    out.mkdir(parents=True, exist_ok=True)
+    ab = rep.abstraction
+    bad = {v.code for v in r.violations}
+    lines = ["digraph product {", "  node [shape=box, style=rounded, fontname=Helvetica, fontsize=10];",
+             "  edge [fontname=Helvetica, fontsize=9];"]
+    for k, code in enumerate(r.codes.tolist()):
+        label = "\\n".join(f"{n}={s}" for n, s in _state_dict(ab, r, r.decode(code)).items())
+        style = ", style=\"rounded,filled\", fillcolor=mistyrose" if code in bad else ""
+        style += ", peripheries=2" if k == 0 else ""
+        lines.append(f"  n{k} [label=\"{label}\"{style}];")
+    src, dst, _, fin = r.edges
+    for a, b, e in zip(src.tolist(), dst.tolist(), fin.tolist(), strict=True):  # state ids
+        lines.append(f"  n{a} -> n{b} [label=\"{ab.events[e].label}\"];")
+    lines.append("}")
+    path = out / "product.dot"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
 
 
 def to_json(rep: Report) -> dict[str, Any]:
@@ -152,48 +239,98 @@ def to_json(rep: Report) -> dict[str, Any]:
     }
 
 
+def _span_of(d: dict[str, object] | None, fallback: str) -> Span:
+    if not d:
+        return Span(fallback, 0, 0, 0, 0)
+    line, col = int(d["line"]), int(d["column"])  # type: ignore[call-overload]
+    end_line = int(d.get("end_line", line))  # type: ignore[call-overload]
+    end_col = int(d.get("end_column", col + 1))  # type: ignore[call-overload]
+    return Span(str(d["file"]), line, col, end_line, end_col)
+
+
+def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
+    """A violation as a diagnostic: the primary span is the blocker (deadlock) or the scenario's state."""
+    labels: list[Label] = []
+    notes: list[str] = []
+    label = ""
+    if v["kind"] == "deadlock":
+        for b in v.get("blocked", []):
+            for r in b["requested_by"]:
+                if r["span"]:
+                    labels.append(Label(_span_of(r["span"], file), f"{b['event']} requested by {r['scenario']}"))
+            blockers = ", ".join(x["scenario"] for x in b["blocked_by"])
+            reqs = ", ".join(x["scenario"] for x in b["requested_by"])
+            notes.append(f"{b['event']} is requested by {reqs} but blocked by {blockers}")
+        first = v.get("blocked", [{}])[0].get("blocked_by", [{}])
+        label = f"{first[0]['scenario']} blocks here" if first and first[0] else ""
+        helps = ["relax one of the blocking rules for these inputs, or let another event be requested"]
+    elif v["kind"] == "assertion":
+        helps = ["the trace below reaches the failing `assert`"]
+    elif v["kind"] in ("hot-cycle", "hot-termination"):
+        helps = ["a `hot` sync point is a liveness obligation: some event it waits for must eventually happen"]
+    elif v["kind"] == "blocked-modification":
+        helps = ["a modifier's result must not be blocked: restrict the `modify` or the blocking rule"]
+    elif v["kind"] == "dead-rule":
+        helps = ["its condition is never met in any reachable state: check the thresholds and guards"]
+    else:
+        helps = []
+    if v.get("possibly_spurious"):
+        notes.append("this trace rests on a z3 `unknown` answer and may be spurious")
+    return Diagnostic(v["kind"], "error", v["message"], _span_of(v.get("span"), file), tuple(labels), tuple(notes),
+                      tuple(helps), label)
+
+
 def to_text(rep: Report, sources: Sources) -> str:
     r = rep.result
     ab = rep.abstraction
-    lines = []
-    if rep.warnings:
-        lines.append(render_all(rep.warnings, sources))
+    blocks: list[str] = []
+    for d in rep.warnings:
+        blocks.append(render(d, sources, color=False))
     for v in rep.violations:
-        where = v.get("span")
-        loc = f"{where['file']}:{where['line']}:{where['column']}: " if where else f"{rep.file}: "
-        lines.append(f"{loc}error[{v['kind']}]: {v['message']}")
+        lines = [render(violation_diagnostic(v, rep.file), sources, color=False)]
         if v["trace"]:
-            lines.append("  shortest trace:")
+            lines.append(f"  shortest trace ({len(v['trace'])} event{'s' if len(v['trace']) != 1 else ''}):")
             for k, st in enumerate(v["trace"], 1):
-                payload = ", ".join(f"{a}={b}" for a, b in st["payload"].items())
-                extra = f"   (selected {st['selected']}, changed by a modifier)" if "selected" in st else ""
-                lines.append(f"    {k:>3}. {st['event']}" + (f"   witness: {payload}" if payload else "") + extra)
-        for b in v.get("blocked", []):
-            req = ", ".join(f"{x['scenario']} ({_loc(x['span'])})" for x in b["requested_by"])
-            blk = ", ".join(f"{x['scenario']} ({_loc(x['span'])})" for x in b["blocked_by"])
-            lines.append(f"  {b['event']} requested by {req} but blocked by {blk}")
+                payload = ", ".join(f"{a}={_fmt(b)}" for a, b in st["payload"].items())
+                extra = f"   (a modifier turned {st['selected']} into this)" if "selected" in st else ""
+                lines.append(f"    {k:>3}. {st['event']}" + (f"\n           witness: {payload}" if payload else "")
+                             + extra)
+        if v.get("cycle"):
+            lines.append("  cycle: " + ", ".join(v["cycle"]) + " (repeats forever)")
         if v.get("state"):
             lines.append("  state: " + ", ".join(f"{k}={s}" for k, s in v["state"].items()))
+        blocks.append("\n".join(lines))
     counts = ab.counts()
     data = {k: n for k, n in counts.items() if ab.per_event[k].cubes is not None}
-    status = "complete" if r.complete else f"INCOMPLETE ({r.stop_reason})"
-    rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 else ""
-    lines.append(f"{rep.file}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
-                 f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate} ({r.engine})")
+    status = "complete" if r.complete else f"INCOMPLETE (stopped: {r.stop_reason})"
+    rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
+    summary = [f"{rep.file}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
+               f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
     if data:
-        lines.append("  abstract events per data-carrying event: " + ", ".join(f"{k} {n}" for k, n in data.items()))
+        summary.append("  abstract events per data-carrying event: " + ", ".join(f"{k} {n}" for k, n in data.items()))
     if ab.possibly_spurious:
-        lines.append("  note: some z3 queries answered `unknown`; violations may be spurious")
+        summary.append("  note: some z3 queries answered `unknown`; violations may be spurious")
     for msg in ab.imprecise[:5]:
-        lines.append(f"  note: {msg}")
+        summary.append(f"  note: {msg}")
+    if rep.reduced:
+        summary.append("  note: counts are of the reduced automata (--reduce), not of the program as written")
     if not rep.violations:
-        lines.append("  no violations found" if r.complete else "  no violations in the explored part")
+        summary.append("  no violations found" if r.complete else "  no violations in the explored part")
     else:
         kinds: dict[str, int] = {}
         for v in rep.violations:
             kinds[v["kind"]] = kinds.get(v["kind"], 0) + 1
-        lines.append("  violations: " + ", ".join(f"{k} {n}" for k, n in kinds.items()))
-    return "\n".join(lines)
+        summary.append("  violations: " + ", ".join(f"{k} {n}" for k, n in kinds.items()))
+    blocks.append("\n".join(summary))
+    return "\n\n".join(blocks)
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
 
 
 def _loc(span: dict[str, object] | None) -> str:
@@ -224,7 +361,8 @@ def run_check(args: Any, checked: Checked, sources: Sources) -> int:
     """The body of `bpc check` after the front end succeeded."""
     try:
         rep = check_program(checked, max_states=args.max_states, timeout=args.timeout, collect_all=args.all,
-                            progress=sys.stderr.isatty())
+                            progress=not getattr(args, "quiet", False), reduce=getattr(args, "reduce", False),
+                            dot_dir=args.dot)
     except CompileError as exc:
         if args.json:
             json.dump({"file": checked.module.file, "complete": False, "stats": {}, "violations": [],
