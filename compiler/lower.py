@@ -352,8 +352,8 @@ def lower(checked: Checked) -> Program:
         raise CompileError(diags)
     automata = [_drop_unreachable(a, diags) for a in automata]
     unique: dict[tuple[str, str, Span], Diagnostic] = {}
-    for d in diags:  # template instances repeat their warnings
-        unique.setdefault((d.code, d.message, d.span), d)
+    for diag in diags:  # template instances repeat their warnings
+        unique.setdefault((diag.code, diag.message, diag.span), diag)
     diags = list(unique.values())
     return Program(checked.module.file, checked.events, checked.consts, tuple(automata), tuple(modifiers), dnns,
                    checked.strategy, checked.environment, tuple(diags))
