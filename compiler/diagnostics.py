@@ -103,12 +103,15 @@ class Sources:
         self.files[name] = text
 
     def line(self, name: str, lineno: int) -> str | None:
+        """Line ``lineno`` (1-based) as written, tabs kept; lines end at `\n` only, as the lexer counts."""
         text = self.files.get(name)
         if text is None:
             return None
-        lines = text.splitlines()
+        lines = text.removeprefix("\ufeff").split("\n")
+        if lines and lines[-1] == "":
+            lines.pop()
         if 1 <= lineno <= len(lines):
-            return lines[lineno - 1].expandtabs(4)
+            return lines[lineno - 1].rstrip("\r")
         if lineno == len(lines) + 1:
             return ""
         return None
@@ -118,11 +121,25 @@ _COLORS = {"error": "\x1b[1;31m", "warning": "\x1b[1;33m", "note": "\x1b[1;36m",
            "help": "\x1b[1;36m", "bold": "\x1b[1m", "blue": "\x1b[1;34m", "reset": "\x1b[0m"}
 
 
+TAB = 4
+#: quoted source lines longer than this are shown as a window around the marks
+MAX_LINE = 120
+
+
+def _shown(text: str) -> str:
+    """A source line as printed: tabs expanded, other control characters made visible."""
+    text = text.expandtabs(TAB)
+    return "".join(ch if ch.isprintable() else "\ufffd" for ch in text)
+
+
 def _marker(span: Span, src: str) -> tuple[int, int]:
-    """Start column (0-based) and width of the marker under ``src`` for ``span``."""
+    """Start column (0-based, after tab expansion) and width of the marker under ``src`` for ``span``."""
     start = min(max(span.column - 1, 0), len(src))
     end = span.end_column - 1 if span.end_line == span.line else len(src)
-    return start, max(1, min(end, max(len(src), start + 1)) - start)
+    end = max(start + 1, min(end, max(len(src), start + 1)))
+    vis_start = len(src[:start].expandtabs(TAB))
+    vis_end = len(src[:end].expandtabs(TAB)) if end <= len(src) else len(src.expandtabs(TAB)) + end - len(src)
+    return vis_start, max(1, vis_end - vis_start)
 
 
 def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
@@ -157,9 +174,19 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
         src = sources.line(file, lineno) or ""
         if not any(primary for _, _, primary in marks):
             out.append(f"{pad} {c('blue', '-->')} {marks[0][0]}")
-        out.append(f"{c('blue', f'{lineno:>{width}} |')} {src}".rstrip())
+        shown = _shown(src)
+        left = 0                                    # a long line is cut to a window around the marks
+        if len(shown) > MAX_LINE:
+            first = min(_marker(span, src)[0] for span, _, _ in marks)
+            left = max(0, min(first - 20, len(shown) - MAX_LINE))
+            shown = ("..." if left else "") + shown[left:left + MAX_LINE] + (
+                "..." if left + MAX_LINE < len(shown) else "")
+            left -= 3 if left else 0
+        out.append(f"{c('blue', f'{lineno:>{width}} |')} {shown}".rstrip())
         for span, text, primary in marks:
             start, length = _marker(span, src)
+            start = max(0, start - left)
+            length = max(1, min(length, len(shown) - start))
             mark = ("^" if primary else "-") * length
             key = diag.severity if primary else "blue"
             out.append(f"{pad} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))

@@ -281,17 +281,21 @@ def lower_rule(rule: A.RuleDecl, name: str, ctx: Ctx, prog_dnns: tuple[DnnBindin
         ctx.binders[rule.when.binder] = EventT(())
     release = tuple(Match(o) for o in outputs) if outputs else (Match(None),)
     blocks = tuple(compile_patterns(rule.blocks, ctx, None))
+    block_span = rule.name_span
+    if rule.blocks:
+        first, last = rule.blocks[0].span, rule.blocks[-1].span
+        block_span = Span(first.file, first.line, first.column, last.end_line, last.end_column)
     mods = tuple(lower_modify(m, ctx) for m in rule.modifies)
     kind = "modifier" if mods else "rule"
     if rule.when is None:
-        armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span)
+        armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span, block_span=block_span)
         return Automaton(name, kind, (armed,), rule.name, rule.span)
     arm = tuple(Edge(m, (Branch(1),), rule.when.span)
                 for m in compile_patterns(rule.when.patterns, ctx, rule.when.binder, rule.when.guard))
     idle = AState("idle", edges=arm, span=rule.when.span)
     armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span,
                    edges=tuple(Edge(m, (Branch(0),), rule.span) for m in release),
-                   block_span=rule.span)
+                   block_span=block_span)
     return Automaton(name, kind, (idle, armed), rule.name, rule.span)
 
 
@@ -328,7 +332,7 @@ def lower(checked: Checked) -> Program:
     """Run every pass in order; raises CompileError with the lowering's own errors."""
     diags: list[Diagnostic] = list(checked.warnings)
     dnns = tuple(DnnBinding(d.decl.name, d.input, d.outputs, d.model, d.select, d.classifier, d.options,
-                            d.decl.span) for d in checked.dnns)
+                            d.decl.name_span) for d in checked.dnns)
     automata: list[Automaton] = []
     modifiers: list[Automaton] = []
     for decl in checked.module.decls:

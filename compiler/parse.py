@@ -279,7 +279,9 @@ def _tok_span(tok: Token, file: str) -> Span:
 
 
 def _eof_span(text: str, file: str) -> Span:
-    lines = text.splitlines() or [""]
+    lines = [ln.rstrip("\r") for ln in text.split("\n")]
+    if len(lines) > 1 and lines[-1] == "":
+        lines.pop()
     line = len(lines)
     while line > 1 and not lines[line - 1].strip():
         line -= 1
@@ -847,7 +849,15 @@ class _ToAst(Transformer):
         return A.Call(str(ch[0]), args, self.sp(meta))
 
     def number(self, meta: Any, ch: list[Any]) -> A.Num:
-        return A.Num(Fraction(str(ch[0])), str(ch[0]), self.sp(meta))
+        text = str(ch[0])
+        mantissa, _, exponent = text.lower().partition("e")
+        if len(mantissa) > MAX_DIGITS or (exponent and abs(int(exponent)) > MAX_DIGITS):
+            self.diags.append(error("number", f"the number `{text[:20]}{'...' if len(text) > 20 else ''}` is too "
+                                    "large to be useful", self.sp(meta), label="too large",
+                                    help=f"numbers have at most {MAX_DIGITS} digits and exponents within "
+                                    f"±{MAX_DIGITS}"))
+            return A.Num(Fraction(0), "0", self.sp(meta))
+        return A.Num(Fraction(text), text, self.sp(meta))
 
     def string(self, meta: Any, ch: list[Any]) -> A.Str:
         return A.Str(_unquote(ch[0]), self.sp(meta))
@@ -886,12 +896,37 @@ def _unquote(tok: Any) -> str:
     return s.replace('\\"', '"').replace("\\n", "\n").replace("\\\\", "\\")
 
 
+#: deeper trees than this are refused (the checker and the lowering recurse over them)
+MAX_DEPTH = 100
+#: the most digits, and the largest exponent, a number literal may have
+MAX_DIGITS = 300
+
+
+def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
+    """A diagnostic at the first node nested deeper than MAX_DEPTH, found without recursion."""
+    stack: list[tuple[Tree, int]] = [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            span = _span(file, node.meta)
+            span = Span(file, span.line, span.column, span.line, span.column + 1)
+            return error("too-deep", f"this is nested too deeply (more than {MAX_DEPTH} levels)", span,
+                         label="too deep", help="split the expression or the nested blocks, e.g. with constants "
+                         "or separate scenarios")
+        stack.extend((c, depth + 1) for c in node.children if isinstance(c, Tree))
+    return None
+
+
 def parse(text: str, file: str = "<input>") -> A.Module:
     """Parse source text; raises CompileError with one syntax diagnostic on bad input."""
+    text = text.removeprefix("\ufeff")             # a UTF-8 byte order mark is not part of the program
     try:
         tree: Tree = parse_tree(text)
     except UnexpectedInput as exc:
         raise CompileError([syntax_diagnostic(exc, text, file)]) from None
+    deep = _too_deep(tree, file)
+    if deep is not None:
+        raise CompileError([deep])
     builder = _ToAst(file)
     try:
         module = builder.transform(tree)

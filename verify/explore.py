@@ -32,13 +32,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .tables import NONE, ProductTables, words
+from .tables import NONE, ProductTables, members, words
 
 __all__ = [
     "BlockedRequest",
     "ExploreResult",
     "Step",
     "Violation",
+    "blocked_requests",
     "explore",
     "state_space_size",
 ]
@@ -503,23 +504,21 @@ def _has_bit(masks: np.ndarray, ev: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Found:
-    """Violating states found so far, per kind: (state id, extra) pairs."""
+    """Violating state ids found so far, per kind (only the first unless collect_all), and counts."""
 
     collect_all: bool
-    hits: dict[str, list[tuple[int, tuple[int, int] | None]]] = field(default_factory=dict)
+    hits: dict[str, list[int]] = field(default_factory=dict)
     counts: dict[str, int] = field(default_factory=dict)
 
-    def add(self, kind: str, ids: np.ndarray, extra: list[tuple[int, int]] | None = None) -> None:
+    def add(self, kind: str, ids: np.ndarray) -> None:
         if ids.size == 0:
             return
         self.counts[kind] = self.counts.get(kind, 0) + int(ids.size)
         lst = self.hits.setdefault(kind, [])
-        if not self.collect_all:
-            if lst:
-                return
-            ids = ids[:1]
-        for n, i in enumerate(ids.tolist()):
-            lst.append((int(i), None if extra is None else extra[n]))
+        if self.collect_all:
+            lst.extend(ids.tolist())
+        elif not lst:
+            lst.append(int(ids[0]))
 
 
 def _make_visited(engine: str, product: int) -> _DenseTags | _DenseBits | _HashSet:
@@ -1054,6 +1053,25 @@ def _cycle_steps(
 # reports
 
 
+def _flag(arr: np.ndarray | None, s: int) -> bool:
+    return arr is not None and bool(arr[s])
+
+
+def blocked_requests(tables: ProductTables, state: Sequence[int]) -> tuple[BlockedRequest, ...]:
+    """Every event requested in ``state`` with who requests and who blocks it (thread indices)."""
+    out: list[BlockedRequest] = []
+    W = words(tables.n_events)
+    R = np.zeros(W, dtype=U64)
+    for i, t in enumerate(tables.threads):
+        R |= np.asarray(t.req, dtype=U64)[state[i]]
+    for e in members(R):
+        w, b = _bit(e)
+        reqs = tuple(i for i, t in enumerate(tables.threads) if int(t.req[state[i], w]) & int(b))
+        blks = tuple(i for i, t in enumerate(tables.threads) if int(t.blk[state[i], w]) & int(b))
+        out.append(BlockedRequest(e, reqs, blks))
+    return tuple(out)
+
+
 class _Report:
     """Turns violating state ids into Violation objects with traces and messages."""
 
@@ -1087,44 +1105,18 @@ class _Report:
     def depth(self, sid: int) -> int:
         return int(np.searchsorted(self.level_offsets, sid, side="right")) - 1
 
-    def blocked(self, state: Sequence[int]) -> tuple[BlockedRequest, ...]:
-        m = self.model
-        out: list[BlockedRequest] = []
-        R = np.zeros(m.W, dtype=U64)
-        for i in range(m.N):
-            R |= m.req[i][state[i]]
-        from .tables import members
-
-        for e in members(R):
-            w, b = _bit(e)
-            reqs = tuple(i for i in range(m.N) if m.req[i][state[i], w] & b)
-            blks = tuple(i for i in range(m.N) if m.blk[i][state[i], w] & b)
-            out.append(BlockedRequest(e, reqs, blks))
-        return tuple(out)
-
-    def state_text(self, state: Sequence[int]) -> str:
-        parts = []
-        t = self.model.tables
-        comps = list(t.threads) + list(t.modifiers)
-        for c, s in enumerate(state):
-            names = comps[c].state_names
-            parts.append(f"{comps[c].name}={names[s] if s < len(names) else s}")
-        return ", ".join(parts)
-
     def build(self, found: _Found, blocked_mod: dict[int, tuple[int, int]],
               hot_cycles: list[tuple[int, int, tuple[Step, ...]]]) -> tuple[Violation, ...]:
         m = self.model
         out: list[Violation] = []
         n_detail = 0
-        entries: list[tuple[str, int, tuple[int, int] | None, int, tuple[Step, ...]]] = []
+        entries: list[tuple[str, int, int, tuple[Step, ...]]] = []
         for kind in KINDS:
             if kind == "hot-cycle":
-                for thread, sid, cyc in hot_cycles:
-                    entries.append((kind, sid, None, thread, cyc))
-                continue
-            for sid, extra in found.hits.get(kind, []):
-                entries.append((kind, sid, extra, -1, ()))
-        for kind, sid, _extra, thread, cyc in entries:
+                entries += [(kind, sid, thread, cyc) for thread, sid, cyc in hot_cycles]
+            else:
+                entries += [(kind, sid, -1, ()) for sid in found.hits.get(kind, [])]
+        for kind, sid, thread, cyc in entries:
             code = int(self.codes[sid])
             state = m.decode_one(code)
             detail = n_detail < DETAIL_LIMIT
@@ -1136,7 +1128,7 @@ class _Report:
             ev: int | None = None
             fe: int | None = None
             if kind == "assertion":
-                threads = tuple(i for i in range(m.N) if m.err[i] is not None and m.err[i][state[i]])  # type: ignore[index]
+                threads = tuple(i for i in range(m.N) if _flag(m.err[i], state[i]))
                 msgs = []
                 for i in threads:
                     t = m.tables.threads[i]
@@ -1146,7 +1138,7 @@ class _Report:
                     msgs.append(f"{t.name}: {text}")
                 message = "assertion failed: " + "; ".join(msgs)
             elif kind == "deadlock":
-                blocked = self.blocked(state) if detail else ()
+                blocked = blocked_requests(m.tables, state) if detail else ()
                 if blocked:
                     bits = []
                     for br in blocked:
@@ -1157,7 +1149,7 @@ class _Report:
                 else:
                     message = "deadlock: every requested event is blocked"
             elif kind == "hot-termination":
-                threads = tuple(i for i in range(m.N) if m.hot[i] is not None and m.hot[i][state[i]])  # type: ignore[index]
+                threads = tuple(i for i in range(m.N) if _flag(m.hot[i], state[i]))
                 message = "program terminates while hot: " + ", ".join(self.name(i) for i in threads)
             elif kind == "hot-cycle":
                 threads = (thread,)
@@ -1166,7 +1158,6 @@ class _Report:
                 ev, fe = blocked_mod.get(sid, (-1, -1))
                 message = (f"modifier produced a blocked event: {self.label(ev)} was selected and modified "
                            f"into {self.label(fe)}, which is blocked")
-            message += f" [state: {self.state_text(state)}]"
             out.append(Violation(kind=kind, code=code, state=state, message=message, trace=trace,
                                  state_id=sid, depth=depth, threads=threads, blocked=blocked,
                                  event=ev, final_event=fe, cycle=cyc))

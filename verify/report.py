@@ -32,6 +32,8 @@ class Report:
 
     @property
     def exit_code(self) -> int:
+        if self.violations and all(v.get("possibly_spurious") for v in self.violations):
+            return EXIT_INCOMPLETE  # z3 could not decide the classes these traces rest on
         if self.violations:
             return EXIT_VIOLATION
         if not self.result.complete:
@@ -254,15 +256,26 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
     notes: list[str] = []
     label = ""
     if v["kind"] == "deadlock":
+        requested: dict[tuple[str, Span], list[str]] = {}
+        blocking: dict[tuple[str, Span], list[str]] = {}
         for b in v.get("blocked", []):
             for r in b["requested_by"]:
                 if r["span"]:
-                    labels.append(Label(_span_of(r["span"], file), f"{b['event']} requested by {r['scenario']}"))
+                    requested.setdefault((r["scenario"], _span_of(r["span"], file)), []).append(b["event"])
+            for x in b["blocked_by"]:
+                if x["span"]:
+                    blocking.setdefault((x["scenario"], _span_of(x["span"], file)), []).append(b["event"])
             blockers = ", ".join(x["scenario"] for x in b["blocked_by"])
             reqs = ", ".join(x["scenario"] for x in b["requested_by"])
             notes.append(f"{b['event']} is requested by {reqs} but blocked by {blockers}")
-        first = v.get("blocked", [{}])[0].get("blocked_by", [{}])
-        label = f"{first[0]['scenario']} blocks here" if first and first[0] else ""
+        primary = _span_of(v.get("span"), file)
+        here = [f"{who} blocks {', '.join(evs)}" for (who, sp), evs in blocking.items() if sp == primary]
+        label = "; ".join(here)
+        for (who, sp), evs in blocking.items():
+            if sp != primary:
+                labels.append(Label(sp, f"{who} blocks {', '.join(evs)}"))
+        for (who, sp), evs in requested.items():
+            labels.append(Label(sp, f"{who} requests {', '.join(evs)}"))
         helps = ["relax one of the blocking rules for these inputs, or let another event be requested"]
     elif v["kind"] == "assertion":
         helps = ["the trace below reaches the failing `assert`"]
