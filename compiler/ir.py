@@ -183,6 +183,7 @@ class Edge:
     branches: tuple[Branch, ...]
     span: Span | None = None
     may_skip: bool = False
+    bind: str | None = None      # keep the triggering event under this name (read later via EvField(var=bind))
 
     @property
     def targets(self) -> tuple[int, ...]:

@@ -290,7 +290,7 @@ def lower_rule(rule: A.RuleDecl, name: str, ctx: Ctx, prog_dnns: tuple[DnnBindin
     if rule.when is None:
         armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span, block_span=block_span)
         return Automaton(name, kind, (armed,), rule.name, rule.span)
-    arm = tuple(Edge(m, (Branch(1),), rule.when.span)
+    arm = tuple(Edge(m, (Branch(1),), rule.when.span, False, rule.when.binder)
                 for m in compile_patterns(rule.when.patterns, ctx, rule.when.binder, rule.when.guard))
     idle = AState("idle", edges=arm, span=rule.when.span)
     armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span,

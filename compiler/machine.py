@@ -516,9 +516,10 @@ class Machine:
                         br = Branch(t, steps)
                         if br not in by_guard.setdefault(g, []):
                             by_guard[g].append(br)
+                    keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
                     for g, branches in by_guard.items():
                         mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
-                        edges.append(Edge(mm, tuple(branches), cl.span, may_skip))
+                        edges.append(Edge(mm, tuple(branches), cl.span, may_skip, keep))
             if len(edges) > n_before:
                 self.clause_used.add(cl.span)
         prio = 0
@@ -594,6 +595,10 @@ class Machine:
                     continue
                 out.append(Match(n, tuple(payload.items()), (), None if isinstance(g, Lit) else g))
         return out
+
+    def _binder_used_later(self, cl: Clause) -> bool:
+        """Whether the run time must keep the bound event: something after the next sync reads it."""
+        return cl.binder is not None and cl.binder in self.live[cl.cont]
 
     def _read_before_sync(self, pc: int, name: str) -> bool:
         seen: set[int] = set()
@@ -745,7 +750,7 @@ def _walk_stmts(body: tuple[A.Stmt, ...]) -> Iterable[A.Stmt]:
 
 
 def remap_state(s: AState, remap: dict[int, int]) -> AState:
-    edges = tuple(Edge(e.match, tuple(Branch(remap[b.target], b.steps) for b in e.branches), e.span, e.may_skip)
-                  for e in s.edges)
+    edges = tuple(Edge(e.match, tuple(Branch(remap[b.target], b.steps) for b in e.branches), e.span, e.may_skip,
+                       e.bind) for e in s.edges)
     return AState(s.name, s.requests, s.blocks, edges, s.hot, s.priority, s.error, s.modifies, s.dnn_choice, s.span,
                   s.request_span, s.block_span)

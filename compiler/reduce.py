@@ -26,7 +26,7 @@ def reduce_automaton(a: Automaton) -> Automaton:
         keys: dict[tuple[object, ...], int] = {}
         new = [0] * n
         for i, s in enumerate(a.states):
-            shape = tuple((e.match, e.may_skip, tuple((cls[b.target], b.steps) for b in e.branches))
+            shape = tuple((e.match, e.may_skip, e.bind, tuple((cls[b.target], b.steps) for b in e.branches))
                           for e in s.edges)
             new[i] = keys.setdefault((cls[i], shape), len(keys))
         if len(keys) == len(set(cls)):
@@ -42,7 +42,7 @@ def reduce_automaton(a: Automaton) -> Automaton:
     for c in range(len(reps)):
         s = a.states[reps[c]]
         edges = tuple(Edge(e.match, tuple(Branch(order[cls[b.target]], b.steps) for b in e.branches), e.span,
-                           e.may_skip) for e in s.edges)
+                           e.may_skip, e.bind) for e in s.edges)
         states.append(AState(s.name, s.requests, s.blocks, edges, s.hot, s.priority, s.error, s.modifies,
                              s.dnn_choice, s.span, s.request_span, s.block_span))
     return Automaton(a.name, a.kind, tuple(states), a.source, a.span, a.locals, a.initial_locals)

@@ -50,7 +50,20 @@ CHARS = st.characters(codec="utf-8", exclude_categories=("Cs",)) | st.sampled_fr
 def mutated(draw: st.DrawFn) -> str:
     text = draw(st.sampled_from(SEEDS))
     for _ in range(draw(st.integers(1, 4))):
-        if draw(st.booleans()):                      # token level
+        level = draw(st.sampled_from(["token", "token", "char", "char", "line"]))
+        if level == "line":                          # whole lines: duplicated declarations, lost braces...
+            lines = text.split("\n")
+            i = draw(st.integers(0, max(len(lines) - 1, 0)))
+            j = draw(st.integers(0, max(len(lines) - 1, 0)))
+            op = draw(st.sampled_from(["delete", "duplicate", "move"]))
+            if op == "delete":
+                del lines[i]
+            elif op == "duplicate":
+                lines.insert(j, lines[i])
+            else:
+                lines.insert(j, lines.pop(i))
+            text = "\n".join(lines)
+        elif level == "token":
             toks = TOKEN.findall(text) or [""]
             i = draw(st.integers(0, len(toks) - 1))
             op = draw(st.sampled_from(["delete", "duplicate", "swap", "replace", "insert"]))
