@@ -650,9 +650,10 @@ class Checker:
                          help=did_you_mean(o, self.events) or ["declare it: `output event NAME(...)`"])
                 ok = False
                 continue
-            if ev.direction != "output":
-                self.err("dnn-output", f"the outputs of dnn `{d.name}` must be `output event`s; `{o}` is not", sp,
-                         labels=[Label(ev.span, "declared here")], help=f"declare it as `output event {o}(...)`")
+            if ev.direction == "input":  # an internal output is a proxy (paper §4.2): scenarios pass it on
+                self.err("dnn-output", f"dnn `{d.name}` cannot output the input event `{o}`", sp,
+                         labels=[Label(ev.span, "declared here")],
+                         help=f"declare it as `output event {o}(...)` (actuated) or `event {o}(...)` (a proxy)")
                 ok = False
             if o in self.dnn_outputs:
                 self.err("dnn-output", f"`{o}` is already the output of dnn `{self.dnn_outputs[o]}`", sp,

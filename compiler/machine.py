@@ -357,7 +357,7 @@ def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple
                 return Lit(event[1][x.field])
             return EvField(x.field, x.index, "e")
         v = env.get(x.var, UNKNOWN)
-        if isinstance(v, tuple) and x.index is None:
+        if isinstance(v, tuple) and x.index is None and x.field in dict(v[1]):
             return Lit(dict(v[1])[x.field])
         return x
     if isinstance(x, Op):
@@ -581,11 +581,19 @@ class Machine:
         out = []
         for n in names:
             ev = ck.events[n]
-            if not ev.finite:
-                out.append(Match(n, m.fixed, (), m.guard) if m.event is None else m)
-                continue
             fixed = dict(m.fixed)
-            doms = [(f.name, (fixed[f.name],) if f.name in fixed else domain(f.type)) for f in ev.fields]
+            # a data event splits on its finite fields only; its real fields stay symbolic (edge guards)
+            doms = [(f.name, (fixed[f.name],) if f.name in fixed else domain(f.type)) for f in ev.fields
+                    if is_finite(f.type)]
+            if not ev.finite:
+                for combo in itertools.product(*(d for _, d in doms)):
+                    part = dict(m.fixed)
+                    part.update({f: v for (f, _), v in zip(doms, combo, strict=True)})
+                    g = subst(m.guard, {}, "e", (n, part)) if m.guard is not None else None
+                    if isinstance(g, Lit) and not g.value:
+                        continue
+                    out.append(Match(n, tuple(part.items()), (), None if isinstance(g, Lit) else g))
+                continue
             for combo in itertools.product(*(d for _, d in doms)):
                 payload = {f: v for (f, _), v in zip(doms, combo, strict=True)}
                 if m.event is None and any(concrete_in(x, n, payload) for x in m.excepts):
@@ -623,8 +631,12 @@ class Machine:
              steps: tuple[Step, ...], out: Out, count: int) -> None:
         if binder is not None and case is not None and count == 0:
             ev = self.ctx.checked.events.get(case.event or "")
-            concrete = ev is not None and ev.finite and len(case.fixed) == len(ev.fields) and case.guard is None
-            env[binder] = (case.event, tuple(case.fixed)) if concrete else UNKNOWN
+            if ev is None:
+                env[binder] = UNKNOWN
+            else:  # the finite fields are known for this case; real ones are read symbolically
+                fin = {f.name for f in ev.fields if is_finite(f.type)}
+                known = tuple((k, v) for k, v in case.fixed if k in fin)
+                env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
         event = None if case is None or case.event is None else (case.event, dict(case.fixed))
         while True:
             count += 1
