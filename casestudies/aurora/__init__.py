@@ -1,0 +1,1 @@
+"""Aurora (PCC-RL congestion control) case study."""
