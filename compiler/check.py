@@ -29,8 +29,8 @@ from .types import (
     contains,
     is_finite,
     is_numeric,
-    show,
 )
+from .types import show as _show_value
 
 BUILTINS = {"min": (1, None), "max": (1, None), "abs": (1, 1), "exp": (1, 1), "log": (1, 1),
             "clip": (3, 3), "len": (1, 1)}
@@ -325,6 +325,7 @@ class Checker:
         self.scenario_kind = "scenario"
         self.loop_depth = 0
         self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
+        self.reported_set_cycles: set[str] = set()
 
     # -- helpers
     def err(self, code: str, msg: str, span: Span, **kw: object) -> None:
@@ -353,7 +354,8 @@ class Checker:
             if exc.name is not None and exc.name in self.bad_consts:
                 return None                         # already reported at the constant
             if exc.kind == "arith":
-                self.err("arith", f"{what} is undefined: {exc}", exc.span, label=str(exc))
+                problem = "too large to compute" if "too large" in str(exc) else f"undefined: {exc}"
+                self.err("arith", f"{what} is {problem}", exc.span, label=str(exc))
                 return None
             before = len(self.diags)
             if exc.kind == "type" or (exc.name is not None and exc.name not in self.events):
@@ -501,8 +503,8 @@ class Checker:
             why = failed.get(d.name)
             if d.name in failed and not reported and why is not None and why.kind != "cycle":
                 if why.kind == "arith":
-                    self.err("arith", f"the value of constant `{d.name}` is undefined: {why}", why.span,
-                             label=str(why))
+                    what = "too large to compute" if "too large" in str(why) else f"undefined: {why}"
+                    self.err("arith", f"the value of constant `{d.name}` is {what}", why.span, label=str(why))
                 elif why.name is not None and why.name in self.bad_consts and why.name in by_name:
                     pass                            # the constant it uses is already reported
                 else:
@@ -710,7 +712,7 @@ class Checker:
     def event_or_set(self, name: str, span: Span) -> str | None:
         if name in self.events or name in self.sets:
             return name
-        cands = list(self.events) + list(self.sets)
+        cands = list(self.events) + list(self.sets) + ["any"]
         self.err("unknown-event", f"unknown event `{name}`", span, label="not an event or a set",
                  help=did_you_mean(name, cands) or [f"declare it: `event {name}`"])
         return None
@@ -752,8 +754,17 @@ class Checker:
             out: list[str] = []
             for q in self.sets[name]:
                 if isinstance(q, A.EventPattern):
-                    if q.name in self.sets and q.name not in seen_sets + (name,):
-                        out.extend(self.check_event_pattern(q, Scope(), role, seen_sets + (name,)))
+                    chain = seen_sets + (name,)
+                    if q.name in self.sets and q.name in chain:
+                        cycle = chain[chain.index(q.name):]
+                        if role == "set" and not self.reported_set_cycles & set(cycle):
+                            self.reported_set_cycles |= set(cycle)
+                            path = " -> ".join(f"`{n}`" for n in cycle + (q.name,))
+                            self.err("set-cycle", f"set `{q.name}` contains itself: {path}", q.span,
+                                     label="this closes the cycle", help="a set lists events, or sets that do "
+                                     "not contain it; remove one of the references")
+                    elif q.name in self.sets:
+                        out.extend(self.check_event_pattern(q, Scope(), role, chain))
                     elif q.name in self.events:
                         out.append(q.name)
             return out
@@ -923,8 +934,11 @@ class Checker:
                      help=f"bind it to test it: `x = wait {e.id}` then `x is {e.id}(...)`")
             return None
         cands = scope.all_names() | set(self.consts) | {m for t in self.enums.values() for m in t.members}
+        run_on = [f"{k} {e.id[len(k):]}" for k in ("request", "wait", "block") if e.id.startswith(k)
+                  and (e.id[len(k):] in self.events or e.id[len(k):] in self.sets)]
         self.err("unknown-name", f"unknown name `{e.id}`", e.span, label="not declared",
-                 help=did_you_mean(e.id, cands) or ["declare it with `const`, `var`, or bind an event with `as`"])
+                 help=[f"did you mean `{run_on[0]}`?"] if run_on else did_you_mean(e.id, cands)
+                 or ["declare it with `const`, `var`, or bind an event with `as`"])
         return None
 
     def attr_type(self, e: A.Attr, scope: Scope) -> Type | None:
@@ -1009,7 +1023,8 @@ class Checker:
                 self.err("type", f"cannot compare `{a}` with `{b}`", e.span)
                 return None
             if isinstance(a, EventT | VecT):
-                self.err("type", f"`{e.op}` does not apply to `{a}`", e.span,
+                what = "events" if isinstance(a, EventT) else "vectors"
+                self.err("type", f"`{e.op}` does not compare {what}", e.span,
                          help="test an event with `x is Pattern`" if isinstance(a, EventT) else "compare elements")
                 return None
             return BoolT()
@@ -1077,7 +1092,7 @@ class Checker:
                 return
             if isinstance(t, VecT):
                 self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
-                         help="use scalar locals")
+                         help="keep the event bound instead (`o = wait E`, then `o.v[i]`), or use scalar locals")
                 return
             first = scope.get(s.name)
             if first is not None and first.kind != "const":
@@ -1092,7 +1107,8 @@ class Checker:
                 v = fold(s.init, self._scope_consts(scope), self.enums)
                 if not contains(t, v):
                     self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
-                             s.init.span)
+                             s.init.span, label="outside the domain",
+                             help="start inside the domain, or widen the type after `:`")
             except (FoldError, TypeError):
                 pass
             scope.names[s.name] = Binding("local", t, s.span)
@@ -1318,6 +1334,22 @@ class Checker:
 
 
 # ---------------------------------------------------------------- helpers
+
+def show(v: Value) -> str:
+    """A value as a user writes it: `0.22` rather than `11/50` when the decimal is exact."""
+    if isinstance(v, Fraction) and v.denominator != 1:
+        d, twos, fives = v.denominator, 0, 0
+        while d % 2 == 0:
+            d, twos = d // 2, twos + 1
+        while d % 5 == 0:
+            d, fives = d // 5, fives + 1
+        if d == 1 and max(twos, fives) <= 30:
+            places = max(twos, fives)
+            scaled = abs(v.numerator) * (10 ** places // v.denominator)
+            digits = str(scaled).rjust(places + 1, "0")
+            return ("-" if v < 0 else "") + digits[:-places] + "." + digits[-places:]
+    return _show_value(v)
+
 
 def _direction(direction: str) -> str:
     return {"input": "an input event", "output": "an output event"}.get(direction, "an internal event")

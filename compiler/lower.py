@@ -37,7 +37,7 @@ from .ir import (
     Request,
 )
 from .machine import UNKNOWN, Ctx, Machine, remap_state
-from .types import EnumT, EnumVal, EventT, Value, contains, domain, is_finite, show
+from .types import EnumT, EnumVal, EventT, Type, Value, contains, domain, is_finite, show
 
 # ---------------------------------------------------------------- pass 1-2: instances and expressions
 
@@ -61,14 +61,16 @@ def instances(params: tuple[A.Param, ...], checked: Checked, base: str) -> list[
     return out
 
 
-def compile_expr(e: A.Expr, ctx: Ctx) -> IExpr:
-    """Pass `compile_expressions`: resolve names and fold what is constant."""
-    out = _compile(e, ctx)
+def compile_expr(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
+    """Pass `compile_expressions`: resolve names (enum literals by the expected type) and fold constants."""
+    out = _compile(e, ctx, expected)
     return simplify(out)
 
 
-def _compile(e: A.Expr, ctx: Ctx) -> IExpr:
+def _compile(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
     ck = ctx.checked
+    if isinstance(e, A.Cond):
+        return Op("if", (_compile(e.test, ctx), _compile(e.then, ctx, expected), _compile(e.orelse, ctx, expected)))
     if isinstance(e, A.Num):
         return Lit(int(e.value) if e.value.denominator == 1 else e.value)
     if isinstance(e, A.Bool):
@@ -85,6 +87,8 @@ def _compile(e: A.Expr, ctx: Ctx) -> IExpr:
         if e.id in ck.consts:
             return Lit(ck.consts[e.id])
         owners = [t for t in ck.enums.values() if e.id in t.members]
+        if isinstance(expected, EnumT) and expected in owners:
+            return Lit(EnumVal(expected.name, e.id))
         if owners:
             return Lit(EnumVal(owners[0].name, e.id))
         raise CompileError([error("unknown-name", f"unknown name `{e.id}`", e.span)])
@@ -107,8 +111,6 @@ def _compile(e: A.Expr, ctx: Ctx) -> IExpr:
         return Op("not" if e.op == "not" else "neg", (_compile(e.operand, ctx),))
     if isinstance(e, A.BinOp):
         return Op(e.op, (_compile(e.left, ctx), _compile(e.right, ctx)))
-    if isinstance(e, A.Cond):
-        return Op("if", (_compile(e.test, ctx), _compile(e.then, ctx), _compile(e.orelse, ctx)))
     if isinstance(e, A.Is):
         var = e.value.id if isinstance(e.value, A.Name) else "e"
         ms = compile_patterns((e.pattern,), ctx, var)
@@ -194,8 +196,8 @@ def pattern_args(p: A.EventPattern, ev: EventInfo, ctx: Ctx) -> tuple[tuple[tupl
         fname = a.field if a.field is not None else ev.fields[i].name
         if a.value is None:
             continue
-        v = compile_expr(a.value, ctx)
         finfo = ev.field(fname)
+        v = compile_expr(a.value, ctx, finfo.type if finfo is not None else None)
         if isinstance(v, Lit):
             if finfo is not None and not contains(finfo.type, v.value):
                 ctx.diags.append(error("domain", f"`{show(v.value)}` is outside the domain `{finfo.type}` of "

@@ -298,10 +298,10 @@ def simplify(e: IExpr) -> IExpr:
     return _s(e)
 
 
-def compile_expr(e: A.Expr, ctx: Ctx) -> IExpr:
+def compile_expr(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
     from .lower import compile_expr as _c
 
-    return _c(e, ctx)
+    return _c(e, ctx, expected)
 
 
 def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard: A.Expr | None = None
@@ -662,7 +662,8 @@ class Machine:
                 continue
             if ins.kind == "assign":
                 name = str(ins.a)
-                val = subst(compile_expr(ins.b, self.ctx), env, binder, event)  # type: ignore[arg-type]
+                val = subst(compile_expr(ins.b, self.ctx, self.ctx.locals.get(name)), env, binder,  # type: ignore[arg-type]
+                            event)
                 t = self.ctx.locals.get(name)
                 if t is None or not is_finite(t):
                     env[name] = UNKNOWN

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from difflib import get_close_matches
 from fractions import Fraction
 from typing import Any, NamedTuple
 
@@ -40,6 +41,8 @@ _OPERATORS = frozenset({"COMP_OP", "PLUS", "MINUS", "STAR", "SLASH", "PERCENT", 
 _END = frozenset({"_NL", "SEMICOLON", "$END"})
 _OPENERS = {"LBRACE": "RBRACE", "LPAR": "RPAR", "LSQB": "RSQB"}
 _CLOSERS = {v: k for k, v in _OPENERS.items()}
+#: keywords that start a statement (or a state item, a rule clause), in the order messages list them
+_STATEMENT_WORDS = ("REQUEST", "WAIT", "BLOCK", "IF", "LOOP", "REPEAT", "VAR", "STATE", "ASSERT", "BREAK")
 _STMT_START = frozenset({"VAR", "LOOP", "REPEAT", "IF", "BREAK", "ASSERT", "STATE", "ON", "MODIFY", "WHEN"})
 _NAMED = {"SCENARIO", "PROPERTY", "MODIFIER", "RULE", "STATE", "ENUM", "DNN", "EVENT", "CONST", "SET"}
 
@@ -115,6 +118,10 @@ class _Ctx(NamedTuple):
         head = [t for t in self.tokens[j:i] if t.type not in ("INPUT", "OUTPUT")]
         return head[0].type if head else None
 
+    def last_clause(self) -> str | None:
+        """The last clause keyword of the statement so far (`REQUEST` in `request A, `)."""
+        return next((t.type for t in reversed(self.statement()) if t.type in _NAME_AFTER), None)
+
     def at_statement_start(self) -> bool:
         return self.prev is None or self.prev.type in ("_NL", "SEMICOLON", "LBRACE", "RBRACE")
 
@@ -171,6 +178,23 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
     prev = ctx.prev.type if ctx.prev is not None else None
     words: list[str] = []
     ends = bool(exp & {"_NL", "SEMICOLON"})
+    # at the start of a statement: say "a statement", not a list of a dozen keywords
+    kind = ctx.block_kind()
+    order = {"STATE": ("ON", "REQUEST", "BLOCK", "MODIFY", "HOT", "PRIORITY", "ASSERT"),
+             "RULE": ("WHEN", "BLOCK", "MODIFY")}.get(kind or "", _STATEMENT_WORDS)
+    starters = [k for k in order if k in exp]
+    if kind == "DNN" and "NAME" in exp and ctx.at_statement_start():
+        words.append("a dnn option (`model`, `select`, `layers`, ...)")
+        if "RBRACE" in exp:
+            words.append("`}`")
+        return words
+    if len(starters) >= 3 and ctx.at_statement_start():
+        what = {"STATE": "a state item", "RULE": "a rule clause", "DNN": "a dnn option"}.get(kind or "", "a statement")
+        listed = ", ".join(f"`{k.lower()}`" for k in starters[:4])
+        words.append(f"{what} ({listed}{', ...' if len(starters) > 4 else ''})")
+        if "RBRACE" in exp:
+            words.append("`}`")
+        return words
     # closing brackets and the arrow are the likeliest thing missing: name them first (but after an
     # opening bracket or a comma, what comes first is the next item)
     first_items = prev in ("LPAR", "COMMA", "LSQB")
@@ -178,7 +202,11 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
         if term in exp and not (first_items and term in ("RPAR", "RSQB")):
             words.append(f"`{_PUNCT[term]}`")
     if {"NUMBER", "TRUE", "LPAR"} <= exp:
-        words.append("an expression")
+        header = ctx.block_kind() is None
+        if prev == "COLON" and header and ctx.has("SCENARIO", "PROPERTY", "MODIFIER", "RULE"):
+            words.append("a type or a range (`0..N-1`)")
+        else:
+            words.append("an expression")
     elif "NAME" in exp:
         header = ctx.block_kind() is None           # in a declaration's head, before its `{`
         if first_items and header and ctx.has("EVENT"):
@@ -195,6 +223,8 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
             words.append("an output event")
         elif prev == "COLON" and ctx.starts_with("DNN"):
             words.append("the input event")
+        elif prev == "COMMA" and ctx.last_clause() in _NAME_AFTER:
+            words.append(_NAME_AFTER[ctx.last_clause() or ""])
         elif prev == "COLON":
             words.append("a type (`bool`, `int LO..HI`, `real`, `real[K]` or an enum)")
             exp -= {"BOOL", "INT", "REAL"}
@@ -227,8 +257,9 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
     clauses = sorted(exp & _CLAUSE_KEYWORDS - {"IF", "DO", "REPLAY"})
     if not words and clauses:
         words.append(_join_words([f"`{c.lower()}`" for c in clauses]))
-    others = sorted(exp & _KEYWORDS - _DECL_KEYWORDS - _CLAUSE_KEYWORDS - _EXPR_START
-                    - {"ANY", "PICK", "PRIORITY", "BOOL", "INT", "REAL", "OR", "AND", "IS", "NOT"})
+    others = sorted(exp & _KEYWORDS - _CLAUSE_KEYWORDS - _EXPR_START
+                    - {"ANY", "PICK", "PRIORITY", "BOOL", "INT", "REAL", "OR", "AND", "IS", "NOT"}
+                    - (_DECL_KEYWORDS if len(exp & _DECL_KEYWORDS) >= 5 else set()))
     for kw in others:
         if len(words) < 4:
             words.append(f"`{kw.lower()}`")
@@ -247,18 +278,14 @@ def _opener_owner(ctx: _Ctx, opener: Token) -> str:
         j -= 1
     head = ctx.tokens[j:i]
     if not head:
-        if j > 0 and ctx.tokens[j - 1].type == "RBRACE":
-            return "this block"
         return "this block"
     first = head[0]
     if first.type in ("INPUT", "OUTPUT") and len(head) > 1:
         first, head = head[1], head[1:]
-    if first.type == "ELSE":
-        return "`else`"
     if first.type in _NAMED and len(head) > 1 and head[1].type == "NAME":
         return f"`{first} {head[1]}`"
     if first.type in _KEYWORDS:
-        return f"`{first}`"
+        return f"the `{first}` block"
     return "this block"
 
 
@@ -346,7 +373,7 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
     # where to point: at the token, or just after the previous one when the token is on a later line
     later_line = False
     if at_end or tok.type == "_NL" or (prev is not None and tok.line is not None and prev.end_line is not None
-                                       and tok.line > prev.end_line):
+                                       and tok.line > prev.end_line and prev.type != "LBRACE"):
         span = _after(prev, file) if prev is not None and prev.type != "_NL" else (
             _eof_span(text, file) if at_end else _tok_span(tok, file))
         found = "the end of the file" if at_end else (
@@ -365,7 +392,26 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
     hints: list[str] = []
     labels: list[Label] = []
     nxt = ctx.after[1] if len(ctx.after) > 1 else None
-    if tok.type in _KEYWORDS and "NAME" in expected and not later_line:
+    if tok.type == "NAME":
+        keywords = sorted(str(t).lower() for t in expected if t in _KEYWORDS)
+        close = get_close_matches(str(tok).lower(), keywords, n=1, cutoff=0.7)
+        if not close and len(str(tok)) > 4:           # `requestTake`: a keyword run into the next word
+            close = [k for k in keywords if str(tok).lower().startswith(k) and len(k) >= 4][:1]
+        if close:
+            hints.append(f"did you mean the keyword `{close[0]}`?")
+    st = ctx.statement()
+    if len(st) == 1 and st[0].type == "NAME" and "EQUAL" in expected:
+        word = str(st[0])
+        starts = [k.lower() for k in _STATEMENT_WORDS + ("ON", "MODIFY", "WHEN", "HOT", "PRIORITY")]
+        run_on = [k for k in starts if word.lower().startswith(k) and len(word) > len(k)]
+        close = get_close_matches(word.lower(), starts, n=1, cutoff=0.7)
+        if run_on:
+            hints.append(f"did you mean `{run_on[0]} {word[len(run_on[0]):]}`?")
+        elif close:
+            hints.append(f"did you mean the keyword `{close[0]}`?")
+        else:
+            hints.append(f"a statement that starts with a name assigns to it: `{word} = ...`")
+    if tok.type in _KEYWORDS and "NAME" in expected and not later_line and any("name" in w for w in words):
         hints.append(f"`{tok}` is a keyword, so it cannot be a name; choose another name")
     if "ARROW" in expected:
         if ctx.starts_with("ON"):
@@ -378,6 +424,8 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
         hints.append("blocks are written in braces: `if c { ... }`, `loop { ... }`")
     elif tok.type == "LBRACE" and "THEN" in expected:
         hints.append("an `if` inside an expression reads `if c then a else b`")
+    if prev is not None and prev.type == "COLON" and tok.type in ("NUMBER", "MINUS") and "DOTDOT" not in expected:
+        hints.append("a range needs its type in front: `int 0..10` or `real 0..10`")
     if "COLON" in expected and ctx.block_kind() is None and ctx.has("EVENT"):
         hints.append("a field is written `name: type`, e.g. `phil: int 0..N-1`")
     if "DOTDOT" in expected and prev is not None and prev.type == "NUMBER" and "." in str(prev):
@@ -416,7 +464,9 @@ def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text:
                      label=f"this `{opener}` has no matching `{closer}`",
                      labels=[Label(_eof_span(text, file), "the file ends here")],
                      help=f"add `{closer}` to end {owner}")
-    if tok.type in _DECL_KEYWORDS and ctx.open and ctx.open[-1].type == "LBRACE":
+    line_start = text.rfind("\n", 0, tok.start_pos or 0) + 1
+    first_on_line = not text[line_start:tok.start_pos or 0].strip()
+    if tok.type in _DECL_KEYWORDS and ctx.open and ctx.open[-1].type == "LBRACE" and first_on_line:
         opener = ctx.open[-1]
         owner = _opener_owner(ctx, opener)
         last = next((t for t in reversed(ctx.tokens) if t.type != "_NL"), opener)
@@ -444,7 +494,9 @@ def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text:
         if rest == ">":
             return error("syntax", "`=>` is not an arrow in `.bp`", Span(file, span.line, span.column, span.line,
                          span.column + 2), label="write `->`", help="arrows are written `->`: `on E -> next`")
-        if prev is not None and prev.type in ("NAME", "NUMBER", "RPAR", "RSQB", "TRUE", "FALSE", "STRING"):
+        in_expr = ctx.has("IF", "WHEN", "ASSERT", "UNTIL", "AND", "OR", "NOT", "COMP_OP", "THEN", "ELSE") or (
+            ctx.starts_with("CONST") and ctx.has("EQUAL"))
+        if in_expr and prev is not None and prev.type in ("NAME", "NUMBER", "RPAR", "RSQB", "TRUE", "FALSE", "STRING"):
             return error("syntax", "`=` assigns; to compare two values, write `==`", span, label="write `==`",
                          help="a single `=` only assigns (`x = e`), binds (`e = wait E`) or names a field "
                          "(`E(f = v)`)")
@@ -458,8 +510,11 @@ def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text:
             return error("syntax", f"expected a declaration, found {what}", span,
                          label="a statement outside any scenario",
                          help=f"statements such as `{tok}` go inside a scenario: `scenario NAME {{ ... }}`")
+        decl_words = [k.lower() for k in sorted(_DECL_KEYWORDS)]
+        near = get_close_matches(str(tok).lower(), decl_words, n=1, cutoff=0.7) if tok.type == "NAME" else []
         return error("syntax", f"expected a declaration, found {what}", span, label="expected a declaration",
-                     help="a file is a list of declarations: `event`, `enum`, `const`, `set`, `scenario`, "
+                     help=[f"did you mean `{near[0]}`?"] if near else
+                     "a file is a list of declarations: `event`, `enum`, `const`, `set`, `scenario`, "
                      "`property`, `modifier`, `rule`, `dnn`, `strategy`, `environment`")
     return None
 

@@ -528,6 +528,10 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
         threads.append(ThreadTable(a.name, a.kind, tuple(st.name for st in states), req, blk, nxt, tuple(alts),
                                    prio, hot, err, tuple(errors), tuple(st.span for st in states)))
         state_of.append(states)
+    if not threads:  # nothing but declarations: one terminal state
+        threads.append(ThreadTable("(no scenarios)", "scenario", ("idle",), np.zeros((1, W), dtype=np.uint64),
+                                   np.zeros((1, W), dtype=np.uint64), np.zeros((1, n), dtype=np.int32)))
+        state_of.append([AState("idle")])
     mods: list[ModifierTable] = []
     for a in program.modifiers:
         S = len(a.states)
