@@ -204,6 +204,7 @@ class AState:
     span: Span | None = None
     request_span: Span | None = None
     block_span: Span | None = None
+    carries: tuple[tuple[str, str], ...] = ()  # (binder, event): data events read here, bound at an earlier sync
 
 
 @dataclass(frozen=True)

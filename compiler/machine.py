@@ -16,6 +16,7 @@ events live there).  From each state, every clause is run on every event it matc
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -527,8 +528,11 @@ class Machine:
             v = subst(compile_expr(spec.priority, self.ctx), env, None, None)
             prio = int(v.value) if isinstance(v, Lit) and isinstance(v.value, int) else 0
         mods = tuple(self.modify(m, env) for m in spec.modifies)
+        ck = self.ctx.checked
+        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
+                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
         return AState(label, tuple(reqs), tuple(blocks), tuple(edges), spec.hot, prio, None, mods, False, spec.span,
-                      spec.request_span, spec.block_span)
+                      spec.request_span, spec.block_span, carries)
 
     def label(self, pc: int, env: dict[str, object]) -> str:
         ins = self.code[pc]
@@ -763,7 +767,6 @@ def _walk_stmts(body: tuple[A.Stmt, ...]) -> Iterable[A.Stmt]:
 
 
 def remap_state(s: AState, remap: dict[int, int]) -> AState:
-    edges = tuple(Edge(e.match, tuple(Branch(remap[b.target], b.steps) for b in e.branches), e.span, e.may_skip,
-                       e.bind) for e in s.edges)
-    return AState(s.name, s.requests, s.blocks, edges, s.hot, s.priority, s.error, s.modifies, s.dnn_choice, s.span,
-                  s.request_span, s.block_span)
+    edges = tuple(dataclasses.replace(e, branches=tuple(Branch(remap[b.target], b.steps) for b in e.branches))
+                  for e in s.edges)
+    return dataclasses.replace(s, edges=edges)

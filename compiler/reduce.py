@@ -8,11 +8,13 @@ reduction are of the reduced program, so reports made with it say so.
 
 from __future__ import annotations
 
-from .ir import AState, Automaton, Branch, Edge, Program
+import dataclasses
+
+from .ir import AState, Automaton, Branch, Program
 
 
 def _signature(s: AState) -> tuple[object, ...]:
-    return (s.requests, s.blocks, s.hot, s.priority, s.error, s.modifies, s.dnn_choice)
+    return (s.requests, s.blocks, s.hot, s.priority, s.error, s.modifies, s.dnn_choice, s.carries)
 
 
 def reduce_automaton(a: Automaton) -> Automaton:
@@ -41,10 +43,9 @@ def reduce_automaton(a: Automaton) -> Automaton:
     states = []
     for c in range(len(reps)):
         s = a.states[reps[c]]
-        edges = tuple(Edge(e.match, tuple(Branch(order[cls[b.target]], b.steps) for b in e.branches), e.span,
-                           e.may_skip, e.bind) for e in s.edges)
-        states.append(AState(s.name, s.requests, s.blocks, edges, s.hot, s.priority, s.error, s.modifies,
-                             s.dnn_choice, s.span, s.request_span, s.block_span))
+        edges = tuple(dataclasses.replace(e, branches=tuple(Branch(order[cls[b.target]], b.steps)
+                                                            for b in e.branches)) for e in s.edges)
+        states.append(dataclasses.replace(s, edges=edges))
     return Automaton(a.name, a.kind, tuple(states), a.source, a.span, a.locals, a.initial_locals)
 
 

@@ -9,7 +9,7 @@ then becomes an exact set of abstract event ids, because the cubes partition the
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -30,6 +30,7 @@ from ..compiler.ir import (
     Program,
     Replacement,
     Request,
+    Require,
 )
 from ..compiler.types import BoolT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
 from .cubes import CubeSet, enumerate_cubes, feasible_combinations, simplex
@@ -99,23 +100,34 @@ def _has_local(e: IExpr) -> bool:
 
 
 def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | None = None) -> z3.ExprRef:
-    if isinstance(e, Lit):
-        v = e.value
-        if isinstance(v, bool):
-            return z3.BoolVal(v)
-        if isinstance(v, int | Fraction):
-            f = Fraction(v)
-            return z3.RealVal(f"{f.numerator}/{f.denominator}")
-        raise _NoZ3(str(v))
-    if isinstance(e, EvField):
-        key = e.field + (f"[{e.index}]" if e.index is not None else "")
+    """z3 term of an expression over one event's fields (``vars_`` keyed `field` / `field[k]`)."""
+    def resolve(f: EvField) -> z3.ExprRef:
+        key = f.field + (f"[{f.index}]" if f.index is not None else "")
         if key in vars_:
             return vars_[key]
-        if fixed is not None and e.field in fixed:
-            return to_z3(Lit(fixed[e.field]), vars_)
+        if fixed is not None and f.field in fixed:
+            return _lit_z3(fixed[f.field])
         raise _NoZ3(key)
+    return to_z3_with(e, resolve)
+
+
+def _lit_z3(v: Value) -> z3.ExprRef:
+    if isinstance(v, bool):
+        return z3.BoolVal(v)
+    if isinstance(v, int | Fraction):
+        f = Fraction(v)
+        return z3.RealVal(f"{f.numerator}/{f.denominator}")
+    raise _NoZ3(str(v))
+
+
+def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef]) -> z3.ExprRef:
+    """z3 term of an expression; ``resolve`` gives the term of each event field it reads."""
+    if isinstance(e, Lit):
+        return _lit_z3(e.value)
+    if isinstance(e, EvField):
+        return resolve(e)
     if isinstance(e, Op):
-        a = [to_z3(x, vars_, fixed) for x in e.args]
+        a = [to_z3_with(x, resolve) for x in e.args]
         op = e.op
         if op in ("+", "-", "*", "/"):
             return {"+": lambda: a[0] + a[1], "-": lambda: a[0] - a[1], "*": lambda: a[0] * a[1],
@@ -237,7 +249,7 @@ def _eval3(e: IExpr, ev: EventAbstraction, finite: dict[str, Value], signs: tupl
     if isinstance(e, Lit):
         return e.value
     if isinstance(e, EvField):
-        return finite.get(e.field) if e.index is None else None
+        return finite.get(e.field) if e.index is None and e.var == "e" else None
     if isinstance(e, Local):
         return None
     if isinstance(e, IsMatch):
@@ -272,6 +284,7 @@ class _Alphabet:
         self.unknown = False
         self.timeout_ms = timeout_ms
         self._cache: dict[tuple[Match, str], frozenset[int]] = {}
+        self._images: dict[tuple[Request, tuple[tuple[str, int], ...]], frozenset[int]] = {}
 
     def build(self) -> None:
         p = self.program
@@ -317,7 +330,8 @@ class _Alphabet:
                     for ci, cube in enumerate(ea.cubes.cubes):
                         desc = _cube_text(ea.atoms, cube.signs)
                         head = ", ".join(show(v) for v in combo)
-                        label = f"{name}({head}{'; ' if head and desc else ''}{desc})"
+                        inner = f"{head}{'; ' if head and desc else ''}{desc}"
+                        label = f"{name}({inner})" if inner else name
                         wit: dict[str, object] = dict(fin)
                         wit.update(_witness_payload(info, cube.witness))
                         self._add(ea, AbstractEvent(len(self.events), name, fin, ci, label, wit,
@@ -373,11 +387,99 @@ class _Alphabet:
         self._cache[key] = res
         return res
 
-    def request_ids(self, r: Request) -> frozenset[int]:
-        m = Match(r.event, r.fixed)
-        if r.computed:
-            self.imprecise.append(f"request `{r}` has a computed payload: every class of its domain is assumed")
-        return self.ids(m)
+    def request_ids(self, r: Request, sources: dict[str, int] | None = None) -> frozenset[int]:
+        """Classes a request can produce; a computed payload maps the classes of its sources (the
+        carried or modified events) to every target class z3 cannot rule out."""
+        base = self.ids(Match(r.event, r.fixed))
+        if not r.computed:
+            return base
+        key = (r, tuple(sorted((sources or {}).items())))
+        hit = self._images.get(key)
+        if hit is not None:
+            return hit
+        try:
+            out = self._image(r, base, sources or {})
+        except _NoZ3:
+            self.imprecise.append(f"request `{r}` has a computed payload z3 cannot follow: every class of its "
+                                  "domain is assumed")
+            out = base
+        self._images[key] = out
+        return out
+
+    def class_formula(self, i: int, prefix: str) -> tuple[z3.BoolRef, dict[str, z3.ExprRef], dict[str, Value]]:
+        """An abstract event's class over fresh copies of its field variables (named prefix:field)."""
+        a = self.events[i]
+        ea = self.per_event[a.event]
+        fresh = {k: z3.Real(f"{prefix}:{k}") for k in ea.variables}
+        pairs = [(v, fresh[k]) for k, v in ea.variables.items()]
+        parts = [z3.substitute(d, *pairs) if pairs else d for d in _domain(ea.info, ea.variables)]
+        if ea.cubes is not None and a.cube >= 0:
+            f = ea.cubes.formula(a.cube)
+            parts.append(z3.substitute(f, *pairs) if pairs else f)
+        return z3.And(*parts) if parts else z3.BoolVal(True), dict(fresh), dict(a.finite)
+
+    def _image(self, r: Request, base: frozenset[int], sources: dict[str, int]) -> frozenset[int]:
+        solver = z3.Solver()
+        solver.set("timeout", self.timeout_ms)
+        envs: dict[str, tuple[dict[str, z3.ExprRef], dict[str, Value]]] = {}
+        for var, i in sources.items():
+            f, fresh, fin = self.class_formula(i, var)
+            solver.add(f)
+            envs[var] = (fresh, fin)
+
+        def resolve(x: EvField) -> z3.ExprRef:
+            if x.var not in envs:
+                raise _NoZ3(str(x))
+            fresh, fin = envs[x.var]
+            key = x.field + (f"[{x.index}]" if x.index is not None else "")
+            if key in fresh:
+                return fresh[key]
+            if x.field in fin:
+                return _lit_z3(fin[x.field])
+            raise _NoZ3(key)
+
+        out_vars = {k: z3.Real(f"out:{k}") for k in self.per_event[r.event].variables}
+        for fname, expr in r.computed:
+            if fname not in out_vars:
+                raise _NoZ3(fname)  # a computed finite field: not followed
+            solver.add(out_vars[fname] == to_z3_with(expr, resolve))
+        keep: set[int] = set()
+        for c in base:
+            f, fresh, _ = self.class_formula(c, "out")
+            verdict = solver.check(f)
+            if verdict != z3.unsat:
+                keep.add(c)
+                if verdict == z3.unknown:
+                    self.unknown = True
+        return frozenset(keep)
+
+    def require_possible(self, cond: IExpr, expect: bool, carried: dict[str, int]) -> bool:
+        """Whether a Require step can hold given the carried classes (False only when z3 proves it cannot)."""
+        try:
+            solver = z3.Solver()
+            solver.set("timeout", self.timeout_ms)
+            envs: dict[str, tuple[dict[str, z3.ExprRef], dict[str, Value]]] = {}
+            for var, i in carried.items():
+                f, fresh, fin = self.class_formula(i, var)
+                solver.add(f)
+                envs[var] = (fresh, fin)
+
+            def resolve(x: EvField) -> z3.ExprRef:
+                if x.var not in envs:
+                    raise _NoZ3(str(x))
+                fresh, fin = envs[x.var]
+                key = x.field + (f"[{x.index}]" if x.index is not None else "")
+                if key in fresh:
+                    return fresh[key]
+                if x.field in fin:
+                    return _lit_z3(fin[x.field])
+                raise _NoZ3(key)
+
+            term = to_z3_with(cond, resolve)
+        except _NoZ3:
+            return True
+        solver.add(term if expect else z3.Not(term))
+        return solver.check() != z3.unsat
 
 
 _NEG = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}
@@ -466,6 +568,114 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
     return out
 
 
+def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int
+                  ) -> tuple[ThreadTable, list[AState]]:
+    """One automaton's tables.  A state that reads an event bound at an earlier sync (``carries``)
+    is split into one table state per abstract class of that event (LANGUAGE.md §10), so requests
+    computed from it and tests on it are decided per class.  A classifier DNN's decide state is
+    split into one table state per feasible joint choice of scores."""
+    combos = _dnn_combos(alpha, a, program) if a.kind == "dnn" else None
+    index: dict[tuple[int, tuple[tuple[str, int], ...]], int] = {}
+    keys: list[tuple[int, tuple[tuple[str, int], ...]]] = []
+
+    def state_id(s: int, kappa: tuple[tuple[str, int], ...]) -> int:
+        k = (s, kappa)
+        if k not in index:
+            index[k] = len(keys)
+            keys.append(k)
+        return index[k]
+
+    def carried(t: int, kappa: dict[str, int], bind: str | None, ev: int) -> list[tuple[tuple[str, int], ...]]:
+        options: list[list[tuple[str, int]]] = []
+        for b, name in a.states[t].carries:
+            if bind == b:
+                options.append([(b, ev)])
+            elif b in kappa:
+                options.append([(b, kappa[b])])
+            else:  # not known here: any class of its event
+                options.append([(b, i) for i in alpha.per_event[name].ids])
+        return [tuple(c) for c in itertools.product(*options)]
+
+    if combos is not None:
+        for s in range(1 + len(combos)):
+            state_id(s, ())
+    else:
+        state_id(0, ())
+    rows: list[tuple[np.ndarray, np.ndarray, dict[int, list[int]], AState]] = []
+    k = 0
+    while k < len(keys):
+        s, kappa_t = keys[k]
+        kappa = dict(kappa_t)
+        st = a.states[1 if combos is not None and s >= 1 else s]
+        if combos is not None and s >= 1:
+            req = _mask(combos[s - 1], n)
+        else:
+            req = _mask((i for r in st.requests for i in alpha.request_ids(r, kappa)), n)
+        bl: set[int] = set()
+        for m in st.blocks:
+            bl |= alpha.ids(m, over=False)
+        blk = _mask(bl - inputs if a.kind != "environment" else bl, n)
+        row: dict[int, list[int]] = {}
+        decided: set[int] = set()
+        for e in st.edges:
+            ids = set(alpha.ids(e.match)) - decided
+            if not e.may_skip:  # a guard on a real local may not hold: later clauses still get the event
+                decided |= ids
+            for i in sorted(ids):
+                targets: list[int] = []
+                if combos is not None:
+                    targets = [state_id(t, ()) for t in range(1, 1 + len(combos))] if s == 0 else [state_id(0, ())]
+                else:
+                    for br in e.branches:
+                        if not all(alpha.require_possible(x.cond, x.expect, kappa) for x in br.steps
+                                   if isinstance(x, Require)):
+                            continue
+                        for kap2 in carried(br.target, kappa, e.bind, i):
+                            targets.append(state_id(br.target, kap2))
+                    if e.may_skip:
+                        targets.append(k)
+                row[i] = list(dict.fromkeys(targets))
+        rows.append((req, blk, row, st))
+        k += 1
+    S = len(keys)
+    req_a = np.zeros((S, W), dtype=np.uint64)
+    blk_a = np.zeros((S, W), dtype=np.uint64)
+    nxt = np.tile(np.arange(S, dtype=np.int32)[:, None], (1, n))
+    alts: list[tuple[int, ...]] = []
+    alt_index: dict[tuple[int, ...], int] = {}
+    hot = np.zeros(S, dtype=bool)
+    prio = np.zeros(S, dtype=np.int32)
+    err = np.full(S, -1, dtype=np.int32)
+    errors: list[str] = []
+    states: list[AState] = []
+    names: list[str] = []
+    for sid, (req, blk, row, st) in enumerate(rows):
+        req_a[sid], blk_a[sid] = req, blk
+        hot[sid], prio[sid] = st.hot, st.priority
+        if st.error is not None:
+            errors.append(st.error)
+            err[sid] = len(errors) - 1
+        for i, targets in row.items():
+            if not targets:
+                continue  # every branch is impossible for this class: the thread cannot take the event
+            if len(targets) == 1:
+                nxt[sid, i] = targets[0]
+            else:
+                t = tuple(targets)
+                if t not in alt_index:
+                    alt_index[t] = len(alts)
+                    alts.append(t)
+                nxt[sid, i] = -(alt_index[t] + 1)
+        kappa_t = keys[sid][1]
+        label = st.name + ("" if not kappa_t else " {" + ", ".join(f"{b}: {alpha.events[c].label}"
+                                                                      for b, c in kappa_t) + "}")
+        names.append(label)
+        states.append(st)
+    table = ThreadTable(a.name, a.kind, tuple(names), req_a, blk_a, nxt, tuple(alts), prio, hot, err, tuple(errors),
+                        tuple(st.span for st in states))
+    return table, states
+
+
 def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
     """Build the abstract alphabet and the explorer's tables for a lowered program."""
     alpha = _Alphabet(program, timeout_ms)
@@ -476,57 +686,8 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
     threads: list[ThreadTable] = []
     state_of: list[list[AState]] = []
     for a in program.automata:
-        states: list[AState] = list(a.states)
-        req_rows: list[np.ndarray] = []
-        extra_states: list[tuple[AState, frozenset[int]]] = []
-        combos = _dnn_combos(alpha, a, program) if a.kind == "dnn" else None
-        # a classifier DNN: one decide state per feasible joint choice of scores
-        if combos is not None:
-            decide = states[1]
-            states = [states[0]] + [decide] * len(combos)
-        S = len(states)
-        req = np.zeros((S, W), dtype=np.uint64)
-        blk = np.zeros((S, W), dtype=np.uint64)
-        nxt = np.tile(np.arange(S, dtype=np.int32)[:, None], (1, n))
-        alts: list[tuple[int, ...]] = []
-        hot = np.zeros(S, dtype=bool)
-        prio = np.zeros(S, dtype=np.int32)
-        err = np.full(S, -1, dtype=np.int32)
-        errors: list[str] = []
-        for s, st in enumerate(states):
-            if combos is not None and s >= 1:
-                req[s] = _mask(combos[s - 1], n)
-            else:
-                req[s] = _mask((i for r in st.requests for i in alpha.request_ids(r)), n)
-            bl: set[int] = set()
-            for m in st.blocks:
-                bl |= alpha.ids(m, over=False)
-            blk[s] = _mask(bl - inputs if a.kind != "environment" else bl, n)
-            hot[s] = st.hot
-            prio[s] = st.priority
-            if st.error is not None:
-                errors.append(st.error)
-                err[s] = len(errors) - 1
-            decided: set[int] = set()
-            for e in st.edges:
-                ids = set(alpha.ids(e.match)) - decided
-                if not e.may_skip:  # a guard on a real local may not hold: later clauses still get the event
-                    decided |= ids
-                targets = e.targets + ((s,) if e.may_skip and s not in e.targets else ())
-                if combos is not None and s == 0:
-                    targets = tuple(range(1, S))
-                elif combos is not None:
-                    targets = (0,)
-                if len(targets) == 1:
-                    for i in ids:
-                        nxt[s, i] = targets[0]
-                elif ids:
-                    alts.append(tuple(targets))
-                    for i in ids:
-                        nxt[s, i] = -len(alts)
-        del req_rows, extra_states
-        threads.append(ThreadTable(a.name, a.kind, tuple(st.name for st in states), req, blk, nxt, tuple(alts),
-                                   prio, hot, err, tuple(errors), tuple(st.span for st in states)))
+        table, states = _thread_table(a, alpha, program, inputs, n, W)
+        threads.append(table)
         state_of.append(states)
     if not threads:  # nothing but declarations: one terminal state
         threads.append(ThreadTable("(no scenarios)", "scenario", ("idle",), np.zeros((1, W), dtype=np.uint64),
@@ -548,7 +709,7 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
                     nxt[s, i] = e.targets[0]
             done: set[int] = set()
             for mr in st.modifies:
-                ids = set()
+                ids: set[int] = set()
                 for m in mr.matches:
                     ids |= alpha.ids(m)
                 ids -= done
@@ -560,7 +721,7 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
                     if r.kind == "event":
                         assert r.request is not None
                         kind[s, i] = 1
-                        mask[s, i] = _mask(alpha.request_ids(r.request), n)
+                        mask[s, i] = _mask(alpha.request_ids(r.request, {"src": i, "e": i}), n)
                     else:
                         kind[s, i] = 2
                         cand: set[int] = set()

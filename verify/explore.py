@@ -964,7 +964,12 @@ def _hot_cycles(
 
     src, dst, e0, fin = edges
     pcs_all = model.decode(codes)
-    found: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # (entry id, thread, scc nodes, edge idx)
+    # candidates over all threads: (entry state id, thread, component); per thread the intra-SCC
+    # edges sorted by component, to cut out one component's edges without rescanning
+    cand_entry: list[np.ndarray] = []
+    cand_thread: list[np.ndarray] = []
+    cand_comp: list[np.ndarray] = []
+    per_thread: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for i in range(model.N):
         h = model.hot[i]
         if h is None:
@@ -978,36 +983,40 @@ def _hot_cycles(
         n = nodes.size
         g = csr_matrix((np.ones(m.size, dtype=np.int8), (a, b)), shape=(n, n))
         ncomp, label = connected_components(g, directed=True, connection="strong")
-        size = np.bincount(label, minlength=ncomp)
-        cyclic = size >= 2
-        loops = a == b
-        if loops.any():
-            cyclic[label[a[loops]]] = True
+        cyclic = np.bincount(label, minlength=ncomp) >= 2
+        cyclic[label[a[a == b]]] = True
         if not cyclic.any():
             continue
-        # entry = lowest global id per cyclic component (nodes are sorted, so first occurrence)
-        comp_ids = np.flatnonzero(cyclic)
+        comps = np.flatnonzero(cyclic)
         first_node = np.full(ncomp, -1, dtype=I64)
         rev = np.arange(n - 1, -1, -1)
-        first_node[label[rev]] = rev
-        for comp in comp_ids.tolist():
-            u = int(first_node[comp])
-            in_c = label == comp
-            eidx = m[in_c[a] & in_c[b]]
-            found.append((int(nodes[u]), i, nodes, eidx))
-    if not found:
+        first_node[label[rev]] = rev          # nodes are sorted ids: the lowest id wins
+        cand_entry.append(nodes[first_node[comps]])
+        cand_thread.append(np.full(comps.size, i, dtype=I64))
+        cand_comp.append(comps)
+        intra = np.flatnonzero(label[a] == label[b])
+        intra = intra[np.argsort(label[a[intra]], kind="stable")]
+        per_thread[i] = (m[intra], label[a[intra]], nodes)
+    if not cand_entry:
         return [], 0
-    total = len(found)
-    found.sort(key=lambda t: (t[0], t[1]))
+    entry = np.concatenate(cand_entry)
+    thread = np.concatenate(cand_thread)
+    comp = np.concatenate(cand_comp)
+    total = int(entry.size)
+    order = np.lexsort((thread, entry))
     if not collect_all:
-        found = found[:1]
+        order = order[:1]
     out: list[tuple[int, int, tuple[Step, ...]]] = []
-    for n_done, (entry, thread, _nodes, eidx) in enumerate(found):
+    for n_done, k in enumerate(order.tolist()):
+        u, i, c = int(entry[k]), int(thread[k]), int(comp[k])
         cyc: tuple[Step, ...] = ()
         if n_done < DETAIL_LIMIT:
-            cyc = _cycle_steps(entry, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes,
+            eidx_all, elab, _nodes = per_thread[i]
+            lo, hi = np.searchsorted(elab, [c, c + 1])
+            eidx = eidx_all[lo:hi]
+            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes,
                                csr_matrix, breadth_first_order)
-        out.append((thread, entry, cyc))
+        out.append((i, u, cyc))
     return out, total
 
 
