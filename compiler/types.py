@@ -125,11 +125,32 @@ def contains(t: Type, v: Value) -> bool:
     return True
 
 
+def _decimal(f: Fraction) -> str | None:
+    """`11/50` as `0.22` when the expansion is finite and short; None otherwise."""
+    d = f.denominator
+    k2 = k5 = 0
+    while d % 2 == 0:
+        d //= 2
+        k2 += 1
+    while d % 5 == 0:
+        d //= 5
+        k5 += 1
+    if d != 1 or max(k2, k5) > 12:
+        return None
+    digits = max(k2, k5)
+    text = f"{abs(f.numerator) * (10 ** digits) // f.denominator:0{digits + 1}d}"
+    sign = "-" if f < 0 else ""
+    return f"{sign}{text[:-digits]}.{text[-digits:]}"
+
+
 def show(v: Value) -> str:
+    """Source-like text of a value: `0.22`, `1/3`, `Left`, `true`."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, Fraction):
-        return str(v.numerator) if v.denominator == 1 else str(v)
+        if v.denominator == 1:
+            return str(v.numerator)
+        return _decimal(v) or str(v)
     if isinstance(v, str):
         return f'"{v}"'
     return str(v)
