@@ -64,6 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
+    f = sub.add_parser("fmt", help="print a .bp file in canonical layout (comments kept)",
+                       description="Print FILE.bp in canonical layout: spacing, indentation and blank lines; "
+                       "comments and the program itself are never changed.")
+    f.add_argument("file", metavar="FILE.bp")
+    mode = f.add_mutually_exclusive_group()
+    mode.add_argument("--write", action="store_true", help="rewrite the file in place")
+    mode.add_argument("--check", action="store_true", help="exit 1 if the file is not formatted (CI)")
+
     g = sub.add_parser("graph", help="draw each scenario's automaton as DOT (and PNG when graphviz is installed)")
     g.add_argument("file", metavar="FILE.bp")
     g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
@@ -122,6 +130,33 @@ def cmd_check(args: argparse.Namespace) -> int:
     return int(run_check(args, checked, sources))
 
 
+def cmd_fmt(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .compiler.fmt import format_source
+    from .compiler.frontend import read_source
+
+    sources = Sources()
+    try:
+        text = read_source(args.file)
+        sources.add(args.file, text)
+        out = format_source(text, args.file)
+    except CompileError as exc:
+        emit_diagnostics(exc.diagnostics, sources, False, args.file)
+        return EXIT_INPUT
+    if args.check:
+        if out != text:
+            sys.stderr.write(f"{args.file}: would be reformatted (run `bpc fmt --write {args.file}`)\n")
+            return EXIT_VIOLATION
+        return EXIT_OK
+    if args.write:
+        if out != text:
+            Path(args.file).write_text(out, encoding="utf-8")
+        return EXIT_OK
+    sys.stdout.write(out)
+    return EXIT_OK
+
+
 def _has_verifier() -> bool:
     try:
         import importlib
@@ -144,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return cmd_check(args)
+        if args.command == "fmt":
+            return cmd_fmt(args)
         if args.command == "graph":
             from .graphcmd import cmd_graph
 

@@ -73,6 +73,17 @@ def parser() -> Lark:
     )
 
 
+@lru_cache(maxsize=1)
+def raw_lexer() -> Lark:
+    """The same grammar without the newline post-lexer: for tools that need every token (`bpc fmt`)."""
+    return Lark(grammar_text(), parser="lalr", lexer="basic")
+
+
+def raw_tokens(text: str) -> list[Token]:
+    """Every token, comments, blanks and newlines included."""
+    return list(raw_lexer().lex(text, dont_ignore=True))
+
+
 def parse_tree(text: str) -> Tree:
     """Parse `.bp` source into a lark tree; lark exceptions propagate to the caller."""
     return parser().parse(text)
