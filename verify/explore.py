@@ -326,8 +326,6 @@ class _Model:
         for m in tables.modifiers:
             comps.append((m.name, np.asarray(m.nxt), m.alts, m.n_states))
         self.K = len(comps)
-        if self.K == 0:
-            raise ValueError("explore: the program has no threads")
         self.sizes = [c[3] for c in comps]
         radix: list[int] = []
         r = 1
@@ -391,6 +389,9 @@ class _Model:
             for nm, arr in (("req", t.req), ("blk", t.blk)):
                 if np.asarray(arr).shape != (S, W):
                     raise ValueError(f"explore: {t.name}.{nm} has shape {np.asarray(arr).shape}, expected {(S, W)}")
+            for nm, opt in (("prio", t.prio), ("hot", t.hot), ("error", t.error)):
+                if opt is not None and np.asarray(opt).shape != (S,):
+                    raise ValueError(f"explore: {t.name}.{nm} has shape {np.asarray(opt).shape}, expected {(S,)}")
             self.req.append(np.ascontiguousarray(t.req, dtype=U64))
             self.blk.append(np.ascontiguousarray(t.blk, dtype=U64))
             hot = None if t.hot is None else np.asarray(t.hot, dtype=np.bool_)
@@ -406,11 +407,13 @@ class _Model:
 
         # modifiers
         self.mkind: list[np.ndarray] = []
+        self.mkind_col: list[list[np.ndarray]] = []
         self.mmask: list[np.ndarray] = []
         self.mfall: list[np.ndarray] = []
         for m in tables.modifiers:
             S = m.n_states
             self.mkind.append(np.asarray(m.kind, dtype=np.int8).reshape(S, E))
+            self.mkind_col.append([np.ascontiguousarray(self.mkind[-1][:, e]) for e in range(E)])
             self.mmask.append(np.asarray(m.mask, dtype=U64).reshape(S, E, W))
             self.mfall.append(np.asarray(m.fallback, dtype=U64).reshape(S, E, W))
 
@@ -544,7 +547,6 @@ class _Level:
         self.codes = codes
         self.offset = offset
         self.pcs = pcs
-        self.hot_rows: np.ndarray | None = None
         self.new_codes: list[np.ndarray] = []
         self.new_parent: list[np.ndarray] = []
         self.new_e0: list[np.ndarray] = []
@@ -657,7 +659,6 @@ class _Search:
                 h = m.hot[i]
                 if h is not None:
                     hot_rows |= h[pcs[i]]
-            lv.hot_rows = hot_rows
             found.add("hot-termination", offset + np.flatnonzero(terminal & hot_rows))
 
         cand = En
@@ -705,22 +706,44 @@ class _Search:
 
     def _expand_modified(self, lv: _Level, cand: np.ndarray, cand_union: np.ndarray, En: np.ndarray,
                          B: np.ndarray) -> bool:
-        """Candidates through the modifiers, blocked outputs reported, then successors per final event."""
-        m, N, E = self.model, self.model.N, self.model.E
-        prow_l: list[np.ndarray] = []
-        pe0_l: list[np.ndarray] = []
+        """Candidates through the modifiers, blocked outputs reported, successors per final event.
+
+        Pairs (state, e0) that no modifier touches take the fast path at once (final = e0, never
+        blocked since e0 is enabled).  The others enter a pool at the first modifier that maps them,
+        go through the remaining modifiers, are checked against B, dropped when they duplicate an
+        untouched pair, deduplicated, and expanded grouped by final event.
+        """
+        m, N, E, M = self.model, self.model.N, self.model.E, self.model.M
+        entering: list[list[tuple[np.ndarray, int]]] = [[] for _ in range(M)]
         for e in range(E):
             w, b = _bit(e)
-            if cand_union[w] & b:
-                rws = np.flatnonzero(cand[:, w] & b)
-                prow_l.append(rws)
-                pe0_l.append(np.full(rws.size, e, dtype=I64))
-        if not prow_l:
-            return True
-        p_row = np.concatenate(prow_l)
-        p_e0 = np.concatenate(pe0_l)
-        p_cur = p_e0.copy()
-        for j in range(m.M):
+            if not (cand_union[w] & b):
+                continue
+            plain = np.flatnonzero(cand[:, w] & b)
+            for j in range(M):
+                q = lv.pcs[N + j][plain]
+                k = m.mkind_col[j][e][q]
+                hit = np.flatnonzero(k)
+                if hit.size:
+                    entering[j].append((plain[hit], e))
+                    plain = plain[k == 0]
+            if plain.size:
+                self.emit(lv, plain, e, e)
+            if self.out_of_time():
+                return False
+            self.report(lv.codes.size, lv.offset + lv.codes.size + lv.found())
+
+        p_row = np.zeros(0, dtype=I64)
+        p_e0 = np.zeros(0, dtype=I64)
+        p_cur = np.zeros(0, dtype=I64)
+        for j in range(M):
+            if entering[j]:
+                p_row = np.concatenate([p_row] + [r for r, _ in entering[j]])
+                new_e0 = [np.full(r.size, e, dtype=I64) for r, e in entering[j]]
+                p_e0 = np.concatenate([p_e0] + new_e0)
+                p_cur = np.concatenate([p_cur] + new_e0)
+            if p_row.size == 0:
+                continue
             q = lv.pcs[N + j][p_row]
             k = m.mkind[j][q, p_cur]
             nz = k != 0
@@ -764,6 +787,12 @@ class _Search:
             self.found.add("blocked-modification", lv.offset + brow)
             good = np.flatnonzero(~bad)
             p_row, p_e0, p_cur = p_row[good], p_e0[good], p_cur[good]
+        # drop pairs whose final event is also an untouched candidate of the same state (already emitted)
+        dup = _has_bit(cand[p_row], p_cur)
+        for j in range(M):
+            dup &= m.mkind[j][lv.pcs[N + j][p_row], p_cur] == 0
+        keep = np.flatnonzero(~dup)
+        p_row, p_e0, p_cur = p_row[keep], p_e0[keep], p_cur[keep]
         # one edge set per (state, final event), whichever e0 produced it
         _, first = np.unique(p_row * E + p_cur, return_index=True)
         p_row, p_e0, p_cur = p_row[first], p_e0[first], p_cur[first]
@@ -780,6 +809,18 @@ class _Search:
             self.report(lv.codes.size, lv.offset + lv.codes.size + lv.found())
         return True
 
+    def _hot_edges(self, lv: _Level, prow: np.ndarray, succ: np.ndarray) -> np.ndarray:
+        """Positions of the edges whose source and target share a hot thread (hot-cycle candidates)."""
+        m = self.model
+        keep = np.zeros(succ.size, dtype=np.bool_)
+        for i in range(m.N):
+            h = m.hot[i]
+            if h is None:
+                continue
+            r, s = m.radix[i], m.sizes[i]
+            keep |= h[lv.pcs[i][prow]] & h[(succ // r) % s]
+        return np.flatnonzero(keep)
+
     def emit(self, lv: _Level, rows: np.ndarray, e0s: np.ndarray | int, f: int) -> None:
         """Successors of frontier ``rows`` on final event ``f``; count them, store the new ones."""
         src, succ = self.model.successors(lv.codes, lv.pcs, rows, f)
@@ -793,9 +834,8 @@ class _Search:
             e0v: np.ndarray | None = None
         else:
             e0v = e0s if src is None else e0s[src]
-        if self.keep_all_edges or (self.keep_hot_edges and lv.hot_rows is not None):
-            sel = np.arange(succ.size) if self.keep_all_edges or lv.hot_rows is None \
-                else np.flatnonzero(lv.hot_rows[prow])
+        if self.keep_all_edges or self.keep_hot_edges:
+            sel = np.arange(succ.size) if self.keep_all_edges else self._hot_edges(lv, prow, succ)
             ee = np.full(sel.size, e0s, dtype=np.int32) if e0v is None else e0v[sel].astype(np.int32)
             self.edge_parts.append((lv.offset + prow[sel], succ[sel], ee, np.full(sel.size, f, dtype=np.int32)))
         idx = self.visited.insert(succ)
@@ -872,10 +912,8 @@ class _Search:
             e_e0 = np.concatenate([p[2] for p in self.edge_parts])
             e_fin = np.concatenate([p[3] for p in self.edge_parts])
             self.edge_parts = []
-            order = np.argsort(codes, kind="stable")
-            pos = np.minimum(np.searchsorted(codes[order], dst_code), codes.size - 1)
-            dst = order[pos].astype(I64)
-            known = codes[dst] == dst_code
+            dst = _ids_of(codes, dst_code, m.product)
+            known = dst >= 0
             edges = (src[known], dst[known], e_e0[known], e_fin[known])
 
         hot_cycles: list[tuple[int, int, tuple[Step, ...]]] = []
@@ -948,6 +986,20 @@ def explore(
 # hot cycles
 
 
+def _ids_of(codes: np.ndarray, query: np.ndarray, product: int) -> np.ndarray:
+    """BFS ids of state codes (-1 where not stored): a scatter table when the product is small enough,
+    else a binary search over the sorted codes."""
+    if product <= (1 << 28) and 4 * product <= _mem_available() // 2:
+        idmap = np.full(product, -1, dtype=np.int32) if product <= (1 << 24) else np.zeros(product, np.int32) - 1
+        idmap[codes] = np.arange(codes.size, dtype=np.int32)
+        return idmap[query].astype(I64)
+    order = np.argsort(codes, kind="stable")
+    pos = np.minimum(np.searchsorted(codes[order], query), codes.size - 1)
+    ids = order[pos].astype(I64)
+    ids[codes[ids] != query] = -1
+    return ids
+
+
 def _hot_cycles(
     model: _Model,
     codes: np.ndarray,
@@ -969,7 +1021,8 @@ def _hot_cycles(
     cand_entry: list[np.ndarray] = []
     cand_thread: list[np.ndarray] = []
     cand_comp: list[np.ndarray] = []
-    per_thread: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    per_thread: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    V = codes.size
     for i in range(model.N):
         h = model.hot[i]
         if h is None:
@@ -978,10 +1031,8 @@ def _hot_cycles(
         m = np.flatnonzero(hot_state[src] & hot_state[dst])
         if m.size == 0:
             continue
-        nodes, inv = np.unique(np.concatenate([src[m], dst[m]]), return_inverse=True)
-        a, b = inv[: m.size], inv[m.size:]
-        n = nodes.size
-        g = csr_matrix((np.ones(m.size, dtype=np.int8), (a, b)), shape=(n, n))
+        a, b = src[m], dst[m]
+        g = csr_matrix((np.ones(m.size, dtype=np.int8), (a, b)), shape=(V, V))
         ncomp, label = connected_components(g, directed=True, connection="strong")
         cyclic = np.bincount(label, minlength=ncomp) >= 2
         cyclic[label[a[a == b]]] = True
@@ -989,14 +1040,14 @@ def _hot_cycles(
             continue
         comps = np.flatnonzero(cyclic)
         first_node = np.full(ncomp, -1, dtype=I64)
-        rev = np.arange(n - 1, -1, -1)
-        first_node[label[rev]] = rev          # nodes are sorted ids: the lowest id wins
-        cand_entry.append(nodes[first_node[comps]])
+        rev = np.arange(V - 1, -1, -1)
+        first_node[label[rev]] = rev          # the lowest BFS id of each component
+        cand_entry.append(first_node[comps])
         cand_thread.append(np.full(comps.size, i, dtype=I64))
         cand_comp.append(comps)
         intra = np.flatnonzero(label[a] == label[b])
         intra = intra[np.argsort(label[a[intra]], kind="stable")]
-        per_thread[i] = (m[intra], label[a[intra]], nodes)
+        per_thread[i] = (m[intra], label[a[intra]])
     if not cand_entry:
         return [], 0
     entry = np.concatenate(cand_entry)
@@ -1011,7 +1062,7 @@ def _hot_cycles(
         u, i, c = int(entry[k]), int(thread[k]), int(comp[k])
         cyc: tuple[Step, ...] = ()
         if n_done < DETAIL_LIMIT:
-            eidx_all, elab, _nodes = per_thread[i]
+            eidx_all, elab = per_thread[i]
             lo, hi = np.searchsorted(elab, [c, c + 1])
             eidx = eidx_all[lo:hi]
             cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes,
