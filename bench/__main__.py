@@ -116,12 +116,15 @@ def bench_bppy(phil_sizes: Sequence[int], replay_max: int, repeats: int) -> bool
                        lambda n=n: bppy_models.philosophers_program(n), n))  # type: ignore[misc]
     rows: list[list[object]] = []
     ok = True
+    end_to_end("hot_cold.bp", {})  # warm up: the parser tables and z3 load once per process
     for name, tables, prog, n in models:
         res, secs = best_of(repeats, lambda t=tables: explore(t))  # type: ignore[misc]
+        e2e_states, e2e = end_to_end("hot_cold.bp" if n == 0 else "philosophers.bp", {"N": n} if n else {})
         gen, events = prog()
         fast = bppy_models.explore_bppy(gen, events)
-        agree = fast.states == res.states
-        row: list[object] = [name, res.states, fast.states, ms(secs), ms(fast.seconds), f"{fast.seconds / secs:.0f}x"]
+        agree = fast.states == res.states == e2e_states
+        row: list[object] = [name, res.states, fast.states, ms(secs), ms(e2e), ms(fast.seconds),
+                             f"{fast.seconds / secs:.0f}x"]
         if n <= replay_max:
             slow = bppy_models.explore_bppy(gen, None)
             agree &= slow.states == res.states
@@ -132,12 +135,39 @@ def bench_bppy(phil_sizes: Sequence[int], replay_max: int, repeats: int) -> bool
         ok &= agree
         rows.append(row)
         print(f"   {name}: done", flush=True)
-    print(table(["model", "bpc states", "bppy states", "bpc ms", "bppy ms", "bppy/bpc",
+    print(table(["model", "bpc states", "bppy states", "bpc ms", "check ms", "bppy ms", "bppy/bpc",
                  "replay ms", "replay/bpc", "agree"], rows))
+    print("   bpc ms = the explorer on the product tables; check ms = `bpc check` end to end from the .bp file "
+          "(parse, lower, z3, explore)")
     print("   bppy = DFSBProgram(gen, event_list=...) (per-b-thread DFS, then product);\n"
           f"   replay = DFSBProgram(gen) without event_list (replays every prefix; what DFSBProgramVerifier "
           f"uses), run up to N={replay_max}")
     return ok
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def end_to_end(name: str, overrides: dict[str, int]) -> tuple[int, float]:
+    """(states, seconds) of `bpc check` on rules/examples/NAME with --set overrides, compile included."""
+    from bpc.compiler.frontend import load
+    from bpc.verify.report import check_program
+
+    t0 = time.perf_counter()
+    rep = check_program(load(ROOT / "rules" / "examples" / name, dict(overrides))[1])
+    return rep.result.states, time.perf_counter() - t0
+
+
+def bench_targets() -> None:
+    """The issue's end-to-end targets, measured from .bp files."""
+    print("\n== (c) bpc check end to end from .bp (parse, lower, z3, explore)")
+    rows: list[list[object]] = []
+    for label, name, sets in (("philosophers N=10", "philosophers.bp", {"N": 10}),
+                              ("counters N=7 K=7", "counters.bp", {"N": 7, "K": 7}),
+                              ("counters N=8 K=7", "counters.bp", {"N": 8, "K": 7})):
+        states, secs = end_to_end(name, sets)
+        rows.append([label, f"{states:,}", f"{secs:.2f} s", rate(states, secs)])
+    print(table(["model", "states", "time", "states/s"], rows))
 
 
 def machine() -> str:
@@ -171,6 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              args.repeats)
         if not args.no_bppy:
             ok &= bench_bppy(range(3, 6) if args.quick else range(3, 7), args.replay_max, args.repeats)
+        bench_targets()
     print("\nall counts agree" if ok else "\nCOUNT MISMATCH: see the tables above")
     return 0 if ok else 1
 
