@@ -36,7 +36,8 @@ BUILTINS = {"min": (1, None), "max": (1, None), "abs": (1, 1), "exp": (1, 1), "l
             "clip": (3, 3), "len": (1, 1)}
 DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
                "layers": "layer widths, e.g. `layers 9, 32, 32, 3`",
-               "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`"}
+               "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`",
+               "inputs": "the input event's fields the model reads, in order (default: all of them)"}
 STRATEGIES = ("uniform", "priority")
 
 
@@ -704,6 +705,12 @@ class Checker:
         if select not in ("sample", "argmax"):
             self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
                      help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
+        if inp is not None and "inputs" in opts:
+            names = [f.name for f in inp.fields]
+            for v in opts["inputs"]:
+                if not isinstance(v, str) or v not in names:
+                    self.err("dnn-option", f"`inputs`: `{v}` is not a field of `{inp.name}`", opt_spans["inputs"],
+                             help=did_you_mean(str(v), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
         if not ok:
             return None
         return DnnInfo(d, d.input, d.outputs, model, select, opts, classifier)
