@@ -14,6 +14,8 @@ by flows and random loss by its expectation:
   all have closed forms. The last ``n_segments`` segments (16 MIs) are kept, far more than the ACK lag
   (about two MIs, up to ~7 while a queue fills at the steepest possible slope); ``coverage_misses``
   counts any MI whose window reached past the kept segments (none in our runs).
+* ``count_rng`` (training only) turns the counts into integers with binomial losses, see
+  :meth:`FluidNetwork._integer_counts`; without it the model is deterministic.
 * An MI "has RTT samples" when at least half a packet is learned in it (``MIN_SAMPLES``), and latency
   inflation needs two (as the packet simulator needs two samples).
 
@@ -109,7 +111,9 @@ def links_to_arrays(links: Sequence[LinkParams]) -> tuple[F64, F64, F64, F64]:
 class FluidNetwork:
     """N independent single-sender links advanced one MI at a time, all in numpy."""
 
-    def __init__(self, n: int, n_segments: int = DEFAULT_SEGMENTS) -> None:
+    def __init__(
+        self, n: int, n_segments: int = DEFAULT_SEGMENTS, count_rng: np.random.Generator | None = None
+    ) -> None:
         if n_segments < 2 or n_segments % 2:
             raise ValueError("n_segments must be an even number >= 2 (two segments per MI)")
         self.n = n
@@ -125,6 +129,7 @@ class FluidNetwork:
         self.seg_acc, self.seg_lost = np.zeros(shape), np.zeros(shape)
         self.history = np.tile(np.asarray(PAD_FEATURES), (n, HISTORY_LEN, 1))
         self.coverage_misses = 0
+        self.count_rng = count_rng
 
     # ------------------------------------------------------------------------------------ set-up
     def reset(
@@ -167,10 +172,10 @@ class FluidNetwork:
 
     # ---------------------------------------------------------------------------------- one MI
     def _advance(self, ix: Index) -> MIBatch:
-        bw, delay, loss, r = self.bw[ix], self.delay[ix], self.loss[ix], self.rate[ix]
+        bw, delay, loss, r = self.bw[ix], self.delay[ix], self.loss[ix], self.rate[ix].copy()
         qcap = (self.queue[ix] - 1.0) / bw
-        a = self.time[ix]
-        dur = self.mi_length[ix]
+        a = self.time[ix].copy()  # copies: with ix = slice(None) these would be views updated below
+        dur = self.mi_length[ix].copy()
         b = a + dur
         q0 = np.minimum(self.q[ix], qcap)
         acc = r * (1.0 - loss)
@@ -238,6 +243,11 @@ class FluidNetwork:
         c1 = np.clip(half[:, None] - before, 0.0, cnt)
         span1 = np.where(acc > 0, c1 / np.where(acc > 0, acc, 1.0), 0.0)
         rsum1 = (c1 * (rtt_a + 0.5 * sl * span1)).sum(axis=1)
+        sent = r * dur
+        if self.count_rng is not None:
+            total, lost, sent, scale = self._integer_counts(total, lost, sent)
+            rtt_sum, rsum1 = rtt_sum * scale, rsum1 * scale
+            half = 0.5 * total
 
         has = total >= MIN_SAMPLES
         safe_total = np.where(has, total, 1.0)
@@ -248,13 +258,14 @@ class FluidNetwork:
         h = np.where(two, half, 1.0)
         inflation = np.where(two, ((rtt_sum - rsum1) / h - rsum1 / h) / dur, 0.0)
         thpt = total / dur
-        ok = (thpt > 0) & (r < MAX_SEND_RATIO * thpt)
-        sratio = np.where(ok, r / np.where(ok, thpt, 1.0), 1.0)
+        send_rate = sent / dur
+        ok = (thpt > 0) & (send_rate < MAX_SEND_RATIO * thpt)
+        sratio = np.where(ok, send_rate / np.where(ok, thpt, 1.0), 1.0)
         self.mi_length[ix] = np.where(has, 0.5 * mean, dur)
         return MIBatch(
             duration=dur,
             rate=r.copy(),
-            sent=r * dur,
+            sent=sent,
             acked=total,
             lost=lost,
             mean_rtt=mean,
@@ -264,4 +275,20 @@ class FluidNetwork:
             send_ratio=sratio,
         )
 
+    def _integer_counts(self, acked: F64, lost: F64, sent: F64) -> tuple[F64, F64, F64, F64]:
+        """Packet-like counts: stochastic rounding of the sent and learned counts, binomial losses.
 
+        The packet simulator's counts are integers and its random losses binomial; a policy trained on
+        exact fluid ratios over-reacts to that noise, so training can ask for it (``count_rng``). Returns
+        acked, lost, sent and the factor that rescales RTT sums to the new acked count (means kept).
+        """
+        rng = self.count_rng
+        assert rng is not None
+        learned = acked + lost
+        n_learned = np.floor(learned + rng.random(len(learned)))
+        frac_lost = np.where(learned > 0, lost / np.where(learned > 0, learned, 1.0), 0.0)
+        new_lost = rng.binomial(n_learned.astype(np.int64), np.clip(frac_lost, 0.0, 1.0)).astype(np.float64)
+        new_acked = n_learned - new_lost
+        new_sent = np.floor(sent + rng.random(len(sent)))
+        scale = np.where(acked > 0, new_acked / np.where(acked > 0, acked, 1.0), 0.0)
+        return new_acked, new_lost, new_sent, scale

@@ -126,9 +126,7 @@ def apply_action_array(rate: NDArray[np.float64], action: NDArray[np.floating]) 
 
 def mi_reward(throughput: float, mean_rtt: float, loss: float) -> float:
     """PCC-RL's per-MI reward; throughput in packets/s, RTT in seconds, loss a fraction."""
-    return REWARD_SCALE * (
-        REWARD_THROUGHPUT * throughput - REWARD_LATENCY * mean_rtt - REWARD_LOSS * loss
-    )
+    return REWARD_SCALE * (REWARD_THROUGHPUT * throughput - REWARD_LATENCY * mean_rtt - REWARD_LOSS * loss)
 
 
 def send_ratio(send_rate: float, throughput: float) -> float:
@@ -279,7 +277,9 @@ class Sender:
 class PacketNetwork:
     """Senders sharing one link, simulated packet by packet with an event heap."""
 
-    def __init__(self, link: LinkParams, senders: Sequence[Sender], seed: int = 0) -> None:
+    def __init__(
+        self, link: LinkParams, senders: Sequence[Sender], seed: int = 0, trace: bool = False
+    ) -> None:
         self.link = link
         self.senders = list(senders)
         self.rng = random.Random(seed)
@@ -289,8 +289,15 @@ class PacketNetwork:
         self._heap: list[tuple[float, int, int, int, float, bool]] = []
         self._seq = 0
         self.events = 0
-        for i, s in enumerate(self.senders):
+        # With ``trace``: one (sender, send time, RTT, accepted) row per packet, for tests and plots.
+        self.trace: list[tuple[int, float, float, bool]] | None = [] if trace else None
+        for i, s in enumerate(self.senders):  # a sender starts a fresh connection here
             s.rate = clip_rate(s.rate)
+            s.mi_index, s.min_mean_rtt, s.last = 0, math.inf, None
+            s.history.clear()
+            s.log.clear()
+            s._sent = s._acked = s._lost = 0
+            s._rtts = []
             s.mi_start = s.start_time
             s.mi_length = FIRST_MI_DELAYS * link.delay
             self._push(s.start_time, _SEND, i)
@@ -325,6 +332,7 @@ class PacketNetwork:
         loss = self.link.loss
         push = heapq.heappush
         pop = heapq.heappop
+        trace = self.trace
         n_events = 0
         try:
             while heap and heap[0][0] < t_end:
@@ -341,6 +349,8 @@ class PacketNetwork:
                     accepted = rng_random() >= loss and q + bw_inv <= q_max
                     self.queue_delay = q + bw_inv if accepted else q
                     s._sent += 1
+                    if trace is not None:
+                        trace.append((i, t, base + q, accepted))
                     self._seq += 1
                     push(heap, (t + base + q, _ARRIVE, self._seq, i, base + q, accepted))
                     self._seq += 1
