@@ -380,3 +380,25 @@ def test_shipped_model_loads(root: Path) -> None:
     assert {"steps_total", "seed", "evaluation"} <= set(meta)
     model = load_policy(pt)
     assert np.isfinite(act_fn(model)(np.tile(np.array(PAD_FEATURES, dtype=np.float32), (2, 10)))).all()
+
+
+def test_rate_model_is_the_raw_agent_plus_the_rate_update() -> None:
+    """The shipped TorchScript model = policy + PCC-RL's rate update, to float precision."""
+    from pathlib import Path
+
+    import torch
+
+    from bpc.casestudies.aurora.packet import apply_action
+    from bpc.casestudies.aurora.policy import load_policy
+
+    root = Path(__file__).resolve().parent.parent / "models" / "aurora"
+    model = torch.jit.load(str(root / "aurora-rate.pt"))
+    policy = load_policy(root / "aurora.pt")
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(64, 31, generator=g) * 2
+    x[:, 30] = torch.linspace(40, 1000, 64)
+    with torch.no_grad():
+        got = model(x)[:, 0].double()
+        act = policy(x[:, :30]).double()
+    want = torch.tensor([apply_action(float(r), float(a)) for r, a in zip(x[:, 30], act, strict=True)])
+    assert torch.allclose(got, want.double(), rtol=1e-5)
