@@ -64,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
+    from .runtime.cli_run import add_run_parser
+
+    add_run_parser(sub)
+    from .experiments import add_parsers
+
+    add_parsers(sub)
+
     f = sub.add_parser("fmt", help="print a .bp file in canonical layout (comments kept)",
                        description="Print FILE.bp in canonical layout: spacing, indentation and blank lines; "
                        "comments and the program itself are never changed.")
@@ -179,6 +186,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return cmd_check(args)
+        if args.command == "run":
+            from .runtime.cli_run import cmd_run
+
+            return cmd_run(args)
+        if args.command == "experiment":
+            from .experiments import cmd_experiment
+
+            return cmd_experiment(args)
+        if args.command == "train":
+            from .experiments import cmd_train
+
+            return cmd_train(args)
         if args.command == "fmt":
             return cmd_fmt(args)
         if args.command == "graph":

@@ -1,0 +1,70 @@
+"""`bpc experiment NAME` and `bpc train NAME`: the case studies' commands behind one face."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+
+def _root() -> Path:
+    """Where rules/ and models/ live: the checkout when run from one, else the installed package data."""
+    here = Path(__file__).resolve().parent.parent
+    if (here / "rules").is_dir() and (here / "models").is_dir():
+        return here
+    return Path(str(resources.files("bpc")))
+
+
+def add_parsers(sub: Any) -> None:
+    e = sub.add_parser("experiment", help="reproduce a case study's experiment (figures, CSV, report)",
+                       description="Run a case study's experiment and write its CSV, PNG figures and a "
+                       "Markdown report into --out.")
+    e.add_argument("name", choices=("turtlebot",), help="the case study")
+    e.add_argument("--out", metavar="DIR", default="out/experiment", help="output folder (default out/experiment)")
+    e.add_argument("--quick", action="store_true", help="a small version: 3 agents, 20 episodes, step limit 500")
+    e.add_argument("--episodes", type=int, metavar="N", help="episodes per agent and config (default 100)")
+    e.add_argument("--seed", type=int, default=0, metavar="S")
+    t = sub.add_parser("train", help="train a case study's agents (writes checkpoints and cards)",
+                       description="Train agents for a case study with bpc's own PPO.")
+    t.add_argument("name", choices=("turtlebot", "aurora"), help="the case study")
+    t.add_argument("--out", metavar="DIR", default="out/train", help="output folder (default out/train)")
+    t.add_argument("--steps", type=int, metavar="N", help="environment steps to train")
+    t.add_argument("--seed", type=int, default=0, metavar="S")
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from .casestudies.turtlebot.experiment import agents, run_experiment, runtime_runner
+
+    root = _root()
+    models = root / "models" / "turtlebot"
+    only = None
+    episodes = args.episodes or 100
+    step_limit = 1500
+    if args.quick:
+        ladder = agents(models)
+        only = [ladder[0][0], ladder[len(ladder) // 2][0], ladder[-1][0]]
+        episodes = args.episodes or 20
+        step_limit = 500
+    out = Path(args.out)
+    rows = run_experiment(out, runtime_runner(), models_dir=models, rules_dir=root / "rules" / "turtlebot",
+                          episodes=episodes, seed=args.seed, step_limit=step_limit, only=only,
+                          progress=lambda s: sys.stderr.write(f"  {s}\n"))
+    print(f"wrote {len(rows)} rows to {out / 'results.csv'}, figures collisions.png, solved.png, steps.png and "
+          f"{out / 'report.md'}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if args.name == "turtlebot":
+        from .casestudies.turtlebot.train import train as train_tb
+
+        paths = train_tb(out, total_steps=args.steps or 500_000, seed=args.seed)
+    else:
+        from .casestudies.aurora.train import train as train_au
+
+        paths = train_au(out, seed=args.seed, **({"total_steps": args.steps} if args.steps else {}))
+    print(f"wrote {len(paths) if isinstance(paths, list) else 1} checkpoint(s) to {out}")
+    return 0

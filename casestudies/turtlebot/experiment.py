@@ -1,0 +1,195 @@
+"""`bpc experiment turtlebot`: the paper's Turtlebot experiment on our ladder of agents.
+
+Every agent of ``models/turtlebot`` runs the same fixed starting points with the rules off (the plain
+O_DNN program) and on (ConservativeAction, as in the paper, and ObstacleAhead as its own column),
+step limit 1500.  Results: ``results.csv``, three figures like the paper's (collisions, solved,
+average steps to solve; off vs on per agent, ordered by success rate) and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+CONFIGS: tuple[tuple[str, str, str], ...] = (
+    ("off", "plain.bp", "rules off (the O_DNN alone)"),
+    ("conservative", "conservative_modifier.bp", "ConservativeAction on"),
+    ("obstacle", "obstacle_ahead.bp", "ObstacleAhead on"),
+)
+
+
+@dataclass
+class Row:
+    agent: str
+    success_rate: float          # the agent card's evaluated success rate (orders the figures)
+    config: str
+    episodes: int
+    solved: int
+    collisions: int
+    timeouts: int
+    avg_steps_to_solve: float
+    overrides: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+Runner = Callable[[Path, Path, int, int, int], dict[str, Any]]
+"""(rules file, agent file, episodes, seed, step limit) -> {solved, collisions, timeouts,
+avg_steps_to_solve, overrides}"""
+
+
+def agents(models_dir: Path) -> list[tuple[str, Path, float]]:
+    """(name, weights, card success rate) for every agent with a card, weakest first."""
+    out = []
+    for card in sorted(models_dir.glob("agent-*.json")):
+        info = json.loads(card.read_text(encoding="utf-8"))
+        out.append((info.get("name", card.stem), card.with_suffix(".pt"), float(info["success_rate"])))
+    return sorted(out, key=lambda a: (a[2], a[0]))
+
+
+def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Path, episodes: int = 100,
+                   seed: int = 0, step_limit: int = 1500, only: Sequence[str] | None = None,
+                   progress: Callable[[str], None] | None = None) -> list[Row]:
+    """Run every (agent, config), writing results.csv as it goes, then the figures and the report."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    ladder = agents(models_dir)
+    if only:
+        ladder = [a for a in ladder if a[0] in only]
+    for name, weights, rate in ladder:
+        for config, rules, _ in CONFIGS:
+            t0 = time.perf_counter()
+            res = runner(rules_dir / rules, weights, episodes, seed, step_limit)
+            rows.append(Row(name, rate, config, episodes, int(res["solved"]), int(res["collisions"]),
+                            int(res["timeouts"]), float(res["avg_steps_to_solve"]), dict(res.get("overrides", {})),
+                            time.perf_counter() - t0))
+            write_csv(out / "results.csv", rows)
+            if progress:
+                progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
+    figures(out, rows)
+    (out / "report.md").write_text(report(rows, episodes, seed, step_limit), encoding="utf-8")
+    return rows
+
+
+def write_csv(path: Path, rows: Sequence[Row]) -> None:
+    rules = sorted({r for row in rows for r in row.overrides})
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["agent", "success_rate", "config", "episodes", "solved", "collisions", "timeouts",
+                    "avg_steps_to_solve"] + [f"overrides_{r}" for r in rules] + ["seconds"])
+        for row in rows:
+            d = asdict(row)
+            w.writerow([d["agent"], f"{row.success_rate:.2f}", row.config, row.episodes, row.solved, row.collisions,
+                        row.timeouts, f"{row.avg_steps_to_solve:.1f}"] + [row.overrides.get(r, 0) for r in rules]
+                       + [f"{row.seconds:.2f}"])
+
+
+def _by(rows: Sequence[Row], config: str) -> list[Row]:
+    return [r for r in rows if r.config == config]
+
+
+def figures(out: Path, rows: Sequence[Row]) -> list[Path]:
+    """Three bar charts, off vs on per agent (ordered by success rate), as in the paper."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    paths = []
+    off = _by(rows, "off")
+    names = [r.agent.replace("agent-", "") + f"\n{round(100 * r.success_rate)}%" for r in off]
+    x = np.arange(len(off))
+    for metric, title, ylabel in (("collisions", "Collisions", "episodes ending in a collision"),
+                                  ("solved", "Solved", "episodes reaching the target"),
+                                  ("avg_steps_to_solve", "Average steps to solve", "steps (solved episodes)")):
+        fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(off) + 2), 4.2))
+        configs = [c for c, _, _ in CONFIGS if _by(rows, c)]
+        width = 0.8 / len(configs)
+        for k, (config, _, label) in enumerate(c for c in CONFIGS if c[0] in configs):
+            vals = [getattr(r, metric) for r in _by(rows, config)]
+            ax.bar(x + (k - (len(configs) - 1) / 2) * width, vals, width, label=label)
+        ax.set_xticks(x, names, fontsize=7)
+        ax.set_xlabel("agent (evaluated success rate of the raw agent)")
+        ax.set_ylabel(ylabel)
+        eps = off[0].episodes if off else 0
+        ax.set_title(f"Turtlebot: {title.lower()} per agent, rules off vs on ({eps} episodes each)")
+        ax.legend(fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        p = out / f"{metric.replace('avg_steps_to_solve', 'steps')}.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> str:
+    """A short Markdown report stating what the figures show, with the numbers behind it."""
+    off = {r.agent: r for r in _by(rows, "off")}
+    lines = ["# Turtlebot experiment", "",
+             f"{len(off)} agents × {episodes} episodes (seeds {seed}..{seed + episodes - 1}), step limit {step_limit}; "
+             "configs: " + ", ".join(label for c, _, label in CONFIGS if _by(rows, c)) + ".", "",
+             "| agent | card | config | solved | collisions | timeouts | steps to solve | overrides |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ov = ", ".join(f"{k} {v}" for k, v in sorted(r.overrides.items())) or "-"
+        lines.append(f"| {r.agent} | {round(100 * r.success_rate)}% | {r.config} | {r.solved} | {r.collisions} | "
+                     f"{r.timeouts} | {r.avg_steps_to_solve:.1f} | {ov} |")
+    lines.append("")
+    for config, _, label in CONFIGS[1:]:
+        on = {r.agent: r for r in _by(rows, config)}
+        common = [a for a in off if a in on]
+        if not common:
+            continue
+        fewer = sum(on[a].collisions < off[a].collisions for a in common)
+        same = sum(on[a].collisions == off[a].collisions for a in common)
+        more_solved = sum(on[a].solved > off[a].solved for a in common)
+        dcol = sum(on[a].collisions - off[a].collisions for a in common)
+        dsol = sum(on[a].solved - off[a].solved for a in common)
+        lines += [f"## {label}", "",
+                  f"- collisions fall for {fewer} of {len(common)} agents (equal for {same}); "
+                  f"in total {dcol:+d} collisions over {len(common) * episodes} episodes.",
+                  f"- solved rises for {more_solved} of {len(common)} agents; in total {dsol:+d} solved.", ""]
+        steps_off = [off[a].avg_steps_to_solve for a in common if off[a].solved and on[a].solved]
+        steps_on = [on[a].avg_steps_to_solve for a in common if off[a].solved and on[a].solved]
+        if steps_off:
+            lines.append(f"- mean steps to solve over agents: {sum(steps_off) / len(steps_off):.1f} off, "
+                         f"{sum(steps_on) / len(steps_on):.1f} on.")
+            lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def runtime_runner(batch: int = 100) -> Runner:
+    """The experiment's runner: `bpc run`'s engine on the Turtlebot world, all episodes batched."""
+    from bpc.compiler.frontend import load
+    from bpc.compiler.lower import lower
+    from bpc.runtime.env import get_env
+    from bpc.runtime.plan import build_plan
+    from bpc.runtime.runner import RunOptions, load_models, run_episodes
+
+    plans: dict[Path, Any] = {}
+
+    def run(rules: Path, weights: Path, episodes: int, seed: int, step_limit: int) -> dict[str, Any]:
+        if rules not in plans:
+            plans[rules] = build_plan(lower(load(rules)[1]))
+        plan = plans[rules]
+        models = load_models(plan, {d.name: str(weights) for d in plan.dnns})
+        opts = RunOptions(episodes=episodes, seed=seed, batch=min(batch, episodes),
+                          env_options={"step_limit": str(step_limit)})
+        results = run_episodes(plan, get_env("turtlebot"), models, opts)
+        solved = [r for r in results if r.outcome == "goal"]
+        overrides: dict[str, int] = {}
+        for r in results:
+            for k, v in r.overrides.items():
+                overrides[k] = overrides.get(k, 0) + v
+        return {"solved": len(solved), "collisions": sum(r.outcome == "collision" for r in results),
+                "timeouts": sum(r.outcome == "timeout" for r in results),
+                "avg_steps_to_solve": sum(r.env_steps for r in solved) / len(solved) if solved else 0.0,
+                "overrides": overrides, "outcomes": sorted({r.outcome for r in results})}
+
+    return run

@@ -1,0 +1,1440 @@
+"""The batched engine: N episodes of one program in lockstep, every sync vectorized with numpy.
+
+It implements exactly the semantics of :mod:`.executor` (the scalar engine is the reference; the
+tests compare traces), but each sync costs a fixed number of numpy operations whatever N is:
+requests are (slot x episode) masks, blocks and guards are evaluated on whole columns, the DNN runs
+one forward pass over the whole batch, and the environment steps all waiting episodes at once.  Its
+per-event cost therefore shrinks with N, which is what keeps rules cheap next to a batched simulator
+and policy.
+
+Representation: a triggered event is a column of a *record*: ``rec["@type"]`` (event-type code) and
+one array per field name (unified over event types; enums as member indices).  Slot payloads are
+*views* of the same shape (scalars where a value is the same in every episode).  What a match can
+decide from a slot's known fields (name, enum values, static events) is decided once, when the
+program is compiled.  Programs that use something this engine does not vectorize raise
+:class:`~.exprs.Unsupported` at construction; the runner then uses the scalar engine.
+
+The model always sees the whole batch, padded to the batch size (every row, in a fixed order), so a
+row's scores do not depend on which other episodes happen to need the DNN, nor on how many episodes
+the last batch of a run holds (BLAS kernels round differently for other shapes).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bpc.compiler.ir import Match
+
+from .executor import EpisodeResult
+from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vmatch, event_only
+from .plan import (
+    BlockPlan,
+    ComputedSite,
+    DnnSite,
+    EnvSite,
+    Plan,
+    ReplacementPlan,
+    ReplaySite,
+    SlotPlan,
+    StaticSite,
+)
+from .selection import UniformBuffers
+from .values import Event, EventSpec, FieldSpec, json_payload, lit, make_event, show_event
+
+
+class Rec(dict[str, Any]):
+    """A record (field -> array, ``"@type"``); ``masks`` caches ``@type == code`` during one sync."""
+
+    masks: dict[int, np.ndarray] | None = None
+
+
+# ---------------------------------------------------------------- the compiled, vectorized program
+
+
+@dataclass
+class _VSite:
+    auto: int
+    state: int
+    kind: str
+    slots: np.ndarray
+    prio: int
+    site: Any
+    computed: list[tuple[str, VFn, FieldSpec]]
+
+
+@dataclass
+class _VBlock:
+    auto: int
+    state: int
+    always: np.ndarray                 # slot ids this block matches whatever the payload
+    always_mask: np.ndarray            # the same as a mask over slots
+    guarded: list[tuple[int, VFn]]     # slots matched through an expression on the slot's view
+    vmatch: VFn                        # the same match on a record (a modifier's result)
+    plan: BlockPlan
+
+
+@dataclass
+class _VStep:
+    kind: str
+    name: str
+    fn: VFn
+    expect: bool
+
+
+@dataclass
+class _VEdge:
+    type_code: int | None
+    vmatch: VFn
+    branches: list[tuple[int, list[_VStep]]]
+    bind: str | None
+    bind_fields: list[str]
+
+
+@dataclass
+class _VRepl:
+    kind: str
+    spec: EventSpec | None
+    values: list[tuple[str, Any, bool]]          # (field, value or fn, is_fn)
+    picks: list[VFn]
+    orelse: _VRepl | None
+    fields: list[str]                             # what the replacement may write (besides @type)
+    group: tuple[int, np.ndarray] | None = None   # pick among one classifier DNN's outputs only
+
+
+def _known(slot: SlotPlan, plan: Plan) -> dict[str, Any]:
+    """Field values of a slot that are the same in every episode."""
+    if slot.event is not None:
+        return dict(slot.event.p)
+    for ap in plan.autos:
+        for sp in ap.states:
+            for site in sp.sites:
+                if isinstance(site, DnnSite):
+                    for sid, fixed, _ in site.entries:
+                        if sid == slot.id:
+                            return {k: v for k, v in fixed.items() if v is not None}
+                elif isinstance(site, ComputedSite):
+                    comp = {k for k, _, _ in site.computed}
+                    for sid, fixed in site.combos:
+                        if sid == slot.id:
+                            return {k: v for k, v in fixed.items() if k not in comp and v is not None}
+    return {}
+
+
+def static_match(m: Match, slot: SlotPlan, known: dict[str, Any]) -> bool | None:
+    """Whether a match holds for every event of a slot (True), none (False), or it depends (None)."""
+    if m.event is None:
+        if m.guard is not None:
+            return None
+        for x in m.excepts:
+            r = static_match(x, slot, known)
+            if r is True:
+                return False
+            if r is None:
+                return None
+        return True
+    if m.event != slot.spec.name:
+        return False
+    for k, v in m.fixed:
+        if k not in known:
+            return None
+        if known[k] != lit(v):
+            return False
+    if m.guard is None:
+        return True
+    return None
+
+
+class BatchProgram:
+    """Everything the batched engine needs, compiled once per plan."""
+
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        specs = plan.specs
+        self.codes = Codes(specs)
+        self.type_code = {n: s.code for n, s in specs.items()}
+        self.spec_by_code = {s.code: s for s in specs.values()}
+        fields: dict[str, tuple[str, int]] = {}
+        for es_ in specs.values():
+            for f in es_.fields:
+                fk = ("num" if f.kind in ("real", "int") else f.kind, f.size if f.kind == "vec" else 1)
+                if fields.setdefault(f.name, fk) != fk:
+                    raise Unsupported(f"field `{f.name}` has different types in different events")
+        self.fields = fields
+        self.S = S = len(plan.slots)
+        self.slot_type = np.array([s.spec.code for s in plan.slots], dtype=np.int64)
+        self.is_input = np.array([s.spec.direction == "input" for s in plan.slots], dtype=bool)
+        self.slot_kind = [s.kind for s in plan.slots]
+        self.known = [_known(s, plan) for s in plan.slots]
+        self.static_views: list[dict[str, Any] | None] = [None] * S
+        for sl in plan.slots:
+            if sl.event is not None:
+                self.static_views[sl.id] = self.view_of_payload(sl.spec, sl.event.p)
+        sources: list[str] = []
+        for ap in plan.autos:
+            if ap.source not in sources:
+                sources.append(ap.source)
+        self.sources = sources
+        self.src_index = {src: i for i, src in enumerate(sources)}
+        self.auto_src = [self.src_index[ap.source] for ap in plan.autos]
+        self.output_names = [n for n, sp in specs.items() if sp.direction == "output"]
+        self.output_fields = list(dict.fromkeys(f.name for n in self.output_names for f in specs[n].fields))
+        self.enum_members = {f.name: tuple(m.member for m in f.members)
+                             for sp in specs.values() for f in sp.fields if f.kind == "enum"}
+
+        self.mod_fields: list[str] = ["@type"]          # what any modifier may write
+        self.sites: list[_VSite] = []
+        self.blocks: list[_VBlock] = []
+        self.edges: list[list[list[_VEdge]]] = []
+        self.mods: list[list[list[tuple[list[VFn], _VRepl, int]]]] = []
+        self.choice: list[np.ndarray | None] = []
+        self.errors: list[list[int]] = []
+        for ap in plan.autos:
+            scope = Scope(ap.captures, frozenset(ap.locals))
+            mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
+            a_edges: list[list[_VEdge]] = []
+            a_mods: list[list[tuple[list[VFn], _VRepl, int]]] = []
+            for si, sp in enumerate(ap.states):
+                for site in sp.sites:
+                    self.sites.append(self._site(ap.index, si, site, scope))
+                for b in sp.blocks:
+                    self.blocks.append(self._block(ap.index, si, b, scope))
+                es: list[_VEdge] = []
+                for e in sp.edges:
+                    tc = self.type_code[e.match.event] if e.match.event is not None else None
+                    vm = compile_vmatch(e.match, scope, self.codes, self.type_code)
+                    brs = [(br.target, [_VStep(st.kind, st.name, compile_vec(st.expr, scope, self.codes), st.expect)
+                                        for st in br.steps]) for br in e.branches]
+                    bf = [f.name for f in specs[e.match.event].fields] if e.match.event is not None \
+                        else list(self.fields)
+                    es.append(_VEdge(tc, vm, brs, e.bind, bf))
+                a_edges.append(es)
+                a_mods.append([([compile_vmatch(m, mscope, self.codes, self.type_code) for m, _ in mp.matches],
+                                self._repl(mp.replacement, mscope), self.auto_src[ap.index]) for mp in sp.modifies])
+            self.edges.append(a_edges)
+            self.mods.append(a_mods)
+            for rules in a_mods:
+                for _, repl, _ in rules:
+                    r: _VRepl | None = repl
+                    while r is not None:
+                        self.mod_fields.extend(f for f in r.fields if f not in self.mod_fields)
+                        r = r.orelse
+            self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
+            self.errors.append([i for i, x in enumerate(ap.states) if x.error])
+        self.dnn_slots: list[np.ndarray] = []
+        self.dnn_out: list[np.ndarray] = []
+        for dp in plan.dnns:
+            ids = sorted(x.id for x in plan.slots if x.dnn == dp.index)
+            self.dnn_slots.append(np.array(ids, dtype=np.int64))
+            self.dnn_out.append(np.array([plan.slots[i].out_index for i in ids], dtype=np.int64))
+        self.has_score = np.array([x.spec.field("score") is not None for x in plan.slots], dtype=bool)
+        # slot pairs that may carry the same concrete event (then they are one candidate)
+        self.dup_pairs: list[tuple[int, int]] = []
+        for k in range(S):
+            for j in range(k):
+                if self.slot_type[j] != self.slot_type[k]:
+                    continue
+                if self.slot_kind[j] == "static" and self.slot_kind[k] == "static":
+                    continue
+                kj, kk = self.known[j], self.known[k]
+                if any(f in kk and kj[f] != kk[f] for f in kj):
+                    continue
+                self.dup_pairs.append((j, k))
+        self._tables(plan)
+        # whether two DNN output slots are the same output but for the score (override counting)
+        self.same_id = np.zeros((S, S), dtype=bool)
+        for dp, arr in zip(plan.dnns, self.dnn_slots, strict=True):
+            score = dp.classifier[1] if dp.classifier is not None else None
+            for ia in arr.tolist():
+                for ib in arr.tolist():
+                    ka = {k: v for k, v in self.known[ia].items() if k != score}
+                    kb = {k: v for k, v in self.known[ib].items() if k != score}
+                    self.same_id[ia, ib] = ia == ib or (score is not None and ka == kb and
+                                                        len(ka) == len(plan.slots[ia].spec.fields) - 1)
+
+    def _tables(self, plan: Plan) -> None:
+        """Per-slot constants: static transitions, static field values, where a DNN score comes from.
+
+        ``trans[a][state, slot]`` is the target when the slot's event decides the edge (-1: no edge
+        fires, -2: it depends on the payload or the edge keeps the event, so the edges are evaluated);
+        column ``S`` stands for an event a modifier made.
+        """
+        S = self.S
+        self.trans: list[np.ndarray | None] = []
+        for ap in plan.autos:
+            if not any(sp.edges for sp in ap.states):
+                self.trans.append(None)
+                continue
+            T = np.full((len(ap.states), S + 1), -1, dtype=np.int64)
+            for si, sp in enumerate(ap.states):
+                if not sp.edges:
+                    continue
+                T[si, S] = -2
+                for slot in plan.slots:
+                    for e in sp.edges:
+                        r = static_match(e.match, slot, self.known[slot.id])
+                        if r is None and slot.event is not None and event_only(e.match):
+                            r = bool(e.smatch(slot.event, {}, {}, None))
+                        if r is False:
+                            continue
+                        simple = r is True and e.bind is None and len(e.branches) == 1 and not e.branches[0].steps
+                        T[si, slot.id] = e.branches[0].target if simple else -2
+                        break
+            self.trans.append(T)
+        self.static_val: dict[str, np.ndarray] = {}
+        self.static_has: dict[str, np.ndarray] = {}
+        for name, (kind, size) in self.fields.items():
+            dt = np.int64 if kind == "enum" else (bool if kind == "bool" else np.float64)
+            vals = np.zeros((S, size) if kind == "vec" else S, dtype=dt)
+            has = np.zeros(S, dtype=bool)
+            for slot in plan.slots:
+                f = slot.spec.field(name)
+                if f is None or name not in self.known[slot.id]:
+                    continue
+                x = self.known[slot.id][name]
+                vals[slot.id] = f.members.index(x) if f.kind == "enum" else x
+                has[slot.id] = True
+            self.static_val[name], self.static_has[name] = vals, has
+        self.score_of = np.full(S, -1, dtype=np.int64)       # classifier DNN slot -> its output index
+        self.score_field: dict[int, str] = {}
+        for dp in plan.dnns:
+            if dp.classifier is not None:
+                for sl in plan.slots:
+                    if sl.dnn == dp.index and sl.out_index >= 0:
+                        self.score_of[sl.id] = sl.out_index
+                        self.score_field[sl.id] = dp.classifier[1]
+        self.type_fields = {s.code: [f.name for f in s.fields] for s in plan.specs.values()}
+        # the identity of a DNN's choice by table, when every DNN is a classifier of non-vector outputs
+        id_fields: list[str] | None = []
+        for dp in plan.dnns:
+            for sl in plan.slots:
+                if sl.dnn != dp.index:
+                    continue
+                for f in sl.spec.fields:
+                    if dp.classifier is not None and f.name == dp.classifier[1]:
+                        continue
+                    if dp.classifier is None or f.kind == "vec" or not self.static_has[f.name][sl.id]:
+                        id_fields = None
+                        break
+                    if id_fields is not None and f.name not in id_fields:
+                        id_fields.append(f.name)
+                if id_fields is None:
+                    break
+            if id_fields is None:
+                break
+        self.id_fields = id_fields
+
+    def view_of_payload(self, spec: EventSpec, p: dict[str, Any]) -> dict[str, Any]:
+        v: dict[str, Any] = {"@type": spec.code}
+        for f in spec.fields:
+            x = p[f.name]
+            v[f.name] = f.members.index(x) if f.kind == "enum" else (np.array(x)[None, :] if f.kind == "vec" else x)
+        return v
+
+    def _site(self, a: int, s: int, site: Any, scope: Scope) -> _VSite:
+        def ids(xs: Sequence[int]) -> np.ndarray:
+            return np.array(list(xs), dtype=np.int64)
+
+        if isinstance(site, StaticSite):
+            return _VSite(a, s, "static", ids([e.slot for e in site.entries]), site.prio, site, [])
+        if isinstance(site, ComputedSite):
+            comp = [(k, compile_vec(x, scope, self.codes), f)
+                    for (k, _, f), (_, x) in zip(site.computed, site.request.computed, strict=True)]
+            return _VSite(a, s, "computed", ids([sid for sid, _ in site.combos]), site.prio, site, comp)
+        if isinstance(site, EnvSite):
+            return _VSite(a, s, "env", ids([site.slot]), site.prio, site, [])
+        if isinstance(site, DnnSite):
+            return _VSite(a, s, "dnn", ids([sid for sid, _, _ in site.entries]), site.prio, site, [])
+        assert isinstance(site, ReplaySite)
+        return _VSite(a, s, "replay", ids([site.slot]), site.prio, site, [])
+
+    def _block(self, a: int, s: int, b: BlockPlan, scope: Scope) -> _VBlock:
+        always: list[int] = []
+        guarded: list[tuple[int, VFn]] = []
+        vm = compile_vmatch(b.match, scope, self.codes, self.type_code)
+        for slot in self.plan.slots:
+            r = static_match(b.match, slot, self.known[slot.id])
+            if r is None and slot.event is not None and event_only(b.match):
+                r = bool(b.smatch(slot.event, {}, {}, None))
+            if r is True:
+                always.append(slot.id)
+            elif r is None:
+                guarded.append((slot.id, vm))
+        mask = np.zeros(self.S, dtype=bool)
+        mask[always] = True
+        return _VBlock(a, s, np.array(always, dtype=np.int64), mask, guarded, vm, b)
+
+    def _repl(self, rp: ReplacementPlan, scope: Scope) -> _VRepl:
+        if rp.kind == "self":
+            return _VRepl("self", None, [], [], None, [])
+        if rp.kind == "event":
+            spec = rp.spec
+            assert spec is not None and rp.ir is not None and rp.ir.request is not None
+            exprs = dict(rp.ir.request.computed)
+            vals: list[tuple[str, Any, bool]] = []
+            for f in spec.fields:
+                if f.name in exprs:
+                    vals.append((f.name, compile_vec(exprs[f.name], scope, self.codes), True))
+                elif f.name in rp.fixed:
+                    x = f.convert(rp.fixed[f.name])
+                    vals.append((f.name, f.members.index(x) if f.kind == "enum" else x, False))
+                else:
+                    vals.append((f.name, f.default(), False))
+            return _VRepl("event", spec, vals, [], None, [f.name for f in spec.fields])
+        picks = [compile_vmatch(m, scope, self.codes, self.type_code) for m, _ in rp.picks]
+        orelse = self._repl(rp.orelse, scope) if rp.orelse is not None else None
+        cands = [sl for sl in self.plan.slots if any(static_match(m, sl, self.known[sl.id]) is not False
+                                                      for m, _ in rp.picks)]
+        fields = list(dict.fromkeys([f.name for sl in cands for f in sl.spec.fields] + (orelse.fields if orelse else [])))
+        group = None
+        dnn_ids = {sl.dnn for sl in cands}
+        if len(dnn_ids) == 1 and -1 not in dnn_ids and cands:
+            d = cands[0].dnn
+            dp = self.plan.dnns[d]
+            ds = self.dnn_slots_of(d)
+            one_type = len({sl.spec.code for sl in cands}) == 1
+            if dp.classifier is not None and one_type and all(f.kind != "vec" for f in cands[0].spec.fields):
+                group = (d, ds)
+        return _VRepl("pick", None, [], picks, orelse, fields, group)
+
+    def dnn_slots_of(self, d: int) -> np.ndarray:
+        return np.array(sorted(x.id for x in self.plan.slots if x.dnn == d), dtype=np.int64)
+
+
+_PROGRAMS: dict[int, BatchProgram] = {}
+
+
+def batch_program(plan: Plan) -> BatchProgram:
+    bp = _PROGRAMS.get(id(plan))
+    if bp is None or bp.plan is not plan:
+        bp = BatchProgram(plan)
+        _PROGRAMS[id(plan)] = bp
+    return bp
+
+
+# ---------------------------------------------------------------- the engine
+
+def _kth_true(m: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Per column of a (slots, rows) mask: the index of its k-th True entry."""
+    cs = np.cumsum(m, axis=0)
+    return np.argmax((cs > k[None, :]) & m, axis=0)
+
+
+def _last_true(m: np.ndarray) -> np.ndarray:
+    return m.shape[0] - 1 - np.argmax(m[::-1], axis=0)
+
+
+def _as_bool(x: Any, n: int) -> np.ndarray:
+    a = np.asarray(x, dtype=bool)
+    return a if a.shape == (n,) else np.broadcast_to(a, (n,))
+
+
+class BatchExecutor:
+    """N episodes stepped together; drive with :meth:`run` (models and a VecEnvironment)."""
+
+    def __init__(self, plan: Plan, episodes: Sequence[int], seed: int, gens: Sequence[np.random.Generator],
+                 models: Sequence[Any], *, trace: bool = False, max_events: int | None = None,
+                 pad_to: int = 0) -> None:
+        self.plan = plan
+        self.bp = bp = batch_program(plan)
+        n = self.n = len(episodes)
+        self.models = list(models)
+        self.max_events = max_events
+        self.unif = UniformBuffers(gens)
+        self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None) for e in episodes]
+        self.trace = trace
+        A = len(plan.autos)
+        self.cur = [np.zeros(n, dtype=np.int64) for _ in range(A)]
+        self.alive = np.ones(n, dtype=bool)
+        self.waiting = np.zeros(n, dtype=bool)
+        self.events = np.zeros(n, dtype=np.int64)
+        self.credit_counts = np.zeros((n, len(bp.sources)), dtype=np.int64)
+        self.viol_counts = np.zeros((n, len(bp.sources)), dtype=np.int64)
+        self.rec = self._new_view()
+        self.loc: list[dict[str, np.ndarray]] = [{} for _ in range(A)]
+        self.caps: list[dict[str, Rec]] = [{v: self._new_view() for v in ap.captures} for ap in plan.autos]
+        inputs = plan.inputs
+        self.env_obs = {name: self._new_view(plan.specs[name].code) for name in inputs}
+        self.env_has = {name: np.zeros(n, dtype=bool) for name in inputs}
+        self.last_in = {name: self._new_view(plan.specs[name].code) for name in inputs}
+        self.last_has = {name: np.zeros(n, dtype=bool) for name in inputs}
+        self.scores = [np.zeros((n, max(dp.n_out, 1))) for dp in plan.dnns]
+        self.dnn_has = [np.zeros(n, dtype=bool) for _ in plan.dnns]
+        self.need_dnn = [np.zeros(n, dtype=bool) for _ in plan.dnns]
+        self.model_rows = max(n, pad_to)   # the model always sees this many rows (see the module docstring)
+        self.dnn_x = [np.zeros((self.model_rows, dp.n_in), dtype=np.float32) for dp in plan.dnns]
+        self.out_rec = self._new_view()
+        self.env_steps = np.zeros(n, dtype=np.int64)
+        self.reward = np.zeros(n)
+        self._init_locals()
+        for ap in plan.autos:
+            if ap.states[0].error:
+                self.viol_counts[:, bp.auto_src[ap.index]] += 1
+                if trace:
+                    for r in self.results:
+                        assert r.trace is not None
+                        r.trace.append({"episode": r.episode, "i": -1,
+                                        "violations": [f"{ap.name}: {ap.states[0].error}"]})
+
+    def _new_view(self, code: int = 0) -> Rec:
+        n = self.n
+        v = Rec({"@type": np.full(n, code, dtype=np.int64)})
+        for name, (kind, size) in self.bp.fields.items():
+            if kind == "vec":
+                v[name] = np.zeros((n, size))
+            elif kind == "enum":
+                v[name] = np.zeros(n, dtype=np.int64)
+            elif kind == "bool":
+                v[name] = np.zeros(n, dtype=bool)
+            else:
+                v[name] = np.zeros(n)
+        return v
+
+    def _init_locals(self) -> None:
+        codes = self.bp.codes
+        for ap in self.plan.autos:
+            scope = Scope(ap.captures, frozenset(ap.locals))
+            loc = self.loc[ap.index]
+            for name in ap.locals:
+                loc[name] = np.zeros(self.n)
+            for name, x in ap.ir.initial_locals:
+                val = compile_vec(x, scope, codes)(None, loc, self.caps[ap.index], None)
+                loc[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
+
+    # ------------------------------------------------------------------ outcomes
+    def _finish(self, rows: np.ndarray, outcome: str, messages: Sequence[str] | str = "") -> None:
+        idx = np.flatnonzero(rows & self.alive)
+        for j, i in enumerate(idx):
+            r = self.results[i]
+            r.outcome = outcome
+            r.message = messages if isinstance(messages, str) else messages[j]
+        self.alive[idx] = False
+
+    def _final(self, i: int) -> EpisodeResult:
+        srcs = self.bp.sources
+        r = self.results[i]
+        r.events = int(self.events[i])
+        r.env_steps = int(self.env_steps[i])
+        r.reward = float(self.reward[i])
+        r.overrides = {srcs[k]: int(c) for k, c in enumerate(self.credit_counts[i]) if c}
+        r.violations = {srcs[k]: int(c) for k, c in enumerate(self.viol_counts[i]) if c}
+        return r
+
+    def finalize(self) -> list[EpisodeResult]:
+        return [self._final(i) for i in range(self.n)]
+
+    # ------------------------------------------------------------------ the outside world
+    def provide_inputs(self, rows: np.ndarray, obs: dict[str, dict[str, np.ndarray]]) -> None:
+        """Observations for the rows listed (``rows`` are indices; arrays have one entry per listed row)."""
+        for name, fields in obs.items():
+            if name not in self.env_obs:
+                continue
+            spec = self.plan.specs[name]
+            view = self.env_obs[name]
+            mask = np.zeros(self.n, dtype=bool)
+            mask[rows] = True
+            for f in spec.fields:
+                if f.name not in fields:
+                    self._finish(mask, "error", f"the environment's `{name}` has no field `{f.name}`")
+                    return
+                arr = np.asarray(fields[f.name])
+                if f.kind == "vec" and (arr.ndim != 2 or arr.shape[1] != f.size):
+                    self._finish(mask, "error", f"the environment's `{name}.{f.name}` has shape {arr.shape[1:]}, "
+                                 f"the program declares {f.size} values")
+                    return
+                if f.kind == "enum" and arr.dtype.kind not in "iu":
+                    arr = np.array([f.members.index(x) if not isinstance(x, str) else
+                                    [m.member for m in f.members].index(x) for x in arr], dtype=np.int64)
+                view[f.name][rows] = arr
+            self.env_has[name][rows] = True
+
+    def _run_dnns(self) -> None:
+        for d, dp in enumerate(self.plan.dnns):
+            rows = self.need_dnn[d] & self.alive
+            self.need_dnn[d][:] = False
+            if not rows.any():
+                continue
+            model = self.models[d] if d < len(self.models) else None
+            if model is None:
+                self._finish(rows, "error", f"dnn `{dp.name}` has no model")
+                continue
+            y = np.asarray(model(self.dnn_x[d]), dtype=np.float64)   # the whole batch: see the docstring
+            if y.ndim != 2 or y.shape[0] != self.model_rows or y.shape[1] != dp.n_out:
+                self._finish(rows, "error", f"dnn `{dp.name}` returned shape {tuple(y.shape)}, expected "
+                             f"({self.model_rows}, {dp.n_out}) ({dp.out_layout})")
+                continue
+            y = y[: self.n]
+            if np.isnan(y).any():
+                bad = rows & np.isnan(y).any(axis=1)
+                if bad.any():
+                    self._finish(bad, "nan", f"dnn `{dp.name}` returned NaN")
+            if rows.all():
+                self.scores[d][:] = y
+            else:
+                self.scores[d][rows] = y[rows]
+            self.dnn_has[d] |= rows & self.alive
+
+    def run(self, env: Any, obs: dict[str, dict[str, np.ndarray]] | None = None,
+            on_done: Callable[[list[EpisodeResult]], None] | None = None) -> list[EpisodeResult]:
+        """Run every episode to its end on a VecEnvironment already reset (``obs``: its observation).
+
+        ``on_done(results)`` is called with the results of the episodes that just ended.
+        """
+        if obs is not None:
+            self.provide_inputs(np.arange(self.n), obs)
+        reported = np.zeros(self.n, dtype=bool)
+        while True:
+            ended = ~self.alive & ~reported
+            if ended.any() and on_done is not None:
+                on_done([self._final(int(i)) for i in np.flatnonzero(ended)])
+            reported |= ended
+            if not self.alive.any():
+                break
+            part = self.alive & ~self.waiting
+            if part.any():
+                self._micro(part)
+                self._run_dnns()
+                continue
+            if env is None:
+                self._finish(self.waiting, "error", "the program has input events but no environment")
+                continue
+            self._env_step(env, np.flatnonzero(self.waiting & self.alive))
+        return self.finalize()
+
+    def _env_step(self, env: Any, rows: np.ndarray) -> None:
+        from .env import OutputBatch
+
+        plan, bp = self.plan, self.bp
+        names: list[str | None]
+        if len(bp.output_names) == 1:
+            names = [bp.output_names[0]] * len(rows)
+        elif plan.has_outputs:
+            names = [bp.spec_by_code[int(t)].name for t in self.out_rec["@type"][rows]]
+        else:
+            names = [None] * len(rows)
+        every = len(rows) == self.n
+        fields = {k: (self.out_rec[k] if every else self.out_rec[k][rows]) for k in bp.output_fields}
+        obs, done, info = env.step(rows, OutputBatch(names, fields, bp.enum_members))
+        done = np.asarray(done, dtype=bool)
+        if every:
+            self.env_steps += 1
+            self.waiting[:] = False
+        else:
+            self.env_steps[rows] += 1
+            self.waiting[rows] = False
+        info = info if isinstance(info, dict) else {}
+        rw = info.get("reward")
+        if rw is not None:
+            self.reward[rows] += np.asarray(rw, dtype=np.float64)
+        if done.any():
+            outs, msgs = info.get("outcome"), info.get("message")
+            for j in np.flatnonzero(done):
+                m = np.zeros(self.n, dtype=bool)
+                m[rows[j]] = True
+                self._finish(m, str(outs[j]) if outs is not None else "done",
+                             str(msgs[j]) if msgs is not None and msgs[j] is not None else "")
+        keep = ~done
+        if keep.all() and obs:
+            self.provide_inputs(rows, obs)
+        elif keep.any() and obs:
+            sub = {name: {k: np.asarray(v)[keep] for k, v in fs.items()} for name, fs in obs.items()}
+            self.provide_inputs(rows[keep], sub)
+
+    # ------------------------------------------------------------------ one sync for the rows `part`
+    def _micro(self, part: np.ndarray) -> None:
+        plan, bp = self.plan, self.bp
+        n, S = self.n, bp.S
+        cur = self.cur
+        eqc: dict[tuple[int, int], np.ndarray] = {}
+
+        def eq(a: int, s: int) -> np.ndarray:
+            m = eqc.get((a, s))
+            if m is None:
+                m = eqc[(a, s)] = (cur[a] == s) & part
+            return m
+
+        self._sc: dict[int, np.ndarray] = {}
+        req = np.zeros((S, n), dtype=bool)
+        low = np.iinfo(np.int64).min
+        prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
+        views = list(bp.static_views)
+        for vs in bp.sites:
+            act = eq(vs.auto, vs.state)
+            kind = vs.kind
+            if kind == "env":
+                name = vs.site.spec.name
+                act = act & self.env_has[name]
+                views[int(vs.slots[0])] = self.env_obs[name]
+            elif kind == "dnn":
+                act = act & self.dnn_has[vs.site.dnn]
+                self._dnn_views(vs.site, views)
+            elif kind == "replay":
+                name = vs.site.spec.name
+                act = act & self.last_has[name]
+                views[int(vs.slots[0])] = self.last_in[name]
+            elif kind == "computed":
+                self._computed_views(vs, views, act)
+            if not act.any():
+                continue
+            if len(vs.slots) == 1:
+                j = int(vs.slots[0])
+                req[j] |= act
+                if prio is not None:
+                    prio[j] = np.maximum(prio[j], np.where(act, vs.prio, low))
+            else:
+                req[vs.slots] |= act
+                if prio is not None:
+                    prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
+        blocked = np.zeros((S, n), dtype=bool)
+        active_blocks: list[tuple[_VBlock, np.ndarray]] = []
+        for b in bp.blocks:
+            act = eq(b.auto, b.state)
+            if not act.any():
+                continue
+            active_blocks.append((b, act))
+            if b.always.size == 1:
+                blocked[int(b.always[0])] |= act
+            elif b.always.size:
+                blocked[b.always] |= act
+            for j, vm in b.guarded:
+                v = views[j]
+                if v is not None and req[j].any():
+                    blocked[j] |= act & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
+        E = req & ~blocked
+        if bp.dup_pairs:
+            self._dedup(E, req, views, prio)
+        requested = req.any(axis=0)
+        enabled = E.any(axis=0)
+        term = part & ~requested
+        if term.any():
+            if plan.env is not None and plan.has_outputs:
+                st = term & (cur[plan.env] != 0)
+                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
+                term &= ~st
+            self._finish(term, "terminal")
+        dead = part & requested & ~enabled
+        if dead.any():
+            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views)
+                                            for i in np.flatnonzero(dead)])
+        live = part & enabled
+        if not live.any():
+            return
+        # selection: inputs last, priority, a deciding DNN, else uniform
+        nonin = E & ~bp.is_input[:, None]
+        has_nonin = nonin.any(axis=0)
+        C = np.where(has_nonin[None, :], nonin, E) if not has_nonin.all() else nonin
+        if prio is not None:
+            P = np.where(C, prio, low)
+            C = C & (P == P.max(axis=0)[None, :])
+        chosen = np.zeros(n, dtype=np.int64)
+        raw = np.full(n, -1, dtype=np.int64)
+        deciding = np.full(n, -1, dtype=np.int64)
+        remaining = live
+        for d, dp in enumerate(plan.dnns):
+            ds = bp.dnn_slots[d]
+            if ds.size == 0:
+                continue
+            Dm = C[ds]
+            rows = remaining & Dm.any(axis=0)
+            if not rows.any():
+                continue
+            remaining = remaining & ~rows
+            deciding[rows] = d
+            if dp.classifier is not None:
+                Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
+                if dp.select == "sample":
+                    u = self.unif.draw(rows)
+                    kraw = self._sample(u, Sc, None, None, rows)
+                    all_en = Dm.all(axis=0)
+                    k = kraw if (all_en | ~rows).all() else np.where(
+                        all_en, kraw, self._sample(u, Sc, Dm, ~all_en, rows))
+                else:
+                    k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
+                    kraw = Sc.argmax(axis=0)
+            else:
+                cnt = Dm.sum(axis=0)
+                need = rows & (cnt > 1)
+                u = self.unif.draw(need) if need.any() else np.zeros(n)
+                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
+                k = _kth_true(Dm, kk)
+                kraw = k if ds.size > 1 else np.zeros(n, dtype=np.int64)
+            chosen = np.where(rows, ds[k], chosen)
+            raw = np.where(rows, ds[kraw], raw)
+        if remaining.any():
+            cnt = C.sum(axis=0)
+            need = remaining & (cnt > 1)
+            if need.any():
+                u = self.unif.draw(need)
+                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
+                chosen = np.where(remaining, _kth_true(C, kk), chosen)
+            else:
+                chosen = np.where(remaining, C.argmax(axis=0), chosen)
+        # the triggered record
+        rec = self.rec
+        present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=S))
+        if present_slots.size == 1:
+            j0 = int(present_slots[0])
+            self._write(rec, live, views[j0], plan.slots[j0].spec)
+        else:
+            self._write_many(rec, live, chosen, present_slots, views)
+        rec.masks = None
+        proposed = chosen
+        # modifiers
+        order: list[tuple[str, np.ndarray]] = []
+        snap: dict[str, np.ndarray] | None = None
+        applied = 0
+        last_changed = np.zeros(n, dtype=bool)
+        for mi in plan.modifiers:
+            for si, rules in enumerate(bp.mods[mi]):
+                if not rules:
+                    continue
+                rows_s = live & eq(mi, si)
+                if not rows_s.any():
+                    continue
+                done_r = np.zeros(n, dtype=bool)
+                for vms, repl, _src in rules:
+                    hit = np.zeros(n, dtype=bool)
+                    for vm in vms:
+                        hit |= _as_bool(vm(rec, self.loc[mi], self.caps[mi], None), n)
+                    hit &= rows_s & ~done_r
+                    if not hit.any():
+                        continue
+                    done_r |= hit
+                    keys = ["@type", *repl.fields]
+                    before = {k: rec[k].copy() for k in keys}
+                    if snap is None:
+                        snap = {k: rec[k].copy() for k in bp.mod_fields}
+                    self._apply(repl, hit, mi, E, views)
+                    rec.masks = None
+                    changed = hit & self._differs(rec, before)
+                    applied += 1
+                    last_changed = changed
+                    if changed.any():
+                        order.append((plan.autos[mi].source, changed))
+        if snap is None:
+            diff = None
+        elif applied == 1:
+            diff = last_changed & live
+        else:
+            diff = self._differs(rec, snap) & live
+        if diff is not None and diff.any():
+            bad = np.zeros(n, dtype=bool)
+            who = np.full(n, -1, dtype=np.int64)
+            for b, act in active_blocks:
+                m = diff & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
+                who = np.where(m & (who < 0), b.auto, who)
+                bad |= m
+            if bad.any():
+                msgs = []
+                for i in np.flatnonzero(bad):
+                    by = [s for s, msk in order if msk[i]]
+                    ev = self._row_event(rec, int(i))
+                    msgs.append(f"modifier {', '.join(by)} produced {show_event(ev.name, ev.p)}, blocked by "
+                                f"{plan.autos[int(who[i])].name}")
+                self._finish(bad, "blocked-modification", msgs)
+                live = live & ~bad
+        # overrides: blocks of the DNN's own choice, modifiers that changed the event, replays
+        credit_order: list[tuple[str, np.ndarray]] = []
+        if plan.dnns:
+            dec = live & (deciding >= 0)
+            maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
+            if maybe.any():
+                over = maybe & ~self._same_identity(rec, raw, chosen, diff, maybe, views)
+                if over.any():
+                    credit_order = self._block_credits(over, raw, active_blocks, views)
+        credit_order.extend((s, m & live) for s, m in order)
+        for jr in present_slots.tolist():
+            if bp.slot_kind[jr] == "replay":
+                credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (proposed == jr)))
+        if credit_order:
+            credit = np.zeros((len(bp.sources), n), dtype=bool)
+            for s, m in credit_order:
+                credit[bp.src_index[s]] |= m
+            self.credit_counts += credit.T
+        pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
+        viol: list[tuple[int, np.ndarray, int]] = []
+        slot_of = chosen if diff is None else np.where(diff, S, chosen)
+        self._transitions(live, viol, slot_of)
+        self.events += live
+        if pre is not None:
+            self._trace_post(np.flatnonzero(live), pre, credit_order, viol)
+        if self.max_events is not None:
+            over_m = live & (self.events >= self.max_events) & self.alive
+            if over_m.any():
+                self._finish(over_m, "max-events", [f"stopped after {int(self.events[i])} events"
+                                                    for i in np.flatnonzero(over_m)])
+
+    # ------------------------------------------------------------------ helpers of a sync
+    def _dnn_views(self, site: DnnSite, views: list[dict[str, Any] | None]) -> None:
+        d = site.dnn
+        dp = self.plan.dnns[d]
+        spec = site.spec
+        sc = self.scores[d]
+        for sid, fixed, k in site.entries:
+            v: dict[str, Any] = {"@type": spec.code}
+            for f in spec.fields:
+                x = fixed.get(f.name)
+                if x is not None:
+                    v[f.name] = f.members.index(x) if f.kind == "enum" else x
+            if k >= 0 and dp.classifier is not None:
+                v[dp.classifier[1]] = sc[:, k]
+            elif k < 0:
+                j = 0
+                for f in spec.fields:
+                    if f.kind == "real":
+                        v[f.name] = sc[:, j]
+                        j += 1
+                    elif f.kind == "vec":
+                        v[f.name] = sc[:, j:j + f.size]
+                        j += f.size
+            views[sid] = v
+
+    def _computed_views(self, vs: _VSite, views: list[dict[str, Any] | None], act: np.ndarray) -> None:
+        site = vs.site
+        assert isinstance(site, ComputedSite)
+        vals: dict[str, Any] = {}
+        live = bool(act.any())
+        for k, fn, f in vs.computed:
+            if not live:
+                vals[k] = f.default() if f.kind in ("real", "vec") else 0
+                continue
+            x = fn(None, self.loc[vs.auto], self.caps[vs.auto], None)
+            vals[k] = x if f.kind == "enum" else np.asarray(x, dtype=bool if f.kind == "bool" else np.float64)
+        comp = set(vals)
+        for sid, fixed in site.combos:
+            v = self.bp.view_of_payload(site.spec, {f.name: (f.default() if f.name in comp else fixed[f.name])
+                                                    for f in site.spec.fields})
+            v.update(vals)
+            views[sid] = v
+
+    def _dedup(self, E: np.ndarray, req: np.ndarray, views: list[dict[str, Any] | None],
+               prio: np.ndarray | None) -> None:
+        """Two slots with the same concrete event are one candidate (the lower slot keeps it)."""
+        n = self.n
+        for j, k in self.bp.dup_pairs:
+            both = req[j] & req[k]
+            if not both.any():
+                continue
+            vj, vk = views[j], views[k]
+            if vj is None or vk is None:
+                continue
+            eqm = both.copy()
+            for f in self.plan.slots[j].spec.fields:
+                a, b = np.asarray(vj[f.name]), np.asarray(vk[f.name])
+                if f.kind == "vec":
+                    eqm &= np.all(np.broadcast_to(a, (n, f.size)) == np.broadcast_to(b, (n, f.size)), axis=1)
+                else:
+                    eqm &= np.broadcast_to(a == b, (n,))
+            if eqm.any():
+                E[j] |= eqm & E[k]
+                E[k] &= ~eqm
+                if prio is not None:
+                    prio[j] = np.where(eqm, np.maximum(prio[j], prio[k]), prio[j])
+
+    def _sample(self, u: np.ndarray, Sc: np.ndarray, mask: np.ndarray | None, scale: np.ndarray | None,
+                rows: np.ndarray) -> np.ndarray:
+        """Inverse CDF down each column of (slots, rows) scores; see :mod:`.selection`."""
+        masked = Sc if mask is None else np.where(mask, Sc, 0.0)
+        cum = np.cumsum(masked, axis=0)
+        total = cum[-1]
+        target = u if scale is None else np.where(scale, u * total, u)
+        hit = target[None, :] < cum
+        if mask is not None:
+            hit &= mask
+        k = hit.argmax(axis=0)
+        bad = rows & ~(hit.any(axis=0) & (total > 0.0))
+        if bad.any():
+            mm = mask if mask is not None else np.ones(Sc.shape, dtype=bool)
+            k = np.where(bad & (total > 0.0), _last_true(mm), k)       # rounding: the last enabled
+            zero = bad & ~(total > 0.0)                                  # all scores zero: uniform
+            if zero.any():
+                cnt = mm.sum(axis=0)
+                kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
+                k = np.where(zero, _kth_true(mm, kk), k)
+        return k
+
+    def _write(self, rec: dict[str, Any], rows: np.ndarray, view: dict[str, Any] | None, spec: EventSpec) -> None:
+        if view is None:
+            return
+        n = self.n
+        rec["@type"][rows] = spec.code
+        for f in spec.fields:
+            x = view[f.name]
+            if isinstance(x, np.ndarray) and x.shape[:1] == (n,):
+                rec[f.name][rows] = x[rows]
+            else:
+                rec[f.name][rows] = x
+
+    def _write_many(self, rec: dict[str, Any], live: np.ndarray, chosen: np.ndarray, present: np.ndarray,
+                    views: list[dict[str, Any] | None]) -> None:
+        """Write the chosen slots' events: static values by table, DNN scores by one gather."""
+        bp, slots = self.bp, self.plan.slots
+        pl = present.tolist()
+        rec["@type"][live] = bp.slot_type[chosen[live]]
+        names = list(dict.fromkeys(f for j in pl for f in bp.type_fields[int(bp.slot_type[j])]))
+        for f in names:
+            with_f = [j for j in pl if f in bp.type_fields[int(bp.slot_type[j])]]
+            rows_f = live if len(with_f) == len(pl) else live & np.isin(chosen, with_f)
+            static_js = [j for j in with_f if bp.static_has[f][j]]
+            dyn = [j for j in with_f if not bp.static_has[f][j]]
+            if not dyn:
+                rec[f][rows_f] = bp.static_val[f][chosen[rows_f]]
+                continue
+            if static_js:
+                rows_s = live & np.isin(chosen, static_js)
+                rec[f][rows_s] = bp.static_val[f][chosen[rows_s]]
+            while dyn:
+                j = dyn[0]
+                d = slots[j].dnn
+                group = [x for x in dyn if bp.score_field.get(x) == f and slots[x].dnn == d] if d >= 0 else []
+                if group:
+                    rows = live & np.isin(chosen, group)
+                    k = bp.score_of[chosen[rows]]
+                    rec[f][rows] = self.scores[d][np.flatnonzero(rows), k]
+                    dyn = [x for x in dyn if x not in group]
+                    continue
+                dyn = dyn[1:]
+                v = views[j]
+                if v is None:
+                    continue
+                x = v[f]
+                rows = live & (chosen == j)
+                if isinstance(x, np.ndarray) and x.shape[:1] == (self.n,):
+                    rec[f][rows] = x[rows]
+                else:
+                    rec[f][rows] = x
+
+    def _differs(self, rec: dict[str, Any], other: dict[str, np.ndarray]) -> np.ndarray:
+        """Rows where ``rec`` differs from ``other`` on the fields ``other`` holds."""
+        out = rec["@type"] != other["@type"]
+        for k, o in other.items():
+            if k == "@type":
+                continue
+            v = rec[k]
+            out |= np.any(v != o, axis=1) if v.ndim == 2 else (v != o)
+        return out
+
+    def _apply(self, r: _VRepl, rows: np.ndarray, mi: int, E: np.ndarray, views: list[dict[str, Any] | None]
+               ) -> None:
+        rec = self.rec
+        loc, caps = self.loc[mi], self.caps[mi]
+        if r.kind == "self" or not rows.any():
+            return
+        n, S = self.n, self.bp.S
+        if r.kind == "event":
+            spec = r.spec
+            assert spec is not None
+            vals = [(name, x(None, loc, caps, rec) if is_fn else x) for name, x, is_fn in r.values]
+            rec["@type"][rows] = spec.code
+            for name, x in vals:
+                arr = np.asarray(x)
+                rec[name][rows] = arr[rows] if arr.shape[:1] == (n,) else arr
+            return
+        if r.group is not None and self._apply_group(r, rows, mi, E, views):
+            return
+        PM = np.zeros((S, n), dtype=bool)
+        for j in range(S):
+            col = E[j] & rows
+            if views[j] is None or not col.any():
+                continue
+            m = np.zeros(n, dtype=bool)
+            vj = views[j]
+            assert vj is not None
+            for vm in r.picks:
+                m |= _as_bool(vm(vj, loc, caps, rec), n)
+            PM[j] = col & m
+        cnt = PM.sum(axis=0)
+        none = rows & (cnt == 0)
+        many = rows & (cnt >= 2)
+        one = rows & (cnt == 1)
+        k = np.argmax(PM, axis=0)
+        if many.any():
+            u = self.unif.draw(many)
+            all_score = ~np.any(PM & ~self.bp.has_score[:, None], axis=0)
+            W = np.zeros((S, n))
+            for j in range(S):
+                vj2 = views[j]
+                if self.bp.has_score[j] and PM[j].any() and vj2 is not None:
+                    W[j] = np.where(PM[j], np.asarray(vj2["score"], dtype=np.float64), 0.0)
+            ks = self._sample(u, W, PM, np.ones(n, dtype=bool), many)
+            kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
+            k = np.where(many, np.where(all_score, ks, _kth_true(PM, kk)), k)
+        if none.any() and r.orelse is not None:
+            self._apply(r.orelse, none, mi, E, views)
+        sel = one | many
+        if sel.any():
+            for j in np.unique(k[sel]):
+                self._write(rec, sel & (k == j), views[int(j)], self.plan.slots[int(j)].spec)
+
+    def _apply_group(self, r: _VRepl, rows: np.ndarray, mi: int, E: np.ndarray,
+                     views: list[dict[str, Any] | None]) -> bool:
+        """`pick` among one classifier DNN's outputs: all K candidates at once, as a (K, rows) block."""
+        assert r.group is not None
+        d, ds = r.group
+        bp, n = self.bp, self.n
+        dp = self.plan.dnns[d]
+        assert dp.classifier is not None
+        spec = self.plan.slots[int(ds[0])].spec
+        Sc = self._sc.get(d)
+        if Sc is None:
+            Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
+        view: dict[str, Any] = {"@type": spec.code}
+        for f in spec.fields:
+            view[f.name] = Sc if f.name == dp.classifier[1] else bp.static_val[f.name][ds][:, None]
+        loc, caps = self.loc[mi], self.caps[mi]
+        M = E[ds] & rows[None, :]
+        try:
+            hit = np.zeros(M.shape, dtype=bool)
+            for vm in r.picks:
+                hit |= np.broadcast_to(np.asarray(vm(view, loc, caps, self.rec), dtype=bool), M.shape)
+        except ValueError:          # an expression that does not broadcast: the slot-by-slot way
+            return False
+        M &= hit
+        cnt = M.sum(axis=0)
+        many = rows & (cnt >= 2)
+        sel = rows & (cnt >= 1)
+        k = np.argmax(M, axis=0)
+        if many.any():
+            u = self.unif.draw(many)
+            k = np.where(many, self._sample(u, Sc, M, np.ones(n, dtype=bool), many), k)
+        none = rows & (cnt == 0)
+        if none.any() and r.orelse is not None:
+            self._apply(r.orelse, none, mi, E, views)
+        if sel.any():
+            rec = self.rec
+            rec["@type"][sel] = spec.code
+            chosen = ds[k]
+            for f in spec.fields:
+                if f.name == dp.classifier[1]:
+                    rec[f.name][sel] = Sc[k, np.arange(n)][sel]
+                else:
+                    rec[f.name][sel] = bp.static_val[f.name][chosen][sel]
+        return True
+
+    def _same_identity(self, rec: dict[str, Any], raw: np.ndarray, chosen: np.ndarray, diff: np.ndarray | None,
+                       rows: np.ndarray, views: list[dict[str, Any] | None]) -> np.ndarray:
+        """Whether the final event is the DNN's own choice but for its score (rows not modified: by slot)."""
+        bp = self.bp
+        out = bp.same_id[np.maximum(raw, 0), chosen] & rows
+        if diff is None or not (diff & rows).any():
+            return out
+        mod = rows & diff
+        out &= ~mod
+        if bp.id_fields is not None:         # classifiers: type and every static field but the score
+            r0 = np.maximum(raw, 0)
+            same = rec["@type"] == bp.slot_type[r0]
+            for fname in bp.id_fields:
+                same &= rec[fname] == bp.static_val[fname][r0]
+            return out | (mod & same)
+        for j in np.unique(raw[mod]):
+            rj = mod & (raw == j)
+            slot = self.plan.slots[int(j)]
+            dp = self.plan.dnns[slot.dnn]
+            v = views[int(j)]
+            assert v is not None
+            same = rec["@type"] == slot.spec.code
+            for f in slot.spec.fields:
+                if dp.classifier is not None and f.name == dp.classifier[1]:
+                    continue
+                x = np.asarray(v[f.name])
+                same = same & (np.all(rec[f.name] == x, axis=1) if f.kind == "vec" else rec[f.name] == x)
+            out |= rj & same
+        return out
+
+    def _block_credits(self, over: np.ndarray, raw: np.ndarray, active_blocks: list[tuple[_VBlock, np.ndarray]],
+                       views: list[dict[str, Any] | None]) -> list[tuple[str, np.ndarray]]:
+        out: list[tuple[str, np.ndarray]] = []
+        n = self.n
+        for b, act in active_blocks:
+            rows_b = over & act
+            if not rows_b.any():
+                continue
+            if not b.guarded:
+                m = rows_b & b.always_mask[np.maximum(raw, 0)]
+                if m.any():
+                    out.append((self.plan.autos[b.auto].source, m))
+                continue
+            m = np.zeros(n, dtype=bool)
+            always = set(b.always.tolist())
+            for j in np.unique(raw[rows_b]):
+                rj = rows_b & (raw == j)
+                if int(j) in always:
+                    m |= rj
+                    continue
+                for gj, vm in b.guarded:
+                    v = views[gj]
+                    if gj == j and v is not None:
+                        m |= rj & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
+            if m.any():
+                out.append((self.plan.autos[b.auto].source, m))
+        return out
+
+    # ------------------------------------------------------------------ transitions
+    def _transitions(self, live: np.ndarray, viol: list[tuple[int, np.ndarray, int]], slot_of: np.ndarray) -> None:
+        plan, bp = self.plan, self.bp
+        rec = self.rec
+        etype = rec["@type"]
+        counts = np.bincount(etype[live], minlength=len(plan.specs))
+        present = set(np.flatnonzero(counts).tolist())
+        if len(present) == 1:
+            (only,) = present
+            rec.masks = {only: live.copy() if counts[only] == live.sum() else live & (etype == only)}
+        else:
+            rec.masks = {c: live & (etype == c) for c in present}
+        for name in plan.inputs:
+            spec = plan.specs[name]
+            if spec.code in present:
+                rows = rec.masks[spec.code]
+                dst = self.last_in[name]
+                for f in spec.fields:
+                    dst[f.name][rows] = rec[f.name][rows]
+                self.last_has[name] |= rows
+        cur = self.cur
+        for ap in plan.autos:
+            a = ap.index
+            T = bp.trans[a]
+            if T is None:
+                continue
+            col = cur[a]
+            tgt = T[col, slot_of]
+            mv = live & (tgt >= 0) & (tgt != col)
+            dyn = live & (tgt == -2)
+            new = np.where(mv, tgt, col) if mv.any() else col
+            moved_any = new is not col
+            if not dyn.any():
+                if moved_any:
+                    self._after_moves(a, col, new, live, viol)
+                    cur[a] = new
+                continue
+            for si, edges in enumerate(bp.edges[a]):
+                if not edges:
+                    continue
+                rows = dyn & (col == si)
+                if not rows.any():
+                    continue
+                taken: np.ndarray | None = None
+                for e in edges:
+                    if e.type_code is not None and e.type_code not in present:
+                        continue
+                    cand = rows & _as_bool(e.vmatch(rec, self.loc[a], self.caps[a], None), self.n)
+                    if taken is not None:
+                        cand &= ~taken
+                    if not cand.any():
+                        continue
+                    taken = cand if taken is None else taken | cand
+                    target, moved = self._branches(a, e, cand)
+                    if not moved.any():
+                        continue
+                    if not moved_any:
+                        new = col.copy()
+                        moved_any = True
+                    new[moved] = target[moved]
+                    if e.bind is not None:
+                        cv = self.caps[a][e.bind]
+                        cv["@type"][moved] = etype[moved]
+                        for fname in e.bind_fields:
+                            cv[fname][moved] = rec[fname][moved]
+            if moved_any:
+                self._after_moves(a, col, new, live, viol)
+                cur[a] = new
+        if plan.env is not None and not plan.has_outputs:
+            for name in plan.inputs:
+                spec = plan.specs[name]
+                if spec.code not in present:
+                    continue
+                rows = rec.masks[spec.code] & self.env_has[name]
+                if not rows.any():
+                    continue
+                view = self.env_obs[name]
+                same = rows.copy()
+                for f in spec.fields:
+                    same &= np.all(view[f.name] == rec[f.name], axis=1) if f.kind == "vec" else \
+                        (view[f.name] == rec[f.name])
+                if same.any():
+                    self.env_has[name] &= ~same
+                    self.waiting |= same
+        rec.masks = None
+
+    def _branches(self, a: int, e: _VEdge, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if len(e.branches) == 1 and not e.branches[0][1]:
+            return np.full(self.n, e.branches[0][0], dtype=np.int64), cand
+        target = np.full(self.n, -1, dtype=np.int64)
+        remaining = cand.copy()
+        loc = self.loc[a]
+        for t, steps in e.branches:
+            if not remaining.any():
+                break
+            if not steps:
+                target[remaining] = t
+                remaining[:] = False
+                break
+            ok = remaining.copy()
+            tmp = dict(loc)
+            for st in steps:
+                v = st.fn(self.rec, tmp, self.caps[a], None)
+                if st.kind == "require":
+                    ok &= _as_bool(v, self.n) == st.expect
+                else:
+                    tmp[st.name] = np.where(ok, np.asarray(v, dtype=np.float64), tmp[st.name])
+            if ok.any():
+                for name in loc:
+                    if tmp[name] is not loc[name]:
+                        loc[name] = np.where(ok, tmp[name], loc[name])
+                target[ok] = t
+                remaining &= ~ok
+        return target, cand & (target >= 0)
+
+    def _after_moves(self, a: int, old: np.ndarray, new: np.ndarray, live: np.ndarray,
+                     viol: list[tuple[int, np.ndarray, int]]) -> None:
+        plan, bp = self.plan, self.bp
+        if a == plan.env:
+            left = live & (old == 0) & (new != 0)
+            if left.any():
+                for name in self.env_has:
+                    self.env_has[name] &= ~left
+            back = live & (old != 0) & (new == 0)
+            if back.any():
+                for k in bp.output_fields:
+                    self.out_rec[k][back] = self.rec[k][back]
+                self.out_rec["@type"][back] = self.rec["@type"][back]
+                self.waiting |= back
+        choice = bp.choice[a]
+        if choice is not None:
+            d = plan.dnn_by_auto[a]
+            cn = choice[new]
+            enter = live & cn & ~choice[old]
+            leave = live & ~cn
+            if leave.any():
+                self.dnn_has[d] &= ~leave
+            if enter.any():
+                self.dnn_has[d] &= ~enter
+                self.need_dnn[d] |= enter
+                self._flatten_input(d, enter)
+        for si in bp.errors[a]:
+            rows = live & (new == si) & (old != si)
+            if rows.any():
+                self.viol_counts[rows, bp.auto_src[a]] += 1
+                viol.append((a, rows, si))
+                if plan.autos[a].kind == "property" and si != 0:   # a monitor starts over (see executor)
+                    new[rows] = 0
+                    self._reset_locals(a, rows)
+
+    def _reset_locals(self, a: int, rows: np.ndarray) -> None:
+        ap = self.plan.autos[a]
+        if not ap.locals:
+            return
+        scope = Scope(ap.captures, frozenset(ap.locals))
+        fresh: dict[str, np.ndarray] = {name: np.zeros(self.n) for name in ap.locals}
+        for name, x in ap.ir.initial_locals:
+            val = compile_vec(x, scope, self.bp.codes)(None, fresh, self.caps[a], None)
+            fresh[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
+        for name in ap.locals:
+            self.loc[a][name] = np.where(rows, fresh[name], self.loc[a][name])
+
+    def _flatten_input(self, d: int, rows: np.ndarray) -> None:
+        dp = self.plan.dnns[d]
+        cols = []
+        for f in dp.input.fields:
+            x = self.rec[f.name]
+            cols.append(x if x.ndim == 2 else x[:, None])
+        self.dnn_x[d][: self.n][rows] = np.concatenate(cols, axis=1)[rows]
+
+    # ------------------------------------------------------------------ diagnostics and traces
+    def _row_event(self, view: dict[str, Any], i: int, slot: int = -1) -> Event:
+        n = self.n
+        t = view["@type"]
+        code = int(t[i]) if isinstance(t, np.ndarray) else int(t)
+        spec = self.bp.spec_by_code[code]
+        p: dict[str, Any] = {}
+        for f in spec.fields:
+            x = view[f.name]
+            if isinstance(x, np.ndarray) and x.ndim >= 1:
+                v = (x[i] if x.shape[0] == n else x[0]) if f.kind == "vec" else (x[i] if x.shape[0] == n else x)
+            else:
+                v = x
+            if f.kind == "enum":
+                p[f.name] = f.members[int(v)]
+            elif f.kind == "vec":
+                p[f.name] = tuple(float(z) for z in np.asarray(v).reshape(-1))
+            elif f.kind == "bool":
+                p[f.name] = bool(v)
+            elif f.kind == "int":
+                fv = float(v)
+                p[f.name] = int(fv) if fv.is_integer() else fv
+            else:
+                p[f.name] = float(v)
+        return make_event(spec, p, slot)
+
+    def _deadlock_message(self, i: int, req: np.ndarray, views: list[dict[str, Any] | None]) -> str:
+        plan = self.plan
+        cands: dict[Any, tuple[Event, set[str]]] = {}
+        for vs in self.bp.sites:
+            if self.cur[vs.auto][i] != vs.state:
+                continue
+            for j in vs.slots:
+                v = views[int(j)]
+                if not req[int(j), i] or v is None:
+                    continue
+                ev = self._row_event(v, i, int(j))
+                c = cands.get(ev.key)
+                if c is None:
+                    cands[ev.key] = (ev, {plan.autos[vs.auto].name})
+                else:
+                    if ev.slot < c[0].slot:
+                        cands[ev.key] = (ev, c[1])
+                    c[1].add(plan.autos[vs.auto].name)
+        parts = []
+        for ev, by in sorted(cands.values(), key=lambda c: c[0].slot):
+            bl = {plan.autos[b.auto].name for b in self.bp.blocks if self.cur[b.auto][i] == b.state
+                  and b.plan.smatch(ev, self._row_locals(b.auto, i), self._row_caps(b.auto, i), None)}
+            parts.append(f"{show_event(ev.name, ev.p)} requested by {', '.join(sorted(by))}, blocked by "
+                         f"{', '.join(sorted(bl))}")
+        return "; ".join(parts)
+
+    def _row_locals(self, a: int, i: int) -> dict[str, Any]:
+        return {k: float(v[i]) for k, v in self.loc[a].items()}
+
+    def _row_caps(self, a: int, i: int) -> dict[str, Event]:
+        return {k: self._row_event(v, i) for k, v in self.caps[a].items()}
+
+    def _trace_pre(self, rows: np.ndarray, proposed: np.ndarray, raw: np.ndarray, deciding: np.ndarray,
+                   views: list[dict[str, Any] | None]) -> list[tuple[Event, Event, Event | None, int]]:
+        out = []
+        for i in rows:
+            i = int(i)
+            pv = views[int(proposed[i])]
+            prop = self._row_event(pv, i, int(proposed[i])) if pv is not None else self._row_event(self.rec, i)
+            fin = self._row_event(self.rec, i)
+            d = int(deciding[i])
+            rv = views[int(raw[i])] if raw[i] >= 0 else None
+            rw = self._row_event(rv, i, int(raw[i])) if d >= 0 and rv is not None else None
+            out.append((prop, fin, rw, d))
+        return out
+
+    def _trace_post(self, rows: np.ndarray, pre: list[tuple[Event, Event, Event | None, int]],
+                    credit_order: list[tuple[str, np.ndarray]], viol: list[tuple[int, np.ndarray, int]]) -> None:
+        for (prop, ev, rw, d), i in zip(pre, rows, strict=True):
+            res = self.results[i]
+            line: dict[str, Any] = {"episode": res.episode, "i": int(self.events[i]) - 1, "event": ev.name,
+                                    "payload": json_payload(ev.p)}
+            if d >= 0:
+                line["dnn"] = self.plan.dnns[d].name
+                if rw is not None and rw.key != ev.key:
+                    line["choice"] = {"event": rw.name, "payload": json_payload(rw.p)}
+            if prop.key != ev.key:
+                line["proposed"] = {"event": prop.name, "payload": json_payload(prop.p)}
+            credit = list(dict.fromkeys(s for s, m in credit_order if m[i]))
+            if credit:
+                line["changed_by"] = credit
+            vs = [f"{self.plan.autos[a].name}: {self.plan.autos[a].states[si].error}"
+                  for a, m, si in viol if m[i]]
+            if vs:
+                line["violations"] = vs
+            assert res.trace is not None
+            res.trace.append(line)
+
+
+__all__ = ["BatchExecutor", "BatchProgram", "Unsupported"]

@@ -1,0 +1,502 @@
+"""`bpc run FILE.bp`: execute a program against an environment and its DNNs, and report what the rules did.
+
+Without input events the program runs on its own, like BPpy's ``BProgram.run()``: one episode prints
+every triggered event, then how it ended (terminated, deadlock, ``--max-events``).  With input events
+it needs an environment (``--env NAME``, default: the program's ``environment`` declaration) and runs
+``--episodes`` episodes, batched.
+
+Files in ``--out DIR``, each brought up to date as every episode ends (in episode order):
+``episodes.csv`` (one row per episode), ``summary.json`` (the totals and the run's configuration),
+``trace.jsonl`` (with ``--trace``: one line per triggered event, with its payload, the DNN's own
+choice and which rules changed it).  ``--resume`` continues an interrupted run in the same folder.
+Nothing in them depends on time, so the same command gives the same bytes.
+
+Exit codes: 0 every episode ended normally; 1 some episode deadlocked, produced a blocked
+modification, got NaN from a model, stalled, failed an assertion or hit an expression error;
+2 usage or input error (bad .bp file, bad model file, unknown environment).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+EXIT_OK, EXIT_VIOLATION, EXIT_INPUT = 0, 1, 2
+CSV_BASE = ["episode", "seed", "outcome", "events", "env_steps", "reward", "overrides", "violations"]
+
+
+def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the `run` sub-command to the `bpc` parser."""
+    r: argparse.ArgumentParser = subparsers.add_parser(
+        "run", help="run a .bp program (with its DNN and environment) and report what the rules changed",
+        description="Execute a .bp program with concrete payloads: standalone like BPpy, or against an "
+        "environment (a simulator) with its DNN bindings, many episodes batched.",
+        epilog="exit codes: 0 ok, 1 an episode deadlocked or violated something, 2 usage or input error",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("file", metavar="FILE.bp", help="the program to run")
+    r.add_argument("--env", metavar="NAME", help="environment (default: the program's `environment`); "
+                   "`random` draws inputs from the declared domains; `module:factory` loads your own")
+    r.add_argument("--env-opt", metavar="KEY=VALUE", action="append", default=[],
+                   help="an environment option (repeatable), e.g. --env-opt step_limit=300")
+    r.add_argument("--model", metavar="[DNN=]PATH", action="append", default=[],
+                   help="model file for a dnn (repeatable; the dnn name may be left out when there is one)")
+    r.add_argument("--episodes", type=int, metavar="N", help="episodes to run (default 1 standalone, 100 with "
+                   "an environment)")
+    r.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0); episode j uses s + j")
+    r.add_argument("--out", metavar="DIR", help="write episodes.csv, summary.json (and trace.jsonl) here")
+    r.add_argument("--trace", action="store_true", help="write trace.jsonl: one line per triggered event")
+    r.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="override a `const` (repeatable), e.g. --set FRONT=0.3")
+    r.add_argument("--max-events", type=int, metavar="N",
+                   help="stop an episode after N events (default 10000 standalone, 1000000 with an environment)")
+    r.add_argument("--resume", action="store_true", help="continue the run recorded in --out")
+    r.add_argument("--batch", type=int, default=64, metavar="N", help="episodes stepped together (default 64)")
+    r.add_argument("--engine", choices=("auto", "scalar", "batch"), default="auto",
+                   help="auto: batched with an environment, else one episode at a time")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress and no event listing")
+    return r
+
+
+class RunUsageError(Exception):
+    pass
+
+
+def _kv(items: Sequence[str], what: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        if "=" not in item:
+            raise RunUsageError(f"{what} expects KEY=VALUE, got `{item}`")
+        k, _, v = item.partition("=")
+        out[k.strip()] = v.strip()
+    return out
+
+
+def _sets(items: Sequence[str]) -> dict[str, Any]:
+    from bpc.compiler.check import parse_override
+
+    out: dict[str, Any] = {}
+    for k, v in _kv(items, "--set").items():
+        try:
+            out[k] = parse_override(v)
+        except ValueError as exc:
+            raise RunUsageError(f"--set {k}: {exc}") from None
+    return out
+
+
+def _render(diags: Any, file: str, text: str | None) -> None:
+    from bpc.compiler.diagnostics import Sources, render_all
+
+    sources = Sources()
+    if text is not None:
+        sources.add(file, text)
+    sys.stderr.write(render_all(sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column)), sources)
+                     + "\n")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """The body of `bpc run`; returns the exit code."""
+    try:
+        return _cmd_run(args)
+    except RunUsageError as exc:
+        sys.stderr.write(f"bpc run: error: {exc}\n")
+        return EXIT_INPUT
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from bpc.compiler.diagnostics import CompileError
+    from bpc.compiler.frontend import load
+    from bpc.compiler.lower import lower
+
+    from .dnn import ModelError
+    from .env import EnvNotFound, get_env
+    from .plan import PlanError, build_plan
+    from .runner import RunOptions, choose_engine, load_models, run_episodes
+
+    sets = _sets(args.set)
+    text: str | None = None
+    try:
+        text, checked = load(args.file, sets)
+        program = lower(checked)
+    except CompileError as exc:
+        if text is None:
+            try:
+                text = Path(args.file).read_text(encoding="utf-8", errors="replace")
+            except OSError:
+                text = None
+        _render(exc.diagnostics, args.file, text)
+        return EXIT_INPUT
+    try:
+        plan = build_plan(program)
+    except PlanError as exc:
+        raise RunUsageError(str(exc)) from None
+    standalone = not plan.inputs
+    env_name = args.env or program.environment
+    env = None
+    if not standalone:
+        if env_name is None:
+            raise RunUsageError(f"{args.file} has input events ({', '.join(plan.inputs)}) but no environment: "
+                                "give one with --env NAME (e.g. --env random)")
+        try:
+            env = get_env(env_name)
+        except EnvNotFound as exc:
+            raise RunUsageError(str(exc)) from None
+    elif args.env and not args.quiet:
+        sys.stderr.write(f"bpc run: note: {args.file} has no input events; --env {args.env} is not used\n")
+    if args.trace and not args.out:
+        raise RunUsageError("--trace writes trace.jsonl into the --out folder: give --out DIR")
+    model_args = _models(args.model, plan)
+    _torch_threads()
+    try:
+        models = load_models(plan, model_args)
+    except ModelError as exc:
+        raise RunUsageError(str(exc)) from None
+    episodes = args.episodes if args.episodes is not None else (1 if standalone else 100)
+    if episodes < 0 or args.seed < 0 or args.batch < 1:
+        raise RunUsageError("--episodes and --seed must not be negative, --batch must be at least 1")
+    max_events = args.max_events if args.max_events is not None else (10_000 if standalone else 1_000_000)
+    env_options = _kv(args.env_opt, "--env-opt")
+    opts = RunOptions(episodes=episodes, seed=args.seed, batch=args.batch, trace=args.trace,
+                      max_events=max_events, engine=args.engine, env_options=env_options,
+                      record=standalone and episodes == 1 and not args.quiet)
+    config = {"file": args.file, "sha256": hashlib.sha256((text or "").encode()).hexdigest(),
+              "sets": {k: str(v) for k, v in sorted(sets.items())}, "env": env_name if env else None,
+              "env_options": dict(sorted(env_options.items())),
+              "models": {d.name: model_args.get(d.name, d.model) for d in plan.dnns},
+              "seed": args.seed, "max_events": max_events, "trace": bool(args.trace),
+              "batch": args.batch, "engine": choose_engine(plan, env, opts)}
+    writer = RunWriter(Path(args.out), plan, config, episodes, args.resume) if args.out else None
+    if args.resume and writer is None:
+        raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
+    start = writer.done if writer is not None else 0
+    opts.start = start
+    progress = Progress(episodes, start, quiet=args.quiet or (standalone and episodes == 1))
+    agg = writer.agg if writer is not None else Aggregate(plan)
+    listing = opts.record
+
+    def on_result(r: Any) -> None:
+        if writer is not None:
+            writer.write(r)
+        else:
+            agg.add(_row(r, plan))
+        if listing and r.triggered is not None:
+            _print_events(r)
+        progress.update()
+
+    t0 = time.perf_counter()
+    events_before = agg.events
+    if start >= episodes and not args.quiet:
+        sys.stderr.write(f"bpc run: all {episodes} episodes are already in {args.out}\n")
+    try:
+        run_episodes(plan, env, models, opts, on_result)
+    except KeyboardInterrupt:
+        progress.close()
+        sys.stderr.write(f"bpc run: interrupted after {agg.n} episodes" +
+                         (f"; continue with --resume --out {args.out}\n" if args.out else "\n"))
+        return 130
+    finally:
+        if writer is not None:
+            writer.close()
+    progress.close()
+    seconds = time.perf_counter() - t0
+    _summary(agg, plan, seconds, agg.events - events_before, standalone and episodes == 1, args.out)
+    return EXIT_VIOLATION if agg.failed else EXIT_OK
+
+
+def _models(items: Sequence[str], plan: Any) -> dict[str, str]:
+    out: dict[str, str] = {}
+    names = [d.name for d in plan.dnns]
+    for item in items:
+        name, sep, path = item.partition("=")
+        if sep and name in names:
+            out[name] = path
+        elif len(names) == 1:
+            out[names[0]] = item
+        elif not names:
+            raise RunUsageError("--model given, but the program has no dnn")
+        else:
+            raise RunUsageError(f"the program has several dnns ({', '.join(names)}): write --model NAME=PATH")
+    return out
+
+
+def _torch_threads() -> None:
+    """Small MLPs run fastest on one thread; OpenMP's wake-ups dominate otherwise (BPC_TORCH_THREADS)."""
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(int(os.environ.get("BPC_TORCH_THREADS", "1")))
+
+
+# ---------------------------------------------------------------- results, files
+
+
+class Aggregate:
+    """Totals over episodes, rebuilt from episodes.csv on --resume."""
+
+    def __init__(self, plan: Any) -> None:
+        self.sources = _sources(plan)
+        self.viol_sources = _viol_sources(plan)
+        self.n = 0
+        self.outcomes: dict[str, int] = {}
+        self.events = 0
+        self.env_steps = 0
+        self.reward = 0.0
+        self.overrides = {s: 0 for s in self.sources}
+        self.violations = {s: 0 for s in self.viol_sources}
+        self.failed = 0
+        self.last_message = ""
+
+    def add(self, row: dict[str, Any]) -> None:
+        from .executor import VIOLATION_OUTCOMES
+
+        self.n += 1
+        o = str(row["outcome"])
+        self.outcomes[o] = self.outcomes.get(o, 0) + 1
+        self.events += int(row["events"])
+        self.env_steps += int(row["env_steps"])
+        self.reward += float(row["reward"])
+        for s in self.sources:
+            self.overrides[s] += int(row.get(f"override.{s}", 0) or 0)
+        for s in self.viol_sources:
+            self.violations[s] += int(row.get(f"violations.{s}", 0) or 0)
+        if o in VIOLATION_OUTCOMES or int(row["violations"]):
+            self.failed += 1
+        self.last_message = str(row.get("message", ""))
+
+    def to_json(self, config: dict[str, Any], total: int) -> dict[str, Any]:
+        return {"file": config["file"], "complete": self.n >= total, "episodes": total, "episodes_done": self.n,
+                "outcomes": dict(sorted(self.outcomes.items())), "failed_episodes": self.failed,
+                "events": self.events, "env_steps": self.env_steps,
+                "mean_reward": self.reward / self.n if self.n else 0.0,
+                "overrides": self.overrides, "violations": self.violations, "config": config}
+
+
+def _sources(plan: Any) -> list[str]:
+    """Rules, modifiers and scenarios that re-query the DNN (`replay`): what overrides are counted for."""
+    from .plan import ReplaySite
+
+    out: list[str] = []
+    for ap in plan.autos:
+        replays = any(isinstance(site, ReplaySite) for s in ap.states for site in s.sites)
+        if (ap.kind in ("rule", "modifier") or replays) and ap.source not in out:
+            out.append(ap.source)
+    return out
+
+
+def _viol_sources(plan: Any) -> list[str]:
+    out: list[str] = []
+    for ap in plan.autos:
+        if any(s.error for s in ap.states) and ap.source not in out:
+            out.append(ap.source)
+    return out
+
+
+def _num(x: float) -> str:
+    return repr(float(x))
+
+
+def _row(r: Any, plan: Any) -> dict[str, Any]:
+    row: dict[str, Any] = {"episode": r.episode, "seed": r.seed + r.episode, "outcome": r.outcome,
+                           "events": r.events, "env_steps": r.env_steps, "reward": _num(r.reward),
+                           "overrides": sum(r.overrides.values()), "violations": sum(r.violations.values())}
+    for s in _sources(plan):
+        row[f"override.{s}"] = r.overrides.get(s, 0)
+    for s in _viol_sources(plan):
+        row[f"violations.{s}"] = r.violations.get(s, 0)
+    row["message"] = r.message
+    return row
+
+
+class RunWriter:
+    """episodes.csv, trace.jsonl and summary.json in one folder, kept current episode by episode."""
+
+    def __init__(self, out: Path, plan: Any, config: dict[str, Any], episodes: int, resume: bool) -> None:
+        self.out = out
+        self.plan = plan
+        self.config = config
+        self.episodes = episodes
+        self.agg = Aggregate(plan)
+        self.columns = CSV_BASE + [f"override.{s}" for s in self.agg.sources] + \
+            [f"violations.{s}" for s in self.agg.viol_sources] + ["message"]
+        out.mkdir(parents=True, exist_ok=True)
+        self.csv_path, self.trace_path, self.summary_path = out / "episodes.csv", out / "trace.jsonl", out / "summary.json"
+        self.done = 0
+        if resume:
+            self._resume()
+        else:
+            with open(self.csv_path, "w", newline="", encoding="utf-8") as f:
+                csv.writer(f, lineterminator="\n").writerow(self.columns)
+            if config["trace"]:
+                self.trace_path.write_text("", encoding="utf-8")
+            elif self.trace_path.exists():
+                self.trace_path.unlink()
+        self.csv: TextIO = open(self.csv_path, "a", newline="", encoding="utf-8")  # noqa: SIM115
+        self.trace: TextIO | None = open(self.trace_path, "a", encoding="utf-8") if config["trace"] else None  # noqa: SIM115
+        self._summary()
+
+    def _resume(self) -> None:
+        if not self.summary_path.exists() or not self.csv_path.exists():
+            raise RunUsageError(f"--resume: no run to continue in {self.out} (summary.json or episodes.csv missing)")
+        try:
+            old = json.loads(self.summary_path.read_text(encoding="utf-8")).get("config", {})
+        except (OSError, ValueError) as exc:
+            raise RunUsageError(f"--resume: cannot read {self.summary_path}: {exc}") from None
+        diff = sorted(k for k in set(old) | set(self.config) if old.get(k) != self.config.get(k))
+        if diff:
+            raise RunUsageError(f"--resume: the run in {self.out} was made with other settings ({', '.join(diff)}); "
+                                "run without --resume to start over")
+        text = self.csv_path.read_text(encoding="utf-8")
+        lines = text.splitlines(keepends=True)
+        good = [lines[0]] if lines and lines[0].rstrip("\n").split(",") == self.columns else []
+        if not good:
+            raise RunUsageError(f"--resume: {self.csv_path} does not have the expected columns")
+        for line in lines[1:]:
+            if not line.endswith("\n"):
+                break  # a row cut short by the interruption
+            row = next(csv.DictReader(io.StringIO(lines[0] + line)))
+            if int(row["episode"]) != len(good) - 1:
+                break
+            good.append(line)
+            self.agg.add(row)
+        self.done = len(good) - 1
+        self.csv_path.write_text("".join(good), encoding="utf-8")
+        if self.config["trace"]:
+            kept = []
+            if self.trace_path.exists():
+                for line in self.trace_path.read_text(encoding="utf-8").splitlines(keepends=True):
+                    if not line.endswith("\n"):
+                        break
+                    try:
+                        if int(json.loads(line)["episode"]) < self.done:
+                            kept.append(line)
+                    except (ValueError, KeyError):
+                        break
+            self.trace_path.write_text("".join(kept), encoding="utf-8")
+
+    def write(self, r: Any) -> None:
+        row = _row(r, self.plan)
+        if self.trace is not None and r.trace is not None:
+            self.trace.write("".join(json.dumps(line) + "\n" for line in r.trace))
+            self.trace.flush()
+        w = csv.writer(self.csv, lineterminator="\n")
+        w.writerow([row.get(c, "") for c in self.columns])
+        self.csv.flush()
+        self.agg.add({k: str(v) for k, v in row.items()})
+        self._summary()
+
+    def _summary(self) -> None:
+        tmp = self.summary_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.agg.to_json(self.config, self.episodes), indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, self.summary_path)
+
+    def close(self) -> None:
+        self.csv.close()
+        if self.trace is not None:
+            self.trace.close()
+
+
+# ---------------------------------------------------------------- the terminal
+
+
+class Progress:
+    """tqdm on a TTY, a line every ~2 s otherwise (on stderr)."""
+
+    def __init__(self, total: int, start: int, quiet: bool) -> None:
+        self.total, self.n, self.quiet = total, start, quiet
+        self.bar: Any = None
+        self.last = time.monotonic()
+        if quiet or total - start <= 1:
+            self.quiet = True
+            return
+        if sys.stderr.isatty():
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, initial=start, unit="ep", file=sys.stderr, leave=False)
+            except ImportError:
+                self.bar = None
+
+    def update(self) -> None:
+        self.n += 1
+        if self.quiet:
+            return
+        if self.bar is not None:
+            self.bar.update(1)
+        elif time.monotonic() - self.last >= 2.0:
+            self.last = time.monotonic()
+            sys.stderr.write(f"bpc run: {self.n}/{self.total} episodes\n")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _print_events(r: Any) -> None:
+    from .values import show_event
+
+    out = sys.stdout
+    for i, ev in enumerate(r.triggered):
+        out.write(f"{i + 1:>6}  {show_event(ev.name, ev.p)}\n")
+
+
+def _describe(outcome: str, message: str, events: int) -> str:
+    if outcome == "terminal":
+        return f"terminated after {events} events: nothing is requested"
+    if outcome == "deadlock":
+        return f"deadlock after {events} events: {message}"
+    if outcome == "max-events":
+        return f"stopped after {events} events (--max-events)"
+    return f"{outcome} after {events} events" + (f": {message}" if message else "")
+
+
+def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single: bool, out: str | None) -> None:
+    if single and agg.n == 1:
+        o = next(iter(agg.outcomes))
+        print(_describe(o, agg.last_message, agg.events))
+        for s, c in agg.violations.items():
+            if c:
+                print(f"assertion violations: {s} {c}")
+        return
+    try:
+        from rich.console import Console
+        from rich.table import Table
+    except ImportError:  # rich is a dependency, but keep a plain fallback
+        print(json.dumps({"outcomes": agg.outcomes, "overrides": agg.overrides, "violations": agg.violations}))
+        return
+    console = Console()
+    t = Table(title=f"{plan.program.file}: {agg.n} episodes", title_justify="left")
+    t.add_column("outcome")
+    t.add_column("episodes", justify="right")
+    t.add_column("share", justify="right")
+    for o, c in sorted(agg.outcomes.items(), key=lambda x: (-x[1], x[0])):
+        t.add_row(o, str(c), f"{c / max(agg.n, 1):.0%}")
+    console.print(t)
+    rows = [(s, c) for s, c in agg.overrides.items()]
+    if rows:
+        t2 = Table(title="overrides per rule", title_justify="left")
+        t2.add_column("rule")
+        t2.add_column("overrides", justify="right")
+        t2.add_column("per episode", justify="right")
+        for s, c in rows:
+            t2.add_row(s, str(c), f"{c / max(agg.n, 1):.2f}")
+        console.print(t2)
+    if any(agg.violations.values()):
+        t3 = Table(title="assertion violations", title_justify="left")
+        t3.add_column("scenario / property")
+        t3.add_column("violations", justify="right")
+        for s, c in agg.violations.items():
+            t3.add_row(s, str(c))
+        console.print(t3)
+    speed = f", {seconds:.2f} s ({new_events / seconds:,.0f} events/s)" if new_events and seconds > 0 else ""
+    console.print(f"{agg.events} events, {agg.env_steps} environment steps{speed}"
+                  + (f"; results in {out}" if out else ""))

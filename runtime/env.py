@@ -1,0 +1,315 @@
+"""Environments: the real side of the implicit environment scenario (LANGUAGE.md §2).
+
+Two protocols; a case study implements one or both and registers under a name:
+
+* :class:`Environment` — one episode at a time, dict payloads.  ``reset(seed)`` returns the first
+  observation, ``step(output)`` applies a triggered output event and returns ``(observation, done,
+  info)``.  An observation is ``{input event name: {field: value}}``, or just ``{field: value}`` when
+  the program has one input event.  ``info`` may carry ``outcome`` (how the episode ended, e.g.
+  ``"goal"``), ``reward`` and ``message``.  For a program with inputs but no outputs, ``step(None)``
+  asks for the next input.
+* :class:`VecEnvironment` — ``num_envs`` episodes stepped together with numpy arrays (one row per
+  episode), for the batched engine: ``reset(seeds)`` and ``step(rows, outputs)`` with
+  :class:`OutputBatch`; observations are ``{event: {field: array with one row per listed row}}``.
+
+Either may offer ``selection_generators()`` / ``selection_generator()``: the numpy generators the
+agent's sampling should draw from (the Turtlebot world's own, so a program with no rules replays the
+raw agent's evaluation exactly).  Otherwise each episode draws from ``SeedSequence([seed, episode])``.
+
+Registry: :func:`register_env` (name -> factories).  Case studies register themselves in a module
+``bpc.casestudies.<study>.runtime_env``, found by :func:`get_env` without the runtime naming any case
+study; ``--env module:attr`` loads any other factory.  Built in: ``random`` (uniform inputs from the
+declared domains, ``steps=100`` per episode, outputs ignored).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import pkgutil
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from bpc.compiler.ir import Program
+
+from .values import Event, EventSpec, event_specs
+
+Observation = Mapping[str, Any]
+
+
+@runtime_checkable
+class Environment(Protocol):
+    def reset(self, seed: int | None) -> Observation: ...
+
+    def step(self, output: Event | None) -> tuple[Observation, bool, Mapping[str, Any]]: ...
+
+
+@dataclass
+class OutputBatch:
+    """Output events of some rows: names, unified field arrays (enums as member index) and enum members."""
+
+    names: list[str | None]
+    fields: dict[str, np.ndarray]
+    enums: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def member(self, f: str, i: int) -> str:
+        return self.enums[f][int(self.fields[f][i])]
+
+
+@runtime_checkable
+class VecEnvironment(Protocol):
+    num_envs: int
+
+    def reset(self, seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]: ...
+
+    def step(self, rows: np.ndarray, outputs: OutputBatch
+             ) -> tuple[dict[str, dict[str, np.ndarray]], np.ndarray, dict[str, Any]]: ...
+
+
+SingleFactory = Callable[[Program, Mapping[str, str]], Environment]
+VecFactory = Callable[[Program, int, Mapping[str, str]], VecEnvironment]
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    name: str
+    single: SingleFactory | None
+    vec: VecFactory | None
+    description: str = ""
+
+
+_REGISTRY: dict[str, EnvEntry] = {}
+_DISCOVERED = False
+
+
+def register_env(name: str, *, single: SingleFactory | None = None, vec: VecFactory | None = None,
+                 description: str = "") -> None:
+    """Make an environment available to ``bpc run --env NAME`` (re-registering replaces it)."""
+    if single is None and vec is None:
+        raise ValueError("register_env needs a single or a vectorized factory")
+    _REGISTRY[name] = EnvEntry(name, single, vec, description)
+
+
+def _discover() -> None:
+    """Import every ``bpc.casestudies.*.runtime_env`` module (they call :func:`register_env`)."""
+    global _DISCOVERED
+    if _DISCOVERED:
+        return
+    _DISCOVERED = True
+    try:
+        pkg = importlib.import_module("bpc.casestudies")
+    except ImportError:
+        return
+    for info in pkgutil.iter_modules(getattr(pkg, "__path__", [])):
+        if not info.ispkg:
+            continue
+        mod = f"bpc.casestudies.{info.name}.runtime_env"
+        try:
+            if importlib.util.find_spec(mod) is not None:
+                importlib.import_module(mod)
+        except ImportError:
+            continue
+    try:
+        from importlib.metadata import entry_points
+
+        for ep in entry_points(group="bpc.environments"):
+            try:
+                ep.load()
+            except Exception:  # a broken third-party plugin must not break `bpc run`
+                continue
+    except ImportError:
+        pass
+
+
+def known_envs() -> list[str]:
+    _discover()
+    return sorted(_REGISTRY)
+
+
+class EnvNotFound(LookupError):
+    pass
+
+
+def get_env(name: str) -> EnvEntry:
+    """The registered environment ``name``, or ``module:attr`` naming a factory (class or function)."""
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    _discover()
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if ":" in name:
+        mod, _, attr = name.partition(":")
+        try:
+            obj = getattr(importlib.import_module(mod), attr)
+        except (ImportError, AttributeError) as exc:
+            raise EnvNotFound(f"cannot load the environment factory `{name}`: {exc}") from None
+        if isinstance(obj, EnvEntry):
+            return obj
+        return EnvEntry(name, lambda program, options: obj(program, options), None)
+    raise EnvNotFound(f"no environment `{name}`; known: {', '.join(known_envs()) or 'none'}")
+
+
+# ---------------------------------------------------------------- built in: random inputs
+
+def _draw(spec: EventSpec, rng: np.random.Generator) -> dict[str, Any]:
+    p: dict[str, Any] = {}
+    for f in spec.fields:
+        lo = 0.0 if f.lo is None else f.lo
+        hi = lo + 1.0 if f.hi is None else f.hi
+        if f.kind == "real":
+            p[f.name] = float(rng.uniform(lo, hi))
+        elif f.kind == "vec":
+            p[f.name] = tuple(float(x) for x in rng.uniform(lo, hi, size=f.size))
+        elif f.finite_domain is not None:
+            p[f.name] = f.finite_domain[int(rng.integers(len(f.finite_domain)))]
+        else:
+            p[f.name] = int(rng.integers(int(lo), int(hi) + 1))
+    return p
+
+
+class RandomEnv:
+    """Uniform inputs from the declared domains, ``steps`` steps per episode, outputs ignored."""
+
+    def __init__(self, program: Program, options: Mapping[str, str]) -> None:
+        self.specs = [s for s in event_specs(program.events).values() if s.direction == "input"]
+        self.steps = int(options.get("steps", 100))
+        self.rng = np.random.default_rng(0)
+        self.t = 0
+
+    def reset(self, seed: int | None) -> Observation:
+        self.rng = np.random.default_rng(seed)
+        self.t = 0
+        return self._obs()
+
+    def _obs(self) -> Observation:
+        return {s.name: _draw(s, self.rng) for s in self.specs}
+
+    def step(self, output: Event | None) -> tuple[Observation, bool, Mapping[str, Any]]:
+        self.t += 1
+        done = self.t >= self.steps
+        return self._obs(), done, {"outcome": "done"} if done else {}
+
+
+register_env("random", single=lambda program, options: RandomEnv(program, options),
+             description="uniform random inputs from the declared domains; option steps=N (100)")
+
+
+# ---------------------------------------------------------------- adapters between the protocols
+
+class SingleFromVec:
+    """A one-row VecEnvironment seen as an Environment (for the scalar engine)."""
+
+    def __init__(self, vec: VecEnvironment, program: Program) -> None:
+        self.vec = vec
+        self.specs = event_specs(program.events)
+
+    def reset(self, seed: int | None) -> Observation:
+        obs = self.vec.reset([0 if seed is None else seed])
+        return _row(obs, 0)
+
+    def selection_generator(self) -> np.random.Generator | None:
+        gens = getattr(self.vec, "selection_generators", None)
+        out = gens() if gens is not None else None
+        return out[0] if out else None
+
+    def step(self, output: Event | None) -> tuple[Observation, bool, Mapping[str, Any]]:
+        fields: dict[str, np.ndarray] = {}
+        enums: dict[str, tuple[str, ...]] = {}
+        names: list[str | None] = [None]
+        if output is not None:
+            names = [output.name]
+            spec = self.specs[output.name]
+            for f in spec.fields:
+                v = output.p[f.name]
+                if f.kind == "enum":
+                    enums[f.name] = tuple(m.member for m in f.members)
+                    fields[f.name] = np.array([f.members.index(v)])
+                else:
+                    fields[f.name] = np.array([v])
+        obs, done, info = self.vec.step(np.array([0]), OutputBatch(names, fields, enums))
+        row_info = {k: (v[0] if isinstance(v, np.ndarray | list | tuple) else v) for k, v in info.items()}
+        return _row(obs, 0), bool(done[0]), row_info
+
+
+def _row(obs: Mapping[str, Mapping[str, np.ndarray]], i: int) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for name, fields in obs.items():
+        out[name] = {}
+        for k, arr in fields.items():
+            v = arr[i]
+            out[name][k] = tuple(float(x) for x in v) if np.ndim(v) else v.item() if hasattr(v, "item") else v
+    return out
+
+
+class VecFromSingle:
+    """N Environments seen as one VecEnvironment (plain Python loops; for the batched engine)."""
+
+    def __init__(self, envs: Sequence[Environment], program: Program) -> None:
+        self.envs = list(envs)
+        self.num_envs = len(self.envs)
+        self.specs = event_specs(program.events)
+        self.program = program
+
+    def selection_generators(self) -> list[np.random.Generator] | None:
+        gens = [getattr(e, "selection_generator", lambda: None)() for e in self.envs]
+        return [g for g in gens if g is not None] if all(g is not None for g in gens) else None
+
+    def reset(self, seeds: Sequence[int]) -> dict[str, dict[str, np.ndarray]]:
+        return self._stack([self.envs[i].reset(s) for i, s in enumerate(seeds)])
+
+    def _stack(self, rows: Sequence[Observation]) -> dict[str, dict[str, np.ndarray]]:
+        norm = [normalize_inputs_plan(self.specs, r) for r in rows]
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for name in norm[0] if norm else []:
+            spec = self.specs[name]
+            out[name] = {}
+            for f in spec.fields:
+                vals = [r[name][f.name] for r in norm]
+                if f.kind == "enum":
+                    out[name][f.name] = np.array([f.members.index(v) for v in vals], dtype=np.int64)
+                else:
+                    out[name][f.name] = np.asarray(vals)
+        return out
+
+    def step(self, rows: np.ndarray, outputs: OutputBatch
+             ) -> tuple[dict[str, dict[str, np.ndarray]], np.ndarray, dict[str, Any]]:
+        obs_rows, dones, infos = [], [], []
+        for j, i in enumerate(rows):
+            name = outputs.names[j]
+            ev = None
+            if name is not None:
+                spec = self.specs[name]
+                p: dict[str, Any] = {}
+                for f in spec.fields:
+                    v = outputs.fields[f.name][j]
+                    if f.kind == "enum":
+                        p[f.name] = f.members[int(v)]
+                    elif f.kind == "vec":
+                        p[f.name] = tuple(float(x) for x in v)
+                    else:
+                        p[f.name] = f.convert(v.item() if hasattr(v, "item") else v)
+                ev = Event(name, p, (name, *p.values()), -1)
+            o, d, info = self.envs[int(i)].step(ev)
+            obs_rows.append(o)
+            dones.append(bool(d))
+            infos.append(dict(info))
+        keys = sorted({k for inf in infos for k in inf})
+        info_out: dict[str, Any] = {k: np.array([inf.get(k) for inf in infos], dtype=object) for k in keys}
+        live = [o for o, d in zip(obs_rows, dones, strict=True) if not d]
+        template = live[0] if live else None
+        filled = [o if not d or template is None else template for o, d in zip(obs_rows, dones, strict=True)]
+        return (self._stack(filled) if template is not None else {}), np.array(dones, dtype=bool), info_out
+
+
+def normalize_inputs_plan(specs: Mapping[str, EventSpec], obs: Observation) -> dict[str, Mapping[str, Any]]:
+    """{input event: payload} from an observation (a bare payload belongs to the only input event)."""
+    inputs = [n for n, s in specs.items() if s.direction == "input"]
+    if obs and all(k in specs and specs[k].direction == "input" for k in obs) \
+            and all(isinstance(v, Mapping) for v in obs.values()):
+        return dict(obs)
+    if len(inputs) == 1:
+        return {inputs[0]: obs}
+    raise TypeError("an environment must return {input event name: payload dict}")

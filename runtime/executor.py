@@ -1,0 +1,755 @@
+"""The scalar engine: one episode of a lowered program with concrete payloads (LANGUAGE.md §2, §4-§8).
+
+Each sync: every automaton's current state contributes its requested events (:mod:`.plan` sites) and
+its blocks; the enabled events are the requested ones no block matches.  Selection: inputs only when
+nothing else is enabled; under ``strategy priority`` only the highest priority; a deciding DNN's
+outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
+the event (``modify``); a blocked result ends the episode (``blocked-modification``).  Every automaton
+and modifier then takes its first matching edge, the first branch whose ``require`` steps hold
+(applying its ``x = e`` steps), and keeps the triggering event where the edge says ``bind``.
+
+Outcomes: ``terminal`` (nothing requested), ``deadlock`` (something requested, nothing enabled),
+``blocked-modification``, ``nan`` (the model returned NaN), ``stalled`` (the environment waits for an
+output nobody requests), ``max-events``, ``error`` (an expression failed), or the environment's own
+(``goal``, ``collision``...).  Assertion failures are counted per scenario/property and the run goes on.
+
+Programs made only of static states (no payload expressions, locals, DNNs or environment) run on a
+cached path: candidates and transitions are computed once per product state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .exprs import RunError
+from .plan import (
+    ComputedSite,
+    DnnPlan,
+    DnnSite,
+    EnvSite,
+    Plan,
+    ReplacementPlan,
+    ReplaySite,
+    StatePlan,
+    StaticSite,
+)
+from .selection import UniformStream, argmax_index, sample_index, uniform_index
+from .values import Event, EventSpec, flatten, json_payload, make_event, show_event
+
+Model = Callable[[np.ndarray], np.ndarray]
+Inputs = Mapping[str, Mapping[str, Any]]
+
+VIOLATION_OUTCOMES = frozenset({"deadlock", "blocked-modification", "nan", "stalled", "error"})
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode did; ``trace`` holds one JSON-ready dict per triggered event when asked for."""
+
+    episode: int
+    seed: int
+    outcome: str
+    message: str = ""
+    events: int = 0
+    env_steps: int = 0
+    reward: float = 0.0
+    overrides: dict[str, int] = field(default_factory=dict)
+    violations: dict[str, int] = field(default_factory=dict)
+    trace: list[dict[str, Any]] | None = None
+    triggered: list[Event] | None = None
+
+    @property
+    def failed(self) -> bool:
+        return self.outcome in VIOLATION_OUTCOMES or bool(self.violations)
+
+
+def normalize_inputs(plan: Plan, obs: Any) -> dict[str, Mapping[str, Any]]:
+    """An environment's observation as {input event: payload}; a bare payload is the only input's."""
+    inputs = plan.inputs
+    if isinstance(obs, Mapping):
+        if obs and all(k in plan.specs and plan.specs[k].direction == "input" for k in obs) \
+                and all(isinstance(v, Mapping) for v in obs.values()):
+            return dict(obs)
+        if len(inputs) == 1:
+            return {inputs[0]: obs}
+    raise TypeError("an environment must return {input event name: payload dict} "
+                    f"(or one payload dict when the program has one input event); got {type(obs).__name__}")
+
+
+def make_input(spec: EventSpec, payload: Mapping[str, Any], slot: int) -> Event:
+    """Convert a payload from an environment to an event (checks the fields and vector sizes)."""
+    p: dict[str, Any] = {}
+    for f in spec.fields:
+        if f.name not in payload:
+            raise RunError(f"the environment's `{spec.name}` has no field `{f.name}`")
+        v = f.convert(payload[f.name])
+        if f.kind == "vec" and len(v) != f.size:
+            raise RunError(f"the environment's `{spec.name}.{f.name}` has {len(v)} values, the program "
+                           f"declares {f.size}")
+        p[f.name] = v
+    return make_event(spec, p, slot)
+
+
+class _Cand:
+    __slots__ = ("ev", "prio", "by")
+
+    def __init__(self, ev: Event, prio: int, by: list[int]) -> None:
+        self.ev = ev
+        self.prio = prio
+        self.by = by
+
+
+class Executor:
+    """Runs one episode.  Drive it with :meth:`run`, or step it with :meth:`advance` and the ``provide_*``."""
+
+    def __init__(self, plan: Plan, *, stream: UniformStream, models: Sequence[Model | None] = (),
+                 episode: int = 0, seed: int = 0, trace: bool = False, record: bool = False,
+                 max_events: int | None = None, cache: dict[Any, Any] | None = None) -> None:
+        self.plan = plan
+        self.stream = stream
+        self.models = list(models)
+        self.max_events = max_events
+        self.res = EpisodeResult(episode, seed, "running", trace=[] if trace else None,
+                                 triggered=[] if record else None)
+        n = len(plan.autos)
+        self.cur = [0] * n
+        self.loc: list[dict[str, Any]] = [{} for _ in range(n)]
+        self.caps: list[dict[str, Event]] = [{} for _ in range(n)]
+        self.env_obs: dict[str, Event] = {}
+        self.last_input: dict[str, Event] = {}
+        self.dnn_events: dict[int, list[Event]] = {}
+        self.dnn_raw: dict[int, np.ndarray] = {}
+        self.pending_dnn: list[tuple[int, Event]] = []
+        self.pending_output: Event | None = None
+        self.env_wants_step = False
+        self.done = False
+        self._edge_lists: dict[tuple[int, int, str], list[int]] = {}
+        self._cache = cache if cache is not None else {}
+        self.forced: dict[int, int] = {}     # dnn -> output index chosen outside (see shield.py)
+        for ap in plan.autos:
+            loc = self.loc[ap.index]
+            try:
+                for name, fn in ap.initial:
+                    loc[name] = fn(None, loc, {}, None)
+            except (RunError, TypeError, KeyError, ValueError) as exc:
+                self._finish("error", f"initial value of a local of `{ap.name}`: {exc}")
+            self._entered(ap.index, 0, None)
+
+    # ------------------------------------------------------------------ the outside world
+    def provide_inputs(self, obs: Any) -> None:
+        """The environment's observation (after reset or step): offered as the pending input events."""
+        self.env_obs = {}
+        try:
+            for name, payload in normalize_inputs(self.plan, obs).items():
+                spec = self.plan.specs[name]
+                slot = self._env_slot(name)
+                self.env_obs[name] = make_input(spec, payload, slot)
+        except (RunError, TypeError, ValueError) as exc:
+            self._finish("error", str(exc))
+
+    def provide_env_step(self, obs: Any, done: bool, info: Mapping[str, Any] | None = None) -> None:
+        self.res.env_steps += 1
+        info = info or {}
+        r = info.get("reward")
+        if r is not None:
+            self.res.reward += float(r)
+        if done:
+            self._finish(str(info.get("outcome", "done")), str(info.get("message", "")))
+            return
+        self.provide_inputs(obs)
+
+    def provide_dnn(self, d: int, y: np.ndarray) -> None:
+        """The model's output row for DNN ``d``: becomes its concrete requested events."""
+        dp = self.plan.dnns[d]
+        y = np.asarray(y, dtype=np.float64).reshape(-1)
+        if y.size != dp.n_out:
+            self._finish("error", f"dnn `{dp.name}` returned {y.size} values, expected {dp.n_out} "
+                         f"({dp.out_layout})")
+            return
+        if np.isnan(y).any():
+            self._finish("nan", f"dnn `{dp.name}` returned NaN")
+            return
+        self.dnn_raw[d] = y
+        self.dnn_events[d] = self._dnn_events(dp, y.tolist())
+
+    def _dnn_events(self, dp: DnnPlan, y: list[float]) -> list[Event]:
+        out: list[Event] = []
+        ap = self.plan.autos[dp.automaton]
+        st = ap.states[1] if len(ap.states) > 1 else ap.states[0]
+        for site in st.sites:
+            if not isinstance(site, DnnSite):
+                continue
+            spec = site.spec
+            for slot, fixed, k in site.entries:
+                p = dict(fixed)
+                if k >= 0 and dp.classifier is not None:
+                    p[dp.classifier[1]] = y[k]
+                elif k < 0:
+                    j = 0
+                    for f in spec.fields:
+                        if f.kind == "real":
+                            p[f.name] = y[j]
+                            j += 1
+                        elif f.kind == "vec":
+                            p[f.name] = tuple(y[j:j + f.size])
+                            j += f.size
+                out.append(make_event(spec, p, slot))
+        return out
+
+    def _env_slot(self, name: str) -> int:
+        if self.plan.env is None:
+            return -1
+        for sp in self.plan.autos[self.plan.env].states:
+            for site in sp.sites:
+                if isinstance(site, EnvSite) and site.spec.name == name:
+                    return site.slot
+        return -1
+
+    # ------------------------------------------------------------------ running
+    def run(self, env: Any = None) -> EpisodeResult:
+        """Run to the end: models are called inline, ``env`` (already reset, see :mod:`.env`) is stepped."""
+        while not self.done:
+            status = self.advance()
+            if status == "dnn":
+                for d, ev in self.pending_dnn:
+                    x = self.dnn_input(d, ev)
+                    model = self.models[d] if d < len(self.models) else None
+                    if model is None:
+                        self._finish("error", f"dnn `{self.plan.dnns[d].name}` has no model")
+                        break
+                    self.provide_dnn(d, np.asarray(model(x[None, :]))[0])
+                self.pending_dnn = []
+            elif status == "env":
+                out = self.pending_output
+                self.pending_output = None
+                self.env_wants_step = False
+                if env is None:
+                    self._finish("error", "the program has input events but no environment")
+                    break
+                obs, done, info = env.step(out)
+                self.provide_env_step(obs, done, info)
+        return self.res
+
+    def dnn_input(self, d: int, ev: Event) -> np.ndarray:
+        dp = self.plan.dnns[d]
+        vals: list[float] = []
+        flatten(dp.input, ev.p, vals)
+        return np.asarray(vals, dtype=np.float32)
+
+    def advance(self) -> str:
+        """Trigger events until the outside world is needed: ``"dnn"``, ``"env"`` or ``"done"``."""
+        if self.plan.static and self.res.trace is None:
+            self._run_static()
+            return "done"
+        while not self.done:
+            if self.pending_dnn:
+                return "dnn"
+            if self.env_wants_step:
+                return "env"
+            try:
+                self._step()
+            except (RunError, TypeError, KeyError, ValueError, IndexError) as exc:
+                self._finish("error", f"{type(exc).__name__}: {exc}" if not isinstance(exc, RunError) else str(exc))
+        return "done"
+
+    def _finish(self, outcome: str, message: str = "") -> None:
+        if not self.done:
+            self.done = True
+            self.res.outcome = outcome
+            self.res.message = message
+
+    # ------------------------------------------------------------------ one sync
+    def _site_events(self, site: Any, ai: int) -> Sequence[Event]:
+        if isinstance(site, StaticSite):
+            return site.entries
+        if isinstance(site, EnvSite):
+            ev = self.env_obs.get(site.spec.name)
+            return (ev,) if ev is not None else ()
+        if isinstance(site, DnnSite):
+            return self.dnn_events.get(site.dnn, ())
+        if isinstance(site, ReplaySite):
+            last = self.last_input.get(site.spec.name)
+            if last is None:
+                return ()
+            return (Event(last.name, last.p, last.key, site.slot),)
+        assert isinstance(site, ComputedSite)
+        loc, caps = self.loc[ai], self.caps[ai]
+        out = []
+        vals = {k: f.convert(fn(None, loc, caps, None)) for k, fn, f in site.computed}
+        for slot, fixed in site.combos:
+            p = dict(fixed)
+            p.update(vals)
+            out.append(make_event(site.spec, p, slot))
+        return out
+
+    def _collect(self) -> tuple[dict[Any, _Cand], list[_Cand], list[tuple[Any, int]]]:
+        plan = self.plan
+        cands: dict[Any, _Cand] = {}
+        blockers: list[tuple[Any, int]] = []
+        cur = self.cur
+        for ap in plan.autos:
+            ai = ap.index
+            st = ap.states[cur[ai]]
+            for site in st.sites:
+                for ev in self._site_events(site, ai):
+                    c = cands.get(ev.key)
+                    if c is None:
+                        cands[ev.key] = _Cand(ev, site.prio, [ai])
+                    else:
+                        if ev.slot < c.ev.slot:
+                            c.ev = ev
+                        if site.prio > c.prio:
+                            c.prio = site.prio
+                        c.by.append(ai)
+            for b in st.blocks:
+                blockers.append((b, ai))
+        enabled: list[_Cand] = []
+        loc, caps = self.loc, self.caps
+        for c in cands.values():
+            ev = c.ev
+            for b, ai in blockers:
+                if b.smatch(ev, loc[ai], caps[ai], None):
+                    break
+            else:
+                enabled.append(c)
+        enabled.sort(key=lambda c: c.ev.slot)
+        return cands, enabled, blockers
+
+    def _deadlock_message(self, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> str:
+        parts = []
+        names = self.plan.autos
+        for c in sorted(cands.values(), key=lambda c: c.ev.slot):
+            by = sorted({names[i].name for i in c.by})
+            bl = sorted({names[ai].name for b, ai in blockers
+                         if b.smatch(c.ev, self.loc[ai], self.caps[ai], None)})
+            parts.append(f"{show_event(c.ev.name, c.ev.p)} requested by {', '.join(by)}, blocked by {', '.join(bl)}")
+        return "; ".join(parts)
+
+    def _select(self, enabled: list[_Cand]) -> tuple[_Cand, int, Event | None]:
+        """The chosen candidate, the deciding DNN (-1) and the DNN's own choice ignoring blocks."""
+        plan = self.plan
+        specs = plan.specs
+        tier = [c for c in enabled if specs[c.ev.name].direction != "input"] or enabled
+        if plan.strategy == "priority":
+            top = max(c.prio for c in tier)
+            tier = [c for c in tier if c.prio == top]
+        slots = plan.slots
+        for dp in plan.dnns:
+            mine = [c for c in tier if slots[c.ev.slot].dnn == dp.index] if c_has_dnn(tier, slots) else []
+            if not mine:
+                continue
+            allev = self.dnn_events.get(dp.index, [])
+            forced = self.forced.get(dp.index)
+            if forced is not None and dp.classifier is not None:
+                # a policy outside chose (the Shield): its action if enabled, else the best enabled score
+                hit = [c for c in mine if slots[c.ev.slot].out_index == forced]
+                wanted = [e for e in allev if slots[e.slot].out_index == forced]
+                if hit:
+                    return hit[0], dp.index, wanted[0] if wanted else None
+                k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
+                return mine[k], dp.index, wanted[0] if wanted else None
+            if dp.classifier is not None:
+                if dp.select == "sample":
+                    u = self.stream.next()
+                    scores = [c.ev.p[dp.classifier[1]] for c in mine]
+                    k = sample_index(u, scores, len(mine) != len(allev))
+                    raw = allev[sample_index(u, [e.p[dp.classifier[1]] for e in allev], False)] if allev else None
+                else:
+                    k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
+                    raw = allev[argmax_index([e.p[dp.classifier[1]] for e in allev])] if allev else None
+                return mine[k], dp.index, raw
+            k = uniform_index(self.stream.next(), len(mine)) if len(mine) > 1 else 0
+            raw = allev[0] if len(allev) == 1 else mine[k].ev
+            return mine[k], dp.index, raw
+        k = uniform_index(self.stream.next(), len(tier)) if len(tier) > 1 else 0
+        return tier[k], -1, None
+
+    def _replace(self, rp: ReplacementPlan, src: Event, mi: int, enabled: list[_Cand]) -> Event:
+        loc, caps = self.loc[mi], self.caps[mi]
+        if rp.kind == "self":
+            return src
+        if rp.kind == "event":
+            spec = rp.spec
+            assert spec is not None
+            p: dict[str, Any] = {}
+            for f in spec.fields:
+                if f.name in rp.fixed:
+                    p[f.name] = f.convert(rp.fixed[f.name])
+                else:
+                    p[f.name] = f.default()
+            for k, fn, f in rp.computed:
+                p[k] = f.convert(fn(None, loc, caps, src))
+            return make_event(spec, p, -1)   # a made event has no slot
+        picks = [c.ev for c in enabled if any(pm(c.ev, loc, caps, src) for _, pm in rp.picks)]
+        if not picks:
+            return self._replace(rp.orelse, src, mi, enabled) if rp.orelse is not None else src
+        if len(picks) == 1:
+            return picks[0]
+        u = self.stream.next()
+        if all(self.plan.specs[e.name].field("score") is not None for e in picks):
+            return picks[sample_index(u, [float(e.p["score"]) for e in picks], True)]
+        return picks[uniform_index(u, len(picks))]
+
+    def _step(self) -> None:
+        plan = self.plan
+        cands, enabled, blockers = self._collect()
+        if not cands:
+            if plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0:
+                self._finish("stalled", "the environment waits for an output event, but nothing is requested")
+            else:
+                self._finish("terminal")
+            return
+        if not enabled:
+            self._finish("deadlock", self._deadlock_message(cands, blockers))
+            return
+        chosen, dnn, raw = self._select(enabled)
+        ev = chosen.ev
+        proposed = ev
+        changed_by: list[str] = []
+        for mi in plan.modifiers:
+            ap = plan.autos[mi]
+            st = ap.states[self.cur[mi]]
+            for mod in st.modifies:
+                if any(sm(ev, self.loc[mi], self.caps[mi], None) for _, sm in mod.matches):
+                    new = self._replace(mod.replacement, ev, mi, enabled)
+                    if new.key != ev.key:
+                        changed_by.append(ap.source)
+                    ev = new
+                    break
+        if ev.key != proposed.key:
+            for b, ai in blockers:
+                if b.smatch(ev, self.loc[ai], self.caps[ai], None):
+                    self._finish("blocked-modification",
+                                 f"modifier {', '.join(changed_by)} produced {show_event(ev.name, ev.p)}, "
+                                 f"blocked by {plan.autos[ai].name}")
+                    return
+        credit: list[str] = []
+        if dnn >= 0 and raw is not None and _identity(plan, dnn, raw) != _identity(plan, dnn, ev):
+            for b, ai in blockers:
+                if b.smatch(raw, self.loc[ai], self.caps[ai], None):
+                    credit.append(plan.autos[ai].source)
+        credit.extend(changed_by)
+        if plan.slots[proposed.slot].kind == "replay" if proposed.slot >= 0 else False:
+            credit.append(plan.autos[plan.slots[proposed.slot].site_auto].source)
+        credit = list(dict.fromkeys(credit))
+        for s in credit:
+            self.res.overrides[s] = self.res.overrides.get(s, 0) + 1
+        violations = self._transition(ev)
+        self._record(ev, dnn, raw, proposed, credit, violations)
+
+    def _record(self, ev: Event, dnn: int, raw: Event | None, proposed: Event, credit: list[str],
+                violations: list[str]) -> None:
+        res = self.res
+        res.events += 1
+        if res.triggered is not None:
+            res.triggered.append(ev)
+        if res.trace is not None:
+            line: dict[str, Any] = {"episode": res.episode, "i": res.events - 1, "event": ev.name,
+                                    "payload": json_payload(ev.p)}
+            if dnn >= 0:
+                line["dnn"] = self.plan.dnns[dnn].name
+                if raw is not None and raw.key != ev.key:
+                    line["choice"] = {"event": raw.name, "payload": json_payload(raw.p)}
+            if proposed.key != ev.key:
+                line["proposed"] = {"event": proposed.name, "payload": json_payload(proposed.p)}
+            if credit:
+                line["changed_by"] = credit
+            if violations:
+                line["violations"] = violations
+            res.trace.append(line)
+        if self.max_events is not None and res.events >= self.max_events and not self.done:
+            self._finish("max-events", f"stopped after {res.events} events")
+
+    # ------------------------------------------------------------------ transitions
+    def _edges_for(self, ai: int, si: int, st: StatePlan, name: str) -> list[int]:
+        key = (ai, si, name)
+        lst = self._edge_lists.get(key)
+        if lst is None:
+            lst = sorted(st.by_name.get(name, []) + st.by_name.get(None, []))
+            self._edge_lists[key] = lst
+        return lst
+
+    def _transition(self, ev: Event) -> list[str]:
+        plan = self.plan
+        violations: list[str] = []
+        name = ev.name
+        spec = plan.specs[name]
+        if spec.direction == "input":
+            self.last_input[name] = ev
+        for ap in plan.autos:
+            ai = ap.index
+            si = self.cur[ai]
+            st = ap.states[si]
+            if not st.edges:
+                continue
+            loc, caps = self.loc[ai], self.caps[ai]
+            for k in self._edges_for(ai, si, st, name):
+                edge = st.edges[k]
+                if not edge.smatch(ev, loc, caps, None):
+                    continue
+                target = -1
+                for br in edge.branches:
+                    if not br.steps:
+                        target = br.target
+                        break
+                    tmp = dict(loc)
+                    ok = True
+                    for step in br.steps:
+                        v = step.fn(ev, tmp, caps, None)
+                        if step.kind == "require":
+                            if bool(v) != step.expect:
+                                ok = False
+                                break
+                        else:
+                            tmp[step.name] = float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
+                    if ok:
+                        self.loc[ai] = loc = tmp
+                        target = br.target
+                        break
+                if target < 0:
+                    break
+                if edge.bind is not None:
+                    caps[edge.bind] = ev
+                self.cur[ai] = target
+                self._after_move(ai, si, target, ev, violations)
+                break
+        if plan.env is not None and not plan.has_outputs and ev.name in self.env_obs \
+                and self.env_obs[ev.name].key == ev.key:
+            del self.env_obs[ev.name]
+            self.pending_output = None
+            self.env_wants_step = True
+        return violations
+
+    def _after_move(self, ai: int, old: int, new: int, ev: Event, violations: list[str]) -> None:
+        plan = self.plan
+        ap = plan.autos[ai]
+        if ai == plan.env:
+            if old == 0 and new != 0:
+                self.env_obs = {}
+            elif old != 0 and new == 0:
+                self.pending_output = ev
+                self.env_wants_step = True
+        d = plan.dnn_by_auto.get(ai)
+        if d is not None:
+            if ap.states[new].dnn_choice and not ap.states[old].dnn_choice:
+                self.dnn_events.pop(d, None)
+                self.pending_dnn.append((d, ev))
+            elif not ap.states[new].dnn_choice:
+                self.dnn_events.pop(d, None)
+        if new != old or ap.states[new].error:
+            self._entered(ai, new, violations)
+
+    def _entered(self, ai: int, si: int, violations: list[str] | None) -> None:
+        ap = self.plan.autos[ai]
+        msg = ap.states[si].error
+        if msg is None:
+            return
+        self.res.violations[ap.source] = self.res.violations.get(ap.source, 0) + 1
+        if violations is not None:
+            violations.append(f"{ap.name}: {msg}")
+        elif self.res.trace is not None:
+            self.res.trace.append({"episode": self.res.episode, "i": -1, "violations": [f"{ap.name}: {msg}"]})
+        if ap.kind == "property" and violations is not None and si != 0:
+            self._restart(ai)
+
+    def _restart(self, ai: int) -> None:
+        """A property is a monitor: after a violation it starts over, to count the next one too."""
+        ap = self.plan.autos[ai]
+        self.cur[ai] = 0
+        loc: dict[str, Any] = {}
+        for name, fn in ap.initial:
+            loc[name] = fn(None, loc, {}, None)
+        self.loc[ai] = loc
+        self.caps[ai] = {}
+
+    # ------------------------------------------------------------------ the incremental path
+    def _run_static(self) -> None:
+        """Static programs (every event known at compile time): incremental candidate bookkeeping.
+
+        Per automaton state the requested slots, the blocked slots and a slot -> target table are
+        computed once (lazily, shared across episodes through ``cache``).  A step then touches only
+        the automata that react to the triggered event, and the enabled list is rebuilt only when a
+        request or a block changed.
+        """
+        tables: dict[tuple[int, int], tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]] = \
+            self._cache.setdefault("static", {})
+        plan = self.plan
+        slots = plan.slots
+        autos = plan.autos
+        res = self.res
+        rec = res.triggered
+        stream = self.stream
+        priority = plan.strategy == "priority"
+        max_events = self.max_events if self.max_events is not None else -1
+        cur = self.cur
+        req_count: dict[int, int] = {}
+        prio_of: dict[int, list[int]] = {}
+        block_count: dict[int, int] = {}
+        listen: dict[int, set[int]] = {}
+        by_name: dict[str, list[Any]] = {}
+        for sl in slots:
+            by_name.setdefault(sl.spec.name, []).append(sl)
+
+        def table(ai: int, si: int) -> tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]:
+            t = tables.get((ai, si))
+            if t is None:
+                st = autos[ai].states[si]
+                reqs = tuple((ev.slot, site.prio) for site in st.sites for ev in site.entries)  # type: ignore[union-attr]
+                blocked = tuple(sl.id for sl in slots if sl.event is not None
+                                and any(b.smatch(sl.event, {}, {}, None) for b in st.blocks))
+                trans: dict[int, int] = {}
+                names = set(st.by_name)
+                for sl in (slots if None in names else [x for nm in names if nm is not None
+                                                         for x in by_name.get(nm, ())]):
+                    ev = sl.event
+                    assert ev is not None
+                    for k in self._edges_for(ai, si, st, ev.name):
+                        if st.edges[k].smatch(ev, {}, {}, None):
+                            trans[sl.id] = st.edges[k].branches[0].target
+                            break
+                t = (reqs, blocked, trans)
+                tables[(ai, si)] = t
+            return t
+
+        def enter(ai: int, si: int, sign: int) -> None:
+            reqs, blocked, trans = table(ai, si)
+            for sid, pr in reqs:
+                req_count[sid] = req_count.get(sid, 0) + sign
+                if priority:
+                    lst = prio_of.setdefault(sid, [])
+                    if sign > 0:
+                        lst.append(pr)
+                    else:
+                        lst.remove(pr)
+            for sid in blocked:
+                block_count[sid] = block_count.get(sid, 0) + sign
+            for sid in trans:
+                if sign > 0:
+                    listen.setdefault(sid, set()).add(ai)
+                else:
+                    listen[sid].discard(ai)
+
+        deltas: dict[tuple[int, int, int], tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
+                                                 tuple[int, ...], tuple[int, ...]]] = self._cache.setdefault("deltas", {})
+
+        def delta(ai: int, si: int, ti: int) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
+                                                      tuple[int, ...], tuple[int, ...]]:
+            """What moving ai from si to ti changes: requests, blocks, listened-to slots."""
+            a, b = table(ai, si), table(ai, ti)
+            dr: dict[int, int] = {}
+            for x, _ in a[0]:
+                dr[x] = dr.get(x, 0) - 1
+            for x, _ in b[0]:
+                dr[x] = dr.get(x, 0) + 1
+            db: dict[int, int] = {}
+            for x in a[1]:
+                db[x] = db.get(x, 0) - 1
+            for x in b[1]:
+                db[x] = db.get(x, 0) + 1
+            return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
+                    tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
+
+        for ap in autos:
+            enter(ap.index, cur[ap.index], 1)
+        n_events = res.events
+        enabled: list[Event] = []
+        dirty = True
+        syncs: dict[tuple[int, ...], list[Event]] = self._cache.setdefault("syncs", {})
+        draw = stream.next
+        while True:
+            if dirty:
+                key = tuple(cur)
+                got = syncs.get(key)
+                if got is None:
+                    ids = sorted(sid for sid, c in req_count.items() if c > 0 and not block_count.get(sid, 0))
+                    if priority and ids:
+                        top = max(max(prio_of[sid]) for sid in ids)
+                        ids = [sid for sid in ids if max(prio_of[sid]) == top]
+                    got = [slots[sid].event for sid in ids]  # type: ignore[misc]
+                    if len(syncs) > 100_000:
+                        syncs.clear()
+                    syncs[key] = got
+                enabled = got
+                dirty = False
+                if not enabled:
+                    res.events = n_events
+                    if any(c > 0 for c in req_count.values()):
+                        cands, _, blockers = self._collect()
+                        self._finish("deadlock", self._deadlock_message(cands, blockers))
+                    else:
+                        self._finish("terminal")
+                    return
+            n = len(enabled)
+            ev = enabled[uniform_index(draw(), n)] if n > 1 else enabled[0]
+            sid = ev.slot
+            for ai in tuple(listen.get(sid, ())):
+                si = cur[ai]
+                target = tables[(ai, si)][2][sid]
+                if target == si:
+                    continue
+                cur[ai] = target
+                if priority:
+                    enter(ai, si, -1)
+                    enter(ai, target, 1)
+                    dirty = True
+                else:
+                    dl = deltas.get((ai, si, target))
+                    if dl is None:
+                        dl = deltas[(ai, si, target)] = delta(ai, si, target)
+                    dreq, dblk, lrem, ladd = dl
+                    if dreq or dblk:
+                        dirty = True
+                        for x, d in dreq:
+                            req_count[x] = req_count.get(x, 0) + d
+                        for x, d in dblk:
+                            block_count[x] = block_count.get(x, 0) + d
+                    for x in lrem:
+                        listen[x].discard(ai)
+                    for x in ladd:
+                        lst2 = listen.get(x)
+                        if lst2 is None:
+                            listen[x] = {ai}
+                        else:
+                            lst2.add(ai)
+                msg = autos[ai].states[target].error
+                if msg is not None:
+                    src = autos[ai].source
+                    res.violations[src] = res.violations.get(src, 0) + 1
+                    if autos[ai].kind == "property" and target != 0:   # a monitor starts over
+                        dl = deltas.get((ai, target, 0))
+                        if dl is None:
+                            dl = deltas[(ai, target, 0)] = delta(ai, target, 0)
+                        cur[ai] = 0
+                        for x in dl[2]:
+                            listen[x].discard(ai)
+                        for x in dl[3]:
+                            listen.setdefault(x, set()).add(ai)
+            n_events += 1
+            if rec is not None:
+                rec.append(ev)
+            if n_events == max_events:
+                res.events = n_events
+                self._finish("max-events", f"stopped after {n_events} events")
+                return
+
+
+def c_has_dnn(tier: list[_Cand], slots: Sequence[Any]) -> bool:
+    for c in tier:
+        s = c.ev.slot
+        if s >= 0 and slots[s].dnn >= 0:
+            return True
+    return False
+
+
+def _identity(plan: Plan, d: int, ev: Event) -> tuple[Any, ...]:
+    """An output's identity for override counting: everything but a classifier's score."""
+    dp = plan.dnns[d]
+    if dp.classifier is None:
+        return ev.key
+    score = dp.classifier[1]
+    return (ev.name, *(v for k, v in ev.p.items() if k != score))
+

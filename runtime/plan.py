@@ -1,0 +1,503 @@
+"""The run-time plan of a lowered program, shared by the scalar and the batched engine.
+
+Built once per program: every requested event of every state becomes a *site* (static events,
+computed payloads, the environment's inputs, a DNN's outputs, a `replay`), and every concrete event a
+site can produce gets a *slot*.  Slots fix the candidate order both engines use (event-type
+declaration order, then static events by value, then computed, environment, DNN and replayed
+events), so a seeded uniform draw picks the same event in both.
+
+Unset fields of a request: finite fields (bool, int range, enum) expand to one event per value; real
+fields of a non-DNN request take the field's lower bound (0 when unbounded).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from bpc.compiler.ir import (
+    AState,
+    Automaton,
+    Edge,
+    IExpr,
+    Match,
+    ModifyRule,
+    Program,
+    Replacement,
+    Request,
+    Require,
+)
+
+from .exprs import RunError, Scope, SFn, compile_match_scalar, compile_scalar, event_only, match_reads, reads
+from .values import Event, EventSpec, FieldSpec, event_specs, lit, make_event
+
+
+class PlanError(Exception):
+    """The program uses something the runtime cannot run (reported as a usage error)."""
+
+
+@dataclass
+class StaticSite:
+    entries: tuple[Event, ...]
+    prio: int
+    kind: str = "static"
+
+
+@dataclass
+class ComputedSite:
+    """A request with payload expressions: one slot per combination of its unset finite fields."""
+
+    spec: EventSpec
+    request: Request
+    combos: list[tuple[int, dict[str, Any]]]          # (slot, fixed part of the payload)
+    computed: list[tuple[str, SFn, FieldSpec]]
+    prio: int
+    kind: str = "computed"
+
+
+@dataclass
+class EnvSite:
+    spec: EventSpec
+    slot: int
+    prio: int
+    kind: str = "env"
+
+
+@dataclass
+class DnnSite:
+    """A DNN's outputs: entries (slot, fixed payload, output index for the score or -1)."""
+
+    dnn: int
+    spec: EventSpec
+    entries: list[tuple[int, dict[str, Any], int]]
+    prio: int
+    kind: str = "dnn"
+
+
+@dataclass
+class ReplaySite:
+    spec: EventSpec
+    slot: int
+    prio: int
+    kind: str = "replay"
+
+
+Site = StaticSite | ComputedSite | EnvSite | DnnSite | ReplaySite
+
+
+@dataclass
+class Step:
+    kind: str                 # set | require
+    name: str
+    fn: SFn
+    expect: bool
+    expr: IExpr
+
+
+@dataclass
+class BranchPlan:
+    target: int
+    steps: list[Step]
+
+
+@dataclass
+class EdgePlan:
+    match: Match
+    smatch: SFn
+    branches: list[BranchPlan]
+    bind: str | None
+    static: bool                      # depends on the event only and changes nothing but the state
+
+
+@dataclass
+class BlockPlan:
+    match: Match
+    smatch: SFn
+    event_only: bool
+
+
+@dataclass
+class ReplacementPlan:
+    kind: str                         # self | event | pick
+    spec: EventSpec | None = None
+    fixed: dict[str, Any] = field(default_factory=dict)
+    computed: list[tuple[str, SFn, FieldSpec]] = field(default_factory=list)
+    picks: list[tuple[Match, SFn]] = field(default_factory=list)
+    orelse: ReplacementPlan | None = None
+    ir: Replacement | None = None
+
+
+@dataclass
+class ModPlan:
+    matches: list[tuple[Match, SFn]]
+    replacement: ReplacementPlan
+    rule: ModifyRule
+
+
+@dataclass
+class StatePlan:
+    name: str
+    error: str | None
+    priority: int
+    sites: list[Site]
+    blocks: list[BlockPlan]
+    edges: list[EdgePlan]
+    modifies: list[ModPlan]
+    dnn_choice: bool
+    by_name: dict[str | None, list[int]]   # event name -> indices of edges that can match it (None: any)
+    static: bool
+    ir: AState
+
+
+@dataclass
+class AutoPlan:
+    index: int
+    name: str
+    kind: str
+    source: str
+    states: list[StatePlan]
+    locals: tuple[str, ...]
+    initial: list[tuple[str, SFn]]
+    captures: frozenset[str]
+    ir: Automaton
+
+
+@dataclass
+class DnnPlan:
+    index: int
+    name: str
+    input: EventSpec
+    outputs: tuple[EventSpec, ...]
+    classifier: tuple[str, str] | None
+    select: str
+    model: str | None
+    options: dict[str, tuple[Any, ...]]
+    automaton: int
+    n_in: int
+    n_out: int
+    out_layout: str
+
+
+@dataclass
+class SlotPlan:
+    id: int
+    spec: EventSpec
+    kind: str
+    event: Event | None                # static slots
+    site_auto: int = -1                # the automaton of a computed/replay site
+    dnn: int = -1                      # the DNN whose output this is
+    out_index: int = -1                # its score's index in the model output (classifiers)
+
+
+@dataclass
+class Plan:
+    program: Program
+    specs: dict[str, EventSpec]
+    autos: list[AutoPlan]
+    modifiers: list[int]
+    env: int | None
+    dnns: list[DnnPlan]
+    slots: list[SlotPlan]
+    strategy: str
+    static: bool
+    has_outputs: bool
+    dnn_by_auto: dict[int, int]
+
+    @property
+    def inputs(self) -> list[str]:
+        return [n for n, s in self.specs.items() if s.direction == "input"]
+
+
+def _sort_key(spec: EventSpec, p: dict[str, Any]) -> tuple[Any, ...]:
+    out: list[Any] = []
+    for f in spec.fields:
+        v = p[f.name]
+        out.append(f.members.index(v) if f.kind == "enum" else v)
+    return tuple(out)
+
+
+def _expand(spec: EventSpec, fixed: dict[str, Any], skip: set[str]) -> list[dict[str, Any]]:
+    """Payload dicts for every value of the unset finite fields (declaration order), reals defaulted."""
+    doms: list[tuple[str, tuple[Any, ...]]] = []
+    for f in spec.fields:
+        if f.name in fixed or f.name in skip:
+            continue
+        if f.finite_domain is not None:
+            doms.append((f.name, f.finite_domain))
+    out = []
+    for combo in itertools.product(*(d for _, d in doms)):
+        p: dict[str, Any] = {}
+        vals = dict(zip((n for n, _ in doms), combo, strict=True))
+        for f in spec.fields:
+            if f.name in fixed:
+                p[f.name] = f.convert(fixed[f.name])
+            elif f.name in vals:
+                p[f.name] = vals[f.name]
+            elif f.name in skip:
+                p[f.name] = None
+            else:
+                p[f.name] = f.default()
+        out.append(p)
+    return out
+
+
+class _SlotMaker:
+    def __init__(self) -> None:
+        self.pending: list[tuple[tuple[Any, ...], Callable[[int], None]]] = []
+        self.static: dict[tuple[Any, ...], list[Callable[[int], None]]] = {}
+        self.static_info: dict[tuple[Any, ...], tuple[EventSpec, dict[str, Any]]] = {}
+
+    def static_slot(self, spec: EventSpec, p: dict[str, Any], setter: Callable[[int], None]) -> None:
+        key = (spec.name, *(p[f.name] for f in spec.fields))
+        if key not in self.static:
+            self.static[key] = []
+            self.static_info[key] = (spec, p)
+        self.static[key].append(setter)
+
+    def dynamic(self, key: tuple[Any, ...], setter: Callable[[int], None]) -> None:
+        self.pending.append((key, setter))
+
+
+def build_plan(program: Program) -> Plan:
+    """Compile a lowered program for execution (raises PlanError for what the runtime cannot run)."""
+    specs = event_specs(program.events)
+    autos_ir = list(program.automata) + list(program.modifiers)
+    mk = _SlotMaker()
+    dynamic_slots: list[tuple[tuple[Any, ...], EventSpec, str, int]] = []
+    dnn_by_auto: dict[int, int] = {}
+    dnn_index = {d.name: i for i, d in enumerate(program.dnns)}
+    for ai, a in enumerate(autos_ir):
+        if a.kind == "dnn" and a.name in dnn_index:
+            dnn_by_auto[ai] = dnn_index[a.name]
+
+    dnns: list[DnnPlan] = []
+    for i, d in enumerate(program.dnns):
+        ispec = specs[d.input]
+        outs = tuple(specs[o] for o in d.outputs)
+        if d.classifier is not None:
+            enum_field = outs[0].field(d.classifier[0])
+            n_out = len(enum_field.members) if enum_field is not None else 0
+            lay = f"one score per `{d.classifier[0]}` value ({n_out})"
+        else:
+            reals = [f for f in outs[0].fields if f.kind in ("real", "vec")]
+            n_out = sum(f.size for f in reals)
+            lay = ", ".join(f"{f.name}: {f.size}" for f in reals) or "no real fields"
+        auto = next((ai for ai, di in dnn_by_auto.items() if di == i), -1)
+        dnns.append(DnnPlan(i, d.name, ispec, outs, d.classifier, d.select, d.model, dict(d.options), auto,
+                            ispec.width, n_out, lay))
+
+    autos: list[AutoPlan] = []
+    site_order = itertools.count()
+    for ai, a in enumerate(autos_ir):
+        captures = frozenset(e.bind for s in a.states for e in s.edges if e.bind) & _read_captures(a)
+        scope = Scope(captures, frozenset(a.locals))
+        mscope = Scope(captures, frozenset(a.locals), modify=True)
+        states: list[StatePlan] = []
+        for s in a.states:
+            sites: list[Site] = []
+            for r in s.requests:
+                spec = specs.get(r.event)
+                if spec is None:
+                    raise PlanError(f"`{a.name}` requests the unknown event `{r.event}`")
+                sites.append(_site(a, ai, s, r, spec, scope, mk, dnn_by_auto, dnns, next(site_order),
+                                   dynamic_slots))
+            blocks = [BlockPlan(m, compile_match_scalar(m, scope), event_only(m)) for m in s.blocks]
+            edges = [_edge(e, scope) for e in s.edges]
+            for ep in edges:
+                if ep.bind is not None and ep.bind not in captures:
+                    ep.bind = None      # nothing reads it later: no need to keep the event
+                    ep.static = ep.static or (event_only(ep.match) and len(ep.branches) == 1
+                                              and not ep.branches[0].steps)
+            by_name: dict[str | None, list[int]] = {}
+            for k, e in enumerate(edges):
+                by_name.setdefault(e.match.event, []).append(k)
+            mods = [_modify(m, mscope, specs) for m in s.modifies]
+            static = (all(isinstance(x, StaticSite) for x in sites) and all(b.event_only for b in blocks)
+                      and not mods and not s.dnn_choice and a.kind != "environment"
+                      and all(e.static for e in edges))
+            states.append(StatePlan(s.name, s.error, s.priority, sites, blocks, edges, mods, s.dnn_choice, by_name,
+                                    static, s))
+        initial = [(n, compile_scalar(x, scope)) for n, x in a.initial_locals]
+        autos.append(AutoPlan(ai, a.name, a.kind, a.source, states, tuple(a.locals), initial, captures, a))
+
+    # slot ids: static events by value, then dynamic ones in site order
+    order: list[tuple[tuple[Any, ...], Callable[[int], None] | list[Callable[[int], None]], EventSpec, str,
+                      tuple[Any, ...] | None]] = []
+    for key, static_setters in mk.static.items():
+        spec, p = mk.static_info[key]
+        order.append(((spec.code, 0, _sort_key(spec, p)), static_setters, spec, "static", key))
+    for (skey, setter), (_, spec, kind, auto) in zip(mk.pending, dynamic_slots, strict=True):
+        order.append(((spec.code, *skey), setter, spec, kind, (auto,)))
+    order.sort(key=lambda x: x[0])
+    slots: list[SlotPlan] = []
+    for sid, (_, setters, spec, kind, extra) in enumerate(order):
+        if kind == "static":
+            assert extra is not None and isinstance(setters, list)
+            _, p = mk.static_info[extra]
+            ev = make_event(spec, dict(p), sid)
+            slots.append(SlotPlan(sid, spec, kind, ev))
+            for st in setters:
+                st(sid)
+        else:
+            slots.append(SlotPlan(sid, spec, kind, None, extra[0] if extra else -1))
+            assert callable(setters)
+            setters(sid)
+    # static sites now hold placeholder events; swap in the slot's event
+    for ap in autos:
+        for sp in ap.states:
+            for site in sp.sites:
+                if isinstance(site, StaticSite):
+                    site.entries = tuple(slots[e.slot].event for e in site.entries)  # type: ignore[misc]
+                elif isinstance(site, DnnSite):
+                    for sid, _, k in site.entries:
+                        slots[sid].dnn = site.dnn
+                        slots[sid].out_index = k
+    env = next((i for i, a in enumerate(autos_ir) if a.kind == "environment"), None)
+    modifiers = [i for i, a in enumerate(autos_ir) if i >= len(program.automata)]
+    static = (env is None and not dnns and all(not ap.locals for ap in autos)
+              and all(sp.static for ap in autos for sp in ap.states))
+    return Plan(program, specs, autos, modifiers, env, dnns, slots, program.strategy, static,
+                bool(program.outputs), dnn_by_auto)
+
+
+def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: Scope, mk: _SlotMaker,
+          dnn_by_auto: dict[int, int], dnns: list[DnnPlan], order: int,
+          dynamic_slots: list[tuple[tuple[Any, ...], EventSpec, str, int]]) -> Site:
+    prio = s.priority
+    if a.kind == "environment":
+        site_e = EnvSite(spec, -1, prio)
+        mk.dynamic((2, 0), lambda sid: setattr(site_e, "slot", sid))
+        dynamic_slots.append(((2, 0), spec, "env", ai))
+        return site_e
+    if r.replay:
+        site_r = ReplaySite(spec, -1, prio)
+        mk.dynamic((4, order), lambda sid: setattr(site_r, "slot", sid))
+        dynamic_slots.append(((4, order), spec, "replay", ai))
+        return site_r
+    if s.dnn_choice and ai in dnn_by_auto:
+        d = dnns[dnn_by_auto[ai]]
+        entries: list[tuple[int, dict[str, Any], int]] = []
+        site_d = DnnSite(d.index, spec, entries, prio)
+        if d.classifier is not None and spec.field(d.classifier[0]) is not None:
+            ef, sf = d.classifier
+            enum_field = spec.field(ef)
+            assert enum_field is not None
+            payloads = []
+            for k, member in enumerate(enum_field.members):
+                for p in _expand(spec, {ef: member}, {sf}):
+                    payloads.append((p, k))
+        else:
+            skip = {f.name for f in spec.fields if f.kind in ("real", "vec")}
+            payloads = [(p, -1) for p in _expand(spec, {}, skip)]
+        for j, (p, k) in enumerate(payloads):
+            def setter(sid: int, p: dict[str, Any] = p, k: int = k) -> None:
+                entries.append((sid, p, k))
+            mk.dynamic((3, d.index, j), setter)
+            dynamic_slots.append(((3, d.index, j), spec, "dnn", ai))
+        return site_d
+    fixed = {k: lit(v) for k, v in r.fixed}
+    if not r.computed:
+        placeholders: list[Event] = []
+        site_s = StaticSite((), prio)
+        for p in _expand(spec, fixed, set()):
+            holder = make_event(spec, p, -1)
+            placeholders.append(holder)
+
+            def set_static(sid: int, holder: Event = holder) -> None:
+                holder.slot = sid
+            mk.static_slot(spec, p, set_static)
+        site_s.entries = tuple(placeholders)
+        return site_s
+    computed: list[tuple[str, SFn, FieldSpec]] = []
+    for k, x in r.computed:
+        f = spec.field(k)
+        if f is None:
+            raise PlanError(f"`{a.name}` requests `{spec.name}` with the unknown field `{k}`")
+        computed.append((k, compile_scalar(x, scope), f))
+    combos: list[tuple[int, dict[str, Any]]] = []
+    site_c = ComputedSite(spec, r, combos, computed, prio)
+    for j, p in enumerate(_expand(spec, fixed, {k for k, _ in r.computed})):
+        def set_c(sid: int, p: dict[str, Any] = p) -> None:
+            combos.append((sid, p))
+        mk.dynamic((1, order, j), set_c)
+        dynamic_slots.append(((1, order, j), spec, "computed", ai))
+    return site_c
+
+
+def _read_captures(a: Automaton) -> set[str]:
+    """The kept-event names some expression of the automaton actually reads."""
+    out: set[str] = set()
+    for s in a.states:
+        for r in s.requests:
+            for _, x in r.computed:
+                reads(x, out)
+        for m in s.blocks:
+            match_reads(m, out)
+        for e in s.edges:
+            match_reads(e.match, out)
+            for b in e.branches:
+                for st in b.steps:
+                    reads(st.cond if isinstance(st, Require) else st.value, out)
+        for mod in s.modifies:
+            for m in mod.matches:
+                match_reads(m, out)
+            rp: Replacement | None = mod.replacement
+            while rp is not None:
+                if rp.request is not None:
+                    for _, x in rp.request.computed:
+                        reads(x, out)
+                for m in rp.pick:
+                    match_reads(m, out)
+                rp = rp.orelse
+    for _, x in a.initial_locals:
+        reads(x, out)
+    return {v[4:] for v in out if v.startswith("cap:")}
+
+
+def _edge(e: Edge, scope: Scope) -> EdgePlan:
+    branches: list[BranchPlan] = []
+    has_steps = False
+    for b in e.branches:
+        steps: list[Step] = []
+        for st in b.steps:
+            has_steps = True
+            if isinstance(st, Require):
+                steps.append(Step("require", "", compile_scalar(st.cond, scope), st.expect, st.cond))
+            else:
+                steps.append(Step("set", st.name, compile_scalar(st.value, scope), True, st.value))
+        branches.append(BranchPlan(b.target, steps))
+    static = event_only(e.match) and not has_steps and e.bind is None and len(branches) == 1
+    return EdgePlan(e.match, compile_match_scalar(e.match, scope), branches, e.bind, static)
+
+
+def _modify(m: ModifyRule, scope: Scope, specs: dict[str, EventSpec]) -> ModPlan:
+    return ModPlan([(x, compile_match_scalar(x, scope)) for x in m.matches], _replacement(m.replacement, scope, specs),
+                   m)
+
+
+def _replacement(r: Replacement, scope: Scope, specs: dict[str, EventSpec]) -> ReplacementPlan:
+    if r.kind == "self":
+        return ReplacementPlan("self", ir=r)
+    if r.kind == "event":
+        assert r.request is not None
+        spec = specs[r.request.event]
+        fixed = {k: lit(v) for k, v in r.request.fixed}
+        computed = []
+        for k, x in r.request.computed:
+            f = spec.field(k)
+            if f is None:
+                raise PlanError(f"a replacement `{spec.name}` has the unknown field `{k}`")
+            computed.append((k, compile_scalar(x, scope), f))
+        unset = [f.name for f in spec.fields if f.name not in fixed and f.name not in dict(r.request.computed)]
+        if any(spec.field(n).finite_domain is not None for n in unset):  # type: ignore[union-attr]
+            raise PlanError(f"a `modify` replacement must give every finite field of `{spec.name}` "
+                            f"(missing: {', '.join(unset)})")
+        return ReplacementPlan("event", spec, fixed, computed, ir=r)
+    picks = [(x, compile_match_scalar(x, scope)) for x in r.pick]
+    orelse = _replacement(r.orelse, scope, specs) if r.orelse is not None else None
+    return ReplacementPlan("pick", picks=picks, orelse=orelse, ir=r)
+
+
+__all__ = ["Plan", "PlanError", "build_plan", "RunError"]
