@@ -707,10 +707,10 @@ class Checker:
                      help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
         if inp is not None and "inputs" in opts:
             names = [f.name for f in inp.fields]
-            for v in opts["inputs"]:
-                if not isinstance(v, str) or v not in names:
-                    self.err("dnn-option", f"`inputs`: `{v}` is not a field of `{inp.name}`", opt_spans["inputs"],
-                             help=did_you_mean(str(v), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
+            for item in opts["inputs"]:
+                if not isinstance(item, str) or item not in names:
+                    self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
+                             help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
         if not ok:
             return None
         return DnnInfo(d, d.input, d.outputs, model, select, opts, classifier)

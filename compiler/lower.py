@@ -261,6 +261,9 @@ def _lower_replacement(r: A.Replacement, ctx: Ctx, source: str | None) -> Replac
     if r.binder:
         ctx.binders[r.binder] = EventT(())
     picks = tuple(compile_patterns(r.patterns, ctx, r.binder, r.guard))
+    if source is not None:  # the modified event is `src` everywhere in a replacement
+        picks = tuple(Match(m.event, m.fixed, m.excepts, _rename(m.guard, source, "src") if m.guard else None)
+                      for m in picks)
     orelse = _lower_replacement(r.orelse, ctx, source) if r.orelse is not None else None
     return Replacement("pick", None, picks, orelse)
 

@@ -333,6 +333,13 @@ def concrete_in(m: Match, name: str, payload: Mapping[str, Value]) -> bool:
     return all(_same(payload.get(k), v) for k, v in m.fixed) and m.guard is None
 
 
+def decidable(m: Match, known: Mapping[str, Value]) -> bool:
+    """Whether `is m` is decided by the event name and the known (finite) field values alone."""
+    if m.event is None:
+        return all(decidable(x, known) for x in m.excepts)
+    return m.guard is None and all(k in known for k, _ in m.fixed)
+
+
 def _same(a: object, b: object) -> bool:
     if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, int | Fraction) or not isinstance(b, int | Fraction):
         return a == b
@@ -368,13 +375,13 @@ def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple
             assert isinstance(inner, IsMatch)
             m = inner.match
             if var in (binder, "e"):
-                if event is not None:
+                if event is not None and decidable(m, event[1]):
                     return Lit(concrete_in(m, event[0], event[1]))
-                return IsMatch(m)
+                return IsMatch(m)  # decided on the payload: an edge guard
             v = env.get(var, UNKNOWN)
-            if isinstance(v, tuple):
+            if isinstance(v, tuple) and decidable(m, dict(v[1])):
                 return Lit(concrete_in(m, v[0], dict(v[1])))
-            return Local(var)  # an earlier data event: not tracked
+            return x  # needs the kept event's real fields: a run-time test
         return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args))
     return x
 
@@ -609,8 +616,25 @@ class Machine:
         return out
 
     def _binder_used_later(self, cl: Clause) -> bool:
-        """Whether the run time must keep the bound event: something after the next sync reads it."""
-        return cl.binder is not None and cl.binder in self.live[cl.cont]
+        """Whether the run time must keep the bound event: a sync point after this one reads it."""
+        if cl.binder is None:
+            return False
+        seen: set[int] = set()
+        stack = [cl.cont]
+        while stack:
+            i = stack.pop()
+            if i in seen or i >= len(self.code):
+                continue
+            seen.add(i)
+            ins = self.code[i]
+            if ins.kind == "sync":
+                if cl.binder in self.live[i]:
+                    return True
+                continue
+            if ins.kind == "assign" and str(ins.a) == cl.binder:
+                continue
+            stack.extend(successors(self.code, i))
+        return False
 
     def _read_before_sync(self, pc: int, name: str) -> bool:
         seen: set[int] = set()
