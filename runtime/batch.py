@@ -1337,8 +1337,8 @@ class BatchExecutor:
     def _flatten_input(self, d: int, rows: np.ndarray) -> None:
         dp = self.plan.dnns[d]
         cols = []
-        for f in dp.input.fields:
-            x = self.rec[f.name]
+        for name in dp.input_fields or tuple(f.name for f in dp.input.fields):
+            x = self.rec[name]
             cols.append(x if x.ndim == 2 else x[:, None])
         self.dnn_x[d][: self.n][rows] = np.concatenate(cols, axis=1)[rows]
 

@@ -189,7 +189,7 @@ def _linear_layers(sd: Mapping[str, Any]) -> list[tuple[Any, Any]]:
 def check_shapes(dnn: DnnPlan, n_in: int | None, n_out: int | None, what: str) -> None:
     if n_in is not None and n_in != dnn.n_in:
         raise ModelError(f"dnn `{dnn.name}`: the model {what} takes {n_in} inputs, but its input event "
-                         f"`{dnn.input.name}` has {dnn.n_in} ({layout(dnn.input)})")
+                         f"`{dnn.input.name}` gives {dnn.n_in} ({_layout(dnn)})")
     if n_out is not None and n_out != dnn.n_out:
         out = dnn.outputs[0].name if dnn.outputs else "?"
         raise ModelError(f"dnn `{dnn.name}`: the model {what} gives {n_out} outputs, but `{out}` needs "
@@ -229,3 +229,9 @@ def wrap_model(obj: Any, dnn: DnnPlan) -> Any:
     if callable(obj):
         return obj if isinstance(obj, CallableModel | TorchMLP | TorchScriptModel) else CallableModel(obj)
     raise ModelError(f"dnn `{dnn.name}`: cannot use a {type(obj).__name__} as a model")
+
+
+def _layout(dnn: DnnPlan) -> str:
+    """The model input's layout: the fields it reads (the `inputs` option, default all) and their sizes."""
+    names = dnn.input_fields or tuple(f.name for f in dnn.input.fields)
+    return ", ".join(f"{f.name}: {f.size}" for n in names for f in [dnn.input.field(n)] if f is not None)

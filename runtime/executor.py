@@ -237,7 +237,7 @@ class Executor:
     def dnn_input(self, d: int, ev: Event) -> np.ndarray:
         dp = self.plan.dnns[d]
         vals: list[float] = []
-        flatten(dp.input, ev.p, vals)
+        flatten(dp.input, ev.p, vals, dp.input_fields)
         return np.asarray(vals, dtype=np.float32)
 
     def advance(self) -> str:

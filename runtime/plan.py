@@ -178,6 +178,7 @@ class DnnPlan:
     n_in: int
     n_out: int
     out_layout: str
+    input_fields: tuple[str, ...] = ()       # the input fields the model reads, in order (`inputs` option)
 
 
 @dataclass
@@ -285,8 +286,10 @@ def build_plan(program: Program) -> Plan:
             n_out = sum(f.size for f in reals)
             lay = ", ".join(f"{f.name}: {f.size}" for f in reals) or "no real fields"
         auto = next((ai for ai, di in dnn_by_auto.items() if di == i), -1)
+        chosen = tuple(str(x) for x in d.options.get("inputs", ())) or tuple(f.name for f in ispec.fields)
+        n_in = sum(f.size for f in ispec.fields if f.name in chosen)
         dnns.append(DnnPlan(i, d.name, ispec, outs, d.classifier, d.select, d.model, dict(d.options), auto,
-                            ispec.width, n_out, lay))
+                            n_in, n_out, lay, chosen))
 
     autos: list[AutoPlan] = []
     site_order = itertools.count()

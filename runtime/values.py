@@ -170,9 +170,12 @@ def json_payload(p: Mapping[str, Any]) -> dict[str, Any]:
     return {k: json_value(v) for k, v in p.items()}
 
 
-def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float]) -> None:
-    """Append an event's fields in declaration order (the DNN input layout); enums by member index."""
-    for f in spec.fields:
+def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float], fields: tuple[str, ...] = ()) -> None:
+    """Append an event's fields (those named by ``fields``, in that order; default all, in declaration
+    order) as the DNN input; enums by member index."""
+    chosen = [spec.field(n) for n in fields] if fields else list(spec.fields)
+    for f in chosen:
+        assert f is not None
         v = p[f.name]
         if f.kind == "vec":
             out.extend(float(x) for x in v)
