@@ -189,7 +189,7 @@ def _linear_layers(sd: Mapping[str, Any]) -> list[tuple[Any, Any]]:
 def check_shapes(dnn: DnnPlan, n_in: int | None, n_out: int | None, what: str) -> None:
     if n_in is not None and n_in != dnn.n_in:
         raise ModelError(f"dnn `{dnn.name}`: the model {what} takes {n_in} inputs, but its input event "
-                         f"`{dnn.input.name}` gives {dnn.n_in} ({_layout(dnn)})")
+                         f"`{dnn.input.name}` has {dnn.n_in} ({_layout(dnn)})")
     if n_out is not None and n_out != dnn.n_out:
         out = dnn.outputs[0].name if dnn.outputs else "?"
         raise ModelError(f"dnn `{dnn.name}`: the model {what} gives {n_out} outputs, but `{out}` needs "
