@@ -28,7 +28,23 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 
 demo: $(STAMP)
-	$(BIN)/bpc check rules/examples/hot_cold.bp || true
+	@echo "== bpc check on every shipped rules file (exit 0 = proved free of violations, 1 = violation found)"
+	@for f in rules/examples/*.bp rules/turtlebot/*.bp rules/aurora/*.bp; do \
+	  $(BIN)/bpc check -q $$f > /dev/null 2>&1; echo "   exit $$?  $$f"; done
+	@echo
+	@echo "== the deliberate deadlock: ObstacleAhead + BothSidesNear (rules/turtlebot/conflict.bp)"
+	@$(BIN)/bpc check rules/turtlebot/conflict.bp || echo "   (exit $$?: the deadlock above is the expected finding)"
+	@echo
+	@echo "== bpc run: the guarded Turtlebot agent, 20 episodes"
+	@$(BIN)/bpc run rules/turtlebot/guarded.bp --episodes 20 --out out/demo/run -q
+	@echo
+	@echo "== the Turtlebot experiment, quick version"
+	@$(BIN)/bpc experiment turtlebot --quick --out out/demo/turtlebot
+	@echo
+	@echo "done. Look at:"
+	@echo "   out/demo/run/summary.json, out/demo/run/episodes.csv"
+	@echo "   out/demo/turtlebot/report.md and its figures collisions.png, solved.png, steps.png"
+	@echo "   docs/ for the guide (start with docs/index.md)"
 
 clean:
 	rm -rf $(VENV) build *.egg-info
