@@ -17,7 +17,7 @@ from .compiler.types import Value
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3, 70
 
-EPILOG = """exit codes:
+EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlocked or violated something):
   0   checked, no violation
   1   a violation was found (deadlock, assertion, hot, blocked modification, dead rule)
   2   usage or input error (bad .bp file, bad option)
@@ -39,7 +39,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="bpc", description="Compile, model-check and run scenario-based override rules "
-                "(.bp files) that guard neural-network controllers.",
+                "(.bp files) that guard neural-network controllers.  Start with "
+                "`bpc check rules/examples/hot_cold.bp`; the guide is docs/index.md.",
                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"bpc {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
