@@ -105,7 +105,8 @@ def parse_sets(items: Sequence[str]) -> dict[str, Value]:
 def emit_diagnostics(diags: Sequence[Diagnostic], sources: Sources, as_json: bool, file: str) -> None:
     ordered = sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column))
     if as_json:
-        json.dump({"file": file, "complete": False, "stats": {}, "violations": [], "warnings": [],
+        json.dump({"version": 1, "file": file, "complete": False, "result": "error", "stop_reason": None,
+                   "possibly_spurious": False, "stats": {}, "violations": [], "warnings": [], "imprecision": [],
                    "diagnostics": [d.to_json() for d in ordered]}, sys.stdout, indent=2)
         sys.stdout.write("\n")
     elif ordered:
@@ -117,6 +118,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 
     sources = Sources()
     overrides = parse_sets(args.set)
+    if args.max_states is not None and args.max_states < 1:
+        raise UsageError(f"--max-states must be at least 1, got {args.max_states}")
+    if args.timeout is not None and args.timeout <= 0:
+        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
     try:
         text, checked = load(args.file, overrides)
     except CompileError as exc:

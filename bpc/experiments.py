@@ -21,12 +21,14 @@ def add_parsers(sub: Any) -> None:
     e = sub.add_parser("experiment", help="reproduce a case study's experiment (figures, CSV, report)",
                        description="Run a case study's experiment and write its CSV, PNG figures and a "
                        "Markdown report into --out.")
-    e.add_argument("name", choices=("turtlebot",), help="the case study")
+    e.add_argument("name", choices=("turtlebot", "aurora"), help="the case study")
     e.add_argument("--out", metavar="DIR", default="out/experiment", help="output folder (default out/experiment)")
-    e.add_argument("--quick", action="store_true", help="a small version: 3 agents, 20 episodes, step limit 500")
-    e.add_argument("--episodes", type=int, metavar="N", help="episodes per agent and config (default 100)")
+    e.add_argument("--quick", action="store_true", help="a small version: 3 agents, 20 episodes, step limit 500 "
+                   "(aurora: thresholds divided by 50, 600 MIs)")
+    e.add_argument("--episodes", type=int, metavar="N", help="episodes per agent and config (default 100; "
+                   "aurora: links in the survey, default 8)")
     e.add_argument("--seed", type=int, default=0, metavar="S")
-    t = sub.add_parser("train", help="train a case study's agents (writes checkpoints and cards)",
+    t = sub.add_parser("train", help="train a case study's agents with bpc's own PPO (writes checkpoints)",
                        description="Train agents for a case study with bpc's own PPO.")
     t.add_argument("name", choices=("turtlebot", "aurora"), help="the case study")
     t.add_argument("--out", metavar="DIR", default="out/train", help="output folder (default out/train)")
@@ -35,6 +37,8 @@ def add_parsers(sub: Any) -> None:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    if args.name == "aurora":
+        return _aurora_experiment(args)
     from .casestudies.turtlebot.experiment import agents, run_experiment, runtime_runner
 
     root = _root()
@@ -53,6 +57,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                           progress=lambda s: sys.stderr.write(f"  {s}\n"))
     print(f"wrote {len(rows)} rows to {out / 'results.csv'}, figures collisions.png, solved.png, steps.png and "
           f"{out / 'report.md'}")
+    return 0
+
+
+def _aurora_experiment(args: argparse.Namespace) -> int:
+    from .casestudies.aurora.experiment import make_setup, run_experiment
+
+    rules = _root() / "rules" / "aurora"
+    setup = make_setup(rules, quick=args.quick, seed=args.seed, links=args.episodes)
+    out = Path(args.out)
+    res = run_experiment(out, setup, rules_dir=rules, progress=lambda s: sys.stderr.write(f"  {s}\n"))
+    print(f"wrote {', '.join(p.name for p in res.files)} to {out} in {res.seconds:.0f} s ({setup.label()})")
     return 0
 
 

@@ -313,7 +313,7 @@ class Scope:
 class Checker:
     def __init__(self, module: A.Module, overrides: Mapping[str, Value]):
         self.module = module
-        self.overrides = dict(overrides)
+        self.overrides = {k: _as_value(v) for k, v in overrides.items()}
         self.diags: list[Diagnostic] = []
         self.consts: dict[str, Value] = {}
         self.const_types: dict[str, Type] = {}
@@ -1442,6 +1442,17 @@ def _children(e: A.Expr) -> list[A.Expr]:
     if isinstance(e, A.Index):
         return [e.obj, e.index]
     return []
+
+
+def _as_value(v: object) -> Value:
+    """A `--set` value from Python: floats become exact (0.3 is 3/10, via its shortest repr), strings parse."""
+    if isinstance(v, bool | int | Fraction | EnumVal):
+        return v
+    if isinstance(v, float):
+        return normalize(Fraction(repr(v)))
+    if isinstance(v, str):
+        return parse_override(v)
+    raise TypeError(f"cannot use {v!r} as a constant")
 
 
 def check(module: A.Module, overrides: Mapping[str, Value] | None = None) -> Checked:

@@ -276,7 +276,7 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
                 labels.append(Label(sp, f"{who} blocks {', '.join(evs)}"))
         for (who, sp), evs in requested.items():
             labels.append(Label(sp, f"{who} requests {', '.join(evs)}"))
-        helps = ["relax one of the blocking rules for these inputs, or let another event be requested"]
+        helps = ["relax one of the blocking scenarios in this state, or let another event be requested"]
     elif v["kind"] == "assertion":
         helps = ["the trace below reaches the failing `assert`"]
     elif v["kind"] in ("hot-cycle", "hot-termination"):
@@ -378,8 +378,10 @@ def run_check(args: Any, checked: Checked, sources: Sources) -> int:
                             dot_dir=args.dot)
     except CompileError as exc:
         if args.json:
-            json.dump({"file": checked.module.file, "complete": False, "stats": {}, "violations": [],
-                       "warnings": [], "diagnostics": [d.to_json() for d in exc.diagnostics]}, sys.stdout, indent=2)
+            json.dump({"version": 1, "file": checked.module.file, "complete": False, "result": "error",
+                       "stop_reason": None, "possibly_spurious": False, "stats": {}, "violations": [],
+                       "warnings": [], "imprecision": [], "diagnostics": [d.to_json() for d in exc.diagnostics]},
+                      sys.stdout, indent=2)
             sys.stdout.write("\n")
         else:
             sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
