@@ -193,7 +193,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     events_before = agg.events
-    if start >= episodes and not args.quiet:
+    if episodes == 0 and not args.quiet:
+        sys.stderr.write("bpc run: --episodes 0: nothing to run\n")
+    elif start >= episodes and not args.quiet and args.out:
         sys.stderr.write(f"bpc run: all {episodes} episodes are already in {args.out}\n")
     try:
         run_episodes(plan, env, models, opts, on_result)
@@ -474,7 +476,7 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         print(json.dumps({"outcomes": agg.outcomes, "overrides": agg.overrides, "violations": agg.violations}))
         return
     console = Console()
-    t = Table(title=f"{plan.program.file}: {agg.n} episodes", title_justify="left")
+    t = Table(title=f"{plan.program.file}: {agg.n} episode{'' if agg.n == 1 else 's'}", title_justify="left")
     t.add_column("outcome")
     t.add_column("episodes", justify="right")
     t.add_column("share", justify="right")
