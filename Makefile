@@ -41,9 +41,13 @@ demo: $(STAMP)
 	@echo "== the Turtlebot experiment, quick version"
 	@$(BIN)/bpc experiment turtlebot --quick --out out/demo/turtlebot
 	@echo
+	@echo "== the Aurora experiment (scavenger mode vs PCC-IXP), quick version"
+	@$(BIN)/bpc experiment aurora --quick --out out/demo/aurora
+	@echo
 	@echo "done. Look at:"
 	@echo "   out/demo/run/summary.json, out/demo/run/episodes.csv"
 	@echo "   out/demo/turtlebot/report.md and its figures collisions.png, solved.png, steps.png"
+	@echo "   out/demo/aurora/report.md and its figures rates.png, competition.png, policies.png"
 	@echo "   docs/ for the guide (start with docs/index.md)"
 
 clean:
