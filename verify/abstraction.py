@@ -418,7 +418,9 @@ class _Alphabet:
             parts.append(z3.substitute(f, *pairs) if pairs else f)
         return z3.And(*parts) if parts else z3.BoolVal(True), dict(fresh), dict(a.finite)
 
-    def _image(self, r: Request, base: frozenset[int], sources: dict[str, int]) -> frozenset[int]:
+    def _with_sources(self, sources: dict[str, int]) -> tuple[z3.Solver, Callable[[EvField], z3.ExprRef]]:
+        """A solver holding each source event's class over fresh variables, and the resolver that
+        maps `var.field` of a source to its variable (or its finite value)."""
         solver = z3.Solver()
         solver.set("timeout", self.timeout_ms)
         envs: dict[str, tuple[dict[str, z3.ExprRef], dict[str, Value]]] = {}
@@ -438,6 +440,10 @@ class _Alphabet:
                 return _lit_z3(fin[x.field])
             raise _NoZ3(key)
 
+        return solver, resolve
+
+    def _image(self, r: Request, base: frozenset[int], sources: dict[str, int]) -> frozenset[int]:
+        solver, resolve = self._with_sources(sources)
         out_vars = {k: z3.Real(f"out:{k}") for k in self.per_event[r.event].variables}
         for fname, expr in r.computed:
             if fname not in out_vars:
@@ -445,7 +451,7 @@ class _Alphabet:
             solver.add(out_vars[fname] == to_z3_with(expr, resolve))
         keep: set[int] = set()
         for c in base:
-            f, fresh, _ = self.class_formula(c, "out")
+            f, _, _ = self.class_formula(c, "out")
             verdict = solver.check(f)
             if verdict != z3.unsat:
                 keep.add(c)
@@ -456,25 +462,7 @@ class _Alphabet:
     def require_possible(self, cond: IExpr, expect: bool, carried: dict[str, int]) -> bool:
         """Whether a Require step can hold given the carried classes (False only when z3 proves it cannot)."""
         try:
-            solver = z3.Solver()
-            solver.set("timeout", self.timeout_ms)
-            envs: dict[str, tuple[dict[str, z3.ExprRef], dict[str, Value]]] = {}
-            for var, i in carried.items():
-                f, fresh, fin = self.class_formula(i, var)
-                solver.add(f)
-                envs[var] = (fresh, fin)
-
-            def resolve(x: EvField) -> z3.ExprRef:
-                if x.var not in envs:
-                    raise _NoZ3(str(x))
-                fresh, fin = envs[x.var]
-                key = x.field + (f"[{x.index}]" if x.index is not None else "")
-                if key in fresh:
-                    return fresh[key]
-                if x.field in fin:
-                    return _lit_z3(fin[x.field])
-                raise _NoZ3(key)
-
+            solver, resolve = self._with_sources(carried)
             term = to_z3_with(cond, resolve)
         except _NoZ3:
             return True
