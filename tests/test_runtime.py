@@ -263,7 +263,7 @@ class RecordedScores:
 
 def conservative(form: str) -> Any:
     text = re.sub(r"select \w+", "select sample", (ROOT / f"rules/turtlebot/conservative_{form}.bp").read_text())
-    text = text.replace("lidar: real[7] 0..1, heading: real 0..1, distance: real 0..1", "x: real[2] 0..1, t: real")
+    text = text.replace("lidar: real[7] 0..1, heading: real 0..1, distance: real 0..2", "x: real[2] 0..1, t: real")
     return plan_of(text, f"conservative_{form}.bp")
 
 
