@@ -43,7 +43,7 @@ from .plan import (
     StaticSite,
 )
 from .selection import UniformBuffers
-from .values import Event, EventSpec, FieldSpec, json_payload, lit, make_event, show_event
+from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, json_payload, lit, make_event, show_event
 
 
 class Rec(dict[str, Any]):
@@ -453,6 +453,7 @@ class BatchExecutor:
         self.events = np.zeros(n, dtype=np.int64)
         self.credit_counts = np.zeros((n, len(bp.sources)), dtype=np.int64)
         self.viol_counts = np.zeros((n, len(bp.sources)), dtype=np.int64)
+        self.domain_counts = np.zeros(n, dtype=np.int64)   # inputs outside their declared domains
         self.rec = self._new_view()
         self.loc: list[dict[str, np.ndarray]] = [{} for _ in range(A)]
         self.caps: list[dict[str, Rec]] = [{v: self._new_view() for v in ap.captures} for ap in plan.autos]
@@ -521,6 +522,8 @@ class BatchExecutor:
         r.reward = float(self.reward[i])
         r.overrides = {srcs[k]: int(c) for k, c in enumerate(self.credit_counts[i]) if c}
         r.violations = {srcs[k]: int(c) for k, c in enumerate(self.viol_counts[i]) if c}
+        if self.domain_counts[i]:
+            r.violations[INPUT_DOMAIN] = int(self.domain_counts[i])
         return r
 
     def finalize(self) -> list[EpisodeResult]:
@@ -549,6 +552,14 @@ class BatchExecutor:
                     arr = np.array([f.members.index(x) if not isinstance(x, str) else
                                     [m.member for m in f.members].index(x) for x in arr], dtype=np.int64)
                 view[f.name][rows] = arr
+                if f.kind in ("real", "vec") and (f.lo is not None or f.hi is not None) and len(rows):
+                    a2 = arr.reshape(len(rows), -1) if arr.ndim else np.full((len(rows), 1), float(arr))
+                    out = np.zeros(a2.shape, dtype=bool)
+                    if f.lo is not None:
+                        out |= a2 < f.lo
+                    if f.hi is not None:
+                        out |= a2 > f.hi
+                    self.domain_counts[rows] += out.any(axis=1)
             self.env_has[name][rows] = True
 
     def _run_dnns(self) -> None:

@@ -38,7 +38,16 @@ from .plan import (
     StaticSite,
 )
 from .selection import UniformStream, argmax_index, sample_index, uniform_index
-from .values import Event, EventSpec, flatten, json_payload, make_event, show_event
+from .values import (
+    INPUT_DOMAIN,
+    Event,
+    EventSpec,
+    flatten,
+    json_payload,
+    make_event,
+    outside_domain,
+    show_event,
+)
 
 Model = Callable[[np.ndarray], np.ndarray]
 Inputs = Mapping[str, Mapping[str, Any]]
@@ -148,6 +157,9 @@ class Executor:
                 spec = self.plan.specs[name]
                 slot = self._env_slot(name)
                 self.env_obs[name] = make_input(spec, payload, slot)
+                if outside_domain(spec, self.env_obs[name].p):
+                    v = self.res.violations
+                    v[INPUT_DOMAIN] = v.get(INPUT_DOMAIN, 0) + 1
         except (RunError, TypeError, ValueError) as exc:
             self._finish("error", str(exc))
 

@@ -170,6 +170,27 @@ def json_payload(p: Mapping[str, Any]) -> dict[str, Any]:
     return {k: json_value(v) for k, v in p.items()}
 
 
+INPUT_DOMAIN = "input-domain"
+"""The violation key for inputs outside their declared domains: `bpc check`'s proof does not cover them."""
+
+
+def outside_domain(spec: EventSpec, p: Mapping[str, Any]) -> int:
+    """How many real values of an input payload lie outside the declared bounds."""
+    bad = 0
+    for f in spec.fields:
+        if f.kind not in ("real", "vec") or (f.lo is None and f.hi is None):
+            continue
+        v = p.get(f.name)
+        if v is None:
+            continue
+        vals: tuple[float, ...] = tuple(float(x) for x in v) if f.kind == "vec" else (float(v),)
+        lo, hi = f.lo, f.hi
+        for x in vals:
+            if (lo is not None and x < lo) or (hi is not None and x > hi):
+                bad += 1
+    return bad
+
+
 def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float], fields: tuple[str, ...] = ()) -> None:
     """Append an event's fields (those named by ``fields``, in that order; default all, in declaration
     order) as the DNN input; enums by member index."""

@@ -438,3 +438,31 @@ def test_resume_after_an_interruption_gives_the_same_bytes(tmp_path: Path, tiny_
     for name in ("episodes.csv", "trace.jsonl", "summary.json"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     assert (tmp_path / "a" / "episodes.csv").read_text().count("\n") == 11
+
+
+class _OutOfDomain:
+    """Delivers x = 2 for an input declared `real 0..1`, then x = 0.5: one bad input per episode."""
+
+    def __init__(self, program: Any, options: Any) -> None:
+        self.t = 0
+
+    def reset(self, seed: int | None) -> dict[str, dict[str, Any]]:
+        self.t = 0
+        return {"O": {"x": 2.0}}
+
+    def step(self, output: Any) -> tuple[dict[str, dict[str, Any]], bool, dict[str, Any]]:
+        self.t += 1
+        return {"O": {"x": 0.5}}, self.t >= 3, {"outcome": "done"} if self.t >= 3 else {}
+
+
+def test_inputs_outside_their_domain_are_reported() -> None:
+    """`bpc check` proved the program for declared domains only: the runtime says when reality leaves them."""
+    from bpc.runtime import register_env
+
+    register_env("test-out-of-domain", single=lambda program, options: _OutOfDomain(program, options))
+    plan = plan_of("input event O(x: real 0..1)\nscenario S { loop { wait O } }\n", "dom.bp")
+    for engine in ("scalar", "batch"):
+        rs = run_episodes(plan, get_env("test-out-of-domain"), [], RunOptions(episodes=2, seed=0, batch=2,
+                                                                              engine=engine))
+        assert [r.violations.get("input-domain") for r in rs] == [1, 1], engine
+        assert all(r.failed for r in rs)
