@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
+import os
 import pkgutil
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -142,12 +145,23 @@ def get_env(name: str) -> EnvEntry:
         return _REGISTRY[name]
     if ":" in name:
         mod, _, attr = name.partition(":")
+        if os.getcwd() not in sys.path:  # `--env mymodule:Factory` from the folder holding mymodule.py
+            sys.path.insert(0, os.getcwd())
         try:
             obj = getattr(importlib.import_module(mod), attr)
         except (ImportError, AttributeError) as exc:
             raise EnvNotFound(f"cannot load the environment factory `{name}`: {exc}") from None
         if isinstance(obj, EnvEntry):
             return obj
+        try:
+            n_params = len(inspect.signature(obj).parameters)
+        except (TypeError, ValueError):
+            n_params = 2
+        if n_params == 3:  # (program, n, options): a vectorized factory
+            return EnvEntry(name, None, lambda program, n, options: obj(program, n, options))
+        if n_params != 2:
+            raise EnvNotFound(f"the environment factory `{name}` must take (program, options) or "
+                              f"(program, n, options); it takes {n_params} arguments")
         return EnvEntry(name, lambda program, options: obj(program, options), None)
     raise EnvNotFound(f"no environment `{name}`; known: {', '.join(known_envs()) or 'none'}")
 

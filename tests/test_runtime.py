@@ -466,3 +466,22 @@ def test_inputs_outside_their_domain_are_reported() -> None:
                                                                               engine=engine))
         assert [r.violations.get("input-domain") for r in rs] == [1, 1], engine
         assert all(r.failed for r in rs)
+
+
+def test_env_factory_from_the_working_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--env module:Factory` finds module.py in the current folder; a 3-argument factory is vectorized."""
+    (tmp_path / "myenvs.py").write_text("from bpc.casestudies.turtlebot.runtime_env import TurtlebotVec as Vec\n"
+                                        "def bad(program):\n    return None\n")
+    from bpc.runtime import load_models
+
+    monkeypatch.chdir(tmp_path)
+    entry = get_env("myenvs:Vec")
+    assert entry.vec is not None and entry.single is None
+    plan = plan_file(ROOT / "rules/turtlebot/plain.bp")
+    rs = run_episodes(plan, entry, load_models(plan), RunOptions(episodes=2, seed=0, batch=2,
+                                                                 env_options={"step_limit": "40"}))
+    assert len(rs) == 2 and all(r.env_steps > 0 for r in rs)
+    from bpc.runtime.env import EnvNotFound
+
+    with pytest.raises(EnvNotFound, match="must take"):
+        get_env("myenvs:bad")
