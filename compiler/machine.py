@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -615,28 +615,9 @@ class Machine:
                 out.append(Match(n, tuple(payload.items()), (), None if isinstance(g, Lit) else g))
         return out
 
-    def _binder_used_later(self, cl: Clause) -> bool:
-        """Whether the run time must keep the bound event: a sync point after this one reads it."""
-        if cl.binder is None:
-            return False
-        seen: set[int] = set()
-        stack = [cl.cont]
-        while stack:
-            i = stack.pop()
-            if i in seen or i >= len(self.code):
-                continue
-            seen.add(i)
-            ins = self.code[i]
-            if ins.kind == "sync":
-                if cl.binder in self.live[i]:
-                    return True
-                continue
-            if ins.kind == "assign" and str(ins.a) == cl.binder:
-                continue
-            stack.extend(successors(self.code, i))
-        return False
-
-    def _read_before_sync(self, pc: int, name: str) -> bool:
+    def _until_sync(self, pc: int, rebinds: str | None = None) -> Iterator[tuple[int, Ins]]:
+        """The instructions reachable from ``pc`` up to and including the next sync points (which are
+        not crossed); an assignment to ``rebinds`` ends its path."""
         seen: set[int] = set()
         stack = [pc]
         while stack:
@@ -645,13 +626,25 @@ class Machine:
                 continue
             seen.add(i)
             ins = self.code[i]
-            if ins.kind == "sync":
+            yield i, ins
+            if ins.kind == "sync" or (ins.kind == "assign" and str(ins.a) == rebinds):
                 continue
+            stack.extend(successors(self.code, i))
+
+    def _binder_used_later(self, cl: Clause) -> bool:
+        """Whether the run time must keep the bound event: a sync point after this one reads it."""
+        if cl.binder is None:
+            return False
+        return any(ins.kind == "sync" and cl.binder in self.live[i]
+                   for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
+
+    def _read_before_sync(self, pc: int, name: str) -> bool:
+        """Whether the code between here and the next sync point reads ``name``."""
+        for _, ins in self._until_sync(pc):
             if ins.kind in ("branch", "assert") and name in reads(ins.a):
                 return True
             if ins.kind == "assign" and name in reads(ins.b):
                 return True
-            stack.extend(successors(self.code, i))
         return False
 
     # -- running the code between sync points
