@@ -466,7 +466,7 @@ class BatchExecutor:
         self.dnn_has = [np.zeros(n, dtype=bool) for _ in plan.dnns]
         self.need_dnn = [np.zeros(n, dtype=bool) for _ in plan.dnns]
         self.model_rows = max(n, pad_to)   # the model always sees this many rows (see the module docstring)
-        self.dnn_x = [np.zeros((self.model_rows, dp.n_in), dtype=np.float32) for dp in plan.dnns]
+        self.dnn_x = [np.zeros((self.model_rows, dp.n_in)) for dp in plan.dnns]
         self.out_rec = self._new_view()
         self.env_steps = np.zeros(n, dtype=np.int64)
         self.reward = np.zeros(n)

@@ -1,4 +1,9 @@
-"""DNN adapters: a model is any callable ``(B, n_in) float32 array -> (B, n_out) array``.
+"""DNN adapters: a model is any callable ``(B, n_in) float64 array -> (B, n_out) array``.
+
+The engines hand every adapter float64 inputs and each casts them to what its network computes in: an
+MLP state_dict and a plain numpy callable get float32 (the dtype torch models are trained in), a
+TorchScript module gets float64 when it accepts float64 (one that casts its input itself, e.g. to keep
+a carried rate in double precision) and float32 otherwise, decided once by the probe.
 
 Files load two ways (never unpickling code):
 
@@ -41,6 +46,7 @@ class CallableModel:
     n_out: int | None = None
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float32)
         return np.asarray(self.fn(x), dtype=np.float64).reshape(x.shape[0], -1)
 
 
@@ -76,6 +82,8 @@ class TorchMLP:
 
 
 class TorchScriptModel:
+    """A scripted module, fed in ``dtype`` (float32 unless the probe finds it accepts float64)."""
+
     def __init__(self, module: Any) -> None:
         import torch
 
@@ -83,11 +91,12 @@ class TorchScriptModel:
         self.module = module
         self.n_in: int | None = None
         self.n_out: int | None = None
+        self.dtype: type[np.floating[Any]] = np.float32
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         torch = self.torch
         with torch.no_grad():
-            y = self.module(torch.as_tensor(np.ascontiguousarray(x, dtype=np.float32)))
+            y = self.module(torch.as_tensor(np.ascontiguousarray(x, dtype=self.dtype)))
         if isinstance(y, tuple | list):
             y = y[0]
         return y.double().numpy().reshape(x.shape[0], -1)
@@ -197,8 +206,13 @@ def check_shapes(dnn: DnnPlan, n_in: int | None, n_out: int | None, what: str) -
 
 
 def _probe(model: TorchScriptModel, dnn: DnnPlan, p: Path) -> None:
+    model.dtype = np.float64
     try:
-        y = model(np.zeros((1, dnn.n_in), dtype=np.float32))
+        model(np.zeros((1, dnn.n_in)))
+    except Exception:  # a float32 network rejects double input: feed it float32
+        model.dtype = np.float32
+    try:
+        y = model(np.zeros((1, dnn.n_in)))
     except Exception as exc:  # whatever the scripted code raises on a wrong shape
         raise ModelError(f"dnn `{dnn.name}`: the TorchScript model {p} does not accept {dnn.n_in} inputs "
                          f"(`{dnn.input.name}`: {layout(dnn.input)}): {str(exc).splitlines()[0]}") from None
@@ -221,7 +235,7 @@ def wrap_model(obj: Any, dnn: DnnPlan) -> Any:
                     return mod(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
 
             m = CallableModel(fn)
-            y = m(np.zeros((1, dnn.n_in), dtype=np.float32))
+            y = m(np.zeros((1, dnn.n_in)))
             check_shapes(dnn, None, y.shape[1], type(obj).__name__)
             return m
     except ImportError:

@@ -250,7 +250,7 @@ class Executor:
         dp = self.plan.dnns[d]
         vals: list[float] = []
         flatten(dp.input, ev.p, vals, dp.input_fields)
-        return np.asarray(vals, dtype=np.float32)
+        return np.asarray(vals, dtype=np.float64)
 
     def advance(self) -> str:
         """Trigger events until the outside world is needed: ``"dnn"``, ``"env"`` or ``"done"``."""

@@ -121,7 +121,7 @@ class Shield(gym.Wrapper):
                 vals.extend(ev.p[f.name])
             elif f.kind == "real":
                 vals.append(ev.p[f.name])
-        return np.asarray(vals, dtype=np.float32)
+        return np.asarray(vals, dtype=np.float64)
 
     # ---------------------------------------------------------------- gymnasium
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:

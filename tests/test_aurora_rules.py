@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import torch
 
 from bpc.casestudies.aurora.env import draw_episode
 from bpc.casestudies.aurora.experiment import make_setup, run_rules
@@ -110,40 +109,22 @@ def _raw_rates(seed: int, mis: int, decide: Any) -> list[float]:
 
 
 def test_plain_actuates_the_raw_agents_rates() -> None:
-    """O_DNN with no rules = the raw agent: bit for bit against the shipped rate model in closed loop,
-    and at every MI equal (to float32 rounding) to policy + packet.apply_action on the same state."""
+    """O_DNN with no rules = the raw agent (float32 policy + the simulator's float64 rate update), bit for
+    bit in closed loop on the same links and seeds, and at every MI on the state bpc delivered."""
     seeds = range(0, 4)
     envs, results = _bpc_run(RULES / "plain.bp", {}, seeds, trace=True)
-    model = torch.jit.load(str(MODELS / "aurora-rate.pt"))
-
-    def rate_model(obs: np.ndarray, rate: float) -> float:
-        x = torch.as_tensor(np.concatenate([obs, [rate]]).astype(np.float32)[None])
-        with torch.no_grad():
-            return float(model(x)[0, 0].double())
-
     act = act_fn(load_policy(MODELS / "aurora.pt"))
+
+    def raw(obs: np.ndarray, rate: float) -> float:
+        return apply_action(rate, float(act(np.asarray(obs, dtype=np.float32))))
+
     for seed, env, res in zip(seeds, envs, results, strict=True):
         got = [row.rate for row in env.series[1:]]
         assert len(got) == 400
-        assert got == _raw_rates(seed, 400, rate_model)          # identical, closed loop
-        # every decision: the raw policy + the simulator's own rate update on the state bpc delivered
+        assert got == _raw_rates(seed, 400, raw)                 # identical, closed loop
         mis = [ln["payload"] for ln in res.trace if ln["event"] == "MonitorInterval"]
         outs = [ln["payload"]["rate"] for ln in res.trace if ln["event"] == "UpdateSendingRate"]
-        want = [apply_action(m["rate"], float(act(np.asarray(m["history"], dtype=np.float32)))) for m in mis]
-        np.testing.assert_allclose(outs, want, rtol=2e-6)
-
-
-def test_plain_is_on_par_with_the_raw_policy_in_closed_loop() -> None:
-    """Policy + apply_action in float64 drifts from the float32 model after tens of MIs (the packet
-    simulator amplifies 1e-7 differences), but the two stay on par: same first MIs, similar rates."""
-    act = act_fn(load_policy(MODELS / "aurora.pt"))
-    seeds = range(0, 4)
-    envs, _ = _bpc_run(RULES / "plain.bp", {}, seeds)
-    for seed, env in zip(seeds, envs, strict=True):
-        got = np.array([row.rate for row in env.series[1:]])
-        raw = np.array(_raw_rates(seed, 400, lambda o, r: apply_action(r, float(act(o.astype(np.float32))))))
-        np.testing.assert_allclose(got[:30], raw[:30], rtol=1e-4)
-        assert abs(np.mean(got[100:]) / np.mean(raw[100:]) - 1) < 0.1
+        assert outs == [raw(np.asarray(m["history"]), m["rate"]) for m in mis]
 
 
 # ------------------------------------------------------------------------------------ proxy == modifier

@@ -383,7 +383,7 @@ def test_shipped_model_loads(root: Path) -> None:
 
 
 def test_rate_model_is_the_raw_agent_plus_the_rate_update() -> None:
-    """The shipped TorchScript model = policy + PCC-RL's rate update, to float precision."""
+    """The shipped TorchScript model = policy (float32) + PCC-RL's rate update (float64), bit for bit."""
     from pathlib import Path
 
     import torch
@@ -395,10 +395,11 @@ def test_rate_model_is_the_raw_agent_plus_the_rate_update() -> None:
     model = torch.jit.load(str(root / "aurora-rate.pt"))
     policy = load_policy(root / "aurora.pt")
     g = torch.Generator().manual_seed(0)
-    x = torch.rand(64, 31, generator=g) * 2
-    x[:, 30] = torch.linspace(40, 1000, 64)
+    x = torch.rand(64, 31, generator=g, dtype=torch.float64) * 2
+    x[:, 30] = torch.linspace(40, 1000, 64, dtype=torch.float64) + 1e-9    # not float32-representable
     with torch.no_grad():
-        got = model(x)[:, 0].double()
-        act = policy(x[:, :30]).double()
-    want = torch.tensor([apply_action(float(r), float(a)) for r, a in zip(x[:, 30], act, strict=True)])
-    assert torch.allclose(got, want.double(), rtol=1e-5)
+        got = model(x)[:, 0]
+        act = policy(x[:, :30].float()).double()
+    assert got.dtype == torch.float64
+    want = [apply_action(float(r), float(a)) for r, a in zip(x[:, 30], act, strict=True)]
+    assert got.tolist() == want

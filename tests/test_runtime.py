@@ -211,6 +211,26 @@ def test_model_shape_errors_name_the_event_and_sizes(tmp_path: Path, tiny_model:
         load_model(scripted, plan_of(dnn_program()).dnns[0])
 
 
+
+class _Carry(torch.nn.Module):
+    """A scripted model that keeps its last input in double precision (like Aurora's rate model)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.double()[:, :3] * 1.0
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_torchscript_gets_float64_when_it_accepts_it(tmp_path: Path) -> None:
+    plan = plan_of(ACT.replace("real[2]", "real[5]") + "dnn Policy: Observe -> Act { }\n")
+    x = np.full((1, 6), 1 + 1e-12)                          # not representable in float32
+    carry, linear = tmp_path / "carry.pt", tmp_path / "linear.pt"
+    torch.jit.script(_Carry()).save(str(carry))
+    torch.jit.script(torch.nn.Sequential(torch.nn.Linear(6, 3))).save(str(linear))
+    m64, m32 = load_model(carry, plan.dnns[0]), load_model(linear, plan.dnns[0])
+    assert (m64.dtype, m32.dtype) == (np.float64, np.float32)
+    assert m64(x)[0, 0] == 1 + 1e-12                          # the double came through unrounded
+    assert m32(x).shape == (1, 3)
+
 # ---------------------------------------------------------------- modifiers and proxies
 
 RATE = """const CAP = 5

@@ -2,8 +2,10 @@
 
 Rules reason about sending rates, not about Aurora's raw action, so the shipped TorchScript model
 folds PCC-RL's rate update into the network: ``rate' = clip(rate·(1+δ) or rate/(1−δ))`` with
-``δ = 0.025·policy(history)``.  It is exactly the raw agent plus the simulator's own update
-(:func:`packet.apply_action`), which a test checks.
+``δ = 0.025·policy(history)``.  The policy runs in float32 on the float32-rounded history (as the raw
+agent does, :func:`policy.act_fn`) and the update in float64 on the double-precision rate, so the model
+is exactly the raw agent plus the simulator's own update (:func:`packet.apply_action`), bit for bit,
+which a test checks in closed loop.  bpc's runtime feeds it float64 because it accepts float64.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from .policy import PolicyNet, load_policy
 
 
 class RateModel(nn.Module):
-    """(B, 31): 30 features then the current rate -> (B, 1) next rate."""
+    """(B, 31) float64: 30 features then the current rate -> (B, 1) next rate (float64)."""
 
     def __init__(self, policy: PolicyNet):
         super().__init__()
@@ -29,9 +31,10 @@ class RateModel(nn.Module):
         self.hi = float(MAX_RATE)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        hist = x[:, : self.obs_dim]
+        x = x.double()
+        hist = x[:, : self.obs_dim].float()
         rate = x[:, self.obs_dim]
-        delta = self.scale * self.policy(hist)
+        delta = self.scale * self.policy(hist).double()
         up = rate * (1.0 + delta)
         down = rate / (1.0 - delta)
         new = torch.where(delta >= 0, up, down)
