@@ -258,15 +258,18 @@ class BatchProgram:
     def _tables(self, plan: Plan) -> None:
         """Per-slot constants: static transitions, static field values, where a DNN score comes from.
 
-        ``trans[a][state, slot]`` is the target when the slot's event decides the edge (-1: no edge
-        fires, -2: it depends on the payload or the edge keeps the event, so the edges are evaluated);
-        column ``S`` stands for an event a modifier made.
+        ``trans[a][state, slot]`` is the target when the slot's event decides the edge (the state itself
+        when no edge fires, -2 when it depends on the payload or the edge keeps the event, so the edges
+        are evaluated); column ``S`` stands for an event a modifier made.  ``touch[a]`` lists the columns
+        that move automaton ``a`` from some state: a sync whose events are all outside it skips ``a``.
         """
         S = self.S
         self.trans: list[np.ndarray | None] = []
+        self.touch: list[frozenset[int]] = []
         for ap in plan.autos:
             if not any(sp.edges for sp in ap.states):
                 self.trans.append(None)
+                self.touch.append(frozenset())
                 continue
             T = np.full((len(ap.states), S + 1), -1, dtype=np.int64)
             for si, sp in enumerate(ap.states):
@@ -283,7 +286,12 @@ class BatchProgram:
                         simple = r is True and e.bind is None and len(e.branches) == 1 and not e.branches[0].steps
                         T[si, slot.id] = e.branches[0].target if simple else -2
                         break
+            stay = T == -1
+            T[stay] = np.broadcast_to(np.arange(len(ap.states))[:, None], T.shape)[stay]   # no edge: stays
             self.trans.append(T)
+            # the slots (column S: a modified event) that can move this automaton from some state
+            self.touch.append(frozenset(np.flatnonzero((T != np.arange(len(ap.states))[:, None]).any(axis=0))
+                                        .tolist()))
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
         for name, (kind, size) in self.fields.items():
@@ -421,6 +429,16 @@ def _kth_true(m: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Per column of a (slots, rows) mask: the index of its k-th True entry."""
     cs = np.cumsum(m, axis=0)
     return np.argmax((cs > k[None, :]) & m, axis=0)
+
+
+_LOW = int(np.iinfo(np.int64).min)
+
+
+def _member(x: np.ndarray, values: Sequence[int], size: int) -> np.ndarray:
+    """``np.isin`` for small non-negative ints below ``size`` + 1, by table (a tenth of its cost)."""
+    table = np.zeros(size + 1, dtype=bool)
+    table[list(values)] = True
+    return table[x]
 
 
 def _last_true(m: np.ndarray) -> np.ndarray:
@@ -669,7 +687,8 @@ class BatchExecutor:
 
         self._sc: dict[int, np.ndarray] = {}
         req = np.zeros((S, n), dtype=bool)
-        low = np.iinfo(np.int64).min
+        low = _LOW
+        self._mod_slot: np.ndarray | None = None
         prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
         views = list(bp.static_views)
         for vs in bp.sites:
@@ -867,7 +886,7 @@ class BatchExecutor:
             self.credit_counts += credit.T
         pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
         viol: list[tuple[int, np.ndarray, int]] = []
-        slot_of = chosen if diff is None else np.where(diff, S, chosen)
+        slot_of = chosen if diff is None or self._mod_slot is None else np.where(diff, self._mod_slot, chosen)
         self._transitions(live, viol, slot_of)
         self.events += live
         if pre is not None:
@@ -988,21 +1007,21 @@ class BatchExecutor:
         names = list(dict.fromkeys(f for j in pl for f in bp.type_fields[int(bp.slot_type[j])]))
         for f in names:
             with_f = [j for j in pl if f in bp.type_fields[int(bp.slot_type[j])]]
-            rows_f = live if len(with_f) == len(pl) else live & np.isin(chosen, with_f)
+            rows_f = live if len(with_f) == len(pl) else live & _member(chosen, with_f, bp.S)
             static_js = [j for j in with_f if bp.static_has[f][j]]
             dyn = [j for j in with_f if not bp.static_has[f][j]]
             if not dyn:
                 rec[f][rows_f] = bp.static_val[f][chosen[rows_f]]
                 continue
             if static_js:
-                rows_s = live & np.isin(chosen, static_js)
+                rows_s = live & _member(chosen, static_js, bp.S)
                 rec[f][rows_s] = bp.static_val[f][chosen[rows_s]]
             while dyn:
                 j = dyn[0]
                 d = slots[j].dnn
                 group = [x for x in dyn if bp.score_field.get(x) == f and slots[x].dnn == d] if d >= 0 else []
                 if group:
-                    rows = live & np.isin(chosen, group)
+                    rows = live & _member(chosen, group, bp.S)
                     k = bp.score_of[chosen[rows]]
                     rec[f][rows] = self.scores[d][np.flatnonzero(rows), k]
                     dyn = [x for x in dyn if x not in group]
@@ -1039,6 +1058,7 @@ class BatchExecutor:
             spec = r.spec
             assert spec is not None
             vals = [(name, x(None, loc, caps, rec) if is_fn else x) for name, x, is_fn in r.values]
+            self._made(rows, S)
             rec["@type"][rows] = spec.code
             for name, x in vals:
                 arr = np.asarray(x)
@@ -1078,7 +1098,16 @@ class BatchExecutor:
         sel = one | many
         if sel.any():
             for j in np.unique(k[sel]):
-                self._write(rec, sel & (k == j), views[int(j)], self.plan.slots[int(j)].spec)
+                rows_j = sel & (k == j)
+                self._write(rec, rows_j, views[int(j)], self.plan.slots[int(j)].spec)
+                self._made(rows_j, int(j))
+
+    def _made(self, rows: np.ndarray, slot: int | np.ndarray) -> None:
+        """Note which slot's event a modifier made on ``rows`` (``S``: an event of no slot), so that
+        transitions read the static table for it instead of evaluating every edge."""
+        if self._mod_slot is None:
+            self._mod_slot = np.full(self.n, self.bp.S, dtype=np.int64)
+        self._mod_slot[rows] = slot if isinstance(slot, int) else slot[rows]
 
     def _apply_group(self, r: _VRepl, rows: np.ndarray, mi: int, E: np.ndarray,
                      views: list[dict[str, Any] | None]) -> bool:
@@ -1118,6 +1147,7 @@ class BatchExecutor:
             rec = self.rec
             rec["@type"][sel] = spec.code
             chosen = ds[k]
+            self._made(sel, chosen)
             for f in spec.fields:
                 if f.name == dp.classifier[1]:
                     rec[f.name][sel] = Sc[k, np.arange(n)][sel]
@@ -1204,22 +1234,26 @@ class BatchExecutor:
                     dst[f.name][rows] = rec[f.name][rows]
                 self.last_has[name] |= rows
         cur = self.cur
+        used = set(np.flatnonzero(np.bincount(slot_of[live], minlength=bp.S + 1)).tolist())
         for ap in plan.autos:
             a = ap.index
             T = bp.trans[a]
-            if T is None:
+            if T is None or bp.touch[a].isdisjoint(used):
                 continue
             col = cur[a]
             tgt = T[col, slot_of]
-            mv = live & (tgt >= 0) & (tgt != col)
-            dyn = live & (tgt == -2)
+            ch = live & (tgt != col)
+            if not ch.any():
+                continue
+            dyn = ch & (tgt == -2)
+            if not dyn.any():
+                new = np.where(ch, tgt, col)
+                self._after_moves(a, col, new, live, viol)
+                cur[a] = new
+                continue
+            mv = ch & ~dyn
             new = np.where(mv, tgt, col) if mv.any() else col
             moved_any = new is not col
-            if not dyn.any():
-                if moved_any:
-                    self._after_moves(a, col, new, live, viol)
-                    cur[a] = new
-                continue
             for si, edges in enumerate(bp.edges[a]):
                 if not edges:
                     continue

@@ -85,7 +85,6 @@ def run_episodes(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: 
             nxt[0] += 1
 
     if engine == "batch":
-        assert env is not None
         B = max(1, opts.batch)
         lo = (opts.start // B) * B   # batches stay aligned, so a resumed run computes the same bits
 
@@ -127,17 +126,21 @@ def _run_one(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: RunO
     return ex.run(e)
 
 
-def _run_batch(plan: Plan, env: EnvEntry, models: Sequence[Any], opts: RunOptions, episodes: list[int],
+def _run_batch(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: RunOptions, episodes: list[int],
                deliver: Callable[[EpisodeResult], None]) -> None:
     n = len(episodes)
-    if env.vec is not None:
-        venv: Any = env.vec(plan.program, n, opts.env_options)
-    else:
-        assert env.single is not None
-        venv = VecFromSingle([env.single(plan.program, opts.env_options) for _ in range(n)], plan.program)
-    obs = venv.reset([opts.seed + j for j in episodes])
-    gens_fn = getattr(venv, "selection_generators", None)
-    gens = gens_fn() if gens_fn is not None else None
+    venv: Any = None
+    obs = None
+    gens = None
+    if env is not None and plan.inputs:
+        if env.vec is not None:
+            venv = env.vec(plan.program, n, opts.env_options)
+        else:
+            assert env.single is not None
+            venv = VecFromSingle([env.single(plan.program, opts.env_options) for _ in range(n)], plan.program)
+        obs = venv.reset([opts.seed + j for j in episodes])
+        gens_fn = getattr(venv, "selection_generators", None)
+        gens = gens_fn() if gens_fn is not None else None
     if not gens:
         gens = [episode_generator(opts.seed, j) for j in episodes]
     bx = BatchExecutor(plan, episodes, opts.seed, gens, models, trace=opts.trace, max_events=opts.max_events,

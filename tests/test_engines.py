@@ -1,0 +1,78 @@
+"""The batched engine against the scalar reference: the same traces on every shipped and documented
+program, several seeds, random inputs and a batch-invariant stand-in for every DNN.
+
+The batched engine is the one `bpc run` uses for many episodes and is the one that gets optimized; the
+scalar executor is the plain reading of the semantics.  Any difference in outcome, message, counts or
+trace (event by event, with payloads, who changed what and why) is a bug in one of them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
+from bpc.compiler.frontend import load
+from bpc.compiler.lower import lower
+from bpc.runtime import CallableModel, RunOptions, build_plan
+from bpc.runtime.batch import batch_program
+from bpc.runtime.env import get_env
+from bpc.runtime.exprs import Unsupported
+from bpc.runtime.plan import Plan
+from bpc.runtime.runner import run_episodes
+
+ROOT = Path(__file__).resolve().parent.parent
+PROGRAMS = sorted([*ROOT.glob("rules/examples/*.bp"), *ROOT.glob("rules/turtlebot/*.bp"),
+                   *ROOT.glob("tests/cases/language/*.bp")])
+
+
+def stand_in(plan: Plan, d: int, seed: int) -> CallableModel:
+    """Row by row the same bits whatever the batch: a fixed random linear map, softmax for classifiers,
+    squashed into (0, 1) for regressions (so outputs stay inside typical declared domains)."""
+    dp = plan.dnns[d]
+    w = np.random.default_rng(seed + d).normal(size=(max(dp.n_out, 1), dp.n_in)) * 3
+
+    def fn(x: np.ndarray) -> np.ndarray:
+        z = (x[:, None, :].astype(np.float64) * w[None]).sum(-1)
+        if dp.classifier is not None:
+            e = np.exp(z - z.max(1, keepdims=True))
+            return e / e.sum(1, keepdims=True)
+        return 1 / (1 + np.exp(-z))
+
+    return CallableModel(fn)
+
+
+def run(plan: Plan, engine: str, seed: int, env: str | None, env_options: dict[str, str]) -> list[Any]:
+    models = [stand_in(plan, d, seed) for d in range(len(plan.dnns))]
+    opts = RunOptions(episodes=6, seed=seed, batch=6, trace=True, engine=engine, max_events=400,
+                      env_options=env_options)
+    return run_episodes(plan, get_env(env) if env else None, models, opts)
+
+
+@pytest.mark.parametrize("path", PROGRAMS, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_batched_engine_is_the_scalar_engine(path: Path) -> None:
+    plan = build_plan(lower(load(path)[1]))
+    env: str | None
+    try:
+        batch_program(plan)
+    except Unsupported as exc:                      # `bpc run` takes the scalar engine for these
+        pytest.skip(f"not batched: {exc}")
+    if plan.program.environment == "turtlebot":
+        env, env_options = "turtlebot", {"step_limit": "60"}
+    elif plan.program.environment is not None:
+        pytest.skip("the Aurora environment is compared in tests/test_aurora_rules.py")
+    elif plan.inputs:
+        env, env_options = "random", {"steps": "40"}
+    else:
+        env, env_options = None, {}
+    for seed in (0, 7):
+        a_all = run(plan, "scalar", seed, env, env_options)
+        b_all = run(plan, "batch", seed, env, env_options)
+        assert sum(r.events for r in a_all) > 0
+        for a, b in zip(a_all, b_all, strict=True):
+            assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations) == \
+                (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations)
+            assert a.trace == b.trace
