@@ -224,6 +224,9 @@ class BatchProgram:
                         r = r.orelse
             self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
             self.errors.append([i for i, x in enumerate(ap.states) if x.error])
+        # automata whose moves have side effects (_after_moves): the environment, DNNs, error states
+        self.special = np.array([ap.index == plan.env or self.choice[ap.index] is not None or bool(self.errors[ap.index])
+                                 for ap in plan.autos], dtype=bool)
         self.dnn_slots: list[np.ndarray] = []
         self.dnn_out: list[np.ndarray] = []
         for dp in plan.dnns:
@@ -260,16 +263,13 @@ class BatchProgram:
 
         ``trans[a][state, slot]`` is the target when the slot's event decides the edge (the state itself
         when no edge fires, -2 when it depends on the payload or the edge keeps the event, so the edges
-        are evaluated); column ``S`` stands for an event a modifier made.  ``touch[a]`` lists the columns
-        that move automaton ``a`` from some state: a sync whose events are all outside it skips ``a``.
+        are evaluated); column ``S`` stands for an event a modifier made.
         """
         S = self.S
         self.trans: list[np.ndarray | None] = []
-        self.touch: list[frozenset[int]] = []
         for ap in plan.autos:
             if not any(sp.edges for sp in ap.states):
                 self.trans.append(None)
-                self.touch.append(frozenset())
                 continue
             T = np.full((len(ap.states), S + 1), -1, dtype=np.int64)
             for si, sp in enumerate(ap.states):
@@ -289,9 +289,15 @@ class BatchProgram:
             stay = T == -1
             T[stay] = np.broadcast_to(np.arange(len(ap.states))[:, None], T.shape)[stay]   # no edge: stays
             self.trans.append(T)
-            # the slots (column S: a modified event) that can move this automaton from some state
-            self.touch.append(frozenset(np.flatnonzero((T != np.arange(len(ap.states))[:, None]).any(axis=0))
-                                        .tolist()))
+        # all automata in one table, (automaton, state, slot) -> target, so one gather moves them all
+        A = len(plan.autos)
+        width = max((len(ap.states) for ap in plan.autos), default=1)
+        TT = np.broadcast_to(np.arange(width)[None, :, None], (A, width, S + 1)).copy()
+        for a, T in enumerate(self.trans):
+            if T is not None:
+                TT[a, : T.shape[0]] = T
+        self.TT: np.ndarray | None = TT if any(T is not None for T in self.trans) else None
+        self.auto_col = np.arange(A)[:, None]
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
         for name, (kind, size) in self.fields.items():
@@ -465,7 +471,8 @@ class BatchExecutor:
         self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None) for e in episodes]
         self.trace = trace
         A = len(plan.autos)
-        self.cur = [np.zeros(n, dtype=np.int64) for _ in range(A)]
+        self.C = np.zeros((A, n), dtype=np.int64)       # automaton states, one row per automaton
+        self.cur = list(self.C)                           # views of its rows (never rebound)
         self.alive = np.ones(n, dtype=bool)
         self.waiting = np.zeros(n, dtype=bool)
         self.events = np.zeros(n, dtype=np.int64)
@@ -1233,58 +1240,19 @@ class BatchExecutor:
                 for f in spec.fields:
                     dst[f.name][rows] = rec[f.name][rows]
                 self.last_has[name] |= rows
-        cur = self.cur
-        used = set(np.flatnonzero(np.bincount(slot_of[live], minlength=bp.S + 1)).tolist())
-        for ap in plan.autos:
-            a = ap.index
-            T = bp.trans[a]
-            if T is None or bp.touch[a].isdisjoint(used):
-                continue
-            col = cur[a]
-            tgt = T[col, slot_of]
-            ch = live & (tgt != col)
-            if not ch.any():
-                continue
-            dyn = ch & (tgt == -2)
-            if not dyn.any():
-                new = np.where(ch, tgt, col)
-                self._after_moves(a, col, new, live, viol)
-                cur[a] = new
-                continue
-            mv = ch & ~dyn
-            new = np.where(mv, tgt, col) if mv.any() else col
-            moved_any = new is not col
-            for si, edges in enumerate(bp.edges[a]):
-                if not edges:
-                    continue
-                rows = dyn & (col == si)
-                if not rows.any():
-                    continue
-                taken: np.ndarray | None = None
-                for e in edges:
-                    if e.type_code is not None and e.type_code not in present:
-                        continue
-                    cand = rows & _as_bool(e.vmatch(rec, self.loc[a], self.caps[a], None), self.n)
-                    if taken is not None:
-                        cand &= ~taken
-                    if not cand.any():
-                        continue
-                    taken = cand if taken is None else taken | cand
-                    target, moved = self._branches(a, e, cand)
-                    if not moved.any():
-                        continue
-                    if not moved_any:
-                        new = col.copy()
-                        moved_any = True
-                    new[moved] = target[moved]
-                    if e.bind is not None:
-                        cv = self.caps[a][e.bind]
-                        cv["@type"][moved] = etype[moved]
-                        for fname in e.bind_fields:
-                            cv[fname][moved] = rec[fname][moved]
-            if moved_any:
-                self._after_moves(a, col, new, live, viol)
-                cur[a] = new
+        C = self.C
+        if bp.TT is not None:
+            tgt = bp.TT[bp.auto_col, C, slot_of[None, :]]
+            ch = (tgt != C) & live[None, :]
+            if ch.any():
+                dyn = ch & (tgt == -2)
+                NEW = np.where(ch & ~dyn, tgt, C)
+                for a in np.flatnonzero(dyn.any(axis=1)).tolist():
+                    self._dynamic_edges(a, dyn[a], present, NEW[a])
+                moved = (NEW != C).any(axis=1)
+                for a in np.flatnonzero(moved & bp.special).tolist():
+                    self._after_moves(a, C[a], NEW[a], live, viol)
+                C[...] = NEW
         if plan.env is not None and not plan.has_outputs:
             for name in plan.inputs:
                 spec = plan.specs[name]
@@ -1302,6 +1270,35 @@ class BatchExecutor:
                     self.env_has[name] &= ~same
                     self.waiting |= same
         rec.masks = None
+
+    def _dynamic_edges(self, a: int, dyn: np.ndarray, present: set[int], new: np.ndarray) -> None:
+        """Rows of automaton ``a`` whose move depends on the payload: its edges in order, first match."""
+        rec, col = self.rec, self.C[a]
+        for si, edges in enumerate(self.bp.edges[a]):
+            if not edges:
+                continue
+            rows = dyn & (col == si)
+            if not rows.any():
+                continue
+            taken: np.ndarray | None = None
+            for e in edges:
+                if e.type_code is not None and e.type_code not in present:
+                    continue
+                cand = rows & _as_bool(e.vmatch(rec, self.loc[a], self.caps[a], None), self.n)
+                if taken is not None:
+                    cand &= ~taken
+                if not cand.any():
+                    continue
+                taken = cand if taken is None else taken | cand
+                target, moved = self._branches(a, e, cand)
+                if not moved.any():
+                    continue
+                new[moved] = target[moved]
+                if e.bind is not None:
+                    cv = self.caps[a][e.bind]
+                    cv["@type"][moved] = rec["@type"][moved]
+                    for fname in e.bind_fields:
+                        cv[fname][moved] = rec[fname][moved]
 
     def _branches(self, a: int, e: _VEdge, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if len(e.branches) == 1 and not e.branches[0][1]:

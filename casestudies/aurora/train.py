@@ -36,7 +36,15 @@ from numpy.typing import NDArray
 from torch import nn
 
 from .env import AuroraVecEnv, SimName
-from .packet import EPISODE_MIS, OBS_DIM
+from .packet import (
+    EPISODE_MIS,
+    OBS_DIM,
+    REWARD_LATENCY,
+    REWARD_LOSS,
+    REWARD_SCALE,
+    REWARD_THROUGHPUT,
+    LinkParams,
+)
 from .policy import PolicyNet, ValueNet, act_fn
 
 # Link seeds: evaluation 0..49, validation for model selection, training and cloning far away.
@@ -199,13 +207,19 @@ def behaviour_clone(
 # ---------------------------------------------------------------------------------------------- PPO
 @dataclass
 class PPOConfig:
-    """PPO hyper-parameters of CASESTUDIES.md §A (n_envs x rollout_len = 8192 steps per batch)."""
+    """PPO hyper-parameters (n_envs x rollout_len = 8192 steps per batch, as CASESTUDIES.md §A asks).
+
+    The spec's Adam 1e-3 for both nets (``lr=1e-3, critic_lr=None``) wrecks the sharp cloned policy in
+    its first updates; fine-tuning uses a small actor step, its own critic step, a long critic-only
+    warm-up, a narrow exploration noise and a tight KL stop.
+    """
 
     n_envs: int = 32
     rollout_len: int = 256
     epochs: int = 4
     minibatch: int = 2048
-    lr: float = 1e-3
+    lr: float = 1e-3  # the actor's (and log-std's) Adam step size
+    critic_lr: float | None = None  # the critic's; None = ``lr``
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
@@ -213,11 +227,25 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     init_log_std: float = -0.7
     reward_scale: float = 0.1  # rewards x this for the critic's targets only; advantages are normalized
+    # Subtract each link's ideal per-MI reward (full bandwidth, empty queue, only the random loss) from
+    # every step's reward. Episodes have a fixed length, so this shifts each episode's return by a
+    # constant of its link and leaves the optimal policy unchanged, but it takes out of the critic's
+    # targets what the observation cannot show (the bandwidth scales the reward by up to 5x).
+    link_baseline: bool = False
     value_warmup_batches: int = 4
-    # Stop an update's epochs once the KL to the rollout policy passes this (None: never). Not one of
-    # the spec's settings; it bounds how far an update drifts, though a single Adam step at 1e-3 from the
-    # cloned network can already overshoot it.
+    # Stop an update's epochs once the exact KL to the rollout policy passes this (None: never). Not one
+    # of the spec's settings; it bounds how far an update drifts.
     target_kl: float | None = 0.02
+
+
+def link_reward_baseline(links: Sequence[LinkParams]) -> NDArray[np.float64]:
+    """Per-MI reward of an ideal sender on each link: throughput bw (1 - loss), RTT 2 delay, loss = random loss."""
+    bw = np.array([lk.bandwidth for lk in links])
+    delay = np.array([lk.delay for lk in links])
+    p = np.array([lk.loss for lk in links])
+    return REWARD_SCALE * (
+        REWARD_THROUGHPUT * bw * (1.0 - p) - REWARD_LATENCY * 2.0 * delay - REWARD_LOSS * p
+    )
 
 
 def gae(
@@ -324,6 +352,7 @@ def collect(
     }
     std = log_std.detach().exp()
     for t in range(t_len):
+        base = link_reward_baseline(env.links) if cfg.link_baseline else 0.0  # before a reset replaces them
         with torch.no_grad():
             dist = torch.distributions.Normal(policy(obs), std)
             act = dist.sample()
@@ -332,7 +361,7 @@ def collect(
             buf["val"][t] = value(obs)
         nobs, rew, term, trunc, info = env.step(act.double().numpy())
         running += rew
-        rew_t = torch.as_tensor(rew * cfg.reward_scale, dtype=torch.float32)
+        rew_t = torch.as_tensor((rew - base) * cfg.reward_scale, dtype=torch.float32)
         if trunc.any():  # time limit, not failure: bootstrap from the ended episode's last observation
             with torch.no_grad():
                 fv = value(torch.as_tensor(info["final_obs"][trunc]))
@@ -364,6 +393,7 @@ def train(
     *,
     ppo: PPOConfig | None = None,
     bc_rounds: int = 6,
+    train_sim: SimName = "fluid",
     count_noise: bool = True,
     select_every: int = 10,
     select_links: int = VALID_LINKS_PACKET,
@@ -410,9 +440,9 @@ def train(
 
     log_std = nn.Parameter(torch.full((), cfg.init_log_std))
     opt_pi = torch.optim.Adam([*policy.parameters(), log_std], lr=cfg.lr)
-    opt_v = torch.optim.Adam(value.parameters(), lr=cfg.lr)
+    opt_v = torch.optim.Adam(value.parameters(), lr=cfg.critic_lr or cfg.lr)
     gen = torch.Generator().manual_seed(seed)
-    env = AuroraVecEnv(cfg.n_envs, sim="fluid", auto_reset=True, count_noise=count_noise)
+    env = AuroraVecEnv(cfg.n_envs, sim=train_sim, auto_reset=True, count_noise=count_noise)
     obs = torch.as_tensor(env.reset(seed=TRAIN_LINK_SEEDS + seed * 100_000)[0])
     returns: list[float] = []
     running = np.zeros(cfg.n_envs)
@@ -460,7 +490,7 @@ def train(
         "seed": seed,
         "steps_total": steps,
         "steps_chosen": best_steps,
-        "training_simulator": "fluid" + (" with integer counts" if count_noise else ""),
+        "training_simulator": train_sim + (" with integer counts" if count_noise and train_sim == "fluid" else ""),
         "train_seconds": round(train_seconds, 1),
         "warm_start": {"method": "DAgger behaviour cloning of the heuristic teacher", **(bc_stats or {})},
         "ppo": asdict(cfg),
@@ -526,8 +556,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=1_500_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--bc-rounds", type=int, default=6)
+    ap.add_argument("--train-sim", choices=("fluid", "packet"), default=None, help="training simulator")
+    ap.add_argument("--no-final-eval", action="store_true", help="skip the 50-link evaluation")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a PPOConfig field"
+    )
     args = ap.parse_args(argv)
-    card = train(args.out, args.steps, args.seed, bc_rounds=args.bc_rounds)
+    cfg = PPOConfig()
+    for item in args.set:
+        name, _, text = item.partition("=")
+        if name not in PPOConfig.__dataclass_fields__:
+            ap.error(f"--set: no PPOConfig field {name!r}")
+        setattr(cfg, name, json.loads(text))
+    kw: dict[str, Any] = {"train_sim": args.train_sim} if args.train_sim else {}
+    card = train(
+        args.out, args.steps, args.seed, ppo=cfg, bc_rounds=args.bc_rounds, final_eval=not args.no_final_eval, **kw
+    )
     print(json.dumps(card.get("evaluation", {}), indent=1))
     if args.ship:
         dest = Path(args.ship)
