@@ -577,7 +577,8 @@ class BatchExecutor:
                     arr = np.array([f.members.index(x) if not isinstance(x, str) else
                                     [m.member for m in f.members].index(x) for x in arr], dtype=np.int64)
                 view[f.name][rows] = arr
-                if f.kind in ("real", "vec") and (f.lo is not None or f.hi is not None) and len(rows):
+                if f.kind in ("real", "vec") and (f.lo is not None or f.hi is not None) and len(rows) \
+                        and ((f.lo is not None and arr.min() < f.lo) or (f.hi is not None and arr.max() > f.hi)):
                     a2 = arr.reshape(len(rows), -1) if arr.ndim else np.full((len(rows), 1), float(arr))
                     out = np.zeros(a2.shape, dtype=bool)
                     if f.lo is not None:
@@ -707,6 +708,8 @@ class BatchExecutor:
                 views[int(vs.slots[0])] = self.env_obs[name]
             elif kind == "dnn":
                 act = act & self.dnn_has[vs.site.dnn]
+                if not act.any():          # no row requests these slots: their views are never read
+                    continue
                 self._dnn_views(vs.site, views)
             elif kind == "replay":
                 name = vs.site.spec.name
@@ -857,11 +860,13 @@ class BatchExecutor:
             diff = last_changed & live
         else:
             diff = self._differs(rec, snap) & live
-        if diff is not None and diff.any():
+        # a modified event is blocked only if no slot made it: a `pick` takes enabled slots only
+        check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == S)
+        if check is not None and check.any():
             bad = np.zeros(n, dtype=bool)
             who = np.full(n, -1, dtype=np.int64)
             for b, act in active_blocks:
-                m = diff & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
+                m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
                 who = np.where(m & (who < 0), b.auto, who)
                 bad |= m
             if bad.any():
@@ -1010,14 +1015,15 @@ class BatchExecutor:
         """Write the chosen slots' events: static values by table, DNN scores by one gather."""
         bp, slots = self.bp, self.plan.slots
         pl = present.tolist()
-        rec["@type"][live] = bp.slot_type[chosen[live]]
+        every: Any = slice(None) if live.all() else live        # all rows: plain gathers, no masks
+        rec["@type"][every] = bp.slot_type[chosen[every]]
         names = list(dict.fromkeys(f for j in pl for f in bp.type_fields[int(bp.slot_type[j])]))
         for f in names:
             with_f = [j for j in pl if f in bp.type_fields[int(bp.slot_type[j])]]
-            rows_f = live if len(with_f) == len(pl) else live & _member(chosen, with_f, bp.S)
             static_js = [j for j in with_f if bp.static_has[f][j]]
             dyn = [j for j in with_f if not bp.static_has[f][j]]
             if not dyn:
+                rows_f = every if len(with_f) == len(pl) else live & _member(chosen, with_f, bp.S)
                 rec[f][rows_f] = bp.static_val[f][chosen[rows_f]]
                 continue
             if static_js:
@@ -1027,6 +1033,10 @@ class BatchExecutor:
                 j = dyn[0]
                 d = slots[j].dnn
                 group = [x for x in dyn if bp.score_field.get(x) == f and slots[x].dnn == d] if d >= 0 else []
+                if group and len(group) == len(pl) and isinstance(every, slice):
+                    rec[f][:] = self.scores[d][np.arange(self.n), bp.score_of[chosen]]
+                    dyn = []
+                    continue
                 if group:
                     rows = live & _member(chosen, group, bp.S)
                     k = bp.score_of[chosen[rows]]
@@ -1382,7 +1392,10 @@ class BatchExecutor:
         for name in dp.input_fields or tuple(f.name for f in dp.input.fields):
             x = self.rec[name]
             cols.append(x if x.ndim == 2 else x[:, None])
-        self.dnn_x[d][: self.n][rows] = np.concatenate(cols, axis=1)[rows]
+        if len(cols) > 1 and rows.all():
+            np.concatenate(cols, axis=1, out=self.dnn_x[d][: self.n])
+        else:
+            self.dnn_x[d][: self.n][rows] = np.concatenate(cols, axis=1)[rows]
 
     # ------------------------------------------------------------------ diagnostics and traces
     def _row_event(self, view: dict[str, Any], i: int, slot: int = -1) -> Event:
