@@ -189,14 +189,14 @@ class BatchProgram:
         self.sites: list[_VSite] = []
         self.blocks: list[_VBlock] = []
         self.edges: list[list[list[_VEdge]]] = []
-        self.mods: list[list[list[tuple[list[VFn], _VRepl, int]]]] = []
+        self.mods: list[list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]]] = []
         self.choice: list[np.ndarray | None] = []
         self.errors: list[list[int]] = []
         for ap in plan.autos:
             scope = Scope(ap.captures, frozenset(ap.locals))
             mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
             a_edges: list[list[_VEdge]] = []
-            a_mods: list[list[tuple[list[VFn], _VRepl, int]]] = []
+            a_mods: list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]] = []
             for si, sp in enumerate(ap.states):
                 for site in sp.sites:
                     self.sites.append(self._site(ap.index, si, site, scope))
@@ -213,7 +213,8 @@ class BatchProgram:
                     es.append(_VEdge(tc, vm, brs, e.bind, bf))
                 a_edges.append(es)
                 a_mods.append([([compile_vmatch(m, mscope, self.codes, self.type_code) for m, _ in mp.matches],
-                                self._repl(mp.replacement, mscope), self.auto_src[ap.index]) for mp in sp.modifies])
+                                self._repl(mp.replacement, mscope), _match_types(mp.matches, self.type_code))
+                               for mp in sp.modifies])
             self.edges.append(a_edges)
             self.mods.append(a_mods)
             for rules in a_mods:
@@ -293,9 +294,9 @@ class BatchProgram:
         A = len(plan.autos)
         width = max((len(ap.states) for ap in plan.autos), default=1)
         TT = np.broadcast_to(np.arange(width)[None, :, None], (A, width, S + 1)).copy()
-        for a, T in enumerate(self.trans):
-            if T is not None:
-                TT[a, : T.shape[0]] = T
+        for a, Ta in enumerate(self.trans):
+            if Ta is not None:
+                TT[a, : Ta.shape[0]] = Ta
         self.TT: np.ndarray | None = TT if any(T is not None for T in self.trans) else None
         self.auto_col = np.arange(A)[:, None]
         self.static_val: dict[str, np.ndarray] = {}
@@ -438,6 +439,13 @@ def _kth_true(m: np.ndarray, k: np.ndarray) -> np.ndarray:
 
 
 _LOW = int(np.iinfo(np.int64).min)
+
+
+def _match_types(matches: Sequence[tuple[Any, Any]], type_code: dict[str, int]) -> frozenset[int] | None:
+    """The event types a modify clause can match (``None``: `any`, every type)."""
+    if any(m.event is None for m, _ in matches):
+        return None
+    return frozenset(type_code[m.event] for m, _ in matches)
 
 
 def _member(x: np.ndarray, values: Sequence[int], size: int) -> np.ndarray:
@@ -824,6 +832,7 @@ class BatchExecutor:
         proposed = chosen
         # modifiers
         order: list[tuple[str, np.ndarray]] = []
+        present_types = set(bp.slot_type[present_slots].tolist())
         snap: dict[str, np.ndarray] | None = None
         applied = 0
         last_changed = np.zeros(n, dtype=bool)
@@ -835,7 +844,9 @@ class BatchExecutor:
                 if not rows_s.any():
                     continue
                 done_r = np.zeros(n, dtype=bool)
-                for vms, repl, _src in rules:
+                for vms, repl, types in rules:
+                    if types is not None and types.isdisjoint(present_types):
+                        continue                          # no row triggered an event this rule matches
                     hit = np.zeros(n, dtype=bool)
                     for vm in vms:
                         hit |= _as_bool(vm(rec, self.loc[mi], self.caps[mi], None), n)
@@ -854,6 +865,7 @@ class BatchExecutor:
                     last_changed = changed
                     if changed.any():
                         order.append((plan.autos[mi].source, changed))
+                        present_types.update(np.unique(rec["@type"][changed]).tolist())   # later clauses see it
         if snap is None:
             diff = None
         elif applied == 1:
