@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
-from bpc.compiler.frontend import load
+from bpc.compiler.frontend import check_source, load
 from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, RunOptions, build_plan
 from bpc.runtime.batch import batch_program
@@ -27,6 +27,10 @@ from bpc.runtime.runner import run_episodes
 ROOT = Path(__file__).resolve().parent.parent
 PROGRAMS = sorted([*ROOT.glob("rules/examples/*.bp"), *ROOT.glob("rules/turtlebot/*.bp"),
                    *ROOT.glob("tests/cases/language/*.bp")])
+
+
+def load_text(text: str) -> Any:
+    return check_source(text, "<test>")
 
 
 def stand_in(plan: Plan, d: int, seed: int) -> CallableModel:
@@ -75,4 +79,36 @@ def test_batched_engine_is_the_scalar_engine(path: Path) -> None:
         for a, b in zip(a_all, b_all, strict=True):
             assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations) == \
                 (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations)
+            assert a.trace == b.trace
+
+
+CHAINED = """input  event In(x: real 0..1)
+output event A(v: real 0..1)
+output event B(v: real 0..1)
+event Tick
+scenario Send { loop { o = wait In
+  request A(v = o.x) wait B } }
+scenario Ticks { loop { wait In
+  request Tick } }
+modifier Swap { state s { modify A as a if a.v > 0.5 -> B(v = a.v) } }
+modifier Cap  { state s {
+  modify B as b if b.v > 0.8 -> B(v = 0.8)
+  on Tick -> t }
+  state t { on Tick -> s } }
+property Bound { loop { e = wait B
+  assert e.v <= 0.8, "over" } }
+"""
+
+
+def test_engines_agree_on_chained_modifiers() -> None:
+    """A later modifier sees the type an earlier one made (Swap turns A into B, Cap caps B when on)."""
+    plan = build_plan(lower(load_text(CHAINED)))
+    for seed in (0, 3):
+        a_all = run(plan, "scalar", seed, "random", {"steps": "30"})
+        b_all = run(plan, "batch", seed, "random", {"steps": "30"})
+        capped = [ln for r in a_all for ln in r.trace if ln.get("changed_by") == ["Swap", "Cap"]]
+        assert capped and all(ln["payload"]["v"] == 0.8 for ln in capped)
+        assert any(r.violations for r in a_all)             # Cap is off every other Tick
+        for a, b in zip(a_all, b_all, strict=True):
+            assert (a.outcome, a.events, a.overrides, a.violations) == (b.outcome, b.events, b.overrides, b.violations)
             assert a.trace == b.trace
