@@ -299,6 +299,7 @@ class BatchProgram:
                 TT[a, : Ta.shape[0]] = Ta
         self.TT: np.ndarray | None = TT if any(T is not None for T in self.trans) else None
         self.auto_col = np.arange(A)[:, None]
+        self.dyn_states = [[] if Ta is None else np.flatnonzero((Ta == -2).any(axis=1)).tolist() for Ta in self.trans]
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
         for name, (kind, size) in self.fields.items():
@@ -1296,12 +1297,15 @@ class BatchExecutor:
     def _dynamic_edges(self, a: int, dyn: np.ndarray, present: set[int], new: np.ndarray) -> None:
         """Rows of automaton ``a`` whose move depends on the payload: its edges in order, first match."""
         rec, col = self.rec, self.C[a]
-        for si, edges in enumerate(self.bp.edges[a]):
-            if not edges:
-                continue
-            rows = dyn & (col == si)
-            if not rows.any():
-                continue
+        states = self.bp.dyn_states[a]
+        for si in states:
+            edges = self.bp.edges[a][si]
+            if len(states) == 1:
+                rows = dyn                          # only this state has payload-dependent edges
+            else:
+                rows = dyn & (col == si)
+                if not rows.any():
+                    continue
             taken: np.ndarray | None = None
             for e in edges:
                 if e.type_code is not None and e.type_code not in present:
@@ -1312,6 +1316,9 @@ class BatchExecutor:
                 if not cand.any():
                     continue
                 taken = cand if taken is None else taken | cand
+                if e.bind is None and len(e.branches) == 1 and not e.branches[0][1]:
+                    new[cand] = e.branches[0][0]      # one plain target: no locals, no capture
+                    continue
                 target, moved = self._branches(a, e, cand)
                 if not moved.any():
                     continue
