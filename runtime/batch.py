@@ -470,14 +470,16 @@ class BatchExecutor:
 
     def __init__(self, plan: Plan, episodes: Sequence[int], seed: int, gens: Sequence[np.random.Generator],
                  models: Sequence[Any], *, trace: bool = False, max_events: int | None = None,
-                 pad_to: int = 0) -> None:
+                 pad_to: int = 0, record: bool = False) -> None:
         self.plan = plan
         self.bp = bp = batch_program(plan)
         n = self.n = len(episodes)
         self.models = list(models)
         self.max_events = max_events
         self.unif = UniformBuffers(gens)
-        self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None) for e in episodes]
+        self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None,
+                                      triggered=[] if record else None) for e in episodes]
+        self.record = record
         self.trace = trace
         A = len(plan.autos)
         self.C = np.zeros((A, n), dtype=np.int64)       # automaton states, one row per automaton
@@ -910,6 +912,11 @@ class BatchExecutor:
                 credit[bp.src_index[s]] |= m
             self.credit_counts += credit.T
         pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
+        if self.record:
+            for k, i in enumerate(np.flatnonzero(live).tolist()):
+                got = self.results[i].triggered
+                assert got is not None
+                got.append(pre[k][1] if pre is not None else self._row_event(rec, i))
         viol: list[tuple[int, np.ndarray, int]] = []
         slot_of = chosen if diff is None or self._mod_slot is None else np.where(diff, self._mod_slot, chosen)
         self._transitions(live, viol, slot_of)

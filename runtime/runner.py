@@ -144,7 +144,7 @@ def _run_batch(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: Ru
     if not gens:
         gens = [episode_generator(opts.seed, j) for j in episodes]
     bx = BatchExecutor(plan, episodes, opts.seed, gens, models, trace=opts.trace, max_events=opts.max_events,
-                       pad_to=opts.batch)
+                       pad_to=opts.batch, record=opts.record)
 
     def done(rs: list[EpisodeResult]) -> None:
         for r in rs:

@@ -52,7 +52,7 @@ def stand_in(plan: Plan, d: int, seed: int) -> CallableModel:
 def run(plan: Plan, engine: str, seed: int, env: str | None, env_options: dict[str, str]) -> list[Any]:
     models = [stand_in(plan, d, seed) for d in range(len(plan.dnns))]
     opts = RunOptions(episodes=6, seed=seed, batch=6, trace=True, engine=engine, max_events=400,
-                      env_options=env_options)
+                      env_options=env_options, record=True)
     return run_episodes(plan, get_env(env) if env else None, models, opts)
 
 
@@ -80,6 +80,7 @@ def test_batched_engine_is_the_scalar_engine(path: Path) -> None:
             assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations) == \
                 (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations)
             assert a.trace == b.trace
+            assert a.triggered is not None and [str(e) for e in a.triggered] == [str(e) for e in b.triggered or []]
 
 
 CHAINED = """input  event In(x: real 0..1)
@@ -112,3 +113,4 @@ def test_engines_agree_on_chained_modifiers() -> None:
         for a, b in zip(a_all, b_all, strict=True):
             assert (a.outcome, a.events, a.overrides, a.violations) == (b.outcome, b.events, b.overrides, b.violations)
             assert a.trace == b.trace
+            assert a.triggered is not None and [str(e) for e in a.triggered] == [str(e) for e in b.triggered or []]
