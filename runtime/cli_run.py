@@ -70,6 +70,19 @@ class RunUsageError(Exception):
     pass
 
 
+def _probe_env(env: Any, plan: Any, options: dict[str, str]) -> None:
+    """Build the environment once before the run, so that a bad option value is a usage error."""
+    try:
+        if env.vec is not None:
+            env.vec(plan.program, 1, options)
+        else:
+            env.single(plan.program, options)
+    except (ValueError, TypeError, KeyError) as exc:
+        opts = ", ".join(f"{k}={v}" for k, v in options.items())
+        raise RunUsageError(f"the environment `{env.name}` cannot run this program"
+                            f"{f' with {opts}' if opts else ''}: {exc}") from None
+
+
 def _kv(items: Sequence[str], what: str) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items:
@@ -164,6 +177,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise RunUsageError("--episodes and --seed must not be negative, --batch must be at least 1")
     max_events = args.max_events if args.max_events is not None else (10_000 if standalone else 1_000_000)
     env_options = _kv(args.env_opt, "--env-opt")
+    if env is not None and (bad := env.unknown_options(env_options)):
+        raise RunUsageError("; ".join(bad))
+    if env is not None and plan.inputs:
+        _probe_env(env, plan, env_options)
     opts = RunOptions(episodes=episodes, seed=args.seed, batch=args.batch, trace=args.trace,
                       max_events=max_events, engine=args.engine, env_options=env_options,
                       record=standalone and episodes == 1 and not args.quiet)

@@ -82,6 +82,22 @@ class EnvEntry:
     single: SingleFactory | None
     vec: VecFactory | None
     description: str = ""
+    options: tuple[str, ...] | None = None     # the `--env-opt` keys it reads (None: not declared)
+
+    def unknown_options(self, given: Mapping[str, str]) -> list[str]:
+        """Messages for option keys this environment does not read (a misspelling is not ignored)."""
+        if self.options is None:
+            return []
+        import difflib
+
+        out = []
+        for k in given:
+            if k not in self.options:
+                near = difflib.get_close_matches(k, self.options, n=1)
+                hint = f"; did you mean `{near[0]}`?" if near else ""
+                out.append(f"the environment `{self.name}` has no option `{k}`{hint} "
+                           f"(it reads: {', '.join(self.options) or 'none'})")
+        return out
 
 
 _REGISTRY: dict[str, EnvEntry] = {}
@@ -89,11 +105,14 @@ _DISCOVERED = False
 
 
 def register_env(name: str, *, single: SingleFactory | None = None, vec: VecFactory | None = None,
-                 description: str = "") -> None:
-    """Make an environment available to ``bpc run --env NAME`` (re-registering replaces it)."""
+                 description: str = "", options: Sequence[str] | None = None) -> None:
+    """Make an environment available to ``bpc run --env NAME`` (re-registering replaces it).
+
+    ``options`` lists the ``--env-opt`` keys the environment reads; when given, any other key is a
+    usage error naming the closest known one."""
     if single is None and vec is None:
         raise ValueError("register_env needs a single or a vectorized factory")
-    _REGISTRY[name] = EnvEntry(name, single, vec, description)
+    _REGISTRY[name] = EnvEntry(name, single, vec, description, None if options is None else tuple(options))
 
 
 def _discover() -> None:
@@ -208,7 +227,8 @@ class RandomEnv:
 
 
 register_env("random", single=lambda program, options: RandomEnv(program, options),
-             description="uniform random inputs from the declared domains; option steps=N (100)")
+             description="uniform random inputs from the declared domains; option steps=N (100)",
+             options=("steps",))
 
 
 # ---------------------------------------------------------------- adapters between the protocols

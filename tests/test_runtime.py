@@ -434,6 +434,17 @@ def test_cli_reports_bad_models_as_input_errors(tmp_path: Path, tiny_model: Path
     assert "`Observe` has 5 (x: 4, t: 1)" in capsys.readouterr().err
 
 
+def test_cli_env_options_are_checked(capsys: pytest.CaptureFixture[str]) -> None:
+    turtle = str(ROOT / "rules/turtlebot/plain.bp")
+    assert cli(turtle, "--episodes", "1", "--env-opt", "step_limt=50") == 2
+    err = capsys.readouterr().err
+    assert "no option `step_limt`; did you mean `step_limit`?" in err and "Traceback" not in err
+    assert cli(turtle, "--episodes", "1", "--env-opt", "step_limit=abc") == 2
+    err = capsys.readouterr().err
+    assert "cannot run this program with step_limit=abc: invalid literal" in err
+    assert cli(turtle, "--episodes", "1", "--env-opt", "step_limit=5", "--quiet") == 0
+
+
 def test_resume_after_an_interruption_gives_the_same_bytes(tmp_path: Path, tiny_model: Path,
                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     prog = tmp_path / "p.bp"

@@ -167,4 +167,5 @@ class AuroraRuntimeEnv:
 
 register_env("aurora", single=lambda program, options: AuroraRuntimeEnv(program, options),
              description="packet-level Aurora link (MonitorInterval -> any output with a `rate`); options "
-             "mis=N (400), competitor=pcc-ixp, competitors=K, competitor_start=S, competitor_stop=S")
+             "mis=N (400), competitor=pcc-ixp, competitors=K, competitor_start=S, competitor_stop=S",
+             options=("mis", "competitor", "competitors", "competitor_start", "competitor_stop", "input"))

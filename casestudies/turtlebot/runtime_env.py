@@ -89,4 +89,5 @@ def _row(fields: Mapping[str, np.ndarray]) -> dict[str, Any]:
 
 register_env("turtlebot", single=lambda program, options: TurtlebotSingle(program, options),
              vec=lambda program, n, options: TurtlebotVec(program, n, options),
-             description="2-D Turtlebot3 mapless navigation (Observe -> Act); option step_limit=N (1500)")
+             description="2-D Turtlebot3 mapless navigation (Observe -> Act); option step_limit=N (1500)",
+             options=("step_limit", "input", "output"))
