@@ -299,6 +299,9 @@ class BatchProgram:
                 TT[a, : Ta.shape[0]] = Ta
         self.TT: np.ndarray | None = TT if any(T is not None for T in self.trans) else None
         self.auto_col = np.arange(A)[:, None]
+        self.HOT = np.zeros((A, width), dtype=bool)                      # (automaton, state) -> hot
+        for ap in plan.autos:
+            self.HOT[ap.index, : len(ap.states)] = [st.ir.hot for st in ap.states]
         self.dyn_states = [[] if Ta is None else np.flatnonzero((Ta == -2).any(axis=1)).tolist() for Ta in self.trans]
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
@@ -544,10 +547,20 @@ class BatchExecutor:
     # ------------------------------------------------------------------ outcomes
     def _finish(self, rows: np.ndarray, outcome: str, messages: Sequence[str] | str = "") -> None:
         idx = np.flatnonzero(rows & self.alive)
+        hot = self.bp.HOT[self.bp.auto_col, self.C[:, idx]] if idx.size else None      # (automata, rows)
         for j, i in enumerate(idx):
             r = self.results[i]
             r.outcome = outcome
             r.message = messages if isinstance(messages, str) else messages[j]
+            assert hot is not None
+            if hot[:, j].any():
+                autos = [self.plan.autos[a] for a in np.flatnonzero(hot[:, j]).tolist()]
+                r.hot = [ap.name for ap in autos]
+                if outcome == "terminal":
+                    for ap in autos:
+                        self.viol_counts[i, self.bp.auto_src[ap.index]] += 1
+                    if not r.message:
+                        r.message = f"terminated while hot: {', '.join(r.hot)}"
         self.alive[idx] = False
 
     def _final(self, i: int) -> EpisodeResult:

@@ -314,7 +314,7 @@ def _sources(plan: Any) -> list[str]:
 def _viol_sources(plan: Any) -> list[str]:
     out: list[str] = []
     for ap in plan.autos:
-        if any(s.error for s in ap.states) and ap.source not in out:
+        if any(s.error or s.ir.hot for s in ap.states) and ap.source not in out:
             out.append(ap.source)
     return out
 
@@ -331,6 +331,7 @@ def _row(r: Any, plan: Any) -> dict[str, Any]:
         row[f"override.{s}"] = r.overrides.get(s, 0)
     for s in _viol_sources(plan):
         row[f"violations.{s}"] = r.violations.get(s, 0)
+    row["hot"] = " ".join(r.hot)
     row["message"] = r.message
     return row
 
@@ -345,7 +346,7 @@ class RunWriter:
         self.episodes = episodes
         self.agg = Aggregate(plan)
         self.columns = CSV_BASE + [f"override.{s}" for s in self.agg.sources] + \
-            [f"violations.{s}" for s in self.agg.viol_sources] + ["message"]
+            [f"violations.{s}" for s in self.agg.viol_sources] + ["hot", "message"]
         out.mkdir(parents=True, exist_ok=True)
         self.csv_path, self.trace_path, self.summary_path = out / "episodes.csv", out / "trace.jsonl", out / "summary.json"
         self.done = 0

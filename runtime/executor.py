@@ -70,10 +70,19 @@ class EpisodeResult:
     violations: dict[str, int] = field(default_factory=dict)
     trace: list[dict[str, Any]] | None = None
     triggered: list[Event] | None = None
+    hot: list[str] = field(default_factory=list)   # automata in a hot state when the episode ended
 
     @property
     def failed(self) -> bool:
         return self.outcome in VIOLATION_OUTCOMES or bool(self.violations)
+
+
+def note_hot_termination(res: EpisodeResult, sources: Sequence[str]) -> None:
+    """The program terminated while scenarios were hot: a liveness violation of each (as in check)."""
+    for src in sources:
+        res.violations[src] = res.violations.get(src, 0) + 1
+    if not res.message:
+        res.message = f"terminated while hot: {', '.join(res.hot)}"
 
 
 def normalize_inputs(plan: Plan, obs: Any) -> dict[str, Mapping[str, Any]]:
@@ -273,6 +282,10 @@ class Executor:
             self.done = True
             self.res.outcome = outcome
             self.res.message = message
+            hot = [ap for ap in self.plan.autos if ap.states[self.cur[ap.index]].ir.hot]
+            self.res.hot = [ap.name for ap in hot]
+            if outcome == "terminal" and hot:
+                note_hot_termination(self.res, [ap.source for ap in hot])
 
     # ------------------------------------------------------------------ one sync
     def _site_events(self, site: Any, ai: int) -> Sequence[Event]:

@@ -516,3 +516,31 @@ def test_env_factory_from_the_working_folder(tmp_path: Path, monkeypatch: pytest
 
     with pytest.raises(EnvNotFound, match="must take"):
         get_env("myenvs:bad")
+
+
+HOT_END = """event A
+event B
+scenario Obliged { wait A hot
+  request B }
+scenario Once { request B }
+"""
+
+
+@pytest.mark.parametrize("engine", ["scalar", "batch"])
+def test_terminating_while_hot_is_a_liveness_violation(engine: str) -> None:
+    rs = run_episodes(plan_of(HOT_END), None, [], RunOptions(episodes=2, engine=engine, batch=2))
+    for r in rs:
+        assert (r.outcome, r.hot, r.violations) == ("terminal", ["Obliged"], {"Obliged": 1})
+        assert r.message == "terminated while hot: Obliged" and r.failed
+
+
+@pytest.mark.parametrize("engine", ["scalar", "batch"])
+def test_an_episode_cut_while_hot_lists_it_without_a_violation(engine: str) -> None:
+    text = ACT + """dnn Policy: Observe -> Act { }
+scenario Eventually { loop { wait Act(Left) hot
+  wait Act(Right) } }
+"""
+    rs = run_episodes(plan_of(text), get_env("test-seq"), [fixed_scores(0.6, 0.3, 0.1)],
+                      RunOptions(episodes=2, engine=engine, batch=2, env_options={"steps": "5"}))
+    # argmax always says Forward: Eventually stays hot until the environment ends the episode
+    assert [(r.outcome, r.hot, r.violations) for r in rs] == [("done", ["Eventually"], {})] * 2
