@@ -926,10 +926,10 @@ class BatchExecutor:
             self.credit_counts += credit.T
         pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
         if self.record:
-            for k, row in enumerate(np.flatnonzero(live).tolist()):
+            for pos, row in enumerate(np.flatnonzero(live).tolist()):
                 got = self.results[row].triggered
                 assert got is not None
-                got.append(pre[k][1] if pre is not None else self._row_event(rec, row))
+                got.append(pre[pos][1] if pre is not None else self._row_event(rec, row))
         viol: list[tuple[int, np.ndarray, int]] = []
         slot_of = chosen if diff is None or self._mod_slot is None else np.where(diff, self._mod_slot, chosen)
         self._transitions(live, viol, slot_of)
