@@ -18,6 +18,7 @@ from fractions import Fraction
 from . import ast as A
 from .check import Checked, EventInfo, FoldError, apply_binop, apply_call, num
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
+from .gcpause import without_gc
 from .ir import (
     AState,
     Automaton,
@@ -333,6 +334,7 @@ def environment(events: Mapping[str, EventInfo]) -> Automaton | None:
 
 # ---------------------------------------------------------------- the pipeline
 
+@without_gc
 def lower(checked: Checked) -> Program:
     """Run every pass in order; raises CompileError with the lowering's own errors."""
     diags: list[Diagnostic] = list(checked.warnings)

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import Match
 
 from .executor import EpisodeResult
@@ -426,6 +427,7 @@ class BatchProgram:
 _PROGRAMS: dict[int, BatchProgram] = {}
 
 
+@without_gc
 def batch_program(plan: Plan) -> BatchProgram:
     bp = _PROGRAMS.get(id(plan))
     if bp is None or bp.plan is not plan:

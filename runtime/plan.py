@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import (
     AState,
     Automaton,
@@ -261,6 +262,7 @@ class _SlotMaker:
         self.pending.append((key, setter))
 
 
+@without_gc
 def build_plan(program: Program) -> Plan:
     """Compile a lowered program for execution (raises PlanError for what the runtime cannot run)."""
     specs = event_specs(program.events)

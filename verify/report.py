@@ -12,6 +12,7 @@ from typing import Any
 
 from ..compiler.check import Checked
 from ..compiler.diagnostics import CompileError, Diagnostic, Label, Sources, Span, render, render_all, warning
+from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
@@ -155,6 +156,7 @@ def _unreached_warnings(ab: Abstraction, res: ExploreResult) -> list[Diagnostic]
     return out
 
 
+@without_gc
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None) -> Report:
