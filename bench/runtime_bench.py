@@ -19,6 +19,7 @@ engine; ``vs raw`` compares it to the raw loop.
 from __future__ import annotations
 
 import argparse
+import functools
 import random
 import re
 import sys
@@ -224,35 +225,41 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
     from bpc.runtime.selection import episode_generator
 
     torch.set_num_threads(1)
-    out: list[tuple[str, float, int]] = []
     policy = load_policy(ROOT / "models/turtlebot" / f"{agent}.pt")
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = raw_episodes(torch_prob_fn(policy), episodes, 0, step_limit, batch=episodes, greedy=False)
-        best = min(best, time.perf_counter() - t0)
-    steps = max(res.steps)
-    out.append(("raw agent loop (no runtime)", best / steps, steps))
-    for name in ("plain", "obstacle_ahead", "guarded", "conflict"):
+    labels = {"plain": "O_DNN only (plain.bp)", "obstacle_ahead": "+ ObstacleAhead",
+              "conflict": "+ 2 blocking rules (conflict.bp)", "conservative_modifier": "+ ConservativeAction modifier",
+              "guarded": "+ 3 rules (guarded.bp)"}
+    plans = {}
+    for name in labels:
         path = ROOT / "rules/turtlebot" / f"{name}.bp"
         text = re.sub(r"agent-\d+", agent, path.read_text())
         text = re.sub(r"select \w+", "select sample", text)     # the raw loop samples, as the paper's agent
         plan = build_plan(lower(check_source(text, str(path))))
-        models = load_models(plan)
-        best, steps = float("inf"), 0
-        for _ in range(repeats):
-            env = CountingVec(TurtlebotVec(plan.program, episodes, {"step_limit": str(step_limit)}))
-            t0 = time.perf_counter()
-            obs = env.reset(list(range(episodes)))
-            gens = env.selection_generators() or [episode_generator(0, j) for j in range(episodes)]
-            BatchExecutor(plan, list(range(episodes)), 0, gens, models, pad_to=episodes).run(env, obs)
-            dt = time.perf_counter() - t0
-            if dt / env.steps < best:
-                best, steps = dt / env.steps, env.steps
-        label = {"plain": "O_DNN only (plain.bp)", "obstacle_ahead": "+ ObstacleAhead",
-                 "guarded": "+ 3 rules (guarded.bp)", "conflict": "+ 2 blocking rules (conflict.bp)"}[name]
-        out.append((label, best, steps))
-    return out
+        plans[name] = (plan, load_models(plan))
+
+    def raw() -> tuple[float, int]:
+        t0 = time.perf_counter()
+        res = raw_episodes(torch_prob_fn(policy), episodes, 0, step_limit, batch=episodes, greedy=False)
+        steps = max(res.steps)
+        return (time.perf_counter() - t0) / steps, steps
+
+    def ours(name: str) -> tuple[float, int]:
+        plan, models = plans[name]
+        env = CountingVec(TurtlebotVec(plan.program, episodes, {"step_limit": str(step_limit)}))
+        t0 = time.perf_counter()
+        obs = env.reset(list(range(episodes)))
+        gens = env.selection_generators() or [episode_generator(0, j) for j in range(episodes)]
+        BatchExecutor(plan, list(range(episodes)), 0, gens, models, pad_to=episodes).run(env, obs)
+        return (time.perf_counter() - t0) / env.steps, env.steps
+
+    # round robin, best of `repeats` each: a slow moment of the machine hits every configuration alike
+    best: dict[str, tuple[float, int]] = {}
+    for _ in range(repeats):
+        for key, fn in [("raw", raw), *((n, functools.partial(ours, n)) for n in labels)]:
+            got = fn()
+            if key not in best or got[0] < best[key][0]:
+                best[key] = got
+    return [("raw agent loop (no runtime)", *best["raw"]), *((labels[n], *best[n]) for n in labels)]
 
 
 # ---------------------------------------------------------------- the report
@@ -286,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     episodes, limit = (16, 100) if args.quick else (64, 300)
     print(f"\nPart 2: Turtlebot, {episodes} episodes batched, step limit {limit}, torch 9-32-32-3 {args.agent} "
           "(1 torch thread), ms per batched step")
-    rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else 3)
+    rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else 5)
     raw = rows[0][1]
     odnn = rows[1][1]
     print(f"{'configuration':34} {'ms/step':>9} {'steps':>6} {'vs raw':>8} {'rules overhead':>15}")
