@@ -120,3 +120,11 @@ def test_cli_json_and_sarif(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert data["stats"]["states"] == 19 and data["violations"][0]["kind"] == "deadlock"
     s = json.loads(sarif.read_text())
     assert s["version"] == "2.1.0" and s["runs"][0]["results"][0]["codeFlows"]
+
+
+@pytest.mark.parametrize("command", ["check", "run", "fmt"])
+def test_an_unknown_option_shows_the_commands_own_usage(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([command, "--bogus", "rules/examples/hot_cold.bp"]) == 2
+    err = capsys.readouterr().err
+    assert f"usage: bpc {command} " in err and f"bpc {command}: error: unrecognized arguments: --bogus" in err
+    assert f"run `bpc {command} --help`" in err
