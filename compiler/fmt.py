@@ -63,13 +63,18 @@ def format_source(text: str, file: str = "<input>") -> str:
     prev: Token | None = None
     pending_blank = False
 
+    trailing: dict[int, int] = {}     # line index -> length of its code before a trailing comment
+
     def flush() -> None:
         nonlocal cur
         if cur.strip():
             lines.append(cur.rstrip())
         cur = ""
 
+    skip: set[int] = set()
     for i, t in enumerate(toks):
+        if i in skip:
+            continue
         nxt = toks[i + 1] if i + 1 < len(toks) else None
         if t.type == "_NL":
             if cur.strip():
@@ -84,7 +89,8 @@ def format_source(text: str, file: str = "<input>") -> str:
         if t.type == "COMMENT":
             text_ = str(t).rstrip()
             if cur.strip():
-                cur += "  " + text_
+                trailing[len(lines)] = len(cur.rstrip())
+                cur = cur.rstrip() + "  " + text_
             else:
                 if pending_blank and lines and lines[-1].strip() and not lines[-1].rstrip().endswith("{"):
                     lines.append("")
@@ -120,6 +126,11 @@ def format_source(text: str, file: str = "<input>") -> str:
             depth += 1
             brace_stack.append(i)
             if i in multiline_open:
+                if nxt is not None and nxt.type == "COMMENT":      # `state s {  # why`: keep it there
+                    continue_comment = str(nxt).rstrip()
+                    trailing[len(lines)] = len(cur.rstrip())
+                    cur = cur.rstrip() + "  " + continue_comment
+                    skip.add(i + 1)
                 flush()
                 cont = False
         elif t.type in _OPEN:
@@ -131,7 +142,28 @@ def format_source(text: str, file: str = "<input>") -> str:
         prev = t
         prev_index = i
     flush()
-    return "\n".join(lines) + "\n"
+    return "\n".join(_align_comments(lines, trailing)) + "\n"
+
+
+def _align_comments(lines: list[str], trailing: dict[int, int], widest: int = 72) -> list[str]:
+    """Trailing comments of consecutive lines start in one column (as gofmt does), unless that column
+    would lie past ``widest``; a line without one ends the run."""
+    out = list(lines)
+    k = 0
+    while k < len(lines):
+        if k not in trailing:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(lines) and j + 1 in trailing:
+            j += 1
+        col = max(trailing[x] for x in range(k, j + 1)) + 2
+        if j > k and col <= widest:
+            for x in range(k, j + 1):
+                code, comment = lines[x][: trailing[x]], lines[x][trailing[x]:].lstrip()
+                out[x] = code.ljust(col) + comment
+        k = j + 1
+    return out
 
 
 def _space_before(prev: Token | None, t: Token, prev_unary: bool) -> bool:

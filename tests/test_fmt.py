@@ -46,3 +46,15 @@ def test_cli_fmt(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.bp"
     bad.write_text("scenario {\n")
     assert main(["fmt", str(bad)]) == 2
+
+
+def test_shipped_rules_are_canonical() -> None:
+    """What we ship is what `bpc fmt` prints (users copy these files)."""
+    from pathlib import Path
+
+    from bpc.compiler.fmt import format_source
+
+    root = Path(__file__).resolve().parent.parent
+    for path in sorted(root.glob("rules/*/*.bp")):
+        text = path.read_text()
+        assert format_source(text, str(path)) == text, f"run `bpc fmt --write {path.relative_to(root)}`"
