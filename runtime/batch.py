@@ -187,6 +187,7 @@ class BatchProgram:
                              for sp in specs.values() for f in sp.fields if f.kind == "enum"}
 
         self.mod_fields: list[str] = ["@type"]          # what any modifier may write
+        self._group_views: dict[int, dict[str, Any]] = {}
         self.sites: list[_VSite] = []
         self.blocks: list[_VBlock] = []
         self.edges: list[list[list[_VEdge]]] = []
@@ -226,6 +227,9 @@ class BatchProgram:
                         r = r.orelse
             self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
             self.errors.append([i for i, x in enumerate(ap.states) if x.error])
+        # per modifier, only the states that modify something
+        self.mod_states = [(mi, [(si, rules) for si, rules in enumerate(self.mods[mi]) if rules])
+                           for mi in plan.modifiers]
         # automata whose moves have side effects (_after_moves): the environment, DNNs, error states
         self.special = np.array([ap.index == plan.env or self.choice[ap.index] is not None or bool(self.errors[ap.index])
                                  for ap in plan.autos], dtype=bool)
@@ -259,6 +263,17 @@ class BatchProgram:
                     kb = {k: v for k, v in self.known[ib].items() if k != score}
                     self.same_id[ia, ib] = ia == ib or (score is not None and ka == kb and
                                                         len(ka) == len(plan.slots[ia].spec.fields) - 1)
+
+    def group_view(self, spec: EventSpec, d: int, ds: np.ndarray, score: str) -> dict[str, Any]:
+        """The static part of a classifier DNN's K candidates as one (K, 1) view (cached per DNN)."""
+        got = self._group_views.get(d)
+        if got is None:
+            got = {"@type": spec.code}
+            for f in spec.fields:
+                if f.name != score:
+                    got[f.name] = self.static_val[f.name][ds][:, None]
+            self._group_views[d] = got
+        return got
 
     def _tables(self, plan: Plan) -> None:
         """Per-slot constants: static transitions, static field values, where a DNN score comes from.
@@ -485,6 +500,8 @@ class BatchExecutor:
         self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None,
                                       triggered=[] if record else None) for e in episodes]
         self.record = record
+        self.all_rows = np.ones(n, dtype=bool)
+        self.row_index = np.arange(n)
         self.trace = trace
         A = len(plan.autos)
         self.C = np.zeros((A, n), dtype=np.int64)       # automaton states, one row per automaton
@@ -853,29 +870,29 @@ class BatchExecutor:
         present_types = set(bp.slot_type[present_slots].tolist())
         snap: dict[str, np.ndarray] | None = None
         applied = 0
-        last_changed = np.zeros(n, dtype=bool)
-        for mi in plan.modifiers:
-            for si, rules in enumerate(bp.mods[mi]):
-                if not rules:
-                    continue
+        last_changed: np.ndarray | None = None
+        for mi, states in bp.mod_states:
+            for si, rules in states:
                 rows_s = live & eq(mi, si)
                 if not rows_s.any():
                     continue
-                done_r = np.zeros(n, dtype=bool)
+                done_r: np.ndarray | None = None
                 for vms, repl, types in rules:
                     if types is not None and types.isdisjoint(present_types):
                         continue                          # no row triggered an event this rule matches
-                    hit = np.zeros(n, dtype=bool)
-                    for vm in vms:
-                        hit |= _as_bool(vm(rec, self.loc[mi], self.caps[mi], None), n)
-                    hit &= rows_s & ~done_r
+                    hit = _as_bool(vms[0](rec, self.loc[mi], self.caps[mi], None), n) & rows_s
+                    for vm in vms[1:]:
+                        hit |= _as_bool(vm(rec, self.loc[mi], self.caps[mi], None), n) & rows_s
+                    if done_r is not None:
+                        hit &= ~done_r
                     if not hit.any():
                         continue
-                    done_r |= hit
-                    keys = ["@type", *repl.fields]
-                    before = {k: rec[k].copy() for k in keys}
+                    done_r = hit.copy() if done_r is None else done_r | hit
                     if snap is None:
                         snap = {k: rec[k].copy() for k in bp.mod_fields}
+                        before = snap
+                    else:
+                        before = {k: rec[k].copy() for k in ("@type", *repl.fields)}
                     self._apply(repl, hit, mi, E, views)
                     rec.masks = None
                     changed = hit & self._differs(rec, before)
@@ -886,7 +903,7 @@ class BatchExecutor:
                         present_types.update(np.unique(rec["@type"][changed]).tolist())   # later clauses see it
         if snap is None:
             diff = None
-        elif applied == 1:
+        elif applied == 1 and last_changed is not None:
             diff = last_changed & live
         else:
             diff = self._differs(rec, snap) & live
@@ -1173,25 +1190,23 @@ class BatchExecutor:
         Sc = self._sc.get(d)
         if Sc is None:
             Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-        view: dict[str, Any] = {"@type": spec.code}
-        for f in spec.fields:
-            view[f.name] = Sc if f.name == dp.classifier[1] else bp.static_val[f.name][ds][:, None]
+        view = dict(bp.group_view(spec, d, ds, dp.classifier[1]))
+        view[dp.classifier[1]] = Sc
         loc, caps = self.loc[mi], self.caps[mi]
         M = E[ds] & rows[None, :]
         try:
-            hit = np.zeros(M.shape, dtype=bool)
-            for vm in r.picks:
-                hit |= np.broadcast_to(np.asarray(vm(view, loc, caps, self.rec), dtype=bool), M.shape)
+            picks = [np.broadcast_to(np.asarray(vm(view, loc, caps, self.rec), dtype=bool), M.shape)
+                     for vm in r.picks]
+            M &= picks[0] if len(picks) == 1 else np.logical_or.reduce(picks)
         except ValueError:          # an expression that does not broadcast: the slot-by-slot way
             return False
-        M &= hit
         cnt = M.sum(axis=0)
         many = rows & (cnt >= 2)
         sel = rows & (cnt >= 1)
         k = np.argmax(M, axis=0)
         if many.any():
             u = self.unif.draw(many)
-            k = np.where(many, self._sample(u, Sc, M, np.ones(n, dtype=bool), many), k)
+            k = np.where(many, self._sample(u, Sc, M, self.all_rows, many), k)
         none = rows & (cnt == 0)
         if none.any() and r.orelse is not None:
             self._apply(r.orelse, none, mi, E, views)
@@ -1202,7 +1217,7 @@ class BatchExecutor:
             self._made(sel, chosen)
             for f in spec.fields:
                 if f.name == dp.classifier[1]:
-                    rec[f.name][sel] = Sc[k, np.arange(n)][sel]
+                    rec[f.name][sel] = Sc[k, self.row_index][sel]
                 else:
                     rec[f.name][sel] = bp.static_val[f.name][chosen][sel]
         return True
