@@ -1183,7 +1183,7 @@ class BatchExecutor:
         """`pick` among one classifier DNN's outputs: all K candidates at once, as a (K, rows) block."""
         assert r.group is not None
         d, ds = r.group
-        bp, n = self.bp, self.n
+        bp = self.bp
         dp = self.plan.dnns[d]
         assert dp.classifier is not None
         spec = self.plan.slots[int(ds[0])].spec

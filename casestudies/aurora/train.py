@@ -40,6 +40,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from ..ppo import clip_fraction, clipped_surrogate, descend, gae, normalized, value_loss
 from .env import AuroraVecEnv, SimName
 from .packet import (
     EPISODE_MIS,
@@ -253,27 +254,6 @@ def link_reward_baseline(links: Sequence[LinkParams]) -> NDArray[np.float64]:
     )
 
 
-def gae(
-    rewards: torch.Tensor,
-    values: torch.Tensor,
-    dones: torch.Tensor,
-    last_value: torch.Tensor,
-    gamma: float,
-    lam: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Generalized advantage estimation over (T, N) tensors; ``dones[t]`` = episode ended at step t."""
-    adv = torch.zeros_like(rewards)
-    running = torch.zeros_like(last_value)
-    next_value = last_value
-    for t in reversed(range(rewards.shape[0])):
-        not_done = 1.0 - dones[t]
-        delta = rewards[t] + gamma * next_value * not_done - values[t]
-        running = delta + gamma * lam * not_done * running
-        adv[t] = running
-        next_value = values[t]
-    return adv, adv + values
-
-
 def ppo_update(
     policy: PolicyNet,
     log_std: nn.Parameter,
@@ -286,8 +266,7 @@ def ppo_update(
 ) -> dict[str, float]:
     """One PPO update over a flat rollout (obs, act, logp, adv, ret); ``opt_pi=None`` trains the critic only."""
     n = len(batch["obs"])
-    adv = batch["adv"]
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    adv = normalized(batch["adv"])
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0, "approx_kl": 0.0}
     count = 0
     stop = False
@@ -299,17 +278,12 @@ def ppo_update(
             if opt_pi is not None:
                 dist = torch.distributions.Normal(policy(obs), log_std.exp())
                 logp = dist.log_prob(batch["act"][mb])
-                ratio = torch.exp(logp - batch["logp"][mb])
-                a = adv[mb]
-                pl = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+                pl, ratio = clipped_surrogate(logp, batch["logp"][mb], adv[mb], cfg.clip)
                 ent = dist.entropy().mean()
-                opt_pi.zero_grad()
-                (pl - cfg.entropy_coef * ent).backward()
-                nn.utils.clip_grad_norm_([*policy.parameters(), log_std], cfg.max_grad_norm)
-                opt_pi.step()
+                descend(opt_pi, pl - cfg.entropy_coef * ent, [*policy.parameters(), log_std], cfg.max_grad_norm)
                 stats["policy_loss"] += pl.item()
                 stats["entropy"] += ent.item()
-                stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                stats["clip_frac"] += clip_fraction(ratio, cfg.clip)
                 with torch.no_grad():  # exact KL(old || new) of the two Gaussians, not a sample estimate
                     s_old, s_new = batch["std"], log_std.exp()
                     mu_old, mu_new = batch["mean"][mb], dist.loc
@@ -322,11 +296,8 @@ def ppo_update(
                     )
                 stats["approx_kl"] += kl
                 stop = cfg.target_kl is not None and kl > cfg.target_kl
-            vl = 0.5 * (value(obs) - batch["ret"][mb]).pow(2).mean()
-            opt_v.zero_grad()
-            vl.backward()
-            nn.utils.clip_grad_norm_(value.parameters(), cfg.max_grad_norm)
-            opt_v.step()
+            vl = value_loss(value, obs, batch["ret"][mb])
+            descend(opt_v, vl, value.parameters(), cfg.max_grad_norm)
             stats["value_loss"] += vl.item()
             count += 1
             if stop:

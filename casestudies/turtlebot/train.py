@@ -31,6 +31,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from ..ppo import clip_fraction, clipped_surrogate, descend, gae, normalized, value_loss
 from .env import TurtlebotVecEnv
 from .policy import PolicyNet, ValueNet, load_policy
 from .world import COLLISION, EVAL_STEP_LIMIT, FORWARD, GOAL, LEFT, RIGHT, TIMEOUT, World, WorldConfig
@@ -244,8 +245,7 @@ def ppo_update(
 ) -> dict[str, float]:
     """One PPO update over a flattened rollout (obs, act, logp, adv, ret); returns mean losses."""
     n = len(batch["obs"])
-    adv = batch["adv"]
-    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    adv = normalized(batch["adv"])
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0}
     count = 0
     for _ in range(cfg.epochs):
@@ -253,47 +253,17 @@ def ppo_update(
             logits = policy.logits(batch["obs"][mb])
             logp_all = torch.log_softmax(logits, dim=-1)
             logp = logp_all.gather(1, batch["act"][mb, None]).squeeze(1)
-            ratio = torch.exp(logp - batch["logp"][mb])
-            a = adv[mb]
-            pl = -torch.min(ratio * a, torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip) * a).mean()
+            pl, ratio = clipped_surrogate(logp, batch["logp"][mb], adv[mb], cfg.clip)
             ent = -(logp_all.exp() * logp_all).sum(1).mean()
-            opt_pi.zero_grad()
-            (pl - cfg.entropy_coef * ent).backward()
-            nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
-            opt_pi.step()
-            vl = 0.5 * (value(batch["obs"][mb]) - batch["ret"][mb]).pow(2).mean()
-            opt_v.zero_grad()
-            vl.backward()
-            nn.utils.clip_grad_norm_(value.parameters(), cfg.max_grad_norm)
-            opt_v.step()
+            descend(opt_pi, pl - cfg.entropy_coef * ent, policy.parameters(), cfg.max_grad_norm)
+            vl = value_loss(value, batch["obs"][mb], batch["ret"][mb])
+            descend(opt_v, vl, value.parameters(), cfg.max_grad_norm)
             stats["policy_loss"] += pl.item()
             stats["value_loss"] += vl.item()
             stats["entropy"] += ent.item()
-            stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+            stats["clip_frac"] += clip_fraction(ratio, cfg.clip)
             count += 1
     return {k: v / max(count, 1) for k, v in stats.items()}
-
-
-def gae(
-    rewards: torch.Tensor,
-    values: torch.Tensor,
-    dones: torch.Tensor,
-    last_value: torch.Tensor,
-    gamma: float,
-    lam: float,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Generalized advantage estimation over (T, N) tensors; ``dones[t]`` = episode ended at step t."""
-    t_len = rewards.shape[0]
-    adv = torch.zeros_like(rewards)
-    running = torch.zeros_like(last_value)
-    next_value = last_value
-    for t in reversed(range(t_len)):
-        not_done = 1.0 - dones[t]
-        delta = rewards[t] + gamma * next_value * not_done - values[t]
-        running = delta + gamma * lam * not_done * running
-        adv[t] = running
-        next_value = values[t]
-    return adv, adv + values
 
 
 def _ckpt_path(out: Path, steps: int) -> Path:
