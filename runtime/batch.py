@@ -104,6 +104,7 @@ class _VRepl:
     orelse: _VRepl | None
     fields: list[str]                             # what the replacement may write (besides @type)
     group: tuple[int, np.ndarray] | None = None   # pick among one classifier DNN's outputs only
+    types: frozenset[int] = frozenset()           # the event types it can make (with its `else`)
 
 
 def _known(slot: SlotPlan, plan: Plan) -> dict[str, Any]:
@@ -404,7 +405,7 @@ class BatchProgram:
 
     def _repl(self, rp: ReplacementPlan, scope: Scope) -> _VRepl:
         if rp.kind == "self":
-            return _VRepl("self", None, [], [], None, [])
+            return _VRepl("self", None, [], [], None, [])      # makes nothing new: no types
         if rp.kind == "event":
             spec = rp.spec
             assert spec is not None and rp.ir is not None and rp.ir.request is not None
@@ -418,7 +419,7 @@ class BatchProgram:
                     vals.append((f.name, f.members.index(x) if f.kind == "enum" else x, False))
                 else:
                     vals.append((f.name, f.default(), False))
-            return _VRepl("event", spec, vals, [], None, [f.name for f in spec.fields])
+            return _VRepl("event", spec, vals, [], None, [f.name for f in spec.fields], types=frozenset({spec.code}))
         picks = [compile_vmatch(m, scope, self.codes, self.type_code) for m, _ in rp.picks]
         orelse = self._repl(rp.orelse, scope) if rp.orelse is not None else None
         cands = [sl for sl in self.plan.slots if any(static_match(m, sl, self.known[sl.id]) is not False
@@ -433,7 +434,8 @@ class BatchProgram:
             one_type = len({sl.spec.code for sl in cands}) == 1
             if dp.classifier is not None and one_type and all(f.kind != "vec" for f in cands[0].spec.fields):
                 group = (d, ds)
-        return _VRepl("pick", None, [], picks, orelse, fields, group)
+        types = frozenset(sl.spec.code for sl in cands) | (orelse.types if orelse else frozenset())
+        return _VRepl("pick", None, [], picks, orelse, fields, group, types)
 
     def dnn_slots_of(self, d: int) -> np.ndarray:
         return np.array(sorted(x.id for x in self.plan.slots if x.dnn == d), dtype=np.int64)
@@ -900,7 +902,7 @@ class BatchExecutor:
                     last_changed = changed
                     if changed.any():
                         order.append((plan.autos[mi].source, changed))
-                        present_types.update(np.unique(rec["@type"][changed]).tolist())   # later clauses see it
+                        present_types |= repl.types        # what later clauses may now see
         if snap is None:
             diff = None
         elif applied == 1 and last_changed is not None:
