@@ -254,8 +254,10 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
 
     # round robin, best of `repeats` each: a slow moment of the machine hits every configuration alike
     best: dict[str, tuple[float, int]] = {}
+    runs: list[tuple[str, Callable[[], tuple[float, int]]]] = [("raw", raw)]
+    runs += [(n, functools.partial(ours, n)) for n in labels]
     for _ in range(repeats):
-        for key, fn in [("raw", raw), *((n, functools.partial(ours, n)) for n in labels)]:
+        for key, fn in runs:
             got = fn()
             if key not in best or got[0] < best[key][0]:
                 best[key] = got
@@ -268,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer events and episodes (a smoke run)")
     ap.add_argument("--agent", default="agent-10")
+    ap.add_argument("--plot", metavar="PNG", help="also draw Part 2 as a bar chart into this file")
     args = ap.parse_args(argv)
     ours_limit, bppy_limit = (50_000, 3_000) if args.quick else (300_000, 20_000)
     try:
@@ -302,7 +305,37 @@ def main(argv: list[str] | None = None) -> int:
         over = f"{(per / odnn - 1) * 100:+.1f}%" if label.startswith("+") else ""
         print(f"{label:34} {per * 1e3:>9.3f} {steps:>6} {vs_raw:>8} {over:>15}")
     print("rules overhead = extra time per step of the rules over the wrapped agent with no rules (target <= 10%)")
+    if args.plot:
+        plot_step_times(rows, args.plot, f"Turtlebot, {episodes} episodes batched, {args.agent}")
     return 0
+
+
+def plot_step_times(rows: list[tuple[str, float, int]], path: str, title: str) -> None:
+    """Bars of ms per batched step: the raw loop, the wrapped agent, and the rules' extra on top of it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [r[0] for r in rows][::-1]
+    per = [r[1] * 1e3 for r in rows][::-1]
+    odnn = rows[1][1] * 1e3
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    base = [min(p, odnn) if i < len(rows) - 1 else p for i, p in enumerate(per)]
+    ax.barh(labels, base, color="#9bb7d4", label="raw loop / wrapped agent")
+    extra = [max(p - odnn, 0) if i < len(rows) - 2 else 0 for i, p in enumerate(per)]
+    ax.barh(labels, extra, left=base, color="#d95f02", label="rules' own overhead")
+    for y, p in enumerate(per):
+        note = f"{p:.3f} ms" + (f"  (+{(p / odnn - 1) * 100:.0f} %)" if y < len(rows) - 2 else "")
+        ax.text(p + 0.01, y, note, va="center", fontsize=8)
+    ax.axvline(odnn * 1.1, color="grey", ls=":", lw=1, label="target: wrapped agent + 10 %")
+    ax.set_xlabel("ms per batched step (lower is better)")
+    ax.set_xlim(0, max(per) * 1.35)
+    ax.set_title(title, fontsize=10)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=3, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
