@@ -273,6 +273,7 @@ class Aggregate:
         self.violations = {s: 0 for s in self.viol_sources}
         self.failed = 0
         self.last_message = ""
+        self.first_failure: tuple[int, str, str] | None = None     # (episode, outcome, message)
 
     def add(self, row: dict[str, Any]) -> None:
         from .executor import VIOLATION_OUTCOMES
@@ -289,6 +290,8 @@ class Aggregate:
             self.violations[s] += int(row.get(f"violations.{s}", 0) or 0)
         if o in VIOLATION_OUTCOMES or int(row["violations"]):
             self.failed += 1
+            if self.first_failure is None and row.get("message"):
+                self.first_failure = (int(row["episode"]), o, str(row["message"]))
         self.last_message = str(row.get("message", ""))
 
     def to_json(self, config: dict[str, Any], total: int) -> dict[str, Any]:
@@ -517,6 +520,13 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         for s, c in agg.violations.items():
             t3.add_row(s, str(c))
         console.print(t3)
+    if agg.first_failure is not None:          # what went wrong, without opening episodes.csv
+        ep, outcome, message = agg.first_failure
+        more = f" (and {agg.failed - 1} more failed episodes" + (", see episodes.csv)" if out else ")") \
+            if agg.failed > 1 else ""
+        console.print(f"first failed episode {ep}, {outcome}{more}:", markup=False)
+        for part in message.split("; "):
+            console.print(f"  {part}", markup=False, soft_wrap=True)
     speed = f", {seconds:.2f} s ({new_events / seconds:,.0f} events/s)" if new_events and seconds > 0 else ""
     console.print(f"{agg.events} events, {agg.env_steps} environment steps{speed}"
                   + (f"; results in {out}" if out else ""))

@@ -544,3 +544,11 @@ scenario Eventually { loop { wait Act(Left) hot
                       RunOptions(episodes=2, engine=engine, batch=2, env_options={"steps": "5"}))
     # argmax always says Forward: Eventually stays hot until the environment ends the episode
     assert [(r.outcome, r.hot, r.violations) for r in rs] == [("done", ["Eventually"], {})] * 2
+
+
+def test_cli_summary_quotes_the_first_failed_episode(capsys: pytest.CaptureFixture[str]) -> None:
+    conflict = str(ROOT / "rules/turtlebot/conflict.bp")
+    assert cli(conflict, "--env", "random", "--episodes", "3") == 1
+    out = capsys.readouterr().out
+    assert "first failed episode 0, deadlock (and 2 more failed episodes):" in out
+    assert "requested by Policy, blocked by ObstacleAhead" in out
