@@ -310,11 +310,15 @@ class BatchProgram:
         # all automata in one table, (automaton, state, slot) -> target, so one gather moves them all
         A = len(plan.autos)
         width = max((len(ap.states) for ap in plan.autos), default=1)
-        TT = np.broadcast_to(np.arange(width)[None, :, None], (A, width, S + 1)).copy()
-        for a, Ta in enumerate(self.trans):
-            if Ta is not None:
-                TT[a, : Ta.shape[0]] = Ta
-        self.TT: np.ndarray | None = TT if any(T is not None for T in self.trans) else None
+        self.any_edges = any(T is not None for T in self.trans)
+        self.TT: np.ndarray | None = None
+        padded = A * width * (S + 1)
+        if self.any_edges and (padded <= 1 << 20 or padded <= 4 * sum(T.size for T in self.trans if T is not None)):
+            TT = np.broadcast_to(np.arange(width)[None, :, None], (A, width, S + 1)).copy()
+            for a, Ta in enumerate(self.trans):
+                if Ta is not None:
+                    TT[a, : Ta.shape[0]] = Ta
+            self.TT = TT        # else (one huge automaton among many small ones) one gather per automaton
         self.auto_col = np.arange(A)[:, None]
         self.HOT = np.zeros((A, width), dtype=bool)                      # (automaton, state) -> hot
         for ap in plan.autos:
@@ -1303,8 +1307,11 @@ class BatchExecutor:
                     dst[f.name][rows] = rec[f.name][rows]
                 self.last_has[name] |= rows
         C = self.C
-        if bp.TT is not None:
-            tgt = bp.TT[bp.auto_col, C, slot_of[None, :]]
+        if bp.any_edges:
+            if bp.TT is not None:
+                tgt = bp.TT[bp.auto_col, C, slot_of[None, :]]
+            else:
+                tgt = np.stack([C[a] if T is None else T[C[a], slot_of] for a, T in enumerate(bp.trans)])
             ch = (tgt != C) & live[None, :]
             if ch.any():
                 dyn = ch & (tgt == -2)

@@ -114,3 +114,20 @@ def test_engines_agree_on_chained_modifiers() -> None:
             assert (a.outcome, a.events, a.overrides, a.violations) == (b.outcome, b.events, b.overrides, b.violations)
             assert a.trace == b.trace
             assert a.triggered is not None and [str(e) for e in a.triggered] == [str(e) for e in b.triggered or []]
+
+
+def test_per_automaton_transitions_match_the_stacked_table() -> None:
+    """Programs where padding every automaton to the largest would cost too much take one gather per
+    automaton instead of the stacked table; both give the same runs."""
+    plan = build_plan(lower(load(ROOT / "rules/turtlebot/guarded.bp")[1]))
+    stacked = run(plan, "batch", 3, "turtlebot", {"step_limit": "60"})
+    bp = batch_program(plan)
+    assert bp.TT is not None
+    bp.TT = None
+    try:
+        each = run(plan, "batch", 3, "turtlebot", {"step_limit": "60"})
+    finally:
+        bp.TT = None
+        from bpc.runtime import batch as batch_mod
+        batch_mod._PROGRAMS.pop(id(plan), None)
+    assert [r.trace for r in stacked] == [r.trace for r in each]
