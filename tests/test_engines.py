@@ -8,20 +8,25 @@ trace (event by event, with payloads, who changed what and why) is a bug in one 
 
 from __future__ import annotations
 
+import random
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
+from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source, load
 from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, RunOptions, build_plan
 from bpc.runtime.batch import batch_program
 from bpc.runtime.env import get_env
 from bpc.runtime.exprs import Unsupported
-from bpc.runtime.plan import Plan
+from bpc.runtime.plan import Plan, PlanError
 from bpc.runtime.runner import run_episodes
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,3 +136,52 @@ def test_per_automaton_transitions_match_the_stacked_table() -> None:
 
         batch_mod._PROGRAMS.pop(id(plan), None)           # later runs rebuild the table
     assert [r.trace for r in stacked] == [r.trace for r in each]
+
+
+# ------------------------------------------------------------------ mutated programs, both engines
+NUMBER = re.compile(r"(?<![\w.])\d+(?:\.\d+)?(?![\w.])")
+COMPARE = re.compile(r"<=|>=|<|>")
+
+
+def _mutate(text: str, rnd: random.Random) -> str:
+    """Change thresholds and comparisons: a program that still compiles but takes other paths."""
+    def number(m: re.Match[str]) -> str:
+        if rnd.random() > 0.3:
+            return m.group(0)
+        x = float(m.group(0))
+        y = rnd.choice([0, 1, 2, 3, x / 2, x * 2, x + 1]) if "." not in m.group(0) else rnd.choice([0.0, 0.1, 0.3, 0.5, 0.9, x * 1.5])
+        return str(int(y)) if "." not in m.group(0) else f"{y:.3f}"
+
+    def compare(m: re.Match[str]) -> str:
+        return rnd.choice(["<", "<=", ">", ">="]) if rnd.random() < 0.3 else m.group(0)
+
+    lines = []
+    for line in text.split("\n"):
+        code, sep, comment = line.partition("#")
+        if "model" not in code and ".." not in code:          # keep model paths and declared domains
+            code = COMPARE.sub(compare, NUMBER.sub(number, code))
+        lines.append(code + sep + comment)
+    return "\n".join(lines)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(st.sampled_from(PROGRAMS), st.randoms(use_true_random=False), st.integers(0, 5))
+def test_engines_agree_on_mutated_programs(path: Path, rnd: random.Random, seed: int) -> None:
+    text = _mutate(path.read_text(), rnd)
+    try:
+        plan = build_plan(lower(check_source(text, str(path))))
+        batch_program(plan)
+    except (CompileError, PlanError, Unsupported):
+        assume(False)
+        return
+    if plan.program.environment not in (None, "turtlebot"):
+        assume(False)
+    env = "turtlebot" if plan.program.environment == "turtlebot" else ("random" if plan.inputs else None)
+    opts = {"step_limit": "25"} if env == "turtlebot" else {"steps": "15"}
+    a_all = run(plan, "scalar", seed, env, opts)
+    b_all = run(plan, "batch", seed, env, opts)
+    for a, b in zip(a_all, b_all, strict=True):
+        assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations, a.hot) == \
+            (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations, b.hot)
+        assert a.trace == b.trace
