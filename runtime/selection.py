@@ -94,10 +94,12 @@ class UniformBuffers:
         idx = np.flatnonzero(rows)
         if idx.size == 0:
             return out
-        full = idx[self.pos[idx] >= BLOCK]
-        for i in full:
-            self.buf[i] = self.gens[i].random(BLOCK)
-            self.pos[i] = 0
-        out[idx] = self.buf[idx, self.pos[idx]]
-        self.pos[idx] += 1
+        pos = self.pos[idx]
+        if pos.max() >= BLOCK:                       # rare: refill the rows that used up their block
+            for i in idx[pos >= BLOCK]:
+                self.buf[i] = self.gens[i].random(BLOCK)
+                self.pos[i] = 0
+            pos = self.pos[idx]
+        out[idx] = self.buf[idx, pos]
+        self.pos[idx] = pos + 1
         return out
