@@ -44,7 +44,8 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("file", metavar="FILE.bp", help="the program to run")
     r.add_argument("--env", metavar="NAME", help="environment (default: the program's `environment`); "
-                   "`random` draws inputs from the declared domains; `module:factory` loads your own")
+                   "`random` draws inputs from the declared domains; `gym:ID` is any gymnasium environment "
+                   "(e.g. gym:CartPole-v1); `module:factory` loads your own")
     r.add_argument("--env-opt", metavar="KEY=VALUE", action="append", default=[],
                    help="an environment option (repeatable), e.g. --env-opt step_limit=300")
     r.add_argument("--model", metavar="[DNN=]PATH", action="append", default=[],

@@ -18,8 +18,9 @@ raw agent's evaluation exactly).  Otherwise each episode draws from ``SeedSequen
 
 Registry: :func:`register_env` (name -> factories).  Case studies register themselves in a module
 ``bpc.casestudies.<study>.runtime_env``, found by :func:`get_env` without the runtime naming any case
-study; ``--env module:attr`` loads any other factory.  Built in: ``random`` (uniform inputs from the
-declared domains, ``steps=100`` per episode, outputs ignored).
+study; ``--env module:attr`` loads any other factory and ``--env gym:ID`` any gymnasium environment
+(:mod:`.gym_env`).  Built in: ``random`` (uniform inputs from the declared domains, ``steps=100`` per
+episode, outputs ignored).
 """
 
 from __future__ import annotations
@@ -162,6 +163,12 @@ def get_env(name: str) -> EnvEntry:
     _discover()
     if name in _REGISTRY:
         return _REGISTRY[name]
+    if name.startswith("gym:"):         # any gymnasium environment by id (runtime/gym_env.py)
+        from .gym_env import GymEnvironment
+
+        env_id = name[len("gym:"):]
+        return EnvEntry(name, lambda program, options: GymEnvironment(program, env_id, options), None,
+                        f"gymnasium environment {env_id}")
     if ":" in name:
         mod, _, attr = name.partition(":")
         if os.getcwd() not in sys.path:  # `--env mymodule:Factory` from the folder holding mymodule.py

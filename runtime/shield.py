@@ -38,6 +38,7 @@ import numpy as np
 from bpc.compiler.ir import Program
 
 from .executor import Executor
+from .gym_env import action_of, payload_from_flat
 from .plan import Plan, build_plan
 from .selection import UniformStream
 from .values import Event, json_payload
@@ -85,43 +86,15 @@ class Shield(gym.Wrapper):
 
     # ---------------------------------------------------------------- mappings
     def _default_input(self, obs: Any) -> dict[str, Any]:
-        flat = np.asarray(obs, dtype=np.float64).reshape(-1)
-        spec = self.dnn.input
-        if flat.size != spec.width:
-            raise ValueError(f"the observation has {flat.size} numbers, `{spec.name}` has {spec.width}; "
-                             "pass obs_to_input=...")
-        out: dict[str, Any] = {}
-        i = 0
-        for f in spec.fields:
-            if f.kind == "vec":
-                out[f.name] = tuple(float(x) for x in flat[i:i + f.size])
-            elif f.kind == "enum":
-                out[f.name] = f.members[int(flat[i])]
-            elif f.kind == "int":
-                out[f.name] = int(flat[i])
-            elif f.kind == "bool":
-                out[f.name] = bool(flat[i])
-            else:
-                out[f.name] = float(flat[i])
-            i += f.size
-        return out
+        try:
+            return payload_from_flat(self.dnn.input, obs)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; pass obs_to_input=...") from None
 
     def _default_action(self, ev: Event) -> Any:
-        spec = self.plan.specs[ev.name]
-        if self.dnn.classifier is not None:
-            f = spec.field(self.dnn.classifier[0])
-            if f is not None and ev.name in self.dnn.outputs:
-                return int(f.members.index(ev.p[f.name]))
-            enum = next((x for x in spec.fields if x.kind == "enum"), None)
-            if enum is not None:
-                return int(enum.members.index(ev.p[enum.name]))
-        vals: list[float] = []
-        for f in spec.fields:
-            if f.kind == "vec":
-                vals.extend(ev.p[f.name])
-            elif f.kind == "real":
-                vals.append(ev.p[f.name])
-        return np.asarray(vals, dtype=np.float64)
+        classifier = self.dnn.classifier[0] if self.dnn.classifier is not None and ev.name in self.dnn.outputs \
+            else None
+        return action_of(self.plan.specs[ev.name], ev, classifier)
 
     # ---------------------------------------------------------------- gymnasium
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
