@@ -7,6 +7,7 @@ that cannot go on raises :class:`CompileError` holding everything it collected.
 from __future__ import annotations
 
 import sys
+import unicodedata
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from difflib import get_close_matches
@@ -132,13 +133,20 @@ def _shown(text: str) -> str:
     return "".join(ch if ch.isprintable() else "\ufffd" for ch in text)
 
 
+def _width(text: str) -> int:
+    """Terminal columns of ``text``: East Asian wide characters take two, combining marks none."""
+    return sum(0 if unicodedata.combining(ch) else 2 if unicodedata.east_asian_width(ch) in "WF" else 1
+               for ch in text)
+
+
 def _marker(span: Span, src: str) -> tuple[int, int]:
-    """Start column (0-based, after tab expansion) and width of the marker under ``src`` for ``span``."""
+    """Start column (0-based, in terminal columns after tab expansion) and width of the marker under
+    ``src`` for ``span``."""
     start = min(max(span.column - 1, 0), len(src))
     end = span.end_column - 1 if span.end_line == span.line else len(src)
     end = max(start + 1, min(end, max(len(src), start + 1)))
-    vis_start = len(src[:start].expandtabs(TAB))
-    vis_end = len(src[:end].expandtabs(TAB)) if end <= len(src) else len(src.expandtabs(TAB)) + end - len(src)
+    vis_start = _width(_shown(src[:start]))
+    vis_end = _width(_shown(src[:end])) if end <= len(src) else _width(_shown(src)) + end - len(src)
     return vis_start, max(1, vis_end - vis_start)
 
 
@@ -186,7 +194,7 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
         for span, text, primary in marks:
             start, length = _marker(span, src)
             start = max(0, start - left)
-            length = max(1, min(length, len(shown) - start))
+            length = max(1, min(length, _width(shown) - start))
             mark = ("^" if primary else "-") * length
             key = diag.severity if primary else "blue"
             out.append(f"{pad} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))
