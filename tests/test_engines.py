@@ -82,8 +82,8 @@ def test_batched_engine_is_the_scalar_engine(path: Path) -> None:
         b_all = run(plan, "batch", seed, env, env_options)
         assert sum(r.events for r in a_all) > 0
         for a, b in zip(a_all, b_all, strict=True):
-            assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations) == \
-                (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations)
+            assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations, a.hot) == \
+                (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations, b.hot)
             assert a.trace == b.trace
             assert a.triggered is not None and [str(e) for e in a.triggered] == [str(e) for e in b.triggered or []]
 
