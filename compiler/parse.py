@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from difflib import get_close_matches
 from fractions import Fraction
 from typing import Any, NamedTuple
@@ -972,13 +973,60 @@ def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
     return None
 
 
+#: how many syntax errors one file reports at most
+MAX_SYNTAX_ERRORS = 10
+_DECL_START = re.compile(r"^(?:environment|const|strategy|enum|input|output|event|set|scenario|rule|modifier|dnn|"
+                         r"property)\b")
+
+
+def _decl_lines(text: str) -> list[int]:
+    """0-based numbers of the lines that start a top-level declaration (a keyword in column 1)."""
+    return [i for i, line in enumerate(text.split("\n")) if _DECL_START.match(line)]
+
+
+def _more_syntax_errors(text: str, file: str, first: UnexpectedInput, diag: Diagnostic) -> list[Diagnostic]:
+    """Further syntax errors, one per top-level declaration: blank out the declaration that holds the
+    last error (up to the next line that starts one) and parse again.
+
+    Recovery stops where it could only guess: when the error sits on a declaration's first token
+    (an earlier declaration is probably not closed), at the end of the file, or when the next error
+    is not further down."""
+    out: list[Diagnostic] = []
+    exc: UnexpectedInput = first
+    line = diag.span.line
+    while len(out) + 1 < MAX_SYNTAX_ERRORS:
+        lines = text.split("\n")
+        starts = _decl_lines(text)
+        if line <= 0 or isinstance(exc, UnexpectedEOF) or getattr(getattr(exc, "token", None), "type", "") == "$END":
+            break
+        row = line - 1
+        begin = max((i for i in starts if i <= row), default=None)
+        end = min((i for i in starts if i > row), default=None)
+        if begin is None or end is None or begin == row and lines[row].strip() and \
+                _DECL_START.match(lines[row]) and getattr(exc, "column", 2) == 1:
+            break
+        text = "\n".join([*lines[:begin], *("" for _ in range(begin, end)), *lines[end:]])
+        try:
+            parse_tree(text)
+            break
+        except UnexpectedInput as nxt:
+            d = syntax_diagnostic(nxt, text, file)
+            if d.span.line <= line:
+                break
+            out.append(d)
+            exc, line = nxt, d.span.line
+    return out
+
+
 def parse(text: str, file: str = "<input>") -> A.Module:
-    """Parse source text; raises CompileError with one syntax diagnostic on bad input."""
+    """Parse source text; raises CompileError with the syntax diagnostics of bad input (the first
+    error, then one for each later top-level declaration that does not parse either)."""
     text = text.removeprefix("\ufeff")             # a UTF-8 byte order mark is not part of the program
     try:
         tree: Tree = parse_tree(text)
     except UnexpectedInput as exc:
-        raise CompileError([syntax_diagnostic(exc, text, file)]) from None
+        diag = syntax_diagnostic(exc, text, file)
+        raise CompileError([diag, *_more_syntax_errors(text, file, exc, diag)]) from None
     deep = _too_deep(tree, file)
     if deep is not None:
         raise CompileError([deep])
