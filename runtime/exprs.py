@@ -362,6 +362,7 @@ class Codes:
     """Enum members as small ints in the batched engine (member index in its enum)."""
 
     def __init__(self, specs: dict[str, EventSpec]) -> None:
+        self.types = {name: s.code for name, s in specs.items()}    # event name -> type code
         self.index: dict[EnumVal, int] = {}
         for s in specs.values():
             for f in s.fields:
@@ -427,8 +428,9 @@ def compile_vec(e: IExpr, scope: Scope, codes: Codes) -> VFn:
         c, t, o = args
         return lambda ev, loc, caps, src: np.where(c(ev, loc, caps, src), t(ev, loc, caps, src),
                                                    o(ev, loc, caps, src))
-    if op == "len":
-        raise Unsupported("len")
+    if op == "len":            # the size of a vector field: its last axis, whatever the batch
+        a0 = args[0]
+        return lambda ev, loc, caps, src: np.shape(a0(ev, loc, caps, src))[-1]
     if op in ("min", "max"):
         fnm = vmin if op == "min" else vmax
         return lambda ev, loc, caps, src: fnm(*(a(ev, loc, caps, src) for a in args))
@@ -470,9 +472,7 @@ def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, in
             return lambda ev, loc, caps, src: True
         return lambda ev, loc, caps, src: np.logical_not(reduce(np.logical_or, (x(ev, loc, caps, src)
                                                                                 for x in excepts)))
-    if type_code is None:
-        raise Unsupported("match without type codes")
-    code = type_code[m.event]
+    code = (type_code or codes.types)[m.event]
     fixed = tuple((k, codes.code(v)) for k, v in m.fixed)
     guard = compile_vec(m.guard, scope, codes) if m.guard is not None else None
 
