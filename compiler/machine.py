@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -412,6 +412,8 @@ class Machine:
 
     def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx):
         self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
+        self._exprs: dict[tuple[int, Type | None], IExpr] = {}
+        self._patterns: dict[tuple[tuple[int, ...], str | None, int], list[Match]] = {}
         self.diags = ctx.diags
         self._collect_locals()
         flat = Flattener(ctx)
@@ -443,6 +445,22 @@ class Machine:
             for m in st.modifies:
                 for b in _modify_binders(m):
                     self.ctx.binders[b] = EventT(())
+
+    # Compiling an AST expression or pattern does not depend on the state being built (the context is
+    # fixed once the scenario is set up), only substituting the state's values does: compile once.
+    def expr(self, e: A.Expr, expected: Type | None = None) -> IExpr:
+        key = (id(e), expected)
+        got = self._exprs.get(key)
+        if got is None:
+            got = self._exprs[key] = compile_expr(e, self.ctx, expected)
+        return got
+
+    def patterns(self, pats: Sequence[A.Pattern], var: str | None, guard: A.Expr | None = None) -> list[Match]:
+        key = (tuple(id(p) for p in pats), var, id(guard))
+        got = self._patterns.get(key)
+        if got is None:
+            got = self._patterns[key] = compile_patterns(pats, self.ctx, var, guard)
+        return got
 
     def finite(self, name: str) -> bool:
         if name in self.ctx.binders:
@@ -502,14 +520,14 @@ class Machine:
         reqs: list[Request] = []
         for r in spec.requests:
             reqs.extend(self.request(r, env, spec.replay))
-        blocks = [self.subst_match(m, env) for m in compile_patterns(spec.blocks, self.ctx, None)]
+        blocks = [self.subst_match(m, env) for m in self.patterns(spec.blocks, None)]
         edges: list[Edge] = []
         for cl in spec.clauses:
             self.clause_seen.add(cl.span)
             n_before = len(edges)
             binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
                                                      or self._read_before_sync(cl.cont, cl.binder))
-            for m in compile_patterns(cl.patterns, self.ctx, cl.binder, cl.guard):
+            for m in self.patterns(cl.patterns, cl.binder, cl.guard):
                 m = self.subst_match(m, env)
                 if isinstance(m.guard, Lit) and m.guard.value is False:
                     continue
@@ -532,7 +550,7 @@ class Machine:
                 self.clause_used.add(cl.span)
         prio = 0
         if spec.priority is not None:
-            v = subst(compile_expr(spec.priority, self.ctx), env, None, None)
+            v = subst(self.expr(spec.priority), env, None, None)
             prio = int(v.value) if isinstance(v, Lit) and isinstance(v.value, int) else 0
         mods = tuple(self.modify(m, env) for m in spec.modifies)
         ck = self.ctx.checked
@@ -563,7 +581,7 @@ class Machine:
 
         ck = self.ctx.checked
         if r.name not in ck.events:
-            return [Request(m.event, m.fixed, (), replay) for m in compile_patterns((r,), self.ctx, None) if m.event]
+            return [Request(m.event, m.fixed, (), replay) for m in self.patterns((r,), None) if m.event]
         fixed, computed = pattern_args(r, ck.events[r.name], self.ctx)
         comp = tuple((k, subst(e, env, None, None)) for k, e in computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
@@ -683,8 +701,7 @@ class Machine:
                 continue
             if ins.kind == "assign":
                 name = str(ins.a)
-                val = subst(compile_expr(ins.b, self.ctx, self.ctx.locals.get(name)), env, binder,  # type: ignore[arg-type]
-                            event)
+                val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
                 t = self.ctx.locals.get(name)
                 if t is None or not is_finite(t):
                     env[name] = UNKNOWN
@@ -711,7 +728,7 @@ class Machine:
                 pc += 1
                 continue
             if ins.kind in ("branch", "assert"):
-                test = subst(compile_expr(ins.a, self.ctx), env, binder, event)  # type: ignore[arg-type]
+                test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
                 yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
                 if isinstance(test, Lit):
                     if test.value:
