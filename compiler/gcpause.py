@@ -3,9 +3,10 @@
 Unrolled programs (e.g. the Aurora rules at the paper's thresholds: 17,000 states) allocate millions
 of small objects; the collector then rescans the whole heap again and again and takes most of the
 time (build_plan 5.1 s -> 1.2 s, batch tables 7.3 s -> 1.0 s without it).  The stages make almost no
-cycles, so pausing it loses nothing.  On leaving the outermost pause the objects alive then are
-frozen (``gc.freeze``): later collections skip them instead of rescanning 5 million long-lived
-objects (2.8 s each).  Frozen objects are still freed by reference counting when dropped.
+cycles, so pausing it loses nothing.  A command that goes on to run for a long time calls
+:func:`freeze_built` once everything is built: later collections then skip those objects instead of
+rescanning 5 million long-lived ones (2.8 s each).  Library calls do not freeze (a long-lived
+process would keep frozen cyclic garbage forever).
 """
 
 from __future__ import annotations
@@ -29,8 +30,12 @@ def paused_gc() -> Iterator[None]:
         yield
     finally:
         if was:
-            gc.freeze()
             gc.enable()
+
+
+def freeze_built() -> None:
+    """Move every object alive now out of the collector's sight (they stay freed by refcounting)."""
+    gc.freeze()
 
 
 def without_gc(fn: Callable[P, R]) -> Callable[P, R]:

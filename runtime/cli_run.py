@@ -118,16 +118,26 @@ def _render(diags: Any, file: str, text: str | None) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """The body of `bpc run`; returns the exit code."""
+    import gc
+
+    was = gc.isenabled()
+    gc.disable()            # building a large program makes millions of objects: see compiler/gcpause.py
     try:
-        return _cmd_run(args)
+        return _cmd_run(args, gc_was_enabled=was)
     except RunUsageError as exc:
         sys.stderr.write(f"bpc run: error: {exc}\n")
         return EXIT_INPUT
+    finally:
+        if was:
+            gc.enable()
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
+def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
+    import gc
+
     from bpc.compiler.diagnostics import CompileError
     from bpc.compiler.frontend import load
+    from bpc.compiler.gcpause import freeze_built
     from bpc.compiler.lower import lower
 
     from .dnn import ModelError
@@ -191,6 +201,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "models": {d.name: model_args.get(d.name, d.model) for d in plan.dnns},
               "seed": args.seed, "max_events": max_events, "trace": bool(args.trace),
               "batch": args.batch, "engine": choose_engine(plan, env, opts)}
+    freeze_built()          # the program, plan and tables live as long as the run: keep the GC off them
+    if gc_was_enabled:
+        gc.enable()         # on again for the episodes, which make their own garbage
     writer = RunWriter(Path(args.out), plan, config, episodes, args.resume) if args.out else None
     if args.resume and writer is None:
         raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
