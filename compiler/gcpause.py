@@ -33,9 +33,12 @@ def paused_gc() -> Iterator[None]:
             gc.enable()
 
 
-def freeze_built() -> None:
-    """Move every object alive now out of the collector's sight (they stay freed by refcounting)."""
+def freeze_built(enable: bool = True) -> None:
+    """Move every object alive now out of the collector's sight (they stay freed by refcounting), then
+    turn the collector (back) on unless told not to."""
     gc.freeze()
+    if enable:
+        gc.enable()
 
 
 def without_gc(fn: Callable[P, R]) -> Callable[P, R]:

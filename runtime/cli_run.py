@@ -133,8 +133,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
-    import gc
-
     from bpc.compiler.diagnostics import CompileError
     from bpc.compiler.frontend import load
     from bpc.compiler.gcpause import freeze_built
@@ -201,9 +199,8 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
               "models": {d.name: model_args.get(d.name, d.model) for d in plan.dnns},
               "seed": args.seed, "max_events": max_events, "trace": bool(args.trace),
               "batch": args.batch, "engine": choose_engine(plan, env, opts)}
-    freeze_built()          # the program, plan and tables live as long as the run: keep the GC off them
-    if gc_was_enabled:
-        gc.enable()         # on again for the episodes, which make their own garbage
+    # the program, plan and tables live as long as the run: keep the GC off them, and on for the episodes
+    freeze_built(enable=gc_was_enabled)
     writer = RunWriter(Path(args.out), plan, config, episodes, args.resume) if args.out else None
     if args.resume and writer is None:
         raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
