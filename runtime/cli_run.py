@@ -485,7 +485,8 @@ def _print_events(r: Any) -> None:
 
 def _describe(outcome: str, message: str, events: int) -> str:
     if outcome == "terminal":
-        return f"terminated after {events} events: nothing is requested"
+        hot = f"; {message} (a liveness violation)" if message.startswith("terminated while hot") else ""
+        return f"terminated after {events} events: nothing is requested{hot}"
     if outcome == "deadlock":
         return f"deadlock after {events} events: {message}"
     if outcome == "max-events":
@@ -499,7 +500,7 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         print(_describe(o, agg.last_message, agg.events))
         for s, c in agg.violations.items():
             if c:
-                print(f"assertion violations: {s} {c}")
+                print(f"violations (failed assertions, terminated while hot): {s} {c}")
         return
     try:
         from rich.console import Console
@@ -525,7 +526,7 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
             t2.add_row(s, str(c), f"{c / max(agg.n, 1):.2f}")
         console.print(t2)
     if any(agg.violations.values()):
-        t3 = Table(title="assertion violations", title_justify="left")
+        t3 = Table(title="violations (failed assertions, terminated while hot)", title_justify="left")
         t3.add_column("scenario / property")
         t3.add_column("violations", justify="right")
         for s, c in agg.violations.items():
