@@ -552,3 +552,12 @@ def test_cli_summary_quotes_the_first_failed_episode(capsys: pytest.CaptureFixtu
     out = capsys.readouterr().out
     assert "first failed episode 0, deadlock (and 2 more failed episodes):" in out
     assert "requested by Policy, blocked by ObstacleAhead" in out
+
+
+def test_cli_standalone_hot_termination_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    prog = tmp_path / "hot.bp"
+    prog.write_text(HOT_END)
+    assert cli(str(prog)) == 1
+    out = capsys.readouterr().out
+    assert "terminated while hot: Obliged (a liveness violation)" in out
+    assert "violations (failed assertions, terminated while hot): Obliged 1" in out
