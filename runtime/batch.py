@@ -30,7 +30,7 @@ import numpy as np
 from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import Match
 
-from .executor import EpisodeResult
+from .executor import EpisodeResult, trace_line
 from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vmatch, event_only
 from .plan import (
     BlockPlan,
@@ -44,7 +44,7 @@ from .plan import (
     StaticSite,
 )
 from .selection import UniformBuffers
-from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, json_payload, lit, make_event, show_event
+from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, lit, make_event, show_event
 
 
 class Rec(dict[str, Any]):
@@ -1538,23 +1538,12 @@ class BatchExecutor:
                     credit_order: list[tuple[str, np.ndarray]], viol: list[tuple[int, np.ndarray, int]]) -> None:
         for (prop, ev, rw, d), i in zip(pre, rows, strict=True):
             res = self.results[i]
-            line: dict[str, Any] = {"episode": res.episode, "i": int(self.events[i]) - 1, "event": ev.name,
-                                    "payload": json_payload(ev.p)}
-            if d >= 0:
-                line["dnn"] = self.plan.dnns[d].name
-                if rw is not None and rw.key != ev.key:
-                    line["choice"] = {"event": rw.name, "payload": json_payload(rw.p)}
-            if prop.key != ev.key:
-                line["proposed"] = {"event": prop.name, "payload": json_payload(prop.p)}
             credit = list(dict.fromkeys(s for s, m in credit_order if m[i]))
-            if credit:
-                line["changed_by"] = credit
             vs = [f"{self.plan.autos[a].name}: {self.plan.autos[a].states[si].error}"
                   for a, m, si in viol if m[i]]
-            if vs:
-                line["violations"] = vs
             assert res.trace is not None
-            res.trace.append(line)
+            res.trace.append(trace_line(res.episode, int(self.events[i]) - 1, ev,
+                                        self.plan.dnns[d].name if d >= 0 else None, rw, prop, credit, vs))
 
 
 __all__ = ["BatchExecutor", "BatchProgram", "Unsupported"]

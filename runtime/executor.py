@@ -77,6 +77,23 @@ class EpisodeResult:
         return self.outcome in VIOLATION_OUTCOMES or bool(self.violations)
 
 
+def trace_line(episode: int, i: int, ev: Event, dnn: str | None, raw: Event | None, proposed: Event,
+               credit: Sequence[str], violations: Sequence[str]) -> dict[str, Any]:
+    """One line of trace.jsonl (both engines write through here, so their traces are the same format)."""
+    line: dict[str, Any] = {"episode": episode, "i": i, "event": ev.name, "payload": json_payload(ev.p)}
+    if dnn is not None:
+        line["dnn"] = dnn
+        if raw is not None and raw.key != ev.key:
+            line["choice"] = {"event": raw.name, "payload": json_payload(raw.p)}
+    if proposed.key != ev.key:
+        line["proposed"] = {"event": proposed.name, "payload": json_payload(proposed.p)}
+    if credit:
+        line["changed_by"] = list(credit)
+    if violations:
+        line["violations"] = list(violations)
+    return line
+
+
 def note_hot_termination(res: EpisodeResult, sources: Sequence[str]) -> None:
     """The program terminated while scenarios were hot: a liveness violation of each (as in check)."""
     for src in sources:
@@ -473,19 +490,8 @@ class Executor:
         if res.triggered is not None:
             res.triggered.append(ev)
         if res.trace is not None:
-            line: dict[str, Any] = {"episode": res.episode, "i": res.events - 1, "event": ev.name,
-                                    "payload": json_payload(ev.p)}
-            if dnn >= 0:
-                line["dnn"] = self.plan.dnns[dnn].name
-                if raw is not None and raw.key != ev.key:
-                    line["choice"] = {"event": raw.name, "payload": json_payload(raw.p)}
-            if proposed.key != ev.key:
-                line["proposed"] = {"event": proposed.name, "payload": json_payload(proposed.p)}
-            if credit:
-                line["changed_by"] = credit
-            if violations:
-                line["violations"] = violations
-            res.trace.append(line)
+            res.trace.append(trace_line(res.episode, res.events - 1, ev, self.plan.dnns[dnn].name if dnn >= 0 else None,
+                                        raw, proposed, credit, violations))
         if self.max_events is not None and res.events >= self.max_events and not self.done:
             self._finish("max-events", f"stopped after {res.events} events")
 
