@@ -30,6 +30,7 @@ import numpy as np
 from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import Match
 
+from . import kernels
 from .executor import EpisodeResult, trace_line
 from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vmatch, event_only
 from .plan import (
@@ -105,6 +106,7 @@ class _VRepl:
     fields: list[str]                             # what the replacement may write (besides @type)
     group: tuple[int, np.ndarray] | None = None   # pick among one classifier DNN's outputs only
     types: frozenset[int] = frozenset()           # the event types it can make (with its `else`)
+    fast: tuple[str, str | None, np.ndarray] | None = None   # group pick by one kernel: score, enum, values
 
 
 def _known(slot: SlotPlan, plan: Plan) -> dict[str, Any]:
@@ -264,6 +266,35 @@ class BatchProgram:
                     kb = {k: v for k, v in self.known[ib].items() if k != score}
                     self.same_id[ia, ib] = ia == ib or (score is not None and ka == kb and
                                                         len(ka) == len(plan.slots[ia].spec.fields) - 1)
+        self._mod_facts()
+
+    def _mod_facts(self) -> None:
+        """What the modifiers can make, known before any episode: which syncs need the general path."""
+        chains: list[_VRepl] = []
+        for _, states in self.mod_states:
+            for _, rules in states:
+                for _, repl, _ in rules:
+                    r: _VRepl | None = repl
+                    while r is not None:
+                        chains.append(r)
+                        r = r.orelse
+        self.n_clauses = sum(len(rules) for _, states in self.mod_states for _, rules in states)
+        self.mod_eventless = any(r.kind == "event" for r in chains)      # an event no slot has
+        only_groups = all(r.kind == "self" or (r.kind == "pick" and r.group is not None) for r in chains)
+        # overrides by slot identity alone: every modified event is one of the single DNN's slots
+        self.fast_override = len(self.plan.dnns) == 1 and self.id_fields is not None and only_groups
+        for r in chains:
+            if r.group is None or (r.orelse is not None and r.orelse.kind != "self"):
+                continue
+            d, ds = r.group
+            dp = self.plan.dnns[d]
+            assert dp.classifier is not None
+            spec = self.plan.slots[int(ds[0])].spec
+            rest = [f for f in spec.fields if f.name != dp.classifier[1]]
+            if len(rest) <= 1 and all(f.kind == "enum" and self.static_has[f.name][ds].all() for f in rest):
+                enum = rest[0].name if rest else None
+                vals = self.static_val[enum][ds].astype(np.int64) if enum else np.zeros(0, dtype=np.int64)
+                r.fast = (dp.classifier[1], enum, vals)
 
     def group_view(self, spec: EventSpec, d: int, ds: np.ndarray, score: str) -> dict[str, Any]:
         """The static part of a classifier DNN's K candidates as one (K, 1) view (cached per DNN)."""
@@ -324,6 +355,22 @@ class BatchProgram:
         for ap in plan.autos:
             self.HOT[ap.index, : len(ap.states)] = [st.ir.hot for st in ap.states]
         self.dyn_states = [[] if Ta is None else np.flatnonzero((Ta == -2).any(axis=1)).tolist() for Ta in self.trans]
+        # ... and without the column of events a modifier made (the usual sync has none)
+        self.dyn_states_slots = [[] if Ta is None else np.flatnonzero((Ta[:, :S] == -2).any(axis=1)).tolist()
+                                 for Ta in self.trans]
+        # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
+        # so one gather finds every rule's blocks (the rules' cost then does not grow with their number)
+        self.guarded_blocks = [b for b in self.blocks if b.guarded]
+        autos = sorted({b.auto for b in self.blocks if b.always.size})
+        self.block_autos = np.array(autos, dtype=np.int64)
+        bw = max((len(plan.autos[a].states) for a in autos), default=1)
+        self.BT: np.ndarray | None = None
+        if autos and len(autos) * bw * S <= 1 << 20:
+            BT = np.zeros((len(autos), bw, S), dtype=bool)
+            for b in self.blocks:
+                if b.always.size:
+                    BT[autos.index(b.auto), b.state, b.always] = True
+            self.BT = BT
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
         for name, (kind, size) in self.fields.items():
@@ -508,6 +555,7 @@ class BatchExecutor:
         self.record = record
         self.all_rows = np.ones(n, dtype=bool)
         self.row_index = np.arange(n)
+        self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
         self.trace = trace
         A = len(plan.autos)
         self.C = np.zeros((A, n), dtype=np.int64)       # automaton states, one row per automaton
@@ -777,17 +825,22 @@ class BatchExecutor:
                 req[vs.slots] |= act
                 if prio is not None:
                     prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
-        blocked = np.zeros((S, n), dtype=bool)
-        active_blocks: list[tuple[_VBlock, np.ndarray]] = []
-        for b in bp.blocks:
+        if bp.BT is not None:                # every always-block at once; only guarded ones one by one
+            blocked = np.empty((S, n), dtype=bool)
+            kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
+            loop_blocks = bp.guarded_blocks
+        else:
+            blocked = np.zeros((S, n), dtype=bool)
+            loop_blocks = bp.blocks
+        for b in loop_blocks:
             act = eq(b.auto, b.state)
             if not act.any():
                 continue
-            active_blocks.append((b, act))
-            if b.always.size == 1:
-                blocked[int(b.always[0])] |= act
-            elif b.always.size:
-                blocked[b.always] |= act
+            if bp.BT is None:
+                if b.always.size == 1:
+                    blocked[int(b.always[0])] |= act
+                elif b.always.size:
+                    blocked[b.always] |= act
             for j, vm in b.guarded:
                 v = views[j]
                 if v is not None and req[j].any():
@@ -835,11 +888,9 @@ class BatchExecutor:
             if dp.classifier is not None:
                 Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
                 if dp.select == "sample":
-                    u = self.unif.draw(rows)
-                    kraw = self._sample(u, Sc, None, None, rows)
-                    all_en = Dm.all(axis=0)
-                    k = kraw if (all_en | ~rows).all() else np.where(
-                        all_en, kraw, self._sample(u, Sc, Dm, ~all_en, rows))
+                    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+                    while not kernels.dnn_choice(self.unif.buf, self.unif.pos, rows, Sc, Dm, k, kraw):
+                        self.unif.refill(rows)
                 else:
                     k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
                     kraw = Sc.argmax(axis=0)
@@ -877,10 +928,14 @@ class BatchExecutor:
         snap: dict[str, np.ndarray] | None = None
         applied = 0
         last_changed: np.ndarray | None = None
+        single = bp.n_clauses == 1          # then the one clause's own `changed` is the whole diff
+        if bp.mod_states and len(present_types) == 1:
+            rec.masks = {next(iter(present_types)): live}     # the type test of every match, for free
         for mi, states in bp.mod_states:
+            one_state = len(plan.autos[mi].states) == 1
             for si, rules in states:
-                rows_s = live & eq(mi, si)
-                if not rows_s.any():
+                rows_s = live if one_state else live & eq(mi, si)
+                if not one_state and not rows_s.any():
                     continue
                 done_r: np.ndarray | None = None
                 for vms, repl, types in rules:
@@ -892,6 +947,14 @@ class BatchExecutor:
                     if done_r is not None:
                         hit &= ~done_r
                     if not hit.any():
+                        continue
+                    rec.masks = None
+                    if single and repl.fast is not None and (changed := self._pick_fast(repl, hit, E, mi)) is not None:
+                        applied += 1
+                        last_changed = changed
+                        snap = {}
+                        if changed.any():
+                            order.append((plan.autos[mi].source, changed))
                         continue
                     done_r = hit.copy() if done_r is None else done_r | hit
                     if snap is None:
@@ -907,6 +970,7 @@ class BatchExecutor:
                     if changed.any():
                         order.append((plan.autos[mi].source, changed))
                         present_types |= repl.types        # what later clauses may now see
+        rec.masks = None
         if snap is None:
             diff = None
         elif applied == 1 and last_changed is not None:
@@ -914,11 +978,15 @@ class BatchExecutor:
         else:
             diff = self._differs(rec, snap) & live
         # a modified event is blocked only if no slot made it: a `pick` takes enabled slots only
-        check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == S)
+        if not bp.mod_eventless:
+            check = None
+        else:
+            check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == S)
         if check is not None and check.any():
             bad = np.zeros(n, dtype=bool)
             who = np.full(n, -1, dtype=np.int64)
-            for b, act in active_blocks:
+            for b in bp.blocks:
+                act = eq(b.auto, b.state)
                 m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
                 who = np.where(m & (who < 0), b.auto, who)
                 bad |= m
@@ -933,13 +1001,23 @@ class BatchExecutor:
                 live = live & ~bad
         # overrides: blocks of the DNN's own choice, modifiers that changed the event, replays
         credit_order: list[tuple[str, np.ndarray]] = []
+        if diff is None or self._mod_slot is None:
+            slot_of, eventless = chosen, False
+        else:
+            slot_of = np.where(diff, self._mod_slot, chosen)
+            eventless = bp.mod_eventless and bool((slot_of[live] == S).any())
         if plan.dnns:
             dec = live & (deciding >= 0)
-            maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
-            if maybe.any():
-                over = maybe & ~self._same_identity(rec, raw, chosen, diff, maybe, views)
+            if bp.fast_override:             # every final event is a slot's: identity by table
+                over = dec & ~bp.same_id[np.maximum(raw, 0), slot_of]
                 if over.any():
-                    credit_order = self._block_credits(over, raw, active_blocks, views)
+                    credit_order = self._block_credits(over, raw, eq, views)
+            else:
+                maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
+                if maybe.any():
+                    over = maybe & ~self._same_identity(rec, raw, chosen, diff, maybe, views)
+                    if over.any():
+                        credit_order = self._block_credits(over, raw, eq, views)
         credit_order.extend((s, m & live) for s, m in order)
         for jr in present_slots.tolist():
             if bp.slot_kind[jr] == "replay":
@@ -956,8 +1034,7 @@ class BatchExecutor:
                 assert got is not None
                 got.append(pre[pos][1] if pre is not None else self._row_event(rec, row))
         viol: list[tuple[int, np.ndarray, int]] = []
-        slot_of = chosen if diff is None or self._mod_slot is None else np.where(diff, self._mod_slot, chosen)
-        self._transitions(live, viol, slot_of)
+        self._transitions(live, viol, slot_of, eventless)
         self.events += live
         if pre is not None:
             self._trace_post(np.flatnonzero(live), pre, credit_order, viol)
@@ -1177,6 +1254,36 @@ class BatchExecutor:
                 self._write(rec, rows_j, views[int(j)], self.plan.slots[int(j)].spec)
                 self._made(rows_j, int(j))
 
+    def _pick_fast(self, r: _VRepl, rows: np.ndarray, E: np.ndarray, mi: int) -> np.ndarray | None:
+        """A group `pick` (else the event itself) by one kernel: candidates, choice, the record's
+        new fields, the slot it came from, and the rows whose event changed.  ``None``: a pick
+        expression that does not broadcast over the candidates (the general path then runs)."""
+        assert r.group is not None and r.fast is not None
+        d, ds = r.group
+        bp, n, rec = self.bp, self.n, self.rec
+        score, enum, vals = r.fast
+        Sc = self._sc.get(d)
+        if Sc is None:
+            Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
+        spec = self.plan.slots[int(ds[0])].spec
+        view = dict(bp.group_view(spec, d, ds, score))
+        view[score] = Sc
+        loc, caps = self.loc[mi], self.caps[mi]
+        M = E[ds] & rows[None, :]
+        try:
+            pm = [np.asarray(vm(view, loc, caps, rec), dtype=bool) for vm in r.picks]
+            M &= pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
+        except ValueError:
+            return None
+        if self._mod_slot is None:
+            self._mod_slot = np.full(n, bp.S, dtype=np.int64)
+        changed, none = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        ev = rec[enum] if enum is not None else self._no_enum
+        while not kernels.group_pick_write(self.unif.buf, self.unif.pos, rows, Sc, M, ds, spec.code, rec["@type"],
+                                           rec[score], vals, ev, self._mod_slot, changed, none):
+            self.unif.refill(rows)
+        return changed
+
     def _made(self, rows: np.ndarray, slot: int | np.ndarray) -> None:
         """Note which slot's event a modifier made on ``rows`` (``S``: an event of no slot), so that
         transitions read the static table for it instead of evaluating every edge."""
@@ -1206,15 +1313,11 @@ class BatchExecutor:
             M &= picks[0] if len(picks) == 1 else np.logical_or.reduce(picks)
         except ValueError:          # an expression that does not broadcast: the slot-by-slot way
             return False
-        cnt = M.sum(axis=0)
-        many = rows & (cnt >= 2)
-        sel = rows & (cnt >= 1)
-        k = np.argmax(M, axis=0)
-        if many.any():
-            u = self.unif.draw(many)
-            k = np.where(many, self._sample(u, Sc, M, self.all_rows, many), k)
-        none = rows & (cnt == 0)
-        if none.any() and r.orelse is not None:
+        n = self.n
+        k, sel, none = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        while not kernels.group_pick(self.unif.buf, self.unif.pos, rows, Sc, M, k, sel, none):
+            self.unif.refill(rows)
+        if r.orelse is not None and none.any():
             self._apply(r.orelse, none, mi, E, views)
         if sel.any():
             rec = self.rec
@@ -1258,36 +1361,39 @@ class BatchExecutor:
             out |= rj & same
         return out
 
-    def _block_credits(self, over: np.ndarray, raw: np.ndarray, active_blocks: list[tuple[_VBlock, np.ndarray]],
+    def _block_credits(self, over: np.ndarray, raw: np.ndarray, eq: Callable[[int, int], np.ndarray],
                        views: list[dict[str, Any] | None]) -> list[tuple[str, np.ndarray]]:
-        out: list[tuple[str, np.ndarray]] = []
-        n = self.n
-        for b, act in active_blocks:
-            rows_b = over & act
+        """Which rules' blocks took the DNN's own choice away, per automaton in index order (the order
+        the scalar engine names them in)."""
+        bp, n = self.bp, self.n
+        r0 = np.maximum(raw, 0)
+        per: dict[int, np.ndarray] = {}
+        if bp.BT is not None:
+            hit = np.empty((len(bp.block_autos), n), dtype=bool)                  # (automata, rows)
+            if kernels.table_block_credits(bp.BT, self.C, bp.block_autos, raw, over, hit):
+                for ai in np.flatnonzero(hit.any(axis=1)).tolist():
+                    per[int(bp.block_autos[ai])] = hit[ai]
+        for b in bp.guarded_blocks if bp.BT is not None else bp.blocks:
+            rows_b = over & eq(b.auto, b.state)
             if not rows_b.any():
                 continue
-            if not b.guarded:
-                m = rows_b & b.always_mask[np.maximum(raw, 0)]
-                if m.any():
-                    out.append((self.plan.autos[b.auto].source, m))
-                continue
             m = np.zeros(n, dtype=bool)
-            always = set(b.always.tolist())
-            for j in np.unique(raw[rows_b]):
-                rj = rows_b & (raw == j)
-                if int(j) in always:
-                    m |= rj
-                    continue
-                for gj, vm in b.guarded:
-                    v = views[gj]
-                    if gj == j and v is not None:
-                        m |= rj & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
+            if bp.BT is None:
+                m |= rows_b & b.always_mask[r0]
+            for gj, vm in b.guarded:
+                rj = rows_b & (raw == gj)
+                v = views[gj]
+                if v is not None and rj.any():
+                    m |= rj & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
             if m.any():
-                out.append((self.plan.autos[b.auto].source, m))
-        return out
+                per[b.auto] = per[b.auto] | m if b.auto in per else m
+        return [(self.plan.autos[a].source, per[a]) for a in sorted(per)]
 
     # ------------------------------------------------------------------ transitions
-    def _transitions(self, live: np.ndarray, viol: list[tuple[int, np.ndarray, int]], slot_of: np.ndarray) -> None:
+    def _transitions(self, live: np.ndarray, viol: list[tuple[int, np.ndarray, int]], slot_of: np.ndarray,
+                     eventless: bool = True) -> None:
+        """Move every automaton by the triggered event (``slot_of``: whose slot's event it is per row,
+        ``S`` for an event a modifier made that no slot has; ``eventless``: whether any row has one)."""
         plan, bp = self.plan, self.bp
         rec = self.rec
         etype = rec["@type"]
@@ -1317,7 +1423,7 @@ class BatchExecutor:
                 dyn = ch & (tgt == -2)
                 NEW = np.where(ch & ~dyn, tgt, C)
                 for a in np.flatnonzero(dyn.any(axis=1)).tolist():
-                    self._dynamic_edges(a, dyn[a], present, NEW[a])
+                    self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)
                 moved = (NEW != C).any(axis=1)
                 for a in np.flatnonzero(moved & bp.special).tolist():
                     self._after_moves(a, C[a], NEW[a], live, viol)
@@ -1340,10 +1446,11 @@ class BatchExecutor:
                     self.waiting |= same
         rec.masks = None
 
-    def _dynamic_edges(self, a: int, dyn: np.ndarray, present: set[int], new: np.ndarray) -> None:
+    def _dynamic_edges(self, a: int, dyn: np.ndarray, present: set[int], new: np.ndarray,
+                       eventless: bool = True) -> None:
         """Rows of automaton ``a`` whose move depends on the payload: its edges in order, first match."""
         rec, col = self.rec, self.C[a]
-        states = self.bp.dyn_states[a]
+        states = self.bp.dyn_states[a] if eventless else self.bp.dyn_states_slots[a]
         for si in states:
             edges = self.bp.edges[a][si]
             if len(states) == 1:

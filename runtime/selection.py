@@ -88,6 +88,13 @@ class UniformBuffers:
         self.buf = np.stack([g.random(BLOCK) for g in self.gens]) if self.gens else np.zeros((0, BLOCK))
         self.pos = np.zeros(len(self.gens), dtype=np.int64)
 
+    def refill(self, rows: np.ndarray) -> None:
+        """New blocks for the rows of the mask ``rows`` that used up theirs (what :meth:`draw` does
+        before a draw; the stream of uniforms is the same)."""
+        for i in np.flatnonzero(rows & (self.pos >= BLOCK)).tolist():
+            self.buf[i] = self.gens[i].random(BLOCK)
+            self.pos[i] = 0
+
     def draw(self, rows: np.ndarray) -> np.ndarray:
         """One uniform for each row of the boolean mask ``rows`` (0 elsewhere)."""
         out = np.zeros(len(self.gens))

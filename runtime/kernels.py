@@ -1,0 +1,248 @@
+"""Compiled inner loops of the batched engine (numba).
+
+At 64 rows a numpy call costs about a microsecond whatever it computes, so a sync written as numpy
+calls pays per call, and the rules' share of a step grows with the number of calls a rule needs, not
+with the work.  The loops here do a whole decision (draw, sample, pick) per row in one call.  Each
+one is the exact arithmetic of :mod:`.selection` (same sums in the same order, same comparisons), so
+the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py`` checks every
+kernel against its numpy statement.
+
+Compiled code is cached by numba next to this file (``__pycache__``, like Python's own byte code);
+set ``NUMBA_CACHE_DIR`` to put it elsewhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "sample_columns"]
+
+
+@njit(cache=True, nogil=True)
+def _ready(pos: np.ndarray, rows: np.ndarray, block: int, need: int) -> bool:
+    """Whether every listed row has ``need`` buffered uniforms left."""
+    for i in range(rows.shape[0]):
+        if rows[i] and pos[i] + need > block:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def draw_rows(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, out: np.ndarray) -> bool:
+    """One uniform per listed row into ``out`` (0 elsewhere); False, touching nothing, if a row's
+    buffer is used up (the caller refills it and calls again)."""
+    block = buf.shape[1]
+    if not _ready(pos, rows, block, 1):
+        return False
+    for i in range(rows.shape[0]):
+        if rows[i]:
+            out[i] = buf[i, pos[i]]
+            pos[i] += 1
+        else:
+            out[i] = 0.0
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sample_col(u: float, Sc: np.ndarray, mask: np.ndarray, use_mask: bool, scale: bool, i: int) -> int:
+    """Inverse CDF down column ``i`` (see :func:`bpc.runtime.selection.sample_index`)."""
+    K = Sc.shape[0]
+    total = 0.0
+    for j in range(K):
+        if not use_mask or mask[j, i]:
+            total += Sc[j, i]
+        else:
+            total += 0.0
+    target = u * total if scale else u
+    if total > 0.0:
+        cum = 0.0
+        for j in range(K):
+            en = not use_mask or mask[j, i]
+            cum += Sc[j, i] if en else 0.0
+            if en and target < cum:
+                return j
+        last = K - 1                              # rounding: the last enabled one
+        if use_mask:
+            for j in range(K - 1, -1, -1):
+                if mask[j, i]:
+                    return j
+        return last
+    cnt = 0                                       # every score zero (or NaN): uniform among enabled
+    for j in range(K):
+        if not use_mask or mask[j, i]:
+            cnt += 1
+    kk = int(u * cnt)
+    if kk > cnt - 1:
+        kk = cnt - 1
+    if kk < 0:
+        kk = 0
+    seen = 0
+    for j in range(K):
+        if not use_mask or mask[j, i]:
+            if seen == kk:
+                return j
+            seen += 1
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def sample_columns(u: np.ndarray, Sc: np.ndarray, mask: np.ndarray, use_mask: bool, scale: np.ndarray,
+                   rows: np.ndarray, out: np.ndarray) -> None:
+    """Per listed column of (slots, rows) scores: the sampled slot (0 for rows not listed)."""
+    for i in range(rows.shape[0]):
+        out[i] = _sample_col(u[i], Sc, mask, use_mask, scale[i], i) if rows[i] else 0
+
+
+@njit(cache=True, nogil=True)
+def dnn_choice(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, enabled: np.ndarray,
+               k: np.ndarray, kraw: np.ndarray) -> bool:
+    """A classifier DNN's `select sample` on every listed row: one draw, the unconstrained choice
+    (``kraw``: what the DNN would have done) and the choice among the enabled outputs (``k``,
+    renormalized).  False, touching nothing, if a row's uniforms are used up."""
+    block = buf.shape[1]
+    if not _ready(pos, rows, block, 1):
+        return False
+    K = Sc.shape[0]
+    for i in range(rows.shape[0]):
+        if not rows[i]:
+            continue
+        u = buf[i, pos[i]]
+        pos[i] += 1
+        r = _sample_col(u, Sc, enabled, False, False, i)
+        kraw[i] = r
+        every = True
+        for j in range(K):
+            if not enabled[j, i]:
+                every = False
+                break
+        k[i] = r if every else _sample_col(u, Sc, enabled, True, True, i)
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _candidates(M: np.ndarray, i: int) -> tuple[int, int]:
+    """How many candidates column ``i`` has, and the first (-1: none)."""
+    c, first = 0, -1
+    for j in range(M.shape[0]):
+        if M[j, i]:
+            c += 1
+            if first < 0:
+                first = j
+    return c, first
+
+
+@njit(cache=True, nogil=True)
+def _pick_ready(pos: np.ndarray, rows: np.ndarray, M: np.ndarray, block: int) -> bool:
+    """Whether every listed row that will draw (two or more candidates) has a uniform left."""
+    for i in range(rows.shape[0]):
+        if rows[i] and pos[i] >= block and _candidates(M, i)[0] >= 2:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pick_one(buf: np.ndarray, pos: np.ndarray, Sc: np.ndarray, M: np.ndarray, i: int) -> int:
+    """Row ``i``'s pick among its candidates (-1: none): the one, or sampled by score with one draw."""
+    c, first = _candidates(M, i)
+    if c <= 1:
+        return first
+    u = buf[i, pos[i]]
+    pos[i] += 1
+    return _sample_col(u, Sc, M, True, True, i)
+
+
+@njit(cache=True, nogil=True)
+def group_pick(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, M: np.ndarray,
+               k: np.ndarray, sel: np.ndarray, none: np.ndarray) -> bool:
+    """`pick` among one classifier DNN's K outputs: per listed row, the candidates ``M[:, i]``; one
+    candidate is taken, several are sampled by score (one draw), none leaves the row to `else`.
+    False, touching nothing, if a row that needs a draw has used up its uniforms."""
+    block = buf.shape[1]
+    n = rows.shape[0]
+    if not _pick_ready(pos, rows, M, block):
+        return False
+    for i in range(n):
+        sel[i] = False
+        none[i] = False
+        k[i] = 0
+        if not rows[i]:
+            continue
+        kk = _pick_one(buf, pos, Sc, M, i)
+        if kk < 0:
+            none[i] = True
+            continue
+        sel[i] = True
+        k[i] = kk
+    return True
+
+
+@njit(cache=True, nogil=True)
+def group_pick_write(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, M: np.ndarray,
+                     ds: np.ndarray, code: int, rec_type: np.ndarray, rec_score: np.ndarray,
+                     enum_vals: np.ndarray, rec_enum: np.ndarray, mod_slot: np.ndarray,
+                     changed: np.ndarray, none: np.ndarray) -> bool:
+    """:func:`group_pick` that also writes the picked event into the record (its type, the score and
+    at most one enum field: ``enum_vals`` per candidate, empty for none), notes the slot it came from
+    and says per row whether the event changed (any written field differs, NaN never equal).
+    False, touching nothing, if a row that needs a draw has used up its uniforms."""
+    block = buf.shape[1]
+    n = rows.shape[0]
+    has_enum = enum_vals.shape[0] > 0
+    if not _pick_ready(pos, rows, M, block):
+        return False
+    for i in range(n):
+        changed[i] = False
+        none[i] = False
+        if not rows[i]:
+            continue
+        k = _pick_one(buf, pos, Sc, M, i)
+        if k < 0:
+            none[i] = True
+            continue
+        s = Sc[k, i]
+        ch = rec_type[i] != code or rec_score[i] != s
+        rec_type[i] = code
+        rec_score[i] = s
+        if has_enum:
+            ch = ch or rec_enum[i] != enum_vals[k]
+            rec_enum[i] = enum_vals[k]
+        changed[i] = ch
+        mod_slot[i] = ds[k]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def table_blocks(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, blocked: np.ndarray) -> None:
+    """``blocked[slot, row]``: whether an automaton of ``autos`` blocks the slot, whatever its payload,
+    in the state it is in (``BT[automaton, state, slot]``)."""
+    S, n = blocked.shape
+    for j in range(S):
+        for i in range(n):
+            blocked[j, i] = False
+    for b in range(autos.shape[0]):
+        a = autos[b]
+        for i in range(n):
+            st = C[a, i]
+            for j in range(S):
+                if BT[b, st, j]:
+                    blocked[j, i] = True
+
+
+@njit(cache=True, nogil=True)
+def table_block_credits(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, raw: np.ndarray, over: np.ndarray,
+                        hit: np.ndarray) -> int:
+    """``hit[b, row]``: the row's DNN choice ``raw`` was overridden and automaton ``autos[b]`` blocks it
+    whatever its payload; returns how many automata hit any row."""
+    n = over.shape[0]
+    count = 0
+    for b in range(autos.shape[0]):
+        a = autos[b]
+        anyb = False
+        for i in range(n):
+            h = over[i] and raw[i] >= 0 and BT[b, C[a, i], raw[i]]
+            hit[b, i] = h
+            anyb = anyb or h
+        if anyb:
+            count += 1
+    return count

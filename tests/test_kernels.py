@@ -1,0 +1,140 @@
+"""The compiled kernels of the batched engine against the scalar choice rules they must reproduce."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bpc.runtime import kernels
+from bpc.runtime.selection import sample_index
+
+SCORES = st.sampled_from([0.0, 0.0, 1e-300, 0.1, 0.2, 0.25, 0.5, 1.0, float("nan")])
+
+
+def _columns(draw: st.DrawFn, k: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    Sc = np.array([[draw(SCORES) for _ in range(n)] for _ in range(k)])
+    mask = np.array([[draw(st.booleans()) for _ in range(n)] for _ in range(k)])
+    u = np.array([draw(st.floats(0.0, 1.0, exclude_max=True)) for _ in range(n)])
+    return Sc, mask, u
+
+
+@st.composite
+def problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return _columns(draw, draw(st.integers(1, 5)), draw(st.integers(1, 9)))
+
+
+def _scalar(u: float, col: np.ndarray, en: np.ndarray, scale: bool) -> int:
+    """The scalar engine's choice among the enabled entries, as an index of the whole column."""
+    idx = np.flatnonzero(en)
+    if idx.size == 0:
+        return 0
+    return int(idx[sample_index(u, col[idx].tolist(), scale)])
+
+
+@settings(max_examples=300, deadline=None)
+@given(problems())
+def test_sample_columns_is_the_scalar_inverse_cdf(p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    Sc, mask, u = p
+    n = Sc.shape[1]
+    rows = np.ones(n, dtype=bool)
+    for use_mask in (False, True):
+        for scale in (False, True):
+            out = np.full(n, -7, dtype=np.int64)
+            kernels.sample_columns(u, Sc, mask, use_mask, np.full(n, scale), rows, out)
+            en = mask if use_mask else np.ones_like(mask)
+            assert out.tolist() == [_scalar(u[i], Sc[:, i], en[:, i], scale) for i in range(n)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_dnn_choice_draws_once_and_renormalizes_only_when_blocked(p: tuple[np.ndarray, np.ndarray, np.ndarray]
+                                                                  ) -> None:
+    Sc, mask, u = p
+    n = Sc.shape[1]
+    buf = np.tile(u[:, None], (1, 4))
+    pos = np.zeros(n, dtype=np.int64)
+    rows = mask.any(axis=0)
+    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    assert kernels.dnn_choice(buf, pos, rows, Sc, mask, k, kraw)
+    assert pos.tolist() == rows.astype(int).tolist()           # one draw per deciding row, none elsewhere
+    ones = np.ones(Sc.shape[0], dtype=bool)
+    for i in np.flatnonzero(rows):
+        assert kraw[i] == _scalar(u[i], Sc[:, i], ones, False)
+        want = kraw[i] if mask[:, i].all() else _scalar(u[i], Sc[:, i], mask[:, i], True)
+        assert k[i] == want
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_group_pick_write_takes_one_samples_many_and_reports_changes(
+        p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    Sc, M, u = p
+    K, n = Sc.shape
+    buf = np.tile(u[:, None], (1, 4))
+    pos = np.zeros(n, dtype=np.int64)
+    rows = np.ones(n, dtype=bool)
+    rows[::3] = False
+    M = M & rows[None, :]
+    ds = np.arange(10, 10 + K, dtype=np.int64)
+    vals = np.arange(K, dtype=np.int64) % 2                # two candidates may share the enum value
+    rec_type = np.where(np.arange(n) % 2 == 0, 1, 2).astype(np.int64)
+    rec_score = Sc[0].copy()
+    rec_enum = np.zeros(n, dtype=np.int64)
+    before = (rec_type.copy(), rec_score.copy(), rec_enum.copy())
+    mod_slot = np.full(n, 99, dtype=np.int64)
+    changed, none = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    assert kernels.group_pick_write(buf, pos, rows, Sc, M, ds, 1, rec_type, rec_score, vals, rec_enum, mod_slot,
+                                    changed, none)
+    for i in range(n):
+        cnt = int(M[:, i].sum())
+        assert none[i] == (rows[i] and cnt == 0)
+        if not rows[i] or cnt == 0:
+            assert (rec_type[i], mod_slot[i], changed[i]) == (before[0][i], 99, False)
+            continue
+        k = int(np.flatnonzero(M[:, i])[0]) if cnt == 1 else _scalar(u[i], Sc[:, i], M[:, i], True)
+        assert pos[i] == (1 if cnt >= 2 else 0)            # a draw only between two or more
+        assert (rec_type[i], mod_slot[i], rec_enum[i]) == (1, ds[k], vals[k])
+        assert rec_score[i] == Sc[k, i] or (np.isnan(rec_score[i]) and np.isnan(Sc[k, i]))
+        old = (before[0][i], before[1][i], before[2][i])
+        assert changed[i] == (old[0] != 1 or old[1] != Sc[k, i] or old[2] != vals[k])
+
+
+def test_kernels_that_draw_touch_nothing_when_a_buffer_is_used_up() -> None:
+    Sc = np.array([[0.5, 0.5], [0.5, 0.5]])
+    M = np.ones((2, 2), dtype=bool)
+    buf = np.array([[0.1, 0.2], [0.3, 0.4]])
+    pos = np.array([1, 2], dtype=np.int64)                 # row 1 has no uniform left
+    rows = np.ones(2, dtype=bool)
+    out = np.full(2, 5.0)
+    assert not kernels.draw_rows(buf, pos, rows, out)
+    assert out.tolist() == [5.0, 5.0] and pos.tolist() == [1, 2]
+    k, kraw = np.full(2, 3, dtype=np.int64), np.full(2, 3, dtype=np.int64)
+    assert not kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
+    assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
+    sel, none = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
+    assert not kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
+    assert pos.tolist() == [1, 2]
+    pos[1] = 0                                             # refilled: now it draws
+    assert kernels.draw_rows(buf, pos, rows, out)
+    assert out.tolist() == [0.2, 0.3] and pos.tolist() == [2, 1]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.data())
+def test_table_blocks_and_their_credits_are_the_table_gathered(data: st.DataObject) -> None:
+    A, W, S, n = (data.draw(st.integers(1, 4)) for _ in range(4))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    BT = rng.random((A, W, S)) < 0.3
+    autos = np.array(sorted(rng.choice(A + 2, size=A, replace=False)), dtype=np.int64)
+    C = rng.integers(0, W, size=(A + 2, n)).astype(np.int64)
+    blocked = np.ones((S, n), dtype=bool)
+    kernels.table_blocks(BT, C, autos, blocked)
+    want = BT[np.arange(A)[:, None], C[autos]].any(axis=0).T
+    assert (blocked == want).all()
+    raw = rng.integers(-1, S, size=n).astype(np.int64)
+    over = rng.random(n) < 0.6
+    hit = np.zeros((A, n), dtype=bool)
+    got = kernels.table_block_credits(BT, C, autos, raw, over, hit)
+    want_hit = BT[np.arange(A)[:, None], C[autos], np.maximum(raw, 0)[None, :]] & over[None, :] & (raw >= 0)[None, :]
+    assert (hit == want_hit).all() and got == int(want_hit.any(axis=1).sum())
