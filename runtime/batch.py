@@ -363,6 +363,7 @@ class BatchProgram:
         self.guarded_blocks = [b for b in self.blocks if b.guarded]
         autos = sorted({b.auto for b in self.blocks if b.always.size})
         self.block_autos = np.array(autos, dtype=np.int64)
+        self.block_src = np.array([self.auto_src[a] for a in autos], dtype=np.int64)
         bw = max((len(plan.autos[a].states) for a in autos), default=1)
         self.BT: np.ndarray | None = None
         if autos and len(autos) * bw * S <= 1 << 20:
@@ -535,7 +536,11 @@ def _last_true(m: np.ndarray) -> np.ndarray:
 
 def _as_bool(x: Any, n: int) -> np.ndarray:
     a = np.asarray(x, dtype=bool)
-    return a if a.shape == (n,) else np.broadcast_to(a, (n,))
+    if a.shape == (n,):
+        return a
+    if a.ndim == 0:                  # a constant: np.full is a tenth of np.broadcast_to's cost
+        return np.full(n, bool(a))
+    return np.broadcast_to(a, (n,))
 
 
 class BatchExecutor:
@@ -1001,6 +1006,7 @@ class BatchExecutor:
                 live = live & ~bad
         # overrides: blocks of the DNN's own choice, modifiers that changed the event, replays
         credit_order: list[tuple[str, np.ndarray]] = []
+        credit: np.ndarray | None = None
         if diff is None or self._mod_slot is None:
             slot_of, eventless = chosen, False
         else:
@@ -1011,7 +1017,12 @@ class BatchExecutor:
             if bp.fast_override:             # every final event is a slot's: identity by table
                 over = dec & ~bp.same_id[np.maximum(raw, 0), slot_of]
                 if over.any():
-                    credit_order = self._block_credits(over, raw, eq, views)
+                    if self.trace or bp.guarded_blocks or bp.BT is None:
+                        credit_order = self._block_credits(over, raw, eq, views)
+                    else:                    # no trace to name them in: straight into the counts
+                        credit = np.zeros((len(bp.sources), n), dtype=bool)
+                        kernels.table_block_credits_into(bp.BT, self.C, bp.block_autos, bp.block_src, raw, over,
+                                                         credit)
             else:
                 maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
                 if maybe.any():
@@ -1022,8 +1033,9 @@ class BatchExecutor:
         for jr in present_slots.tolist():
             if bp.slot_kind[jr] == "replay":
                 credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (proposed == jr)))
-        if credit_order:
-            credit = np.zeros((len(bp.sources), n), dtype=bool)
+        if credit_order or credit is not None:
+            if credit is None:
+                credit = np.zeros((len(bp.sources), n), dtype=bool)
             for s, m in credit_order:
                 credit[bp.src_index[s]] |= m
             self.credit_counts += credit.T
@@ -1269,12 +1281,16 @@ class BatchExecutor:
         view = dict(bp.group_view(spec, d, ds, score))
         view[score] = Sc
         loc, caps = self.loc[mi], self.caps[mi]
-        M = E[ds] & rows[None, :]
+        K = len(ds)
         try:
             pm = [np.asarray(vm(view, loc, caps, rec), dtype=bool) for vm in r.picks]
-            M &= pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
+            P = pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
+            if P.shape != (K, n):
+                P = np.broadcast_to(P, (K, n))
         except ValueError:
             return None
+        M = np.empty((K, n), dtype=bool)
+        kernels.pick_candidates(E, ds, rows, P, M)
         if self._mod_slot is None:
             self._mod_slot = np.full(n, bp.S, dtype=np.int64)
         changed, none = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)

@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "sample_columns"]
+__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "pick_candidates", "sample_columns",
+           "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
 @njit(cache=True, nogil=True)
@@ -246,3 +247,26 @@ def table_block_credits(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, raw: n
         if anyb:
             count += 1
     return count
+
+
+@njit(cache=True, nogil=True)
+def table_block_credits_into(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, src: np.ndarray, raw: np.ndarray,
+                             over: np.ndarray, credit: np.ndarray) -> None:
+    """:func:`table_block_credits` straight into ``credit[source, row]`` (``src``: each automaton's source)."""
+    n = over.shape[0]
+    for b in range(autos.shape[0]):
+        a = autos[b]
+        s = src[b]
+        for i in range(n):
+            if over[i] and raw[i] >= 0 and BT[b, C[a, i], raw[i]]:
+                credit[s, i] = True
+
+
+@njit(cache=True, nogil=True)
+def pick_candidates(E: np.ndarray, ds: np.ndarray, rows: np.ndarray, P: np.ndarray, M: np.ndarray) -> None:
+    """``M[k, row]``: candidate k of a group `pick` is enabled, the row modifies, and the pick holds."""
+    K, n = M.shape
+    for k in range(K):
+        j = ds[k]
+        for i in range(n):
+            M[k, i] = E[j, i] and rows[i] and P[k, i]
