@@ -22,6 +22,7 @@ import argparse
 import functools
 import random
 import re
+import statistics
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -212,7 +213,13 @@ class CountingVec:
         return self.inner.step(rows, outputs)
 
 
-def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: int) -> list[tuple[str, float, int]]:
+def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: int, clock: str = "cpu"
+                         ) -> list[tuple[str, float, int, float]]:
+    """(label, best s/step, steps, median s/step) per configuration, round robin over ``repeats`` runs.
+
+    ``clock="cpu"`` times the one thread that does all the work (torch runs on 1 thread), so the time
+    the machine gives to other processes does not count; ``"wall"`` is the plain wall clock."""
+    now = time.thread_time if clock == "cpu" else time.perf_counter
     import torch
 
     from bpc.casestudies.turtlebot.policy import load_policy
@@ -238,30 +245,34 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
         plans[name] = (plan, load_models(plan))
 
     def raw() -> tuple[float, int]:
-        t0 = time.perf_counter()
+        t0 = now()
         res = raw_episodes(torch_prob_fn(policy), episodes, 0, step_limit, batch=episodes, greedy=False)
         steps = max(res.steps)
-        return (time.perf_counter() - t0) / steps, steps
+        return (now() - t0) / steps, steps
 
     def ours(name: str) -> tuple[float, int]:
         plan, models = plans[name]
         env = CountingVec(TurtlebotVec(plan.program, episodes, {"step_limit": str(step_limit)}))
-        t0 = time.perf_counter()
+        t0 = now()
         obs = env.reset(list(range(episodes)))
         gens = env.selection_generators() or [episode_generator(0, j) for j in range(episodes)]
         BatchExecutor(plan, list(range(episodes)), 0, gens, models, pad_to=episodes).run(env, obs)
-        return (time.perf_counter() - t0) / env.steps, env.steps
+        return (now() - t0) / env.steps, env.steps
 
     # round robin, best of `repeats` each: a slow moment of the machine hits every configuration alike
     best: dict[str, tuple[float, int]] = {}
+    every: dict[str, list[float]] = {}
     runs: list[tuple[str, Callable[[], tuple[float, int]]]] = [("raw", raw)]
     runs += [(n, functools.partial(ours, n)) for n in labels]
     for _ in range(repeats):
         for key, fn in runs:
             got = fn()
+            every.setdefault(key, []).append(got[0])
             if key not in best or got[0] < best[key][0]:
                 best[key] = got
-    return [("raw agent loop (no runtime)", *best["raw"]), *((labels[n], *best[n]) for n in labels)]
+    med = {k: statistics.median(v) for k, v in every.items()}
+    return [("raw agent loop (no runtime)", *best["raw"], med["raw"]),
+            *((labels[n], *best[n], med[n]) for n in labels)]
 
 
 # ---------------------------------------------------------------- the report
@@ -271,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer events and episodes (a smoke run)")
     ap.add_argument("--agent", default="agent-10")
     ap.add_argument("--plot", metavar="PNG", help="also draw Part 2 as a bar chart into this file")
+    ap.add_argument("--repeats", type=int, default=7, help="round-robin runs of Part 2 (best and median shown)")
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                    help="Part 2 times the working thread's CPU time (default) or the wall clock")
     args = ap.parse_args(argv)
     ours_limit, bppy_limit = (50_000, 3_000) if args.quick else (300_000, 20_000)
     try:
@@ -296,21 +310,25 @@ def main(argv: list[str] | None = None) -> int:
     episodes, limit = (16, 100) if args.quick else (64, 300)
     print(f"\nPart 2: Turtlebot, {episodes} episodes batched, step limit {limit}, torch 9-32-32-3 {args.agent} "
           "(1 torch thread), ms per batched step")
-    rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else 5)
+    rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else args.repeats, args.clock)
     raw = rows[0][1]
-    odnn = rows[1][1]
-    print(f"{'configuration':34} {'ms/step':>9} {'steps':>6} {'vs raw':>8} {'rules overhead':>15}")
-    for label, per, steps in rows:
+    odnn, odnn_med = rows[1][1], rows[1][3]
+    print(f"{'configuration':34} {'ms/step':>9} {'steps':>6} {'vs raw':>8} {'rules overhead':>15} "
+          f"{'(medians)':>10}")
+    for label, per, steps, med in rows:
         vs_raw = f"{(per / raw - 1) * 100:+.0f}%"
-        over = f"{(per / odnn - 1) * 100:+.1f}%" if label.startswith("+") else ""
-        print(f"{label:34} {per * 1e3:>9.3f} {steps:>6} {vs_raw:>8} {over:>15}")
-    print("rules overhead = extra time per step of the rules over the wrapped agent with no rules (target <= 10%)")
+        rule = label.startswith("+")
+        over = f"{(per / odnn - 1) * 100:+.1f}%" if rule else ""
+        over_med = f"{(med / odnn_med - 1) * 100:+.1f}%" if rule else ""
+        print(f"{label:34} {per * 1e3:>9.3f} {steps:>6} {vs_raw:>8} {over:>15} {over_med:>10}")
+    print("rules overhead = extra time per step of the rules over the wrapped agent with no rules (target <= 10%);\n"
+          "the best of the round-robin runs, and in brackets the same from the medians")
     if args.plot:
         plot_step_times(rows, args.plot, f"Turtlebot, {episodes} episodes batched, {args.agent}")
     return 0
 
 
-def plot_step_times(rows: list[tuple[str, float, int]], path: str, title: str) -> None:
+def plot_step_times(rows: list[tuple[str, float, int, float]], path: str, title: str) -> None:
     """Bars of ms per batched step: the raw loop, the wrapped agent, and the rules' extra on top of it."""
     import matplotlib
 

@@ -561,6 +561,8 @@ class BatchExecutor:
         self.all_rows = np.ones(n, dtype=bool)
         self.row_index = np.arange(n)
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
+        self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
+        self._mod_slot_buf = np.zeros(n, dtype=np.int64)
         self.trace = trace
         A = len(plan.autos)
         self.C = np.zeros((A, n), dtype=np.int64)       # automaton states, one row per automaton
@@ -1292,8 +1294,9 @@ class BatchExecutor:
         M = np.empty((K, n), dtype=bool)
         kernels.pick_candidates(E, ds, rows, P, M)
         if self._mod_slot is None:
-            self._mod_slot = np.full(n, bp.S, dtype=np.int64)
-        changed, none = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+            self._mod_slot = self._mod_slot_buf
+            self._mod_slot.fill(bp.S)
+        changed, none = np.empty(n, dtype=bool), self._none_buf     # the kernel writes every row
         ev = rec[enum] if enum is not None else self._no_enum
         while not kernels.group_pick_write(self.unif.buf, self.unif.pos, rows, Sc, M, ds, spec.code, rec["@type"],
                                            rec[score], vals, ev, self._mod_slot, changed, none):
@@ -1482,10 +1485,14 @@ class BatchExecutor:
                 cand = rows & _as_bool(e.vmatch(rec, self.loc[a], self.caps[a], None), self.n)
                 if taken is not None:
                     cand &= ~taken
+                plain = e.bind is None and len(e.branches) == 1 and not e.branches[0][1]
+                if plain and len(edges) == 1:
+                    new[cand] = e.branches[0][0]      # the only edge, one plain target: no test needed
+                    continue
                 if not cand.any():
                     continue
                 taken = cand if taken is None else taken | cand
-                if e.bind is None and len(e.branches) == 1 and not e.branches[0][1]:
+                if plain:
                     new[cand] = e.branches[0][0]      # one plain target: no locals, no capture
                     continue
                 target, moved = self._branches(a, e, cand)
