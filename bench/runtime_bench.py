@@ -309,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"smallest ratio {min(ratios):.1f}x (target >= 20x)")
     episodes, limit = (16, 100) if args.quick else (64, 300)
     print(f"\nPart 2: Turtlebot, {episodes} episodes batched, step limit {limit}, torch 9-32-32-3 {args.agent} "
-          "(1 torch thread), ms per batched step")
+          f"(1 torch thread), ms per batched step, {args.clock} time, best of {args.repeats} round-robin runs")
     rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else args.repeats, args.clock)
     raw = rows[0][1]
     odnn, odnn_med = rows[1][1], rows[1][3]
