@@ -22,7 +22,7 @@ import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env tur
 from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source, load
 from bpc.compiler.lower import lower
-from bpc.runtime import CallableModel, RunOptions, build_plan
+from bpc.runtime import CallableModel, RunOptions, build_plan, load_models
 from bpc.runtime.batch import batch_program
 from bpc.runtime.env import get_env
 from bpc.runtime.exprs import Unsupported
@@ -185,3 +185,46 @@ def test_engines_agree_on_mutated_programs(path: Path, rnd: random.Random, seed:
         assert (a.outcome, a.message, a.events, a.env_steps, a.overrides, a.violations, a.hot) == \
             (b.outcome, b.message, b.events, b.env_steps, b.overrides, b.violations, b.hot)
         assert a.trace == b.trace
+
+
+# ------------------------------------------------------------------ the fused paths of the batched engine
+GUARDED = (ROOT / "rules/turtlebot/guarded.bp").read_text()
+PICKS = [
+    "modify Act as a if a.score < THRESHOLD -> pick Act as b if b.score >= THRESHOLD else a",
+    "modify Act as a if a.score < 0.5 -> pick Act(Left) else a",                    # a constant candidate test
+    "modify Act as a -> pick Act as b if a.score < 0.4",                             # reads the source only
+    "modify Act as a -> pick Act as b if b.score > a.score else a",                  # both
+    "modify Act as a if a.action == Forward -> pick Act as b if b.action != Forward",
+    "modify Act as a -> pick Act as b if b.score > 2",                               # never: the event stays
+]
+
+
+@pytest.mark.parametrize("clause", PICKS, ids=range(len(PICKS)))
+def test_engines_agree_on_every_form_of_a_fast_pick(clause: str) -> None:
+    text = re.sub(r"modify Act as a if a\.score < THRESHOLD -> pick [^\n]*", clause, GUARDED)
+    assert clause in text
+    plan = build_plan(lower(load_text(text)))
+    (r,) = [r for _, states in batch_program(plan).mod_states for _, rules in states for _, r, _ in rules]
+    assert r.fast is not None                                   # the kernel path, not the general one
+    for seed in (0, 1):
+        a_all = run(plan, "scalar", seed, "turtlebot", {"step_limit": "40"})
+        b_all = run(plan, "batch", seed, "turtlebot", {"step_limit": "40"})
+        for a, b in zip(a_all, b_all, strict=True):
+            assert (a.outcome, a.message, a.events, a.overrides, a.violations) == \
+                (b.outcome, b.message, b.events, b.overrides, b.violations)
+            assert a.trace == b.trace
+
+
+@pytest.mark.parametrize("name", ["guarded", "conflict", "obstacle_ahead", "avoid_turning"])
+def test_override_counts_do_not_depend_on_tracing(name: str) -> None:
+    """Without a trace the batched engine credits blocks straight into the counts (no per-rule masks)."""
+    path = ROOT / "rules/turtlebot" / f"{name}.bp"
+    plan = build_plan(lower(check_source(path.read_text(), str(path))))
+    models = load_models(plan)                                  # the real agent: the rules do override it
+    got = []
+    for trace in (False, True):
+        opts = RunOptions(episodes=8, seed=4, batch=8, trace=trace, engine="batch", max_events=2000,
+                          env_options={"step_limit": "120"})
+        got.append([(r.outcome, r.events, r.overrides) for r in run_episodes(plan, get_env("turtlebot"), models, opts)])
+    assert got[0] == got[1]
+    assert sum(sum(o.values()) for _, _, o in got[0]) > 0
