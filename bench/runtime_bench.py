@@ -11,7 +11,11 @@ Part 2 — what the rules cost: 64 Turtlebot episodes stepped together with a 9-
 world + one forward + action choice per step); ``O_DNN`` is ``rules/turtlebot/plain.bp`` on the batched
 engine (the agent wrapped, no rules); the others add rules.  Times are per batched step (one world
 step of all 64 episodes).  ``rules overhead`` compares a program with rules to ``O_DNN`` on the same
-engine; ``vs raw`` compares it to the raw loop.
+engine; ``vs raw`` compares it to the raw loop.  Every configuration runs once untimed first, then all
+of them in turn ``--repeats`` times; the table shows the best run and, beside it, the medians.  Times
+are the working thread's CPU time (torch runs on one thread), so the share of a shared machine that
+other processes get does not count; ``--clock wall`` for the wall clock.  As in ``bpc run``, the
+garbage collector skips what was built before the episodes.
 
     python -m bench.runtime_bench [--quick]
 """
@@ -227,6 +231,7 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
     from bpc.casestudies.turtlebot.train import run_episodes as raw_episodes
     from bpc.casestudies.turtlebot.train import torch_prob_fn
     from bpc.compiler.frontend import check_source
+    from bpc.compiler.gcpause import freeze_built
     from bpc.compiler.lower import lower
     from bpc.runtime import BatchExecutor, build_plan, load_models
     from bpc.runtime.selection import episode_generator
@@ -243,6 +248,8 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
         text = re.sub(r"select \w+", "select sample", text)     # the raw loop samples, as the paper's agent
         plan = build_plan(lower(check_source(text, str(path))))
         plans[name] = (plan, load_models(plan))
+
+    freeze_built()              # as `bpc run` does: collections skip what was built before the episodes
 
     def raw() -> tuple[float, int]:
         t0 = now()
@@ -264,6 +271,8 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
     every: dict[str, list[float]] = {}
     runs: list[tuple[str, Callable[[], tuple[float, int]]]] = [("raw", raw)]
     runs += [(n, functools.partial(ours, n)) for n in labels]
+    for _, fn in runs:          # warm-up, untimed: compiled kernels load and caches fill before any timing
+        fn()
     for _ in range(repeats):
         for key, fn in runs:
             got = fn()
@@ -308,9 +317,10 @@ def main(argv: list[str] | None = None) -> int:
     if ratios:
         print(f"smallest ratio {min(ratios):.1f}x (target >= 20x)")
     episodes, limit = (16, 100) if args.quick else (64, 300)
+    repeats = 1 if args.quick else args.repeats
     print(f"\nPart 2: Turtlebot, {episodes} episodes batched, step limit {limit}, torch 9-32-32-3 {args.agent} "
-          f"(1 torch thread), ms per batched step, {args.clock} time, best of {args.repeats} round-robin runs")
-    rows = turtlebot_step_times(episodes, limit, args.agent, 1 if args.quick else args.repeats, args.clock)
+          f"(1 torch thread), ms per batched step, {args.clock} time, best of {repeats} round-robin runs")
+    rows = turtlebot_step_times(episodes, limit, args.agent, repeats, args.clock)
     raw = rows[0][1]
     odnn, odnn_med = rows[1][1], rows[1][3]
     print(f"{'configuration':34} {'ms/step':>9} {'steps':>6} {'vs raw':>8} {'rules overhead':>15} "
