@@ -7,14 +7,30 @@ one is the exact arithmetic of :mod:`.selection` (same sums in the same order, s
 the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py`` checks every
 kernel against its numpy statement.
 
-Compiled code is cached by numba next to this file (``__pycache__``, like Python's own byte code);
-set ``NUMBA_CACHE_DIR`` to put it elsewhere.
+Compiled code is cached by numba next to this file (``__pycache__``, like Python's own byte code),
+or in ``NUMBA_CACHE_DIR`` when that is set.  Where neither can be written (a read-only install) the
+kernels are compiled in memory in every process (about 2 s) and nothing is written anywhere.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numba
 import numpy as np
-from numba import njit
+
+_HERE = Path(__file__).resolve().parent
+_CACHE = bool(os.environ.get("NUMBA_CACHE_DIR")) or os.access(_HERE, os.W_OK) and (
+    not (_HERE / "__pycache__").exists() or os.access(_HERE / "__pycache__", os.W_OK))
+
+
+def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """numba's ``njit``, cached only where the cache can be written next to the code (see above)."""
+    options["cache"] = options.get("cache", True) and _CACHE
+    return numba.njit(**options)
 
 __all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "pick_candidates", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
