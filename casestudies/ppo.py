@@ -1,4 +1,5 @@
-"""The PPO pieces both case studies share: advantages, the clipped surrogate, one optimizer step.
+"""The PPO pieces both case studies share: advantages, the clipped surrogate, one optimizer step, and
+the safe loading of their agent files.
 
 The policies differ (Turtlebot: a softmax over three actions; Aurora: a Gaussian around a mean
 rate change), so each trainer keeps its own update loop and calls these for the common arithmetic.
@@ -7,6 +8,8 @@ rate change), so each trainer keeps its own update loop and calls these for the 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
+from typing import TypeVar
 
 import torch
 from torch import nn
@@ -62,3 +65,15 @@ def descend(opt: torch.optim.Optimizer, loss: torch.Tensor, params: Iterable[nn.
 
 def value_loss(value: nn.Module, obs: torch.Tensor, ret: torch.Tensor) -> torch.Tensor:
     return 0.5 * (value(obs) - ret).pow(2).mean()
+
+
+M = TypeVar("M", bound=nn.Module)
+
+
+def load_weights(model: M, path: str | Path) -> M:
+    """Fill ``model`` from a ``torch.save(model.state_dict(), path)`` file, safely (weights only, no
+    pickled code), on the CPU, in eval mode; both case studies' agent files are read this way."""
+    model.load_state_dict(torch.load(path, weights_only=True, map_location="cpu"))
+    model.eval()
+    return model
+

@@ -17,6 +17,8 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from bpc.casestudies.ppo import load_weights
+
 from .packet import OBS_DIM
 
 HIDDEN = (32, 16)
@@ -58,10 +60,7 @@ class ValueNet(nn.Module):
 
 def load_policy(path: str | Path) -> PolicyNet:
     """Load an agent file written by ``torch.save(policy.state_dict(), path)``; eval mode."""
-    model = PolicyNet()
-    model.load_state_dict(torch.load(path, weights_only=True, map_location="cpu"))
-    model.eval()
-    return model
+    return load_weights(PolicyNet(), path)
 
 
 def act_fn(model: nn.Module) -> Callable[[NDArray[np.floating]], NDArray[np.float64]]:

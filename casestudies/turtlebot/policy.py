@@ -12,6 +12,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from bpc.casestudies.ppo import load_weights
+
 from .world import OBS_DIM
 
 N_ACTIONS = 3
@@ -61,7 +63,4 @@ class ValueNet(nn.Module):
 
 def load_policy(path: str | Path) -> PolicyNet:
     """Load an agent file written by ``torch.save(policy.state_dict(), path)``; eval mode."""
-    model = PolicyNet()
-    model.load_state_dict(torch.load(path, weights_only=True, map_location="cpu"))
-    model.eval()
-    return model
+    return load_weights(PolicyNet(), path)
