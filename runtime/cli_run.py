@@ -509,7 +509,9 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         print(json.dumps({"outcomes": agg.outcomes, "overrides": agg.overrides, "violations": agg.violations}))
         return
     console = Console()
-    t = Table(title=f"{plan.program.file}: {agg.n} episode{'' if agg.n == 1 else 's'}", title_justify="left")
+    # headings as lines of their own: a table's title wraps at the table's width (`file.bp: 10\nepisodes`)
+    console.print(f"{plan.program.file}: {agg.n} episode{'' if agg.n == 1 else 's'}", markup=False, soft_wrap=True)
+    t = Table()
     t.add_column("outcome")
     t.add_column("episodes", justify="right")
     t.add_column("share", justify="right")
@@ -518,7 +520,8 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
     console.print(t)
     rows = [(s, c) for s, c in agg.overrides.items()]
     if rows:
-        t2 = Table(title="overrides per rule", title_justify="left")
+        console.print("overrides per rule")
+        t2 = Table()
         t2.add_column("rule")
         t2.add_column("overrides", justify="right")
         t2.add_column("per episode", justify="right")
@@ -526,7 +529,8 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
             t2.add_row(s, str(c), f"{c / max(agg.n, 1):.2f}")
         console.print(t2)
     if any(agg.violations.values()):
-        t3 = Table(title="violations (failed assertions, terminated while hot)", title_justify="left")
+        console.print("violations (failed assertions, terminated while hot)")
+        t3 = Table()
         t3.add_column("scenario / property")
         t3.add_column("violations", justify="right")
         for s, c in agg.violations.items():
@@ -541,4 +545,4 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
             console.print(f"  {part}", markup=False, soft_wrap=True)
     speed = f", {seconds:.2f} s ({new_events / seconds:,.0f} events/s)" if new_events and seconds > 0 else ""
     console.print(f"{agg.events} events, {agg.env_steps} environment steps{speed}"
-                  + (f"; results in {out}" if out else ""))
+                  + (f"; results in {out}" if out else ""), markup=False, soft_wrap=True)
