@@ -267,6 +267,39 @@ class BatchProgram:
                     self.same_id[ia, ib] = ia == ib or (score is not None and ka == kb and
                                                         len(ka) == len(plan.slots[ia].spec.fields) - 1)
         self._mod_facts()
+        self._site_tables()
+
+    def _site_tables(self) -> None:
+        """The request sites as flat arrays for :func:`.kernels.requests`, and whether a sync's selection
+        can run as the one kernel :func:`.kernels.select` (no duplicate-event slots, at most one DNN).
+
+        Flag rows (the executor's ``flags``): one per input for "an observation is here", one per input
+        for "a value to replay", one per DNN for "its outputs are ready"."""
+        plan = self.plan
+        inputs = list(plan.inputs)
+        flag: list[int] = []
+        for vs in self.sites:
+            if vs.kind == "env":
+                flag.append(inputs.index(vs.site.spec.name))
+            elif vs.kind == "replay":
+                flag.append(len(inputs) + inputs.index(vs.site.spec.name))
+            elif vs.kind == "dnn":
+                flag.append(2 * len(inputs) + vs.site.dnn)
+            else:
+                flag.append(-1)
+        self.n_flags = 2 * len(inputs) + len(plan.dnns)
+        self.site_auto = np.array([vs.auto for vs in self.sites], dtype=np.int64)
+        self.site_state = np.array([vs.state for vs in self.sites], dtype=np.int64)
+        self.site_flag = np.array(flag, dtype=np.int64)
+        self.site_prio = np.array([vs.prio for vs in self.sites], dtype=np.int64)
+        self.site_ptr = np.cumsum([0] + [len(vs.slots) for vs in self.sites]).astype(np.int64)
+        self.site_slots = (np.concatenate([vs.slots for vs in self.sites]) if self.sites
+                           else np.zeros(0)).astype(np.int64)
+        self.fast_select = not self.dup_pairs and len(plan.dnns) <= 1
+        self.dkind = 0
+        if plan.dnns and self.dnn_slots[0].size:
+            dp = plan.dnns[0]
+            self.dkind = 3 if dp.classifier is None else (1 if dp.select == "sample" else 2)
 
     def _mod_facts(self) -> None:
         """What the modifiers can make, known before any episode: which syncs need the general path."""
@@ -561,6 +594,9 @@ class BatchExecutor:
         self.all_rows = np.ones(n, dtype=bool)
         self.row_index = np.arange(n)
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
+        self._no_prio = np.zeros((1, 1), dtype=np.int64)  # ... and the others a program may not have
+        self._no_sc = np.zeros((1, n)).T.T
+        self._no_ds = np.zeros(0, dtype=np.int64)
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
         self._mod_slot_buf = np.zeros(n, dtype=np.int64)
         self.trace = trace
@@ -578,11 +614,12 @@ class BatchExecutor:
         self.caps: list[dict[str, Rec]] = [{v: self._new_view() for v in ap.captures} for ap in plan.autos]
         inputs = plan.inputs
         self.env_obs = {name: self._new_view(plan.specs[name].code) for name in inputs}
-        self.env_has = {name: np.zeros(n, dtype=bool) for name in inputs}
+        self.flags = np.zeros((max(bp.n_flags, 1), n), dtype=bool)      # rows: see BatchProgram._site_tables
+        self.env_has = {name: self.flags[k] for k, name in enumerate(inputs)}
         self.last_in = {name: self._new_view(plan.specs[name].code) for name in inputs}
-        self.last_has = {name: np.zeros(n, dtype=bool) for name in inputs}
+        self.last_has = {name: self.flags[len(inputs) + k] for k, name in enumerate(inputs)}
         self.scores = [np.zeros((n, max(dp.n_out, 1))) for dp in plan.dnns]
-        self.dnn_has = [np.zeros(n, dtype=bool) for _ in plan.dnns]
+        self.dnn_has = [self.flags[2 * len(inputs) + d] for d in range(len(plan.dnns))]
         self.need_dnn = [np.zeros(n, dtype=bool) for _ in plan.dnns]
         self.model_rows = max(n, pad_to)   # the model always sees this many rows (see the module docstring)
         self.dnn_x = [np.zeros((self.model_rows, dp.n_in)) for dp in plan.dnns]
@@ -798,40 +835,27 @@ class BatchExecutor:
             return m
 
         self._sc: dict[int, np.ndarray] = {}
-        req = np.zeros((S, n), dtype=bool)
-        low = _LOW
         self._mod_slot: np.ndarray | None = None
-        prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
         views = list(bp.static_views)
-        for vs in bp.sites:
-            act = eq(vs.auto, vs.state)
-            kind = vs.kind
-            if kind == "env":
-                name = vs.site.spec.name
-                act = act & self.env_has[name]
-                views[int(vs.slots[0])] = self.env_obs[name]
-            elif kind == "dnn":
-                act = act & self.dnn_has[vs.site.dnn]
-                if not act.any():          # no row requests these slots: their views are never read
-                    continue
-                self._dnn_views(vs.site, views)
-            elif kind == "replay":
-                name = vs.site.spec.name
-                act = act & self.last_has[name]
-                views[int(vs.slots[0])] = self.last_in[name]
-            elif kind == "computed":
-                self._computed_views(vs, views, act)
-            if not act.any():
-                continue
-            if len(vs.slots) == 1:
-                j = int(vs.slots[0])
-                req[j] |= act
-                if prio is not None:
-                    prio[j] = np.maximum(prio[j], np.where(act, vs.prio, low))
-            else:
-                req[vs.slots] |= act
-                if prio is not None:
-                    prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
+        if bp.fast_select:
+            req = np.empty((S, n), dtype=bool)
+            prio = np.empty((S, n), dtype=np.int64) if plan.strategy == "priority" else None
+            site_any = np.empty(len(bp.sites), dtype=bool)
+            kernels.requests(self.C, part, bp.site_auto, bp.site_state, bp.site_flag, bp.site_prio, bp.site_ptr,
+                             bp.site_slots, self.flags, prio is not None, req,
+                             self._no_prio if prio is None else prio, site_any)
+            for vs, hit in zip(bp.sites, site_any.tolist(), strict=True):
+                if vs.kind == "env":
+                    views[int(vs.slots[0])] = self.env_obs[vs.site.spec.name]
+                elif vs.kind == "replay":
+                    views[int(vs.slots[0])] = self.last_in[vs.site.spec.name]
+                elif vs.kind == "dnn":
+                    if hit:                    # no row requests these slots: their views are never read
+                        self._dnn_views(vs.site, views)
+                elif vs.kind == "computed":
+                    self._computed_views(vs, views, eq(vs.auto, vs.state))
+        else:
+            req, prio = self._requests_numpy(eq, views)
         if bp.BT is not None:                # every always-block at once; only guarded ones one by one
             blocked = np.empty((S, n), dtype=bool)
             kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
@@ -852,73 +876,10 @@ class BatchExecutor:
                 v = views[j]
                 if v is not None and req[j].any():
                     blocked[j] |= act & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
-        E = req & ~blocked
-        if bp.dup_pairs:
-            self._dedup(E, req, views, prio)
-        requested = req.any(axis=0)
-        enabled = E.any(axis=0)
-        term = part & ~requested
-        if term.any():
-            if plan.env is not None and plan.has_outputs:
-                st = term & (cur[plan.env] != 0)
-                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
-                term &= ~st
-            self._finish(term, "terminal")
-        dead = part & requested & ~enabled
-        if dead.any():
-            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views)
-                                            for i in np.flatnonzero(dead)])
-        live = part & enabled
-        if not live.any():
+        picked = (self._select_kernel if bp.fast_select else self._select_numpy)(part, req, blocked, prio, views)
+        if picked is None:
             return
-        # selection: inputs last, priority, a deciding DNN, else uniform
-        nonin = E & ~bp.is_input[:, None]
-        has_nonin = nonin.any(axis=0)
-        C = np.where(has_nonin[None, :], nonin, E) if not has_nonin.all() else nonin
-        if prio is not None:
-            P = np.where(C, prio, low)
-            C = C & (P == P.max(axis=0)[None, :])
-        chosen = np.zeros(n, dtype=np.int64)
-        raw = np.full(n, -1, dtype=np.int64)
-        deciding = np.full(n, -1, dtype=np.int64)
-        remaining = live
-        for d, dp in enumerate(plan.dnns):
-            ds = bp.dnn_slots[d]
-            if ds.size == 0:
-                continue
-            Dm = C[ds]
-            rows = remaining & Dm.any(axis=0)
-            if not rows.any():
-                continue
-            remaining = remaining & ~rows
-            deciding[rows] = d
-            if dp.classifier is not None:
-                Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-                if dp.select == "sample":
-                    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-                    while not kernels.dnn_choice(self.unif.buf, self.unif.pos, rows, Sc, Dm, k, kraw):
-                        self.unif.refill(rows)
-                else:
-                    k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
-                    kraw = Sc.argmax(axis=0)
-            else:
-                cnt = Dm.sum(axis=0)
-                need = rows & (cnt > 1)
-                u = self.unif.draw(need) if need.any() else np.zeros(n)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                k = _kth_true(Dm, kk)
-                kraw = k if ds.size > 1 else np.zeros(n, dtype=np.int64)
-            chosen = np.where(rows, ds[k], chosen)
-            raw = np.where(rows, ds[kraw], raw)
-        if remaining.any():
-            cnt = C.sum(axis=0)
-            need = remaining & (cnt > 1)
-            if need.any():
-                u = self.unif.draw(need)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                chosen = np.where(remaining, _kth_true(C, kk), chosen)
-            else:
-                chosen = np.where(remaining, C.argmax(axis=0), chosen)
+        E, live, chosen, raw, deciding = picked
         # the triggered record
         rec = self.rec
         present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=S))
@@ -1057,6 +1018,153 @@ class BatchExecutor:
             if over_m.any():
                 self._finish(over_m, "max-events", [f"stopped after {int(self.events[i])} events"
                                                     for i in np.flatnonzero(over_m)])
+
+    def _requests_numpy(self, eq: Callable[[int, int], np.ndarray], views: list[dict[str, Any] | None]
+                        ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The requests of every site, site by site (the way of :meth:`_select_numpy`)."""
+        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
+        low = _LOW
+        req = np.zeros((S, n), dtype=bool)
+        prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
+        for vs in bp.sites:
+            act = eq(vs.auto, vs.state)
+            kind = vs.kind
+            if kind == "env":
+                name = vs.site.spec.name
+                act = act & self.env_has[name]
+                views[int(vs.slots[0])] = self.env_obs[name]
+            elif kind == "dnn":
+                act = act & self.dnn_has[vs.site.dnn]
+                if not act.any():          # no row requests these slots: their views are never read
+                    continue
+                self._dnn_views(vs.site, views)
+            elif kind == "replay":
+                name = vs.site.spec.name
+                act = act & self.last_has[name]
+                views[int(vs.slots[0])] = self.last_in[name]
+            elif kind == "computed":
+                self._computed_views(vs, views, act)
+            if not act.any():
+                continue
+            if len(vs.slots) == 1:
+                j = int(vs.slots[0])
+                req[j] |= act
+                if prio is not None:
+                    prio[j] = np.maximum(prio[j], np.where(act, vs.prio, low))
+            else:
+                req[vs.slots] |= act
+                if prio is not None:
+                    prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
+        return req, prio
+
+    def _select_numpy(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
+                      views: list[dict[str, Any] | None]
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The selection in numpy, for programs :func:`.kernels.select` does not cover (slots that may
+        carry the same event, several DNNs): (E, live, chosen, raw, deciding), None if no row is live."""
+        plan, bp = self.plan, self.bp
+        n = self.n
+        cur = self.cur
+        low = _LOW
+        E = req & ~blocked
+        if bp.dup_pairs:
+            self._dedup(E, req, views, prio)
+        requested = req.any(axis=0)
+        enabled = E.any(axis=0)
+        term = part & ~requested
+        if term.any():
+            if plan.env is not None and plan.has_outputs:
+                st = term & (cur[plan.env] != 0)
+                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
+                term &= ~st
+            self._finish(term, "terminal")
+        dead = part & requested & ~enabled
+        if dead.any():
+            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views)
+                                            for i in np.flatnonzero(dead)])
+        live = part & enabled
+        if not live.any():
+            return None
+        # selection: inputs last, priority, a deciding DNN, else uniform
+        nonin = E & ~bp.is_input[:, None]
+        has_nonin = nonin.any(axis=0)
+        C = np.where(has_nonin[None, :], nonin, E) if not has_nonin.all() else nonin
+        if prio is not None:
+            P = np.where(C, prio, low)
+            C = C & (P == P.max(axis=0)[None, :])
+        chosen = np.zeros(n, dtype=np.int64)
+        raw = np.full(n, -1, dtype=np.int64)
+        deciding = np.full(n, -1, dtype=np.int64)
+        remaining = live
+        for d, dp in enumerate(plan.dnns):
+            ds = bp.dnn_slots[d]
+            if ds.size == 0:
+                continue
+            Dm = C[ds]
+            rows = remaining & Dm.any(axis=0)
+            if not rows.any():
+                continue
+            remaining = remaining & ~rows
+            deciding[rows] = d
+            if dp.classifier is not None:
+                Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
+                if dp.select == "sample":
+                    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+                    while not kernels.dnn_choice(self.unif.buf, self.unif.pos, rows, Sc, Dm, k, kraw):
+                        self.unif.refill(rows)
+                else:
+                    k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
+                    kraw = Sc.argmax(axis=0)
+            else:
+                cnt = Dm.sum(axis=0)
+                need = rows & (cnt > 1)
+                u = self.unif.draw(need) if need.any() else np.zeros(n)
+                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
+                k = _kth_true(Dm, kk)
+                kraw = k if ds.size > 1 else np.zeros(n, dtype=np.int64)
+            chosen = np.where(rows, ds[k], chosen)
+            raw = np.where(rows, ds[kraw], raw)
+        if remaining.any():
+            cnt = C.sum(axis=0)
+            need = remaining & (cnt > 1)
+            if need.any():
+                u = self.unif.draw(need)
+                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
+                chosen = np.where(remaining, _kth_true(C, kk), chosen)
+            else:
+                chosen = np.where(remaining, C.argmax(axis=0), chosen)
+        return E, live, chosen, raw, deciding
+
+    def _select_kernel(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
+                       views: list[dict[str, Any] | None]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`_select_numpy` as one kernel call, then the outcomes of rows that cannot go on."""
+        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
+        E = np.empty((S, n), dtype=bool)
+        live, term, dead = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        chosen, raw, deciding = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        counts = np.zeros(3, dtype=np.int64)
+        if bp.dkind in (1, 2):
+            Sc = self._sc[0] = self.scores[0][:, bp.dnn_out[0]].T
+        else:
+            Sc = self._no_sc
+        ds = bp.dnn_slots[0] if bp.dkind else self._no_ds
+        Dm, Cand = np.empty((len(ds), n), dtype=bool), np.empty((S, n), dtype=bool)
+        while not kernels.select(req, blocked, part, bp.is_input, self._no_prio if prio is None else prio,
+                                 prio is not None, ds, bp.dkind, Sc, Dm, Cand, self.unif.buf, self.unif.pos, E, live,
+                                 term, dead, chosen, raw, deciding, counts):
+            self.unif.refill(part)
+        if counts[1]:
+            if plan.env is not None and plan.has_outputs:
+                st = term & (self.cur[plan.env] != 0)
+                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
+                term &= ~st
+            self._finish(term, "terminal")
+        if counts[2]:
+            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views) for i in np.flatnonzero(dead)])
+        if not counts[0]:
+            return None
+        return E, live, chosen, raw, deciding
 
     # ------------------------------------------------------------------ helpers of a sync
     def _dnn_views(self, site: DnnSite, views: list[dict[str, Any] | None]) -> None:

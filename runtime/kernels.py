@@ -286,3 +286,155 @@ def pick_candidates(E: np.ndarray, ds: np.ndarray, rows: np.ndarray, P: np.ndarr
         j = ds[k]
         for i in range(n):
             M[k, i] = E[j, i] and rows[i] and P[k, i]
+
+
+_LOW = -9223372036854775808          # the lowest priority: no request
+
+
+@njit(cache=True, nogil=True)
+def requests(C: np.ndarray, part: np.ndarray, site_auto: np.ndarray, site_state: np.ndarray, site_flag: np.ndarray,
+             site_prio: np.ndarray, site_ptr: np.ndarray, site_slots: np.ndarray, flags: np.ndarray, use_prio: bool,
+             req: np.ndarray, prio: np.ndarray, site_any: np.ndarray) -> None:
+    """``req[slot, row]`` (and the highest priority of its requests) from every request site whose
+    automaton is in the site's state on a row of ``part``; an environment, DNN or replay site also
+    needs its flag row (``site_flag``, -1: none).  ``site_any[v]``: site v requested on some row."""
+    S, n = req.shape
+    for j in range(S):
+        for i in range(n):
+            req[j, i] = False
+            if use_prio:
+                prio[j, i] = _LOW
+    for v in range(site_auto.shape[0]):
+        a, s, f, pr = site_auto[v], site_state[v], site_flag[v], site_prio[v]
+        hit = False
+        for i in range(n):
+            if part[i] and C[a, i] == s and (f < 0 or flags[f, i]):
+                hit = True
+                for p in range(site_ptr[v], site_ptr[v + 1]):
+                    j = site_slots[p]
+                    req[j, i] = True
+                    if use_prio and pr > prio[j, i]:
+                        prio[j, i] = pr
+        site_any[v] = hit
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _kth(mask: np.ndarray, i: int, u: float, draw: bool) -> int:
+    """The uniform choice among the True entries of column ``i``: entry ``int(u * count)`` when
+    ``draw`` (two or more), else the first (0 when there is none)."""
+    cnt = 0
+    for j in range(mask.shape[0]):
+        if mask[j, i]:
+            cnt += 1
+    kk = 0
+    if draw:
+        kk = int(u * cnt)
+        if kk > cnt - 1:
+            kk = cnt - 1
+    seen = 0
+    for j in range(mask.shape[0]):
+        if mask[j, i]:
+            if seen == kk:
+                return j
+            seen += 1
+    return 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _count(mask: np.ndarray, i: int) -> int:
+    c = 0
+    for j in range(mask.shape[0]):
+        if mask[j, i]:
+            c += 1
+    return c
+
+
+@njit(cache=True, nogil=True)
+def select(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray, prio: np.ndarray,
+           use_prio: bool, ds: np.ndarray, dkind: int, Sc: np.ndarray, Dm: np.ndarray, Cand: np.ndarray,
+           buf: np.ndarray, pos: np.ndarray, E: np.ndarray, live: np.ndarray, term: np.ndarray, dead: np.ndarray,
+           chosen: np.ndarray, raw: np.ndarray, deciding: np.ndarray, counts: np.ndarray) -> bool:
+    """One sync's event selection on every row of ``part`` (see :mod:`.selection`): the enabled
+    events ``E = req & ~blocked``; rows with no request (``term``) or none enabled (``dead``); then
+    inputs last, the highest priority (``use_prio``), the DNN's choice when one of its outputs is a
+    candidate (``dkind``: 0 none, 1 classifier `sample`, 2 classifier `argmax`, 3 regression;
+    ``raw`` is what it would have chosen unconstrained), else uniform.  ``counts``: live, terminal
+    and deadlocked rows.  False, touching nothing, if a row's uniforms are used up."""
+    S, n = req.shape
+    block = buf.shape[1]
+    for i in range(n):
+        if part[i] and pos[i] >= block:
+            return False
+    K = ds.shape[0]
+    counts[0] = counts[1] = counts[2] = 0
+    for i in range(n):
+        live[i] = term[i] = dead[i] = False
+        chosen[i], raw[i], deciding[i] = 0, -1, -1
+        requested = enabled = nonin = False
+        for j in range(S):
+            e = req[j, i] and not blocked[j, i]
+            E[j, i] = e
+            requested = requested or req[j, i]
+            enabled = enabled or e
+            nonin = nonin or (e and not is_input[j])
+        if not part[i]:
+            continue
+        if not requested:
+            term[i] = True
+            counts[1] += 1
+            continue
+        if not enabled:
+            dead[i] = True
+            counts[2] += 1
+            continue
+        live[i] = True
+        counts[0] += 1
+        best = _LOW
+        for j in range(S):
+            c = E[j, i] and (not nonin or not is_input[j])
+            Cand[j, i] = c
+            if c and use_prio and prio[j, i] > best:
+                best = prio[j, i]
+        if use_prio:
+            for j in range(S):
+                if Cand[j, i] and prio[j, i] != best:
+                    Cand[j, i] = False
+        anyd = False
+        for k in range(K):
+            Dm[k, i] = Cand[ds[k], i]
+            anyd = anyd or Dm[k, i]
+        if dkind > 0 and anyd:
+            deciding[i] = 0
+            if dkind == 1:                       # sample: one draw, renormalized when some are blocked
+                u = buf[i, pos[i]]
+                pos[i] += 1
+                kr = _sample_col(u, Sc, Dm, False, False, i)
+                every = _count(Dm, i) == K
+                k = kr if every else _sample_col(u, Sc, Dm, True, True, i)
+            elif dkind == 2:                     # argmax: the first best, among the enabled and overall
+                k, bv = 0, Sc[0, i] if Dm[0, i] else -np.inf
+                kr, br = 0, Sc[0, i]
+                for j in range(1, K):
+                    v = Sc[j, i] if Dm[j, i] else -np.inf
+                    if v > bv:
+                        k, bv = j, v
+                    if Sc[j, i] > br:
+                        kr, br = j, Sc[j, i]
+            else:                                # a regression DNN's candidates: uniform
+                draw = _count(Dm, i) > 1
+                u = 0.0
+                if draw:
+                    u = buf[i, pos[i]]
+                    pos[i] += 1
+                k = _kth(Dm, i, u, draw)
+                kr = k if K > 1 else 0
+            chosen[i] = ds[k]
+            raw[i] = ds[kr]
+            continue
+        draw = _count(Cand, i) > 1
+        u = 0.0
+        if draw:
+            u = buf[i, pos[i]]
+            pos[i] += 1
+        chosen[i] = _kth(Cand, i, u, draw)
+    return True

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bpc.runtime import kernels
-from bpc.runtime.selection import sample_index
+from bpc.runtime.selection import argmax_index, sample_index, uniform_index
 
 SCORES = st.sampled_from([0.0, 0.0, 1e-300, 0.1, 0.2, 0.25, 0.5, 1.0, float("nan")])
 
@@ -138,3 +138,72 @@ def test_table_blocks_and_their_credits_are_the_table_gathered(data: st.DataObje
     got = kernels.table_block_credits(BT, C, autos, raw, over, hit)
     want_hit = BT[np.arange(A)[:, None], C[autos], np.maximum(raw, 0)[None, :]] & over[None, :] & (raw >= 0)[None, :]
     assert (hit == want_hit).all() and got == int(want_hit.any(axis=1).sum())
+
+
+def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray,
+                      prio: np.ndarray | None, ds: np.ndarray, dkind: int, Sc: np.ndarray, u: np.ndarray
+                      ) -> list[tuple[str, int, int, int]]:
+    """The selection rules of bpc.runtime.selection, row by row in plain Python."""
+    out = []
+    for i in range(req.shape[1]):
+        if not part[i]:
+            out.append(("-", 0, -1, -1))
+            continue
+        E = [bool(req[j, i] and not blocked[j, i]) for j in range(req.shape[0])]
+        if not req[:, i].any():
+            out.append(("terminal", 0, -1, -1))
+            continue
+        if not any(E):
+            out.append(("deadlock", 0, -1, -1))
+            continue
+        cand = [j for j, e in enumerate(E) if e]
+        if any(not is_input[j] for j in cand):
+            cand = [j for j in cand if not is_input[j]]          # inputs last
+        if prio is not None:
+            top = max(prio[j, i] for j in cand)
+            cand = [j for j in cand if prio[j, i] == top]
+        mine = [k for k, j in enumerate(ds) if j in cand]
+        if dkind and mine:
+            if dkind == 1:
+                kr = sample_index(u[i], Sc[:, i].tolist(), False)
+                k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), True)]
+            elif dkind == 2:
+                kr = argmax_index(Sc[:, i].tolist())
+                k = mine[argmax_index(Sc[mine, i].tolist())]
+            else:
+                k = mine[uniform_index(u[i], len(mine))] if len(mine) > 1 else mine[0]
+                kr = k if len(ds) > 1 else 0
+            out.append(("live", int(ds[k]), int(ds[kr]), 0))
+            continue
+        out.append(("live", cand[uniform_index(u[i], len(cand))] if len(cand) > 1 else cand[0], -1, -1))
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_select_is_the_documented_selection(data: st.DataObject) -> None:
+    S, n = data.draw(st.integers(1, 6)), data.draw(st.integers(1, 7))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    req, blocked = rng.random((S, n)) < 0.6, rng.random((S, n)) < 0.3
+    part, is_input = rng.random(n) < 0.8, rng.random(S) < 0.3
+    use_prio = data.draw(st.booleans())
+    prio = rng.integers(0, 3, size=(S, n)).astype(np.int64)
+    K = data.draw(st.integers(0, S))
+    ds = np.array(sorted(rng.choice(S, size=K, replace=False)), dtype=np.int64)
+    dkind = data.draw(st.sampled_from([0, 1, 2, 3])) if K else 0
+    Sc = rng.dirichlet(np.ones(max(K, 1)), size=n).T.copy() if K else np.zeros((1, n))
+    u = rng.random(n)
+    buf, pos = np.tile(u[:, None], (1, 2)), np.zeros(n, dtype=np.int64)
+    E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((K, n), dtype=bool)
+    live, term, dead = (np.empty(n, dtype=bool) for _ in range(3))
+    chosen, raw, deciding = (np.empty(n, dtype=np.int64) for _ in range(3))
+    counts = np.zeros(3, dtype=np.int64)
+    assert kernels.select(req, blocked, part, is_input, prio, use_prio, ds, dkind, Sc, Dm, Cand, buf, pos, E, live,
+                          term, dead, chosen, raw, deciding, counts)
+    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, ds, dkind, Sc, u)
+    got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
+           ("terminal" if term[i] else "deadlock" if dead[i] else "-", 0, -1, -1) for i in range(n)]
+    assert got == want
+    assert (E == (req & ~blocked)).all()
+    assert counts.tolist() == [int(live.sum()), int(term.sum()), int(dead.sum())]
+    assert pos.max() <= 1                                      # at most one draw per row and sync
