@@ -1400,14 +1400,13 @@ class BatchExecutor:
         except ValueError:
             return None
         M = np.empty((K, n), dtype=bool)
-        kernels.pick_candidates(E, ds, rows, P, M)
         if self._mod_slot is None:
             self._mod_slot = self._mod_slot_buf
             self._mod_slot.fill(bp.S)
         changed, none = np.empty(n, dtype=bool), self._none_buf     # the kernel writes every row
         ev = rec[enum] if enum is not None else self._no_enum
-        while not kernels.group_pick_write(self.unif.buf, self.unif.pos, rows, Sc, M, ds, spec.code, rec["@type"],
-                                           rec[score], vals, ev, self._mod_slot, changed, none):
+        while not kernels.group_pick_write(self.unif.buf, self.unif.pos, rows, Sc, E, ds, P, M, spec.code,
+                                           rec["@type"], rec[score], vals, ev, self._mod_slot, changed, none):
             self.unif.refill(rows)
         return changed
 
@@ -1540,7 +1539,18 @@ class BatchExecutor:
                     dst[f.name][rows] = rec[f.name][rows]
                 self.last_has[name] |= rows
         C = self.C
-        if bp.any_edges:
+        if bp.any_edges and bp.TT is not None:
+            A = C.shape[0]
+            NEW, dyn = np.empty_like(C), np.empty(C.shape, dtype=bool)
+            dyn_any, moved = np.empty(A, dtype=bool), np.empty(A, dtype=bool)
+            kernels.advance(bp.TT, C, slot_of, live, NEW, dyn, dyn_any, moved)
+            for a in np.flatnonzero(dyn_any).tolist():
+                self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)
+                moved[a] = moved[a] or bool((NEW[a] != C[a]).any())
+            for a in np.flatnonzero(moved & bp.special).tolist():
+                self._after_moves(a, C[a], NEW[a], live, viol)
+            C[...] = NEW
+        elif bp.any_edges:
             if bp.TT is not None:
                 tgt = bp.TT[bp.auto_col, C, slot_of[None, :]]
             else:
@@ -1645,28 +1655,22 @@ class BatchExecutor:
     def _after_moves(self, a: int, old: np.ndarray, new: np.ndarray, live: np.ndarray,
                      viol: list[tuple[int, np.ndarray, int]]) -> None:
         plan, bp = self.plan, self.bp
+        n = self.n
         if a == plan.env:
-            left = live & (old == 0) & (new != 0)
-            if left.any():
-                for name in self.env_has:
-                    self.env_has[name] &= ~left
-            back = live & (old != 0) & (new == 0)
-            if back.any():
-                for k in bp.output_fields:
-                    self.out_rec[k][back] = self.rec[k][back]
-                self.out_rec["@type"][back] = self.rec["@type"][back]
-                self.waiting |= back
+            back = np.empty(n, dtype=bool)
+            nb = kernels.env_moves(old, new, live, self.flags, len(plan.inputs), self.waiting, back)
+            if nb:                                   # what the environment gets: the output just triggered
+                for k in ("@type", *bp.output_fields):
+                    if nb == n:
+                        self.out_rec[k][...] = self.rec[k]
+                    else:
+                        self.out_rec[k][back] = self.rec[k][back]
         choice = bp.choice[a]
         if choice is not None:
             d = plan.dnn_by_auto[a]
-            cn = choice[new]
-            enter = live & cn & ~choice[old]
-            leave = live & ~cn
-            if leave.any():
-                self.dnn_has[d] &= ~leave
-            if enter.any():
-                self.dnn_has[d] &= ~enter
-                self.need_dnn[d] |= enter
+            enter = np.empty(n, dtype=bool)
+            if kernels.dnn_moves(old, new, live, choice, self.flags, 2 * len(plan.inputs) + d, self.need_dnn[d],
+                                 enter):
                 self._flatten_input(d, enter)
         for si in bp.errors[a]:
             rows = live & (new == si) & (old != si)

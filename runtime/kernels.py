@@ -32,7 +32,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     options["cache"] = options.get("cache", True) and _CACHE
     return numba.njit(**options)
 
-__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "pick_candidates", "sample_columns",
+__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
@@ -195,17 +195,22 @@ def group_pick(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarra
 
 
 @njit(cache=True, nogil=True)
-def group_pick_write(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, M: np.ndarray,
-                     ds: np.ndarray, code: int, rec_type: np.ndarray, rec_score: np.ndarray,
-                     enum_vals: np.ndarray, rec_enum: np.ndarray, mod_slot: np.ndarray,
+def group_pick_write(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, E: np.ndarray,
+                     ds: np.ndarray, P: np.ndarray, M: np.ndarray, code: int, rec_type: np.ndarray,
+                     rec_score: np.ndarray, enum_vals: np.ndarray, rec_enum: np.ndarray, mod_slot: np.ndarray,
                      changed: np.ndarray, none: np.ndarray) -> bool:
-    """:func:`group_pick` that also writes the picked event into the record (its type, the score and
-    at most one enum field: ``enum_vals`` per candidate, empty for none), notes the slot it came from
-    and says per row whether the event changed (any written field differs, NaN never equal).
-    False, touching nothing, if a row that needs a draw has used up its uniforms."""
+    """:func:`group_pick` on the candidates ``M = E[ds] & rows & P`` (P: the pick's condition per
+    candidate; M is written here), that also writes the picked event into the record (its type, the
+    score and at most one enum field: ``enum_vals`` per candidate, empty for none), notes the slot it
+    came from and says per row whether the event changed (any written field differs, NaN never
+    equal).  False, touching nothing else, if a row that needs a draw has used up its uniforms."""
     block = buf.shape[1]
-    n = rows.shape[0]
+    K, n = M.shape
     has_enum = enum_vals.shape[0] > 0
+    for k in range(K):
+        j = ds[k]
+        for i in range(n):
+            M[k, i] = E[j, i] and rows[i] and P[k, i]
     if not _pick_ready(pos, rows, M, block):
         return False
     for i in range(n):
@@ -276,16 +281,6 @@ def table_block_credits_into(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, s
         for i in range(n):
             if over[i] and raw[i] >= 0 and BT[b, C[a, i], raw[i]]:
                 credit[s, i] = True
-
-
-@njit(cache=True, nogil=True)
-def pick_candidates(E: np.ndarray, ds: np.ndarray, rows: np.ndarray, P: np.ndarray, M: np.ndarray) -> None:
-    """``M[k, row]``: candidate k of a group `pick` is enabled, the row modifies, and the pick holds."""
-    K, n = M.shape
-    for k in range(K):
-        j = ds[k]
-        for i in range(n):
-            M[k, i] = E[j, i] and rows[i] and P[k, i]
 
 
 _LOW = -9223372036854775808          # the lowest priority: no request
@@ -438,3 +433,74 @@ def select(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.
             pos[i] += 1
         chosen[i] = _kth(Cand, i, u, draw)
     return True
+
+
+@njit(cache=True, nogil=True)
+def advance(TT: np.ndarray, C: np.ndarray, slot_of: np.ndarray, live: np.ndarray, NEW: np.ndarray, dyn: np.ndarray,
+            dyn_any: np.ndarray, moved: np.ndarray) -> None:
+    """Every automaton's move by the triggered event's slot on the live rows, from the table
+    ``TT[automaton, state, slot]`` (-2: the payload decides, see ``BatchProgram._tables``): ``NEW``
+    the states after the moves the table decides, ``dyn`` the rows left to the edges; ``dyn_any``
+    and ``moved`` per automaton."""
+    A, n = C.shape
+    for a in range(A):
+        da = False
+        ma = False
+        for i in range(n):
+            c = C[a, i]
+            NEW[a, i] = c
+            dyn[a, i] = False
+            if not live[i]:
+                continue
+            t = TT[a, c, slot_of[i]]
+            if t == c:
+                continue
+            if t == -2:
+                dyn[a, i] = True
+                da = True
+            else:
+                NEW[a, i] = t
+                ma = True
+        dyn_any[a] = da
+        moved[a] = ma
+
+
+@njit(cache=True, nogil=True)
+def env_moves(old: np.ndarray, new: np.ndarray, live: np.ndarray, flags: np.ndarray, n_inputs: int,
+              waiting: np.ndarray, back: np.ndarray) -> int:
+    """The environment automaton moved from ``old`` to ``new``: rows that left its start state have
+    used their observations (flag rows ``0..n_inputs``); rows back in it (``back``) now wait for the
+    environment.  Returns how many came back."""
+    nb = 0
+    for i in range(live.shape[0]):
+        back[i] = False
+        if not live[i]:
+            continue
+        if old[i] == 0 and new[i] != 0:
+            for r in range(n_inputs):
+                flags[r, i] = False
+        elif old[i] != 0 and new[i] == 0:
+            back[i] = True
+            waiting[i] = True
+            nb += 1
+    return nb
+
+
+@njit(cache=True, nogil=True)
+def dnn_moves(old: np.ndarray, new: np.ndarray, live: np.ndarray, choice: np.ndarray, flags: np.ndarray, row: int,
+              need: np.ndarray, enter: np.ndarray) -> int:
+    """A DNN automaton moved: outside its choosing states its outputs are gone (flag ``row``); rows
+    that just entered one need a forward pass (``need``, ``enter``).  Returns how many entered."""
+    ne = 0
+    for i in range(live.shape[0]):
+        enter[i] = False
+        if not live[i]:
+            continue
+        if not choice[new[i]]:
+            flags[row, i] = False
+        elif not choice[old[i]]:
+            flags[row, i] = False
+            need[i] = True
+            enter[i] = True
+            ne += 1
+    return ne

@@ -69,14 +69,16 @@ def test_dnn_choice_draws_once_and_renormalizes_only_when_blocked(p: tuple[np.nd
 @given(problems())
 def test_group_pick_write_takes_one_samples_many_and_reports_changes(
         p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-    Sc, M, u = p
+    Sc, P, u = p
     K, n = Sc.shape
     buf = np.tile(u[:, None], (1, 4))
     pos = np.zeros(n, dtype=np.int64)
     rows = np.ones(n, dtype=bool)
     rows[::3] = False
-    M = M & rows[None, :]
     ds = np.arange(10, 10 + K, dtype=np.int64)
+    E = np.ones((10 + K, n), dtype=bool)
+    E[ds[-1], ::2] = False                                 # some candidates are blocked
+    M = E[ds] & rows[None, :] & P
     vals = np.arange(K, dtype=np.int64) % 2                # two candidates may share the enum value
     rec_type = np.where(np.arange(n) % 2 == 0, 1, 2).astype(np.int64)
     rec_score = Sc[0].copy()
@@ -84,8 +86,10 @@ def test_group_pick_write_takes_one_samples_many_and_reports_changes(
     before = (rec_type.copy(), rec_score.copy(), rec_enum.copy())
     mod_slot = np.full(n, 99, dtype=np.int64)
     changed, none = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    assert kernels.group_pick_write(buf, pos, rows, Sc, M, ds, 1, rec_type, rec_score, vals, rec_enum, mod_slot,
-                                    changed, none)
+    got_M = np.empty((K, n), dtype=bool)
+    assert kernels.group_pick_write(buf, pos, rows, Sc, E, ds, P, got_M, 1, rec_type, rec_score, vals, rec_enum,
+                                    mod_slot, changed, none)
+    assert (got_M == M).all()
     for i in range(n):
         cnt = int(M[:, i].sum())
         assert none[i] == (rows[i] and cnt == 0)
