@@ -1546,7 +1546,8 @@ class BatchExecutor:
             kernels.advance(bp.TT, C, slot_of, live, NEW, dyn, dyn_any, moved)
             for a in np.flatnonzero(dyn_any).tolist():
                 self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)
-                moved[a] = moved[a] or bool((NEW[a] != C[a]).any())
+                if bp.special[a] and not moved[a]:      # only side effects need to know
+                    moved[a] = bool((NEW[a] != C[a]).any())
             for a in np.flatnonzero(moved & bp.special).tolist():
                 self._after_moves(a, C[a], NEW[a], live, viol)
             C[...] = NEW

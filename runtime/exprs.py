@@ -32,6 +32,7 @@ from bpc.compiler.ir import EvField, IExpr, IsMatch, Lit, Local, Match
 from bpc.compiler.types import EnumVal
 
 from .values import EventSpec, lit
+from .vm import compile_guard
 
 SFn = Callable[[Any, Any, Any, Any], Any]
 
@@ -475,6 +476,7 @@ def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, in
     code = (type_code or codes.types)[m.event]
     fixed = tuple((k, codes.code(v)) for k, v in m.fixed)
     guard = compile_vec(m.guard, scope, codes) if m.guard is not None else None
+    compiled = compile_guard(m.guard, codes) if m.guard is not None else None
 
     def fn(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
         masks = getattr(ev, "masks", None)    # a record carries its per-type masks, computed once per sync
@@ -482,7 +484,8 @@ def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, in
         for k, v in fixed:
             r = np.logical_and(r, np.equal(ev[k], v))
         if guard is not None:
-            r = np.logical_and(r, guard(ev, loc, caps, src))
+            g = compiled(ev, loc, caps, src) if compiled is not None else None
+            r = np.logical_and(r, guard(ev, loc, caps, src) if g is None else g)
         return r
 
     return fn
