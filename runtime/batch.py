@@ -107,6 +107,7 @@ class _VRepl:
     group: tuple[int, np.ndarray] | None = None   # pick among one classifier DNN's outputs only
     types: frozenset[int] = frozenset()           # the event types it can make (with its `else`)
     fast: tuple[str, str | None, np.ndarray] | None = None   # group pick by one kernel: score, enum, values
+    bare: tuple[str, list[VFn | None]] | None = None        # a pick of one event type by its conditions alone
 
 
 def _known(slot: SlotPlan, plan: Plan) -> dict[str, Any]:
@@ -520,7 +521,12 @@ class BatchProgram:
             if dp.classifier is not None and one_type and all(f.kind != "vec" for f in cands[0].spec.fields):
                 group = (d, ds)
         types = frozenset(sl.spec.code for sl in cands) | (orelse.types if orelse else frozenset())
-        return _VRepl("pick", None, [], picks, orelse, fields, group, types)
+        bare = None                 # `pick E as b if cond`, no fixed fields: the conditions alone, by type
+        if all(m.event is not None and not m.fixed and not m.excepts for m, _ in rp.picks) and \
+                len({m.event for m, _ in rp.picks}) == 1:
+            bare = (rp.picks[0][0].event, [compile_vec(m.guard, scope, self.codes) if m.guard is not None else None
+                                           for m, _ in rp.picks])
+        return _VRepl("pick", None, [], picks, orelse, fields, group, types, bare=bare)
 
     def dnn_slots_of(self, d: int) -> np.ndarray:
         return np.array(sorted(x.id for x in self.plan.slots if x.dnn == d), dtype=np.int64)
@@ -598,6 +604,7 @@ class BatchExecutor:
         self._no_sc = np.zeros((1, n)).T.T
         self._no_ds = np.zeros(0, dtype=np.int64)
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
+        self._ones: dict[int, np.ndarray] = {}
         self._mod_slot_buf = np.zeros(n, dtype=np.int64)
         self.trace = trace
         A = len(plan.autos)
@@ -909,7 +916,9 @@ class BatchExecutor:
                 for vms, repl, types in rules:
                     if types is not None and types.isdisjoint(present_types):
                         continue                          # no row triggered an event this rule matches
-                    hit = _as_bool(vms[0](rec, self.loc[mi], self.caps[mi], None), n) & rows_s
+                    hit = _as_bool(vms[0](rec, self.loc[mi], self.caps[mi], None), n)
+                    if not (one_state and rec.masks is not None and types == present_types and len(types) == 1):
+                        hit = hit & rows_s               # (else the match's type mask was `live` already)
                     for vm in vms[1:]:
                         hit |= _as_bool(vm(rec, self.loc[mi], self.caps[mi], None), n) & rows_s
                     if done_r is not None:
@@ -1393,8 +1402,15 @@ class BatchExecutor:
         loc, caps = self.loc[mi], self.caps[mi]
         K = len(ds)
         try:
-            pm = [np.asarray(vm(view, loc, caps, rec), dtype=bool) for vm in r.picks]
-            P = pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
+            if r.bare is not None and r.bare[0] == spec.name:       # the candidates' type is the pick's
+                if any(g is None for g in r.bare[1]):
+                    P = self._all_true(K)
+                else:
+                    pm = [np.asarray(g(view, loc, caps, rec), dtype=bool) for g in r.bare[1] if g is not None]
+                    P = pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
+            else:
+                pm = [np.asarray(vm(view, loc, caps, rec), dtype=bool) for vm in r.picks]
+                P = pm[0] if len(pm) == 1 else np.logical_or.reduce(np.broadcast_arrays(*pm))
             if P.shape != (K, n):
                 P = np.broadcast_to(P, (K, n))
         except ValueError:
@@ -1409,6 +1425,12 @@ class BatchExecutor:
                                            rec["@type"], rec[score], vals, ev, self._mod_slot, changed, none):
             self.unif.refill(rows)
         return changed
+
+    def _all_true(self, k: int) -> np.ndarray:
+        got = self._ones.get(k)
+        if got is None:
+            got = self._ones[k] = np.ones((k, self.n), dtype=bool)
+        return got
 
     def _made(self, rows: np.ndarray, slot: int | np.ndarray) -> None:
         """Note which slot's event a modifier made on ``rows`` (``S``: an event of no slot), so that
