@@ -354,7 +354,7 @@ def plot_step_times(rows: list[tuple[str, float, int, float]], path: str, title:
     extra = [max(p - odnn, 0) if i < len(rows) - 2 else 0 for i, p in enumerate(per)]
     ax.barh(labels, extra, left=base, color="#d95f02", label="rules' own overhead")
     for y, p in enumerate(per):
-        note = f"{p:.3f} ms" + (f"  (+{(p / odnn - 1) * 100:.0f} %)" if y < len(rows) - 2 else "")
+        note = f"{p:.3f} ms" + (f"  ({round((p / odnn - 1) * 100):+d} %)" if y < len(rows) - 2 else "")
         ax.text(p + 0.01, y, note, va="center", fontsize=8)
     ax.axvline(odnn * 1.1, color="grey", ls=":", lw=1, label="target: wrapped agent + 10 %")
     ax.set_xlabel("ms per batched step (lower is better)")
