@@ -289,6 +289,8 @@ class BatchProgram:
             else:
                 flag.append(-1)
         self.n_flags = 2 * len(inputs) + len(plan.dnns)
+        self.replayed = [name for name in inputs if any(vs.kind == "replay" and vs.site.spec.name == name
+                                                        for vs in self.sites)]
         self.site_auto = np.array([vs.auto for vs in self.sites], dtype=np.int64)
         self.site_state = np.array([vs.state for vs in self.sites], dtype=np.int64)
         self.site_flag = np.array(flag, dtype=np.int64)
@@ -1268,11 +1270,18 @@ class BatchExecutor:
         if view is None:
             return
         n = self.n
-        rec["@type"][rows] = spec.code
+        every = bool(rows.all())                 # then plain copies, no mask on either side
+        if every:
+            rec["@type"].fill(spec.code)
+        else:
+            rec["@type"][rows] = spec.code
         for f in spec.fields:
             x = view[f.name]
             if isinstance(x, np.ndarray) and x.shape[:1] == (n,):
-                rec[f.name][rows] = x[rows]
+                if every:
+                    np.copyto(rec[f.name], x)
+                else:
+                    rec[f.name][rows] = x[rows]
             else:
                 rec[f.name][rows] = x
 
@@ -1552,7 +1561,7 @@ class BatchExecutor:
             rec.masks = {only: live.copy() if counts[only] == live.sum() else live & (etype == only)}
         else:
             rec.masks = {c: live & (etype == c) for c in present}
-        for name in plan.inputs:
+        for name in bp.replayed:                     # kept only for the `replay` requests that read them
             spec = plan.specs[name]
             if spec.code in present:
                 rows = rec.masks[spec.code]
