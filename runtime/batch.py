@@ -571,10 +571,6 @@ def _member(x: np.ndarray, values: Sequence[int], size: int) -> np.ndarray:
     return table[x]
 
 
-def _last_true(m: np.ndarray) -> np.ndarray:
-    return m.shape[0] - 1 - np.argmax(m[::-1], axis=0)
-
-
 def _as_bool(x: Any, n: int) -> np.ndarray:
     a = np.asarray(x, dtype=bool)
     if a.shape == (n,):
@@ -1244,28 +1240,6 @@ class BatchExecutor:
                 if prio is not None:
                     prio[j] = np.where(eqm, np.maximum(prio[j], prio[k]), prio[j])
 
-    def _sample(self, u: np.ndarray, Sc: np.ndarray, mask: np.ndarray | None, scale: np.ndarray | None,
-                rows: np.ndarray) -> np.ndarray:
-        """Inverse CDF down each column of (slots, rows) scores; see :mod:`.selection`."""
-        masked = Sc if mask is None else np.where(mask, Sc, 0.0)
-        cum = np.add.accumulate(masked, axis=0)          # = cumsum, bit for bit, at half its cost
-        total = cum[-1]
-        target = u if scale is None else u * total if scale is self.all_rows else np.where(scale, u * total, u)
-        hit = target[None, :] < cum
-        if mask is not None:
-            hit &= mask
-        k = hit.argmax(axis=0)
-        bad = rows & ~(hit.any(axis=0) & (total > 0.0))
-        if bad.any():
-            mm = mask if mask is not None else np.ones(Sc.shape, dtype=bool)
-            k = np.where(bad & (total > 0.0), _last_true(mm), k)       # rounding: the last enabled
-            zero = bad & ~(total > 0.0)                                  # all scores zero: uniform
-            if zero.any():
-                cnt = mm.sum(axis=0)
-                kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
-                k = np.where(zero, _kth_true(mm, kk), k)
-        return k
-
     def _write(self, rec: dict[str, Any], rows: np.ndarray, view: dict[str, Any] | None, spec: EventSpec) -> None:
         if view is None:
             return
@@ -1382,7 +1356,8 @@ class BatchExecutor:
                 vj2 = views[j]
                 if self.bp.has_score[j] and PM[j].any() and vj2 is not None:
                     W[j] = np.where(PM[j], np.asarray(vj2["score"], dtype=np.float64), 0.0)
-            ks = self._sample(u, W, PM, np.ones(n, dtype=bool), many)
+            ks = np.zeros(n, dtype=np.int64)
+            kernels.sample_columns(u, W, PM, True, np.ones(n, dtype=bool), many, ks)
             kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
             k = np.where(many, np.where(all_score, ks, _kth_true(PM, kk)), k)
         if none.any() and r.orelse is not None:

@@ -32,7 +32,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     options["cache"] = options.get("cache", True) and _CACHE
     return numba.njit(**options)
 
-__all__ = ["dnn_choice", "draw_rows", "group_pick", "group_pick_write", "sample_columns",
+__all__ = ["dnn_choice", "group_pick", "group_pick_write", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
@@ -42,22 +42,6 @@ def _ready(pos: np.ndarray, rows: np.ndarray, block: int, need: int) -> bool:
     for i in range(rows.shape[0]):
         if rows[i] and pos[i] + need > block:
             return False
-    return True
-
-
-@njit(cache=True, nogil=True)
-def draw_rows(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, out: np.ndarray) -> bool:
-    """One uniform per listed row into ``out`` (0 elsewhere); False, touching nothing, if a row's
-    buffer is used up (the caller refills it and calls again)."""
-    block = buf.shape[1]
-    if not _ready(pos, rows, block, 1):
-        return False
-    for i in range(rows.shape[0]):
-        if rows[i]:
-            out[i] = buf[i, pos[i]]
-            pos[i] += 1
-        else:
-            out[i] = 0.0
     return True
 
 

@@ -110,18 +110,15 @@ def test_kernels_that_draw_touch_nothing_when_a_buffer_is_used_up() -> None:
     buf = np.array([[0.1, 0.2], [0.3, 0.4]])
     pos = np.array([1, 2], dtype=np.int64)                 # row 1 has no uniform left
     rows = np.ones(2, dtype=bool)
-    out = np.full(2, 5.0)
-    assert not kernels.draw_rows(buf, pos, rows, out)
-    assert out.tolist() == [5.0, 5.0] and pos.tolist() == [1, 2]
     k, kraw = np.full(2, 3, dtype=np.int64), np.full(2, 3, dtype=np.int64)
     assert not kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
     assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
     sel, none = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
     assert not kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
     assert pos.tolist() == [1, 2]
-    pos[1] = 0                                             # refilled: now it draws
-    assert kernels.draw_rows(buf, pos, rows, out)
-    assert out.tolist() == [0.2, 0.3] and pos.tolist() == [2, 1]
+    pos[1] = 0                                             # refilled: now both draw, row 1 from its start
+    assert kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
+    assert pos.tolist() == [2, 1] and kraw.tolist() == [0, 0]     # u = 0.2 and 0.3, below the first half
 
 
 @settings(max_examples=100, deadline=None)
