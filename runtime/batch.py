@@ -5,7 +5,12 @@ tests compare traces), but each sync costs a fixed number of numpy operations wh
 requests are (slot x episode) masks, blocks and guards are evaluated on whole columns, the DNN runs
 one forward pass over the whole batch, and the environment steps all waiting episodes at once.  Its
 per-event cost therefore shrinks with N, which is what keeps rules cheap next to a batched simulator
-and policy.
+and policy.  The row-by-row decisions (requests and blocks by table, the event selection, a group
+`pick`, override credits, transitions and their side effects) are compiled loops in :mod:`.kernels`,
+and guards of a few operations a compiled stack machine (:mod:`.vm`): at 64 rows a numpy call costs
+about a microsecond whatever it computes, so one call per decision instead of one per operation is
+what keeps a rule's cost near its guard's.  Programs the kernels do not cover (slots that may carry
+the same event, several DNNs) take the numpy path for the selection, with the same results.
 
 Representation: a triggered event is a column of a *record*: ``rec["@type"]`` (event-type code) and
 one array per field name (unified over event types; enums as member indices).  Slot payloads are
