@@ -291,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer events and episodes (a smoke run)")
     ap.add_argument("--agent", default="agent-10")
     ap.add_argument("--plot", metavar="PNG", help="also draw Part 2 as a bar chart into this file")
-    ap.add_argument("--repeats", type=int, default=7, help="round-robin runs of Part 2 (best and median shown)")
+    ap.add_argument("--repeats", type=int, default=15, help="round-robin runs of Part 2 (best and median shown)")
     ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
                     help="Part 2 times the working thread's CPU time (default) or the wall clock")
     args = ap.parse_args(argv)

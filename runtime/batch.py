@@ -402,6 +402,8 @@ class BatchProgram:
         # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
         # so one gather finds every rule's blocks (the rules' cost then does not grow with their number)
         self.guarded_blocks = [b for b in self.blocks if b.guarded]
+        # blocks that can block a slot's event (the others only ever block what a modifier makes)
+        self.live_blocks = [b for b in self.blocks if b.always.size or b.guarded]
         autos = sorted({b.auto for b in self.blocks if b.always.size})
         self.block_autos = np.array(autos, dtype=np.int64)
         self.block_src = np.array([self.auto_src[a] for a in autos], dtype=np.int64)
@@ -872,7 +874,7 @@ class BatchExecutor:
             loop_blocks = bp.guarded_blocks
         else:
             blocked = np.zeros((S, n), dtype=bool)
-            loop_blocks = bp.blocks
+            loop_blocks = bp.live_blocks
         for b in loop_blocks:
             act = eq(b.auto, b.state)
             if not act.any():
@@ -890,14 +892,15 @@ class BatchExecutor:
         if picked is None:
             return
         E, live, chosen, raw, deciding = picked
-        # the triggered record
+        # the triggered record, written on every row: a row that is not live now is never read from it
+        # (it is written again before it is), and whole-array writes cost a mask less than partial ones
         rec = self.rec
         present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=S))
         if present_slots.size == 1:
             j0 = int(present_slots[0])
-            self._write(rec, live, views[j0], plan.slots[j0].spec)
+            self._write(rec, self.all_rows, views[j0], plan.slots[j0].spec)
         else:
-            self._write_many(rec, live, chosen, present_slots, views)
+            self._write_many(rec, self.all_rows, chosen, present_slots, views)
         rec.masks = None
         proposed = chosen
         # modifiers
@@ -992,7 +995,9 @@ class BatchExecutor:
             if bp.fast_override:             # every final event is a slot's: identity by table
                 over = dec & ~bp.same_id[np.maximum(raw, 0), slot_of]
                 if over.any():
-                    if self.trace or bp.guarded_blocks or bp.BT is None:
+                    if not bp.live_blocks:
+                        pass                 # nothing blocks a slot: the DNN's choice is never blocked away
+                    elif self.trace or bp.guarded_blocks or bp.BT is None:
                         credit_order = self._block_credits(over, raw, eq, views)
                     else:                    # no trace to name them in: straight into the counts
                         credit = np.zeros((len(bp.sources), n), dtype=bool)
@@ -1510,7 +1515,7 @@ class BatchExecutor:
             if kernels.table_block_credits(bp.BT, self.C, bp.block_autos, raw, over, hit):
                 for ai in np.flatnonzero(hit.any(axis=1)).tolist():
                     per[int(bp.block_autos[ai])] = hit[ai]
-        for b in bp.guarded_blocks if bp.BT is not None else bp.blocks:
+        for b in bp.guarded_blocks if bp.BT is not None else bp.live_blocks:
             rows_b = over & eq(b.auto, b.state)
             if not rows_b.any():
                 continue
