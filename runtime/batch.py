@@ -51,6 +51,7 @@ from .plan import (
 )
 from .selection import UniformBuffers
 from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, lit, make_event, show_event
+from .vm import compile_guard
 
 
 class Rec(dict[str, Any]):
@@ -99,6 +100,16 @@ class _VEdge:
     branches: list[tuple[int, list[_VStep]]]
     bind: str | None
     bind_fields: list[str]
+    guard: VFn | None = None           # the match's guard alone, when the match is `E [as x] if guard`
+
+
+@dataclass(frozen=True)
+class _Simple:
+    """An automaton whose every payload-dependent move is one guarded edge to a plain target."""
+
+    guard: VFn                         # the guard's compiled form (vm.VmGuard), else its closure
+    closure: VFn
+    target: int
 
 
 @dataclass
@@ -221,7 +232,10 @@ class BatchProgram:
                                         for st in br.steps]) for br in e.branches]
                     bf = [f.name for f in specs[e.match.event].fields] if e.match.event is not None \
                         else list(self.fields)
-                    es.append(_VEdge(tc, vm, brs, e.bind, bf))
+                    bare = e.match.event is not None and not e.match.fixed and not e.match.excepts and \
+                        e.match.guard is not None
+                    es.append(_VEdge(tc, vm, brs, e.bind, bf,
+                                     compile_vec(e.match.guard, scope, self.codes) if bare else None))
                 a_edges.append(es)
                 a_mods.append([([compile_vmatch(m, mscope, self.codes, self.type_code) for m, _ in mp.matches],
                                 self._repl(mp.replacement, mscope), _match_types(mp.matches, self.type_code))
@@ -399,6 +413,19 @@ class BatchProgram:
         # ... and without the column of events a modifier made (the usual sync has none)
         self.dyn_states_slots = [[] if Ta is None else np.flatnonzero((Ta[:, :S] == -2).any(axis=1)).tolist()
                                  for Ta in self.trans]
+        # automata whose payload-dependent moves (on slots' events) are all one `on E if guard -> s`
+        self.simple: list[_Simple | None] = []
+        for a, states in enumerate(self.dyn_states_slots):
+            edges = [self.edges[a][si] for si in states]
+            one = len(edges) == 1 and len(edges[0]) == 1 and edges[0][0]
+            if one and one.guard is not None and one.bind is None and len(one.branches) == 1 \
+                    and not one.branches[0][1]:
+                m = plan.autos[a].states[states[0]].edges[0].match
+                assert m.guard is not None
+                fast = compile_guard(m.guard, self.codes)
+                self.simple.append(_Simple(fast if fast is not None else one.guard, one.guard, one.branches[0][0]))
+            else:
+                self.simple.append(None)
         # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
         # so one gather finds every rule's blocks (the rules' cost then does not grow with their number)
         self.guarded_blocks = [b for b in self.blocks if b.guarded]
@@ -1561,7 +1588,14 @@ class BatchExecutor:
             dyn_any, moved = np.empty(A, dtype=bool), np.empty(A, dtype=bool)
             kernels.advance(bp.TT, C, slot_of, live, NEW, dyn, dyn_any, moved)
             for a in np.flatnonzero(dyn_any).tolist():
-                self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)
+                simple = None if eventless else bp.simple[a]
+                if simple is not None:       # the edge's type is the slot's (else no -2): the guard decides
+                    g = simple.guard(rec, self.loc[a], self.caps[a], None)
+                    if g is None:
+                        g = simple.closure(rec, self.loc[a], self.caps[a], None)
+                    np.copyto(NEW[a], simple.target, where=dyn[a] & g)
+                else:
+                    self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)
                 if bp.special[a] and not moved[a]:      # only side effects need to know
                     moved[a] = bool((NEW[a] != C[a]).any())
             for a in np.flatnonzero(moved & bp.special).tolist():
