@@ -37,7 +37,7 @@ from bpc.compiler.ir import Match
 
 from . import kernels
 from .executor import EpisodeResult, trace_line
-from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vmatch, event_only
+from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vguard, compile_vmatch, event_only
 from .plan import (
     BlockPlan,
     ComputedSite,
@@ -51,7 +51,6 @@ from .plan import (
 )
 from .selection import UniformBuffers
 from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, lit, make_event, show_event
-from .vm import compile_guard
 
 
 class Rec(dict[str, Any]):
@@ -107,8 +106,7 @@ class _VEdge:
 class _Simple:
     """An automaton whose every payload-dependent move is one guarded edge to a plain target."""
 
-    guard: VFn                         # the guard's compiled form (vm.VmGuard), else its closure
-    closure: VFn
+    guard: VFn
     target: int
 
 
@@ -235,7 +233,7 @@ class BatchProgram:
                     bare = e.match.event is not None and not e.match.fixed and not e.match.excepts and \
                         e.match.guard is not None
                     es.append(_VEdge(tc, vm, brs, e.bind, bf,
-                                     compile_vec(e.match.guard, scope, self.codes) if bare else None))
+                                     compile_vguard(e.match.guard, scope, self.codes) if bare else None))
                 a_edges.append(es)
                 a_mods.append([([compile_vmatch(m, mscope, self.codes, self.type_code) for m, _ in mp.matches],
                                 self._repl(mp.replacement, mscope), _match_types(mp.matches, self.type_code))
@@ -420,10 +418,7 @@ class BatchProgram:
             one = len(edges) == 1 and len(edges[0]) == 1 and edges[0][0]
             if one and one.guard is not None and one.bind is None and len(one.branches) == 1 \
                     and not one.branches[0][1]:
-                m = plan.autos[a].states[states[0]].edges[0].match
-                assert m.guard is not None
-                fast = compile_guard(m.guard, self.codes)
-                self.simple.append(_Simple(fast if fast is not None else one.guard, one.guard, one.branches[0][0]))
+                self.simple.append(_Simple(one.guard, one.branches[0][0]))
             else:
                 self.simple.append(None)
         # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
@@ -633,7 +628,7 @@ class BatchExecutor:
         self.row_index = np.arange(n)
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
         self._no_prio = np.zeros((1, 1), dtype=np.int64)  # ... and the others a program may not have
-        self._no_sc = np.zeros((1, n)).T.T
+        self._no_sc = np.zeros((1, n))
         self._no_ds = np.zeros(0, dtype=np.int64)
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
         self._ones: dict[int, np.ndarray] = {}
@@ -1591,8 +1586,6 @@ class BatchExecutor:
                 simple = None if eventless else bp.simple[a]
                 if simple is not None:       # the edge's type is the slot's (else no -2): the guard decides
                     g = simple.guard(rec, self.loc[a], self.caps[a], None)
-                    if g is None:
-                        g = simple.closure(rec, self.loc[a], self.caps[a], None)
                     np.copyto(NEW[a], simple.target, where=dyn[a] & g)
                 else:
                     self._dynamic_edges(a, dyn[a], present, NEW[a], eventless)

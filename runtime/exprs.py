@@ -463,6 +463,21 @@ def compile_vec(e: IExpr, scope: Scope, codes: Codes) -> VFn:
     return lambda ev, loc, caps, src: u(a0(ev, loc, caps, src), a1(ev, loc, caps, src))
 
 
+def compile_vguard(e: IExpr, scope: Scope, codes: Codes) -> VFn:
+    """A guard for the batched engine: the compiled stack machine (:mod:`.vm`) where it applies and
+    the arrays fit, else the numpy closure."""
+    closure = compile_vec(e, scope, codes)
+    vm = compile_guard(e, codes)
+    if vm is None:
+        return closure
+
+    def fn(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
+        g = vm(ev, loc, caps, src)
+        return closure(ev, loc, caps, src) if g is None else g
+
+    return fn
+
+
 def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, int] | None = None) -> VFn:
     """Numpy matcher over one *view* (an event of possibly several types per row, see ``"@type"``)."""
     if m.event is None:
@@ -475,8 +490,7 @@ def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, in
                                                                                 for x in excepts)))
     code = (type_code or codes.types)[m.event]
     fixed = tuple((k, codes.code(v)) for k, v in m.fixed)
-    guard = compile_vec(m.guard, scope, codes) if m.guard is not None else None
-    compiled = compile_guard(m.guard, codes) if m.guard is not None else None
+    guard = compile_vguard(m.guard, scope, codes) if m.guard is not None else None
 
     def fn(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
         masks = getattr(ev, "masks", None)    # a record carries its per-type masks, computed once per sync
@@ -484,8 +498,7 @@ def compile_vmatch(m: Match, scope: Scope, codes: Codes, type_code: dict[str, in
         for k, v in fixed:
             r = np.logical_and(r, np.equal(ev[k], v))
         if guard is not None:
-            g = compiled(ev, loc, caps, src) if compiled is not None else None
-            r = np.logical_and(r, guard(ev, loc, caps, src) if g is None else g)
+            r = np.logical_and(r, guard(ev, loc, caps, src))
         return r
 
     return fn
