@@ -198,7 +198,8 @@ class AState:
     edges: tuple[Edge, ...] = ()
     hot: bool = False
     priority: int = 0
-    error: str | None = None                 # an assertion failed here
+    error: str | None = None                 # an assertion failed here (or another error_kind)
+    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range"
     modifies: tuple[ModifyRule, ...] = ()
     dnn_choice: bool = False                 # the DNN chooses its outputs here (black box)
     span: Span | None = None

@@ -635,6 +635,7 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
     prio = np.zeros(S, dtype=np.int32)
     err = np.full(S, -1, dtype=np.int32)
     errors: list[str] = []
+    error_kinds: list[str] = []
     states: list[AState] = []
     names: list[str] = []
     for sid, (req, blk, row, st) in enumerate(rows):
@@ -642,6 +643,7 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
         hot[sid], prio[sid] = st.hot, st.priority
         if st.error is not None:
             errors.append(st.error)
+            error_kinds.append(st.error_kind)
             err[sid] = len(errors) - 1
         for i, targets in row.items():
             if not targets:
@@ -660,7 +662,7 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
         names.append(label)
         states.append(st)
     table = ThreadTable(a.name, a.kind, tuple(names), req_a, blk_a, nxt, tuple(alts), prio, hot, err, tuple(errors),
-                        tuple(st.span for st in states))
+                        spans=tuple(st.span for st in states), error_kinds=tuple(error_kinds))
     return table, states
 
 

@@ -60,6 +60,7 @@ class ThreadTable:
     hot: np.ndarray | None = None    # (S,) bool: a liveness obligation holds in this state
     error: np.ndarray | None = None  # (S,) int32: index into ``errors`` or NONE
     errors: tuple[str, ...] = ()     # assertion messages for error states
+    error_kinds: tuple[str, ...] = ()  # violation kind per entry of ``errors`` ("assertion" when absent)
     spans: tuple[object, ...] = ()   # optional per-state source span (compiler Span), for reports
 
     @property
