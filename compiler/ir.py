@@ -199,13 +199,13 @@ class AState:
     hot: bool = False
     priority: int = 0
     error: str | None = None                 # an assertion failed here (or another error_kind)
-    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range"
     modifies: tuple[ModifyRule, ...] = ()
     dnn_choice: bool = False                 # the DNN chooses its outputs here (black box)
     span: Span | None = None
     request_span: Span | None = None
     block_span: Span | None = None
     carries: tuple[tuple[str, str], ...] = ()  # (binder, event): data events read here, bound at an earlier sync
+    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range"
 
 
 @dataclass(frozen=True)
