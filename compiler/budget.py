@@ -212,9 +212,12 @@ class Budget:
             msg = (f"the memory bound of {human_bytes(self.max_memory)} ({self.memory_source}) was reached "
                    f"while {phase}")
         elif reason == "max_states":
-            msg = f"the state bound of {self.max_states:,} was reached while {phase}"
-        else:
+            msg = (f"the state bound of {self.max_states:,} was reached while {phase}" if self.max_states is not None
+                   else f"a state bound was reached while {phase}")
+        elif self.max_classes is not None:
             msg = f"the bound on abstract events per event type ({self.max_classes:,}) was reached while {phase}"
+        else:
+            msg = f"the default bound on abstract events per event type was reached while {phase}"
         if detail:
             msg += f": {detail}"
         return Exhausted(reason, phase, msg, HINTS.get(reason, ""))
