@@ -207,13 +207,46 @@ def test_violations_past_the_detail_limit_get_lazy_traces(monkeypatch: pytest.Mo
     assert len(steps) == lazy[0].depth and steps[-1].state == lazy[0].state
 
 
-def test_too_big_product_is_refused() -> None:
+def test_product_beyond_int64_takes_the_wide_path() -> None:
     labels = ["A"]
     big = [thread(f"T{i}", labels, [St() for _ in range(256)]) for i in range(8)]
     tables = program(labels, big)
     assert state_space_size(tables) == 2 ** 64
-    with pytest.raises(ValueError, match="2\\^63"):
-        explore(tables)
+    res = explore(tables)
+    assert res.complete and res.engine == "wide" and res.states == 1 and res.packed.shape == (1, 2)
+
+
+def test_thirty_one_watchers_reach_five_states() -> None:
+    """The issue's template: 31 three-step watchers (4 local states each: 4^31 * 4 = 2^64 codes) that reach
+    only 4 product states."""
+    labels = ["Go", "A", "B", "C"]
+    driver = thread("Driver", labels, [St(req=["A"], on={"A": 1}), St(req=["B"], on={"B": 2}),
+                                       St(req=["C"], on={"C": 3}), St()])
+    watchers = [thread(f"W[{i}]", labels, [St(on={"A": 1}), St(on={"B": 2}), St(on={"C": 3}), St()])
+                for i in range(31)]
+    tables = program(labels, [driver] + watchers)
+    assert state_space_size(tables) > 2 ** 63
+    res = explore(tables, collect_all=True)
+    assert res.complete and res.engine == "wide" and res.packed.shape[1] >= 2
+    assert (res.states, res.transitions, res.terminal_states) == (4, 3, 1)
+    assert res.bytes_per_state > 0
+    codes = res.codes.tolist()
+    assert [res.state_id(c) for c in codes] == list(range(4))
+    assert [res.decode(c) for c in codes] == [res.state_at(k) for k in range(4)]
+    assert res.decode(codes[3]) == (3,) * 32 and codes[3] > 2 ** 63
+
+
+def test_many_instances_with_a_deadlock() -> None:
+    """200 instances; the wide path finds the same deadlock with a trace like the narrow one."""
+    labels = ["Go", "Stop"]
+    starter = thread("Starter", labels, [St(req=["Go"], on={"Go": 1}), St(req=["Stop"], on={"Stop": 2}), St()])
+    blockers = [thread(f"B[{i}]", labels, [St(on={"Go": 1}), St(blk=["Stop"] if i == 199 else [])])
+                for i in range(200)]
+    res = explore(program(labels, [starter] + blockers))
+    v = res.first("deadlock")
+    assert res.engine == "wide" and v is not None and v.depth == 1
+    assert res.trace(v)[-1].state == v.state == res.decode(v.code)
+    assert res.state_id(v.code) == v.state_id and v.code in set(res.codes.tolist())
 
 
 def test_hash_engine_on_random_model() -> None:

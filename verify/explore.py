@@ -1,16 +1,37 @@
 """Breadth-first exploration of the product of b-thread tables (TECHNIQUES.md §1.3).
 
-A global state is one ``int64`` in mixed radix over the local states of the threads followed by the
-modifiers: ``code = Σ pc_c · radix_c``.  Each BFS level is a whole numpy array of codes; the only
-Python loops run over events, threads and modifiers, never over states.  BFS order makes every
-reported trace a shortest one.
+A global state is a tuple of local states (threads, then modifiers) written in mixed radix:
+``code = Σ pc_c · radix_c``.  Each BFS level is a whole numpy array of codes; the only Python loops
+run over events, threads and modifiers (and chunks of a big frontier), never over states.  BFS order
+makes every reported trace a shortest one.
 
-Semantics (LANGUAGE.md §2, §7, §10) in one state:
+**State storage.**  When the product of the local state counts is below 2^63 a state is one
+``int64`` and the visited set is a bit array over all codes (fastest: it stays in cache) or, for
+bigger products, an open-addressing hash set over the ``int64`` codes.  When the product does not fit
+(30 template instances of 10 states each are already 10^30), the components are grouped, in order,
+into *words* whose radix products stay below 2^63, and a state is a row of ``int64`` words; the
+visited set is then an exact hash set over rows (:class:`_RowSet`): the table holds state ids, a
+probe compares the whole stored row with the candidate, so no two different states are ever merged.
+We chose packed words over byte strings in a Python ``set``: words keep every step vectorized
+(successors add per-word deltas, the hash mixes whole columns), cost 8 bytes per word per state
+plus two table slots, and the row store doubles as the BFS tree's code array.  Programs that fit one
+word keep the single-``int64`` path unchanged.  ``ExploreResult.bytes_per_state`` says what a stored
+state costs (visited set, BFS tree, kept edges).
+
+**Bounds.**  Time, states and memory (a :class:`compiler.budget.Budget`) are checked after every
+event of every chunk of a frontier, not only between levels; big allocations (a dense bitmap, a hash
+table growth, the next chunk) are estimated against ``budget.memory_left()`` first.  A bound, or a
+``MemoryError``, ends the search with ``complete=False``, ``stop_reason`` and ``stop_message``, and the
+statistics gathered so far.
+
+Semantics (LANGUAGE.md §2, §7, §10, §12) in one state:
 
 - ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``;
-- a state where some thread is in an error state is an *assertion* violation: the run ended there, it
-  is not expanded and counts neither as terminal nor as deadlocked;
-- ``R`` empty: *terminal* (not an error; a *hot-termination* if some thread is hot);
+- a state where some thread is in an error state is a violation of that error's kind
+  (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment): the
+  run ended there, it is not expanded and counts neither as terminal nor as deadlocked;
+- ``R`` empty: *terminal* (not an error; a *hot-termination* if some thread is hot), except when an
+  environment thread waits for an output there (a state of it that requests nothing): a *stall*;
   ``R`` non-empty and ``E`` empty: *deadlock*;
 - candidates: with ``tables.low``, the low events of ``E`` only when ``E`` has no other event; then,
   with ``tables.priority``, only the candidates requested by a thread whose state priority is the
@@ -18,7 +39,11 @@ Semantics (LANGUAGE.md §2, §7, §10) in one state:
 - every candidate ``e0`` goes through the modifiers in order (``pick`` sees ``E``, not the filtered
   candidates), which yields a set of final events; a final event in ``B`` is a
   *blocked-modification* violation and has no successor; otherwise every thread and modifier moves
-  on the final event (negative ``nxt`` entries: any alternative, cartesian product over components).
+  on the final event (negative ``nxt`` entries: any alternative, cartesian product over components);
+- *livelock* (programs with an environment): a reachable cycle of transitions none of which is an
+  environment step.  An environment step is a transition whose final event the environment requests
+  in its source state (an input delivered from its sense state); an input put in play by a scenario's
+  ``request E replay`` while the environment waits for an output is not one.
 
 ``transitions`` counts distinct ``(state, final event, successor)`` edges.
 """
@@ -28,11 +53,17 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 
 from .tables import NONE, ProductTables, members, words
+
+try:
+    from ..compiler.budget import HINTS, Budget, Exhausted
+except ImportError:  # the source tree's verify/ imported as a top-level package
+    from compiler.budget import HINTS, Budget, Exhausted
 
 __all__ = [
     "BlockedRequest",
@@ -44,10 +75,14 @@ __all__ = [
     "state_space_size",
 ]
 
-KINDS = ("assertion", "deadlock", "hot-termination", "hot-cycle", "blocked-modification")
+KINDS = ("assertion", "range", "deadlock", "stall", "hot-termination", "hot-cycle", "livelock",
+         "blocked-modification")
 DETAIL_LIMIT = 1000        # violations that get an eager trace and deadlock details (collect_all)
 DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit array (1 GiB)
 PROGRESS_EVERY = 2.0       # seconds between progress callbacks
+WORD_LIMIT = 1 << 63       # a word's radix product stays below this (tests lower it to force many words)
+CHUNK_BYTES = 48 << 20     # per-chunk working memory a frontier is cut to
+PHASE = "exploring the state space"
 
 I64 = np.int64
 U64 = np.uint64
@@ -74,18 +109,18 @@ class BlockedRequest:
 class Violation:
     """One violating state.  ``trace`` is None only past DETAIL_LIMIT: call ``ExploreResult.trace``."""
 
-    kind: str                                 # one of KINDS
-    code: int                                 # mixed-radix state code
+    kind: str                                 # one of KINDS (or another ThreadTable.error_kinds entry)
+    code: int                                 # mixed-radix state code (an exact Python int)
     state: tuple[int, ...]                    # local states: threads, then modifiers
     message: str
     trace: tuple[Step, ...] | None            # shortest path from the initial state to ``state``
     state_id: int = -1                        # BFS index of the state in ExploreResult.codes
     depth: int = 0                            # BFS level of the state (= len(trace))
-    threads: tuple[int, ...] = ()             # erroring (assertion) or hot threads
+    threads: tuple[int, ...] = ()             # erroring (assertion/range), hot, or stalled environment threads
     blocked: tuple[BlockedRequest, ...] = ()  # deadlock: every requested (hence blocked) event
     event: int | None = None                  # blocked-modification: the selected e0
     final_event: int | None = None            # blocked-modification: the blocked modifier output
-    cycle: tuple[Step, ...] = ()              # hot-cycle: steps from ``state`` back to itself
+    cycle: tuple[Step, ...] = ()              # hot-cycle, livelock: steps from ``state`` back to itself
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,36 +131,80 @@ class ExploreResult:
     stop_reason: str | None                   # None | "max_states" | "timeout" | "memory"
     states: int                               # reachable states stored
     transitions: int                          # distinct (state, final event, successor) edges
-    terminal_states: int                      # states requesting nothing (not errors)
+    terminal_states: int                      # states requesting nothing (not errors, not stalls)
     deadlock_states: int
     depth: int                                # deepest BFS level reached
     seconds: float
-    engine: str                               # visited set: "dense" | "bits" | "hash"
+    engine: str                               # visited set: "dense" | "bits" | "hash" | "wide"
     violations: tuple[Violation, ...]         # first (shortest) per kind, or all with collect_all
-    violation_counts: dict[str, int]          # violating states per kind (hot-cycle: cyclic SCCs)
+    violation_counts: dict[str, int]          # violating states per kind (hot-cycle, livelock: cyclic SCCs)
     sizes: tuple[int, ...]                    # local state counts: threads, then modifiers
-    radix: tuple[int, ...]
+    radix: tuple[int, ...]                    # global mixed radix (exact Python ints)
     n_threads: int
     reached_thread_states: tuple[np.ndarray, ...]    # (S_i,) bool per thread
     reached_modifier_states: tuple[np.ndarray, ...]  # (Q_j,) bool per modifier
     applied_modifications: tuple[np.ndarray, ...]    # (Q_j, E) bool: kind != 0 entries that were used
     triggered: np.ndarray                     # (W,) uint64: final events of some transition
     selected: np.ndarray                      # (W,) uint64: events selected as e0 somewhere
-    codes: np.ndarray                         # (states,) int64 in BFS order; index = state id
+    packed: np.ndarray                        # (states,) int64 codes, or (states, words) int64 rows (wide)
     parents: np.ndarray                       # (states,) int64 parent state id, -1 for the initial one
     selected_events: np.ndarray               # (states,) int32 e0 that discovered the state, -1 initially
     final_events: np.ndarray                  # (states,) int32 final event that discovered it
     level_offsets: np.ndarray                 # (levels + 1,) int64: level k is ids [off[k], off[k+1])
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # (src, dst, e0, final)
     tables: ProductTables | None = field(default=None, repr=False)
+    bytes_per_state: float = 0.0              # memory of the visited set, BFS tree and kept edges per state
+    stop_message: str | None = None           # which bound stopped the search and how to raise it
+    word_of: tuple[int, ...] = ()             # wide: the word holding each component
+    word_radix: tuple[int, ...] = ()          # wide: each component's radix inside its word
+
+    @property
+    def wide(self) -> bool:
+        """Whether states are rows of several int64 words (the product does not fit one)."""
+        return self.packed.ndim == 2
+
+    @cached_property
+    def codes(self) -> np.ndarray:
+        """(states,) state codes in BFS order (index = state id): int64, or exact Python ints (object
+        dtype) on the wide path."""
+        if not self.wide:
+            return self.packed
+        n_words = self.packed.shape[1]
+        base = [0] * n_words
+        for c, w in enumerate(self.word_of):
+            if self.word_radix[c] == 1:
+                base[w] = self.radix[c]
+        out = np.zeros(self.packed.shape[0], dtype=object)
+        for w in range(n_words):
+            out = out + self.packed[:, w].astype(object) * base[w]
+        return out
 
     def decode(self, code: int) -> tuple[int, ...]:
         """Local states (threads, then modifiers) of a state code."""
         return tuple((int(code) // r) % s for r, s in zip(self.radix, self.sizes, strict=True))
 
+    def _row(self, code: int) -> np.ndarray:
+        row = np.zeros(self.packed.shape[1], dtype=I64)
+        for c, pc in enumerate(self.decode(code)):
+            row[self.word_of[c]] += pc * self.word_radix[c]
+        return row
+
+    def state_at(self, state_id: int) -> tuple[int, ...]:
+        """Local states of a stored state id."""
+        if not self.wide:
+            return self.decode(int(self.packed[state_id]))
+        row = self.packed[state_id]
+        return tuple((int(row[w]) // r) % s for w, r, s in zip(self.word_of, self.word_radix, self.sizes, strict=True))
+
     def state_id(self, code: int) -> int:
         """BFS index of a stored state code, or -1."""
-        hits = np.flatnonzero(self.codes == code)
+        code = int(code)
+        if code < 0 or code >= self.radix[-1] * self.sizes[-1]:
+            return -1
+        if self.wide:
+            hits = np.flatnonzero((self.packed == self._row(code)).all(axis=1))
+        else:
+            hits = np.flatnonzero(self.packed == code)
         return int(hits[0]) if hits.size else -1
 
     def trace_to(self, state_id: int) -> tuple[Step, ...]:
@@ -136,10 +215,7 @@ class ExploreResult:
             ids.append(i)
             i = int(self.parents[i])
         ids.reverse()
-        return tuple(
-            Step(int(self.selected_events[k]), int(self.final_events[k]), self.decode(int(self.codes[k])))
-            for k in ids
-        )
+        return tuple(Step(int(self.selected_events[k]), int(self.final_events[k]), self.state_at(k)) for k in ids)
 
     def trace(self, violation: Violation | int) -> list[Step]:
         """The steps from the initial state to a violation (or a state id)."""
@@ -172,6 +248,12 @@ def state_space_size(tables: ProductTables) -> int:
 # --------------------------------------------------------------------------------------------
 # visited sets
 
+Reserve = Callable[[int, str], None]
+
+
+def _no_reserve(nbytes: int, what: str) -> None:
+    return None
+
 
 class _DenseTags:
     """``mark[code]`` = 0 unseen, else a batch tag; the same array dedupes within a batch (last writer wins)."""
@@ -180,6 +262,9 @@ class _DenseTags:
 
     def __init__(self, size: int) -> None:
         self.mark = np.zeros(size, dtype=np.int32)  # calloc: untouched pages cost nothing
+
+    def nbytes(self) -> int:
+        return int(self.mark.nbytes)
 
     def insert(self, keys: np.ndarray) -> np.ndarray:
         """Indices into ``keys`` of one occurrence of every key not seen before; marks them seen."""
@@ -199,6 +284,9 @@ class _DenseBits:
 
     def __init__(self, size: int) -> None:
         self.bits = np.zeros((size + 7) // 8, dtype=np.uint8)
+
+    def nbytes(self) -> int:
+        return int(self.bits.nbytes)
 
     def insert(self, keys: np.ndarray) -> np.ndarray:
         shift = (keys & 7).astype(np.uint8)
@@ -236,9 +324,13 @@ class _HashSet:
 
     name = "hash"
 
-    def __init__(self, log2_capacity: int = 16) -> None:
+    def __init__(self, log2_capacity: int = 16, reserve: Reserve = _no_reserve) -> None:
+        self.reserve = reserve
         self._alloc(log2_capacity)
         self.count = 0
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes + self.claim.nbytes)
 
     def _alloc(self, log2_capacity: int) -> None:
         self.log2 = log2_capacity
@@ -250,6 +342,7 @@ class _HashSet:
         log2 = self.log2
         while (1 << log2) < 2 * needed:
             log2 += 1
+        self.reserve(16 << log2, "growing the visited set")
         old = self.table[self.table != 0] - 1
         self._alloc(log2)
         self.count = 0
@@ -291,6 +384,117 @@ class _HashSet:
         return out
 
 
+def _row_hash(rows: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of every row of an (n, words) int64 array (splitmix64 chained over the words)."""
+    h = splitmix64(np.ascontiguousarray(rows[:, 0]))
+    for w in range(1, rows.shape[1]):
+        h = splitmix64(h ^ np.ascontiguousarray(rows[:, w]).view(U64))
+    return h
+
+
+class _RowSet:
+    """An exact hash set over rows of int64 words (wide states), in insertion order.
+
+    ``rows[:count]`` holds every inserted row; id ``k`` is the k-th one inserted, which is the BFS id
+    because the search inserts states in BFS order.  The table holds ``id + 1`` (0 = empty) under linear
+    probing; a probe that meets a stored id compares the stored row with the candidate word by word, so
+    the hash only places rows and never decides equality.  A batch is resolved in rounds like
+    :class:`_HashSet`; a winner's row is appended at once so the losers of that slot compare against it
+    next round.  ``last_ids`` holds, after ``insert``, the id of every key of the batch.
+    """
+
+    name = "wide"
+
+    def __init__(self, n_words: int, reserve: Reserve = _no_reserve, log2_capacity: int = 12) -> None:
+        self.reserve = reserve
+        self.n_words = n_words
+        self.rows = np.zeros((1 << (log2_capacity - 1), n_words), dtype=I64)
+        self.count = 0
+        self._alloc(log2_capacity)
+        self.last_ids = np.zeros(0, dtype=I64)
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes + self.claim.nbytes + self.rows.nbytes)
+
+    def _alloc(self, log2_capacity: int) -> None:
+        self.log2 = log2_capacity
+        self.table = np.zeros(1 << log2_capacity, dtype=I64)
+        self.claim = np.zeros(1 << log2_capacity, dtype=np.int32)
+        self.mask = U64((1 << log2_capacity) - 1)
+
+    def _grow(self, needed: int) -> None:
+        log2 = self.log2
+        while (1 << log2) < 2 * needed:
+            log2 += 1
+        if log2 != self.log2:
+            self.reserve(12 << log2, "growing the visited set")
+            self._alloc(log2)
+            ids = np.arange(self.count, dtype=I64)
+            self._place(ids, _row_hash(self.rows[: self.count]))
+        if self.rows.shape[0] < needed:
+            cap = max(needed, 2 * self.rows.shape[0])
+            self.reserve(cap * self.n_words * 8, "growing the state store")
+            grown = np.zeros((cap, self.n_words), dtype=I64)
+            grown[: self.count] = self.rows[: self.count]
+            self.rows = grown
+
+    def _place(self, ids: np.ndarray, h: np.ndarray) -> None:
+        """Put distinct stored ids into a fresh table (no comparisons needed)."""
+        slot = (h & self.mask).astype(I64)
+        pending = np.arange(ids.size, dtype=I64)
+        table, claim, wrap = self.table, self.claim, int(self.mask)
+        while pending.size:
+            s = slot[pending]
+            empty = table[s] == 0
+            e_pos, e_slot = pending[empty], s[empty]
+            claim[e_slot] = e_pos
+            won = claim[e_slot] == e_pos
+            table[e_slot[won]] = ids[e_pos[won]] + 1
+            busy = pending[~empty]
+            slot[busy] = (slot[busy] + 1) & wrap
+            pending = np.concatenate([e_pos[~won], busy])
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        """Positions in ``keys`` (in id order) of the rows not seen before; stores them."""
+        n = keys.shape[0]
+        if self.count + n > (1 << self.log2) // 2 or self.count + n > self.rows.shape[0]:
+            self._grow(self.count + n)
+        ids_all = np.full(n, -1, dtype=I64)
+        slot = (_row_hash(keys) & self.mask).astype(I64)
+        pending = np.arange(n, dtype=I64)
+        won_all: list[np.ndarray] = []
+        table, claim, wrap = self.table, self.claim, int(self.mask)
+        while pending.size:
+            s = slot[pending]
+            cur = table[s]
+            empty = cur == 0
+            busy = np.flatnonzero(~empty)
+            again: list[np.ndarray] = []
+            if busy.size:
+                b_pos = pending[busy]
+                stored = cur[busy] - 1
+                same = (self.rows[stored] == keys[b_pos]).all(axis=1)
+                ids_all[b_pos[same]] = stored[same]
+                o_pos = b_pos[~same]
+                slot[o_pos] = (slot[o_pos] + 1) & wrap
+                again.append(o_pos)
+            e_pos, e_slot = pending[empty], s[empty]
+            if e_pos.size:
+                claim[e_slot] = e_pos
+                won = claim[e_slot] == e_pos
+                w_pos = e_pos[won]
+                new_ids = self.count + np.arange(w_pos.size, dtype=I64)
+                self.rows[self.count: self.count + w_pos.size] = keys[w_pos]
+                self.count += w_pos.size
+                table[e_slot[won]] = new_ids + 1
+                ids_all[w_pos] = new_ids
+                won_all.append(w_pos)
+                again.append(e_pos[~won])
+            pending = np.concatenate(again) if again else pending[:0]
+        self.last_ids = ids_all
+        return np.concatenate(won_all) if won_all else np.zeros(0, dtype=I64)
+
+
 def _mem_available() -> int:
     """MemAvailable in bytes (8 GiB when /proc/meminfo cannot be read)."""
     try:
@@ -312,9 +516,13 @@ def _bit(e: int) -> tuple[int, np.uint64]:
 
 
 class _Model:
-    """The tables rearranged for vectorized lookups: per-component columns, deltas and care sets."""
+    """The tables rearranged for vectorized lookups: per-component columns, deltas and care sets.
 
-    def __init__(self, tables: ProductTables) -> None:
+    ``wide``: components are grouped in order into ``n_words`` words (``word_of``), each with its own
+    radix (``wradix``) below WORD_LIMIT; a state is then a row of words.  Otherwise one word, and
+    ``wradix`` is the global radix."""
+
+    def __init__(self, tables: ProductTables, force_wide: bool = False) -> None:
         self.tables = tables
         self.E = tables.n_events
         self.W = words(self.E)
@@ -335,12 +543,22 @@ class _Model:
             radix.append(r)
             r *= s
         self.product = r
-        if r > (1 << 63) - 1:
-            raise ValueError(
-                f"explore: the product of local state counts is {r} >= 2^63; "
-                "state codes do not fit in int64 (split the program or reduce the abstraction)"
-            )
         self.radix = radix
+        self.wide = force_wide or r > (1 << 63) - 1
+        limit = WORD_LIMIT if self.wide else 1 << 63
+        self.word_of: list[int] = []
+        self.wradix: list[int] = []
+        w, wr = 0, 1
+        for s in self.sizes:
+            if wr > 1 and wr * s >= limit:
+                w, wr = w + 1, 1
+            if s >= 1 << 63:
+                raise ValueError("explore: an automaton has more than 2^63 states")
+            self.word_of.append(w)
+            self.wradix.append(wr)
+            wr *= s
+        self.n_words = w + 1
+        self.last_in_word = [c == self.K - 1 or self.word_of[c + 1] != self.word_of[c] for c in range(self.K)]
         E, W = self.E, self.W
 
         # transitions: deterministic deltas per (component, event) column, alternatives padded
@@ -369,7 +587,7 @@ class _Model:
             self.alt_tab.append(tab)
             self.alt_cnt.append(cnt)
             states = np.arange(S, dtype=I64)[:, None]
-            delta = np.where(nxt >= 0, (nxt - states) * radix[c], 0).astype(I64)
+            delta = np.where(nxt >= 0, (nxt - states) * self.wradix[c], 0).astype(I64)
             self.dcol.append([np.ascontiguousarray(delta[:, e]) for e in range(E)])
             self.ncol.append([np.ascontiguousarray(nxt[:, e]) for e in range(E)])
             for e in range(E):
@@ -377,12 +595,21 @@ class _Model:
                     self.care_alt[e].append(c)
                 elif (delta[:, e] != 0).any():
                     self.care_det[e].append(c)
+        # wide: the deterministic movers of each event grouped by word
+        self.det_words: list[list[tuple[int, list[int]]]] = []
+        for e in range(E):
+            groups: dict[int, list[int]] = {}
+            for c in self.care_det[e]:
+                groups.setdefault(self.word_of[c], []).append(c)
+            self.det_words.append(sorted(groups.items()))
 
         # thread masks
         self.req: list[np.ndarray] = []
         self.blk: list[np.ndarray] = []
         self.hot: list[np.ndarray | None] = []
         self.err: list[np.ndarray | None] = []
+        self.errkind: list[np.ndarray | None] = []     # (S,) index into err_kinds, -1: no error
+        self.err_kinds: list[str] = []
         self.prio: list[np.ndarray] = []
         for t in tables.threads:
             S = t.n_states
@@ -398,12 +625,38 @@ class _Model:
             self.hot.append(hot if hot is not None and hot.any() else None)
             err = None if t.error is None else np.asarray(t.error) != NONE
             self.err.append(err if err is not None and err.any() else None)
+            if err is not None and err.any():
+                assert t.error is not None
+                ek = np.full(S, -1, dtype=I64)
+                for s in np.flatnonzero(err).tolist():
+                    k = int(t.error[s])
+                    kind = t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else "assertion"
+                    if kind not in self.err_kinds:
+                        self.err_kinds.append(kind)
+                    ek[s] = self.err_kinds.index(kind)
+                self.errkind.append(ek)
+            else:
+                self.errkind.append(None)
             self.prio.append(np.zeros(S, dtype=I64) if t.prio is None else np.asarray(t.prio, dtype=I64))
         self.has_hot = any(h is not None for h in self.hot)
         self.has_err = any(e is not None for e in self.err)
         self.low = None if tables.low is None else np.asarray(tables.low, dtype=U64).reshape(W)
         if self.low is not None and not self.low.any():
             self.low = None
+
+        # the environment: its waiting states (stalls) and which (state, event) pairs are its steps
+        self.env = [i for i, t in enumerate(tables.threads) if t.kind == "environment"]
+        self.env_wait: dict[int, np.ndarray] = {}
+        self.env_step: dict[int, np.ndarray] = {}
+        for i in self.env:
+            rq = self.req[i]
+            self.env_wait[i] = np.asarray(~rq.any(axis=1), dtype=np.bool_)
+            bits = np.zeros((rq.shape[0], E), dtype=np.bool_)
+            for e in range(E):
+                w_, b_ = _bit(e)
+                bits[:, e] = (rq[:, w_] & b_) != 0
+            self.env_step[i] = bits
+        self.has_stall = any(wt.any() for wt in self.env_wait.values())
 
         # modifiers
         self.mkind: list[np.ndarray] = []
@@ -419,25 +672,44 @@ class _Model:
 
     # ---------------------------------------------------------------------------------------
 
+    def initial(self) -> np.ndarray:
+        return np.zeros((1, self.n_words) if self.wide else 1, dtype=I64)
+
+    def empty(self) -> np.ndarray:
+        return np.zeros((0, self.n_words) if self.wide else 0, dtype=I64)
+
+    def component(self, codes: np.ndarray, c: int) -> np.ndarray:
+        """Local states of component ``c`` for a code array (shifts and masks where the radix allows)."""
+        r, s = self.wradix[c], self.sizes[c]
+        col = codes[:, self.word_of[c]] if self.wide else codes
+        if s == 1:
+            return np.zeros(col.shape[0], dtype=I64)
+        last = self.last_in_word[c]
+        if r & (r - 1) == 0 and s & (s - 1) == 0:      # bit field
+            x = col >> (r.bit_length() - 1) if r > 1 else col
+            return x if last else x & (s - 1)
+        if r == 1:
+            return col % s
+        if last:
+            return col // r
+        return (col // r) % s
+
     def decode(self, codes: np.ndarray) -> list[np.ndarray]:
-        """Per-component local states of a code array (shifts and masks where the radix allows)."""
-        out: list[np.ndarray] = []
-        for c in range(self.K):
-            r, s = self.radix[c], self.sizes[c]
-            if s == 1:
-                out.append(np.zeros(codes.size, dtype=I64))
-                continue
-            last = c == self.K - 1
-            if r & (r - 1) == 0 and s & (s - 1) == 0:      # bit field
-                x = codes >> (r.bit_length() - 1) if r > 1 else codes
-                out.append(x if last else x & (s - 1))
-            elif r == 1:
-                out.append(codes % s)
-            elif last:
-                out.append(codes // r)
-            else:
-                out.append((codes // r) % s)
-        return out
+        """Per-component local states of a code array."""
+        return [self.component(codes, c) for c in range(self.K)]
+
+    def decode_at(self, codes: np.ndarray, k: int) -> tuple[int, ...]:
+        """Local states of the k-th code of an array."""
+        if not self.wide:
+            return self.decode_one(int(codes[k]))
+        row = codes[k].tolist()
+        return tuple((row[w] // r) % s for w, r, s in zip(self.word_of, self.wradix, self.sizes, strict=True))
+
+    def code_at(self, codes: np.ndarray, k: int) -> int:
+        """The exact mixed-radix code (a Python int) of the k-th code of an array."""
+        if not self.wide:
+            return int(codes[k])
+        return sum(pc * r for pc, r in zip(self.decode_at(codes, k), self.radix, strict=True))
 
     def decode_one(self, code: int) -> tuple[int, ...]:
         return tuple((int(code) // r) % s for r, s in zip(self.radix, self.sizes, strict=True))
@@ -448,15 +720,27 @@ class _Model:
         """Successor codes of ``rows`` on final event ``e``; ``src`` maps each back to its row position
         (None: one successor per row, in order)."""
         base = codes[rows]
-        for c in self.care_det[e]:
-            base += self.dcol[c][e][pcs[c][rows]]
+        wide = self.wide
+        if wide:
+            for w, cs in self.det_words[e]:
+                d = self.dcol[cs[0]][e][pcs[cs[0]][rows]]
+                for c in cs[1:]:
+                    d += self.dcol[c][e][pcs[c][rows]]
+                base[:, w] += d
+        else:
+            for c in self.care_det[e]:
+                base += self.dcol[c][e][pcs[c][rows]]
         if not self.care_alt[e]:
             return None, base
         src = np.arange(rows.size, dtype=I64)
         for c in self.care_alt[e]:
             p = pcs[c][rows[src]]
             nx = self.ncol[c][e][p]
-            base += self.dcol[c][e][p]
+            w = self.word_of[c]
+            if wide:
+                base[:, w] += self.dcol[c][e][p]
+            else:
+                base += self.dcol[c][e][p]
             nd = np.flatnonzero(nx < 0)
             if nd.size == 0:
                 continue
@@ -465,16 +749,20 @@ class _Model:
             keep = np.flatnonzero(nx >= 0)
             parts_src = [src[keep]]
             parts_code = [base[keep]]
-            r = self.radix[c]
+            r = self.wradix[c]
             for t in range(int(cnt.max())):
                 sel = np.flatnonzero(cnt > t)
                 j = nd[sel]
                 parts_src.append(src[j])
-                parts_code.append(base[j] + (self.alt_tab[c][k[sel], t] - p[j]) * r)
+                moved = base[j]
+                if wide:
+                    moved[:, w] += (self.alt_tab[c][k[sel], t] - p[j]) * r
+                else:
+                    moved += (self.alt_tab[c][k[sel], t] - p[j]) * r
+                parts_code.append(moved)
             src = np.concatenate(parts_src)
             base = np.concatenate(parts_code)
         return src, base
-
 
 def _expand_bits(masks: np.ndarray, E: int) -> tuple[np.ndarray, np.ndarray]:
     """(position, event) for every bit set in an (n, W) mask array, grouped by event."""
@@ -524,57 +812,93 @@ class _Found:
             lst.append(int(ids[0]))
 
 
-def _make_visited(engine: str, product: int) -> _DenseTags | _DenseBits | _HashSet:
+_Visited = _DenseTags | _DenseBits | _HashSet | _RowSet
+
+
+def _make_visited(engine: str, model: _Model, reserve: Reserve, memory_left: int) -> _Visited:
     """The visited set: one bit per code while the product allows (fastest in our measurements: it
-    stays in cache), else a hash set; "dense" (4-byte tags per code) on request."""
+    stays in cache) and its bitmap fits in half the memory left, else a hash set; "dense" (4-byte tags
+    per code) on request; rows of words when the product does not fit one int64."""
+    product = model.product
+    if model.wide:
+        if engine not in ("auto", "wide"):
+            raise ValueError(f"explore: engine {engine!r} needs a product below 2^63; this one is {product} "
+                             "(use engine 'wide' or 'auto')")
+        return _RowSet(model.n_words, reserve)
     if engine == "auto":
-        engine = "bits" if product <= DENSE_MAX and product // 8 <= _mem_available() // 2 else "hash"
+        engine = "bits" if product <= DENSE_MAX and product // 8 <= max(0, memory_left) // 2 else "hash"
     if engine in ("dense", "bits") and product > DENSE_MAX:
         raise ValueError(f"explore: engine {engine!r} needs a product of at most {DENSE_MAX} codes")
     if engine == "dense":
+        reserve(4 * product, "allocating the visited set")
         return _DenseTags(product)
     if engine == "bits":
+        reserve(product // 8, "allocating the visited set")
         return _DenseBits(product)
     if engine == "hash":
-        return _HashSet()
+        return _HashSet(reserve=reserve)
     raise ValueError(f"explore: unknown engine {engine!r}")
 
 
-class _Level:
-    """One frontier being expanded: its codes, local states, masks and the new states it finds."""
+class _Out:
+    """The new states one level finds, in discovery order (which is BFS id order)."""
 
-    def __init__(self, codes: np.ndarray, offset: int, pcs: list[np.ndarray]) -> None:
+    def __init__(self) -> None:
+        self.codes: list[np.ndarray] = []
+        self.parent: list[np.ndarray] = []
+        self.e0: list[np.ndarray] = []
+        self.fin: list[np.ndarray] = []
+        self.count = 0
+
+
+class _Level:
+    """One chunk of a frontier being expanded: its codes, first state id and local states."""
+
+    def __init__(self, codes: np.ndarray, offset: int, pcs: list[np.ndarray], out: _Out) -> None:
         self.codes = codes
         self.offset = offset
         self.pcs = pcs
-        self.new_codes: list[np.ndarray] = []
-        self.new_parent: list[np.ndarray] = []
-        self.new_e0: list[np.ndarray] = []
-        self.new_fin: list[np.ndarray] = []
+        self.out = out
 
-    def found(self) -> int:
-        return sum(x.size for x in self.new_codes)
+
+def _concat_free(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
+    """Concatenate and empty a list of arrays, dropping each part once copied (the peak is one part,
+    not a second copy of everything)."""
+    if not parts:
+        return empty
+    if len(parts) == 1:
+        return parts.pop()
+    total = sum(p.shape[0] for p in parts)
+    out = np.empty((total,) + parts[0].shape[1:], dtype=parts[0].dtype)
+    at = 0
+    while parts:
+        p = parts.pop(0)
+        out[at: at + p.shape[0]] = p
+        at += p.shape[0]
+        del p
+    return out
 
 
 class _Search:
     """The state of one exploration; ``run`` is the level loop."""
 
-    def __init__(self, tables: ProductTables, max_states: int | None, timeout: float | None,
-                 collect_all: bool, progress: Callable[[dict[str, float]], None] | None,
-                 store_edges: bool | None, engine: str, progress_every: float,
-                 max_memory: int | None) -> None:
+    def __init__(self, tables: ProductTables, budget: Budget, max_states: int | None, deadline: float | None,
+                 timeout: float | None, collect_all: bool, progress: Callable[[dict[str, float]], None] | None,
+                 store_edges: bool | None, engine: str, progress_every: float) -> None:
         self.t0 = time.monotonic()
         self.tables = tables
-        self.model = _Model(tables)
+        self.budget = budget
+        self.model = _Model(tables, force_wide=engine == "wide")
         self.max_states = max_states
-        self.max_memory = int(0.8 * _mem_available()) if max_memory is None else max_memory
-        self.deadline = None if timeout is None else self.t0 + timeout
+        self.deadline = deadline
+        self.timeout = timeout
         self.collect_all = collect_all
         self.progress = progress
         self.progress_every = progress_every
-        self.visited = _make_visited(engine, self.model.product)
+        self.visited = _make_visited(engine, self.model, self.reserve, budget.memory_left())
         self.keep_all_edges = bool(store_edges)
         self.keep_hot_edges = self.model.has_hot and store_edges is not False
+        self.keep_live_edges = bool(self.model.env) and store_edges is not False
         m = self.model
         self.found = _Found(collect_all)
         self.reached = [np.zeros(s, dtype=np.bool_) for s in m.sizes]
@@ -586,8 +910,60 @@ class _Search:
         self.transitions = 0
         self.terminal_states = 0
         self.depth = 0
+        self.expanded = 0
         self.stop_reason: str | None = None
+        self.stop_message: str | None = None
         self.last_report = self.t0
+        self.lv_codes: list[np.ndarray] = []
+        self.lv_parent: list[np.ndarray] = []
+        self.lv_e0: list[np.ndarray] = []
+        self.lv_fin: list[np.ndarray] = []
+        self.level_sizes: list[int] = []
+        self.stored = 0                 # committed states (whole levels, the last one possibly cut)
+        self.level_base = 0             # states stored before the level being built
+        self.frontier_size = 0
+        self.out = _Out()
+
+    # -- bounds ------------------------------------------------------------------------------
+
+    def reserve(self, nbytes: int, what: str) -> None:
+        """Raise Exhausted("memory") when ``nbytes`` more would cross the memory bound."""
+        if not self.budget.fits(nbytes):
+            raise self.budget.exhausted("memory", PHASE, f"{what} needs {nbytes / 2**20:,.0f} MiB more")
+
+    def stop(self, reason: str, message: str | None = None, detail: str = "") -> None:
+        if self.stop_reason is not None:
+            return
+        self.stop_reason = reason
+        if message is None:
+            if reason == "max_states":
+                message = f"the state bound of {self.max_states:,} was reached while {PHASE}"
+            elif reason == "timeout" and self.timeout is not None and (
+                    self.budget.deadline is None or self.t0 + self.timeout <= self.budget.deadline):
+                message = f"the time limit of {self.timeout:g} s was reached while {PHASE}"
+            else:
+                message = self.budget.exhausted(reason, PHASE, detail).message
+        hint = HINTS.get(reason, "")
+        self.stop_message = message + (f" (help: {hint})" if hint else "")
+
+    def poll(self) -> bool:
+        """Check every bound (inside levels: after each event of each chunk); True when the search must stop."""
+        if self.stop_reason is not None:
+            return True
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            self.stop("timeout")
+            return True
+        stored = self.level_base + self.out.count
+        if self.max_states is not None and stored >= self.max_states:
+            self.stop("max_states")
+            return True
+        try:
+            self.budget.check(PHASE)
+        except Exhausted as exc:
+            self.stop(exc.reason, exc.message)
+            return True
+        self.report(self.frontier_size, stored)
+        return False
 
     def report(self, frontier: int, states: int) -> None:
         """Call the progress callback (at most about every PROGRESS_EVERY seconds)."""
@@ -600,33 +976,32 @@ class _Search:
             self.progress({"depth": self.depth, "states": states, "frontier": frontier,
                            "transitions": self.transitions, "states_per_s": states / el, "seconds": el})
 
-    def _estimate(self, stored: int, frontier: int) -> int:
-        """Bytes the search will hold while expanding the next frontier: the stored BFS tree (24 B per
-        state), kept edges, the visited set, the frontier's masks and its successor arrays."""
+    def row_bytes(self) -> int:
+        """Working memory per frontier row while it is expanded (local states, masks, successors)."""
         m = self.model
-        expanded = max(1, stored - frontier)
-        branching = max(1.0, self.transitions / expanded)
-        edges = sum(p[0].size for p in self.edge_parts) * 24
-        per_frontier = m.K * 8 + 4 * m.W * 8 + int(branching * 48)
-        return stored * 24 + edges + self.visited_bytes() + frontier * per_frontier
+        return 8 * m.K + 48 * m.W + 64 + 4 * (8 * m.n_words + 40)
 
-    def visited_bytes(self) -> int:
-        v = self.visited
-        if isinstance(v, _DenseBits):
-            return int(v.bits.nbytes)
-        if isinstance(v, _DenseTags):
-            return int(v.mark.nbytes)
-        return int(v.table.nbytes + v.claim.nbytes)
+    def state_bytes(self) -> int:
+        """Memory per stored state: BFS tree, visited set (table slots, row store)."""
+        m = self.model
+        code = 8 * m.n_words
+        visited = 0 if isinstance(self.visited, _DenseBits | _DenseTags) else 32 + (code if m.wide else 0)
+        return code + 16 + visited
 
-    def out_of_time(self) -> bool:
-        return self.deadline is not None and time.monotonic() > self.deadline
+    def estimate(self, rows: int) -> int:
+        """Bytes the next chunk of ``rows`` frontier states will add: its working arrays, the new states
+        it may find (at the branching factor seen so far) and the edges kept for them."""
+        branching = max(1.0, self.transitions / max(1, self.expanded))
+        new = int(rows * branching)
+        edges = 24 * new if (self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges) else 0
+        return rows * self.row_bytes() + new * (self.state_bytes() + 8 * self.model.n_words) + edges
 
-    # -- one level ---------------------------------------------------------------------------
+    # -- one chunk ---------------------------------------------------------------------------
 
     def expand(self, lv: _Level) -> bool:
-        """Check and expand every state of a frontier; False when the deadline hit mid-level."""
+        """Check and expand every state of a chunk; False when a bound stopped the search."""
         m, N, W = self.model, self.model.N, self.model.W
-        F, pcs, offset, found = lv.codes.size, lv.pcs, lv.offset, self.found
+        F, pcs, offset, found = lv.codes.shape[0], lv.pcs, lv.offset, self.found
         reqs = [m.req[i][pcs[i]] for i in range(N)]
         R = np.zeros((F, W), dtype=U64)
         B = np.zeros((F, W), dtype=U64)
@@ -640,17 +1015,26 @@ class _Search:
         err_rows: np.ndarray | None = None
         if m.has_err:
             err_rows = np.zeros(F, dtype=np.bool_)
-            for i in range(N):
-                er = m.err[i]
-                if er is not None:
-                    err_rows |= er[pcs[i]]
-            found.add("assertion", offset + np.flatnonzero(err_rows))
+            for k, kind in enumerate(m.err_kinds):
+                rows_k = np.zeros(F, dtype=np.bool_)
+                for i in range(N):
+                    ek = m.errkind[i]
+                    if ek is not None:
+                        rows_k |= ek[pcs[i]] == k
+                found.add(kind, offset + np.flatnonzero(rows_k))
+                err_rows |= rows_k
             ok = ~err_rows
             terminal = ~r_any & ok
             dead = r_any & ~e_any & ok
         else:
             terminal = ~r_any
             dead = r_any & ~e_any
+        if m.has_stall:
+            waiting = np.zeros(F, dtype=np.bool_)
+            for i in m.env:
+                waiting |= m.env_wait[i][pcs[i]]
+            found.add("stall", offset + np.flatnonzero(terminal & waiting))
+            terminal = terminal & ~waiting
         self.terminal_states += int(terminal.sum())
         found.add("deadlock", offset + np.flatnonzero(dead))
         if m.has_hot:
@@ -673,6 +1057,7 @@ class _Search:
         del reqs
         cand_union = np.bitwise_or.reduce(cand, axis=0)
         self.selected |= cand_union
+        self.expanded += F
 
         if m.M == 0:
             for e in range(m.E):
@@ -680,9 +1065,8 @@ class _Search:
                 if not (cand_union[w] & b):
                     continue
                 self.emit(lv, np.flatnonzero(cand[:, w] & b), e, e)
-                if self.out_of_time():
+                if self.poll():
                     return False
-                self.report(F, offset + F + lv.found())
             return True
         return self._expand_modified(lv, cand, cand_union, En, B)
 
@@ -729,9 +1113,8 @@ class _Search:
                     plain = plain[k == 0]
             if plain.size:
                 self.emit(lv, plain, e, e)
-            if self.out_of_time():
+            if self.poll():
                 return False
-            self.report(lv.codes.size, lv.offset + lv.codes.size + lv.found())
 
         p_row = np.zeros(0, dtype=I64)
         p_e0 = np.zeros(0, dtype=I64)
@@ -804,131 +1187,219 @@ class _Search:
             if lo == hi:
                 continue
             self.emit(lv, p_row[lo:hi], p_e0[lo:hi], f)
-            if self.out_of_time():
+            if self.poll():
                 return False
-            self.report(lv.codes.size, lv.offset + lv.codes.size + lv.found())
         return True
 
-    def _hot_edges(self, lv: _Level, prow: np.ndarray, succ: np.ndarray) -> np.ndarray:
-        """Positions of the edges whose source and target share a hot thread (hot-cycle candidates)."""
+    def _kept_edges(self, lv: _Level, prow: np.ndarray, succ: np.ndarray, f: int) -> np.ndarray | None:
+        """Positions of the edges to keep: all, or those whose source and target share a hot thread
+        (hot-cycle candidates) and those that are not environment steps (livelock candidates)."""
+        if self.keep_all_edges:
+            return None
         m = self.model
-        keep = np.zeros(succ.size, dtype=np.bool_)
-        for i in range(m.N):
-            h = m.hot[i]
-            if h is None:
-                continue
-            r, s = m.radix[i], m.sizes[i]
-            keep |= h[lv.pcs[i][prow]] & h[(succ // r) % s]
+        keep = np.zeros(succ.shape[0], dtype=np.bool_)
+        if self.keep_hot_edges:
+            for i in range(m.N):
+                h = m.hot[i]
+                if h is not None:
+                    keep |= h[lv.pcs[i][prow]] & h[m.component(succ, i)]
+        if self.keep_live_edges:
+            step = np.zeros(succ.shape[0], dtype=np.bool_)
+            for i in m.env:
+                step |= m.env_step[i][lv.pcs[i][prow], f]
+            keep |= ~step
         return np.flatnonzero(keep)
 
     def emit(self, lv: _Level, rows: np.ndarray, e0s: np.ndarray | int, f: int) -> None:
-        """Successors of frontier ``rows`` on final event ``f``; count them, store the new ones."""
+        """Successors of chunk ``rows`` on final event ``f``; count them, store the new ones."""
         src, succ = self.model.successors(lv.codes, lv.pcs, rows, f)
-        if succ.size == 0:
+        n = succ.shape[0]
+        if n == 0:
             return
         prow = rows if src is None else rows[src]
-        self.transitions += succ.size
+        self.transitions += n
         w, b = _bit(f)
         self.triggered[w] |= b
         if isinstance(e0s, int):
             e0v: np.ndarray | None = None
         else:
             e0v = e0s if src is None else e0s[src]
-        if self.keep_all_edges or self.keep_hot_edges:
-            sel = np.arange(succ.size) if self.keep_all_edges else self._hot_edges(lv, prow, succ)
-            ee = np.full(sel.size, e0s, dtype=np.int32) if e0v is None else e0v[sel].astype(np.int32)
-            self.edge_parts.append((lv.offset + prow[sel], succ[sel], ee, np.full(sel.size, f, dtype=np.int32)))
+        keep_edges = self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges
+        sel = self._kept_edges(lv, prow, succ, f) if keep_edges else None
         idx = self.visited.insert(succ)
+        if keep_edges:
+            dst_all = self.visited.last_ids if isinstance(self.visited, _RowSet) else succ
+            if sel is None:
+                sel = np.arange(n)
+            if sel.size:
+                ee = np.full(sel.size, e0s, dtype=np.int32) if e0v is None else e0v[sel].astype(np.int32)
+                self.edge_parts.append((lv.offset + prow[sel], dst_all[sel], ee,
+                                        np.full(sel.size, f, dtype=np.int32)))
         if idx.size == 0:
             return
-        lv.new_codes.append(succ[idx])
-        lv.new_parent.append(lv.offset + prow[idx])
-        lv.new_e0.append(np.full(idx.size, e0s, dtype=np.int32) if e0v is None else e0v[idx].astype(np.int32))
-        lv.new_fin.append(np.full(idx.size, f, dtype=np.int32))
+        out = lv.out
+        out.codes.append(succ[idx])
+        out.parent.append(lv.offset + prow[idx])
+        out.e0.append(np.full(idx.size, e0s, dtype=np.int32) if e0v is None else e0v[idx].astype(np.int32))
+        out.fin.append(np.full(idx.size, f, dtype=np.int32))
+        out.count += idx.size
 
     # -- the level loop ----------------------------------------------------------------------
 
-    def run(self) -> ExploreResult:
+    def chunk_rows(self) -> int:
+        return max(1024, CHUNK_BYTES // self.row_bytes())
+
+    def mark_reached(self, codes: np.ndarray) -> None:
+        for c in range(self.model.K):
+            self.reached[c][self.model.component(codes, c)] = True
+
+    def levels(self) -> None:
         m = self.model
-        init = np.zeros(1, dtype=I64)
+        init = m.initial()
         self.visited.insert(init)
-        lv_codes: list[np.ndarray] = [init]
-        lv_parent: list[np.ndarray] = [np.full(1, -1, dtype=I64)]
-        lv_e0: list[np.ndarray] = [np.full(1, -1, dtype=np.int32)]
-        lv_fin: list[np.ndarray] = [np.full(1, -1, dtype=np.int32)]
+        self.lv_codes.append(init)
+        self.lv_parent.append(np.full(1, -1, dtype=I64))
+        self.lv_e0.append(np.full(1, -1, dtype=np.int32))
+        self.lv_fin.append(np.full(1, -1, dtype=np.int32))
+        self.level_sizes.append(1)
+        self.stored = 1
         frontier, offset = init, 0
-        while frontier.size:
-            F = frontier.size
-            pcs = m.decode(frontier)
-            for c in range(m.K):
-                self.reached[c][pcs[c]] = True
-            if self.max_memory is not None and self._estimate(offset + F, F) > self.max_memory:
-                self.stop_reason = "memory"
-                break
-            lv = _Level(frontier, offset, pcs)
-            finished = self.expand(lv)
-            level = np.concatenate(lv.new_codes) if lv.new_codes else np.zeros(0, dtype=I64)
-            parent = np.concatenate(lv.new_parent) if lv.new_parent else np.zeros(0, dtype=I64)
-            e0l = np.concatenate(lv.new_e0) if lv.new_e0 else np.zeros(0, dtype=np.int32)
-            finl = np.concatenate(lv.new_fin) if lv.new_fin else np.zeros(0, dtype=np.int32)
-            del lv
-            total = offset + F + level.size
-            if self.max_states is not None and total >= self.max_states and level.size:
-                cut = max(0, self.max_states - offset - F)
-                level, parent, e0l, finl = level[:cut], parent[:cut], e0l[:cut], finl[:cut]
-                self.stop_reason = "max_states"
-            elif not finished or (level.size and self.out_of_time()):
-                self.stop_reason = "timeout"
+        while frontier.shape[0]:
+            F = frontier.shape[0]
+            self.frontier_size = F
+            self.level_base = offset + F
+            self.out = _Out()
+            step = self.chunk_rows()
+            done = 0
+            while done < F and self.stop_reason is None:
+                sub = frontier[done: done + step]
+                need = self.estimate(sub.shape[0])
+                if need > self.budget.memory_left():
+                    self.stop("memory", detail=f"the next {sub.shape[0]:,} states to expand need about "
+                                               f"{need / 2**20:,.0f} MiB more")
+                    break
+                pcs = m.decode(sub)
+                for c in range(m.K):
+                    self.reached[c][pcs[c]] = True
+                lv = _Level(sub, offset + done, pcs, self.out)
+                done += sub.shape[0]
+                self.expand(lv)
+                del lv, pcs, sub
+            if done < F:
+                self.mark_reached(frontier[done:])
+            level = self.commit()
             offset += F
-            if level.size:
-                lv_codes.append(level)
-                lv_parent.append(parent)
-                lv_e0.append(e0l)
-                lv_fin.append(finl)
-                self.depth += 1
-            self.report(level.size, offset + level.size)
             if self.stop_reason is not None:
-                for c, arr in enumerate(m.decode(level)):
-                    self.reached[c][arr] = True
+                self.mark_reached(level)
                 break
             frontier = level
-        return self.finish(lv_codes, lv_parent, lv_e0, lv_fin)
 
-    def finish(self, lv_codes: list[np.ndarray], lv_parent: list[np.ndarray], lv_e0: list[np.ndarray],
-               lv_fin: list[np.ndarray]) -> ExploreResult:
-        """Concatenate the levels, run the hot-cycle check, build the violations and the result."""
+    def commit(self) -> np.ndarray:
+        """Append the level being built (cut at max_states) to the BFS tree; returns its codes."""
+        m, out = self.model, self.out
+        level = _concat_free(out.codes, m.empty())
+        parent = _concat_free(out.parent, np.zeros(0, dtype=I64))
+        e0l = _concat_free(out.e0, np.zeros(0, dtype=np.int32))
+        finl = _concat_free(out.fin, np.zeros(0, dtype=np.int32))
+        self.out = _Out()
+        n = level.shape[0]
+        if self.max_states is not None and self.level_base + n >= self.max_states and n:
+            cut = max(0, self.max_states - self.level_base)
+            level, parent, e0l, finl = level[:cut], parent[:cut], e0l[:cut], finl[:cut]
+            n = level.shape[0]
+            self.stop("max_states")
+        if n:
+            if not m.wide:           # wide: the row store of the visited set holds the codes in id order
+                self.lv_codes.append(level)
+            self.lv_parent.append(parent)
+            self.lv_e0.append(e0l)
+            self.lv_fin.append(finl)
+            self.level_sizes.append(n)
+            self.stored = self.level_base + n
+            self.depth += 1
+        else:
+            self.stored = self.level_base
+        self.report(n, self.stored)
+        return level
+
+    def run(self) -> ExploreResult:
+        try:
+            self.levels()
+        except MemoryError:
+            self.out = _Out()          # the level being built may not match the visited set: drop it
+            self.stored = sum(self.level_sizes)
+            self.stop("memory", detail="an allocation failed")
+        except Exhausted as exc:
+            self.stored = sum(self.level_sizes)
+            self.stop(exc.reason, exc.message)
+        try:
+            return self.finish(cycles=True)
+        except MemoryError:
+            self.stop("memory", detail="an allocation failed while looking for cycles")
+            self.edge_parts = []
+            return self.finish(cycles=False)
+
+    def finish(self, cycles: bool) -> ExploreResult:
+        """Concatenate the levels, run the cycle checks, build the violations and the result."""
         m = self.model
-        codes = np.concatenate(lv_codes)
-        parents = np.concatenate(lv_parent)
-        e0s_all = np.concatenate(lv_e0)
-        fins_all = np.concatenate(lv_fin)
-        level_offsets = np.concatenate([[0], np.cumsum([x.size for x in lv_codes])]).astype(I64)
-        del lv_codes, lv_parent, lv_e0, lv_fin
+        n = self.stored
+        if m.wide:
+            assert isinstance(self.visited, _RowSet)
+            packed = self.visited.rows[:n]
+        else:
+            if sum(x.shape[0] for x in self.lv_codes) != n:
+                self.lv_codes = [np.concatenate(self.lv_codes)[:n]]
+            packed = _concat_free(self.lv_codes, m.empty())
+        sizes = self.level_sizes
+        level_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(I64)
+        parents = _concat_free(self.lv_parent, np.zeros(0, dtype=I64))[:n]
+        e0s_all = _concat_free(self.lv_e0, np.zeros(0, dtype=np.int32))[:n]
+        fins_all = _concat_free(self.lv_fin, np.zeros(0, dtype=np.int32))[:n]
+        # keep the arrays reachable for a retry after a MemoryError further down
+        self.lv_codes, self.lv_parent, self.lv_e0, self.lv_fin = [packed], [parents], [e0s_all], [fins_all]
 
         edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        edge_bytes = 0
         if self.edge_parts:
             src = np.concatenate([p[0] for p in self.edge_parts])
-            dst_code = np.concatenate([p[1] for p in self.edge_parts])
+            dst_raw = np.concatenate([p[1] for p in self.edge_parts])
             e_e0 = np.concatenate([p[2] for p in self.edge_parts])
             e_fin = np.concatenate([p[3] for p in self.edge_parts])
             self.edge_parts = []
-            dst = _ids_of(codes, dst_code, m.product)
-            known = dst >= 0
+            if m.wide:
+                dst = dst_raw
+                known = (dst >= 0) & (dst < n) & (src < n)
+            else:
+                dst = _ids_of(packed, dst_raw, m.product, self.budget)
+                known = (dst >= 0) & (src < n)
             edges = (src[known], dst[known], e_e0[known], e_fin[known])
+            edge_bytes = sum(int(x.nbytes) for x in edges)
 
         hot_cycles: list[tuple[int, int, tuple[Step, ...]]] = []
-        n_cycles = 0
-        if self.keep_hot_edges and edges is not None:
-            hot_cycles, n_cycles = _hot_cycles(m, codes, edges, self.collect_all)
-        ctx = _Report(m, codes, parents, e0s_all, fins_all, level_offsets)
-        violations = ctx.build(self.found, self.blocked_mod, hot_cycles)
+        livelocks: list[tuple[int, tuple[Step, ...]]] = []
+        n_cycles = n_live = 0
+        if cycles and edges is not None and n:
+            try:
+                if self.keep_hot_edges:
+                    hot_cycles, n_cycles = _hot_cycles(m, packed, edges, self.collect_all, self.budget)
+                if self.keep_live_edges:
+                    livelocks, n_live = _livelocks(m, packed, edges, self.collect_all, self.budget)
+            except Exhausted as exc:
+                self.stop(exc.reason, exc.message)
+        ctx = _Report(m, packed, parents, e0s_all, fins_all, level_offsets)
+        violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks)
         counts = dict(self.found.counts)
         if n_cycles:
             counts["hot-cycle"] = n_cycles
+        if n_live:
+            counts["livelock"] = n_live
+        stored_bytes = self.visited.nbytes() + int(parents.nbytes + e0s_all.nbytes + fins_all.nbytes)
+        if not m.wide:
+            stored_bytes += int(packed.nbytes)
         return ExploreResult(
             complete=self.stop_reason is None,
             stop_reason=self.stop_reason,
-            states=int(codes.size),
+            states=int(n),
             transitions=int(self.transitions),
             terminal_states=self.terminal_states,
             deadlock_states=self.found.counts.get("deadlock", 0),
@@ -945,13 +1416,17 @@ class _Search:
             applied_modifications=tuple(self.applied),
             triggered=self.triggered,
             selected=self.selected,
-            codes=codes,
+            packed=packed,
             parents=parents,
             selected_events=e0s_all,
             final_events=fins_all,
             level_offsets=level_offsets,
             edges=edges if self.keep_all_edges else None,
             tables=self.tables,
+            bytes_per_state=(stored_bytes + edge_bytes) / max(1, n),
+            stop_message=self.stop_message,
+            word_of=tuple(m.word_of) if m.wide else (),
+            word_radix=tuple(m.wradix) if m.wide else (),
         )
 
 
@@ -966,31 +1441,45 @@ def explore(
     engine: str = "auto",
     progress_every: float = PROGRESS_EVERY,
     max_memory: int | None = None,
+    budget: Budget | None = None,
 ) -> ExploreResult:
-    """Explore every reachable state breadth first; check deadlocks, assertions, hot states and
-    modifier outputs.
+    """Explore every reachable state breadth first; check errors (assertion, range), deadlocks, stalls,
+    hot states, livelocks and modifier outputs.
 
-    ``max_states`` / ``timeout`` (seconds) / ``max_memory`` (bytes; default 80% of MemAvailable,
-    checked against an estimate before each level) stop cleanly with ``complete=False``.  ``progress`` gets a
-    dict (depth, states, frontier, transitions, states_per_s, seconds) about every 2 s.
-    ``store_edges``: None keeps the edges leaving hot states (for the hot-cycle check) when some
-    thread has a hot state; True keeps all edges and returns them in ``ExploreResult.edges``; False
-    keeps none (no hot-cycle check).  ``engine``: "auto", "dense", "bits" or "hash".
+    Bounds: ``budget`` (time from its start, states, resident memory from the process's own limits),
+    or, without one, a Budget made of ``timeout`` (seconds), ``max_states`` and ``max_memory`` (bytes of
+    resident memory; default from RLIMIT_AS, the cgroup's memory.max and the host's free memory).  With
+    a budget, ``max_states`` / ``timeout`` may still tighten it.  Every bound is checked inside levels and
+    ends the search cleanly with ``complete=False``, ``stop_reason`` and ``stop_message``; so does a
+    ``MemoryError``.  ``progress`` gets a dict (depth, states, frontier, transitions, states_per_s,
+    seconds) about every 2 s.  ``store_edges``: None keeps the edges the cycle checks need (between hot
+    states; not environment steps); True keeps all edges and returns them in ``ExploreResult.edges``;
+    False keeps none (no hot-cycle or livelock check).  ``engine``: "auto", "dense", "bits", "hash"
+    (one int64 per state) or "wide" (rows of words, forced even when one word would do).
     """
-    return _Search(tables, max_states, timeout, collect_all, progress, store_edges, engine,
-                   progress_every, max_memory).run()
-
+    t0 = time.monotonic()
+    if budget is None:
+        budget = Budget(timeout=timeout, max_states=max_states, max_memory=max_memory, t0=t0)
+    limit = budget.max_states if max_states is None else (
+        max_states if budget.max_states is None else min(max_states, budget.max_states))
+    deadline = budget.deadline
+    if timeout is not None:
+        deadline = t0 + timeout if deadline is None else min(deadline, t0 + timeout)
+    eff_timeout = timeout if timeout is not None else budget.timeout
+    return _Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
+                   progress_every).run()
 
 
 # --------------------------------------------------------------------------------------------
-# hot cycles
+# cycles: hot cycles and livelocks
 
 
-def _ids_of(codes: np.ndarray, query: np.ndarray, product: int) -> np.ndarray:
+def _ids_of(codes: np.ndarray, query: np.ndarray, product: int, budget: Budget | None = None) -> np.ndarray:
     """BFS ids of state codes (-1 where not stored): a scatter table when the product is small enough,
     else a binary search over the sorted codes."""
-    if product <= (1 << 28) and 4 * product <= _mem_available() // 2:
-        idmap = np.full(product, -1, dtype=np.int32) if product <= (1 << 24) else np.zeros(product, np.int32) - 1
+    room = budget.memory_left() if budget is not None else _mem_available()
+    if product <= (1 << 28) and 4 * product <= room // 2:
+        idmap = np.full(product, -1, dtype=np.int32)
         idmap[codes] = np.arange(codes.size, dtype=np.int32)
         return idmap[query].astype(I64)
     order = np.argsort(codes, kind="stable")
@@ -1000,75 +1489,121 @@ def _ids_of(codes: np.ndarray, query: np.ndarray, product: int) -> np.ndarray:
     return ids
 
 
+def _cyclic_sccs(V: int, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The strongly connected components of a sub-graph (edges a -> b over V states) that hold a cycle:
+    (component labels, their entry = lowest BFS id, positions of the intra-component edges sorted by
+    component, and those edges' component labels)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    g = csr_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(V, V))
+    ncomp, label = connected_components(g, directed=True, connection="strong")
+    cyclic = np.bincount(label, minlength=ncomp) >= 2
+    cyclic[label[a[a == b]]] = True
+    if not cyclic.any():
+        z = np.zeros(0, dtype=I64)
+        return z, z, z, z
+    comps = np.flatnonzero(cyclic)
+    first_node = np.full(ncomp, -1, dtype=I64)
+    rev = np.arange(V - 1, -1, -1)
+    first_node[label[rev]] = rev          # the lowest BFS id of each component
+    intra = np.flatnonzero((label[a] == label[b]) & cyclic[label[a]])
+    intra = intra[np.argsort(label[a[intra]], kind="stable")]
+    return comps, first_node[comps], intra, label[a[intra]]
+
+
 def _hot_cycles(
     model: _Model,
     codes: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     collect_all: bool,
+    budget: Budget | None = None,
 ) -> tuple[list[tuple[int, int, tuple[Step, ...]]], int]:
     """(thread, entry state id, cycle steps) for each cyclic SCC of the sub-graph where the thread is hot.
 
     The entry state is the SCC's shallowest state (lowest BFS id), so the first entry overall has a
     shortest trace.  Without collect_all only the best one is returned.
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import breadth_first_order, connected_components
-
     src, dst, e0, fin = edges
-    pcs_all = model.decode(codes)
-    # candidates over all threads: (entry state id, thread, component); per thread the intra-SCC
-    # edges sorted by component, to cut out one component's edges without rescanning
     cand_entry: list[np.ndarray] = []
     cand_thread: list[np.ndarray] = []
     cand_comp: list[np.ndarray] = []
     per_thread: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    V = codes.size
+    V = codes.shape[0]
     for i in range(model.N):
         h = model.hot[i]
         if h is None:
             continue
-        hot_state = h[pcs_all[i]]
+        if budget is not None:
+            budget.check("looking for hot cycles")
+        hot_state = h[model.component(codes, i)]
         m = np.flatnonzero(hot_state[src] & hot_state[dst])
         if m.size == 0:
             continue
-        a, b = src[m], dst[m]
-        g = csr_matrix((np.ones(m.size, dtype=np.int8), (a, b)), shape=(V, V))
-        ncomp, label = connected_components(g, directed=True, connection="strong")
-        cyclic = np.bincount(label, minlength=ncomp) >= 2
-        cyclic[label[a[a == b]]] = True
-        if not cyclic.any():
+        comps, entry, intra, ilab = _cyclic_sccs(V, src[m], dst[m])
+        if comps.size == 0:
             continue
-        comps = np.flatnonzero(cyclic)
-        first_node = np.full(ncomp, -1, dtype=I64)
-        rev = np.arange(V - 1, -1, -1)
-        first_node[label[rev]] = rev          # the lowest BFS id of each component
-        cand_entry.append(first_node[comps])
+        cand_entry.append(entry)
         cand_thread.append(np.full(comps.size, i, dtype=I64))
         cand_comp.append(comps)
-        intra = np.flatnonzero(label[a] == label[b])
-        intra = intra[np.argsort(label[a[intra]], kind="stable")]
-        per_thread[i] = (m[intra], label[a[intra]])
+        per_thread[i] = (m[intra], ilab)
     if not cand_entry:
         return [], 0
-    entry = np.concatenate(cand_entry)
+    entry_all = np.concatenate(cand_entry)
     thread = np.concatenate(cand_thread)
     comp = np.concatenate(cand_comp)
-    total = int(entry.size)
-    order = np.lexsort((thread, entry))
+    total = int(entry_all.size)
+    order = np.lexsort((thread, entry_all))
     if not collect_all:
         order = order[:1]
     out: list[tuple[int, int, tuple[Step, ...]]] = []
     for n_done, k in enumerate(order.tolist()):
-        u, i, c = int(entry[k]), int(thread[k]), int(comp[k])
+        u, i, c = int(entry_all[k]), int(thread[k]), int(comp[k])
         cyc: tuple[Step, ...] = ()
         if n_done < DETAIL_LIMIT:
             eidx_all, elab = per_thread[i]
             lo, hi = np.searchsorted(elab, [c, c + 1])
             eidx = eidx_all[lo:hi]
-            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes,
-                               csr_matrix, breadth_first_order)
+            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
         out.append((i, u, cyc))
     return out, total
+
+
+def _livelocks(
+    model: _Model,
+    codes: np.ndarray,
+    edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    collect_all: bool,
+    budget: Budget | None = None,
+) -> tuple[list[tuple[int, tuple[Step, ...]]], int]:
+    """(entry state id, cycle steps) for each cyclic SCC of the sub-graph of transitions that are not
+    environment steps (the environment never gets to deliver an input again)."""
+    if budget is not None:
+        budget.check("looking for livelocks")
+    src, dst, e0, fin = edges
+    step = np.zeros(src.size, dtype=np.bool_)
+    for i in model.env:
+        step |= model.env_step[i][model.component(codes, i)[src], fin]
+    m = np.flatnonzero(~step)
+    if m.size == 0:
+        return [], 0
+    comps, entry, intra, ilab = _cyclic_sccs(codes.shape[0], src[m], dst[m])
+    if comps.size == 0:
+        return [], 0
+    order = np.argsort(entry, kind="stable")
+    if not collect_all:
+        order = order[:1]
+    out: list[tuple[int, tuple[Step, ...]]] = []
+    eidx_all = m[intra]
+    for n_done, k in enumerate(order.tolist()):
+        u, c = int(entry[k]), int(comps[k])
+        cyc: tuple[Step, ...] = ()
+        if n_done < DETAIL_LIMIT:
+            lo, hi = np.searchsorted(ilab, [c, c + 1])
+            eidx = eidx_all[lo:hi]
+            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
+        out.append((u, cyc))
+    return out, int(comps.size)
 
 
 def _cycle_steps(
@@ -1079,14 +1614,15 @@ def _cycle_steps(
     fin: np.ndarray,
     model: _Model,
     codes: np.ndarray,
-    csr_matrix: Callable[..., object],
-    breadth_first_order: Callable[..., tuple[np.ndarray, np.ndarray]],
 ) -> tuple[Step, ...]:
     """A shortest cycle through state ``u`` inside one SCC's edges, as steps starting after ``u``."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
     loop = np.flatnonzero((src == u) & (dst == u))
     if loop.size:
         k = int(loop[0])
-        return (Step(int(e0[k]), int(fin[k]), model.decode_one(int(codes[u]))),)
+        return (Step(int(e0[k]), int(fin[k]), model.decode_at(codes, u)),)
     nodes, inv = np.unique(np.concatenate([src, dst]), return_inverse=True)
     a, b = inv[: src.size], inv[src.size:]
     n = nodes.size
@@ -1105,7 +1641,7 @@ def _cycle_steps(
     steps: list[Step] = []
     for x, y in zip(path[:-1], path[1:], strict=True):
         k = int(np.flatnonzero((a == x) & (b == y))[0])
-        steps.append(Step(int(e0[k]), int(fin[k]), model.decode_one(int(codes[int(nodes[y])]))))
+        steps.append(Step(int(e0[k]), int(fin[k]), model.decode_at(codes, int(nodes[y]))))
     return tuple(steps)
 
 
@@ -1159,26 +1695,45 @@ class _Report:
             ids.append(i)
             i = int(self.parents[i])
         ids.reverse()
-        return tuple(Step(int(self.e0[k]), int(self.fin[k]), self.model.decode_one(int(self.codes[k])))
-                     for k in ids)
+        return tuple(Step(int(self.e0[k]), int(self.fin[k]), self.model.decode_at(self.codes, k)) for k in ids)
 
     def depth(self, sid: int) -> int:
         return int(np.searchsorted(self.level_offsets, sid, side="right")) - 1
 
+    def error_message(self, kind: str, state: tuple[int, ...]) -> tuple[tuple[int, ...], str]:
+        m = self.model
+        k = m.err_kinds.index(kind)
+        threads = tuple(i for i, ek in enumerate(m.errkind) if ek is not None and int(ek[state[i]]) == k)
+        msgs = []
+        for i in threads:
+            t = m.tables.threads[i]
+            assert t.error is not None
+            e = int(t.error[state[i]])
+            text = t.errors[e] if 0 <= e < len(t.errors) else f"error {e}"
+            msgs.append(f"{t.name}: {text}")
+        head = {"assertion": "assertion failed", "range": "value out of range"}.get(kind, f"{kind} violation")
+        return threads, head + ": " + "; ".join(msgs)
+
     def build(self, found: _Found, blocked_mod: dict[int, tuple[int, int]],
-              hot_cycles: list[tuple[int, int, tuple[Step, ...]]]) -> tuple[Violation, ...]:
+              hot_cycles: list[tuple[int, int, tuple[Step, ...]]],
+              livelocks: list[tuple[int, tuple[Step, ...]]]) -> tuple[Violation, ...]:
         m = self.model
         out: list[Violation] = []
         n_detail = 0
+        order = list(KINDS)
+        extra = [k for k in m.err_kinds if k not in order]
+        order[order.index("range") + 1: order.index("range") + 1] = extra
         entries: list[tuple[str, int, int, tuple[Step, ...]]] = []
-        for kind in KINDS:
+        for kind in order:
             if kind == "hot-cycle":
                 entries += [(kind, sid, thread, cyc) for thread, sid, cyc in hot_cycles]
+            elif kind == "livelock":
+                entries += [(kind, sid, -1, cyc) for sid, cyc in livelocks]
             else:
                 entries += [(kind, sid, -1, ()) for sid in found.hits.get(kind, [])]
         for kind, sid, thread, cyc in entries:
-            code = int(self.codes[sid])
-            state = m.decode_one(code)
+            code = m.code_at(self.codes, sid)
+            state = m.decode_at(self.codes, sid)
             detail = n_detail < DETAIL_LIMIT
             n_detail += 1
             trace = self.trace(sid) if detail else None
@@ -1187,16 +1742,8 @@ class _Report:
             blocked: tuple[BlockedRequest, ...] = ()
             ev: int | None = None
             fe: int | None = None
-            if kind == "assertion":
-                threads = tuple(i for i in range(m.N) if _flag(m.err[i], state[i]))
-                msgs = []
-                for i in threads:
-                    t = m.tables.threads[i]
-                    assert t.error is not None
-                    k = int(t.error[state[i]])
-                    text = t.errors[k] if 0 <= k < len(t.errors) else f"error {k}"
-                    msgs.append(f"{t.name}: {text}")
-                message = "assertion failed: " + "; ".join(msgs)
+            if kind in m.err_kinds:
+                threads, message = self.error_message(kind, state)
             elif kind == "deadlock":
                 blocked = blocked_requests(m.tables, state) if detail else ()
                 if blocked:
@@ -1208,12 +1755,18 @@ class _Report:
                     message = "deadlock: every requested event is blocked: " + "; ".join(bits)
                 else:
                     message = "deadlock: every requested event is blocked"
+            elif kind == "stall":
+                threads = tuple(i for i in m.env if bool(m.env_wait[i][state[i]]))
+                message = "stall: the environment waits for an output event, but nothing is requested"
             elif kind == "hot-termination":
                 threads = tuple(i for i in range(m.N) if _flag(m.hot[i], state[i]))
                 message = "program terminates while hot: " + ", ".join(self.name(i) for i in threads)
             elif kind == "hot-cycle":
                 threads = (thread,)
                 message = f"{self.name(thread)} can stay hot forever (a cycle of hot states)"
+            elif kind == "livelock":
+                message = ("livelock: a cycle of events on which the environment never gets a step "
+                           "(no new input is ever delivered)")
             else:
                 ev, fe = blocked_mod.get(sid, (-1, -1))
                 message = (f"modifier produced a blocked event: {self.label(ev)} was selected and modified "

@@ -1,5 +1,10 @@
 """A deliberately naive enumerator with the semantics of ``verify.explore``, for differential tests.
 
+Error states report their ``ThreadTable.error_kinds`` kind ("assertion" by default, "range"); with an
+environment thread, a state requesting nothing while the environment waits (a state of it that requests
+nothing) is a "stall", and a cycle of transitions that are not environment steps (the environment does
+not request the triggered event in the source state) is a "livelock".
+
 States are tuples of local states (threads, then modifiers), events are Python sets, the visited set
 is a dict.  Nothing here is fast or clever, so that it is easy to check by reading.  The rules are the
 ones in ``explore``'s module docstring.
@@ -30,6 +35,7 @@ class RefResult:
     violations: dict[str, set[State]] = field(default_factory=dict)
     first_depth: dict[str, int] = field(default_factory=dict)   # shortest trace length per kind
     hot_cycle_sccs: int = 0
+    livelock_sccs: int = 0
     reached: list[set[int]] = field(default_factory=list)       # per component
     applied: list[set[tuple[int, int]]] = field(default_factory=list)  # per modifier (q, e)
     triggered: set[int] = field(default_factory=set)
@@ -53,6 +59,17 @@ def _hot(t: ThreadTable, s: int) -> bool:
 
 def _error(t: ThreadTable, s: int) -> bool:
     return t.error is not None and int(t.error[s]) != NONE
+
+
+def _error_kind(t: ThreadTable, s: int) -> str:
+    assert t.error is not None
+    k = int(t.error[s])
+    return t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else "assertion"
+
+
+def _env_step(threads: tuple[ThreadTable, ...], s: State, f: int) -> bool:
+    """An environment step: an environment thread requests the triggered event in its current state."""
+    return any(t.kind == "environment" and f in _events(t.req[s[i]]) for i, t in enumerate(threads))
 
 
 def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[int],
@@ -103,13 +120,18 @@ def reference_explore(tables: ProductTables) -> RefResult:
         s = queue.popleft()
         for c, x in enumerate(s):
             res.reached[c].add(x)
-        if any(_error(t, s[i]) for i, t in enumerate(threads)):
-            hit("assertion", s)
+        errs = {_error_kind(t, s[i]) for i, t in enumerate(threads) if _error(t, s[i])}
+        if errs:
+            for kind in errs:
+                hit(kind, s)
             continue
         req_by = [_events(t.req[s[i]]) for i, t in enumerate(threads)]
         R = set().union(*req_by) if req_by else set()
         B = set().union(*(_events(t.blk[s[i]]) for i, t in enumerate(threads))) if threads else set()
         en = R - B
+        if not R and any(t.kind == "environment" and not _events(t.req[s[i]]) for i, t in enumerate(threads)):
+            hit("stall", s)     # the environment waits for an output and nothing is requested
+            continue
         if not R:
             res.terminal_states += 1
             if any(_hot(t, s[i]) for i, t in enumerate(threads)):
@@ -160,4 +182,19 @@ def reference_explore(tables: ProductTables) -> RefResult:
                     res.violations.setdefault("hot-cycle", set()).add(x)
                 d = min(dist[x] for x in comp)
                 res.first_depth["hot-cycle"] = min(res.first_depth.get("hot-cycle", d), d)
+
+    # livelocks: with an environment, a strongly connected piece of the graph of the transitions that
+    # are not environment steps, with a cycle
+    if any(t.kind == "environment" for t in threads):
+        g = nx.DiGraph()
+        for a, f, b in edges:
+            if not _env_step(threads, a, f):
+                g.add_edge(a, b)
+        for comp in nx.strongly_connected_components(g):
+            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+                res.livelock_sccs += 1
+                for x in comp:
+                    res.violations.setdefault("livelock", set()).add(x)
+                d = min(dist[x] for x in comp)
+                res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
     return res
