@@ -297,9 +297,26 @@ def random_tables(seed: int) -> ProductTables:
             nxt=nxt, alts=alts,
             prio=rng.integers(0, 3, size=S).astype(np.int32),
             hot=rng.random(S) < p_hot,
-            error=np.where((rng.random(S) < 0.15 * n_err) & (np.arange(S) > 0), 0, NONE).astype(np.int32),
-            errors=("boom",) if n_err else (),
+            error=np.where((rng.random(S) < 0.15 * n_err) & (np.arange(S) > 0),
+                           rng.integers(0, 2, size=S), NONE).astype(np.int32),
+            errors=("boom", "h = 3 is outside 0..2") if n_err else (),
+            error_kinds=("assertion", "range") if n_err else (),
         ))
+    low = mask(0.3) if rng.random() < 0.3 else None
+    if rng.random() < 0.35:   # an environment: sense requests some inputs, act waits for outputs
+        k = int(rng.integers(1, min(3, used.size) + 1))
+        ins = [int(e) for e in used[:k]]
+        outs = [int(e) for e in used[k:]]
+        S = 2 if outs else 1
+        nxt = np.tile(np.arange(S, dtype=np.int32)[:, None], (1, E))
+        req = np.zeros((S, W), dtype=np.uint64)
+        req[0] = bitset(ins, E)
+        if outs:
+            nxt[0, ins] = 1
+            nxt[1, outs] = 0
+        threads.append(ThreadTable(name="environment", kind="environment", state_names=("sense", "act")[:S],
+                                   req=req, blk=np.zeros((S, W), dtype=np.uint64), nxt=nxt))
+        low = bitset(ins, E) if rng.random() < 0.8 else low
     mods = []
     for j in range(int(rng.integers(0, 3)) if rng.random() < 0.6 else 0):
         Q = int(rng.integers(1, 4))
@@ -314,7 +331,7 @@ def random_tables(seed: int) -> ProductTables:
         event_labels=tuple(f"e{e}" for e in range(E)),
         threads=tuple(threads),
         modifiers=tuple(mods),
-        low=mask(0.3) if rng.random() < 0.3 else None,
+        low=low,
         priority=bool(rng.random() < 0.3),
     )
 
@@ -327,6 +344,14 @@ def check_trace(ref: RefResult, tables: ProductTables, v: Violation, res: Explor
         assert (cur, step.event, step.state) in ref.edges
         cur = step.state
     assert cur == v.state
+    if v.kind == "livelock":
+        assert v.cycle
+        for step in v.cycle:
+            assert (cur, step.event, step.state) in ref.edges
+            assert not any(t.kind == "environment" and step.event in members(np.asarray(t.req[cur[j]]))
+                           for j, t in enumerate(tables.threads))
+            cur = step.state
+        assert cur == v.state
     if v.kind == "hot-cycle":
         i = v.threads[0]
         hot = tables.threads[i].hot
@@ -349,6 +374,8 @@ def compare(tables: ProductTables, engine: str = "auto") -> None:
     for kind, states in ref.violations.items():
         if kind == "hot-cycle":
             assert res.violation_counts[kind] == ref.hot_cycle_sccs
+        elif kind == "livelock":
+            assert res.violation_counts[kind] == ref.livelock_sccs
         else:
             assert {v.state for v in res.violations if v.kind == kind} == states
             assert res.violation_counts[kind] == len(states)
@@ -376,6 +403,28 @@ def test_matches_reference(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(12))
 def test_matches_reference_hash_engine(seed: int) -> None:
     compare(random_tables(seed), engine="hash")
+
+
+@pytest.mark.parametrize("word_limit", [2, 8, 1 << 20])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_matches_reference_wide_path(seed: int, word_limit: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same programs forced onto rows of words (down to one component per word)."""
+    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", word_limit)
+    compare(random_tables(seed), engine="wide")
+
+
+def test_wide_path_agrees_with_narrow_on_a_big_random_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    t = random_model(6, alphabet=4, p_req=0.4, p_wait=0.5, p_blk=0.02, seed=6)   # 154k states
+    narrow = explore(t, engine="hash", store_edges=True)
+    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", 65)
+    wide = explore(t, engine="wide", store_edges=True)
+    assert wide.engine == "wide" and wide.packed.shape[1] == 3
+    assert (wide.states, wide.transitions, wide.depth) == (narrow.states, narrow.transitions, narrow.depth)
+    assert sorted(wide.codes.tolist()) == sorted(narrow.codes.tolist())
+    assert narrow.edges is not None and wide.edges is not None
+    assert wide.edges[0].size == narrow.edges[0].size == narrow.transitions
 
 
 def test_matches_reference_on_random_bp_model() -> None:
