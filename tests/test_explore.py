@@ -158,7 +158,7 @@ def test_low_events_come_last() -> None:
     low = explore(program(labels, [env, ctl, other], low=["I"]))
     plain = explore(program(labels, [env, ctl, other]))
     for res in (low, plain):
-        ref = reference_explore(res.tables)  # type: ignore[arg-type]
+        ref = reference_explore(res.tables)
         assert (res.states, res.transitions) == (ref.states, ref.transitions)
     # with low: X strictly before I, so the I-first interleavings disappear
     assert (low.states, low.transitions) == (5, 4)

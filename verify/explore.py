@@ -994,7 +994,8 @@ class _Search:
         branching = max(1.0, self.transitions / max(1, self.expanded))
         new = int(rows * branching)
         edges = 24 * new if (self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges) else 0
-        return rows * self.row_bytes() + new * (self.state_bytes() + 8 * self.model.n_words) + edges
+        finish = 8 * (self.level_base + self.out.count + new)    # the largest array the final concatenation makes
+        return rows * self.row_bytes() + new * (self.state_bytes() + 8 * self.model.n_words) + edges + finish
 
     # -- one chunk ---------------------------------------------------------------------------
 
@@ -1275,7 +1276,7 @@ class _Search:
                 sub = frontier[done: done + step]
                 need = self.estimate(sub.shape[0])
                 if need > self.budget.memory_left():
-                    self.stop("memory", detail=f"the next {sub.shape[0]:,} states to expand need about "
+                    self.stop("memory", detail=f"expanding the next {sub.shape[0]:,} states and assembling the result need about "
                                                f"{need / 2**20:,.0f} MiB more")
                     break
                 pcs = m.decode(sub)
@@ -1332,12 +1333,53 @@ class _Search:
         except Exhausted as exc:
             self.stored = sum(self.level_sizes)
             self.stop(exc.reason, exc.message)
+        self.fit_for_finish()
         try:
             return self.finish(cycles=True)
         except MemoryError:
-            self.stop("memory", detail="an allocation failed while looking for cycles")
+            self.stop("memory", detail="an allocation failed while building the result")
             self.edge_parts = []
+        try:
             return self.finish(cycles=False)
+        except MemoryError:
+            return self.bare_result()
+
+    def drop_level(self) -> None:
+        """Forget the deepest stored level (to make room for the result)."""
+        n = self.level_sizes.pop()
+        for lst in (self.lv_codes, self.lv_parent, self.lv_e0, self.lv_fin):
+            if len(lst) > len(self.level_sizes):
+                lst.pop()
+        self.stored -= n
+        self.depth -= 1
+        for kind, ids in list(self.found.hits.items()):
+            self.found.hits[kind] = [i for i in ids if i < self.stored]
+        self.blocked_mod = {k: v for k, v in self.blocked_mod.items() if k < self.stored}
+
+    def fit_for_finish(self) -> None:
+        """The result concatenates the levels into one array each: drop the deepest levels (the search is
+        incomplete anyway) until the largest of those arrays fits in the memory left."""
+        slack = 32 << 20
+        while len(self.level_sizes) > 1 and not self.budget.fits(8 * self.stored + slack):
+            self.stop("memory", detail="no room left to assemble the states found")
+            self.drop_level()
+            self.edge_parts = []
+
+    def bare_result(self) -> ExploreResult:
+        """Statistics only (the initial state as the whole tree), when not even the result fits."""
+        m = self.model
+        self.stop("memory", detail="an allocation failed while building the result")
+        one = np.full(1, -1, dtype=I64)
+        return ExploreResult(
+            complete=False, stop_reason=self.stop_reason, states=int(self.stored), transitions=int(self.transitions),
+            terminal_states=self.terminal_states, deadlock_states=self.found.counts.get("deadlock", 0),
+            depth=self.depth, seconds=time.monotonic() - self.t0, engine=self.visited.name, violations=(),
+            violation_counts=dict(self.found.counts), sizes=tuple(m.sizes), radix=tuple(m.radix), n_threads=m.N,
+            reached_thread_states=tuple(self.reached[: m.N]), reached_modifier_states=tuple(self.reached[m.N:]),
+            applied_modifications=tuple(self.applied), triggered=self.triggered, selected=self.selected,
+            packed=m.initial(), parents=one, selected_events=one.astype(np.int32), final_events=one.astype(np.int32),
+            level_offsets=np.array([0, 1], dtype=I64), tables=self.tables, stop_message=self.stop_message,
+            word_of=tuple(m.word_of) if m.wide else (), word_radix=tuple(m.wradix) if m.wide else ())
 
     def finish(self, cycles: bool) -> ExploreResult:
         """Concatenate the levels, run the cycle checks, build the violations and the result."""
