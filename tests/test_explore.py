@@ -415,6 +415,16 @@ def test_matches_reference_wide_path(seed: int, word_limit: int, monkeypatch: py
     compare(random_tables(seed), engine="wide")
 
 
+@pytest.mark.parametrize("engine", ["auto", "wide"])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_matches_reference_stacked_tables(seed: int, engine: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The many-thread path (one matrix decode, stacked thread tables) forced on small programs."""
+    monkeypatch.setattr(sys.modules[explore.__module__], "STACK_MIN", 0)
+    compare(random_tables(seed), engine=engine)
+
+
 def test_wide_path_agrees_with_narrow_on_a_big_random_model(monkeypatch: pytest.MonkeyPatch) -> None:
     t = random_model(6, alphabet=4, p_req=0.4, p_wait=0.5, p_blk=0.02, seed=6)   # 154k states
     narrow = explore(t, engine="hash", store_edges=True)

@@ -82,6 +82,7 @@ DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit arra
 PROGRESS_EVERY = 2.0       # seconds between progress callbacks
 WORD_LIMIT = 1 << 63       # a word's radix product stays below this (tests lower it to force many words)
 CHUNK_BYTES = 48 << 20     # per-chunk working memory a frontier is cut to
+STACK_MIN = 32             # more components (threads) than this: one matrix decode (stacked tables)
 PHASE = "exploring the state space"
 
 I64 = np.int64
@@ -562,8 +563,8 @@ class _Model:
         E, W = self.E, self.W
 
         # transitions: deterministic deltas per (component, event) column, alternatives padded
-        self.dcol: list[list[np.ndarray]] = []
-        self.ncol: list[list[np.ndarray]] = []
+        self.dcol: list[np.ndarray] = []       # (E, S) per component: row e is the delta column of event e
+        self.ncol: list[np.ndarray] = []
         self.alt_tab: list[np.ndarray] = []
         self.alt_cnt: list[np.ndarray] = []
         self.care_det: list[list[int]] = [[] for _ in range(E)]
@@ -588,13 +589,14 @@ class _Model:
             self.alt_cnt.append(cnt)
             states = np.arange(S, dtype=I64)[:, None]
             delta = np.where(nxt >= 0, (nxt - states) * self.wradix[c], 0).astype(I64)
-            self.dcol.append([np.ascontiguousarray(delta[:, e]) for e in range(E)])
-            self.ncol.append([np.ascontiguousarray(nxt[:, e]) for e in range(E)])
-            for e in range(E):
-                if (nxt[:, e] < 0).any():
-                    self.care_alt[e].append(c)
-                elif (delta[:, e] != 0).any():
-                    self.care_det[e].append(c)
+            self.dcol.append(np.ascontiguousarray(delta.T))
+            self.ncol.append(np.ascontiguousarray(nxt.T))
+            alt_cols = (nxt < 0).any(axis=0)
+            det_cols = (delta != 0).any(axis=0) & ~alt_cols
+            for e in np.flatnonzero(alt_cols).tolist():
+                self.care_alt[e].append(c)
+            for e in np.flatnonzero(det_cols).tolist():
+                self.care_det[e].append(c)
         # wide: the deterministic movers of each event grouped by word
         self.det_words: list[list[tuple[int, list[int]]]] = []
         for e in range(E):
@@ -658,15 +660,32 @@ class _Model:
             self.env_step[i] = bits
         self.has_stall = any(wt.any() for wt in self.env_wait.values())
 
+        # many components: local states decoded as one (F, K) matrix, thread tables stacked
+        self.matrix = self.K > STACK_MIN
+        self.stack = self.N > STACK_MIN
+        self.all_off = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(I64)
+        self.wo_arr = np.asarray(self.word_of, dtype=I64)
+        self.wr_arr = np.asarray(self.wradix, dtype=I64)
+        self.sz_arr = np.asarray(self.sizes, dtype=I64)
+        if self.stack:
+            self.st_off = self.all_off[: self.N]
+            self.st_req = np.concatenate(self.req)
+            self.st_blk = np.concatenate(self.blk)
+            self.st_hot = np.concatenate([np.zeros(t.n_states, np.bool_) if h is None else h
+                                          for t, h in zip(tables.threads, self.hot, strict=True)])
+            self.st_ek = np.concatenate([np.full(t.n_states, -1, I64) if ek is None else ek
+                                         for t, ek in zip(tables.threads, self.errkind, strict=True)])
+            self.st_prio = np.concatenate(self.prio)
+
         # modifiers
         self.mkind: list[np.ndarray] = []
-        self.mkind_col: list[list[np.ndarray]] = []
+        self.mkind_col: list[np.ndarray] = []
         self.mmask: list[np.ndarray] = []
         self.mfall: list[np.ndarray] = []
         for m in tables.modifiers:
             S = m.n_states
             self.mkind.append(np.asarray(m.kind, dtype=np.int8).reshape(S, E))
-            self.mkind_col.append([np.ascontiguousarray(self.mkind[-1][:, e]) for e in range(E)])
+            self.mkind_col.append(np.ascontiguousarray(self.mkind[-1].T))
             self.mmask.append(np.asarray(m.mask, dtype=U64).reshape(S, E, W))
             self.mfall.append(np.asarray(m.fallback, dtype=U64).reshape(S, E, W))
 
@@ -693,6 +712,12 @@ class _Model:
         if last:
             return col // r
         return (col // r) % s
+
+    def decode_matrix(self, codes: np.ndarray) -> np.ndarray:
+        """(F, K) local states of a code array, all components at once."""
+        if self.wide:
+            return (codes[:, self.wo_arr] // self.wr_arr) % self.sz_arr
+        return (codes[:, None] // self.wr_arr) % self.sz_arr
 
     def decode(self, codes: np.ndarray) -> list[np.ndarray]:
         """Per-component local states of a code array."""
@@ -854,11 +879,13 @@ class _Out:
 class _Level:
     """One chunk of a frontier being expanded: its codes, first state id and local states."""
 
-    def __init__(self, codes: np.ndarray, offset: int, pcs: list[np.ndarray], out: _Out) -> None:
+    def __init__(self, codes: np.ndarray, offset: int, pcs: list[np.ndarray], out: _Out,
+                 P: np.ndarray | None = None) -> None:
         self.codes = codes
         self.offset = offset
         self.pcs = pcs
         self.out = out
+        self.P = P              # (F, K) local states as one matrix (many components), else None
 
 
 def _concat_free(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
@@ -901,7 +928,8 @@ class _Search:
         self.keep_live_edges = bool(self.model.env) and store_edges is not False
         m = self.model
         self.found = _Found(collect_all)
-        self.reached = [np.zeros(s, dtype=np.bool_) for s in m.sizes]
+        self.reached_flat = np.zeros(sum(m.sizes), dtype=np.bool_)
+        self.reached = [self.reached_flat[o: o + s] for o, s in zip(m.all_off.tolist(), m.sizes, strict=True)]
         self.applied = [np.zeros((mt.n_states, m.E), dtype=np.bool_) for mt in tables.modifiers]
         self.triggered = np.zeros(m.W, dtype=U64)
         self.selected = np.zeros(m.W, dtype=U64)
@@ -979,7 +1007,8 @@ class _Search:
     def row_bytes(self) -> int:
         """Working memory per frontier row while it is expanded (local states, masks, successors)."""
         m = self.model
-        return 8 * m.K + 48 * m.W + 64 + 4 * (8 * m.n_words + 40)
+        stacked = (24 * m.W + 24) * m.N if m.stack else 0
+        return 8 * m.K + 48 * m.W + 64 + 4 * (8 * m.n_words + 40) + stacked
 
     def state_bytes(self) -> int:
         """Memory per stored state: BFS tree, visited set (table slots, row store)."""
@@ -1003,12 +1032,22 @@ class _Search:
         """Check and expand every state of a chunk; False when a bound stopped the search."""
         m, N, W = self.model, self.model.N, self.model.W
         F, pcs, offset, found = lv.codes.shape[0], lv.pcs, lv.offset, self.found
-        reqs = [m.req[i][pcs[i]] for i in range(N)]
-        R = np.zeros((F, W), dtype=U64)
-        B = np.zeros((F, W), dtype=U64)
-        for i in range(N):
-            R |= reqs[i]
-            B |= m.blk[i][pcs[i]]
+        stacked = lv.P is not None and m.stack
+        reqs: list[np.ndarray] = []
+        if stacked:
+            # many threads: one gather over all of them (the per-thread loop costs more than the rows)
+            assert lv.P is not None
+            idx = lv.P[:, :N] + m.st_off
+            all_req = m.st_req[idx]                      # (F, N, W)
+            R = np.bitwise_or.reduce(all_req, axis=1)
+            B = np.bitwise_or.reduce(m.st_blk[idx], axis=1)
+        else:
+            reqs = [m.req[i][pcs[i]] for i in range(N)]
+            R = np.zeros((F, W), dtype=U64)
+            B = np.zeros((F, W), dtype=U64)
+            for i in range(N):
+                R |= reqs[i]
+                B |= m.blk[i][pcs[i]]
         En = R & ~B
         r_any = R.any(axis=1)
         e_any = En.any(axis=1)
@@ -1016,12 +1055,16 @@ class _Search:
         err_rows: np.ndarray | None = None
         if m.has_err:
             err_rows = np.zeros(F, dtype=np.bool_)
+            all_ek = m.st_ek[idx] if stacked else None
             for k, kind in enumerate(m.err_kinds):
-                rows_k = np.zeros(F, dtype=np.bool_)
-                for i in range(N):
-                    ek = m.errkind[i]
-                    if ek is not None:
-                        rows_k |= ek[pcs[i]] == k
+                if all_ek is not None:
+                    rows_k = (all_ek == k).any(axis=1)
+                else:
+                    rows_k = np.zeros(F, dtype=np.bool_)
+                    for i in range(N):
+                        ek = m.errkind[i]
+                        if ek is not None:
+                            rows_k |= ek[pcs[i]] == k
                 found.add(kind, offset + np.flatnonzero(rows_k))
                 err_rows |= rows_k
             ok = ~err_rows
@@ -1039,11 +1082,14 @@ class _Search:
         self.terminal_states += int(terminal.sum())
         found.add("deadlock", offset + np.flatnonzero(dead))
         if m.has_hot:
-            hot_rows = np.zeros(F, dtype=np.bool_)
-            for i in range(N):
-                h = m.hot[i]
-                if h is not None:
-                    hot_rows |= h[pcs[i]]
+            if stacked:
+                hot_rows = m.st_hot[idx].any(axis=1)
+            else:
+                hot_rows = np.zeros(F, dtype=np.bool_)
+                for i in range(N):
+                    h = m.hot[i]
+                    if h is not None:
+                        hot_rows |= h[pcs[i]]
             found.add("hot-termination", offset + np.flatnonzero(terminal & hot_rows))
 
         cand = En
@@ -1054,22 +1100,31 @@ class _Search:
             has_other = np.asarray(nl.any(axis=1))
             cand = np.where(has_other[:, None], nl, cand)
         if self.tables.priority:
-            cand = self._priority(cand, reqs, pcs)
+            if stacked:
+                cand = self._priority_stacked(cand, all_req, m.st_prio[idx])
+            else:
+                cand = self._priority(cand, reqs, pcs)
         del reqs
         cand_union = np.bitwise_or.reduce(cand, axis=0)
         self.selected |= cand_union
         self.expanded += F
 
         if m.M == 0:
-            for e in range(m.E):
+            for e in members(cand_union):
                 w, b = _bit(e)
-                if not (cand_union[w] & b):
-                    continue
                 self.emit(lv, np.flatnonzero(cand[:, w] & b), e, e)
                 if self.poll():
                     return False
             return True
         return self._expand_modified(lv, cand, cand_union, En, B)
+
+    def _priority_stacked(self, cand: np.ndarray, all_req: np.ndarray, prio: np.ndarray) -> np.ndarray:
+        """_priority over stacked (F, N, W) requests and (F, N) priorities."""
+        touch = (all_req & cand[:, None, :]).any(axis=2)
+        best = np.where(touch, prio, np.iinfo(I64).min).max(axis=1)
+        top = touch & (prio == best[:, None])
+        keep = np.bitwise_or.reduce(np.where(top[:, :, None], all_req, U64(0)), axis=1)
+        return cand & keep
 
     def _priority(self, cand: np.ndarray, reqs: list[np.ndarray], pcs: list[np.ndarray]) -> np.ndarray:
         """Keep the candidates requested by a thread of the highest priority among candidate requesters."""
@@ -1279,13 +1334,19 @@ class _Search:
                     self.stop("memory", detail=f"expanding the next {sub.shape[0]:,} states and assembling the result need about "
                                                f"{need / 2**20:,.0f} MiB more")
                     break
-                pcs = m.decode(sub)
-                for c in range(m.K):
-                    self.reached[c][pcs[c]] = True
-                lv = _Level(sub, offset + done, pcs, self.out)
+                P: np.ndarray | None = None
+                if m.matrix:
+                    P = m.decode_matrix(sub)
+                    pcs = [P[:, c] for c in range(m.K)]
+                    self.reached_flat[P + m.all_off] = True
+                else:
+                    pcs = m.decode(sub)
+                    for c in range(m.K):
+                        self.reached[c][pcs[c]] = True
+                lv = _Level(sub, offset + done, pcs, self.out, P)
                 done += sub.shape[0]
                 self.expand(lv)
-                del lv, pcs, sub
+                del lv, pcs, sub, P
             if done < F:
                 self.mark_reached(frontier[done:])
             level = self.commit()
