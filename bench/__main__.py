@@ -116,10 +116,12 @@ def bench_bppy(phil_sizes: Sequence[int], replay_max: int, repeats: int) -> bool
                        lambda n=n: bppy_models.philosophers_program(n), n))  # type: ignore[misc]
     rows: list[list[object]] = []
     ok = True
-    end_to_end("hot_cold.bp", {})  # warm up: the parser tables and z3 load once per process
+    ex = ROOT / "rules" / "examples"
+    end_to_end(ex / "hot_cold.bp", {})  # warm up: the parser tables and z3 load once per process
     for name, tables, prog, n in models:
         res, secs = best_of(repeats, lambda t=tables: explore(t))  # type: ignore[misc]
-        e2e_states, e2e = end_to_end("hot_cold.bp" if n == 0 else "philosophers.bp", {"N": n} if n else {})
+        e2e_res, e2e = end_to_end(ex / ("hot_cold.bp" if n == 0 else "philosophers.bp"), {"N": n} if n else {})
+        e2e_states = e2e_res.states
         gen, events = prog()
         fast = bppy_models.explore_bppy(gen, events)
         agree = fast.states == res.states == e2e_states
@@ -148,26 +150,44 @@ def bench_bppy(phil_sizes: Sequence[int], replay_max: int, repeats: int) -> bool
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def end_to_end(name: str, overrides: dict[str, int]) -> tuple[int, float]:
-    """(states, seconds) of `bpc check` on rules/examples/NAME with --set overrides, compile included."""
+def end_to_end(path: Path, overrides: dict[str, int]) -> tuple[ExploreResult, float]:
+    """(result, seconds) of `bpc check` on a .bp file with --set overrides, compile included."""
     from bpc.compiler.frontend import load
     from bpc.verify.report import check_program
 
     t0 = time.perf_counter()
-    rep = check_program(load(ROOT / "rules" / "examples" / name, dict(overrides))[1])
-    return rep.result.states, time.perf_counter() - t0
+    rep = check_program(load(path, dict(overrides))[1])
+    return rep.result, time.perf_counter() - t0
+
+
+def whole_process(path: Path, overrides: dict[str, int]) -> float:
+    """Wall seconds of `bpc check -q FILE` as a new process (interpreter start and imports included)."""
+    cmd = [sys.executable, "-m", "bpc", "check", "-q", str(path)]
+    for k, v in overrides.items():
+        cmd += ["--set", f"{k}={v}"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, capture_output=True, check=False)
+    return time.perf_counter() - t0
 
 
 def bench_targets() -> None:
     """The issue's end-to-end targets, measured from .bp files."""
     print("\n== (c) bpc check end to end from .bp (parse, lower, z3, explore)")
     rows: list[list[object]] = []
-    for label, name, sets in (("philosophers N=10", "philosophers.bp", {"N": 10}),
-                              ("counters N=7 K=7", "counters.bp", {"N": 7, "K": 7}),
-                              ("counters N=8 K=7", "counters.bp", {"N": 8, "K": 7})):
-        states, secs = end_to_end(name, sets)
-        rows.append([label, f"{states:,}", f"{secs:.2f} s", rate(states, secs)])
-    print(table(["model", "states", "time", "states/s"], rows))
+    ex, progs = ROOT / "rules" / "examples", Path(__file__).resolve().parent / "programs"
+    for label, path, sets in (("philosophers N=10", ex / "philosophers.bp", {"N": 10}),
+                              ("philosophers N=12", ex / "philosophers.bp", {"N": 12}),
+                              ("counters N=7 K=7", ex / "counters.bp", {"N": 7, "K": 7}),
+                              ("counters N=8 K=7", ex / "counters.bp", {"N": 8, "K": 7}),
+                              ("tic-tac-toe, O by priorities", progs / "tictactoe.bp", {}),
+                              ("token ring, 200 instances", progs / "ring200.bp", {})):
+        res, secs = end_to_end(path, sets)
+        automata = len(res.sizes)
+        rows.append([label, f"{res.states:,}", automata, res.engine, f"{res.bytes_per_state:.0f}",
+                     f"{secs:.2f} s", f"{whole_process(path, sets):.2f} s", rate(res.states, secs)])
+    print(table(["model", "states", "automata", "engine", "bytes/state", "check", "process", "states/s"], rows))
+    print("   bytes/state = visited set + BFS tree (+ kept edges) per stored state; process = `bpc check -q` "
+          "as a new process (start-up and imports included)")
 
 
 def machine() -> str:
