@@ -17,7 +17,7 @@ CASES = Path(__file__).resolve().parent / "cases" / "explore"
 
 def run(name: str, **kw: object) -> tuple[ExploreResult, list[str]]:
     ab = abstract(lower(load(CASES / name, {})[1]))
-    res = explore(ab.tables, collect_all=True, **kw)  # type: ignore[arg-type]
+    res = explore(ab.tables, collect_all=True, **kw)
     return res, [ab.events[s.event].label for v in res.violations[:1] for s in res.trace(v)]
 
 
