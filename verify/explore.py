@@ -1347,12 +1347,15 @@ class _Search:
                 done += sub.shape[0]
                 self.expand(lv)
                 del lv, pcs, sub, P
-            if done < F:
+            # stored but unexpanded states count as reached only under a state bound (after a timeout
+            # or at the memory bound, decoding them would overrun it)
+            if done < F and self.stop_reason == "max_states":
                 self.mark_reached(frontier[done:])
             level = self.commit()
             offset += F
             if self.stop_reason is not None:
-                self.mark_reached(level)
+                if self.stop_reason == "max_states":
+                    self.mark_reached(level)
                 break
             frontier = level
 
