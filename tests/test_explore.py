@@ -158,7 +158,7 @@ def test_low_events_come_last() -> None:
     low = explore(program(labels, [env, ctl, other], low=["I"]))
     plain = explore(program(labels, [env, ctl, other]))
     for res in (low, plain):
-        ref = reference_explore(res.tables)  # type: ignore[arg-type]
+        ref = reference_explore(res.tables)
         assert (res.states, res.transitions) == (ref.states, ref.transitions)
     # with low: X strictly before I, so the I-first interleavings disappear
     assert (low.states, low.transitions) == (5, 4)
@@ -207,13 +207,46 @@ def test_violations_past_the_detail_limit_get_lazy_traces(monkeypatch: pytest.Mo
     assert len(steps) == lazy[0].depth and steps[-1].state == lazy[0].state
 
 
-def test_too_big_product_is_refused() -> None:
+def test_product_beyond_int64_takes_the_wide_path() -> None:
     labels = ["A"]
     big = [thread(f"T{i}", labels, [St() for _ in range(256)]) for i in range(8)]
     tables = program(labels, big)
     assert state_space_size(tables) == 2 ** 64
-    with pytest.raises(ValueError, match="2\\^63"):
-        explore(tables)
+    res = explore(tables)
+    assert res.complete and res.engine == "wide" and res.states == 1 and res.packed.shape == (1, 2)
+
+
+def test_thirty_one_watchers_reach_five_states() -> None:
+    """The issue's template: 31 three-step watchers (4 local states each: 4^31 * 4 = 2^64 codes) that reach
+    only 4 product states."""
+    labels = ["Go", "A", "B", "C"]
+    driver = thread("Driver", labels, [St(req=["A"], on={"A": 1}), St(req=["B"], on={"B": 2}),
+                                       St(req=["C"], on={"C": 3}), St()])
+    watchers = [thread(f"W[{i}]", labels, [St(on={"A": 1}), St(on={"B": 2}), St(on={"C": 3}), St()])
+                for i in range(31)]
+    tables = program(labels, [driver] + watchers)
+    assert state_space_size(tables) > 2 ** 63
+    res = explore(tables, collect_all=True)
+    assert res.complete and res.engine == "wide" and res.packed.shape[1] >= 2
+    assert (res.states, res.transitions, res.terminal_states) == (4, 3, 1)
+    assert res.bytes_per_state > 0
+    codes = res.codes.tolist()
+    assert [res.state_id(c) for c in codes] == list(range(4))
+    assert [res.decode(c) for c in codes] == [res.state_at(k) for k in range(4)]
+    assert res.decode(codes[3]) == (3,) * 32 and codes[3] > 2 ** 63
+
+
+def test_many_instances_with_a_deadlock() -> None:
+    """200 instances; the wide path finds the same deadlock with a trace like the narrow one."""
+    labels = ["Go", "Stop"]
+    starter = thread("Starter", labels, [St(req=["Go"], on={"Go": 1}), St(req=["Stop"], on={"Stop": 2}), St()])
+    blockers = [thread(f"B[{i}]", labels, [St(on={"Go": 1}), St(blk=["Stop"] if i == 199 else [])])
+                for i in range(200)]
+    res = explore(program(labels, [starter] + blockers))
+    v = res.first("deadlock")
+    assert res.engine == "wide" and v is not None and v.depth == 1
+    assert res.trace(v)[-1].state == v.state == res.decode(v.code)
+    assert res.state_id(v.code) == v.state_id and v.code in set(res.codes.tolist())
 
 
 def test_hash_engine_on_random_model() -> None:
@@ -264,9 +297,26 @@ def random_tables(seed: int) -> ProductTables:
             nxt=nxt, alts=alts,
             prio=rng.integers(0, 3, size=S).astype(np.int32),
             hot=rng.random(S) < p_hot,
-            error=np.where((rng.random(S) < 0.15 * n_err) & (np.arange(S) > 0), 0, NONE).astype(np.int32),
-            errors=("boom",) if n_err else (),
+            error=np.where((rng.random(S) < 0.15 * n_err) & (np.arange(S) > 0),
+                           rng.integers(0, 2, size=S), NONE).astype(np.int32),
+            errors=("boom", "h = 3 is outside 0..2") if n_err else (),
+            error_kinds=("assertion", "range") if n_err else (),
         ))
+    low = mask(0.3) if rng.random() < 0.3 else None
+    if rng.random() < 0.35:   # an environment: sense requests some inputs, act waits for outputs
+        k = int(rng.integers(1, min(3, used.size) + 1))
+        ins = [int(e) for e in used[:k]]
+        outs = [int(e) for e in used[k:]]
+        S = 2 if outs else 1
+        nxt = np.tile(np.arange(S, dtype=np.int32)[:, None], (1, E))
+        req = np.zeros((S, W), dtype=np.uint64)
+        req[0] = bitset(ins, E)
+        if outs:
+            nxt[0, ins] = 1
+            nxt[1, outs] = 0
+        threads.append(ThreadTable(name="environment", kind="environment", state_names=("sense", "act")[:S],
+                                   req=req, blk=np.zeros((S, W), dtype=np.uint64), nxt=nxt))
+        low = bitset(ins, E) if rng.random() < 0.8 else low
     mods = []
     for j in range(int(rng.integers(0, 3)) if rng.random() < 0.6 else 0):
         Q = int(rng.integers(1, 4))
@@ -281,7 +331,7 @@ def random_tables(seed: int) -> ProductTables:
         event_labels=tuple(f"e{e}" for e in range(E)),
         threads=tuple(threads),
         modifiers=tuple(mods),
-        low=mask(0.3) if rng.random() < 0.3 else None,
+        low=low,
         priority=bool(rng.random() < 0.3),
     )
 
@@ -294,6 +344,14 @@ def check_trace(ref: RefResult, tables: ProductTables, v: Violation, res: Explor
         assert (cur, step.event, step.state) in ref.edges
         cur = step.state
     assert cur == v.state
+    if v.kind == "livelock":
+        assert v.cycle
+        for step in v.cycle:
+            assert (cur, step.event, step.state) in ref.edges
+            assert not any(t.kind == "environment" and step.event in members(np.asarray(t.req[cur[j]]))
+                           for j, t in enumerate(tables.threads))
+            cur = step.state
+        assert cur == v.state
     if v.kind == "hot-cycle":
         i = v.threads[0]
         hot = tables.threads[i].hot
@@ -316,6 +374,8 @@ def compare(tables: ProductTables, engine: str = "auto") -> None:
     for kind, states in ref.violations.items():
         if kind == "hot-cycle":
             assert res.violation_counts[kind] == ref.hot_cycle_sccs
+        elif kind == "livelock":
+            assert res.violation_counts[kind] == ref.livelock_sccs
         else:
             assert {v.state for v in res.violations if v.kind == kind} == states
             assert res.violation_counts[kind] == len(states)
@@ -343,6 +403,38 @@ def test_matches_reference(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(12))
 def test_matches_reference_hash_engine(seed: int) -> None:
     compare(random_tables(seed), engine="hash")
+
+
+@pytest.mark.parametrize("word_limit", [2, 8, 1 << 20])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_matches_reference_wide_path(seed: int, word_limit: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The same programs forced onto rows of words (down to one component per word)."""
+    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", word_limit)
+    compare(random_tables(seed), engine="wide")
+
+
+@pytest.mark.parametrize("engine", ["auto", "wide"])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1))
+def test_matches_reference_stacked_tables(seed: int, engine: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The many-thread path (one matrix decode, stacked thread tables) forced on small programs."""
+    monkeypatch.setattr(sys.modules[explore.__module__], "STACK_MIN", 0)
+    compare(random_tables(seed), engine=engine)
+
+
+def test_wide_path_agrees_with_narrow_on_a_big_random_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    t = random_model(6, alphabet=4, p_req=0.4, p_wait=0.5, p_blk=0.02, seed=6)   # 154k states
+    narrow = explore(t, engine="hash", store_edges=True)
+    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", 65)
+    wide = explore(t, engine="wide", store_edges=True)
+    assert wide.engine == "wide" and wide.packed.shape[1] == 3
+    assert (wide.states, wide.transitions, wide.depth) == (narrow.states, narrow.transitions, narrow.depth)
+    assert sorted(wide.codes.tolist()) == sorted(narrow.codes.tolist())
+    assert narrow.edges is not None and wide.edges is not None
+    assert wide.edges[0].size == narrow.edges[0].size == narrow.transitions
 
 
 def test_matches_reference_on_random_bp_model() -> None:
