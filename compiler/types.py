@@ -29,13 +29,26 @@ class BoolT:
         return "bool"
 
 
+def _int_text(n: int | None) -> str:
+    """A bound as source would write it: `10**12` for a large power of ten, a digit count past 30."""
+    if n is None:
+        return "?"
+    text = str(abs(n))
+    sign = "-" if n < 0 else ""
+    if len(text) > 12 and text == "1" + "0" * (len(text) - 1):
+        return f"{sign}10**{len(text) - 1}"
+    if len(text) > 30:
+        return f"{sign}{text[:6]}...({len(text)} digits)"
+    return sign + text
+
+
 @dataclass(frozen=True, slots=True)
 class IntT:
     lo: int | None = None
     hi: int | None = None
 
     def __str__(self) -> str:
-        return f"int {self.lo}..{self.hi}" if self.lo is not None else "int"
+        return f"int {_int_text(self.lo)}..{_int_text(self.hi)}" if self.lo is not None else "int"
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,13 +110,59 @@ def is_numeric(t: Type) -> bool:
     return isinstance(t, IntT | RealT)
 
 
-def domain(t: Type) -> tuple[Value, ...]:
-    """Every value of a finite type, in declaration order."""
+# A finite domain is materialized (a tuple of every value) only up to this many values; beyond it a
+# caller must work symbolically.  10^6 values is about 40 MB as a tuple of ints: still safe, and far
+# above anything one would enumerate on purpose.
+DOMAIN_LIMIT = 1_000_000
+
+# An int *event field* with more values than this is abstracted by the predicates the program states
+# over it (z3 on integers, like real fields), not enumerated: one abstract event per value costs a
+# table column each, and 0..255 enumerates in well under a second (measured: 0..255 as a family is
+# 0.1 s of abstraction; 0..10^6 took 70 s and 1.5 GB).  Every smaller domain keeps today's counts.
+WIDE_INT = 256
+
+
+class DomainTooLarge(ValueError):
+    """A finite domain too large to materialize (why: `int 0..10**12` must not be a MemoryError)."""
+
+    def __init__(self, t: Type, size: int) -> None:
+        digits = len(str(size))
+        text = f"{size:,}" if digits <= 15 else f"about 10^{digits - 1}"
+        super().__init__(f"type {t} has {text} values, more than the {DOMAIN_LIMIT:,} that can be enumerated")
+        self.type = t
+        self.size = size
+
+
+def domain_size(t: Type) -> int:
+    """How many values a finite type has, without building them (0 for an empty int range)."""
+    if isinstance(t, BoolT):
+        return 2
+    if isinstance(t, EnumT):
+        return len(t.members)
+    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        return max(0, t.hi - t.lo + 1)
+    raise ValueError(f"type {t} is not finite")
+
+
+def is_wide(t: Type) -> bool:
+    """Whether an int type is finite but wider than :data:`WIDE_INT` (abstracted, not enumerated)."""
+    return isinstance(t, IntT) and t.lo is not None and t.hi is not None and t.hi - t.lo + 1 > WIDE_INT
+
+
+def domain(t: Type, limit: int = DOMAIN_LIMIT) -> tuple[Value, ...]:
+    """Every value of a finite type, in declaration order.
+
+    Raises :class:`DomainTooLarge` (a ``ValueError``) beyond ``limit`` values instead of trying to
+    allocate them; callers that may meet wide ints check :func:`domain_size` or :func:`is_wide` first.
+    """
     if isinstance(t, BoolT):
         return (False, True)
     if isinstance(t, EnumT):
         return tuple(EnumVal(t.name, m) for m in t.members)
     if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        size = domain_size(t)
+        if size > limit:
+            raise DomainTooLarge(t, size)
         return tuple(range(t.lo, t.hi + 1))
     raise ValueError(f"type {t} is not finite")
 

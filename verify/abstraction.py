@@ -9,6 +9,7 @@ then becomes an exact set of abstract event ids, because the cubes partition the
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -16,6 +17,7 @@ from fractions import Fraction
 import numpy as np
 import z3
 
+from ..compiler.budget import Budget, Exhausted, memory_error
 from ..compiler.check import EventInfo
 from ..compiler.ir import (
     AState,
@@ -31,12 +33,24 @@ from ..compiler.ir import (
     Replacement,
     Request,
     Require,
+    evaluate,
 )
-from ..compiler.types import BoolT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
-from .cubes import CubeSet, enumerate_cubes, feasible_combinations, simplex
+from ..compiler.types import BoolT, EnumVal, IntT, RealT, Value, VecT, domain, domain_size, is_finite, is_wide, show
+from .cubes import Cube, CubeSet, TooManyCubes, enumerate_cubes, feasible_combinations, simplex
 from .tables import ModifierTable, ProductTables, ThreadTable, bitset, words
 
 COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+
+# Abstract events per event type when the budget sets no bound (``--max-classes``).  Why 4096: the
+# explorer's tables hold one column per abstract event, and z3 finds cubes at roughly 1 ms each, so
+# 4096 classes are a few seconds of enumeration and a few MB of tables; 2^20 would be neither.
+DEFAULT_MAX_CLASSES = 4096
+
+# A compound guard (`a or b or ...`) whose comparisons occur nowhere else is one predicate, not one
+# per comparison, once it has more than this many comparisons.  Exact either way (every guard is still
+# a Boolean combination of the predicates); why the bound: below it the split keeps today's classes
+# and their readable labels, above it the split costs up to 2^n classes (50 disjuncts: 2^50).
+COMPOUND_LEAVES = 6
 
 
 @dataclass(frozen=True)
@@ -47,7 +61,8 @@ class AbstractEvent:
     cube: int                                  # cube index (-1 for families)
     label: str
     witness: dict[str, object]                 # a concrete payload in this class
-    unknown: bool = False                      # feasibility rests on a z3 `unknown`
+    unknown: bool = False                      # feasibility or witness rests on a z3 `unknown`, an
+                                               # abstracted function or a witness that left its class
 
 
 @dataclass
@@ -57,6 +72,10 @@ class EventAbstraction:
     atoms: list[IExpr]                         # predicates over real fields, in cube order
     cubes: CubeSet | None
     ids: list[int] = field(default_factory=list)
+    facts: list[z3.BoolRef] = field(default_factory=list)   # sound facts on abstracted applications
+    abstracted: bool = False                   # some predicate uses exp/log/... through facts only
+    groups: list[list[int]] = field(default_factory=list)   # atom indices that share variables
+    app_vars: list[z3.ArithRef] = field(default_factory=list)  # the fresh reals of abstracted applications
 
 
 @dataclass
@@ -70,6 +89,7 @@ class Abstraction:
     state_of: list[list[AState]]               # per thread: the IR state of each table state
     imprecise: list[str]
     possibly_spurious: bool
+    witness_problems: list[str] = field(default_factory=list)   # classes whose witness failed its own class
 
     def counts(self) -> dict[str, int]:
         return {n: len(a.ids) for n, a in self.per_event.items()}
@@ -81,11 +101,21 @@ class _NoZ3(Exception):
     pass
 
 
+def _symbolic(t: object) -> bool:
+    """Whether a field type is abstracted by predicates (reals, vectors, wide ints), not enumerated."""
+    return isinstance(t, RealT | VecT) or (isinstance(t, IntT) and (t.lo is None or is_wide(t)))
+
+
+def _enumerated(t: object) -> bool:
+    """Whether a field's values are enumerated (one abstract event per value)."""
+    return is_finite(t) and not is_wide(t)  # type: ignore[arg-type]
+
+
 def _real_leaves(e: IExpr, info: EventInfo) -> bool:
-    """Whether an expression reads a real-valued field of the matched event."""
+    """Whether an expression reads a symbolic (real, vector or wide int) field of the matched event."""
     if isinstance(e, EvField):
         f = info.field(e.field)
-        return f is not None and isinstance(f.type, RealT | VecT)
+        return f is not None and _symbolic(f.type)
     if isinstance(e, Op):
         return any(_real_leaves(a, info) for a in e.args)
     return False
@@ -99,7 +129,16 @@ def _has_local(e: IExpr) -> bool:
     return False
 
 
-def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | None = None) -> z3.ExprRef:
+def _has_match(e: IExpr) -> bool:
+    if isinstance(e, IsMatch):
+        return True
+    if isinstance(e, Op):
+        return any(_has_match(a) for a in e.args)
+    return False
+
+
+def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | None = None,
+          ctx: _Z3Ctx | None = None) -> z3.ExprRef:
     """z3 term of an expression over one event's fields (``vars_`` keyed `field` / `field[k]`)."""
     def resolve(f: EvField) -> z3.ExprRef:
         key = f.field + (f"[{f.index}]" if f.index is not None else "")
@@ -108,35 +147,186 @@ def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | Non
         if fixed is not None and f.field in fixed:
             return _lit_z3(fixed[f.field])
         raise _NoZ3(key)
-    return to_z3_with(e, resolve)
+    return to_z3_with(e, resolve, ctx)
 
 
 def _lit_z3(v: Value) -> z3.ExprRef:
     if isinstance(v, bool):
         return z3.BoolVal(v)
-    if isinstance(v, int | Fraction):
+    if isinstance(v, int):
+        return z3.IntVal(v)
+    if isinstance(v, Fraction):
         f = Fraction(v)
         return z3.RealVal(f"{f.numerator}/{f.denominator}")
     raise _NoZ3(str(v))
 
 
-def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef]) -> z3.ExprRef:
-    """z3 term of an expression; ``resolve`` gives the term of each event field it reads."""
+def _real(t: z3.ExprRef) -> z3.ExprRef:
+    """A term as a real (an Int term divided by `/` must not be integer division)."""
+    return z3.ToReal(t) if z3.is_int(t) else t
+
+
+# Exponents up to this are multiplied out for z3 (exact); beyond, `x ** n` is abstracted.
+_MAX_POWER = 16
+_ABSTRACTED = ("exp", "log", "**", "%")
+
+
+@dataclass
+class _App:
+    op: str                 # "exp" | "log" | "**" | "%"
+    arg: IExpr | None       # the argument (exp, log) whose bounds give range facts
+    term: z3.ExprRef        # its z3 term (None-like for opaque applications)
+    var: z3.ArithRef        # the fresh real standing for the application
+
+
+class _Z3Ctx:
+    """Translation state: applications outside z3's fragment become fresh reals with sound facts.
+
+    ``exp(t)`` and ``log(t)`` get the range of the run-time function (``compiler.check.apply_call``:
+    ``Fraction(math.exp(float(t)))``) over ``t``'s bounds, widened by one part in 2^40, and
+    monotonicity between applications of the same function; ``**`` with an exponent that is not a
+    small integer constant and ``%`` by a non-constant are uninterpreted.  Everything that rests on
+    them is checked afterwards on concrete witnesses (``_Alphabet._verify``).
+    """
+
+    def __init__(self, prefix: str, bounds: Callable[[IExpr], tuple[Fraction | None, Fraction | None]] | None = None):
+        self.prefix = prefix
+        self.bounds = bounds
+        self.apps: dict[tuple[str, object], _App] = {}
+        self.facts: list[z3.BoolRef] = []
+
+    def apply(self, op: str, args: tuple[IExpr, ...], terms: list[z3.ExprRef]) -> z3.ExprRef:
+        key = (op, args)
+        hit = self.apps.get(key)
+        if hit is not None:
+            return hit.var
+        var = z3.Real(f"{self.prefix}{op}#{len(self.apps)}")
+        app = _App(op, args[0] if op in ("exp", "log") else None, terms[0], var)
+        if op in ("exp", "log"):
+            lo, hi = self.bounds(args[0]) if self.bounds is not None else (None, None)
+            self.facts.extend(_range_facts(op, var, terms[0], lo, hi))
+            for other in self.apps.values():
+                if other.op == op:
+                    self.facts.extend(_monotone(op, app, other))
+        self.apps[key] = app
+        return var
+
+    def refine(self, payload_value: Callable[[IExpr], Value | None]) -> list[z3.BoolRef]:
+        """Facts at the concrete argument values of a candidate witness (why: a monotone function is
+        pinned between such points, so the next model's value of it is closer to the real one)."""
+        out: list[z3.BoolRef] = []
+        for app in self.apps.values():
+            if app.arg is None:
+                continue
+            t0 = payload_value(app.arg)
+            if t0 is None or isinstance(t0, bool) or not isinstance(t0, int | Fraction):
+                continue
+            v0 = _runtime(app.op, Fraction(t0))
+            if v0 is None:
+                continue
+            c, v = _lit_z3(Fraction(t0)), _lit_z3(v0)
+            out.append(z3.Implies(_real(app.term) >= c, app.var >= v))
+            out.append(z3.Implies(_real(app.term) <= c, app.var <= v))
+        return out
+
+
+_SLACK = Fraction(1, 2 ** 40)
+
+
+def _runtime(op: str, x: Fraction) -> Fraction | None:
+    """The run-time value of ``exp``/``log`` at ``x`` (the shared evaluator), None where it raises."""
+    try:
+        v = evaluate(Op(op, (Lit(x),)), None, lambda n: 0)
+    except Exception:  # out of range at run time: no fact
+        return None
+    return None if isinstance(v, bool) or not isinstance(v, int | Fraction) else Fraction(v)
+
+
+def _range_facts(op: str, var: z3.ArithRef, term: z3.ExprRef, lo: Fraction | None,
+                 hi: Fraction | None) -> list[z3.BoolRef]:
+    """Bounds of ``op(term)`` for ``term`` in [lo, hi], rounded outward (the run-time function is
+    monotone, so its values at the ends bound it)."""
+    out: list[z3.BoolRef] = []
+    if op == "exp":
+        low = _runtime("exp", lo) if lo is not None and lo > -700 else None
+        out.append(var >= (_lit_z3(low * (1 - _SLACK)) if low is not None else z3.RealVal(0)))
+        high = _runtime("exp", hi) if hi is not None and hi < 700 else None
+        if high is not None:
+            out.append(var <= _lit_z3(high * (1 + _SLACK) + _SLACK))
+        elif hi is not None and hi < 700:  # pragma: no cover - exp of a representable number
+            pass
+    else:  # log: defined for positive arguments only; elsewhere the run time fails, no fact
+        t = _real(term)
+        if lo is not None and lo > 0:
+            low = _runtime("log", lo)
+            if low is not None:
+                out.append(var >= _lit_z3(low - abs(low) * _SLACK - _SLACK))
+        if hi is not None and hi > 0:
+            high = _runtime("log", hi)
+            if high is not None:
+                out.append(z3.Implies(t > 0, var <= _lit_z3(high + abs(high) * _SLACK + _SLACK)))
+    return out
+
+
+def _monotone(op: str, a: _App, b: _App) -> list[z3.BoolRef]:
+    """``s <= t`` implies ``f(s) <= f(t)`` for both orders (log only on its domain)."""
+    s, t = _real(a.term), _real(b.term)
+    if op == "exp":
+        return [z3.Implies(s <= t, a.var <= b.var), z3.Implies(t <= s, b.var <= a.var)]
+    return [z3.Implies(z3.And(s > 0, s <= t), a.var <= b.var), z3.Implies(z3.And(t > 0, t <= s), b.var <= a.var)]
+
+
+def _power(base: z3.ExprRef, n: int) -> z3.ExprRef:
+    out = base
+    for _ in range(n - 1):
+        out = out * base
+    return out
+
+
+def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef], ctx: _Z3Ctx | None = None) -> z3.ExprRef:
+    """z3 term of an expression; ``resolve`` gives the term of each event field it reads.
+
+    ``x ** n`` with a small integer constant ``n`` is multiplication (exact); ``exp``, ``log``, other
+    powers and ``%`` by a non-constant go through ``ctx`` (fresh reals with facts), or raise
+    :class:`_NoZ3` without one.
+    """
     if isinstance(e, Lit):
         return _lit_z3(e.value)
     if isinstance(e, EvField):
         return resolve(e)
     if isinstance(e, Op):
-        a = [to_z3_with(x, resolve) for x in e.args]
+        a = [to_z3_with(x, resolve, ctx) for x in e.args]
         op = e.op
-        if op in ("+", "-", "*", "/"):
-            return {"+": lambda: a[0] + a[1], "-": lambda: a[0] - a[1], "*": lambda: a[0] * a[1],
-                    "/": lambda: a[0] / a[1]}[op]()
+        if op == "/":
+            return _real(a[0]) / _real(a[1])
+        if op in ("+", "-", "*"):
+            return {"+": lambda: a[0] + a[1], "-": lambda: a[0] - a[1], "*": lambda: a[0] * a[1]}[op]()
+        if op == "**":
+            y = e.args[1]
+            if isinstance(y, Lit) and isinstance(y.value, int) and not isinstance(y.value, bool) \
+                    and abs(y.value) <= _MAX_POWER:
+                if y.value == 0:
+                    return z3.IntVal(1) if z3.is_int(a[0]) else z3.RealVal(1)
+                p = _power(a[0], abs(y.value))
+                return p if y.value > 0 else z3.RealVal(1) / _real(p)
+        if op == "%":
+            y = e.args[1]
+            if isinstance(y, Lit) and not isinstance(y.value, bool) and isinstance(y.value, int | Fraction) \
+                    and y.value != 0:
+                x, d = _real(a[0]), _real(a[1])
+                return x - d * z3.ToReal(z3.ToInt(x / d))
+        if op in _ABSTRACTED:
+            if ctx is None:
+                raise _NoZ3(str(e))
+            return ctx.apply(op, e.args, a)
         if op == "neg":
             return -a[0]
         if op in COMPARE:
-            return {"<": lambda: a[0] < a[1], "<=": lambda: a[0] <= a[1], ">": lambda: a[0] > a[1],
-                    ">=": lambda: a[0] >= a[1], "==": lambda: a[0] == a[1], "!=": lambda: a[0] != a[1]}[op]()
+            x, y2 = a[0], a[1]
+            if z3.is_arith(x) and z3.is_arith(y2) and z3.is_int(x) != z3.is_int(y2):
+                x, y2 = _real(x), _real(y2)
+            return {"<": lambda: x < y2, "<=": lambda: x <= y2, ">": lambda: x > y2,
+                    ">=": lambda: x >= y2, "==": lambda: x == y2, "!=": lambda: x != y2}[op]()
         if op == "and":
             return z3.And(*a)
         if op == "or":
@@ -155,6 +345,57 @@ def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef]) -> z3.ExprRef
         if op == "clip":
             return z3.If(a[0] < a[1], a[1], z3.If(a[0] > a[2], a[2], a[0]))
     raise _NoZ3(str(e))
+
+
+def _interval(e: IExpr, box: dict[str, tuple[Fraction | None, Fraction | None]]
+              ) -> tuple[Fraction | None, Fraction | None]:
+    """Bounds of an expression over the fields' declared ranges (interval arithmetic; None = unbounded).
+
+    Why: the range facts of ``exp(t)`` need ``t``'s range; outward bounds are enough for soundness.
+    """
+    if isinstance(e, Lit):
+        if isinstance(e.value, bool) or not isinstance(e.value, int | Fraction):
+            return None, None
+        return Fraction(e.value), Fraction(e.value)
+    if isinstance(e, EvField):
+        return box.get(e.field + (f"[{e.index}]" if e.index is not None else ""), (None, None))
+    if not isinstance(e, Op):
+        return None, None
+    iv = [_interval(x, box) for x in e.args]
+    op = e.op
+    if op == "neg":
+        lo, hi = iv[0]
+        return (None if hi is None else -hi), (None if lo is None else -lo)
+    if op in ("+", "-"):
+        (al, ah), (bl, bh) = iv
+        if op == "-":
+            bl, bh = (None if bh is None else -bh), (None if bl is None else -bl)
+        return (None if al is None or bl is None else al + bl), (None if ah is None or bh is None else ah + bh)
+    if op == "*" or (op == "/" and iv[1][0] is not None and iv[1][0] > 0) \
+            or (op == "/" and iv[1][1] is not None and iv[1][1] < 0):
+        (al, ah), (bl, bh) = iv
+        if None in (al, ah, bl, bh):
+            return None, None
+        assert al is not None and ah is not None and bl is not None and bh is not None
+        if op == "/":
+            bl, bh = 1 / bh, 1 / bl
+        ps = [al * bl, al * bh, ah * bl, ah * bh]
+        return min(ps), max(ps)
+    if op in ("min", "max"):
+        los = [x[0] for x in iv]
+        his = [x[1] for x in iv]
+        flo = [x for x in los if x is not None]
+        fhi = [x for x in his if x is not None]
+        if op == "min":
+            return (None if len(flo) < len(los) else min(flo)), (min(fhi) if fhi else None)
+        return (max(flo) if flo else None), (None if len(fhi) < len(his) else max(fhi))
+    if op in ("exp", "log"):
+        lo, hi = iv[0]
+        vlo = _runtime(op, lo) if lo is not None and (op == "exp" and lo > -700 or op == "log" and lo > 0) else None
+        vhi = _runtime(op, hi) if hi is not None and (op == "exp" and hi < 700 or op == "log" and hi > 0) else None
+        return (None if vlo is None else vlo - abs(vlo) * _SLACK - _SLACK,
+                None if vhi is None else vhi + abs(vhi) * _SLACK + _SLACK)
+    return None, None
 
 
 def _atoms(e: IExpr | None, info: EventInfo, out: list[IExpr]) -> None:
@@ -218,27 +459,88 @@ def _all_requests(p: Program) -> Iterable[Request]:
 
 
 def _real_fields(info: EventInfo) -> list[tuple[str, z3.ArithRef]]:
-    out = []
+    """The z3 variables of an event's symbolic fields: reals, vector elements, wide or unbounded ints."""
+    out: list[tuple[str, z3.ArithRef]] = []
     for f in info.fields:
         if isinstance(f.type, RealT):
             out.append((f.name, z3.Real(f"{info.name}.{f.name}")))
         elif isinstance(f.type, VecT):
             out.extend((f"{f.name}[{k}]", z3.Real(f"{info.name}.{f.name}[{k}]")) for k in range(f.type.size))
+        elif isinstance(f.type, IntT) and _symbolic(f.type):
+            out.append((f.name, z3.Int(f"{info.name}.{f.name}")))
+    return out
+
+
+def _box(info: EventInfo) -> dict[str, tuple[Fraction | None, Fraction | None]]:
+    """Each symbolic field's declared bounds (`lidar[3]` -> (0, 1))."""
+    out: dict[str, tuple[Fraction | None, Fraction | None]] = {}
+    for f in info.fields:
+        t = f.type
+        if isinstance(t, RealT | IntT) and _symbolic(t):
+            out[f.name] = (None if t.lo is None else Fraction(t.lo), None if t.hi is None else Fraction(t.hi))
+        elif isinstance(t, VecT):
+            for k in range(t.size):
+                out[f"{f.name}[{k}]"] = (t.lo, t.hi)
     return out
 
 
 def _domain(info: EventInfo, vars_: dict[str, z3.ArithRef]) -> list[z3.BoolRef]:
     out: list[z3.BoolRef] = []
-    for f in info.fields:
-        t = f.type
-        if isinstance(t, RealT | VecT):
-            keys = [f.name] if isinstance(t, RealT) else [f"{f.name}[{k}]" for k in range(t.size)]
-            for k in keys:
-                if t.lo is not None:
-                    out.append(vars_[k] >= z3.RealVal(f"{t.lo.numerator}/{t.lo.denominator}"))
-                if t.hi is not None:
-                    out.append(vars_[k] <= z3.RealVal(f"{t.hi.numerator}/{t.hi.denominator}"))
+    for k, (lo, hi) in _box(info).items():
+        v = vars_[k]
+        if lo is not None:
+            out.append(v >= (z3.IntVal(int(lo)) if z3.is_int(v) else _lit_z3(Fraction(lo))))
+        if hi is not None:
+            out.append(v <= (z3.IntVal(int(hi)) if z3.is_int(v) else _lit_z3(Fraction(hi))))
     return out
+
+
+def _leaf_count(e: IExpr) -> int:
+    if isinstance(e, Op) and e.op in ("and", "or", "not"):
+        return sum(_leaf_count(a) for a in e.args)
+    return 1
+
+
+def _fields_symbolic(e: IExpr, info: EventInfo) -> bool:
+    """Every field the expression reads is symbolic (so z3 can translate it without fixed values)."""
+    if isinstance(e, EvField):
+        f = info.field(e.field)
+        return f is not None and _symbolic(f.type) and e.var == "e"
+    if isinstance(e, Op):
+        return all(_fields_symbolic(a, info) for a in e.args)
+    return isinstance(e, Lit)
+
+
+def _compounds(guards: list[IExpr], info: EventInfo, others: list[IExpr]) -> set[IExpr]:
+    """The guards used as ONE predicate: Boolean combinations of more than :data:`COMPOUND_LEAVES`
+    comparisons over symbolic fields, none of which occurs in any other guard or fixed value."""
+    leaves: dict[IExpr, list[IExpr]] = {}
+    for g in guards:
+        out: list[IExpr] = []
+        _atoms(g, info, out)
+        leaves[g] = out
+    out_set: set[IExpr] = set()
+    for g in guards:
+        if not (isinstance(g, Op) and g.op in ("and", "or", "not")) or _has_local(g) or _has_match(g):
+            continue
+        if _leaf_count(g) <= COMPOUND_LEAVES or not _fields_symbolic(g, info):
+            continue
+        mine = set(leaves[g])
+        if any(mine & set(leaves[h]) for h in guards if h != g) or mine & set(others):
+            continue
+        out_set.add(g)
+    return out_set
+
+
+def _class_bound(k: int, d: int, linear: bool) -> int:
+    """An upper bound on the sign vectors of k predicates over d variables: 2^k, and for linear
+    predicates the number of faces of an arrangement of k hyperplanes in R^d,
+    Σ_{j<=d} C(k, d-j)·Σ_{i<=j} C(k, i)."""
+    bound = 2 ** k
+    if linear and d < k:
+        faces = sum(math.comb(k, d - j) * sum(math.comb(k, i) for i in range(j + 1)) for j in range(d + 1))
+        bound = min(bound, faces)
+    return bound
 
 
 # ---------------------------------------------------------------- 3-valued evaluation over a class
@@ -276,67 +578,309 @@ def _eval3(e: IExpr, ev: EventAbstraction, finite: dict[str, Value], signs: tupl
 
 
 class _Alphabet:
-    def __init__(self, program: Program, timeout_ms: int):
+    def __init__(self, program: Program, timeout_ms: int, budget: Budget | None = None):
         self.program = program
         self.events: list[AbstractEvent] = []
         self.per_event: dict[str, EventAbstraction] = {}
         self.imprecise: list[str] = []
+        self.witness_problems: list[str] = []
         self.unknown = False
         self.timeout_ms = timeout_ms
+        self.budget = budget
+        self.limit = budget.max_classes if budget is not None and budget.max_classes else DEFAULT_MAX_CLASSES
         self._cache: dict[tuple[Match, str], frozenset[int]] = {}
         self._images: dict[tuple[Request, tuple[tuple[str, int], ...]], frozenset[int]] = {}
+
+    # ---------------------------------------------------------------- bounds
+
+    def _too_many(self, name: str, detail: str) -> Exhausted:
+        phase = f"enumerating the abstract events of `{name}`"
+        text = f"the guards on `{name}` split it into more than {self.limit:,} classes" + (f" ({detail})" if detail
+                                                                                           else "")
+        if self.budget is not None and self.budget.max_classes:
+            return self.budget.exhausted("max_classes", phase, text)
+        return Exhausted("max_classes", phase, f"the bound on abstract events per event type ({self.limit:,}, the "
+                         f"default) was reached while {phase}: {text}",
+                         "raise --max-classes, or simplify the guards on that event")
+
+    def _check(self, phase: str) -> None:
+        if self.budget is not None:
+            self.budget.check(phase)
+
+    # ---------------------------------------------------------------- building
+
+    def _collect(self, name: str, info: EventInfo, matches: list[Match], requests: list[Request]) -> list[IExpr]:
+        """The predicates over one event's symbolic fields, in a stable order (guards as they occur,
+        then fixed values of patterns, then of requests, then request guards)."""
+        sym = {f.name for f in info.fields if _symbolic(f.type)}
+        mine = [m for m in matches if m.event in (name, None)]
+        guards = list(dict.fromkeys(m.guard for m in mine if m.guard is not None))
+        fixed_atoms: list[IExpr] = []
+        for m in mine:
+            fixed_atoms.extend(Op("==", (EvField(k), Lit(v))) for k, v in m.fixed if k in sym)
+        for r in requests:
+            if r.event == name:
+                fixed_atoms.extend(Op("==", (EvField(k), Lit(v))) for k, v in r.fixed if k in sym)
+        rguards = list(dict.fromkeys(g for r in requests if r.event == name
+                                     for g in [getattr(r, "guard", None)] if g is not None))
+        whole = _compounds(list(dict.fromkeys(guards + rguards)), info, fixed_atoms)
+        atoms: list[IExpr] = []
+
+        def add(g: IExpr | None) -> None:
+            if g is None:
+                return
+            if g in whole:
+                if g not in atoms:
+                    atoms.append(g)
+            else:
+                _atoms(g, info, atoms)
+
+        for m in mine:
+            add(m.guard)
+            for k, v in m.fixed:
+                atom = Op("==", (EvField(k), Lit(v)))
+                if k in sym and atom not in atoms:
+                    atoms.append(atom)
+        for r in requests:
+            if r.event == name:
+                for k, v in r.fixed:
+                    atom = Op("==", (EvField(k), Lit(v)))
+                    if k in sym and atom not in atoms:
+                        atoms.append(atom)
+        for g in rguards:
+            add(g)
+        return atoms
 
     def build(self) -> None:
         p = self.program
         matches = [x for m in _all_matches(p) for x in _expand(m)]
+        requests = list(_all_requests(p))
+        for r in requests:
+            g = getattr(r, "guard", None)
+            if g is not None:
+                matches.extend(_guard_matches(g))
         for name, info in p.events.items():
+            phase = f"enumerating the abstract events of `{name}`"
+            self._check(phase)
             ea = EventAbstraction(info, dict(_real_fields(info)), [], None)
+            finite_fields = [f for f in info.fields if _enumerated(f.type)]
+            n_combos = 1
+            for f in finite_fields:
+                n_combos *= domain_size(f.type)
+            if n_combos > self.limit:
+                raise self._too_many(name, "its finite fields " + ", ".join(f"`{f.name}: {f.type}`" for f in
+                                                                             finite_fields)
+                                     + f" have {n_combos:,} value combinations")
             if ea.variables:
-                for m in matches:
-                    if m.event in (name, None):
-                        _atoms(m.guard, info, ea.atoms)
-                        for k, v in m.fixed:
-                            f = info.field(k)
-                            if f is not None and isinstance(f.type, RealT):
-                                atom = Op("==", (EvField(k), Lit(v)))
-                                if atom not in ea.atoms:
-                                    ea.atoms.append(atom)
-                for r in _all_requests(p):
-                    if r.event == name:
-                        for k, v in r.fixed:
-                            f = info.field(k)
-                            if f is not None and isinstance(f.type, RealT):
-                                atom = Op("==", (EvField(k), Lit(v)))
-                                if atom not in ea.atoms:
-                                    ea.atoms.append(atom)
-                preds = []
-                for a in ea.atoms:
-                    try:
-                        preds.append(to_z3(a, ea.variables))
-                    except _NoZ3:
-                        preds.append(z3.Bool(f"opaque{len(preds)}"))
-                        self.imprecise.append(f"predicate `{a}` on `{name}` is not in z3's fragment")
-                ea.cubes = enumerate_cubes(_domain(info, ea.variables), preds, timeout_ms=self.timeout_ms,
-                                           variables=list(ea.variables.values()))
+                ea.atoms = self._collect(name, info, matches, requests)
+                ea.cubes = self._enumerate(name, info, ea, n_combos)
                 self.unknown = self.unknown or ea.cubes.any_unknown
-            finite_fields = [f for f in info.fields if is_finite(f.type)]
             combos = list(itertools.product(*(domain(f.type) for f in finite_fields)))
+            verified: dict[tuple[int, tuple[tuple[str, Value], ...]], tuple[dict[str, object], bool] | None] = {}
+            reads_finite = any(not _fields_symbolic(a, info) for a in ea.atoms)
             for combo in combos:
+                self._check(phase)
                 fin = tuple((f.name, v) for f, v in zip(finite_fields, combo, strict=True))
                 if ea.cubes is None:
                     label = name + ("(" + ", ".join(show(v) for v in combo) + ")" if combo else "")
                     self._add(ea, AbstractEvent(len(self.events), name, fin, -1, label, dict(fin)))
-                else:
-                    for ci, cube in enumerate(ea.cubes.cubes):
-                        desc = _cube_text(ea.atoms, cube.signs)
-                        head = ", ".join(show(v) for v in combo)
-                        inner = f"{head}{'; ' if head and desc else ''}{desc}"
-                        label = f"{name}({inner})" if inner else name
-                        wit: dict[str, object] = dict(fin)
-                        wit.update(_witness_payload(info, cube.witness))
-                        self._add(ea, AbstractEvent(len(self.events), name, fin, ci, label, wit,
-                                                    cube.status == "unknown"))
+                    continue
+                for ci, cube in enumerate(ea.cubes.cubes):
+                    key = (ci, fin if reads_finite else ())
+                    if key not in verified:
+                        verified[key] = self._verify(name, ea, ci, cube, dict(fin))
+                    got = verified[key]
+                    if got is None:  # proven empty for these finite values: no abstract event
+                        continue
+                    payload, ok = got
+                    desc = _cube_text(ea.atoms, cube.signs)
+                    head = ", ".join(show(v) for v in combo)
+                    inner = f"{head}{'; ' if head and desc else ''}{desc}"
+                    label = f"{name}({inner})" if inner else name
+                    wit: dict[str, object] = dict(fin)
+                    wit.update(payload)
+                    unknown = cube.status == "unknown" or not ok
+                    if not ok and cube.status != "unknown":
+                        self.unknown = True
+                        self.witness_problems.append(
+                            f"abstract event `{label}`: no payload inside the class was found "
+                            + ("(it rests on an abstraction of " + ", ".join(sorted(_abstract_ops(ea.atoms)))
+                               + ")" if ea.abstracted else "(its witness is not a rational point)")
+                            + "; results through it are possibly spurious")
+                    self._add(ea, AbstractEvent(len(self.events), name, fin, ci, label, wit, unknown))
             self.per_event[name] = ea
+
+    def _enumerate(self, name: str, info: EventInfo, ea: EventAbstraction, n_combos: int) -> CubeSet:
+        """The cubes of one event, group by group: predicates that share no variable are enumerated
+        apart and combined as a product (exact, since the domain is a box per field)."""
+        phase = f"enumerating the abstract events of `{name}`"
+        box = _box(info)
+        ctx = _Z3Ctx(f"{name}.", lambda a: _interval(a, box))
+        preds: list[z3.BoolRef] = []
+        for a in ea.atoms:
+            try:
+                preds.append(to_z3(a, ea.variables, ctx=ctx))
+            except _NoZ3:
+                preds.append(z3.Bool(f"{name}.opaque{len(preds)}"))
+                self.imprecise.append(f"predicate `{_expr_text(a)}` on `{name}` is not in z3's fragment")
+        ea.facts = list(ctx.facts)
+        ea.abstracted = bool(ctx.apps)
+        ea.app_vars = [a.var for a in ctx.apps.values()]
+        if ea.abstracted:
+            self.imprecise.append(f"`{name}`: " + ", ".join(sorted(_abstract_ops(ea.atoms))) + " abstracted by "
+                                  "range and monotonicity facts; every class's witness is checked on the "
+                                  "program's own evaluator")
+        dom = _domain(info, ea.variables)
+        # group predicates (and facts, and domain bounds) by shared variables
+        from .cubes import _collect_consts
+        parent: dict[str, str] = {}
+
+        def find(x: str) -> str:
+            while parent.setdefault(x, x) != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        def union(names: Iterable[str]) -> None:
+            ns = list(names)
+            for n in ns[1:]:
+                ra, rb = find(ns[0]), find(n)
+                if ra != rb:
+                    parent[rb] = ra
+
+        pred_vars = [set(_collect_consts([p_])) for p_ in preds]
+        fact_vars = [set(_collect_consts([f])) for f in ea.facts]
+        for vs in pred_vars + fact_vars:
+            union(sorted(vs))
+        groups: dict[str, list[int]] = {}
+        for i, vs in enumerate(pred_vars):
+            root = find(sorted(vs)[0]) if vs else f"#const{i}"
+            groups.setdefault(root, []).append(i)
+        order = sorted(groups.values(), key=lambda g: g[0])
+        ea.groups = order
+        consts_all = _collect_consts([*dom, *preds, *ea.facts])
+        named = {n: v for n, v in consts_all.items()}
+        parts: list[tuple[list[int], CubeSet]] = []
+        total = n_combos
+        bounds = []
+        for g in order:
+            vs = set().union(*(pred_vars[i] for i in g))
+            lin = all(_linear(preds[i]) for i in g)
+            bounds.append(_class_bound(len(g), len(vs), lin))
+        for gi, g in enumerate(order):
+            self._check(phase)
+            vs = set().union(*(pred_vars[i] for i in g))
+            gdom = [d for d in dom if set(_collect_consts([d])) <= vs] + \
+                [f for f, fv in zip(ea.facts, fact_vars, strict=True) if fv and fv <= vs]
+            gvars = [named[n] for n in sorted(vs) if n in named and z3.is_arith(named[n])]
+            cap = max(1, self.limit // total)
+            try:
+                cs = enumerate_cubes(gdom, [preds[i] for i in g], timeout_ms=self.timeout_ms, variables=gvars,
+                                     budget=self.budget, phase=phase, max_cubes=cap)
+            except TooManyCubes:
+                raise self._too_many(name, _group_detail(ea.atoms, order, bounds, gi, n_combos)) from None
+            total *= max(1, len(cs.cubes))
+            if total > self.limit and len(cs.cubes) > 0:
+                raise self._too_many(name, _group_detail(ea.atoms, order, bounds, gi, n_combos))
+            parts.append((g, cs))
+            if not cs.cubes:
+                break
+        all_vars = [v for _, v in sorted(ea.variables.items())] + [a.var for a in ctx.apps.values()]
+        if len(parts) == 1 and parts[0][0] == list(range(len(preds))):
+            only = parts[0][1]
+            if not ea.facts:
+                return only
+            return CubeSet(dom + ea.facts, preds, all_vars, list(only.cubes), only.n_queries, only.seconds,
+                           only.method, only.unknown_reason)
+        cubes: list[Cube] = []
+        if all(cs.cubes for _, cs in parts) and parts:
+            for choice in itertools.product(*(cs.cubes for _, cs in parts)):
+                signs = [False] * len(preds)
+                wit: dict[str, object] = {}
+                status = "sat"
+                exact = True
+                for (g, _), c in zip(parts, choice, strict=True):
+                    for i, sgn in zip(g, c.signs, strict=True):
+                        signs[i] = sgn
+                    wit.update(c.witness)
+                    status = "unknown" if c.status == "unknown" else status
+                    exact = exact and c.exact
+                cubes.append(Cube(tuple(signs), status, wit, exact, " ∧ ".join(c.description for c in choice)))  # type: ignore[arg-type]
+        elif not parts:
+            cubes.append(Cube((), "sat", {}, True, "⊤"))
+        cubes.sort(key=lambda c: c.signs)
+        return CubeSet(dom + ea.facts, preds, all_vars, cubes, sum(cs.n_queries for _, cs in parts),
+                       sum(cs.seconds for _, cs in parts), "product",
+                       next((cs.unknown_reason for _, cs in parts if cs.unknown_reason), None))
+
+    def _payload(self, info: EventInfo, w: dict[str, object]) -> dict[str, object]:
+        return _witness_payload(info, w)
+
+    def _verify(self, name: str, ea: EventAbstraction, ci: int, cube: Cube, fin: dict[str, Value]
+                ) -> tuple[dict[str, object], bool] | None:
+        """The cube's witness payload, checked on the shared evaluator (``compiler.ir.evaluate``, the
+        one the runtime uses): ``(payload, True)`` when every predicate has the cube's sign there,
+        else a payload found by a refined search, ``(payload, False)`` when none is found, and None
+        when z3 proves the class empty for these finite values."""
+        info = ea.info
+        payload = self._payload(info, cube.witness)
+        if cube.status == "unknown":
+            return payload, False
+        if _holds_all(ea.atoms, cube.signs, name, {**fin, **payload}):
+            return payload, True
+        return self._search(name, ea, cube, fin, payload)
+
+    def _search(self, name: str, ea: EventAbstraction, cube: Cube, fin: dict[str, Value],
+                payload: dict[str, object]) -> tuple[dict[str, object], bool] | None:
+        """A payload inside the class: z3 on the class with the finite values fixed, refined by facts at
+        each failed candidate's concrete argument values (monotone functions), a few rounds."""
+        info = ea.info
+        phase = f"checking the witnesses of `{name}`"
+        box = _box(info)
+        ctx = _Z3Ctx(f"{name}.", lambda a: _interval(a, box))
+        solver = z3.Solver()
+        solver.set("timeout", self.timeout_ms)
+        solver.add(*_domain(info, ea.variables))
+        try:
+            for atom, sgn in zip(ea.atoms, cube.signs, strict=True):
+                t = to_z3(atom, ea.variables, fixed=fin, ctx=ctx)
+                solver.add(t if sgn else z3.Not(t))
+        except _NoZ3:
+            return payload, False
+        solver.add(*ctx.facts)
+        from .cubes import _value_of
+        for _ in range(24):
+            self._check(phase)
+            r = solver.check()
+            if r == z3.unsat:
+                return None
+            if r != z3.sat:
+                return payload, False
+            m = solver.model()
+            w: dict[str, object] = {}
+            for v in ea.variables.values():
+                val, _exact = _value_of(m.eval(v, model_completion=True))
+                w[str(v.decl().name())] = val
+            cand = self._payload(info, w)
+            full = {**fin, **cand}
+            if _holds_all(ea.atoms, cube.signs, name, full):
+                return cand, True
+
+            def value(e: IExpr, full: dict[str, object] = full) -> Value | None:
+                try:
+                    return evaluate(e, (name, full), _no_local)
+                except Exception:
+                    return None
+
+            new = ctx.refine(value)
+            block = [v != _lit_z3(w[str(v.decl().name())]) for v in ea.variables.values()  # type: ignore[arg-type]
+                     if isinstance(w.get(str(v.decl().name())), int | Fraction)]
+            if not new:
+                if not block:
+                    return payload, False
+                solver.add(z3.Or(*block))  # a rational point on an irrational boundary: try another
+            solver.add(*new)
+        return payload, False
 
     def _add(self, ea: EventAbstraction, a: AbstractEvent) -> None:
         self.events.append(a)
@@ -410,9 +954,10 @@ class _Alphabet:
         """An abstract event's class over fresh copies of its field variables (named prefix:field)."""
         a = self.events[i]
         ea = self.per_event[a.event]
-        fresh = {k: z3.Real(f"{prefix}:{k}") for k in ea.variables}
+        fresh = {k: (z3.Int if z3.is_int(v) else z3.Real)(f"{prefix}:{k}") for k, v in ea.variables.items()}
         pairs = [(v, fresh[k]) for k, v in ea.variables.items()]
-        parts = [z3.substitute(d, *pairs) if pairs else d for d in _domain(ea.info, ea.variables)]
+        pairs += [(v, z3.Real(f"{prefix}:{v.decl().name()}")) for v in ea.app_vars]
+        parts = [z3.substitute(d, *pairs) if pairs else d for d in _domain(ea.info, ea.variables) + ea.facts]
         if ea.cubes is not None and a.cube >= 0:
             f = ea.cubes.formula(a.cube)
             parts.append(z3.substitute(f, *pairs) if pairs else f)
@@ -444,11 +989,14 @@ class _Alphabet:
 
     def _image(self, r: Request, base: frozenset[int], sources: dict[str, int]) -> frozenset[int]:
         solver, resolve = self._with_sources(sources)
-        out_vars = {k: z3.Real(f"out:{k}") for k in self.per_event[r.event].variables}
+        out_vars = {k: (z3.Int if z3.is_int(v) else z3.Real)(f"out:{k}")
+                    for k, v in self.per_event[r.event].variables.items()}
+        ctx = _Z3Ctx("img:")
         for fname, expr in r.computed:
             if fname not in out_vars:
                 raise _NoZ3(fname)  # a computed finite field: not followed
-            solver.add(out_vars[fname] == to_z3_with(expr, resolve))
+            solver.add(out_vars[fname] == to_z3_with(expr, resolve, ctx))
+        solver.add(*ctx.facts)
         keep: set[int] = set()
         for c in base:
             f, _, _ = self.class_formula(c, "out")
@@ -463,9 +1011,11 @@ class _Alphabet:
         """Whether a Require step can hold given the carried classes (False only when z3 proves it cannot)."""
         try:
             solver, resolve = self._with_sources(carried)
-            term = to_z3_with(cond, resolve)
+            ctx = _Z3Ctx("req:")
+            term = to_z3_with(cond, resolve, ctx)
         except _NoZ3:
             return True
+        solver.add(*ctx.facts)
         solver.add(term if expect else z3.Not(term))
         return solver.check() != z3.unsat
 
@@ -481,7 +1031,7 @@ def _expr_text(e: IExpr) -> str:
         return show(e.value)
     if isinstance(e, Op):
         a = [_expr_text(x) for x in e.args]
-        if e.op in COMPARE or e.op in ("+", "-", "*", "/", "and", "or"):
+        if e.op in COMPARE or e.op in ("+", "-", "*", "/", "%", "**", "and", "or"):
             return f" {e.op} ".join(a) if e.op in COMPARE else "(" + f" {e.op} ".join(a) + ")"
         if e.op == "neg":
             return "-" + a[0]
@@ -491,13 +1041,78 @@ def _expr_text(e: IExpr) -> str:
     return str(e)
 
 
+def _no_local(n: str) -> Value:
+    raise KeyError(n)
+
+
+def _holds_all(atoms: list[IExpr], signs: tuple[bool, ...], name: str, payload: dict[str, object]) -> bool:
+    """Whether every predicate has its sign at a concrete payload, on the shared evaluator."""
+    for atom, sgn in zip(atoms, signs, strict=True):
+        try:
+            v = evaluate(atom, (name, payload), _no_local)
+        except Exception:
+            return False
+        if bool(v) != sgn:
+            return False
+    return True
+
+
+def _abstract_ops(atoms: list[IExpr]) -> set[str]:
+    out: set[str] = set()
+
+    def walk(e: IExpr) -> None:
+        if isinstance(e, Op):
+            if e.op in ("exp", "log"):
+                out.add(f"`{e.op}`")
+            elif e.op == "**" and not (isinstance(e.args[1], Lit) and isinstance(e.args[1].value, int)
+                                       and abs(e.args[1].value) <= _MAX_POWER):
+                out.add("`**`")
+            elif e.op == "%" and not isinstance(e.args[1], Lit):
+                out.add("`%`")
+            for a in e.args:
+                walk(a)
+    for a in atoms:
+        walk(a)
+    return out
+
+
+def _linear(p: z3.ExprRef) -> bool:
+    from .cubes import _linear_literal
+    return _linear_literal(p) is not None
+
+
+def _group_detail(atoms: list[IExpr], groups: list[list[int]], bounds: list[int], gi: int, n_combos: int) -> str:
+    """Which guards make the classes: the predicates of the group that hit the bound, and the
+    product over independent groups."""
+    g = groups[gi]
+    shown = ", ".join(f"`{_expr_text(atoms[i])}`" for i in g[:3]) + (", ..." if len(g) > 3 else "")
+    prod = n_combos
+    for b in bounds:
+        prod *= b
+    text = f"{len(groups)} independent group(s) of predicates, at most {_big(prod)} classes"
+    if len(groups) > 1:
+        text += f"; the largest at group {gi + 1}: {shown}"
+    else:
+        text += f": {shown}"
+    if n_combos > 1:
+        text += f"; times {n_combos:,} finite-field combinations"
+    return text
+
+
+def _big(n: int) -> str:
+    return f"{n:,}" if n < 10 ** 15 else f"about 2^{n.bit_length() - 1}"
+
+
 def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...]) -> str:
-    parts = []
+    """A class as source-like text: one signed predicate each, the same text never twice."""
+    parts: list[str] = []
     for atom, sign in zip(atoms, signs, strict=True):
         if sign or not (isinstance(atom, Op) and atom.op in _NEG):
-            parts.append(_expr_text(atom) if sign else f"not {_expr_text(atom)}")
+            text = _expr_text(atom) if sign else f"not {_expr_text(atom)}"
         else:
-            parts.append(_expr_text(Op(_NEG[atom.op], atom.args)))
+            text = _expr_text(Op(_NEG[atom.op], atom.args))
+        if text not in parts:
+            parts.append(text)
     return ", ".join(parts)
 
 
@@ -510,6 +1125,9 @@ def _witness_payload(info: EventInfo, w: dict[str, Value]) -> dict[str, object]:
         elif isinstance(t, VecT):
             out[f.name] = [w.get(f"{info.name}.{f.name}[{k}]", t.lo if t.lo is not None else Fraction(0))
                            for k in range(t.size)]
+        elif isinstance(t, IntT) and _symbolic(t):
+            v = w.get(f"{info.name}.{f.name}", t.lo if t.lo is not None else 0)
+            out[f.name] = int(v) if isinstance(v, int | Fraction) and Fraction(v).denominator == 1 else v
     return out
 
 
@@ -666,9 +1284,26 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
     return table, states
 
 
-def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
-    """Build the abstract alphabet and the explorer's tables for a lowered program."""
-    alpha = _Alphabet(program, timeout_ms)
+def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None = None) -> Abstraction:
+    """Build the abstract alphabet and the explorer's tables for a lowered program.
+
+    With a ``budget``, cube enumeration checks it between queries (time and memory), cuts each z3
+    query to the time left, and raises :class:`Exhausted` ("max_classes") when an event type would
+    split into more than ``budget.max_classes`` (default :data:`DEFAULT_MAX_CLASSES`) abstract events;
+    a ``MemoryError`` (Python's or z3's) becomes the memory bound.
+    """
+    try:
+        return _abstract(program, timeout_ms, budget)
+    except MemoryError:
+        raise memory_error("building the abstract events", budget) from None
+    except z3.Z3Exception as e:
+        if "memory" in str(e).lower() or "model is not available" in str(e).lower():
+            raise memory_error("building the abstract events", budget) from None
+        raise
+
+
+def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstraction:
+    alpha = _Alphabet(program, timeout_ms, budget)
     alpha.build()
     n = len(alpha.events)
     W = words(n)
@@ -728,7 +1363,8 @@ def abstract(program: Program, *, timeout_ms: int = 2000) -> Abstraction:
     tables = ProductTables(tuple(e.label for e in alpha.events), tuple(threads), tuple(mods),
                            low if env_only else low, program.strategy == "priority")
     return Abstraction(program, alpha.events, alpha.per_event, tables, program.automata, program.modifiers,
-                       state_of, sorted(set(alpha.imprecise)), alpha.unknown)
+                       state_of, sorted(set(alpha.imprecise)) + alpha.witness_problems, alpha.unknown,
+                       list(alpha.witness_problems))
 
 
 def _env_only_low(program: Program, alpha: _Alphabet, inputs: set[int]) -> bool:

@@ -22,9 +22,12 @@ from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import z3
+
+if TYPE_CHECKING:
+    from ..compiler.budget import Budget
 
 Status = Literal["sat", "unknown"]
 Value = Fraction | bool | int | str
@@ -32,6 +35,7 @@ Env = dict[str, Value]
 Fn = Callable[[Env], Value]
 
 __all__ = [
+    "TooManyCubes",
     "Combinations",
     "Cube",
     "CubeSet",
@@ -49,6 +53,15 @@ __all__ = [
 # --------------------------------------------------------------------------------------------------
 # Results
 # --------------------------------------------------------------------------------------------------
+
+
+class TooManyCubes(Exception):
+    """More feasible cubes than ``max_cubes``: enumeration stopped (why: a bound, not a blow-up)."""
+
+    def __init__(self, found: int, bound: int) -> None:
+        super().__init__(f"more than {bound} cubes ({found} found before stopping)")
+        self.found = found
+        self.bound = bound
 
 
 @dataclass(frozen=True)
@@ -832,8 +845,8 @@ _FLIP = {z3.Z3_OP_LT: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LT, z3.Z3_OP_LE: z3.Z3_
          z3.Z3_OP_EQ: z3.Z3_OP_EQ}  # fmt: skip
 
 
-def _threshold(lit: z3.ExprRef) -> tuple[str, int, Fraction, bool] | None:
-    """``(var, op, c, negated)`` for a literal ``[¬] var op c`` on a Real variable, else None."""
+def _threshold(lit: z3.ExprRef) -> tuple[str, int, Fraction, bool, bool] | None:
+    """``(var, op, c, negated, integral)`` for a literal ``[¬] var op c`` on a Real or Int variable."""
     neg = False
     while z3.is_not(lit):
         lit = lit.arg(0)
@@ -842,19 +855,28 @@ def _threshold(lit: z3.ExprRef) -> tuple[str, int, Fraction, bool] | None:
         return None
     a, b = lit.arg(0), lit.arg(1)
     op = lit.decl().kind()
-    if not _is_var(a):
+    if not _is_var(_unreal(a)):
         a, b, op = b, a, _FLIP[op]
-    if not (_is_var(a) and a.sort().kind() == z3.Z3_REAL_SORT):
+    a = _unreal(a)
+    if not (_is_var(a) and a.sort().kind() in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT)):
         return None
-    if not z3.is_rational_value(b):
+    if not (z3.is_rational_value(b) or z3.is_int_value(b)):
         b = z3.simplify(b)
-        if not z3.is_rational_value(b):
+        if not (z3.is_rational_value(b) or z3.is_int_value(b)):
             return None
-    return a.decl().name(), op, Fraction(b.numerator_as_long(), b.denominator_as_long()), neg
+    c = Fraction(b.as_long()) if z3.is_int_value(b) else Fraction(b.numerator_as_long(), b.denominator_as_long())
+    return a.decl().name(), op, c, neg, a.sort().kind() == z3.Z3_INT_SORT
 
 
-def _holds(t: tuple[str, int, Fraction, bool], x: Fraction) -> bool:
-    _, op, c, neg = t
+def _unreal(e: z3.ExprRef) -> z3.ExprRef:
+    """``x`` for ``ToReal(x)`` (an Int compared with a real constant), else ``e``."""
+    if z3.is_app(e) and e.decl().kind() == z3.Z3_OP_TO_REAL:
+        return e.arg(0)
+    return e
+
+
+def _holds(t: tuple[str, int, Fraction, bool, bool], x: Fraction) -> bool:
+    _, op, c, neg, _integral = t
     if op == z3.Z3_OP_LT:
         r = x < c
     elif op == z3.Z3_OP_LE:
@@ -882,15 +904,17 @@ def _flatten_and(fs: Sequence[z3.BoolRef]) -> list[z3.BoolRef]:
 
 def _threshold_cubes(
     domain: Sequence[z3.BoolRef], atoms: Sequence[z3.BoolRef]
-) -> tuple[str, list[tuple[tuple[bool, ...], Fraction]]] | None:
-    """Solver-free cubes when every atom and domain conjunct thresholds the same Real variable.
+) -> tuple[str, list[tuple[tuple[bool, ...], Fraction | int]]] | None:
+    """Solver-free cubes when every atom and domain conjunct thresholds the same Real or Int variable.
 
     The constants split the line into at most 2m+1 cells (open intervals and points); each predicate
-    is constant on a cell, so evaluating it at one exact representative per cell is exact.
+    is constant on a cell, so evaluating it at one exact representative per cell is exact.  For an Int
+    variable a cell's representative is its simplest integer, and a cell without one is empty (why:
+    `i == 3` and `i == 7` on `int 0..10^9` give 3 cubes from 7 cells, whatever the width).
     Returns the variable name and ``(base signs, simplest witness)`` per feasible sign vector.
     """
     ts = [_threshold(a) for a in atoms]
-    doms: list[tuple[str, int, Fraction, bool]] = []
+    doms: list[tuple[str, int, Fraction, bool, bool]] = []
     for d in _flatten_and(domain):
         d = z3.simplify(d, arith_lhs=True)
         if z3.is_true(d):
@@ -904,12 +928,19 @@ def _threshold_cubes(
         return None
     (name,) = names
     tts = [t for t in ts if t is not None]
+    integral = any(t[4] for t in tts + doms)
     consts = sorted({t[2] for t in tts} | {t[2] for t in doms})
     cells: list[Fraction] = []
     bounds: list[Fraction | None] = [None, *consts, None]
     for i in range(len(bounds) - 1):
-        cells.append(simplest_between(bounds[i], bounds[i + 1]))
-        if i < len(consts):
+        if integral:
+            iv = _Interval(bounds[i], True, bounds[i + 1], True)
+            c = _simplest_in(iv, True)
+            if c is not None:
+                cells.append(Fraction(c))
+        else:
+            cells.append(simplest_between(bounds[i], bounds[i + 1]))
+        if i < len(consts) and (not integral or consts[i].denominator == 1):
             cells.append(consts[i])
     best: dict[tuple[bool, ...], Fraction] = {}
     for x in cells:
@@ -918,6 +949,8 @@ def _threshold_cubes(
         signs = tuple(_holds(t, x) for t in tts)
         if signs not in best or _complexity(x) < _complexity(best[signs]):
             best[signs] = x
+    if integral:
+        return name, sorted((k, int(v)) for k, v in best.items())
     return name, sorted(best.items())
 
 
@@ -1249,13 +1282,17 @@ class _Interior:
 
 
 def _dfs(
-    solver: z3.Solver, bs: Sequence[z3.BoolRef], deadline: float | None = None
+    solver: z3.Solver, bs: Sequence[z3.BoolRef], deadline: float | None = None, *,
+    budget: Budget | None = None, phase: str = "enumerating abstract events", max_cubes: int | None = None,
+    timeout_ms: int = 2000,
 ) -> tuple[list[tuple[tuple[bool, ...], z3.ModelRef | None]], int, str | None]:
     """All feasible sign vectors over the indicators ``bs``, by model-guided DFS with assumptions.
 
     Returns ``(signs, model or None if it rests on unknown)`` per leaf, the query count, and the first
     ``reason_unknown`` seen.  Past ``deadline`` (a ``perf_counter`` time) no more queries are made and
-    every open branch counts as unknown: sound, but coarse.
+    every open branch counts as unknown: sound, but coarse.  With a ``budget``, every query is preceded
+    by ``budget.check(phase)`` (which raises when time or memory is up) and its solver timeout is cut to
+    the time left; more than ``max_cubes`` leaves raise :class:`TooManyCubes`.
     """
     nots = [z3.Not(b) for b in bs]
     k = len(bs)
@@ -1267,6 +1304,11 @@ def _dfs(
         if deadline is not None and time.perf_counter() > deadline:
             reason = reason or "total time budget exhausted"
             return True, None
+        if budget is not None:
+            budget.check(phase)
+            left = budget.remaining()
+            if left is not None:
+                solver.set("timeout", max(1, min(int(timeout_ms), int(left * 1000))))
         n_queries += 1
         r = solver.check(*lits)
         if r == z3.sat:
@@ -1286,6 +1328,8 @@ def _dfs(
         d = len(signs)
         if d == k:
             leaves.append((signs, m))
+            if max_cubes is not None and len(leaves) > max_cubes:
+                raise TooManyCubes(len(leaves), max_cubes)
             continue
         guided: bool | None = None
         if m is not None:
@@ -1311,6 +1355,9 @@ def enumerate_cubes(
     fast_path: bool = True,
     nice: bool = True,
     total_timeout_ms: int | None = None,
+    budget: Budget | None = None,
+    phase: str = "enumerating abstract events",
+    max_cubes: int | None = None,
 ) -> CubeSet:
     """All sign vectors σ with ``domain ∧ ⋀ p_i^σi`` satisfiable (``unknown`` counts as satisfiable).
 
@@ -1318,6 +1365,9 @@ def enumerate_cubes(
     formulas, by name).  ``timeout_ms`` bounds each solver query; ``total_timeout_ms`` (optional) bounds
     the enumeration, after which open branches count as unknown.  ``fast_path`` allows the solver-free
     path for single-variable thresholds; ``nice`` simplifies witnesses (1/5 rather than 1717/8589).
+    ``budget`` (a :class:`bpc.compiler.budget.Budget`) is checked before every query and caps each
+    query's timeout by the time left; more than ``max_cubes`` feasible cubes raise
+    :class:`TooManyCubes` as soon as they are found.
     Results are cached on the formulas (structurally), so a repeated call returns the same object.
     """
     domain = list(domain)
@@ -1355,6 +1405,8 @@ def enumerate_cubes(
     if fast is not None:
         method = "threshold"
         name, cells = fast
+        if max_cubes is not None and len(cells) > max_cubes:
+            raise TooManyCubes(len(cells), max_cubes)
         for base, x in cells:
             env: Env = {_name(v): _default(v.sort()) for v in variables}
             env[name] = x
@@ -1367,11 +1419,14 @@ def enumerate_cubes(
         for b, a in zip(bs, atoms, strict=True):
             solver.add(b == a)
         deadline = None if total_timeout_ms is None else t0 + total_timeout_ms / 1000
-        raw, n_queries, reason = _dfs(solver, bs, deadline)
+        raw, n_queries, reason = _dfs(solver, bs, deadline, budget=budget, phase=phase, max_cubes=max_cubes,
+                                      timeout_ms=int(timeout_ms))
         checker = _CubeChecker(domain, atoms, variables)
         named = _named(variables)
         interior: _Interior | None = None
         for base, m in raw:
+            if budget is not None:
+                budget.check(phase)
             if m is None:
                 leaves.append((base, "unknown", {}, False))
                 continue
@@ -1405,7 +1460,8 @@ def enumerate_cubes(
         method=method,
         unknown_reason=reason,
     )
-    _cache_put(key, result, (domain, predicates, variables))
+    if not (budget is not None and result.any_unknown):  # an answer cut short by the budget is not kept
+        _cache_put(key, result, (domain, predicates, variables))
     return result
 
 
