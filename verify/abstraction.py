@@ -934,7 +934,7 @@ class _Alphabet:
     def request_ids(self, r: Request, sources: dict[str, int] | None = None) -> frozenset[int]:
         """Classes a request can produce; a computed payload maps the classes of its sources (the
         carried or modified events) to every target class z3 cannot rule out."""
-        base = self.ids(Match(r.event, r.fixed))
+        base = self.ids(Match(r.event, r.fixed, (), getattr(r, "guard", None)))
         if not r.computed:
             return base
         key = (r, tuple(sorted((sources or {}).items())))
@@ -1031,8 +1031,10 @@ def _expr_text(e: IExpr) -> str:
         return show(e.value)
     if isinstance(e, Op):
         a = [_expr_text(x) for x in e.args]
-        if e.op in COMPARE or e.op in ("+", "-", "*", "/", "%", "**", "and", "or"):
-            return f" {e.op} ".join(a) if e.op in COMPARE else "(" + f" {e.op} ".join(a) + ")"
+        if e.op in COMPARE:  # each side is a whole: no parentheses round it
+            return f" {e.op} ".join(_strip(x) for x in a)
+        if e.op in ("+", "-", "*", "/", "%", "**", "and", "or"):
+            return "(" + f" {e.op} ".join(a) + ")"
         if e.op == "neg":
             return "-" + a[0]
         if e.op == "not":
@@ -1082,20 +1084,21 @@ def _linear(p: z3.ExprRef) -> bool:
 
 
 def _group_detail(atoms: list[IExpr], groups: list[list[int]], bounds: list[int], gi: int, n_combos: int) -> str:
-    """Which guards make the classes: the predicates of the group that hit the bound, and the
-    product over independent groups."""
-    g = groups[gi]
-    shown = ", ".join(f"`{_expr_text(atoms[i])}`" for i in g[:3]) + (", ..." if len(g) > 3 else "")
+    """Which guards make the classes: the predicates (by group of shared fields) and the bound on
+    their product."""
     prod = n_combos
     for b in bounds:
         prod *= b
-    text = f"{len(groups)} independent group(s) of predicates, at most {_big(prod)} classes"
     if len(groups) > 1:
-        text += f"; the largest at group {gi + 1}: {shown}"
+        firsts = [atoms[g[0]] for g in groups]
+        shown = ", ".join(f"`{_expr_text(a)}`" for a in firsts[:3]) + (", ..." if len(firsts) > 3 else "")
+        text = f"{len(groups)} independent groups of predicates ({shown}) multiply to up to {_big(prod)} classes"
     else:
-        text += f": {shown}"
+        g = groups[gi]
+        shown = ", ".join(f"`{_expr_text(atoms[i])}`" for i in g[:3]) + (", ..." if len(g) > 3 else "")
+        text = f"{len(g)} predicates over shared fields ({shown}), up to {_big(prod)} classes"
     if n_combos > 1:
-        text += f"; times {n_combos:,} finite-field combinations"
+        text += f", counting {n_combos:,} combinations of its finite fields"
     return text
 
 
@@ -1103,12 +1106,25 @@ def _big(n: int) -> str:
     return f"{n:,}" if n < 10 ** 15 else f"about 2^{n.bit_length() - 1}"
 
 
+def _strip(text: str) -> str:
+    """``(x ** 2)`` -> ``x ** 2`` when the outer parentheses enclose the whole text."""
+    if not (text.startswith("(") and text.endswith(")")):
+        return text
+    depth = 0
+    for i, ch in enumerate(text):
+        depth += ch == "("
+        depth -= ch == ")"
+        if depth == 0 and i < len(text) - 1:
+            return text
+    return text[1:-1]
+
+
 def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...]) -> str:
     """A class as source-like text: one signed predicate each, the same text never twice."""
     parts: list[str] = []
     for atom, sign in zip(atoms, signs, strict=True):
         if sign or not (isinstance(atom, Op) and atom.op in _NEG):
-            text = _expr_text(atom) if sign else f"not {_expr_text(atom)}"
+            text = _strip(_expr_text(atom)) if sign else f"not {_expr_text(atom)}"
         else:
             text = _expr_text(Op(_NEG[atom.op], atom.args))
         if text not in parts:
