@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -35,7 +35,19 @@ from ..compiler.ir import (
     Require,
     evaluate,
 )
-from ..compiler.types import BoolT, EnumVal, IntT, RealT, Value, VecT, domain, domain_size, is_finite, is_wide, show
+from ..compiler.types import (
+    BoolT,
+    EnumVal,
+    IntT,
+    RealT,
+    Value,
+    VecT,
+    domain,
+    domain_size,
+    is_finite,
+    is_wide,
+    show,
+)
 from .cubes import Cube, CubeSet, TooManyCubes, enumerate_cubes, feasible_combinations, simplex
 from .tables import ModifierTable, ProductTables, ThreadTable, bitset, words
 
@@ -108,7 +120,7 @@ def _symbolic(t: object) -> bool:
 
 def _enumerated(t: object) -> bool:
     """Whether a field's values are enumerated (one abstract event per value)."""
-    return is_finite(t) and not is_wide(t)  # type: ignore[arg-type]
+    return is_finite(t) and not is_wide(t)
 
 
 def _real_leaves(e: IExpr, info: EventInfo) -> bool:
@@ -813,7 +825,7 @@ class _Alphabet:
                        sum(cs.seconds for _, cs in parts), "product",
                        next((cs.unknown_reason for _, cs in parts if cs.unknown_reason), None))
 
-    def _payload(self, info: EventInfo, w: dict[str, object]) -> dict[str, object]:
+    def _payload(self, info: EventInfo, w: Mapping[str, object]) -> dict[str, object]:
         return _witness_payload(info, w)
 
     def _verify(self, name: str, ea: EventAbstraction, ci: int, cube: Cube, fin: dict[str, Value]
@@ -873,7 +885,7 @@ class _Alphabet:
                     return None
 
             new = ctx.refine(value)
-            block = [v != _lit_z3(w[str(v.decl().name())]) for v in ea.variables.values()  # type: ignore[arg-type]
+            block = [v != _lit_z3(w[str(v.decl().name())]) for v in ea.variables.values()
                      if isinstance(w.get(str(v.decl().name())), int | Fraction)]
             if not new:
                 if not block:
@@ -1132,7 +1144,7 @@ def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...]) -> str:
     return ", ".join(parts)
 
 
-def _witness_payload(info: EventInfo, w: dict[str, Value]) -> dict[str, object]:
+def _witness_payload(info: EventInfo, w: Mapping[str, object]) -> dict[str, object]:
     out: dict[str, object] = {}
     for f in info.fields:
         t = f.type
