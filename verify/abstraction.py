@@ -483,6 +483,18 @@ def _real_fields(info: EventInfo) -> list[tuple[str, z3.ArithRef]]:
     return out
 
 
+def _fold_len(e: IExpr, info: EventInfo) -> IExpr:
+    """``len(o.lidar)`` as the vector's declared size (a constant z3 can use)."""
+    if isinstance(e, Op):
+        if e.op == "len" and len(e.args) == 1 and isinstance(e.args[0], EvField):
+            f = info.field(e.args[0].field)
+            if f is not None and isinstance(f.type, VecT):
+                return Lit(f.type.size)
+        args = tuple(_fold_len(a, info) for a in e.args)
+        return e if args == e.args else Op(e.op, args)
+    return e
+
+
 def _box(info: EventInfo) -> dict[str, tuple[Fraction | None, Fraction | None]]:
     """Each symbolic field's declared bounds (`lidar[3]` -> (0, 1))."""
     out: dict[str, tuple[Fraction | None, Fraction | None]] = {}
@@ -523,25 +535,28 @@ def _fields_symbolic(e: IExpr, info: EventInfo) -> bool:
     return isinstance(e, Lit)
 
 
-def _compounds(guards: list[IExpr], info: EventInfo, others: list[IExpr]) -> set[IExpr]:
-    """The guards used as ONE predicate: Boolean combinations of more than :data:`COMPOUND_LEAVES`
-    comparisons over symbolic fields, none of which occurs in any other guard or fixed value."""
-    leaves: dict[IExpr, list[IExpr]] = {}
+def _compounds(guards: list[IExpr], info: EventInfo, others: list[IExpr]) -> set[int]:
+    """The guards used as ONE predicate (by ``id``): Boolean combinations of more than
+    :data:`COMPOUND_LEAVES` comparisons over symbolic fields, none of which occurs in any other guard
+    or fixed value.  Why ids: guards are large frozen trees whose hash is recomputed on every call."""
+    big = [g for g in guards if isinstance(g, Op) and g.op in ("and", "or", "not")
+           and _leaf_count(g) > COMPOUND_LEAVES and not _has_local(g) and not _has_match(g)
+           and _fields_symbolic(g, info)]
+    if not big:
+        return set()
+    leaves: dict[int, list[IExpr]] = {}
     for g in guards:
         out: list[IExpr] = []
         _atoms(g, info, out)
-        leaves[g] = out
-    out_set: set[IExpr] = set()
-    for g in guards:
-        if not (isinstance(g, Op) and g.op in ("and", "or", "not")) or _has_local(g) or _has_match(g):
-            continue
-        if _leaf_count(g) <= COMPOUND_LEAVES or not _fields_symbolic(g, info):
-            continue
-        mine = set(leaves[g])
-        if any(mine & set(leaves[h]) for h in guards if h != g) or mine & set(others):
-            continue
-        out_set.add(g)
-    return out_set
+        leaves[id(g)] = out
+    chosen: set[int] = set()
+    for g in big:
+        mine = leaves[id(g)]
+        clash = any(h != g and any(x in mine for x in leaves[id(h)]) for h in guards) \
+            or any(x in mine for x in others)
+        if not clash:
+            chosen.update(id(h) for h in guards if h == g)
+    return chosen
 
 
 def _class_bound(k: int, d: int, linear: bool) -> int:
@@ -626,22 +641,28 @@ class _Alphabet:
         then fixed values of patterns, then of requests, then request guards)."""
         sym = {f.name for f in info.fields if _symbolic(f.type)}
         mine = [m for m in matches if m.event in (name, None)]
-        guards = list(dict.fromkeys(m.guard for m in mine if m.guard is not None))
+        seen: set[int] = set()   # guards are shared objects: dedupe by identity before hashing trees
+        guards_by_id: list[IExpr] = []
+        for m in mine:
+            if m.guard is not None and id(m.guard) not in seen:
+                seen.add(id(m.guard))
+                guards_by_id.append(m.guard)
         fixed_atoms: list[IExpr] = []
         for m in mine:
             fixed_atoms.extend(Op("==", (EvField(k), Lit(v))) for k, v in m.fixed if k in sym)
         for r in requests:
             if r.event == name:
                 fixed_atoms.extend(Op("==", (EvField(k), Lit(v))) for k, v in r.fixed if k in sym)
-        rguards = list(dict.fromkeys(g for r in requests if r.event == name
-                                     for g in [getattr(r, "guard", None)] if g is not None))
-        whole = _compounds(list(dict.fromkeys(guards + rguards)), info, fixed_atoms)
+        rguards = [g for r in requests if r.event == name for g in [getattr(r, "guard", None)] if g is not None]
+        whole = _compounds(guards_by_id + rguards, info, fixed_atoms) if sym else set()
         atoms: list[IExpr] = []
+        done: set[int] = set()
 
         def add(g: IExpr | None) -> None:
-            if g is None:
+            if g is None or id(g) in done:
                 return
-            if g in whole:
+            done.add(id(g))
+            if id(g) in whole:
                 if g not in atoms:
                     atoms.append(g)
             else:
@@ -650,15 +671,17 @@ class _Alphabet:
         for m in mine:
             add(m.guard)
             for k, v in m.fixed:
-                atom = Op("==", (EvField(k), Lit(v)))
-                if k in sym and atom not in atoms:
-                    atoms.append(atom)
+                if k in sym:
+                    atom = Op("==", (EvField(k), Lit(v)))
+                    if atom not in atoms:
+                        atoms.append(atom)
         for r in requests:
             if r.event == name:
                 for k, v in r.fixed:
-                    atom = Op("==", (EvField(k), Lit(v)))
-                    if k in sym and atom not in atoms:
-                        atoms.append(atom)
+                    if k in sym:
+                        atom = Op("==", (EvField(k), Lit(v)))
+                        if atom not in atoms:
+                            atoms.append(atom)
         for g in rguards:
             add(g)
         return atoms
@@ -731,7 +754,7 @@ class _Alphabet:
         preds: list[z3.BoolRef] = []
         for a in ea.atoms:
             try:
-                preds.append(to_z3(a, ea.variables, ctx=ctx))
+                preds.append(to_z3(_fold_len(a, info), ea.variables, ctx=ctx))
             except _NoZ3:
                 preds.append(z3.Bool(f"{name}.opaque{len(preds)}"))
                 self.imprecise.append(f"predicate `{_expr_text(a)}` on `{name}` is not in z3's fragment")
@@ -855,7 +878,7 @@ class _Alphabet:
         solver.add(*_domain(info, ea.variables))
         try:
             for atom, sgn in zip(ea.atoms, cube.signs, strict=True):
-                t = to_z3(atom, ea.variables, fixed=fin, ctx=ctx)
+                t = to_z3(_fold_len(atom, info), ea.variables, fixed=fin, ctx=ctx)
                 solver.add(t if sgn else z3.Not(t))
         except _NoZ3:
             return payload, False
@@ -876,6 +899,7 @@ class _Alphabet:
             cand = self._payload(info, w)
             full = {**fin, **cand}
             if _holds_all(ea.atoms, cube.signs, name, full):
+                _nicen_payload(ea.atoms, cube.signs, name, info, fin, cand)
                 return cand, True
 
             def value(e: IExpr, full: dict[str, object] = full) -> Value | None:
@@ -1071,6 +1095,36 @@ def _holds_all(atoms: list[IExpr], signs: tuple[bool, ...], name: str, payload: 
     return True
 
 
+def _nicen_payload(atoms: list[IExpr], signs: tuple[bool, ...], name: str, info: EventInfo,
+                   fin: dict[str, Value], payload: dict[str, object]) -> None:
+    """Simpler numbers for a checked witness (0.718282 -> 0.75), each kept only if every predicate
+    still has its sign on the shared evaluator.  Mutates ``payload``."""
+    from .cubes import _candidates
+
+    slots: list[tuple[str, int | None, bool]] = []
+    for f in info.fields:
+        if isinstance(f.type, RealT) or (isinstance(f.type, IntT) and _symbolic(f.type)):
+            slots.append((f.name, None, isinstance(f.type, IntT)))
+        elif isinstance(f.type, VecT):
+            slots.extend((f.name, k, False) for k in range(f.type.size))
+    for _ in range(2):
+        for fname, k, integral in slots:
+            cur = payload[fname] if k is None else payload[fname][k]  # type: ignore[index]
+            if isinstance(cur, bool) or not isinstance(cur, int | Fraction):
+                continue
+            for c in _candidates(cur, integral):
+                trial = dict(payload)
+                if k is None:
+                    trial[fname] = c
+                else:
+                    vec = list(payload[fname])  # type: ignore[call-overload]
+                    vec[k] = c
+                    trial[fname] = vec
+                if _holds_all(atoms, signs, name, {**fin, **trial}):
+                    payload.update(trial)
+                    break
+
+
 def _abstract_ops(atoms: list[IExpr]) -> set[str]:
     out: set[str] = set()
 
@@ -1144,17 +1198,26 @@ def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...]) -> str:
     return ", ".join(parts)
 
 
+def _simplest(lo: Fraction | int | None, hi: Fraction | int | None, integral: bool) -> Fraction | int:
+    """The value a field no predicate constrains gets: the simplest in its range (0 when inside)."""
+    from .cubes import _Interval, _simplest_in
+    iv = _Interval(None if lo is None else Fraction(lo), False, None if hi is None else Fraction(hi), False)
+    v = _simplest_in(iv, integral)
+    if v is None:
+        return Fraction(0) if not integral else 0
+    return int(v) if integral else Fraction(v)
+
+
 def _witness_payload(info: EventInfo, w: Mapping[str, object]) -> dict[str, object]:
     out: dict[str, object] = {}
     for f in info.fields:
         t = f.type
         if isinstance(t, RealT):
-            out[f.name] = w.get(f"{info.name}.{f.name}", t.lo if t.lo is not None else Fraction(0))
+            out[f.name] = w.get(f"{info.name}.{f.name}", _simplest(t.lo, t.hi, False))
         elif isinstance(t, VecT):
-            out[f.name] = [w.get(f"{info.name}.{f.name}[{k}]", t.lo if t.lo is not None else Fraction(0))
-                           for k in range(t.size)]
+            out[f.name] = [w.get(f"{info.name}.{f.name}[{k}]", _simplest(t.lo, t.hi, False)) for k in range(t.size)]
         elif isinstance(t, IntT) and _symbolic(t):
-            v = w.get(f"{info.name}.{f.name}", t.lo if t.lo is not None else 0)
+            v = w.get(f"{info.name}.{f.name}", _simplest(t.lo, t.hi, True))
             out[f.name] = int(v) if isinstance(v, int | Fraction) and Fraction(v).denominator == 1 else v
     return out
 
@@ -1187,8 +1250,12 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
         var = z3.Real(f"{out_ev}.{score}#{show(v)}")
         scores.append(var)
         vmap = {score: var}
-        preds = [to_z3(atom, vmap) for atom in ea.atoms]
-        dom = [var >= 0, var <= 1]
+        ctx = _Z3Ctx(f"{out_ev}#{show(v)}.", lambda a: _interval(a, {score: (Fraction(0), Fraction(1))}))
+        try:
+            preds = [to_z3(_fold_len(atom, ea.info), vmap, ctx=ctx) for atom in ea.atoms]
+        except _NoZ3:
+            return None  # a predicate on another field: no joint split, every combination stays possible
+        dom = [var >= 0, var <= 1, *ctx.facts]
         groups.append((dom, enumerate_cubes(dom, preds, timeout_ms=alpha.timeout_ms, variables=[var])))
     combos = feasible_combinations(groups, simplex(scores), timeout_ms=alpha.timeout_ms)
     out = []
@@ -1238,6 +1305,8 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
     rows: list[tuple[np.ndarray, np.ndarray, dict[int, list[int]], AState]] = []
     k = 0
     while k < len(keys):
+        if alpha.budget is not None:
+            alpha.budget.check(f"building the tables of `{a.name}`")
         s, kappa_t = keys[k]
         kappa = dict(kappa_t)
         st = a.states[1 if combos is not None and s >= 1 else s]
