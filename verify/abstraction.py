@@ -1075,7 +1075,9 @@ def _expr_text(e: IExpr) -> str:
             return "-" + a[0]
         if e.op == "not":
             return "not " + a[0]
-        return f"{e.op}(" + ", ".join(a) + ")"
+        if e.op == "if" and len(a) == 3:
+            return f"(if {_strip(a[0])} then {_strip(a[1])} else {_strip(a[2])})"  # as written
+        return f"{e.op}(" + ", ".join(_strip(x) for x in a) + ")"
     return str(e)
 
 
@@ -1174,7 +1176,7 @@ def _big(n: int) -> str:
 
 def _strip(text: str) -> str:
     """``(x ** 2)`` -> ``x ** 2`` when the outer parentheses enclose the whole text."""
-    if not (text.startswith("(") and text.endswith(")")):
+    if not (text.startswith("(") and text.endswith(")")) or text.startswith("(if "):
         return text
     depth = 0
     for i, ch in enumerate(text):
