@@ -9,6 +9,8 @@ import dataclasses
 from fractions import Fraction
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from bpc.compiler.budget import Budget, Exhausted
 from bpc.compiler.frontend import check_source
@@ -18,6 +20,8 @@ from bpc.compiler.types import DomainTooLarge, IntT, domain, domain_size, is_wid
 from bpc.verify import cubes as C
 from bpc.verify.abstraction import DEFAULT_MAX_CLASSES, Abstraction, _cube_text, abstract
 from bpc.verify.report import check_program
+
+SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 HEAD = """environment turtlebot
 enum Action { Forward, Left, Right }
@@ -264,4 +268,32 @@ def test_request_guard_maps_to_exactly_the_classes_inside() -> None:
     req_ids = {i for i in tap.ids if (ab.tables.threads[0].req[0, i // 64] >> (i % 64)) & 1}
     assert req_ids and all(Fraction(str(ab.events[i].witness["temp"])) <= 50 for i in req_ids)
     assert len(req_ids) < len(tap.ids)
+    assert_witnesses_in_class(ab)
+
+
+# ------------------------------------------------------------------------------------------ soundness
+
+TERMS = ["o.x", "o.y", "o.x * o.y", "o.x ** 2", "exp(o.x)", "exp(o.y) - exp(o.x)", "log(o.x + 1)",
+         "min(o.x, o.y)", "o.x + 2 * o.y", "o.i / 1000000", "o.i % 7"]
+CONSTS = ["0", "0.25", "0.5", "1", "1.5", "2"]
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.sampled_from(TERMS), st.sampled_from(["<", "<=", ">", ">=", "=="]),
+                          st.sampled_from(CONSTS)), min_size=1, max_size=4),
+       st.lists(st.tuples(st.fractions(0, 1, max_denominator=8), st.fractions(0, 1, max_denominator=8),
+                          st.integers(0, 10**9)), min_size=1, max_size=12))
+def test_every_payload_falls_in_a_class(guards: list[tuple[str, str, str]],
+                                        points: list[tuple[Fraction, Fraction, int]]) -> None:
+    """Soundness of the abstraction: the signs of the predicates at any concrete payload (on the
+    shared evaluator) are those of some abstract event, so no behaviour is lost."""
+    ab = abstract(rule_program("x: real 0..1, y: real 0..1, i: int 0..1000000000",
+                               *(f"{t} {op} {c}" for t, op, c in guards)))
+    ea = ab.per_event["Obs"]
+    assert ea.cubes is not None
+    feasible = {c.signs for c in ea.cubes.cubes}
+    for x, y, i in [*points, (Fraction(0), Fraction(0), 0), (Fraction(1), Fraction(1), 10**9)]:
+        payload = {"x": x, "y": y, "i": i}
+        signs = tuple(bool(evaluate(a, ("Obs", payload), lambda n: 0)) for a in ea.atoms)
+        assert signs in feasible, (payload, [str(a) for a in ea.atoms])
     assert_witnesses_in_class(ab)
