@@ -116,9 +116,10 @@ def is_numeric(t: Type) -> bool:
 DOMAIN_LIMIT = 1_000_000
 
 # An int *event field* with more values than this is abstracted by the predicates the program states
-# over it (z3 on integers, like real fields), not enumerated: one abstract event per value costs a
-# table column each, and 0..255 enumerates in well under a second (measured: 0..255 as a family is
-# 0.1 s of abstraction; 0..10^6 took 70 s and 1.5 GB).  Every smaller domain keeps today's counts.
+# over it (z3 on integers, like real fields), not enumerated.  Measured (abstraction alone, one request
+# and one wait): 0..255 enumerated is 8 ms and 256 abstract events, 0..4095 is 0.12 s and 4096, each a
+# column of every table the search scans; abstracted, any width is 3 classes in about 20-60 ms.  Every
+# domain up to 256 values keeps today's counts exactly.
 WIDE_INT = 256
 
 
