@@ -1033,6 +1033,10 @@ class _Alphabet:
                 raise _NoZ3(fname)  # a computed finite field: not followed
             solver.add(out_vars[fname] == to_z3_with(expr, resolve, ctx))
         solver.add(*ctx.facts)
+        if ctx.apps:
+            self.imprecise.append(f"request `{r}` computes its payload with "
+                                  + ", ".join(sorted({f"`{a.op}`" for a in ctx.apps.values()}))
+                                  + ": the classes it can produce are over-approximated by range and monotonicity facts")
         keep: set[int] = set()
         for c in base:
             f, _, _ = self.class_formula(c, "out")
@@ -1391,12 +1395,14 @@ def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None 
     split into more than ``budget.max_classes`` (default :data:`DEFAULT_MAX_CLASSES`) abstract events;
     a ``MemoryError`` (Python's or z3's) becomes the memory bound.
     """
+    if budget is not None and budget.max_memory:  # z3 fails with "out of memory" instead of the process dying
+        z3.set_param("memory_max_size", max(256, budget.max_memory >> 20))
     try:
         return _abstract(program, timeout_ms, budget)
     except MemoryError:
         raise memory_error("building the abstract events", budget) from None
     except z3.Z3Exception as e:
-        if "memory" in str(e).lower() or "model is not available" in str(e).lower():
+        if "memory" in str(e).lower():
             raise memory_error("building the abstract events", budget) from None
         raise
 
