@@ -274,7 +274,8 @@ def test_request_guard_maps_to_exactly_the_classes_inside() -> None:
 # ------------------------------------------------------------------------------------------ soundness
 
 TERMS = ["o.x", "o.y", "o.x * o.y", "o.x ** 2", "exp(o.x)", "exp(o.y) - exp(o.x)", "log(o.x + 1)",
-         "min(o.x, o.y)", "o.x + 2 * o.y", "o.i / 1000000", "o.i % 7"]
+         "min(o.x, o.y)", "o.x + 2 * o.y", "o.i / 1000000", "o.i % 7", "o.x ** 0.5", "o.y ** -2",
+         "o.x ** o.y"]
 CONSTS = ["0", "0.25", "0.5", "1", "1.5", "2"]
 
 
@@ -297,3 +298,16 @@ def test_every_payload_falls_in_a_class(guards: list[tuple[str, str, str]],
         signs = tuple(bool(evaluate(a, ("Obs", payload), lambda n: 0)) for a in ea.atoms)
         assert signs in feasible, (payload, [str(a) for a in ea.atoms])
     assert_witnesses_in_class(ab)
+
+
+@pytest.mark.parametrize("guard", ["o.x ** 0.5 > 0.9", "o.x ** o.y > 0.5", "o.x ** 20 > 0.5"])
+def test_powers_outside_the_fragment_get_checked_witnesses(guard: str) -> None:
+    ab = abstract(rule_program("x: real 0..1, y: real 0..1", guard))
+    assert ab.counts()["Obs"] == 2
+    assert not any(ab.events[i].unknown for i in ab.per_event["Obs"].ids)
+    assert_witnesses_in_class(ab)
+
+
+def test_power_range_facts_make_impossible_guards_dead() -> None:
+    ab = abstract(rule_program("x: real 0..1", "o.x ** 0.5 > 1.5"))
+    assert labels(ab, "Obs") == ["Obs(x ** 0.5 <= 1.5)"]

@@ -186,19 +186,48 @@ _ABSTRACTED = ("exp", "log", "**", "%")
 @dataclass
 class _App:
     op: str                 # "exp" | "log" | "**" | "%"
-    arg: IExpr | None       # the argument (exp, log) whose bounds give range facts
-    term: z3.ExprRef        # its z3 term (None-like for opaque applications)
+    arg: IExpr | None       # the argument whose value pins a monotone application (None: opaque)
+    term: z3.ExprRef        # its z3 term
     var: z3.ArithRef        # the fresh real standing for the application
+    family: object = None   # applications of one monotone function share a family (("**", c) per c)
+    incr: bool = True       # increasing (else decreasing) on its domain
+    fn: Callable[[Fraction], Fraction | None] | None = None   # the run-time function, None where it fails
+
+    def dom(self, t: z3.ExprRef) -> z3.BoolRef:
+        """Where the run-time function is defined and monotone (exp: everywhere; log: t > 0;
+        x ** c: t >= 0 for c > 0, t > 0 for c < 0)."""
+        if self.op == "exp":
+            return z3.BoolVal(True)
+        if self.op == "log" or (self.op == "**" and not self.incr):
+            return t > 0
+        return t >= 0
+
+    def inside(self, x: Fraction) -> bool:
+        if self.op == "exp":
+            return True
+        return x > 0 if self.op == "log" or not self.incr else x >= 0
+
+
+def _monotone_spec(op: str, args: tuple[IExpr, ...]) -> tuple[object, bool, Callable[[Fraction], Fraction | None]] | None:
+    """(family, increasing, run-time function) of a monotone application, None for an opaque one."""
+    if op in ("exp", "log"):
+        return op, True, lambda x: _runtime(op, (Lit(x),))
+    if op == "**" and isinstance(args[1], Lit) and not isinstance(args[1].value, bool) \
+            and isinstance(args[1].value, int | Fraction) and args[1].value != 0:
+        c = args[1].value
+        return ("**", Fraction(c)), c > 0, lambda x: _runtime("**", (Lit(x), Lit(c)))
+    return None
 
 
 class _Z3Ctx:
     """Translation state: applications outside z3's fragment become fresh reals with sound facts.
 
-    ``exp(t)`` and ``log(t)`` get the range of the run-time function (``compiler.check.apply_call``:
-    ``Fraction(math.exp(float(t)))``) over ``t``'s bounds, widened by one part in 2^40, and
-    monotonicity between applications of the same function; ``**`` with an exponent that is not a
-    small integer constant and ``%`` by a non-constant are uninterpreted.  Everything that rests on
-    them is checked afterwards on concrete witnesses (``_Alphabet._verify``).
+    A monotone function -- ``exp``, ``log`` and ``x ** c`` for a constant ``c`` that is not a small
+    integer -- gets the range of the run-time function (``compiler.check.apply_call`` /
+    ``apply_binop``, e.g. ``Fraction(math.exp(float(t)))``) over its argument's bounds, widened by
+    one part in 2^40, and monotonicity between applications of the same function, each only where
+    the run-time function is defined; other powers and ``%`` by a non-constant are uninterpreted.
+    Everything that rests on them is checked afterwards on concrete witnesses (``_Alphabet._verify``).
     """
 
     def __init__(self, prefix: str, bounds: Callable[[IExpr], tuple[Fraction | None, Fraction | None]] | None = None):
@@ -213,13 +242,17 @@ class _Z3Ctx:
         if hit is not None:
             return hit.var
         var = z3.Real(f"{self.prefix}{op}#{len(self.apps)}")
-        app = _App(op, args[0] if op in ("exp", "log") else None, terms[0], var)
-        if op in ("exp", "log"):
+        spec = _monotone_spec(op, args)
+        if spec is None:
+            app = _App(op, None, terms[0], var)
+        else:
+            family, incr, fn = spec
+            app = _App(op, args[0], terms[0], var, family, incr, fn)
             lo, hi = self.bounds(args[0]) if self.bounds is not None else (None, None)
-            self.facts.extend(_range_facts(op, var, terms[0], lo, hi))
+            self.facts.extend(_range_facts(app, lo, hi))
             for other in self.apps.values():
-                if other.op == op:
-                    self.facts.extend(_monotone(op, app, other))
+                if other.family == family:
+                    self.facts.extend(_monotone(app, other))
         self.apps[key] = app
         return var
 
@@ -228,64 +261,77 @@ class _Z3Ctx:
         pinned between such points, so the next model's value of it is closer to the real one)."""
         out: list[z3.BoolRef] = []
         for app in self.apps.values():
-            if app.arg is None:
+            if app.arg is None or app.fn is None:
                 continue
             t0 = payload_value(app.arg)
-            if t0 is None or isinstance(t0, bool) or not isinstance(t0, int | Fraction):
+            if t0 is None or isinstance(t0, bool) or not isinstance(t0, int | Fraction) or not app.inside(Fraction(t0)):
                 continue
-            v0 = _runtime(app.op, Fraction(t0))
+            v0 = app.fn(Fraction(t0))
             if v0 is None:
                 continue
-            c, v = _lit_z3(Fraction(t0)), _lit_z3(v0)
-            out.append(z3.Implies(_real(app.term) >= c, app.var >= v))
-            out.append(z3.Implies(_real(app.term) <= c, app.var <= v))
+            t, c = _real(app.term), _lit_z3(Fraction(t0))
+            d = app.dom(t)
+            lo, hi = _lit_z3(_down(v0)), _lit_z3(_up(v0))
+            if app.incr:
+                out += [z3.Implies(z3.And(d, t >= c), app.var >= lo), z3.Implies(z3.And(d, t <= c), app.var <= hi)]
+            else:
+                out += [z3.Implies(z3.And(d, t >= c), app.var <= hi), z3.Implies(z3.And(d, t <= c), app.var >= lo)]
         return out
 
 
 _SLACK = Fraction(1, 2 ** 40)
 
 
-def _runtime(op: str, x: Fraction) -> Fraction | None:
-    """The run-time value of ``exp``/``log`` at ``x`` (the shared evaluator), None where it raises."""
+def _down(v: Fraction) -> Fraction:
+    return v - abs(v) * _SLACK - _SLACK * _SLACK
+
+
+def _up(v: Fraction) -> Fraction:
+    return v + abs(v) * _SLACK + _SLACK * _SLACK
+
+
+def _runtime(op: str, args: tuple[IExpr, ...] | Fraction | None) -> Fraction | None:
+    """The run-time value of an application on the shared evaluator, None where it raises."""
+    if args is None:
+        return None
+    if isinstance(args, Fraction):
+        args = (Lit(args),)
     try:
-        v = evaluate(Op(op, (Lit(x),)), None, lambda n: 0)
-    except Exception:  # out of range at run time: no fact
+        v = evaluate(Op(op, args), None, lambda n: 0)
+    except Exception:  # out of range at run time (overflow, log of 0, a complex power): no fact
         return None
     return None if isinstance(v, bool) or not isinstance(v, int | Fraction) else Fraction(v)
 
 
-def _range_facts(op: str, var: z3.ArithRef, term: z3.ExprRef, lo: Fraction | None,
-                 hi: Fraction | None) -> list[z3.BoolRef]:
-    """Bounds of ``op(term)`` for ``term`` in [lo, hi], rounded outward (the run-time function is
-    monotone, so its values at the ends bound it)."""
+def _range_facts(app: _App, lo: Fraction | None, hi: Fraction | None) -> list[z3.BoolRef]:
+    """Bounds of the application for its argument in [lo, hi], rounded outward: a monotone function's
+    values at the ends bound it (where the run-time function is defined there)."""
+    assert app.fn is not None
+    t = _real(app.term)
+    d = app.dom(t)
     out: list[z3.BoolRef] = []
-    if op == "exp":
-        low = _runtime("exp", lo) if lo is not None and lo > -700 else None
-        out.append(var >= (_lit_z3(low * (1 - _SLACK)) if low is not None else z3.RealVal(0)))
-        high = _runtime("exp", hi) if hi is not None and hi < 700 else None
-        if high is not None:
-            out.append(var <= _lit_z3(high * (1 + _SLACK) + _SLACK))
-        elif hi is not None and hi < 700:  # pragma: no cover - exp of a representable number
-            pass
-    else:  # log: defined for positive arguments only; elsewhere the run time fails, no fact
-        t = _real(term)
-        if lo is not None and lo > 0:
-            low = _runtime("log", lo)
-            if low is not None:
-                out.append(var >= _lit_z3(low - abs(low) * _SLACK - _SLACK))
-        if hi is not None and hi > 0:
-            high = _runtime("log", hi)
-            if high is not None:
-                out.append(z3.Implies(t > 0, var <= _lit_z3(high + abs(high) * _SLACK + _SLACK)))
+    if app.op == "exp":
+        out.append(app.var >= 0)  # exp underflows to 0 at run time, never below
+    for end, is_lo in ((lo, True), (hi, False)):
+        if end is None or not app.inside(end):
+            continue
+        v = app.fn(end)
+        if v is None:
+            continue
+        if is_lo == app.incr:   # increasing from lo / decreasing to hi: a lower bound
+            out.append(z3.Implies(d, app.var >= _lit_z3(_down(v))))
+        else:
+            out.append(z3.Implies(d, app.var <= _lit_z3(_up(v))))
     return out
 
 
-def _monotone(op: str, a: _App, b: _App) -> list[z3.BoolRef]:
-    """``s <= t`` implies ``f(s) <= f(t)`` for both orders (log only on its domain)."""
+def _monotone(a: _App, b: _App) -> list[z3.BoolRef]:
+    """``s <= t`` implies ``f(s) <= f(t)`` (or ``>=`` when decreasing), both orders, on the domain."""
     s, t = _real(a.term), _real(b.term)
-    if op == "exp":
-        return [z3.Implies(s <= t, a.var <= b.var), z3.Implies(t <= s, b.var <= a.var)]
-    return [z3.Implies(z3.And(s > 0, s <= t), a.var <= b.var), z3.Implies(z3.And(t > 0, t <= s), b.var <= a.var)]
+    both = z3.And(a.dom(s), b.dom(t))
+    if a.incr:
+        return [z3.Implies(z3.And(both, s <= t), a.var <= b.var), z3.Implies(z3.And(both, t <= s), b.var <= a.var)]
+    return [z3.Implies(z3.And(both, s <= t), a.var >= b.var), z3.Implies(z3.And(both, t <= s), b.var >= a.var)]
 
 
 def _power(base: z3.ExprRef, n: int) -> z3.ExprRef:
@@ -403,10 +449,11 @@ def _interval(e: IExpr, box: dict[str, tuple[Fraction | None, Fraction | None]]
         return (max(flo) if flo else None), (None if len(fhi) < len(his) else max(fhi))
     if op in ("exp", "log"):
         lo, hi = iv[0]
-        vlo = _runtime(op, lo) if lo is not None and (op == "exp" and lo > -700 or op == "log" and lo > 0) else None
-        vhi = _runtime(op, hi) if hi is not None and (op == "exp" and hi < 700 or op == "log" and hi > 0) else None
-        return (None if vlo is None else vlo - abs(vlo) * _SLACK - _SLACK,
-                None if vhi is None else vhi + abs(vhi) * _SLACK + _SLACK)
+        vlo = _runtime(op, lo) if lo is not None and (op == "exp" or lo > 0) else None
+        vhi = _runtime(op, hi) if hi is not None and (op == "exp" or hi > 0) else None
+        if vlo is None and op == "exp":
+            vlo = Fraction(0)
+        return (None if vlo is None else _down(vlo)), (None if vhi is None else _up(vhi))
     return None, None
 
 
@@ -916,7 +963,11 @@ class _Alphabet:
                     return payload, False
                 solver.add(z3.Or(*block))  # a rational point on an irrational boundary: try another
             solver.add(*new)
-        return payload, False
+        found = _grid_search(ea, cube.signs, name, fin, payload)
+        if found is None:
+            return payload, False
+        _nicen_payload(ea.atoms, cube.signs, name, info, fin, found)
+        return found, True
 
     def _add(self, ea: EventAbstraction, a: AbstractEvent) -> None:
         self.events.append(a)
@@ -1129,6 +1180,54 @@ def _nicen_payload(atoms: list[IExpr], signs: tuple[bool, ...], name: str, info:
                 if _holds_all(atoms, signs, name, {**fin, **trial}):
                     payload.update(trial)
                     break
+
+
+def _grid_search(ea: EventAbstraction, signs: tuple[bool, ...], name: str, fin: dict[str, Value],
+                 payload: dict[str, object], limit: int = 512) -> dict[str, object] | None:
+    """A payload inside the class among simple points of the fields the predicates read (ends,
+    0, 1, halves, quarters, tenths of each range), at most ``limit`` tried.  Why: for an
+    uninterpreted application (``x ** y``) z3's models say nothing about the real value."""
+    used: list[str] = []
+
+    def walk(e: IExpr) -> None:
+        if isinstance(e, EvField):
+            key = e.field + (f"[{e.index}]" if e.index is not None else "")
+            if key in ea.variables and key not in used:
+                used.append(key)
+        elif isinstance(e, Op):
+            for a in e.args:
+                walk(a)
+    for a in ea.atoms:
+        walk(a)
+    if not used:
+        return None
+    box = _box(ea.info)
+    options: list[list[Fraction | int]] = []
+    for key in used:
+        lo, hi = box.get(key, (None, None))
+        integral = z3.is_int(ea.variables[key])
+        cand: list[Fraction] = [Fraction(0), Fraction(1), Fraction(-1)]
+        if lo is not None and hi is not None:
+            cand += [lo + (hi - lo) * Fraction(k, 20) for k in range(21)]
+        cand += [c for c in (lo, hi) if c is not None]
+        vals = [c for c in dict.fromkeys(cand) if (lo is None or c >= lo) and (hi is None or c <= hi)
+                and (not integral or c.denominator == 1)]
+        options.append([int(v) if integral else v for v in vals])
+    per = max(2, int(limit ** (1 / len(used))))
+    options = [o[:: max(1, len(o) // per)] if len(o) > per else o for o in options]
+    for n, combo in enumerate(itertools.product(*options)):
+        if n >= limit:
+            break
+        trial = {k: (list(v) if isinstance(v, list) else v) for k, v in payload.items()}
+        for key, v in zip(used, combo, strict=True):
+            if "[" in key:
+                fname, idx = key[:-1].split("[")
+                trial[fname][int(idx)] = v  # type: ignore[index]
+            else:
+                trial[key] = v
+        if _holds_all(ea.atoms, signs, name, {**fin, **trial}):
+            return trial
+    return None
 
 
 def _abstract_ops(atoms: list[IExpr]) -> set[str]:
