@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bpc.compiler.budget import Budget, Exhausted
+from bpc.compiler.check import FoldError
 from bpc.compiler.frontend import check_source
 from bpc.compiler.ir import EvField, Lit, Match, Op, Program, Request, evaluate
 from bpc.compiler.lower import lower
@@ -295,7 +296,10 @@ def test_every_payload_falls_in_a_class(guards: list[tuple[str, str, str]],
     feasible = {c.signs for c in ea.cubes.cubes}
     for x, y, i in [*points, (Fraction(0), Fraction(0), 0), (Fraction(1), Fraction(1), 10**9)]:
         payload = {"x": x, "y": y, "i": i}
-        signs = tuple(bool(evaluate(a, ("Obs", payload), lambda n: 0)) for a in ea.atoms)
+        try:
+            signs = tuple(bool(evaluate(a, ("Obs", payload), lambda n: 0)) for a in ea.atoms)
+        except FoldError:  # the run time fails on this payload (0 ** -2): not an event
+            continue
         assert signs in feasible, (payload, [str(a) for a in ea.atoms])
     assert_witnesses_in_class(ab)
 

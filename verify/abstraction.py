@@ -941,8 +941,12 @@ class _Alphabet:
             m = solver.model()
             w: dict[str, object] = {}
             for v in ea.variables.values():
-                val, _exact = _value_of(m.eval(v, model_completion=True))
+                val, exact = _value_of(m.eval(v, model_completion=True))
+                if not exact or (isinstance(val, Fraction) and val.denominator.bit_length() > 512):
+                    break  # the refinement is producing unwieldy numbers: stop and search a grid
                 w[str(v.decl().name())] = val
+            if len(w) < len(ea.variables):
+                break
             cand = self._payload(info, w)
             full = {**fin, **cand}
             if _holds_all(ea.atoms, cube.signs, name, full):

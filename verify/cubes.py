@@ -648,7 +648,10 @@ def _value_of(val: z3.ExprRef) -> tuple[Value, bool]:
     if z3.is_int_value(val):
         return val.as_long(), True
     if z3.is_rational_value(val):
-        return Fraction(val.numerator_as_long(), val.denominator_as_long()), True
+        try:
+            return Fraction(val.numerator_as_long(), val.denominator_as_long()), True
+        except ValueError:  # thousands of digits (past Python's int-string limit): an approximation
+            return Fraction(val.as_decimal(30).rstrip("?")), False
     if z3.is_algebraic_value(val):
         a = val.approx(12)
         return Fraction(a.numerator_as_long(), a.denominator_as_long()), False
