@@ -88,7 +88,7 @@ scenario B {{ wait Pick(7) }}
 def test_wide_int_split_by_the_constants(hi: str) -> None:
     ab = abstract(program(PICK.format(hi=hi)))
     assert ab.counts() == {"Pick": 3}
-    assert sorted(labels(ab, "Pick")) == ["Pick(i != 3, i != 7)", "Pick(i != 3, i == 7)", "Pick(i == 3, i != 7)"]
+    assert sorted(labels(ab, "Pick")) == ["Pick(i != 3, i != 7)", "Pick(i == 3)", "Pick(i == 7)"]
     wits = sorted(int(str(ab.events[i].witness["i"])) for i in ab.per_event["Pick"].ids)
     assert wits[1:] == [3, 7] and wits[0] not in (3, 7)
     assert_witnesses_in_class(ab)
@@ -119,7 +119,7 @@ scenario B { wait Pick as p if p.i > 100
     rep = check_program(check_source(src, "t.bp"))
     assert [v["kind"] for v in rep.violations] == ["assertion"]
     ab = abstract(program(src))
-    assert "Pick(i != 3, i == 500, i > 100)" in labels(ab, "Pick")
+    assert "Pick(i == 500, i > 100)" in labels(ab, "Pick")
     assert_witnesses_in_class(ab)
 
 
@@ -170,6 +170,9 @@ def test_labels_print_operators_as_source_and_never_repeat() -> None:
     x = EvField("x")
     same = [Op("<", (x, Lit(Fraction(1, 5)))), Op("<", (EvField("x", None, "o"), Lit(Fraction(1, 5))))]
     assert _cube_text(same, (True, True)) == "x < 0.2"
+    eqs = [Op("==", (x, Lit(k))) for k in range(5)]
+    assert _cube_text(eqs, (False, False, True, False, False)) == "x == 2"
+    assert _cube_text(eqs, (False,) * 5) == "x not in {0, 1, 2, ...} (5 values)"
 
 
 # ------------------------------------------------------------------------------------------ bounds

@@ -18,7 +18,8 @@ import numpy as np
 import z3
 
 from ..compiler.budget import Budget, Exhausted, memory_error
-from ..compiler.check import EventInfo
+from ..compiler.check import EventInfo, apply_binop
+from ..compiler.diagnostics import Span
 from ..compiler.ir import (
     AState,
     Automaton,
@@ -88,6 +89,7 @@ class EventAbstraction:
     abstracted: bool = False                   # some predicate uses exp/log/... through facts only
     groups: list[list[int]] = field(default_factory=list)   # atom indices that share variables
     app_vars: list[z3.ArithRef] = field(default_factory=list)  # the fresh reals of abstracted applications
+    index: dict[IExpr, int] = field(default_factory=dict)    # atom -> its position (why: O(1) lookups)
 
 
 @dataclass
@@ -630,8 +632,10 @@ def _eval3(e: IExpr, ev: EventAbstraction, finite: dict[str, Value], signs: tupl
         return None
     if isinstance(e, IsMatch):
         return ctx.contains(e.match, ev.info.name, finite, signs)
-    if e in ev.atoms and signs is not None:
-        return signs[ev.atoms.index(e)]
+    if signs is not None and isinstance(e, Op):
+        k = ev.index.get(e)
+        if k is not None:
+            return signs[k]
     if e.op == "not":
         v = _eval3(e.args[0], ev, finite, signs, ctx)
         return None if v is None else not v
@@ -755,11 +759,13 @@ class _Alphabet:
                                      + f" have {n_combos:,} value combinations")
             if ea.variables:
                 ea.atoms = self._collect(name, info, matches, requests)
+                ea.index = {a: i for i, a in enumerate(ea.atoms)}
                 ea.cubes = self._enumerate(name, info, ea, n_combos)
                 self.unknown = self.unknown or ea.cubes.any_unknown
             combos = list(itertools.product(*(domain(f.type) for f in finite_fields)))
             verified: dict[tuple[int, tuple[tuple[str, Value], ...]], tuple[dict[str, object], bool] | None] = {}
             reads_finite = any(not _fields_symbolic(a, info) for a in ea.atoms)
+            texts = _atom_texts(ea.atoms)
             for combo in combos:
                 self._check(phase)
                 fin = tuple((f.name, v) for f, v in zip(finite_fields, combo, strict=True))
@@ -775,7 +781,7 @@ class _Alphabet:
                     if got is None:  # proven empty for these finite values: no abstract event
                         continue
                     payload, ok = got
-                    desc = _cube_text(ea.atoms, cube.signs)
+                    desc = _cube_text(ea.atoms, cube.signs, texts)
                     head = ", ".join(show(v) for v in combo)
                     inner = f"{head}{'; ' if head and desc else ''}{desc}"
                     label = f"{name}({inner})" if inner else name
@@ -992,7 +998,8 @@ class _Alphabet:
                     return False
             else:
                 atom = Op("==", (EvField(k), Lit(v)))
-                if signs is not None and atom in ea.atoms and not signs[ea.atoms.index(atom)]:
+                k_ = ea.index.get(atom)
+                if signs is not None and k_ is not None and not signs[k_]:
                     return False
         if m.guard is None:
             return True
@@ -1140,15 +1147,24 @@ def _expr_text(e: IExpr) -> str:
     return str(e)
 
 
+_SPAN = Span("<abstraction>", 0, 0, 0, 0)
+
+
 def _no_local(n: str) -> Value:
     raise KeyError(n)
 
 
 def _holds_all(atoms: list[IExpr], signs: tuple[bool, ...], name: str, payload: dict[str, object]) -> bool:
     """Whether every predicate has its sign at a concrete payload, on the shared evaluator."""
+    event = (name, payload)
     for atom, sgn in zip(atoms, signs, strict=True):
         try:
-            v = evaluate(atom, (name, payload), _no_local)
+            if isinstance(atom, Op) and len(atom.args) == 2 and isinstance(atom.args[1], Lit) \
+                    and isinstance(atom.args[0], EvField) and atom.args[0].index is None:
+                # `field op constant`: the same apply_binop evaluate would reach, without its recursion
+                v = apply_binop(atom.op, payload[atom.args[0].field], atom.args[1].value, _SPAN)  # type: ignore[arg-type]
+            else:
+                v = evaluate(atom, event, _no_local)
         except Exception:
             return False
         if bool(v) != sgn:
@@ -1294,15 +1310,54 @@ def _strip(text: str) -> str:
     return text[1:-1]
 
 
-def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...]) -> str:
-    """A class as source-like text: one signed predicate each, the same text never twice."""
-    parts: list[str] = []
-    for atom, sign in zip(atoms, signs, strict=True):
-        if sign or not (isinstance(atom, Op) and atom.op in _NEG):
-            text = _strip(_expr_text(atom)) if sign else f"not {_expr_text(atom)}"
+@dataclass(frozen=True)
+class _AtomText:
+    pos: str                 # the predicate as written
+    neg: str                 # its negation
+    eq_lhs: str | None       # for `term == constant`: the term's text
+    eq_val: str = ""         # and the constant's
+
+
+def _atom_texts(atoms: list[IExpr]) -> list[_AtomText]:
+    out = []
+    for atom in atoms:
+        pos = _strip(_expr_text(atom))
+        neg = _expr_text(Op(_NEG[atom.op], atom.args)) if isinstance(atom, Op) and atom.op in _NEG \
+            else f"not {_expr_text(atom)}"
+        if isinstance(atom, Op) and atom.op == "==" and len(atom.args) == 2 and isinstance(atom.args[1], Lit):
+            out.append(_AtomText(pos, neg, _strip(_expr_text(atom.args[0])), _expr_text(atom.args[1])))
         else:
-            text = _expr_text(Op(_NEG[atom.op], atom.args))
-        if text not in parts:
+            out.append(_AtomText(pos, neg, None))
+    return out
+
+
+def _cube_text(atoms: list[IExpr], signs: tuple[bool, ...], texts: list[_AtomText] | None = None) -> str:
+    """A class as source-like text: one signed predicate each, the same text never twice.  Where a
+    term equals a constant (`i == 500`), its `!=` literals are implied and left out; more than three
+    `!=` on one term read `i not in {0, 1, 2, ...} (299 values)` (why: a template over a wide int
+    requests one value per instance)."""
+    ts = texts if texts is not None else _atom_texts(atoms)
+    pos_eq = {t.eq_lhs for t, s in zip(ts, signs, strict=True) if s and t.eq_lhs is not None}
+    neg_eq: dict[str, list[str]] = {}
+    for t, s in zip(ts, signs, strict=True):
+        if not s and t.eq_lhs is not None:
+            neg_eq.setdefault(t.eq_lhs, []).append(t.eq_val)
+    parts: list[str] = []
+    seen: set[str] = set()
+    for t, s in zip(ts, signs, strict=True):
+        if not s and t.eq_lhs is not None:
+            if t.eq_lhs in pos_eq:
+                continue
+            vals = neg_eq[t.eq_lhs]
+            if len(vals) > 3:
+                text = f"{t.eq_lhs} not in {{{', '.join(vals[:3])}, ...}} ({len(vals)} values)"
+                if text not in seen:
+                    seen.add(text)
+                    parts.append(text)
+                continue
+        text = t.pos if s else t.neg
+        if text not in seen:
+            seen.add(text)
             parts.append(text)
     return ", ".join(parts)
 

@@ -741,9 +741,11 @@ def _is_value(e: z3.ExprRef) -> bool:
 def _describe(texts: Sequence[tuple[str, str]], signs: Sequence[bool]) -> str:
     """Conjunction text from per-predicate ``(negated text, positive text)`` pairs, duplicates dropped."""
     parts: list[str] = []
+    seen: set[str] = set()
     for (neg, pos), s in zip(texts, signs, strict=True):
         t = pos if s else neg
-        if t not in parts:
+        if t not in seen:
+            seen.add(t)
             parts.append(t)
     return " ∧ ".join(parts) if parts else "⊤"
 
