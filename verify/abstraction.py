@@ -1162,7 +1162,7 @@ def _holds_all(atoms: list[IExpr], signs: tuple[bool, ...], name: str, payload: 
             if isinstance(atom, Op) and len(atom.args) == 2 and isinstance(atom.args[1], Lit) \
                     and isinstance(atom.args[0], EvField) and atom.args[0].index is None:
                 # `field op constant`: the same apply_binop evaluate would reach, without its recursion
-                v = apply_binop(atom.op, payload[atom.args[0].field], atom.args[1].value, _SPAN)  # type: ignore[arg-type]
+                v = apply_binop(atom.op, payload[atom.args[0].field], atom.args[1].value, _SPAN)
             else:
                 v = evaluate(atom, event, _no_local)
         except Exception:
