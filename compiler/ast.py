@@ -174,6 +174,17 @@ class SyncPoint:
     span: Span
     request_span: Span | None = None
     block_span: Span | None = None
+    #: `request P as x if g` / `block P as x if g`: the guard of each request / block pattern (parallel to
+    #: ``requests`` / ``blocks``; empty when none is guarded).  The guard names the candidate event by the
+    #: sync point's `as` name.
+    request_guards: tuple[Expr | None, ...] = ()
+    block_guards: tuple[Expr | None, ...] = ()
+
+    def request_guard(self, i: int) -> Expr | None:
+        return self.request_guards[i] if i < len(self.request_guards) else None
+
+    def block_guard(self, i: int) -> Expr | None:
+        return self.block_guards[i] if i < len(self.block_guards) else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -401,10 +412,20 @@ class DnnDecl:
     output_spans: tuple[Span, ...]
 
 
-Decl = Union[Environment, Const, Strategy, EnumDecl, EventDecl, SetDecl, ScenarioDecl, RuleDecl, DnnDecl]
+@dataclass(frozen=True, slots=True)
+class Import:
+    """`import "lib/rules.bp"`: the path as written (relative to the importing file)."""
+
+    path: str
+    span: Span
+    path_span: Span
+
+
+Decl = Union[Import, Environment, Const, Strategy, EnumDecl, EventDecl, SetDecl, ScenarioDecl, RuleDecl, DnnDecl]
 
 
 @dataclass(frozen=True, slots=True)
 class Module:
     file: str
     decls: tuple[Decl, ...]
+    files: tuple[str, ...] = ()        # every file whose declarations joined (imports resolved), main first

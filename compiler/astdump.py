@@ -124,11 +124,20 @@ def _sync(out: _Out, depth: int, p: A.SyncPoint) -> None:
         head += " hot"
     out.emit(depth, head)
     if p.requests:
-        out.emit(depth + 1, "request " + patterns(p.requests) + (" replay" if p.replay else ""))
+        if p.request_guards:
+            for i, r in enumerate(p.requests):
+                out.emit(depth + 1, "request " + patterns((r,)) + (" replay" if p.replay else "")
+                         + _guard(p.request_guard(i)))
+        else:
+            out.emit(depth + 1, "request " + patterns(p.requests) + (" replay" if p.replay else ""))
     for w in p.waits:
         out.emit(depth + 1, "wait " + patterns(w.patterns) + _guard(w.guard))
     if p.blocks:
-        out.emit(depth + 1, "block " + patterns(p.blocks))
+        if p.block_guards:
+            for i, b in enumerate(p.blocks):
+                out.emit(depth + 1, "block " + patterns((b,)) + _guard(p.block_guard(i)))
+        else:
+            out.emit(depth + 1, "block " + patterns(p.blocks))
 
 
 def _stmts(out: _Out, depth: int, body: Iterable[A.Stmt]) -> None:
@@ -201,7 +210,9 @@ def _params(ps: tuple[A.Param, ...]) -> str:
 
 
 def _decl(out: _Out, d: A.Decl) -> None:
-    if isinstance(d, A.Environment):
+    if isinstance(d, A.Import):
+        out.emit(0, f'import "{d.path}"')
+    elif isinstance(d, A.Environment):
         out.emit(0, f"environment {d.name}")
     elif isinstance(d, A.Const):
         out.emit(0, f"const {d.name} = {expr(d.value)}")

@@ -91,6 +91,7 @@ class Checked:
     environment: str | None
     warnings: tuple[Diagnostic, ...] = ()
     overrides: Mapping[str, Value] = field(default_factory=dict)
+    sources: Mapping[str, str] = field(default_factory=dict)     # file name -> text of every file read
 
     @property
     def dnn_outputs(self) -> frozenset[str]:
@@ -1189,21 +1190,39 @@ class Checker:
         inner = scope
         if p.binder is not None:
             inner = scope.child()
+        requested: list[list[str]] = []
         for r in p.requests:
-            names.extend(self.check_request(r, scope, p.replay))
+            requested.append(self.check_request(r, scope, p.replay))
+            names.extend(requested[-1])
         for w in p.waits:
             names.extend(self.check_patterns(w.patterns, scope, "wait") or ["*"])
+        # a request's or a block's guard names the candidate event (of that clause) by the `as` name
+        for i, r in enumerate(p.requests):
+            g = p.request_guard(i)
+            if g is not None:
+                self.check_bool(g, self._guard_scope(scope, p, requested[i]), "a `request` guard")
+        for i, b in enumerate(p.blocks):
+            g = p.block_guard(i)
+            if g is not None:
+                evs = self.names_of(b) if isinstance(b, A.EventPattern) else []
+                self.check_bool(g, self._guard_scope(scope, p, evs), "a `block` guard")
         if p.binder is not None:
             evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
             inner.names[p.binder] = Binding("event", EventT(evs), p.span)
             scope.names[p.binder] = Binding("event", EventT(evs), p.span)
         for w in p.waits:
             self.check_bool(w.guard, inner, "a `wait` guard")
-        self.check_blocks(p.blocks, inner)
+        self.check_blocks(p.blocks, scope)
         if p.priority is not None:
             self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
         if p.replay and not p.requests:
             self.err("replay", "`replay` only follows `request`", p.span)
+
+    def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: list[str]) -> Scope:
+        inner = scope.child()
+        if p.binder is not None:
+            inner.names[p.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), p.span)
+        return inner
 
     def check_request(self, r: A.EventPattern, scope: Scope, replay: bool) -> list[str]:
         names = self.check_event_pattern(r, scope, "request")

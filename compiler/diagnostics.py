@@ -80,6 +80,8 @@ class CompileError(Exception):
 
     def __init__(self, diagnostics: Iterable[Diagnostic]):
         self.diagnostics = tuple(diagnostics)
+        #: file name -> text of every file read before the error (the front end fills it): for quoting
+        self.sources: dict[str, str] = {}
         first = self.diagnostics[0] if self.diagnostics else None
         super().__init__(f"{first.span}: {first.message}" if first else "compile error")
 

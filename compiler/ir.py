@@ -107,10 +107,14 @@ class Request:
     fixed: tuple[tuple[str, Value], ...] = ()
     computed: tuple[tuple[str, IExpr], ...] = ()
     replay: bool = False
+    #: `request E as e if g`: only the payloads satisfying ``g`` are requested (``g`` names the candidate
+    #: event through ``EvField(var="e")``; finite locals are already substituted).  None: every payload.
+    guard: IExpr | None = None
 
     def __str__(self) -> str:
         parts = [f"{k}={show(v)}" for k, v in self.fixed] + [f"{k}={e}" for k, e in self.computed]
-        return self.event + (f"({', '.join(parts)})" if parts else "") + (" replay" if self.replay else "")
+        return (self.event + (f"({', '.join(parts)})" if parts else "") + (" replay" if self.replay else "")
+                + (f" if {self.guard}" if self.guard is not None else ""))
 
 
 @dataclass(frozen=True, slots=True)

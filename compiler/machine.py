@@ -44,10 +44,20 @@ from .ir import (
     SetLocal,
     Step,
 )
-from .types import EventT, IntT, Type, Value, contains, domain, is_finite, show
+from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 200_000        # local states of one automaton
+EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
+
+
+def domain_size(t: Type) -> int:
+    """How many values a finite type has, without listing them."""
+    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        return max(0, t.hi - t.lo + 1)
+    if isinstance(t, EnumT):
+        return len(t.members)
+    return 2 if isinstance(t, BoolT) else 1
 
 
 class _Unknown:
@@ -97,6 +107,15 @@ class SyncSpec:
     request_span: Span | None
     block_span: Span | None
     name: str | None = None          # the state's name in state form
+    request_guards: tuple[A.Expr | None, ...] = ()     # parallel to requests (empty: none guarded)
+    block_guards: tuple[A.Expr | None, ...] = ()       # parallel to blocks
+    binder: str | None = None        # the `as` name the guards use for the candidate event
+
+    def request_guard(self, i: int) -> A.Expr | None:
+        return self.request_guards[i] if i < len(self.request_guards) else None
+
+    def block_guard(self, i: int) -> A.Expr | None:
+        return self.block_guards[i] if i < len(self.block_guards) else None
 
 
 @dataclass(frozen=True)
@@ -135,10 +154,11 @@ class Flattener:
         if isinstance(s, A.Sync):
             p = s.point
             at = len(self.code)
-            clauses = [Clause((r,), None, p.binder, at + 1, r.span) for r in p.requests]
+            clauses = [Clause((r,), p.request_guard(i), p.binder, at + 1, r.span) for i, r in enumerate(p.requests)]
             clauses += [Clause(w.patterns, w.guard, p.binder, at + 1, w.span) for w in p.waits]
             self.emit(Ins("sync", SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
-                                           p.span, p.request_span, p.block_span), span=p.span))
+                                           p.span, p.request_span, p.block_span, None, p.request_guards,
+                                           p.block_guards, p.binder), span=p.span))
         elif isinstance(s, A.VarDecl):
             self.emit(Ins("assign", s.name, s.init, span=s.span))
         elif isinstance(s, A.Assign):
@@ -208,12 +228,22 @@ class Flattener:
                 pending.append((self.emit(Ins("jump", None, span=on.span)), on.target))
                 clauses.append(Clause(on.patterns, on.guard, on.binder, cont, on.span))
             reqs = tuple(r for p in st.points for r in p.requests)
+            rguards = tuple(p.request_guard(i) for p in st.points for i in range(len(p.requests)))
             blocks = tuple(b for p in st.points for b in p.blocks)
+            bguards = tuple(p.block_guard(i) for p in st.points for i in range(len(p.blocks)))
             prio = next((p.priority for p in st.points if p.priority is not None), None)
+            binders = [p.binder for p in st.points if p.binder]
+            if len(set(binders)) > 1:
+                self.ctx.diags.append(error("duplicate-clause", f"state `{st.name}` names its candidate events "
+                                            "with two `as` names", st.name_span,
+                                            help=f"use one name in every guard of the state, e.g. `as {binders[0]}`"))
             self.patch(at, Ins("sync", SyncSpec(
                 reqs, any(p.replay for p in st.points), blocks, tuple(clauses), any(p.hot for p in st.points), prio,
                 st.modifies, st.span, next((p.request_span for p in st.points if p.request_span), None),
-                next((p.block_span for p in st.points if p.block_span), None), st.name), span=st.span))
+                next((p.block_span for p in st.points if p.block_span), None), st.name,
+                rguards if any(g is not None for g in rguards) else (),
+                bguards if any(g is not None for g in bguards) else (),
+                binders[0] if binders else None), span=st.span))
         for at, target in pending:
             self.patch(at, Ins("jump", entry[target], span=self.code[at].span))
         first = decl.states[0].name
@@ -282,6 +312,7 @@ def liveness(code: list[Ins]) -> list[set[str]]:
                 binders = {c.binder for c in spec.clauses if c.binder}
                 own = reads((spec.requests, spec.blocks, spec.priority, spec.modifies,
                              tuple((c.patterns, c.guard) for c in spec.clauses)))
+                own |= reads((spec.request_guards, spec.block_guards)) - ({spec.binder} if spec.binder else set())
                 new = (out - binders) | (own - binders)
             else:
                 new = out
@@ -518,9 +549,15 @@ class Machine:
         spec = ins.a
         assert isinstance(spec, SyncSpec)
         reqs: list[Request] = []
-        for r in spec.requests:
-            reqs.extend(self.request(r, env, spec.replay))
-        blocks = [self.subst_match(m, env) for m in self.patterns(spec.blocks, None)]
+        for i, r in enumerate(spec.requests):
+            reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
+        blocks: list[Match] = []
+        for i, b in enumerate(spec.blocks):
+            g = spec.block_guard(i)
+            for m in self.patterns((b,), spec.binder if g is not None else None, g):
+                m = self.subst_match(m, env)
+                if not (isinstance(m.guard, Lit) and m.guard.value is False):
+                    blocks.append(m)
         edges: list[Edge] = []
         for cl in spec.clauses:
             self.clause_seen.add(cl.span)
@@ -576,17 +613,59 @@ class Machine:
                  if k in self.live[pc] and v is not UNKNOWN and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
-    def request(self, r: A.EventPattern, env: dict[str, object], replay: bool) -> list[Request]:
-        from .lower import pattern_args
+    def request(self, r: A.EventPattern, env: dict[str, object], replay: bool, guard: A.Expr | None = None,
+                binder: str | None = None) -> list[Request]:
+        """The requests of one pattern.  A guarded request of a family event with a small domain is
+        expanded into the members that satisfy the guard; otherwise the guard stays on the Request."""
+        from .lower import _bind, pattern_args
 
         ck = self.ctx.checked
+        g: IExpr | None = None
+        if guard is not None:
+            g = subst(_bind(self.expr(guard), binder), env, None, None)
+            if isinstance(g, Lit):
+                if not g.value:
+                    return []
+                g = None
         if r.name not in ck.events:
-            return [Request(m.event, m.fixed, (), replay) for m in self.patterns((r,), None) if m.event]
+            out = []
+            for m in self.patterns((r,), binder if guard is not None else None, guard):
+                if m.event:
+                    mg = subst(m.guard, env, None, None) if m.guard is not None else None
+                    if isinstance(mg, Lit) and not mg.value:
+                        continue
+                    out.extend(self._expand(Request(m.event, m.fixed, (), replay,
+                                                    None if isinstance(mg, Lit) else mg)))
+            return out
         fixed, computed = pattern_args(r, ck.events[r.name], self.ctx)
         comp = tuple((k, subst(e, env, None, None)) for k, e in computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
         rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
-        return [Request(r.name, fixed + lits, rest, replay)]
+        return self._expand(Request(r.name, fixed + lits, rest, replay, g))
+
+    def _expand(self, req: Request) -> list[Request]:
+        """A guarded request of a family event whose free fields have at most EXPAND_LIMIT value
+        combinations: the concrete members that satisfy the guard (exact, and what every consumer
+        already understands).  Anything else keeps its guard."""
+        ev = self.ctx.checked.events.get(req.event)
+        if req.guard is None or ev is None or not ev.finite or req.computed:
+            return [req]
+        fixed = dict(req.fixed)
+        free = [f for f in ev.fields if f.name not in fixed]
+        size = 1
+        for f in free:
+            size *= domain_size(f.type)
+            if size > EXPAND_LIMIT:
+                return [req]
+        out = []
+        for combo in itertools.product(*(domain(f.type) for f in free)):
+            payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
+            test = subst(req.guard, {}, "e", (req.event, payload))
+            if not isinstance(test, Lit):
+                return [req]            # reads a real local: the guard stays
+            if test.value:
+                out.append(Request(req.event, tuple((f.name, payload[f.name]) for f in ev.fields), (), req.replay))
+        return out
 
     def modify(self, m: A.Modify, env: dict[str, object]) -> ModifyRule:
         from .lower import lower_modify

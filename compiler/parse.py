@@ -28,12 +28,12 @@ _PUNCT = {
     "MINUS": "-", "STAR": "*", "SLASH": "/", "PERCENT": "%", "POW": "**",
 }
 _KEYWORDS = frozenset({
-    "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO", "PROPERTY",
+    "IMPORT", "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO", "PROPERTY",
     "MODIFIER", "RULE", "DNN", "STATE", "ON", "DO", "MODIFY", "PICK", "ELSE", "AS", "IF", "THEN", "REQUEST",
     "WAIT", "BLOCK", "UNTIL", "VAR", "LOOP", "REPEAT", "BREAK", "ASSERT", "WHEN", "EXCEPT", "OR", "AND",
     "NOT", "IS", "PRIORITY", "HOT", "REPLAY", "ANY", "BOOL", "INT", "REAL", "TRUE", "FALSE",
 })
-_DECL_KEYWORDS = frozenset({"ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET",
+_DECL_KEYWORDS = frozenset({"IMPORT", "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET",
                             "SCENARIO", "PROPERTY", "MODIFIER", "RULE", "DNN"})
 _CLAUSE_KEYWORDS = frozenset({"REQUEST", "WAIT", "BLOCK", "AS", "PRIORITY", "HOT", "REPLAY", "UNTIL", "IF", "DO"})
 _EXPR_START = frozenset({"NAME", "NUMBER", "STRING", "TRUE", "FALSE", "LPAR", "MINUS", "NOT", "IF"})
@@ -515,7 +515,7 @@ def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text:
         near = get_close_matches(str(tok).lower(), decl_words, n=1, cutoff=0.7) if tok.type == "NAME" else []
         return error("syntax", f"expected a declaration, found {what}", span, label="expected a declaration",
                      help=[f"did you mean `{near[0]}`?"] if near else
-                     "a file is a list of declarations: `event`, `enum`, `const`, `set`, `scenario`, "
+                     "a file is a list of declarations: `import`, `event`, `enum`, `const`, `set`, `scenario`, "
                      "`property`, `modifier`, `rule`, `dnn`, `strategy`, `environment`")
     return None
 
@@ -551,6 +551,9 @@ class _ToAst(Transformer):
     # -- module
     def start(self, meta: Any, children: list[Any]) -> A.Module:
         return A.Module(self.file, tuple(c for c in children if c is not None))
+
+    def import_decl(self, meta: Any, ch: list[Any]) -> A.Import:
+        return A.Import(_unquote(ch[0]), self.sp(meta), self.tsp(ch[0]))
 
     def environment_decl(self, meta: Any, ch: list[Any]) -> A.Environment:
         return A.Environment(str(ch[0]), self.sp(meta))
@@ -668,14 +671,18 @@ class _ToAst(Transformer):
     # -- statements
     def sync(self, meta: Any, ch: list[Any]) -> A.Sync:
         requests: list[A.EventPattern] = []
+        request_guards: list[A.Expr | None] = []
         waits: list[A.WaitClause] = []
         blocks: list[A.Pattern] = []
+        block_guards: list[A.Expr | None] = []
         replay = False
         binder: _Binder | None = None
         priority: tuple[A.Expr, Span] | None = None
         hot = False
         req_span = blk_span = None
-        last_wait: int | None = None       # index in `waits` of a wait a following `if` may restrict
+        # the clause a following `if` restricts: ("wait", index in waits) or ("request"/"block", first, end)
+        last: tuple[str, int, int] | None = None
+        guard_spans: dict[tuple[str, int, int], Span] = {}
         for c in ch:
             if isinstance(c, _Binder):
                 if binder is not None:
@@ -684,34 +691,45 @@ class _ToAst(Transformer):
                 continue                    # `wait P as x if g`: the guard still restricts the wait
             kind, value, span = c
             if kind == "guard":
-                if last_wait is None:
+                if last is None:
                     self.diags.append(error(
-                        "guard-position", "a guard `if ...` must follow the `wait` it restricts", span,
-                        label="not after a `wait`",
-                        help="write `wait E if condition`; to branch, start a new statement with `if c { ... }`"))
-                elif waits[last_wait].guard is not None:
+                        "guard-position", "a guard `if ...` must follow the `request`, `wait` or `block` it "
+                        "restricts", span, label="not after a `request`, `wait` or `block`",
+                        help="write `wait E if condition` (or `block E as e if condition`); to branch, start a "
+                        "new statement with `if c { ... }`"))
+                elif last in guard_spans or (last[0] == "wait" and waits[last[1]].guard is not None):
+                    first = guard_spans.get(last) or _expr_span(waits[last[1]].guard)
                     self.diags.append(error(
-                        "duplicate-clause", "this `wait` already has a guard", span,
-                        labels=[Label(_expr_span(waits[last_wait].guard), "first guard")],
-                        help="combine the conditions with `and`"))
+                        "duplicate-clause", f"this `{last[0]}` already has a guard", span,
+                        labels=[Label(first, "first guard")], help="combine the conditions with `and`"))
+                elif last[0] == "wait":
+                    w = waits[last[1]]
+                    waits[last[1]] = A.WaitClause(w.patterns, value, _join(w.span, span))
+                    guard_spans[last] = _expr_span(value)
                 else:
-                    w = waits[last_wait]
-                    waits[last_wait] = A.WaitClause(w.patterns, value, _join(w.span, span))
+                    target = request_guards if last[0] == "request" else block_guards
+                    for i in range(last[1], last[2]):
+                        target[i] = value
+                    guard_spans[last] = _expr_span(value)
                 continue
-            last_wait = None
+            last = None
             if kind == "request":
+                last = ("request", len(requests), len(requests) + len(value[0]))
                 requests.extend(value[0])
+                request_guards.extend(None for _ in value[0])
                 replay = replay or value[1]
                 req_span = req_span or span
             elif kind == "wait":
                 waits.append(value)
-                last_wait = len(waits) - 1
+                last = ("wait", len(waits) - 1, 0)
             elif kind == "block":
+                last = ("block", len(blocks), len(blocks) + len(value[0]))
                 blocks.extend(value[0])
+                block_guards.extend(None for _ in value[0])
                 blk_span = blk_span or span
-                if value[1] is not None:
+                if value[1] is not None:   # `block P until Q if g`: the guard restricts the `until`
                     waits.append(A.WaitClause(value[1], None, span))
-                    last_wait = len(waits) - 1
+                    last = ("wait", len(waits) - 1, 0)
             elif kind == "priority":
                 if priority is not None:
                     self.diags.append(error(
@@ -723,7 +741,9 @@ class _ToAst(Transformer):
                 hot = True
         point = A.SyncPoint(tuple(requests), replay, tuple(waits), tuple(blocks),
                             binder.name if binder else None, priority[0] if priority else None, hot,
-                            self.sp(meta), req_span, blk_span)
+                            self.sp(meta), req_span, blk_span,
+                            tuple(request_guards) if any(g is not None for g in request_guards) else (),
+                            tuple(block_guards) if any(g is not None for g in block_guards) else ())
         return A.Sync(point, self.sp(meta))
 
     def duplicate_binder(self, first: _Binder, again: _Binder) -> None:
@@ -741,7 +761,7 @@ class _ToAst(Transformer):
                 self.tsp(name), label="bound here",
                 help=f"keep one: `{name} = wait ...` or `wait ... as {p.binder}`"))
         point = A.SyncPoint(p.requests, p.replay, p.waits, p.blocks, str(name), p.priority, p.hot, p.span,
-                            p.request_span, p.block_span)
+                            p.request_span, p.block_span, p.request_guards, p.block_guards)
         return A.Sync(point, self.sp(meta))
 
     def guard_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
@@ -975,7 +995,7 @@ def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
 
 #: how many syntax errors one file reports at most
 MAX_SYNTAX_ERRORS = 10
-_DECL_START = re.compile(r"^(?:environment|const|strategy|enum|input|output|event|set|scenario|rule|modifier|dnn|"
+_DECL_START = re.compile(r"^(?:import|environment|const|strategy|enum|input|output|event|set|scenario|rule|modifier|dnn|"
                          r"property)\b")
 
 
