@@ -16,6 +16,7 @@ from collections.abc import Iterable, Mapping
 from fractions import Fraction
 
 from . import ast as A
+from .budget import Budget, memory_error
 from .check import Checked, EventInfo, FoldError, apply_binop, apply_call, num
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .gcpause import without_gc
@@ -37,12 +38,17 @@ from .ir import (
     Replacement,
     Request,
 )
-from .machine import UNKNOWN, Ctx, Machine, remap_state
+from .machine import UNKNOWN, Ctx, Machine, domain_size, remap_state
 from .types import EnumT, EnumVal, EventT, Type, Value, contains, domain, is_finite, show
 
 # ---------------------------------------------------------------- pass 1-2: instances and expressions
 
-def instances(params: tuple[A.Param, ...], checked: Checked, base: str) -> list[tuple[str, dict[str, Value]]]:
+#: the most instances one template may have
+MAX_INSTANCES = 100_000
+
+
+def instances(params: tuple[A.Param, ...], checked: Checked, base: str, budget: Budget | None = None
+              ) -> list[tuple[str, dict[str, Value]]]:
     """Pass `instantiate`: one (name, parameter values) per combination of the template's parameters."""
     if not params:
         return [(base, {})]
@@ -51,12 +57,20 @@ def instances(params: tuple[A.Param, ...], checked: Checked, base: str) -> list[
     ck = Checker(checked.module, checked.overrides)
     ck.consts = dict(checked.consts)
     ck.enums = dict(checked.enums)
-    doms: list[tuple[Value, ...]] = []
-    for p in params:
-        t = ck.resolve_type(p.type, p.name)
-        doms.append(domain(t) if t is not None and is_finite(t) else (0,))
+    types: list[Type | None] = [ck.resolve_type(p.type, p.name) for p in params]
+    count = 1
+    for t in types:
+        count *= domain_size(t) if t is not None and is_finite(t) else 1
+    if count > MAX_INSTANCES:
+        first = params[0].span
+        raise CompileError([error("too-many-instances", f"`{base}` has {count:,} instances (one per combination "
+                                  f"of its parameters); at most {MAX_INSTANCES:,}", first, label="these parameters",
+                                  help="narrow the parameters' ranges (`i: 0..N-1` with a smaller `N`)")])
+    doms: list[tuple[Value, ...]] = [domain(t) if t is not None and is_finite(t) else (0,) for t in types]
     out = []
     for combo in itertools.product(*doms):
+        if budget is not None:
+            budget.check(f"instantiating `{base}`")
         label = base + "[" + ", ".join(show(v) for v in combo) + "]"
         out.append((label, {p.name: v for p, v in zip(params, combo, strict=True)}))
     return out
@@ -335,8 +349,20 @@ def environment(events: Mapping[str, EventInfo]) -> Automaton | None:
 # ---------------------------------------------------------------- the pipeline
 
 @without_gc
-def lower(checked: Checked) -> Program:
-    """Run every pass in order; raises CompileError with the lowering's own errors."""
+def lower(checked: Checked, budget: Budget | None = None) -> Program:
+    """Run every pass in order; raises CompileError with the lowering's own errors.
+
+    With a ``budget`` the lowering checks its time and memory inside its loops and counts each
+    automaton's local states against ``max_states``, raising :class:`compiler.budget.Exhausted`
+    when a bound is hit (the report makes that exit 3); a ``MemoryError`` becomes the same.
+    """
+    try:
+        return _lower(checked, budget)
+    except MemoryError:
+        raise memory_error("lowering the scenarios", budget) from None
+
+
+def _lower(checked: Checked, budget: Budget | None) -> Program:
     diags: list[Diagnostic] = list(checked.warnings)
     dnns = tuple(DnnBinding(d.decl.name, d.input, d.outputs, d.model, d.select, d.classifier, d.options,
                             d.decl.name_span) for d in checked.dnns)
@@ -344,12 +370,12 @@ def lower(checked: Checked) -> Program:
     modifiers: list[Automaton] = []
     for decl in checked.module.decls:
         if isinstance(decl, A.ScenarioDecl) and decl in checked.scenarios:
-            for name, params in instances(decl.params, checked, decl.name):
+            for name, params in instances(decl.params, checked, decl.name, budget):
                 ctx = Ctx(checked, params, diags=diags)
-                a = Machine(decl, name, decl.kind, ctx).run()
+                a = Machine(decl, name, decl.kind, ctx, budget).run()
                 (modifiers if decl.kind == "modifier" else automata).append(a)
         elif isinstance(decl, A.RuleDecl) and decl in checked.rules:
-            for name, params in instances(decl.params, checked, decl.name):
+            for name, params in instances(decl.params, checked, decl.name, budget):
                 ctx = Ctx(checked, params, diags=diags)
                 a = lower_rule(decl, name, ctx, dnns)
                 (modifiers if a.kind == "modifier" else automata).append(a)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from . import ast as A
+from .budget import Budget
 from .check import Checked, Checker, FoldError, fold
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
@@ -47,7 +48,8 @@ from .ir import (
 from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
-MAX_STATES = 200_000        # local states of one automaton
+MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
+RANGE = "#range"            # key of the marker that makes a lowered state a range violation
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 
 
@@ -441,8 +443,9 @@ Out = list[tuple[IExpr | None, tuple[Step, ...], int]]
 class Machine:
     """Finds the reachable (instruction, live finite locals) states of one scenario instance."""
 
-    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx):
+    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx, budget: Budget | None = None):
         self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
+        self.budget = budget
         self._exprs: dict[tuple[int, Type | None], IExpr] = {}
         self._patterns: dict[tuple[tuple[int, ...], str | None, int], list[Match]] = {}
         self.diags = ctx.diags
@@ -453,6 +456,9 @@ class Machine:
         else:
             self.code = flat.sequential(decl.body)
         self.live = liveness(self.code)
+        # a declared `var` stays part of the state once assigned, read again or not (as in BPjs and BPpy,
+        # where a b-thread's locals stay in scope): counts are those of the program as written
+        self.declared = frozenset(n for n, t in ctx.locals.items() if not n.startswith("#") and is_finite(t))
         self.keys: dict[tuple[int, tuple[tuple[str, object], ...]], int] = {}
         self.states: list[AState | None] = []
         self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []
@@ -501,17 +507,47 @@ class Machine:
 
     def key(self, pc: int, env: dict[str, object]) -> int:
         live = self.live[pc]
+        declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
         kept = tuple(sorted((k, v) for k, v in env.items()
-                            if k in live and v is not UNKNOWN and self.finite(k)))
+                            if (k in live or k in declared) and v is not UNKNOWN and self.finite(k)))
         k = (pc, kept)
         if k not in self.keys:
-            if len(self.keys) >= MAX_STATES:
-                raise CompileError([error("too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} "
-                                          "local states", self.decl.span, help="shrink the ranges of its locals")])
+            self._grow()
             self.keys[k] = len(self.states)
             self.states.append(None)
             self.work.append((self.keys[k], pc, kept))
         return self.keys[k]
+
+    def range_key(self, pc: int, name: str, value: Value | None) -> int:
+        """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
+        outside its declared domain at instruction ``pc``: a violation of kind `range`."""
+        k = (pc, ((RANGE, (name, value)),))
+        if k not in self.keys:
+            self._grow()
+            self.keys[k] = len(self.states)
+            self.states.append(None)
+            self.work.append((self.keys[k], pc, k[1]))
+        return self.keys[k]
+
+    def _grow(self) -> None:
+        """Called before each new local state: the bounds of the lowering."""
+        n = len(self.keys)
+        b = self.budget
+        if b is None:
+            if n >= MAX_STATES:
+                raise CompileError([error(
+                    "too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} local states",
+                    self.decl.span, label="too many states",
+                    notes=["a local state is a sync point together with the values of the locals and `repeat` "
+                           "counters live there"],
+                    help="check it with `bpc check`, which takes `--max-states`, `--timeout` and `--max-memory`; "
+                    "or count less (a smaller `repeat`, a narrower `var` range)")])
+            return
+        if n & 255 == 0:
+            b.check(f"lowering scenario `{self.name}`")
+        if b.max_states is not None and n >= b.max_states:
+            raise b.exhausted("max_states", f"lowering scenario `{self.name}`",
+                              f"scenario `{self.name}` alone has more than {b.max_states:,} local states")
 
     def run(self) -> Automaton:
         init: Out = []
@@ -541,6 +577,15 @@ class Machine:
     # -- one state
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
+        if RANGE in env:
+            name, value = env[RANGE]  # type: ignore[misc]
+            t = self.ctx.locals.get(name)
+            shown = name.lstrip("#")
+            got = f"the value `{show(value)}`" if value is not None else "a value"
+            where = f"{ins.span.line}:{ins.span.column}" if ins.span is not None and ins.span.line else f"@{pc}"
+            return AState(f"range@{where} [{shown}={show(value) if value is not None else '?'}]",
+                          error=f"`{shown}` gets {got} outside its domain `{t}`", span=ins.span or self.decl.span,
+                          error_kind="range")
         label = self.label(pc, env)
         if ins.kind == "end":
             return AState(label, span=self.decl.span)
@@ -610,7 +655,8 @@ class Machine:
         if ins.kind == "assert":
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if k in self.live[pc] and v is not UNKNOWN and self.finite(k)]
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync")) and v is not UNKNOWN
+                 and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
     def request(self, r: A.EventPattern, env: dict[str, object], replay: bool, guard: A.Expr | None = None,
@@ -771,7 +817,7 @@ class Machine:
                 continue
             if ins.kind == "inc":
                 cur = env.get(str(ins.a))
-                env[str(ins.a)] = cur + 1 if isinstance(cur, int) else UNKNOWN
+                env[str(ins.a)] = cur + 1 if isinstance(cur, int) and not isinstance(cur, bool) else UNKNOWN
                 pc += 1
                 continue
             if ins.kind == "repeat":
@@ -786,14 +832,24 @@ class Machine:
                     env[name] = UNKNOWN
                     steps = steps + (SetLocal(name, val),)
                 elif isinstance(val, Lit):
-                    if not contains(t, val.value):
-                        self.diags.append(error("domain", f"`{name}` gets the value `{show(val.value)}`, outside "
-                                                f"its domain `{t}`", ins.span or self.decl.span,
-                                                help="keep the value in range, e.g. with `if` or `%`"))
+                    if not contains(t, val.value):      # a range violation: never a value outside the domain
+                        out.append((guard, steps, self.range_key(pc, name, val.value)))
+                        return
                     env[name] = val.value
                 else:
-                    # a finite local computed from the payload or from a real local: one branch per value
-                    for v in domain(t):
+                    # a finite local computed from the payload or from a real local: one branch per value,
+                    # and one to the range violation where the value can fall outside the domain
+                    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+                        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+                        if not (isinstance(outside, Lit) and not outside.value):
+                            key = self.range_key(pc, name, None)
+                            if event_only(outside):
+                                out.append((_and(guard, outside), steps, key))
+                            else:
+                                out.append((guard, steps + (Require(outside, True),), key))
+                    for n_v, v in enumerate(domain(t)):
+                        if self.budget is not None and n_v & 1023 == 1023:
+                            self.budget.check(f"lowering scenario `{self.name}`")
                         test = simplify(Op("==", (val, Lit(v))))
                         if isinstance(test, Lit) and not test.value:
                             continue

@@ -8,6 +8,7 @@ from fractions import Fraction
 from typing import Any, NamedTuple
 
 from lark import Token, Transformer, Tree, v_args
+from lark.tree import Meta
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
 
 from ..grammar import parse_tree, parser
@@ -978,6 +979,83 @@ MAX_DEPTH = 100
 MAX_DIGITS = 300
 
 
+#: chains of one associative operator longer than this are rebuilt as balanced trees
+CHAIN_MIN = 16
+
+
+def _chain_class(node: Any) -> str | None:
+    """Which flat chain a tree node continues: `and`, `or`, `sum` (+ and -), `mul` (*), else None."""
+    if not isinstance(node, Tree):
+        return None
+    if node.data in ("and_", "or_"):
+        return str(node.data)
+    if node.data == "binop" and len(node.children) == 3:
+        op = str(node.children[1])
+        return "sum" if op in ("+", "-") else "mul" if op == "*" else None
+    return None
+
+
+def _meta(first: Any, last: Any) -> Meta:
+    m = Meta()
+    a, b = first.meta, last.meta
+    m.line, m.column, m.start_pos = a.line, a.column, a.start_pos
+    m.end_line, m.end_column, m.end_pos = b.end_line, b.end_column, b.end_pos
+    m.empty = False
+    return m
+
+
+def _balanced(data: str, terms: list[Any], op: Token | None) -> Any:
+    """``terms`` joined by one associative operator as a tree of depth log2(len(terms)) (recursion depth
+    is that logarithm too)."""
+    if len(terms) == 1:
+        return terms[0]
+    mid = len(terms) // 2
+    left, right = _balanced(data, terms[:mid], op), _balanced(data, terms[mid:], op)
+    children = [left, op, right] if op is not None else [left, right]
+    return Tree(data, children, _meta(terms[0], terms[-1]))
+
+
+def _flatten_chains(tree: Tree) -> None:
+    """Rebuild long left-nested chains (`1 + 1 + ... + 1`, `a and b and ...`) as balanced trees, in place.
+
+    A flat chain is not nesting: `a + b + c` is one level to the user, but LALR builds it left-nested,
+    and every later pass recurses over it.  `and`, `or`, `+` and `*` are associative over exact numbers,
+    and `a - b` is `a + (-b)`, so the balanced tree means the same.  Chains with `/` or `%` stay as
+    written (they are not associative) and count as nesting.  Iterative: never recurses on the input.
+    """
+    stack: list[Tree] = [tree]
+    while stack:
+        node = stack.pop()
+        cls = _chain_class(node)
+        if cls is not None and isinstance(node.meta, Meta) and not getattr(node.meta, "empty", True):
+            terms: list[Any] = []
+            ops: list[str] = []
+            n: Any = node
+            while _chain_class(n) == cls:
+                if cls in ("and_", "or_"):
+                    terms.append(n.children[1])
+                    ops.append("")
+                else:
+                    terms.append(n.children[2])
+                    ops.append(str(n.children[1]))
+                n = n.children[0]
+            terms.append(n)
+            ops.append("+")
+            terms.reverse()
+            ops.reverse()
+            if len(terms) > CHAIN_MIN and all(isinstance(t, Tree) for t in terms):
+                op_tok: Token | None = None
+                if cls == "sum":      # ops[i] is the operator before terms[i] (ops[0] stands for the first term)
+                    terms = [terms[0]] + [t if o != "-" else Tree("neg", [Token("MINUS", "-"), t], t.meta)
+                                          for t, o in zip(terms[1:], ops[1:], strict=True)]
+                    op_tok = Token("PLUS", "+")
+                elif cls == "mul":
+                    op_tok = Token("STAR", "*")
+                new = _balanced("binop" if cls in ("sum", "mul") else cls, terms, op_tok)
+                node.data, node.children = new.data, new.children
+        stack.extend(c for c in node.children if isinstance(c, Tree))
+
+
 def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
     """A diagnostic at the first node nested deeper than MAX_DEPTH, found without recursion."""
     stack: list[tuple[Tree, int]] = [(tree, 0)]
@@ -1047,6 +1125,7 @@ def parse(text: str, file: str = "<input>") -> A.Module:
     except UnexpectedInput as exc:
         diag = syntax_diagnostic(exc, text, file)
         raise CompileError([diag, *_more_syntax_errors(text, file, exc, diag)]) from None
+    _flatten_chains(tree)
     deep = _too_deep(tree, file)
     if deep is not None:
         raise CompileError([deep])
