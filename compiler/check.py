@@ -1197,15 +1197,15 @@ class Checker:
         for w in p.waits:
             names.extend(self.check_patterns(w.patterns, scope, "wait") or ["*"])
         # a request's or a block's guard names the candidate event (of that clause) by the `as` name
-        for i, r in enumerate(p.requests):
+        for i in range(len(p.requests)):
             g = p.request_guard(i)
             if g is not None:
                 self.check_bool(g, self._guard_scope(scope, p, requested[i]), "a `request` guard")
         for i, b in enumerate(p.blocks):
             g = p.block_guard(i)
             if g is not None:
-                evs = self.names_of(b) if isinstance(b, A.EventPattern) else []
-                self.check_bool(g, self._guard_scope(scope, p, evs), "a `block` guard")
+                blocked = self.names_of(b) if isinstance(b, A.EventPattern) else []
+                self.check_bool(g, self._guard_scope(scope, p, blocked), "a `block` guard")
         if p.binder is not None:
             evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
             inner.names[p.binder] = Binding("event", EventT(evs), p.span)
@@ -1218,7 +1218,7 @@ class Checker:
         if p.replay and not p.requests:
             self.err("replay", "`replay` only follows `request`", p.span)
 
-    def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: list[str]) -> Scope:
+    def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: Iterable[str]) -> Scope:
         inner = scope.child()
         if p.binder is not None:
             inner.names[p.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), p.span)

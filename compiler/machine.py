@@ -578,13 +578,16 @@ class Machine:
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
         if RANGE in env:
-            name, value = env[RANGE]  # type: ignore[misc]
-            t = self.ctx.locals.get(name)
+            marker = env[RANGE]
+            assert isinstance(marker, tuple)
+            name: str = marker[0]
+            value: Value | None = marker[1]
+            ltype = self.ctx.locals.get(name)
             shown = name.lstrip("#")
             got = f"the value `{show(value)}`" if value is not None else "a value"
             where = f"{ins.span.line}:{ins.span.column}" if ins.span is not None and ins.span.line else f"@{pc}"
             return AState(f"range@{where} [{shown}={show(value) if value is not None else '?'}]",
-                          error=f"`{shown}` gets {got} outside its domain `{t}`", span=ins.span or self.decl.span,
+                          error=f"`{shown}` gets {got} outside its domain `{ltype}`", span=ins.span or self.decl.span,
                           error_kind="range")
         label = self.label(pc, env)
         if ins.kind == "end":
@@ -598,11 +601,11 @@ class Machine:
             reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
         blocks: list[Match] = []
         for i, b in enumerate(spec.blocks):
-            g = spec.block_guard(i)
-            for m in self.patterns((b,), spec.binder if g is not None else None, g):
-                m = self.subst_match(m, env)
-                if not (isinstance(m.guard, Lit) and m.guard.value is False):
-                    blocks.append(m)
+            bg = spec.block_guard(i)
+            for bm in self.patterns((b,), spec.binder if bg is not None else None, bg):
+                bm = self.subst_match(bm, env)
+                if not (isinstance(bm.guard, Lit) and bm.guard.value is False):
+                    blocks.append(bm)
         edges: list[Edge] = []
         for cl in spec.clauses:
             self.clause_seen.add(cl.span)
@@ -668,7 +671,9 @@ class Machine:
         ck = self.ctx.checked
         g: IExpr | None = None
         if guard is not None:
-            g = subst(_bind(self.expr(guard), binder), env, None, None)
+            bound = _bind(self.expr(guard), binder)
+            assert bound is not None
+            g = subst(bound, env, None, None)
             if isinstance(g, Lit):
                 if not g.value:
                     return []
