@@ -125,12 +125,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     try:
         text, checked = load(args.file, overrides)
     except CompileError as exc:
-        try:
-            sources.add(args.file, open(args.file, encoding="utf-8", errors="replace").read())
-        except OSError:
-            pass
+        for name, src in exc.sources.items():      # every file the front end read (imports too)
+            sources.add(name, src)
         emit_diagnostics(exc.diagnostics, sources, args.json, args.file)
         return EXIT_INPUT
+    for name, src in checked.sources.items():
+        sources.add(name, src)
     sources.add(args.file, text)
     if args.front_end_only or not _has_verifier():
         emit_diagnostics(checked.warnings, sources, args.json, args.file)
