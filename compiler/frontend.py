@@ -71,16 +71,21 @@ def read_source(path: str | Path, *, at: Span | None = None, what: str = "") -> 
     except UnicodeDecodeError as exc:
         line = data[: exc.start].count(b"\n") + 1
         col = exc.start - (data.rfind(b"\n", 0, exc.start) + 1) + 1
-        raise CompileError([error("encoding", "the file is not valid UTF-8", Span(str(p), line, col, line, col + 1),
-                                  help="save the file as UTF-8")]) from None
+        err = CompileError([error("encoding", "the file is not valid UTF-8", Span(str(p), line, col, line, col + 1),
+                                  help="save the file as UTF-8")])
+        err.sources = {str(p): data.decode("utf-8", errors="replace")}
+        raise err from None
 
 
 # ---------------------------------------------------------------- imports
 
-def _display(path: Path, root_dir: Path) -> str:
-    """How an imported file is named in diagnostics: relative to the main file's folder when it can be."""
+def _display(path: Path, absolute: bool) -> str:
+    """How an imported file is named in diagnostics: like the main file was (relative to the working
+    directory, or absolute)."""
+    if absolute:
+        return str(path)
     try:
-        return os.path.relpath(path, root_dir)
+        return os.path.relpath(path)
     except ValueError:
         return str(path)
 
@@ -96,7 +101,7 @@ def resolve_imports(module: A.Module, text: str, sources: dict[str, str]) -> A.M
     if not any(isinstance(d, A.Import) for d in module.decls):
         return module
     root = Path(module.file)
-    root_dir = root.resolve().parent
+    absolute = root.is_absolute()
     diags: list[Diagnostic] = []
     done: set[Path] = {root.resolve()}
     decls: list[A.Decl] = []
@@ -108,7 +113,7 @@ def resolve_imports(module: A.Module, text: str, sources: dict[str, str]) -> A.M
                 decls.append(d)
                 continue
             target = (here.parent / d.path).resolve()
-            shown = _display(target, root_dir)
+            shown = _display(target, absolute)
             on_stack = [i for i, (p, _, _) in enumerate(stack) if p == target]
             if on_stack:
                 cycle = [name for _, name, _ in stack[on_stack[0]:]] + [shown]
