@@ -36,7 +36,7 @@ __all__ = [
 
 #: Keywords that start (or qualify) a declaration.
 DECLARATION_KEYWORDS: tuple[str, ...] = (
-    "environment", "const", "strategy", "enum", "event", "input", "output", "set",
+    "import", "environment", "const", "strategy", "enum", "event", "input", "output", "set",
     "scenario", "property", "modifier", "rule", "dnn", "state", "var",
 )
 #: Keywords of clauses and statements.

@@ -325,6 +325,8 @@ class Checker:
         self.dnn_output_spans: dict[str, Span] = {}
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
+        self.strategy = "uniform"
+        self.priority_warned = False
         self.loop_depth = 0
         self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
         self.reported_set_cycles: set[str] = set()
@@ -424,6 +426,7 @@ class Checker:
                     self.err("unknown-strategy", f"unknown strategy `{d.name}`", _tail_span(d.span, d.name),
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
                 strategy = d.name
+                self.strategy = d.name
             elif isinstance(d, A.Environment):
                 environment = d.name
         for d in decls:
@@ -1215,6 +1218,13 @@ class Checker:
         self.check_blocks(p.blocks, scope)
         if p.priority is not None:
             self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
+            if self.strategy != "priority" and not self.priority_warned:
+                self.priority_warned = True
+                self.warn("priority-ignored", "`priority` has no effect: the program's strategy is `uniform`",
+                          _expr_span(p.priority), label="ignored",
+                          notes=["with `strategy uniform` every enabled event is a candidate, whatever its priority"],
+                          help="add `strategy priority` at the top of the file to choose by priority, or remove "
+                          "the `priority` clauses")
         if p.replay and not p.requests:
             self.err("replay", "`replay` only follows `request`", p.span)
 
@@ -1379,6 +1389,10 @@ def show(v: Value) -> str:
 
 def _direction(direction: str) -> str:
     return {"input": "an input event", "output": "an output event"}.get(direction, "an internal event")
+
+
+def _expr_span(e: A.Expr) -> Span:
+    return e.span
 
 
 def _tail_span(span: Span, text: str) -> Span:

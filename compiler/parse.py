@@ -413,8 +413,10 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
             hints.append(f"did you mean the keyword `{close[0]}`?")
         else:
             hints.append(f"a statement that starts with a name assigns to it: `{word} = ...`")
-    if tok.type in _KEYWORDS and "NAME" in expected and not later_line and any("name" in w for w in words):
-        hints.append(f"`{tok}` is a keyword, so it cannot be a name; choose another name")
+    if tok.type in _KEYWORDS and "NAME" in expected and not later_line and (
+            any("name" in w or "event" in w for w in words) or prev is not None and prev.type in _NAME_AFTER):
+        hints.append(f"`{tok}` is a reserved word, so it cannot be a name; choose another name (docs/language.md "
+                     "lists the reserved words)")
     if "ARROW" in expected:
         if ctx.starts_with("ON"):
             hints.append("an `on` clause ends with the state to go to: `on E -> next`")
@@ -684,6 +686,7 @@ class _ToAst(Transformer):
         # the clause a following `if` restricts: ("wait", index in waits) or ("request"/"block", first, end)
         last: tuple[str, int, int] | None = None
         guard_spans: dict[tuple[str, int, int], Span] = {}
+        after_block = False                 # an `until` may follow (the block's guard may come between)
         for c in ch:
             if isinstance(c, _Binder):
                 if binder is not None:
@@ -714,6 +717,7 @@ class _ToAst(Transformer):
                     guard_spans[last] = _expr_span(value)
                 continue
             last = None
+            follows_block, after_block = after_block, False
             if kind == "request":
                 last = ("request", len(requests), len(requests) + len(value[0]))
                 requests.extend(value[0])
@@ -728,9 +732,15 @@ class _ToAst(Transformer):
                 blocks.extend(value[0])
                 block_guards.extend(None for _ in value[0])
                 blk_span = blk_span or span
-                if value[1] is not None:   # `block P until Q if g`: the guard restricts the `until`
-                    waits.append(A.WaitClause(value[1], None, span))
-                    last = ("wait", len(waits) - 1, 0)
+                after_block = True
+                continue
+            elif kind == "until":           # `block P [as x if g] until Q [if h]`: `wait Q [if h] block P`
+                if not follows_block:
+                    self.diags.append(error(
+                        "until-position", "`until` must follow the `block` it ends", span,
+                        label="not after a `block`", help="write `block P until Q`: P is blocked until Q happens"))
+                waits.append(A.WaitClause(value, None, span))
+                last = ("wait", len(waits) - 1, 0)
             elif kind == "priority":
                 if priority is not None:
                     self.diags.append(error(
@@ -777,7 +787,10 @@ class _ToAst(Transformer):
         return ("wait", A.WaitClause(ch[0], None, self.sp(meta)), self.sp(meta))
 
     def block_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
-        return ("block", (ch[0], ch[1]), self.sp(meta))
+        return ("block", (ch[0], None), self.sp(meta))
+
+    def until_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
+        return ("until", ch[0], self.sp(meta))
 
     def priority_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
         return ("priority", ch[1], self.sp(meta))
