@@ -12,13 +12,12 @@ import os
 from pathlib import Path
 
 import pytest
+from test_frontend import _compare, split_case  # type: ignore[import-not-found]
 
 from bpc.compiler.astdump import dump
 from bpc.compiler.diagnostics import CompileError, Sources, render_all
 from bpc.compiler.frontend import MAX_SOURCE_BYTES, check_source, load, read_source
 from bpc.compiler.lower import lower
-
-from test_frontend import _compare, split_case  # type: ignore[import-not-found]
 
 HERE = Path(__file__).resolve().parent / "cases" / "imports"
 
