@@ -32,7 +32,8 @@ TM_PATH = VSCODE / "syntaxes" / "bp.tmLanguage.json"
 
 # valid sources: they must lex without a single Error token
 VALID_FILES = sorted(
-    [*ROOT.glob("rules/**/*.bp"), *ROOT.glob("tests/cases/ast/**/*.bp"), *ROOT.glob("tests/golden/**/*.bp")]
+    [*ROOT.glob("rules/**/*.bp"), *ROOT.glob("tests/cases/ast/**/*.bp"), *ROOT.glob("tests/golden/**/*.bp"),
+     *ROOT.glob("tests/cases/language/s12_*.bp"), *ROOT.glob("tests/cases/imports/**/*.bp")]
 )
 # invalid on purpose: only the round trip is checked
 ERROR_FILES = sorted(ROOT.glob("tests/cases/errors/**/*.bp"))
@@ -235,6 +236,34 @@ def test_every_grammar_keyword_is_a_lexer_keyword() -> None:
         toks = lex(kw)
         assert len(toks) == 1 and (toks[0][0] in Keyword or toks[0][0] in Operator.Word), (kw, toks)
         assert toks[0][0] is _pygments_group(kw)
+
+
+def test_reserved_words_in_the_guide_are_the_grammar_keywords() -> None:
+    """docs/language.md lists the reserved words; the list cannot drift from the grammar."""
+    text = (ROOT / "docs" / "language.md").read_text()
+    m = re.search(r"<!-- reserved-words -->(.*?)<!-- /reserved-words -->", text, re.S)
+    assert m, "docs/language.md has no reserved-words list"
+    listed = re.findall(r"`([a-z]+)`", m.group(1))
+    assert listed == sorted(listed), "keep the list sorted"
+    assert set(listed) == grammar_keywords()
+
+
+@pytest.mark.parametrize("src", [
+    'import "lib/rules.bp"',
+    "scenario S { block Tap as t if t.temp <= 50 }",
+    "scenario S { request Tap as t if t.temp > 60 and t.temp < 90 }",
+    "scenario S { block Set as s if s.level < 3 until Done if true }",
+])
+def test_import_and_guarded_sync_forms_lex_cleanly(src: str) -> None:
+    toks = lex(src + "\n")
+    assert not [v for t, v in toks if t in Error], toks
+    first = src.split()[0]
+    assert toks[0][0] is _pygments_group(first)
+    tokens, open_ = TmTokenizer(tm_grammar()).tokenize(src + "\n")
+    assert not open_
+    for kw in ("import", "block", "request", "until", "if", "as"):
+        if kw in src.split():
+            assert any(has_scope(sc, w) for v, sc in tokens if v == kw for ws in _TM_GROUP.values() for w in ws), kw
 
 
 def _pygments_group(kw: str) -> _TokenType:
