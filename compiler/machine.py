@@ -51,6 +51,7 @@ MAX_STEPS = 10_000          # instructions run between two sync points before we
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
 RANGE = "#range"            # key of the marker that makes a lowered state a range violation
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
+CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
 
 def domain_size(t: Type) -> int:
@@ -741,10 +742,24 @@ class Machine:
         for n in names:
             ev = ck.events[n]
             fixed = dict(m.fixed)
-            # a data event splits on its finite fields only; its real fields stay symbolic (edge guards)
-            doms = [(f.name, (fixed[f.name],) if f.name in fixed else domain(f.type)) for f in ev.fields
-                    if is_finite(f.type)]
-            if not ev.finite:
+            # a data event splits on its finite fields only; its real fields stay symbolic (edge guards).
+            # So do finite fields whose values are too many to list (`int 0..10**9`): never enumerated.
+            doms: list[tuple[str, tuple[Value, ...]]] = []
+            size = 1
+            symbolic = False
+            for f in ev.fields:
+                if not is_finite(f.type):
+                    continue
+                if f.name in fixed:
+                    doms.append((f.name, (fixed[f.name],)))
+                    continue
+                k = domain_size(f.type)
+                if size * k > CASE_LIMIT:
+                    symbolic = True
+                    continue
+                size *= k
+                doms.append((f.name, domain(f.type)))
+            if not ev.finite or symbolic:
                 for combo in itertools.product(*(d for _, d in doms)):
                     part = dict(m.fixed)
                     part.update({f: v for (f, _), v in zip(doms, combo, strict=True)})
