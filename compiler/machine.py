@@ -449,6 +449,9 @@ class Machine:
         self.budget = budget
         self._exprs: dict[tuple[int, Type | None], IExpr] = {}
         self._patterns: dict[tuple[tuple[int, ...], str | None, int], list[Match]] = {}
+        self._pargs: dict[int, tuple[tuple[tuple[str, Value], ...], list[tuple[str, IExpr]]]] = {}
+        self._mods: dict[int, ModifyRule] = {}
+        self._flow: dict[tuple[int, str, int], bool] = {}
         self.diags = ctx.diags
         self._collect_locals()
         flat = Flattener(ctx)
@@ -613,6 +616,7 @@ class Machine:
             n_before = len(edges)
             binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
                                                      or self._read_before_sync(cl.cont, cl.binder))
+            keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
             for m in self.patterns(cl.patterns, cl.binder, cl.guard):
                 m = self.subst_match(m, env)
                 if isinstance(m.guard, Lit) and m.guard.value is False:
@@ -628,7 +632,6 @@ class Machine:
                         br = Branch(t, steps)
                         if br not in by_guard.setdefault(g, []):
                             by_guard[g].append(br)
-                    keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
                     for g, branches in by_guard.items():
                         mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
                         edges.append(Edge(mm, tuple(branches), cl.span, may_skip, keep))
@@ -689,7 +692,12 @@ class Machine:
                     out.extend(self._expand(Request(m.event, m.fixed, (), replay,
                                                     None if isinstance(mg, Lit) else mg)))
             return out
-        fixed, computed = pattern_args(r, ck.events[r.name], self.ctx)
+        got = self._pargs.get(id(r))
+        if got is None:         # compiled once per pattern: only the substitution depends on the state
+            got = self._pargs[id(r)] = pattern_args(r, ck.events[r.name], self.ctx)
+        fixed, computed = got
+        if not computed and g is None:
+            return [Request(r.name, fixed, (), replay)]
         comp = tuple((k, subst(e, env, None, None)) for k, e in computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
         rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
@@ -722,7 +730,9 @@ class Machine:
     def modify(self, m: A.Modify, env: dict[str, object]) -> ModifyRule:
         from .lower import lower_modify
 
-        rule = lower_modify(m, self.ctx)
+        rule = self._mods.get(id(m))
+        if rule is None:
+            rule = self._mods[id(m)] = lower_modify(m, self.ctx)
         return ModifyRule(tuple(self.subst_match(x, env) for x in rule.matches),
                           _subst_replacement(rule.replacement, env, self), rule.span)
 
@@ -798,17 +808,23 @@ class Machine:
         """Whether the run time must keep the bound event: a sync point after this one reads it."""
         if cl.binder is None:
             return False
-        return any(ins.kind == "sync" and cl.binder in self.live[i]
-                   for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
+        key = (cl.cont, cl.binder, -1)
+        got = self._flow.get(key)
+        if got is None:
+            got = self._flow[key] = any(ins.kind == "sync" and cl.binder in self.live[i]
+                                        for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
+        return got
 
     def _read_before_sync(self, pc: int, name: str) -> bool:
-        """Whether the code between here and the next sync point reads ``name``."""
-        for _, ins in self._until_sync(pc):
-            if ins.kind in ("branch", "assert") and name in reads(ins.a):
-                return True
-            if ins.kind == "assign" and name in reads(ins.b):
-                return True
-        return False
+        """Whether the code between here and the next sync point reads ``name`` (a property of the code:
+        computed once per place)."""
+        key = (pc, name, 0)
+        got = self._flow.get(key)
+        if got is None:
+            got = self._flow[key] = any(
+                (ins.kind in ("branch", "assert") and name in reads(ins.a))
+                or (ins.kind == "assign" and name in reads(ins.b)) for _, ins in self._until_sync(pc))
+        return got
 
     # -- running the code between sync points
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
