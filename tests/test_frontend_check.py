@@ -120,3 +120,42 @@ def test_lowering_budget_bounds_a_huge_repeat() -> None:
     with pytest.raises(Exhausted) as info:
         lower(check_source(src, "t.bp"), budget=Budget(max_states=1000))
     assert info.value.reason == "max_states" and "lowering scenario `S`" in info.value.message
+
+
+def test_a_huge_family_domain_is_not_enumerated() -> None:
+    src = """
+event Pick(i: int 0..1000000000)
+event Go
+scenario S { p = wait Pick; if p.i > 5 { request Go } }
+scenario R { request Pick(7) }
+"""
+    prog = lower(check_source(src, "t.bp"))
+    s = next(a for a in prog.automata if a.name == "S")
+    assert [str(e.match) for e in s.states[0].edges] == ["Pick if (e.i > 5)", "Pick if not (e.i > 5)"]
+
+
+def test_priority_without_strategy_warns() -> None:
+    c = check_source("event A\nevent B\nscenario S { request A priority 2 }\nscenario T { request B priority 1 }\n")
+    ws = [d for d in c.warnings if d.code == "priority-ignored"]
+    assert len(ws) == 1 and ws[0].span.line == 3 and "strategy priority" in ws[0].help[0]
+    c = check_source("strategy priority\nevent A\nscenario S { request A priority 2 }\n")
+    assert not [d for d in c.warnings if d.code == "priority-ignored"]
+
+
+def test_declared_locals_stay_in_the_state() -> None:
+    # `x` is set and never read: BPjs and BPpy keep it in the b-thread's scope (part of its state), so
+    # do we, and counts are those of the program as written (liveness alone would give 2 states)
+    src = """
+event A
+event T(b: bool)
+scenario S {
+  var x: int 0..1 = 0
+  loop {
+    e = wait T
+    if e.b { x = 1 } else { x = 0 }
+    request A
+  }
+}
+"""
+    prog = lower(check_source(src, "t.bp"))
+    assert len(prog.automata[0].states) == 4

@@ -119,3 +119,42 @@ def test_long_guard_chain_lowers() -> None:
     src = (f"event O(v: real[50] 0..1)\nevent A\nscenario S {{ wait O as o if {guard}; request A }}\n")
     p = lower(check_source(src))
     assert len(p.automata[0].states) == 3
+
+
+# ---------------------------------------------------------------- a small hostile fuzz of the front end
+
+HOSTILE = [
+    "event P(i: int 0..10**12)\nscenario S {{ p = wait P; if p.i > {k} {{ request P(1) }} }}\n",
+    "event P(i: int 0..10**1000)\nscenario S {{ request P({k}) }}\n",
+    "const N = {k}\nevent E(i: int 0..N*N*N*N*N*N)\nscenario S(j: 0..N) {{ request E(j) }}\n",
+    "event E\nscenario S {{ repeat {k}000000 {{ request E }} }}\n",
+    "event E\nscenario S {{ var h: int 0..{k} = 0\n loop {{ request E; h = h + {k} }} }}\n",
+    "event T(x: real 0..1)\nscenario S {{ var n: int 0..3 = 0\n t = wait T\n n = if t.x > 0.5 then {k} else 1\n request T }}\n",
+    "event T(x: real 0..1)\nscenario S {{ block T as t if " + " or ".join(f"t.x > 0.{i}" for i in range(1, 9)) + " }}\n",
+    "const X = " + " + ".join(["1"] * 400) + "\nevent E\nscenario S {{ repeat X - 400 + {k} {{ request E }} }}\n",
+    "event E\nscenario S {{ " + "loop {{ " * 120 + "request E" + " }}" * 120 + " }}\n",
+    "event on\n", "event E\nscenario hot {{ request E }}\n", 'import "missing_{k}.bp"\n',
+    "event E(x: int 0..3)\nscenario S {{ request E as e if e.x > {k} }}\n",
+    "event E(x: real 0..1)\nscenario S {{ block E as e if e.x > 0.{k} until E if e.x < 0.1 }}\n",
+    "const N = 1e{k}00\nevent E(i: int 0..N)\nscenario S {{ request E(0) }}\n",
+]
+
+
+@pytest.mark.parametrize("k", [1, 3, 9])
+@pytest.mark.parametrize("template", HOSTILE, ids=[f"h{i}" for i in range(len(HOSTILE))])
+def test_hostile_programs_fail_cleanly(template: str, k: int, tmp_path: Path) -> None:
+    """Each hostile program checks and lowers under a small budget, or fails with diagnostics (with a
+    place and a help) or an honest Exhausted: never another exception, never unbounded work."""
+    from bpc.compiler.budget import Budget, Exhausted
+
+    path = tmp_path / "h.bp"
+    path.write_text(template.format(k=k), encoding="utf-8")
+    try:
+        _, checked = load(path)
+        lower(checked, budget=Budget(max_states=5_000, timeout=20))
+    except CompileError as exc:
+        for d in exc.diagnostics:
+            if d.severity == "error":
+                assert d.span.file and (d.help or d.labels or d.primary_label), d
+    except Exhausted as exc:
+        assert exc.reason in ("max_states", "timeout", "memory") and exc.hint
