@@ -106,11 +106,14 @@ def _sets(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def _render(diags: Any, file: str, text: str | None) -> None:
+def _render(diags: Any, file: str, text: str | dict[str, str] | None) -> None:
     from bpc.compiler.diagnostics import Sources, render_all
 
     sources = Sources()
-    if text is not None:
+    if isinstance(text, dict):
+        for name, src in text.items():
+            sources.add(name, src)
+    elif text is not None:
         sources.add(file, text)
     sys.stderr.write(render_all(sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column)), sources)
                      + "\n")
@@ -149,12 +152,10 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
         text, checked = load(args.file, sets)
         program = lower(checked)
     except CompileError as exc:
-        if text is None:
-            try:
-                text = Path(args.file).read_text(encoding="utf-8", errors="replace")
-            except OSError:
-                text = None
-        _render(exc.diagnostics, args.file, text)
+        sources = dict(exc.sources)       # every file the front end read (never re-read: it may be a device)
+        if text is not None:
+            sources.setdefault(args.file, text)
+        _render(exc.diagnostics, args.file, sources)
         return EXIT_INPUT
     try:
         plan = build_plan(program)
