@@ -58,10 +58,8 @@ def cmd_graph(args: argparse.Namespace) -> int:
         sources.add(args.file, text)
         program = lower(checked)
     except CompileError as exc:
-        try:
-            sources.add(args.file, Path(args.file).read_text(encoding="utf-8", errors="replace"))
-        except OSError:
-            pass
+        for name, src in exc.sources.items():     # every file the front end read; never re-read the program
+            sources.add(name, src)
         sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
         return 2
     out = Path(args.out)
