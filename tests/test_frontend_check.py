@@ -159,3 +159,12 @@ scenario S {
 """
     prog = lower(check_source(src, "t.bp"))
     assert len(prog.automata[0].states) == 4
+
+
+def test_bpjs_hot_cold_thread_monitor_counts() -> None:
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent / "golden" / "lower" / "hot_cold_monitor.bp"
+    rep = report.check_program(check_source(path.read_text(encoding="utf-8"), path.name))
+    assert kinds(rep) == []
+    assert (rep.result.states, rep.result.transitions) == (9, 12)     # BPjs: 9 states
