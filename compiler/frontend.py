@@ -21,6 +21,8 @@ from .diagnostics import CompileError, Diagnostic, Label, Span, error
 from .parse import parse
 from .types import Value
 
+#: how deep imports may nest (main file -> a -> b -> ...)
+MAX_IMPORT_DEPTH = 64
 #: the largest program file read (a `.bp` program is text written by people; 16 MiB is far beyond that)
 MAX_SOURCE_BYTES = 16 << 20
 
@@ -126,13 +128,23 @@ def resolve_imports(module: A.Module, text: str, sources: dict[str, str]) -> A.M
             if target in done:
                 continue                      # imported before: its declarations joined once already
             done.add(target)
+            if len(stack) > MAX_IMPORT_DEPTH:
+                diags.append(error("import-depth", f"imports nest more than {MAX_IMPORT_DEPTH} files deep",
+                                   d.path_span, label="one import too many",
+                                   help="import the libraries from one file instead of chaining them"))
+                continue
             try:
                 sub_text = read_source(target, at=d.path_span, what=f"`{d.path}`")
+            except CompileError as exc:
+                diags.extend(exc.diagnostics)
+                sources.update(exc.sources)
+                continue
+            sources[shown] = sub_text          # before parsing: a syntax error in it is quoted too
+            try:
                 sub = parse(sub_text, shown)
             except CompileError as exc:
                 diags.extend(exc.diagnostics)
                 continue
-            sources[shown] = sub_text
             files.append(shown)
             visit(sub, target, stack + [(target, shown, d.path_span)])
 
