@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from . import ast as A
-from .budget import Budget
+from .budget import Budget, default_memory_limit, rss_bytes
 from .check import Checked, Checker, FoldError, fold
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
@@ -438,6 +438,16 @@ def _reads_real_local(x: IExpr | None) -> bool:
 
 # ---------------------------------------------------------------- the machine
 
+_LIMIT: list[int] = []
+
+
+def _memory_limit() -> int:
+    """The default resident-memory bound (computed once), for a lowering that has no Budget."""
+    if not _LIMIT:
+        _LIMIT.append(default_memory_limit()[0])
+    return _LIMIT[0]
+
+
 Out = list[tuple[IExpr | None, tuple[Step, ...], int]]
 
 
@@ -538,6 +548,12 @@ class Machine:
         n = len(self.keys)
         b = self.budget
         if b is None:
+            if n & 4095 == 4095 and rss_bytes() > _memory_limit():
+                raise CompileError([error(
+                    "too-many-states", f"scenario `{self.name}` needs more memory than this machine allows "
+                    f"({n:,} local states so far)", self.decl.span, label="too many states",
+                    help="check it with `bpc check`, which takes `--max-states`, `--timeout` and `--max-memory`; "
+                    "or count less (a smaller `repeat`, a narrower `var` range)")])
             if n >= MAX_STATES:
                 raise CompileError([error(
                     "too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} local states",
