@@ -11,7 +11,13 @@ events live there).  From each state, every clause is run on every event it matc
   into abstract events; the runtime evaluates it);
 - a test on a real-valued local cannot be decided here: both branches are kept, each carrying a
   :class:`Require` step the runtime checks (the checker explores both);
-- assignments to real locals become :class:`SetLocal` steps, which only the runtime executes.
+- assignments to real locals become :class:`SetLocal` steps, which only the runtime executes;
+- an assignment outside a finite local's declared domain goes to an error state of kind `range`
+  (``AState.error_kind``), directly for a known value, through a guarded (or Require) branch for a
+  computed one: no state ever holds a value outside a declared domain.
+
+Declared `var` locals stay in the state key from their declaration on (liveness drops only the
+compiler's own temporaries), so state counts are those of the program as written.
 """
 
 from __future__ import annotations
