@@ -455,6 +455,9 @@ def _memory_limit() -> int:
 
 
 Out = list[tuple[IExpr | None, tuple[Step, ...], int]]
+#: requests, blocks, priority, modifications, and per clause (clause, kept binder, [(match, may skip, cases)])
+_Shape = tuple[tuple[Request, ...], tuple[Match, ...], int, tuple[ModifyRule, ...],
+               list[tuple["Clause", str | None, list[tuple[Match, bool, list[Match]]]]]]
 
 
 class Machine:
@@ -468,6 +471,8 @@ class Machine:
         self._pargs: dict[int, tuple[tuple[tuple[str, Value], ...], list[tuple[str, IExpr]]]] = {}
         self._mods: dict[int, ModifyRule] = {}
         self._flow: dict[tuple[int, str, int], bool] = {}
+        self._own: dict[int, tuple[str, ...]] = {}
+        self._shapes: dict[tuple[int, tuple[object, ...]], _Shape] = {}
         self.diags = ctx.diags
         self._collect_locals()
         flat = Flattener(ctx)
@@ -622,31 +627,16 @@ class Machine:
             return AState(label, error=str(ins.b or "assertion failed"), span=ins.span)
         spec = ins.a
         assert isinstance(spec, SyncSpec)
-        reqs: list[Request] = []
-        for i, r in enumerate(spec.requests):
-            reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
-        blocks: list[Match] = []
-        for i, b in enumerate(spec.blocks):
-            bg = spec.block_guard(i)
-            for bm in self.patterns((b,), spec.binder if bg is not None else None, bg):
-                bm = self.subst_match(bm, env)
-                if not (isinstance(bm.guard, Lit) and bm.guard.value is False):
-                    blocks.append(bm)
+        shape = self._shape(pc, spec, env)
+        reqs, blocks, prio, mods, plans = shape
         edges: list[Edge] = []
-        for cl in spec.clauses:
+        for cl, keep, alternatives in plans:
             self.clause_seen.add(cl.span)
             n_before = len(edges)
-            binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
-                                                     or self._read_before_sync(cl.cont, cl.binder))
-            keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
-            for m in self.patterns(cl.patterns, cl.binder, cl.guard):
-                m = self.subst_match(m, env)
-                if isinstance(m.guard, Lit) and m.guard.value is False:
-                    continue
-                may_skip = _reads_real_local(m.guard)
+            for m, may_skip, cases in alternatives:
                 if any(_covers(e.match, m) for e in edges if not e.may_skip):
                     continue  # an earlier clause always takes these events first
-                for case in self.cases(m, binder_read):
+                for case in cases:
                     outs: Out = []
                     self._run(cl.cont, dict(env), cl.binder, case, None, (), outs, 0)
                     by_guard: dict[IExpr | None, list[Branch]] = {}
@@ -659,16 +649,56 @@ class Machine:
                         edges.append(Edge(mm, tuple(branches), cl.span, may_skip, keep))
             if len(edges) > n_before:
                 self.clause_used.add(cl.span)
+        ck = self.ctx.checked
+        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
+                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
+        return AState(label, reqs, blocks, tuple(edges), spec.hot, prio, None, mods, False, spec.span,
+                      spec.request_span, spec.block_span, carries)
+
+    def _shape(self, pc: int, spec: SyncSpec, env: dict[str, object]) -> _Shape:
+        """What a sync point's state holds apart from its label and edge targets: requests, blocks,
+        priority, modifications and, per clause, the matches and cases it reacts to.  It depends on the
+        state only through the names the sync point itself reads, so states that differ elsewhere (a
+        `repeat` counter, a local read later) share it: computed once per (pc, those values)."""
+        names = self._own.get(pc)
+        if names is None:
+            names = self._own[pc] = tuple(sorted(reads((
+                spec.requests, spec.blocks, spec.priority, spec.modifies, spec.request_guards, spec.block_guards,
+                tuple((c.patterns, c.guard) for c in spec.clauses)))))
+        key = (pc, tuple(env.get(n, UNKNOWN) for n in names))
+        got = self._shapes.get(key)
+        if got is not None:
+            return got
+        reqs: list[Request] = []
+        for i, r in enumerate(spec.requests):
+            reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
+        blocks: list[Match] = []
+        for i, b in enumerate(spec.blocks):
+            bg = spec.block_guard(i)
+            for bm in self.patterns((b,), spec.binder if bg is not None else None, bg):
+                bm = self.subst_match(bm, env)
+                if not (isinstance(bm.guard, Lit) and bm.guard.value is False):
+                    blocks.append(bm)
+        plans: list[tuple[Clause, str | None, list[tuple[Match, bool, list[Match]]]]] = []
+        for cl in spec.clauses:
+            binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
+                                                     or self._read_before_sync(cl.cont, cl.binder))
+            keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
+            alternatives: list[tuple[Match, bool, list[Match]]] = []
+            for m in self.patterns(cl.patterns, cl.binder, cl.guard):
+                m = self.subst_match(m, env)
+                if isinstance(m.guard, Lit) and m.guard.value is False:
+                    continue
+                alternatives.append((m, _reads_real_local(m.guard), self.cases(m, binder_read)))
+            plans.append((cl, keep, alternatives))
         prio = 0
         if spec.priority is not None:
             v = subst(self.expr(spec.priority), env, None, None)
             prio = int(v.value) if isinstance(v, Lit) and isinstance(v.value, int) else 0
         mods = tuple(self.modify(m, env) for m in spec.modifies)
-        ck = self.ctx.checked
-        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
-                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
-        return AState(label, tuple(reqs), tuple(blocks), tuple(edges), spec.hot, prio, None, mods, False, spec.span,
-                      spec.request_span, spec.block_span, carries)
+        shape: _Shape = (tuple(reqs), tuple(blocks), prio, mods, plans)
+        self._shapes[key] = shape
+        return shape
 
     def label(self, pc: int, env: dict[str, object]) -> str:
         ins = self.code[pc]
