@@ -115,8 +115,14 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
     elif v.kind == "blocked-modification" and v.event is not None and v.final_event is not None:
         entry["message"] = (f"a modifier turned {ab.events[v.event].label} into {ab.events[v.final_event].label}, "
                             f"which is blocked{after}")
+        # point at the `modify` clause that can take the selected event (not at the modifier's header)
+        name = ab.events[v.event].event
+        rules = [r for m in ab.modifiers for s in m.states for r in s.modifies
+                 if any(x.event in (None, name) for x in r.matches)]
         mods = [m for m in ab.modifiers]
-        if mods:
+        if rules:
+            entry["span"] = _span_json(rules[0].span)
+        elif mods:
             entry["span"] = _span_json(mods[0].span)
     return entry
 
