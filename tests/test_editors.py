@@ -33,7 +33,8 @@ TM_PATH = VSCODE / "syntaxes" / "bp.tmLanguage.json"
 # valid sources: they must lex without a single Error token
 VALID_FILES = sorted(
     [*ROOT.glob("rules/**/*.bp"), *ROOT.glob("tests/cases/ast/**/*.bp"), *ROOT.glob("tests/golden/**/*.bp"),
-     *ROOT.glob("tests/cases/language/s12_*.bp"), *ROOT.glob("tests/cases/imports/**/*.bp")]
+     *ROOT.glob("tests/cases/language/s12_*.bp"),
+     *(p for p in ROOT.glob("tests/cases/imports/**/*.bp") if "errors" not in p.parts)]
 )
 # invalid on purpose: only the round trip is checked
 ERROR_FILES = sorted(ROOT.glob("tests/cases/errors/**/*.bp"))
