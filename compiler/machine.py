@@ -60,6 +60,14 @@ EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded in
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
 
+def _values(t: Type) -> Iterable[Value]:
+    """The values of a finite type, lazily (an `int 0..10**12` is never materialised: the state bounds
+    stop the lowering long before)."""
+    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        return range(t.lo, t.hi + 1)
+    return domain(t)
+
+
 def domain_size(t: Type) -> int:
     """How many values a finite type has, without listing them."""
     if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
@@ -935,7 +943,7 @@ class Machine:
                                 out.append((_and(guard, outside), steps, key))
                             else:
                                 out.append((guard, steps + (Require(outside, True),), key))
-                    for n_v, v in enumerate(domain(t)):
+                    for n_v, v in enumerate(_values(t)):
                         if self.budget is not None and n_v & 1023 == 1023:
                             self.budget.check(f"lowering scenario `{self.name}`")
                         test = simplify(Op("==", (val, Lit(v))))

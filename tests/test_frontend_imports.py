@@ -137,6 +137,8 @@ HOSTILE = [
     "event E(x: int 0..3)\nscenario S {{ request E as e if e.x > {k} }}\n",
     "event E(x: real 0..1)\nscenario S {{ block E as e if e.x > 0.{k} until E if e.x < 0.1 }}\n",
     "const N = 1e{k}00\nevent E(i: int 0..N)\nscenario S {{ request E(0) }}\n",
+    "event P(i: int 0..10**12)\nevent Go\nscenario S {{ var k: int 0..10**1000 = {k}\n p = wait P\n k = p.i\n"
+    " request Go }}\n",
 ]
 
 
