@@ -91,6 +91,7 @@ class Checked:
     environment: str | None
     warnings: tuple[Diagnostic, ...] = ()
     overrides: Mapping[str, Value] = field(default_factory=dict)
+    sources: Mapping[str, str] = field(default_factory=dict)     # file name -> text of every file read
 
     @property
     def dnn_outputs(self) -> frozenset[str]:
@@ -324,6 +325,8 @@ class Checker:
         self.dnn_output_spans: dict[str, Span] = {}
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
+        self.strategy = "uniform"
+        self.priority_warned = False
         self.loop_depth = 0
         self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
         self.reported_set_cycles: set[str] = set()
@@ -423,6 +426,7 @@ class Checker:
                     self.err("unknown-strategy", f"unknown strategy `{d.name}`", _tail_span(d.span, d.name),
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
                 strategy = d.name
+                self.strategy = d.name
             elif isinstance(d, A.Environment):
                 environment = d.name
         for d in decls:
@@ -1189,21 +1193,46 @@ class Checker:
         inner = scope
         if p.binder is not None:
             inner = scope.child()
+        requested: list[list[str]] = []
         for r in p.requests:
-            names.extend(self.check_request(r, scope, p.replay))
+            requested.append(self.check_request(r, scope, p.replay))
+            names.extend(requested[-1])
         for w in p.waits:
             names.extend(self.check_patterns(w.patterns, scope, "wait") or ["*"])
+        # a request's or a block's guard names the candidate event (of that clause) by the `as` name
+        for i in range(len(p.requests)):
+            g = p.request_guard(i)
+            if g is not None:
+                self.check_bool(g, self._guard_scope(scope, p, requested[i]), "a `request` guard")
+        for i, b in enumerate(p.blocks):
+            g = p.block_guard(i)
+            if g is not None:
+                blocked = self.names_of(b) if isinstance(b, A.EventPattern) else []
+                self.check_bool(g, self._guard_scope(scope, p, blocked), "a `block` guard")
         if p.binder is not None:
             evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
             inner.names[p.binder] = Binding("event", EventT(evs), p.span)
             scope.names[p.binder] = Binding("event", EventT(evs), p.span)
         for w in p.waits:
             self.check_bool(w.guard, inner, "a `wait` guard")
-        self.check_blocks(p.blocks, inner)
+        self.check_blocks(p.blocks, scope)
         if p.priority is not None:
             self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
+            if self.strategy != "priority" and not self.priority_warned:
+                self.priority_warned = True
+                self.warn("priority-ignored", "`priority` has no effect: the program's strategy is `uniform`",
+                          _expr_span(p.priority), label="ignored",
+                          notes=["with `strategy uniform` every enabled event is a candidate, whatever its priority"],
+                          help="add `strategy priority` at the top of the file to choose by priority, or remove "
+                          "the `priority` clauses")
         if p.replay and not p.requests:
             self.err("replay", "`replay` only follows `request`", p.span)
+
+    def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: Iterable[str]) -> Scope:
+        inner = scope.child()
+        if p.binder is not None:
+            inner.names[p.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), p.span)
+        return inner
 
     def check_request(self, r: A.EventPattern, scope: Scope, replay: bool) -> list[str]:
         names = self.check_event_pattern(r, scope, "request")
@@ -1360,6 +1389,10 @@ def show(v: Value) -> str:
 
 def _direction(direction: str) -> str:
     return {"input": "an input event", "output": "an output event"}.get(direction, "an internal event")
+
+
+def _expr_span(e: A.Expr) -> Span:
+    return e.span
 
 
 def _tail_span(span: Span, text: str) -> Span:

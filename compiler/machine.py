@@ -11,7 +11,13 @@ events live there).  From each state, every clause is run on every event it matc
   into abstract events; the runtime evaluates it);
 - a test on a real-valued local cannot be decided here: both branches are kept, each carrying a
   :class:`Require` step the runtime checks (the checker explores both);
-- assignments to real locals become :class:`SetLocal` steps, which only the runtime executes.
+- assignments to real locals become :class:`SetLocal` steps, which only the runtime executes;
+- an assignment outside a finite local's declared domain goes to an error state of kind `range`
+  (``AState.error_kind``), directly for a known value, through a guarded (or Require) branch for a
+  computed one: no state ever holds a value outside a declared domain.
+
+Declared `var` locals stay in the state key from their declaration on (liveness drops only the
+compiler's own temporaries), so state counts are those of the program as written.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from . import ast as A
+from .budget import Budget, default_memory_limit, rss_bytes
 from .check import Checked, Checker, FoldError, fold
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
@@ -44,10 +51,30 @@ from .ir import (
     SetLocal,
     Step,
 )
-from .types import EventT, IntT, Type, Value, contains, domain, is_finite, show
+from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
-MAX_STATES = 200_000        # local states of one automaton
+MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
+RANGE = "#range"            # key of the marker that makes a lowered state a range violation
+EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
+CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
+
+
+def _values(t: Type) -> Iterable[Value]:
+    """The values of a finite type, lazily (an `int 0..10**12` is never materialised: the state bounds
+    stop the lowering long before)."""
+    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        return range(t.lo, t.hi + 1)
+    return domain(t)
+
+
+def domain_size(t: Type) -> int:
+    """How many values a finite type has, without listing them."""
+    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+        return max(0, t.hi - t.lo + 1)
+    if isinstance(t, EnumT):
+        return len(t.members)
+    return 2 if isinstance(t, BoolT) else 1
 
 
 class _Unknown:
@@ -97,6 +124,15 @@ class SyncSpec:
     request_span: Span | None
     block_span: Span | None
     name: str | None = None          # the state's name in state form
+    request_guards: tuple[A.Expr | None, ...] = ()     # parallel to requests (empty: none guarded)
+    block_guards: tuple[A.Expr | None, ...] = ()       # parallel to blocks
+    binder: str | None = None        # the `as` name the guards use for the candidate event
+
+    def request_guard(self, i: int) -> A.Expr | None:
+        return self.request_guards[i] if i < len(self.request_guards) else None
+
+    def block_guard(self, i: int) -> A.Expr | None:
+        return self.block_guards[i] if i < len(self.block_guards) else None
 
 
 @dataclass(frozen=True)
@@ -135,10 +171,11 @@ class Flattener:
         if isinstance(s, A.Sync):
             p = s.point
             at = len(self.code)
-            clauses = [Clause((r,), None, p.binder, at + 1, r.span) for r in p.requests]
+            clauses = [Clause((r,), p.request_guard(i), p.binder, at + 1, r.span) for i, r in enumerate(p.requests)]
             clauses += [Clause(w.patterns, w.guard, p.binder, at + 1, w.span) for w in p.waits]
             self.emit(Ins("sync", SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
-                                           p.span, p.request_span, p.block_span), span=p.span))
+                                           p.span, p.request_span, p.block_span, None, p.request_guards,
+                                           p.block_guards, p.binder), span=p.span))
         elif isinstance(s, A.VarDecl):
             self.emit(Ins("assign", s.name, s.init, span=s.span))
         elif isinstance(s, A.Assign):
@@ -208,12 +245,22 @@ class Flattener:
                 pending.append((self.emit(Ins("jump", None, span=on.span)), on.target))
                 clauses.append(Clause(on.patterns, on.guard, on.binder, cont, on.span))
             reqs = tuple(r for p in st.points for r in p.requests)
+            rguards = tuple(p.request_guard(i) for p in st.points for i in range(len(p.requests)))
             blocks = tuple(b for p in st.points for b in p.blocks)
+            bguards = tuple(p.block_guard(i) for p in st.points for i in range(len(p.blocks)))
             prio = next((p.priority for p in st.points if p.priority is not None), None)
+            binders = [p.binder for p in st.points if p.binder]
+            if len(set(binders)) > 1:
+                self.ctx.diags.append(error("duplicate-clause", f"state `{st.name}` names its candidate events "
+                                            "with two `as` names", st.name_span,
+                                            help=f"use one name in every guard of the state, e.g. `as {binders[0]}`"))
             self.patch(at, Ins("sync", SyncSpec(
                 reqs, any(p.replay for p in st.points), blocks, tuple(clauses), any(p.hot for p in st.points), prio,
                 st.modifies, st.span, next((p.request_span for p in st.points if p.request_span), None),
-                next((p.block_span for p in st.points if p.block_span), None), st.name), span=st.span))
+                next((p.block_span for p in st.points if p.block_span), None), st.name,
+                rguards if any(g is not None for g in rguards) else (),
+                bguards if any(g is not None for g in bguards) else (),
+                binders[0] if binders else None), span=st.span))
         for at, target in pending:
             self.patch(at, Ins("jump", entry[target], span=self.code[at].span))
         first = decl.states[0].name
@@ -282,6 +329,7 @@ def liveness(code: list[Ins]) -> list[set[str]]:
                 binders = {c.binder for c in spec.clauses if c.binder}
                 own = reads((spec.requests, spec.blocks, spec.priority, spec.modifies,
                              tuple((c.patterns, c.guard) for c in spec.clauses)))
+                own |= reads((spec.request_guards, spec.block_guards)) - ({spec.binder} if spec.binder else set())
                 new = (out - binders) | (own - binders)
             else:
                 new = out
@@ -404,16 +452,35 @@ def _reads_real_local(x: IExpr | None) -> bool:
 
 # ---------------------------------------------------------------- the machine
 
+_LIMIT: list[int] = []
+
+
+def _memory_limit() -> int:
+    """The default resident-memory bound (computed once), for a lowering that has no Budget."""
+    if not _LIMIT:
+        _LIMIT.append(default_memory_limit()[0])
+    return _LIMIT[0]
+
+
 Out = list[tuple[IExpr | None, tuple[Step, ...], int]]
+#: requests, blocks, priority, modifications, and per clause (clause, kept binder, [(match, may skip, cases)])
+_Shape = tuple[tuple[Request, ...], tuple[Match, ...], int, tuple[ModifyRule, ...],
+               list[tuple["Clause", str | None, list[tuple[Match, bool, list[Match]]]]]]
 
 
 class Machine:
     """Finds the reachable (instruction, live finite locals) states of one scenario instance."""
 
-    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx):
+    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx, budget: Budget | None = None):
         self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
+        self.budget = budget
         self._exprs: dict[tuple[int, Type | None], IExpr] = {}
         self._patterns: dict[tuple[tuple[int, ...], str | None, int], list[Match]] = {}
+        self._pargs: dict[int, tuple[tuple[tuple[str, Value], ...], list[tuple[str, IExpr]]]] = {}
+        self._mods: dict[int, ModifyRule] = {}
+        self._flow: dict[tuple[int, str, int], bool] = {}
+        self._own: dict[int, tuple[str, ...]] = {}
+        self._shapes: dict[tuple[int, tuple[object, ...]], _Shape] = {}
         self.diags = ctx.diags
         self._collect_locals()
         flat = Flattener(ctx)
@@ -422,6 +489,9 @@ class Machine:
         else:
             self.code = flat.sequential(decl.body)
         self.live = liveness(self.code)
+        # a declared `var` stays part of the state once assigned, read again or not (as in BPjs and BPpy,
+        # where a b-thread's locals stay in scope): counts are those of the program as written
+        self.declared = frozenset(n for n, t in ctx.locals.items() if not n.startswith("#") and is_finite(t))
         self.keys: dict[tuple[int, tuple[tuple[str, object], ...]], int] = {}
         self.states: list[AState | None] = []
         self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []
@@ -470,17 +540,53 @@ class Machine:
 
     def key(self, pc: int, env: dict[str, object]) -> int:
         live = self.live[pc]
+        declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
         kept = tuple(sorted((k, v) for k, v in env.items()
-                            if k in live and v is not UNKNOWN and self.finite(k)))
+                            if (k in live or k in declared) and v is not UNKNOWN and self.finite(k)))
         k = (pc, kept)
         if k not in self.keys:
-            if len(self.keys) >= MAX_STATES:
-                raise CompileError([error("too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} "
-                                          "local states", self.decl.span, help="shrink the ranges of its locals")])
+            self._grow()
             self.keys[k] = len(self.states)
             self.states.append(None)
             self.work.append((self.keys[k], pc, kept))
         return self.keys[k]
+
+    def range_key(self, pc: int, name: str, value: Value | None) -> int:
+        """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
+        outside its declared domain at instruction ``pc``: a violation of kind `range`."""
+        k = (pc, ((RANGE, (name, value)),))
+        if k not in self.keys:
+            self._grow()
+            self.keys[k] = len(self.states)
+            self.states.append(None)
+            self.work.append((self.keys[k], pc, k[1]))
+        return self.keys[k]
+
+    def _grow(self) -> None:
+        """Called before each new local state: the bounds of the lowering."""
+        n = len(self.keys)
+        b = self.budget
+        if b is None:
+            if n & 4095 == 4095 and rss_bytes() > _memory_limit():
+                raise CompileError([error(
+                    "too-many-states", f"scenario `{self.name}` needs more memory than this machine allows "
+                    f"({n:,} local states so far)", self.decl.span, label="too many states",
+                    help="check it with `bpc check`, which takes `--max-states`, `--timeout` and `--max-memory`; "
+                    "or count less (a smaller `repeat`, a narrower `var` range)")])
+            if n >= MAX_STATES:
+                raise CompileError([error(
+                    "too-many-states", f"scenario `{self.name}` has more than {MAX_STATES:,} local states",
+                    self.decl.span, label="too many states",
+                    notes=["a local state is a sync point together with the values of the locals and `repeat` "
+                           "counters live there"],
+                    help="check it with `bpc check`, which takes `--max-states`, `--timeout` and `--max-memory`; "
+                    "or count less (a smaller `repeat`, a narrower `var` range)")])
+            return
+        if n & 255 == 0:
+            b.check(f"lowering scenario `{self.name}`")
+        if b.max_states is not None and n >= b.max_states:
+            raise b.exhausted("max_states", f"lowering scenario `{self.name}`",
+                              f"scenario `{self.name}` alone has more than {b.max_states:,} local states")
 
     def run(self) -> Automaton:
         init: Out = []
@@ -510,6 +616,18 @@ class Machine:
     # -- one state
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
+        if RANGE in env:
+            marker = env[RANGE]
+            assert isinstance(marker, tuple)
+            name: str = marker[0]
+            value: Value | None = marker[1]
+            ltype = self.ctx.locals.get(name)
+            shown = name.lstrip("#")
+            got = f"the value `{show(value)}`" if value is not None else "a value"
+            where = f"{ins.span.line}:{ins.span.column}" if ins.span is not None and ins.span.line else f"@{pc}"
+            return AState(f"range@{where} [{shown}={show(value) if value is not None else '?'}]",
+                          error=f"`{shown}` gets {got} outside its domain `{ltype}`", span=ins.span or self.decl.span,
+                          error_kind="range")
         label = self.label(pc, env)
         if ins.kind == "end":
             return AState(label, span=self.decl.span)
@@ -517,24 +635,16 @@ class Machine:
             return AState(label, error=str(ins.b or "assertion failed"), span=ins.span)
         spec = ins.a
         assert isinstance(spec, SyncSpec)
-        reqs: list[Request] = []
-        for r in spec.requests:
-            reqs.extend(self.request(r, env, spec.replay))
-        blocks = [self.subst_match(m, env) for m in self.patterns(spec.blocks, None)]
+        shape = self._shape(pc, spec, env)
+        reqs, blocks, prio, mods, plans = shape
         edges: list[Edge] = []
-        for cl in spec.clauses:
+        for cl, keep, alternatives in plans:
             self.clause_seen.add(cl.span)
             n_before = len(edges)
-            binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
-                                                     or self._read_before_sync(cl.cont, cl.binder))
-            for m in self.patterns(cl.patterns, cl.binder, cl.guard):
-                m = self.subst_match(m, env)
-                if isinstance(m.guard, Lit) and m.guard.value is False:
-                    continue
-                may_skip = _reads_real_local(m.guard)
+            for m, may_skip, cases in alternatives:
                 if any(_covers(e.match, m) for e in edges if not e.may_skip):
                     continue  # an earlier clause always takes these events first
-                for case in self.cases(m, binder_read):
+                for case in cases:
                     outs: Out = []
                     self._run(cl.cont, dict(env), cl.binder, case, None, (), outs, 0)
                     by_guard: dict[IExpr | None, list[Branch]] = {}
@@ -542,22 +652,61 @@ class Machine:
                         br = Branch(t, steps)
                         if br not in by_guard.setdefault(g, []):
                             by_guard[g].append(br)
-                    keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
                     for g, branches in by_guard.items():
                         mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
                         edges.append(Edge(mm, tuple(branches), cl.span, may_skip, keep))
             if len(edges) > n_before:
                 self.clause_used.add(cl.span)
+        ck = self.ctx.checked
+        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
+                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
+        return AState(label, reqs, blocks, tuple(edges), spec.hot, prio, None, mods, False, spec.span,
+                      spec.request_span, spec.block_span, carries)
+
+    def _shape(self, pc: int, spec: SyncSpec, env: dict[str, object]) -> _Shape:
+        """What a sync point's state holds apart from its label and edge targets: requests, blocks,
+        priority, modifications and, per clause, the matches and cases it reacts to.  It depends on the
+        state only through the names the sync point itself reads, so states that differ elsewhere (a
+        `repeat` counter, a local read later) share it: computed once per (pc, those values)."""
+        names = self._own.get(pc)
+        if names is None:
+            names = self._own[pc] = tuple(sorted(reads((
+                spec.requests, spec.blocks, spec.priority, spec.modifies, spec.request_guards, spec.block_guards,
+                tuple((c.patterns, c.guard) for c in spec.clauses)))))
+        key = (pc, tuple(env.get(n, UNKNOWN) for n in names))
+        got = self._shapes.get(key)
+        if got is not None:
+            return got
+        reqs: list[Request] = []
+        for i, r in enumerate(spec.requests):
+            reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
+        blocks: list[Match] = []
+        for i, b in enumerate(spec.blocks):
+            bg = spec.block_guard(i)
+            for bm in self.patterns((b,), spec.binder if bg is not None else None, bg):
+                bm = self.subst_match(bm, env)
+                if not (isinstance(bm.guard, Lit) and bm.guard.value is False):
+                    blocks.append(bm)
+        plans: list[tuple[Clause, str | None, list[tuple[Match, bool, list[Match]]]]] = []
+        for cl in spec.clauses:
+            binder_read = cl.binder is not None and (cl.binder in self.live[cl.cont]
+                                                     or self._read_before_sync(cl.cont, cl.binder))
+            keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
+            alternatives: list[tuple[Match, bool, list[Match]]] = []
+            for m in self.patterns(cl.patterns, cl.binder, cl.guard):
+                m = self.subst_match(m, env)
+                if isinstance(m.guard, Lit) and m.guard.value is False:
+                    continue
+                alternatives.append((m, _reads_real_local(m.guard), self.cases(m, binder_read)))
+            plans.append((cl, keep, alternatives))
         prio = 0
         if spec.priority is not None:
             v = subst(self.expr(spec.priority), env, None, None)
             prio = int(v.value) if isinstance(v, Lit) and isinstance(v.value, int) else 0
         mods = tuple(self.modify(m, env) for m in spec.modifies)
-        ck = self.ctx.checked
-        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
-                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
-        return AState(label, tuple(reqs), tuple(blocks), tuple(edges), spec.hot, prio, None, mods, False, spec.span,
-                      spec.request_span, spec.block_span, carries)
+        shape: _Shape = (tuple(reqs), tuple(blocks), prio, mods, plans)
+        self._shapes[key] = shape
+        return shape
 
     def label(self, pc: int, env: dict[str, object]) -> str:
         ins = self.code[pc]
@@ -573,25 +722,77 @@ class Machine:
         if ins.kind == "assert":
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if k in self.live[pc] and v is not UNKNOWN and self.finite(k)]
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync")) and v is not UNKNOWN
+                 and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
-    def request(self, r: A.EventPattern, env: dict[str, object], replay: bool) -> list[Request]:
-        from .lower import pattern_args
+    def request(self, r: A.EventPattern, env: dict[str, object], replay: bool, guard: A.Expr | None = None,
+                binder: str | None = None) -> list[Request]:
+        """The requests of one pattern.  A guarded request of a family event with a small domain is
+        expanded into the members that satisfy the guard; otherwise the guard stays on the Request."""
+        from .lower import _bind, pattern_args
 
         ck = self.ctx.checked
+        g: IExpr | None = None
+        if guard is not None:
+            bound = _bind(self.expr(guard), binder)
+            assert bound is not None
+            g = subst(bound, env, None, None)
+            if isinstance(g, Lit):
+                if not g.value:
+                    return []
+                g = None
         if r.name not in ck.events:
-            return [Request(m.event, m.fixed, (), replay) for m in self.patterns((r,), None) if m.event]
-        fixed, computed = pattern_args(r, ck.events[r.name], self.ctx)
+            out = []
+            for m in self.patterns((r,), binder if guard is not None else None, guard):
+                if m.event:
+                    mg = subst(m.guard, env, None, None) if m.guard is not None else None
+                    if isinstance(mg, Lit) and not mg.value:
+                        continue
+                    out.extend(self._expand(Request(m.event, m.fixed, (), replay,
+                                                    None if isinstance(mg, Lit) else mg)))
+            return out
+        got = self._pargs.get(id(r))
+        if got is None:         # compiled once per pattern: only the substitution depends on the state
+            got = self._pargs[id(r)] = pattern_args(r, ck.events[r.name], self.ctx)
+        fixed, computed = got
+        if not computed and g is None:
+            return [Request(r.name, fixed, (), replay)]
         comp = tuple((k, subst(e, env, None, None)) for k, e in computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
         rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
-        return [Request(r.name, fixed + lits, rest, replay)]
+        return self._expand(Request(r.name, fixed + lits, rest, replay, g))
+
+    def _expand(self, req: Request) -> list[Request]:
+        """A guarded request of a family event whose free fields have at most EXPAND_LIMIT value
+        combinations: the concrete members that satisfy the guard (exact, and what every consumer
+        already understands).  Anything else keeps its guard."""
+        ev = self.ctx.checked.events.get(req.event)
+        if req.guard is None or ev is None or not ev.finite or req.computed:
+            return [req]
+        fixed = dict(req.fixed)
+        free = [f for f in ev.fields if f.name not in fixed]
+        size = 1
+        for f in free:
+            size *= domain_size(f.type)
+            if size > EXPAND_LIMIT:
+                return [req]
+        out = []
+        for combo in itertools.product(*(domain(f.type) for f in free)):
+            payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
+            test = subst(req.guard, {}, "e", (req.event, payload))
+            if not isinstance(test, Lit):
+                return [req]            # reads a real local: the guard stays
+            if test.value:
+                out.append(Request(req.event, tuple((f.name, payload[f.name]) for f in ev.fields), (), req.replay))
+        return out
 
     def modify(self, m: A.Modify, env: dict[str, object]) -> ModifyRule:
         from .lower import lower_modify
 
-        rule = lower_modify(m, self.ctx)
+        rule = self._mods.get(id(m))
+        if rule is None:
+            rule = self._mods[id(m)] = lower_modify(m, self.ctx)
         return ModifyRule(tuple(self.subst_match(x, env) for x in rule.matches),
                           _subst_replacement(rule.replacement, env, self), rule.span)
 
@@ -611,10 +812,24 @@ class Machine:
         for n in names:
             ev = ck.events[n]
             fixed = dict(m.fixed)
-            # a data event splits on its finite fields only; its real fields stay symbolic (edge guards)
-            doms = [(f.name, (fixed[f.name],) if f.name in fixed else domain(f.type)) for f in ev.fields
-                    if is_finite(f.type)]
-            if not ev.finite:
+            # a data event splits on its finite fields only; its real fields stay symbolic (edge guards).
+            # So do finite fields whose values are too many to list (`int 0..10**9`): never enumerated.
+            doms: list[tuple[str, tuple[Value, ...]]] = []
+            size = 1
+            symbolic = False
+            for f in ev.fields:
+                if not is_finite(f.type):
+                    continue
+                if f.name in fixed:
+                    doms.append((f.name, (fixed[f.name],)))
+                    continue
+                k = domain_size(f.type)
+                if size * k > CASE_LIMIT:
+                    symbolic = True
+                    continue
+                size *= k
+                doms.append((f.name, domain(f.type)))
+            if not ev.finite or symbolic:
                 for combo in itertools.product(*(d for _, d in doms)):
                     part = dict(m.fixed)
                     part.update({f: v for (f, _), v in zip(doms, combo, strict=True)})
@@ -653,17 +868,23 @@ class Machine:
         """Whether the run time must keep the bound event: a sync point after this one reads it."""
         if cl.binder is None:
             return False
-        return any(ins.kind == "sync" and cl.binder in self.live[i]
-                   for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
+        key = (cl.cont, cl.binder, -1)
+        got = self._flow.get(key)
+        if got is None:
+            got = self._flow[key] = any(ins.kind == "sync" and cl.binder in self.live[i]
+                                        for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
+        return got
 
     def _read_before_sync(self, pc: int, name: str) -> bool:
-        """Whether the code between here and the next sync point reads ``name``."""
-        for _, ins in self._until_sync(pc):
-            if ins.kind in ("branch", "assert") and name in reads(ins.a):
-                return True
-            if ins.kind == "assign" and name in reads(ins.b):
-                return True
-        return False
+        """Whether the code between here and the next sync point reads ``name`` (a property of the code:
+        computed once per place)."""
+        key = (pc, name, 0)
+        got = self._flow.get(key)
+        if got is None:
+            got = self._flow[key] = any(
+                (ins.kind in ("branch", "assert") and name in reads(ins.a))
+                or (ins.kind == "assign" and name in reads(ins.b)) for _, ins in self._until_sync(pc))
+        return got
 
     # -- running the code between sync points
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
@@ -692,7 +913,7 @@ class Machine:
                 continue
             if ins.kind == "inc":
                 cur = env.get(str(ins.a))
-                env[str(ins.a)] = cur + 1 if isinstance(cur, int) else UNKNOWN
+                env[str(ins.a)] = cur + 1 if isinstance(cur, int) and not isinstance(cur, bool) else UNKNOWN
                 pc += 1
                 continue
             if ins.kind == "repeat":
@@ -707,14 +928,24 @@ class Machine:
                     env[name] = UNKNOWN
                     steps = steps + (SetLocal(name, val),)
                 elif isinstance(val, Lit):
-                    if not contains(t, val.value):
-                        self.diags.append(error("domain", f"`{name}` gets the value `{show(val.value)}`, outside "
-                                                f"its domain `{t}`", ins.span or self.decl.span,
-                                                help="keep the value in range, e.g. with `if` or `%`"))
+                    if not contains(t, val.value):      # a range violation: never a value outside the domain
+                        out.append((guard, steps, self.range_key(pc, name, val.value)))
+                        return
                     env[name] = val.value
                 else:
-                    # a finite local computed from the payload or from a real local: one branch per value
-                    for v in domain(t):
+                    # a finite local computed from the payload or from a real local: one branch per value,
+                    # and one to the range violation where the value can fall outside the domain
+                    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+                        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+                        if not (isinstance(outside, Lit) and not outside.value):
+                            key = self.range_key(pc, name, None)
+                            if event_only(outside):
+                                out.append((_and(guard, outside), steps, key))
+                            else:
+                                out.append((guard, steps + (Require(outside, True),), key))
+                    for n_v, v in enumerate(_values(t)):
+                        if self.budget is not None and n_v & 1023 == 1023:
+                            self.budget.check(f"lowering scenario `{self.name}`")
                         test = simplify(Op("==", (val, Lit(v))))
                         if isinstance(test, Lit) and not test.value:
                             continue

@@ -9,6 +9,7 @@ from typing import Any, NamedTuple
 
 from lark import Token, Transformer, Tree, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
+from lark.tree import Meta
 
 from ..grammar import parse_tree, parser
 from . import ast as A
@@ -28,12 +29,12 @@ _PUNCT = {
     "MINUS": "-", "STAR": "*", "SLASH": "/", "PERCENT": "%", "POW": "**",
 }
 _KEYWORDS = frozenset({
-    "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO", "PROPERTY",
+    "IMPORT", "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET", "SCENARIO", "PROPERTY",
     "MODIFIER", "RULE", "DNN", "STATE", "ON", "DO", "MODIFY", "PICK", "ELSE", "AS", "IF", "THEN", "REQUEST",
     "WAIT", "BLOCK", "UNTIL", "VAR", "LOOP", "REPEAT", "BREAK", "ASSERT", "WHEN", "EXCEPT", "OR", "AND",
     "NOT", "IS", "PRIORITY", "HOT", "REPLAY", "ANY", "BOOL", "INT", "REAL", "TRUE", "FALSE",
 })
-_DECL_KEYWORDS = frozenset({"ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET",
+_DECL_KEYWORDS = frozenset({"IMPORT", "ENVIRONMENT", "CONST", "STRATEGY", "ENUM", "EVENT", "INPUT", "OUTPUT", "SET",
                             "SCENARIO", "PROPERTY", "MODIFIER", "RULE", "DNN"})
 _CLAUSE_KEYWORDS = frozenset({"REQUEST", "WAIT", "BLOCK", "AS", "PRIORITY", "HOT", "REPLAY", "UNTIL", "IF", "DO"})
 _EXPR_START = frozenset({"NAME", "NUMBER", "STRING", "TRUE", "FALSE", "LPAR", "MINUS", "NOT", "IF"})
@@ -412,8 +413,10 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
             hints.append(f"did you mean the keyword `{close[0]}`?")
         else:
             hints.append(f"a statement that starts with a name assigns to it: `{word} = ...`")
-    if tok.type in _KEYWORDS and "NAME" in expected and not later_line and any("name" in w for w in words):
-        hints.append(f"`{tok}` is a keyword, so it cannot be a name; choose another name")
+    if tok.type in _KEYWORDS and "NAME" in expected and not later_line and (
+            any("name" in w or "event" in w for w in words) or prev is not None and prev.type in _NAME_AFTER):
+        hints.append(f"`{tok}` is a reserved word, so it cannot be a name; choose another name (docs/language.md "
+                     "lists the reserved words)")
     if "ARROW" in expected:
         if ctx.starts_with("ON"):
             hints.append("an `on` clause ends with the state to go to: `on E -> next`")
@@ -515,7 +518,7 @@ def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text:
         near = get_close_matches(str(tok).lower(), decl_words, n=1, cutoff=0.7) if tok.type == "NAME" else []
         return error("syntax", f"expected a declaration, found {what}", span, label="expected a declaration",
                      help=[f"did you mean `{near[0]}`?"] if near else
-                     "a file is a list of declarations: `event`, `enum`, `const`, `set`, `scenario`, "
+                     "a file is a list of declarations: `import`, `event`, `enum`, `const`, `set`, `scenario`, "
                      "`property`, `modifier`, `rule`, `dnn`, `strategy`, `environment`")
     return None
 
@@ -551,6 +554,9 @@ class _ToAst(Transformer):
     # -- module
     def start(self, meta: Any, children: list[Any]) -> A.Module:
         return A.Module(self.file, tuple(c for c in children if c is not None))
+
+    def import_decl(self, meta: Any, ch: list[Any]) -> A.Import:
+        return A.Import(_unquote(ch[0]), self.sp(meta), self.tsp(ch[0]))
 
     def environment_decl(self, meta: Any, ch: list[Any]) -> A.Environment:
         return A.Environment(str(ch[0]), self.sp(meta))
@@ -668,14 +674,19 @@ class _ToAst(Transformer):
     # -- statements
     def sync(self, meta: Any, ch: list[Any]) -> A.Sync:
         requests: list[A.EventPattern] = []
+        request_guards: list[A.Expr | None] = []
         waits: list[A.WaitClause] = []
         blocks: list[A.Pattern] = []
+        block_guards: list[A.Expr | None] = []
         replay = False
         binder: _Binder | None = None
         priority: tuple[A.Expr, Span] | None = None
         hot = False
         req_span = blk_span = None
-        last_wait: int | None = None       # index in `waits` of a wait a following `if` may restrict
+        # the clause a following `if` restricts: ("wait", index in waits) or ("request"/"block", first, end)
+        last: tuple[str, int, int] | None = None
+        guard_spans: dict[tuple[str, int, int], Span] = {}
+        after_block = False                 # an `until` may follow (the block's guard may come between)
         for c in ch:
             if isinstance(c, _Binder):
                 if binder is not None:
@@ -684,34 +695,52 @@ class _ToAst(Transformer):
                 continue                    # `wait P as x if g`: the guard still restricts the wait
             kind, value, span = c
             if kind == "guard":
-                if last_wait is None:
+                if last is None:
                     self.diags.append(error(
-                        "guard-position", "a guard `if ...` must follow the `wait` it restricts", span,
-                        label="not after a `wait`",
-                        help="write `wait E if condition`; to branch, start a new statement with `if c { ... }`"))
-                elif waits[last_wait].guard is not None:
+                        "guard-position", "a guard `if ...` must follow the `request`, `wait` or `block` it "
+                        "restricts", span, label="not after a `request`, `wait` or `block`",
+                        help="write `wait E if condition` (or `block E as e if condition`); to branch, start a "
+                        "new statement with `if c { ... }`"))
+                elif last in guard_spans or (last[0] == "wait" and waits[last[1]].guard is not None):
+                    first = guard_spans.get(last) or _expr_span(waits[last[1]].guard)
                     self.diags.append(error(
-                        "duplicate-clause", "this `wait` already has a guard", span,
-                        labels=[Label(_expr_span(waits[last_wait].guard), "first guard")],
-                        help="combine the conditions with `and`"))
+                        "duplicate-clause", f"this `{last[0]}` already has a guard", span,
+                        labels=[Label(first, "first guard")], help="combine the conditions with `and`"))
+                elif last[0] == "wait":
+                    w = waits[last[1]]
+                    waits[last[1]] = A.WaitClause(w.patterns, value, _join(w.span, span))
+                    guard_spans[last] = _expr_span(value)
                 else:
-                    w = waits[last_wait]
-                    waits[last_wait] = A.WaitClause(w.patterns, value, _join(w.span, span))
+                    target = request_guards if last[0] == "request" else block_guards
+                    for i in range(last[1], last[2]):
+                        target[i] = value
+                    guard_spans[last] = _expr_span(value)
                 continue
-            last_wait = None
+            last = None
+            follows_block, after_block = after_block, False
             if kind == "request":
+                last = ("request", len(requests), len(requests) + len(value[0]))
                 requests.extend(value[0])
+                request_guards.extend(None for _ in value[0])
                 replay = replay or value[1]
                 req_span = req_span or span
             elif kind == "wait":
                 waits.append(value)
-                last_wait = len(waits) - 1
+                last = ("wait", len(waits) - 1, 0)
             elif kind == "block":
+                last = ("block", len(blocks), len(blocks) + len(value[0]))
                 blocks.extend(value[0])
+                block_guards.extend(None for _ in value[0])
                 blk_span = blk_span or span
-                if value[1] is not None:
-                    waits.append(A.WaitClause(value[1], None, span))
-                    last_wait = len(waits) - 1
+                after_block = True
+                continue
+            elif kind == "until":           # `block P [as x if g] until Q [if h]`: `wait Q [if h] block P`
+                if not follows_block:
+                    self.diags.append(error(
+                        "until-position", "`until` must follow the `block` it ends", span,
+                        label="not after a `block`", help="write `block P until Q`: P is blocked until Q happens"))
+                waits.append(A.WaitClause(value, None, span))
+                last = ("wait", len(waits) - 1, 0)
             elif kind == "priority":
                 if priority is not None:
                     self.diags.append(error(
@@ -723,7 +752,9 @@ class _ToAst(Transformer):
                 hot = True
         point = A.SyncPoint(tuple(requests), replay, tuple(waits), tuple(blocks),
                             binder.name if binder else None, priority[0] if priority else None, hot,
-                            self.sp(meta), req_span, blk_span)
+                            self.sp(meta), req_span, blk_span,
+                            tuple(request_guards) if any(g is not None for g in request_guards) else (),
+                            tuple(block_guards) if any(g is not None for g in block_guards) else ())
         return A.Sync(point, self.sp(meta))
 
     def duplicate_binder(self, first: _Binder, again: _Binder) -> None:
@@ -741,7 +772,7 @@ class _ToAst(Transformer):
                 self.tsp(name), label="bound here",
                 help=f"keep one: `{name} = wait ...` or `wait ... as {p.binder}`"))
         point = A.SyncPoint(p.requests, p.replay, p.waits, p.blocks, str(name), p.priority, p.hot, p.span,
-                            p.request_span, p.block_span)
+                            p.request_span, p.block_span, p.request_guards, p.block_guards)
         return A.Sync(point, self.sp(meta))
 
     def guard_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
@@ -756,7 +787,10 @@ class _ToAst(Transformer):
         return ("wait", A.WaitClause(ch[0], None, self.sp(meta)), self.sp(meta))
 
     def block_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
-        return ("block", (ch[0], ch[1]), self.sp(meta))
+        return ("block", (ch[0], None), self.sp(meta))
+
+    def until_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
+        return ("until", ch[0], self.sp(meta))
 
     def priority_clause(self, meta: Any, ch: list[Any]) -> tuple[str, Any, Span]:
         return ("priority", ch[1], self.sp(meta))
@@ -958,6 +992,83 @@ MAX_DEPTH = 100
 MAX_DIGITS = 300
 
 
+#: chains of one associative operator longer than this are rebuilt as balanced trees
+CHAIN_MIN = 16
+
+
+def _chain_class(node: Any) -> str | None:
+    """Which flat chain a tree node continues: `and`, `or`, `sum` (+ and -), `mul` (*), else None."""
+    if not isinstance(node, Tree):
+        return None
+    if node.data in ("and_", "or_"):
+        return str(node.data)
+    if node.data == "binop" and len(node.children) == 3:
+        op = str(node.children[1])
+        return "sum" if op in ("+", "-") else "mul" if op == "*" else None
+    return None
+
+
+def _meta(first: Any, last: Any) -> Meta:
+    m = Meta()
+    a, b = first.meta, last.meta
+    m.line, m.column, m.start_pos = a.line, a.column, a.start_pos
+    m.end_line, m.end_column, m.end_pos = b.end_line, b.end_column, b.end_pos
+    m.empty = False
+    return m
+
+
+def _balanced(data: str, terms: list[Any], op: Token | None) -> Any:
+    """``terms`` joined by one associative operator as a tree of depth log2(len(terms)) (recursion depth
+    is that logarithm too)."""
+    if len(terms) == 1:
+        return terms[0]
+    mid = len(terms) // 2
+    left, right = _balanced(data, terms[:mid], op), _balanced(data, terms[mid:], op)
+    children = [left, op, right] if op is not None else [left, right]
+    return Tree(data, children, _meta(terms[0], terms[-1]))
+
+
+def _flatten_chains(tree: Tree) -> None:
+    """Rebuild long left-nested chains (`1 + 1 + ... + 1`, `a and b and ...`) as balanced trees, in place.
+
+    A flat chain is not nesting: `a + b + c` is one level to the user, but LALR builds it left-nested,
+    and every later pass recurses over it.  `and`, `or`, `+` and `*` are associative over exact numbers,
+    and `a - b` is `a + (-b)`, so the balanced tree means the same.  Chains with `/` or `%` stay as
+    written (they are not associative) and count as nesting.  Iterative: never recurses on the input.
+    """
+    stack: list[Tree] = [tree]
+    while stack:
+        node = stack.pop()
+        cls = _chain_class(node)
+        if cls is not None and isinstance(node.meta, Meta) and not getattr(node.meta, "empty", True):
+            terms: list[Any] = []
+            ops: list[str] = []
+            n: Any = node
+            while _chain_class(n) == cls:
+                if cls in ("and_", "or_"):
+                    terms.append(n.children[1])
+                    ops.append("")
+                else:
+                    terms.append(n.children[2])
+                    ops.append(str(n.children[1]))
+                n = n.children[0]
+            terms.append(n)
+            ops.append("+")
+            terms.reverse()
+            ops.reverse()
+            if len(terms) > CHAIN_MIN and all(isinstance(t, Tree) for t in terms):
+                op_tok: Token | None = None
+                if cls == "sum":      # ops[i] is the operator before terms[i] (ops[0] stands for the first term)
+                    terms = [terms[0]] + [t if o != "-" else Tree("neg", [Token("MINUS", "-"), t], t.meta)
+                                          for t, o in zip(terms[1:], ops[1:], strict=True)]
+                    op_tok = Token("PLUS", "+")
+                elif cls == "mul":
+                    op_tok = Token("STAR", "*")
+                new = _balanced("binop" if cls in ("sum", "mul") else cls, terms, op_tok)
+                node.data, node.children = new.data, new.children
+        stack.extend(c for c in node.children if isinstance(c, Tree))
+
+
 def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
     """A diagnostic at the first node nested deeper than MAX_DEPTH, found without recursion."""
     stack: list[tuple[Tree, int]] = [(tree, 0)]
@@ -975,7 +1086,7 @@ def _too_deep(tree: Tree, file: str) -> Diagnostic | None:
 
 #: how many syntax errors one file reports at most
 MAX_SYNTAX_ERRORS = 10
-_DECL_START = re.compile(r"^(?:environment|const|strategy|enum|input|output|event|set|scenario|rule|modifier|dnn|"
+_DECL_START = re.compile(r"^(?:import|environment|const|strategy|enum|input|output|event|set|scenario|rule|modifier|dnn|"
                          r"property)\b")
 
 
@@ -1027,6 +1138,7 @@ def parse(text: str, file: str = "<input>") -> A.Module:
     except UnexpectedInput as exc:
         diag = syntax_diagnostic(exc, text, file)
         raise CompileError([diag, *_more_syntax_errors(text, file, exc, diag)]) from None
+    _flatten_chains(tree)
     deep = _too_deep(tree, file)
     if deep is not None:
         raise CompileError([deep])
