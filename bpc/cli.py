@@ -57,7 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="override a `const` (repeatable), e.g. --set FRONT=0.3")
     c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
-    c.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds (exit 3)")
+    c.add_argument("--timeout", type=float, metavar="S",
+                   help="stop after S seconds, in every phase: lowering, cube enumeration, search (exit 3)")
+    c.add_argument("--max-memory", metavar="SIZE",
+                   help="stop when the process's resident memory reaches SIZE, e.g. 4G or 512M (exit 3); default: "
+                   "the smallest of 80%% of the available memory, 85%% of the cgroup's memory.max and of the "
+                   "address-space limit (ulimit -v)")
+    c.add_argument("--max-classes", type=int, metavar="N",
+                   help="stop when the guards on one event type split it into more than N abstract events (exit 3)")
     c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
     c.add_argument("--reduce", action="store_true",
                    help="merge states with identical behaviour in each automaton first (counts then differ "
@@ -120,10 +127,26 @@ def cmd_check(args: argparse.Namespace) -> int:
     overrides = parse_sets(args.set)
     if args.max_states is not None and args.max_states < 1:
         raise UsageError(f"--max-states must be at least 1, got {args.max_states}")
-    if args.timeout is not None and args.timeout <= 0:
+    if args.timeout is not None and not 0 < args.timeout < 1e9:
         raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
+    if args.max_classes is not None and args.max_classes < 1:
+        raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
+    if args.max_memory is not None:
+        from .compiler.budget import parse_size
+
+        try:
+            args.max_memory = parse_size(args.max_memory)
+        except ValueError as exc:
+            raise UsageError(f"--max-memory: {exc}") from None
+    from .compiler.budget import Budget, Exhausted, memory_error
+
+    budget = Budget(timeout=args.timeout, max_states=args.max_states, max_memory=args.max_memory,
+                    max_classes=args.max_classes)
     try:
         text, checked = load(args.file, overrides)
+    except (Exhausted, MemoryError) as exc:
+        hit = exc if isinstance(exc, Exhausted) else memory_error("reading and type-checking the program", budget)
+        return _bound_exit(args, hit)
     except CompileError as exc:
         try:
             sources.add(args.file, open(args.file, encoding="utf-8", errors="replace").read())
@@ -140,7 +163,21 @@ def cmd_check(args: argparse.Namespace) -> int:
         return EXIT_OK
     from .verify.report import run_check  # the verifier issue plugs in here
 
-    return int(run_check(args, checked, sources))
+    return int(run_check(args, checked, sources, budget))
+
+
+def _bound_exit(args: argparse.Namespace, hit: Any) -> int:
+    """A bound hit before the verifier started: exit 3 with which bound, where, and how to raise it."""
+    if args.json:
+        from .verify.report import error_json
+
+        json.dump(error_json(args.file, "incomplete", exit_code=EXIT_INCOMPLETE,
+                             bound={"reason": hit.reason, "phase": hit.phase, "message": hit.message,
+                                    "help": hit.hint}), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.file}: INCOMPLETE: {hit.message}" + (f"\n  help: {hit.hint}" if hit.hint else ""))
+    return EXIT_INCOMPLETE
 
 
 def cmd_fmt(args: argparse.Namespace) -> int:
@@ -186,6 +223,19 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None) -> argparse
             sub: argparse.ArgumentParser = action.choices[command]
             return sub
     return None
+
+
+def _internal_json(args: argparse.Namespace, exc: BaseException) -> None:
+    """`bpc check --json` prints one valid document even on an internal error."""
+    doc: dict[str, Any] = {"version": 1, "file": getattr(args, "file", None), "complete": False,
+           "result": "internal-error",
+           "verdict": "internal-error", "exit_code": EXIT_INTERNAL, "stop_reason": None, "possibly_spurious": False,
+           "stats": {}, "violations": [], "warnings": [], "imprecision": [], "diagnostics": [],
+           "error": f"{type(exc).__name__}: {exc}"}
+    try:
+        sys.stdout.write("\n" + json.dumps(doc, indent=2) + "\n")
+    except (OSError, ValueError):
+        pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -236,6 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug in bpc, never the user's input
         sys.stderr.write(f"bpc: internal error: {type(exc).__name__}: {exc}\n"
                          "  this is a bug in bpc; please report it with the input file\n")
+        if args.command == "check" and getattr(args, "json", False):
+            _internal_json(args, exc)
         if os.environ.get("BPC_DEBUG"):
             traceback.print_exc()
         return EXIT_INTERNAL

@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import inspect
 import json
+import re
 import sys
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+from ..compiler.budget import Budget, Exhausted, human_bytes, memory_error
 from ..compiler.check import Checked
 from ..compiler.diagnostics import CompileError, Diagnostic, Label, Sources, Span, render, render_all, warning
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
+from .replay import Replay, replay_violation
 from .tables import members
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE = 0, 1, 2, 3
@@ -30,6 +35,8 @@ class Report:
     warnings: list[Diagnostic]
     seconds: float
     reduced: bool = False
+    budget: Budget | None = None
+    imprecision: list[str] = field(default_factory=list)   # abstraction notes plus the report's own
 
     @property
     def exit_code(self) -> int:
@@ -65,27 +72,100 @@ def _state_dict(ab: Abstraction, res: ExploreResult, state: tuple[int, ...]) -> 
     return {n: lab[s] for n, lab, s in zip(names, labels, state, strict=True)}
 
 
+def _clean_label(label: str) -> str:
+    """An abstract event's label as the report shows it: each predicate once, `**(x, 2)` as `x ** 2`."""
+    label = re.sub(r"\*\*\(([^(),]+), ([^(),]+)\)", r"\1 ** \2", label)
+    if "(" not in label or not label.endswith(")"):
+        return label
+    head, _, inner = label.partition("(")
+    inner = inner[:-1]
+    groups = []
+    for group in inner.split("; "):
+        parts: list[str] = []
+        depth = 0
+        cur = ""
+        for ch in group:
+            depth += ch in "([" and 1 or (-1 if ch in ")]" else 0)
+            if ch == "," and depth == 0:
+                parts.append(cur.strip())
+                cur = ""
+            else:
+                cur += ch
+        parts.append(cur.strip())
+        groups.append(", ".join(dict.fromkeys(x for x in parts if x)))
+    return f"{head}({'; '.join(groups)})"
+
+
+def _label(ab: Abstraction, e: int) -> str:
+    return _clean_label(ab.events[e].label) if 0 <= e < len(ab.events) else f"#{e}"
+
+
 def _trace_json(ab: Abstraction, steps: list[Any]) -> list[dict[str, object]]:
     out = []
     for st in steps:
         ev = ab.events[st.event]
         payload = {k: _json_value(v) for k, v in ev.witness.items()} if ev.cube >= 0 else {}
-        item: dict[str, object] = {"event": ev.label, "name": ev.event, "payload": payload}
+        item: dict[str, object] = {"event": _label(ab, st.event), "name": ev.event, "payload": payload}
         if st.selected != st.event:
-            item["selected"] = ab.events[st.selected].label
+            item["selected"] = _label(ab, st.selected)
         out.append(item)
     return out
+
+
+def _events_phrase(n: int) -> str:
+    return f" after {n} event{'s' if n != 1 else ''}" if n else " in the initial state"
+
+
+def _thread_span(ab: Abstraction, v: Violation, i: int) -> Span | None:
+    st = ab.state_of[i][v.state[i]]
+    return st.span
+
+
+def _fired_modify(ab: Abstraction, v: Violation) -> Span | None:
+    """The span of the `modify` clause that turned the selected event into the blocked one."""
+    if v.event is None or v.event < 0:
+        return None
+    from .replay import _Env, _matches, make_event
+
+    ev = ab.events[v.event]
+    wit = {k: (tuple(x) if isinstance(x, list) else x) for k, x in ev.witness.items()}
+    info = ab.program.events.get(ev.event)
+    if info is not None:
+        for f in info.fields:
+            wit.setdefault(f.name, dict(ev.finite).get(f.name))
+    concrete = make_event(ev.event, wit)
+    N = len(ab.tables.threads)
+    for j, m in enumerate(ab.modifiers):
+        if N + j >= len(v.state):
+            break
+        st = m.states[v.state[N + j]]
+        for mr in st.modifies:
+            try:
+                hit = any(_matches(x, concrete, _Env({}, {}, None, True)) for x in mr.matches)
+            except Exception:  # noqa: BLE001 - a guard on a local or a kept event: fall back to the event name
+                hit = any(x.event in (None, ev.event) for x in mr.matches)
+            if hit:
+                return mr.span
+    return None
 
 
 def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, Any]:
     threads = ab.tables.threads
     steps = res.trace(v)
     n = len(steps)
-    after = f" after {n} event{'s' if n != 1 else ''}" if n else " in the initial state"
+    after = _events_phrase(n)
     message = v.message.split(" [state:")[0]
     entry: dict[str, Any] = {"kind": v.kind, "message": message, "span": None,
                              "trace": _trace_json(ab, steps), "state": _state_dict(ab, res, v.state)}
     entry["possibly_spurious"] = any(ab.events[st.event].unknown for st in steps)
+    first = v.threads[0] if v.threads and v.threads[0] < len(threads) else None
+    if first is not None:
+        entry["span"] = _span_json(_thread_span(ab, v, first))
+        entry["scenario"] = threads[first].name
+    who = threads[first].name if first is not None else "the program"
+    cycle = list(v.cycle or ())
+    if cycle:
+        entry["cycle"] = [_label(ab, c.event) for c in cycle]
     if v.kind == "deadlock":
         blocked: list[dict[str, Any]] = []
         for b in v.blocked:
@@ -93,32 +173,79 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
                    for i in b.requesters]
             blk = [(threads[i].name, ab.state_of[i][v.state[i]].block_span or ab.state_of[i][v.state[i]].span)
                    for i in b.blockers]
-            blocked.append({"event": ab.events[b.event].label,
+            blocked.append({"event": _label(ab, b.event),
                             "requested_by": [{"scenario": n, "span": _span_json(s)} for n, s in req],
                             "blocked_by": [{"scenario": n, "span": _span_json(s)} for n, s in blk]})
         entry["blocked"] = blocked
         entry["message"] = f"deadlock{after}: every requested event is blocked"
         if blocked and blocked[0]["blocked_by"]:
             entry["span"] = blocked[0]["blocked_by"][0]["span"]
-    elif v.threads and v.threads[0] < len(threads):
-        i = v.threads[0]
-        st = ab.state_of[i][v.state[i]]
-        entry["span"] = _span_json(st.span)
-        entry["scenario"] = threads[i].name
+    elif v.kind in ("assertion", "range") and first is not None:
+        st = ab.state_of[first][v.state[first]]
         if v.kind == "assertion":
-            entry["message"] = f"assertion failed in {threads[i].name}{after}: {st.error}"
-        elif v.kind == "hot-termination":
-            entry["message"] = f"the program ends{after} while {threads[i].name} is hot"
-        elif v.kind == "hot-cycle":
-            entry["message"] = f"{threads[i].name} can stay hot forever{after}"
-            entry["cycle"] = [ab.events[c.event].label for c in v.cycle]
+            entry["message"] = f"assertion failed in {who}{after}: {st.error}"
+        else:
+            entry["message"] = f"value out of range in {who}{after}: {st.error}"
+    elif v.kind == "range":
+        entry["message"] = f"value out of range{after}: {message}"
+    elif v.kind == "hot-termination" and first is not None:
+        entry["message"] = f"the program ends{after} while {who} is hot"
+    elif v.kind == "hot-cycle" and first is not None:
+        entry["message"] = f"{who} can stay hot forever{after}"
+    elif v.kind == "stall":
+        entry["message"] = (f"the program stalls{after}: the environment waits for an output event, "
+                            "but nothing is requested")
+        if entry["span"] is None:
+            env = next((i for i, t in enumerate(threads) if t.kind == "environment"), None)
+            spans = [ab.state_of[i][v.state[i]].span for i in range(len(threads)) if i != env]
+            entry["span"] = _span_json(next((sp for sp in spans if sp is not None), None))
+    elif v.kind == "livelock":
+        entry["message"] = (f"livelock{after}: a cycle of internal events repeats forever without an "
+                            "environment step")
+        if entry["span"] is None and cycle:
+            for i in range(len(threads)):
+                sp = ab.state_of[i][v.state[i]].span
+                if sp is not None and threads[i].kind not in ("environment", "dnn"):
+                    entry["span"] = _span_json(sp)
+                    entry["scenario"] = threads[i].name
+                    break
     elif v.kind == "blocked-modification" and v.event is not None and v.final_event is not None:
-        entry["message"] = (f"a modifier turned {ab.events[v.event].label} into {ab.events[v.final_event].label}, "
+        entry["message"] = (f"a modifier turned {_label(ab, v.event)} into {_label(ab, v.final_event)}, "
                             f"which is blocked{after}")
-        mods = [m for m in ab.modifiers]
-        if mods:
-            entry["span"] = _span_json(mods[0].span)
+        sp = None
+        try:
+            sp = _fired_modify(ab, v)
+        except Exception:  # noqa: BLE001 - the span is a convenience; the violation stands without it
+            sp = None
+        if sp is None and ab.modifiers:
+            sp = ab.modifiers[0].span
+        entry["span"] = _span_json(sp)
     return entry
+
+
+REPLAY_LIMIT = 200   # violations replayed concretely (with --all there may be thousands)
+
+
+def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict[str, Any], k: int) -> None:
+    """Replay one violation concretely and mark the entry (see replay.py)."""
+    if k >= REPLAY_LIMIT:
+        rp = Replay(False, None, f"not replayed (only the first {REPLAY_LIMIT} violations are)", True)
+    else:
+        try:
+            rp = replay_violation(ab, v, res.trace(v))
+        except MemoryError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - never let the second opinion crash the first
+            rp = Replay(False, None, f"cannot decide: the replay failed ({type(exc).__name__}: {exc})", True)
+    entry["replay"] = rp.to_json()
+    if rp.reproduced:
+        entry["possibly_spurious"] = False
+        for item, p in zip(entry["trace"], rp.payloads, strict=False):
+            concrete = {a: _json_value(b) for a, b in p.items()}
+            if item["payload"] and concrete != item["payload"]:
+                item["payload"] = concrete
+    else:
+        entry["possibly_spurious"] = True
 
 
 def _dead_rules(ab: Abstraction, res: ExploreResult) -> list[dict[str, Any]]:
@@ -156,41 +283,137 @@ def _unreached_warnings(ab: Abstraction, res: ExploreResult) -> list[Diagnostic]
     return out
 
 
+CUTTING = ("assertion", "range", "blocked-modification")   # violations whose state the search does not expand
+
+
+def _exhaustive(res: ExploreResult) -> bool:
+    """Whether every reachable state was expanded: no bound hit, no early stop, no branch cut at an error."""
+    if not res.complete or getattr(res, "exhaustive", True) is False:
+        return False
+    return not any(v.kind in CUTTING for v in res.violations)
+
+
+class BoundHit(Exception):
+    """A bound (time, memory, states, classes) was hit in some phase: exit 3 with what was gathered."""
+
+    def __init__(self, exc: Exhausted, stats: dict[str, Any], file: str) -> None:
+        super().__init__(exc.message)
+        self.exhausted = exc
+        self.stats = stats
+        self.file = file
+
+
+def _call(fn: Callable[..., Any], *args: Any, budget: Budget, **kw: Any) -> Any:
+    """Call a phase with the budget when it takes one (the phases gain the parameter one by one)."""
+    try:
+        params = dict(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        params = {}
+    open_kw = any(p.kind == inspect.Parameter.VAR_KEYWORD for p in params.values())
+    if "budget" in params or open_kw:
+        kw["budget"] = budget
+    elif "max_memory" in params and "max_memory" not in kw:
+        kw["max_memory"] = budget.max_memory
+    return fn(*args, **{k: v for k, v in kw.items() if open_kw or k in params})
+
+
+def _real_local_notes(program: Any) -> list[str]:
+    out = []
+    for a in tuple(program.automata) + tuple(program.modifiers):
+        if a.locals:
+            names = ", ".join(f"`{x}`" for x in a.locals)
+            out.append(f"real local{'s' if len(a.locals) > 1 else ''} {names} of `{a.name}` "
+                       f"{'are' if len(a.locals) > 1 else 'is'} not tracked by the search: a trace that rests on "
+                       f"{'them' if len(a.locals) > 1 else 'it'} is replayed concretely and marked possibly "
+                       "spurious when the replay diverges")
+    return out
+
+
 @without_gc
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
-                  dot_dir: str | None = None) -> Report:
-    """Lower, abstract and explore one checked program."""
-    t0 = time.perf_counter()
-    program = lower(checked)
-    if reduce:
-        from ..compiler.reduce import reduce_program
+                  dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True) -> Report:
+    """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
-        program = reduce_program(program)
-    ab = abstract(program)
+    Raises :class:`BoundHit` when a bound of ``budget`` (built from ``max_states``/``timeout`` when not
+    given) is hit in any phase, with the statistics gathered so far."""
+    t0 = time.perf_counter()
+    if budget is None:
+        budget = Budget(timeout=timeout, max_states=max_states)
+    stats: dict[str, Any] = {}
+    file = checked.module.file
+    phase = "lowering the program to automata"
     tty = sys.stderr.isatty()
+    last: dict[str, float] = {}
 
     def tick(info: dict[str, float]) -> None:
+        last.update(info)
+        if not progress:
+            return
         line = (f"bpc: depth {int(info.get('depth', 0))}, {int(info.get('states', 0)):,} states, "
                 f"{int(info.get('frontier', 0)):,} in frontier, {int(info.get('transitions', 0)):,} transitions, "
                 f"{int(info.get('states_per_s', 0)):,} states/s")
         sys.stderr.write(("\r" + line + "\x1b[K") if tty else line + "\n")
         sys.stderr.flush()
 
-    res = explore(ab.tables, max_states=max_states, timeout=timeout, collect_all=collect_all,
-                  progress=tick if progress else None, store_edges=True if dot_dir else None)
-    if progress and tty:
-        sys.stderr.write("\r\x1b[K")
-    violations = [_describe(ab, res, v) for v in res.violations]
-    if res.complete:
+    try:
+        program = _call(lower, checked, budget=budget)
+        stats["automata"] = len(program.automata) + len(program.modifiers)
+        if reduce:
+            from ..compiler.reduce import reduce_program
+
+            phase = "reducing the automata"
+            program = reduce_program(program)
+        phase = "abstracting event payloads (cube enumeration)"
+        ab = _call(abstract, program, budget=budget)
+        stats["abstract_events"] = len(ab.events)
+        phase = "exploring the state space"
+        res = _call(explore, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
+                    collect_all=collect_all, progress=tick, store_edges=True if dot_dir else None)
+        if progress and tty:
+            sys.stderr.write("\r\x1b[K")
+        phase = "replaying the counterexamples"
+        violations = []
+        for k, v in enumerate(res.violations):
+            entry = _describe(ab, res, v)
+            if replay:
+                _apply_replay(ab, res, v, entry, k)
+            violations.append(entry)
+    except Exhausted as exc:
+        _clear_progress(progress, tty)
+        raise BoundHit(exc, _partial(stats, last, exc, t0), file) from None
+    except MemoryError:
+        _clear_progress(progress, tty)
+        mem = memory_error(phase, budget)
+        raise BoundHit(mem, _partial(stats, last, mem, t0), file) from None
+    exhaustive = _exhaustive(res)
+    if exhaustive:
         violations += _dead_rules(ab, res)
     warnings = [d for d in program.warnings if d.severity == "warning"]
-    if res.complete:
+    if exhaustive:
         warnings += _unreached_warnings(ab, res)
-    rep = Report(checked.module.file, ab, res, violations, warnings, time.perf_counter() - t0, reduce)
+    imprecision = sorted(set(ab.imprecise) | set(_real_local_notes(program)))
+    rep = Report(file, ab, res, violations, warnings, time.perf_counter() - t0, reduce, budget, imprecision)
     if dot_dir:
         write_product_dot(rep, Path(dot_dir))
     return rep
+
+
+def _clear_progress(progress: bool, tty: bool) -> None:
+    if progress and tty:
+        sys.stderr.write("\r\x1b[K")
+
+
+def _partial(stats: dict[str, Any], last: dict[str, float], exc: Exhausted, t0: float) -> dict[str, Any]:
+    out = dict(stats)
+    extra = getattr(exc, "stats", None)
+    if isinstance(extra, dict):
+        out.update(extra)
+    for k in ("states", "transitions", "depth"):
+        if k in last and k not in out:
+            out[k] = int(last[k])
+    out["seconds"] = round(time.perf_counter() - t0, 4)
+    return out
 
 
 DOT_CAP = 2000
@@ -221,26 +444,106 @@ def write_product_dot(rep: Report, out: Path) -> Path | None:
     return path
 
 
+STOP_HELP = {
+    "max_states": ("the state bound (--max-states)", "raise --max-states, or shrink the program"),
+    "timeout": ("the time limit (--timeout)", "raise --timeout (seconds), or shrink the program"),
+    "memory": ("the memory bound (--max-memory)", "raise --max-memory (e.g. --max-memory 16G), or shrink the program"),
+    "max_classes": ("the bound on abstract events per event type (--max-classes)",
+                    "raise --max-classes, or simplify the guards on that event"),
+}
+
+
+def _stop_json(rep: Report) -> dict[str, Any] | None:
+    r = rep.result
+    if r.complete or r.stop_reason is None:
+        return None
+    what, hint = STOP_HELP.get(r.stop_reason, (r.stop_reason, ""))
+    return {"reason": r.stop_reason, "phase": "exploring the state space",
+            "message": f"{what} was reached while exploring the state space after {r.states:,} states",
+            "help": hint}
+
+
+def _result_word(rep: Report) -> str:
+    if rep.violations and not all(v.get("possibly_spurious") for v in rep.violations):
+        return "violation"
+    if rep.violations:
+        return "possibly-spurious"
+    return "ok" if rep.result.complete else "incomplete"
+
+
 def to_json(rep: Report) -> dict[str, Any]:
     r = rep.result
-    return {
+    stats: dict[str, Any] = {
+        "states": r.states, "transitions": r.transitions, "terminal_states": r.terminal_states,
+        "deadlock_states": r.deadlock_states, "depth": r.depth, "seconds": round(rep.seconds, 4),
+        "explore_seconds": round(r.seconds, 4),
+        "states_per_s": round(r.states / r.seconds) if r.seconds > 0 else None,
+        "engine": r.engine, "abstract_events": rep.abstraction.counts(),
+        "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}}
+    for extra in ("bytes_per_state", "memory_bytes"):
+        if hasattr(r, extra):
+            stats[extra] = getattr(r, extra)
+    out: dict[str, Any] = {
         "version": 1,
         "file": rep.file,
         "complete": r.complete,
         "result": "violation" if rep.violations else ("ok" if r.complete else "incomplete"),
+        "verdict": _result_word(rep),
+        "exit_code": rep.exit_code,
         "stop_reason": r.stop_reason,
         "possibly_spurious": rep.abstraction.possibly_spurious,
-        "stats": {"states": r.states, "transitions": r.transitions, "terminal_states": r.terminal_states,
-                  "deadlock_states": r.deadlock_states, "depth": r.depth, "seconds": round(rep.seconds, 4),
-                  "explore_seconds": round(r.seconds, 4),
-                  "states_per_s": round(r.states / r.seconds) if r.seconds > 0 else None,
-                  "engine": r.engine, "abstract_events": rep.abstraction.counts(),
-                  "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}},
+        "stats": stats,
         "violations": rep.violations,
         "warnings": [d.to_json() for d in rep.warnings],
-        "imprecision": rep.abstraction.imprecise,
+        "imprecision": rep.imprecision if rep.imprecision or not rep.abstraction.imprecise
+        else rep.abstraction.imprecise,
         "diagnostics": [],
     }
+    bound = _stop_json(rep)
+    if bound is not None:
+        out["bound"] = bound
+    return out
+
+
+def error_json(file: str, result: str, *, diagnostics: list[dict[str, Any]] | None = None,
+               bound: dict[str, Any] | None = None, stats: dict[str, Any] | None = None,
+               error: str | None = None, exit_code: int = EXIT_INPUT) -> dict[str, Any]:
+    """The one JSON document of a check that produced no report (input error, bound hit, internal error)."""
+    out: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
+                           "exit_code": exit_code, "stop_reason": bound["reason"] if bound else None,
+                           "possibly_spurious": False, "stats": stats or {}, "violations": [], "warnings": [],
+                           "imprecision": [], "diagnostics": diagnostics or []}
+    if bound is not None:
+        out["bound"] = bound
+    if error is not None:
+        out["error"] = error
+    return out
+
+
+def bound_json(hit: BoundHit) -> dict[str, Any]:
+    e = hit.exhausted
+    return {"reason": e.reason, "phase": e.phase, "message": e.message, "help": e.hint}
+
+
+def bound_text(hit: BoundHit) -> str:
+    """`bpc check`'s text when a bound was hit before a report existed: which bound, where, how to raise it."""
+    e = hit.exhausted
+    lines = [f"{hit.file}: INCOMPLETE: {e.message}"]
+    st = hit.stats
+    bits = []
+    if "automata" in st:
+        bits.append(f"{st['automata']} automata")
+    if "abstract_events" in st:
+        bits.append(f"{st['abstract_events']:,} abstract events")
+    if "states" in st:
+        bits.append(f"{st['states']:,} states explored")
+    if "transitions" in st:
+        bits.append(f"{st['transitions']:,} transitions")
+    if bits:
+        lines.append("  so far: " + ", ".join(bits) + f" in {st.get('seconds', 0):.2f} s")
+    if e.hint:
+        lines.append(f"  help: {e.hint}")
+    return "\n".join(lines)
 
 
 def _span_of(d: dict[str, object] | None, fallback: str) -> Span:
@@ -281,16 +584,42 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
         helps = ["relax one of the blocking scenarios in this state, or let another event be requested"]
     elif v["kind"] == "assertion":
         helps = ["the trace below reaches the failing `assert`"]
-    elif v["kind"] in ("hot-cycle", "hot-termination"):
-        helps = ["a `hot` sync point is a liveness obligation: some event it waits for must eventually happen"]
+    elif v["kind"] == "range":
+        helps = ["an assignment gives a local a value outside its declared domain: widen the domain, or guard "
+                 "the assignment"]
+    elif v["kind"] == "hot-termination":
+        who = v.get("scenario", "a scenario")
+        helps = [f"the program ends while {who} is in a `hot` state: nothing is requested any more, so it can "
+                 "never leave it; request an event it waits for, or make the state cold"]
+    elif v["kind"] == "hot-cycle":
+        who = v.get("scenario", "a scenario")
+        helps = [f"events keep happening on the cycle below, but none of them takes {who} out of its `hot` "
+                 "state: let an event on the cycle lead out of it, or make the state cold"]
     elif v["kind"] == "blocked-modification":
         helps = ["a modifier's result must not be blocked: restrict the `modify` or the blocking rule"]
     elif v["kind"] == "dead-rule":
         helps = ["its condition is never met in any reachable state: check the thresholds and guards"]
+    elif v["kind"] == "stall":
+        helps = ["the environment waits for an output event in this state; request one (at run time the episode "
+                 "ends as `stalled`)"]
+    elif v["kind"] == "livelock":
+        helps = ["the cycle below repeats internal events forever and the environment never gets a step (at run "
+                 "time the episode ends as `livelock`): let some event on the cycle wait for an input"]
     else:
         helps = []
-    if v.get("possibly_spurious"):
+    rp = v.get("replay")
+    if isinstance(rp, dict) and not rp.get("reproduced", True):
+        step = rp.get("step")
+        where = f" at step {step}" if step is not None else ""
+        if rp.get("undecided"):
+            notes.append(f"replay could not decide{where}: {rp.get('reason', '')}; this trace may be spurious")
+        else:
+            notes.append(f"replay diverged{where}: {rp.get('reason', '')}; this trace may be spurious")
+    elif v.get("possibly_spurious"):
         notes.append("this trace rests on a z3 `unknown` answer and may be spurious")
+    if isinstance(rp, dict):
+        for a in rp.get("assumptions", [])[:3]:
+            notes.append(f"the trace assumes: {a}")
     return Diagnostic(v["kind"], "error", v["message"], _span_of(v.get("span"), file), tuple(labels), tuple(notes),
                       tuple(helps), label)
 
@@ -318,6 +647,7 @@ def to_text(rep: Report, sources: Sources) -> str:
     counts = ab.counts()
     data = {k: n for k, n in counts.items() if ab.per_event[k].cubes is not None}
     status = "complete" if r.complete else f"INCOMPLETE (stopped: {r.stop_reason})"
+    bound = _stop_json(rep)
     rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
     summary = [f"{rep.file}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
                f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
@@ -325,10 +655,13 @@ def to_text(rep: Report, sources: Sources) -> str:
         summary.append("  abstract events per data-carrying event: " + ", ".join(f"{k} {n}" for k, n in data.items()))
     if ab.possibly_spurious:
         summary.append("  note: some z3 queries answered `unknown`; violations may be spurious")
-    for msg in ab.imprecise[:5]:
+    for msg in (rep.imprecision or ab.imprecise)[:5]:
         summary.append(f"  note: {msg}")
     if rep.reduced:
         summary.append("  note: counts are of the reduced automata (--reduce), not of the program as written")
+    if bound is not None:
+        summary.append(f"  note: {bound['message']}")
+        summary.append(f"  help: {bound['help']}")
     if not rep.violations:
         summary.append("  no violations found" if r.complete else "  no violations in the explored part")
     else:
@@ -336,6 +669,10 @@ def to_text(rep: Report, sources: Sources) -> str:
         for v in rep.violations:
             kinds[v["kind"]] = kinds.get(v["kind"], 0) + 1
         summary.append("  violations: " + ", ".join(f"{k} {n}" for k, n in kinds.items()))
+        spurious = sum(1 for v in rep.violations if v.get("possibly_spurious"))
+        if spurious:
+            summary.append(f"  note: {spurious} of them possibly spurious (see the notes above); "
+                           + ("none is definite" if spurious == len(rep.violations) else "the others are definite"))
     blocks.append("\n".join(summary))
     return "\n\n".join(blocks)
 
@@ -354,43 +691,65 @@ def _loc(span: dict[str, object] | None) -> str:
 
 def to_sarif(rep: Report) -> dict[str, Any]:
     results = []
+    helps: dict[str, str] = {}
     for v in rep.violations:
         sp = v.get("span") or {"file": rep.file, "line": 1, "column": 1}
         loc = {"physicalLocation": {"artifactLocation": {"uri": sp["file"]},
                                     "region": {"startLine": max(1, int(sp["line"])),
                                                "startColumn": max(1, int(sp["column"]))}}}
-        res: dict[str, Any] = {"ruleId": v["kind"], "level": "error", "message": {"text": v["message"]},
-                               "locations": [loc]}
+        d = violation_diagnostic(v, rep.file)
+        if d.helps:
+            helps.setdefault(v["kind"], d.helps[0])
+        res: dict[str, Any] = {"ruleId": v["kind"], "level": "warning" if v.get("possibly_spurious") else "error",
+                               "message": {"text": v["message"] + "".join(f" (note: {n})" for n in d.notes
+                                                                         if n.startswith("replay"))},
+                               "locations": [loc],
+                               "properties": {"possibly_spurious": bool(v.get("possibly_spurious")),
+                                              **({"replay": v["replay"]} if "replay" in v else {})}}
+        flows = []
         if v["trace"]:
-            res["codeFlows"] = [{"threadFlows": [{"locations": [
-                {"location": {**loc, "message": {"text": f"step {k}: {st['event']}"}}}
-                for k, st in enumerate(v["trace"], 1)]}]}]
+            flows.append({"locations": [{"location": {**loc, "message": {"text": f"step {k}: {st['event']}"}}}
+                                        for k, st in enumerate(v["trace"], 1)]})
+        if v.get("cycle"):
+            flows.append({"locations": [{"location": {**loc, "message": {"text": f"cycle {k}: {ev}"}}}
+                                        for k, ev in enumerate(v["cycle"], 1)]})
+        if flows:
+            res["codeFlows"] = [{"threadFlows": flows}]
         results.append(res)
     kinds = sorted({v["kind"] for v in rep.violations})
+    rules = [{"id": k, **({"help": {"text": helps[k]}} if k in helps else {})} for k in kinds]
     return {"$schema": "https://json.schemastore.org/sarif-2.1.0.json", "version": "2.1.0",
-            "runs": [{"tool": {"driver": {"name": "bpc", "rules": [{"id": k} for k in kinds]}},
-                      "results": results}]}
+            "runs": [{"tool": {"driver": {"name": "bpc", "rules": rules}}, "results": results}]}
 
 
-def run_check(args: Any, checked: Checked, sources: Sources) -> int:
-    """The body of `bpc check` after the front end succeeded."""
+def budget_from_args(args: Any) -> Budget:
+    """One Budget for every phase, from --timeout, --max-states, --max-memory and --max-classes."""
+    mm = getattr(args, "max_memory", None)
+    return Budget(timeout=getattr(args, "timeout", None), max_states=getattr(args, "max_states", None),
+                  max_memory=mm, max_classes=getattr(args, "max_classes", None))
+
+
+def run_check(args: Any, checked: Checked, sources: Sources, budget: Budget | None = None) -> int:
+    """The body of `bpc check` after the front end succeeded.  ``--json`` always prints one document."""
+    budget = budget or budget_from_args(args)
+    file = checked.module.file
     try:
-        rep = check_program(checked, max_states=args.max_states, timeout=args.timeout, collect_all=args.all,
-                            progress=not getattr(args, "quiet", False), reduce=getattr(args, "reduce", False),
-                            dot_dir=args.dot)
+        rep = check_program(checked, collect_all=args.all, progress=not getattr(args, "quiet", False),
+                            reduce=getattr(args, "reduce", False), dot_dir=args.dot, budget=budget)
     except CompileError as exc:
         if args.json:
-            json.dump({"version": 1, "file": checked.module.file, "complete": False, "result": "error",
-                       "stop_reason": None, "possibly_spurious": False, "stats": {}, "violations": [],
-                       "warnings": [], "imprecision": [], "diagnostics": [d.to_json() for d in exc.diagnostics]},
-                      sys.stdout, indent=2)
-            sys.stdout.write("\n")
+            _dump(error_json(file, "error", diagnostics=[d.to_json() for d in exc.diagnostics]))
         else:
             sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
         return EXIT_INPUT
+    except BoundHit as hit:
+        if args.json:
+            _dump(error_json(file, "incomplete", bound=bound_json(hit), stats=hit.stats, exit_code=EXIT_INCOMPLETE))
+        else:
+            print(bound_text(hit))
+        return EXIT_INCOMPLETE
     if args.json:
-        json.dump(to_json(rep), sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        _dump(to_json(rep))
     else:
         print(to_text(rep, sources))
     if args.sarif:
@@ -398,4 +757,13 @@ def run_check(args: Any, checked: Checked, sources: Sources) -> int:
     return rep.exit_code
 
 
-__all__ = ["check_program", "run_check", "to_json", "to_text", "to_sarif", "members"]
+def _dump(doc: dict[str, Any]) -> None:
+    json.dump(doc, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def memory_text(budget: Budget | None) -> str:
+    return human_bytes(budget.max_memory) if budget is not None and budget.max_memory else "?"
+
+
+__all__ = ["BoundHit", "check_program", "error_json", "run_check", "to_json", "to_text", "to_sarif", "members"]
