@@ -698,8 +698,8 @@ def to_sarif(rep: Report) -> dict[str, Any]:
                                     "region": {"startLine": max(1, int(sp["line"])),
                                                "startColumn": max(1, int(sp["column"]))}}}
         d = violation_diagnostic(v, rep.file)
-        if d.helps:
-            helps.setdefault(v["kind"], d.helps[0])
+        if d.help:
+            helps.setdefault(v["kind"], d.help[0])
         res: dict[str, Any] = {"ruleId": v["kind"], "level": "warning" if v.get("possibly_spurious") else "error",
                                "message": {"text": v["message"] + "".join(f" (note: {n})" for n in d.notes
                                                                          if n.startswith("replay"))},
