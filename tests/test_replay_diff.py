@@ -17,7 +17,19 @@ from typing import Any
 import pytest
 
 from bpc.compiler.frontend import check_source
-from bpc.compiler.ir import AState, Automaton, EvField, IExpr, IsMatch, Lit, Local, Match, Op, Program, Require
+from bpc.compiler.ir import (
+    AState,
+    Automaton,
+    EvField,
+    IExpr,
+    IsMatch,
+    Lit,
+    Local,
+    Match,
+    Op,
+    Program,
+    Require,
+)
 from bpc.compiler.lower import lower
 from bpc.compiler.types import EnumVal
 from bpc.verify.report import Report, check_program
@@ -149,7 +161,7 @@ class Oracle:
                    if not (event[0] in inputs and a.kind != "environment") for b in self.state(i).blocks)
 
     def take(self, event: tuple[str, Mapping[str, Any]]) -> None:
-        for i, a in enumerate(self.autos):
+        for i in range(len(self.autos)):
             for edge in self.state(i).edges:
                 if not self.match(edge.match, i, event):
                     continue

@@ -13,6 +13,8 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..compiler.budget import Budget, Exhausted, human_bytes, memory_error
 from ..compiler.check import Checked
 from ..compiler.diagnostics import CompileError, Diagnostic, Label, Sources, Span, render, render_all, warning
@@ -422,7 +424,7 @@ DOT_CAP = 2000
 def write_product_dot(rep: Report, out: Path) -> Path | None:
     """The product graph as DOT, when it has at most DOT_CAP states; the violating states are coloured."""
     r = rep.result
-    if r.states > DOT_CAP or r.edges is None:
+    if r.states > DOT_CAP:
         sys.stderr.write(f"bpc: the product has {r.states:,} states; --dot draws at most {DOT_CAP:,}\n")
         return None
     out.mkdir(parents=True, exist_ok=True)
@@ -435,9 +437,12 @@ def write_product_dot(rep: Report, out: Path) -> Path | None:
         style = ", style=\"rounded,filled\", fillcolor=mistyrose" if code in bad else ""
         style += ", peripheries=2" if k == 0 else ""
         lines.append(f"  n{k} [label=\"{label}\"{style}];")
-    src, dst, _, fin = r.edges
+    if r.edges is None:  # no transition at all (e.g. a deadlock in the initial state): the states alone
+        src = dst = fin = np.zeros(0, dtype=np.int64)
+    else:
+        src, dst, _, fin = r.edges
     for a, b, e in zip(src.tolist(), dst.tolist(), fin.tolist(), strict=True):  # state ids
-        lines.append(f"  n{a} -> n{b} [label=\"{ab.events[e].label}\"];")
+        lines.append(f"  n{a} -> n{b} [label=\"{_label(ab, e)}\"];")
     lines.append("}")
     path = out / "product.dot"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -458,6 +463,14 @@ def _stop_json(rep: Report) -> dict[str, Any] | None:
     if r.complete or r.stop_reason is None:
         return None
     what, hint = STOP_HELP.get(r.stop_reason, (r.stop_reason, ""))
+    b = rep.budget
+    if b is not None:
+        if r.stop_reason == "memory" and b.max_memory:
+            what = f"the memory bound of {human_bytes(b.max_memory)} ({b.memory_source or '--max-memory'})"
+        elif r.stop_reason == "max_states" and b.max_states:
+            what = f"the state bound of {b.max_states:,} (--max-states)"
+        elif r.stop_reason == "timeout" and b.timeout:
+            what = f"the time limit of {b.timeout:g} s (--timeout)"
     return {"reason": r.stop_reason, "phase": "exploring the state space",
             "message": f"{what} was reached while exploring the state space after {r.states:,} states",
             "help": hint}
@@ -760,10 +773,6 @@ def run_check(args: Any, checked: Checked, sources: Sources, budget: Budget | No
 def _dump(doc: dict[str, Any]) -> None:
     json.dump(doc, sys.stdout, indent=2)
     sys.stdout.write("\n")
-
-
-def memory_text(budget: Budget | None) -> str:
-    return human_bytes(budget.max_memory) if budget is not None and budget.max_memory else "?"
 
 
 __all__ = ["BoundHit", "check_program", "error_json", "run_check", "to_json", "to_text", "to_sarif", "members"]
