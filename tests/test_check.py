@@ -128,3 +128,210 @@ def test_an_unknown_option_shows_the_commands_own_usage(command: str, capsys: py
     err = capsys.readouterr().err
     assert f"usage: bpc {command} " in err and f"bpc {command}: error: unrecognized arguments: --bogus" in err
     assert f"run `bpc {command} --help`" in err
+
+
+# ---------------------------------------------------------------- issue 13: replay, bounds, new kinds, item 10
+
+def _json_run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict[str, object]]:
+    import json
+
+    code = main(argv)
+    out = capsys.readouterr().out
+    return code, json.loads(out)
+
+
+def test_every_violation_carries_its_replay() -> None:
+    rep = check_program(load(ROOT / "rules/examples/hot_cold.bp")[1], collect_all=True)
+    assert rep.violations and all(v["replay"] == {"reproduced": True} for v in rep.violations)
+    assert all(not v["possibly_spurious"] for v in rep.violations)
+
+
+def test_a_false_trace_on_a_real_local_is_possibly_spurious_and_exits_3(tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    src = tmp_path / "total.bp"
+    src.write_text("""input event Sense(temp: real 0..50)
+output event Act
+scenario Acc {
+  var total: real = 0
+  loop {
+    wait Sense as s
+    total = total + s.temp
+    if total > 100 { assert false }
+  }
+}
+scenario Ctl {
+  loop {
+    wait Sense
+    request Act
+  }
+}
+""")
+    code, doc = _json_run(["check", str(src), "--json", "-q"], capsys)
+    assert code == 3
+    assert doc["verdict"] == "possibly-spurious" and doc["exit_code"] == 3
+    assert any("total" in str(x) for x in doc["imprecision"])  # type: ignore[attr-defined]
+    v = doc["violations"][0]  # type: ignore[index]
+    assert v["possibly_spurious"] and v["replay"]["reproduced"] is False and v["replay"]["step"] == 1
+
+
+def test_a_definite_trace_on_a_real_local_is_reproduced() -> None:
+    rep = run("""event Add(v: real 0..10)
+scenario Src {
+  request Add(v=6)
+  request Add(v=6)
+}
+scenario Acc {
+  var total: real = 0
+  wait Add as a
+  total = total + a.v
+  wait Add as b
+  total = total + b.v
+  if total > 10 { assert false }
+}
+""")
+    v = next(v for v in rep.violations if v["kind"] == "assertion")
+    assert v["replay"] == {"reproduced": True} and not v["possibly_spurious"]
+    assert [s["payload"] for s in v["trace"]] == [{"v": 6}, {"v": 6}]
+    assert rep.exit_code == 1
+
+
+def _with_kind(rep: Report, kind: str, **changes: object) -> dict[str, object]:
+    """The report entry of the first violation, re-kinded (the explorer may not produce the kind yet)."""
+    import dataclasses
+
+    from bpc.verify.report import _describe
+
+    v = dataclasses.replace(rep.result.violations[0], kind=kind, **changes)
+    return _describe(rep.abstraction, rep.result, v)
+
+
+@pytest.mark.parametrize("kind,words,helpword", [
+    ("range", "value out of range in", "declared domain"),
+    ("stall", "the program stalls", "stalled"),
+    ("livelock", "livelock", "livelock"),
+])
+def test_new_violation_kinds_have_a_message_a_help_and_sarif(kind: str, words: str, helpword: str) -> None:
+    from bpc.verify.report import to_sarif, violation_diagnostic
+
+    rep = run("event A\nscenario S {\n  request A\n  assert false\n}\n")
+    extra: dict[str, object] = {}
+    if kind == "livelock":
+        extra["cycle"] = rep.result.trace(rep.result.violations[0])[-1:]
+    entry = _with_kind(rep, kind, **extra)
+    assert words in entry["message"] and entry["span"] is not None  # type: ignore[operator]
+    d = violation_diagnostic(entry, "t.bp")
+    assert any(helpword in h for h in d.help)
+    rep.violations = [entry]
+    sarif = to_sarif(rep)
+    assert sarif["runs"][0]["results"][0]["ruleId"] == kind
+    assert sarif["runs"][0]["tool"]["driver"]["rules"][0]["help"]["text"]
+
+
+def test_hot_helps_say_what_went_wrong() -> None:
+    from bpc.verify.report import violation_diagnostic
+
+    rep = run("event A\nevent B\nscenario P { loop { request A } }\nscenario H { wait B hot }\n")
+    v = next(v for v in rep.violations if v["kind"] == "hot-cycle")
+    text = " ".join(violation_diagnostic(v, "t.bp").help)
+    assert "must eventually happen" not in text and "cycle" in text
+    rep = run("event A\nscenario H {\n  request A\n  wait A hot\n}\n")
+    v = next(v for v in rep.violations if v["kind"] == "hot-termination")
+    assert "ends" in " ".join(violation_diagnostic(v, "t.bp").help)
+
+
+def test_no_unreached_warnings_after_an_assertion_cut_the_search() -> None:
+    rep = run("""event A
+event B
+scenario S {
+  request A
+  assert false
+  request B
+  request A
+  request B
+}
+""")
+    assert [v["kind"] for v in rep.violations] == ["assertion"]
+    assert not [w for w in rep.warnings if w.code == "unreached-state"]
+
+
+def test_dot_is_written_for_a_deadlock_in_the_initial_state(tmp_path: Path) -> None:
+    rep = run("event A\nscenario R { request A }\nscenario B { block A }\n", dot_dir=str(tmp_path))
+    assert rep.violations[0]["message"].startswith("deadlock in the initial state")
+    text = (tmp_path / "product.dot").read_text()
+    assert "n0 [label=" in text and "mistyrose" in text
+
+
+def test_singular_event_in_messages() -> None:
+    rep = run("event A\nevent B\nscenario R {\n  request A\n  request B\n}\nscenario X {\n  wait A\n  wait B block B\n}\n")
+    assert rep.violations[0]["message"] == "deadlock after 1 event: every requested event is blocked"
+
+
+def test_a_bound_in_the_abstraction_is_exit_3_with_json(monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    import bpc.verify.report as report
+    from bpc.compiler.budget import Budget
+
+    def too_many(program: object, **kw: object) -> object:
+        budget = kw.get("budget")
+        b = budget if isinstance(budget, Budget) else Budget(max_classes=8)
+        raise b.exhausted("max_classes", "abstracting event payloads (cube enumeration)",
+                          "the guards on `O` split it into more than 8 classes")
+
+    monkeypatch.setattr(report, "abstract", too_many)
+    path = str(ROOT / "rules/examples/hot_cold.bp")
+    code, doc = _json_run(["check", path, "--json", "-q", "--max-classes", "8"], capsys)
+    assert code == 3 and doc["result"] == "incomplete" and doc["exit_code"] == 3
+    bound = doc["bound"]
+    assert bound["reason"] == "max_classes" and "cube enumeration" in bound["phase"]  # type: ignore[index]
+    assert "--max-classes" in bound["help"]  # type: ignore[index]
+    assert doc["stats"]["automata"] == 3  # type: ignore[index]
+    code = main(["check", path, "-q", "--max-classes", "8"])
+    out = capsys.readouterr().out
+    assert code == 3 and "INCOMPLETE" in out and "help: raise --max-classes" in out
+
+
+def test_memory_error_in_lowering_is_exit_3(monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    import bpc.verify.report as report
+
+    def boom(checked: object, **kw: object) -> object:
+        raise MemoryError
+
+    monkeypatch.setattr(report, "lower", boom)
+    code, doc = _json_run(["check", str(ROOT / "rules/examples/hot_cold.bp"), "--json", "-q"], capsys)
+    assert code == 3 and doc["bound"]["reason"] == "memory"  # type: ignore[index]
+    assert "lowering" in doc["bound"]["phase"] and "--max-memory" in doc["bound"]["help"]  # type: ignore[index]
+
+
+def test_an_internal_error_still_prints_one_json_document(monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    import bpc.verify.report as report
+
+    def broken(*a: object, **kw: object) -> object:
+        raise ValueError("explore: the product of local state counts is too large")
+
+    monkeypatch.setattr(report, "explore", broken)
+    code, doc = _json_run(["check", str(ROOT / "rules/examples/hot_cold.bp"), "--json", "-q"], capsys)
+    assert code == 70 and doc["result"] == "internal-error" and "ValueError" in str(doc["error"])
+
+
+@pytest.mark.parametrize("argv", [["--max-memory", "lots"], ["--max-memory", "0"], ["--max-classes", "0"]])
+def test_bad_bounds_are_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", str(ROOT / "rules/examples/hot_cold.bp"), *argv]) == 2
+    assert "bpc: error:" in capsys.readouterr().err
+
+
+def test_max_memory_bound_in_the_search(capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _json_run(["check", str(ROOT / "rules/examples/philosophers.bp"), "--json", "-q",
+                           "--max-memory", "1K"], capsys)
+    assert code == 3 and doc["complete"] is False and doc["bound"]["reason"] == "memory"  # type: ignore[index]
+    assert "--max-memory" in doc["bound"]["help"]  # type: ignore[index]
+
+
+def test_labels_print_each_predicate_once() -> None:
+    from bpc.verify.report import _clean_label
+
+    assert _clean_label("Obs(humidity < 0.2, humidity < 0.2)") == "Obs(humidity < 0.2)"
+    assert _clean_label("Obs(**(x, 2) > 4)") == "Obs(x ** 2 > 4)"
+    assert _clean_label("Take(0, Left)") == "Take(0, Left)"
+    assert _clean_label("Act(Left; min(a, b) <= 1, c > 2)") == "Act(Left; min(a, b) <= 1, c > 2)"

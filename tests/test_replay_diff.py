@@ -160,7 +160,7 @@ class Oracle:
         return any(self.match(b, i, event) for i, a in enumerate(self.prog.automata)
                    if not (event[0] in inputs and a.kind != "environment") for b in self.state(i).blocks)
 
-    def take(self, event: tuple[str, Mapping[str, Any]]) -> None:
+    def take(self, event: tuple[str, dict[str, Any]]) -> None:
         for i in range(len(self.autos)):
             for edge in self.state(i).edges:
                 if not self.match(edge.match, i, event):
@@ -290,11 +290,17 @@ scenario Acc {
     if total > 100 { assert false }
   }
 }
-scenario Ctl { loop { wait Sense  request Act } }
+scenario Ctl {
+  loop {
+    wait Sense
+    request Act
+  }
+}
 """
     rep, _ = _check(src)
     assert rep.imprecision and any("total" in x for x in rep.imprecision)
-    for v in rep.violations:
-        if v["kind"] == "assertion" and len(v["trace"]) < 3:
-            assert v["possibly_spurious"] and not v["replay"]["reproduced"]
-            assert v["replay"]["step"] == len(v["trace"])
+    short = [v for v in rep.violations if v["kind"] == "assertion" and len(v["trace"]) < 3]
+    assert short
+    for v in short:
+        assert v["possibly_spurious"] and not v["replay"]["reproduced"]
+        assert v["replay"]["step"] == len(v["trace"])
