@@ -334,4 +334,5 @@ def test_labels_print_each_predicate_once() -> None:
     assert _clean_label("Obs(humidity < 0.2, humidity < 0.2)") == "Obs(humidity < 0.2)"
     assert _clean_label("Obs(**(x, 2) > 4)") == "Obs(x ** 2 > 4)"
     assert _clean_label("Take(0, Left)") == "Take(0, Left)"
+    assert _clean_label("Act(Forward; score == score, score >= 0.9)") == "Act(Forward; score >= 0.9)"
     assert _clean_label("Act(Left; min(a, b) <= 1, c > 2)") == "Act(Left; min(a, b) <= 1, c > 2)"

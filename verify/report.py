@@ -94,8 +94,15 @@ def _clean_label(label: str) -> str:
             else:
                 cur += ch
         parts.append(cur.strip())
-        groups.append(", ".join(dict.fromkeys(x for x in parts if x)))
+        keep = [x for x in parts if x and not _tautology(x)]
+        groups.append(", ".join(dict.fromkeys(keep)))
     return f"{head}({'; '.join(groups)})"
+
+
+def _tautology(pred: str) -> bool:
+    """`score == score`: a predicate a computed payload adds that says nothing about the class."""
+    m = re.fullmatch(r"(.+?) (==|<=|>=) (.+)", pred)
+    return m is not None and m.group(1) == m.group(3)
 
 
 def _label(ab: Abstraction, e: int) -> str:
