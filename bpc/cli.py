@@ -225,17 +225,19 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None) -> argparse
     return None
 
 
-def _internal_json(args: argparse.Namespace, exc: BaseException) -> None:
-    """`bpc check --json` prints one valid document even on an internal error."""
-    doc: dict[str, Any] = {"version": 1, "file": getattr(args, "file", None), "complete": False,
-           "result": "internal-error",
-           "verdict": "internal-error", "exit_code": EXIT_INTERNAL, "stop_reason": None, "possibly_spurious": False,
-           "stats": {}, "violations": [], "warnings": [], "imprecision": [], "diagnostics": [],
-           "error": f"{type(exc).__name__}: {exc}"}
+def _error_json(file: str | None, error: str, result: str, code: int) -> None:
+    """`bpc check --json` prints one valid document even on a usage or internal error."""
+    doc: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
+                           "exit_code": code, "stop_reason": None, "possibly_spurious": False, "stats": {},
+                           "violations": [], "warnings": [], "imprecision": [], "diagnostics": [], "error": error}
     try:
-        sys.stdout.write("\n" + json.dumps(doc, indent=2) + "\n")
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
     except (OSError, ValueError):
         pass
+
+
+def _internal_json(args: argparse.Namespace, exc: BaseException) -> None:
+    _error_json(getattr(args, "file", None), f"{type(exc).__name__}: {exc}", "internal-error", EXIT_INTERNAL)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -246,7 +248,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             sub = _subparser(parser, getattr(args, "command", None))
             (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:
-        return int(exc.code or 0)
+        code = int(exc.code or 0)
+        raw = list(sys.argv[1:] if argv is None else argv)
+        if code == EXIT_INPUT and raw[:1] == ["check"] and "--json" in raw:
+            _error_json(next((a for a in raw[1:] if not a.startswith("-")), None), "bad command line (see stderr)",
+                        "error", EXIT_INPUT)
+        return code
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
@@ -273,6 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_graph(args)
     except UsageError as exc:
         sys.stderr.write(f"bpc: error: {exc}\n")
+        if args.command == "check" and getattr(args, "json", False):
+            _error_json(getattr(args, "file", None), str(exc), "error", EXIT_INPUT)
         return EXIT_INPUT
     except BrokenPipeError:  # `bpc check ... | head`: the reader left; not an error of ours
         try:

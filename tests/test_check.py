@@ -336,3 +336,9 @@ def test_labels_print_each_predicate_once() -> None:
     assert _clean_label("Take(0, Left)") == "Take(0, Left)"
     assert _clean_label("Act(Forward; score == score, score >= 0.9)") == "Act(Forward; score >= 0.9)"
     assert _clean_label("Act(Left; min(a, b) <= 1, c > 2)") == "Act(Left; min(a, b) <= 1, c > 2)"
+
+
+@pytest.mark.parametrize("argv", [["--max-states", "0"], ["--bogus"], ["--max-memory", "x"]])
+def test_json_usage_errors_still_print_one_document(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _json_run(["check", str(ROOT / "rules/examples/hot_cold.bp"), "--json", *argv], capsys)
+    assert code == 2 and doc["result"] == "error" and doc["exit_code"] == 2 and doc["error"]
