@@ -240,18 +240,24 @@ def test_hot_helps_say_what_went_wrong() -> None:
 
 
 def test_no_unreached_warnings_after_an_assertion_cut_the_search() -> None:
-    rep = run("""event A
-event B
+    """The search does not expand an error state, so what lies behind it is not "unreached" (issue 13 item 10)."""
+    rep = run("""event Go
+event X
+event Y
 scenario S {
-  request A
+  request Go
+  request X
+  request Y
+}
+property P {
+  wait Go
   assert false
-  request B
-  request A
-  request B
 }
 """)
     assert [v["kind"] for v in rep.violations] == ["assertion"]
     assert not [w for w in rep.warnings if w.code == "unreached-state"]
+    clean = run("event Go\nevent X\nscenario S {\n  request Go\n  wait X\n  request Go\n}\n")
+    assert [w.code for w in clean.warnings] == ["unreached-state"]  # an exhaustive search still warns
 
 
 def test_dot_is_written_for_a_deadlock_in_the_initial_state(tmp_path: Path) -> None:
