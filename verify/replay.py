@@ -318,6 +318,7 @@ class _World:
         self.caps: list[dict[str, ConcreteEvent]] = [{} for _ in self.autos]
         self.last_input: dict[str, ConcreteEvent] = {}
         self.inputs = set(program.inputs)
+        self.last_errors: list[tuple[int, str]] = []
         for a in self.autos:
             loc: dict[str, Value] = {}
             for name, ex in a.initial_locals:
@@ -556,7 +557,8 @@ class _Replayer:
     def _z3_unblocked(self, w: _World, c: _Cand, info: EventInfo) -> tuple[bool | None, ConcreteEvent | None]:
         base = c.event.p
         free = [f for f in info.fields if f.name in c.free]
-        finite_free = [f for f in free if is_finite(f.type)]
+        wide = [f for f in free if isinstance(f.type, IntT) and _finite_options(f.type) is None]
+        finite_free = [f for f in free if is_finite(f.type) and f not in wide]
         opts = []
         for f in finite_free:
             o = _finite_options(f.type)
@@ -577,6 +579,14 @@ class _Replayer:
             p.update({f.name: v for f, v in zip(finite_free, combo, strict=True)})
             vars_: dict[str, z3.ExprRef] = {}
             dom: list[z3.BoolRef] = []
+            for f in wide:
+                t = f.type
+                xi = z3.Int(f"{info.name}.{f.name}")
+                vars_[f.name] = xi
+                if t.lo is not None:
+                    dom.append(xi >= t.lo)
+                if t.hi is not None:
+                    dom.append(xi <= t.hi)
             for f in free:
                 t = f.type
                 if isinstance(t, RealT | VecT):
@@ -608,7 +618,9 @@ class _Replayer:
                 model = s.model()
                 for f in free:
                     t = f.type
-                    if isinstance(t, RealT):
+                    if f in wide:
+                        p[f.name] = int(_frac_val(model.eval(vars_[f.name], model_completion=True)))
+                    elif isinstance(t, RealT):
                         p[f.name] = _frac_val(model.eval(vars_[f.name], model_completion=True))
                     elif isinstance(t, VecT):
                         p[f.name] = tuple(_frac_val(model.eval(vars_[f"{f.name}[{k}]"], model_completion=True))
@@ -635,7 +647,8 @@ class _Replayer:
         p = placeholder.p
         for k, v in m.fixed:
             if k in vars_:
-                parts.append(vars_[k] == _z3(Lit(v), {}))
+                x = vars_[k]
+                parts.append((z3.ToReal(x) if z3.is_int(x) else x) == _z3(Lit(v), {}))
             elif k in p and not _same(p[k], v):
                 return z3.BoolVal(False)
         if m.event is None:
@@ -682,7 +695,7 @@ class _Replayer:
                 raise _Diverged(k, f"a modifier's result {final.key()} is blocked by "
                                 f"{', '.join(w.autos[i].name for i in blk)}")
         self.payloads.append(final.p)
-        w.last_errors = w.transition(final)  # type: ignore[attr-defined]
+        w.last_errors = w.transition(final)
         return final
 
     def _selectable(self, w: _World, k: int, chosen: _Cand) -> None:
@@ -743,7 +756,6 @@ def replay_violation(ab: Any, v: Any, steps: Sequence[Any]) -> Replay:
     k = 0
     try:
         w = _World(ab.program)
-        w.last_errors = []  # type: ignore[attr-defined]
         for k, st in enumerate(steps, 1):
             r.step(w, k, int(st.selected), int(st.event))
         _final(r, w, v, len(steps))
