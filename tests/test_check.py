@@ -348,3 +348,52 @@ def test_labels_print_each_predicate_once() -> None:
 def test_json_usage_errors_still_print_one_document(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     code, doc = _json_run(["check", str(ROOT / "rules/examples/hot_cold.bp"), "--json", *argv], capsys)
     assert code == 2 and doc["result"] == "error" and doc["exit_code"] == 2 and doc["error"]
+
+
+def test_replay_tries_other_points_of_a_class_and_prints_the_concrete_trace() -> None:
+    """The witness x=0 gives Act(v=1), no violation; x=1 (same class) gives v=4: a real one."""
+    rep = run("""input event Obs(x: real 0..1)
+output event Act(v: real 0..10)
+scenario Ctl {
+  loop {
+    wait Obs as o
+    request Act(v = o.x * 3 + 1)
+  }
+}
+property Cap {
+  loop {
+    wait Act as a
+    assert a.v < 3.5, "too high"
+  }
+}
+""")
+    v = rep.violations[0]
+    assert v["kind"] == "assertion" and v["replay"] == {"reproduced": True} and rep.exit_code == 1
+    x = v["trace"][0]["payload"]["x"]
+    assert v["trace"][1]["payload"] == {"v": x * 3 + 1} and x * 3 + 1 >= 3.5
+
+
+def test_an_expression_the_replay_cannot_evaluate_is_undecided_then_another_point_decides() -> None:
+    rep = run("""input event Obs(x: real 0..1)
+output event Act(v: real -100..100)
+scenario Ctl {
+  loop {
+    wait Obs as o
+    request Act(v = log(o.x))
+  }
+}
+property Cap {
+  loop {
+    wait Act as a
+    assert a.v < -200, "never"
+  }
+}
+""")
+    from bpc.verify.replay import replay_violation
+
+    v = rep.result.violations[0]
+    steps = rep.result.trace(v)
+    one = replay_violation(rep.abstraction, v, steps, attempts=1)   # the witness x=0: log(0)
+    assert not one.reproduced and one.undecided and "log" in one.reason
+    assert not rep.violations[0]["possibly_spurious"] and rep.exit_code == 1   # x=1: log(1) = 0, definite
+    assert rep.violations[0]["trace"][0]["payload"]["x"] > 0

@@ -19,6 +19,7 @@ IR and the abstract events' witnesses, so it is a second opinion, not a repetiti
 from __future__ import annotations
 
 import itertools
+import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -499,12 +500,42 @@ def _finite_options(t: Any) -> list[Any] | None:
 
 
 class _Replayer:
-    def __init__(self, ab: Any, timeout_ms: int = 2000) -> None:
+    def __init__(self, ab: Any, timeout_ms: int = 2000, attempt: int = 0) -> None:
         self.ab = ab
         self.program: Program = ab.program
         self.timeout_ms = timeout_ms
         self.assumptions: list[str] = []
         self.payloads: list[dict[str, Any]] = []
+        self.attempt = attempt
+        self.rng = random.Random(attempt)
+
+    def fill_for(self, w: _World, name: str, sel: int) -> dict[str, Any]:
+        """Values for the fields a request leaves free ("any value").  The first attempt takes the
+        abstract event's witness; later ones try other points of the same class (the domain's ends,
+        then seeded random points), since a later step may need a particular value of the class."""
+        wit = self.witness(sel)
+        if self.attempt == 0:
+            return wit
+        info: EventInfo = self.program.events[name]
+        for trial in range(24):
+            fill = dict(wit)
+            for f in info.fields:
+                t = f.type
+                if isinstance(t, RealT) and t.lo is not None and t.hi is not None:
+                    fill[f.name] = self._point(t.lo, t.hi, trial)
+                elif isinstance(t, VecT) and t.lo is not None and t.hi is not None:
+                    fill[f.name] = tuple(self._point(t.lo, t.hi, trial) for _ in range(t.size))
+            cands = w.requested(name, fill)
+            if any(c.free and self.in_class(c.event, sel) is True for c in cands):
+                return fill
+        return wit
+
+    def _point(self, lo: Fraction, hi: Fraction, trial: int) -> Fraction:
+        if trial == 0:
+            return hi if self.attempt % 2 else lo
+        if trial == 1:
+            return lo if self.attempt % 2 else hi
+        return lo + (hi - lo) * Fraction(self.rng.randrange(0, 1001), 1000)
 
     # --- abstract classes
     def in_class(self, ev: ConcreteEvent, aid: int) -> bool | None:
@@ -665,8 +696,7 @@ class _Replayer:
         """Take step ``k`` (1-based) selecting abstract event ``sel``, triggering ``fin``."""
         ab = self.ab
         name = ab.events[sel].event
-        wit = self.witness(sel)
-        cands = w.requested(name, wit)
+        cands = w.requested(name, self.fill_for(w, name, sel))
         if not cands:
             raise _Diverged(k, f"{ab.events[sel].label} is not requested by any scenario in this state")
         ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[self.in_class(c.event, sel)])
@@ -750,9 +780,40 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
 
 # ---------------------------------------------------------------- the final checks
 
-def replay_violation(ab: Any, v: Any, steps: Sequence[Any]) -> Replay:
-    """Replay one explorer violation (``steps``: its trace) concretely; see the module docstring."""
-    r = _Replayer(ab)
+ATTEMPTS = 6   # the witnesses first, then other points of the same classes
+
+
+def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS) -> Replay:
+    """Replay one explorer violation (``steps``: its trace) concretely; see the module docstring.
+
+    Where a request leaves a payload free, the first attempt uses the abstract events' witnesses and
+    later attempts other values of the same classes; the first attempt that reproduces wins (every
+    attempt is a real run of the program, so this stays sound), else the first attempt's divergence
+    is reported."""
+    first: Replay | None = None
+    for attempt in range(max(1, attempts)):
+        rp = _replay_once(ab, v, steps, attempt)
+        if rp.reproduced:
+            return rp
+        if first is None:
+            first = rp
+        if not _has_free_choice(ab, steps):
+            break
+    assert first is not None
+    return first
+
+
+def _has_free_choice(ab: Any, steps: Sequence[Any]) -> bool:
+    """Whether some step's event has real fields (so another point of its class could change the run)."""
+    for st in steps:
+        info = ab.program.events.get(ab.events[int(st.selected)].event)
+        if info is not None and any(isinstance(f.type, RealT | VecT) for f in info.fields):
+            return True
+    return False
+
+
+def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int) -> Replay:
+    r = _Replayer(ab, attempt=attempt)
     k = 0
     try:
         w = _World(ab.program)
