@@ -19,9 +19,11 @@ EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3
 
 EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlocked or violated something):
   0   checked, no violation
-  1   a violation was found (deadlock, assertion, hot, blocked modification, dead rule)
+  1   a violation was found (deadlock, assertion, range, hot, stall, livelock, blocked modification,
+      dead rule), replayed concretely
   2   usage or input error (bad .bp file, bad option)
-  3   incomplete (state bound, timeout, or a z3 `unknown` left the result undecided)
+  3   incomplete: a bound (--max-states, --timeout, --max-memory, --max-classes) was hit in some
+      phase, or every violation found is possibly spurious (its concrete replay diverged)
   70  internal error (a bug in bpc: please report it)
 """
 
@@ -47,8 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="prove a .bp program free of deadlocks and violations, or show a counterexample",
                        description="Parse and check a .bp program, abstract its event payloads with z3 and explore "
-                       "every reachable state.  Reports deadlocks, assertion, hot and modifier violations and dead "
-                       "rules, each with a shortest trace and concrete witness payloads.",
+                       "every reachable state.  Reports deadlocks, assertion, range, hot, stall, livelock and modifier "
+                       "violations and dead rules, each with a shortest trace and concrete witness payloads; every "
+                       "trace is replayed concretely before it is called definite.",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("file", metavar="FILE.bp", help="the program to check")
     c.add_argument("--json", action="store_true", help="print the report as JSON (schema in docs/) on stdout")

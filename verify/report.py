@@ -235,10 +235,13 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
 REPLAY_LIMIT = 200   # violations replayed concretely (with --all there may be thousands)
 
 
-def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict[str, Any], k: int) -> None:
+def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict[str, Any], k: int,
+                  late: bool = False) -> None:
     """Replay one violation concretely and mark the entry (see replay.py)."""
     if k >= REPLAY_LIMIT:
         rp = Replay(False, None, f"not replayed (only the first {REPLAY_LIMIT} violations are)", True)
+    elif late:
+        rp = Replay(False, None, "not replayed (the time limit was reached first)", True)
     else:
         try:
             rp = replay_violation(ab, v, res.trace(v))
@@ -386,7 +389,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         for k, v in enumerate(res.violations):
             entry = _describe(ab, res, v)
             if replay:
-                _apply_replay(ab, res, v, entry, k)
+                _apply_replay(ab, res, v, entry, k, late=budget.expired())
             violations.append(entry)
     except Exhausted as exc:
         _clear_progress(progress, tty)
