@@ -781,6 +781,7 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
 # ---------------------------------------------------------------- the final checks
 
 ATTEMPTS = 6   # the witnesses first, then other points of the same classes
+CYCLE_REPEATS = 25  # how often a cycle whose locals change is replayed before the replay gives up
 
 
 def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS) -> Replay:
@@ -830,6 +831,67 @@ def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int) -> Replay:
     return Replay(True, None, "", False, r.assumptions, r.payloads)
 
 
+def _locals_in(e: IExpr | None, out: set[str]) -> None:
+    if isinstance(e, Local):
+        out.add(e.name)
+    elif isinstance(e, Op):
+        for a in e.args:
+            _locals_in(a, out)
+    elif isinstance(e, IsMatch):
+        _locals_in_match(e.match, out)
+
+
+def _locals_in_match(m: Match, out: set[str]) -> None:
+    _locals_in(m.guard, out)
+    for x in m.excepts:
+        _locals_in_match(x, out)
+
+
+def _control_locals(autos: Sequence[Automaton]) -> set[tuple[int, str]]:
+    """(automaton, local) pairs whose value can change what happens: read by a guard, a test, a block,
+    a computed request or `modify`, or assigned from such a local's inputs (closed transitively)."""
+    out: set[tuple[int, str]] = set()
+    for i, a in enumerate(autos):
+        read: set[str] = set()
+        flows: list[tuple[str, set[str]]] = []
+        for st in a.states:
+            for m in st.blocks:
+                _locals_in_match(m, read)
+            for r in st.requests:
+                for _, ex in r.computed:
+                    _locals_in(ex, read)
+            for mr in st.modifies:
+                for m in mr.matches:
+                    _locals_in_match(m, read)
+                rep: Replacement | None = mr.replacement
+                while rep is not None:
+                    if rep.request is not None:
+                        for _, ex in rep.request.computed:
+                            _locals_in(ex, read)
+                    for m in rep.pick:
+                        _locals_in_match(m, read)
+                    rep = rep.orelse
+            for e in st.edges:
+                _locals_in_match(e.match, read)
+                for br in e.branches:
+                    for step in br.steps:
+                        if isinstance(step, Require):
+                            _locals_in(step.cond, read)
+                        elif isinstance(step, SetLocal):
+                            src: set[str] = set()
+                            _locals_in(step.value, src)
+                            flows.append((step.name, src))
+        grew = True
+        while grew:
+            grew = False
+            for target, src in flows:
+                if target in read and not src <= read:
+                    read |= src
+                    grew = True
+        out |= {(i, x) for x in read}
+    return out
+
+
 def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
     kind = v.kind
     end = n  # the final check is about the state the last step reached
@@ -867,20 +929,35 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
         cycle = list(getattr(v, "cycle", ()) or ())
         if not cycle:
             raise Undecided(f"the {kind} has no cycle to replay")
-        start = w.snapshot()
         hot_thread = threads[0] if threads else None
-        for j, st in enumerate(cycle, 1):
-            if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
-                raise _Diverged(n + j, f"{names[hot_thread]} is not hot here")
-            fin = r.step(w, n + j, int(st.selected), int(st.event))
-            if kind == "livelock" and fin.name in w.inputs:
-                raise _Diverged(n + j, f"{fin.key()} is an environment step inside the cycle")
-        if w.snapshot() != start:
-            if tuple(w.cur) == start[0]:
-                raise _Diverged(n + len(cycle), "after the cycle the real locals differ: the cycle need not "
-                                "repeat forever")
-            raise _Diverged(n + len(cycle), "the cycle does not return to the state it started in")
-        return
+        start = w.snapshot()
+        seen = {start}
+        for rep in range(CYCLE_REPEATS):
+            base = n + rep * len(cycle)
+            again = f" (repetition {rep + 1} of the cycle)" if rep else ""
+            for j, st in enumerate(cycle, 1):
+                if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
+                    raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
+                try:
+                    fin = r.step(w, base + j, int(st.selected), int(st.event))
+                except _Diverged as d:
+                    raise _Diverged(d.step, d.reason + again) from None
+                if kind == "livelock" and fin.name in w.inputs:
+                    raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
+            snap = w.snapshot()
+            if snap[0] != start[0] or snap[2] != start[2]:
+                raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
+            if snap in seen:
+                return  # periodic: the same concrete state again, so it repeats forever
+            changed = {(i, x) for i, (a, b) in enumerate(zip(start[1], snap[1], strict=True))
+                       for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
+            if not changed & _control_locals(w.autos):
+                return  # only locals nothing reads changed: the same steps are possible again, forever
+            seen.add(snap)
+        who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
+        raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
+                        f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
+                        "values")
     if kind == "blocked-modification":
         ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
         if ev0 is None or fe is None or ev0 < 0:
@@ -892,8 +969,8 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
             if w.blockers(c.event):
                 continue
             enabled = [x.event for x in w.requested(None, None) if not w.blockers(x.event)]
-            final, changed = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
-            if changed and w.blockers(final):
+            final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
+            if by and w.blockers(final):
                 return
         raise _Diverged(end, f"no modifier turns {ab.events[ev0].label} into a blocked event here")
     raise Undecided(f"replay does not know the violation kind `{kind}`")
