@@ -714,7 +714,7 @@ class _Replayer:
         self._selectable(w, k, chosen)
         if chosen.black_box and chosen.free:
             self.assumptions.append(f"step {k}: " + chosen.black_box.format(chosen.event.key()))
-        enabled = [c.event for c in w.requested(None, None) if not w.blockers(c.event)]
+        enabled = self._enabled_events(w, fin)
         final, changed = w.modify(chosen.event, self.witness(fin), enabled, lambda e: self.in_class(e, fin))
         if final.name != ab.events[fin].event:
             raise _Diverged(k, f"the modifiers turn {chosen.event.key()} into {final.key()}, not into "
@@ -727,6 +727,16 @@ class _Replayer:
         self.payloads.append(final.p)
         w.last_errors = w.transition(final)
         return final
+
+    def _enabled_events(self, w: _World, fin: int) -> list[ConcreteEvent]:
+        """Enabled concrete events a `pick` may choose from; "any value" requests of the final event's
+        name take that abstract event's witness, so the pick can land in its class."""
+        out: dict[str, ConcreteEvent] = {}
+        name = self.ab.events[fin].event if 0 <= fin < len(self.ab.events) else None
+        for c in (w.requested(name, self.witness(fin)) if name is not None else []) + w.requested(None, None):
+            if c.event.key() not in out and not w.blockers(c.event):
+                out[c.event.key()] = c.event
+        return list(out.values())
 
     def _selectable(self, w: _World, k: int, chosen: _Cand) -> None:
         """Inputs come last (only when no internal event is enabled); `strategy priority` picks the highest."""
@@ -968,7 +978,7 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
         for c in ranked:
             if w.blockers(c.event):
                 continue
-            enabled = [x.event for x in w.requested(None, None) if not w.blockers(x.event)]
+            enabled = r._enabled_events(w, fe)
             final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
             if by and w.blockers(final):
                 return
