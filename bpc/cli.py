@@ -19,9 +19,11 @@ EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3
 
 EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlocked or violated something):
   0   checked, no violation
-  1   a violation was found (deadlock, assertion, hot, blocked modification, dead rule)
+  1   a violation was found (deadlock, assertion, range, hot, stall, livelock, blocked modification,
+      dead rule), replayed concretely
   2   usage or input error (bad .bp file, bad option)
-  3   incomplete (state bound, timeout, or a z3 `unknown` left the result undecided)
+  3   incomplete: a bound (--max-states, --timeout, --max-memory, --max-classes) was hit in some
+      phase, or every violation found is possibly spurious (its concrete replay diverged)
   70  internal error (a bug in bpc: please report it)
 """
 
@@ -47,8 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("check", help="prove a .bp program free of deadlocks and violations, or show a counterexample",
                        description="Parse and check a .bp program, abstract its event payloads with z3 and explore "
-                       "every reachable state.  Reports deadlocks, assertion, hot and modifier violations and dead "
-                       "rules, each with a shortest trace and concrete witness payloads.",
+                       "every reachable state.  Reports deadlocks, assertion, range, hot, stall, livelock and modifier "
+                       "violations and dead rules, each with a shortest trace and concrete witness payloads; every "
+                       "trace is replayed concretely before it is called definite.",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("file", metavar="FILE.bp", help="the program to check")
     c.add_argument("--json", action="store_true", help="print the report as JSON (schema in docs/) on stdout")
@@ -57,7 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="override a `const` (repeatable), e.g. --set FRONT=0.3")
     c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
-    c.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds (exit 3)")
+    c.add_argument("--timeout", type=float, metavar="S",
+                   help="stop after S seconds, in every phase: lowering, cube enumeration, search (exit 3)")
+    c.add_argument("--max-memory", metavar="SIZE",
+                   help="stop when the process's resident memory reaches SIZE, e.g. 4G or 512M (exit 3); default: "
+                   "the smallest of 80%% of the available memory, 85%% of the cgroup's memory.max and of the "
+                   "address-space limit (ulimit -v)")
+    c.add_argument("--max-classes", type=int, metavar="N",
+                   help="stop when the guards on one event type split it into more than N abstract events (exit 3)")
     c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
     c.add_argument("--reduce", action="store_true",
                    help="merge states with identical behaviour in each automaton first (counts then differ "
@@ -120,10 +130,26 @@ def cmd_check(args: argparse.Namespace) -> int:
     overrides = parse_sets(args.set)
     if args.max_states is not None and args.max_states < 1:
         raise UsageError(f"--max-states must be at least 1, got {args.max_states}")
-    if args.timeout is not None and args.timeout <= 0:
+    if args.timeout is not None and not 0 < args.timeout < 1e9:
         raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
+    if args.max_classes is not None and args.max_classes < 1:
+        raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
+    if args.max_memory is not None:
+        from .compiler.budget import parse_size
+
+        try:
+            args.max_memory = parse_size(args.max_memory)
+        except ValueError as exc:
+            raise UsageError(f"--max-memory: {exc}") from None
+    from .compiler.budget import Budget, Exhausted, memory_error
+
+    budget = Budget(timeout=args.timeout, max_states=args.max_states, max_memory=args.max_memory,
+                    max_classes=args.max_classes)
     try:
         text, checked = load(args.file, overrides)
+    except (Exhausted, MemoryError) as exc:
+        hit = exc if isinstance(exc, Exhausted) else memory_error("reading and type-checking the program", budget)
+        return _bound_exit(args, hit)
     except CompileError as exc:
         for name, src in exc.sources.items():      # every file the front end read (imports too)
             sources.add(name, src)
@@ -140,7 +166,21 @@ def cmd_check(args: argparse.Namespace) -> int:
         return EXIT_OK
     from .verify.report import run_check  # the verifier issue plugs in here
 
-    return int(run_check(args, checked, sources))
+    return int(run_check(args, checked, sources, budget))
+
+
+def _bound_exit(args: argparse.Namespace, hit: Any) -> int:
+    """A bound hit before the verifier started: exit 3 with which bound, where, and how to raise it."""
+    if args.json:
+        from .verify.report import error_json
+
+        json.dump(error_json(args.file, "incomplete", exit_code=EXIT_INCOMPLETE,
+                             bound={"reason": hit.reason, "phase": hit.phase, "message": hit.message,
+                                    "help": hit.hint}), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(f"{args.file}: INCOMPLETE: {hit.message}" + (f"\n  help: {hit.hint}" if hit.hint else ""))
+    return EXIT_INCOMPLETE
 
 
 def cmd_fmt(args: argparse.Namespace) -> int:
@@ -188,6 +228,21 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None) -> argparse
     return None
 
 
+def _error_json(file: str | None, error: str, result: str, code: int) -> None:
+    """`bpc check --json` prints one valid document even on a usage or internal error."""
+    doc: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
+                           "exit_code": code, "stop_reason": None, "possibly_spurious": False, "stats": {},
+                           "violations": [], "warnings": [], "imprecision": [], "diagnostics": [], "error": error}
+    try:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+    except (OSError, ValueError):
+        pass
+
+
+def _internal_json(args: argparse.Namespace, exc: BaseException) -> None:
+    _error_json(getattr(args, "file", None), f"{type(exc).__name__}: {exc}", "internal-error", EXIT_INTERNAL)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
@@ -196,7 +251,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             sub = _subparser(parser, getattr(args, "command", None))
             (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:
-        return int(exc.code or 0)
+        code = int(exc.code or 0)
+        raw = list(sys.argv[1:] if argv is None else argv)
+        if code == EXIT_INPUT and raw[:1] == ["check"] and "--json" in raw:
+            _error_json(next((a for a in raw[1:] if not a.startswith("-")), None), "bad command line (see stderr)",
+                        "error", EXIT_INPUT)
+        return code
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
@@ -223,6 +283,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_graph(args)
     except UsageError as exc:
         sys.stderr.write(f"bpc: error: {exc}\n")
+        if args.command == "check" and getattr(args, "json", False):
+            _error_json(getattr(args, "file", None), str(exc), "error", EXIT_INPUT)
         return EXIT_INPUT
     except BrokenPipeError:  # `bpc check ... | head`: the reader left; not an error of ours
         try:
@@ -236,6 +298,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug in bpc, never the user's input
         sys.stderr.write(f"bpc: internal error: {type(exc).__name__}: {exc}\n"
                          "  this is a bug in bpc; please report it with the input file\n")
+        if args.command == "check" and getattr(args, "json", False):
+            _internal_json(args, exc)
         if os.environ.get("BPC_DEBUG"):
             traceback.print_exc()
         return EXIT_INTERNAL
