@@ -36,7 +36,15 @@ from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import Match
 
 from . import kernels
-from .executor import EpisodeResult, trace_line
+from .executor import (
+    LIVELOCK_WINDOW,
+    EpisodeResult,
+    bad_outputs,
+    livelock_message,
+    model_error_message,
+    output_bounds,
+    trace_line,
+)
 from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vguard, compile_vmatch, event_only
 from .plan import (
     BlockPlan,
@@ -212,6 +220,7 @@ class BatchProgram:
         self.mods: list[list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]]] = []
         self.choice: list[np.ndarray | None] = []
         self.errors: list[list[int]] = []
+        self.range_states: list[set[int]] = []     # error states of kind "range": they end the episode
         for ap in plan.autos:
             scope = Scope(ap.captures, frozenset(ap.locals))
             mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
@@ -248,6 +257,7 @@ class BatchProgram:
                         r = r.orelse
             self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
             self.errors.append([i for i, x in enumerate(ap.states) if x.error])
+            self.range_states.append({i for i, x in enumerate(ap.states) if x.error and x.ir.error_kind == "range"})
         # per modifier, only the states that modify something
         self.mod_states = [(mi, [(si, rules) for si, rules in enumerate(self.mods[mi]) if rules])
                            for mi in plan.modifiers]
@@ -614,12 +624,21 @@ class BatchExecutor:
 
     def __init__(self, plan: Plan, episodes: Sequence[int], seed: int, gens: Sequence[np.random.Generator],
                  models: Sequence[Any], *, trace: bool = False, max_events: int | None = None,
-                 pad_to: int = 0, record: bool = False) -> None:
+                 pad_to: int = 0, record: bool = False, max_events_per_step: int | None = None) -> None:
         self.plan = plan
         self.bp = bp = batch_program(plan)
         n = self.n = len(episodes)
         self.models = list(models)
         self.max_events = max_events
+        # the livelock bound (see executor.py): events since a row's last environment step
+        self.max_per_step = max_events_per_step if plan.env is not None and max_events_per_step else None
+        self.step_base = np.zeros(n, dtype=np.int64)     # a row's event count at its last environment step
+        self._recent: dict[int, list[str]] = {}
+        self._micros = 0
+        self._ll_next = 0                                # the first micro step at which a row can be near
+        self._range_rows = np.zeros(n, dtype=bool)       # rows that reached a range error this transition
+        self._range_msg: dict[int, str] = {}
+        self._bounds = [output_bounds(dp) for dp in plan.dnns]
         self.unif = UniformBuffers(gens)
         self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None,
                                       triggered=[] if record else None) for e in episodes]
@@ -661,14 +680,20 @@ class BatchExecutor:
         self.env_steps = np.zeros(n, dtype=np.int64)
         self.reward = np.zeros(n)
         self._init_locals()
+        first_range: str | None = None
         for ap in plan.autos:
             if ap.states[0].error:
-                self.viol_counts[:, bp.auto_src[ap.index]] += 1
+                if 0 in bp.range_states[ap.index]:
+                    first_range = first_range or f"{ap.name}: {ap.states[0].error}"
+                else:
+                    self.viol_counts[:, bp.auto_src[ap.index]] += 1
                 if trace:
                     for r in self.results:
                         assert r.trace is not None
                         r.trace.append({"episode": r.episode, "i": -1,
                                         "violations": [f"{ap.name}: {ap.states[0].error}"]})
+        if first_range is not None:
+            self._finish(self.all_rows, "range", first_range)
 
     def _new_view(self, code: int = 0) -> Rec:
         n = self.n
@@ -783,6 +808,11 @@ class BatchExecutor:
                 bad = rows & np.isnan(y).any(axis=1)
                 if bad.any():
                     self._finish(bad, "nan", f"dnn `{dp.name}` returned NaN")
+                    rows = rows & ~bad
+            out = rows & bad_outputs(dp, self._bounds[d], y)    # outside the declared domain (§12)
+            if out.any():
+                self._finish(out, "model-error", [model_error_message(dp, self._bounds[d], y[i])
+                                                  for i in np.flatnonzero(out)])
             if rows.all():
                 self.scores[d][:] = y
             else:
@@ -837,6 +867,11 @@ class BatchExecutor:
         else:
             self.env_steps[rows] += 1
             self.waiting[rows] = False
+        if self.max_per_step is not None:
+            self.step_base[rows] = self.events[rows]
+            if self._recent:
+                for i in rows.tolist():
+                    self._recent.pop(i, None)
         info = info if isinstance(info, dict) else {}
         rw = info.get("reward")
         if rw is not None:
@@ -1057,6 +1092,34 @@ class BatchExecutor:
             if over_m.any():
                 self._finish(over_m, "max-events", [f"stopped after {int(self.events[i])} events"
                                                     for i in np.flatnonzero(over_m)])
+        if self.max_per_step is not None:
+            self._micros += 1
+            if self._micros >= self._ll_next:
+                self._livelock(live)
+
+    def _livelock(self, live: np.ndarray) -> None:
+        """Rows past the per-step event bound end as ``livelock``; the last events name the cycle.
+
+        A sync adds at most one event per row, so no row can come near the bound before the slack of
+        the row nearest to it is used up: the check runs only then (``_ll_next``), not every sync.
+        """
+        bound = self.max_per_step
+        assert bound is not None
+        since = self.events - self.step_base
+        lo = bound - LIVELOCK_WINDOW
+        near = live & (since > lo)
+        if near.any():
+            codes = self.rec["@type"]
+            names = self.bp.spec_by_code
+            for i in np.flatnonzero(near).tolist():
+                self._recent.setdefault(i, []).append(names[int(codes[i])].name)
+            over = near & (since > bound) & self.alive
+            if over.any():
+                self._finish(over, "livelock", [livelock_message(self._recent[i], bound)
+                                                for i in np.flatnonzero(over).tolist()])
+        alive_since = since[self.alive]
+        slack = lo + 1 - int(alive_since.max()) if alive_since.size else 1
+        self._ll_next = self._micros + max(slack, 1)
 
     def _requests_numpy(self, eq: Callable[[int, int], np.ndarray], views: list[dict[str, Any] | None]
                         ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -1114,7 +1177,7 @@ class BatchExecutor:
         if term.any():
             if plan.env is not None and plan.has_outputs:
                 st = term & (cur[plan.env] != 0)
-                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
+                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
                 term &= ~st
             self._finish(term, "terminal")
         dead = part & requested & ~enabled
@@ -1196,7 +1259,7 @@ class BatchExecutor:
         if counts[1]:
             if plan.env is not None and plan.has_outputs:
                 st = term & (self.cur[plan.env] != 0)
-                self._finish(st, "stalled", "the environment waits for an output event, but nothing is requested")
+                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
                 term &= ~st
             self._finish(term, "terminal")
         if counts[2]:
@@ -1626,6 +1689,11 @@ class BatchExecutor:
                     self.env_has[name] &= ~same
                     self.waiting |= same
         rec.masks = None
+        if self._range_msg:
+            rows_r = self._range_rows
+            self._finish(rows_r, "range", [self._range_msg[i] for i in np.flatnonzero(rows_r & self.alive).tolist()])
+            self._range_rows = np.zeros(self.n, dtype=bool)
+            self._range_msg = {}
 
     def _dynamic_edges(self, a: int, dyn: np.ndarray, present: set[int], new: np.ndarray,
                        eventless: bool = True) -> None:
@@ -1719,8 +1787,14 @@ class BatchExecutor:
         for si in bp.errors[a]:
             rows = live & (new == si) & (old != si)
             if rows.any():
-                self.viol_counts[rows, bp.auto_src[a]] += 1
                 viol.append((a, rows, si))
+                if si in bp.range_states[a]:          # the episode ends once every automaton moved
+                    msg = f"{plan.autos[a].name}: {plan.autos[a].states[si].error}"
+                    for i in np.flatnonzero(rows & ~self._range_rows).tolist():
+                        self._range_msg[i] = msg
+                    self._range_rows |= rows
+                    continue
+                self.viol_counts[rows, bp.auto_src[a]] += 1
                 if plan.autos[a].kind == "property" and si != 0:   # a monitor starts over (see executor)
                     new[rows] = 0
                     self._reset_locals(a, rows)

@@ -12,7 +12,10 @@ choice and which rules changed it).  ``--resume`` continues an interrupted run i
 Nothing in them depends on time, so the same command gives the same bytes.
 
 Exit codes: 0 every episode ended normally; 1 some episode deadlocked, produced a blocked
-modification, got NaN from a model, stalled, failed an assertion or hit an expression error;
+modification, got NaN or an output outside its declared domain from a model (``model-error``),
+stalled (``stall``), livelocked (``livelock``: ``--max-events-per-step`` events without an
+environment step), assigned a local outside its domain (``range``), failed an assertion or hit an
+expression error;
 2 usage or input error (bad .bp file, bad model file, unknown environment).
 """
 
@@ -59,6 +62,9 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="override a `const` (repeatable), e.g. --set FRONT=0.3")
     r.add_argument("--max-events", type=int, metavar="N",
                    help="stop an episode after N events (default 10000 standalone, 1000000 with an environment)")
+    r.add_argument("--max-events-per-step", type=int, metavar="N",
+                   help="end an episode as `livelock` after N events without an environment step "
+                   "(default 10000; 0: no bound)")
     r.add_argument("--resume", action="store_true", help="continue the run recorded in --out")
     r.add_argument("--batch", type=int, default=64, metavar="N", help="episodes stepped together (default 64)")
     r.add_argument("--engine", choices=("auto", "scalar", "batch"), default="auto",
@@ -140,6 +146,7 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
 
     from .dnn import ModelError
     from .env import EnvNotFound, get_env
+    from .executor import DEFAULT_MAX_EVENTS_PER_STEP
     from .plan import PlanError, build_plan
     from .runner import RunOptions, choose_engine, load_models, run_episodes
 
@@ -185,19 +192,24 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     if episodes < 0 or args.seed < 0 or args.batch < 1:
         raise RunUsageError("--episodes and --seed must not be negative, --batch must be at least 1")
     max_events = args.max_events if args.max_events is not None else (10_000 if standalone else 1_000_000)
+    per_step = args.max_events_per_step if args.max_events_per_step is not None else DEFAULT_MAX_EVENTS_PER_STEP
+    if per_step < 0:
+        raise RunUsageError("--max-events-per-step must not be negative (0: no bound)")
     env_options = _kv(args.env_opt, "--env-opt")
     if env is not None and (bad := env.unknown_options(env_options)):
         raise RunUsageError("; ".join(bad))
     if env is not None and plan.inputs:
         _probe_env(env, plan, env_options)
     opts = RunOptions(episodes=episodes, seed=args.seed, batch=args.batch, trace=args.trace,
-                      max_events=max_events, engine=args.engine, env_options=env_options,
+                      max_events=max_events, max_events_per_step=per_step or None, engine=args.engine,
+                      env_options=env_options,
                       record=standalone and episodes == 1 and not args.quiet)
     config = {"file": args.file, "sha256": hashlib.sha256((text or "").encode()).hexdigest(),
               "sets": {k: str(v) for k, v in sorted(sets.items())}, "env": env_name if env else None,
               "env_options": dict(sorted(env_options.items())),
               "models": {d.name: model_args.get(d.name, d.model) for d in plan.dnns},
               "seed": args.seed, "max_events": max_events, "trace": bool(args.trace),
+              "max_events_per_step": per_step if not standalone else None,
               "batch": args.batch, "engine": choose_engine(plan, env, opts)}
     # the program, plan and tables live as long as the run: keep the GC off them, and on for the episodes
     freeze_built(enable=gc_was_enabled)
@@ -287,10 +299,11 @@ class Aggregate:
         self.first_failure: tuple[int, str, str] | None = None     # (episode, outcome, message)
 
     def add(self, row: dict[str, Any]) -> None:
-        from .executor import VIOLATION_OUTCOMES
+        from .executor import LEGACY_OUTCOMES, VIOLATION_OUTCOMES
 
         self.n += 1
         o = str(row["outcome"])
+        o = LEGACY_OUTCOMES.get(o, o)        # episodes.csv written before an outcome was renamed
         self.outcomes[o] = self.outcomes.get(o, 0) + 1
         self.events += int(row["events"])
         self.env_steps += int(row["env_steps"])
@@ -384,6 +397,11 @@ class RunWriter:
             old = json.loads(self.summary_path.read_text(encoding="utf-8")).get("config", {})
         except (OSError, ValueError) as exc:
             raise RunUsageError(f"--resume: cannot read {self.summary_path}: {exc}") from None
+        from .executor import DEFAULT_MAX_EVENTS_PER_STEP
+
+        if "max_events_per_step" not in old and \
+                self.config.get("max_events_per_step") in (None, DEFAULT_MAX_EVENTS_PER_STEP):
+            old["max_events_per_step"] = self.config.get("max_events_per_step")   # a folder from before the bound
         diff = sorted(k for k in set(old) | set(self.config) if old.get(k) != self.config.get(k))
         if diff:
             raise RunUsageError(f"--resume: the run in {self.out} was made with other settings ({', '.join(diff)}); "

@@ -9,9 +9,12 @@ and modifier then takes its first matching edge, the first branch whose ``requir
 (applying its ``x = e`` steps), and keeps the triggering event where the edge says ``bind``.
 
 Outcomes: ``terminal`` (nothing requested), ``deadlock`` (something requested, nothing enabled),
-``blocked-modification``, ``nan`` (the model returned NaN), ``stalled`` (the environment waits for an
-output nobody requests), ``max-events``, ``error`` (an expression failed), or the environment's own
-(``goal``, ``collision``...).  Assertion failures are counted per scenario/property and the run goes on.
+``blocked-modification``, ``nan`` (the model returned NaN), ``model-error`` (a model's output outside
+the output event's declared domain), ``stall`` (the environment waits for an output nobody requests;
+``stalled`` before 2026-12-17), ``livelock`` (more than ``max_events_per_step`` events without an
+environment step), ``range`` (a local assigned outside its declared domain), ``max-events``,
+``error`` (an expression failed), or the environment's own (``goal``, ``collision``...).  Assertion
+failures are counted per scenario/property and the run goes on.
 
 Programs made only of static states (no payload expressions, locals, DNNs or environment) run on a
 cached path: candidates and transitions are computed once per product state.
@@ -52,7 +55,64 @@ from .values import (
 Model = Callable[[np.ndarray], np.ndarray]
 Inputs = Mapping[str, Mapping[str, Any]]
 
-VIOLATION_OUTCOMES = frozenset({"deadlock", "blocked-modification", "nan", "stalled", "error"})
+VIOLATION_OUTCOMES = frozenset({"deadlock", "blocked-modification", "nan", "model-error", "stall", "livelock",
+                                "range", "error", "stalled"})
+LEGACY_OUTCOMES = {"stalled": "stall"}       # outcome names older result folders hold -> today's
+DEFAULT_MAX_EVENTS_PER_STEP = 10_000         # `bpc run --max-events-per-step`, RunOptions.max_events_per_step
+LIVELOCK_WINDOW = 32                         # the last events a livelock message looks for a cycle in
+SCORE_TOLERANCE = 1e-4                       # classifier scores: in [-tol, 1 + tol], |sum - 1| <= tol
+
+
+def livelock_message(names: Sequence[str], bound: int) -> str:
+    """Which events cycled: the shortest period of the last events before the bound was hit."""
+    w = list(names)
+    for p in range(1, len(w)):
+        if all(w[i] == w[i + p] for i in range(len(w) - p)):
+            return (f"{bound} events without an environment step (--max-events-per-step); "
+                    f"the cycle: {', '.join(w[-p:])}")
+    return (f"{bound} events without an environment step (--max-events-per-step); "
+            f"the last {len(w)}: {', '.join(w)}")
+
+
+def output_bounds(dp: DnnPlan) -> tuple[np.ndarray, np.ndarray]:
+    """Per model output column, the declared domain it must lie in (LANGUAGE.md §12)."""
+    if dp.classifier is not None:
+        return np.full(dp.n_out, -SCORE_TOLERANCE), np.full(dp.n_out, 1 + SCORE_TOLERANCE)
+    lo: list[float] = []
+    hi: list[float] = []
+    for f in dp.outputs[0].fields:
+        if f.kind in ("real", "vec"):
+            lo.extend([-np.inf if f.lo is None else float(f.lo)] * f.size)
+            hi.extend([np.inf if f.hi is None else float(f.hi)] * f.size)
+    return np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
+
+
+def bad_outputs(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
+    """Rows of model output ``y`` (rows x outputs, no NaN) outside the output event's declared domain."""
+    lo, hi = bounds
+    bad = ((y < lo) | (y > hi)).any(axis=1)
+    if dp.classifier is not None:
+        bad |= np.abs(y.sum(axis=1) - 1.0) > SCORE_TOLERANCE
+    return bad
+
+
+def model_error_message(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], row: np.ndarray) -> str:
+    vals = ", ".join(f"{float(v):g}" for v in row)
+    if dp.classifier is not None:
+        return (f"dnn `{dp.name}` returned the scores [{vals}]: a classifier's scores must lie in [0, 1] and "
+                f"sum to 1 (within {SCORE_TOLERANCE:g})")
+    lo, hi = bounds
+    j = next(k for k in range(len(row)) if not lo[k] <= row[k] <= hi[k])
+    col = 0
+    for f in dp.outputs[0].fields:
+        if f.kind in ("real", "vec"):
+            if j < col + f.size:
+                name = f.name if f.kind == "real" else f"{f.name}[{j - col}]"
+                dom = ("" if f.lo is None else f"{f.lo:g}") + ".." + ("" if f.hi is None else f"{f.hi:g}")
+                return (f"dnn `{dp.name}` returned {name} = {float(row[j]):g}, outside the declared {dom} of "
+                        f"`{dp.outputs[0].name}.{f.name}`")
+            col += f.size
+    return f"dnn `{dp.name}` returned [{vals}], outside the output event's declared domain"
 
 
 @dataclass
@@ -143,11 +203,18 @@ class Executor:
 
     def __init__(self, plan: Plan, *, stream: UniformStream, models: Sequence[Model | None] = (),
                  episode: int = 0, seed: int = 0, trace: bool = False, record: bool = False,
-                 max_events: int | None = None, cache: dict[Any, Any] | None = None) -> None:
+                 max_events: int | None = None, cache: dict[Any, Any] | None = None,
+                 max_events_per_step: int | None = None) -> None:
         self.plan = plan
         self.stream = stream
         self.models = list(models)
         self.max_events = max_events
+        # the livelock bound: events since the last environment step (only a program with one has steps)
+        self.max_per_step = max_events_per_step if plan.env is not None and max_events_per_step else None
+        self.since_step = 0
+        self.recent: list[str] = []          # the names of the last events before the bound (its message)
+        self._range: str | None = None       # a range error reached during this transition (ends the episode)
+        self._bounds = [output_bounds(dp) for dp in plan.dnns]
         self.res = EpisodeResult(episode, seed, "running", trace=[] if trace else None,
                                  triggered=[] if record else None)
         n = len(plan.autos)
@@ -173,6 +240,8 @@ class Executor:
             except (RunError, TypeError, KeyError, ValueError) as exc:
                 self._finish("error", f"initial value of a local of `{ap.name}`: {exc}")
             self._entered(ap.index, 0, None)
+        if self._range is not None:
+            self._finish("range", self._range)
 
     # ------------------------------------------------------------------ the outside world
     def provide_inputs(self, obs: Any) -> None:
@@ -191,6 +260,8 @@ class Executor:
 
     def provide_env_step(self, obs: Any, done: bool, info: Mapping[str, Any] | None = None) -> None:
         self.res.env_steps += 1
+        self.since_step = 0
+        self.recent.clear()
         info = info or {}
         r = info.get("reward")
         if r is not None:
@@ -210,6 +281,9 @@ class Executor:
             return
         if np.isnan(y).any():
             self._finish("nan", f"dnn `{dp.name}` returned NaN")
+            return
+        if bad_outputs(dp, self._bounds[d], y[None, :])[0]:
+            self._finish("model-error", model_error_message(dp, self._bounds[d], y))
             return
         self.dnn_raw[d] = y
         self.dnn_events[d] = self._dnn_events(dp, y.tolist())
@@ -280,6 +354,8 @@ class Executor:
 
     def advance(self) -> str:
         """Trigger events until the outside world is needed: ``"dnn"``, ``"env"`` or ``"done"``."""
+        if self.done:
+            return "done"
         if self.plan.static and self.res.trace is None:
             self._run_static()
             return "done"
@@ -441,7 +517,7 @@ class Executor:
         cands, enabled, blockers = self._collect()
         if not cands:
             if plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0:
-                self._finish("stalled", "the environment waits for an output event, but nothing is requested")
+                self._finish("stall", "the environment waits for an output event, but nothing is requested")
             else:
                 self._finish("terminal")
             return
@@ -494,6 +570,12 @@ class Executor:
                                         raw, proposed, credit, violations))
         if self.max_events is not None and res.events >= self.max_events and not self.done:
             self._finish("max-events", f"stopped after {res.events} events")
+        if self.max_per_step is not None:
+            self.since_step += 1
+            if self.since_step > self.max_per_step - LIVELOCK_WINDOW:
+                self.recent.append(ev.name)
+                if self.since_step > self.max_per_step and not self.done:
+                    self._finish("livelock", livelock_message(self.recent, self.max_per_step))
 
     # ------------------------------------------------------------------ transitions
     def _edges_for(self, ai: int, si: int, st: StatePlan, name: str) -> list[int]:
@@ -553,6 +635,8 @@ class Executor:
             del self.env_obs[ev.name]
             self.pending_output = None
             self.env_wants_step = True
+        if self._range is not None:          # after every automaton moved, as the batched engine does
+            self._finish("range", self._range)
         return violations
 
     def _after_move(self, ai: int, old: int, new: int, ev: Event, violations: list[str]) -> None:
@@ -579,12 +663,17 @@ class Executor:
         msg = ap.states[si].error
         if msg is None:
             return
-        self.res.violations[ap.source] = self.res.violations.get(ap.source, 0) + 1
+        if ap.states[si].ir.error_kind == "range":
+            # a local assigned outside its declared domain: the episode ends (LANGUAGE.md §12)
+            if self._range is None:
+                self._range = f"{ap.name}: {msg}"
+        else:
+            self.res.violations[ap.source] = self.res.violations.get(ap.source, 0) + 1
         if violations is not None:
             violations.append(f"{ap.name}: {msg}")
         elif self.res.trace is not None:
             self.res.trace.append({"episode": self.res.episode, "i": -1, "violations": [f"{ap.name}: {msg}"]})
-        if ap.kind == "property" and violations is not None and si != 0:
+        if ap.kind == "property" and violations is not None and si != 0 and ap.states[si].ir.error_kind != "range":
             self._restart(ai)
 
     def _restart(self, ai: int) -> None:
@@ -747,7 +836,10 @@ class Executor:
                         else:
                             lst2.add(ai)
                 msg = autos[ai].states[target].error
-                if msg is not None:
+                if msg is not None and autos[ai].states[target].ir.error_kind == "range":
+                    if self._range is None:
+                        self._range = f"{autos[ai].name}: {msg}"
+                elif msg is not None:
                     src = autos[ai].source
                     res.violations[src] = res.violations.get(src, 0) + 1
                     if autos[ai].kind == "property" and target != 0:   # a monitor starts over
@@ -762,6 +854,10 @@ class Executor:
             n_events += 1
             if rec is not None:
                 rec.append(ev)
+            if self._range is not None:
+                res.events = n_events
+                self._finish("range", self._range)
+                return
             if n_events == max_events:
                 res.events = n_events
                 self._finish("max-events", f"stopped after {n_events} events")

@@ -18,7 +18,7 @@ from typing import Any
 from .batch import BatchExecutor, batch_program
 from .dnn import ModelError, load_model, resolve_model_path, wrap_model
 from .env import EnvEntry, SingleFromVec, VecFromSingle
-from .executor import EpisodeResult, Executor
+from .executor import DEFAULT_MAX_EVENTS_PER_STEP, EpisodeResult, Executor
 from .exprs import Unsupported
 from .plan import Plan
 from .selection import UniformStream, episode_generator
@@ -32,6 +32,9 @@ class RunOptions:
     batch: int = 64
     trace: bool = False
     max_events: int | None = None
+    # livelock bound: an episode with an environment ends as `livelock` after this many events without an
+    # environment step (None or 0: no bound)
+    max_events_per_step: int | None = DEFAULT_MAX_EVENTS_PER_STEP
     engine: str = "auto"                  # auto | scalar | batch
     env_options: Mapping[str, str] = field(default_factory=dict)
     record: bool = False                  # keep the triggered events (EpisodeResult.triggered)
@@ -120,7 +123,8 @@ def _run_one(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: RunO
     if gen is None:
         gen = episode_generator(opts.seed, j)
     ex = Executor(plan, stream=UniformStream(gen), models=models, episode=j, seed=opts.seed, trace=opts.trace,
-                  record=opts.record, max_events=opts.max_events, cache=cache)
+                  record=opts.record, max_events=opts.max_events, cache=cache,
+                  max_events_per_step=opts.max_events_per_step)
     if obs is not None:
         ex.provide_inputs(obs)
     return ex.run(e)
@@ -144,7 +148,7 @@ def _run_batch(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: Ru
     if not gens:
         gens = [episode_generator(opts.seed, j) for j in episodes]
     bx = BatchExecutor(plan, episodes, opts.seed, gens, models, trace=opts.trace, max_events=opts.max_events,
-                       pad_to=opts.batch, record=opts.record)
+                       pad_to=opts.batch, record=opts.record, max_events_per_step=opts.max_events_per_step)
 
     def done(rs: list[EpisodeResult]) -> None:
         for r in rs:
