@@ -90,7 +90,7 @@ def output_bounds(dp: DnnPlan) -> tuple[np.ndarray, np.ndarray]:
 def bad_outputs(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
     """Rows of model output ``y`` (rows x outputs, no NaN) outside the output event's declared domain."""
     lo, hi = bounds
-    bad: np.ndarray = ((y < lo) | (y > hi)).any(axis=1)
+    bad = np.asarray(((y < lo) | (y > hi)).any(axis=1))
     if dp.classifier is not None:
         bad |= np.abs(y.sum(axis=1) - 1.0) > SCORE_TOLERANCE
     return bad
