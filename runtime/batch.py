@@ -809,7 +809,7 @@ class BatchExecutor:
                 if bad.any():
                     self._finish(bad, "nan", f"dnn `{dp.name}` returned NaN")
                     rows = rows & ~bad
-            out = rows & bad_outputs(dp, self._bounds[d], y)    # outside the declared domain (§12)
+            out = bad_outputs(dp, self._bounds[d], y, rows)    # outside the declared domain (§12)
             if out.any():
                 self._finish(out, "model-error", [model_error_message(dp, self._bounds[d], y[i])
                                                   for i in np.flatnonzero(out)])

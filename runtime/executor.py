@@ -87,13 +87,16 @@ def output_bounds(dp: DnnPlan) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
 
 
-def bad_outputs(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], y: np.ndarray) -> np.ndarray:
-    """Rows of model output ``y`` (rows x outputs, no NaN) outside the output event's declared domain."""
-    lo, hi = bounds
-    bad = np.asarray(((y < lo) | (y > hi)).any(axis=1))
-    if dp.classifier is not None:
-        bad |= np.abs(y.sum(axis=1) - 1.0) > SCORE_TOLERANCE
-    return bad
+def bad_outputs(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], y: np.ndarray,
+                rows: np.ndarray | None = None) -> np.ndarray:
+    """Rows (of ``rows``) of model output ``y`` (rows x outputs) outside the output event's declared
+    domain: one compiled loop (a numpy statement of it costs ~10 calls per DNN step)."""
+    from .kernels import bad_outputs as kernel
+
+    out = np.empty(y.shape[0], dtype=bool)
+    kernel(np.ascontiguousarray(y, dtype=np.float64), np.ones(y.shape[0], dtype=bool) if rows is None else rows,
+           bounds[0], bounds[1], dp.classifier is not None, SCORE_TOLERANCE, out)
+    return out
 
 
 def model_error_message(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], row: np.ndarray) -> str:

@@ -32,7 +32,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     options["cache"] = options.get("cache", True) and _CACHE
     return numba.njit(**options)
 
-__all__ = ["dnn_choice", "group_pick", "group_pick_write", "sample_columns",
+__all__ = ["bad_outputs", "dnn_choice", "group_pick", "group_pick_write", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
@@ -216,6 +216,30 @@ def group_pick_write(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.
         changed[i] = ch
         mod_slot[i] = ds[k]
     return True
+
+
+@njit(cache=True, nogil=True)
+def bad_outputs(y: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray, simplex: bool, tol: float,
+                out: np.ndarray) -> int:
+    """``out[i]``: whether listed row ``i`` of a model output lies outside its declared domain (columns
+    in ``lo..hi``; with ``simplex`` also a sum within ``tol`` of 1, summed left to right); the count.
+    Both engines call this one loop, so they decide alike on the edge of the tolerance."""
+    n = 0
+    for i in range(y.shape[0]):
+        bad = False
+        if rows[i]:
+            s = 0.0
+            for j in range(y.shape[1]):
+                v = y[i, j]
+                s += v
+                if not (v >= lo[j] and v <= hi[j]):
+                    bad = True
+            if simplex and not abs(s - 1.0) <= tol:
+                bad = True
+        out[i] = bad
+        if bad:
+            n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)

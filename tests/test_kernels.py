@@ -208,3 +208,20 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
     assert (E == (req & ~blocked)).all()
     assert counts.tolist() == [int(live.sum()), int(term.sum()), int(dead.sum())]
     assert pos.max() <= 1                                      # at most one draw per row and sync
+
+
+OUTS = st.sampled_from([-1e-3, -5e-5, 0.0, 0.2, 1 / 3, 0.5, 1.0, 1 + 5e-5, 1.5, 7.0, float("inf"), float("nan")])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 5), st.integers(1, 6), st.booleans(), st.data())
+def test_bad_outputs_is_its_numpy_statement(k: int, n: int, simplex: bool, data: st.DataObject) -> None:
+    """Outside ``lo..hi`` (NaN included), or with ``simplex`` a sum further than ``tol`` from 1."""
+    y = np.array([[data.draw(OUTS) for _ in range(k)] for _ in range(n)])
+    rows = np.array([data.draw(st.booleans()) for _ in range(n)])
+    lo, hi = np.full(k, -1e-4), np.full(k, 1 + 1e-4)
+    out = np.empty(n, dtype=bool)
+    count = kernels.bad_outputs(y, rows, lo, hi, simplex, 1e-4, out)
+    sums = np.array([sum(row.tolist()) for row in y])           # left to right, as the kernel sums
+    want = rows & (~((y >= lo) & (y <= hi)).all(axis=1) | (simplex & ~(np.abs(sums - 1) <= 1e-4)))
+    assert out.tolist() == want.tolist() and count == int(want.sum())

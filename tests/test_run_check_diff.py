@@ -1,0 +1,138 @@
+"""Check against run: every failure `bpc run` can show must be a violation `bpc check` reports.
+
+Random small programs (seeded) with an input ``O(x: real 0..1)`` and an output ``Act`` are built from
+parts that can each fail one way: a guarded responder (stall), a sync point that blocks ``Act`` until
+an ``A`` nobody requests (deadlock), an assertion on the input, a loop of internal events that keeps
+``Act`` blocked (livelock), a bounded counter (range).  Each program is run (`random` environment,
+a few short episodes, both engines agree elsewhere) and checked; for every failure outcome of the run,
+the check must report a violation of the same kind (LANGUAGE.md §12: "check reports every failure
+outcome run can produce").  The runs are seeded, so the programs and outcomes are the same every time.
+"""
+
+from __future__ import annotations
+
+import random
+from typing import Any
+
+import pytest
+
+from bpc.compiler.diagnostics import CompileError
+from bpc.compiler.frontend import check_source
+from bpc.compiler.lower import lower
+from bpc.runtime import RunOptions, build_plan
+from bpc.runtime.env import get_env
+from bpc.runtime.executor import LEGACY_OUTCOMES
+from bpc.runtime.runner import run_episodes
+from bpc.verify.report import check_program
+
+HEADER = "input event O(x: real 0..1)\noutput event Act\nevent A\nevent B\n"
+PROGRAMS = 40
+
+
+def _c(rnd: random.Random) -> str:
+    return f"0.{rnd.randint(1, 9)}"
+
+
+def _parts(rnd: random.Random, i: int) -> list[str]:
+    """The scenarios that can fail: each is kept with some probability, with random constants."""
+    parts = []
+    if rnd.random() < 0.35:      # deadlock: Act stays blocked until an A that nobody requests
+        parts.append(f"scenario Q{i} {{ loop {{ o = wait O\n  if o.x > {_c(rnd)} {{ wait A block Act }} }} }}")
+    if rnd.random() < 0.35:      # assertion on the input
+        parts.append(f"scenario P{i} {{ loop {{ o = wait O\n  assert o.x < {_c(rnd)}, \"x too big\" }} }}")
+    if rnd.random() < 0.3:       # livelock: internal events forever, Act blocked meanwhile
+        parts.append(f"scenario L{i} {{ loop {{ o = wait O\n  if o.x > {_c(rnd)} {{ loop {{ request B block Act }} }} }} }}")
+    if rnd.random() < 0.3:       # range: a counter of big inputs in 0..k
+        parts.append(f"scenario C{i} {{ var h: int 0..{rnd.randint(1, 3)} = 0\n"
+                     f"  loop {{ o = wait O\n  if o.x > {_c(rnd)} {{ h = h + 1 }} }} }}")
+    return parts
+
+
+def program(seed: int) -> str:
+    rnd = random.Random(seed)
+    if rnd.random() < 0.4:       # stall: the only responder answers big inputs only
+        resp = f"scenario R {{ loop {{ wait O as o if o.x > {_c(rnd)}\n  request Act }} }}"
+    else:
+        resp = "scenario R { loop { wait O\n  request Act } }"
+    parts = [resp]
+    for i in range(rnd.randint(1, 2)):
+        parts.extend(_parts(rnd, i))
+    return HEADER + "\n".join(parts) + "\n"
+
+
+RUN_KINDS = {"deadlock": "deadlock", "stall": "stall", "livelock": "livelock", "range": "range"}
+
+
+def run_failures(text: str) -> set[str]:
+    """The failure kinds of a few seeded episodes of the program (empty if it does not compile)."""
+    plan = build_plan(lower(check_source(text, "diff.bp")))
+    opts = RunOptions(episodes=6, seed=1, batch=6, max_events=2_000, max_events_per_step=200,
+                      env_options={"steps": "12"})
+    out: set[str] = set()
+    for r in run_episodes(plan, get_env("random"), [], opts):
+        o = LEGACY_OUTCOMES.get(r.outcome, r.outcome)
+        if o in RUN_KINDS:
+            out.add(RUN_KINDS[o])
+        if r.violations:                 # no part is hot: every counted violation is a failed assertion
+            out.add("assertion")
+    return out
+
+
+def check_kinds(text: str) -> set[str] | None:
+    rep = check_program(check_source(text, "diff.bp"), collect_all=True, timeout=20)
+    if not rep.result.complete:
+        return None
+    return {str(v["kind"]) for v in rep.violations}
+
+
+_cache: dict[int, tuple[str, set[str], set[str] | None] | None] = {}
+
+
+def case(seed: int) -> tuple[str, set[str], set[str] | None] | None:
+    """(program, run's failure kinds, check's violation kinds) for one seed; None if it does not compile."""
+    if seed not in _cache:
+        text = program(seed)
+        try:
+            ran = run_failures(text)
+        except CompileError:
+            _cache[seed] = None
+        else:
+            _cache[seed] = (text, ran, check_kinds(text) if ran else set())
+    return _cache[seed]
+
+
+PENDING = "the checker's new violation kinds (stall, livelock, range: LANGUAGE.md §12) are not on main yet"
+PENDING_RANGE = "range errors are compile errors until the frontend lowers them to error states of kind range"
+
+
+@pytest.mark.parametrize("kind", [
+    "deadlock",
+    "assertion",
+    pytest.param("stall", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
+    pytest.param("livelock", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
+    pytest.param("range", marks=pytest.mark.xfail(strict=True, reason=PENDING_RANGE)),
+])
+def test_every_run_failure_is_a_check_violation(kind: str) -> None:
+    seen = 0
+    missed: list[tuple[int, str, Any]] = []
+    for seed in range(PROGRAMS):
+        got = case(seed)
+        if got is None or kind not in got[1]:
+            continue
+        text, _, kinds = got
+        if kinds is None:                # the check was incomplete: no answer to compare with
+            continue
+        seen += 1
+        if kind not in kinds:
+            missed.append((seed, text, sorted(kinds)))
+    assert seen, f"no random program failed with `{kind}` at run time"
+    assert not missed, "run failed, check did not report it:\n" + "\n".join(
+        f"seed {s} (check: {k}):\n{t}" for s, t, k in missed)
+
+
+def test_the_random_programs_compile_and_fail_in_every_way() -> None:
+    """The generator is worth something: most programs compile, and run sees several kinds of failure."""
+    compiled = [c for c in (case(s) for s in range(PROGRAMS)) if c is not None]
+    assert len(compiled) >= PROGRAMS // 2
+    kinds = set().union(*(c[1] for c in compiled))
+    assert {"deadlock", "assertion", "stall", "livelock"} <= kinds
