@@ -6,7 +6,8 @@ an ``A`` nobody requests (deadlock), an assertion on the input, a loop of intern
 ``Act`` blocked (livelock), a bounded counter (range).  Each program is run (`random` environment,
 a few short episodes, both engines agree elsewhere) and checked; for every failure outcome of the run,
 the check must report a violation of the same kind (LANGUAGE.md §12: "check reports every failure
-outcome run can produce").  The runs are seeded, so the programs and outcomes are the same every time.
+outcome run can produce").  A path of the check ends at a failed assertion while an episode goes on
+after one, so an episode's outcome is compared only when no assertion failed in it.  The runs are seeded, so the programs and outcomes are the same every time.
 """
 
 from __future__ import annotations
@@ -29,6 +30,31 @@ HEADER = "input event O(x: real 0..1)\noutput event Act\nevent A\nevent B\n"
 PROGRAMS = 40
 
 
+PROBE = """input event O(x: real 0..1)
+output event Act
+scenario R { loop { wait O
+  request Act } }
+scenario C { var h: int 0..1 = 1
+  o = wait O
+  if o.x > 0.5 { h = h + 1 }
+  wait O }
+"""
+
+
+def lowers_range_errors() -> bool:
+    """Whether the frontend lowers an out-of-domain assignment to an error state of kind `range`
+    (before, it is a compile error, and a counter that overflows in a loop is enumerated without end,
+    so the generator leaves counters out)."""
+    try:
+        program = lower(check_source(PROBE, "probe.bp"))
+    except CompileError:
+        return False
+    return any(s.error_kind == "range" for a in program.automata for s in a.states)
+
+
+RANGES = lowers_range_errors()
+
+
 def _c(rnd: random.Random) -> str:
     return f"0.{rnd.randint(1, 9)}"
 
@@ -42,7 +68,7 @@ def _parts(rnd: random.Random, i: int) -> list[str]:
         parts.append(f"scenario P{i} {{ loop {{ o = wait O\n  assert o.x < {_c(rnd)}, \"x too big\" }} }}")
     if rnd.random() < 0.3:       # livelock: internal events forever, Act blocked meanwhile
         parts.append(f"scenario L{i} {{ loop {{ o = wait O\n  if o.x > {_c(rnd)} {{ loop {{ request B block Act }} }} }} }}")
-    if rnd.random() < 0.3:       # range: a counter of big inputs in 0..k
+    if rnd.random() < 0.3 and RANGES:        # range: a counter of big inputs in 0..k
         parts.append(f"scenario C{i} {{ var h: int 0..{rnd.randint(1, 3)} = 0\n"
                      f"  loop {{ o = wait O\n  if o.x > {_c(rnd)} {{ h = h + 1 }} }} }}")
     return parts
@@ -67,14 +93,18 @@ def run_failures(text: str) -> set[str]:
     """The failure kinds of a few seeded episodes of the program (empty if it does not compile)."""
     plan = build_plan(lower(check_source(text, "diff.bp")))
     opts = RunOptions(episodes=6, seed=1, batch=6, max_events=2_000, max_events_per_step=200,
-                      env_options={"steps": "12"})
+                      env_options={"steps": "12"}, trace=True)
     out: set[str] = set()
     for r in run_episodes(plan, get_env("random"), [], opts):
+        if r.violations:                 # no part is hot: every counted violation is a failed assertion
+            out.add("assertion")
+        # the checker ends a path at a failed assertion, `bpc run` counts it and goes on: how such an
+        # episode ends afterwards is nothing the check speaks about
+        if any("violations" in line for line in r.trace or ()):
+            continue
         o = LEGACY_OUTCOMES.get(r.outcome, r.outcome)
         if o in RUN_KINDS:
             out.add(RUN_KINDS[o])
-        if r.violations:                 # no part is hot: every counted violation is a failed assertion
-            out.add("assertion")
     return out
 
 
