@@ -7,7 +7,10 @@ declaration order, then static events by value, then computed, environment, DNN 
 events), so a seeded uniform draw picks the same event in both.
 
 Unset fields of a request: finite fields (bool, int range, enum) expand to one event per value; real
-fields of a non-DNN request take the field's lower bound (0 when unbounded).
+fields of a non-DNN request take the field's lower bound (0 when unbounded).  A guarded request
+(``request Tap as t if t.temp <= 50``, ``Request.guard``) requests those of its events that satisfy
+the guard; the guard may read only the given and the finite fields of the requested event (so the
+set it requests is the checker's, exactly), anything else is refused here (:func:`_request_guard`).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from bpc.compiler.ir import (
     AState,
     Automaton,
     Edge,
+    EvField,
     IExpr,
     Match,
     ModifyRule,
@@ -381,6 +385,7 @@ def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: 
         mk.dynamic((4, order), lambda sid: setattr(site_r, "slot", sid))
         dynamic_slots.append(((4, order), spec, "replay", ai))
         return site_r
+    guard = _request_guard(a, s, r, spec)
     if s.dnn_choice and ai in dnn_by_auto:
         d = dnns[dnn_by_auto[ai]]
         entries: list[tuple[int, dict[str, Any], int]] = []
@@ -406,8 +411,11 @@ def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: 
     if not r.computed:
         placeholders: list[Event] = []
         site_s = StaticSite((), prio)
+        keep = compile_scalar(guard, scope) if guard is not None else None
         for p in _expand(spec, fixed, set()):
             holder = make_event(spec, p, -1)
+            if keep is not None and not keep(holder, {}, {}, None):
+                continue                     # outside the request's guard: not requested
             placeholders.append(holder)
 
             def set_static(sid: int, holder: Event = holder) -> None:
@@ -429,6 +437,48 @@ def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: 
         mk.dynamic((1, order, j), set_c)
         dynamic_slots.append(((1, order, j), spec, "computed", ai))
     return site_c
+
+
+def _event_fields(e: IExpr | None, out: set[str]) -> set[str]:
+    """The fields of the matched/requested event (``EvField(var="e")``) an expression reads."""
+    if isinstance(e, EvField):
+        if e.var == "e":
+            out.add(e.field)
+    elif e is not None and hasattr(e, "args"):
+        for x in e.args:
+            _event_fields(x, out)
+    return out
+
+
+def _request_guard(a: Automaton, s: AState, r: Request, spec: EventSpec) -> IExpr | None:
+    """The guard of ``request E ... as e if g`` when the runtime can run it exactly, else a PlanError.
+
+    The events requested are those of the unguarded request (unset finite fields expanded) that
+    satisfy ``g``: decided once, when the plan is built.  So ``g`` may read only the event's given and
+    finite fields: an unset real field has no value to test (its run-time default is not what the
+    checker assumes), and a guard on locals, on other events or on a computed payload would make the
+    request depend on the run, which is written `if g { request ... }` instead.
+    """
+    guard: IExpr | None = getattr(r, "guard", None)
+    if guard is None:
+        return None
+    where = f"{s.request_span}: " if s.request_span is not None else ""
+    head = f"{where}`{a.name}` requests `{spec.name}` with a guard ({guard})"
+    if r.replay or r.computed or s.dnn_choice or a.kind == "environment":
+        raise PlanError(f"{head} and a computed or replayed payload: `bpc run` cannot run it; "
+                        f"help: test the condition first: `if ... {{ request {spec.name}(...) }}`")
+    if reads(guard) - {"e"}:
+        raise PlanError(f"{head} that reads locals or other events: `bpc run` decides a guarded request "
+                        f"from the requested event alone; help: test the rest first: `if ... {{ request ... }}`")
+    fixed = dict(r.fixed)
+    for name in sorted(_event_fields(guard, set())):
+        f = spec.field(name)
+        if f is None:
+            raise PlanError(f"{head}: `{spec.name}` has no field `{name}`")
+        if name not in fixed and f.finite_domain is None:
+            raise PlanError(f"{head} on the unset real field `{name}`: a requested real field has no value "
+                            f"to test; help: give it one: `request {spec.name}({name} = ...)`")
+    return guard
 
 
 def _read_captures(a: Automaton) -> set[str]:

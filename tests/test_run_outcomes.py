@@ -350,3 +350,67 @@ scenario R { repeat 2 { wait Tap  wait Tap  request Raise } }
                 lim += 3
             else:
                 assert t > lim
+
+
+# ---------------------------------------------------------------- guarded requests
+
+def guarded(req: Any, guard: Any) -> Any:
+    """``req`` with ``Request.guard`` (the frontend's field; a subclass with it where main lacks it)."""
+    from bpc.compiler.ir import Request
+
+    if "guard" in Request.__dataclass_fields__:
+        return dataclasses.replace(req, guard=guard)
+
+    @dataclasses.dataclass(frozen=True)
+    class GuardedRequest(Request):  # type: ignore[misc]
+        guard: Any = None
+
+    return GuardedRequest(req.event, req.fixed, req.computed, req.replay, guard)
+
+
+def guard_requests(program: Program, auto: str, guard: Any) -> Program:
+    def fix(a: Any) -> Any:
+        if a.name != auto:
+            return a
+        states = tuple(dataclasses.replace(s, requests=tuple(guarded(r, guard) for r in s.requests))
+                       for s in a.states)
+        return dataclasses.replace(a, states=states)
+    return dataclasses.replace(program, automata=tuple(fix(a) for a in program.automata))
+
+
+TAP_REQ = """enum Mode { Eco, Fast }
+event Tap(temp: int 0..100, mode: Mode, level: real 0..1)
+scenario P { repeat 40 { request Tap(level = 0.5) } }
+"""
+
+
+def test_a_guarded_request_requests_the_events_satisfying_its_guard() -> None:
+    guard = Op("and", (Op("<=", (EvField("temp"), Lit(50))), Op(">", (EvField("level"), Lit(0.25)))))
+    plan = build_plan(guard_requests(lowered(TAP_REQ), "P", guard))
+    rs = both(plan, [], episodes=3, env=None)
+    seen = set()
+    for r in rs:
+        assert r.outcome == "terminal" and r.events == 40
+        seen |= {(ev.p["temp"], ev.p["mode"].member) for ev in r.triggered}
+    assert max(t for t, _ in seen) <= 50 and {m for _, m in seen} == {"Eco", "Fast"} and len(seen) > 30
+    fast = run_episodes(plan, None, [], RunOptions(episodes=3))       # the untraced static path
+    assert [r.events for r in fast] == [40, 40, 40]
+
+
+def test_a_guard_no_event_satisfies_requests_nothing() -> None:
+    plan = build_plan(guard_requests(lowered(TAP_REQ), "P", Op(">", (EvField("temp"), Lit(100)))))
+    assert [(r.outcome, r.events) for r in both(plan, [], episodes=2, env=None)] == [("terminal", 0)] * 2
+
+
+@pytest.mark.parametrize("guard,words", [
+    (Op(">", (EvField("level"), Lit(0.5))), "a requested real field has no value"),
+    (Op(">", (EvField("temp"), Local("limit"))), "reads locals or other events"),
+])
+def test_a_guarded_request_the_runtime_cannot_decide_is_refused(guard: Any, words: str) -> None:
+    from bpc.runtime.plan import PlanError
+
+    text = "enum Mode { Eco, Fast }\nevent Tap(temp: int 0..100, mode: Mode, level: real 0..1)\n" \
+           "scenario P { var limit: real = 3\n  repeat 4 { request Tap } }\n"
+    with pytest.raises(PlanError, match=words) as exc:
+        build_plan(guard_requests(lowered(text), "P", guard))
+    assert "help:" in str(exc.value) and "<test>:" in str(exc.value)
