@@ -98,6 +98,21 @@ def test_the_livelock_bound_counts_events_since_the_last_step() -> None:
     assert {r.outcome for r in rs} == {"livelock"} and all(r.events == 3 for r in rs)
 
 
+def test_rows_livelock_at_their_own_times_in_a_batch() -> None:
+    """Sure on some inputs, unsure on others: episodes livelock after different numbers of steps, and
+    the batched engine's skipped checks (it looks only when a row can be near the bound) miss none."""
+    plan = build_plan(lowered(REPLAY))
+
+    def fn(x: np.ndarray) -> np.ndarray:
+        sure = x[:, 0] > 0.2
+        return np.where(sure[:, None], np.array([[0.9, 0.05, 0.05]]), np.array([[0.4, 0.3, 0.3]]))
+
+    rs = both(plan, [CallableModel(fn)], episodes=12, max_events_per_step=100, env_options={"steps": "30"})
+    ended = [r.env_steps for r in rs if r.outcome == "livelock"]
+    assert len(ended) >= 6 and len(set(ended)) >= 3
+    assert all(r.events > 101 for r in rs if r.outcome == "livelock" and r.env_steps)
+
+
 def test_no_bound_falls_back_to_max_events() -> None:
     plan = build_plan(lowered(REPLAY))
     rs = both(plan, [scores(0.4, 0.3, 0.3)], episodes=2, max_events_per_step=None, max_events=300)
