@@ -377,7 +377,7 @@ def guarded(req: Any, guard: Any) -> Any:
         return dataclasses.replace(req, guard=guard)
 
     @dataclasses.dataclass(frozen=True)
-    class GuardedRequest(Request):  # type: ignore[misc]
+    class GuardedRequest(Request):
         guard: Any = None
 
     return GuardedRequest(req.event, req.fixed, req.computed, req.replay, guard)
