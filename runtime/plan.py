@@ -18,6 +18,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 from bpc.compiler.gcpause import without_gc
@@ -27,6 +28,7 @@ from bpc.compiler.ir import (
     Edge,
     EvField,
     IExpr,
+    Lit,
     Match,
     ModifyRule,
     Program,
@@ -412,10 +414,17 @@ def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: 
         placeholders: list[Event] = []
         site_s = StaticSite((), prio)
         keep = compile_scalar(guard, scope) if guard is not None else None
-        for p in _expand(spec, fixed, set()):
-            holder = make_event(spec, p, -1)
-            if keep is not None and not keep(holder, {}, {}, None):
+        free = [] if guard is None else [f for f in spec.fields if f.name not in fixed and f.finite_domain is None
+                                         and f.name in _event_fields(guard, set())]
+        where = f"{s.request_span}: " if s.request_span is not None else ""
+        for p0 in _expand(spec, fixed, set()):
+            pg: dict[str, Any] | None = p0
+            if guard is not None and keep is not None:
+                pg = _guarded_payload(spec, p0, guard, keep, free, where)
+            if pg is None:
                 continue                     # outside the request's guard: not requested
+            p = pg
+            holder = make_event(spec, p, -1)
             placeholders.append(holder)
 
             def set_static(sid: int, holder: Event = holder) -> None:
@@ -455,8 +464,8 @@ def _request_guard(a: Automaton, s: AState, r: Request, spec: EventSpec) -> IExp
 
     The events requested are those of the unguarded request (unset finite fields expanded) that
     satisfy ``g``: decided once, when the plan is built.  So ``g`` may read only the event's given and
-    finite fields: an unset real field has no value to test (its run-time default is not what the
-    checker assumes), and a guard on locals, on other events or on a computed payload would make the
+    finite fields; an unset scalar real field the guard reads gets the first value (see
+    :func:`_guarded_payload`) that satisfies it, and a guard on locals, on other events or on a computed payload would make the
     request depend on the run, which is written `if g { request ... }` instead.
     """
     guard: IExpr | None = getattr(r, "guard", None)
@@ -475,10 +484,59 @@ def _request_guard(a: Automaton, s: AState, r: Request, spec: EventSpec) -> IExp
         f = spec.field(name)
         if f is None:
             raise PlanError(f"{head}: `{spec.name}` has no field `{name}`")
-        if name not in fixed and f.finite_domain is None:
-            raise PlanError(f"{head} on the unset real field `{name}`: a requested real field has no value "
-                            f"to test; help: give it one: `request {spec.name}({name} = ...)`")
+        if name not in fixed and f.finite_domain is None and f.kind != "real":
+            raise PlanError(f"{head} on the unset vector field `{name}`: `bpc run` picks values only for "
+                            f"scalar real fields; help: give it one: `request {spec.name}({name} = ...)`")
     return guard
+
+
+GUARD_SEARCH_LIMIT = 4096   # candidate payloads tried for the unset real fields of one guarded request
+
+
+def _guard_points(guard: IExpr, f: FieldSpec) -> list[float]:
+    """Candidate values of an unset real field for a guarded request, ascending: the bounds, every
+    number the guard states, and the midpoints between consecutive ones (so strict comparisons hold)."""
+    nums: set[float] = set()
+
+    def walk(e: IExpr) -> None:
+        if isinstance(e, Lit):
+            if isinstance(e.value, int | float | Fraction) and not isinstance(e.value, bool):
+                nums.add(float(e.value))
+        for x in getattr(e, "args", ()):
+            walk(x)
+
+    walk(guard)
+    lo = 0.0 if f.lo is None else float(f.lo)
+    hi = (max(nums | {lo}) + 1.0) if f.hi is None else float(f.hi)
+    pts = sorted({lo, hi} | {x for x in nums if lo <= x <= hi})
+    mids = [(a + b) / 2 for a, b in itertools.pairwise(pts)]
+    return sorted(set(pts) | set(mids))
+
+
+def _guarded_payload(spec: EventSpec, p: dict[str, Any], guard: IExpr, keep: SFn, free: list[FieldSpec],
+                     where: str) -> dict[str, Any] | None:
+    """A payload of a guarded request: ``p`` when it satisfies the guard, else the first (in ascending
+    order, so both engines and every run agree) choice of the unset real fields read by the guard that
+    does; None when the guard fails for every choice of the finite fields' given values."""
+    if keep(make_event(spec, p, -1), {}, {}, None):
+        return p
+    if not free:
+        return None
+    options = [_guard_points(guard, f) for f in free]
+    n = 1
+    for o in options:
+        n *= len(o)
+    if n > GUARD_SEARCH_LIMIT:
+        options = [o[:: max(1, len(o) // 8)] for o in options]
+    for combo in itertools.product(*options):
+        q = dict(p)
+        for f, v in zip(free, combo, strict=True):
+            q[f.name] = f.convert(v)
+        if keep(make_event(spec, q, -1), {}, {}, None):
+            return q
+    raise PlanError(f"{where}`bpc run` found no values of {', '.join(f'`{f.name}`' for f in free)} that satisfy "
+                    f"the request's guard ({guard}); help: give the payload explicitly: "
+                    f"`request {spec.name}({free[0].name} = ...)`")
 
 
 def _read_captures(a: Automaton) -> set[str]:

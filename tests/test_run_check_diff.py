@@ -98,9 +98,9 @@ def run_failures(text: str) -> set[str]:
     for r in run_episodes(plan, get_env("random"), [], opts):
         if r.violations:                 # no part is hot: every counted violation is a failed assertion
             out.add("assertion")
-        # the checker ends a path at a failed assertion, `bpc run` counts it and goes on: how such an
-        # episode ends afterwards is nothing the check speaks about
-        if any("violations" in line for line in r.trace or ()):
+            # the checker ends a path at a failed assertion, `bpc run` counts it and goes on: how such an
+            # episode ends afterwards is nothing the check speaks about (a range error is not counted
+            # here: it ends the episode with outcome `range`)
             continue
         o = LEGACY_OUTCOMES.get(r.outcome, r.outcome)
         if o in RUN_KINDS:
@@ -131,16 +131,14 @@ def case(seed: int) -> tuple[str, set[str], set[str] | None] | None:
     return _cache[seed]
 
 
-PENDING = "the checker's new violation kinds (stall, livelock, range: LANGUAGE.md §12) are not on main yet"
-PENDING_RANGE = "range errors are compile errors until the frontend lowers them to error states of kind range"
 
 
 @pytest.mark.parametrize("kind", [
     "deadlock",
     "assertion",
-    pytest.param("stall", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
-    pytest.param("livelock", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
-    pytest.param("range", marks=pytest.mark.xfail(strict=True, reason=PENDING_RANGE)),
+    "stall",
+    "livelock",
+    "range",
 ])
 def test_every_run_failure_is_a_check_violation(kind: str) -> None:
     seen = 0

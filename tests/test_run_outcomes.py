@@ -418,7 +418,7 @@ def test_a_guard_no_event_satisfies_requests_nothing() -> None:
 
 
 @pytest.mark.parametrize("guard,words", [
-    (Op(">", (EvField("level"), Lit(0.5))), "a requested real field has no value"),
+    (Op("==", (Op("*", (EvField("level"), Lit(3))), Lit(1))), "found no values of `level`"),
     (Op(">", (EvField("temp"), Local("limit"))), "reads locals or other events"),
 ])
 def test_a_guarded_request_the_runtime_cannot_decide_is_refused(guard: Any, words: str) -> None:
@@ -429,3 +429,13 @@ def test_a_guarded_request_the_runtime_cannot_decide_is_refused(guard: Any, word
     with pytest.raises(PlanError, match=words) as exc:
         build_plan(guard_requests(lowered(text), "P", guard))
     assert "help:" in str(exc.value) and "<test>:" in str(exc.value)
+
+
+def test_a_guarded_request_on_an_unset_real_field_gets_the_first_value_inside_the_guard() -> None:
+    """`request Tap as t if t.level > 0.5`: the bounds, the guard's numbers and their midpoints are
+    tried in ascending order, so every engine and every run requests level = 0.75 (inside the guard)."""
+    text = "event Tap(temp: int 0..2, level: real 0..1)\nscenario P { repeat 2 { request Tap(temp=1) } }\n"
+    plan = build_plan(guard_requests(lowered(text), "P", Op(">", (EvField("level"), Lit(0.5)))))
+    for r in both(plan, [], episodes=2, env=None):
+        assert r.outcome == "terminal" and r.events == 2
+        assert {float(ev.p["level"]) for ev in r.triggered} == {0.75}
