@@ -1,9 +1,16 @@
-"""Fuzzing the front end: mutated programs never crash it.
+"""Fuzzing: mutated programs never crash the front end, and hostile ones never crash the checker.
 
-Seeds are the shipped rules and the golden AST cases; each example deletes, duplicates, swaps or
-replaces a few tokens or characters, or inserts random ones.  Whatever comes out, `check_source`
-either returns or raises `CompileError` (with diagnostics that render), and `bpc check
+Front end: seeds are the shipped rules and the golden AST cases; each example deletes, duplicates,
+swaps or replaces a few tokens or characters, or inserts random ones.  Whatever comes out,
+`check_source` either returns or raises `CompileError` (with diagnostics that render), and `bpc check
 --front-end-only` exits 0 or 2, printing `file:line:col: error[...]` when it exits 2.
+
+Whole checker (issue 13): hostile programs from tests/fuzz_offline.py (wide int domains, hundreds of
+instances, non-linear guards, long flat and deep chains, huge `repeat`s, missing imports, extreme
+`--set` values), run by `bpc check` under small bounds in a forked child with an address-space limit:
+the exit is 0, 1, 2 or 3, never 70, no traceback, no kill, and the run ends within its `--timeout`
+plus a slack.  A fixed list covers each hostile kind once; a few random ones follow.  The offline run
+of 10,000 is `python -m tests.fuzz_offline --n 10000`.
 """
 
 from __future__ import annotations
@@ -14,7 +21,11 @@ import re
 import tempfile
 from pathlib import Path
 
-from hypothesis import HealthCheck, given, settings
+import random
+
+import pytest
+from fuzz_offline import Bounds, Case, Run, hostile_case, run_case, supports, warm_up
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from bpc.cli import main
@@ -130,3 +141,98 @@ def test_seeds_are_valid() -> None:
     assert len(SEEDS) > 20
     for text in SEEDS:
         check_source(text, "seed.bp")
+
+
+# -- the whole checker on hostile programs -------------------------------------------------------------
+
+IN_SUITE = Bounds(timeout=1.0, max_states=1000, max_memory="512M", address_space=512 << 20, slack=6.0)
+
+NEEDS_WIDE_STATES = "issue 13: product states wider than 64 bits (explore branch)"
+NEEDS_WIDE_DOMAINS = "issue 13: wide int domains abstracted, bounds in lowering (cubes branch)"
+NEEDS_BOUNDS = "issue 13: --timeout/--max-states/memory bounds in every phase (cubes/explore branches)"
+NEEDS_RANGES = "issue 13: declared ranges enforced, huge repeat as a counter (cubes branch)"
+NEEDS_NONLINEAR = "issue 13: non-linear guards abstracted soundly (cubes branch)"
+NEEDS_READ_LIMIT = "issue 13: a program read with a size limit (frontend branch)"
+
+HOSTILE: dict[str, Case] = {
+    "pick-1e9": Case("event Pick(i: int 0..1000000000)\nscenario R { request Pick(3) }\n"
+                     "scenario W { wait Pick(7) }\n"),
+    "int-10e12": Case("event Pick(i: int 0..10**12)\nscenario R { request Pick(3) }\n"),
+    "int-10e1000": Case("event Pick(i: int 0..10**1000)\nscenario R { request Pick(3) }\n"),
+    "var-10e9": Case("event A\nscenario C { var x: int 0..10**9 = 0\n  loop { wait A; x = x + 1 } }\n"
+                     "scenario R { loop { request A } }\n"),
+    "watchers-31": Case("const N = 31\nevent Go\nevent E(i: int 0..N-1)\n"
+                        "scenario W(i: 0..N-1) { wait Go; wait Go; request E(i) }\nscenario G { request Go }\n"),
+    "watchers-300": Case("const N = 300\nevent E(i: int 0..N-1)\nscenario W(i: 0..N-1) { request E(i) }\n"),
+    "counters-30": Case("const N = 30\nevent E(i: int 0..N-1)\nscenario C(i: 0..N-1) { repeat 2 { request E(i) } }\n"),
+    "counters-18": Case("const N = 18\nevent E(i: int 0..N-1)\nscenario C(i: 0..N-1) { repeat 2 { request E(i) } }\n"),
+    "square-nonlinear": Case("enum A { L, R }\ninput event Obs(x: real 0..1)\noutput event Act(a: A, score: real 0..1)\n"
+                             "dnn P: Obs -> Act\nrule R1 { when Obs as o if o.x ** 2 > 4 block Act }\n"),
+    "exp-log": Case("enum A { L, R }\ninput event Obs(x: real 0..1, y: real 0..1)\n"
+                    "output event Act(a: A, score: real 0..1)\ndnn P: Obs -> Act\n"
+                    "rule R1 { when Obs as o if exp(o.x) > 100 block Act(L) }\n"
+                    "rule R2 { when Obs as o if log(o.y + 1) * o.x < 0.2 block Act(R) }\n"),
+    "or-50": Case("enum A { L, R }\ninput event Obs(v: real[50] 0..1)\noutput event Act(a: A, score: real 0..1)\n"
+                  "dnn P: Obs -> Act\nrule W { when Obs as o if "
+                  + " or ".join(f"o.v[{i}] > 0.5" for i in range(50)) + " block Act(L) }\n"),
+    "independent-20": Case("enum A { L, R }\ninput event Obs(v: real[20] 0..1)\n"
+                           "output event Act(a: A, score: real 0..1)\ndnn P: Obs -> Act\n"
+                           + "".join(f"rule P{i} {{ when Obs as o if o.v[{i}] > 0.5 block Act(L) }}\n"
+                                     for i in range(20))),
+    "flat-sum-100": Case("const C = " + "+".join(["1"] * 100) + "\nevent A(i: int 0..3)\n"
+                         "scenario S { request A(C % 4) }\n"),
+    "flat-and-150": Case("const C = " + " and ".join(["true"] * 150) + "\nevent A\nscenario S { if C { request A } }\n"),
+    "deep-parens-1000": Case("const C = " + "(" * 1000 + "1" + ")" * 1000 + "\nevent A\nscenario S { request A }\n"),
+    "repeat-1e6": Case("event A\nscenario R { repeat 1000000 { request A } }\n"),
+    "repeat-1e12": Case("event A\nscenario R { repeat 10**12 { request A } }\n"),
+    "set-1e400": Case("const N = 3\nevent A\nscenario R { repeat N { request A } }\n", args=("--set", "N=1e400")),
+    "import-missing": Case('import "missing.bp"\nevent A\nscenario S { request A }\n'),
+    "import-cycle": Case('import "a.bp"\nevent A\nscenario S { request A }\n',
+                         files=(("a.bp", 'import "b.bp"\nevent FromA\n'), ("b.bp", 'import "a.bp"\nevent FromB\n'))),
+    "dev-zero": Case("", path="/dev/zero"),
+    "real-local": Case("input event S(temp: real 0..100)\nevent Alarm\n"
+                       "scenario T { var total: real = 0\n  loop { s = wait S; total = total + s.temp\n"
+                       "    if total > 100 { assert false } } }\n"),
+}
+FAILS_TODAY = {
+    "pick-1e9": NEEDS_WIDE_DOMAINS, "int-10e12": NEEDS_WIDE_DOMAINS, "int-10e1000": NEEDS_WIDE_DOMAINS,
+    "var-10e9": NEEDS_WIDE_DOMAINS, "watchers-31": NEEDS_WIDE_STATES, "watchers-300": NEEDS_WIDE_STATES,
+    "or-50": NEEDS_BOUNDS,
+    "independent-20": NEEDS_BOUNDS, "repeat-1e6": NEEDS_RANGES, "repeat-1e12": NEEDS_RANGES,
+    "set-1e400": NEEDS_RANGES, "dev-zero": NEEDS_READ_LIMIT,
+}
+
+
+@pytest.fixture(scope="module")
+def max_memory() -> bool:
+    """Warm this process up before forking, and say whether `--max-memory` exists yet."""
+    warm_up()
+    return supports("--max-memory")
+
+
+@pytest.fixture(scope="module")
+def hostile_runs(max_memory: bool) -> dict[str, Run]:
+    """Every fixed hostile program started at once: those that overrun their bound then cost the suite
+    one slack, not one each."""
+    return {name: Run(case, IN_SUITE, max_memory) for name, case in HOSTILE.items()}
+
+
+def _hostile(name: str) -> object:
+    reason = FAILS_TODAY.get(name)
+    return pytest.param(name, id=name, marks=[pytest.mark.xfail(strict=True, reason=reason)] if reason else [])
+
+
+@pytest.mark.parametrize("name", [_hostile(n) for n in HOSTILE])
+def test_hostile_program_stays_in_bounds(name: str, hostile_runs: dict[str, Run]) -> None:
+    outcome = hostile_runs[name].finish()
+    assert not outcome.problems, (outcome.problems, outcome.stderr[-3000:])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 13: hostile sizes, until the explore, cubes and frontend branches land")
+@settings(max_examples=20, derandomize=True, deadline=None, database=None, phases=[Phase.explicit, Phase.generate],
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.randoms(use_true_random=False))
+def test_hostile_mutants_stay_in_bounds(max_memory: bool, rng: random.Random) -> None:
+    case = hostile_case(rng)
+    outcome = run_case(case, IN_SUITE, max_memory)
+    assert not outcome.problems, (case, outcome.problems, outcome.stderr[-3000:])
