@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import io
+import random
 import re
 import tempfile
 from pathlib import Path
-
-import random
 
 import pytest
 from fuzz_offline import Bounds, Case, Run, hostile_case, run_case, supports, warm_up
