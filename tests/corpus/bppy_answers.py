@@ -463,10 +463,13 @@ TTT_FORKS = [
 ]
 
 
-def tic_tac_toe() -> dict[str, int]:
+def tic_tac_toe(original: bool = False, replay: bool = False) -> dict[str, int]:
     """BPpy's tic-tac-toe as tests/corpus/bppy_tic_tac_toe.bp ports it: every requesting b-thread also
-    waits for the end of the game and then ends; the requirement "X never wins" as an asserting b-thread."""
+    waits for the end of the game and then ends; the requirement "X never wins" as an asserting b-thread.
+    ``original``: BPpy's example as it is (the requesting b-threads never end), plus the requirement.
+    ``replay``: BPpy's replay mode, the one its DFSBProgramVerifier uses (much slower)."""
     bp = _bp()
+    end: list[Any] = []
 
     def x(r: int, c: int) -> Any:
         return _ev(f"X({r}, {c})")
@@ -477,6 +480,7 @@ def tic_tac_toe() -> dict[str, int]:
     any_x = [x(r, c) for r in range(3) for c in range(3)]
     any_o = [o(r, c) for r in range(3) for c in range(3)]
     over = [_ev("XWin"), _ev("OWin"), _ev("Draw")]
+    until = end if original else over
     xl = [[x(*p) for p in line] for line in TTT_LINES]
     ol = [[o(*p) for p in line] for line in TTT_LINES]
 
@@ -500,18 +504,18 @@ def tic_tac_toe() -> dict[str, int]:
     def draw() -> Generator[Any, Any, None]:
         for _k in range(9):
             yield bp.sync(waitFor=any_x + any_o)
-        yield bp.sync(request=over[2], waitFor=over, priority=90)
+        yield bp.sync(request=over[2], waitFor=until, priority=90)
 
     @bp.thread
     def win(line: list[Any], ev: Any) -> Generator[Any, Any, None]:
         for _k in range(3):
             yield bp.sync(waitFor=line)
-        yield bp.sync(request=ev, waitFor=over, priority=100)
+        yield bp.sync(request=ev, waitFor=until, priority=100)
 
     @bp.thread
     def forever(req: list[Any], p: int) -> Generator[Any, Any, None]:
         while True:
-            e = yield bp.sync(request=req, waitFor=over, priority=p)
+            e = yield bp.sync(request=req, waitFor=until, priority=p)
             if e in over:
                 break
             del e
@@ -520,12 +524,12 @@ def tic_tac_toe() -> dict[str, int]:
     def after(waits: list[Any], k: int, req: list[Any], p: int) -> Generator[Any, Any, None]:
         for _k in range(k):
             yield bp.sync(waitFor=waits)
-        yield bp.sync(request=req, waitFor=over, priority=p)
+        yield bp.sync(request=req, waitFor=until, priority=p)
 
     @bp.thread
     def player_x() -> Generator[Any, Any, None]:
         while True:
-            e = yield bp.sync(request=any_x, waitFor=over)
+            e = yield bp.sync(request=any_x, waitFor=until)
             if e in over:
                 break
             del e
@@ -547,7 +551,7 @@ def tic_tac_toe() -> dict[str, int]:
             out += [after([x(*p), x(*q)], 2, [o(*a) for a in answers], 30) for p, q in pairs]
         return out + [player_x(), no_x_win()]
 
-    return explore(threads, any_x + any_o + over, priority=True)
+    return explore(threads, None if replay else any_x + any_o + over, priority=True)
 
 
 PROGRAMS: dict[str, Callable[[], Any]] = {
