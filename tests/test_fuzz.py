@@ -40,9 +40,11 @@ def _program(path: Path) -> str:
     return text.split(f"\n{MARK}\n", 1)[0] + "\n" if f"\n{MARK}\n" in text else text
 
 
+CORPUS = [p for p in (ROOT / "tests" / "corpus").glob("*.bp") if "\n# xfail:" not in p.read_text(encoding="utf-8")]
 SEEDS = sorted({_program(p) for p in [*(ROOT / "rules").rglob("*.bp"),
                                       *(ROOT / "tests" / "cases" / "ast").glob("*.bp"),
-                                      *(ROOT / "tests" / "cases" / "language").glob("*.bp")]})
+                                      *(ROOT / "tests" / "cases" / "language").glob("*.bp"),
+                                      *CORPUS]})
 TOKEN = re.compile(r'"(?:[^"\\\n]|\\.)*"|#[^\n]*|[A-Za-z_][A-Za-z0-9_]*|\d+(?:\.\d+)?(?:[eE][+-]?\d+)?|'
                    r"\.\.|->|\*\*|[<>=!]=|\s+|.", re.S)
 VOCAB = ["scenario", "rule", "event", "input", "output", "enum", "const", "set", "dnn", "modifier",
