@@ -152,7 +152,6 @@ NEEDS_WIDE_STATES = "issue 13: product states wider than 64 bits (explore branch
 NEEDS_WIDE_DOMAINS = "issue 13: wide int domains abstracted, bounds in lowering (cubes branch)"
 NEEDS_BOUNDS = "issue 13: --timeout/--max-states/memory bounds in every phase (cubes/explore branches)"
 NEEDS_RANGES = "issue 13: declared ranges enforced, huge repeat as a counter (cubes branch)"
-NEEDS_NONLINEAR = "issue 13: non-linear guards abstracted soundly (cubes branch)"
 NEEDS_READ_LIMIT = "issue 13: a program read with a size limit (frontend branch)"
 
 HOSTILE: dict[str, Case] = {
