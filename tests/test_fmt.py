@@ -14,9 +14,13 @@ from bpc.compiler.parse import parse
 ROOT = Path(__file__).resolve().parent.parent
 FILES = sorted(p for p in (ROOT / "rules").rglob("*.bp")) + sorted((ROOT / "tests").rglob("*.bp"))
 GOOD = [p for p in FILES if "errors" not in p.parts]
+# a corpus program written for a language addition of issue 13 that the parser does not have yet
+PENDING = {ROOT / "tests" / "corpus" / "bppy_hot_cold_smt.bp": "needs guarded block (issue 13, frontend branch)"}
 
 
-@pytest.mark.parametrize("path", GOOD, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", [pytest.param(p, marks=[pytest.mark.xfail(strict=True, reason=PENDING[p])]
+                                               if p in PENDING else []) for p in GOOD],
+                         ids=lambda p: str(p.relative_to(ROOT)))
 def test_round_trip(path: Path) -> None:
     src = path.read_text(encoding="utf-8")
     out = format_source(src, str(path))
