@@ -146,9 +146,14 @@ def compare(expect: dict[str, str], code: int, report: dict[str, Any]) -> list[s
         if any(k in expect for k in ("trace", "tracelen", "cycle", "message", "scenario")):
             errors.append(f"no {first_kind} violation to compare its trace with")
         return errors
-    events = [step["event"] for step in first.get("trace", [])]
-    if "trace" in expect and events != _expand(expect["trace"]):
-        errors.append(f"trace {events}, expected {_expand(expect['trace'])}")
+    steps = first.get("trace", [])
+    events = [step["event"] for step in steps]
+    if "trace" in expect:
+        want = _expand(expect["trace"])
+        # a step matches by its abstract event's label, or by the event's name for a data event
+        same = len(want) == len(steps) and all(w in (st["event"], st.get("name")) for w, st in zip(want, steps, strict=False))
+        if not same:
+            errors.append(f"trace {events}, expected {want}")
     if "tracelen" in expect and len(events) != int(expect["tracelen"]):
         errors.append(f"trace of {len(events)} events, expected {expect['tracelen']}: {events}")
     if "cycle" in expect and first.get("cycle") != _expand(expect["cycle"]):

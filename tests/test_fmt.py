@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FILES = sorted(p for p in (ROOT / "rules").rglob("*.bp")) + sorted((ROOT / "tests").rglob("*.bp"))
 GOOD = [p for p in FILES if "errors" not in p.parts]
 # a corpus program written for a language addition of issue 13 that the parser does not have yet
-PENDING = {ROOT / "tests" / "corpus" / "bppy_hot_cold_smt.bp": "needs guarded block (issue 13, frontend branch)"}
+PENDING: dict[Path, str] = {}
 
 
 @pytest.mark.parametrize("path", [pytest.param(p, marks=[pytest.mark.xfail(strict=True, reason=PENDING[p])]

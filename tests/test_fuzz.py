@@ -148,11 +148,6 @@ def test_seeds_are_valid() -> None:
 
 IN_SUITE = Bounds(timeout=1.0, max_states=1000, max_memory="512M", address_space=512 << 20, slack=6.0)
 
-NEEDS_WIDE_STATES = "issue 13: product states wider than 64 bits (explore branch)"
-NEEDS_WIDE_DOMAINS = "issue 13: wide int domains abstracted, bounds in lowering (cubes branch)"
-NEEDS_BOUNDS = "issue 13: --timeout/--max-states/memory bounds in every phase (cubes/explore branches)"
-NEEDS_RANGES = "issue 13: declared ranges enforced, huge repeat as a counter (cubes branch)"
-NEEDS_READ_LIMIT = "issue 13: a program read with a size limit (frontend branch)"
 
 HOSTILE: dict[str, Case] = {
     "pick-1e9": Case("event Pick(i: int 0..1000000000)\nscenario R { request Pick(3) }\n"
@@ -194,13 +189,7 @@ HOSTILE: dict[str, Case] = {
                        "scenario T { var total: real = 0\n  loop { s = wait S; total = total + s.temp\n"
                        "    if total > 100 { assert false } } }\n"),
 }
-FAILS_TODAY = {
-    "pick-1e9": NEEDS_WIDE_DOMAINS, "int-10e12": NEEDS_WIDE_DOMAINS, "int-10e1000": NEEDS_WIDE_DOMAINS,
-    "var-10e9": NEEDS_WIDE_DOMAINS, "watchers-31": NEEDS_WIDE_STATES, "watchers-300": NEEDS_WIDE_STATES,
-    "or-50": NEEDS_BOUNDS,
-    "independent-20": NEEDS_BOUNDS, "repeat-1e6": NEEDS_RANGES, "repeat-1e12": NEEDS_RANGES,
-    "set-1e400": NEEDS_RANGES, "dev-zero": NEEDS_READ_LIMIT,
-}
+FAILS_TODAY: dict[str, str] = {}   # hostile programs that still fail (none since issue 13 landed)
 
 
 @pytest.fixture(scope="module")
@@ -228,7 +217,6 @@ def test_hostile_program_stays_in_bounds(name: str, hostile_runs: dict[str, Run]
     assert not outcome.problems, (outcome.problems, outcome.stderr[-3000:])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13: hostile sizes, until the explore, cubes and frontend branches land")
 @settings(max_examples=20, derandomize=True, deadline=None, database=None, phases=[Phase.explicit, Phase.generate],
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.randoms(use_true_random=False))
