@@ -51,7 +51,7 @@ from .ir import (
     SetLocal,
     Step,
 )
-from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, show
+from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, is_wide, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
@@ -85,6 +85,20 @@ class _Unknown:
 
 
 UNKNOWN = _Unknown()
+
+
+@dataclass(frozen=True)
+class _Sym:
+    """A wide local's value inside one run between two sync points: an expression over the triggering
+    event's payload only (`n = p.i` for `p = wait Pick`).  A test on the local there is a test on the
+    payload, an edge guard the checker splits exactly; at the next sync point the local is untracked."""
+
+    expr: IExpr
+
+
+def _tracked(v: object) -> bool:
+    """Whether a value in the environment is part of the lowered state (not unknown, not symbolic)."""
+    return v is not UNKNOWN and not isinstance(v, _Sym)
 
 
 @dataclass
@@ -406,6 +420,8 @@ def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple
         if x.name in (binder, "@e"):
             return Local("@e")
         v = env.get(x.name, UNKNOWN)
+        if isinstance(v, _Sym):
+            return v.expr
         return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
     if isinstance(x, EvField):
         if x.var in (binder, "e"):
@@ -497,6 +513,7 @@ class Machine:
         self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []
         self.clause_seen: set[Span] = set()
         self.clause_used: set[Span] = set()
+        self.untracked: set[str] = set()     # wide int locals some assignment left to the runtime (SetLocal)
 
     def _collect_locals(self) -> None:
         ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
@@ -542,7 +559,7 @@ class Machine:
         live = self.live[pc]
         declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
         kept = tuple(sorted((k, v) for k, v in env.items()
-                            if (k in live or k in declared) and v is not UNKNOWN and self.finite(k)))
+                            if (k in live or k in declared) and _tracked(v) and self.finite(k)))
         k = (pc, kept)
         if k not in self.keys:
             self._grow()
@@ -608,7 +625,7 @@ class Machine:
             self.diags.append(warning("dead-clause", "this clause can never fire", span,
                                       label="an earlier clause always takes these events, or its guard is false",
                                       help="reorder the `on` clauses (the first matching one fires) or fix the guard"))
-        reals = tuple(n for n, t in self.ctx.locals.items() if not is_finite(t))
+        reals = tuple(n for n, t in self.ctx.locals.items() if not is_finite(t) or n in self.untracked)
         init_vals = tuple((s.name, s.value) for s in initial_steps if isinstance(s, SetLocal))
         return Automaton(self.name, self.kind, tuple(states), self.decl.name, self.decl.span, reals,
                          init_vals)
@@ -722,7 +739,7 @@ class Machine:
         if ins.kind == "assert":
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync")) and v is not UNKNOWN
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync")) and _tracked(v)
                  and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
@@ -932,6 +949,26 @@ class Machine:
                         out.append((guard, steps, self.range_key(pc, name, val.value)))
                         return
                     env[name] = val.value
+                elif is_wide(t):
+                    # a wide int local computed from a payload or an untracked local: never one branch per
+                    # value.  The runtime tracks it (SetLocal); the range check is a guarded (or Require)
+                    # branch; within this run a payload-only value stays symbolic (exact edge guards).
+                    self.untracked.add(name)
+                    assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
+                    outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+                    inside: IExpr = simplify(Op("not", (outside,)))
+                    if not (isinstance(outside, Lit) and not outside.value):
+                        key = self.range_key(pc, name, None)
+                        if event_only(outside):
+                            out.append((_and(guard, outside), steps, key))
+                            guard = _and(guard, inside)
+                        else:
+                            out.append((guard, steps + (Require(outside, True),), key))
+                            steps = steps + (Require(outside, False),)
+                    if isinstance(guard, Lit) and not guard.value:
+                        return
+                    steps = steps + (SetLocal(name, val),)
+                    env[name] = _Sym(val) if event_only(val) else UNKNOWN
                 else:
                     # a finite local computed from the payload or from a real local: one branch per value,
                     # and one to the range violation where the value can fall outside the domain
