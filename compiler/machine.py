@@ -14,7 +14,14 @@ events live there).  From each state, every clause is run on every event it matc
 - assignments to real locals become :class:`SetLocal` steps, which only the runtime executes;
 - an assignment outside a finite local's declared domain goes to an error state of kind `range`
   (``AState.error_kind``), directly for a known value, through a guarded (or Require) branch for a
-  computed one: no state ever holds a value outside a declared domain.
+  computed one: no state ever holds a value outside a declared domain;
+- a *wide* int local (``is_wide``: more than ``WIDE_INT`` values) is never expanded value by value,
+  nor is a wide payload field split into its values.  Assigned a known value it is exact (only its
+  reachable values become states).  Assigned a computed one, it becomes a :class:`SetLocal` (the
+  runtime tracks it) with its range check as a guarded or `Require` branch; until the next sync point
+  a payload-only value stays symbolic (:class:`_Sym`), so ``n = p.i; if n > 100`` is an exact edge
+  guard z3 splits; after it the local is untracked like a real one (listed in ``Automaton.locals``,
+  reported as imprecision, tests taken both ways and settled by the concrete replay).
 
 Declared `var` locals stay in the state key from their declaration on (liveness drops only the
 compiler's own temporaries), so state counts are those of the program as written.
@@ -830,7 +837,7 @@ class Machine:
             ev = ck.events[n]
             fixed = dict(m.fixed)
             # a data event splits on its finite fields only; its real fields stay symbolic (edge guards).
-            # So do finite fields whose values are too many to list (`int 0..10**9`): never enumerated.
+            # So do wide int fields (more than WIDE_INT values, split by z3 as the abstraction does): never enumerated.
             doms: list[tuple[str, tuple[Value, ...]]] = []
             size = 1
             symbolic = False
@@ -841,7 +848,7 @@ class Machine:
                     doms.append((f.name, (fixed[f.name],)))
                     continue
                 k = domain_size(f.type)
-                if size * k > CASE_LIMIT:
+                if is_wide(f.type) or size * k > CASE_LIMIT:
                     symbolic = True
                     continue
                 size *= k
