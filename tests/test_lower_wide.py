@@ -34,7 +34,7 @@ def lowered(text: str) -> Program:
 
 
 def check(text: str) -> Report:
-    return check_program(check_source(text, "t.bp"), timeout=60)  # type: ignore[arg-type]
+    return check_program(check_source(text, "t.bp"), timeout=60)
 
 
 def auto(p: Program, name: str) -> Any:
