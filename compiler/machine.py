@@ -18,10 +18,12 @@ events live there).  From each state, every clause is run on every event it matc
 - a *wide* int local (``is_wide``: more than ``WIDE_INT`` values) is never expanded value by value,
   nor is a wide payload field split into its values.  Assigned a known value it is exact (only its
   reachable values become states).  Assigned a computed one, it becomes a :class:`SetLocal` (the
-  runtime tracks it) with its range check as a guarded or `Require` branch; until the next sync point
-  a payload-only value stays symbolic (:class:`_Sym`), so ``n = p.i; if n > 100`` is an exact edge
-  guard z3 splits; after it the local is untracked like a real one (listed in ``Automaton.locals``,
-  reported as imprecision, tests taken both ways and settled by the concrete replay).
+  runtime tracks it) with its range check as a guarded or `Require` branch.  A value over payloads
+  only stays symbolic (:class:`_Sym`): ``n = p.i; if n > 100`` is an exact edge guard z3 splits, and
+  across a sync point ``n`` becomes ``p.i`` over the captured event, whose class the state carries
+  (``carries``, ``Edge.bind``), so later tests are `Require` steps decided per class.  Rebinding ``p``,
+  or a value that reads an untracked local, leaves the local untracked like a real one (listed in
+  ``Automaton.locals``, reported as imprecision, tests taken both ways, settled by the replay).
 
 Declared `var` locals stay in the state key from their declaration on (liveness drops only the
 compiler's own temporaries), so state counts are those of the program as written.
@@ -101,6 +103,37 @@ class _Sym:
     payload, an edge guard the checker splits exactly; at the next sync point the local is untracked."""
 
     expr: IExpr
+
+
+def _symbolic(ev: object) -> bool:
+    """Whether an event has fields the checker splits into classes (reals, vectors, wide ints): a
+    captured one read at a later sync point is carried as its class."""
+    return not getattr(ev, "finite", True) or any(is_wide(f.type) for f in getattr(ev, "fields", ()))
+
+
+def _pure(x: IExpr) -> bool:
+    """Literals, payload fields and arithmetic on them: a value that cannot change before its event is
+    rebound (a symbolic wide local)."""
+    if isinstance(x, Lit | EvField):
+        return True
+    return isinstance(x, Op) and not x.op.startswith("is@") and all(_pure(a) for a in x.args)
+
+
+def _sym_binders(x: IExpr) -> set[str]:
+    """The events a symbolic value reads (``e``: the triggering one)."""
+    if isinstance(x, EvField):
+        return {x.var}
+    if isinstance(x, Op):
+        return set().union(*(_sym_binders(a) for a in x.args)) if x.args else set()
+    return set()
+
+
+def _rename_event(x: IExpr, binder: str) -> IExpr:
+    if isinstance(x, EvField):
+        return EvField(x.field, x.index, binder) if x.var == "e" else x
+    if isinstance(x, Op):
+        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args))
+    return x
 
 
 def _tracked(v: object) -> bool:
@@ -473,6 +506,25 @@ def _reads_real_local(x: IExpr | None) -> bool:
     return False
 
 
+def _unalias(env: dict[str, object], binder: str | None) -> dict[str, object]:
+    """The environment for a pattern whose own event is named ``binder``: a symbolic local over an
+    earlier event of that name is read as a local there (the name now means the candidate event)."""
+    if binder is None or not any(isinstance(v, _Sym) and binder in _sym_binders(v.expr) for v in env.values()):
+        return env
+    return {k: UNKNOWN if isinstance(v, _Sym) and binder in _sym_binders(v.expr) else v for k, v in env.items()}
+
+
+def _reads_kept(x: IExpr | None, binder: str | None) -> bool:
+    """Whether a guard reads an event captured at an earlier sync point (`on Tick if p.i > 100` for a
+    symbolic `n = p.i`): the edge's events are not decided by their own class, so later clauses still
+    get them (``may_skip``)."""
+    if isinstance(x, EvField):
+        return x.var not in ("e", binder)
+    if isinstance(x, Op):
+        return any(_reads_kept(a, binder) for a in x.args)
+    return False
+
+
 # ---------------------------------------------------------------- the machine
 
 _LIMIT: list[int] = []
@@ -521,6 +573,7 @@ class Machine:
         self.clause_seen: set[Span] = set()
         self.clause_used: set[Span] = set()
         self.untracked: set[str] = set()     # wide int locals some assignment left to the runtime (SetLocal)
+        self.alias_binders: dict[int, set[str]] = {}   # state -> captured events its symbolic locals read
 
     def _collect_locals(self) -> None:
         ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
@@ -562,18 +615,43 @@ class Machine:
         t = self.ctx.locals.get(name)
         return t is not None and is_finite(t)
 
-    def key(self, pc: int, env: dict[str, object]) -> int:
+    def key(self, pc: int, env: dict[str, object], binder: str | None = None, case: Match | None = None) -> int:
         live = self.live[pc]
         declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
-        kept = tuple(sorted((k, v) for k, v in env.items()
-                            if (k in live or k in declared) and _tracked(v) and self.finite(k)))
+        aliases = self._aliases(pc, env, binder, case) if self.code[pc].kind == "sync" else {}
+        needs = {b for v in aliases.values() for b in _sym_binders(v.expr)}
+        kept = tuple(sorted([(k, v) for k, v in env.items()
+                             if (k in live or k in declared or k in needs) and _tracked(v) and self.finite(k)]
+                            + list(aliases.items()), key=lambda kv: kv[0]))
         k = (pc, kept)
         if k not in self.keys:
             self._grow()
             self.keys[k] = len(self.states)
             self.states.append(None)
             self.work.append((self.keys[k], pc, kept))
+            if needs:
+                self.alias_binders[self.keys[k]] = needs
         return self.keys[k]
+
+    def _aliases(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None
+                 ) -> dict[str, _Sym]:
+        """The wide locals that stay symbolic across this sync point: a value over the triggering event's
+        payload becomes one over the captured event (`n = p.i` reads `p.i` later, decided per class of
+        `p`, which the state then carries); one over an event captured earlier stays as it is."""
+        out: dict[str, _Sym] = {}
+        ck = self.ctx.checked
+        for k, v in env.items():
+            if not isinstance(v, _Sym) or not (k in self.live[pc] or k in self.declared):
+                continue
+            expr = v.expr
+            if _sym_binders(expr) & {"e"}:
+                ev = ck.events.get(case.event or "") if case is not None else None
+                if binder is None or ev is None or not _symbolic(ev) or not isinstance(env.get(binder), tuple):
+                    continue
+                expr = _rename_event(expr, binder)
+            if all(isinstance(env.get(b), tuple) for b in _sym_binders(expr)):
+                out[k] = _Sym(expr)
+        return out
 
     def range_key(self, pc: int, name: str, value: Value | None) -> int:
         """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
@@ -676,14 +754,19 @@ class Machine:
                         br = Branch(t, steps)
                         if br not in by_guard.setdefault(g, []):
                             by_guard[g].append(br)
+                    bind = keep
+                    if bind is None and cl.binder is not None and any(
+                            cl.binder in self.alias_binders.get(t, ()) for _, _, t in outs):
+                        bind = cl.binder        # a symbolic local reads the event later: keep its class
                     for g, branches in by_guard.items():
                         mm = Match(case.event, case.fixed, case.excepts, _and(case.guard, g))
-                        edges.append(Edge(mm, tuple(branches), cl.span, may_skip, keep))
+                        edges.append(Edge(mm, tuple(branches), cl.span, may_skip, bind))
             if len(edges) > n_before:
                 self.clause_used.add(cl.span)
         ck = self.ctx.checked
-        carries = tuple((b, str(v[0])) for b in sorted(self.live[pc]) if b in self.ctx.binders
-                        for v in [env.get(b)] if isinstance(v, tuple) and not ck.events[str(v[0])].finite)
+        carried = set(self.live[pc]) | {b for v in env.values() if isinstance(v, _Sym) for b in _sym_binders(v.expr)}
+        carries = tuple((b, str(v[0])) for b in sorted(carried) if b in self.ctx.binders
+                        for v in [env.get(b)] if isinstance(v, tuple) and _symbolic(ck.events[str(v[0])]))
         return AState(label, reqs, blocks, tuple(edges), spec.hot, prio, None, mods, False, spec.span,
                       spec.request_span, spec.block_span, carries)
 
@@ -702,13 +785,15 @@ class Machine:
         if got is not None:
             return got
         reqs: list[Request] = []
+        genv = _unalias(env, spec.binder)
         for i, r in enumerate(spec.requests):
-            reqs.extend(self.request(r, env, spec.replay, spec.request_guard(i), spec.binder))
+            reqs.extend(self.request(r, genv if spec.request_guard(i) is not None else env, spec.replay,
+                                     spec.request_guard(i), spec.binder))
         blocks: list[Match] = []
         for i, b in enumerate(spec.blocks):
             bg = spec.block_guard(i)
             for bm in self.patterns((b,), spec.binder if bg is not None else None, bg):
-                bm = self.subst_match(bm, env)
+                bm = self.subst_match(bm, genv if bg is not None else env)
                 if not (isinstance(bm.guard, Lit) and bm.guard.value is False):
                     blocks.append(bm)
         plans: list[tuple[Clause, str | None, list[tuple[Match, bool, list[Match]]]]] = []
@@ -717,11 +802,13 @@ class Machine:
                                                      or self._read_before_sync(cl.cont, cl.binder))
             keep = cl.binder if cl.binder is not None and self._binder_used_later(cl) else None
             alternatives: list[tuple[Match, bool, list[Match]]] = []
+            cenv = _unalias(env, cl.binder)
             for m in self.patterns(cl.patterns, cl.binder, cl.guard):
-                m = self.subst_match(m, env)
+                m = self.subst_match(m, cenv)
                 if isinstance(m.guard, Lit) and m.guard.value is False:
                     continue
-                alternatives.append((m, _reads_real_local(m.guard), self.cases(m, binder_read)))
+                skip = _reads_real_local(m.guard) or _reads_kept(m.guard, cl.binder)
+                alternatives.append((m, skip, self.cases(m, binder_read)))
             plans.append((cl, keep, alternatives))
         prio = 0
         if spec.priority is not None:
@@ -746,8 +833,8 @@ class Machine:
         if ins.kind == "assert":
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync")) and _tracked(v)
-                 and self.finite(k)]
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync"))
+                 and (_tracked(v) or isinstance(v, _Sym)) and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
     def request(self, r: A.EventPattern, env: dict[str, object], replay: bool, guard: A.Expr | None = None,
@@ -914,11 +1001,14 @@ class Machine:
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
              steps: tuple[Step, ...], out: Out, count: int) -> None:
         if binder is not None and case is not None and count == 0:
+            for k, v in list(env.items()):     # a symbolic local read the event this run rebinds: untracked
+                if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
+                    env[k] = UNKNOWN
             ev = self.ctx.checked.events.get(case.event or "")
             if ev is None:
                 env[binder] = UNKNOWN
             else:  # the finite fields are known for this case; real ones are read symbolically
-                fin = {f.name for f in ev.fields if is_finite(f.type)}
+                fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
                 known = tuple((k, v) for k, v in case.fixed if k in fin)
                 env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
         event = None if case is None or case.event is None else (case.event, dict(case.fixed))
@@ -930,7 +1020,7 @@ class Machine:
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
             if ins.kind in ("sync", "end"):
-                out.append((guard, steps, self.key(pc, env)))
+                out.append((guard, steps, self.key(pc, env, binder, case)))
                 return
             if ins.kind == "jump":
                 pc = int(ins.a)  # type: ignore[call-overload]
@@ -975,7 +1065,7 @@ class Machine:
                     if isinstance(guard, Lit) and not guard.value:
                         return
                     steps = steps + (SetLocal(name, val),)
-                    env[name] = _Sym(val) if event_only(val) else UNKNOWN
+                    env[name] = _Sym(val) if _pure(val) else UNKNOWN
                 else:
                     # a finite local computed from the payload or from a real local: one branch per value,
                     # and one to the range violation where the value can fall outside the domain
@@ -1010,7 +1100,7 @@ class Machine:
                         pc = yes
                         continue
                     if ins.kind == "assert":
-                        out.append((guard, steps, self.key(pc, env)))
+                        out.append((guard, steps, self.key(pc, env, binder, case)))
                         return
                     pc = no
                     continue
@@ -1021,7 +1111,7 @@ class Machine:
                     else:
                         g2, s2 = guard, steps + (Require(test, outcome),)
                     if target == -1:
-                        out.append((g2, s2, self.key(pc, env)))
+                        out.append((g2, s2, self.key(pc, env, binder, case)))
                     else:
                         self._run(target, dict(env), binder, case, g2, s2, out, count)
                 return
@@ -1060,6 +1150,8 @@ def _subst_replacement(r: Replacement, env: Mapping[str, object], machine: Machi
 
 
 def _show_env(v: object) -> str:
+    if isinstance(v, _Sym):
+        return str(v.expr)
     if isinstance(v, tuple) and len(v) == 2 and isinstance(v[0], str):
         return v[0] + ("(" + ", ".join(show(x) for _, x in v[1]) + ")" if v[1] else "")
     return show(v)  # type: ignore[arg-type]

@@ -105,19 +105,43 @@ scenario B {{ var n: int 0..1000000000 = 0
 """
 
 
-def test_after_a_sync_point_the_local_is_untracked_and_the_replay_decides() -> None:
+def test_across_a_sync_point_the_local_reads_the_kept_event() -> None:
     b = auto(lowered(later(300)), "B")
-    assert b.locals == ("n",)
+    assert b.locals == ("n",)                                  # the runtime still tracks it (SetLocal)
     steps = [st for s in b.states for e in s.edges for br in e.branches for st in br.steps]
     assert any(isinstance(st, SetLocal) and st.name == "n" for st in steps)
-    assert any(isinstance(st, Require) for st in steps)
-    rep = check(later(300))
+    assert any(isinstance(st, Require) and "p.i" in str(st.cond) for st in steps)
+    waiting = next(s for s in b.states if s.carries)
+    assert waiting.name.endswith("[n=p.i]") and waiting.carries == (("p", "Pick"),)
+    v = check(later(300)).violations
+    assert len(v) == 1 and v[0]["kind"] == "assertion" and not v[0]["possibly_spurious"]
+    assert check(later(30)).violations == []                   # decided per class of `p`: exact
+
+
+def twice(a: int, b: int) -> str:
+    return PICK + f"""scenario A {{ request Pick({a})
+  request Pick({b})
+  request Tick }}
+scenario B {{ var n: int 0..1000000000 = 0
+  p = wait Pick
+  n = n + p.i
+  p = wait Pick
+  n = n + p.i
+  wait Tick
+  if n > 100 {{ assert false, "big sum" }} }}
+"""
+
+
+def test_a_local_that_outlives_its_event_is_untracked_and_the_replay_decides() -> None:
+    b = auto(lowered(twice(60, 50)), "B")
+    assert b.locals == ("n",) and len(b.states) <= 8
+    rep = check(twice(60, 50))
     assert any("`n`" in x for x in rep.imprecision)
-    v = rep.violations[0]
-    assert v["kind"] == "assertion" and not v["possibly_spurious"] and rep.exit_code == 1
-    rep = check(later(30))                                     # the search takes `n > 100` either way ...
-    v = rep.violations[0]
-    assert v["possibly_spurious"] and v["replay"]["reproduced"] is False and rep.exit_code == 3  # ... the replay not
+    by_kind = {x["kind"]: x for x in rep.violations}
+    assert not by_kind["assertion"]["possibly_spurious"]       # 60 + 50 > 100: the replay reproduces it
+    assert by_kind["range"]["possibly_spurious"]               # taken either way by the search, not by the replay
+    rep = check(twice(40, 50))
+    assert rep.violations and all(x["possibly_spurious"] for x in rep.violations) and rep.exit_code == 3
 
 
 def ranged(value: int) -> str:
@@ -168,3 +192,28 @@ def test_a_range_check_on_an_untracked_value_is_a_require_branch() -> None:
     fine = build_plan(lowered(RANGE_LATER.replace("Pick(3000)", "Pick(300)")))
     rs = run_episodes(fine, None, [], RunOptions(episodes=1, seed=1))
     assert rs[0].outcome != "range"
+
+
+STATES = PICK + """scenario A { request Pick(300)
+  request Tick }
+scenario B {
+  var n: int 0..1000000000 = 0
+  state S0 { on Pick as p do n = p.i -> S1 }
+  state S1 { assert n <= 100, "big"
+             on Tick if n > 100 -> S2
+             on Tick -> S0 }
+  state S2 { }
+}
+"""
+
+
+def test_state_form_guards_on_a_symbolic_local() -> None:
+    b = auto(lowered(STATES), "B")
+    s1 = next(s for s in b.states if s.name == "S1 [n=p.i]")
+    assert s1.carries == (("p", "Pick"),)
+    # the guard reads the kept event, not the candidate: later clauses still get the event
+    assert [(str(e.match), e.may_skip) for e in s1.edges] == [("Tick if (p.i > 100)", True), ("Tick", False)]
+    assert any(e.bind == "p" for s in b.states for e in s.edges)
+    v = check(STATES).violations
+    assert len(v) == 1 and v[0]["kind"] == "assertion" and not v[0]["possibly_spurious"]
+    assert check(STATES.replace("Pick(300)", "Pick(30)")).violations == []
