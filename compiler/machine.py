@@ -506,6 +506,15 @@ def _reads_real_local(x: IExpr | None) -> bool:
     return False
 
 
+def _ir_locals(x: IExpr | None) -> set[str]:
+    """The locals a compiled expression reads."""
+    if isinstance(x, Local):
+        return {x.name}
+    if isinstance(x, Op):
+        return set().union(*(_ir_locals(a) for a in x.args)) if x.args else set()
+    return set()
+
+
 def _unalias(env: dict[str, object], binder: str | None) -> dict[str, object]:
     """The environment for a pattern whose own event is named ``binder``: a symbolic local over an
     earlier event of that name is read as a local there (the name now means the candidate event)."""
@@ -517,7 +526,7 @@ def _unalias(env: dict[str, object], binder: str | None) -> dict[str, object]:
 def _reads_kept(x: IExpr | None, binder: str | None) -> bool:
     """Whether a guard reads an event captured at an earlier sync point (`on Tick if p.i > 100` for a
     symbolic `n = p.i`): the edge's events are not decided by their own class, so later clauses still
-    get them (``may_skip``)."""
+    get them (``may_skip``; only for a guard on a symbolic local, other kept-event guards as before)."""
     if isinstance(x, EvField):
         return x.var not in ("e", binder)
     if isinstance(x, Op):
@@ -804,10 +813,11 @@ class Machine:
             alternatives: list[tuple[Match, bool, list[Match]]] = []
             cenv = _unalias(env, cl.binder)
             for m in self.patterns(cl.patterns, cl.binder, cl.guard):
+                aliased = m.guard is not None and any(isinstance(cenv.get(x), _Sym) for x in _ir_locals(m.guard))
                 m = self.subst_match(m, cenv)
                 if isinstance(m.guard, Lit) and m.guard.value is False:
                     continue
-                skip = _reads_real_local(m.guard) or _reads_kept(m.guard, cl.binder)
+                skip = _reads_real_local(m.guard) or (aliased and _reads_kept(m.guard, cl.binder))
                 alternatives.append((m, skip, self.cases(m, binder_read)))
             plans.append((cl, keep, alternatives))
         prio = 0
