@@ -205,8 +205,10 @@ def _draw(spec: EventSpec, rng: np.random.Generator) -> dict[str, Any]:
             p[f.name] = tuple(float(x) for x in rng.uniform(lo, hi, size=f.size))
         elif f.finite_domain is not None:
             p[f.name] = f.finite_domain[int(rng.integers(len(f.finite_domain)))]
-        else:
-            p[f.name] = int(rng.integers(int(lo), int(hi) + 1))
+        else:   # an int without a listed domain (wide): uniform, inside ±2^52 when the bounds are wider
+            big = float(1 << 52)  # (the batched engine holds payloads as float64: exact up to 2^53)
+            a, b = int(max(lo, -big)), int(min(hi, big))
+            p[f.name] = int(rng.integers(a, b + 1))
     return p
 
 

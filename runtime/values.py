@@ -18,7 +18,7 @@ from fractions import Fraction
 from typing import Any
 
 from bpc.compiler.check import EventInfo
-from bpc.compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, VecT, domain, is_finite
+from bpc.compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, VecT, domain, is_finite, is_wide
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,8 @@ class FieldSpec:
         lo = 0.0 if self.lo is None else self.lo
         if self.kind == "vec":
             return (lo,) * self.size
+        if self.kind == "int":
+            return int(lo) if math.isfinite(lo) else 0
         return lo
 
     def convert(self, v: Any) -> Any:
@@ -81,13 +83,23 @@ class EventSpec:
         return None
 
 
+def _int_bound(v: int) -> float:
+    """An int bound as the float the runtime compares with (bounds past float range become ±inf)."""
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
 def field_spec(name: str, t: Any) -> FieldSpec:
     if isinstance(t, BoolT):
         return FieldSpec(name, "bool", 1, 0.0, 1.0, finite_domain=domain(t))
     if isinstance(t, IntT):
-        lo = None if t.lo is None else float(t.lo)
-        hi = None if t.hi is None else float(t.hi)
-        return FieldSpec(name, "int", 1, lo, hi, finite_domain=domain(t) if is_finite(t) else None)
+        lo = None if t.lo is None else _int_bound(t.lo)
+        hi = None if t.hi is None else _int_bound(t.hi)
+        # a wide int field (more than WIDE_INT values, abstracted by the checker) is never listed value by value
+        small = is_finite(t) and not is_wide(t)
+        return FieldSpec(name, "int", 1, lo, hi, finite_domain=domain(t) if small else None)
     if isinstance(t, EnumT):
         members = tuple(EnumVal(t.name, m) for m in t.members)
         return FieldSpec(name, "enum", 1, None, None, t.name, members, members)

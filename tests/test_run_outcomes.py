@@ -439,3 +439,17 @@ def test_a_guarded_request_on_an_unset_real_field_gets_the_first_value_inside_th
     for r in both(plan, [], episodes=2, env=None):
         assert r.outcome == "terminal" and r.events == 2
         assert {float(ev.p["level"]) for ev in r.triggered} == {0.75}
+
+
+@pytest.mark.parametrize("hi", ["1000000000", "10**1000"])
+def test_wide_int_fields_run_without_listing_their_values(hi: str) -> None:
+    """An int field wider than the checker's WIDE_INT is never listed value by value at run time either:
+    requests give it its value, random inputs draw it from its bounds (inside int64)."""
+    text = (f"input event Obs(i: int 0..{hi})\noutput event Ack\nevent Pick(i: int 0..{hi})\n"
+            "scenario A { request Pick(300)\n  loop { o = wait Obs\n  if o.i < 0 { assert false, \"neg\" }\n"
+            "  request Ack } }\nscenario B { p = wait Pick\n  if p.i != 300 { assert false, \"wrong\" } }\n")
+    plan = build_plan(lowered(text))
+    for r in both(plan, [], episodes=2):
+        assert not r.violations and r.outcome in ("done", "terminal"), r.outcome
+        picks = [ev.p["i"] for ev in r.triggered if ev.spec.name == "Pick"]
+        assert picks == [300]
