@@ -451,5 +451,5 @@ def test_wide_int_fields_run_without_listing_their_values(hi: str) -> None:
     plan = build_plan(lowered(text))
     for r in both(plan, [], episodes=2):
         assert not r.violations and r.outcome in ("done", "terminal"), r.outcome
-        picks = [ev.p["i"] for ev in r.triggered if ev.spec.name == "Pick"]
+        picks = [ev.p["i"] for ev in r.triggered if ev.name == "Pick"]
         assert picks == [300]
