@@ -397,3 +397,30 @@ property Cap {
     assert not one.reproduced and one.undecided and "log" in one.reason
     assert not rep.violations[0]["possibly_spurious"] and rep.exit_code == 1   # x=1: log(1) = 0, definite
     assert rep.violations[0]["trace"][0]["payload"]["x"] > 0
+
+
+def test_a_clause_guarded_by_an_untracked_local_can_fire_and_can_pass_the_event_on() -> None:
+    """State form: `on Pick if n > 100 -> S2` reads a real local, so the search takes it both ways;
+    the later clause for the same event must not replace the first clause's target (it did: S2 was
+    never reached and the check said "no violations")."""
+    text = """input event Pick(x: real 0..10)
+output event Ack
+scenario S {
+  var n: real = 0
+  state S1 {
+    on Pick as p if n > 100 -> S2
+    on Pick as p do n = n + p.x -> S3
+  }
+  state S3 { request Ack; on Ack -> S1 }
+  state S2 { assert false, "reached" }
+}
+scenario T {
+  state a { on Pick -> b }
+  state b { request Ack; on Ack -> a }
+}
+"""
+    rep = check_program(check_source(text, "skip.bp"))
+    kinds = {v["kind"] for v in rep.violations}
+    assert "assertion" in kinds
+    v = next(v for v in rep.violations if v["kind"] == "assertion")
+    assert v["possibly_spurious"]          # n > 100 needs eleven big picks: the witnesses do not get there

@@ -1484,12 +1484,13 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
         blk = _mask(bl - inputs if a.kind != "environment" else bl, n)
         row: dict[int, list[int]] = {}
         decided: set[int] = set()
+        open_skip: set[int] = set()   # events an earlier may-skip clause may pass on to the later clauses
         for e in st.edges:
             ids = set(alpha.ids(e.match)) - decided
             if not e.may_skip:  # a guard on a real local may not hold: later clauses still get the event
                 decided |= ids
             for i in sorted(ids):
-                targets: list[int] = []
+                targets: list[int] = list(row.get(i, ()))
                 if combos is not None:
                     targets = [state_id(t, ()) for t in range(1, 1 + len(combos))] if s == 0 else [state_id(0, ())]
                 else:
@@ -1500,8 +1501,12 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
                         for kap2 in carried(br.target, kappa, e.bind, i):
                             targets.append(state_id(br.target, kap2))
                     if e.may_skip:
-                        targets.append(k)
+                        open_skip.add(i)
+                    else:
+                        open_skip.discard(i)
                 row[i] = list(dict.fromkeys(targets))
+        for i in open_skip:     # no later clause takes it: the thread stays where it is
+            row[i] = list(dict.fromkeys([*row[i], k]))
         rows.append((req, blk, row, st))
         k += 1
     S = len(keys)
