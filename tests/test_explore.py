@@ -3,6 +3,7 @@ reference enumerator on random small programs (every count, every violation kind
 
 from __future__ import annotations
 
+from dataclasses import replace
 import sys
 from pathlib import Path
 
@@ -327,12 +328,22 @@ def random_tables(seed: int) -> ProductTables:
         m_fb = np.array([[mask(0.3) for _ in range(E)] for _ in range(Q)]).reshape(Q, E, W)
         mods.append(ModifierTable(name=f"M{j}", state_names=tuple(map(str, range(Q))), nxt=nxt, kind=kind,
                                   mask=m_mask, fallback=m_fb, alts=alts))
+    priority = bool(rng.random() < 0.3)
+    # random vs adversarial choices (the livelock check): some threads are DNNs, some of them argmax,
+    # events share choice groups; drawn from their own stream so the tables above stay as they were
+    side = np.random.default_rng([seed, 13])
+    meta: dict[str, object] = {}
+    if side.random() < 0.6:
+        threads = [replace(t, kind="dnn") if t.kind == "scenario" and side.random() < 0.4 else t for t in threads]
+        meta["argmax_threads"] = tuple(i for i, t in enumerate(threads) if t.kind == "dnn" and side.random() < 0.5)
+        meta["choice_groups"] = tuple(int(x) for x in side.integers(0, max(1, E // 2), size=E))
     return ProductTables(
         event_labels=tuple(f"e{e}" for e in range(E)),
         threads=tuple(threads),
         modifiers=tuple(mods),
         low=low,
-        priority=bool(rng.random() < 0.3),
+        priority=priority,
+        meta=meta,
     )
 
 

@@ -1624,10 +1624,24 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstr
     # the environment's input requests are the only "low" ones; a scenario's `replay` request is not
     env_only = _env_only_low(program, alpha, inputs)
     tables = ProductTables(tuple(e.label for e in alpha.events), tuple(threads), tuple(mods),
-                           low if env_only else low, program.strategy == "priority")
+                           low if env_only else low, program.strategy == "priority",
+                           meta=_choice_meta(program, alpha))
     return Abstraction(program, alpha.events, alpha.per_event, tables, program.automata, program.modifiers,
                        state_of, sorted(set(alpha.imprecise)) + alpha.witness_problems, alpha.unknown,
                        list(alpha.witness_problems))
+
+
+def _choice_meta(program: Program, alpha: _Alphabet) -> dict[str, object]:
+    """What the livelock check needs to tell random choices from adversarial ones (verify/explore.py):
+    ``choice_groups``, per abstract event, one id per (event, finite payload): classes that differ only
+    in real fields stand for one concrete event whose values are unknown; ``argmax_threads``, the
+    indices of the DNN threads with `select argmax` (their scores, hence their choice, are unknown)."""
+    keys: dict[tuple[str, tuple[tuple[str, Value], ...]], int] = {}
+    groups = tuple(keys.setdefault((e.event, e.finite), len(keys)) for e in alpha.events)
+    select = {d.name: d.select for d in program.dnns}
+    argmax = tuple(i for i, a in enumerate(program.automata)
+                   if a.kind == "dnn" and select.get(a.source, "argmax") != "sample")
+    return {"choice_groups": groups, "argmax_threads": argmax}
 
 
 def _env_only_low(program: Program, alpha: _Alphabet, inputs: set[int]) -> bool:

@@ -935,6 +935,9 @@ class _Search:
         self.selected = np.zeros(m.W, dtype=U64)
         self.blocked_mod: dict[int, tuple[int, int]] = {}
         self.edge_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        # (state id, selected e0, final event) for every candidate of every state: the livelock check needs
+        # each state's whole choice, environment steps and blocked modifications included
+        self.cand_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self.transitions = 0
         self.terminal_states = 0
         self.depth = 0
@@ -1023,6 +1026,8 @@ class _Search:
         branching = max(1.0, self.transitions / max(1, self.expanded))
         new = int(rows * branching)
         edges = 24 * new if (self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges) else 0
+        if self.keep_live_edges:
+            edges += 16 * new
         finish = 8 * (self.level_base + self.out.count + new)    # the largest array the final concatenation makes
         return rows * self.row_bytes() + new * (self.state_bytes() + 8 * self.model.n_words) + edges + finish
 
@@ -1112,7 +1117,10 @@ class _Search:
         if m.M == 0:
             for e in members(cand_union):
                 w, b = _bit(e)
-                self.emit(lv, np.flatnonzero(cand[:, w] & b), e, e)
+                rows = np.flatnonzero(cand[:, w] & b)
+                if self.keep_live_edges:
+                    self.keep_choice(lv, rows, e, e)
+                self.emit(lv, rows, e, e)
                 if self.poll():
                     return False
             return True
@@ -1166,8 +1174,12 @@ class _Search:
                 hit = np.flatnonzero(k)
                 if hit.size:
                     entering[j].append((plain[hit], e))
+                    if self.keep_live_edges:   # a candidate even if the modifiers leave it no final event
+                        self.keep_choice(lv, plain[hit], e, E)
                     plain = plain[k == 0]
             if plain.size:
+                if self.keep_live_edges:
+                    self.keep_choice(lv, plain, e, e)
                 self.emit(lv, plain, e, e)
             if self.poll():
                 return False
@@ -1216,6 +1228,8 @@ class _Search:
             p_cur = np.concatenate(parts_c)
         if p_row.size == 0:
             return True
+        if self.keep_live_edges:
+            self.keep_choice(lv, p_row, p_e0, p_cur)
         bad = _has_bit(B[p_row], p_cur)
         if bad.any():
             bi = np.flatnonzero(bad)
@@ -1265,6 +1279,13 @@ class _Search:
                 step |= m.env_step[i][lv.pcs[i][prow], f]
             keep |= ~step
         return np.flatnonzero(keep)
+
+    def keep_choice(self, lv: _Level, rows: np.ndarray, e0s: np.ndarray | int, fs: np.ndarray | int) -> None:
+        """Remember that states ``rows`` have candidate e0 with final event f (livelock check)."""
+        n = rows.size
+        self.cand_parts.append((lv.offset + rows.astype(I64),
+                                np.broadcast_to(np.asarray(e0s, dtype=np.int32), (n,)).copy(),
+                                np.broadcast_to(np.asarray(fs, dtype=np.int32), (n,)).copy()))
 
     def emit(self, lv: _Level, rows: np.ndarray, e0s: np.ndarray | int, f: int) -> None:
         """Successors of chunk ``rows`` on final event ``f``; count them, store the new ones."""
@@ -1403,6 +1424,7 @@ class _Search:
         except MemoryError:
             self.stop("memory", detail="an allocation failed while building the result")
             self.edge_parts = []
+            self.cand_parts = []
         try:
             return self.finish(cycles=False)
         except MemoryError:
@@ -1428,6 +1450,7 @@ class _Search:
             self.stop("memory", detail="no room left to assemble the states found")
             self.drop_level()
             self.edge_parts = []
+            self.cand_parts = []
 
     def bare_result(self) -> ExploreResult:
         """Statistics only (the initial state as the whole tree), when not even the result fits."""
@@ -1489,7 +1512,9 @@ class _Search:
                 if self.keep_hot_edges:
                     hot_cycles, n_cycles = _hot_cycles(m, packed, edges, self.collect_all, self.budget)
                 if self.keep_live_edges:
-                    livelocks, n_live = _livelocks(m, packed, edges, self.collect_all, self.budget)
+                    choices = _concat_choices(self.cand_parts, n)
+                    self.cand_parts = []
+                    livelocks, n_live = _livelocks(m, packed, edges, choices, self.collect_all, self.budget)
             except Exhausted as exc:
                 self.stop(exc.reason, exc.message)
         ctx = _Report(m, packed, parents, e0s_all, fins_all, level_offsets)
@@ -1675,32 +1700,165 @@ def _hot_cycles(
     return out, total
 
 
+def _concat_choices(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], n: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The recorded (state, e0, final event) choices as three arrays, states beyond ``n`` dropped."""
+    if not parts:
+        z = np.zeros(0, dtype=I64)
+        return z, z.astype(np.int32), z.astype(np.int32)
+    src = np.concatenate([p[0] for p in parts])
+    e0 = np.concatenate([p[1] for p in parts])
+    f = np.concatenate([p[2] for p in parts])
+    keep = src < n
+    return src[keep], e0[keep], f[keep]
+
+
+def _ranges(ptr: np.ndarray, items: np.ndarray) -> np.ndarray:
+    """The positions ptr[i] .. ptr[i+1]-1 of every i in ``items``, concatenated (a CSR gather)."""
+    starts = ptr[items]
+    lens = ptr[items + 1] - starts
+    total = int(lens.sum())
+    if total == 0:
+        return np.zeros(0, dtype=I64)
+    return np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(total, dtype=I64)
+
+
+def _drop(cnt: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Decrement ``cnt`` once per occurrence in ``idx``; the indices that reached zero."""
+    if idx.size == 0:
+        return idx
+    u, c = np.unique(idx, return_counts=True)
+    cnt[u] -= c
+    return u[cnt[u] == 0]
+
+
+def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per recorded choice (state ``cs``, selected ``ce``): whether it is one the run time can make
+    (when a DNN's outputs are candidates, it decides among its own outputs, the first DNN first, as
+    runtime/executor.py ``_select`` does), and whether its state chooses adversarially (that DNN has
+    `select argmax`: its unknown scores decide)."""
+    tables = model.tables
+    dnns = [i for i, t in enumerate(tables.threads) if t.kind == "dnn"]
+    argmax = {int(i) for i in tables.meta.get("argmax_threads", ())}  # type: ignore[attr-defined]
+    big = len(dnns)
+    owner = np.full(cs.size, big, dtype=I64)
+    for k in range(len(dnns) - 1, -1, -1):
+        i = dnns[k]
+        owner[_has_bit(model.req[i][model.component(codes, i)[cs]], ce)] = k
+    dec = np.full(codes.shape[0], big, dtype=I64)
+    np.minimum.at(dec, cs, owner)
+    eff = owner == dec[cs]
+    adv_k = np.array([dnns[k] in argmax for k in range(big)] + [False], dtype=np.bool_)
+    return eff, adv_k[dec[cs]]
+
+
 def _livelocks(
     model: _Model,
     codes: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    choices: tuple[np.ndarray, np.ndarray, np.ndarray],
     collect_all: bool,
     budget: Budget | None = None,
 ) -> tuple[list[tuple[int, tuple[Step, ...]]], int]:
-    """(entry state id, cycle steps) for each cyclic SCC of the sub-graph of transitions that are not
-    environment steps (the environment never gets to deliver an input again)."""
+    """(entry state id, cycle steps) for each cyclic SCC of the sub-graph induced by the states the program
+    can stay in forever, with positive probability, without an environment step.
+
+    The run time resolves some choices at random (the selected event among a state's candidates: the
+    uniform strategy, priority ties, a DNN's `select sample`) and the rest we cannot know, so they are
+    adversarial (a DNN's scores, hence `select argmax`; modifier outcomes; alternative successors;
+    which real-valued class a requested event falls in: candidates of one ``choice_groups`` id).  A set S
+    is kept when each of its states has no environment step among its choices and, for every random
+    choice (one per choice group; a single one in an argmax state), some outcome stays in S.  The
+    greatest such S, found inside each cyclic SCC of the non-environment graph by removing failing states
+    with counters (each edge, choice and group is touched once), is what is reported.
+    """
     if budget is not None:
         budget.check("looking for livelocks")
     src, dst, e0, fin = edges
+    V = codes.shape[0]
+    E = model.E
     step = np.zeros(src.size, dtype=np.bool_)
     for i in model.env:
         step |= model.env_step[i][model.component(codes, i)[src], fin]
     m = np.flatnonzero(~step)
     if m.size == 0:
         return [], 0
-    comps, entry, intra, ilab = _cyclic_sccs(codes.shape[0], src[m], dst[m])
+    a, b, f = src[m], dst[m], fin[m]
+    comps, _entry, intra, ilab = _cyclic_sccs(V, a, b)
+    if comps.size == 0:
+        return [], 0
+    region = np.full(V, -1, dtype=I64)
+    region[a[intra]] = ilab
+    ea, eb, ef = a[intra], b[intra], f[intra]           # edges inside one cyclic SCC
+
+    cs, ce, cf = choices
+    sel = np.flatnonzero(region[cs] >= 0)
+    cs, ce, cf = cs[sel], ce[sel].astype(I64), cf[sel].astype(I64)
+    if cs.size:
+        order = np.lexsort((cf, ce, cs))
+        cs, ce, cf = cs[order], ce[order], cf[order]
+        new = np.ones(cs.size, dtype=np.bool_)
+        new[1:] = (np.diff(cs) != 0) | (np.diff(ce) != 0) | (np.diff(cf) != 0)
+        cs, ce, cf = cs[new], ce[new], cf[new]
+    eff, adv = _choice_kinds(model, codes, cs, ce)
+    envc = np.zeros(cs.size, dtype=np.bool_)
+    real = np.flatnonzero(cf < E)                        # final event E: "a candidate", no outcome
+    for i in model.env:
+        envc[real] |= model.env_step[i][model.component(codes, i)[cs[real]], cf[real]]
+    alive = region >= 0
+    alive[cs[eff & envc]] = False                        # an environment step among its choices
+    cs, ce, cf, adv = cs[eff], ce[eff], cf[eff], adv[eff]
+    groups = _choice_groups(model, E)
+    g = np.where(adv, -1, groups[ce])
+    G = int(groups.max(initial=0)) + 2
+
+    usf, pair_sf = np.unique(cs * (E + 1) + cf, return_inverse=True)
+    use, pair_se = np.unique(cs * E + ce, return_inverse=True)
+    se_group = np.zeros(use.size, dtype=I64)
+    se_group[pair_se] = g
+    usg, se_sg = np.unique((use // E) * G + se_group + 1, return_inverse=True)
+    sg_src = usg // G
+    has_sg = np.zeros(V, dtype=np.bool_)
+    has_sg[sg_src] = True
+    alive &= has_sg
+
+    ekey = ea * (E + 1) + ef
+    pos = np.minimum(np.searchsorted(usf, ekey), max(usf.size - 1, 0))
+    live = (usf.size > 0) & (usf[pos] == ekey) if usf.size else np.zeros(ekey.size, dtype=np.bool_)
+    live &= alive[ea] & alive[eb]
+    le = np.flatnonzero(live)
+    e_sf, e_dst = pos[le], eb[le]
+    cnt_sf = np.bincount(e_sf, minlength=usf.size)
+    cnt_se = np.bincount(pair_se, weights=cnt_sf[pair_sf] > 0, minlength=use.size).astype(I64)
+    cnt_sg = np.bincount(se_sg, weights=cnt_se > 0, minlength=usg.size).astype(I64)
+    failing = np.bincount(sg_src, weights=cnt_sg == 0, minlength=V) > 0
+    by_dst = np.argsort(e_dst, kind="stable")
+    ptr_dst = np.searchsorted(e_dst[by_dst], np.arange(V + 1))
+    by_sf = np.argsort(pair_sf, kind="stable")
+    ptr_sf = np.searchsorted(pair_sf[by_sf], np.arange(usf.size + 1))
+    frontier = np.flatnonzero(alive & failing)
+    while frontier.size:
+        if budget is not None:
+            budget.check("looking for livelocks")
+        alive[frontier] = False
+        zero_sf = _drop(cnt_sf, e_sf[by_dst[_ranges(ptr_dst, frontier)]])
+        zero_se = _drop(cnt_se, pair_se[by_sf[_ranges(ptr_sf, zero_sf)]])
+        zero_sg = _drop(cnt_sg, se_sg[zero_se])
+        hit = np.unique(sg_src[zero_sg])
+        frontier = hit[alive[hit]]
+
+    keep = np.flatnonzero(alive[a] & alive[b])
+    if keep.size == 0:
+        return [], 0
+    comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
     if comps.size == 0:
         return [], 0
     order = np.argsort(entry, kind="stable")
     if not collect_all:
         order = order[:1]
     out: list[tuple[int, tuple[Step, ...]]] = []
-    eidx_all = m[intra]
+    eidx_all = m[keep[intra]]
     for n_done, k in enumerate(order.tolist()):
         u, c = int(entry[k]), int(comps[k])
         cyc: tuple[Step, ...] = ()
@@ -1710,6 +1868,14 @@ def _livelocks(
             cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
         out.append((u, cyc))
     return out, int(comps.size)
+
+
+def _choice_groups(model: _Model, E: int) -> np.ndarray:
+    """``meta["choice_groups"]`` as an array (every event its own group when absent)."""
+    cg = model.tables.meta.get("choice_groups")
+    if cg is None:
+        return np.arange(E, dtype=I64)
+    return np.asarray(cg, dtype=I64).reshape(E)
 
 
 def _cycle_steps(

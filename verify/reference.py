@@ -2,8 +2,9 @@
 
 Error states report their ``ThreadTable.error_kinds`` kind ("assertion" by default, "range"); with an
 environment thread, a state requesting nothing while the environment waits (a state of it that requests
-nothing) is a "stall", and a cycle of transitions that are not environment steps (the environment does
-not request the triggered event in the source state) is a "livelock".
+nothing) is a "stall", and a cyclic strongly connected piece of the states the program can stay in
+forever with positive probability without an environment step (random choices of the selected event
+must all stay in, adversarial ones need one that does: see ``_stay_forever``) is a "livelock".
 
 States are tuples of local states (threads, then modifiers), events are Python sets, the visited set
 is a dict.  Nothing here is fast or clever, so that it is easy to check by reading.  The rules are the
@@ -22,6 +23,7 @@ import numpy as np
 from .tables import NONE, ModifierTable, ProductTables, ThreadTable, members
 
 State = tuple[int, ...]
+Choices = dict[int, dict[int, set[State]]]     # selected e0 -> final event -> successors
 
 
 @dataclass
@@ -99,6 +101,49 @@ def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[in
     return current
 
 
+def _stay_forever(tables: ProductTables, comp: set[State], choices: dict[State, Choices]) -> set[State]:
+    """The greatest S inside ``comp`` where no state has an environment step among the choices the run
+    time can make and every random choice (per choice group; one choice in an argmax DNN's state) has an
+    outcome (final event, successor) in S over a non-environment transition."""
+    threads = tables.threads
+    dnns = [i for i, t in enumerate(threads) if t.kind == "dnn"]
+    argmax = {int(i) for i in tables.meta.get("argmax_threads", ())}  # type: ignore[attr-defined]
+    cg = tables.meta.get("choice_groups")
+    groups_of = list(range(tables.n_events)) if cg is None else [int(x) for x in cg]  # type: ignore[attr-defined]
+
+    def owner(s: State, e0: int) -> int:
+        return next((k for k, i in enumerate(dnns) if e0 in _events(threads[i].req[s[i]])), len(dnns))
+
+    plan: dict[State, tuple[bool, list[list[int]]]] = {}   # state -> (adversarial, e0s per group)
+    S: set[State] = set()
+    for s in comp:
+        ch = choices.get(s, {})
+        if not ch:
+            continue
+        dec = min(owner(s, e0) for e0 in ch)
+        eff = [e0 for e0 in ch if owner(s, e0) == dec]
+        if any(_env_step(threads, s, f) for e0 in eff for f in ch[e0]):
+            continue
+        adv = dec < len(dnns) and dnns[dec] in argmax
+        by_group: dict[int, list[int]] = {}
+        for e0 in eff:
+            by_group.setdefault(-1 if adv else groups_of[e0], []).append(e0)
+        plan[s] = (adv, list(by_group.values()))
+        S.add(s)
+
+    def stays(s: State, e0: int) -> bool:
+        return any(b in S for f, succ in choices[s][e0].items() if not _env_step(threads, s, f) for b in succ)
+
+    changed = True
+    while changed:
+        changed = False
+        for s in sorted(S):
+            if not all(any(stays(s, e0) for e0 in grp) for grp in plan[s][1]):
+                S.discard(s)
+                changed = True
+    return S
+
+
 def reference_explore(tables: ProductTables) -> RefResult:
     """Breadth-first enumeration with a dict visited set."""
     threads, mods = tables.threads, tables.modifiers
@@ -111,6 +156,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
     dist = {init: 0}
     queue = deque([init])
     edges: set[tuple[State, int, State]] = set()
+    choices: dict[State, Choices] = {}
 
     def hit(kind: str, s: State) -> None:
         res.violations.setdefault(kind, set()).add(s)
@@ -148,7 +194,9 @@ def reference_explore(tables: ProductTables) -> RefResult:
             cand = cand & set().union(*(req_by[i] for i in touching if prios[i] == top))
         for e0 in sorted(cand):
             res.selected.add(e0)
+            outcomes = choices.setdefault(s, {}).setdefault(e0, {})
             for f in sorted(_modify(mods, s[N:], e0, en, res.applied)):
+                outcomes[f] = set()
                 if f in B:
                     hit("blocked-modification", s)
                     continue
@@ -157,6 +205,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
                 options += [_targets(np.asarray(m.nxt), m.alts, s[N + j], f) for j, m in enumerate(mods)]
                 for succ in itertools.product(*options):
                     edges.add((s, f, succ))
+                    outcomes[f].add(succ)
                     if succ not in dist:
                         dist[succ] = dist[s] + 1
                         queue.append(succ)
@@ -183,15 +232,21 @@ def reference_explore(tables: ProductTables) -> RefResult:
                 d = min(dist[x] for x in comp)
                 res.first_depth["hot-cycle"] = min(res.first_depth.get("hot-cycle", d), d)
 
-    # livelocks: with an environment, a strongly connected piece of the graph of the transitions that
-    # are not environment steps, with a cycle
+    # livelocks: with an environment, the states the program can stay in forever with positive
+    # probability without an environment step (explore's ``_livelocks``), by naive iterated removal
+    # inside each strongly connected piece of the graph of the non-environment transitions
     if any(t.kind == "environment" for t in threads):
         g = nx.DiGraph()
         for a, f, b in edges:
             if not _env_step(threads, a, f):
                 g.add_edge(a, b)
+        alive: set[State] = set()
         for comp in nx.strongly_connected_components(g):
             if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+                alive |= _stay_forever(tables, set(comp), choices)
+        h = g.subgraph(alive)
+        for comp in nx.strongly_connected_components(h):
+            if len(comp) > 1 or any(h.has_edge(x, x) for x in comp):
                 res.livelock_sccs += 1
                 for x in comp:
                     res.violations.setdefault("livelock", set()).add(x)

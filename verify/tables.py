@@ -107,6 +107,8 @@ class ProductTables:
     modifiers: tuple[ModifierTable, ...] = ()
     low: np.ndarray | None = None            # (W,) events that are candidates only when nothing else is enabled
     priority: bool = False                   # `strategy priority`: only the highest-priority enabled requests
+    # meta["choice_groups"] (per event) and meta["argmax_threads"]: random vs adversarial choices for the
+    # livelock check (verify/abstraction.py ``_choice_meta``); absent: every candidate is its own random choice
     meta: dict[str, object] = field(default_factory=dict)
 
     @property
