@@ -3,8 +3,8 @@ reference enumerator on random small programs (every count, every violation kind
 
 from __future__ import annotations
 
-from dataclasses import replace
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -464,3 +464,22 @@ def test_spin_translation_agrees(tmp_path: Path) -> None:
     assert run.errors == 0
     assert run.states == res.states + 1
     assert run.transitions == res.transitions + 2
+
+
+@pytest.mark.parametrize("scalar", [0, 1 << 30])
+def test_livelock_removal_vectorized_and_scalar_agree(scalar: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The livelock check removes failing states in vectorized rounds or one by one (thin fronts); both
+    ways give the reference's livelocks."""
+    ex = sys.modules[explore.__module__]
+    monkeypatch.setattr(ex, "SCALAR_FRONTIER", scalar)
+    seen = 0
+    for seed in range(400):
+        tables = random_tables(seed)
+        if not any(t.kind == "environment" for t in tables.threads):
+            continue
+        ref = reference_explore(tables)
+        res = ex.explore(tables, collect_all=True)
+        assert res.violation_counts.get("livelock", 0) == ref.livelock_sccs, seed
+        assert {v.state for v in res.violations if v.kind == "livelock"} <= ref.violations.get("livelock", set())
+        seen += ref.livelock_sccs > 0
+    assert seen >= 5

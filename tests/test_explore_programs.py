@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import networkx as nx
+import numpy as np
 import pytest
 
 from bpc.compiler.frontend import load
@@ -50,7 +52,8 @@ def test_stall_when_the_guard_fails() -> None:
 
 
 def test_replay_loop_is_a_livelock() -> None:
-    """A proxy that replays the input while the model is unsure can cycle without the environment."""
+    """A proxy that replays the input while the model is unsure can cycle without the environment: at
+    THRESHOLD 0.4 the DNN can score all three actions below it, so every sampled proposal is unsure."""
     res, trace = run("replay_livelock.bp")
     assert res.kinds() == {"livelock"} and res.violation_counts["livelock"] == 1
     v = res.first("livelock")
@@ -65,3 +68,37 @@ def test_replay_loop_is_a_livelock() -> None:
 def test_no_cycle_checks_without_edges(store_edges: bool) -> None:
     res, _ = run("replay_livelock.bp", store_edges=store_edges)
     assert "livelock" not in res.kinds()
+
+
+def _internal_cycle(res: ExploreResult) -> bool:
+    """Whether the non-environment transitions hold a cycle (what the livelock check starts from)."""
+    assert res.edges is not None and res.tables is not None
+    src, dst, _, fin = res.edges
+    env = [i for i, t in enumerate(res.tables.threads) if t.kind == "environment"]
+    step = np.zeros(src.size, dtype=np.bool_)
+    for i in env:
+        req = np.asarray(res.tables.threads[i].req)
+        pcs = np.array([res.state_at(int(k))[i] for k in src])
+        step |= ((req[pcs, fin // 64] >> (fin % 64).astype(np.uint64)) & np.uint64(1)) != 0
+    g = nx.DiGraph(list(zip(src[~step].tolist(), dst[~step].tolist(), strict=True)))
+    return any(True for _ in nx.simple_cycles(g))
+
+
+@pytest.mark.parametrize("name", ["replay_sure.bp", "uniform_retry.bp"])
+def test_a_loop_left_with_probability_one_is_no_livelock(name: str) -> None:
+    """replay_sure.bp (THRESHOLD 0.2: some action always scores >= 1/3 and is sampled with positive
+    probability) and uniform_retry.bp (Retry or Done, drawn uniformly): the internal cycle exists, but
+    every round leaves it with positive probability, so the program leaves it with probability 1."""
+    res, _ = run(name, store_edges=True)
+    assert res.complete and res.violations == () and _internal_cycle(res)
+
+
+def test_an_adversarial_value_can_keep_a_loop() -> None:
+    """regression_retry.bp: a regression DNN's value is unknown (adversarial), not drawn; a model that
+    always answers below 0.5 keeps the replay loop going."""
+    res, trace = run("regression_retry.bp")
+    assert res.kinds() == {"livelock"} and res.violation_counts["livelock"] == 1 and trace == ["Observe"]
+    v = res.first("livelock")
+    assert v is not None and res.tables is not None
+    labels = [res.tables.event_labels[s.event] for s in v.cycle]
+    assert labels == ["Estimate(v < 0.5)", "Observe"], labels

@@ -5,6 +5,7 @@ experiment runs end to end in its quick form."""
 from __future__ import annotations
 
 from collections import Counter
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,12 @@ import pytest
 from scipy import stats
 
 from bpc.compiler.frontend import load
+from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, run_file
+from bpc.verify.abstraction import abstract
+from bpc.verify.explore import explore
 from bpc.verify.report import check_program
+from bpc.verify.tables import members
 
 ROOT = Path(__file__).resolve().parent.parent
 RULES = ROOT / "rules" / "turtlebot"
@@ -31,6 +36,29 @@ def test_every_rules_file_checks(path: Path) -> None:
         assert min(lidar[2:5]) <= 0.22 and lidar[0] < 0.3 and lidar[6] < 0.3
     else:
         assert not kinds, rep.violations
+
+
+@pytest.mark.parametrize("select", ["sample", "argmax"])
+def test_conservative_proxy_livelocks_when_the_dnn_can_stay_unsure(select: str, tmp_path: Path) -> None:
+    """At THRESHOLD 0.2 the proxy is free of livelock (above: scores of 3 actions sum to 1, so one is
+    >= 1/3 and a sampled proposal leaves the replay loop with probability >= 1/3).  At 0.4 all three can be
+    unsure (0.35/0.35/0.30): the DNN can keep every round unsure, a livelock, whether it samples or takes
+    the argmax; the livelock's DNN state is that joint choice, every action below 0.4."""
+    text = (RULES / "conservative_proxy.bp").read_text(encoding="utf-8")
+    text = text.replace("select sample", f"select {select}").replace('"models/', f'"{ROOT}/models/')
+    path = tmp_path / "proxy.bp"
+    path.write_text(text, encoding="utf-8")
+    checked = load(path, {"THRESHOLD": Fraction(2, 5)})[1]
+    rep = check_program(checked)
+    assert [v["kind"] for v in rep.violations] == ["livelock"], rep.violations
+    assert rep.violations[0]["cycle"] == ["Choose(Forward; score < 0.4)", "Observe"]
+    ab = abstract(lower(checked))
+    res = explore(ab.tables)
+    v = res.first("livelock")
+    assert v is not None and res.tables is not None
+    k = next(i for i, t in enumerate(res.tables.threads) if t.kind == "dnn")
+    proposals = [ab.events[e].label for e in members(np.asarray(res.tables.threads[k].req[v.state[k]]))]
+    assert sorted(proposals) == [f"Choose({a}; score < 0.4)" for a in ACTIONS], proposals
 
 
 def _actions(path: Path, scores: tuple[float, float, float], steps: int, seed: int) -> Counter[str]:

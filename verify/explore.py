@@ -1842,6 +1842,12 @@ def _livelocks(
         if budget is not None:
             budget.check("looking for livelocks")
         alive[frontier] = False
+        if frontier.size < SCALAR_FRONTIER:
+            # a thin front (a long cycle unravelling state by state): whole rounds cost more in numpy
+            # calls than walking the few counters one by one
+            frontier = _unravel(frontier.tolist(), alive, cnt_sf, cnt_se, cnt_sg, e_sf, by_dst, ptr_dst, pair_se,
+                                by_sf, ptr_sf, se_sg, sg_src, budget)
+            continue
         zero_sf = _drop(cnt_sf, e_sf[by_dst[_ranges(ptr_dst, frontier)]])
         zero_se = _drop(cnt_se, pair_se[by_sf[_ranges(ptr_sf, zero_sf)]])
         zero_sg = _drop(cnt_sg, se_sg[zero_se])
@@ -1868,6 +1874,44 @@ def _livelocks(
             cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
         out.append((u, cyc))
     return out, int(comps.size)
+
+
+SCALAR_FRONTIER = 16       # fewer removed states than this: the livelock check walks them one by one
+SCALAR_STACK = 4096        # ... until this many wait, then it goes back to whole vectorized rounds
+
+
+def _unravel(stack: list[int], alive: np.ndarray, cnt_sf: np.ndarray, cnt_se: np.ndarray, cnt_sg: np.ndarray,
+             e_sf: np.ndarray, by_dst: np.ndarray, ptr_dst: np.ndarray, pair_se: np.ndarray, by_sf: np.ndarray,
+             ptr_sf: np.ndarray, se_sg: np.ndarray, sg_src: np.ndarray, budget: Budget | None) -> np.ndarray:
+    """The removal of ``_livelocks`` state by state (depth first), for removed states whose counters are
+    already updated except for their in-edges; returns the states still to process (as a vectorized
+    frontier, already marked dead) when too many pile up, else an empty array."""
+    done = 0
+    while stack:
+        if len(stack) >= SCALAR_STACK:
+            return np.asarray(stack, dtype=I64)
+        done += 1
+        if budget is not None and done % 4096 == 0:
+            budget.check("looking for livelocks")
+        x = stack.pop()
+        for j in range(int(ptr_dst[x]), int(ptr_dst[x + 1])):
+            k = int(e_sf[by_dst[j]])
+            cnt_sf[k] -= 1
+            if cnt_sf[k]:
+                continue
+            for q in range(int(ptr_sf[k]), int(ptr_sf[k + 1])):
+                y = int(pair_se[by_sf[q]])
+                cnt_se[y] -= 1
+                if cnt_se[y]:
+                    continue
+                z = int(se_sg[y])
+                cnt_sg[z] -= 1
+                if cnt_sg[z] == 0:
+                    t = int(sg_src[z])
+                    if alive[t]:
+                        alive[t] = False
+                        stack.append(t)
+    return np.zeros(0, dtype=I64)
 
 
 def _choice_groups(model: _Model, E: int) -> np.ndarray:
