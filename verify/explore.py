@@ -40,10 +40,13 @@ Semantics (LANGUAGE.md §2, §7, §10, §12) in one state:
   candidates), which yields a set of final events; a final event in ``B`` is a
   *blocked-modification* violation and has no successor; otherwise every thread and modifier moves
   on the final event (negative ``nxt`` entries: any alternative, cartesian product over components);
-- *livelock* (programs with an environment): a reachable cycle of transitions none of which is an
-  environment step.  An environment step is a transition whose final event the environment requests
-  in its source state (an input delivered from its sense state); an input put in play by a scenario's
-  ``request E replay`` while the environment waits for an output is not one.
+- *livelock* (programs with an environment): the program can stay, with positive probability, in a
+  set of states forever without an environment step (``_livelocks``: the selection among candidates
+  is random, DNN values under ``select argmax``, alternatives, modifier outcomes and real-valued
+  classes of one concrete event are adversarial).  An environment step is a transition whose final
+  event the environment requests in its source state (an input delivered from its sense state); an
+  input put in play by a scenario's ``request E replay`` while the environment waits for an output is
+  not one.
 
 ``transitions`` counts distinct ``(state, final event, successor)`` edges.
 """
@@ -1954,11 +1957,14 @@ def _cycle_steps(
         path.append(int(pred[path[-1]]))
     path.reverse()                 # lu ... last source
     path.append(lu)
-    steps: list[Step] = []
-    for x, y in zip(path[:-1], path[1:], strict=True):
-        k = int(np.flatnonzero((a == x) & (b == y))[0])
-        steps.append(Step(int(e0[k]), int(fin[k]), model.decode_at(codes, int(nodes[y]))))
-    return tuple(steps)
+    # the first edge of each step, found by binary search over the (source, target) keys (a scan per
+    # step would make long cycles quadratic)
+    key = a.astype(I64) * n + b
+    by_key = np.argsort(key, kind="stable")
+    px, py = np.asarray(path[:-1], dtype=I64), np.asarray(path[1:], dtype=I64)
+    ks = by_key[np.searchsorted(key[by_key], px * n + py)]
+    return tuple(Step(int(e0[k]), int(fin[k]), model.decode_at(codes, int(nodes[y])))
+                 for k, y in zip(ks.tolist(), py.tolist(), strict=True))
 
 
 # --------------------------------------------------------------------------------------------
@@ -2081,8 +2087,8 @@ class _Report:
                 threads = (thread,)
                 message = f"{self.name(thread)} can stay hot forever (a cycle of hot states)"
             elif kind == "livelock":
-                message = ("livelock: a cycle of events on which the environment never gets a step "
-                           "(no new input is ever delivered)")
+                message = ("livelock: the program can cycle through these events forever, with positive "
+                           "probability, and the environment never gets a step (no new input is delivered)")
             else:
                 ev, fe = blocked_mod.get(sid, (-1, -1))
                 message = (f"modifier produced a blocked event: {self.label(ev)} was selected and modified "
