@@ -1743,6 +1743,8 @@ def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarr
     `select argmax`: its unknown scores decide)."""
     tables = model.tables
     dnns = [i for i, t in enumerate(tables.threads) if t.kind == "dnn"]
+    if not dnns:
+        return np.ones(cs.size, dtype=np.bool_), np.zeros(cs.size, dtype=np.bool_)
     argmax = {int(i) for i in tables.meta.get("argmax_threads", ())}  # type: ignore[attr-defined]
     big = len(dnns)
     owner = np.full(cs.size, big, dtype=I64)
@@ -1788,7 +1790,8 @@ def _livelocks(
     if m.size == 0:
         return [], 0
     a, b, f = src[m], dst[m], fin[m]
-    comps, _entry, intra, ilab = _cyclic_sccs(V, a, b)
+    first = _cyclic_sccs(V, a, b)
+    comps, _entry, intra, ilab = first
     if comps.size == 0:
         return [], 0
     region = np.full(V, -1, dtype=I64)
@@ -1841,6 +1844,7 @@ def _livelocks(
     by_sf = np.argsort(pair_sf, kind="stable")
     ptr_sf = np.searchsorted(pair_sf[by_sf], np.arange(usf.size + 1))
     frontier = np.flatnonzero(alive & failing)
+    whole = bool(alive[ea].all()) and frontier.size == 0      # nothing fails: the SCCs stay as they are
     while frontier.size:
         if budget is not None:
             budget.check("looking for livelocks")
@@ -1860,7 +1864,11 @@ def _livelocks(
     keep = np.flatnonzero(alive[a] & alive[b])
     if keep.size == 0:
         return [], 0
-    comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
+    if whole:
+        comps, entry, intra, ilab = first
+        keep = np.arange(a.size)
+    else:
+        comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
     if comps.size == 0:
         return [], 0
     order = np.argsort(entry, kind="stable")
