@@ -131,15 +131,14 @@ def case(seed: int) -> tuple[str, set[str], set[str] | None] | None:
     return _cache[seed]
 
 
-PENDING = "the checker's new violation kinds (stall, livelock, range: LANGUAGE.md §12) are not on main yet"
 PENDING_RANGE = "range errors are compile errors until the frontend lowers them to error states of kind range"
 
 
 @pytest.mark.parametrize("kind", [
     "deadlock",
     "assertion",
-    pytest.param("stall", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
-    pytest.param("livelock", marks=pytest.mark.xfail(strict=True, reason=PENDING)),
+    "stall",
+    "livelock",
     pytest.param("range", marks=pytest.mark.xfail(strict=True, reason=PENDING_RANGE)),
 ])
 def test_every_run_failure_is_a_check_violation(kind: str) -> None:
