@@ -4,6 +4,7 @@ reference enumerator on random small programs (every count, every violation kind
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -327,12 +328,22 @@ def random_tables(seed: int) -> ProductTables:
         m_fb = np.array([[mask(0.3) for _ in range(E)] for _ in range(Q)]).reshape(Q, E, W)
         mods.append(ModifierTable(name=f"M{j}", state_names=tuple(map(str, range(Q))), nxt=nxt, kind=kind,
                                   mask=m_mask, fallback=m_fb, alts=alts))
+    priority = bool(rng.random() < 0.3)
+    # random vs adversarial choices (the livelock check): some threads are DNNs, some of them argmax,
+    # events share choice groups; drawn from their own stream so the tables above stay as they were
+    side = np.random.default_rng([seed, 13])
+    meta: dict[str, object] = {}
+    if side.random() < 0.6:
+        threads = [replace(t, kind="dnn") if t.kind == "scenario" and side.random() < 0.4 else t for t in threads]
+        meta["argmax_threads"] = tuple(i for i, t in enumerate(threads) if t.kind == "dnn" and side.random() < 0.5)
+        meta["choice_groups"] = tuple(int(x) for x in side.integers(0, max(1, E // 2), size=E))
     return ProductTables(
         event_labels=tuple(f"e{e}" for e in range(E)),
         threads=tuple(threads),
         modifiers=tuple(mods),
         low=low,
-        priority=bool(rng.random() < 0.3),
+        priority=priority,
+        meta=meta,
     )
 
 
@@ -453,3 +464,22 @@ def test_spin_translation_agrees(tmp_path: Path) -> None:
     assert run.errors == 0
     assert run.states == res.states + 1
     assert run.transitions == res.transitions + 2
+
+
+@pytest.mark.parametrize("scalar", [0, 1 << 30])
+def test_livelock_removal_vectorized_and_scalar_agree(scalar: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The livelock check removes failing states in vectorized rounds or one by one (thin fronts); both
+    ways give the reference's livelocks."""
+    ex = sys.modules[explore.__module__]
+    monkeypatch.setattr(ex, "SCALAR_FRONTIER", scalar)
+    seen = 0
+    for seed in range(400):
+        tables = random_tables(seed)
+        if not any(t.kind == "environment" for t in tables.threads):
+            continue
+        ref = reference_explore(tables)
+        res = ex.explore(tables, collect_all=True)
+        assert res.violation_counts.get("livelock", 0) == ref.livelock_sccs, seed
+        assert {v.state for v in res.violations if v.kind == "livelock"} <= ref.violations.get("livelock", set())
+        seen += ref.livelock_sccs > 0
+    assert seen >= 5
