@@ -129,3 +129,11 @@ def test_proxy_and_modifier_experiments_agree_statistically() -> None:
     b = run(RULES / "conservative_modifier.bp", weights, 60, 0, 600)
     table = np.array([[a["solved"], 60 - a["solved"]], [b["solved"], 60 - b["solved"]]])
     assert stats.fisher_exact(table).pvalue > 0.01, (a, b)
+
+
+def test_the_proxy_livelock_at_0_4_replays_as_definite() -> None:
+    """The replayed `Observe` of the proxy is not an environment step, and the kept `Choose` made in
+    the first round is the same in the next: the concrete replay reproduces the livelock."""
+    rep = check_program(load(RULES / "conservative_proxy.bp", {"THRESHOLD": Fraction(2, 5)})[1])
+    (v,) = [v for v in rep.violations if v["kind"] == "livelock"]
+    assert not v["possibly_spurious"] and v["replay"]["reproduced"] and rep.exit_code == 1

@@ -941,6 +941,7 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
             raise Undecided(f"the {kind} has no cycle to replay")
         hot_thread = threads[0] if threads else None
         start = w.snapshot()
+        prev = start
         seen = {start}
         for rep in range(CYCLE_REPEATS):
             base = n + rep * len(cycle)
@@ -948,22 +949,27 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
             for j, st in enumerate(cycle, 1):
                 if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
                     raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
+                # an environment step: the environment itself requests the input it delivers (a
+                # `request ... replay` by a scenario puts an input back in play without one)
+                env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"
+                            for rq in w.autos[i].states[w.cur[i]].requests}
                 try:
                     fin = r.step(w, base + j, int(st.selected), int(st.event))
                 except _Diverged as d:
                     raise _Diverged(d.step, d.reason + again) from None
-                if kind == "livelock" and fin.name in w.inputs:
+                if kind == "livelock" and fin.name in w.inputs and fin.name in env_asks:
                     raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
             snap = w.snapshot()
-            if snap[0] != start[0] or snap[2] != start[2]:
+            if snap[0] != start[0]:
                 raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
             if snap in seen:
                 return  # periodic: the same concrete state again, so it repeats forever
-            changed = {(i, x) for i, (a, b) in enumerate(zip(start[1], snap[1], strict=True))
+            changed = {(i, x) for i, (a, b) in enumerate(zip(prev[1], snap[1], strict=True))
                        for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
-            if not changed & _control_locals(w.autos):
+            if snap[2] == prev[2] and not changed & _control_locals(w.autos):
                 return  # only locals nothing reads changed: the same steps are possible again, forever
             seen.add(snap)
+            prev = snap   # kept events may differ after the first round (a capture made in the cycle)
         who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
         raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
                         f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
