@@ -40,6 +40,9 @@ DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
                "inputs": "the input event's fields the model reads, in order (default: all of them)"}
 STRATEGIES = ("uniform", "priority")
 
+VECTOR_LIMIT = 1 << 16   # elements of one `real[K]` field: each is a model input and a z3 variable
+
+
 
 # ---------------------------------------------------------------- checked program
 
@@ -599,6 +602,11 @@ class Checker:
                 if size < 1:
                     self.err("empty-range", f"{what} is a vector of length {size}; a vector needs at least one element",
                              t.size.span, help="write `real[K]` with K >= 1")
+                    return None
+                if size > VECTOR_LIMIT:
+                    self.err("too-large", f"{what} is a vector of length {size:,}; bpc takes at most "
+                             f"{VECTOR_LIMIT:,} elements", t.size.span,
+                             help="flatten fewer values into one event, or split them over several fields")
                     return None
                 return VecT(size, rlo, rhi)
             return RealT(rlo, rhi)

@@ -270,7 +270,7 @@ def _child(conn: Connection, argv: list[str], limit: int, cwd: str) -> None:
         code = -1
         err.write(traceback.format_exc())
     try:
-        conn.send((code, out.getvalue()[-20000:], err.getvalue()[-20000:]))
+        conn.send((code, out.getvalue(), err.getvalue()[-20000:]))   # the whole report: it must parse
     except Exception:  # noqa: BLE001 (an unpicklable or huge result: say so)
         conn.send((-1, "", "could not send the result back"))
     conn.close()
