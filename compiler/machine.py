@@ -573,9 +573,14 @@ class Machine:
         else:
             self.code = flat.sequential(decl.body)
         self.live = liveness(self.code)
-        # a declared `var` stays part of the state once assigned, read again or not (as in BPjs and BPpy,
-        # where a b-thread's locals stay in scope): counts are those of the program as written
-        self.declared = frozenset(n for n, t in ctx.locals.items() if not n.startswith("#") and is_finite(t))
+        # A local that some expression reads is part of the state wherever it may still be read (so
+        # a value that can no longer matter never splits states: the Aurora rules at the paper's
+        # thresholds are 17,000 lowered states this way and 370,000 when every local stays).  A
+        # declared `var` that nothing ever reads stays part of the state once assigned, as in BPjs
+        # and BPpy, where a b-thread's locals stay in scope: such a program counts as written.
+        ever_read = frozenset().union(*self.live) if self.live else frozenset()
+        self.declared = frozenset(n for n, t in ctx.locals.items()
+                                  if not n.startswith("#") and is_finite(t) and n not in ever_read)
         self.keys: dict[tuple[int, tuple[tuple[str, object], ...]], int] = {}
         self.states: list[AState | None] = []
         self.work: list[tuple[int, int, tuple[tuple[str, object], ...]]] = []

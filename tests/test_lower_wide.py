@@ -74,7 +74,8 @@ scenario B { var n: int 0..1000000000 = 0
 """
     b = auto(lowered(text), "B")
     assert b.locals == ()                                      # tracked by the checker, not the runtime
-    assert sorted(s.name for s in b.states) == ["5:14 [n=0]", "5:14 [n=1000000]", "assert@7:17"]
+    # n is written before every read, so at the wait it is dead and not part of the state
+    assert sorted(s.name for s in b.states) == ["5:14", "assert@7:17"]
     rep = check(text)
     v = [x for x in rep.violations if x["kind"] == "assertion"]
     assert len(v) == 1 and not v[0]["possibly_spurious"] and rep.imprecision == []
