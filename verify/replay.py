@@ -47,6 +47,7 @@ from ..compiler.ir import (
     matches,
 )
 from ..compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
+from .abstraction import _NoZ3, to_z3_with
 
 __all__ = ["Replay", "replay_violation", "ConcreteEvent"]
 
@@ -222,68 +223,17 @@ def _matches(m: Match, ev: ConcreteEvent, env: _Env) -> bool:
 
 # ---------------------------------------------------------------- z3 over one event's free fields
 
-class _NoZ3(Exception):
-    pass
-
-
 def _z3(e: IExpr, fields: Mapping[str, z3.ExprRef]) -> z3.ExprRef:
-    """z3 term of an expression whose only names are the current event's fields (after _subst)."""
-    if isinstance(e, Lit):
-        v = e.value
-        if isinstance(v, bool):
-            return z3.BoolVal(v)
-        if isinstance(v, int | Fraction):
-            f = Fraction(v)
-            return z3.RealVal(f"{f.numerator}/{f.denominator}")
-        raise _NoZ3(str(v))
-    if isinstance(e, EvField):
-        key = e.field + (f"[{e.index}]" if e.index is not None else "")
+    """z3 term of an expression whose only names are the current event's fields (after _subst): the
+    abstraction's translation (one z3 semantics for both), without its abstracted functions."""
+
+    def resolve(f: EvField) -> z3.ExprRef:
+        key = f.field + (f"[{f.index}]" if f.index is not None else "")
         if key in fields:
             return fields[key]
         raise _NoZ3(key)
-    if not isinstance(e, Op):
-        raise _NoZ3(str(e))
-    op = e.op
-    if op == "**" and isinstance(e.args[1], Lit) and isinstance(e.args[1].value, int) \
-            and not isinstance(e.args[1].value, bool) and 0 <= e.args[1].value <= 8:
-        base = _z3(e.args[0], fields)
-        out: z3.ExprRef = z3.RealVal(1)
-        for _ in range(int(e.args[1].value)):
-            out = out * base
-        return out
-    a = [_z3(x, fields) for x in e.args]
-    a = [z3.ToReal(x) if z3.is_int(x) else x for x in a]
-    if op == "+":
-        return a[0] + a[1]
-    if op == "-":
-        return a[0] - a[1]
-    if op == "*":
-        return a[0] * a[1]
-    if op == "/":
-        return a[0] / a[1]
-    if op == "neg":
-        return -a[0]
-    if op in ("<", "<=", ">", ">=", "==", "!="):
-        x, y = a
-        return {"<": x < y, "<=": x <= y, ">": x > y, ">=": x >= y, "==": x == y, "!=": x != y}[op]
-    if op == "and":
-        return z3.And(*a)
-    if op == "or":
-        return z3.Or(*a)
-    if op == "not":
-        return z3.Not(a[0])
-    if op == "if":
-        return z3.If(a[0], a[1], a[2])
-    if op in ("min", "max"):
-        res = a[0]
-        for x in a[1:]:
-            res = z3.If(x < res, x, res) if op == "min" else z3.If(x > res, x, res)
-        return res
-    if op == "abs":
-        return z3.If(a[0] >= 0, a[0], -a[0])
-    if op == "clip":
-        return z3.If(a[0] < a[1], a[1], z3.If(a[0] > a[2], a[2], a[0]))
-    raise _NoZ3(op)
+
+    return to_z3_with(e, resolve)
 
 
 def _frac_val(v: z3.ExprRef) -> Fraction:
