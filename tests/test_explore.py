@@ -363,6 +363,13 @@ def check_trace(ref: RefResult, tables: ProductTables, v: Violation, res: Explor
                            for j, t in enumerate(tables.threads))
             cur = step.state
         assert cur == v.state
+    if v.kind == "hot-system":
+        assert v.cycle
+        for step in v.cycle:
+            assert (cur, step.event, step.state) in ref.edges
+            assert any(t.hot is not None and t.hot[step.state[j]] for j, t in enumerate(tables.threads))
+            cur = step.state
+        assert cur == v.state
     if v.kind == "hot-cycle":
         i = v.threads[0]
         hot = tables.threads[i].hot
@@ -387,6 +394,8 @@ def compare(tables: ProductTables, engine: str = "auto") -> None:
             assert res.violation_counts[kind] == ref.hot_cycle_sccs
         elif kind == "livelock":
             assert res.violation_counts[kind] == ref.livelock_sccs
+        elif kind == "hot-system":
+            assert res.violation_counts[kind] == ref.hot_system_sccs
         else:
             assert {v.state for v in res.violations if v.kind == kind} == states
             assert res.violation_counts[kind] == len(states)

@@ -78,7 +78,7 @@ __all__ = [
     "state_space_size",
 ]
 
-KINDS = ("assertion", "range", "deadlock", "stall", "hot-termination", "hot-cycle", "livelock",
+KINDS = ("assertion", "range", "deadlock", "stall", "hot-termination", "hot-cycle", "hot-system", "livelock",
          "blocked-modification")
 DETAIL_LIMIT = 1000        # violations that get an eager trace and deadlock details (collect_all)
 DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit array (1 GiB)
@@ -1271,11 +1271,15 @@ class _Search:
             return None
         m = self.model
         keep = np.zeros(succ.shape[0], dtype=np.bool_)
-        if self.keep_hot_edges:
+        if self.keep_hot_edges:   # some thread hot at both ends: hot-cycle and hot-system candidates
+            hot_src = np.zeros(succ.shape[0], dtype=np.bool_)
+            hot_dst = np.zeros(succ.shape[0], dtype=np.bool_)
             for i in range(m.N):
                 h = m.hot[i]
                 if h is not None:
-                    keep |= h[lv.pcs[i][prow]] & h[m.component(succ, i)]
+                    hot_src |= h[lv.pcs[i][prow]]
+                    hot_dst |= h[m.component(succ, i)]
+            keep |= hot_src & hot_dst
         if self.keep_live_edges:
             step = np.zeros(succ.shape[0], dtype=np.bool_)
             for i in m.env:
@@ -1508,12 +1512,15 @@ class _Search:
             edge_bytes = sum(int(x.nbytes) for x in edges)
 
         hot_cycles: list[tuple[int, int, tuple[Step, ...]]] = []
+        hot_systems: list[tuple[int, tuple[Step, ...]]] = []
         livelocks: list[tuple[int, tuple[Step, ...]]] = []
-        n_cycles = n_live = 0
+        n_cycles = n_systems = n_live = 0
         if cycles and edges is not None and n:
             try:
                 if self.keep_hot_edges:
                     hot_cycles, n_cycles = _hot_cycles(m, packed, edges, self.collect_all, self.budget)
+                    if not n_cycles:
+                        hot_systems, n_systems = _hot_systems(m, packed, edges, self.collect_all, self.budget)
                 if self.keep_live_edges:
                     choices = _concat_choices(self.cand_parts, n)
                     self.cand_parts = []
@@ -1521,10 +1528,12 @@ class _Search:
             except Exhausted as exc:
                 self.stop(exc.reason, exc.message)
         ctx = _Report(m, packed, parents, e0s_all, fins_all, level_offsets)
-        violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks)
+        violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks, hot_systems)
         counts = dict(self.found.counts)
         if n_cycles:
             counts["hot-cycle"] = n_cycles
+        if n_systems:
+            counts["hot-system"] = n_systems
         if n_live:
             counts["livelock"] = n_live
         stored_bytes = self.visited.nbytes() + int(parents.nbytes + e0s_all.nbytes + fins_all.nbytes)
@@ -1756,6 +1765,46 @@ def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarr
     eff = owner == dec[cs]
     adv_k = np.array([dnns[k] in argmax for k in range(big)] + [False], dtype=np.bool_)
     return eff, adv_k[dec[cs]]
+
+
+def _hot_systems(
+    model: _Model,
+    codes: np.ndarray,
+    edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    collect_all: bool,
+    budget: Budget | None = None,
+) -> tuple[list[tuple[int, tuple[Step, ...]]], int]:
+    """(entry state id, cycle steps) for each cyclic SCC of the sub-graph where *some* thread is hot
+    in every state (BPjs's hot system).  Only looked for when no single thread has a hot cycle, which
+    is the more specific finding."""
+    if budget is not None:
+        budget.check("looking for hot systems")
+    src, dst, e0, fin = edges
+    any_hot = np.zeros(codes.shape[0], dtype=np.bool_)
+    for i in range(model.N):
+        h = model.hot[i]
+        if h is not None:
+            any_hot |= h[model.component(codes, i)]
+    m = np.flatnonzero(any_hot[src] & any_hot[dst])
+    if m.size == 0:
+        return [], 0
+    comps, entry, intra, ilab = _cyclic_sccs(codes.shape[0], src[m], dst[m])
+    if comps.size == 0:
+        return [], 0
+    order = np.argsort(entry, kind="stable")
+    if not collect_all:
+        order = order[:1]
+    out: list[tuple[int, tuple[Step, ...]]] = []
+    eidx_all = m[intra]
+    for n_done, k in enumerate(order.tolist()):
+        u, c = int(entry[k]), int(comps[k])
+        cyc: tuple[Step, ...] = ()
+        if n_done < DETAIL_LIMIT:
+            lo, hi = np.searchsorted(ilab, [c, c + 1])
+            eidx = eidx_all[lo:hi]
+            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
+        out.append((u, cyc))
+    return out, int(comps.size)
 
 
 def _livelocks(
@@ -2046,7 +2095,8 @@ class _Report:
 
     def build(self, found: _Found, blocked_mod: dict[int, tuple[int, int]],
               hot_cycles: list[tuple[int, int, tuple[Step, ...]]],
-              livelocks: list[tuple[int, tuple[Step, ...]]]) -> tuple[Violation, ...]:
+              livelocks: list[tuple[int, tuple[Step, ...]]],
+              hot_systems: Sequence[tuple[int, tuple[Step, ...]]] = ()) -> tuple[Violation, ...]:
         m = self.model
         out: list[Violation] = []
         n_detail = 0
@@ -2059,6 +2109,8 @@ class _Report:
                 entries += [(kind, sid, thread, cyc) for thread, sid, cyc in hot_cycles]
             elif kind == "livelock":
                 entries += [(kind, sid, -1, cyc) for sid, cyc in livelocks]
+            elif kind == "hot-system":
+                entries += [(kind, sid, -1, cyc) for sid, cyc in hot_systems]
             else:
                 entries += [(kind, sid, -1, ()) for sid in found.hits.get(kind, [])]
         for kind, sid, thread, cyc in entries:
@@ -2094,6 +2146,10 @@ class _Report:
             elif kind == "hot-cycle":
                 threads = (thread,)
                 message = f"{self.name(thread)} can stay hot forever (a cycle of hot states)"
+            elif kind == "hot-system":
+                threads = tuple(i for i in range(m.N) if _flag(m.hot[i], state[i]))
+                message = ("the program can run forever while some scenario is hot in every state "
+                           "(a hot system: not always the same scenario)")
             elif kind == "livelock":
                 message = ("livelock: the program can cycle through these events forever, with positive "
                            "probability, and the environment never gets a step (no new input is delivered)")

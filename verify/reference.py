@@ -38,6 +38,7 @@ class RefResult:
     first_depth: dict[str, int] = field(default_factory=dict)   # shortest trace length per kind
     hot_cycle_sccs: int = 0
     livelock_sccs: int = 0
+    hot_system_sccs: int = 0
     reached: list[set[int]] = field(default_factory=list)       # per component
     applied: list[set[tuple[int, int]]] = field(default_factory=list)  # per modifier (q, e)
     triggered: set[int] = field(default_factory=set)
@@ -231,6 +232,21 @@ def reference_explore(tables: ProductTables) -> RefResult:
                     res.violations.setdefault("hot-cycle", set()).add(x)
                 d = min(dist[x] for x in comp)
                 res.first_depth["hot-cycle"] = min(res.first_depth.get("hot-cycle", d), d)
+
+    # hot systems (only without hot cycles): a strongly connected piece of the sub-graph where some
+    # thread is hot in every state, with a cycle
+    if not res.hot_cycle_sccs:
+        g = nx.DiGraph()
+        for a, _f, b in edges:
+            if any(_hot(t, a[i]) for i, t in enumerate(threads)) and any(_hot(t, b[i]) for i, t in enumerate(threads)):
+                g.add_edge(a, b)
+        for comp in nx.strongly_connected_components(g):
+            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+                res.hot_system_sccs += 1
+                for x in comp:
+                    res.violations.setdefault("hot-system", set()).add(x)
+                d = min(dist[x] for x in comp)
+                res.first_depth["hot-system"] = min(res.first_depth.get("hot-system", d), d)
 
     # livelocks: with an environment, the states the program can stay in forever with positive
     # probability without an environment step (explore's ``_livelocks``), by naive iterated removal

@@ -885,7 +885,7 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
         if not envs or all(w.cur[i] == 0 for i in envs):
             raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
         return
-    if kind in ("hot-cycle", "livelock"):
+    if kind in ("hot-cycle", "hot-system", "livelock"):
         cycle = list(getattr(v, "cycle", ()) or ())
         if not cycle:
             raise Undecided(f"the {kind} has no cycle to replay")
@@ -899,6 +899,8 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
             for j, st in enumerate(cycle, 1):
                 if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
                     raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
+                if kind == "hot-system" and not any(w.hot(i) for i in range(w.n_threads)):
+                    raise _Diverged(base + j, f"no scenario is hot here{again}")
                 # an environment step: the environment itself requests the input it delivers (a
                 # `request ... replay` by a scenario puts an input back in play without one)
                 env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"

@@ -201,6 +201,9 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
         entry["message"] = f"the program ends{after} while {who} is hot"
     elif v.kind == "hot-cycle" and first is not None:
         entry["message"] = f"{who} can stay hot forever{after}"
+    elif v.kind == "hot-system":
+        entry["message"] = (f"the program can run forever{after} with some scenario hot in every state "
+                            "(a hot system: the hot scenario changes along the cycle)")
     elif v.kind == "stall":
         entry["message"] = (f"the program stalls{after}: the environment waits for an output event, "
                             "but nothing is requested")
@@ -618,6 +621,9 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
         who = v.get("scenario", "a scenario")
         helps = [f"events keep happening on the cycle below, but none of them takes {who} out of its `hot` "
                  "state: let an event on the cycle lead out of it, or make the state cold"]
+    elif v["kind"] == "hot-system":
+        helps = ["on the cycle below each step leaves some scenario `hot`, so the obligations are handed round "
+                 "forever and never all met: let an event on the cycle leave every scenario cold"]
     elif v["kind"] == "blocked-modification":
         helps = ["a modifier's result must not be blocked: restrict the `modify` or the blocking rule"]
     elif v["kind"] == "dead-rule":
