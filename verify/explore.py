@@ -1788,23 +1788,8 @@ def _hot_systems(
     m = np.flatnonzero(any_hot[src] & any_hot[dst])
     if m.size == 0:
         return [], 0
-    comps, entry, intra, ilab = _cyclic_sccs(codes.shape[0], src[m], dst[m])
-    if comps.size == 0:
-        return [], 0
-    order = np.argsort(entry, kind="stable")
-    if not collect_all:
-        order = order[:1]
-    out: list[tuple[int, tuple[Step, ...]]] = []
-    eidx_all = m[intra]
-    for n_done, k in enumerate(order.tolist()):
-        u, c = int(entry[k]), int(comps[k])
-        cyc: tuple[Step, ...] = ()
-        if n_done < DETAIL_LIMIT:
-            lo, hi = np.searchsorted(ilab, [c, c + 1])
-            eidx = eidx_all[lo:hi]
-            cyc = _cycle_steps(u, src[eidx], dst[eidx], e0[eidx], fin[eidx], model, codes)
-        out.append((u, cyc))
-    return out, int(comps.size)
+    sccs = _cyclic_sccs(codes.shape[0], src[m], dst[m])
+    return _scc_cycles(sccs, m, edges, model, codes, collect_all)
 
 
 def _livelocks(
@@ -1918,13 +1903,28 @@ def _livelocks(
         keep = np.arange(a.size)
     else:
         comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
+    return _scc_cycles((comps, entry, intra, ilab), m[keep], edges, model, codes, collect_all)
+
+
+def _scc_cycles(
+    sccs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    positions: np.ndarray,
+    edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    model: _Model,
+    codes: np.ndarray,
+    collect_all: bool,
+) -> tuple[list[tuple[int, tuple[Step, ...]]], int]:
+    """(entry state id, cycle steps) per cyclic SCC from :func:`_cyclic_sccs` over the edges at
+    ``positions``: the shallowest first, only that one without collect_all; and the SCC count."""
+    comps, entry, intra, ilab = sccs
     if comps.size == 0:
         return [], 0
+    src, dst, e0, fin = edges
     order = np.argsort(entry, kind="stable")
     if not collect_all:
         order = order[:1]
     out: list[tuple[int, tuple[Step, ...]]] = []
-    eidx_all = m[keep[intra]]
+    eidx_all = positions[intra]
     for n_done, k in enumerate(order.tolist()):
         u, c = int(entry[k]), int(comps[k])
         cyc: tuple[Step, ...] = ()
