@@ -5,15 +5,29 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import traceback
 from collections.abc import Sequence
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from . import __version__
 from .compiler.check import parse_override
-from .compiler.diagnostics import CompileError, Diagnostic, Sources, render_all
+from .compiler.diagnostics import (
+    CompileError,
+    Diagnostic,
+    Sources,
+    check_envelope,
+    file_diagnostic,
+    render_all,
+)
+from .compiler.safeio import OutputError, atomic_write_text, os_reason, printable, temp_name
 from .compiler.types import Value
+
+if TYPE_CHECKING:
+    from .verify.report import Outcome
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3, 70
 
@@ -29,14 +43,27 @@ EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlock
 
 
 class UsageError(Exception):
-    pass
+    """A bad option value: exit 2 with the message and a `help:` line."""
+
+    def __init__(self, message: str, help: str = "run `bpc check --help` for the options") -> None:
+        super().__init__(message)
+        self.help = help
+
+
+class _ArgError(SystemExit):
+    """argparse could not read the command line (unknown option, missing value): exit 2, message kept."""
+
+    def __init__(self, message: str, prog: str) -> None:
+        super().__init__(EXIT_INPUT)
+        self.message = message
+        self.help = f"run `{prog} --help` for the options"
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> Any:  # argparse would exit 2 with its own text; keep the code, improve the words
         self.print_usage(sys.stderr)
         sys.stderr.write(f"{self.prog}: error: {message}\n  help: run `{self.prog} --help` for the options\n")
-        raise SystemExit(EXIT_INPUT)
+        raise _ArgError(message, self.prog)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -112,21 +139,11 @@ def parse_sets(items: Sequence[str]) -> dict[str, Value]:
     return out
 
 
-def emit_diagnostics(diags: Sequence[Diagnostic], sources: Sources, as_json: bool, file: str) -> None:
-    ordered = sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column))
-    if as_json:
-        json.dump({"version": 1, "file": file, "complete": False, "result": "error", "stop_reason": None,
-                   "possibly_spurious": False, "stats": {}, "violations": [], "warnings": [], "imprecision": [],
-                   "diagnostics": [d.to_json() for d in ordered]}, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    elif ordered:
-        sys.stderr.write(render_all(ordered, sources) + "\n")
-
-
 def cmd_check(args: argparse.Namespace) -> int:
+    from .compiler.budget import Budget, Exhausted, memory_error, parse_size
     from .compiler.frontend import load
+    from .verify.report import diagnostics_outcome, run_check
 
-    sources = Sources()
     overrides = parse_sets(args.set)
     if args.max_states is not None and args.max_states < 1:
         raise UsageError(f"--max-states must be at least 1, got {args.max_states}")
@@ -135,57 +152,131 @@ def cmd_check(args: argparse.Namespace) -> int:
     if args.max_classes is not None and args.max_classes < 1:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
     if args.max_memory is not None:
-        from .compiler.budget import parse_size
-
         try:
             args.max_memory = parse_size(args.max_memory)
         except ValueError as exc:
             raise UsageError(f"--max-memory: {exc}") from None
-    from .compiler.budget import Budget, Exhausted, memory_error
-
+    preflight(args)            # an unwritable --sarif or --dot is found before the work, not after the report
     budget = Budget(timeout=args.timeout, max_states=args.max_states, max_memory=args.max_memory,
                     max_classes=args.max_classes)
+    sources = Sources()
+    outcome: Outcome
     try:
         text, checked = load(args.file, overrides)
     except (Exhausted, MemoryError) as exc:
         hit = exc if isinstance(exc, Exhausted) else memory_error("reading and type-checking the program", budget)
-        return _bound_exit(args, hit)
+        outcome = _bound_outcome(args, hit)
     except CompileError as exc:
         for name, src in exc.sources.items():      # every file the front end read (imports too)
             sources.add(name, src)
-        emit_diagnostics(exc.diagnostics, sources, args.json, args.file)
-        return EXIT_INPUT
-    for name, src in checked.sources.items():
-        sources.add(name, src)
-    sources.add(args.file, text)
-    if args.front_end_only or not _has_verifier():
-        emit_diagnostics(checked.warnings, sources, args.json, args.file)
-        if not args.json:
-            n = len(checked.scenarios) + len(checked.rules) + len(checked.dnns)
-            print(f"{args.file}: front end ok ({len(checked.events)} events, {n} scenarios, rules and dnns)")
-        return EXIT_OK
-    from .verify.report import run_check  # the verifier issue plugs in here
-
-    return int(run_check(args, checked, sources, budget))
-
-
-def _bound_exit(args: argparse.Namespace, hit: Any) -> int:
-    """A bound hit before the verifier started: exit 3 with which bound, where, and how to raise it."""
-    if args.json:
-        from .verify.report import error_json
-
-        json.dump(error_json(args.file, "incomplete", exit_code=EXIT_INCOMPLETE,
-                             bound={"reason": hit.reason, "phase": hit.phase, "message": hit.message,
-                                    "help": hit.hint}), sys.stdout, indent=2)
-        sys.stdout.write("\n")
+        outcome = diagnostics_outcome(args.file, exc.diagnostics, sources)
     else:
-        print(f"{args.file}: INCOMPLETE: {hit.message}" + (f"\n  help: {hit.hint}" if hit.hint else ""))
-    return EXIT_INCOMPLETE
+        for name, src in checked.sources.items():
+            sources.add(name, src)
+        sources.add(args.file, text)
+        if args.front_end_only:
+            outcome = diagnostics_outcome(args.file, checked.warnings, sources)
+            n = len(checked.scenarios) + len(checked.rules) + len(checked.dnns)
+            outcome.text = (f"{printable(args.file)}: front end ok ({len(checked.events)} events, {n} scenarios, "
+                            "rules and dnns)")
+        else:
+            outcome = run_check(args, checked, sources, budget)
+    return _finish(args, outcome)
+
+
+def _finish(args: argparse.Namespace, outcome: Outcome) -> int:
+    """Write the SARIF (atomically), then show the report: a write that fails is exit 2 before anything
+    was printed, and `--json` prints exactly one document."""
+    if outcome.doc.get("exit_code") != outcome.exit_code:   # pragma: no cover - a bug in the report layer
+        raise AssertionError(f"JSON exit_code {outcome.doc.get('exit_code')} != exit code {outcome.exit_code}")
+    if args.sarif and outcome.sarif is not None:
+        atomic_write_text(args.sarif, json.dumps(outcome.sarif, indent=2) + "\n")
+    if args.json:
+        print_json(outcome.doc)
+    else:
+        if outcome.errors:
+            sys.stderr.write(outcome.errors)
+        if outcome.text:
+            print(outcome.text)
+    return outcome.exit_code
+
+
+def _bound_outcome(args: argparse.Namespace, hit: Any) -> Outcome:
+    """A bound hit before the verifier started: exit 3 with which bound, where, and how to raise it."""
+    from .verify.report import Outcome, sarif_document
+
+    bound = {"reason": hit.reason, "phase": hit.phase, "message": hit.message, "help": hit.hint}
+    text = f"{printable(args.file)}: INCOMPLETE: {hit.message}" + (f"\n  help: {hit.hint}" if hit.hint else "")
+    return Outcome(EXIT_INCOMPLETE, check_envelope(args.file, "incomplete", EXIT_INCOMPLETE, bound=bound), text,
+                   sarif=sarif_document([], exit_code=EXIT_INCOMPLETE, success=True,
+                                        notes=[("warning", hit.message)]))
+
+
+def _probe(path: Path) -> None:
+    """Create and remove a temp file beside `path`: the one honest test that it can be written (a
+    read-only file system, a full quota or a missing folder all fail here; `os.access` misses some)."""
+    tmp = temp_name(path)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as exc:
+        raise OutputError(path, os_reason(exc)) from None
+    os.close(fd)
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
+
+
+def sarif_refusal(path: str, source: str | None) -> str | None:
+    """Why `path` must not be replaced by a SARIF file (it is a folder, the program, a `.bp` source), or None."""
+    p = Path(path)
+    if p.is_dir():
+        return "it is a directory"
+    if p.exists():
+        if source is not None and os.path.exists(source) and os.path.samefile(p, source):
+            return "it is the program being checked"
+        if p.suffix == ".bp":
+            return "it is a `.bp` source; a SARIF file is not written over one"
+    return None
+
+
+def preflight(args: argparse.Namespace) -> None:
+    """Check that `--sarif FILE` and `--dot DIR` can be written, before any work is done."""
+    if args.sarif:
+        reason = sarif_refusal(args.sarif, args.file)
+        if reason:
+            raise OutputError(args.sarif, reason)
+        folder = Path(args.sarif).parent
+        if not folder.is_dir():
+            raise OutputError(args.sarif, f"its folder {folder} does not exist")
+        _probe(Path(args.sarif))
+    if args.dot:
+        from .verify.report import make_dir
+
+        make_dir(Path(args.dot))
+        _probe(Path(args.dot) / "product.dot")
+
+
+class _Stdout:
+    """Whether this process already printed its `--json` document (so an error after it adds none)."""
+
+    printed = False
+
+
+def print_json(doc: dict[str, Any]) -> None:
+    """The one JSON document on stdout: built first, written at once; ASCII, so a control character in
+    program text is an escape (`\\u001b`) and never reaches the terminal raw."""
+    sys.stdout.write(json.dumps(doc, indent=2, ensure_ascii=True) + "\n")
+    sys.stdout.flush()
+    _Stdout.printed = True
 
 
 def cmd_fmt(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
+    """`bpc fmt`; with `--write` the file is replaced atomically (see `safeio`): on a full disk, a
+    file-size limit or a read-only folder the source stays byte for byte as it was, no temp file is
+    left, and the error is exit 2.  The permission bits are kept.  A symlink is resolved first and its
+    target rewritten, so the link stays a link (replacing it would turn it into a copy).  A file with
+    several hard links gets a new inode: the other names keep the old text."""
     from .compiler.fmt import format_source
     from .compiler.frontend import read_source
 
@@ -195,29 +286,22 @@ def cmd_fmt(args: argparse.Namespace) -> int:
         sources.add(args.file, text)
         out = format_source(text, args.file)
     except CompileError as exc:
-        emit_diagnostics(exc.diagnostics, sources, False, args.file)
+        for name, src in exc.sources.items():
+            sources.add(name, src)
+        sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
         return EXIT_INPUT
     if args.check:
         if out != text:
-            sys.stderr.write(f"{args.file}: would be reformatted (run `bpc fmt --write {args.file}`)\n")
+            shown = printable(args.file)
+            sys.stderr.write(f"{shown}: would be reformatted (run `bpc fmt --write {shown}`)\n")
             return EXIT_VIOLATION
         return EXIT_OK
     if args.write:
         if out != text:
-            Path(args.file).write_text(out, encoding="utf-8")
+            atomic_write_text(os.path.realpath(args.file), out)
         return EXIT_OK
     sys.stdout.write(out)
     return EXIT_OK
-
-
-def _has_verifier() -> bool:
-    try:
-        import importlib
-
-        importlib.import_module("bpc.verify.report")
-        return True
-    except ImportError:
-        return False
 
 
 def _subparser(parser: argparse.ArgumentParser, command: str | None) -> argparse.ArgumentParser | None:
@@ -228,38 +312,84 @@ def _subparser(parser: argparse.ArgumentParser, command: str | None) -> argparse
     return None
 
 
-def _error_json(file: str | None, error: str, result: str, code: int) -> None:
-    """`bpc check --json` prints one valid document even on a usage or internal error."""
-    doc: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
-                           "exit_code": code, "stop_reason": None, "possibly_spurious": False, "stats": {},
-                           "violations": [], "warnings": [], "imprecision": [], "diagnostics": [], "error": error}
-    try:
-        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
-    except (OSError, ValueError):
-        pass
+def _is_json_check(raw: Sequence[str]) -> bool:
+    """`bpc check ... --json` as typed (argparse also takes a unique prefix such as `--js`)."""
+    return raw[:1] == ["check"] and any(len(a) >= 3 and "--json".startswith(a) for a in raw[1:])
 
 
-def _internal_json(args: argparse.Namespace, exc: BaseException) -> None:
-    _error_json(getattr(args, "file", None), f"{type(exc).__name__}: {exc}", "internal-error", EXIT_INTERNAL)
+def _guess_file(parser: argparse.ArgumentParser, raw: Sequence[str]) -> str | None:
+    """The FILE.bp of a `bpc check` command line that argparse could not read: the first word that is
+    neither an option nor the value of one."""
+    sub = _subparser(parser, "check")
+    takes_value = {o for a in (sub._actions if sub else []) if a.option_strings and a.nargs != 0
+                   for o in a.option_strings}
+    skip = False
+    for a in raw[1:]:
+        if skip:
+            skip = False
+        elif a.startswith("-"):
+            skip = a in takes_value
+        else:
+            return a
+    return None
+
+
+def _ignore_sigxfsz() -> None:
+    """A file-size limit (`ulimit -f`) must be an error we report, not a kill: with SIGXFSZ ignored a
+    write past the limit fails with EFBIG, which the atomic writers turn into exit 2, the old file kept."""
+    if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
+        try:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        except (OSError, ValueError):
+            pass
+
+
+def _fail(args: argparse.Namespace | None, file: str | None, as_json: bool, code: int, result: str,
+          diag: Diagnostic, *, error: str | None = None, sarif: bool = True) -> int:
+    """One exit for every failure of a command: the JSON envelope (`bpc check --json`, unless the report
+    was already printed) and, for `bpc check --sarif FILE`, a SARIF saying the run did not succeed (so a
+    previous run's file never survives naming a run that did not happen)."""
+    if as_json and not _Stdout.printed:
+        try:
+            print_json(check_envelope(file, result, code, diagnostics=[diag], error=error or diag.message))
+        except (OSError, ValueError):
+            pass
+    target = getattr(args, "sarif", None) if args is not None and args.command == "check" else None
+    if sarif and target and sarif_refusal(target, file) is None:
+        from .verify.report import sarif_from_diagnostics
+
+        try:
+            atomic_write_text(target, json.dumps(sarif_from_diagnostics([diag], code, success=False,
+                                                                        message=diag.message), indent=2) + "\n")
+        except OutputError as exc:
+            sys.stderr.write(f"bpc: error: {printable(str(exc))}\n")
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Exit codes: 0 ok, 1 violation, 2 usage/input/output error, 3 incomplete, 70 a bug in bpc, 130
+    interrupted.  `bpc check --json` prints exactly one JSON document for every one of them."""
+    _ignore_sigxfsz()
+    _Stdout.printed = False
     parser = build_parser()
+    raw = list(sys.argv[1:] if argv is None else argv)
     try:
-        args, extra = parser.parse_known_args(argv)
+        args, extra = parser.parse_known_args(raw)
         if extra:       # say it with the command's own usage, not the top-level one
             sub = _subparser(parser, getattr(args, "command", None))
             (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-        raw = list(sys.argv[1:] if argv is None else argv)
-        if code == EXIT_INPUT and raw[:1] == ["check"] and "--json" in raw:
-            _error_json(next((a for a in raw[1:] if not a.startswith("-")), None), "bad command line (see stderr)",
-                        "error", EXIT_INPUT)
-        return code
+    except _ArgError as exc:         # the command line could not be read: no output file is touched
+        if _is_json_check(raw):
+            _fail(None, _guess_file(parser, raw), True, EXIT_INPUT, "error",
+                  file_diagnostic("usage", exc.message, exc.help), sarif=False)
+        return EXIT_INPUT
+    except SystemExit as exc:        # --help, --version
+        return int(exc.code or 0)
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
+    file = getattr(args, "file", None)
+    as_json = args.command == "check" and bool(getattr(args, "json", False))
     try:
         if args.command == "check":
             return cmd_check(args)
@@ -282,10 +412,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return cmd_graph(args)
     except UsageError as exc:
-        sys.stderr.write(f"bpc: error: {exc}\n")
-        if args.command == "check" and getattr(args, "json", False):
-            _error_json(getattr(args, "file", None), str(exc), "error", EXIT_INPUT)
-        return EXIT_INPUT
+        sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(exc.help)}\n")
+        return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("usage", str(exc), exc.help))
+    except OutputError as exc:       # any file bpc writes: the old one is untouched, no temp file is left
+        hint = (f"{exc.path} is as it was (nothing was replaced): check the free space, the file-size limit "
+                "(`ulimit -f`) and the folder's permissions, or name another path")
+        sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(hint)}\n")
+        same = getattr(args, "sarif", None) is not None and os.path.abspath(args.sarif) == os.path.abspath(exc.path)
+        return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("output", str(exc), hint, exc.path),
+                     sarif=not same)
     except BrokenPipeError:  # `bpc check ... | head`: the reader left; not an error of ours
         try:
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115
@@ -294,15 +429,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_OK
     except KeyboardInterrupt:
         sys.stderr.write("bpc: interrupted\n")
-        return 130
+        return _fail(args, file, as_json, 130, "interrupted",
+                     file_diagnostic("interrupted", "interrupted (SIGINT)", "run it again to finish", file))
     except Exception as exc:  # a bug in bpc, never the user's input
-        sys.stderr.write(f"bpc: internal error: {type(exc).__name__}: {exc}\n"
-                         "  this is a bug in bpc; please report it with the input file\n")
-        if args.command == "check" and getattr(args, "json", False):
-            _internal_json(args, exc)
+        what = f"{type(exc).__name__}: {exc}"
+        hint = "this is a bug in bpc; please report it with the input file (BPC_DEBUG=1 shows the traceback)"
+        sys.stderr.write(f"bpc: internal error: {printable(what)}\n  {hint}\n")
         if os.environ.get("BPC_DEBUG"):
             traceback.print_exc()
-        return EXIT_INTERNAL
+        return _fail(args, file, as_json, EXIT_INTERNAL, "internal-error",
+                     file_diagnostic("internal-error", f"internal error: {what}", hint, file), error=what)
     parser.print_help()
     return EXIT_INPUT
 

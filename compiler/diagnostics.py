@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from difflib import get_close_matches
 from typing import Any, Literal
 
+from .safeio import printable
+
 Severity = Literal["error", "warning", "note"]
 
 
@@ -84,6 +86,41 @@ class CompileError(Exception):
         self.sources: dict[str, str] = {}
         first = self.diagnostics[0] if self.diagnostics else None
         super().__init__(f"{first.span}: {first.message}" if first else "compile error")
+
+
+COMMAND_LINE = "<command line>"
+
+
+def file_diagnostic(code: str, message: str, help: str | Sequence[str] = (), file: str | None = None) -> Diagnostic:
+    """A problem that belongs to no source line (a bad option, an unwritable output, a bug in bpc):
+    a span of line 0, which `render` shows as the file (or `<command line>`) alone."""
+    return error(code, message, Span(file or COMMAND_LINE, 0, 0, 0, 0), help=help)
+
+
+def check_envelope(file: str | None, result: str, exit_code: int, *, diagnostics: Iterable[Diagnostic] = (),
+                   warnings: Iterable[Diagnostic] = (), stats: dict[str, Any] | None = None,
+                   bound: dict[str, Any] | None = None, error: str | None = None) -> dict[str, Any]:
+    """The one `bpc check --json` document of a run that produced no report: input or usage error
+    (`result: error`, exit 2), a bound hit before a report existed (`incomplete`, 3), a front end
+    without errors under `--front-end-only` (`ok`, 0), an internal error (`internal-error`, 70).
+
+    It has every key a full report has, so a consumer never needs to ask which kind it got;
+    `exit_code` is the process's exit code and `result: error` never comes with exit 0.
+    """
+    if (result in ("error", "internal-error") and exit_code == 0) or (result == "ok" and exit_code != 0):
+        raise ValueError(f"result {result!r} cannot come with exit code {exit_code}")
+    out: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
+                           "exit_code": exit_code, "stop_reason": bound["reason"] if bound else None,
+                           "possibly_spurious": False, "stats": stats or {}, "violations": [],
+                           "warnings": [d.to_json() for d in warnings], "imprecision": [],
+                           "diagnostics": [d.to_json() for d in
+                                           sorted(diagnostics, key=lambda d: (d.span.file, d.span.line,
+                                                                              d.span.column))]}
+    if bound is not None:
+        out["bound"] = bound
+    if error is not None:
+        out["error"] = error
+    return out
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> list[str]:
@@ -162,13 +199,13 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
     def c(key: str, text: str) -> str:
         return f"{_COLORS[key]}{text}{_COLORS['reset']}" if color else text
 
-    where = str(diag.span) if diag.span.line > 0 else diag.span.file
+    where = printable(str(diag.span) if diag.span.line > 0 else diag.span.file)
     out = [f"{c('bold', where)}: {c(diag.severity, f'{diag.severity}[{diag.code}]')}: "
-           f"{c('bold', diag.message)}"]
+           f"{c('bold', printable(diag.message))}"]
     merged: dict[Span, list[str]] = {}
     for lb in diag.labels:  # several labels on one span read better as one line
-        merged.setdefault(lb.span, []).append(lb.message)
-    quoted = [(diag.span, diag.primary_label, True)] + [(sp, "; ".join(ms), False) for sp, ms in merged.items()]
+        merged.setdefault(lb.span, []).append(printable(lb.message))
+    quoted = [(diag.span, printable(diag.primary_label), True)] + [(sp, "; ".join(ms), False) for sp, ms in merged.items()]
     width = max((len(str(s.line)) for s, _, _ in quoted if s.line > 0), default=1)
     pad = " " * width
     # group the marks by source line, in order of first appearance (the primary's line first)
@@ -177,13 +214,13 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
         src = sources.line(span.file, span.line) if span.line > 0 else None
         if src is None:
             if not primary:
-                out.append(f"{pad} = {c('note', 'note')}: {span}: {text}")
+                out.append(f"{pad} = {c('note', 'note')}: {printable(str(span))}: {text}")
             continue
         groups.setdefault((span.file, span.line), []).append((span, text, primary))
     for (file, lineno), marks in groups.items():
         src = sources.line(file, lineno) or ""
         if not any(primary for _, _, primary in marks):
-            out.append(f"{pad} {c('blue', '-->')} {marks[0][0]}")
+            out.append(f"{pad} {c('blue', '-->')} {printable(str(marks[0][0]))}")
         shown = _shown(src)
         left = 0                                    # a long line is cut to a window around the marks
         if len(shown) > MAX_LINE:
@@ -201,9 +238,9 @@ def render(diag: Diagnostic, sources: Sources, *, color: bool = False) -> str:
             key = diag.severity if primary else "blue"
             out.append(f"{pad} {c('blue', '|')} {' ' * start}{c(key, mark)}" + (f" {c(key, text)}" if text else ""))
     for note in diag.notes:
-        out.append(f"{pad} = {c('note', 'note')}: {note}")
+        out.append(f"{pad} = {c('note', 'note')}: {printable(note)}")
     for hint in diag.help:
-        out.append(f"{pad} = {c('help', 'help')}: {hint}")
+        out.append(f"{pad} = {c('help', 'help')}: {printable(hint)}")
     return "\n".join(out)
 
 

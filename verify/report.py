@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import inspect
-import json
 import re
 import sys
 import time
@@ -17,9 +16,20 @@ import numpy as np
 
 from ..compiler.budget import Budget, Exhausted, human_bytes, memory_error
 from ..compiler.check import Checked
-from ..compiler.diagnostics import CompileError, Diagnostic, Label, Sources, Span, render, render_all, warning
+from ..compiler.diagnostics import (
+    CompileError,
+    Diagnostic,
+    Label,
+    Sources,
+    Span,
+    check_envelope,
+    render,
+    render_all,
+    warning,
+)
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
+from ..compiler.safeio import OutputError, atomic_write_text, os_reason, printable
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
 from .replay import Replay, replay_violation
@@ -438,15 +448,16 @@ def write_product_dot(rep: Report, out: Path) -> Path | None:
     """The product graph as DOT, when it has at most DOT_CAP states; the violating states are coloured."""
     r = rep.result
     if r.states > DOT_CAP:
-        sys.stderr.write(f"bpc: the product has {r.states:,} states; --dot draws at most {DOT_CAP:,}\n")
+        sys.stderr.write(f"bpc: the product has {r.states:,} states; --dot draws at most {DOT_CAP:,} "
+                         f"(nothing written to {printable(str(out))})\n")
         return None
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     ab = rep.abstraction
     bad = {v.code for v in r.violations}
     lines = ["digraph product {", "  node [shape=box, style=rounded, fontname=Helvetica, fontsize=10];",
              "  edge [fontname=Helvetica, fontsize=9];"]
     for k, code in enumerate(r.codes.tolist()):
-        label = "\\n".join(f"{n}={s}" for n, s in _state_dict(ab, r, r.decode(code)).items())
+        label = "\\n".join(_dot_text(f"{n}={s}") for n, s in _state_dict(ab, r, r.decode(code)).items())
         style = ", style=\"rounded,filled\", fillcolor=mistyrose" if code in bad else ""
         style += ", peripheries=2" if k == 0 else ""
         lines.append(f"  n{k} [label=\"{label}\"{style}];")
@@ -455,11 +466,24 @@ def write_product_dot(rep: Report, out: Path) -> Path | None:
     else:
         src, dst, _, fin = r.edges
     for a, b, e in zip(src.tolist(), dst.tolist(), fin.tolist(), strict=True):  # state ids
-        lines.append(f"  n{a} -> n{b} [label=\"{_label(ab, e)}\"];")
+        lines.append(f"  n{a} -> n{b} [label=\"{_dot_text(_label(ab, e))}\"];")
     lines.append("}")
     path = out / "product.dot"
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def _dot_text(text: str) -> str:
+    """Text inside a DOT string: a quote or backslash from the program cannot end it early."""
+    return text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+
+
+def make_dir(path: Path) -> None:
+    """Create an output folder, or say in an `OutputError` why not (a file in the way, no permission)."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(path, os_reason(exc)) from None
 
 
 STOP_HELP = {
@@ -531,21 +555,6 @@ def to_json(rep: Report) -> dict[str, Any]:
     return out
 
 
-def error_json(file: str, result: str, *, diagnostics: list[dict[str, Any]] | None = None,
-               bound: dict[str, Any] | None = None, stats: dict[str, Any] | None = None,
-               error: str | None = None, exit_code: int = EXIT_INPUT) -> dict[str, Any]:
-    """The one JSON document of a check that produced no report (input error, bound hit, internal error)."""
-    out: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
-                           "exit_code": exit_code, "stop_reason": bound["reason"] if bound else None,
-                           "possibly_spurious": False, "stats": stats or {}, "violations": [], "warnings": [],
-                           "imprecision": [], "diagnostics": diagnostics or []}
-    if bound is not None:
-        out["bound"] = bound
-    if error is not None:
-        out["error"] = error
-    return out
-
-
 def bound_json(hit: BoundHit) -> dict[str, Any]:
     e = hit.exhausted
     return {"reason": e.reason, "phase": e.phase, "message": e.message, "help": e.hint}
@@ -554,7 +563,7 @@ def bound_json(hit: BoundHit) -> dict[str, Any]:
 def bound_text(hit: BoundHit) -> str:
     """`bpc check`'s text when a bound was hit before a report existed: which bound, where, how to raise it."""
     e = hit.exhausted
-    lines = [f"{hit.file}: INCOMPLETE: {e.message}"]
+    lines = [f"{printable(hit.file)}: INCOMPLETE: {printable(e.message)}"]
     st = hit.stats
     bits = []
     if "automata" in st:
@@ -666,26 +675,27 @@ def to_text(rep: Report, sources: Sources) -> str:
             for k, st in enumerate(v["trace"], 1):
                 payload = ", ".join(f"{a}={_fmt(b)}" for a, b in st["payload"].items())
                 extra = f"   (a modifier turned {st['selected']} into this)" if "selected" in st else ""
-                lines.append(f"    {k:>3}. {st['event']}" + (f"\n           witness: {payload}" if payload else "")
-                             + extra)
+                lines.append(printable(f"    {k:>3}. {st['event']}") + (
+                    f"\n           witness: {printable(payload)}" if payload else "") + printable(extra))
         if v.get("cycle"):
-            lines.append("  cycle: " + ", ".join(v["cycle"]) + " (repeats forever)")
+            lines.append("  cycle: " + printable(", ".join(v["cycle"])) + " (repeats forever)")
         if v.get("state"):
-            lines.append("  state: " + ", ".join(f"{k}={s}" for k, s in v["state"].items()))
+            lines.append("  state: " + printable(", ".join(f"{k}={s}" for k, s in v["state"].items())))
         blocks.append("\n".join(lines))
     counts = ab.counts()
     data = {k: n for k, n in counts.items() if ab.per_event[k].cubes is not None}
     status = "complete" if r.complete else f"INCOMPLETE (stopped: {r.stop_reason})"
     bound = _stop_json(rep)
     rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
-    summary = [f"{rep.file}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
+    summary = [f"{printable(rep.file)}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
                f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
     if data:
-        summary.append("  abstract events per data-carrying event: " + ", ".join(f"{k} {n}" for k, n in data.items()))
+        summary.append("  abstract events per data-carrying event: "
+                       + printable(", ".join(f"{k} {n}" for k, n in data.items())))
     if ab.possibly_spurious:
         summary.append("  note: some z3 queries answered `unknown`; violations may be spurious")
     for msg in (rep.imprecision or ab.imprecise)[:5]:
-        summary.append(f"  note: {msg}")
+        summary.append(f"  note: {printable(msg)}")
     if rep.reduced:
         summary.append("  note: counts are of the reduced automata (--reduce), not of the program as written")
     if bound is not None:
@@ -747,8 +757,9 @@ def to_sarif(rep: Report) -> dict[str, Any]:
         results.append(res)
     kinds = sorted({v["kind"] for v in rep.violations})
     rules = [{"id": k, **({"help": {"text": helps[k]}} if k in helps else {})} for k in kinds]
-    return {"$schema": "https://json.schemastore.org/sarif-2.1.0.json", "version": "2.1.0",
-            "runs": [{"tool": {"driver": {"name": "bpc", "rules": rules}}, "results": results}]}
+    bound = _stop_json(rep)
+    return sarif_document(results, exit_code=rep.exit_code, success=True, rules=rules,
+                          notes=[("warning", bound["message"])] if bound else None)
 
 
 def budget_from_args(args: Any) -> Budget:
@@ -758,37 +769,95 @@ def budget_from_args(args: Any) -> Budget:
                   max_memory=mm, max_classes=getattr(args, "max_classes", None))
 
 
-def run_check(args: Any, checked: Checked, sources: Sources, budget: Budget | None = None) -> int:
-    """The body of `bpc check` after the front end succeeded.  ``--json`` always prints one document."""
+@dataclass
+class Outcome:
+    """Everything `bpc check` has to say, before any of it is shown or written.
+
+    The CLI writes the SARIF first and prints after, so an output that cannot be written is an exit 2
+    before a report was shown, and `--json` prints exactly one document whatever happens."""
+
+    exit_code: int
+    doc: dict[str, Any]               # the --json document
+    text: str = ""                    # stdout without --json
+    errors: str = ""                  # stderr without --json (rendered diagnostics)
+    sarif: dict[str, Any] | None = None
+
+
+def run_check(args: Any, checked: Checked, sources: Sources, budget: Budget | None = None) -> Outcome:
+    """The body of `bpc check` after the front end succeeded: the report in every form, nothing printed."""
     budget = budget or budget_from_args(args)
     file = checked.module.file
     try:
         rep = check_program(checked, collect_all=args.all, progress=not getattr(args, "quiet", False),
                             reduce=getattr(args, "reduce", False), dot_dir=args.dot, budget=budget)
     except CompileError as exc:
-        if args.json:
-            _dump(error_json(file, "error", diagnostics=[d.to_json() for d in exc.diagnostics]))
-        else:
-            sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
-        return EXIT_INPUT
+        return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
-        if args.json:
-            _dump(error_json(file, "incomplete", bound=bound_json(hit), stats=hit.stats, exit_code=EXIT_INCOMPLETE))
-        else:
-            print(bound_text(hit))
-        return EXIT_INCOMPLETE
-    if args.json:
-        _dump(to_json(rep))
-    else:
-        print(to_text(rep, sources))
-    if args.sarif:
-        Path(args.sarif).write_text(json.dumps(to_sarif(rep), indent=2) + "\n", encoding="utf-8")
-    return rep.exit_code
+        bound = bound_json(hit)
+        doc = check_envelope(file, "incomplete", EXIT_INCOMPLETE, bound=bound, stats=hit.stats)
+        return Outcome(EXIT_INCOMPLETE, doc, bound_text(hit),
+                       sarif=sarif_document([], exit_code=EXIT_INCOMPLETE, success=True,
+                                            notes=[("warning", bound["message"])]))
+    return Outcome(rep.exit_code, to_json(rep), to_text(rep, sources), sarif=to_sarif(rep))
 
 
-def _dump(doc: dict[str, Any]) -> None:
-    json.dump(doc, sys.stdout, indent=2)
-    sys.stdout.write("\n")
+def diagnostics_outcome(file: str, diags: Any, sources: Sources) -> Outcome:
+    """A program with errors: exit 2, the diagnostics in every form (SARIF results included)."""
+    ordered = sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column))
+    errors = [d for d in ordered if d.severity == "error"]
+    code = EXIT_INPUT if errors else EXIT_OK
+    doc = check_envelope(file, "error" if errors else "ok", code, diagnostics=errors,
+                         warnings=[d for d in ordered if d.severity != "error"])
+    text = render_all(ordered, sources) + "\n" if ordered else ""
+    return Outcome(code, doc, errors=text, sarif=sarif_from_diagnostics(ordered, code))
 
 
-__all__ = ["BoundHit", "check_program", "error_json", "run_check", "to_json", "to_text", "to_sarif", "members"]
+_LEVELS = {"error": "error", "warning": "warning", "note": "note"}
+
+
+def _sarif_location(span: Span) -> dict[str, Any]:
+    loc: dict[str, Any] = {"artifactLocation": {"uri": span.file}}
+    if span.line > 0:
+        region = {"startLine": span.line, "startColumn": max(1, span.column)}
+        if span.end_line >= span.line:
+            region["endLine"] = span.end_line
+            if span.end_column > 0:
+                region["endColumn"] = max(1, span.end_column)
+        loc["region"] = region
+    return {"physicalLocation": loc}
+
+
+def sarif_from_diagnostics(diags: Any, exit_code: int, *, success: bool = True,
+                           message: str | None = None) -> dict[str, Any]:
+    """SARIF whose results are diagnostics (a program that does not compile, a usage error): one result
+    per diagnostic with its location; a run that could not do its work has `executionSuccessful: false`
+    and the reason as a tool notification."""
+    results = []
+    for d in diags:
+        text = d.message + "".join(f" (help: {h})" for h in d.help)
+        res: dict[str, Any] = {"ruleId": d.code, "level": _LEVELS.get(d.severity, "error"),
+                               "message": {"text": text}, "locations": [_sarif_location(d.span)]}
+        related = [{**_sarif_location(lb.span), "message": {"text": lb.message}} for lb in d.labels]
+        if related:
+            res["relatedLocations"] = [{"id": k, **r} for k, r in enumerate(related)]
+        results.append(res)
+    return sarif_document(results, exit_code=exit_code, success=success,
+                          notes=[("error", message)] if message else [])
+
+
+def sarif_document(results: list[dict[str, Any]], *, exit_code: int, success: bool,
+                   rules: list[dict[str, Any]] | None = None,
+                   notes: list[tuple[str, str]] | None = None) -> dict[str, Any]:
+    """The SARIF 2.1.0 frame: the tool, one invocation (did it run to the end, its exit code), results."""
+    if rules is None:
+        rules = [{"id": k} for k in sorted({r["ruleId"] for r in results})]
+    invocation: dict[str, Any] = {"executionSuccessful": success, "exitCode": exit_code}
+    if notes:
+        invocation["toolExecutionNotifications"] = [{"level": lvl, "message": {"text": msg}} for lvl, msg in notes]
+    return {"$schema": "https://json.schemastore.org/sarif-2.1.0.json", "version": "2.1.0",
+            "runs": [{"tool": {"driver": {"name": "bpc", "rules": rules}}, "invocations": [invocation],
+                      "results": results}]}
+
+
+__all__ = ["BoundHit", "Outcome", "check_program", "diagnostics_outcome", "run_check", "sarif_document",
+           "sarif_from_diagnostics", "to_json", "to_text", "to_sarif", "members"]
