@@ -98,6 +98,17 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", *, encoding: str 
     _fsync_dir(target.parent if str(target.parent) else Path("."))
 
 
+def make_dir(path: str | os.PathLike[str]) -> Path:
+    """Create an output folder (and its parents), or raise an `OutputError` saying why not (a file in
+    the way, a read-only file system, no permission) instead of a bare OSError."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(folder, os_reason(exc)) from None
+    return folder
+
+
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Replace `path` with `data`, all or nothing."""
     with atomic_open(path, "wb") as fh:
