@@ -104,6 +104,8 @@ def make_dir(path: str | os.PathLike[str]) -> Path:
     folder = Path(path)
     try:
         folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(folder, "it exists and is not a folder") from None
     except OSError as exc:
         raise OutputError(folder, os_reason(exc)) from None
     return folder
