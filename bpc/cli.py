@@ -23,7 +23,7 @@ from .compiler.diagnostics import (
     file_diagnostic,
     render_all,
 )
-from .compiler.safeio import OutputError, atomic_write_text, os_reason, printable, temp_name
+from .compiler.safeio import OutputError, atomic_write_text, make_dir, os_reason, printable, temp_name
 from .compiler.types import Value
 
 if TYPE_CHECKING:
@@ -212,7 +212,7 @@ def _bound_outcome(args: argparse.Namespace, hit: Any) -> Outcome:
                                         notes=[("warning", hit.message)]))
 
 
-def _probe(path: Path) -> None:
+def probe_writable(path: Path) -> None:
     """Create and remove a temp file beside `path`: the one honest test that it can be written (a
     read-only file system, a full quota or a missing folder all fail here; `os.access` misses some)."""
     tmp = temp_name(path)
@@ -249,12 +249,10 @@ def preflight(args: argparse.Namespace) -> None:
         folder = Path(args.sarif).parent
         if not folder.is_dir():
             raise OutputError(args.sarif, f"its folder {folder} does not exist")
-        _probe(Path(args.sarif))
+        probe_writable(Path(args.sarif))
     if args.dot:
-        from .verify.report import make_dir
-
         make_dir(Path(args.dot))
-        _probe(Path(args.dot) / "product.dot")
+        probe_writable(Path(args.dot) / "product.dot")
 
 
 class _Stdout:

@@ -36,7 +36,18 @@ def add_parsers(sub: Any) -> None:
     t.add_argument("--seed", type=int, default=0, metavar="S")
 
 
+def _claim_out(out: Path, first: str) -> None:
+    """Find an output folder that cannot be written (a file in the way, read-only, full) before the
+    minutes of work, not after them; every file is then replaced atomically (an OutputError is exit 2)."""
+    from .cli import probe_writable
+    from .compiler.safeio import make_dir
+
+    make_dir(out)
+    probe_writable(out / first)
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
+    _claim_out(Path(args.out), "report.md")
     if args.name == "aurora":
         return _aurora_experiment(args)
     from .casestudies.turtlebot.experiment import agents, run_experiment, runtime_runner
@@ -73,6 +84,7 @@ def _aurora_experiment(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
+    _claim_out(out, "train_log.json")
     if args.name == "turtlebot":
         from .casestudies.turtlebot.train import train as train_tb
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from .compiler.diagnostics import CompileError, Sources, render_all
 from .compiler.ir import Automaton
 from .compiler.lower import lower
+from .compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
 
 _COLORS = {"scenario": "black", "rule": "firebrick", "modifier": "darkorchid", "dnn": "steelblue",
            "property": "darkgreen", "environment": "gray40"}
@@ -63,16 +64,33 @@ def cmd_graph(args: argparse.Namespace) -> int:
         sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
         return 2
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     dot = shutil.which("dot")
     written = []
+    failed = 0
     for a in program.automata + program.modifiers:
         stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", a.name).strip("_")
         path = out / f"{stem}.dot"
-        path.write_text(to_dot(a), encoding="utf-8")
+        atomic_write_text(path, to_dot(a))          # each file whole or not at all (an OutputError is exit 2)
         written.append(path)
         if dot:
-            subprocess.run([dot, "-Tpng", str(path), "-o", str(path.with_suffix(".png"))], check=False)
-    print(f"wrote {len(written)} DOT file{'s' if len(written) != 1 else ''} to {out}/"
-          + (" with PNGs" if dot else " (no PNGs: install graphviz for the `dot` command)"))
+            try:
+                atomic_save(path.with_suffix(".png"), lambda tmp, src=path: _png(dot, src, tmp))
+            except _DotFailed as exc:
+                failed += 1
+                sys.stderr.write(f"bpc: warning: no PNG for {printable(str(path))}: {printable(str(exc))}\n")
+    print(f"wrote {len(written)} DOT file{'s' if len(written) != 1 else ''} to {printable(str(out))}/"
+          + ((" with PNGs" if not failed else f" ({failed} PNG{'s' if failed != 1 else ''} failed)") if dot
+             else " (no PNGs: install graphviz for the `dot` command)"))
     return 0
+
+
+class _DotFailed(Exception):
+    """graphviz could not draw one graph: a warning, the DOT file stands (not an OSError: not ours)."""
+
+
+def _png(dot: str, src: Path, tmp: Path) -> None:
+    """Let graphviz write the PNG to the temp name that `atomic_save` then renames over the old one."""
+    res = subprocess.run([dot, "-Tpng", str(src), "-o", str(tmp)], check=False, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise _DotFailed(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")

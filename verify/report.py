@@ -29,7 +29,7 @@ from ..compiler.diagnostics import (
 )
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
-from ..compiler.safeio import OutputError, atomic_write_text, os_reason, printable
+from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
 from .replay import Replay, replay_violation
@@ -476,14 +476,6 @@ def write_product_dot(rep: Report, out: Path) -> Path | None:
 def _dot_text(text: str) -> str:
     """Text inside a DOT string: a quote or backslash from the program cannot end it early."""
     return text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
-
-
-def make_dir(path: Path) -> None:
-    """Create an output folder, or say in an `OutputError` why not (a file in the way, no permission)."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(path, os_reason(exc)) from None
 
 
 STOP_HELP = {

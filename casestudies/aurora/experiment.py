@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ...compiler.safeio import atomic_open, atomic_save, atomic_write_text, make_dir
 from .packet import PACKET_BYTES, LinkParams
 from .runtime_env import AuroraRuntimeEnv
 
@@ -316,8 +317,11 @@ def _consts(setup: Setup, reduce: int, restore: int) -> dict[str, Fraction]:
 
 def run_experiment(out: Path, setup: Setup, *, rules_dir: Path, runner: Runner = run_rules,
                    progress: Callable[[str], None] | None = None) -> Result:
-    """All runs on the figures' link with PCC-IXP, the survey of other links, then CSVs, figures, report."""
-    out.mkdir(parents=True, exist_ok=True)
+    """All runs on the figures' link with PCC-IXP, the survey of other links, then CSVs, figures, report.
+
+    Every file is replaced atomically (`safeio`): on a full disk the previous file stays whole and the
+    error is an `OutputError` (exit 2)."""
+    make_dir(out)
     t0 = time.perf_counter()
     runs: dict[str, Run] = {}
     stats: dict[str, Stats] = {}
@@ -347,7 +351,7 @@ def run_experiment(out: Path, setup: Setup, *, rules_dir: Path, runner: Runner =
     files = write_csvs(out, setup, runs, stats, survey)
     files += figures(out, setup, runs)
     seconds = time.perf_counter() - t0
-    (out / "report.md").write_text(report(setup, runs, stats, survey, seconds), encoding="utf-8")
+    atomic_write_text(out / "report.md", report(setup, runs, stats, survey, seconds))
     files.append(out / "report.md")
     return Result(setup, runs, stats, survey, seconds, files)
 
@@ -363,7 +367,7 @@ def write_csvs(out: Path, setup: Setup, runs: dict[str, Run], stats: dict[str, S
     paths = []
     r1 = runs["reduce1"]
     p = out / "rates.csv"
-    with p.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_open(p, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["mi", "start_s", "end_s", "dnn_rate_pps", "actuated_rate_pps", "mode"])
         for j in range(len(r1.mode)):
@@ -371,7 +375,7 @@ def write_csvs(out: Path, setup: Setup, runs: dict[str, Run], stats: dict[str, S
     paths.append(p)
     for name, keys in (("competition", ("plain", "reduce1")), ("policies", ("reduce1", "reduce2", "reduce3"))):
         p = out / f"{name}.csv"
-        with p.open("w", newline="", encoding="utf-8") as fh:
+        with atomic_open(p, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["run", "mi", "start_s", "end_s", "aurora_rate_pps", "aurora_throughput_pps",
                         "ixp_rate_pps", "ixp_throughput_pps", "mode"])
@@ -382,7 +386,7 @@ def write_csvs(out: Path, setup: Setup, runs: dict[str, Run], stats: dict[str, S
                                 _fmt(r.competitor_rate[j]), _fmt(r.competitor[j]), r.mode[j]])
         paths.append(p)
     p = out / "summary.csv"
-    with p.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_open(p, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["run", "window", "time_share", "ixp_throughput_pps", "aurora_throughput_pps", "yields",
                     "sim_time_s", "wall_s", "scale"])
@@ -392,7 +396,7 @@ def write_csvs(out: Path, setup: Setup, runs: dict[str, Run], stats: dict[str, S
                             _fmt(s.seconds), setup.scale])
     paths.append(p)
     p = out / "links.csv"
-    with p.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_open(p, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["seed", "bandwidth_pps", "delay_s", "queue_pkts", "random_loss", "mis", "yields", "yield_share",
                     "ixp_yield_pps", "ixp_outside_pps", "ixp_normal_pps", "ixp_restore_pps", "sbm_yield_pps",
@@ -461,8 +465,7 @@ def figures(out: Path, setup: Setup, runs: dict[str, Run]) -> list[Path]:
     fig.text(0.01, 0.01, foot, fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     paths.append(out / "rates.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    _save(fig, paths[-1])
 
     # (2) competition: plain O_DNN and PCC-SBM, each against PCC-IXP
     fig, axes = plt.subplots(2, 1, figsize=(13, 7.2), sharex=True)
@@ -473,8 +476,7 @@ def figures(out: Path, setup: Setup, runs: dict[str, Run]) -> list[Path]:
     fig.text(0.01, 0.01, foot, fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     paths.append(out / "competition.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    _save(fig, paths[-1])
 
     # (3) one panel per reduce policy
     fig, axes = plt.subplots(3, 1, figsize=(13, 9.8), sharex=True)
@@ -484,9 +486,18 @@ def figures(out: Path, setup: Setup, runs: dict[str, Run]) -> list[Path]:
     fig.text(0.01, 0.01, foot + "; restore: slow start", fontsize=7, va="bottom")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     paths.append(out / "policies.png")
-    fig.savefig(paths[-1], dpi=120)
-    plt.close(fig)
+    _save(fig, paths[-1])
     return paths
+
+
+def _save(fig: Any, path: Path) -> None:
+    """A figure written atomically (a failed write keeps the old PNG), closed either way."""
+    import matplotlib.pyplot as plt
+
+    try:
+        atomic_save(path, lambda tmp: fig.savefig(tmp, dpi=120))
+    finally:
+        plt.close(fig)
 
 
 def _throughput_panel(ax: Any, run: Run, w: int, title: str, sbm: bool) -> None:

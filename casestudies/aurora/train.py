@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -40,6 +39,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from ...compiler.safeio import atomic_open, atomic_write_bytes, atomic_write_text, make_dir
 from ..ppo import clip_fraction, clipped_surrogate, descend, gae, normalized, value_loss
 from .env import AuroraVecEnv, SimName
 from .packet import (
@@ -393,11 +393,11 @@ def train(
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     t_start = time.perf_counter()
     policy, value = PolicyNet(), ValueNet()
     bc_stats = behaviour_clone(policy, seed, rounds=bc_rounds) if bc_rounds > 0 else None
-    torch.save(policy.state_dict(), out / "aurora-bc.pt")
+    _save_weights(policy, out / "aurora-bc.pt")
     bc_seconds = time.perf_counter() - t_start
 
     def fluid_score() -> float:
@@ -455,9 +455,9 @@ def train(
                 f"(best {best_score:.1f} @ {best_steps}) std {row['std']:.3f} kl {row['approx_kl']:.4f}"
             )
     train_seconds = time.perf_counter() - t_start
-    torch.save(policy.state_dict(), out / "aurora-last.pt")
+    _save_weights(policy, out / "aurora-last.pt")
     policy.load_state_dict(best_state)
-    torch.save(policy.state_dict(), out / "aurora.pt")
+    _save_weights(policy, out / "aurora.pt")
     sim_label = train_sim + (" with integer counts" if count_noise and train_sim == "fluid" else "")
     card: dict[str, Any] = {
         "name": "aurora",
@@ -496,9 +496,15 @@ def train(
         )
     if final_eval:
         card["evaluation"] = compare(out / "aurora.pt", out / "aurora-bc.pt", n_links=eval_links)
-    (out / "aurora.json").write_text(json.dumps(card, indent=1) + "\n")
-    (out / "train_log.json").write_text(json.dumps({"card": card, "curve": curve}, indent=1) + "\n")
+    atomic_write_text(out / "aurora.json", json.dumps(card, indent=1) + "\n")
+    atomic_write_text(out / "train_log.json", json.dumps({"card": card, "curve": curve}, indent=1) + "\n")
     return card
+
+
+def _save_weights(policy: torch.nn.Module, path: Path) -> None:
+    """A checkpoint replaced atomically: a full disk keeps the previous weights whole (an OutputError)."""
+    with atomic_open(path, "wb") as fh:
+        torch.save(policy.state_dict(), fh)
 
 
 def compare(
@@ -557,10 +563,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(json.dumps(card.get("evaluation", {}), indent=1))
     if args.ship:
-        dest = Path(args.ship)
-        dest.mkdir(parents=True, exist_ok=True)
+        dest = make_dir(args.ship)
         for name in ("aurora.pt", "aurora.json"):
-            shutil.copyfile(Path(args.out) / name, dest / name)
+            atomic_write_bytes(dest / name, (Path(args.out) / name).read_bytes())
     return 0
 
 

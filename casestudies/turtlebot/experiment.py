@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ...compiler.safeio import atomic_open, atomic_save, atomic_write_text, make_dir
+
 CONFIGS: tuple[tuple[str, str, str], ...] = (
     ("off", "plain.bp", "rules off (the O_DNN alone)"),
     ("conservative", "conservative_modifier.bp", "ConservativeAction on"),
@@ -54,8 +56,11 @@ def agents(models_dir: Path) -> list[tuple[str, Path, float]]:
 def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Path, episodes: int = 100,
                    seed: int = 0, step_limit: int = 1500, only: Sequence[str] | None = None,
                    progress: Callable[[str], None] | None = None) -> list[Row]:
-    """Run every (agent, config), writing results.csv as it goes, then the figures and the report."""
-    out.mkdir(parents=True, exist_ok=True)
+    """Run every (agent, config), writing results.csv as it goes, then the figures and the report.
+
+    Every file is replaced atomically (`safeio`): a full disk leaves the previous file whole and is an
+    `OutputError` (exit 2), never a truncated CSV."""
+    make_dir(out)
     rows: list[Row] = []
     ladder = agents(models_dir)
     if only:
@@ -71,13 +76,13 @@ def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Pa
             if progress:
                 progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
     figures(out, rows)
-    (out / "report.md").write_text(report(rows, episodes, seed, step_limit), encoding="utf-8")
+    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit))
     return rows
 
 
 def write_csv(path: Path, rows: Sequence[Row]) -> None:
     rules = sorted({r for row in rows for r in row.overrides})
-    with path.open("w", newline="", encoding="utf-8") as fh:
+    with atomic_open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["agent", "success_rate", "config", "episodes", "solved", "collisions", "timeouts",
                     "avg_steps_to_solve"] + [f"overrides_{r}" for r in rules] + ["seconds"])
@@ -122,8 +127,10 @@ def figures(out: Path, rows: Sequence[Row]) -> list[Path]:
         ax.grid(axis="y", alpha=0.3)
         fig.tight_layout()
         p = out / f"{metric.replace('avg_steps_to_solve', 'steps')}.png"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
+        try:
+            atomic_save(p, lambda tmp, fig=fig: fig.savefig(tmp, dpi=120))
+        finally:
+            plt.close(fig)
         paths.append(p)
     return paths
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -31,6 +30,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from ...compiler.safeio import atomic_open, atomic_write_bytes, atomic_write_text, make_dir
 from ..ppo import clip_fraction, clipped_surrogate, descend, gae, normalized, value_loss
 from .env import TurtlebotVecEnv
 from .policy import PolicyNet, ValueNet, load_policy
@@ -292,7 +292,7 @@ def train(
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     policy, value = PolicyNet(), ValueNet()
     bc_acc = behaviour_clone(policy, bc_samples, seed, epochs=bc_epochs) if bc_samples > 0 else None
     opt_pi = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
@@ -308,7 +308,8 @@ def train(
 
     def save(steps: int) -> None:
         p = _ckpt_path(out, steps)
-        torch.save(policy.state_dict(), p)
+        with atomic_open(p, "wb") as fh:          # a full disk keeps the previous checkpoint whole
+            torch.save(policy.state_dict(), fh)
         paths.append(p)
 
     save(0)
@@ -367,7 +368,8 @@ def train(
                     f"steps {steps:>9d}  {row['seconds']:>7.1f}s  success {row['train_success']:.2f}  "
                     f"collision {row['train_collision']:.2f}  entropy {row['entropy']:.3f}"
                 )
-    (out / "train_log.json").write_text(
+    atomic_write_text(
+        out / "train_log.json",
         json.dumps(
             {
                 "seed": seed,
@@ -435,7 +437,7 @@ def build_ladder(
             log(f"{p.name}: success {r.success_rate:.2f} collision {r.collision_rate:.2f}")
     rates = [r.success_rate for r in results]
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    make_dir(out)
     cards = []
     for k, i in enumerate(select_ladder(rates, targets)):
         r = results[i]
@@ -457,15 +459,15 @@ def build_ladder(
             "architecture": "9-32-32-3 ReLU softmax",
             "actions": ["Forward", "Left", "Right"],
         }
-        shutil.copyfile(paths[i], out / f"agent-{k:02d}.pt")
-        (out / f"agent-{k:02d}.json").write_text(json.dumps(card, indent=1) + "\n")
+        atomic_write_bytes(out / f"agent-{k:02d}.pt", paths[i].read_bytes())
+        atomic_write_text(out / f"agent-{k:02d}.json", json.dumps(card, indent=1) + "\n")
         cards.append(card)
     all_evals = [
         {"checkpoint": p.name, "steps": steps_of(p), **r.summary()}
         for p, r in zip(paths, results, strict=True)
     ]
     # The evaluation of every checkpoint goes next to the checkpoints, so the ladder folder holds cards only.
-    (paths[0].parent / "ladder_evals.json").write_text(json.dumps(all_evals, indent=1) + "\n")
+    atomic_write_text(paths[0].parent / "ladder_evals.json", json.dumps(all_evals, indent=1) + "\n")
     return cards
 
 
