@@ -245,7 +245,8 @@ def preflight(args: argparse.Namespace) -> None:
     if args.sarif:
         reason = sarif_refusal(args.sarif, args.file)
         if reason:
-            raise OutputError(args.sarif, reason)
+            raise UsageError(f"--sarif {args.sarif}: {reason}",
+                             help="name a new file for the SARIF report, e.g. --sarif report.sarif")
         folder = Path(args.sarif).parent
         if not folder.is_dir():
             raise OutputError(args.sarif, f"its folder {folder} does not exist")
@@ -315,21 +316,39 @@ def _is_json_check(raw: Sequence[str]) -> bool:
     return raw[:1] == ["check"] and any(len(a) >= 3 and "--json".startswith(a) for a in raw[1:])
 
 
-def _guess_file(parser: argparse.ArgumentParser, raw: Sequence[str]) -> str | None:
-    """The FILE.bp of a `bpc check` command line that argparse could not read: the first word that is
-    neither an option nor the value of one."""
+def _scan_check(parser: argparse.ArgumentParser, raw: Sequence[str]) -> tuple[str | None, str | None]:
+    """FILE.bp and the `--sarif` value of a `bpc check` command line that argparse could not read: the
+    first word that is neither an option nor an option's value, and the word after `--sarif` (or a
+    unique prefix of it) when that is not an option itself."""
     sub = _subparser(parser, "check")
-    takes_value = {o for a in (sub._actions if sub else []) if a.option_strings and a.nargs != 0
-                   for o in a.option_strings}
-    skip = False
+    actions = [a for a in (sub._actions if sub else []) if a.option_strings]
+    takes_value = {o for a in actions if a.nargs != 0 for o in a.option_strings}
+    names = [o for a in actions for o in a.option_strings if o.startswith("--")]
+
+    def full(tok: str) -> str:
+        hits = [o for o in names if o.startswith(tok)]
+        return tok if tok in names or len(hits) != 1 else hits[0]
+
+    file = sarif = None
+    pending: str | None = None
     for a in raw[1:]:
-        if skip:
-            skip = False
-        elif a.startswith("-"):
-            skip = a in takes_value
-        else:
-            return a
-    return None
+        if pending is not None:
+            if not a.startswith("-") and pending == "--sarif":
+                sarif = a
+            pending = None if not a.startswith("-") else pending
+            if not a.startswith("-"):
+                continue
+        if a.startswith("-"):
+            opt, eq, value = a.partition("=")
+            opt = full(opt)
+            if eq:
+                if opt == "--sarif":
+                    sarif = value
+            elif opt in takes_value:
+                pending = opt
+        elif file is None:
+            file = a
+    return file, sarif
 
 
 def _ignore_sigxfsz() -> None:
@@ -357,8 +376,8 @@ def _fail(args: argparse.Namespace | None, file: str | None, as_json: bool, code
         from .verify.report import sarif_from_diagnostics
 
         try:
-            atomic_write_text(target, json.dumps(sarif_from_diagnostics([diag], code, success=False,
-                                                                        message=diag.message), indent=2) + "\n")
+            doc = sarif_from_diagnostics([], code, success=False, message=diag.message)   # no findings: a failed run
+            atomic_write_text(target, json.dumps(doc, indent=2) + "\n")
         except OutputError as exc:
             sys.stderr.write(f"bpc: error: {printable(str(exc))}\n")
     return code
@@ -376,10 +395,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if extra:       # say it with the command's own usage, not the top-level one
             sub = _subparser(parser, getattr(args, "command", None))
             (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
-    except _ArgError as exc:         # the command line could not be read: no output file is touched
-        if _is_json_check(raw):
-            _fail(None, _guess_file(parser, raw), True, EXIT_INPUT, "error",
-                  file_diagnostic("usage", exc.message, exc.help), sarif=False)
+    except _ArgError as exc:         # the command line could not be read
+        if raw[:1] == ["check"]:
+            file, sarif = _scan_check(parser, raw)
+            _fail(argparse.Namespace(command="check", sarif=sarif), file, _is_json_check(raw), EXIT_INPUT,
+                  "error", file_diagnostic("usage", exc.message, exc.help))
         return EXIT_INPUT
     except SystemExit as exc:        # --help, --version
         return int(exc.code or 0)
@@ -413,8 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(exc.help)}\n")
         return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("usage", str(exc), exc.help))
     except OutputError as exc:       # any file bpc writes: the old one is untouched, no temp file is left
-        hint = (f"{exc.path} is as it was (nothing was replaced): check the free space, the file-size limit "
-                "(`ulimit -f`) and the folder's permissions, or name another path")
+        hint = (f"nothing was replaced at {exc.path}; check the free space, the file-size limit (`ulimit -f`) "
+                "and the folder's permissions, or name another path")
         sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(hint)}\n")
         same = getattr(args, "sarif", None) is not None and os.path.abspath(args.sarif) == os.path.abspath(exc.path)
         return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("output", str(exc), hint, exc.path),
