@@ -379,11 +379,12 @@ def test_control_characters_never_reach_the_terminal(tmp_path: Path) -> None:
     for stream in (res.stdout, res.stderr):
         assert not any(c in stream for c in "\x1b\x07\u202e"), repr(stream)
     assert "pwn \\x1b]0;owned\\x07\\x1b[2J \\u202e tail" in res.stdout
-    res = subprocess.run([*BPC, "check", str(src), "-q", "--json"], capture_output=True, env=_env(), timeout=60)
-    assert all(b < 0x80 for b in res.stdout), "JSON is ASCII: control characters escaped"
-    doc = json.loads(res.stdout)
+    raw = subprocess.run([*BPC, "check", str(src), "-q", "--json"], capture_output=True, env=_env(),
+                         timeout=60).stdout
+    assert all(b < 0x80 for b in raw), "JSON is ASCII: control characters escaped"
+    doc = json.loads(raw)
     assert NASTY in doc["violations"][0]["message"]                  # the raw text, JSON-escaped
-    assert "\\u001b]0;owned\\u0007" in res.stdout.decode()
+    assert "\\u001b]0;owned\\u0007" in raw.decode()
 
 
 def test_diagnostics_and_fmt_messages_are_clean(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
