@@ -333,10 +333,10 @@ def _scan_check(parser: argparse.ArgumentParser, raw: Sequence[str]) -> tuple[st
     pending: str | None = None
     for a in raw[1:]:
         if pending is not None:
-            if not a.startswith("-") and pending == "--sarif":
-                sarif = a
-            pending = None if not a.startswith("-") else pending
-            if not a.startswith("-"):
+            was, pending = pending, None
+            if not a.startswith("-") or a[1:2].isdigit():      # a value (argparse takes `-1` as one too)
+                if was == "--sarif":
+                    sarif = a
                 continue
         if a.startswith("-"):
             opt, eq, value = a.partition("=")

@@ -401,3 +401,15 @@ def test_diagnostics_and_fmt_messages_are_clean(tmp_path: Path, capsys: pytest.C
     assert main(["fmt", "--check", str(weird)]) == 1
     err = capsys.readouterr().err
     assert "\x1b" not in err and "\\x1b]0;x\\x07" in err
+
+
+@pytest.mark.parametrize("raw,expected", [
+    (["check", "--timeout", "-1", "--bogus", "f.bp"], ("f.bp", None)),
+    (["check", "--set", "X=1", "--sa", "o.sarif", "f.bp", "--x"], ("f.bp", "o.sarif")),
+    (["check", "--sarif=o.sarif", "--json"], (None, "o.sarif")),
+    (["check", "--sarif", "--json", "f.bp"], ("f.bp", None)),       # --sarif lacks its value: nothing written
+])
+def test_the_command_line_scan_after_an_argparse_error(raw: list[str], expected: tuple[str | None, ...]) -> None:
+    from bpc.cli import _scan_check, build_parser
+
+    assert _scan_check(build_parser(), raw) == expected
