@@ -45,9 +45,9 @@ EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlock
 class UsageError(Exception):
     """A bad option value: exit 2 with the message and a `help:` line."""
 
-    def __init__(self, message: str, help: str = "run `bpc check --help` for the options") -> None:
+    def __init__(self, message: str, help: str | None = None) -> None:
         super().__init__(message)
-        self.help = help
+        self.help = help          # None: "run `bpc COMMAND --help`", filled in by main()
 
 
 class _ArgError(SystemExit):
@@ -206,7 +206,8 @@ def _bound_outcome(args: argparse.Namespace, hit: Any) -> Outcome:
     from .verify.report import Outcome, sarif_document
 
     bound = {"reason": hit.reason, "phase": hit.phase, "message": hit.message, "help": hit.hint}
-    text = f"{printable(args.file)}: INCOMPLETE: {hit.message}" + (f"\n  help: {hit.hint}" if hit.hint else "")
+    text = (f"{printable(args.file)}: INCOMPLETE: {printable(hit.message)}"
+            + (f"\n  help: {printable(hit.hint)}" if hit.hint else ""))
     return Outcome(EXIT_INCOMPLETE, check_envelope(args.file, "incomplete", EXIT_INCOMPLETE, bound=bound), text,
                    sarif=sarif_document([], exit_code=EXIT_INCOMPLETE, success=True,
                                         notes=[("warning", hit.message)]))
@@ -353,7 +354,8 @@ def _scan_check(parser: argparse.ArgumentParser, raw: Sequence[str]) -> tuple[st
 
 def _ignore_sigxfsz() -> None:
     """A file-size limit (`ulimit -f`) must be an error we report, not a kill: with SIGXFSZ ignored a
-    write past the limit fails with EFBIG, which the atomic writers turn into exit 2, the old file kept."""
+    write past the limit fails with EFBIG, which the atomic writers turn into exit 2, the old file kept.
+    CPython ignores it at start-up too; this holds when bpc is embedded in a program that does not."""
     if hasattr(signal, "SIGXFSZ") and threading.current_thread() is threading.main_thread():
         try:
             signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -430,8 +432,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             return cmd_graph(args)
     except UsageError as exc:
-        sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(exc.help)}\n")
-        return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("usage", str(exc), exc.help))
+        hint = exc.help or f"run `bpc {args.command} --help` for the options"
+        sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(hint)}\n")
+        return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("usage", str(exc), hint))
     except OutputError as exc:       # any file bpc writes: the old one is untouched, no temp file is left
         hint = (f"nothing was replaced at {exc.path}; check the free space, the file-size limit (`ulimit -f`) "
                 "and the folder's permissions, or name another path")

@@ -569,7 +569,7 @@ def bound_text(hit: BoundHit) -> str:
     if bits:
         lines.append("  so far: " + ", ".join(bits) + f" in {st.get('seconds', 0):.2f} s")
     if e.hint:
-        lines.append(f"  help: {e.hint}")
+        lines.append(f"  help: {printable(e.hint)}")
     return "\n".join(lines)
 
 
@@ -691,8 +691,8 @@ def to_text(rep: Report, sources: Sources) -> str:
     if rep.reduced:
         summary.append("  note: counts are of the reduced automata (--reduce), not of the program as written")
     if bound is not None:
-        summary.append(f"  note: {bound['message']}")
-        summary.append(f"  help: {bound['help']}")
+        summary.append(f"  note: {printable(bound['message'])}")
+        summary.append(f"  help: {printable(bound['help'])}")
     if not rep.violations:
         summary.append("  no violations found" if r.complete else "  no violations in the explored part")
     else:
