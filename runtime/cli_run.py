@@ -22,6 +22,7 @@ expression error;
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import hashlib
 import io
@@ -31,9 +32,14 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
+
+from bpc.compiler.safeio import printable
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT = 0, 1, 2
+# --batch bound: every row of a batch is allocated when the batch starts (state, payloads, the model's
+# input), and the model's forward gains nothing per row beyond a few thousand rows
+MAX_BATCH = 65_536
 CSV_BASE = ["episode", "seed", "outcome", "events", "env_steps", "reward", "overrides", "violations"]
 
 
@@ -129,12 +135,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     """The body of `bpc run`; returns the exit code."""
     import gc
 
+    from bpc.compiler.safeio import OutputError
+
+    from .runfolder import FolderError
+
     was = gc.isenabled()
     gc.disable()            # building a large program makes millions of objects: see compiler/gcpause.py
     try:
         return _cmd_run(args, gc_was_enabled=was)
-    except RunUsageError as exc:
-        sys.stderr.write(f"bpc run: error: {exc}\n")
+    except (RunUsageError, FolderError) as exc:
+        sys.stderr.write(f"bpc run: error: {printable(str(exc), keep_newlines=True)}\n")
+        return EXIT_INPUT
+    except OutputError as exc:
+        sys.stderr.write(f"bpc run: error: {printable(str(exc))}" + (
+            f"; every episode recorded in {printable(args.out)} is intact: make room and continue with "
+            f"--resume --out {printable(args.out)}\n" if getattr(args, "out", None) else "\n"))
         return EXIT_INPUT
     finally:
         if was:
@@ -146,11 +161,13 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     from bpc.compiler.frontend import load
     from bpc.compiler.gcpause import freeze_built
     from bpc.compiler.lower import lower
+    from bpc.compiler.safeio import OutputError
 
     from .dnn import ModelError
     from .env import EnvNotFound, get_env
     from .executor import DEFAULT_MAX_EVENTS_PER_STEP
     from .plan import PlanError, build_plan
+    from .runfolder import model_digests, text_sha256
     from .runner import RunOptions, choose_engine, load_models, run_episodes
 
     sets = _sets(args.set)
@@ -192,6 +209,10 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     episodes = args.episodes if args.episodes is not None else (1 if standalone else 100)
     if episodes < 0 or args.seed < 0 or args.batch < 1:
         raise RunUsageError("--episodes and --seed must not be negative, --batch must be at least 1")
+    if args.batch > MAX_BATCH:
+        raise RunUsageError(f"--batch {args.batch} is too large: at most {MAX_BATCH:,} episodes are stepped "
+                            "together (every row is allocated up front, and a model forward is no faster per row "
+                            "beyond a few thousand); give a smaller --batch")
     max_events = args.max_events if args.max_events is not None else (10_000 if standalone else 1_000_000)
     per_step = args.max_events_per_step if args.max_events_per_step is not None else DEFAULT_MAX_EVENTS_PER_STEP
     if per_step < 0:
@@ -214,9 +235,15 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
               "batch": args.batch, "engine": choose_engine(plan, env, opts)}
     # the program, plan and tables live as long as the run: keep the GC off them, and on for the episodes
     freeze_built(enable=gc_was_enabled)
-    writer = RunWriter(Path(args.out), plan, config, episodes, args.resume) if args.out else None
-    if args.resume and writer is None:
+    if args.resume and not args.out:
         raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
+    writer = RunWriter(Path(args.out), plan, config, episodes, args.resume,
+                       sources={f: text_sha256(t) for f, t in checked.sources.items()},
+                       models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
+                                             for d in plan.dnns})) if args.out else None
+    if writer is not None and writer.repaired and not args.quiet:
+        for what in writer.repaired:
+            sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} (an interrupted write; recomputed)\n")
     start = writer.done if writer is not None else 0
     opts.start = start
     progress = Progress(episodes, start, quiet=args.quiet or (standalone and episodes == 1))
@@ -237,13 +264,23 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     if episodes == 0 and not args.quiet:
         sys.stderr.write("bpc run: --episodes 0: nothing to run\n")
     elif start >= episodes and not args.quiet and args.out:
-        sys.stderr.write(f"bpc run: all {episodes} episodes are already in {args.out}\n")
+        sys.stderr.write(f"bpc run: all {episodes} episodes are already in {printable(args.out)}\n")
     try:
-        run_episodes(plan, env, models, opts, on_result)
+        try:
+            run_episodes(plan, env, models, opts, on_result)
+        except MemoryError:
+            raise RunUsageError(f"out of memory with --batch {args.batch} after {agg.n} episodes; give a smaller "
+                                "--batch" + (f" (the folder is intact: continue with --resume --out "
+                                            f"{printable(args.out)})" if args.out else "")) from None
+        if writer is not None:
+            writer.finish()
     except KeyboardInterrupt:
         progress.close()
+        if writer is not None:
+            with contextlib.suppress(OutputError, KeyboardInterrupt):
+                writer.finish()
         sys.stderr.write(f"bpc run: interrupted after {agg.n} episodes" +
-                         (f"; continue with --resume --out {args.out}\n" if args.out else "\n"))
+                         (f"; continue with --resume --out {printable(args.out)}\n" if args.out else "\n"))
         return 130
     finally:
         if writer is not None:
@@ -252,6 +289,13 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     seconds = time.perf_counter() - t0
     _summary(agg, plan, seconds, agg.events - events_before, standalone and episodes == 1, args.out)
     return EXIT_VIOLATION if agg.failed else EXIT_OK
+
+
+def _model_path(given: str | None, plan: Any) -> Path | None:
+    """The model file a dnn was loaded from (for its digest in the manifest)."""
+    from .dnn import resolve_model_path
+
+    return resolve_model_path(given, plan.program.file) if isinstance(given, str) and given else None
 
 
 def _models(items: Sequence[str], plan: Any) -> dict[str, str]:
@@ -364,10 +408,25 @@ def _row(r: Any, plan: Any) -> dict[str, Any]:
     return row
 
 
-class RunWriter:
-    """episodes.csv, trace.jsonl and summary.json in one folder, kept current episode by episode."""
+def _row_bytes(row: dict[str, Any], columns: Sequence[str]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerow([row.get(c, "") for c in columns])
+    return buf.getvalue().encode("utf-8", "backslashreplace")
 
-    def __init__(self, out: Path, plan: Any, config: dict[str, Any], episodes: int, resume: bool) -> None:
+
+class RunWriter:
+    """episodes.csv, trace.jsonl, manifest.jsonl and summary.json in one locked folder (see runfolder.py).
+
+    Each finished episode is appended (trace lines, row, manifest line); summary.json is replaced every
+    SUMMARY_EVERY episodes, at least every second, and when the run ends: its final bytes depend on
+    the results only."""
+
+    SUMMARY_EVERY = 64
+
+    def __init__(self, out: Path, plan: Any, config: dict[str, Any], episodes: int, resume: bool, *,
+                 sources: dict[str, str] | None = None, models: dict[str, str | None] | None = None) -> None:
+        from .runfolder import Identity, RunFolder
+
         self.out = out
         self.plan = plan
         self.config = config
@@ -375,86 +434,39 @@ class RunWriter:
         self.agg = Aggregate(plan)
         self.columns = CSV_BASE + [f"override.{s}" for s in self.agg.sources] + \
             [f"violations.{s}" for s in self.agg.viol_sources] + ["hot", "message"]
-        out.mkdir(parents=True, exist_ok=True)
-        self.csv_path, self.trace_path, self.summary_path = out / "episodes.csv", out / "trace.jsonl", out / "summary.json"
-        self.done = 0
-        if resume:
-            self._resume()
-        else:
-            with open(self.csv_path, "w", newline="", encoding="utf-8") as f:
-                csv.writer(f, lineterminator="\n").writerow(self.columns)
-            if config["trace"]:
-                self.trace_path.write_text("", encoding="utf-8")
-            elif self.trace_path.exists():
-                self.trace_path.unlink()
-        self.csv: TextIO = open(self.csv_path, "a", newline="", encoding="utf-8")  # noqa: SIM115
-        self.trace: TextIO | None = open(self.trace_path, "a", encoding="utf-8") if config["trace"] else None  # noqa: SIM115
+        ident = Identity(config, sources or {}, models or {}, self.columns)
+        self.folder = RunFolder(out, ident, trace=bool(config["trace"]), resume=resume, episodes=episodes,
+                                on_row=self.agg.add)
+        self.repaired = self.folder.repaired
+        self.done = self.folder.done
+        self.last_summary = time.monotonic()
         self._summary()
-
-    def _resume(self) -> None:
-        if not self.summary_path.exists() or not self.csv_path.exists():
-            raise RunUsageError(f"--resume: no run to continue in {self.out} (summary.json or episodes.csv missing)")
-        try:
-            old = json.loads(self.summary_path.read_text(encoding="utf-8")).get("config", {})
-        except (OSError, ValueError) as exc:
-            raise RunUsageError(f"--resume: cannot read {self.summary_path}: {exc}") from None
-        from .executor import DEFAULT_MAX_EVENTS_PER_STEP
-
-        if "max_events_per_step" not in old and \
-                self.config.get("max_events_per_step") in (None, DEFAULT_MAX_EVENTS_PER_STEP):
-            old["max_events_per_step"] = self.config.get("max_events_per_step")   # a folder from before the bound
-        diff = sorted(k for k in set(old) | set(self.config) if old.get(k) != self.config.get(k))
-        if diff:
-            raise RunUsageError(f"--resume: the run in {self.out} was made with other settings ({', '.join(diff)}); "
-                                "run without --resume to start over")
-        text = self.csv_path.read_text(encoding="utf-8")
-        lines = text.splitlines(keepends=True)
-        good = [lines[0]] if lines and lines[0].rstrip("\n").split(",") == self.columns else []
-        if not good:
-            raise RunUsageError(f"--resume: {self.csv_path} does not have the expected columns")
-        for line in lines[1:]:
-            if not line.endswith("\n"):
-                break  # a row cut short by the interruption
-            row = next(csv.DictReader(io.StringIO(lines[0] + line)))
-            if int(row["episode"]) != len(good) - 1:
-                break
-            good.append(line)
-            self.agg.add(row)
-        self.done = len(good) - 1
-        self.csv_path.write_text("".join(good), encoding="utf-8")
-        if self.config["trace"]:
-            kept = []
-            if self.trace_path.exists():
-                for line in self.trace_path.read_text(encoding="utf-8").splitlines(keepends=True):
-                    if not line.endswith("\n"):
-                        break
-                    try:
-                        if int(json.loads(line)["episode"]) < self.done:
-                            kept.append(line)
-                    except (ValueError, KeyError):
-                        break
-            self.trace_path.write_text("".join(kept), encoding="utf-8")
 
     def write(self, r: Any) -> None:
         row = _row(r, self.plan)
-        if self.trace is not None and r.trace is not None:
-            self.trace.write("".join(json.dumps(line) + "\n" for line in r.trace))
-            self.trace.flush()
-        w = csv.writer(self.csv, lineterminator="\n")
-        w.writerow([row.get(c, "") for c in self.columns])
-        self.csv.flush()
+        trace = "".join(json.dumps(line) + "\n" for line in r.trace).encode() \
+            if self.config["trace"] and r.trace is not None else None
+        self.folder.append(_row_bytes(row, self.columns), trace if self.config["trace"] else None)
+        self.done = self.folder.done
         self.agg.add({k: str(v) for k, v in row.items()})
-        self._summary()
+        if self.done % self.SUMMARY_EVERY == 0 or time.monotonic() - self.last_summary >= 1.0:
+            self.folder.sync()
+            self._summary()
 
     def _summary(self) -> None:
-        tmp = self.summary_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(self.agg.to_json(self.config, self.episodes), indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, self.summary_path)
+        self.folder.write_summary((json.dumps(self.agg.to_json(self.config, self.episodes), indent=2)
+                                   + "\n").encode())
+        self.last_summary = time.monotonic()
+
+    def finish(self) -> None:
+        """The last summary.json (also after Ctrl-C): the one a complete run leaves."""
+        if not self.folder.broken:
+            self.folder.sync()
+            self._summary()
 
     def close(self) -> None:
-        self.csv.close()
-        if self.trace is not None:
-            self.trace.close()
+        """Close the files and release the lock (never raises)."""
+        self.folder.close()
 
 
 # ---------------------------------------------------------------- the terminal
@@ -499,10 +511,12 @@ def _print_events(r: Any) -> None:
 
     out = sys.stdout
     for i, ev in enumerate(r.triggered):
-        out.write(f"{i + 1:>6}  {show_event(ev.name, ev.p)}\n")
+        out.write(f"{i + 1:>6}  {printable(show_event(ev.name, ev.p))}\n")
 
 
 def _describe(outcome: str, message: str, events: int) -> str:
+    """How one episode ended, in words; program text in it (an assert's message) made terminal-safe."""
+    outcome, message = printable(outcome), printable(message)
     if outcome == "terminal":
         hot = f"; {message} (a liveness violation)" if message.startswith("terminated while hot") else ""
         return f"terminated after {events} events: nothing is requested{hot}"
@@ -519,7 +533,7 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         print(_describe(o, agg.last_message, agg.events))
         for s, c in agg.violations.items():
             if c:
-                print(f"violations (failed assertions, terminated while hot): {s} {c}")
+                print(f"violations (failed assertions, terminated while hot): {printable(s)} {c}")
         return
     try:
         from rich.console import Console
@@ -529,13 +543,13 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         return
     console = Console()
     # headings as lines of their own: a table's title wraps at the table's width (`file.bp: 10\nepisodes`)
-    console.print(f"{plan.program.file}: {agg.n} episode{'' if agg.n == 1 else 's'}", markup=False, soft_wrap=True)
+    console.print(f"{printable(plan.program.file)}: {agg.n} episode{'' if agg.n == 1 else 's'}", markup=False, soft_wrap=True)
     t = Table()
     t.add_column("outcome")
     t.add_column("episodes", justify="right")
     t.add_column("share", justify="right")
     for o, c in sorted(agg.outcomes.items(), key=lambda x: (-x[1], x[0])):
-        t.add_row(o, str(c), f"{c / max(agg.n, 1):.0%}")
+        t.add_row(printable(o), str(c), f"{c / max(agg.n, 1):.0%}")
     console.print(t)
     rows = [(s, c) for s, c in agg.overrides.items()]
     if rows:
@@ -545,7 +559,7 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         t2.add_column("overrides", justify="right")
         t2.add_column("per episode", justify="right")
         for s, c in rows:
-            t2.add_row(s, str(c), f"{c / max(agg.n, 1):.2f}")
+            t2.add_row(printable(s), str(c), f"{c / max(agg.n, 1):.2f}")
         console.print(t2)
     if any(agg.violations.values()):
         console.print("violations (failed assertions, terminated while hot)")
@@ -553,15 +567,15 @@ def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single:
         t3.add_column("scenario / property")
         t3.add_column("violations", justify="right")
         for s, c in agg.violations.items():
-            t3.add_row(s, str(c))
+            t3.add_row(printable(s), str(c))
         console.print(t3)
     if agg.first_failure is not None:          # what went wrong, without opening episodes.csv
         ep, outcome, message = agg.first_failure
         more = f" (and {agg.failed - 1} more failed episodes" + (", see episodes.csv)" if out else ")") \
             if agg.failed > 1 else ""
-        console.print(f"first failed episode {ep}, {outcome}{more}:", markup=False)
+        console.print(f"first failed episode {ep}, {printable(outcome)}{more}:", markup=False)
         for part in message.split("; "):
-            console.print(f"  {part}", markup=False, soft_wrap=True)
+            console.print(f"  {printable(part)}", markup=False, soft_wrap=True)
     speed = f", {seconds:.2f} s ({new_events / seconds:,.0f} events/s)" if new_events and seconds > 0 else ""
     console.print(f"{agg.events} events, {agg.env_steps} environment steps{speed}"
-                  + (f"; results in {out}" if out else ""), markup=False, soft_wrap=True)
+                  + (f"; results in {printable(out)}" if out else ""), markup=False, soft_wrap=True)
