@@ -342,6 +342,9 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
                 raise FolderError(f"--resume: {_show(csv_path)} ends after episode {j - 1}, but the manifest "
                                   f"records {total} finished episodes; {_START_OVER}")
             if digest(raw) != ch:
+                if len(raw) < cn and b"\n" not in raw and csv_r.pos >= csv_r.size():
+                    raise FolderError(f"--resume: {_show(csv_path)} ends in the middle of the row of episode {j} "
+                                      f"(line {j + 2}), which the manifest records as finished; {_START_OVER}")
                 raise FolderError(f"--resume: {_show(csv_path)} line {j + 2} (episode {j}) is not the row this run "
                                   f"wrote: `{csv_r.context(start)}`; {_START_OVER}")
             row = parse_row(ident.columns, raw, f"{_show(csv_path)} line {j + 2}")
@@ -353,13 +356,15 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
                 if trace_r is None:
                     raise FolderError(f"--resume: {_show(trace_path)} is missing, but the run has --trace and the "
                                       f"manifest records finished episodes; {_START_OVER}")
-                tstart = trace_r.pos
                 got = trace_r.read(tn)
+                lines_in = got.count(b"\n")
                 if digest(got) != th:
-                    what = "ends before them" if len(got) < tn and trace_r.pos >= trace_r.size() else \
-                        f"has other bytes there: `{trace_r.context(tstart)}`"
-                    raise FolderError(f"--resume: {_show(trace_path)}: the lines of episode {j} (from byte {tstart}) "
-                                      f"are not what this run wrote: the file {what}; {_START_OVER}")
+                    span = f"line {trace_r.line}" if lines_in <= 1 else f"lines {trace_r.line}-{trace_r.line + lines_in - 1}"
+                    what = "the file ends before them" if len(got) < tn and trace_r.pos >= trace_r.size() else \
+                        _first_bad_json(got, trace_r.line)
+                    raise FolderError(f"--resume: {_show(trace_path)} {span} (the events of episode {j}) are not what "
+                                      f"this run wrote{what}; {_START_OVER}")
+                trace_r.line += lines_in
                 v.trace_end = trace_r.pos
             v.csv_end = csv_r.pos
             v.manifest_end += len(line)
@@ -370,6 +375,17 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
             if r is not None:
                 r.close()
     return v
+
+
+def _first_bad_json(chunk: bytes, first_line: int) -> str:
+    """`: line N is not JSON (`...`)` for the first such line of a trace chunk, else ""."""
+    for k, line in enumerate(chunk.split(b"\n")[:-1]):
+        try:
+            json.loads(line)
+        except ValueError:
+            text = line.decode("utf-8", "replace")
+            return f": line {first_line + k} is not a JSON object (`{printable(text[:80])}`)"
+    return ""
 
 
 def _count_rest(j: int, lines: Iterator[tuple[int, bytes, bool]]) -> int:
