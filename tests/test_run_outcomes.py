@@ -146,23 +146,24 @@ def test_cli_livelock_is_a_failure_and_documented_in_the_summary(tmp_path: Path,
     assert cli(str(prog), "--env", "random", "--model", str(unsure_model), "--max-events-per-step", "-1") == 2
 
 
-def test_resume_reads_folders_written_before_the_bound_and_the_rename(tmp_path: Path, unsure_model: Path) -> None:
-    """A folder without `max_events_per_step` in its config (and `stalled` rows) still resumes."""
+def test_resume_refuses_folders_written_before_the_manifest(tmp_path: Path, unsure_model: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """A folder without manifest.jsonl (an older bpc's, with `stalled` rows) cannot be verified: exit 2, start over."""
     prog = tmp_path / "replay.bp"
     prog.write_text(REPLAY, encoding="utf-8")
     out = tmp_path / "out"
-    assert cli(str(prog), "--env", "random", "--model", str(unsure_model), "--episodes", "2", "--out", str(out),
-               "-q", "--max-events-per-step", "10000") == 1
-    sj = out / "summary.json"
-    s = json.loads(sj.read_text(encoding="utf-8"))
-    del s["config"]["max_events_per_step"]
-    sj.write_text(json.dumps(s), encoding="utf-8")
+    args = [str(prog), "--env", "random", "--model", str(unsure_model), "--episodes", "2", "--out", str(out), "-q"]
+    assert cli(*args, "--max-events-per-step", "100") == 1
+    (out / "manifest.jsonl").unlink()
     csv_path = out / "episodes.csv"
     lines = csv_path.read_text(encoding="utf-8").splitlines(keepends=True)
     csv_path.write_text(lines[0] + lines[1].replace("livelock", "stalled"), encoding="utf-8")
-    assert cli(str(prog), "--env", "random", "--model", str(unsure_model), "--episodes", "2", "--out", str(out),
-               "-q", "--resume") == 1
-    assert json.loads(sj.read_text(encoding="utf-8"))["outcomes"] == {"livelock": 1, "stall": 1}
+    capsys.readouterr()
+    assert cli(*args, "--max-events-per-step", "100", "--resume") == 2
+    err = capsys.readouterr().err
+    assert "has episodes.csv but no manifest.jsonl" in err and "run without --resume to start over" in err
+    assert cli(*args, "--max-events-per-step", "100") == 1
+    assert json.loads((out / "summary.json").read_text(encoding="utf-8"))["outcomes"] == {"livelock": 2}
 
 
 # ---------------------------------------------------------------- stall
