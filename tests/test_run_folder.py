@@ -138,6 +138,10 @@ def _cut_last_manifest_line(folder: Path) -> None:
     p.write_bytes(data[:-20])
 
 
+def _overwrite(path: Path, data: bytes) -> None:
+    path.write_bytes(data)
+
+
 def _stale_temp(folder: Path) -> None:
     (folder / ".summary.json.99999.deadbeef.tmp").write_text("{", encoding="utf-8")
 
@@ -159,7 +163,7 @@ REPAIRED: dict[str, Callable[[Path], None]] = {
     "the last 5 episodes removed everywhere": _drop_last_episodes(5),
     "every episode removed everywhere": _drop_last_episodes(30),
     "summary.json deleted": _unlink("summary.json"),
-    "summary.json edited": lambda folder: (folder / "summary.json").write_text('{"episodes_done": 99}'),
+    "summary.json edited": lambda folder: _overwrite(folder / "summary.json", b'{"episodes_done": 99}'),
     "a stale temp file of a killed run": _stale_temp,
 }
 
