@@ -242,7 +242,7 @@ class _Reader:
         self.line = 1
 
     def read(self, n: int) -> bytes:
-        data = self.fh.read(n)
+        data = self.fh.read(max(0, min(n, self.size() - self.pos)))     # a forged length allocates nothing
         self.pos += len(data)
         return data
 
@@ -261,9 +261,9 @@ class _Reader:
 
 @dataclass
 class Verified:
-    """What --resume found: the finished episodes (their rows, in order) and where each file's verified part ends."""
+    """What --resume found: how many finished episodes, and where each file's verified part ends."""
 
-    rows: list[dict[str, str]] = field(default_factory=list)
+    count: int = 0
     csv_end: int = 0
     trace_end: int = 0
     manifest_end: int = 0
@@ -320,9 +320,9 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
     try:
         for n, line, complete in lines:
             if not complete:
-                v.repaired.append(f"{MANIFEST}: a cut line after episode {len(v.rows) - 1} dropped")
+                v.repaired.append(f"{MANIFEST}: a cut line after episode {v.count - 1} dropped")
                 break
-            j = len(v.rows)
+            j = v.count
             entry = _entry(line, j, v.chain, trace)
             if entry is None:
                 raise FolderError(f"--resume: {_show(man)} line {n} (episode {j}) is damaged or was edited; "
@@ -368,7 +368,7 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
                 v.trace_end = trace_r.pos
             v.csv_end = csv_r.pos
             v.manifest_end += len(line)
-            v.rows.append(row)
+            v.count += 1
             on_row(row)
     finally:
         for r in (csv_r, trace_r):
@@ -461,6 +461,9 @@ class RunFolder:
         self.fds: dict[str, int] = {}
         self.broken = False
         self.repaired: list[str] = []
+        if resume and not out.is_dir():
+            raise FolderError(f"--resume: {_show(out)} has no run to continue (there is no such folder); "
+                              "run without --resume to start one")
         prepare_folder(out)
         self.lock = FolderLock(out)
         try:
@@ -507,7 +510,7 @@ class RunFolder:
 
     def _resume(self, episodes: int, on_row: Callable[[dict[str, str]], None]) -> None:
         v = verify(self.out, self.ident, self.trace, episodes, on_row)
-        self.chain, self.done = v.chain, len(v.rows)
+        self.chain, self.done = v.chain, v.count
         self.repaired = list(v.repaired)
         csv_path, trace_path, man = self.out / CSV_NAME, self.out / TRACE_NAME, self.out / MANIFEST
         if not csv_path.is_file() or _head(csv_path, len(self.header_bytes)) != self.header_bytes:
