@@ -72,7 +72,10 @@ def choose_engine(plan: Plan, env: EnvEntry | None, opts: RunOptions) -> str:
 
 def run_episodes(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: RunOptions,
                  on_result: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeResult]:
-    """Run episodes ``opts.start .. opts.episodes - 1``; ``on_result`` sees each one, in episode order."""
+    """Run episodes ``opts.start .. opts.episodes - 1``; ``on_result`` sees each one, in episode order.
+
+    Returns the results only without ``on_result`` (a caller that streams them, like `bpc run`, must not
+    have every episode and its trace kept in memory: ``--episodes`` may be in the millions)."""
     engine = choose_engine(plan, env, opts)
     results: list[EpisodeResult] = []
     pending: dict[int, EpisodeResult] = {}
@@ -82,9 +85,10 @@ def run_episodes(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: 
         pending[r.episode] = r
         while nxt[0] in pending:
             done = pending.pop(nxt[0])
-            results.append(done)
             if on_result is not None:
                 on_result(done)
+            else:
+                results.append(done)
             nxt[0] += 1
 
     if engine == "batch":
