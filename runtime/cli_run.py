@@ -237,10 +237,13 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     freeze_built(enable=gc_was_enabled)
     if args.resume and not args.out:
         raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
-    writer = RunWriter(Path(args.out), plan, config, episodes, args.resume,
-                       sources={f: text_sha256(t) for f, t in checked.sources.items()},
-                       models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
-                                             for d in plan.dnns})) if args.out else None
+    try:
+        writer = RunWriter(Path(args.out), plan, config, episodes, args.resume,
+                           sources={f: text_sha256(t) for f, t in checked.sources.items()},
+                           models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
+                                                 for d in plan.dnns})) if args.out else None
+    except OutputError as exc:      # before the first episode: nothing new was recorded
+        raise RunUsageError(f"{exc}; make room and run the command again") from None
     if writer is not None and writer.repaired and not args.quiet:
         for what in writer.repaired:
             sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} (an interrupted write; recomputed)\n")

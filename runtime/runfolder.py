@@ -123,7 +123,7 @@ class FolderLock:
     def __init__(self, out: Path) -> None:
         self.path = out / LOCK_NAME
         try:
-            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
         except OSError as exc:
             raise FolderError(f"cannot use {_show(out)} as the --out folder: {os_reason(exc)}") from None
         import fcntl
@@ -208,8 +208,9 @@ def identity_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     return out
 
 
-def parse_row(columns: Sequence[str], raw: bytes, where: str) -> dict[str, str]:
+def parse_row(columns: Sequence[str], raw: bytes, path: str, line: int) -> dict[str, str]:
     """One verified CSV row as a dict; any field that is not what bpc writes is a FolderError."""
+    where = f"{path} line {line}"
     try:
         values = next(csv.reader(io.StringIO(raw.decode("utf-8"))))
     except (UnicodeDecodeError, StopIteration, csv.Error):
@@ -317,6 +318,7 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
         csv_problem = f"does not start with this run's columns (`{csv_r.context(0)}`)"
     trace_r = _Reader(trace_path) if trace and trace_path.is_file() else None
     v.csv_end = len(header)
+    csv_shown = _show(csv_path)
     try:
         for n, line, complete in lines:
             if not complete:
@@ -347,7 +349,7 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
                                       f"(line {j + 2}), which the manifest records as finished; {_START_OVER}")
                 raise FolderError(f"--resume: {_show(csv_path)} line {j + 2} (episode {j}) is not the row this run "
                                   f"wrote: `{csv_r.context(start)}`; {_START_OVER}")
-            row = parse_row(ident.columns, raw, f"{_show(csv_path)} line {j + 2}")
+            row = parse_row(ident.columns, raw, csv_shown, j + 2)
             if row["episode"] != str(j):
                 raise FolderError(f"--resume: {_show(csv_path)} line {j + 2} is episode {printable(row['episode'])}, "
                                   f"expected {j}; {_START_OVER}")

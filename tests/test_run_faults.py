@@ -153,6 +153,10 @@ def test_a_file_size_limit_mid_run_is_exit_2_and_the_folder_resumes(
     assert "Traceback" not in text
     assert main(argv(prog, out, "--resume")) == rc
     assert snapshot(out) == snapshot(ref_dir)
+    tiny, err2 = tmp_path / "tiny", tmp_path / "stderr2.txt"     # the manifest's first line does not fit
+    assert outcome(_wait(child(argv(prog, tiny), fsize=300, stderr=err2))) == ("exit", 2)
+    assert f"cannot write {tiny / 'manifest.jsonl'}: File too large (EFBIG); make room and run the command again" \
+        in err2.read_text(encoding="utf-8")
 
 
 def _rss_kib(pid: int) -> int:
