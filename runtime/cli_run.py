@@ -148,12 +148,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         return EXIT_INPUT
     except OutputError as exc:
         sys.stderr.write(f"bpc run: error: {printable(str(exc))}" + (
-            f"; every episode recorded in {printable(args.out)} is intact: make room and continue with "
+            f"; every episode recorded in {printable(args.out)} is intact: {_room(exc)} and continue with "
             f"--resume --out {printable(args.out)}\n" if getattr(args, "out", None) else "\n"))
         return EXIT_INPUT
     finally:
         if was:
             gc.enable()
+
+
+def _room(exc: Exception) -> str:
+    """What to do about a write error: a full disk or a size limit wants room, anything else a fix."""
+    full = any(code in str(exc) for code in ("ENOSPC", "EFBIG", "EDQUOT"))
+    return "make room" if full else "fix that"
 
 
 def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
@@ -243,7 +249,7 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
                            models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
                                                  for d in plan.dnns})) if args.out else None
     except OutputError as exc:      # before the first episode: nothing new was recorded
-        raise RunUsageError(f"{exc}; make room and run the command again") from None
+        raise RunUsageError(f"{exc}; {_room(exc)} and run the command again") from None
     if writer is not None and writer.repaired and not args.quiet:
         for what in writer.repaired:
             sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} (an interrupted write; recomputed)\n")

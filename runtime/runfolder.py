@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from bpc.compiler.safeio import OutputError, atomic_open, atomic_write_bytes, os_reason, printable
+from bpc.compiler.safeio import OutputError, atomic_open, os_reason, printable
 
 FORMAT = "bpc-run/1"
 MANIFEST, CSV_NAME, TRACE_NAME, SUMMARY_NAME, LOCK_NAME = \
@@ -125,7 +125,8 @@ class FolderLock:
         try:
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
         except OSError as exc:
-            raise FolderError(f"cannot use {_show(out)} as the --out folder: {os_reason(exc)}") from None
+            raise FolderError(f"cannot use {_show(self.path)} as the lock of the --out folder: {os_reason(exc)}") \
+                from None
         import fcntl
 
         try:
@@ -285,7 +286,7 @@ def verify(out: Path, ident: Identity, trace: bool, episodes: int,
 
     `on_row` sees each verified row in order (the totals are built from these, never from unchecked
     bytes).  Bytes after the last recorded episode (a kill's incomplete tail) are left for
-    :func:`cut_back` to drop."""
+    :meth:`RunFolder._resume` to drop."""
     man, csv_path, trace_path = out / MANIFEST, out / CSV_NAME, out / TRACE_NAME
     if not man.is_file():
         what = "no run to continue" if not csv_path.exists() else \
@@ -511,7 +512,11 @@ class RunFolder:
                 raise OutputError(trace_path, os_reason(exc)) from None
 
     def _resume(self, episodes: int, on_row: Callable[[dict[str, str]], None]) -> None:
-        v = verify(self.out, self.ident, self.trace, episodes, on_row)
+        try:
+            v = verify(self.out, self.ident, self.trace, episodes, on_row)
+        except OSError as exc:
+            raise FolderError(f"--resume: cannot read {printable(str(exc.filename or self.out))}: "
+                              f"{os_reason(exc)}") from None
         self.chain, self.done = v.chain, v.count
         self.repaired = list(v.repaired)
         csv_path, trace_path, man = self.out / CSV_NAME, self.out / TRACE_NAME, self.out / MANIFEST
@@ -608,6 +613,6 @@ def model_digests(paths: Mapping[str, Path | None]) -> dict[str, str | None]:
     return out
 
 
-__all__ = ["FORMAT", "FolderError", "FolderLock", "Identity", "RunFolder", "atomic_write_bytes", "digest",
+__all__ = ["FORMAT", "FolderError", "FolderLock", "Identity", "RunFolder", "digest",
            "entry_line", "identity_diff", "model_digests", "parse_row", "prepare_folder", "text_sha256",
            "verify"]
