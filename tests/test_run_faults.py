@@ -12,6 +12,7 @@ kills take seconds, not minutes of interpreter start-ups.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import random
 import resource
@@ -177,3 +178,33 @@ def test_an_absurd_episode_count_allocates_nothing_up_front(ref: tuple[Path, Pat
     finally:
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
+
+
+def test_ctrl_c_on_a_real_process_leaves_a_current_summary_and_resumes(
+        ref: tuple[Path, Path, int], tmp_path: Path) -> None:
+    """A `python -m bpc run` of its own (no fork): SIGINT once 40 rows are in, exit 130 with the advice, a
+    summary that counts every recorded row, and --resume to more episodes gives an uninterrupted run's bytes."""
+    import subprocess
+
+    prog = ref[0]
+    out = tmp_path / "int"
+    proc = subprocess.Popen([sys.executable, "-m", "bpc", *argv(prog, out, episodes=10**6)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while (not (out / "episodes.csv").exists()
+               or (out / "episodes.csv").read_bytes().count(b"\n") < 41) and proc.poll() is None:
+            assert time.monotonic() < deadline, "no rows appeared"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and f"continue with --resume --out {out}" in err, err
+    done = json.loads((out / "summary.json").read_text(encoding="utf-8"))["episodes_done"]
+    assert done >= 40 and done == len((out / "manifest.jsonl").read_bytes().splitlines()) - 1
+    n = done + 20
+    assert main(argv(prog, tmp_path / "whole", episodes=n)) == main(argv(prog, out, "--resume", episodes=n))
+    assert snapshot(out) == snapshot(tmp_path / "whole")
