@@ -189,18 +189,21 @@ def _values(v: Any) -> str:
 
 def identity_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     """What differs between a manifest's header and this run's, in words."""
+    def as_dict(v: Any) -> Mapping[str, Any]:
+        return v if isinstance(v, dict) else {}          # a forged header of another shape differs everywhere
+
     out: list[str] = []
-    oc, nc = old.get("config", {}), new["config"]
+    oc, nc = as_dict(old.get("config")), new["config"]
     for k in sorted(set(oc) | set(nc)):
         if k == "sha256" or oc.get(k) == nc.get(k):
             continue
         out.append(f"{k}: the run has {_values(oc.get(k))}, now {_values(nc.get(k))}")
-    os_, ns = old.get("sources", {}), new["sources"]
+    os_, ns = as_dict(old.get("sources")), new["sources"]
     changed = [f for f in sorted(set(os_) | set(ns)) if os_.get(f) != ns.get(f)]
     for f in changed:
         what = "is new" if f not in os_ else "is no longer read" if f not in ns else "changed"
         out.append(f"source {printable(f)} {what}")
-    om, nm = old.get("models", {}), new["models"]
+    om, nm = as_dict(old.get("models")), new["models"]
     for d in sorted(set(om) | set(nm)):
         if om.get(d) != nm.get(d):
             out.append(f"the model file of dnn `{printable(d)}` changed")

@@ -400,3 +400,41 @@ def test_program_and_environment_text_reaches_the_terminal_escaped(
     prog2.write_text("event Go\nscenario S { request Go }\n", encoding="utf-8")
     assert main(["run", str(prog2)]) == 0                                          # the event listing
     assert "     1  Go\nterminated after 1 events" in capsys.readouterr().out
+
+
+def test_random_damage_is_repaired_or_refused_never_trusted(ref: tuple[Path, Path, int], tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """40 seeded random damages (a byte changed, bytes removed or inserted, a file cut) anywhere in the folder:
+    each resume gives the uninterrupted bytes or exit 2 with the folder unchanged; never another exit."""
+    import random
+
+    prog, ref_dir, rc = ref
+    rng = random.Random(7)
+    outcomes = {"repaired": 0, "refused": 0}
+    for k in range(40):
+        folder = tmp_path / f"d{k}"
+        shutil.copytree(ref_dir, folder)
+        target = folder / rng.choice(FILES)
+        data = bytearray(target.read_bytes())
+        at = rng.randrange(len(data))
+        kind = rng.choice(("flip", "remove", "insert", "cut"))
+        if kind == "flip":
+            data[at] = (data[at] + rng.randrange(1, 256)) % 256
+        elif kind == "remove":
+            del data[at:at + rng.randint(1, 40)]
+        elif kind == "insert":
+            data[at:at] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 40)))
+        else:
+            del data[at:]
+        target.write_bytes(bytes(data))
+        before = snapshot(folder)
+        got = run(prog, folder, "--resume")
+        where = f"{kind} at byte {at} of {target.name}"
+        if got == 2:
+            outcomes["refused"] += 1
+            assert snapshot(folder) == before, where
+            assert "run without --resume to start over" in capsys.readouterr().err, where
+        else:
+            outcomes["repaired"] += 1
+            assert got == rc and snapshot(folder) == snapshot(ref_dir), where
+    assert outcomes["repaired"] and outcomes["refused"]         # both kinds were drawn
