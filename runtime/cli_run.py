@@ -8,15 +8,18 @@ it needs an environment (``--env NAME``, default: the program's ``environment`` 
 Files in ``--out DIR``, each brought up to date as every episode ends (in episode order):
 ``episodes.csv`` (one row per episode), ``summary.json`` (the totals and the run's configuration),
 ``trace.jsonl`` (with ``--trace``: one line per triggered event, with its payload, the DNN's own
-choice and which rules changed it).  ``--resume`` continues an interrupted run in the same folder.
-Nothing in them depends on time, so the same command gives the same bytes.
+choice and which rules changed it), ``manifest.jsonl`` (what the results depend on and a digest per
+episode) and ``.lock`` (held while a run writes the folder); :mod:`.runfolder` says what a folder is.
+``--resume`` verifies the folder and continues an interrupted run in it.  Nothing in them depends
+on time, so the same command gives the same bytes.
 
 Exit codes: 0 every episode ended normally; 1 some episode deadlocked, produced a blocked
 modification, got NaN or an output outside its declared domain from a model (``model-error``),
 stalled (``stall``), livelocked (``livelock``: ``--max-events-per-step`` events without an
 environment step), assigned a local outside its domain (``range``), failed an assertion or hit an
 expression error;
-2 usage or input error (bad .bp file, bad model file, unknown environment).
+2 usage or input error (bad .bp file, bad model file, unknown environment, an --out folder that is
+locked, cannot be written or does not verify on --resume).
 """
 
 from __future__ import annotations
@@ -72,7 +75,8 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="end an episode as `livelock` after N events without an environment step "
                    "(default 10000; 0: no bound)")
     r.add_argument("--resume", action="store_true", help="continue the run recorded in --out")
-    r.add_argument("--batch", type=int, default=64, metavar="N", help="episodes stepped together (default 64)")
+    r.add_argument("--batch", type=int, default=64, metavar="N",
+                   help="episodes stepped together (default 64, at most 65536)")
     r.add_argument("--engine", choices=("auto", "scalar", "batch"), default="auto",
                    help="auto: batched with an environment, else one episode at a time")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress and no event listing")
