@@ -256,7 +256,8 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
         raise RunUsageError(f"{exc}; {_room(exc)} and run the command again") from None
     if writer is not None and writer.repaired and not args.quiet:
         for what in writer.repaired:
-            sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} (left by an interrupted run; those episodes run again)\n")
+            sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} "
+                             "(left by an interrupted run; those episodes run again)\n")
     start = writer.done if writer is not None else 0
     opts.start = start
     progress = Progress(episodes, start, quiet=args.quiet or (standalone and episodes == 1))
