@@ -41,9 +41,9 @@ def settings(program: Path) -> list[tuple[str, list[str]]]:
     return out
 
 
-def run_all(quiet: bool) -> dict[str, dict[str, str]]:
+def run_all(quiet: bool, only: str | None = None) -> dict[str, dict[str, str]]:
     results: dict[str, dict[str, str]] = {}
-    programs = sorted(p for p in (ROOT / "rules").rglob("*.bp"))
+    programs = sorted(p for p in (ROOT / "rules").rglob("*.bp") if only is None or only in p.as_posix())
     with tempfile.TemporaryDirectory(prefix="bpc-baseline-") as tmp:
         for program in programs:
             rel = program.relative_to(ROOT).as_posix()
@@ -65,8 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--record", action="store_true", help="rewrite the record with this checkout's outputs")
     ap.add_argument("-q", "--quiet", action="store_true")
+    ap.add_argument("--only", metavar="TEXT", help="only programs whose path contains TEXT (compared with the record's)")
     args = ap.parse_args(argv)
-    results = run_all(args.quiet)
+    results = run_all(args.quiet, args.only)
+    if args.record and args.only:
+        print("--record rewrites the whole record: give it without --only", file=sys.stderr)
+        return 2
     if args.record:
         RECORD.parent.mkdir(parents=True, exist_ok=True)
         RECORD.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n", encoding="utf-8")
@@ -76,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no record at {RECORD}; make one with --record", file=sys.stderr)
         return 2
     old = json.loads(RECORD.read_text(encoding="utf-8"))
+    if args.only:
+        old = {k: v for k, v in old.items() if args.only in k.split()[0]}
     bad = 0
     for key in sorted(set(old) | set(results)):
         a, b = old.get(key), results.get(key)
