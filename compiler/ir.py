@@ -54,6 +54,8 @@ class Local:
 class Op:
     op: str                      # binary/unary operators, `if`, and builtin function names
     args: tuple[IExpr, ...]
+    #: where the operator stands in the source (expression errors name it); never part of equality
+    span: Span | None = field(default=None, compare=False, repr=False)
 
     def __str__(self) -> str:
         if self.op == "if":
@@ -209,7 +211,7 @@ class AState:
     request_span: Span | None = None
     block_span: Span | None = None
     carries: tuple[tuple[str, str], ...] = ()  # (binder, event): data events read here, bound at an earlier sync
-    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range"
+    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range" | "expression-error"
 
 
 @dataclass(frozen=True)
