@@ -121,11 +121,11 @@ def _compile(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
         raise CompileError([error("unsupported", "vector indices must be constants", e.index.span,
                                   help="index with a number, a `const` or a parameter")])
     if isinstance(e, A.Call):
-        return Op(e.func, tuple(_compile(a, ctx) for a in e.args))
+        return Op(e.func, tuple(_compile(a, ctx) for a in e.args), e.span)
     if isinstance(e, A.Unary):
-        return Op("not" if e.op == "not" else "neg", (_compile(e.operand, ctx),))
+        return Op("not" if e.op == "not" else "neg", (_compile(e.operand, ctx),), e.span)
     if isinstance(e, A.BinOp):
-        return Op(e.op, (_compile(e.left, ctx), _compile(e.right, ctx)))
+        return Op(e.op, (_compile(e.left, ctx), _compile(e.right, ctx)), e.span)
     if isinstance(e, A.Is):
         var = e.value.id if isinstance(e.value, A.Name) else "e"
         ms = compile_patterns((e.pattern,), ctx, var)
@@ -142,7 +142,7 @@ def _retarget(e: IExpr, var: str) -> IExpr:
     if isinstance(e, IsMatch):
         return Op("is@" + var, (e,))
     if isinstance(e, Op):
-        return Op(e.op, tuple(_retarget(a, var) for a in e.args))
+        return Op(e.op, tuple(_retarget(a, var) for a in e.args), e.span)
     return e
 
 
@@ -175,8 +175,8 @@ def simplify(e: IExpr) -> IExpr:
                 return Lit(apply_call(e.op, vals, Span("<ir>", 0, 0, 0, 0)))
             return Lit(apply_binop(e.op, vals[0], vals[1], Span("<ir>", 0, 0, 0, 0)))
         except (FoldError, TypeError, ZeroDivisionError):
-            return Op(e.op, args)
-    return Op(e.op, args)
+            return Op(e.op, args, e.span)
+    return Op(e.op, args, e.span)
 
 
 def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard: A.Expr | None = None,
@@ -244,7 +244,7 @@ def _rename(x: IExpr, old: str, new: str) -> IExpr:
         op = x.op
         if op == "is@" + old:
             op = "is@" + new
-        return Op(op, tuple(_rename(a, old, new) for a in x.args))
+        return Op(op, tuple(_rename(a, old, new) for a in x.args), x.span)
     return x
 
 

@@ -65,6 +65,8 @@ from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
 RANGE = "#range"            # key of the marker that makes a lowered state a range violation
+EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
+EXP_LIMIT = Fraction(70978, 100)   # `exp` of a number above this overflows (a double ends near 709.78)
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -132,7 +134,7 @@ def _rename_event(x: IExpr, binder: str) -> IExpr:
     if isinstance(x, EvField):
         return EvField(x.field, x.index, binder) if x.var == "e" else x
     if isinstance(x, Op):
-        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args))
+        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args), x.span)
     return x
 
 
@@ -486,7 +488,7 @@ def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple
             if isinstance(v, tuple) and decidable(m, dict(v[1])):
                 return Lit(concrete_in(m, v[0], dict(v[1])))
             return x  # needs the kept event's real fields: a run-time test
-        return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args))
+        return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args), x.span)
     return x
 
 
@@ -496,6 +498,92 @@ def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
     if b is None:
         return a
     return simplify(Op("and", (a, b)))
+
+
+# ---------------------------------------------------------------- partial operations (expression errors)
+
+def failure_message(what: str, op: str, span: Span | None) -> str:
+    """The text of an expression error, the same in the checker and both engines."""
+    return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
+
+
+def _conditions(x: Op) -> list[tuple[IExpr, str]]:
+    """When the partial operation ``x`` fails, given its arguments evaluated (LANGUAGE.md: partial
+    operators): conditions over its arguments and what the message says."""
+    op, args = x.op, x.args
+    if op in ("/", "%") and len(args) == 2:
+        return [(Op("==", (args[1], Lit(0))), "division by zero" if op == "/" else "modulo by zero")]
+    if op == "log" and len(args) == 1:
+        return [(Op("<=", (args[0], Lit(0))), "`log` of a number that is not positive")]
+    if op == "exp" and len(args) == 1:
+        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {show(EXP_LIMIT)} (the result "
+                 "overflows)")]
+    if op == "**" and len(args) == 2:
+        a, b = args
+        zero = "zero to a negative power"
+        neg = "a negative number to a power that is not an integer"
+        if isinstance(b, Lit) and isinstance(b.value, int | Fraction) and not isinstance(b.value, bool):
+            c = Fraction(b.value)
+            out: list[tuple[IExpr, str]] = []
+            if c < 0:
+                out.append((Op("==", (a, Lit(0))), zero))
+            if c.denominator != 1:
+                out.append((Op("<", (a, Lit(0))), neg))
+            return out
+        return [(Op("and", (Op("==", (a, Lit(0))), Op("<", (b, Lit(0))))), zero),
+                (Op("and", (Op("<", (a, Lit(0))), Op("!=", (Op("%", (b, Lit(1))), Lit(0))))), neg)]
+    return []
+
+
+def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
+    """The ways evaluating ``x`` can fail, in evaluation order: (condition, message) per partial
+    operation, the condition including where the operation is reached at all (``a and b`` evaluates
+    ``b`` only where ``a`` holds; ``if`` one branch).  Each condition may itself be evaluated only
+    where the earlier ones are false (it may contain the earlier operations).  Conditions that
+    simplify to false are dropped, so `x / 2` costs nothing."""
+    out: list[tuple[IExpr, str, Span | None]] = []
+
+    def walk(e: IExpr, reach: IExpr | None) -> None:
+        if not isinstance(e, Op) or e.op.startswith("is@"):
+            return
+        a = e.args
+        if e.op == "and" and len(a) >= 2:
+            r = reach
+            for arg in a:
+                walk(arg, r)
+                r = _and(r, arg)
+            return
+        if e.op == "or" and len(a) >= 2:
+            r = reach
+            for arg in a:
+                walk(arg, r)
+                r = _and(r, simplify(Op("not", (arg,))))
+            return
+        if e.op == "if" and len(a) == 3:
+            walk(a[0], reach)
+            walk(a[1], _and(reach, a[0]))
+            walk(a[2], _and(reach, simplify(Op("not", (a[0],)))))
+            return
+        for arg in a:
+            walk(arg, reach)
+        for cond, what in _conditions(e):
+            c = simplify(cond)
+            if isinstance(c, Lit) and not c.value:
+                continue
+            c2 = _and(reach, c)
+            assert c2 is not None
+            if isinstance(c2, Lit) and not c2.value:
+                continue
+            out.append((c2, failure_message(what, e.op, e.span), e.span))
+
+    if x is not None:
+        walk(x, None)
+    return out
+
+
+def may_fail(x: IExpr | None) -> bool:
+    """Whether evaluating ``x`` may raise an expression error (some failure is not ruled out by folding)."""
+    return bool(failures(x))
 
 
 def _reads_real_local(x: IExpr | None) -> bool:
@@ -678,6 +766,57 @@ class Machine:
             self.work.append((self.keys[k], pc, k[1]))
         return self.keys[k]
 
+    def error_key(self, pc: int, message: str, span: Span | None) -> int:
+        """The error state for an expression that fails at instruction ``pc`` (``message`` says which
+        operation, ``span`` where it stands): a violation of kind `expression-error`."""
+        k = (pc, ((EXPR, (message, span)),))
+        if k not in self.keys:
+            self._grow()
+            self.keys[k] = len(self.states)
+            self.states.append(None)
+            self.work.append((self.keys[k], pc, k[1]))
+        return self.keys[k]
+
+    def _fail_paths(self, pc: int, x: IExpr | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
+                    ) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """A branch to an expression-error state for each way evaluating ``x`` can fail (a guarded one
+        over the payload, a `Require` one over untracked locals, a direct one when it always fails);
+        the guard and steps of the path where it does not fail, None when there is none."""
+        for cond, msg, span in failures(x):
+            key = self.error_key(pc, msg, span)
+            if isinstance(cond, Lit):
+                out.append((guard, steps, key))
+                return None
+            if event_only(cond):
+                out.append((_and(guard, cond), steps, key))
+                guard = _and(guard, simplify(Op("not", (cond,))))
+                if isinstance(guard, Lit) and not guard.value:
+                    return None
+            else:
+                out.append((guard, steps + (Require(cond, True),), key))
+                steps = steps + (Require(cond, False),)
+        return guard, steps
+
+    def _sync_failures(self, pc: int, env: dict[str, object], binder: str | None,
+                       event: tuple[str, dict[str, Value]] | None) -> list[IExpr]:
+        """The payload expressions a sync point computes on entry (its requests' computed fields), with
+        this path's values substituted: reaching the sync point evaluates them."""
+        spec = self.code[pc].a
+        if not isinstance(spec, SyncSpec):
+            return []
+        ck = self.ctx.checked
+        out = []
+        for r in spec.requests:
+            if r.name not in ck.events:
+                continue
+            got = self._pargs.get(id(r))
+            if got is None:
+                from .lower import pattern_args
+
+                got = self._pargs[id(r)] = pattern_args(r, ck.events[r.name], self.ctx)
+            out.extend(subst(e, env, binder, event) for _, e in got[1])
+        return out
+
     def _grow(self) -> None:
         """Called before each new local state: the bounds of the lowering."""
         n = len(self.keys)
@@ -732,6 +871,11 @@ class Machine:
     # -- one state
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
+        if EXPR in env:
+            msg, at = env[EXPR]  # type: ignore[misc]
+            at = at or ins.span or self.decl.span
+            where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
+            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind="expression-error")
         if RANGE in env:
             marker = env[RANGE]
             assert isinstance(marker, tuple)
@@ -761,6 +905,12 @@ class Machine:
                 if any(_covers(e.match, m) for e in edges if not e.may_skip):
                     continue  # an earlier clause always takes these events first
                 for case in cases:
+                    ok: IExpr | None = None      # the clause's guard fails: an edge to the error, first
+                    for cond, msg, span in failures(case.guard):
+                        err = _and(ok, cond)
+                        edges.append(Edge(Match(case.event, case.fixed, case.excepts, err),
+                                          (Branch(self.error_key(pc, msg, span)),), cl.span, may_skip, None))
+                        ok = _and(ok, simplify(Op("not", (cond,))))
                     outs: Out = []
                     self._run(cl.cont, dict(env), cl.binder, case, None, (), outs, 0)
                     by_guard: dict[IExpr | None, list[Branch]] = {}
@@ -1035,6 +1185,12 @@ class Machine:
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
             if ins.kind in ("sync", "end"):
+                if ins.kind == "sync" and case is not None:
+                    for x in self._sync_failures(pc, env, binder, event):
+                        got = self._fail_paths(pc, x, guard, steps, out)
+                        if got is None:
+                            return
+                        guard, steps = got
                 out.append((guard, steps, self.key(pc, env, binder, case)))
                 return
             if ins.kind == "jump":
@@ -1052,6 +1208,10 @@ class Machine:
             if ins.kind == "assign":
                 name = str(ins.a)
                 val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
+                got = self._fail_paths(pc, val, guard, steps, out)
+                if got is None:
+                    return
+                guard, steps = got
                 t = self.ctx.locals.get(name)
                 if t is None or not is_finite(t):
                     env[name] = UNKNOWN
@@ -1109,6 +1269,10 @@ class Machine:
                 continue
             if ins.kind in ("branch", "assert"):
                 test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
+                got = self._fail_paths(pc, test, guard, steps, out)
+                if got is None:
+                    return
+                guard, steps = got
                 yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
                 if isinstance(test, Lit):
                     if test.value:

@@ -540,7 +540,7 @@ def _fold_len(e: IExpr, info: EventInfo) -> IExpr:
             if f is not None and isinstance(f.type, VecT):
                 return Lit(f.type.size)
         args = tuple(_fold_len(a, info) for a in e.args)
-        return e if args == e.args else Op(e.op, args)
+        return e if args == e.args else Op(e.op, args, e.span)
     return e
 
 

@@ -190,7 +190,7 @@ def _subst(e: IExpr, env: _Env, current: ConcreteEvent | None) -> IExpr:
         except Undecided:
             return Lit(False)
         return Lit(bool(_matches(inner.match, ev, env)))
-    return Op(e.op, tuple(_subst(a, env, current) for a in e.args))
+    return Op(e.op, tuple(_subst(a, env, current) for a in e.args), e.span)
 
 
 def _subst_match(m: Match, env: _Env, current: ConcreteEvent | None) -> Match:
@@ -732,7 +732,7 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
             return Lit(v)
         return e
     if isinstance(e, Op):
-        return Op(e.op, tuple(_bind_fields(a, p, vars_) for a in e.args))
+        return Op(e.op, tuple(_bind_fields(a, p, vars_) for a in e.args), e.span)
     if isinstance(e, IsMatch):
         raise _NoZ3("is")
     return e
@@ -857,8 +857,9 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
     end = n  # the final check is about the state the last step reached
     names = [a.name for a in w.autos]
     threads = [i for i in getattr(v, "threads", ()) if i < len(w.autos)]
-    if kind in ("assertion", "range"):
-        errs = [i for i in range(len(w.autos)) if w.state(i).error is not None]
+    if kind in ("assertion", "range", "expression-error"):
+        errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
+                and (kind == "assertion" or w.state(i).error_kind == kind)]
         if not errs:
             who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
             raise _Diverged(n, f"no error state is reached ({who})")
