@@ -67,6 +67,7 @@ MAX_STATES = 1_000_000      # local states of one automaton when no Budget bound
 RANGE = "#range"            # key of the marker that makes a lowered state a range violation
 EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
 EXP_LIMIT = Fraction(70978, 100)   # `exp` of a number above this overflows (a double ends near 709.78)
+EXP_LIMIT_TEXT = "709.78"
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -516,7 +517,7 @@ def _conditions(x: Op) -> list[tuple[IExpr, str]]:
     if op == "log" and len(args) == 1:
         return [(Op("<=", (args[0], Lit(0))), "`log` of a number that is not positive")]
     if op == "exp" and len(args) == 1:
-        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {show(EXP_LIMIT)} (the result "
+        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {EXP_LIMIT_TEXT} (the result "
                  "overflows)")]
     if op == "**" and len(args) == 2:
         a, b = args
@@ -676,6 +677,7 @@ class Machine:
         self.clause_used: set[Span] = set()
         self.untracked: set[str] = set()     # wide int locals some assignment left to the runtime (SetLocal)
         self.alias_binders: dict[int, set[str]] = {}   # state -> captured events its symbolic locals read
+        self._initial = False                # running the code before the first sync point
 
     def _collect_locals(self) -> None:
         ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
@@ -783,6 +785,8 @@ class Machine:
         over the payload, a `Require` one over untracked locals, a direct one when it always fails);
         the guard and steps of the path where it does not fail, None when there is none."""
         for cond, msg, span in failures(x):
+            if self._initial and not isinstance(cond, Lit):
+                continue    # before the first sync point there is no edge to branch on: the runtime's own check
             key = self.error_key(pc, msg, span)
             if isinstance(cond, Lit):
                 out.append((guard, steps, key))
@@ -805,7 +809,7 @@ class Machine:
         if not isinstance(spec, SyncSpec):
             return []
         ck = self.ctx.checked
-        out = []
+        out: list[IExpr] = []
         for r in spec.requests:
             if r.name not in ck.events:
                 continue
@@ -845,7 +849,9 @@ class Machine:
 
     def run(self) -> Automaton:
         init: Out = []
+        self._initial = True
         self._run(0, {}, None, None, None, (), init, 0)
+        self._initial = False
         if len({t for _, _, t in init}) != 1:
             self.diags.append(warning("nondeterministic-start", f"scenario `{self.name}` starts with a test on a "
                                       "real-valued local; the checker explores every branch", self.decl.span))
@@ -872,8 +878,10 @@ class Machine:
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
         if EXPR in env:
-            msg, at = env[EXPR]  # type: ignore[misc]
-            at = at or ins.span or self.decl.span
+            marker_e = env[EXPR]
+            assert isinstance(marker_e, tuple)
+            msg: str = marker_e[0]
+            at: Span | None = marker_e[1] or ins.span or self.decl.span
             where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
             return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind="expression-error")
         if RANGE in env:
@@ -897,6 +905,9 @@ class Machine:
         assert isinstance(spec, SyncSpec)
         shape = self._shape(pc, spec, env)
         reqs, blocks, prio, mods, plans = shape
+        # the requests' computed payloads were checked on the way in (_sync_failures): an implicit wait
+        # for such a request (`e.v == log(o.x)`) cannot fail on them here
+        checked = {c for r in reqs for _, x in r.computed for c, _, _ in failures(x)}
         edges: list[Edge] = []
         for cl, keep, alternatives in plans:
             self.clause_seen.add(cl.span)
@@ -907,6 +918,8 @@ class Machine:
                 for case in cases:
                     ok: IExpr | None = None      # the clause's guard fails: an edge to the error, first
                     for cond, msg, span in failures(case.guard):
+                        if cond in checked:
+                            continue
                         err = _and(ok, cond)
                         edges.append(Edge(Match(case.event, case.fixed, case.excepts, err),
                                           (Branch(self.error_key(pc, msg, span)),), cl.span, may_skip, None))

@@ -33,10 +33,12 @@ from typing import Any
 import numpy as np
 
 from bpc.compiler.gcpause import without_gc
-from bpc.compiler.ir import Match
+from bpc.compiler.ir import Match, Replacement
+from bpc.compiler.machine import may_fail
 
 from . import kernels
 from .executor import (
+    ENDING_KINDS,
     LIVELOCK_WINDOW,
     EpisodeResult,
     bad_outputs,
@@ -180,6 +182,9 @@ class BatchProgram:
 
     def __init__(self, plan: Plan) -> None:
         self.plan = plan
+        where = unchecked_partial(plan)
+        if where is not None:
+            raise Unsupported(f"a partial operation {where} may fail where the program has no branch for it")
         specs = plan.specs
         self.codes = Codes(specs)
         self.type_code = {n: s.code for n, s in specs.items()}
@@ -220,7 +225,7 @@ class BatchProgram:
         self.mods: list[list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]]] = []
         self.choice: list[np.ndarray | None] = []
         self.errors: list[list[int]] = []
-        self.range_states: list[set[int]] = []     # error states of kind "range": they end the episode
+        self.range_states: list[dict[int, str]] = []     # error states that end the episode -> outcome
         for ap in plan.autos:
             scope = Scope(ap.captures, frozenset(ap.locals))
             mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
@@ -257,7 +262,9 @@ class BatchProgram:
                         r = r.orelse
             self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
             self.errors.append([i for i, x in enumerate(ap.states) if x.error])
-            self.range_states.append({i for i, x in enumerate(ap.states) if x.error and x.ir.error_kind == "range"})
+            # error states that end the episode (range, expression-error), with their outcome
+            self.range_states.append({i: ENDING_KINDS[x.ir.error_kind] for i, x in enumerate(ap.states)
+                                      if x.error and x.ir.error_kind in ENDING_KINDS})
         # per modifier, only the states that modify something
         self.mod_states = [(mi, [(si, rules) for si, rules in enumerate(self.mods[mi]) if rules])
                            for mi in plan.modifiers]
@@ -577,6 +584,37 @@ _PROGRAMS: dict[int, BatchProgram] = {}
 
 
 @without_gc
+def unchecked_partial(plan: Plan) -> str | None:
+    """Where a partial operation (``/``, ``%``, ``**``, ``exp``, ``log``) may fail with no branch of the
+    lowering before it (:func:`bpc.compiler.machine.failures`): a block's or a request's guard on the
+    candidate events, a `modify`, a real local's initial value.  The scalar engine stops there with
+    ``expression-error`` (:class:`~.exprs.ExprError`); these vectors would compute NaN and go on, so
+    such a program runs on the scalar engine (same rows).  None when there is no such place."""
+    def matches(ms: Sequence[Match]) -> bool:
+        return any(may_fail(m.guard) or matches(m.excepts) for m in ms)
+
+    def replacement(r: Replacement | None) -> bool:
+        if r is None:
+            return False
+        if r.request is not None and (may_fail(r.request.guard) or any(may_fail(x) for _, x in r.request.computed)):
+            return True
+        return matches(r.pick) or replacement(r.orelse)
+
+    for ap in plan.autos:
+        if any(may_fail(x) for _, x in ap.ir.initial_locals):
+            return f"in an initial value of `{ap.name}`"
+        if ap.ir.states and any(may_fail(x) for r in ap.ir.states[0].requests for _, x in r.computed):
+            return f"in a request of `{ap.name}` before its first event"
+        for st in ap.ir.states:
+            if matches(st.blocks):
+                return f"in a block guard of `{ap.name}`"
+            if any(may_fail(r.guard) for r in st.requests):
+                return f"in a request guard of `{ap.name}`"
+            if any(matches(m.matches) or replacement(m.replacement) for m in st.modifies):
+                return f"in a `modify` of `{ap.name}`"
+    return None
+
+
 def batch_program(plan: Plan) -> BatchProgram:
     bp = _PROGRAMS.get(id(plan))
     if bp is None or bp.plan is not plan:
@@ -637,7 +675,7 @@ class BatchExecutor:
         self._micros = 0
         self._ll_next = 0                                # the first micro step at which a row can be near
         self._range_rows = np.zeros(n, dtype=bool)       # rows that reached a range error this transition
-        self._range_msg: dict[int, str] = {}
+        self._range_msg: dict[int, tuple[str, str]] = {}   # row -> (outcome, message) of its first one
         self._bounds = [output_bounds(dp) for dp in plan.dnns]
         self.unif = UniformBuffers(gens)
         self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None,
@@ -680,11 +718,11 @@ class BatchExecutor:
         self.env_steps = np.zeros(n, dtype=np.int64)
         self.reward = np.zeros(n)
         self._init_locals()
-        first_range: str | None = None
+        first_range: tuple[str, str] | None = None
         for ap in plan.autos:
             if ap.states[0].error:
                 if 0 in bp.range_states[ap.index]:
-                    first_range = first_range or f"{ap.name}: {ap.states[0].error}"
+                    first_range = first_range or (bp.range_states[ap.index][0], f"{ap.name}: {ap.states[0].error}")
                 else:
                     self.viol_counts[:, bp.auto_src[ap.index]] += 1
                 if trace:
@@ -693,7 +731,7 @@ class BatchExecutor:
                         r.trace.append({"episode": r.episode, "i": -1,
                                         "violations": [f"{ap.name}: {ap.states[0].error}"]})
         if first_range is not None:
-            self._finish(self.all_rows, "range", first_range)
+            self._finish(self.all_rows, *first_range)
 
     def _new_view(self, code: int = 0) -> Rec:
         n = self.n
@@ -1690,8 +1728,10 @@ class BatchExecutor:
                     self.waiting |= same
         rec.masks = None
         if self._range_msg:
-            rows_r = self._range_rows
-            self._finish(rows_r, "range", [self._range_msg[i] for i in np.flatnonzero(rows_r & self.alive).tolist()])
+            rows_r = self._range_rows & self.alive
+            for outcome in sorted({o for o, _ in self._range_msg.values()}):
+                part = rows_r & np.isin(self.row_index, [i for i, (o, _) in self._range_msg.items() if o == outcome])
+                self._finish(part, outcome, [self._range_msg[i][1] for i in np.flatnonzero(part).tolist()])
             self._range_rows = np.zeros(self.n, dtype=bool)
             self._range_msg = {}
 
@@ -1789,7 +1829,7 @@ class BatchExecutor:
             if rows.any():
                 viol.append((a, rows, si))
                 if si in bp.range_states[a]:          # the episode ends once every automaton moved
-                    msg = f"{plan.autos[a].name}: {plan.autos[a].states[si].error}"
+                    msg = (bp.range_states[a][si], f"{plan.autos[a].name}: {plan.autos[a].states[si].error}")
                     for i in np.flatnonzero(rows & ~self._range_rows).tolist():
                         self._range_msg[i] = msg
                     self._range_rows |= rows

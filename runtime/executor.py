@@ -13,7 +13,9 @@ Outcomes: ``terminal`` (nothing requested), ``deadlock`` (something requested, n
 the output event's declared domain), ``stall`` (the environment waits for an output nobody requests;
 ``stalled`` before 2026-12-17), ``livelock`` (more than ``max_events_per_step`` events without an
 environment step), ``range`` (a local assigned outside its declared domain), ``max-events``,
-``error`` (an expression failed), or the environment's own (``goal``, ``collision``...).  Assertion
+``expression-error`` (a partial operation failed: division or modulo by zero, `log` of a number that
+is not positive..., at a source span; LANGUAGE.md), ``error`` (the run itself failed: an environment
+or a model that does not fit the program), or the environment's own (``goal``, ``collision``...).  Assertion
 failures are counted per scenario/property and the run goes on.
 
 Programs made only of static states (no payload expressions, locals, DNNs or environment) run on a
@@ -28,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .exprs import RunError
+from .exprs import ExprError, RunError
 from .plan import (
     ComputedSite,
     DnnPlan,
@@ -56,8 +58,10 @@ Model = Callable[[np.ndarray], np.ndarray]
 Inputs = Mapping[str, Mapping[str, Any]]
 
 VIOLATION_OUTCOMES = frozenset({"deadlock", "blocked-modification", "nan", "model-error", "stall", "livelock",
-                                "range", "error", "stalled"})
+                                "range", "expression-error", "error", "stalled"})
 LEGACY_OUTCOMES = {"stalled": "stall"}       # outcome names older result folders hold -> today's
+#: error states that end the episode (``AState.error_kind`` -> outcome); other error states count a violation
+ENDING_KINDS = {"range": "range", "expression-error": "expression-error"}
 DEFAULT_MAX_EVENTS_PER_STEP = 10_000         # `bpc run --max-events-per-step`, RunOptions.max_events_per_step
 LIVELOCK_WINDOW = 32                         # the last events a livelock message looks for a cycle in
 SCORE_TOLERANCE = 1e-4                       # classifier scores: in [-tol, 1 + tol], |sum - 1| <= tol
@@ -216,7 +220,8 @@ class Executor:
         self.max_per_step = max_events_per_step if plan.env is not None and max_events_per_step else None
         self.since_step = 0
         self.recent: list[str] = []          # the names of the last events before the bound (its message)
-        self._range: str | None = None       # a range error reached during this transition (ends the episode)
+        # a range or expression error reached during this transition (outcome, message): ends the episode
+        self._range: tuple[str, str] | None = None
         self._bounds = [output_bounds(dp) for dp in plan.dnns]
         self.res = EpisodeResult(episode, seed, "running", trace=[] if trace else None,
                                  triggered=[] if record else None)
@@ -240,11 +245,13 @@ class Executor:
             try:
                 for name, fn in ap.initial:
                     loc[name] = fn(None, loc, {}, None)
+            except ExprError as exc:
+                self._finish("expression-error", f"{ap.name}: {exc}")
             except (RunError, TypeError, KeyError, ValueError) as exc:
                 self._finish("error", f"initial value of a local of `{ap.name}`: {exc}")
             self._entered(ap.index, 0, None)
         if self._range is not None:
-            self._finish("range", self._range)
+            self._finish(*self._range)
 
     # ------------------------------------------------------------------ the outside world
     def provide_inputs(self, obs: Any) -> None:
@@ -369,6 +376,8 @@ class Executor:
                 return "env"
             try:
                 self._step()
+            except ExprError as exc:
+                self._finish("expression-error", str(exc))
             except (RunError, TypeError, KeyError, ValueError, IndexError) as exc:
                 self._finish("error", f"{type(exc).__name__}: {exc}" if not isinstance(exc, RunError) else str(exc))
         return "done"
@@ -639,7 +648,7 @@ class Executor:
             self.pending_output = None
             self.env_wants_step = True
         if self._range is not None:          # after every automaton moved, as the batched engine does
-            self._finish("range", self._range)
+            self._finish(*self._range)
         return violations
 
     def _after_move(self, ai: int, old: int, new: int, ev: Event, violations: list[str]) -> None:
@@ -666,17 +675,18 @@ class Executor:
         msg = ap.states[si].error
         if msg is None:
             return
-        if ap.states[si].ir.error_kind == "range":
-            # a local assigned outside its declared domain: the episode ends (LANGUAGE.md §12)
+        ending = ENDING_KINDS.get(ap.states[si].ir.error_kind)
+        if ending is not None:
+            # a local assigned outside its declared domain, an expression that failed: the episode ends
             if self._range is None:
-                self._range = f"{ap.name}: {msg}"
+                self._range = (ending, f"{ap.name}: {msg}")
         else:
             self.res.violations[ap.source] = self.res.violations.get(ap.source, 0) + 1
         if violations is not None:
             violations.append(f"{ap.name}: {msg}")
         elif self.res.trace is not None:
             self.res.trace.append({"episode": self.res.episode, "i": -1, "violations": [f"{ap.name}: {msg}"]})
-        if ap.kind == "property" and violations is not None and si != 0 and ap.states[si].ir.error_kind != "range":
+        if ap.kind == "property" and violations is not None and si != 0 and ending is None:
             self._restart(ai)
 
     def _restart(self, ai: int) -> None:
@@ -839,9 +849,10 @@ class Executor:
                         else:
                             lst2.add(ai)
                 msg = autos[ai].states[target].error
-                if msg is not None and autos[ai].states[target].ir.error_kind == "range":
+                if msg is not None and autos[ai].states[target].ir.error_kind in ENDING_KINDS:
                     if self._range is None:
-                        self._range = f"{autos[ai].name}: {msg}"
+                        self._range = (ENDING_KINDS[autos[ai].states[target].ir.error_kind],
+                                       f"{autos[ai].name}: {msg}")
                 elif msg is not None:
                     src = autos[ai].source
                     res.violations[src] = res.violations.get(src, 0) + 1
@@ -859,7 +870,7 @@ class Executor:
                 rec.append(ev)
             if self._range is not None:
                 res.events = n_events
-                self._finish("range", self._range)
+                self._finish(*self._range)
                 return
             if n_events == max_events:
                 res.events = n_events

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from bpc.compiler.ir import EvField, IExpr, IsMatch, Lit, Local, Match
+from bpc.compiler.ir import EvField, IExpr, IsMatch, Lit, Local, Match, Op
 from bpc.compiler.types import EnumVal
 
 from .values import EventSpec, lit
@@ -39,6 +39,14 @@ SFn = Callable[[Any, Any, Any, Any], Any]
 
 class RunError(Exception):
     """An expression could not be evaluated (an unbound event name, a wrong type): an episode outcome."""
+
+
+class ExprError(RunError):
+    """A partial operation failed (division by zero, `log` of a number that is not positive...): the
+    episode ends with outcome ``expression-error``.  The lowering puts an explicit branch to an error
+    state before every such operation it can see (:func:`bpc.compiler.machine.failures`), so both
+    engines end there alike; this is the scalar engine's net for the places it cannot (a block's
+    guard on candidate events, a `modify`), where the batched engine hands the program to the scalar one."""
 
 
 @dataclass(frozen=True)
@@ -174,6 +182,8 @@ def compile_scalar(e: IExpr, scope: Scope) -> SFn:
         m = compile_match_scalar(e.match, scope)
         return lambda ev, loc, caps, src: ev is not None and m(ev, loc, caps, src)
     op = e.op
+    if op in _CHECKED:
+        return _compile_checked(e, scope)
     if op.startswith("is@"):
         inner = e.args[0]
         assert isinstance(inner, IsMatch)
@@ -217,12 +227,6 @@ def compile_scalar(e: IExpr, scope: Scope) -> SFn:
         x, lo, hi = args
         return lambda ev, loc, caps, src: smin(smax(x(ev, loc, caps, src), lo(ev, loc, caps, src)),
                                                hi(ev, loc, caps, src))
-    if op == "exp":
-        a0 = args[0]
-        return lambda ev, loc, caps, src: exp(a0(ev, loc, caps, src))
-    if op == "log":
-        a0 = args[0]
-        return lambda ev, loc, caps, src: log(a0(ev, loc, caps, src))
     fn2 = _BIN.get(op)
     if fn2 is None or len(args) != 2:
         raise RunError(f"the runtime does not know the operator `{op}`")
@@ -238,6 +242,70 @@ def compile_scalar(e: IExpr, scope: Scope) -> SFn:
     if op == "==":
         return lambda ev, loc, caps, src: a0(ev, loc, caps, src) == a1(ev, loc, caps, src)
     return lambda ev, loc, caps, src: fn2(a0(ev, loc, caps, src), a1(ev, loc, caps, src))
+
+
+_CHECKED = ("/", "%", "**", "exp", "log")
+
+
+def _compile_checked(e: Op, scope: Scope) -> SFn:
+    """A partial operation of the scalar engine: its IEEE value, or :class:`ExprError` where it fails
+    (the conditions of :func:`bpc.compiler.machine.failures`, evaluated on the same doubles)."""
+    from bpc.compiler.machine import EXP_LIMIT, EXP_LIMIT_TEXT, failure_message
+
+    args = [compile_scalar(a, scope) for a in e.args]
+    op, span = e.op, e.span
+
+    def fail(what: str) -> ExprError:
+        return ExprError(failure_message(what, op, span))
+
+    if op in ("exp", "log"):
+        if len(args) != 1:
+            raise RunError(f"`{op}` takes one argument")
+        a0 = args[0]
+        if op == "exp":
+            limit = float(EXP_LIMIT)
+
+            def fexp(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
+                x = a0(ev, loc, caps, src)
+                if x > limit:
+                    raise fail(f"`exp` of a number above {EXP_LIMIT_TEXT} (the result overflows)")
+                return exp(x)
+
+            return fexp
+
+        def flog(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
+            x = a0(ev, loc, caps, src)
+            if x <= 0:
+                raise fail("`log` of a number that is not positive")
+            return log(x)
+
+        return flog
+    if len(args) != 2:
+        raise RunError(f"`{op}` takes two operands")
+    a0, a1 = args
+    if op in ("/", "%"):
+        what = "division by zero" if op == "/" else "modulo by zero"
+        fn = div if op == "/" else mod
+
+        def fdiv(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
+            a = a0(ev, loc, caps, src)
+            b = a1(ev, loc, caps, src)
+            if b == 0:
+                raise fail(what)
+            return fn(a, b)
+
+        return fdiv
+
+    def fpow(ev: Any, loc: Any, caps: Any, src: Any) -> Any:
+        a = a0(ev, loc, caps, src)
+        b = a1(ev, loc, caps, src)
+        if a == 0 and b < 0:
+            raise fail("zero to a negative power")
+        if a < 0 and b % 1 != 0:
+            raise fail("a negative number to a power that is not an integer")
+        return power(a, b)
+
+    return fpow
 
 
 def compile_match_scalar(m: Match, scope: Scope) -> SFn:

@@ -391,12 +391,17 @@ property Cap {
 """)
     from bpc.verify.replay import replay_violation
 
-    v = rep.result.violations[0]
-    steps = rep.result.trace(v)
-    one = replay_violation(rep.abstraction, v, steps, attempts=1)   # the witness x=0: log(0)
-    assert not one.reproduced and one.undecided and "log" in one.reason
-    assert not rep.violations[0]["possibly_spurious"] and rep.exit_code == 1   # x=1: log(1) = 0, definite
-    assert rep.violations[0]["trace"][0]["payload"]["x"] > 0
+    # `log(o.x)` fails for x <= 0: since expression errors are violations, that is a class of its own
+    # (an `expression-error` with the witness x=0), and the assertion's class has x > 0, where the
+    # replay evaluates `log` at the first point
+    kinds = {v["kind"]: v for v in rep.violations}
+    assert set(kinds) == {"assertion", "expression-error"} and rep.exit_code == 1
+    assert kinds["expression-error"]["trace"][0]["payload"]["x"] == 0
+    assert not kinds["expression-error"]["possibly_spurious"]
+    v = next(x for x in rep.result.violations if x.kind == "assertion")
+    one = replay_violation(rep.abstraction, v, rep.result.trace(v), attempts=1)
+    assert one.reproduced and not kinds["assertion"]["possibly_spurious"]
+    assert kinds["assertion"]["trace"][0]["payload"]["x"] > 0
 
 
 def test_a_clause_guarded_by_an_untracked_local_can_fire_and_can_pass_the_event_on() -> None:
