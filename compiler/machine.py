@@ -1198,7 +1198,7 @@ class Machine:
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
             if ins.kind in ("sync", "end"):
-                if ins.kind == "sync" and case is not None:
+                if ins.kind == "sync":
                     for x in self._sync_failures(pc, env, binder, event):
                         got = self._fail_paths(pc, x, guard, steps, out)
                         if got is None:

@@ -23,6 +23,7 @@ from ..compiler.diagnostics import Span
 from ..compiler.ir import (
     AState,
     Automaton,
+    Branch,
     EvField,
     IExpr,
     IsMatch,
@@ -1122,6 +1123,20 @@ class _Alphabet:
         return solver.check() != z3.unsat
 
 
+def _reads_real_local(x: IExpr) -> bool:
+    if isinstance(x, Local):
+        return not x.name.startswith("@")
+    return isinstance(x, Op) and any(_reads_real_local(y) for y in x.args)
+
+
+def _unchecked_error(a: Automaton, br: Branch) -> bool:
+    """A branch to an expression error that only a real-valued local's value can take (`exp(0 - k * t)`
+    with `t` counting up): the checker, which does not track such locals, would take it on every path
+    and report every such expression.  It leaves them to `bpc run`, and says so (an imprecision)."""
+    return a.states[br.target].error_kind == "expression-error" and any(
+        isinstance(x, Require) and x.expect and _reads_real_local(x.cond) for x in br.steps)
+
+
 _NEG = {"<": ">=", "<=": ">", ">": "<=", ">=": "<", "==": "!=", "!=": "=="}
 
 
@@ -1486,6 +1501,11 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
         decided: set[int] = set()
         open_skip: set[int] = set()   # events an earlier may-skip clause may pass on to the later clauses
         for e in st.edges:
+            if e.match.guard is not None and _reads_real_local(e.match.guard) and all(
+                    a.states[br.target].error_kind == "expression-error" for br in e.branches):
+                alpha.imprecise.append(f"{a.states[e.branches[0].target].error}: it reads a real-valued local, "
+                                       "which the checker does not track (bpc run stops there)")
+                continue
             ids = set(alpha.ids(e.match)) - decided
             if not e.may_skip:  # a guard on a real local may not hold: later clauses still get the event
                 decided |= ids
@@ -1495,6 +1515,10 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
                     targets = [state_id(t, ()) for t in range(1, 1 + len(combos))] if s == 0 else [state_id(0, ())]
                 else:
                     for br in e.branches:
+                        if _unchecked_error(a, br):
+                            alpha.imprecise.append(f"{a.states[br.target].error}: it reads a real-valued local, "
+                                                   "which the checker does not track (bpc run stops there)")
+                            continue
                         if not all(alpha.require_possible(x.cond, x.expect, kappa) for x in br.steps
                                    if isinstance(x, Require)):
                             continue
