@@ -59,9 +59,11 @@ def load_models(plan: Plan, overrides: Mapping[str, Any] | None = None) -> list[
 
 
 def choose_engine(plan: Plan, env: EnvEntry | None, opts: RunOptions) -> str:
-    if opts.engine in ("scalar", "batch"):
-        return opts.engine
-    if env is None or opts.batch <= 1:
+    """The engine a run uses: ``batch`` only where the batched engine applies (a program it does not
+    vectorize, :class:`Unsupported`, runs on the scalar engine, whose rows it would give anyway)."""
+    if opts.engine == "scalar":
+        return "scalar"
+    if opts.engine != "batch" and (env is None or opts.batch <= 1):
         return "scalar"
     try:
         batch_program(plan)
