@@ -189,10 +189,12 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
         entry["message"] = f"deadlock{after}: every requested event is blocked"
         if blocked and blocked[0]["blocked_by"]:
             entry["span"] = blocked[0]["blocked_by"][0]["span"]
-    elif v.kind in ("assertion", "range") and first is not None:
+    elif v.kind in ("assertion", "range", "expression-error") and first is not None:
         st = ab.state_of[first][v.state[first]]
         if v.kind == "assertion":
             entry["message"] = f"assertion failed in {who}{after}: {st.error}"
+        elif v.kind == "expression-error":
+            entry["message"] = f"expression error in {who}{after}: {st.error}"
         else:
             entry["message"] = f"value out of range in {who}{after}: {st.error}"
     elif v.kind == "range":
@@ -298,7 +300,7 @@ def _unreached_warnings(ab: Abstraction, res: ExploreResult) -> list[Diagnostic]
     return out
 
 
-CUTTING = ("assertion", "range", "blocked-modification")   # violations whose state the search does not expand
+CUTTING = ("assertion", "range", "expression-error", "blocked-modification")   # violations whose state the search does not expand
 
 
 def _exhaustive(res: ExploreResult) -> bool:
@@ -613,6 +615,9 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
     elif v["kind"] == "range":
         helps = ["an assignment gives a local a value outside its declared domain: widen the domain, or guard "
                  "the assignment"]
+    elif v["kind"] == "expression-error":
+        helps = ["the operation has no value for the operands the trace below gives it (at run time the episode "
+                 "ends as `expression-error`): guard it (`x != 0 and 1 / x > 2`) or keep its operands in range"]
     elif v["kind"] == "hot-termination":
         who = v.get("scenario", "a scenario")
         helps = [f"the program ends while {who} is in a `hot` state: nothing is requested any more, so it can "
