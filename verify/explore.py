@@ -28,7 +28,8 @@ Semantics (LANGUAGE.md §2, §7, §10, §12) in one state:
 
 - ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``;
 - a state where some thread is in an error state is a violation of that error's kind
-  (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment): the
+  (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment,
+  "expression-error" for a partial operation that fails): the
   run ended there, it is not expanded and counts neither as terminal nor as deadlocked;
 - ``R`` empty: *terminal* (not an error; a *hot-termination* if some thread is hot), except when an
   environment thread waits for an output there (a state of it that requests nothing): a *stall*;
