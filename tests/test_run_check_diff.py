@@ -3,7 +3,8 @@
 Random small programs (seeded) with an input ``O(x: real 0..1)`` and an output ``Act`` are built from
 parts that can each fail one way: a guarded responder (stall), a sync point that blocks ``Act`` until
 an ``A`` nobody requests (deadlock), an assertion on the input, a loop of internal events that keeps
-``Act`` blocked (livelock), a bounded counter (range).  Each program is run (`random` environment,
+``Act`` blocked (livelock), a bounded counter (range), a `log` of
+``x - c`` (expression-error).  Each program is run (`random` environment,
 a few short episodes, both engines agree elsewhere) and checked; for every failure outcome of the run,
 the check must report a violation of the same kind (LANGUAGE.md §12: "check reports every failure
 outcome run can produce").  A path of the check ends at a failed assertion while an episode goes on
@@ -83,10 +84,14 @@ def program(seed: int) -> str:
     parts = [resp]
     for i in range(rnd.randint(1, 2)):
         parts.extend(_parts(rnd, i))
+    ex = random.Random(seed * 7919 + 1)      # its own stream: the other parts stay what they were
+    if ex.random() < 0.3:        # expression error: `log` of a number that is not positive, for small inputs
+        parts.append(f"scenario E {{ loop {{ o = wait O\n  if log(o.x - {_c(ex)}) > 5 {{ request B }} }} }}")
     return HEADER + "\n".join(parts) + "\n"
 
 
-RUN_KINDS = {"deadlock": "deadlock", "stall": "stall", "livelock": "livelock", "range": "range"}
+RUN_KINDS = {"deadlock": "deadlock", "stall": "stall", "livelock": "livelock", "range": "range",
+             "expression-error": "expression-error"}
 
 
 def run_failures(text: str) -> set[str]:
@@ -139,6 +144,7 @@ def case(seed: int) -> tuple[str, set[str], set[str] | None] | None:
     "stall",
     "livelock",
     "range",
+    "expression-error",
 ])
 def test_every_run_failure_is_a_check_violation(kind: str) -> None:
     seen = 0
