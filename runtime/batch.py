@@ -42,8 +42,10 @@ from .executor import (
     LIVELOCK_WINDOW,
     EpisodeResult,
     bad_outputs,
+    first_nonfinite,
     livelock_message,
     model_error_message,
+    nonfinite_message,
     output_bounds,
     trace_line,
 )
@@ -717,7 +719,8 @@ class BatchExecutor:
         self.out_rec = self._new_view()
         self.env_steps = np.zeros(n, dtype=np.int64)
         self.reward = np.zeros(n)
-        self._init_locals()
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            self._init_locals()
         first_range: tuple[str, str] | None = None
         for ap in plan.autos:
             if ap.states[0].error:
@@ -875,7 +878,10 @@ class BatchExecutor:
                 break
             part = self.alive & ~self.waiting
             if part.any():
-                self._micro(part)
+                # IEEE arithmetic on the rows: an overflow is an inf (caught where a payload is declared),
+                # never a warning; partial operations are decided by the program's own branches
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    self._micro(part)
                 self._run_dnns()
                 continue
             if env is None:
@@ -943,6 +949,7 @@ class BatchExecutor:
 
         self._sc: dict[int, np.ndarray] = {}
         self._mod_slot: np.ndarray | None = None
+        self._nonfinite = np.zeros(n, dtype=bool)     # rows a computed payload ended (expression-error)
         views = list(bp.static_views)
         if bp.fast_select:
             req = np.empty((S, n), dtype=bool)
@@ -963,6 +970,9 @@ class BatchExecutor:
                     self._computed_views(vs, views, eq(vs.auto, vs.state))
         else:
             req, prio = self._requests_numpy(eq, views)
+        if self._nonfinite.any():           # those rows ended here, before any event (as in the scalar engine)
+            part = part & ~self._nonfinite
+            eqc.clear()
         if bp.BT is not None:                # every always-block at once; only guarded ones one by one
             blocked = np.empty((S, n), dtype=bool)
             kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
@@ -1331,6 +1341,27 @@ class BatchExecutor:
                         j += f.size
             views[sid] = v
 
+    def _check_finite(self, vs: _VSite, k: str, val: np.ndarray, act: np.ndarray, vec: bool) -> None:
+        """Rows of ``act`` whose computed field ``k`` is not a finite number end with ``expression-error``
+        here, before the sync selects anything (the scalar engine raises while collecting requests)."""
+        n = self.n
+        fin = np.isfinite(val)
+        if vec and fin.ndim >= 1:
+            fin = fin.all(axis=-1)
+        bad = act & ~np.broadcast_to(fin, (n,)) & self.alive & ~self._nonfinite
+        if not bad.any():
+            return
+        site = vs.site
+        assert isinstance(site, ComputedSite)
+        per_row = val.ndim == (2 if vec else 1)
+        msgs = []
+        for i in np.flatnonzero(bad).tolist():
+            row = val[i] if per_row else val
+            v = first_nonfinite(tuple(float(x) for x in np.ravel(row)))
+            msgs.append(nonfinite_message(self.plan.autos[vs.auto].name, site, k, v))
+        self._finish(bad, "expression-error", msgs)
+        self._nonfinite |= bad
+
     def _computed_views(self, vs: _VSite, views: list[dict[str, Any] | None], act: np.ndarray) -> None:
         site = vs.site
         assert isinstance(site, ComputedSite)
@@ -1342,6 +1373,8 @@ class BatchExecutor:
                 continue
             x = fn(None, self.loc[vs.auto], self.caps[vs.auto], None)
             vals[k] = x if f.kind == "enum" else np.asarray(x, dtype=bool if f.kind == "bool" else np.float64)
+            if f.kind in ("real", "vec"):       # not a finite number: an expression error (as the scalar engine)
+                self._check_finite(vs, k, vals[k], act, f.kind == "vec")
         comp = set(vals)
         for sid, fixed in site.combos:
             v = self.bp.view_of_payload(site.spec, {f.name: (f.default() if f.name in comp else fixed[f.name])

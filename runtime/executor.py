@@ -24,6 +24,7 @@ cached path: candidates and transitions are computed once per product state.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -65,6 +66,23 @@ ENDING_KINDS = {"range": "range", "expression-error": "expression-error"}
 DEFAULT_MAX_EVENTS_PER_STEP = 10_000         # `bpc run --max-events-per-step`, RunOptions.max_events_per_step
 LIVELOCK_WINDOW = 32                         # the last events a livelock message looks for a cycle in
 SCORE_TOLERANCE = 1e-4                       # classifier scores: in [-tol, 1 + tol], |sum - 1| <= tol
+
+
+def nonfinite_message(auto: str, site: ComputedSite, field: str, value: Any) -> str:
+    """A computed payload field that is not a finite number (an overflow, a NaN or infinite input): the
+    same expression error in both engines (docs/language.md, partial operators)."""
+    x = dict(site.request.computed).get(field)
+    span = getattr(x, "span", None)
+    where = f" (the expression at {span})" if span is not None else ""
+    return f"{auto}: `{site.spec.name}.{field}` gets {value!r}, not a finite number{where}"
+
+
+def first_nonfinite(v: Any) -> float | None:
+    """The first value of a real (or a vector's) that is not finite, None when all are."""
+    for x in (v if isinstance(v, tuple) else (v,)):
+        if not math.isfinite(x):
+            return float(x)
+    return None
 
 
 def livelock_message(names: Sequence[str], bound: int) -> str:
@@ -410,6 +428,11 @@ class Executor:
         loc, caps = self.loc[ai], self.caps[ai]
         out = []
         vals = {k: f.convert(fn(None, loc, caps, None)) for k, fn, f in site.computed}
+        for k, _, f in site.computed:
+            if f.kind in ("real", "vec"):
+                bad = first_nonfinite(vals[k])
+                if bad is not None:
+                    raise ExprError(nonfinite_message(self.plan.autos[ai].name, site, k, bad))
         for slot, fixed in site.combos:
             p = dict(fixed)
             p.update(vals)

@@ -78,6 +78,35 @@ def test_run_ends_with_expression_error_identically_in_both_engines(name: str, t
     assert "expression-error" in VIOLATION_OUTCOMES
 
 
+# `o.x * 1e300 * 1e8 * (o.x - 2)` overflows a double for o.x > 2.67 (and only at run time: the check is exact)
+OVERFLOW = """input event Obs(x: real 0..4)
+output event Act(v: real)
+scenario Ctl {
+  loop {
+    o = wait Obs
+    request Act(v = o.x * 1e300 * 1e8 * (o.x - 2))
+  }
+}
+"""
+
+
+def test_a_payload_that_overflows_is_an_expression_error_in_both_engines(tmp_path: Path) -> None:
+    """Not a finite number where a payload field is declared: the episode ends at that sync point,
+    in every engine and batch size at the same event (the check computes exactly: no overflow)."""
+    program = tmp_path / "overflow.bp"
+    program.write_text(OVERFLOW)
+    outs = [_run(tmp_path, program, engine, batch, episodes=12) for engine, batch in
+            (("scalar", 1), ("batch", 1), ("batch", 64))]
+    for other in outs[1:]:
+        for f in ("episodes.csv", "trace.jsonl"):
+            assert (other / f).read_bytes() == (outs[0] / f).read_bytes(), (other, f)
+    rows = list(csv.DictReader((outs[0] / "episodes.csv").open()))
+    assert {r["outcome"] for r in rows} == {"expression-error"}
+    assert {r["message"] for r in rows} <= {f"Ctl: `Act.v` gets {v}, not a finite number (the expression at "
+                                            f"{program}:6:21)" for v in ("inf", "-inf")}
+    assert len({r["events"] for r in rows}) > 1       # at different steps of different episodes
+
+
 def test_a_guard_that_fails_is_an_expression_error_not_a_stall(tmp_path: Path) -> None:
     program = tmp_path / "mod.bp"
     program.write_text(MODULO_GUARD)
