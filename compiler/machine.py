@@ -544,7 +544,9 @@ def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
     simplify to false are dropped, so `x / 2` costs nothing."""
     out: list[tuple[IExpr, str, Span | None]] = []
 
-    def walk(e: IExpr, reach: IExpr | None) -> None:
+    # ``reach`` is a tuple of conjuncts, joined (and simplified) once per failure: a long `a and b and
+    # ...` chain stays linear, not one simplification of the whole prefix per operand
+    def walk(e: IExpr, reach: tuple[IExpr, ...]) -> None:
         if not isinstance(e, Op) or e.op.startswith("is@"):
             return
         a = e.args
@@ -552,18 +554,18 @@ def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
             r = reach
             for arg in a:
                 walk(arg, r)
-                r = _and(r, arg)
+                r = r + (arg,)
             return
         if e.op == "or" and len(a) >= 2:
             r = reach
             for arg in a:
                 walk(arg, r)
-                r = _and(r, simplify(Op("not", (arg,))))
+                r = r + (Op("not", (arg,)),)
             return
         if e.op == "if" and len(a) == 3:
             walk(a[0], reach)
-            walk(a[1], _and(reach, a[0]))
-            walk(a[2], _and(reach, simplify(Op("not", (a[0],)))))
+            walk(a[1], reach + (a[0],))
+            walk(a[2], reach + (Op("not", (a[0],)),))
             return
         for arg in a:
             walk(arg, reach)
@@ -571,14 +573,13 @@ def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
             c = simplify(cond)
             if isinstance(c, Lit) and not c.value:
                 continue
-            c2 = _and(reach, c)
-            assert c2 is not None
+            c2 = simplify(Op("and", reach + (c,))) if reach else c
             if isinstance(c2, Lit) and not c2.value:
                 continue
             out.append((c2, failure_message(what, e.op, e.span), e.span))
 
     if x is not None:
-        walk(x, None)
+        walk(x, ())
     return out
 
 
