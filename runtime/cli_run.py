@@ -342,7 +342,9 @@ def _sources(plan: Any) -> list[str]:
 def _viol_sources(plan: Any) -> list[str]:
     out: list[str] = []
     for ap in plan.autos:
-        if any(s.error or s.ir.hot for s in ap.states) and ap.source not in out:
+        # an expression-error state ends the episode (its outcome) and counts no violation: no column
+        if any((s.error and s.ir.error_kind != "expression-error") or s.ir.hot for s in ap.states) \
+                and ap.source not in out:
             out.append(ap.source)
     return out
 
