@@ -11,6 +11,9 @@ dicts from field name to an array over the batch (or a scalar), with the event-t
 Both backends implement the same IEEE-754 arithmetic (:func:`div`, :func:`mod`, :func:`power`,
 :func:`exp`, :func:`log`, NaN-propagating min/max), and the numpy backend computes ``exp``, ``log``
 and ``**`` through the very same scalar functions, so the two engines give bit-identical payloads.
+Where a partial operation fails the lowering has put a branch to an ``expression-error`` state
+before it (:func:`bpc.compiler.machine.failures`), so neither engine uses the IEEE value there; the
+scalar closures also raise :class:`ExprError` themselves, for the few places without such a branch.
 
 Name resolution of ``EvField(var=x)`` / ``is@x``: ``e`` is the matched event, ``src`` the modify
 source; a name kept by one of the automaton's edges (``Edge.bind``) is read from ``caps``; inside a

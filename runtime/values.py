@@ -1,9 +1,10 @@
 """Run-time values: event specs built from the IR's event types, and the concrete :class:`Event`.
 
 The checker works with exact rationals; the runtime uses IEEE doubles for reals (speed, and torch
-gives floats anyway).  Constants from the IR are converted once.  Run-time arithmetic is IEEE-754:
-a division by zero gives +-inf or NaN instead of stopping the run, identically in the scalar and the
-batched engine (see :mod:`.exprs`).
+gives floats anyway).  Constants from the IR are converted once.  Run-time arithmetic is IEEE-754,
+but a partial operation that fails (a division by zero, `log` of a number that is not positive...)
+or a computed payload that is not a finite number ends the episode with ``expression-error``,
+identically in the scalar and the batched engine (see :mod:`.exprs`, docs/language.md).
 
 Payload conventions: ``bool`` -> bool, ``int`` -> int, enum -> :class:`EnumVal`, ``real`` -> float,
 ``real[K]`` -> tuple of K floats (tuples keep events hashable, so requested events de-duplicate).
