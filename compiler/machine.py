@@ -820,6 +820,32 @@ class Machine:
 
                 got = self._pargs[id(r)] = pattern_args(r, ck.events[r.name], self.ctx)
             out.extend(subst(e, env, binder, event) for _, e in got[1])
+        genv = _unalias(env, spec.binder)
+        for i, r in enumerate(spec.requests):
+            if spec.request_guard(i) is None or r.name not in ck.events:
+                continue
+            # `request Tap as t if 3 / t.x > 1`: the guard is evaluated for every member requested
+            for req in self.request(r, genv, spec.replay, spec.request_guard(i), spec.binder):
+                out.extend(self._member_guards(req))
+        return out
+
+    def _member_guards(self, req: Request) -> list[IExpr]:
+        """A guarded request of a finite family event: its guard for each member (what entering the
+        sync point evaluates); none for an event with a real field (the run picks one payload)."""
+        ev = self.ctx.checked.events.get(req.event)
+        if req.guard is None or ev is None or not ev.finite or req.computed or not may_fail(req.guard):
+            return []
+        fixed = dict(req.fixed)
+        free = [f for f in ev.fields if f.name not in fixed]
+        size = 1
+        for f in free:
+            size *= domain_size(f.type)
+            if size > EXPAND_LIMIT:
+                return []
+        out = []
+        for combo in itertools.product(*(domain(f.type) for f in free)):
+            payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
+            out.append(subst(req.guard, {}, "e", (req.event, payload)))
         return out
 
     def _grow(self) -> None:

@@ -588,8 +588,9 @@ _PROGRAMS: dict[int, BatchProgram] = {}
 @without_gc
 def unchecked_partial(plan: Plan) -> str | None:
     """Where a partial operation (``/``, ``%``, ``**``, ``exp``, ``log``) may fail with no branch of the
-    lowering before it (:func:`bpc.compiler.machine.failures`): a block's or a request's guard on the
-    candidate events, a `modify`, a real local's initial value.  The scalar engine stops there with
+    lowering before it (:func:`bpc.compiler.machine.failures`): a block's guard on the candidate
+    events, a `modify`, a real local's initial value, a request of the initial state.  (A request's
+    own guard is decided when the plan is built, the same for both engines.)  The scalar engine stops there with
     ``expression-error`` (:class:`~.exprs.ExprError`); these vectors would compute NaN and go on, so
     such a program runs on the scalar engine (same rows).  None when there is no such place."""
     def matches(ms: Sequence[Match]) -> bool:
@@ -610,8 +611,6 @@ def unchecked_partial(plan: Plan) -> str | None:
         for st in ap.ir.states:
             if matches(st.blocks):
                 return f"in a block guard of `{ap.name}`"
-            if any(may_fail(r.guard) for r in st.requests):
-                return f"in a request guard of `{ap.name}`"
             if any(matches(m.matches) or replacement(m.replacement) for m in st.modifies):
                 return f"in a `modify` of `{ap.name}`"
     return None

@@ -37,7 +37,17 @@ from bpc.compiler.ir import (
     Require,
 )
 
-from .exprs import RunError, Scope, SFn, compile_match_scalar, compile_scalar, event_only, match_reads, reads
+from .exprs import (
+    ExprError,
+    RunError,
+    Scope,
+    SFn,
+    compile_match_scalar,
+    compile_scalar,
+    event_only,
+    match_reads,
+    reads,
+)
 from .values import Event, EventSpec, FieldSpec, event_specs, lit, make_event
 
 
@@ -517,8 +527,16 @@ def _guarded_payload(spec: EventSpec, p: dict[str, Any], guard: IExpr, keep: SFn
                      where: str) -> dict[str, Any] | None:
     """A payload of a guarded request: ``p`` when it satisfies the guard, else the first (in ascending
     order, so both engines and every run agree) choice of the unset real fields read by the guard that
-    does; None when the guard fails for every choice of the finite fields' given values."""
-    if keep(make_event(spec, p, -1), {}, {}, None):
+    does; None when the guard fails for every choice of the finite fields' given values.  A guard
+    whose evaluation fails (an expression error) holds for no payload: the lowering sends entering
+    the state to an expression-error state first (a finite member), or it picks another candidate."""
+    def holds(q: dict[str, Any]) -> bool:
+        try:
+            return bool(keep(make_event(spec, q, -1), {}, {}, None))
+        except ExprError:
+            return False
+
+    if holds(p):
         return p
     if not free:
         return None
@@ -532,7 +550,7 @@ def _guarded_payload(spec: EventSpec, p: dict[str, Any], guard: IExpr, keep: SFn
         q = dict(p)
         for f, v in zip(free, combo, strict=True):
             q[f.name] = f.convert(v)
-        if keep(make_event(spec, q, -1), {}, {}, None):
+        if holds(q):
             return q
     raise PlanError(f"{where}`bpc run` found no values of {', '.join(f'`{f.name}`' for f in free)} that satisfy "
                     f"the request's guard ({guard}); help: give the payload explicitly: "

@@ -191,6 +191,24 @@ def test_where_no_branch_can_be_placed_the_scalar_engine_runs_and_stops(tmp_path
     assert {r.message for r in res[0]} == {"division by zero (`/` at b.bp:4:35)"}
 
 
+REQUEST_GUARD = """event Tap(x: int 0..3)
+scenario Ask { loop { request Tap as t if 3 / t.x > 1 } }
+"""
+
+
+def test_a_request_guard_that_fails_for_a_member_fails_on_entering_the_sync_point() -> None:
+    program = check_source(REQUEST_GUARD, "r.bp")
+    rep = check_program(program)
+    (v,) = rep.violations
+    assert v["kind"] == "expression-error" and "r.bp:2:43" in v["message"] and not v["possibly_spurious"]
+    plan = build_plan(lower(program))
+    res = []
+    for engine in ("scalar", "batch"):
+        opts = RunOptions(episodes=3, seed=0, batch=3, engine=engine)
+        res.append([(r.outcome, r.message, r.events) for r in run_episodes(plan, None, [], opts)])
+    assert res[0] == res[1] == [("expression-error", "Ask: division by zero (`/` at r.bp:2:43)", 0)] * 3
+
+
 def test_case_study_rules_stay_on_the_batched_engine() -> None:
     """Their partial operations (`x ** 0.9`, `exp(-k t)`) all get branches: nothing falls back."""
     root = Path(__file__).resolve().parents[1] / "rules"
