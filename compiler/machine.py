@@ -65,6 +65,9 @@ from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
 RANGE = "#range"            # key of the marker that makes a lowered state a range violation
+EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
+EXP_LIMIT = Fraction(70978, 100)   # `exp` of a number above this overflows (a double ends near 709.78)
+EXP_LIMIT_TEXT = "709.78"
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -132,7 +135,7 @@ def _rename_event(x: IExpr, binder: str) -> IExpr:
     if isinstance(x, EvField):
         return EvField(x.field, x.index, binder) if x.var == "e" else x
     if isinstance(x, Op):
-        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args))
+        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args), x.span)
     return x
 
 
@@ -486,7 +489,7 @@ def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple
             if isinstance(v, tuple) and decidable(m, dict(v[1])):
                 return Lit(concrete_in(m, v[0], dict(v[1])))
             return x  # needs the kept event's real fields: a run-time test
-        return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args))
+        return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args), x.span)
     return x
 
 
@@ -496,6 +499,93 @@ def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
     if b is None:
         return a
     return simplify(Op("and", (a, b)))
+
+
+# ---------------------------------------------------------------- partial operations (expression errors)
+
+def failure_message(what: str, op: str, span: Span | None) -> str:
+    """The text of an expression error, the same in the checker and both engines."""
+    return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
+
+
+def _conditions(x: Op) -> list[tuple[IExpr, str]]:
+    """When the partial operation ``x`` fails, given its arguments evaluated (LANGUAGE.md: partial
+    operators): conditions over its arguments and what the message says."""
+    op, args = x.op, x.args
+    if op in ("/", "%") and len(args) == 2:
+        return [(Op("==", (args[1], Lit(0))), "division by zero" if op == "/" else "modulo by zero")]
+    if op == "log" and len(args) == 1:
+        return [(Op("<=", (args[0], Lit(0))), "`log` of a number that is not positive")]
+    if op == "exp" and len(args) == 1:
+        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {EXP_LIMIT_TEXT} (the result "
+                 "overflows)")]
+    if op == "**" and len(args) == 2:
+        a, b = args
+        zero = "zero to a negative power"
+        neg = "a negative number to a power that is not an integer"
+        if isinstance(b, Lit) and isinstance(b.value, int | Fraction) and not isinstance(b.value, bool):
+            c = Fraction(b.value)
+            out: list[tuple[IExpr, str]] = []
+            if c < 0:
+                out.append((Op("==", (a, Lit(0))), zero))
+            if c.denominator != 1:
+                out.append((Op("<", (a, Lit(0))), neg))
+            return out
+        return [(Op("and", (Op("==", (a, Lit(0))), Op("<", (b, Lit(0))))), zero),
+                (Op("and", (Op("<", (a, Lit(0))), Op("!=", (Op("%", (b, Lit(1))), Lit(0))))), neg)]
+    return []
+
+
+def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
+    """The ways evaluating ``x`` can fail, in evaluation order: (condition, message) per partial
+    operation, the condition including where the operation is reached at all (``a and b`` evaluates
+    ``b`` only where ``a`` holds; ``if`` one branch).  Each condition may itself be evaluated only
+    where the earlier ones are false (it may contain the earlier operations).  Conditions that
+    simplify to false are dropped, so `x / 2` costs nothing."""
+    out: list[tuple[IExpr, str, Span | None]] = []
+
+    # ``reach`` is a tuple of conjuncts, joined (and simplified) once per failure: a long `a and b and
+    # ...` chain stays linear, not one simplification of the whole prefix per operand
+    def walk(e: IExpr, reach: tuple[IExpr, ...]) -> None:
+        if not isinstance(e, Op) or e.op.startswith("is@"):
+            return
+        a = e.args
+        if e.op == "and" and len(a) >= 2:
+            r = reach
+            for arg in a:
+                walk(arg, r)
+                r = r + (arg,)
+            return
+        if e.op == "or" and len(a) >= 2:
+            r = reach
+            for arg in a:
+                walk(arg, r)
+                r = r + (Op("not", (arg,)),)
+            return
+        if e.op == "if" and len(a) == 3:
+            walk(a[0], reach)
+            walk(a[1], reach + (a[0],))
+            walk(a[2], reach + (Op("not", (a[0],)),))
+            return
+        for arg in a:
+            walk(arg, reach)
+        for cond, what in _conditions(e):
+            c = simplify(cond)
+            if isinstance(c, Lit) and not c.value:
+                continue
+            c2 = simplify(Op("and", reach + (c,))) if reach else c
+            if isinstance(c2, Lit) and not c2.value:
+                continue
+            out.append((c2, failure_message(what, e.op, e.span), e.span))
+
+    if x is not None:
+        walk(x, ())
+    return out
+
+
+def may_fail(x: IExpr | None) -> bool:
+    """Whether evaluating ``x`` may raise an expression error (some failure is not ruled out by folding)."""
+    return bool(failures(x))
 
 
 def _reads_real_local(x: IExpr | None) -> bool:
@@ -588,6 +678,7 @@ class Machine:
         self.clause_used: set[Span] = set()
         self.untracked: set[str] = set()     # wide int locals some assignment left to the runtime (SetLocal)
         self.alias_binders: dict[int, set[str]] = {}   # state -> captured events its symbolic locals read
+        self._initial = False                # running the code before the first sync point
 
     def _collect_locals(self) -> None:
         ck = Checker(self.ctx.checked.module, self.ctx.checked.overrides)
@@ -678,6 +769,85 @@ class Machine:
             self.work.append((self.keys[k], pc, k[1]))
         return self.keys[k]
 
+    def error_key(self, pc: int, message: str, span: Span | None) -> int:
+        """The error state for an expression that fails at instruction ``pc`` (``message`` says which
+        operation, ``span`` where it stands): a violation of kind `expression-error`."""
+        k = (pc, ((EXPR, (message, span)),))
+        if k not in self.keys:
+            self._grow()
+            self.keys[k] = len(self.states)
+            self.states.append(None)
+            self.work.append((self.keys[k], pc, k[1]))
+        return self.keys[k]
+
+    def _fail_paths(self, pc: int, x: IExpr | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
+                    ) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """A branch to an expression-error state for each way evaluating ``x`` can fail (a guarded one
+        over the payload, a `Require` one over untracked locals, a direct one when it always fails);
+        the guard and steps of the path where it does not fail, None when there is none."""
+        for cond, msg, span in failures(x):
+            if self._initial and not isinstance(cond, Lit):
+                continue    # before the first sync point there is no edge to branch on: the runtime's own check
+            key = self.error_key(pc, msg, span)
+            if isinstance(cond, Lit):
+                out.append((guard, steps, key))
+                return None
+            if event_only(cond):
+                out.append((_and(guard, cond), steps, key))
+                guard = _and(guard, simplify(Op("not", (cond,))))
+                if isinstance(guard, Lit) and not guard.value:
+                    return None
+            else:
+                out.append((guard, steps + (Require(cond, True),), key))
+                steps = steps + (Require(cond, False),)
+        return guard, steps
+
+    def _sync_failures(self, pc: int, env: dict[str, object], binder: str | None,
+                       event: tuple[str, dict[str, Value]] | None) -> list[IExpr]:
+        """The payload expressions a sync point computes on entry (its requests' computed fields), with
+        this path's values substituted: reaching the sync point evaluates them."""
+        spec = self.code[pc].a
+        if not isinstance(spec, SyncSpec):
+            return []
+        ck = self.ctx.checked
+        out: list[IExpr] = []
+        for r in spec.requests:
+            if r.name not in ck.events:
+                continue
+            got = self._pargs.get(id(r))
+            if got is None:
+                from .lower import pattern_args
+
+                got = self._pargs[id(r)] = pattern_args(r, ck.events[r.name], self.ctx)
+            out.extend(subst(e, env, binder, event) for _, e in got[1])
+        genv = _unalias(env, spec.binder)
+        for i, r in enumerate(spec.requests):
+            if spec.request_guard(i) is None or r.name not in ck.events:
+                continue
+            # `request Tap as t if 3 / t.x > 1`: the guard is evaluated for every member requested
+            for req in self.request(r, genv, spec.replay, spec.request_guard(i), spec.binder):
+                out.extend(self._member_guards(req))
+        return out
+
+    def _member_guards(self, req: Request) -> list[IExpr]:
+        """A guarded request of a finite family event: its guard for each member (what entering the
+        sync point evaluates); none for an event with a real field (the run picks one payload)."""
+        ev = self.ctx.checked.events.get(req.event)
+        if req.guard is None or ev is None or not ev.finite or req.computed or not may_fail(req.guard):
+            return []
+        fixed = dict(req.fixed)
+        free = [f for f in ev.fields if f.name not in fixed]
+        size = 1
+        for f in free:
+            size *= domain_size(f.type)
+            if size > EXPAND_LIMIT:
+                return []
+        out = []
+        for combo in itertools.product(*(domain(f.type) for f in free)):
+            payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
+            out.append(subst(req.guard, {}, "e", (req.event, payload)))
+        return out
+
     def _grow(self) -> None:
         """Called before each new local state: the bounds of the lowering."""
         n = len(self.keys)
@@ -706,7 +876,9 @@ class Machine:
 
     def run(self) -> Automaton:
         init: Out = []
+        self._initial = True
         self._run(0, {}, None, None, None, (), init, 0)
+        self._initial = False
         if len({t for _, _, t in init}) != 1:
             self.diags.append(warning("nondeterministic-start", f"scenario `{self.name}` starts with a test on a "
                                       "real-valued local; the checker explores every branch", self.decl.span))
@@ -732,6 +904,13 @@ class Machine:
     # -- one state
     def make_state(self, pc: int, env: dict[str, object]) -> AState:
         ins = self.code[pc]
+        if EXPR in env:
+            marker_e = env[EXPR]
+            assert isinstance(marker_e, tuple)
+            msg: str = marker_e[0]
+            at: Span | None = marker_e[1] or ins.span or self.decl.span
+            where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
+            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind="expression-error")
         if RANGE in env:
             marker = env[RANGE]
             assert isinstance(marker, tuple)
@@ -753,6 +932,9 @@ class Machine:
         assert isinstance(spec, SyncSpec)
         shape = self._shape(pc, spec, env)
         reqs, blocks, prio, mods, plans = shape
+        # the requests' computed payloads were checked on the way in (_sync_failures): an implicit wait
+        # for such a request (`e.v == log(o.x)`) cannot fail on them here
+        checked = {c for r in reqs for _, x in r.computed for c, _, _ in failures(x)}
         edges: list[Edge] = []
         for cl, keep, alternatives in plans:
             self.clause_seen.add(cl.span)
@@ -761,6 +943,14 @@ class Machine:
                 if any(_covers(e.match, m) for e in edges if not e.may_skip):
                     continue  # an earlier clause always takes these events first
                 for case in cases:
+                    ok: IExpr | None = None      # the clause's guard fails: an edge to the error, first
+                    for cond, msg, span in failures(case.guard):
+                        if cond in checked:
+                            continue
+                        err = _and(ok, cond)
+                        edges.append(Edge(Match(case.event, case.fixed, case.excepts, err),
+                                          (Branch(self.error_key(pc, msg, span)),), cl.span, may_skip, None))
+                        ok = _and(ok, simplify(Op("not", (cond,))))
                     outs: Out = []
                     self._run(cl.cont, dict(env), cl.binder, case, None, (), outs, 0)
                     by_guard: dict[IExpr | None, list[Branch]] = {}
@@ -1035,6 +1225,12 @@ class Machine:
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
             if ins.kind in ("sync", "end"):
+                if ins.kind == "sync":
+                    for x in self._sync_failures(pc, env, binder, event):
+                        got = self._fail_paths(pc, x, guard, steps, out)
+                        if got is None:
+                            return
+                        guard, steps = got
                 out.append((guard, steps, self.key(pc, env, binder, case)))
                 return
             if ins.kind == "jump":
@@ -1052,6 +1248,10 @@ class Machine:
             if ins.kind == "assign":
                 name = str(ins.a)
                 val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
+                got = self._fail_paths(pc, val, guard, steps, out)
+                if got is None:
+                    return
+                guard, steps = got
                 t = self.ctx.locals.get(name)
                 if t is None or not is_finite(t):
                     env[name] = UNKNOWN
@@ -1109,6 +1309,10 @@ class Machine:
                 continue
             if ins.kind in ("branch", "assert"):
                 test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
+                got = self._fail_paths(pc, test, guard, steps, out)
+                if got is None:
+                    return
+                guard, steps = got
                 yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
                 if isinstance(test, Lit):
                     if test.value:

@@ -33,15 +33,19 @@ from typing import Any
 import numpy as np
 
 from bpc.compiler.gcpause import without_gc
-from bpc.compiler.ir import Match
+from bpc.compiler.ir import Match, Replacement
+from bpc.compiler.machine import may_fail
 
 from . import kernels
 from .executor import (
+    ENDING_KINDS,
     LIVELOCK_WINDOW,
     EpisodeResult,
     bad_outputs,
+    first_nonfinite,
     livelock_message,
     model_error_message,
+    nonfinite_message,
     output_bounds,
     trace_line,
 )
@@ -180,6 +184,9 @@ class BatchProgram:
 
     def __init__(self, plan: Plan) -> None:
         self.plan = plan
+        where = unchecked_partial(plan)
+        if where is not None:
+            raise Unsupported(f"a partial operation {where} may fail where the program has no branch for it")
         specs = plan.specs
         self.codes = Codes(specs)
         self.type_code = {n: s.code for n, s in specs.items()}
@@ -220,7 +227,7 @@ class BatchProgram:
         self.mods: list[list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]]] = []
         self.choice: list[np.ndarray | None] = []
         self.errors: list[list[int]] = []
-        self.range_states: list[set[int]] = []     # error states of kind "range": they end the episode
+        self.range_states: list[dict[int, str]] = []     # error states that end the episode -> outcome
         for ap in plan.autos:
             scope = Scope(ap.captures, frozenset(ap.locals))
             mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
@@ -257,7 +264,9 @@ class BatchProgram:
                         r = r.orelse
             self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
             self.errors.append([i for i, x in enumerate(ap.states) if x.error])
-            self.range_states.append({i for i, x in enumerate(ap.states) if x.error and x.ir.error_kind == "range"})
+            # error states that end the episode (range, expression-error), with their outcome
+            self.range_states.append({i: ENDING_KINDS[x.ir.error_kind] for i, x in enumerate(ap.states)
+                                      if x.error and x.ir.error_kind in ENDING_KINDS})
         # per modifier, only the states that modify something
         self.mod_states = [(mi, [(si, rules) for si, rules in enumerate(self.mods[mi]) if rules])
                            for mi in plan.modifiers]
@@ -577,6 +586,36 @@ _PROGRAMS: dict[int, BatchProgram] = {}
 
 
 @without_gc
+def unchecked_partial(plan: Plan) -> str | None:
+    """Where a partial operation (``/``, ``%``, ``**``, ``exp``, ``log``) may fail with no branch of the
+    lowering before it (:func:`bpc.compiler.machine.failures`): a block's guard on the candidate
+    events, a `modify`, a real local's initial value, a request of the initial state.  (A request's
+    own guard is decided when the plan is built, the same for both engines.)  The scalar engine stops there with
+    ``expression-error`` (:class:`~.exprs.ExprError`); these vectors would compute NaN and go on, so
+    such a program runs on the scalar engine (same rows).  None when there is no such place."""
+    def matches(ms: Sequence[Match]) -> bool:
+        return any(may_fail(m.guard) or matches(m.excepts) for m in ms)
+
+    def replacement(r: Replacement | None) -> bool:
+        if r is None:
+            return False
+        if r.request is not None and (may_fail(r.request.guard) or any(may_fail(x) for _, x in r.request.computed)):
+            return True
+        return matches(r.pick) or replacement(r.orelse)
+
+    for ap in plan.autos:
+        if any(may_fail(x) for _, x in ap.ir.initial_locals):
+            return f"in an initial value of `{ap.name}`"
+        if ap.ir.states and any(may_fail(x) for r in ap.ir.states[0].requests for _, x in r.computed):
+            return f"in a request of `{ap.name}` before its first event"
+        for st in ap.ir.states:
+            if matches(st.blocks):
+                return f"in a block guard of `{ap.name}`"
+            if any(matches(m.matches) or replacement(m.replacement) for m in st.modifies):
+                return f"in a `modify` of `{ap.name}`"
+    return None
+
+
 def batch_program(plan: Plan) -> BatchProgram:
     bp = _PROGRAMS.get(id(plan))
     if bp is None or bp.plan is not plan:
@@ -637,7 +676,7 @@ class BatchExecutor:
         self._micros = 0
         self._ll_next = 0                                # the first micro step at which a row can be near
         self._range_rows = np.zeros(n, dtype=bool)       # rows that reached a range error this transition
-        self._range_msg: dict[int, str] = {}
+        self._range_msg: dict[int, tuple[str, str]] = {}   # row -> (outcome, message) of its first one
         self._bounds = [output_bounds(dp) for dp in plan.dnns]
         self.unif = UniformBuffers(gens)
         self.results = [EpisodeResult(int(e), int(seed), "running", trace=[] if trace else None,
@@ -679,12 +718,13 @@ class BatchExecutor:
         self.out_rec = self._new_view()
         self.env_steps = np.zeros(n, dtype=np.int64)
         self.reward = np.zeros(n)
-        self._init_locals()
-        first_range: str | None = None
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            self._init_locals()
+        first_range: tuple[str, str] | None = None
         for ap in plan.autos:
             if ap.states[0].error:
                 if 0 in bp.range_states[ap.index]:
-                    first_range = first_range or f"{ap.name}: {ap.states[0].error}"
+                    first_range = first_range or (bp.range_states[ap.index][0], f"{ap.name}: {ap.states[0].error}")
                 else:
                     self.viol_counts[:, bp.auto_src[ap.index]] += 1
                 if trace:
@@ -693,7 +733,7 @@ class BatchExecutor:
                         r.trace.append({"episode": r.episode, "i": -1,
                                         "violations": [f"{ap.name}: {ap.states[0].error}"]})
         if first_range is not None:
-            self._finish(self.all_rows, "range", first_range)
+            self._finish(self.all_rows, *first_range)
 
     def _new_view(self, code: int = 0) -> Rec:
         n = self.n
@@ -837,7 +877,10 @@ class BatchExecutor:
                 break
             part = self.alive & ~self.waiting
             if part.any():
-                self._micro(part)
+                # IEEE arithmetic on the rows: an overflow is an inf (caught where a payload is declared),
+                # never a warning; partial operations are decided by the program's own branches
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    self._micro(part)
                 self._run_dnns()
                 continue
             if env is None:
@@ -905,6 +948,7 @@ class BatchExecutor:
 
         self._sc: dict[int, np.ndarray] = {}
         self._mod_slot: np.ndarray | None = None
+        self._nonfinite = np.zeros(n, dtype=bool)     # rows a computed payload ended (expression-error)
         views = list(bp.static_views)
         if bp.fast_select:
             req = np.empty((S, n), dtype=bool)
@@ -925,6 +969,9 @@ class BatchExecutor:
                     self._computed_views(vs, views, eq(vs.auto, vs.state))
         else:
             req, prio = self._requests_numpy(eq, views)
+        if self._nonfinite.any():           # those rows ended here, before any event (as in the scalar engine)
+            part = part & ~self._nonfinite
+            eqc.clear()
         if bp.BT is not None:                # every always-block at once; only guarded ones one by one
             blocked = np.empty((S, n), dtype=bool)
             kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
@@ -1293,6 +1340,27 @@ class BatchExecutor:
                         j += f.size
             views[sid] = v
 
+    def _check_finite(self, vs: _VSite, k: str, val: np.ndarray, act: np.ndarray, vec: bool) -> None:
+        """Rows of ``act`` whose computed field ``k`` is not a finite number end with ``expression-error``
+        here, before the sync selects anything (the scalar engine raises while collecting requests)."""
+        n = self.n
+        fin = np.isfinite(val)
+        if vec and fin.ndim >= 1:
+            fin = fin.all(axis=-1)
+        bad = act & ~np.broadcast_to(fin, (n,)) & self.alive & ~self._nonfinite
+        if not bad.any():
+            return
+        site = vs.site
+        assert isinstance(site, ComputedSite)
+        per_row = val.ndim == (2 if vec else 1)
+        msgs = []
+        for i in np.flatnonzero(bad).tolist():
+            row = val[i] if per_row else val
+            v = first_nonfinite(tuple(float(x) for x in np.ravel(row)))
+            msgs.append(nonfinite_message(self.plan.autos[vs.auto].name, site, k, v))
+        self._finish(bad, "expression-error", msgs)
+        self._nonfinite |= bad
+
     def _computed_views(self, vs: _VSite, views: list[dict[str, Any] | None], act: np.ndarray) -> None:
         site = vs.site
         assert isinstance(site, ComputedSite)
@@ -1304,6 +1372,8 @@ class BatchExecutor:
                 continue
             x = fn(None, self.loc[vs.auto], self.caps[vs.auto], None)
             vals[k] = x if f.kind == "enum" else np.asarray(x, dtype=bool if f.kind == "bool" else np.float64)
+            if f.kind in ("real", "vec"):       # not a finite number: an expression error (as the scalar engine)
+                self._check_finite(vs, k, vals[k], act, f.kind == "vec")
         comp = set(vals)
         for sid, fixed in site.combos:
             v = self.bp.view_of_payload(site.spec, {f.name: (f.default() if f.name in comp else fixed[f.name])
@@ -1690,8 +1760,10 @@ class BatchExecutor:
                     self.waiting |= same
         rec.masks = None
         if self._range_msg:
-            rows_r = self._range_rows
-            self._finish(rows_r, "range", [self._range_msg[i] for i in np.flatnonzero(rows_r & self.alive).tolist()])
+            rows_r = self._range_rows & self.alive
+            for outcome in sorted({o for o, _ in self._range_msg.values()}):
+                part = rows_r & np.isin(self.row_index, [i for i, (o, _) in self._range_msg.items() if o == outcome])
+                self._finish(part, outcome, [self._range_msg[i][1] for i in np.flatnonzero(part).tolist()])
             self._range_rows = np.zeros(self.n, dtype=bool)
             self._range_msg = {}
 
@@ -1789,7 +1861,7 @@ class BatchExecutor:
             if rows.any():
                 viol.append((a, rows, si))
                 if si in bp.range_states[a]:          # the episode ends once every automaton moved
-                    msg = f"{plan.autos[a].name}: {plan.autos[a].states[si].error}"
+                    msg = (bp.range_states[a][si], f"{plan.autos[a].name}: {plan.autos[a].states[si].error}")
                     for i in np.flatnonzero(rows & ~self._range_rows).tolist():
                         self._range_msg[i] = msg
                     self._range_rows |= rows
