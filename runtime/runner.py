@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .batch import BatchExecutor, batch_program
-from .dnn import ModelError, load_model, resolve_model_path, wrap_model
+from .dnn import ModelError, resolve_model_path, wrap_model
 from .env import EnvEntry, SingleFromVec, VecFromSingle
 from .executor import DEFAULT_MAX_EVENTS_PER_STEP, EpisodeResult, Executor
 from .exprs import Unsupported
@@ -40,8 +40,13 @@ class RunOptions:
     record: bool = False                  # keep the triggered events (EpisodeResult.triggered)
 
 
-def load_models(plan: Plan, overrides: Mapping[str, Any] | None = None) -> list[Any]:
-    """One model per dnn binding: ``overrides[name]`` (a path, module or callable) or the `model` option."""
+def load_models(plan: Plan, overrides: Mapping[str, Any] | None = None, *, allow_torchscript: bool = False,
+                model_timeout: float | None = None) -> list[Any]:
+    """One model per dnn binding: ``overrides[name]`` (a path, module or callable) or the `model` option.
+
+    ``allow_torchscript``: load TorchScript archives bpc does not ship (they are code, see :mod:`.dnn`);
+    ``model_timeout``: seconds a model's load and each of its forward calls may take (None: no limit;
+    ``bpc run`` gives :data:`~.dnn.DEFAULT_MODEL_TIMEOUT`)."""
     overrides = overrides or {}
     out: list[Any] = []
     for dp in plan.dnns:
@@ -50,11 +55,9 @@ def load_models(plan: Plan, overrides: Mapping[str, Any] | None = None) -> list[
             if dp.model is None:
                 raise ModelError(f"dnn `{dp.name}` has no `model`; give one with --model PATH")
             given = resolve_model_path(dp.model, plan.program.file)
-            out.append(load_model(given, dp))
         elif isinstance(given, str):
-            out.append(load_model(resolve_model_path(given, plan.program.file), dp))
-        else:
-            out.append(wrap_model(given, dp))
+            given = resolve_model_path(given, plan.program.file)
+        out.append(wrap_model(given, dp, allow_torchscript=allow_torchscript, timeout=model_timeout))
     return out
 
 

@@ -206,9 +206,9 @@ def test_model_shape_errors_name_the_event_and_sizes(tmp_path: Path, tiny_model:
         load_model(tiny_model, plan.dnns[0])
     scripted = tmp_path / "scripted.pt"
     torch.jit.script(torch.nn.Sequential(torch.nn.Linear(6, 3), torch.nn.Softmax(dim=-1))).save(str(scripted))
-    assert load_model(scripted, plan.dnns[0])(np.zeros((2, 6), dtype=np.float32)).shape == (2, 3)
+    assert load_model(scripted, plan.dnns[0], allow_torchscript=True)(np.zeros((2, 6), dtype=np.float32)).shape == (2, 3)
     with pytest.raises(ModelError, match="does not accept 3 inputs"):
-        load_model(scripted, plan_of(dnn_program()).dnns[0])
+        load_model(scripted, plan_of(dnn_program()).dnns[0], allow_torchscript=True)
 
 
 
@@ -226,7 +226,8 @@ def test_torchscript_gets_float64_when_it_accepts_it(tmp_path: Path) -> None:
     carry, linear = tmp_path / "carry.pt", tmp_path / "linear.pt"
     torch.jit.script(_Carry()).save(str(carry))
     torch.jit.script(torch.nn.Sequential(torch.nn.Linear(6, 3))).save(str(linear))
-    m64, m32 = load_model(carry, plan.dnns[0]), load_model(linear, plan.dnns[0])
+    m64, m32 = (load_model(carry, plan.dnns[0], allow_torchscript=True),
+                load_model(linear, plan.dnns[0], allow_torchscript=True))
     assert (m64.dtype, m32.dtype) == (np.float64, np.float32)
     assert m64(x)[0, 0] == 1 + 1e-12                          # the double came through unrounded
     assert m32(x).shape == (1, 3)
