@@ -53,6 +53,12 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="an environment option (repeatable), e.g. --env-opt step_limit=300")
     r.add_argument("--model", metavar="[DNN=]PATH", action="append", default=[],
                    help="model file for a dnn (repeatable; the dnn name may be left out when there is one)")
+    r.add_argument("--allow-torchscript", action="store_true",
+                   help="load TorchScript models bpc does not ship: they are code, run at load and in every "
+                   "forward (a state_dict needs no trust)")
+    r.add_argument("--model-timeout", type=float, metavar="S",
+                   help="seconds a model's load and each forward may take before the run stops with exit 2 "
+                   "(default 60; 0: no limit)")
     r.add_argument("--episodes", type=int, metavar="N", help="episodes to run (default 1 standalone, 100 with "
                    "an environment)")
     r.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0); episode j uses s + j")
@@ -147,7 +153,7 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     from bpc.compiler.gcpause import freeze_built
     from bpc.compiler.lower import lower
 
-    from .dnn import ModelError
+    from .dnn import DEFAULT_MODEL_TIMEOUT, ModelError
     from .env import EnvNotFound, get_env
     from .executor import DEFAULT_MAX_EVENTS_PER_STEP
     from .plan import PlanError, build_plan
@@ -186,7 +192,10 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     model_args = _models(args.model, plan)
     _torch_threads()
     try:
-        models = load_models(plan, model_args)
+        timeout = DEFAULT_MODEL_TIMEOUT if args.model_timeout is None else args.model_timeout
+        if not timeout >= 0 or timeout == float("inf"):
+            raise RunUsageError(f"--model-timeout must be a number of seconds, 0 for no limit; got {timeout:g}")
+        models = load_models(plan, model_args, allow_torchscript=args.allow_torchscript, model_timeout=timeout)
     except ModelError as exc:
         raise RunUsageError(str(exc)) from None
     episodes = args.episodes if args.episodes is not None else (1 if standalone else 100)
