@@ -477,7 +477,7 @@ def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = Fals
     if out not in ("softmax", "tanh", "linear"):
         raise ModelError(f"{where}: `output {out}` is not softmax, tanh or linear")
     model_mlp = TorchMLP(layers, str(act), str(out))
-    check_shapes(dnn, model_mlp.n_in, model_mlp.n_out, f"{shown} (layers {', '.join(map(str, got))})")
+    check_shapes(dnn, model_mlp.n_in, model_mlp.n_out, shown)
     return model_mlp
 
 

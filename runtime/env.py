@@ -26,6 +26,7 @@ episode, outputs ignored).
 from __future__ import annotations
 
 import importlib
+import importlib.machinery
 import importlib.util
 import inspect
 import os
@@ -170,13 +171,19 @@ def get_env(name: str) -> EnvEntry:
         return EnvEntry(name, lambda program, options: GymEnvironment(program, env_id, options), None,
                         f"gymnasium environment {env_id}")
     if ":" in name:
-        mod, _, attr = name.partition(":")
-        if os.getcwd() not in sys.path:  # `--env mymodule:Factory` from the folder holding mymodule.py
-            sys.path.insert(0, os.getcwd())
+        mod, _, attr = name.rpartition(":")
         try:
-            obj = getattr(importlib.import_module(mod), attr)
-        except (ImportError, AttributeError) as exc:
+            obj = getattr(import_factory_module(mod), attr)
+        except EnvNotFound:
+            raise
+        except AttributeError:
+            raise EnvNotFound(f"cannot load the environment factory `{name}`: the module `{mod}` has no "
+                              f"`{attr}`") from None
+        except ImportError as exc:
             raise EnvNotFound(f"cannot load the environment factory `{name}`: {exc}") from None
+        except Exception as exc:  # the user's module failed while it was imported (its own code)
+            raise EnvNotFound(f"cannot load the environment factory `{name}`: importing `{mod}` raised "
+                              f"{type(exc).__name__}: {exc}") from None
         if isinstance(obj, EnvEntry):
             return obj
         try:
@@ -190,6 +197,90 @@ def get_env(name: str) -> EnvEntry:
                               f"(program, n, options); it takes {n_params} arguments")
         return EnvEntry(name, lambda program, options: obj(program, options), None)
     raise EnvNotFound(f"no environment `{name}`; known: {', '.join(known_envs()) or 'none'}")
+
+
+def _installed(top: str, folder: str) -> str | None:
+    """Where the top-level module ``top`` comes from without ``folder`` (None: nowhere else)."""
+    if top in sys.builtin_module_names or top in getattr(sys, "stdlib_module_names", ()):
+        return "the standard library"
+    here = os.path.realpath(folder)
+    paths = [p for p in sys.path if os.path.realpath(p or os.curdir) != here]
+    try:
+        spec = importlib.machinery.PathFinder.find_spec(top, paths)
+    except (ImportError, ValueError):
+        return None
+    if spec is None:
+        return None
+    return spec.origin or (list(spec.submodule_search_locations or []) or ["an installed package"])[0]
+
+
+def import_factory_module(mod: str) -> Any:
+    """The module of ``--env module:factory``, imported without letting the working folder shadow
+    anything: the folder is never put first on ``sys.path``.
+
+    * ``path/to/file.py`` loads that file by path (``spec_from_file_location``);
+    * a name found in the working folder (``mymod.py`` or a package ``mymod/``) is imported with the
+      folder appended *after* site-packages for that one import and removed after, so a ``torch.py`` or
+      ``rich.py`` lying there is never imported in place of the real package.  A name that is itself an
+      installed or standard module is refused (it would run the other one, or shadow it);
+    * any other name is imported as it is (an installed module)."""
+    folder = os.getcwd()
+    if mod.endswith(".py") or os.sep in mod or (os.altsep and os.altsep in mod):
+        path = os.path.abspath(mod)
+        if not os.path.isfile(path):
+            raise EnvNotFound(f"cannot load the environment factory module {mod}: no such file")
+        stem = os.path.splitext(os.path.basename(path))[0]
+        key = f"_bpc_env_{stem}_{abs(hash(path)):x}"
+        if key in sys.modules:
+            return sys.modules[key]
+        spec = importlib.util.spec_from_file_location(key, path)
+        if spec is None or spec.loader is None:
+            raise EnvNotFound(f"cannot load the environment factory module {mod}: not a Python file")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        with _folder_last(os.path.dirname(path)):
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                sys.modules.pop(key, None)
+                raise
+        return module
+    if not mod or not all(part.isidentifier() for part in mod.split(".")):
+        raise EnvNotFound(f"`{mod}` is not a module name (write `--env module:factory` or "
+                          "`--env path/to/file.py:factory`)")
+    top = mod.split(".")[0]
+    local = os.path.isfile(os.path.join(folder, top + ".py")) or \
+        os.path.isfile(os.path.join(folder, top, "__init__.py"))
+    if not local:
+        return importlib.import_module(mod)
+    other = _installed(top, folder)
+    if other is not None:
+        raise EnvNotFound(f"the working folder holds a module `{top}`, but `{top}` is also {other}; bpc never "
+                          f"imports a module from the working folder in place of an installed one: rename "
+                          f"the file, or give its path: --env ./{top}.py:FACTORY")
+    with _folder_last(folder):
+        return importlib.import_module(mod)
+
+
+class _folder_last:
+    """``folder`` appended to the end of ``sys.path`` for one import, removed after (if it was not there)."""
+
+    def __init__(self, folder: str) -> None:
+        self.folder = folder
+        self.added = False
+
+    def __enter__(self) -> None:
+        here = os.path.realpath(self.folder)
+        if not any(os.path.realpath(p or os.curdir) == here for p in sys.path):
+            sys.path.append(self.folder)
+            self.added = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self.added:
+            try:
+                sys.path.remove(self.folder)
+            except ValueError:
+                pass
 
 
 # ---------------------------------------------------------------- built in: random inputs
