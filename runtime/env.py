@@ -360,7 +360,7 @@ class SingleFromVec:
                 v = output.p[f.name]
                 if f.kind == "enum":
                     enums[f.name] = tuple(m.member for m in f.members)
-                    fields[f.name] = np.array([f.members.index(v)])
+                    fields[f.name] = np.array([f.member_index(v)])
                 else:
                     fields[f.name] = np.array([v])
         obs, done, info = self.vec.step(np.array([0]), OutputBatch(names, fields, enums))
@@ -403,7 +403,7 @@ class VecFromSingle:
             for f in spec.fields:
                 vals = [r[name][f.name] for r in norm]
                 if f.kind == "enum":
-                    out[name][f.name] = np.array([f.members.index(v) for v in vals], dtype=np.int64)
+                    out[name][f.name] = np.array([f.member_index(v) for v in vals], dtype=np.int64)
                 else:
                     out[name][f.name] = np.asarray(vals)
         return out

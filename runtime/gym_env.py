@@ -58,7 +58,7 @@ def action_of(spec: EventSpec, ev: Event, enum_field: str | None = None) -> Any:
     if f is None:
         f = next((x for x in spec.fields if x.kind == "enum"), None)
     if f is not None:
-        return int(f.members.index(ev.p[f.name]))
+        return int(f.member_index(ev.p[f.name]))
     vals: list[float] = []
     for x in spec.fields:
         if x.kind == "vec":

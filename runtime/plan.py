@@ -222,7 +222,7 @@ def _sort_key(spec: EventSpec, p: dict[str, Any]) -> tuple[Any, ...]:
     out: list[Any] = []
     for f in spec.fields:
         v = p[f.name]
-        out.append(f.members.index(v) if f.kind == "enum" else v)
+        out.append(f.member_index(v) if f.kind == "enum" else v)
     return tuple(out)
 
 

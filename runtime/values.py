@@ -43,6 +43,16 @@ class FieldSpec:
             return int(lo) if math.isfinite(lo) else 0
         return lo
 
+    def member_index(self, v: Any) -> int:
+        """The position of enum member ``v`` (an :class:`EnumVal` or its name): a dict built once, as
+        ``members.index`` is linear per call and made a 10,000-member enum quadratic."""
+        idx = self.__dict__.get("_member_index")
+        if idx is None:
+            idx = {m: i for i, m in enumerate(self.members)}
+            idx.update({m.member: i for i, m in enumerate(self.members)})
+            object.__setattr__(self, "_member_index", idx)
+        return int(idx[v])
+
     def convert(self, v: Any) -> Any:
         """Bring a value (Fraction, numpy scalar, list) to the run-time representation of this field."""
         k = self.kind
@@ -213,7 +223,7 @@ def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float], fields: tup
         if f.kind == "vec":
             out.extend(float(x) for x in v)
         elif f.kind == "enum":
-            out.append(float(f.members.index(v)))
+            out.append(float(f.member_index(v)))
         else:
             out.append(float(v))
 
