@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 from bpc.compiler.check import EventInfo
@@ -111,13 +112,19 @@ def field_spec(name: str, t: Any) -> FieldSpec:
         small = is_finite(t) and not is_wide(t)
         return FieldSpec(name, "int", 1, lo, hi, finite_domain=domain(t) if small else None)
     if isinstance(t, EnumT):
-        members = tuple(EnumVal(t.name, m) for m in t.members)
+        members = _members(t)
         return FieldSpec(name, "enum", 1, None, None, t.name, members, members)
     if isinstance(t, RealT):
         return FieldSpec(name, "real", 1, _f(t.lo), _f(t.hi))
     if isinstance(t, VecT):
         return FieldSpec(name, "vec", t.size, _f(t.lo), _f(t.hi))
     raise TypeError(f"field `{name}` has a type the runtime cannot carry: {t}")
+
+
+@lru_cache(maxsize=64)
+def _members(t: EnumT) -> tuple[EnumVal, ...]:
+    """An enum's values, built once per type (event_specs runs per environment made, i.e. per episode)."""
+    return tuple(EnumVal(t.name, m) for m in t.members)
 
 
 def _f(x: Fraction | None) -> float | None:
