@@ -273,29 +273,38 @@ class BatchProgram:
         self.has_score = np.array([x.spec.field("score") is not None for x in plan.slots], dtype=bool)
         # slot pairs that may carry the same concrete event (then they are one candidate)
         self.dup_pairs: list[tuple[int, int]] = []
+        same_type: dict[int, list[int]] = {}        # earlier slots by event type: all, and the non-static
+        loose: dict[int, list[int]] = {}            # (two static slots never pair: linear in static slots)
         for k in range(S):
-            for j in range(k):
-                if self.slot_type[j] != self.slot_type[k]:
-                    continue
-                if self.slot_kind[j] == "static" and self.slot_kind[k] == "static":
-                    continue
+            t, static = int(self.slot_type[k]), self.slot_kind[k] == "static"
+            for j in (loose if static else same_type).get(t, ()):
                 kj, kk = self.known[j], self.known[k]
                 if any(f in kk and kj[f] != kk[f] for f in kj):
                     continue
                 self.dup_pairs.append((j, k))
+            same_type.setdefault(t, []).append(k)
+            if not static:
+                loose.setdefault(t, []).append(k)
         self._tables(plan)
-        # whether two DNN output slots are the same output but for the score (override counting)
-        self.same_id = np.zeros((S, S), dtype=bool)
+        # whether two DNN output slots are the same output but for the score (override counting): one key per
+        # slot, equal for such slots (-1: not a DNN's), so :meth:`same_id` needs no S x S table (a 100,000-member
+        # enum made it 9 GiB)
+        self.same_key = np.full(S + 1, -1, dtype=np.int64)
+        groups: dict[Any, int] = {}
         for dp, arr in zip(plan.dnns, self.dnn_slots, strict=True):
             score = dp.classifier[1] if dp.classifier is not None else None
             for ia in arr.tolist():
-                for ib in arr.tolist():
-                    ka = {k: v for k, v in self.known[ia].items() if k != score}
-                    kb = {k: v for k, v in self.known[ib].items() if k != score}
-                    self.same_id[ia, ib] = ia == ib or (score is not None and ka == kb and
-                                                        len(ka) == len(plan.slots[ia].spec.fields) - 1)
+                ka = {k: v for k, v in self.known[ia].items() if k != score}
+                whole = score is not None and len(ka) == len(plan.slots[ia].spec.fields) - 1
+                key = (dp.index, tuple(sorted(ka.items(), key=lambda kv: kv[0]))) if whole else ("slot", ia)
+                self.same_key[ia] = groups.setdefault(key, len(groups))
         self._mod_facts()
         self._site_tables()
+
+    def same_id(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per row: whether DNN output slots ``a`` and ``b`` are the same output but for the score."""
+        ka = self.same_key[a]
+        return (ka >= 0) & (ka == self.same_key[b])
 
     def _site_tables(self) -> None:
         """The request sites as flat arrays for :func:`.kernels.requests`, and whether a sync's selection
@@ -458,7 +467,7 @@ class BatchProgram:
                 if f is None or name not in self.known[slot.id]:
                     continue
                 x = self.known[slot.id][name]
-                vals[slot.id] = f.members.index(x) if f.kind == "enum" else x
+                vals[slot.id] = f.member_index(x) if f.kind == "enum" else x
                 has[slot.id] = True
             self.static_val[name], self.static_has[name] = vals, has
         self.score_of = np.full(S, -1, dtype=np.int64)       # classifier DNN slot -> its output index
@@ -494,7 +503,7 @@ class BatchProgram:
         v: dict[str, Any] = {"@type": spec.code}
         for f in spec.fields:
             x = p[f.name]
-            v[f.name] = f.members.index(x) if f.kind == "enum" else (np.array(x)[None, :] if f.kind == "vec" else x)
+            v[f.name] = f.member_index(x) if f.kind == "enum" else (np.array(x)[None, :] if f.kind == "vec" else x)
         return v
 
     def _site(self, a: int, s: int, site: Any, scope: Scope) -> _VSite:
@@ -543,7 +552,7 @@ class BatchProgram:
                     vals.append((f.name, compile_vec(exprs[f.name], scope, self.codes), True))
                 elif f.name in rp.fixed:
                     x = f.convert(rp.fixed[f.name])
-                    vals.append((f.name, f.members.index(x) if f.kind == "enum" else x, False))
+                    vals.append((f.name, f.member_index(x) if f.kind == "enum" else x, False))
                 else:
                     vals.append((f.name, f.default(), False))
             return _VRepl("event", spec, vals, [], None, [f.name for f in spec.fields], types=frozenset({spec.code}))
@@ -774,8 +783,7 @@ class BatchExecutor:
                                  f"the program declares {f.size} values")
                     return
                 if f.kind == "enum" and arr.dtype.kind not in "iu":
-                    arr = np.array([f.members.index(x) if not isinstance(x, str) else
-                                    [m.member for m in f.members].index(x) for x in arr], dtype=np.int64)
+                    arr = np.array([f.member_index(x) for x in arr], dtype=np.int64)
                 view[f.name][rows] = arr
                 if f.kind in ("real", "vec") and (f.lo is not None or f.hi is not None) and len(rows) \
                         and ((f.lo is not None and arr.min() < f.lo) or (f.hi is not None and arr.max() > f.hi)):
@@ -1050,7 +1058,7 @@ class BatchExecutor:
         if plan.dnns:
             dec = live & (deciding >= 0)
             if bp.fast_override:             # every final event is a slot's: identity by table
-                over = dec & ~bp.same_id[np.maximum(raw, 0), slot_of]
+                over = dec & ~bp.same_id(np.maximum(raw, 0), slot_of)
                 if over.any():
                     if not bp.live_blocks:
                         pass                 # nothing blocks a slot: the DNN's choice is never blocked away
@@ -1279,7 +1287,7 @@ class BatchExecutor:
             for f in spec.fields:
                 x = fixed.get(f.name)
                 if x is not None:
-                    v[f.name] = f.members.index(x) if f.kind == "enum" else x
+                    v[f.name] = f.member_index(x) if f.kind == "enum" else x
             if k >= 0 and dp.classifier is not None:
                 v[dp.classifier[1]] = sc[:, k]
             elif k < 0:
@@ -1562,7 +1570,7 @@ class BatchExecutor:
                        rows: np.ndarray, views: list[dict[str, Any] | None]) -> np.ndarray:
         """Whether the final event is the DNN's own choice but for its score (rows not modified: by slot)."""
         bp = self.bp
-        out = bp.same_id[np.maximum(raw, 0), chosen] & rows
+        out = bp.same_id(np.maximum(raw, 0), chosen) & rows
         if diff is None or not (diff & rows).any():
             return out
         mod = rows & diff
