@@ -51,6 +51,9 @@ def load_models(plan: Plan, overrides: Mapping[str, Any] | None = None, *, allow
     out: list[Any] = []
     for dp in plan.dnns:
         given = overrides.get(dp.name)
+        named = dp.model if given is None else given
+        if isinstance(named, str) and not named.strip():   # Path("") would be the working folder
+            raise ModelError(f"dnn `{dp.name}`: the model path is empty")
         if given is None:
             if dp.model is None:
                 raise ModelError(f"dnn `{dp.name}` has no `model`; give one with --model PATH")
