@@ -206,14 +206,17 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_a_bad_model_file_is_exit_2_naming_the_dnn_and_the_file(case: str, tmp_path: Path, prog: Path) -> None:
+def test_a_bad_model_file_is_exit_2_naming_the_dnn_and_the_file(case: str, tmp_path: Path, prog: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from bpc.cli import main
+
     make, message = CASES[case]
     path = make(tmp_path)
-    r = bpc("run", str(prog), "--env", "random", "--episodes", "1", "-q", f"--model=Policy={path}", cwd=tmp_path,
-            timeout=60)
-    assert r.returncode == 2, (case, r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr and "internal error" not in r.stderr
-    assert "dnn `Policy`" in r.stderr and (message in r.stderr or re.search(message, r.stderr)), r.stderr
+    code = main(["run", str(prog), "--env", "random", "--episodes", "1", "-q", f"--model=Policy={path}"])
+    err = capsys.readouterr().err
+    assert code == 2, (case, code, err)
+    assert "Traceback" not in err and "internal error" not in err
+    assert "dnn `Policy`" in err and (message in err or re.search(message, err)), err
 
 
 def test_a_pickle_naming_a_global_runs_nothing(tmp_path: Path, prog: Path) -> None:
