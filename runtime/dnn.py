@@ -31,25 +31,30 @@ declaration order, and one score per enum value (classifiers) or the output even
 (regressions).  The outputs themselves are checked on every call by the engines (a classifier's scores
 in [0, 1] summing to 1, a regression's inside the declared domain: outcome ``model-error``).
 
-**Time limit per call** (``timeout``, ``bpc run --model-timeout``): a model that is code (TorchScript,
-a Python callable) may never return.  A TorchScript forward runs in C++ with the GIL released and
-cannot be interrupted from Python at all, so the only sure way to stop it is to end the process.  The
-design, measured (bench/model_guard_bench.py):
+**Time limit per call** (``timeout``, ``bpc run --model-timeout``, default 60 s there, none in the
+Python API): a model that is code (TorchScript, a Python callable) may never return.  A TorchScript
+forward runs in C++ and cannot be interrupted from Python at all, so the only sure way to stop it is to
+end the process.  Two layers, measured with ``python -m bench.model_guard_bench`` (per call, best of
+runs, on a noisy 2-core machine; the shipped 9-32-32-3 policy takes ~47 µs a row, Aurora's ~110 µs):
 
-* each guarded call stores its start time (``time.monotonic()``, ~0.2 µs) where one daemon watchdog
-  thread looks at it every ``min(0.25 s, limit / 8)``.  When a call has run past the limit the
-  watchdog writes ``bpc: error: dnn `X`: the model's forward ran past the time limit of S s ...`` on
-  stderr and ends the process with exit 2 (``os._exit``: finished episodes are already flushed to the
-  run folder, one row per episode, so ``--resume`` continues from them).  This works while the forward
-  runs TorchScript (GIL released) or Python (the watchdog gets the GIL every switch interval).
-* a C++ loop that held the GIL would starve that thread, so a backstop that needs no Python runs too:
-  ``signal.setitimer(ITIMER_REAL)`` armed around each call (~2 µs a call) for the limit plus a grace,
-  with ``faulthandler`` registered on SIGALRM: the kernel's alarm dumps every thread's stack (naming
-  the model call) and ends the process by SIGALRM.  It is used only on the main thread and only while
-  no one else handles SIGALRM.
+* each guarded call stores its start time where one daemon watchdog thread looks every
+  ``min(0.25 s, limit / 8)``: ~1 µs a call (+2% on the 9-32-32-3 policy, within the noise).  When a
+  call has run past the limit the watchdog writes ``bpc: error: dnn `X` (FILE): the model's forward
+  ran past the time limit of S s ...`` on stderr and ends the process with exit 2 (``os._exit``:
+  finished episodes are already flushed to the run folder, a row per episode, so ``--resume`` goes
+  on from them).  This needs the watchdog to get the GIL, which it does while the forward runs
+  Python (the switch interval) or a loaded TorchScript archive (measured: its forward runs with the
+  GIL released; a loaded archive cannot call back into Python).
+* code that holds the GIL starves that thread: ``torch.jit.load`` runs an archive's ``__setstate__``
+  holding it (measured), and a Python callable may call C that does.  For those — every load and
+  probe, and every call of a Python callable — ``signal.setitimer(ITIMER_REAL)`` is armed around the
+  call for the limit plus a grace, with ``faulthandler`` registered on SIGALRM: the kernel's alarm
+  needs no Python, dumps every thread's stack (showing the model call) and ends the process by
+  SIGALRM (exit 142 in a shell).  ~8 µs a call (two system calls), so TorchScript forwards do without
+  it.  It is used only on the main thread and only while no one else handles SIGALRM.
 * rejected: ``faulthandler.dump_traceback_later`` per call (~55 µs a call to re-arm, more than the
-  forward of a small MLP) and a child process per TorchScript model (a pipe round trip per step, and
-  the batch's tensors copied each way).
+  whole forward of a small MLP); a child process per TorchScript model (a pipe round trip per step and
+  the batch's tensors copied each way, for the one case the watchdog already covers).
 
 MLPs loaded from a state_dict run bpc's own ``F.linear``/activation code, whose time is bounded by the
 weights' size, so they are not guarded.
@@ -273,10 +278,11 @@ def _expire(g: Guarded, seconds: float) -> None:
 class Guarded:
     """A model whose every call has a time limit (see the module docstring)."""
 
-    def __init__(self, model: Any, where: str, limit: float) -> None:
+    def __init__(self, model: Any, where: str, limit: float, backstop: bool = True) -> None:
         self.model = model
         self.where = where
         self.limit = float(limit)
+        self.backstop = backstop      # arm SIGALRM around each call (for code that may hold the GIL)
         self.phase = "forward"
         self.started: float | None = None
         self.alarm = self.limit + max(2.0, self.limit)       # the backstop, after the watchdog's turn
@@ -288,7 +294,7 @@ class Guarded:
         return getattr(self.model, name)
 
     def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        alarm = _alarm_ok()
+        alarm = self.backstop and _alarm_ok()
         if alarm:
             signal.setitimer(signal.ITIMER_REAL, self.alarm)
         self.started = time.monotonic()
@@ -501,6 +507,7 @@ def _load_script(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -
     g.model, g.phase = model, "first forward (the probe)"
     _probe(g, model, dnn, shown)
     g.phase = "forward"
+    g.backstop = False        # a loaded archive's forward runs with the GIL released: the watchdog suffices
     return g
 
 

@@ -258,6 +258,40 @@ def test_a_forward_that_never_returns_stops_the_run_with_exit_2(tmp_path: Path, 
     assert (out / "episodes.csv").exists()      # the folder is left as after the last finished episode
 
 
+class _SpinLoad(torch.nn.Module):
+    """An archive whose __setstate__ never returns: torch.jit.load runs it holding the GIL."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.w = torch.eye(3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x @ self.w
+
+    @torch.jit.export
+    def __getstate__(self) -> tuple[torch.Tensor, bool]:
+        return (self.w, self.training)
+
+    @torch.jit.export
+    def __setstate__(self, state: tuple[torch.Tensor, bool]) -> None:
+        i = 0
+        while bool(state[0].sum() > 0):
+            i += 1
+            if i < 0:
+                break
+        self.w = state[0]
+        self.training = state[1]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_a_load_that_holds_the_gil_forever_is_ended_by_the_alarm_backstop(tmp_path: Path, prog: Path) -> None:
+    spin = scripted(_SpinLoad(), tmp_path / "spinload.pt")
+    r = bpc("run", str(prog), "--env", "random", "--episodes", "1", "-q", "--model", str(spin),
+            "--allow-torchscript", "--model-timeout", "0.5", cwd=tmp_path, timeout=60)
+    assert r.returncode == -14, r.stderr              # SIGALRM: the watchdog thread could not get the GIL
+    assert "in _load_script" in r.stderr and "in load_model" in r.stderr   # faulthandler's stacks
+
+
 def test_a_python_model_that_never_returns_is_stopped_too(tmp_path: Path) -> None:
     script = tmp_path / "spin.py"
     script.write_text(f"""
