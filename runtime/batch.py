@@ -42,6 +42,7 @@ from .executor import (
     bad_outputs,
     livelock_message,
     model_error_message,
+    model_raised_message,
     output_bounds,
     trace_line,
 )
@@ -806,7 +807,11 @@ class BatchExecutor:
             if model is None:
                 self._finish(rows, "error", f"dnn `{dp.name}` has no model")
                 continue
-            y = np.asarray(model(self.dnn_x[d]), dtype=np.float64)   # the whole batch: see the docstring
+            try:
+                y = np.asarray(model(self.dnn_x[d]), dtype=np.float64)   # the whole batch: see the docstring
+            except Exception as exc:  # the model's own code raised: every row that asked ends alike
+                self._finish(rows, "model-error", model_raised_message(dp, exc))
+                continue
             if y.ndim != 2 or y.shape[0] != self.model_rows or y.shape[1] != dp.n_out:
                 self._finish(rows, "error", f"dnn `{dp.name}` returned shape {tuple(y.shape)}, expected "
                              f"({self.model_rows}, {dp.n_out}) ({dp.out_layout})")

@@ -118,6 +118,14 @@ def model_error_message(dp: DnnPlan, bounds: tuple[np.ndarray, np.ndarray], row:
     return f"dnn `{dp.name}` returned [{vals}], outside the output event's declared domain"
 
 
+def model_raised_message(dp: DnnPlan, exc: Exception) -> str:
+    """A model whose forward raised: the episode ends as ``model-error`` (the exception unwound it)."""
+    from bpc.compiler.safeio import printable
+
+    lines = str(exc).strip().splitlines()
+    return f"dnn `{dp.name}`'s model raised {type(exc).__name__}: {printable(lines[0] if lines else '')[:300]}"
+
+
 @dataclass
 class EpisodeResult:
     """What one episode did; ``trace`` holds one JSON-ready dict per triggered event when asked for."""
@@ -336,7 +344,12 @@ class Executor:
                     if model is None:
                         self._finish("error", f"dnn `{self.plan.dnns[d].name}` has no model")
                         break
-                    self.provide_dnn(d, np.asarray(model(x[None, :]))[0])
+                    try:
+                        y = np.asarray(model(x[None, :]))[0]
+                    except Exception as exc:  # the model's own code raised (TorchScript, a callable)
+                        self._finish("model-error", model_raised_message(self.plan.dnns[d], exc))
+                        break
+                    self.provide_dnn(d, y)
                 self.pending_dnn = []
             elif status == "env":
                 out = self.pending_output
