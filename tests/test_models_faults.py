@@ -383,3 +383,15 @@ def test_a_100000_member_enum_runs(tmp_path: Path) -> None:
     r = bpc("run", str(q), "--env", "random", "--episodes", "4", "--env-opt", "steps=5", "-q", cwd=tmp_path,
             timeout=300)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("engine", ["scalar", "batch"])
+def test_a_model_that_raises_ends_the_episode_as_a_model_error(engine: str) -> None:
+    plan = plan_of(PROGRAM)
+
+    def broken(x: np.ndarray) -> np.ndarray:
+        raise ValueError("weights went missing\nsecond line")
+
+    rs = run_episodes(plan, get_env("random"), [CallableModel(broken)], RunOptions(episodes=2, batch=2, engine=engine))
+    assert [r.outcome for r in rs] == ["model-error"] * 2
+    assert rs[0].message == "dnn `Policy`'s model raised ValueError: weights went missing"
