@@ -72,6 +72,7 @@ import stat
 import sys
 import threading
 import time
+import warnings
 import weakref
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -426,8 +427,10 @@ def _opt(options: Mapping[str, tuple[Any, ...]], name: str) -> tuple[Any, ...] |
 def _first_line(exc: BaseException) -> str:
     from bpc.compiler.safeio import printable
 
-    text = str(exc).strip().splitlines()
-    return printable(text[0] if text else type(exc).__name__)[:300]
+    text = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
+    if text and text[0].startswith("The following operation failed in the TorchScript interpreter"):
+        text = text[-1:]        # the TorchScript stack first, the error itself last
+    return printable(text[0].strip() if text else type(exc).__name__)[:300]
 
 
 def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = False,
@@ -460,10 +463,12 @@ def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = Fals
                 "torch.save(model.state_dict(), path), which needs no trust)")
         return _load_script(data, dnn, shown, timeout)
     try:
-        sd = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
+        with warnings.catch_warnings():      # torch's notes on pickle protocols are not the user's business
+            warnings.simplefilter("ignore")
+            sd = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
     except Exception as exc:  # torch raises many kinds here (pickle, zip, runtime)
         raise ModelError(f"{where}: cannot read {shown} as a torch state_dict (weights only): "
-                         f"{_first_line(exc)}") from None
+                         f"{_load_reason(exc)}") from None
     if isinstance(sd, Mapping) and "state_dict" in sd and isinstance(sd["state_dict"], Mapping):
         sd = sd["state_dict"]
     if not isinstance(sd, Mapping):
@@ -485,6 +490,19 @@ def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = Fals
     model_mlp = TorchMLP(layers, str(act), str(out))
     check_shapes(dnn, model_mlp.n_in, model_mlp.n_out, shown)
     return model_mlp
+
+
+def _load_reason(exc: BaseException) -> str:
+    """torch.load's reason, without its advice to retry with ``weights_only=False`` (that runs code)."""
+    text = str(exc)
+    if "WeightsUnpickler error:" in text:
+        rest = [ln.strip() for ln in text.split("WeightsUnpickler error:", 1)[1].splitlines() if ln.strip()]
+        detail = rest[0].split(". ")[0] if rest else "not a pickle of tensors"
+        from bpc.compiler.safeio import printable
+
+        return (f"the pickle holds more than tensors ({printable(detail)[:200]}); bpc never unpickles "
+                "anything else, as that could run code")
+    return _first_line(exc)
 
 
 def _load_script(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -> Any:

@@ -229,6 +229,8 @@ def test_a_pickle_naming_a_global_runs_nothing(tmp_path: Path, prog: Path) -> No
     r = bpc("run", str(prog), "--env", "random", "--episodes", "1", "-q", "--model", str(bad), cwd=tmp_path)
     assert r.returncode == 2 and "PICKLE RAN" not in r.stdout + r.stderr
     assert "dnn `Policy`" in r.stderr and "evil.pt" in r.stderr and "weights only" in r.stderr
+    assert "the pickle holds more than tensors" in r.stderr and "weights_only=False" not in r.stderr
+    assert "Warning" not in r.stderr
 
 
 def test_a_model_larger_than_the_bound_is_refused_before_it_is_read(tmp_path: Path, prog: Path,
