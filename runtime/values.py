@@ -16,6 +16,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 from bpc.compiler.check import EventInfo
@@ -43,6 +44,16 @@ class FieldSpec:
         if self.kind == "int":
             return int(lo) if math.isfinite(lo) else 0
         return lo
+
+    def member_index(self, v: Any) -> int:
+        """The position of enum member ``v`` (an :class:`EnumVal` or its name): a dict built once, as
+        ``members.index`` is linear per call and made a 10,000-member enum quadratic."""
+        idx = self.__dict__.get("_member_index")
+        if idx is None:
+            idx = {m: i for i, m in enumerate(self.members)}
+            idx.update({m.member: i for i, m in enumerate(self.members)})
+            object.__setattr__(self, "_member_index", idx)
+        return int(idx[v])
 
     def convert(self, v: Any) -> Any:
         """Bring a value (Fraction, numpy scalar, list) to the run-time representation of this field."""
@@ -102,13 +113,19 @@ def field_spec(name: str, t: Any) -> FieldSpec:
         small = is_finite(t) and not is_wide(t)
         return FieldSpec(name, "int", 1, lo, hi, finite_domain=domain(t) if small else None)
     if isinstance(t, EnumT):
-        members = tuple(EnumVal(t.name, m) for m in t.members)
+        members = _members(t)
         return FieldSpec(name, "enum", 1, None, None, t.name, members, members)
     if isinstance(t, RealT):
         return FieldSpec(name, "real", 1, _f(t.lo), _f(t.hi))
     if isinstance(t, VecT):
         return FieldSpec(name, "vec", t.size, _f(t.lo), _f(t.hi))
     raise TypeError(f"field `{name}` has a type the runtime cannot carry: {t}")
+
+
+@lru_cache(maxsize=64)
+def _members(t: EnumT) -> tuple[EnumVal, ...]:
+    """An enum's values, built once per type (event_specs runs per environment made, i.e. per episode)."""
+    return tuple(EnumVal(t.name, m) for m in t.members)
 
 
 def _f(x: Fraction | None) -> float | None:
@@ -214,7 +231,7 @@ def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float], fields: tup
         if f.kind == "vec":
             out.extend(float(x) for x in v)
         elif f.kind == "enum":
-            out.append(float(f.members.index(v)))
+            out.append(float(f.member_index(v)))
         else:
             out.append(float(v))
 
