@@ -397,3 +397,16 @@ def test_a_model_that_raises_ends_the_episode_as_a_model_error(engine: str) -> N
     rs = run_episodes(plan, get_env("random"), [CallableModel(broken)], RunOptions(episodes=2, batch=2, engine=engine))
     assert [r.outcome for r in rs] == ["model-error"] * 2
     assert rs[0].message == "dnn `Policy`'s model raised ValueError: weights went missing"
+
+
+def test_python_m_bpc_never_imports_a_shadowing_module_from_the_working_folder(tmp_path: Path) -> None:
+    """`python -m` puts the working folder first on sys.path; bpc/__main__.py takes it out again."""
+    for name in ("torch", "rich", "numpy", "z3"):
+        (tmp_path / f"{name}.py").write_text('print("FAKE MODULE RAN")\nraise SystemExit(9)\n', encoding="utf-8")
+    (tmp_path / "p.bp").write_text("input event Obs(x: int 0..3)\noutput event Act(y: int 0..3)\n"
+                                   "scenario E { loop { o = wait Obs\n request Act(y = o.x) } }\n", encoding="utf-8")
+    for args in (["run", "p.bp", "--env", "random", "--episodes", "1", "-q"], ["check", "-q", "p.bp"]):
+        done = subprocess.run([sys.executable, "-m", "bpc", *args], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=120)
+        assert done.returncode == 0, done.stderr
+        assert "FAKE" not in done.stdout + done.stderr
