@@ -200,6 +200,10 @@ class BatchProgram:
                     raise Unsupported(f"field `{f.name}` has different types in different events")
         self.fields = fields
         self.S = S = len(plan.slots)
+        cells = sum(sum(1 for sp in ap.states if sp.edges) for ap in plan.autos) * (S + 1)
+        if cells > TABLE_CELLS:
+            raise Unsupported(f"its transition tables would hold {cells:,} state x slot cells "
+                              f"(more than {TABLE_CELLS:,}: a large enum carried in a state, say)")
         self.slot_type = np.array([s.spec.code for s in plan.slots], dtype=np.int64)
         self.is_input = np.array([s.spec.direction == "input" for s in plan.slots], dtype=bool)
         self.slot_kind = [s.kind for s in plan.slots]
@@ -624,6 +628,13 @@ def unchecked_partial(plan: Plan) -> str | None:
             if any(matches(m.matches) or replacement(m.replacement) for m in st.modifies):
                 return f"in a `modify` of `{ap.name}`"
     return None
+
+
+TABLE_CELLS = 4_000_000
+"""The batched engine precomputes, per automaton, the target of every (state, slot) pair: quadratic in
+a program whose states and slots both grow with one large enum (a 10,000-member enum carried from an
+input to an output: 10^4 states x 10^4 slots took minutes).  Past this many cells the run goes to the
+scalar engine, which gives the same rows and needs no such table."""
 
 
 def batch_program(plan: Plan) -> BatchProgram:

@@ -50,6 +50,7 @@ from .values import (
     EventSpec,
     flatten,
     json_payload,
+    lit,
     make_event,
     outside_domain,
     show_event,
@@ -263,7 +264,7 @@ class Executor:
         self.pending_output: Event | None = None
         self.env_wants_step = False
         self.done = False
-        self._edge_lists: dict[tuple[int, int, str], list[int]] = {}
+        self._edge_lists: dict[tuple[int, int, str], list[int] | tuple[str, dict[Any, list[int]]]] = {}
         self._cache = cache if cache is not None else {}
         self.forced: dict[int, int] = {}     # dnn -> output index chosen outside (see shield.py)
         for ap in plan.autos:
@@ -626,13 +627,22 @@ class Executor:
                     self._finish("livelock", livelock_message(self.recent, self.max_per_step))
 
     # ------------------------------------------------------------------ transitions
-    def _edges_for(self, ai: int, si: int, st: StatePlan, name: str) -> list[int]:
-        key = (ai, si, name)
-        lst = self._edge_lists.get(key)
-        if lst is None:
-            lst = sorted(st.by_name.get(name, []) + st.by_name.get(None, []))
-            self._edge_lists[key] = lst
-        return lst
+    def _edges_for(self, ai: int, si: int, st: StatePlan, ev: Event) -> Sequence[int]:
+        """The edges of a state that may take `ev`, in order.  Where they all fix one field of the event
+        and nothing else (a state that waits for each member of a large enum), they are looked up by
+        that field's value instead of tried one by one: 10,000 edges made every event cost 10,000 tests."""
+        key = (ai, si, ev.name)
+        entry = self._edge_lists.get(key)
+        if entry is None:
+            entry = _edge_index(st, sorted(st.by_name.get(ev.name, []) + st.by_name.get(None, [])))
+            self._edge_lists[key] = entry
+        if isinstance(entry, list):
+            return entry
+        field_name, buckets = entry
+        try:
+            return buckets.get(ev.p[field_name], ())
+        except TypeError:               # an unhashable value: the edges fix only hashable ones
+            return ()
 
     def _transition(self, ev: Event) -> list[str]:
         plan = self.plan
@@ -648,7 +658,7 @@ class Executor:
             if not st.edges:
                 continue
             loc, caps = self.loc[ai], self.caps[ai]
-            for k in self._edges_for(ai, si, st, name):
+            for k in self._edges_for(ai, si, st, ev):
                 edge = st.edges[k]
                 if not edge.smatch(ev, loc, caps, None):
                     continue
@@ -776,7 +786,7 @@ class Executor:
                                                          for x in by_name.get(nm, ())]):
                     ev = sl.event
                     assert ev is not None
-                    for k in self._edges_for(ai, si, st, ev.name):
+                    for k in self._edges_for(ai, si, st, ev):
                         if st.edges[k].smatch(ev, {}, {}, None):
                             trans[sl.id] = st.edges[k].branches[0].target
                             break
@@ -930,3 +940,31 @@ def _identity(plan: Plan, d: int, ev: Event) -> tuple[Any, ...]:
     score = dp.classifier[1]
     return (ev.name, *(v for k, v in ev.p.items() if k != score))
 
+
+
+EDGE_INDEX_MIN = 16
+
+
+def _edge_index(st: StatePlan, edges: list[int]) -> list[int] | tuple[str, dict[Any, list[int]]]:
+    """``edges`` as they are, or a field name and its value -> edges table when every edge is
+    ``Event(field = literal)`` with no guard (the only shape where a lookup is exactly the test)."""
+    if len(edges) < EDGE_INDEX_MIN:
+        return edges
+    field_name: str | None = None
+    buckets: dict[Any, list[int]] = {}
+    for k in edges:
+        m = st.edges[k].match
+        if m.event is None or m.guard is not None or m.excepts or len(m.fixed) != 1:
+            return edges
+        (f, v), = m.fixed
+        if field_name is None:
+            field_name = f
+        value = lit(v)
+        if f != field_name or isinstance(value, float) and math.isnan(value):
+            return edges
+        try:
+            buckets.setdefault(value, []).append(k)
+        except TypeError:
+            return edges
+    assert field_name is not None
+    return field_name, buckets
