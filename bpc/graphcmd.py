@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from .compiler.diagnostics import CompileError, Sources, render_all
+from .compiler.errors import BpcError
 from .compiler.ir import Automaton
 from .compiler.lower import lower
 from .compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
@@ -85,7 +86,7 @@ def cmd_graph(args: argparse.Namespace) -> int:
     return 0
 
 
-class _DotFailed(Exception):
+class _DotFailed(BpcError):
     """graphviz could not draw one graph: a warning, the DOT file stands (not an OSError: not ours)."""
 
 

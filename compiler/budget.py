@@ -20,6 +20,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .errors import IncompleteError
+
 __all__ = ["Budget", "Exhausted", "default_memory_limit", "memory_error", "parse_size", "rss_bytes"]
 
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
@@ -130,7 +132,7 @@ def human_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
-class Exhausted(Exception):
+class Exhausted(IncompleteError):
     """A bound was hit.  ``reason`` is one of "timeout", "memory", "max_states", "max_classes"."""
 
     def __init__(self, reason: str, phase: str, message: str, hint: str = "") -> None:

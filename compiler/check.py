@@ -15,6 +15,7 @@ from fractions import Fraction
 
 from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, did_you_mean, error, warning
+from .errors import BpcError
 from .types import (
     BoolT,
     EnumT,
@@ -111,7 +112,7 @@ class Checked:
 
 # ---------------------------------------------------------------- constant folding
 
-class FoldError(Exception):
+class FoldError(BpcError):
     """An expression is not constant, or its value is undefined (division by zero...).
 
     ``kind`` says which: ``"not-constant"`` (a name that is not a known constant, or an operation

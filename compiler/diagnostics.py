@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from difflib import get_close_matches
 from typing import Any, Literal
 
+from .errors import InputError
 from .safeio import printable
 
 Severity = Literal["error", "warning", "note"]
@@ -77,7 +78,7 @@ def warning(code: str, message: str, span: Span, *, label: str = "", labels: Seq
     return Diagnostic(code, "warning", message, span, tuple(labels), tuple(notes), helps, label)
 
 
-class CompileError(Exception):
+class CompileError(InputError):
     """Raised when a stage found errors; carries every diagnostic collected so far."""
 
     def __init__(self, diagnostics: Iterable[Diagnostic]):

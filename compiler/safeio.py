@@ -24,8 +24,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
+from .errors import InputError
 
-class OutputError(Exception):
+
+class OutputError(InputError):
     """A file could not be written; the old one, if any, is untouched."""
 
     def __init__(self, path: str | os.PathLike[str], reason: str) -> None:

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Union
 
+from .errors import InputError
+
 
 @dataclass(frozen=True, slots=True)
 class EnumVal:
@@ -123,7 +125,7 @@ DOMAIN_LIMIT = 1_000_000
 WIDE_INT = 256
 
 
-class DomainTooLarge(ValueError):
+class DomainTooLarge(InputError, ValueError):
     """A finite domain too large to materialize (why: `int 0..10**12` must not be a MemoryError)."""
 
     def __init__(self, t: Type, size: int) -> None:

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bpc.compiler.errors import InputError
 from bpc.compiler.safeio import printable
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT = 0, 1, 2
@@ -89,8 +90,8 @@ def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
     return r
 
 
-class RunUsageError(Exception):
-    pass
+class RunUsageError(InputError):
+    """A `bpc run` option value or combination that cannot be used: exit 2 with the message."""
 
 
 def _probe_env(env: Any, plan: Any, options: dict[str, str]) -> None:

@@ -84,6 +84,8 @@ from typing import Any
 
 import numpy as np
 
+from bpc.compiler.errors import InputError
+
 from .plan import DnnPlan
 from .values import layout
 
@@ -93,7 +95,7 @@ MANIFEST = "manifest.json"           # in the bpc.models package: sha256 of ever
 TRUST_HINT = "--allow-torchscript"   # what the message tells the user to pass
 
 
-class ModelError(Exception):
+class ModelError(InputError):
     """A model file that cannot serve a dnn binding (missing, unreadable, untrusted, wrong shape)."""
 
 

@@ -38,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from bpc.compiler.errors import InputError
 from bpc.compiler.ir import Program
 
 from .values import Event, EventSpec, event_specs
@@ -153,8 +154,8 @@ def known_envs() -> list[str]:
     return sorted(_REGISTRY)
 
 
-class EnvNotFound(LookupError):
-    pass
+class EnvNotFound(InputError, LookupError):
+    """No environment has that name (a usage error: exit 2, with the names there are)."""
 
 
 def get_env(name: str) -> EnvEntry:

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from bpc.compiler.errors import BpcError
 from bpc.compiler.ir import EvField, IExpr, IsMatch, Lit, Local, Match, Op
 from bpc.compiler.types import EnumVal
 
@@ -40,7 +41,7 @@ from .vm import compile_guard
 SFn = Callable[[Any, Any, Any, Any], Any]
 
 
-class RunError(Exception):
+class RunError(BpcError):
     """An expression could not be evaluated (an unbound event name, a wrong type): an episode outcome."""
 
 
@@ -394,7 +395,7 @@ def event_only(m: Match) -> bool:
 VFn = Callable[[Any, Any, Any, Any], Any]
 
 
-class Unsupported(Exception):
+class Unsupported(BpcError):
     """A construct the batched engine does not vectorize; the runner falls back to the scalar engine."""
 
 

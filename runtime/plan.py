@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
+from bpc.compiler.errors import InputError
 from bpc.compiler.gcpause import without_gc
 from bpc.compiler.ir import (
     AState,
@@ -51,7 +52,7 @@ from .exprs import (
 from .values import Event, EventSpec, FieldSpec, event_specs, lit, make_event
 
 
-class PlanError(Exception):
+class PlanError(InputError):
     """The program uses something the runtime cannot run (reported as a usage error)."""
 
 

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from bpc.compiler.errors import InputError
 from bpc.compiler.safeio import OutputError, atomic_open, os_reason, printable
 
 FORMAT = "bpc-run/1"
@@ -59,7 +60,7 @@ COUNT_COLUMNS = ("events", "env_steps", "overrides", "violations")
 _START_OVER = "run without --resume to start over (that replaces the folder's results)"
 
 
-class FolderError(Exception):
+class FolderError(InputError):
     """The folder cannot be used as asked (locked, not a folder, does not verify): exit 2."""
 
 

@@ -35,6 +35,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from bpc.compiler.errors import BpcError
 from bpc.compiler.ir import Program
 
 from .executor import Executor
@@ -44,7 +45,7 @@ from .selection import UniformStream
 from .values import Event, json_payload
 
 
-class ShieldDeadlock(RuntimeError):
+class ShieldDeadlock(BpcError, RuntimeError):
     """Every output the rules allow is blocked for this observation."""
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from bpc.compiler.errors import BpcError
 from bpc.compiler.ir import EvField, IExpr, Lit, Local, Op
 
 from .kernels import njit
@@ -147,8 +148,8 @@ class VmGuard:
 _NONE = np.zeros((1, 1))
 
 
-class _Unfit(Exception):
-    pass
+class _Unfit(BpcError):
+    """This guard has no stack-machine form: the closures evaluate it (caught in this module)."""
 
 
 def compile_guard(e: IExpr, codes: Any) -> VmGuard | None:

@@ -20,6 +20,7 @@ import z3
 from ..compiler.budget import Budget, Exhausted, memory_error
 from ..compiler.check import EventInfo, apply_binop
 from ..compiler.diagnostics import Span
+from ..compiler.errors import BpcError
 from ..compiler.ir import (
     AState,
     Automaton,
@@ -112,8 +113,8 @@ class Abstraction:
 
 # ---------------------------------------------------------------- z3 translation
 
-class _NoZ3(Exception):
-    pass
+class _NoZ3(BpcError):
+    """This term has no z3 form (caught by the callers, which fall back or say undecided)."""
 
 
 def _symbolic(t: object) -> bool:

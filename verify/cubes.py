@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Literal
 
 import z3
 
+from ..compiler.errors import BpcError, IncompleteError
+
 if TYPE_CHECKING:
     from ..compiler.budget import Budget
 
@@ -55,7 +57,7 @@ __all__ = [
 # --------------------------------------------------------------------------------------------------
 
 
-class TooManyCubes(Exception):
+class TooManyCubes(IncompleteError):
     """More feasible cubes than ``max_cubes``: enumeration stopped (why: a bound, not a blow-up)."""
 
     def __init__(self, found: int, bound: int) -> None:
@@ -227,7 +229,7 @@ class Combinations:
 # --------------------------------------------------------------------------------------------------
 
 
-class _Undecided(Exception):
+class _Undecided(BpcError):
     """The exact evaluator cannot decide this term (unsupported operator, division by zero, ...)."""
 
 

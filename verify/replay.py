@@ -28,6 +28,7 @@ from typing import Any
 import z3
 
 from ..compiler.check import EventInfo
+from ..compiler.errors import BpcError, IncompleteError
 from ..compiler.ir import (
     AState,
     Automaton,
@@ -92,11 +93,11 @@ def _show(v: Any) -> str:
     return show(v) if isinstance(v, bool | int | Fraction | EnumVal | str) else str(v)
 
 
-class Undecided(Exception):
+class Undecided(IncompleteError):
     """The replay cannot tell (an expression it cannot evaluate, a z3 `unknown`, a black box)."""
 
 
-class _Diverged(Exception):
+class _Diverged(BpcError):
     def __init__(self, step: int, reason: str) -> None:
         super().__init__(reason)
         self.step = step

@@ -27,6 +27,7 @@ from ..compiler.diagnostics import (
     render_all,
     warning,
 )
+from ..compiler.errors import IncompleteError
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from ..compiler.safeio import atomic_write_text, make_dir, printable
@@ -320,7 +321,7 @@ def _exhaustive(res: ExploreResult) -> bool:
     return not any(v.kind in CUTTING for v in res.violations)
 
 
-class BoundHit(Exception):
+class BoundHit(IncompleteError):
     """A bound (time, memory, states, classes) was hit in some phase: exit 3 with what was gathered."""
 
     def __init__(self, exc: Exhausted, stats: dict[str, Any], file: str) -> None:
