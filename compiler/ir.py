@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Union
 
-import networkx as nx
-
 from .check import EventInfo, apply_binop, apply_call, num
 from .diagnostics import Span
 from .types import EnumVal, Value, show
@@ -223,21 +221,6 @@ class Automaton:
     span: Span | None = None
     locals: tuple[str, ...] = ()             # real-valued locals the runtime tracks
     initial_locals: tuple[tuple[str, IExpr], ...] = ()    # real locals set before the first sync
-
-    def graph(self) -> nx.DiGraph:
-        """The automaton as a networkx graph, for drawing and analysis (never for the product)."""
-        g = nx.DiGraph(name=self.name, kind=self.kind)
-        for i, s in enumerate(self.states):
-            g.add_node(i, name=s.name, requests=[str(r) for r in s.requests], blocks=[str(b) for b in s.blocks],
-                       hot=s.hot, error=s.error, initial=i == 0)
-        for i, s in enumerate(self.states):
-            for e in s.edges:
-                for t in e.targets:
-                    if g.has_edge(i, t):
-                        g.edges[i, t]["labels"].append(str(e.match))
-                    else:
-                        g.add_edge(i, t, labels=[str(e.match)])
-        return g
 
 
 @dataclass(frozen=True)

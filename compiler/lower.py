@@ -1,6 +1,7 @@
 """Lowering: checked AST -> automata of the IR, by a fixed, named sequence of passes.
 
-PASSES = (instantiate, compile_expressions, lower_scenarios, lower_rules, lower_dnns, add_environment)
+The passes, in order: instantiate, compile_expressions, lower_scenarios, lower_rules, lower_dnns,
+add_environment, drop_unreachable.
 
 A lowered state is a sync point plus the finite locals that are live there.  The sequential form is
 first flattened to a small instruction list (sync, assign, branch, jump, assert, end); the states
@@ -396,10 +397,6 @@ def _lower(checked: Checked, budget: Budget | None) -> Program:
                    checked.strategy, checked.environment, tuple(diags))
 
 
-PASSES = ("instantiate", "compile_expressions", "lower_scenarios", "lower_rules", "lower_dnns", "add_environment",
-          "drop_unreachable")
-
-
 def _drop_unreachable(a: Automaton, diags: list[Diagnostic]) -> Automaton:
     """Drop states no edge leads to (inside one automaton), warning about written states that go."""
     seen = {0}
@@ -423,4 +420,4 @@ def _drop_unreachable(a: Automaton, diags: list[Diagnostic]) -> Automaton:
                      a.locals, a.initial_locals)
 
 
-__all__ = ["lower", "PASSES", "UNKNOWN", "EnumT"]
+__all__ = ["lower", "UNKNOWN", "EnumT"]

@@ -722,10 +722,6 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
-def _loc(span: dict[str, object] | None) -> str:
-    return f"{span['file']}:{span['line']}:{span['column']}" if span else "?"
-
-
 def to_sarif(rep: Report) -> dict[str, Any]:
     results = []
     helps: dict[str, str] = {}

@@ -1,4 +1,4 @@
-"""Turtlebot3 mapless navigation case study: simulator, gymnasium env, policy, PPO training, rendering.
+"""Turtlebot3 mapless navigation case study: simulator, gymnasium env, policy, PPO training.
 
 The geometry and conventions (action numbering, lidar order, heading feature, collision and goal rules)
 are documented once, in :mod:`.world`.
