@@ -38,14 +38,14 @@ SimName = Literal["packet", "fluid"]
 _SEED_BOUND = 2**63
 
 
-def observation_space() -> spaces.Box:
+def observation_space() -> spaces.Box[np.float32]:
     """Per MI: latency inflation (any sign), latency ratio (>= 1), send ratio (in (0, 1000))."""
     low = np.tile(np.array([-1e6, 1.0, 0.0], dtype=np.float32), HISTORY_LEN)
     high = np.tile(np.array([1e6, 1e6, MAX_SEND_RATIO], dtype=np.float32), HISTORY_LEN)
     return spaces.Box(low=low, high=high, dtype=np.float32)
 
 
-def action_space() -> spaces.Box:
+def action_space() -> spaces.Box[np.float32]:
     """Any real action is meaningful (delta = 0.025 a); the bounds just say so, as PCC-RL's do."""
     return spaces.Box(low=-1e12, high=1e12, shape=(1,), dtype=np.float32)
 

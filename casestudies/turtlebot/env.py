@@ -27,7 +27,7 @@ from .world import (
 ENV_ID = "bpc/Turtlebot-v0"
 
 
-def observation_space() -> spaces.Box:
+def observation_space() -> spaces.Box[np.float32]:
     """Lidar and heading lie in [0, 1]; distance / 5 can reach ~1.64 in the 5.8 x 5.8 free arena."""
     high = np.ones(OBS_DIM, dtype=np.float32)
     high[-1] = 2.0
