@@ -36,7 +36,7 @@ def _bp() -> Any:
 
 
 def hot_cold_program() -> tuple[Callable[[], Any], list[Any]]:
-    """(b-program generator, event list) for hot/cold (LANGUAGE.md §11)."""
+    """(b-program generator, event list) for hot/cold (docs/reference.md §11)."""
     bp = _bp()
     hot, cold = bp.BEvent("HOT"), bp.BEvent("COLD")
 

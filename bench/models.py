@@ -1,7 +1,7 @@
 """Hand-built product tables for tests and benchmarks, until the .bp front end produces them.
 
 ``thread`` turns a list of :class:`St` (request / block / ``on`` transitions) into a ``ThreadTable``;
-``program`` bundles threads over a label list.  The models: hot/cold (LANGUAGE.md §11), N counters,
+``program`` bundles threads over a label list.  The models: hot/cold (docs/reference.md §11), N counters,
 dining philosophers and random BP-shaped automata.
 """
 
@@ -123,7 +123,7 @@ def program(labels: Sequence[str], threads: Sequence[ThreadTable], modifiers: Se
 
 
 def hot_cold() -> ProductTables:
-    """LANGUAGE.md §11: AddHot, AddCold (3 requests each) and Control (HOT, then anything but HOT)."""
+    """docs/reference.md §11: AddHot, AddCold (3 requests each) and Control (HOT, then anything but HOT)."""
     labels = ["HOT", "COLD"]
     add_hot = thread("AddHot", labels, [St(req=["HOT"], on={"HOT": s + 1}) for s in range(3)] + [St()])
     add_cold = thread("AddCold", labels, [St(req=["COLD"], on={"COLD": s + 1}) for s in range(3)] + [St()])

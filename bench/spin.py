@@ -1,4 +1,4 @@
-"""Translate deterministic product tables to Promela and run SPIN on them (TECHNIQUES.md §1.4).
+"""Translate deterministic product tables to Promela and run SPIN on them.
 
 The only state is ``byte pc[N]``; the tables are ``hidden`` globals (outside the state vector) filled
 in one ``d_step`` in ``init``; the program is one ``do`` loop with one ``d_step`` option per event

@@ -509,8 +509,8 @@ def failure_message(what: str, op: str, span: Span | None) -> str:
 
 
 def _conditions(x: Op) -> list[tuple[IExpr, str]]:
-    """When the partial operation ``x`` fails, given its arguments evaluated (LANGUAGE.md: partial
-    operators): conditions over its arguments and what the message says."""
+    """When the partial operation ``x`` fails, given its arguments evaluated (docs/language.md, "Partial
+    operators"): conditions over its arguments and what the message says."""
     op, args = x.op, x.args
     if op in ("/", "%") and len(args) == 2:
         return [(Op("==", (args[1], Lit(0))), "division by zero" if op == "/" else "modulo by zero")]

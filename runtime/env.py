@@ -1,4 +1,4 @@
-"""Environments: the real side of the implicit environment scenario (LANGUAGE.md §2).
+"""Environments: the real side of the implicit environment scenario (docs/reference.md §2).
 
 Two protocols; a case study implements one or both and registers under a name:
 

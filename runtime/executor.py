@@ -1,4 +1,4 @@
-"""The scalar engine: one episode of a lowered program with concrete payloads (LANGUAGE.md §2, §4-§8).
+"""The scalar engine: one episode of a lowered program with concrete payloads (docs/reference.md §2, §4-§8).
 
 Each sync: every automaton's current state contributes its requested events (:mod:`.plan` sites) and
 its blocks; the enabled events are the requested ones no block matches.  Selection: inputs only when
@@ -14,7 +14,7 @@ the output event's declared domain), ``stall`` (the environment waits for an out
 ``stalled`` before 2026-12-17), ``livelock`` (more than ``max_events_per_step`` events without an
 environment step), ``range`` (a local assigned outside its declared domain), ``max-events``,
 ``expression-error`` (a partial operation failed: division or modulo by zero, `log` of a number that
-is not positive..., at a source span; LANGUAGE.md), ``error`` (the run itself failed: an environment
+is not positive..., at a source span; docs/language.md, "Partial operators"), ``error`` (the run itself failed: an environment
 or a model that does not fit the program), or the environment's own (``goal``, ``collision``...).  Assertion
 failures are counted per scenario/property and the run goes on.
 
@@ -98,7 +98,7 @@ def livelock_message(names: Sequence[str], bound: int) -> str:
 
 
 def output_bounds(dp: DnnPlan) -> tuple[np.ndarray, np.ndarray]:
-    """Per model output column, the declared domain it must lie in (LANGUAGE.md §12)."""
+    """Per model output column, the declared domain it must lie in (docs/reference.md §12)."""
     if dp.classifier is not None:
         return np.full(dp.n_out, -SCORE_TOLERANCE), np.full(dp.n_out, 1 + SCORE_TOLERANCE)
     lo: list[float] = []

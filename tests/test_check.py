@@ -1,4 +1,4 @@
-"""End-to-end `bpc check`: the known answers of LANGUAGE.md §11 and each violation kind."""
+"""End-to-end `bpc check`: the known answers of docs/reference.md §11 and each violation kind."""
 
 from __future__ import annotations
 

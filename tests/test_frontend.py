@@ -32,8 +32,7 @@ from bpc.compiler.types import Value
 CASES = Path(__file__).resolve().parent / "cases"
 MARK = "# expect:"
 UPDATE = os.environ.get("BPC_UPDATE_GOLDENS") == "1"
-LANGUAGE_MD = [Path(__file__).resolve().parents[2] / "shared" / "design" / "LANGUAGE.md",
-               Path(__file__).resolve().parents[1] / "shared" / "design" / "LANGUAGE.md"]
+REFERENCE = Path(__file__).resolve().parents[1] / "docs" / "reference.md"   # the normative language reference
 
 
 def split_case(path: Path) -> tuple[str, str | None]:
@@ -150,18 +149,16 @@ def test_enough_error_cases() -> None:
     assert len(codes) >= 30, sorted(codes)
 
 
-def test_every_language_md_example_is_a_case() -> None:
-    """Each fenced code block of LANGUAGE.md appears, line by line, in some tests/cases/language file."""
-    doc = next((p for p in LANGUAGE_MD if p.exists()), None)
-    if doc is None:
-        pytest.skip("LANGUAGE.md is not available here")
+def test_every_reference_example_is_a_case() -> None:
+    """Each fenced code block of docs/reference.md appears, line by line, in some tests/cases/language file."""
+    doc = REFERENCE
     corpus = "\n".join(split_case(p)[0] for p in cases("language"))
     have = {line.strip() for line in corpus.splitlines()}
     blocks = re.findall(r"```\n(.*?)```", doc.read_text(encoding="utf-8"), re.S)
     assert blocks
     missing = [line.strip() for b in blocks for line in b.splitlines()
                if line.strip() and line.strip() not in have]
-    assert not missing, "LANGUAGE.md lines not covered by tests/cases/language: " + repr(missing)
+    assert not missing, "docs/reference.md lines not covered by tests/cases/language: " + repr(missing)
 
 
 def test_empty_and_comment_only_files_are_fine() -> None:

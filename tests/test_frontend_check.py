@@ -1,4 +1,4 @@
-"""Guarded sync statements and ranges, end to end through `bpc check`'s pipeline (LANGUAGE.md §12).
+"""Guarded sync statements and ranges, end to end through `bpc check`'s pipeline (docs/reference.md §12).
 
 The front end lowers `block E as e if g` to a guarded Match, `request E as e if g` to the members of a
 small family (or a Request with a guard), and an out-of-domain assignment to an error state of kind

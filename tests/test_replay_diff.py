@@ -97,7 +97,7 @@ def _num(v: Any) -> Any:
 
 
 class Oracle:
-    """Float semantics of the IR, written from LANGUAGE.md, sharing no code with the checker."""
+    """Float semantics of the IR, written from docs/reference.md and docs/language.md, sharing no code with the checker."""
 
     def __init__(self, prog: Program) -> None:
         self.prog = prog

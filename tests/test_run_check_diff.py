@@ -6,7 +6,7 @@ an ``A`` nobody requests (deadlock), an assertion on the input, a loop of intern
 ``Act`` blocked (livelock), a bounded counter (range), a `log` of
 ``x - c`` (expression-error).  Each program is run (`random` environment,
 a few short episodes, both engines agree elsewhere) and checked; for every failure outcome of the run,
-the check must report a violation of the same kind (LANGUAGE.md §12: "check reports every failure
+the check must report a violation of the same kind (docs/reference.md §12: "check reports every failure
 outcome run can produce").  A path of the check ends at a failed assertion while an episode goes on
 after one, so an episode's outcome is compared only when no assertion failed in it.  The runs are seeded, so the programs and outcomes are the same every time.
 """

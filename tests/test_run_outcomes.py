@@ -1,4 +1,4 @@
-"""Episode outcomes of LANGUAGE.md §12 in both engines: livelock, range, stall, model-error, guarded blocks.
+"""Episode outcomes of docs/reference.md §12 in both engines: livelock, range, stall, model-error, guarded blocks.
 
 Each program is run by the scalar and the batched engine with the same seeds; the results (outcome,
 message, counts, traces) must be the same, as in tests/test_engines.py.

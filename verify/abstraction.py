@@ -1452,7 +1452,7 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
 def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int
                   ) -> tuple[ThreadTable, list[AState]]:
     """One automaton's tables.  A state that reads an event bound at an earlier sync (``carries``)
-    is split into one table state per abstract class of that event (LANGUAGE.md §10), so requests
+    is split into one table state per abstract class of that event (docs/reference.md §10), so requests
     computed from it and tests on it are decided per class.  A classifier DNN's decide state is
     split into one table state per feasible joint choice of scores."""
     combos = _dnn_combos(alpha, a, program) if a.kind == "dnn" else None

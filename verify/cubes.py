@@ -5,7 +5,7 @@ events: the sign vectors σ ∈ {0,1}^k for which ``Dom(x⃗) ∧ ⋀ p_i^σi`` 
 partition the payload space, request/wait/block on guarded patterns become exact set operations on
 cube ids.  This module is independent of the rest of bpc: it works on z3 terms only.
 
-Enumeration (TECHNIQUES.md §2.2): one incremental solver, indicator Booleans ``b_i == p_i`` asserted once,
+Enumeration: one incremental solver, indicator Booleans ``b_i == p_i`` asserted once,
 depth-first prefix splitting with ``check(assumptions)``, model-guided (the branch the current model
 already satisfies needs no query).  ``unknown`` counts as feasible and marks the cube ``"unknown"``: a
 sound over-approximation whose consequences are "possibly spurious".  Single-variable threshold

@@ -1,4 +1,4 @@
-"""Breadth-first exploration of the product of b-thread tables (TECHNIQUES.md §1.3).
+"""Breadth-first exploration of the product of b-thread tables.
 
 A global state is a tuple of local states (threads, then modifiers) written in mixed radix:
 ``code = Σ pc_c · radix_c``.  Each BFS level is a whole numpy array of codes; the only Python loops
@@ -24,7 +24,7 @@ table growth, the next chunk) are estimated against ``budget.memory_left()`` fir
 ``MemoryError``, ends the search with ``complete=False``, ``stop_reason`` and ``stop_message``, and the
 statistics gathered so far.
 
-Semantics (LANGUAGE.md §2, §7, §10, §12) in one state:
+Semantics (docs/reference.md §2, §7, §10, §12) in one state:
 
 - ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``;
 - a state where some thread is in an error state is a violation of that error's kind

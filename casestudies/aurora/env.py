@@ -1,6 +1,6 @@
 """Gymnasium front ends of the Aurora simulators: one link (``AuroraEnv``) or N links (``AuroraVecEnv``).
 
-An episode is one connection on one link: reset draws the link and start rate (CASESTUDIES.md §A) from
+An episode is one connection on one link: reset draws the link and start rate (docs/casestudies.md §A) from
 the env's generator, runs the two warm-up MIs at the start rate, and returns the all-padding
 observation; each step applies the action to the rate and runs one MI; the episode is truncated after
 ``EPISODE_MIS`` (400) steps (it never terminates).
@@ -140,7 +140,7 @@ def mi_info(mi: MIBatch, i: int, bandwidth: float) -> dict[str, Any]:
 
 
 class AuroraEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
-    """One Aurora connection: Box(30) observation, Box(1) action, reward per MI (CASESTUDIES.md §A).
+    """One Aurora connection: Box(30) observation, Box(1) action, reward per MI (docs/casestudies.md §A).
 
     ``sim="packet"`` (default) is the fidelity simulator; ``sim="fluid"`` the fast model used in training.
     ``reset(options={"link": LinkParams, "start_rate": float})`` pins the link instead of drawing it.

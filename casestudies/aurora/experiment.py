@@ -1,6 +1,6 @@
 """`bpc experiment aurora`: the paper's Aurora figures on the packet simulator.
 
-One link drawn per CASESTUDIES.md §A (the seed), the Aurora sender driven by `bpc run`'s engine with a
+One link drawn per docs/casestudies.md §A (the seed), the Aurora sender driven by `bpc run`'s engine with a
 rules file, and a PCC-IXP sender started with it on the same link:
 
 1. ``rates``: the DNN's rate and the actuated rate over time with scavenger mode on (reduce policy 1,

@@ -1,4 +1,4 @@
-"""Packet-level, event-driven network simulator for Aurora (CASESTUDIES.md §A).
+"""Packet-level, event-driven network simulator for Aurora (docs/casestudies.md §A).
 
 This is the fidelity simulator: tests, the experiments and the final evaluation run on it; training runs
 on the vectorized fluid model of :mod:`.fluid`, which keeps the same feature definitions.
@@ -63,7 +63,7 @@ MAX_SEND_RATIO = 1000.0
 REWARD_SCALE = 0.001
 REWARD_THROUGHPUT, REWARD_LATENCY, REWARD_LOSS = 10.0, 1000.0, 2000.0
 
-# Per-episode link draws (CASESTUDIES.md §A).
+# Per-episode link draws (docs/casestudies.md §A).
 BW_RANGE = (100.0, 500.0)
 DELAY_RANGE = (0.05, 0.5)
 LOG_QUEUE_RANGE = (0.0, 8.0)

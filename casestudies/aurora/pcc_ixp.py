@@ -1,4 +1,4 @@
-"""PCC-IXP, the paper's hand-coded competitor, as a controller for the packet simulator (CASESTUDIES.md §A).
+"""PCC-IXP, the paper's hand-coded competitor, as a controller for the packet simulator (docs/casestudies.md §A).
 
 Per MI the utility is ``U = throughput / exp(RTT[us] / 30000 + 5 * loss)`` (throughput in bits/s, RTT
 the MI's mean RTT). The sender holds each rate for ``hold_mis`` (20) MIs; the mean utility of those MIs

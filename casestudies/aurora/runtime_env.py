@@ -1,6 +1,6 @@
 """The packet-level Aurora link as a `bpc run` environment (``--env aurora``).
 
-One episode is one connection on one link drawn per CASESTUDIES.md §A from ``default_rng(seed)``, in
+One episode is one connection on one link drawn per docs/casestudies.md §A from ``default_rng(seed)``, in
 the order of :func:`.env.draw_episode` (link, start rate, simulator seed), so ``rules/aurora/plain.bp``
 sees the very links and loss processes of :class:`.env.AuroraEnv` and replays the raw agent.  The
 Aurora sender runs the two warm-up MIs, then at the end of each of its MIs the environment delivers

@@ -1,6 +1,6 @@
 """Training and evaluation of Aurora agents: our own PPO after a behaviour-cloning warm start.
 
-* ``teacher_actions`` is the heuristic of CASESTUDIES.md §A on the latest MI: a = -2 if latency ratio >
+* ``teacher_actions`` is the heuristic of docs/casestudies.md §A on the latest MI: a = -2 if latency ratio >
   1.2 or send ratio > 1.1 or latency inflation > 0.02, else +1.
 * ``behaviour_clone`` fits the policy's mean to the teacher by DAgger on the fluid model: the first
   round follows the (noisy) teacher, later rounds the current student, every visited state labelled by
@@ -213,7 +213,7 @@ def behaviour_clone(
 # ---------------------------------------------------------------------------------------------- PPO
 @dataclass
 class PPOConfig:
-    """PPO hyper-parameters (n_envs x rollout_len = 8192 steps per batch, as CASESTUDIES.md §A asks).
+    """PPO hyper-parameters (n_envs x rollout_len = 8192 steps per batch, as docs/casestudies.md §A asks).
 
     The spec's Adam 1e-3 for both nets (``lr=1e-3, critic_lr=None``) wrecks the sharp cloned policy in
     its first updates; fine-tuning uses a small actor step, its own critic step, a long critic-only

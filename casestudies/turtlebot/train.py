@@ -36,7 +36,7 @@ from .env import TurtlebotVecEnv
 from .policy import PolicyNet, ValueNet, load_policy
 from .world import COLLISION, EVAL_STEP_LIMIT, FORWARD, GOAL, LEFT, RIGHT, TIMEOUT, World, WorldConfig
 
-# Success rates of the paper's 20 graded agents (CASESTUDIES.md §B), used as ladder targets.
+# Success rates of the paper's 20 graded agents (docs/casestudies.md §B), used as ladder targets.
 PAPER_LADDER = (4, 6, 11, 16, 23, 30, 45, 48, 62, 63, 70, 75, 76, 78, 79, 82, 84, 88, 91, 96)
 
 # Training worlds draw their episodes from seeds far from the evaluation seeds (0.., held-out 100000..).

@@ -1,4 +1,4 @@
-"""Vectorized 2-D Turtlebot3 mapless-navigation world (CASESTUDIES.md §B).
+"""Vectorized 2-D Turtlebot3 mapless-navigation world (docs/casestudies.md §B).
 
 Everything is numpy over N independent worlds, so a batch of episodes costs one call per step and the
 DNN can evaluate all observations in one forward pass.
