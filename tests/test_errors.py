@@ -100,3 +100,16 @@ def test_internal_bpc_error_is_exit_70(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(bpc.cli, "cmd_check", boom)
     assert main(["check", str(HOT_COLD)]) == BpcError.exit_code == 70
+
+
+@pytest.mark.xfail(strict=True, reason="bpc/cli.py main() does not map BpcError to exit codes yet; "
+                                       "remove this mark (and empty PENDING) when it does")
+@pytest.mark.parametrize("cls", [InputError, IncompleteError])
+def test_cli_maps_any_bpc_error_to_its_exit_code(cls: type[BpcError], monkeypatch: pytest.MonkeyPatch) -> None:
+    import bpc.cli
+
+    def boom(args: object) -> int:
+        raise cls("raised where no handler names the class")
+
+    monkeypatch.setattr(bpc.cli, "cmd_check", boom)
+    assert main(["check", str(HOT_COLD)]) == cls.exit_code
