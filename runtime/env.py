@@ -1,4 +1,4 @@
-"""Environments: the real side of the implicit environment scenario (LANGUAGE.md §2).
+"""Environments: the real side of the implicit environment scenario (docs/reference.md §2).
 
 Two protocols; a case study implements one or both and registers under a name:
 
@@ -38,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from bpc.compiler.errors import InputError
 from bpc.compiler.ir import Program
 
 from .values import Event, EventSpec, event_specs
@@ -153,8 +154,8 @@ def known_envs() -> list[str]:
     return sorted(_REGISTRY)
 
 
-class EnvNotFound(LookupError):
-    pass
+class EnvNotFound(InputError, LookupError):
+    """No environment has that name (a usage error: exit 2, with the names there are)."""
 
 
 def get_env(name: str) -> EnvEntry:

@@ -27,6 +27,7 @@ from ..compiler.diagnostics import (
     render_all,
     warning,
 )
+from ..compiler.errors import IncompleteError
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from ..compiler.safeio import atomic_write_text, make_dir, printable
@@ -320,7 +321,7 @@ def _exhaustive(res: ExploreResult) -> bool:
     return not any(v.kind in CUTTING for v in res.violations)
 
 
-class BoundHit(Exception):
+class BoundHit(IncompleteError):
     """A bound (time, memory, states, classes) was hit in some phase: exit 3 with what was gathered."""
 
     def __init__(self, exc: Exhausted, stats: dict[str, Any], file: str) -> None:
@@ -719,10 +720,6 @@ def _fmt(v: object) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)
-
-
-def _loc(span: dict[str, object] | None) -> str:
-    return f"{span['file']}:{span['line']}:{span['column']}" if span else "?"
 
 
 def to_sarif(rep: Report) -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """Gymnasium front ends of the Aurora simulators: one link (``AuroraEnv``) or N links (``AuroraVecEnv``).
 
-An episode is one connection on one link: reset draws the link and start rate (CASESTUDIES.md §A) from
+An episode is one connection on one link: reset draws the link and start rate (docs/casestudies.md §A) from
 the env's generator, runs the two warm-up MIs at the start rate, and returns the all-padding
 observation; each step applies the action to the rate and runs one MI; the episode is truncated after
 ``EPISODE_MIS`` (400) steps (it never terminates).
@@ -38,14 +38,14 @@ SimName = Literal["packet", "fluid"]
 _SEED_BOUND = 2**63
 
 
-def observation_space() -> spaces.Box:
+def observation_space() -> spaces.Box[np.float32]:
     """Per MI: latency inflation (any sign), latency ratio (>= 1), send ratio (in (0, 1000))."""
     low = np.tile(np.array([-1e6, 1.0, 0.0], dtype=np.float32), HISTORY_LEN)
     high = np.tile(np.array([1e6, 1e6, MAX_SEND_RATIO], dtype=np.float32), HISTORY_LEN)
     return spaces.Box(low=low, high=high, dtype=np.float32)
 
 
-def action_space() -> spaces.Box:
+def action_space() -> spaces.Box[np.float32]:
     """Any real action is meaningful (delta = 0.025 a); the bounds just say so, as PCC-RL's do."""
     return spaces.Box(low=-1e12, high=1e12, shape=(1,), dtype=np.float32)
 
@@ -140,7 +140,7 @@ def mi_info(mi: MIBatch, i: int, bandwidth: float) -> dict[str, Any]:
 
 
 class AuroraEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
-    """One Aurora connection: Box(30) observation, Box(1) action, reward per MI (CASESTUDIES.md §A).
+    """One Aurora connection: Box(30) observation, Box(1) action, reward per MI (docs/casestudies.md §A).
 
     ``sim="packet"`` (default) is the fidelity simulator; ``sim="fluid"`` the fast model used in training.
     ``reset(options={"link": LinkParams, "start_rate": float})`` pins the link instead of drawing it.
