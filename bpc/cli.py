@@ -3,31 +3,24 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import sys
 import threading
-import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .compiler.check import parse_override
-from .compiler.diagnostics import (
-    CompileError,
-    Diagnostic,
-    Sources,
-    check_envelope,
-    file_diagnostic,
-    render_all,
-)
-from .compiler.safeio import OutputError, atomic_write_text, make_dir, os_reason, printable, temp_name
-from .compiler.types import Value
 
 if TYPE_CHECKING:
+    from .compiler.diagnostics import Diagnostic
+    from .compiler.types import Value
     from .verify.report import Outcome
+
+# Start-up: `bpc --version` and `bpc --help` import this module, argparse and the parsers of the other
+# commands (runtime/cli_run.py, experiments.py), nothing else; every compiler, verifier and runtime
+# module is imported inside the command that needs it (tests/test_startup.py holds this).
 
 EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3, 70
 
@@ -127,6 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Value]:
+    from .compiler.check import parse_override
+
     out: dict[str, Value] = {}
     for item in items:
         if "=" not in item:
@@ -141,7 +136,9 @@ def parse_sets(items: Sequence[str]) -> dict[str, Value]:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from .compiler.budget import Budget, Exhausted, memory_error, parse_size
+    from .compiler.diagnostics import CompileError, Sources
     from .compiler.frontend import load
+    from .compiler.safeio import printable
     from .verify.report import diagnostics_outcome, run_check
 
     overrides = parse_sets(args.set)
@@ -187,6 +184,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 def _finish(args: argparse.Namespace, outcome: Outcome) -> int:
     """Write the SARIF (atomically), then show the report: a write that fails is exit 2 before anything
     was printed, and `--json` prints exactly one document."""
+    import json
+
+    from .compiler.safeio import atomic_write_text
+
     if outcome.doc.get("exit_code") != outcome.exit_code:   # pragma: no cover - a bug in the report layer
         raise AssertionError(f"JSON exit_code {outcome.doc.get('exit_code')} != exit code {outcome.exit_code}")
     if args.sarif and outcome.sarif is not None:
@@ -203,6 +204,8 @@ def _finish(args: argparse.Namespace, outcome: Outcome) -> int:
 
 def _bound_outcome(args: argparse.Namespace, hit: Any) -> Outcome:
     """A bound hit before the verifier started: exit 3 with which bound, where, and how to raise it."""
+    from .compiler.diagnostics import check_envelope
+    from .compiler.safeio import printable
     from .verify.report import Outcome, sarif_document
 
     bound = {"reason": hit.reason, "phase": hit.phase, "message": hit.message, "help": hit.hint}
@@ -216,6 +219,8 @@ def _bound_outcome(args: argparse.Namespace, hit: Any) -> Outcome:
 def probe_writable(path: Path) -> None:
     """Create and remove a temp file beside `path`: the one honest test that it can be written (a
     read-only file system, a full quota or a missing folder all fail here; `os.access` misses some)."""
+    from .compiler.safeio import OutputError, os_reason, temp_name
+
     tmp = temp_name(path)
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
@@ -243,6 +248,8 @@ def sarif_refusal(path: str, source: str | None) -> str | None:
 
 def preflight(args: argparse.Namespace) -> None:
     """Check that `--sarif FILE` and `--dot DIR` can be written, before any work is done."""
+    from .compiler.safeio import OutputError, make_dir
+
     if args.sarif:
         reason = sarif_refusal(args.sarif, args.file)
         if reason:
@@ -266,6 +273,8 @@ class _Stdout:
 def print_json(doc: dict[str, Any]) -> None:
     """The one JSON document on stdout: built first, written at once; ASCII, so a control character in
     program text is an escape (`\\u001b`) and never reaches the terminal raw."""
+    import json
+
     sys.stdout.write(json.dumps(doc, indent=2, ensure_ascii=True) + "\n")
     sys.stdout.flush()
     _Stdout.printed = True
@@ -277,8 +286,10 @@ def cmd_fmt(args: argparse.Namespace) -> int:
     left, and the error is exit 2.  The permission bits are kept.  A symlink is resolved first and its
     target rewritten, so the link stays a link (replacing it would turn it into a copy).  A file with
     several hard links gets a new inode: the other names keep the old text."""
+    from .compiler.diagnostics import CompileError, Sources, render_all
     from .compiler.fmt import format_source
     from .compiler.frontend import read_source
+    from .compiler.safeio import atomic_write_text, printable
 
     sources = Sources()
     try:
@@ -368,6 +379,11 @@ def _fail(args: argparse.Namespace | None, file: str | None, as_json: bool, code
     """One exit for every failure of a command: the JSON envelope (`bpc check --json`, unless the report
     was already printed) and, for `bpc check --sarif FILE`, a SARIF saying the run did not succeed (so a
     previous run's file never survives naming a run that did not happen)."""
+    import json
+
+    from .compiler.diagnostics import check_envelope
+    from .compiler.safeio import OutputError, atomic_write_text, printable
+
     if as_json and not _Stdout.printed:
         try:
             print_json(check_envelope(file, result, code, diagnostics=[diag], error=error or diag.message))
@@ -399,6 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     except _ArgError as exc:         # the command line could not be read
         if raw[:1] == ["check"]:
+            from .compiler.diagnostics import file_diagnostic
+
             file, sarif = _scan_check(parser, raw)
             _fail(argparse.Namespace(command="check", sarif=sarif), file, _is_json_check(raw), EXIT_INPUT,
                   "error", file_diagnostic("usage", exc.message, exc.help))
@@ -408,6 +426,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
+    from .compiler.diagnostics import file_diagnostic
+    from .compiler.safeio import OutputError, printable
+
     file = getattr(args, "file", None)
     as_json = args.command == "check" and bool(getattr(args, "json", False))
     try:
@@ -457,6 +478,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hint = "this is a bug in bpc; please report it with the input file (BPC_DEBUG=1 shows the traceback)"
         sys.stderr.write(f"bpc: internal error: {printable(what)}\n  {hint}\n")
         if os.environ.get("BPC_DEBUG"):
+            import traceback
+
             traceback.print_exc()
         return _fail(args, file, as_json, EXIT_INTERNAL, "internal-error",
                      file_diagnostic("internal-error", f"internal error: {what}", hint, file), error=what)

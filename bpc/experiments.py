@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +13,8 @@ def _root() -> Path:
     here = Path(__file__).resolve().parent.parent
     if (here / "rules").is_dir() and (here / "models").is_dir():
         return here
+    from importlib import resources
+
     return Path(str(resources.files("bpc")))
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import secrets
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
@@ -45,6 +44,8 @@ def os_reason(exc: OSError) -> str:
 
 def temp_name(path: Path) -> Path:
     """A temp file beside `path`, unique to this process and this call."""
+    import secrets  # here, not at the top: it costs `bpc --version` 6 ms (hashlib, random)
+
     return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
 
 

@@ -8,33 +8,55 @@ them.  :func:`run_episodes` picks between them; :class:`Shield` guards any gymna
     from bpc.runtime import run_file
     results = run_file("rules/turtlebot/guarded.bp", episodes=10)
 
-Import-light on purpose: torch and gymnasium load only when a model or the shield is used.
+Import-light on purpose: importing this package loads nothing but this file.  Each public name is
+loaded from its module on first use (module ``__getattr__``, PEP 562), so `bpc --help` can build
+`bpc run`'s parser from :mod:`.cli_run` without numpy and numba (which :mod:`.batch` and
+:mod:`.kernels` need), and torch and gymnasium load only when a model or the shield is used.
 """
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .batch import BatchExecutor
-from .dnn import CallableModel, ModelError, load_model
-from .env import Environment, OutputBatch, VecEnvironment, get_env, known_envs, register_env
-from .executor import EpisodeResult, Executor
-from .plan import Plan, PlanError, build_plan
-from .runner import RunOptions, load_models, run_episodes
-from .selection import UniformStream, episode_generator
-from .values import Event
-
 if TYPE_CHECKING:
+    from .batch import BatchExecutor
+    from .dnn import CallableModel, ModelError, load_model
+    from .env import Environment, OutputBatch, VecEnvironment, get_env, known_envs, register_env
+    from .executor import EpisodeResult, Executor
+    from .plan import Plan, PlanError, build_plan
+    from .runner import RunOptions, load_models, run_episodes
+    from .selection import UniformStream, episode_generator
     from .shield import Shield, ShieldDeadlock
+    from .values import Event
+
+# public name -> the submodule that defines it (loaded on first access)
+_LAZY = {
+    "BatchExecutor": "batch",
+    "CallableModel": "dnn", "ModelError": "dnn", "load_model": "dnn",
+    "Environment": "env", "OutputBatch": "env", "VecEnvironment": "env", "get_env": "env",
+    "known_envs": "env", "register_env": "env",
+    "EpisodeResult": "executor", "Executor": "executor",
+    "Plan": "plan", "PlanError": "plan", "build_plan": "plan",
+    "RunOptions": "runner", "load_models": "runner", "run_episodes": "runner",
+    "UniformStream": "selection", "episode_generator": "selection",
+    "Shield": "shield", "ShieldDeadlock": "shield",
+    "Event": "values",
+}
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("Shield", "ShieldDeadlock"):
-        from . import shield
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value          # later look-ups skip this function
+    return value
 
-        return getattr(shield, name)
-    raise AttributeError(name)
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 def run_file(path: str | Path, *, env: str | None = None, episodes: int = 1, seed: int = 0,
@@ -43,6 +65,10 @@ def run_file(path: str | Path, *, env: str | None = None, episodes: int = 1, see
     """Compile and run a .bp file (the Python twin of `bpc run`); ``options`` go to :class:`RunOptions`."""
     from bpc.compiler.frontend import load
     from bpc.compiler.lower import lower
+
+    from .env import get_env
+    from .plan import build_plan
+    from .runner import RunOptions, load_models, run_episodes
 
     plan = build_plan(lower(load(path, sets)[1]))
     entry = None

@@ -26,10 +26,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
-import hashlib
-import io
-import json
 import os
 import sys
 import time
@@ -245,6 +241,8 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
                       max_events=max_events, max_events_per_step=per_step or None, engine=args.engine,
                       env_options=env_options,
                       record=standalone and episodes == 1 and not args.quiet)
+    import hashlib
+
     config = {"file": args.file, "sha256": hashlib.sha256((text or "").encode()).hexdigest(),
               "sets": {k: str(v) for k, v in sorted(sets.items())}, "env": env_name if env else None,
               "env_options": dict(sorted(env_options.items())),
@@ -434,6 +432,9 @@ def _row(r: Any, plan: Any) -> dict[str, Any]:
 
 
 def _row_bytes(row: dict[str, Any], columns: Sequence[str]) -> bytes:
+    import csv
+    import io
+
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerow([row.get(c, "") for c in columns])
     return buf.getvalue().encode("utf-8", "backslashreplace")
@@ -468,6 +469,8 @@ class RunWriter:
         self._summary()
 
     def write(self, r: Any) -> None:
+        import json
+
         row = _row(r, self.plan)
         trace = "".join(json.dumps(line) + "\n" for line in r.trace).encode() \
             if self.config["trace"] and r.trace is not None else None
@@ -479,6 +482,8 @@ class RunWriter:
             self._summary()
 
     def _summary(self) -> None:
+        import json
+
         self.folder.write_summary((json.dumps(self.agg.to_json(self.config, self.episodes), indent=2)
                                    + "\n").encode())
         self.last_summary = time.monotonic()
@@ -553,6 +558,8 @@ def _describe(outcome: str, message: str, events: int) -> str:
 
 
 def _summary(agg: Aggregate, plan: Any, seconds: float, new_events: int, single: bool, out: str | None) -> None:
+    import json
+
     if single and agg.n == 1:
         o = next(iter(agg.outcomes))
         print(_describe(o, agg.last_message, agg.events))
