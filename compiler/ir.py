@@ -11,13 +11,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any, Union
-
-import networkx as nx
+from typing import TYPE_CHECKING, Any, Union
 
 from .check import EventInfo, apply_binop, apply_call, num
 from .diagnostics import Span
 from .types import EnumVal, Value, show
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 # ---------------------------------------------------------------- expressions
 
@@ -225,7 +226,10 @@ class Automaton:
     initial_locals: tuple[tuple[str, IExpr], ...] = ()    # real locals set before the first sync
 
     def graph(self) -> nx.DiGraph:
-        """The automaton as a networkx graph, for drawing and analysis (never for the product)."""
+        """The automaton as a networkx graph, for drawing and analysis (never for the product).
+        networkx is imported here: at the top it would cost every `bpc check` 0.2 s of start-up."""
+        import networkx as nx
+
         g = nx.DiGraph(name=self.name, kind=self.kind)
         for i, s in enumerate(self.states):
             g.add_node(i, name=s.name, requests=[str(r) for r in s.requests], blocks=[str(b) for b in s.blocks],

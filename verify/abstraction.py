@@ -13,9 +13,9 @@ import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import numpy as np
-import z3
 
 from ..compiler.budget import Budget, Exhausted, memory_error
 from ..compiler.check import EventInfo, apply_binop
@@ -37,6 +37,7 @@ from ..compiler.ir import (
     Require,
     evaluate,
 )
+from ..compiler.lazy import lazy_module, when_loaded
 from ..compiler.types import (
     BoolT,
     EnumVal,
@@ -52,6 +53,11 @@ from ..compiler.types import (
 )
 from .cubes import Cube, CubeSet, TooManyCubes, enumerate_cubes, feasible_combinations, simplex
 from .tables import ModifierTable, ProductTables, ThreadTable, bitset, words
+
+if TYPE_CHECKING:
+    import z3
+else:
+    z3 = lazy_module("z3")          # imported by the first program with payloads to abstract
 
 COMPARE = ("<", "<=", ">", ">=", "==", "!=")
 
@@ -1583,7 +1589,9 @@ def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None 
     a ``MemoryError`` (Python's or z3's) becomes the memory bound.
     """
     if budget is not None and budget.max_memory:  # z3 fails with "out of memory" instead of the process dying
-        z3.set_param("memory_max_size", max(256, budget.max_memory >> 20))
+        mb = max(256, budget.max_memory >> 20)
+        # z3 is imported by the first event with payloads to abstract: a program without any never pays for it
+        when_loaded(z3, "memory_max_size", lambda module: module.set_param("memory_max_size", mb))
     try:
         return _abstract(program, timeout_ms, budget)
     except MemoryError:

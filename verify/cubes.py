@@ -24,10 +24,14 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Literal
 
-import z3
+from ..compiler.lazy import LazyTable, lazy_module
 
 if TYPE_CHECKING:
+    import z3
+
     from ..compiler.budget import Budget
+else:
+    z3 = lazy_module("z3")          # imported by the first program with payloads to abstract
 
 Status = Literal["sat", "unknown"]
 Value = Fraction | bool | int | str
@@ -412,8 +416,9 @@ def _z3_fn(e: z3.ExprRef, consts: dict[str, z3.ExprRef]) -> Fn:
     return run
 
 
-_NEGATE = {z3.Z3_OP_LT: z3.Z3_OP_GE, z3.Z3_OP_LE: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LE, z3.Z3_OP_GE: z3.Z3_OP_LT,
-           z3.Z3_OP_EQ: z3.Z3_OP_DISTINCT, z3.Z3_OP_DISTINCT: z3.Z3_OP_EQ}  # fmt: skip
+_NEGATE: LazyTable[int, int] = LazyTable(lambda: {
+    z3.Z3_OP_LT: z3.Z3_OP_GE, z3.Z3_OP_LE: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LE, z3.Z3_OP_GE: z3.Z3_OP_LT,
+    z3.Z3_OP_EQ: z3.Z3_OP_DISTINCT, z3.Z3_OP_DISTINCT: z3.Z3_OP_EQ})  # fmt: skip
 
 
 def _linear_term(e: z3.ExprRef) -> tuple[dict[str, Fraction], Fraction] | None:
@@ -667,15 +672,17 @@ def _default(sort: z3.SortRef) -> Value:
     return Fraction(0)
 
 
-_OPS = {z3.Z3_OP_LT: "<", z3.Z3_OP_LE: "≤", z3.Z3_OP_GT: ">", z3.Z3_OP_GE: "≥", z3.Z3_OP_EQ: "=",
-        z3.Z3_OP_DISTINCT: "≠"}  # fmt: skip
-_NEG_OPS = {z3.Z3_OP_LT: "≥", z3.Z3_OP_LE: ">", z3.Z3_OP_GT: "≤", z3.Z3_OP_GE: "<", z3.Z3_OP_EQ: "≠",
-            z3.Z3_OP_DISTINCT: "="}  # fmt: skip
+_OPS: LazyTable[int, str] = LazyTable(lambda: {
+    z3.Z3_OP_LT: "<", z3.Z3_OP_LE: "≤", z3.Z3_OP_GT: ">", z3.Z3_OP_GE: "≥", z3.Z3_OP_EQ: "=",
+    z3.Z3_OP_DISTINCT: "≠"})  # fmt: skip
+_NEG_OPS: LazyTable[int, str] = LazyTable(lambda: {
+    z3.Z3_OP_LT: "≥", z3.Z3_OP_LE: ">", z3.Z3_OP_GT: "≤", z3.Z3_OP_GE: "<", z3.Z3_OP_EQ: "≠",
+    z3.Z3_OP_DISTINCT: "="})  # fmt: skip
 
 
-_INFIX = {z3.Z3_OP_ADD: " + ", z3.Z3_OP_SUB: " - ", z3.Z3_OP_MUL: "*", z3.Z3_OP_DIV: "/", z3.Z3_OP_IDIV: " div ",
-          z3.Z3_OP_MOD: " mod ", z3.Z3_OP_POWER: "**"}  # fmt: skip
-_TIGHT = (z3.Z3_OP_MUL, z3.Z3_OP_DIV, z3.Z3_OP_POWER)
+_INFIX: LazyTable[int, str] = LazyTable(lambda: {
+    z3.Z3_OP_ADD: " + ", z3.Z3_OP_SUB: " - ", z3.Z3_OP_MUL: "*", z3.Z3_OP_DIV: "/", z3.Z3_OP_IDIV: " div ",
+    z3.Z3_OP_MOD: " mod ", z3.Z3_OP_POWER: "**"})  # fmt: skip
 
 
 def _term_text(e: z3.ExprRef) -> str:
@@ -706,7 +713,8 @@ def _paren(e: z3.ExprRef, parent: int) -> str:
     if parent in (z3.Z3_OP_ADD,) or not z3.is_app(e):
         return t
     kind = e.decl().kind()
-    loose = (z3.Z3_OP_ADD, z3.Z3_OP_SUB) if parent == z3.Z3_OP_MUL else (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *_TIGHT)
+    tight = (z3.Z3_OP_MUL, z3.Z3_OP_DIV, z3.Z3_OP_POWER)
+    loose = (z3.Z3_OP_ADD, z3.Z3_OP_SUB) if parent == z3.Z3_OP_MUL else (z3.Z3_OP_ADD, z3.Z3_OP_SUB, *tight)
     if parent == z3.Z3_OP_SUB:
         loose = (z3.Z3_OP_ADD, z3.Z3_OP_SUB)
     return f"({t})" if kind in loose else t
@@ -846,8 +854,9 @@ def _lift(base: tuple[bool, ...], mapping: list[tuple[int, bool]]) -> tuple[bool
 # Fast path: thresholds on one real variable
 # --------------------------------------------------------------------------------------------------
 
-_FLIP = {z3.Z3_OP_LT: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LT, z3.Z3_OP_LE: z3.Z3_OP_GE, z3.Z3_OP_GE: z3.Z3_OP_LE,
-         z3.Z3_OP_EQ: z3.Z3_OP_EQ}  # fmt: skip
+_FLIP: LazyTable[int, int] = LazyTable(lambda: {
+    z3.Z3_OP_LT: z3.Z3_OP_GT, z3.Z3_OP_GT: z3.Z3_OP_LT, z3.Z3_OP_LE: z3.Z3_OP_GE, z3.Z3_OP_GE: z3.Z3_OP_LE,
+    z3.Z3_OP_EQ: z3.Z3_OP_EQ})  # fmt: skip
 
 
 def _threshold(lit: z3.ExprRef) -> tuple[str, int, Fraction, bool, bool] | None:

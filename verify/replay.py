@@ -23,9 +23,7 @@ import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Any
-
-import z3
+from typing import TYPE_CHECKING, Any
 
 from ..compiler.check import EventInfo
 from ..compiler.ir import (
@@ -46,8 +44,14 @@ from ..compiler.ir import (
     evaluate,
     matches,
 )
+from ..compiler.lazy import lazy_module
 from ..compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
 from .abstraction import _NoZ3, to_z3_with
+
+if TYPE_CHECKING:
+    import z3
+else:
+    z3 = lazy_module("z3")          # imported by the first replay that solves for a payload
 
 __all__ = ["Replay", "replay_violation", "ConcreteEvent"]
 
