@@ -8,10 +8,18 @@ the start of the file, and before a token that cannot start one (`}`, `else`, `t
 
 from __future__ import annotations
 
+import hashlib
+import os
+import pickle
+import stat
+import sys
 from collections.abc import Iterator
 from functools import lru_cache
 from importlib import resources
+from pathlib import Path
+from typing import Any
 
+import lark
 from lark import Lark, Token, Tree
 
 NEWLINE = "_NL"
@@ -60,11 +68,65 @@ def grammar_text() -> str:
     return resources.files(__package__).joinpath("bp.lark").read_text(encoding="utf-8")
 
 
+def _cache_dir() -> Path | None:
+    """The user's private cache folder for the parser tables, or None when there is no safe one.
+
+    lark's cache is a pickle, so it is read only from a folder this user owns that no one else may
+    write (made 0700 when missing): ``$XDG_CACHE_HOME/bpc`` or ``~/.cache/bpc``."""
+    try:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        folder = base / "bpc"
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = folder.lstat()
+    except (OSError, RuntimeError):         # no home, a read-only one, a file in the way
+        return None
+    private = stat.S_ISDIR(st.st_mode) and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    return folder if private and (not hasattr(os, "getuid") or st.st_uid == os.getuid()) else None
+
+
+def _build(kind: str, **options: Any) -> Lark:
+    """``Lark(grammar, **options)``, its LALR tables cached on disk.
+
+    Building the tables takes about 0.4 s, more than a whole `bpc check` of a small program; loading
+    them takes 0.03 s.  The file (lark's own ``save``, after a line with the digest) is named by a
+    digest of the grammar, the options and lark's and Python's versions, so a changed grammar gets a
+    file of its own; it is written atomically, so a concurrent reader never sees half of one, and a
+    file that does not load for any reason is rebuilt and replaced.  Without a cache folder nothing
+    is written."""
+    text = grammar_text()
+    folder = _cache_dir()
+    if folder is None:
+        return Lark(text, **options)
+    key = repr((text, sorted((k, repr(v) if k != "postlex" else type(v).__qualname__) for k, v in options.items()),
+                lark.__version__, sys.version_info[:2], kind))
+    digest = hashlib.sha256(key.encode()).hexdigest()
+    path = folder / f"parser-{kind}-{digest[:24]}.lark"
+    header = f"bpc-parser {digest}\n".encode()
+    try:
+        with open(path, "rb") as fh:
+            if fh.readline() == header:
+                loaded = Lark.load(fh)
+                if isinstance(loaded, Lark):
+                    return loaded
+    except Exception:  # noqa: BLE001 - missing, unreadable or damaged: build it again
+        pass
+    built = Lark(text, **options)
+    from bpc.compiler.safeio import OutputError, atomic_open
+
+    try:
+        with atomic_open(path, "wb") as out:
+            out.write(header)
+            built.save(out)
+    except (OutputError, OSError, pickle.PicklingError):
+        pass                                    # a full disk or a read-only cache: no cache, same parser
+    return built
+
+
 @lru_cache(maxsize=1)
 def parser() -> Lark:
-    """The shared LALR parser (built once per process; lark caches the tables on disk too)."""
-    return Lark(
-        grammar_text(),
+    """The shared LALR parser (built once per process, its tables cached on disk: see :func:`_build`)."""
+    return _build(
+        "bp",
         parser="lalr",
         lexer="basic",
         postlex=StatementLexer(),
@@ -76,7 +138,7 @@ def parser() -> Lark:
 @lru_cache(maxsize=1)
 def raw_lexer() -> Lark:
     """The same grammar without the newline post-lexer: for tools that need every token (`bpc fmt`)."""
-    return Lark(grammar_text(), parser="lalr", lexer="basic")
+    return _build("raw", parser="lalr", lexer="basic")
 
 
 def raw_tokens(text: str) -> list[Token]:
