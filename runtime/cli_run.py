@@ -213,7 +213,8 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
     if args.trace and not args.out:
         raise RunUsageError("--trace writes trace.jsonl into the --out folder: give --out DIR")
     model_args = _models(args.model, plan)
-    _torch_threads()
+    if plan.dnns or model_args or not standalone:    # a pure program never loads torch (start-up: ~1 s)
+        _torch_threads()
     try:
         timeout = DEFAULT_MODEL_TIMEOUT if args.model_timeout is None else args.model_timeout
         if not timeout >= 0 or timeout == float("inf"):
