@@ -35,7 +35,6 @@ from bpc.compiler.ir import EvField, IExpr, IsMatch, Lit, Local, Match, Op
 from bpc.compiler.types import EnumVal
 
 from .values import EventSpec, lit
-from .vm import compile_guard
 
 SFn = Callable[[Any, Any, Any, Any], Any]
 
@@ -537,6 +536,8 @@ def compile_vec(e: IExpr, scope: Scope, codes: Codes) -> VFn:
 def compile_vguard(e: IExpr, scope: Scope, codes: Codes) -> VFn:
     """A guard for the batched engine: the compiled stack machine (:mod:`.vm`) where it applies and
     the arrays fit, else the numpy closure."""
+    from .vm import compile_guard  # here: the scalar engine never loads the stack machine (numba)
+
     closure = compile_vec(e, scope, codes)
     vm = compile_guard(e, codes)
     if vm is None:

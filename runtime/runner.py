@@ -15,7 +15,6 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .batch import BatchExecutor, batch_program
 from .dnn import ModelError, resolve_model_path, wrap_model
 from .env import EnvEntry, SingleFromVec, VecFromSingle
 from .executor import DEFAULT_MAX_EVENTS_PER_STEP, EpisodeResult, Executor
@@ -71,6 +70,8 @@ def choose_engine(plan: Plan, env: EnvEntry | None, opts: RunOptions) -> str:
         return "scalar"
     if opts.engine != "batch" and (env is None or opts.batch <= 1):
         return "scalar"
+    from .batch import batch_program  # here: a scalar run never loads the batched engine (numba)
+
     try:
         batch_program(plan)
     except Unsupported:
@@ -159,6 +160,8 @@ def _run_batch(plan: Plan, env: EnvEntry | None, models: Sequence[Any], opts: Ru
         gens = gens_fn() if gens_fn is not None else None
     if not gens:
         gens = [episode_generator(opts.seed, j) for j in episodes]
+    from .batch import BatchExecutor
+
     bx = BatchExecutor(plan, episodes, opts.seed, gens, models, trace=opts.trace, max_events=opts.max_events,
                        pad_to=opts.batch, record=opts.record, max_events_per_step=opts.max_events_per_step)
 
