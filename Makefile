@@ -27,6 +27,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench
 	$(BIN)/python -m bench.runtime_bench
+	$(BIN)/python -m bench.startup_bench
 
 demo: $(STAMP)
 	@echo "== bpc check on every shipped rules file (exit 0 = proved free of violations, 1 = violation found)"

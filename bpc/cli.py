@@ -401,6 +401,26 @@ def _fail(args: argparse.Namespace | None, file: str | None, as_json: bool, code
     return code
 
 
+_BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _numpy_without_blas_threads() -> None:
+    """Import numpy with a one-thread OpenBLAS, for a `bpc check` process.
+
+    The checker never calls BLAS (the explorer is integer and bit arithmetic), but OpenBLAS starts a
+    thread per core as numpy loads: 0.08 s of `bpc check`'s start-up on a 2-core machine, more with
+    more cores.  Only when this process is the `bpc` command (not a program calling :func:`main`,
+    whose own numpy work would stay single-threaded), numpy is not loaded yet and the user chose no
+    thread count; the variable is removed again at once, so nothing started later inherits it."""
+    if "numpy" in sys.modules or any(name in os.environ for name in _BLAS_THREADS):
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    try:
+        import numpy  # noqa: F401
+    finally:
+        os.environ.pop("OPENBLAS_NUM_THREADS", None)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Exit codes: 0 ok, 1 violation, 2 usage/input/output error, 3 incomplete, 70 a bug in bpc, 130
     interrupted.  `bpc check --json` prints exactly one JSON document for every one of them."""
@@ -433,6 +453,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     as_json = args.command == "check" and bool(getattr(args, "json", False))
     try:
         if args.command == "check":
+            if argv is None:
+                _numpy_without_blas_threads()
             return cmd_check(args)
         if args.command == "run":
             from .runtime.cli_run import cmd_run
