@@ -40,6 +40,7 @@ from typing import Any
 import pytest
 
 from bpc.cli import main  # imported here, so that each forked child starts warm
+from bpc.verify import report as _report  # noqa: F401  (`bpc check` imports it lazily: warm it here too)
 
 HERE = Path(__file__).resolve().parent
 CORPUS = sorted((HERE / "corpus").glob("*.bp"))
