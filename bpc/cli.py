@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
+from .compiler.errors import IncompleteError, InputError
 
 if TYPE_CHECKING:
     from .compiler.diagnostics import Diagnostic
@@ -35,7 +36,7 @@ EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlock
 """
 
 
-class UsageError(Exception):
+class UsageError(InputError):
     """A bad option value: exit 2 with the message and a `help:` line."""
 
     def __init__(self, message: str, help: str | None = None) -> None:
@@ -485,6 +486,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         same = getattr(args, "sarif", None) is not None and os.path.abspath(args.sarif) == os.path.abspath(exc.path)
         return _fail(args, file, as_json, EXIT_INPUT, "error", file_diagnostic("output", str(exc), hint, exc.path),
                      sarif=not same)
+    except (InputError, IncompleteError) as exc:   # any other refusal or bound: its class names the code
+        code = exc.exit_code
+        hint = getattr(exc, "help", None) or f"run `bpc {args.command} --help` for the options"
+        sys.stderr.write(f"bpc: error: {printable(str(exc))}\n  help: {printable(hint)}\n")
+        return _fail(args, file, as_json, code, "error" if code == EXIT_INPUT else "incomplete",
+                     file_diagnostic("usage" if code == EXIT_INPUT else "incomplete", str(exc), hint))
     except BrokenPipeError:  # `bpc check ... | head`: the reader left; not an error of ours
         try:
             sys.stdout = open(os.devnull, "w")  # noqa: SIM115

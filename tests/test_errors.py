@@ -19,9 +19,8 @@ from bpc.runtime.cli_run import RunUsageError
 from bpc.runtime.env import EnvNotFound
 
 PACKAGES = ("bpc", "bpc.compiler", "bpc.verify", "bpc.runtime", "bpc.casestudies")
-# bpc/cli.py is owned by the start-up work while this lands; its UsageError joins the root when the
-# CLI maps BpcError to exit codes.  Listed by name so that the test fails once it is no longer true.
-PENDING = {"bpc.cli.UsageError"}
+# every class joins the root; a name listed here would be one that does not yet
+PENDING: set[str] = set()
 HOT_COLD = Path(__file__).resolve().parents[1] / "rules" / "examples" / "hot_cold.bp"
 
 
@@ -102,8 +101,6 @@ def test_internal_bpc_error_is_exit_70(monkeypatch: pytest.MonkeyPatch) -> None:
     assert main(["check", str(HOT_COLD)]) == BpcError.exit_code == 70
 
 
-@pytest.mark.xfail(strict=True, reason="bpc/cli.py main() does not map BpcError to exit codes yet; "
-                                       "remove this mark (and empty PENDING) when it does")
 @pytest.mark.parametrize("cls", [InputError, IncompleteError])
 def test_cli_maps_any_bpc_error_to_its_exit_code(cls: type[BpcError], monkeypatch: pytest.MonkeyPatch) -> None:
     import bpc.cli

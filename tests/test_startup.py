@@ -58,9 +58,9 @@ def test_version_and_help_import_nothing_heavy(tmp_path: Path, argv: list[str]) 
     assert not top(mods) & set(HEAVY), sorted(top(mods) & set(HEAVY))
     assert "lark" not in mods
     # the parsers of every command, and nothing of the compiler, the checker or the runtime (safeio's
-    # `printable` is plain Python)
+    # `printable` and the exception root are plain Python)
     assert {m for m in mods if m.startswith(("bpc.compiler.", "bpc.verify", "bpc.casestudies"))} <= {
-        "bpc.compiler.safeio"}
+        "bpc.compiler.safeio", "bpc.compiler.errors"}
     assert {m for m in mods if m.startswith("bpc.runtime.")} == {"bpc.runtime.cli_run"}
 
 
