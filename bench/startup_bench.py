@@ -16,7 +16,7 @@ Byte code: by default every process reads and writes its ``.pyc`` files in a tem
 (``PYTHONPYCACHEPREFIX``), filled by one untimed run of each command first, which is what an
 installed package does; ``--no-bytecode`` measures with ``PYTHONDONTWRITEBYTECODE=1`` instead (every
 run compiles bpc's own sources again).  bpc's parser tables are cached in a temporary
-``XDG_CACHE_HOME`` the same way.  Nothing is left behind.
+``BPC_CACHE_DIR`` the same way.  Nothing is left behind.
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
 
         loop.write_text(LOOP_TEXT, encoding="utf-8")
         env = dict(os.environ)
-        env["XDG_CACHE_HOME"] = str(work / "cache")
+        env["BPC_CACHE_DIR"] = str(work / "cache")
         if args.no_bytecode:
             env["PYTHONDONTWRITEBYTECODE"] = "1"
             env.pop("PYTHONPYCACHEPREFIX", None)

@@ -69,19 +69,28 @@ def grammar_text() -> str:
 
 
 def _cache_dir() -> Path | None:
-    """The user's private cache folder for the parser tables, or None when there is no safe one.
+    """Where the parser tables are cached, or None when there is no safe place.
 
-    lark's cache is a pickle, so it is read only from a folder this user owns that no one else may
-    write (made 0700 when missing): ``$XDG_CACHE_HOME/bpc`` or ``~/.cache/bpc``."""
+    Next to bpc's own byte code (``grammar/__pycache__``), as Python keeps its ``.pyc`` files and
+    numba its kernels: bpc writes nothing outside the install and the folders a user names.
+    ``BPC_CACHE_DIR`` names another folder (tests, read-only installs).  lark's cache is a pickle, so
+    the folder is used only when no one else may write it and it belongs to whoever owns this file
+    (then it is exactly as trusted as the code that reads it) or, for ``BPC_CACHE_DIR``, to this user.
+    A read-only install whose folder does not exist yet caches nothing: every process builds the
+    tables again (0.4 s) and writes nothing."""
+    named = os.environ.get("BPC_CACHE_DIR")
+    folder = Path(named) if named else Path(__file__).resolve().parent / "__pycache__"
     try:
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        folder = base / "bpc"
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if named:
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        elif not folder.is_dir():
+            folder.mkdir(exist_ok=True)
         st = folder.lstat()
-    except (OSError, RuntimeError):         # no home, a read-only one, a file in the way
+        owner = os.getuid() if named and hasattr(os, "getuid") else Path(__file__).stat().st_uid
+    except (OSError, RuntimeError):         # a read-only install, a file in the way
         return None
     private = stat.S_ISDIR(st.st_mode) and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
-    return folder if private and (not hasattr(os, "getuid") or st.st_uid == os.getuid()) else None
+    return folder if private and st.st_uid == owner else None
 
 
 def _build(kind: str, **options: Any) -> Lark:

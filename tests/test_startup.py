@@ -137,7 +137,7 @@ def _parser_module() -> Any:
 
 def test_parser_cache_round_trip(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     P = _parser_module()
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("BPC_CACHE_DIR", str(tmp_path / "bpc"))
     text = HOT_COLD.read_text(encoding="utf-8")
     try:
         P.parser.cache_clear()
@@ -162,10 +162,13 @@ def test_parser_cache_needs_a_private_folder(tmp_path: Path, monkeypatch: pytest
     shared = tmp_path / "bpc"
     shared.mkdir(mode=0o777)
     shared.chmod(0o777)                                      # others may write: never read a pickle from it
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setenv("BPC_CACHE_DIR", str(shared))
     assert P._cache_dir() is None
     (tmp_path / "file").write_text("x")
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "file"))   # a file in the way: no cache, no error
+    monkeypatch.setenv("BPC_CACHE_DIR", str(tmp_path / "file"))   # a file in the way: no cache, no error
     assert P._cache_dir() is None
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "fresh"))
+    monkeypatch.setenv("BPC_CACHE_DIR", str(tmp_path / "fresh" / "bpc"))
     assert P._cache_dir() == tmp_path / "fresh" / "bpc"
+    monkeypatch.delenv("BPC_CACHE_DIR")                      # by default: next to bpc's byte code
+    default = P._cache_dir()
+    assert default is None or default == Path(P.__file__).resolve().parent / "__pycache__"
