@@ -12,7 +12,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import __version__
-from .compiler.errors import IncompleteError, InputError
+from .compiler.errors import (
+    EXIT_INCOMPLETE,
+    EXIT_INPUT,
+    EXIT_INTERNAL,
+    EXIT_OK,
+    EXIT_VIOLATION,
+    IncompleteError,
+    InputError,
+)
 
 if TYPE_CHECKING:
     from .compiler.diagnostics import Diagnostic
@@ -23,7 +31,6 @@ if TYPE_CHECKING:
 # commands (runtime/cli_run.py, experiments.py), nothing else; every compiler, verifier and runtime
 # module is imported inside the command that needs it (tests/test_startup.py holds this).
 
-EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 0, 1, 2, 3, 70
 
 EPILOG = """exit codes (bpc check; `bpc run` uses 1 for an episode that deadlocked or violated something):
   0   checked, no violation
@@ -121,18 +128,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Value]:
-    from .compiler.check import parse_override
+    from .compiler.check import parse_sets as parse
 
-    out: dict[str, Value] = {}
-    for item in items:
-        if "=" not in item:
-            raise UsageError(f"--set expects NAME=VALUE, got `{item}`")
-        name, _, value = item.partition("=")
-        try:
-            out[name.strip()] = parse_override(value)
-        except ValueError as exc:
-            raise UsageError(f"--set {name}: {exc}") from None
-    return out
+    try:
+        return parse(items)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_check(args: argparse.Namespace) -> int:

@@ -8,7 +8,7 @@ folded by :func:`fold`, a small interpreter over the AST.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from difflib import get_close_matches
 from fractions import Fraction
@@ -267,6 +267,22 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
     if isinstance(e, A.Call) and e.func not in BUILTINS:
         raise FoldError(f"unknown function `{e.func}`", e.span, "type")
     raise FoldError("this expression is not constant", e.span)
+
+
+def parse_sets(items: Sequence[str]) -> dict[str, Value]:
+    """`--set NAME=VALUE` options (every command that takes them) -> const overrides.
+
+    A ValueError says which option is wrong; each command turns it into its own usage error."""
+    out: dict[str, Value] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects NAME=VALUE, got `{item}`")
+        name, _, value = item.partition("=")
+        try:
+            out[name.strip()] = parse_override(value)
+        except ValueError as exc:
+            raise ValueError(f"--set {name.strip()}: {exc}") from None
+    return out
 
 
 def parse_override(text: str) -> Value:

@@ -37,7 +37,13 @@ that the CLI's exit codes are the ones named here.
 
 from __future__ import annotations
 
-EXIT_INPUT, EXIT_INCOMPLETE, EXIT_INTERNAL = 2, 3, 70
+# The exit codes of every command, in one place (docs/cli.md lists them for users).
+EXIT_OK = 0            # checked and nothing found; every episode ended normally
+EXIT_VIOLATION = 1     # a violation (check), a failed episode (run), a file not formatted (fmt --check)
+EXIT_INPUT = 2         # usage or input error: a bad .bp file, option, model or folder
+EXIT_INCOMPLETE = 3    # a bound was hit, or every violation found is possibly spurious
+EXIT_INTERNAL = 70     # a bug in bpc
+EXIT_INTERRUPTED = 130 # SIGINT, as shells report it
 
 
 class BpcError(Exception):

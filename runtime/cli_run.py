@@ -33,10 +33,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bpc.compiler.errors import InputError
+from bpc.compiler.errors import EXIT_INPUT, EXIT_OK, EXIT_VIOLATION, InputError
 from bpc.compiler.safeio import printable
 
-EXIT_OK, EXIT_VIOLATION, EXIT_INPUT = 0, 1, 2
 # --batch bound: every row of a batch is allocated when the batch starts (state, payloads, the model's
 # input), and the model's forward gains nothing per row beyond a few thousand rows
 MAX_BATCH = 65_536
@@ -114,15 +113,12 @@ def _kv(items: Sequence[str], what: str) -> dict[str, str]:
 
 
 def _sets(items: Sequence[str]) -> dict[str, Any]:
-    from bpc.compiler.check import parse_override
+    from bpc.compiler.check import parse_sets
 
-    out: dict[str, Any] = {}
-    for k, v in _kv(items, "--set").items():
-        try:
-            out[k] = parse_override(v)
-        except ValueError as exc:
-            raise RunUsageError(f"--set {k}: {exc}") from None
-    return out
+    try:
+        return parse_sets(items)
+    except ValueError as exc:
+        raise RunUsageError(str(exc)) from None
 
 
 def _render(diags: Any, file: str, text: str | dict[str, str] | None) -> None:

@@ -27,7 +27,7 @@ from ..compiler.diagnostics import (
     render_all,
     warning,
 )
-from ..compiler.errors import IncompleteError
+from ..compiler.errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_OK, EXIT_VIOLATION, IncompleteError
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from ..compiler.safeio import atomic_write_text, make_dir, printable
@@ -35,8 +35,6 @@ from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
 from .replay import Replay, replay_violation
 from .tables import members
-
-EXIT_OK, EXIT_VIOLATION, EXIT_INPUT, EXIT_INCOMPLETE = 0, 1, 2, 3
 
 
 @dataclass
