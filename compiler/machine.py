@@ -761,23 +761,21 @@ class Machine:
     def range_key(self, pc: int, name: str, value: Value | None) -> int:
         """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
         outside its declared domain at instruction ``pc``: a violation of kind `range`."""
-        k = (pc, ((RANGE, (name, value)),))
-        if k not in self.keys:
-            self._grow()
-            self.keys[k] = len(self.states)
-            self.states.append(None)
-            self.work.append((self.keys[k], pc, k[1]))
-        return self.keys[k]
+        return self._error_state(pc, ((RANGE, (name, value)),))
 
     def error_key(self, pc: int, message: str, span: Span | None) -> int:
         """The error state for an expression that fails at instruction ``pc`` (``message`` says which
         operation, ``span`` where it stands): a violation of kind `expression-error`."""
-        k = (pc, ((EXPR, (message, span)),))
+        return self._error_state(pc, ((EXPR, (message, span)),))
+
+    def _error_state(self, pc: int, marker: tuple[tuple[str, object], ...]) -> int:
+        """The state keyed ``(pc, marker)``, made and queued the first time it is asked for."""
+        k = (pc, marker)
         if k not in self.keys:
             self._grow()
             self.keys[k] = len(self.states)
             self.states.append(None)
-            self.work.append((self.keys[k], pc, k[1]))
+            self.work.append((self.keys[k], pc, marker))
         return self.keys[k]
 
     def _fail_paths(self, pc: int, x: IExpr | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out

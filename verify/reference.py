@@ -225,13 +225,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
         for a, _f, b in edges:
             if _hot(t, a[i]) and _hot(t, b[i]):
                 g.add_edge(a, b)
-        for comp in nx.strongly_connected_components(g):
-            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
-                res.hot_cycle_sccs += 1
-                for x in comp:
-                    res.violations.setdefault("hot-cycle", set()).add(x)
-                d = min(dist[x] for x in comp)
-                res.first_depth["hot-cycle"] = min(res.first_depth.get("hot-cycle", d), d)
+        res.hot_cycle_sccs += _mark_cycles(res, "hot-cycle", g, dist)
 
     # hot systems (only without hot cycles): a strongly connected piece of the sub-graph where some
     # thread is hot in every state, with a cycle
@@ -240,13 +234,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
         for a, _f, b in edges:
             if any(_hot(t, a[i]) for i, t in enumerate(threads)) and any(_hot(t, b[i]) for i, t in enumerate(threads)):
                 g.add_edge(a, b)
-        for comp in nx.strongly_connected_components(g):
-            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
-                res.hot_system_sccs += 1
-                for x in comp:
-                    res.violations.setdefault("hot-system", set()).add(x)
-                d = min(dist[x] for x in comp)
-                res.first_depth["hot-system"] = min(res.first_depth.get("hot-system", d), d)
+        res.hot_system_sccs += _mark_cycles(res, "hot-system", g, dist)
 
     # livelocks: with an environment, the states the program can stay in forever with positive
     # probability without an environment step (explore's ``_livelocks``), by naive iterated removal
@@ -269,3 +257,17 @@ def reference_explore(tables: ProductTables) -> RefResult:
                 d = min(dist[x] for x in comp)
                 res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
     return res
+
+
+def _mark_cycles(res: RefResult, kind: str, g: nx.DiGraph, dist: dict[State, int]) -> int:
+    """Record every state of each strongly connected piece of ``g`` that holds a cycle as a ``kind``
+    violation (with the depth of its shallowest state); the number of such pieces."""
+    n = 0
+    for comp in nx.strongly_connected_components(g):
+        if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+            n += 1
+            for x in comp:
+                res.violations.setdefault(kind, set()).add(x)
+            d = min(dist[x] for x in comp)
+            res.first_depth[kind] = min(res.first_depth.get(kind, d), d)
+    return n
