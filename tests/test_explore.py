@@ -20,12 +20,16 @@ from bench import spin  # noqa: E402
 from bench.models import St, counters, hot_cold, modifier, program, random_model, thread  # noqa: E402
 
 try:
-    from bpc.verify.explore import ExploreResult, Violation, explore, state_space_size
+    from bpc.verify import liveness, product, violations
+    from bpc.verify.explore import explore, state_space_size
     from bpc.verify.reference import RefResult, reference_explore
+    from bpc.verify.results import ExploreResult, Violation
     from bpc.verify.tables import NONE, ModifierTable, ProductTables, ThreadTable, bitset, members, words
 except ImportError:  # source tree, not installed
-    from verify.explore import ExploreResult, Violation, explore, state_space_size
+    from verify import liveness, product, violations
+    from verify.explore import explore, state_space_size
     from verify.reference import RefResult, reference_explore
+    from verify.results import ExploreResult, Violation
     from verify.tables import NONE, ModifierTable, ProductTables, ThreadTable, bitset, members, words
 
 
@@ -200,7 +204,7 @@ def test_store_edges_returns_every_edge() -> None:
 
 
 def test_violations_past_the_detail_limit_get_lazy_traces(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(sys.modules[explore.__module__], "DETAIL_LIMIT", 1)
+    monkeypatch.setattr(violations, "DETAIL_LIMIT", 1)
     res = explore(hot_cold(), collect_all=True)
     lazy = [v for v in res.violations if v.trace is None]
     assert len(lazy) == 1 and lazy[0].kind == "deadlock"
@@ -431,7 +435,7 @@ def test_matches_reference_hash_engine(seed: int) -> None:
 @given(seed=st.integers(0, 2**32 - 1))
 def test_matches_reference_wide_path(seed: int, word_limit: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """The same programs forced onto rows of words (down to one component per word)."""
-    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", word_limit)
+    monkeypatch.setattr(product, "WORD_LIMIT", word_limit)
     compare(random_tables(seed), engine="wide")
 
 
@@ -441,14 +445,14 @@ def test_matches_reference_wide_path(seed: int, word_limit: int, monkeypatch: py
 @given(seed=st.integers(0, 2**32 - 1))
 def test_matches_reference_stacked_tables(seed: int, engine: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The many-thread path (one matrix decode, stacked thread tables) forced on small programs."""
-    monkeypatch.setattr(sys.modules[explore.__module__], "STACK_MIN", 0)
+    monkeypatch.setattr(product, "STACK_MIN", 0)
     compare(random_tables(seed), engine=engine)
 
 
 def test_wide_path_agrees_with_narrow_on_a_big_random_model(monkeypatch: pytest.MonkeyPatch) -> None:
     t = random_model(6, alphabet=4, p_req=0.4, p_wait=0.5, p_blk=0.02, seed=6)   # 154k states
     narrow = explore(t, engine="hash", store_edges=True)
-    monkeypatch.setattr(sys.modules[explore.__module__], "WORD_LIMIT", 65)
+    monkeypatch.setattr(product, "WORD_LIMIT", 65)
     wide = explore(t, engine="wide", store_edges=True)
     assert wide.engine == "wide" and wide.packed.shape[1] == 3
     assert (wide.states, wide.transitions, wide.depth) == (narrow.states, narrow.transitions, narrow.depth)
@@ -479,15 +483,14 @@ def test_spin_translation_agrees(tmp_path: Path) -> None:
 def test_livelock_removal_vectorized_and_scalar_agree(scalar: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """The livelock check removes failing states in vectorized rounds or one by one (thin fronts); both
     ways give the reference's livelocks."""
-    ex = sys.modules[explore.__module__]
-    monkeypatch.setattr(ex, "SCALAR_FRONTIER", scalar)
+    monkeypatch.setattr(liveness, "SCALAR_FRONTIER", scalar)
     seen = 0
     for seed in range(400):
         tables = random_tables(seed)
         if not any(t.kind == "environment" for t in tables.threads):
             continue
         ref = reference_explore(tables)
-        res = ex.explore(tables, collect_all=True)
+        res = explore(tables, collect_all=True)
         assert res.violation_counts.get("livelock", 0) == ref.livelock_sccs, seed
         assert {v.state for v in res.violations if v.kind == "livelock"} <= ref.violations.get("livelock", set())
         seen += ref.livelock_sccs > 0

@@ -32,8 +32,9 @@ from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
 from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
-from .explore import ExploreResult, Violation, explore
+from .explore import explore
 from .replay import Replay, replay_violation
+from .results import ExploreResult, Violation
 from .tables import members
 
 

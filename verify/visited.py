@@ -1,0 +1,337 @@
+"""The visited sets of the search: which state codes were seen, and their BFS ids.
+
+**State storage.**  When the product of the local state counts is below 2^63 a state is one
+``int64`` and the visited set is a bit array over all codes (fastest: it stays in cache) or, for
+bigger products, an open-addressing hash set over the ``int64`` codes.  When the product does not fit
+(30 template instances of 10 states each are already 10^30), the components are grouped, in order,
+into *words* whose radix products stay below 2^63, and a state is a row of ``int64`` words; the
+visited set is then an exact hash set over rows (:class:`_RowSet`): the table holds state ids, a
+probe compares the whole stored row with the candidate, so no two different states are ever merged.
+We chose packed words over byte strings in a Python ``set``: words keep every step vectorized
+(successors add per-word deltas, the hash mixes whole columns), cost 8 bytes per word per state
+plus two table slots, and the row store doubles as the BFS tree's code array.  Programs that fit one
+word keep the single-``int64`` path unchanged.  ``ExploreResult.bytes_per_state`` says what a stored
+state costs (visited set, BFS tree, kept edges).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .product import _Model
+
+try:
+    from ..compiler.budget import Budget
+except ImportError:  # the source tree's verify/ imported as a top-level package
+    from compiler.budget import Budget
+
+DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit array (1 GiB)
+
+I64 = np.int64
+U64 = np.uint64
+
+
+Reserve = Callable[[int, str], None]
+
+
+def _no_reserve(nbytes: int, what: str) -> None:
+    return None
+
+
+class _DenseTags:
+    """``mark[code]`` = 0 unseen, else a batch tag; the same array dedupes within a batch (last writer wins)."""
+
+    name = "dense"
+
+    def __init__(self, size: int) -> None:
+        self.mark = np.zeros(size, dtype=np.int32)  # calloc: untouched pages cost nothing
+
+    def nbytes(self) -> int:
+        return int(self.mark.nbytes)
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        """Indices into ``keys`` of one occurrence of every key not seen before; marks them seen."""
+        fresh = np.flatnonzero(self.mark[keys] == 0)
+        if fresh.size == 0:
+            return fresh
+        cand = keys[fresh]
+        tag = np.arange(1, cand.size + 1, dtype=np.int32)
+        self.mark[cand] = tag
+        return fresh[self.mark[cand] == tag]
+
+
+class _DenseBits:
+    """One bit per code (P/8 bytes) for products too big for tags; dedupes a batch with np.unique."""
+
+    name = "bits"
+
+    def __init__(self, size: int) -> None:
+        self.bits = np.zeros((size + 7) // 8, dtype=np.uint8)
+
+    def nbytes(self) -> int:
+        return int(self.bits.nbytes)
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        shift = (keys & 7).astype(np.uint8)
+        fresh = np.flatnonzero(((self.bits[keys >> 3] >> shift) & np.uint8(1)) == 0)
+        if fresh.size == 0:
+            return fresh
+        _, first = np.unique(keys[fresh], return_index=True)
+        won = fresh[first]
+        k = keys[won]
+        np.bitwise_or.at(self.bits, k >> 3, np.left_shift(np.uint8(1), (k & 7).astype(np.uint8)))
+        return won
+
+
+_SM1 = U64(0x9E3779B97F4A7C15)
+_SM2 = U64(0xBF58476D1CE4E5B9)
+_SM3 = U64(0x94D049BB133111EB)
+
+
+def splitmix64(x: np.ndarray) -> np.ndarray:
+    """The splitmix64 finalizer on an int64/uint64 array (wrapping uint64 arithmetic)."""
+    z = x.view(U64) + _SM1
+    z = (z ^ (z >> U64(30))) * _SM2
+    z = (z ^ (z >> U64(27))) * _SM3
+    return z ^ (z >> U64(31))
+
+
+class _HashSet:
+    """Open addressing over int64 keys, linear probing, vectorized batch claim of empty slots.
+
+    Slots hold ``key + 1`` (0 = empty) so a fresh table is all zeros.  A batch is resolved in rounds:
+    a key that meets itself is old; keys that meet an empty slot write their batch position into
+    ``claim`` and the last writer wins the slot; the losers look at the same slot again next round;
+    keys that meet another key probe the next slot.
+    """
+
+    name = "hash"
+
+    def __init__(self, log2_capacity: int = 16, reserve: Reserve = _no_reserve) -> None:
+        self.reserve = reserve
+        self._alloc(log2_capacity)
+        self.count = 0
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes + self.claim.nbytes)
+
+    def _alloc(self, log2_capacity: int) -> None:
+        self.log2 = log2_capacity
+        self.table = np.zeros(1 << log2_capacity, dtype=I64)
+        self.claim = np.zeros(1 << log2_capacity, dtype=I64)
+        self.mask = U64((1 << log2_capacity) - 1)
+
+    def _grow(self, needed: int) -> None:
+        log2 = self.log2
+        while (1 << log2) < 2 * needed:
+            log2 += 1
+        self.reserve(16 << log2, "growing the visited set")
+        old = self.table[self.table != 0] - 1
+        self._alloc(log2)
+        self.count = 0
+        self._insert(old)
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        if self.count + keys.size > (1 << self.log2) // 2:
+            self._grow(self.count + keys.size)
+        return self._insert(keys)
+
+    def _insert(self, keys: np.ndarray) -> np.ndarray:
+        stored = keys + 1
+        slot = (splitmix64(keys) & self.mask).astype(I64)
+        pending = np.arange(keys.size, dtype=I64)
+        won_all: list[np.ndarray] = []
+        table, claim, wrap = self.table, self.claim, int(self.mask)
+        while pending.size:
+            s = slot[pending]
+            cur = table[s]
+            k = stored[pending]
+            empty = cur == 0
+            other = (cur != k) & ~empty
+            e_pos = pending[empty]
+            e_slot = s[empty]
+            again: list[np.ndarray] = []
+            if e_pos.size:
+                claim[e_slot] = e_pos
+                won = claim[e_slot] == e_pos
+                table[e_slot[won]] = stored[e_pos[won]]
+                won_all.append(e_pos[won])
+                again.append(e_pos[~won])
+            if other.any():
+                o_pos = pending[other]
+                slot[o_pos] = (s[other] + 1) & wrap
+                again.append(o_pos)
+            pending = np.concatenate(again) if again else pending[:0]
+        out = np.concatenate(won_all) if won_all else np.zeros(0, dtype=I64)
+        self.count += out.size
+        return out
+
+
+def _row_hash(rows: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of every row of an (n, words) int64 array (splitmix64 chained over the words)."""
+    h = splitmix64(np.ascontiguousarray(rows[:, 0]))
+    for w in range(1, rows.shape[1]):
+        h = splitmix64(h ^ np.ascontiguousarray(rows[:, w]).view(U64))
+    return h
+
+
+class _RowSet:
+    """An exact hash set over rows of int64 words (wide states), in insertion order.
+
+    ``rows[:count]`` holds every inserted row; id ``k`` is the k-th one inserted, which is the BFS id
+    because the search inserts states in BFS order.  The table holds ``id + 1`` (0 = empty) under linear
+    probing; a probe that meets a stored id compares the stored row with the candidate word by word, so
+    the hash only places rows and never decides equality.  A batch is resolved in rounds like
+    :class:`_HashSet`; a winner's row is appended at once so the losers of that slot compare against it
+    next round.  ``last_ids`` holds, after ``insert``, the id of every key of the batch.
+    """
+
+    name = "wide"
+
+    def __init__(self, n_words: int, reserve: Reserve = _no_reserve, log2_capacity: int = 12) -> None:
+        self.reserve = reserve
+        self.n_words = n_words
+        self.rows = np.zeros((1 << (log2_capacity - 1), n_words), dtype=I64)
+        self.count = 0
+        self._alloc(log2_capacity)
+        self.last_ids = np.zeros(0, dtype=I64)
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes + self.claim.nbytes + self.rows.nbytes)
+
+    def _alloc(self, log2_capacity: int) -> None:
+        self.log2 = log2_capacity
+        self.table = np.zeros(1 << log2_capacity, dtype=I64)
+        self.claim = np.zeros(1 << log2_capacity, dtype=np.int32)
+        self.mask = U64((1 << log2_capacity) - 1)
+
+    def _grow(self, needed: int) -> None:
+        log2 = self.log2
+        while (1 << log2) < 2 * needed:
+            log2 += 1
+        if log2 != self.log2:
+            self.reserve(12 << log2, "growing the visited set")
+            self._alloc(log2)
+            ids = np.arange(self.count, dtype=I64)
+            self._place(ids, _row_hash(self.rows[: self.count]))
+        if self.rows.shape[0] < needed:
+            cap = max(needed, 2 * self.rows.shape[0])
+            self.reserve(cap * self.n_words * 8, "growing the state store")
+            grown = np.zeros((cap, self.n_words), dtype=I64)
+            grown[: self.count] = self.rows[: self.count]
+            self.rows = grown
+
+    def _place(self, ids: np.ndarray, h: np.ndarray) -> None:
+        """Put distinct stored ids into a fresh table (no comparisons needed)."""
+        slot = (h & self.mask).astype(I64)
+        pending = np.arange(ids.size, dtype=I64)
+        table, claim, wrap = self.table, self.claim, int(self.mask)
+        while pending.size:
+            s = slot[pending]
+            empty = table[s] == 0
+            e_pos, e_slot = pending[empty], s[empty]
+            claim[e_slot] = e_pos
+            won = claim[e_slot] == e_pos
+            table[e_slot[won]] = ids[e_pos[won]] + 1
+            busy = pending[~empty]
+            slot[busy] = (slot[busy] + 1) & wrap
+            pending = np.concatenate([e_pos[~won], busy])
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        """Positions in ``keys`` (in id order) of the rows not seen before; stores them."""
+        n = keys.shape[0]
+        if self.count + n > (1 << self.log2) // 2 or self.count + n > self.rows.shape[0]:
+            self._grow(self.count + n)
+        ids_all = np.full(n, -1, dtype=I64)
+        slot = (_row_hash(keys) & self.mask).astype(I64)
+        pending = np.arange(n, dtype=I64)
+        won_all: list[np.ndarray] = []
+        table, claim, wrap = self.table, self.claim, int(self.mask)
+        while pending.size:
+            s = slot[pending]
+            cur = table[s]
+            empty = cur == 0
+            busy = np.flatnonzero(~empty)
+            again: list[np.ndarray] = []
+            if busy.size:
+                b_pos = pending[busy]
+                stored = cur[busy] - 1
+                same = (self.rows[stored] == keys[b_pos]).all(axis=1)
+                ids_all[b_pos[same]] = stored[same]
+                o_pos = b_pos[~same]
+                slot[o_pos] = (slot[o_pos] + 1) & wrap
+                again.append(o_pos)
+            e_pos, e_slot = pending[empty], s[empty]
+            if e_pos.size:
+                claim[e_slot] = e_pos
+                won = claim[e_slot] == e_pos
+                w_pos = e_pos[won]
+                new_ids = self.count + np.arange(w_pos.size, dtype=I64)
+                self.rows[self.count: self.count + w_pos.size] = keys[w_pos]
+                self.count += w_pos.size
+                table[e_slot[won]] = new_ids + 1
+                ids_all[w_pos] = new_ids
+                won_all.append(w_pos)
+                again.append(e_pos[~won])
+            pending = np.concatenate(again) if again else pending[:0]
+        self.last_ids = ids_all
+        return np.concatenate(won_all) if won_all else np.zeros(0, dtype=I64)
+
+
+def _mem_available() -> int:
+    """MemAvailable in bytes (8 GiB when /proc/meminfo cannot be read)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 8 << 30
+
+
+_Visited = _DenseTags | _DenseBits | _HashSet | _RowSet
+
+
+def _make_visited(engine: str, model: _Model, reserve: Reserve, memory_left: int) -> _Visited:
+    """The visited set: one bit per code while the product allows (fastest in our measurements: it
+    stays in cache) and its bitmap fits in half the memory left, else a hash set; "dense" (4-byte tags
+    per code) on request; rows of words when the product does not fit one int64."""
+    product = model.product
+    if model.wide:
+        if engine not in ("auto", "wide"):
+            raise ValueError(f"explore: engine {engine!r} needs a product below 2^63; this one is {product} "
+                             "(use engine 'wide' or 'auto')")
+        return _RowSet(model.n_words, reserve)
+    if engine == "auto":
+        engine = "bits" if product <= DENSE_MAX and product // 8 <= max(0, memory_left) // 2 else "hash"
+    if engine in ("dense", "bits") and product > DENSE_MAX:
+        raise ValueError(f"explore: engine {engine!r} needs a product of at most {DENSE_MAX} codes")
+    if engine == "dense":
+        reserve(4 * product, "allocating the visited set")
+        return _DenseTags(product)
+    if engine == "bits":
+        reserve(product // 8, "allocating the visited set")
+        return _DenseBits(product)
+    if engine == "hash":
+        return _HashSet(reserve=reserve)
+    raise ValueError(f"explore: unknown engine {engine!r}")
+
+
+def _ids_of(codes: np.ndarray, query: np.ndarray, product: int, budget: Budget | None = None) -> np.ndarray:
+    """BFS ids of state codes (-1 where not stored): a scatter table when the product is small enough,
+    else a binary search over the sorted codes."""
+    room = budget.memory_left() if budget is not None else _mem_available()
+    if product <= (1 << 28) and 4 * product <= room // 2:
+        idmap = np.full(product, -1, dtype=np.int32)
+        idmap[codes] = np.arange(codes.size, dtype=np.int32)
+        return idmap[query].astype(I64)
+    order = np.argsort(codes, kind="stable")
+    pos = np.minimum(np.searchsorted(codes[order], query), codes.size - 1)
+    ids = order[pos].astype(I64)
+    ids[codes[ids] != query] = -1
+    return ids
