@@ -13,7 +13,7 @@ from lark.tree import Meta
 from ..grammar import parse_tree
 from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, error
-from .syntax_errors import _more_syntax_errors, syntax_diagnostic
+from .syntax_errors import more_syntax_errors, syntax_diagnostic
 
 
 def _span(file: str, meta: Any) -> Span:
@@ -583,7 +583,7 @@ def parse(text: str, file: str = "<input>") -> A.Module:
         tree: Tree = parse_tree(text)
     except UnexpectedInput as exc:
         diag = syntax_diagnostic(exc, text, file)
-        raise CompileError([diag, *_more_syntax_errors(text, file, exc, diag)]) from None
+        raise CompileError([diag, *more_syntax_errors(text, file, exc, diag)]) from None
     _flatten_chains(tree)
     deep = _too_deep(tree, file)
     if deep is not None:

@@ -531,7 +531,7 @@ def _decl_lines(text: str) -> list[int]:
     return [i for i, line in enumerate(text.split("\n")) if _DECL_START.match(line)]
 
 
-def _more_syntax_errors(text: str, file: str, first: UnexpectedInput, diag: Diagnostic) -> list[Diagnostic]:
+def more_syntax_errors(text: str, file: str, first: UnexpectedInput, diag: Diagnostic) -> list[Diagnostic]:
     """Further syntax errors, one per top-level declaration: blank out the declaration that holds the
     last error (up to the next line that starts one) and parse again.
 

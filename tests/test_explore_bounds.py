@@ -59,7 +59,7 @@ def test_memory_bound_inside_a_level(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize("engine", ["hash", "wide", "bits"])
 def test_memory_error_in_the_search_ends_it_cleanly(engine: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """A failed allocation in the middle of a level: the levels stored so far are the result."""
-    real = product._Model.successors
+    real = product.ProductModel.successors
     calls = {"n": 0}
 
     def failing(self: object, *args: object) -> object:
@@ -68,7 +68,7 @@ def test_memory_error_in_the_search_ends_it_cleanly(engine: str, monkeypatch: py
             raise MemoryError
         return real(self, *args)
 
-    monkeypatch.setattr(product._Model, "successors", failing)
+    monkeypatch.setattr(product.ProductModel, "successors", failing)
     res = explore(counters(3, 4), engine=engine)
     assert not res.complete and res.stop_reason == "memory" and res.stop_message is not None
     assert res.states == res.level_offsets[-1] == res.packed.shape[0] == res.parents.size
@@ -81,7 +81,7 @@ def test_memory_error_while_assembling_gives_statistics(monkeypatch: pytest.Monk
     def boom(*args: object, **kwargs: object) -> object:
         raise MemoryError
 
-    monkeypatch.setattr(search._Search, "finish", boom)
+    monkeypatch.setattr(search.Search, "finish", boom)
     res = explore(counters(3, 4))
     assert not res.complete and res.stop_reason == "memory" and res.states == 125 and res.violations == ()
 

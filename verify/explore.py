@@ -1,54 +1,58 @@
-"""Breadth-first exploration of the product of b-thread tables.
+"""Explore the product of b-thread tables: the checker's entry, :func:`explore`.
 
-A global state is a tuple of local states (threads, then modifiers) written in mixed radix:
-``code = Σ pc_c · radix_c``.  Each BFS level is a whole numpy array of codes; the only Python loops
-run over events, threads and modifiers (and chunks of a big frontier), never over states.  BFS order
-makes every reported trace a shortest one.
+The search is breadth first over whole arrays of mixed-radix state codes, so every reported trace is
+a shortest one.  Its parts, one module each: the tables arranged for vectorized lookups
+(verify/product.py), the visited sets (verify/visited.py), the level loop and its bounds
+(verify/search.py), the cycle checks: hot cycles, hot systems, livelocks (verify/liveness.py), the
+violations with their traces and messages (verify/violations.py), and what one exploration returns
+(verify/results.py).
 
-**State storage.**  When the product of the local state counts is below 2^63 a state is one
-``int64`` and the visited set is a bit array over all codes (fastest: it stays in cache) or, for
-bigger products, an open-addressing hash set over the ``int64`` codes.  When the product does not fit
-(30 template instances of 10 states each are already 10^30), the components are grouped, in order,
-into *words* whose radix products stay below 2^63, and a state is a row of ``int64`` words; the
-visited set is then an exact hash set over rows (:class:`_RowSet`): the table holds state ids, a
-probe compares the whole stored row with the candidate, so no two different states are ever merged.
-We chose packed words over byte strings in a Python ``set``: words keep every step vectorized
-(successors add per-word deltas, the hash mixes whole columns), cost 8 bytes per word per state
-plus two table slots, and the row store doubles as the BFS tree's code array.  Programs that fit one
-word keep the single-``int64`` path unchanged.  ``ExploreResult.bytes_per_state`` says what a stored
-state costs (visited set, BFS tree, kept edges).
+**The abstract selection.**  The checker applies the rules of one synchronization that
+:mod:`bpc.runtime.sync` owns for the run time (docs/architecture.md, "One synchronization"), in the
+same order and the same words; under each rule, what it is on the abstract tables (events are the
+payload classes of verify/abstraction.py, ``R``/``B``/``E`` bit sets over them), where every choice the
+run time makes from a seeded stream or a DNN's scores is explored instead of drawn:
 
-**Bounds.**  Time, states and memory (a :class:`compiler.budget.Budget`) are checked after every
-event of every chunk of a frontier, not only between levels; big allocations (a dense bitmap, a hash
-table growth, the next chunk) are estimated against ``budget.memory_left()`` first.  A bound, or a
-``MemoryError``, ends the search with ``complete=False``, ``stop_reason`` and ``stop_message``, and the
-statistics gathered so far.
+1. **Enabled events.** Every automaton's current state contributes its requested events (its
+   *sites*: static events, computed payloads, the environment's inputs, a DNN's outputs, a `replay`)
+   and its blocks. An event is enabled when it is requested and no block matches it.
+   Here: ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``.
+2. **Outcome of the state.** Nothing requested: `terminal` (with an environment waiting for an
+   output: `stall`). Something requested, nothing enabled: `deadlock`, with who blocked what. An error
+   state (assertion, range, expression-error) reports its kind at its span.
+   Here: a state where some thread is in an error state is a violation of that error's kind
+   (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment,
+   "expression-error" for a partial operation that fails): the run ended there, it is not expanded and
+   counts neither as terminal nor as deadlocked.  ``R`` empty: terminal (a *hot-termination* if some
+   thread is hot), a *stall* when an environment thread waits for an output there (a state of it that
+   requests nothing); ``R`` non-empty and ``E`` empty: *deadlock* (``blocked_requests``: who blocked what).
+3. **Candidate tiers.** Input events only when nothing else is enabled. Under `strategy priority`
+   only the highest priority. Where a DNN decides, its outputs by its `select`.
+   Here: with ``tables.low``, the low (input) events of ``E`` only when ``E`` has no other event; then,
+   with ``tables.priority``, only the candidates requested by a thread whose state priority is the
+   highest among the threads requesting a candidate.  Every candidate of the tier is kept, a superset
+   of what a deciding DNN may select; the livelock check tells the choices the run time can make from
+   the others.
+4. **The draw.** From the episode's seeded stream (runtime/selection.py): uniform over the
+   candidates in slot order when there are two or more; DNN `sample` always draws once (inverse CDF
+   over the enabled scores, renormalised when some are blocked); `argmax` draws nothing.
+   Here: nothing is drawn; every candidate is explored.  The livelock check counts a uniform or
+   `sample` draw as random (each candidate has positive probability) and an `argmax` DNN's choice as
+   adversarial (its scores are unknown).
+5. **Modifiers.** Every modifier, in declaration order, maps the selected event (`modify`); a
+   blocked result ends the episode as `blocked-modification`.
+   Here: every candidate ``e0`` goes through the modifiers in order (``pick`` sees ``E``, not the
+   filtered candidates), which yields a set of final events; a final event in ``B`` is a
+   *blocked-modification* violation and has no successor.
+6. **Transitions.** Every automaton and modifier takes its first matching edge, the first branch
+   whose `require` steps hold (applying its `x = e` steps), and keeps the event where the edge binds
+   it. A partial operation that fails on the way is an `expression-error`.
+   Here: the edges are already resolved into the tables; every thread and modifier moves on the final
+   event (negative ``nxt`` entries: any alternative, cartesian product over components), and a failing
+   operation leads to an error state (rule 2).
 
-Semantics (docs/reference.md §2, §7, §10, §12) in one state:
-
-- ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``;
-- a state where some thread is in an error state is a violation of that error's kind
-  (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment,
-  "expression-error" for a partial operation that fails): the
-  run ended there, it is not expanded and counts neither as terminal nor as deadlocked;
-- ``R`` empty: *terminal* (not an error; a *hot-termination* if some thread is hot), except when an
-  environment thread waits for an output there (a state of it that requests nothing): a *stall*;
-  ``R`` non-empty and ``E`` empty: *deadlock*;
-- candidates: with ``tables.low``, the low events of ``E`` only when ``E`` has no other event; then,
-  with ``tables.priority``, only the candidates requested by a thread whose state priority is the
-  highest among the threads requesting a candidate;
-- every candidate ``e0`` goes through the modifiers in order (``pick`` sees ``E``, not the filtered
-  candidates), which yields a set of final events; a final event in ``B`` is a
-  *blocked-modification* violation and has no successor; otherwise every thread and modifier moves
-  on the final event (negative ``nxt`` entries: any alternative, cartesian product over components);
-- *livelock* (programs with an environment): the program can stay, with positive probability, in a
-  set of states forever without an environment step (``_livelocks``: the selection among candidates
-  is random, DNN values under ``select argmax``, alternatives, modifier outcomes and real-valued
-  classes of one concrete event are adversarial).  An environment step is a transition whose final
-  event the environment requests in its source state (an input delivered from its sense state); an
-  input put in play by a scenario's ``request E replay`` while the environment waits for an output is
-  not one.
-
+On top of the states, *livelock* (programs with an environment; verify/liveness.py): the program can
+stay, with positive probability, in a set of states forever without an environment step.
 ``transitions`` counts distinct ``(state, final event, successor)`` edges.
 """
 
@@ -58,7 +62,7 @@ import time
 from collections.abc import Callable
 
 from .results import ExploreResult
-from .search import PROGRESS_EVERY, _Search
+from .search import PROGRESS_EVERY, Search
 from .tables import ProductTables
 
 try:
@@ -118,5 +122,5 @@ def explore(
     if timeout is not None:
         deadline = t0 + timeout if deadline is None else min(deadline, t0 + timeout)
     eff_timeout = timeout if timeout is not None else budget.timeout
-    return _Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
-                   progress_every).run()
+    return Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
+                  progress_every).run()

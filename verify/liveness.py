@@ -1,7 +1,7 @@
 """Cycle checks over the explored graph: hot cycles, hot systems and livelocks.
 
 *Livelock* (programs with an environment): the program can stay, with positive probability, in a
-set of states forever without an environment step (``_livelocks``: the selection among candidates
+set of states forever without an environment step (``find_livelocks``: the selection among candidates
 is random, DNN values under ``select argmax``, alternatives, modifier outcomes and real-valued
 classes of one concrete event are adversarial).  An environment step is a transition whose final
 event the environment requests in its source state (an input delivered from its sense state); an
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .product import _has_bit, _Model
+from .product import ProductModel, has_bit
 from .results import Step
 from .violations import DETAIL_LIMIT
 
@@ -48,8 +48,8 @@ def _cyclic_sccs(V: int, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.n
     return comps, first_node[comps], intra, label[a[intra]]
 
 
-def _hot_cycles(
-    model: _Model,
+def find_hot_cycles(
+    model: ProductModel,
     codes: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     collect_all: bool,
@@ -105,7 +105,7 @@ def _hot_cycles(
     return out, total
 
 
-def _concat_choices(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], n: int
+def concat_choices(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]], n: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recorded (state, e0, final event) choices as three arrays, states beyond ``n`` dropped."""
     if not parts:
@@ -137,11 +137,11 @@ def _drop(cnt: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return u[cnt[u] == 0]
 
 
-def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarray
+def _choice_kinds(model: ProductModel, codes: np.ndarray, cs: np.ndarray, ce: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Per recorded choice (state ``cs``, selected ``ce``): whether it is one the run time can make
     (when a DNN's outputs are candidates, it decides among its own outputs, the first DNN first, as
-    runtime/executor.py ``_select`` does), and whether its state chooses adversarially (that DNN has
+    the candidate tiers of :mod:`bpc.runtime.sync` say), and whether its state chooses adversarially (that DNN has
     `select argmax`: its unknown scores decide)."""
     tables = model.tables
     dnns = [i for i, t in enumerate(tables.threads) if t.kind == "dnn"]
@@ -152,7 +152,7 @@ def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarr
     owner = np.full(cs.size, big, dtype=I64)
     for k in range(len(dnns) - 1, -1, -1):
         i = dnns[k]
-        owner[_has_bit(model.req[i][model.component(codes, i)[cs]], ce)] = k
+        owner[has_bit(model.req[i][model.component(codes, i)[cs]], ce)] = k
     dec = np.full(codes.shape[0], big, dtype=I64)
     np.minimum.at(dec, cs, owner)
     eff = owner == dec[cs]
@@ -160,8 +160,8 @@ def _choice_kinds(model: _Model, codes: np.ndarray, cs: np.ndarray, ce: np.ndarr
     return eff, adv_k[dec[cs]]
 
 
-def _hot_systems(
-    model: _Model,
+def find_hot_systems(
+    model: ProductModel,
     codes: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     collect_all: bool,
@@ -185,8 +185,8 @@ def _hot_systems(
     return _scc_cycles(sccs, m, edges, model, codes, collect_all)
 
 
-def _livelocks(
-    model: _Model,
+def find_livelocks(
+    model: ProductModel,
     codes: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     choices: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -303,7 +303,7 @@ def _scc_cycles(
     sccs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     positions: np.ndarray,
     edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    model: _Model,
+    model: ProductModel,
     codes: np.ndarray,
     collect_all: bool,
 ) -> tuple[list[tuple[int, tuple[Step, ...]]], int]:
@@ -336,7 +336,7 @@ SCALAR_STACK = 4096        # ... until this many wait, then it goes back to whol
 def _unravel(stack: list[int], alive: np.ndarray, cnt_sf: np.ndarray, cnt_se: np.ndarray, cnt_sg: np.ndarray,
              e_sf: np.ndarray, by_dst: np.ndarray, ptr_dst: np.ndarray, pair_se: np.ndarray, by_sf: np.ndarray,
              ptr_sf: np.ndarray, se_sg: np.ndarray, sg_src: np.ndarray, budget: Budget | None) -> np.ndarray:
-    """The removal of ``_livelocks`` state by state (depth first), for removed states whose counters are
+    """The removal of ``find_livelocks`` state by state (depth first), for removed states whose counters are
     already updated except for their in-edges; returns the states still to process (as a vectorized
     frontier, already marked dead) when too many pile up, else an empty array."""
     done = 0
@@ -367,7 +367,7 @@ def _unravel(stack: list[int], alive: np.ndarray, cnt_sf: np.ndarray, cnt_se: np
     return np.zeros(0, dtype=I64)
 
 
-def _choice_groups(model: _Model, E: int) -> np.ndarray:
+def _choice_groups(model: ProductModel, E: int) -> np.ndarray:
     """``meta["choice_groups"]`` as an array (every event its own group when absent)."""
     cg = model.tables.meta.get("choice_groups")
     if cg is None:
@@ -381,7 +381,7 @@ def _cycle_steps(
     dst: np.ndarray,
     e0: np.ndarray,
     fin: np.ndarray,
-    model: _Model,
+    model: ProductModel,
     codes: np.ndarray,
 ) -> tuple[Step, ...]:
     """A shortest cycle through state ``u`` inside one SCC's edges, as steps starting after ``u``."""

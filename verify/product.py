@@ -18,11 +18,11 @@ I64 = np.int64
 U64 = np.uint64
 
 
-def _bit(e: int) -> tuple[int, np.uint64]:
+def bit(e: int) -> tuple[int, np.uint64]:
     return e >> 6, U64(1 << (e & 63))
 
 
-class _Model:
+class ProductModel:
     """The tables rearranged for vectorized lookups: per-component columns, deltas and care sets.
 
     ``wide``: components are grouped in order into ``n_words`` words (``word_of``), each with its own
@@ -161,7 +161,7 @@ class _Model:
             self.env_wait[i] = np.asarray(~rq.any(axis=1), dtype=np.bool_)
             bits = np.zeros((rq.shape[0], E), dtype=np.bool_)
             for e in range(E):
-                w_, b_ = _bit(e)
+                w_, b_ = bit(e)
                 bits[:, e] = (rq[:, w_] & b_) != 0
             self.env_step[i] = bits
         self.has_stall = any(wt.any() for wt in self.env_wait.values())
@@ -295,7 +295,7 @@ class _Model:
             base = np.concatenate(parts_code)
         return src, base
 
-def _expand_bits(masks: np.ndarray, E: int) -> tuple[np.ndarray, np.ndarray]:
+def expand_bits(masks: np.ndarray, E: int) -> tuple[np.ndarray, np.ndarray]:
     """(position, event) for every bit set in an (n, W) mask array, grouped by event."""
     pos: list[np.ndarray] = []
     evs: list[np.ndarray] = []
@@ -303,7 +303,7 @@ def _expand_bits(masks: np.ndarray, E: int) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(0, dtype=I64), np.zeros(0, dtype=I64)
     union = np.bitwise_or.reduce(masks, axis=0)
     for e in range(E):
-        w, b = _bit(e)
+        w, b = bit(e)
         if not (union[w] & b):
             continue
         p = np.flatnonzero(masks[:, w] & b)
@@ -314,7 +314,7 @@ def _expand_bits(masks: np.ndarray, E: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(pos), np.concatenate(evs)
 
 
-def _has_bit(masks: np.ndarray, ev: np.ndarray) -> np.ndarray:
+def has_bit(masks: np.ndarray, ev: np.ndarray) -> np.ndarray:
     """masks[i] contains event ev[i], for an (n, W) mask array."""
     word = masks[np.arange(ev.size), ev >> 6]
     return ((word >> (ev & 63).astype(U64)) & U64(1)) != 0

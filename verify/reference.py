@@ -237,7 +237,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
         res.hot_system_sccs += _mark_cycles(res, "hot-system", g, dist)
 
     # livelocks: with an environment, the states the program can stay in forever with positive
-    # probability without an environment step (explore's ``_livelocks``), by naive iterated removal
+    # probability without an environment step (verify/liveness.py's ``find_livelocks``), by naive iterated removal
     # inside each strongly connected piece of the graph of the non-environment transitions
     if any(t.kind == "environment" for t in threads):
         g = nx.DiGraph()

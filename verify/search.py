@@ -17,12 +17,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .liveness import _concat_choices, _hot_cycles, _hot_systems, _livelocks
-from .product import _bit, _expand_bits, _has_bit, _Model
+from .liveness import concat_choices, find_hot_cycles, find_hot_systems, find_livelocks
+from .product import ProductModel, bit, expand_bits, has_bit
 from .results import ExploreResult, Step
 from .tables import ProductTables, members
-from .violations import _Found, _Report
-from .visited import _DenseBits, _DenseTags, _ids_of, _make_visited, _RowSet
+from .violations import Found, ViolationBuilder
+from .visited import DenseBits, DenseTags, RowSet, ids_of, make_visited
 
 try:
     from ..compiler.budget import HINTS, Budget, Exhausted
@@ -78,7 +78,7 @@ def _concat_free(parts: list[np.ndarray], empty: np.ndarray) -> np.ndarray:
     return out
 
 
-class _Search:
+class Search:
     """The state of one exploration; ``run`` is the level loop."""
 
     def __init__(self, tables: ProductTables, budget: Budget, max_states: int | None, deadline: float | None,
@@ -87,19 +87,19 @@ class _Search:
         self.t0 = time.monotonic()
         self.tables = tables
         self.budget = budget
-        self.model = _Model(tables, force_wide=engine == "wide")
+        self.model = ProductModel(tables, force_wide=engine == "wide")
         self.max_states = max_states
         self.deadline = deadline
         self.timeout = timeout
         self.collect_all = collect_all
         self.progress = progress
         self.progress_every = progress_every
-        self.visited = _make_visited(engine, self.model, self.reserve, budget.memory_left())
+        self.visited = make_visited(engine, self.model, self.reserve, budget.memory_left())
         self.keep_all_edges = bool(store_edges)
         self.keep_hot_edges = self.model.has_hot and store_edges is not False
         self.keep_live_edges = bool(self.model.env) and store_edges is not False
         m = self.model
-        self.found = _Found(collect_all)
+        self.found = Found(collect_all)
         self.reached_flat = np.zeros(sum(m.sizes), dtype=np.bool_)
         self.reached = [self.reached_flat[o: o + s] for o, s in zip(m.all_off.tolist(), m.sizes, strict=True)]
         self.applied = [np.zeros((mt.n_states, m.E), dtype=np.bool_) for mt in tables.modifiers]
@@ -189,7 +189,7 @@ class _Search:
         """Memory per stored state: BFS tree, visited set (table slots, row store)."""
         m = self.model
         code = 8 * m.n_words
-        visited = 0 if isinstance(self.visited, _DenseBits | _DenseTags) else 32 + (code if m.wide else 0)
+        visited = 0 if isinstance(self.visited, DenseBits | DenseTags) else 32 + (code if m.wide else 0)
         return code + 16 + visited
 
     def estimate(self, rows: int) -> int:
@@ -288,7 +288,7 @@ class _Search:
 
         if m.M == 0:
             for e in members(cand_union):
-                w, b = _bit(e)
+                w, b = bit(e)
                 rows = np.flatnonzero(cand[:, w] & b)
                 if self.keep_live_edges:
                     self.keep_choice(lv, rows, e, e)
@@ -336,7 +336,7 @@ class _Search:
         m, N, E, M = self.model, self.model.N, self.model.E, self.model.M
         entering: list[list[tuple[np.ndarray, int]]] = [[] for _ in range(M)]
         for e in range(E):
-            w, b = _bit(e)
+            w, b = bit(e)
             if not (cand_union[w] & b):
                 continue
             plain = np.flatnonzero(cand[:, w] & b)
@@ -377,7 +377,7 @@ class _Search:
             parts_r, parts_e, parts_c = [p_row[i0]], [p_e0[i0]], [p_cur[i0]]
             i1 = np.flatnonzero(k == 1)
             if i1.size:
-                pos, ev = _expand_bits(m.mmask[j][q[i1], p_cur[i1]], E)
+                pos, ev = expand_bits(m.mmask[j][q[i1], p_cur[i1]], E)
                 parts_r.append(p_row[i1][pos])
                 parts_e.append(p_e0[i1][pos])
                 parts_c.append(ev)
@@ -387,7 +387,7 @@ class _Search:
                 fb = m.mfall[j][q[i2], p_cur[i2]]
                 has_pm = pm.any(axis=1)
                 has_fb = fb.any(axis=1)
-                pos, ev = _expand_bits(np.where(has_pm[:, None], pm, fb), E)
+                pos, ev = expand_bits(np.where(has_pm[:, None], pm, fb), E)
                 parts_r.append(p_row[i2][pos])
                 parts_e.append(p_e0[i2][pos])
                 parts_c.append(ev)
@@ -402,7 +402,7 @@ class _Search:
             return True
         if self.keep_live_edges:
             self.keep_choice(lv, p_row, p_e0, p_cur)
-        bad = _has_bit(B[p_row], p_cur)
+        bad = has_bit(B[p_row], p_cur)
         if bad.any():
             bi = np.flatnonzero(bad)
             bi = bi[np.lexsort((p_cur[bi], p_e0[bi], p_row[bi]))]
@@ -413,7 +413,7 @@ class _Search:
             good = np.flatnonzero(~bad)
             p_row, p_e0, p_cur = p_row[good], p_e0[good], p_cur[good]
         # drop pairs whose final event is also an untouched candidate of the same state (already emitted)
-        dup = _has_bit(cand[p_row], p_cur)
+        dup = has_bit(cand[p_row], p_cur)
         for j in range(M):
             dup &= m.mkind[j][lv.pcs[N + j][p_row], p_cur] == 0
         keep = np.flatnonzero(~dup)
@@ -471,7 +471,7 @@ class _Search:
             return
         prow = rows if src is None else rows[src]
         self.transitions += n
-        w, b = _bit(f)
+        w, b = bit(f)
         self.triggered[w] |= b
         if isinstance(e0s, int):
             e0v: np.ndarray | None = None
@@ -481,7 +481,7 @@ class _Search:
         sel = self._kept_edges(lv, prow, succ, f) if keep_edges else None
         idx = self.visited.insert(succ)
         if keep_edges:
-            dst_all = self.visited.last_ids if isinstance(self.visited, _RowSet) else succ
+            dst_all = self.visited.last_ids if isinstance(self.visited, RowSet) else succ
             if sel is None:
                 sel = np.arange(n)
             if sel.size:
@@ -649,7 +649,7 @@ class _Search:
         m = self.model
         n = self.stored
         if m.wide:
-            assert isinstance(self.visited, _RowSet)
+            assert isinstance(self.visited, RowSet)
             packed = self.visited.rows[:n]
         else:
             if sum(x.shape[0] for x in self.lv_codes) != n:
@@ -675,7 +675,7 @@ class _Search:
                 dst = dst_raw
                 known = (dst >= 0) & (dst < n) & (src < n)
             else:
-                dst = _ids_of(packed, dst_raw, m.product, self.budget)
+                dst = ids_of(packed, dst_raw, m.product, self.budget)
                 known = (dst >= 0) & (src < n)
             edges = (src[known], dst[known], e_e0[known], e_fin[known])
             edge_bytes = sum(int(x.nbytes) for x in edges)
@@ -687,16 +687,16 @@ class _Search:
         if cycles and edges is not None and n:
             try:
                 if self.keep_hot_edges:
-                    hot_cycles, n_cycles = _hot_cycles(m, packed, edges, self.collect_all, self.budget)
+                    hot_cycles, n_cycles = find_hot_cycles(m, packed, edges, self.collect_all, self.budget)
                     if not n_cycles:
-                        hot_systems, n_systems = _hot_systems(m, packed, edges, self.collect_all, self.budget)
+                        hot_systems, n_systems = find_hot_systems(m, packed, edges, self.collect_all, self.budget)
                 if self.keep_live_edges:
-                    choices = _concat_choices(self.cand_parts, n)
+                    choices = concat_choices(self.cand_parts, n)
                     self.cand_parts = []
-                    livelocks, n_live = _livelocks(m, packed, edges, choices, self.collect_all, self.budget)
+                    livelocks, n_live = find_livelocks(m, packed, edges, choices, self.collect_all, self.budget)
             except Exhausted as exc:
                 self.stop(exc.reason, exc.message)
-        ctx = _Report(m, packed, parents, e0s_all, fins_all, level_offsets)
+        ctx = ViolationBuilder(m, packed, parents, e0s_all, fins_all, level_offsets)
         violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks, hot_systems)
         counts = dict(self.found.counts)
         if n_cycles:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .product import _bit, _Model
+from .product import ProductModel, bit
 from .results import KINDS, BlockedRequest, Step, Violation
 from .tables import ProductTables, members, words
 
@@ -17,7 +17,7 @@ U64 = np.uint64
 
 
 @dataclass
-class _Found:
+class Found:
     """Violating state ids found so far, per kind (only the first unless collect_all), and counts."""
 
     collect_all: bool
@@ -47,17 +47,17 @@ def blocked_requests(tables: ProductTables, state: Sequence[int]) -> tuple[Block
     for i, t in enumerate(tables.threads):
         R |= np.asarray(t.req, dtype=U64)[state[i]]
     for e in members(R):
-        w, b = _bit(e)
+        w, b = bit(e)
         reqs = tuple(i for i, t in enumerate(tables.threads) if int(t.req[state[i], w]) & int(b))
         blks = tuple(i for i, t in enumerate(tables.threads) if int(t.blk[state[i], w]) & int(b))
         out.append(BlockedRequest(e, reqs, blks))
     return tuple(out)
 
 
-class _Report:
+class ViolationBuilder:
     """Turns violating state ids into Violation objects with traces and messages."""
 
-    def __init__(self, model: _Model, codes: np.ndarray, parents: np.ndarray, e0: np.ndarray,
+    def __init__(self, model: ProductModel, codes: np.ndarray, parents: np.ndarray, e0: np.ndarray,
                  fin: np.ndarray, level_offsets: np.ndarray) -> None:
         self.model = model
         self.codes = codes
@@ -100,7 +100,7 @@ class _Report:
         head = {"assertion": "assertion failed", "range": "value out of range"}.get(kind, f"{kind} violation")
         return threads, head + ": " + "; ".join(msgs)
 
-    def build(self, found: _Found, blocked_mod: dict[int, tuple[int, int]],
+    def build(self, found: Found, blocked_mod: dict[int, tuple[int, int]],
               hot_cycles: list[tuple[int, int, tuple[Step, ...]]],
               livelocks: list[tuple[int, tuple[Step, ...]]],
               hot_systems: Sequence[tuple[int, tuple[Step, ...]]] = ()) -> tuple[Violation, ...]:

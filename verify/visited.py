@@ -5,7 +5,7 @@
 bigger products, an open-addressing hash set over the ``int64`` codes.  When the product does not fit
 (30 template instances of 10 states each are already 10^30), the components are grouped, in order,
 into *words* whose radix products stay below 2^63, and a state is a row of ``int64`` words; the
-visited set is then an exact hash set over rows (:class:`_RowSet`): the table holds state ids, a
+visited set is then an exact hash set over rows (:class:`RowSet`): the table holds state ids, a
 probe compares the whole stored row with the candidate, so no two different states are ever merged.
 We chose packed words over byte strings in a Python ``set``: words keep every step vectorized
 (successors add per-word deltas, the hash mixes whole columns), cost 8 bytes per word per state
@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .product import _Model
+    from .product import ProductModel
 
 try:
     from ..compiler.budget import Budget
@@ -42,7 +42,7 @@ def _no_reserve(nbytes: int, what: str) -> None:
     return None
 
 
-class _DenseTags:
+class DenseTags:
     """``mark[code]`` = 0 unseen, else a batch tag; the same array dedupes within a batch (last writer wins)."""
 
     name = "dense"
@@ -64,7 +64,7 @@ class _DenseTags:
         return fresh[self.mark[cand] == tag]
 
 
-class _DenseBits:
+class DenseBits:
     """One bit per code (P/8 bytes) for products too big for tags; dedupes a batch with np.unique."""
 
     name = "bits"
@@ -100,7 +100,7 @@ def splitmix64(x: np.ndarray) -> np.ndarray:
     return z ^ (z >> U64(31))
 
 
-class _HashSet:
+class HashSet:
     """Open addressing over int64 keys, linear probing, vectorized batch claim of empty slots.
 
     Slots hold ``key + 1`` (0 = empty) so a fresh table is all zeros.  A batch is resolved in rounds:
@@ -179,14 +179,14 @@ def _row_hash(rows: np.ndarray) -> np.ndarray:
     return h
 
 
-class _RowSet:
+class RowSet:
     """An exact hash set over rows of int64 words (wide states), in insertion order.
 
     ``rows[:count]`` holds every inserted row; id ``k`` is the k-th one inserted, which is the BFS id
     because the search inserts states in BFS order.  The table holds ``id + 1`` (0 = empty) under linear
     probing; a probe that meets a stored id compares the stored row with the candidate word by word, so
     the hash only places rows and never decides equality.  A batch is resolved in rounds like
-    :class:`_HashSet`; a winner's row is appended at once so the losers of that slot compare against it
+    :class:`HashSet`; a winner's row is appended at once so the losers of that slot compare against it
     next round.  ``last_ids`` holds, after ``insert``, the id of every key of the batch.
     """
 
@@ -294,10 +294,10 @@ def _mem_available() -> int:
     return 8 << 30
 
 
-_Visited = _DenseTags | _DenseBits | _HashSet | _RowSet
+Visited = DenseTags | DenseBits | HashSet | RowSet
 
 
-def _make_visited(engine: str, model: _Model, reserve: Reserve, memory_left: int) -> _Visited:
+def make_visited(engine: str, model: ProductModel, reserve: Reserve, memory_left: int) -> Visited:
     """The visited set: one bit per code while the product allows (fastest in our measurements: it
     stays in cache) and its bitmap fits in half the memory left, else a hash set; "dense" (4-byte tags
     per code) on request; rows of words when the product does not fit one int64."""
@@ -306,23 +306,23 @@ def _make_visited(engine: str, model: _Model, reserve: Reserve, memory_left: int
         if engine not in ("auto", "wide"):
             raise ValueError(f"explore: engine {engine!r} needs a product below 2^63; this one is {product} "
                              "(use engine 'wide' or 'auto')")
-        return _RowSet(model.n_words, reserve)
+        return RowSet(model.n_words, reserve)
     if engine == "auto":
         engine = "bits" if product <= DENSE_MAX and product // 8 <= max(0, memory_left) // 2 else "hash"
     if engine in ("dense", "bits") and product > DENSE_MAX:
         raise ValueError(f"explore: engine {engine!r} needs a product of at most {DENSE_MAX} codes")
     if engine == "dense":
         reserve(4 * product, "allocating the visited set")
-        return _DenseTags(product)
+        return DenseTags(product)
     if engine == "bits":
         reserve(product // 8, "allocating the visited set")
-        return _DenseBits(product)
+        return DenseBits(product)
     if engine == "hash":
-        return _HashSet(reserve=reserve)
+        return HashSet(reserve=reserve)
     raise ValueError(f"explore: unknown engine {engine!r}")
 
 
-def _ids_of(codes: np.ndarray, query: np.ndarray, product: int, budget: Budget | None = None) -> np.ndarray:
+def ids_of(codes: np.ndarray, query: np.ndarray, product: int, budget: Budget | None = None) -> np.ndarray:
     """BFS ids of state codes (-1 where not stored): a scatter table when the product is small enough,
     else a binary search over the sorted codes."""
     room = budget.memory_left() if budget is not None else _mem_available()
