@@ -42,6 +42,15 @@ class ProductModel:
             comps.append((m.name, np.asarray(m.nxt), m.alts, m.n_states))
         self.K = len(comps)
         self.sizes = [c[3] for c in comps]
+        self._layout(force_wide)
+        self._transitions(comps)
+        self._thread_masks()
+        self._environment()
+        self._stacked()
+        self._modifiers()
+
+    def _layout(self, force_wide: bool) -> None:
+        """The global mixed radix and, on the wide path, the grouping of components into words."""
         radix: list[int] = []
         r = 1
         for s in self.sizes:
@@ -66,9 +75,11 @@ class ProductModel:
             wr *= s
         self.n_words = w + 1
         self.last_in_word = [c == self.K - 1 or self.word_of[c + 1] != self.word_of[c] for c in range(self.K)]
-        E, W = self.E, self.W
 
-        # transitions: deterministic deltas per (component, event) column, alternatives padded
+    def _transitions(self, comps: list[tuple[str, np.ndarray, tuple[tuple[int, ...], ...], int]]) -> None:
+        """Deterministic deltas per (component, event) column, alternatives padded, and which components
+        each event moves."""
+        E = self.E
         self.dcol: list[np.ndarray] = []       # (E, S) per component: row e is the delta column of event e
         self.ncol: list[np.ndarray] = []
         self.alt_tab: list[np.ndarray] = []
@@ -111,7 +122,9 @@ class ProductModel:
                 groups.setdefault(self.word_of[c], []).append(c)
             self.det_words.append(sorted(groups.items()))
 
-        # thread masks
+    def _thread_masks(self) -> None:
+        """The threads' request, block, hot, error and priority arrays, checked against their shapes."""
+        tables, W = self.tables, self.W
         self.req: list[np.ndarray] = []
         self.blk: list[np.ndarray] = []
         self.hot: list[np.ndarray | None] = []
@@ -152,7 +165,9 @@ class ProductModel:
         if self.low is not None and not self.low.any():
             self.low = None
 
-        # the environment: its waiting states (stalls) and which (state, event) pairs are its steps
+    def _environment(self) -> None:
+        """The environment: its waiting states (stalls) and which (state, event) pairs are its steps."""
+        tables, E = self.tables, self.E
         self.env = [i for i, t in enumerate(tables.threads) if t.kind == "environment"]
         self.env_wait: dict[int, np.ndarray] = {}
         self.env_step: dict[int, np.ndarray] = {}
@@ -166,7 +181,9 @@ class ProductModel:
             self.env_step[i] = bits
         self.has_stall = any(wt.any() for wt in self.env_wait.values())
 
-        # many components: local states decoded as one (F, K) matrix, thread tables stacked
+    def _stacked(self) -> None:
+        """Many components: local states decoded as one (F, K) matrix, thread tables stacked."""
+        tables = self.tables
         self.matrix = self.K > STACK_MIN
         self.stack = self.N > STACK_MIN
         self.all_off = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(I64)
@@ -183,7 +200,9 @@ class ProductModel:
                                          for t, ek in zip(tables.threads, self.errkind, strict=True)])
             self.st_prio = np.concatenate(self.prio)
 
-        # modifiers
+    def _modifiers(self) -> None:
+        """The modifiers' kind, mask and fallback arrays, per state and event."""
+        tables, E, W = self.tables, self.E, self.W
         self.mkind: list[np.ndarray] = []
         self.mkind_col: list[np.ndarray] = []
         self.mmask: list[np.ndarray] = []

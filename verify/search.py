@@ -208,9 +208,11 @@ class Search:
     def expand(self, lv: _Level) -> bool:
         """Check and expand every state of a chunk; False when a bound stopped the search."""
         m, N, W = self.model, self.model.N, self.model.W
-        F, pcs, offset, found = lv.codes.shape[0], lv.pcs, lv.offset, self.found
+        F, pcs = lv.codes.shape[0], lv.pcs
         stacked = lv.P is not None and m.stack
         reqs: list[np.ndarray] = []
+        all_req: np.ndarray | None = None
+        idx: np.ndarray | None = None
         if stacked:
             # many threads: one gather over all of them (the per-thread loop costs more than the rows)
             assert lv.P is not None
@@ -226,13 +228,35 @@ class Search:
                 R |= reqs[i]
                 B |= m.blk[i][pcs[i]]
         En = R & ~B
-        r_any = R.any(axis=1)
-        e_any = En.any(axis=1)
+        err_rows = self._outcomes(lv, R.any(axis=1), En.any(axis=1), idx)
+        cand = self._candidates(lv, En, err_rows, reqs, all_req, idx)
+        del reqs
+        cand_union = np.bitwise_or.reduce(cand, axis=0)
+        self.selected |= cand_union
+        self.expanded += F
 
+        if m.M == 0:
+            for e in members(cand_union):
+                w, b = bit(e)
+                rows = np.flatnonzero(cand[:, w] & b)
+                if self.keep_live_edges:
+                    self.keep_choice(lv, rows, e, e)
+                self.emit(lv, rows, e, e)
+                if self.poll():
+                    return False
+            return True
+        return self._expand_modified(lv, cand, cand_union, En, B)
+
+    def _outcomes(self, lv: _Level, r_any: np.ndarray, e_any: np.ndarray, idx: np.ndarray | None
+                  ) -> np.ndarray | None:
+        """The outcome of each state of a chunk (sync rule 2): error states, stalls, deadlocks and hot
+        terminations found, terminal states counted; returns the rows in an error state (None: the
+        program has no error states).  ``idx``: the stacked thread-table rows (many threads), else None."""
+        m, N, F, pcs, offset, found = self.model, self.model.N, lv.codes.shape[0], lv.pcs, lv.offset, self.found
         err_rows: np.ndarray | None = None
         if m.has_err:
             err_rows = np.zeros(F, dtype=np.bool_)
-            all_ek = m.st_ek[idx] if stacked else None
+            all_ek = m.st_ek[idx] if idx is not None else None
             for k, kind in enumerate(m.err_kinds):
                 if all_ek is not None:
                     rows_k = (all_ek == k).any(axis=1)
@@ -259,7 +283,7 @@ class Search:
         self.terminal_states += int(terminal.sum())
         found.add("deadlock", offset + np.flatnonzero(dead))
         if m.has_hot:
-            if stacked:
+            if idx is not None:
                 hot_rows = m.st_hot[idx].any(axis=1)
             else:
                 hot_rows = np.zeros(F, dtype=np.bool_)
@@ -268,7 +292,13 @@ class Search:
                     if h is not None:
                         hot_rows |= h[pcs[i]]
             found.add("hot-termination", offset + np.flatnonzero(terminal & hot_rows))
+        return err_rows
 
+    def _candidates(self, lv: _Level, En: np.ndarray, err_rows: np.ndarray | None, reqs: list[np.ndarray],
+                    all_req: np.ndarray | None, idx: np.ndarray | None) -> np.ndarray:
+        """The candidate tiers (sync rule 3) of each state of a chunk: none in an error state; the low
+        (input) events only when nothing else is enabled; under priority, the highest priority's."""
+        m = self.model
         cand = En
         if err_rows is not None and err_rows.any():
             cand = np.where(err_rows[:, None], U64(0), En)
@@ -277,26 +307,11 @@ class Search:
             has_other = np.asarray(nl.any(axis=1))
             cand = np.where(has_other[:, None], nl, cand)
         if self.tables.priority:
-            if stacked:
+            if all_req is not None and idx is not None:
                 cand = self._priority_stacked(cand, all_req, m.st_prio[idx])
             else:
-                cand = self._priority(cand, reqs, pcs)
-        del reqs
-        cand_union = np.bitwise_or.reduce(cand, axis=0)
-        self.selected |= cand_union
-        self.expanded += F
-
-        if m.M == 0:
-            for e in members(cand_union):
-                w, b = bit(e)
-                rows = np.flatnonzero(cand[:, w] & b)
-                if self.keep_live_edges:
-                    self.keep_choice(lv, rows, e, e)
-                self.emit(lv, rows, e, e)
-                if self.poll():
-                    return False
-            return True
-        return self._expand_modified(lv, cand, cand_union, En, B)
+                cand = self._priority(cand, reqs, lv.pcs)
+        return cand
 
     def _priority_stacked(self, cand: np.ndarray, all_req: np.ndarray, prio: np.ndarray) -> np.ndarray:
         """_priority over stacked (F, N, W) requests and (F, N) priorities."""
@@ -333,6 +348,21 @@ class Search:
         go through the remaining modifiers, are checked against B, dropped when they duplicate an
         untouched pair, deduplicated, and expanded grouped by final event.
         """
+        entering = self._untouched(lv, cand, cand_union)
+        if entering is None:
+            return False
+        p_row, p_e0, p_cur = self._through_modifiers(lv, entering, En)
+        if p_row.size == 0:
+            return True
+        if self.keep_live_edges:
+            self.keep_choice(lv, p_row, p_e0, p_cur)
+        p_row, p_e0, p_cur = self._drop_blocked(lv, B, p_row, p_e0, p_cur)
+        return self._emit_modified(lv, cand, p_row, p_e0, p_cur)
+
+    def _untouched(self, lv: _Level, cand: np.ndarray, cand_union: np.ndarray
+                   ) -> list[list[tuple[np.ndarray, int]]] | None:
+        """Emit the (state, e0) pairs no modifier touches (final = e0); the others, per modifier that maps
+        them first, as (rows, e0) lists.  None when a bound stopped the search."""
         m, N, E, M = self.model, self.model.N, self.model.E, self.model.M
         entering: list[list[tuple[np.ndarray, int]]] = [[] for _ in range(M)]
         for e in range(E):
@@ -354,8 +384,13 @@ class Search:
                     self.keep_choice(lv, plain, e, e)
                 self.emit(lv, plain, e, e)
             if self.poll():
-                return False
+                return None
+        return entering
 
+    def _through_modifiers(self, lv: _Level, entering: list[list[tuple[np.ndarray, int]]], En: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pool of touched pairs through the remaining modifiers, in order: (row, e0, final event)."""
+        m, N, E, M = self.model, self.model.N, self.model.E, self.model.M
         p_row = np.zeros(0, dtype=I64)
         p_e0 = np.zeros(0, dtype=I64)
         p_cur = np.zeros(0, dtype=I64)
@@ -398,10 +433,11 @@ class Search:
             p_row = np.concatenate(parts_r)
             p_e0 = np.concatenate(parts_e)
             p_cur = np.concatenate(parts_c)
-        if p_row.size == 0:
-            return True
-        if self.keep_live_edges:
-            self.keep_choice(lv, p_row, p_e0, p_cur)
+        return p_row, p_e0, p_cur
+
+    def _drop_blocked(self, lv: _Level, B: np.ndarray, p_row: np.ndarray, p_e0: np.ndarray, p_cur: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Report the pairs whose final event is blocked (blocked-modification) and drop them."""
         bad = has_bit(B[p_row], p_cur)
         if bad.any():
             bi = np.flatnonzero(bad)
@@ -412,6 +448,13 @@ class Search:
             self.found.add("blocked-modification", lv.offset + brow)
             good = np.flatnonzero(~bad)
             p_row, p_e0, p_cur = p_row[good], p_e0[good], p_cur[good]
+        return p_row, p_e0, p_cur
+
+    def _emit_modified(self, lv: _Level, cand: np.ndarray, p_row: np.ndarray, p_e0: np.ndarray, p_cur: np.ndarray
+                       ) -> bool:
+        """Successors of the modified pairs, one edge set per (state, final event), grouped by final event;
+        False when a bound stopped the search."""
+        m, N, E, M = self.model, self.model.N, self.model.E, self.model.M
         # drop pairs whose final event is also an untouched candidate of the same state (already emitted)
         dup = has_bit(cand[p_row], p_cur)
         for j in range(M):
@@ -648,63 +691,13 @@ class Search:
         """Concatenate the levels, run the cycle checks, build the violations and the result."""
         m = self.model
         n = self.stored
-        if m.wide:
-            assert isinstance(self.visited, RowSet)
-            packed = self.visited.rows[:n]
-        else:
-            if sum(x.shape[0] for x in self.lv_codes) != n:
-                self.lv_codes = [np.concatenate(self.lv_codes)[:n]]
-            packed = _concat_free(self.lv_codes, m.empty())
-        sizes = self.level_sizes
-        level_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(I64)
-        parents = _concat_free(self.lv_parent, np.zeros(0, dtype=I64))[:n]
-        e0s_all = _concat_free(self.lv_e0, np.zeros(0, dtype=np.int32))[:n]
-        fins_all = _concat_free(self.lv_fin, np.zeros(0, dtype=np.int32))[:n]
-        # keep the arrays reachable for a retry after a MemoryError further down
-        self.lv_codes, self.lv_parent, self.lv_e0, self.lv_fin = [packed], [parents], [e0s_all], [fins_all]
-
-        edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        edge_bytes = 0
-        if self.edge_parts:
-            src = np.concatenate([p[0] for p in self.edge_parts])
-            dst_raw = np.concatenate([p[1] for p in self.edge_parts])
-            e_e0 = np.concatenate([p[2] for p in self.edge_parts])
-            e_fin = np.concatenate([p[3] for p in self.edge_parts])
-            self.edge_parts = []
-            if m.wide:
-                dst = dst_raw
-                known = (dst >= 0) & (dst < n) & (src < n)
-            else:
-                dst = ids_of(packed, dst_raw, m.product, self.budget)
-                known = (dst >= 0) & (src < n)
-            edges = (src[known], dst[known], e_e0[known], e_fin[known])
-            edge_bytes = sum(int(x.nbytes) for x in edges)
-
-        hot_cycles: list[tuple[int, int, tuple[Step, ...]]] = []
-        hot_systems: list[tuple[int, tuple[Step, ...]]] = []
-        livelocks: list[tuple[int, tuple[Step, ...]]] = []
-        n_cycles = n_systems = n_live = 0
-        if cycles and edges is not None and n:
-            try:
-                if self.keep_hot_edges:
-                    hot_cycles, n_cycles = find_hot_cycles(m, packed, edges, self.collect_all, self.budget)
-                    if not n_cycles:
-                        hot_systems, n_systems = find_hot_systems(m, packed, edges, self.collect_all, self.budget)
-                if self.keep_live_edges:
-                    choices = concat_choices(self.cand_parts, n)
-                    self.cand_parts = []
-                    livelocks, n_live = find_livelocks(m, packed, edges, choices, self.collect_all, self.budget)
-            except Exhausted as exc:
-                self.stop(exc.reason, exc.message)
+        packed, parents, e0s_all, fins_all, level_offsets = self._tree()
+        edges, edge_bytes = self._edges(packed)
+        hot_cycles, hot_systems, livelocks, cycle_counts = self._cycles(packed, edges) if cycles else ([], [], [], {})
         ctx = ViolationBuilder(m, packed, parents, e0s_all, fins_all, level_offsets)
         violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks, hot_systems)
         counts = dict(self.found.counts)
-        if n_cycles:
-            counts["hot-cycle"] = n_cycles
-        if n_systems:
-            counts["hot-system"] = n_systems
-        if n_live:
-            counts["livelock"] = n_live
+        counts.update(cycle_counts)
         stored_bytes = self.visited.nbytes() + int(parents.nbytes + e0s_all.nbytes + fins_all.nbytes)
         if not m.wide:
             stored_bytes += int(packed.nbytes)
@@ -740,3 +733,76 @@ class Search:
             word_of=tuple(m.word_of) if m.wide else (),
             word_radix=tuple(m.wradix) if m.wide else (),
         )
+
+    def _tree(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The stored levels as one array each: (codes, parents, selected e0, final events, level offsets)."""
+        m = self.model
+        n = self.stored
+        if m.wide:
+            assert isinstance(self.visited, RowSet)
+            packed = self.visited.rows[:n]
+        else:
+            if sum(x.shape[0] for x in self.lv_codes) != n:
+                self.lv_codes = [np.concatenate(self.lv_codes)[:n]]
+            packed = _concat_free(self.lv_codes, m.empty())
+        sizes = self.level_sizes
+        level_offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(I64)
+        parents = _concat_free(self.lv_parent, np.zeros(0, dtype=I64))[:n]
+        e0s_all = _concat_free(self.lv_e0, np.zeros(0, dtype=np.int32))[:n]
+        fins_all = _concat_free(self.lv_fin, np.zeros(0, dtype=np.int32))[:n]
+        # keep the arrays reachable for a retry after a MemoryError further down
+        self.lv_codes, self.lv_parent, self.lv_e0, self.lv_fin = [packed], [parents], [e0s_all], [fins_all]
+        return packed, parents, e0s_all, fins_all, level_offsets
+
+    def _edges(self, packed: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None, int]:
+        """The kept edges (src, dst, e0, final) between stored states, and their bytes."""
+        m = self.model
+        n = self.stored
+        edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        edge_bytes = 0
+        if self.edge_parts:
+            src = np.concatenate([p[0] for p in self.edge_parts])
+            dst_raw = np.concatenate([p[1] for p in self.edge_parts])
+            e_e0 = np.concatenate([p[2] for p in self.edge_parts])
+            e_fin = np.concatenate([p[3] for p in self.edge_parts])
+            self.edge_parts = []
+            if m.wide:
+                dst = dst_raw
+                known = (dst >= 0) & (dst < n) & (src < n)
+            else:
+                dst = ids_of(packed, dst_raw, m.product, self.budget)
+                known = (dst >= 0) & (src < n)
+            edges = (src[known], dst[known], e_e0[known], e_fin[known])
+            edge_bytes = sum(int(x.nbytes) for x in edges)
+        return edges, edge_bytes
+
+    def _cycles(self, packed: np.ndarray, edges: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None
+                ) -> tuple[list[tuple[int, int, tuple[Step, ...]]], list[tuple[int, tuple[Step, ...]]],
+                           list[tuple[int, tuple[Step, ...]]], dict[str, int]]:
+        """The cycle checks over the kept edges: (hot cycles, hot systems, livelocks, their counts)."""
+        m = self.model
+        n = self.stored
+        hot_cycles: list[tuple[int, int, tuple[Step, ...]]] = []
+        hot_systems: list[tuple[int, tuple[Step, ...]]] = []
+        livelocks: list[tuple[int, tuple[Step, ...]]] = []
+        n_cycles = n_systems = n_live = 0
+        if edges is not None and n:
+            try:
+                if self.keep_hot_edges:
+                    hot_cycles, n_cycles = find_hot_cycles(m, packed, edges, self.collect_all, self.budget)
+                    if not n_cycles:
+                        hot_systems, n_systems = find_hot_systems(m, packed, edges, self.collect_all, self.budget)
+                if self.keep_live_edges:
+                    choices = concat_choices(self.cand_parts, n)
+                    self.cand_parts = []
+                    livelocks, n_live = find_livelocks(m, packed, edges, choices, self.collect_all, self.budget)
+            except Exhausted as exc:
+                self.stop(exc.reason, exc.message)
+        counts: dict[str, int] = {}
+        if n_cycles:
+            counts["hot-cycle"] = n_cycles
+        if n_systems:
+            counts["hot-system"] = n_systems
+        if n_live:
+            counts["livelock"] = n_live
+        return hot_cycles, hot_systems, livelocks, counts
