@@ -186,26 +186,7 @@ class _ToAst(Transformer):
                 continue                    # `wait P as x if g`: the guard still restricts the wait
             kind, value, span = c
             if kind == "guard":
-                if last is None:
-                    self.diags.append(error(
-                        "guard-position", "a guard `if ...` must follow the `request`, `wait` or `block` it "
-                        "restricts", span, label="not after a `request`, `wait` or `block`",
-                        help="write `wait E if condition` (or `block E as e if condition`); to branch, start a "
-                        "new statement with `if c { ... }`"))
-                elif last in guard_spans or (last[0] == "wait" and waits[last[1]].guard is not None):
-                    first = guard_spans.get(last) or _expr_span(waits[last[1]].guard)
-                    self.diags.append(error(
-                        "duplicate-clause", f"this `{last[0]}` already has a guard", span,
-                        labels=[Label(first, "first guard")], help="combine the conditions with `and`"))
-                elif last[0] == "wait":
-                    w = waits[last[1]]
-                    waits[last[1]] = A.WaitClause(w.patterns, value, _join(w.span, span))
-                    guard_spans[last] = _expr_span(value)
-                else:
-                    target = request_guards if last[0] == "request" else block_guards
-                    for i in range(last[1], last[2]):
-                        target[i] = value
-                    guard_spans[last] = _expr_span(value)
+                self.attach_guard(last, value, span, waits, request_guards, block_guards, guard_spans)
                 continue
             last = None
             follows_block, after_block = after_block, False
@@ -247,6 +228,32 @@ class _ToAst(Transformer):
                             tuple(request_guards) if any(g is not None for g in request_guards) else (),
                             tuple(block_guards) if any(g is not None for g in block_guards) else ())
         return A.Sync(point, self.sp(meta))
+
+    def attach_guard(self, last: tuple[str, int, int] | None, value: A.Expr, span: Span, waits: list[A.WaitClause],
+                     request_guards: list[A.Expr | None], block_guards: list[A.Expr | None],
+                     guard_spans: dict[tuple[str, int, int], Span]) -> None:
+        """An `if g` clause of a sync point: the guard of the clause before it (``last``: ("wait", index)
+        or ("request"/"block", first, end)), or a diagnostic when there is none or it has one already."""
+        if last is None:
+            self.diags.append(error(
+                "guard-position", "a guard `if ...` must follow the `request`, `wait` or `block` it "
+                "restricts", span, label="not after a `request`, `wait` or `block`",
+                help="write `wait E if condition` (or `block E as e if condition`); to branch, start a "
+                "new statement with `if c { ... }`"))
+        elif last in guard_spans or (last[0] == "wait" and waits[last[1]].guard is not None):
+            first = guard_spans.get(last) or _expr_span(waits[last[1]].guard)
+            self.diags.append(error(
+                "duplicate-clause", f"this `{last[0]}` already has a guard", span,
+                labels=[Label(first, "first guard")], help="combine the conditions with `and`"))
+        elif last[0] == "wait":
+            w = waits[last[1]]
+            waits[last[1]] = A.WaitClause(w.patterns, value, _join(w.span, span))
+            guard_spans[last] = _expr_span(value)
+        else:
+            target = request_guards if last[0] == "request" else block_guards
+            for i in range(last[1], last[2]):
+                target[i] = value
+            guard_spans[last] = _expr_span(value)
 
     def duplicate_binder(self, first: _Binder, again: _Binder) -> None:
         self.diags.append(error(

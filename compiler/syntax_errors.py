@@ -175,25 +175,11 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
     """The expected terminals in words, most useful first, at most four."""
     exp = set(expected) - {"WS", "COMMENT"}
     prev = ctx.prev.type if ctx.prev is not None else None
+    at_start = _statement_start_words(exp, ctx)
+    if at_start is not None:
+        return at_start
     words: list[str] = []
     ends = bool(exp & {"_NL", "SEMICOLON"})
-    # at the start of a statement: say "a statement", not a list of a dozen keywords
-    kind = ctx.block_kind()
-    order = {"STATE": ("ON", "REQUEST", "BLOCK", "MODIFY", "HOT", "PRIORITY", "ASSERT"),
-             "RULE": ("WHEN", "BLOCK", "MODIFY")}.get(kind or "", _STATEMENT_WORDS)
-    starters = [k for k in order if k in exp]
-    if kind == "DNN" and "NAME" in exp and ctx.at_statement_start():
-        words.append("a dnn option (`model`, `select`, `layers`, ...)")
-        if "RBRACE" in exp:
-            words.append("`}`")
-        return words
-    if len(starters) >= 3 and ctx.at_statement_start():
-        what = {"STATE": "a state item", "RULE": "a rule clause", "DNN": "a dnn option"}.get(kind or "", "a statement")
-        listed = ", ".join(f"`{k.lower()}`" for k in starters[:4])
-        words.append(f"{what} ({listed}{', ...' if len(starters) > 4 else ''})")
-        if "RBRACE" in exp:
-            words.append("`}`")
-        return words
     # closing brackets and the arrow are the likeliest thing missing: name them first (but after an
     # opening bracket or a comma, what comes first is the next item)
     first_items = prev in ("LPAR", "COMMA", "LSQB")
@@ -207,31 +193,9 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
         else:
             words.append("an expression")
     elif "NAME" in exp:
-        header = ctx.block_kind() is None           # in a declaration's head, before its `{`
-        if first_items and header and ctx.has("EVENT"):
-            words.append("a field name")
-        elif first_items and header and ctx.has("SCENARIO", "PROPERTY", "MODIFIER", "RULE"):
-            words.append("a parameter name")
-        elif ctx.block_kind() == "ENUM":
-            words.append("a member name")
-        elif prev == "ARROW" and ctx.has("MODIFY"):
-            words.append("a replacement event")
-        elif prev == "ARROW" and ctx.starts_with("ON"):
-            words.append("the name of the next state")
-        elif prev == "ARROW" and ctx.starts_with("DNN"):
-            words.append("an output event")
-        elif prev == "COLON" and ctx.starts_with("DNN"):
-            words.append("the input event")
-        elif prev == "COMMA" and ctx.last_clause() in _NAME_AFTER:
-            words.append(_NAME_AFTER[ctx.last_clause() or ""])
-        elif prev == "COLON":
-            words.append("a type (`bool`, `int LO..HI`, `real`, `real[K]` or an enum)")
-            exp -= {"BOOL", "INT", "REAL"}
-        elif prev in _NAME_AFTER:
-            words.append(_NAME_AFTER[prev])
-            exp -= {"PRIORITY", "ANY"}
-        else:
-            words.append("a name")
+        word, covered = _name_wanted(ctx, prev, first_items)
+        words.append(word)
+        exp -= covered
     elif "STRING" in exp:
         words.append("a string")
     elif "NUMBER" in exp:
@@ -267,6 +231,56 @@ def _expected_words(expected: set[str], ctx: _Ctx) -> list[str]:
     if not words:
         words.extend(sorted(f"`{_PUNCT[t]}`" for t in exp if t in _PUNCT))
     return list(dict.fromkeys(words))[:4]
+
+
+def _statement_start_words(exp: set[str], ctx: _Ctx) -> list[str] | None:
+    """At the start of a statement (or a state item, a rule clause, a dnn option): "a statement" and
+    its first keywords, not a list of a dozen keywords; None elsewhere."""
+    words: list[str] = []
+    kind = ctx.block_kind()
+    order = {"STATE": ("ON", "REQUEST", "BLOCK", "MODIFY", "HOT", "PRIORITY", "ASSERT"),
+             "RULE": ("WHEN", "BLOCK", "MODIFY")}.get(kind or "", _STATEMENT_WORDS)
+    starters = [k for k in order if k in exp]
+    if kind == "DNN" and "NAME" in exp and ctx.at_statement_start():
+        words.append("a dnn option (`model`, `select`, `layers`, ...)")
+        if "RBRACE" in exp:
+            words.append("`}`")
+        return words
+    if len(starters) >= 3 and ctx.at_statement_start():
+        what = {"STATE": "a state item", "RULE": "a rule clause", "DNN": "a dnn option"}.get(kind or "", "a statement")
+        listed = ", ".join(f"`{k.lower()}`" for k in starters[:4])
+        words.append(f"{what} ({listed}{', ...' if len(starters) > 4 else ''})")
+        if "RBRACE" in exp:
+            words.append("`}`")
+        return words
+    return None
+
+
+def _name_wanted(ctx: _Ctx, prev: str | None, first_items: bool) -> tuple[str, frozenset[str]]:
+    """What an expected name is for, in words, from the tokens before it; and the expected keywords
+    that word already covers (not to be listed again)."""
+    header = ctx.block_kind() is None           # in a declaration's head, before its `{`
+    if first_items and header and ctx.has("EVENT"):
+        return "a field name", frozenset()
+    if first_items and header and ctx.has("SCENARIO", "PROPERTY", "MODIFIER", "RULE"):
+        return "a parameter name", frozenset()
+    if ctx.block_kind() == "ENUM":
+        return "a member name", frozenset()
+    if prev == "ARROW" and ctx.has("MODIFY"):
+        return "a replacement event", frozenset()
+    if prev == "ARROW" and ctx.starts_with("ON"):
+        return "the name of the next state", frozenset()
+    if prev == "ARROW" and ctx.starts_with("DNN"):
+        return "an output event", frozenset()
+    if prev == "COLON" and ctx.starts_with("DNN"):
+        return "the input event", frozenset()
+    if prev == "COMMA" and ctx.last_clause() in _NAME_AFTER:
+        return _NAME_AFTER[ctx.last_clause() or ""], frozenset()
+    if prev == "COLON":
+        return "a type (`bool`, `int LO..HI`, `real`, `real[K]` or an enum)", frozenset({"BOOL", "INT", "REAL"})
+    if prev in _NAME_AFTER:
+        return _NAME_AFTER[prev], frozenset({"PRIORITY", "ANY"})
+    return "a name", frozenset()
 
 
 def _opener_owner(ctx: _Ctx, opener: Token) -> str:
@@ -388,8 +402,21 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
         after = f" after `{prev}`"
     msg = f"expected {_join_words(words)}{after}, found {found}" if words else f"unexpected {found}"
     label = f"expected {words[0]}" if words else "unexpected here"
-    hints: list[str] = []
+    hints = _hints(tok, expected, ctx, words, later_line)
     labels: list[Label] = []
+    if ctx.open and ctx.open[-1].type in ("LPAR", "LSQB"):
+        inner = ctx.open[-1]
+        closer = f"`{_PUNCT[_OPENERS[inner.type]]}`"
+        if later_line and closer in words:
+            labels.append(Label(_tok_span(inner, file), f"this `{inner}` is not closed"))
+    return error("syntax", msg, span, label=label, labels=labels, help=hints)
+
+
+def _hints(tok: Token, expected: set[str], ctx: _Ctx, words: list[str], later_line: bool) -> list[str]:
+    """The `help:` lines of a general syntax error: the usual slips that fit the token, what was expected
+    (``words``) and the tokens around it (``later_line``: the error is reported after the previous line)."""
+    hints: list[str] = []
+    prev = ctx.prev
     nxt = ctx.after[1] if len(ctx.after) > 1 else None
     if tok.type == "NAME":
         keywords = sorted(str(t).lower() for t in expected if t in _KEYWORDS)
@@ -444,12 +471,7 @@ def syntax_diagnostic(exc: UnexpectedInput, text: str, file: str) -> Diagnostic:
             hints.append(f"is an operator missing between `{prev}` and `{tok}`?")
         else:
             hints.append("end the statement before it: start a new line or write `;`")
-    if ctx.open and ctx.open[-1].type in ("LPAR", "LSQB"):
-        inner = ctx.open[-1]
-        closer = f"`{_PUNCT[_OPENERS[inner.type]]}`"
-        if later_line and closer in words:
-            labels.append(Label(_tok_span(inner, file), f"this `{inner}` is not closed"))
-    return error("syntax", msg, span, label=label, labels=labels, help=hints)
+    return hints
 
 
 def _special_case(tok: Token, at_end: bool, expected: set[str], ctx: _Ctx, text: str,

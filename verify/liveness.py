@@ -209,7 +209,6 @@ def find_livelocks(
         budget.check("looking for livelocks")
     src, dst, e0, fin = edges
     V = codes.shape[0]
-    E = model.E
     step = np.zeros(src.size, dtype=np.bool_)
     for i in model.env:
         step |= model.env_step[i][model.component(codes, i)[src], fin]
@@ -225,6 +224,26 @@ def find_livelocks(
     region[a[intra]] = ilab
     ea, eb, ef = a[intra], b[intra], f[intra]           # edges inside one cyclic SCC
 
+    alive, cs, ce, cf, adv = _region_choices(model, codes, choices, region)
+    whole = _remove_failing(model, alive, (cs, ce, cf, adv), (ea, eb, ef), budget)
+
+    keep = np.flatnonzero(alive[a] & alive[b])
+    if keep.size == 0:
+        return [], 0
+    if whole:
+        comps, entry, intra, ilab = first
+        keep = np.arange(a.size)
+    else:
+        comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
+    return _scc_cycles((comps, entry, intra, ilab), m[keep], edges, model, codes, collect_all)
+
+
+def _region_choices(model: ProductModel, codes: np.ndarray, choices: tuple[np.ndarray, np.ndarray, np.ndarray],
+                    region: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The recorded choices of the states inside a cyclic SCC (``region`` >= 0), deduplicated and kept
+    where the run time can make them: (alive, state, selected, final, adversarial).  ``alive`` starts as
+    the region less the states with an environment step among their choices."""
+    E = model.E
     cs, ce, cf = choices
     sel = np.flatnonzero(region[cs] >= 0)
     cs, ce, cf = cs[sel], ce[sel].astype(I64), cf[sel].astype(I64)
@@ -242,6 +261,19 @@ def find_livelocks(
     alive = region >= 0
     alive[cs[eff & envc]] = False                        # an environment step among its choices
     cs, ce, cf, adv = cs[eff], ce[eff], cf[eff], adv[eff]
+    return alive, cs, ce, cf, adv
+
+
+def _remove_failing(model: ProductModel, alive: np.ndarray,
+                    choices: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                    region_edges: tuple[np.ndarray, np.ndarray, np.ndarray], budget: Budget | None) -> bool:
+    """Remove from ``alive``, in place, the states that fail: some random choice has no outcome that
+    stays alive; repeated (with counters) until none fails.  True when nothing failed at all (the
+    SCCs stay as they are)."""
+    E = model.E
+    V = alive.size
+    cs, ce, cf, adv = choices
+    ea, eb, ef = region_edges
     groups = _choice_groups(model, E)
     g = np.where(adv, -1, groups[ce])
     G = int(groups.max(initial=0)) + 2
@@ -287,16 +319,7 @@ def find_livelocks(
         zero_sg = _drop(cnt_sg, se_sg[zero_se])
         hit = np.unique(sg_src[zero_sg])
         frontier = hit[alive[hit]]
-
-    keep = np.flatnonzero(alive[a] & alive[b])
-    if keep.size == 0:
-        return [], 0
-    if whole:
-        comps, entry, intra, ilab = first
-        keep = np.arange(a.size)
-    else:
-        comps, entry, intra, ilab = _cyclic_sccs(V, a[keep], b[keep])
-    return _scc_cycles((comps, entry, intra, ilab), m[keep], edges, model, codes, collect_all)
+    return whole
 
 
 def _scc_cycles(
