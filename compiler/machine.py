@@ -108,6 +108,18 @@ class _Sym:
     expr: IExpr
 
 
+@dataclass(frozen=True)
+class _Fork:
+    """One path a run splits into where it cannot decide a test or a finite local's value: where it goes
+    on (``pc``; -1: a failed assertion ends it there), with its own locals, guard and steps.  Forks are
+    followed by ``Machine._run`` itself, so a run's recursion is one frame per fork."""
+
+    pc: int
+    env: dict[str, object]
+    guard: IExpr | None
+    steps: tuple[Step, ...]
+
+
 def _symbolic(ev: object) -> bool:
     """Whether an event has fields the checker splits into classes (reals, vectors, wide ints): a
     captured one read at a later sync point is carried as its class."""
@@ -1203,17 +1215,11 @@ class Machine:
     # -- running the code between sync points
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
              steps: tuple[Step, ...], out: Out, count: int) -> None:
+        """Run the scenario's code from ``pc`` to its next sync point (or end) on every path, appending
+        (guard, steps, target state) per path to ``out``; ``case``: the match that woke it, bound to
+        ``binder``; ``count``: instructions run so far (bounded by MAX_STEPS)."""
         if binder is not None and case is not None and count == 0:
-            for k, v in list(env.items()):     # a symbolic local read the event this run rebinds: untracked
-                if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
-                    env[k] = UNKNOWN
-            ev = self.ctx.checked.events.get(case.event or "")
-            if ev is None:
-                env[binder] = UNKNOWN
-            else:  # the finite fields are known for this case; real ones are read symbolically
-                fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
-                known = tuple((k, v) for k, v in case.fixed if k in fin)
-                env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
+            self._bind_case(env, binder, case)
         event = None if case is None or case.event is None else (case.event, dict(case.fixed))
         while True:
             count += 1
@@ -1243,96 +1249,145 @@ class Machine:
                 cur = env.get(str(ins.a))
                 pc = pc + 1 if isinstance(cur, int) and cur < int(ins.b) else int(ins.c)  # type: ignore[call-overload]
                 continue
+            forks: Iterable[_Fork]
             if ins.kind == "assign":
-                name = str(ins.a)
-                val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
-                got = self._fail_paths(pc, val, guard, steps, out)
-                if got is None:
-                    return
-                guard, steps = got
-                t = self.ctx.locals.get(name)
-                if t is None or not is_finite(t):
-                    env[name] = UNKNOWN
-                    steps = steps + (SetLocal(name, val),)
-                elif isinstance(val, Lit):
-                    if not contains(t, val.value):      # a range violation: never a value outside the domain
-                        out.append((guard, steps, self.range_key(pc, name, val.value)))
-                        return
-                    env[name] = val.value
-                elif is_wide(t):
-                    # a wide int local computed from a payload or an untracked local: never one branch per
-                    # value.  The runtime tracks it (SetLocal); the range check is a guarded (or Require)
-                    # branch; within this run a payload-only value stays symbolic (exact edge guards).
-                    self.untracked.add(name)
-                    assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
-                    outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-                    inside: IExpr = simplify(Op("not", (outside,)))
-                    if not (isinstance(outside, Lit) and not outside.value):
-                        key = self.range_key(pc, name, None)
-                        if event_only(outside):
-                            out.append((_and(guard, outside), steps, key))
-                            guard = _and(guard, inside)
-                        else:
-                            out.append((guard, steps + (Require(outside, True),), key))
-                            steps = steps + (Require(outside, False),)
-                    if isinstance(guard, Lit) and not guard.value:
-                        return
-                    steps = steps + (SetLocal(name, val),)
-                    env[name] = _Sym(val) if _pure(val) else UNKNOWN
-                else:
-                    # a finite local computed from the payload or from a real local: one branch per value,
-                    # and one to the range violation where the value can fall outside the domain
-                    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
-                        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-                        if not (isinstance(outside, Lit) and not outside.value):
-                            key = self.range_key(pc, name, None)
-                            if event_only(outside):
-                                out.append((_and(guard, outside), steps, key))
-                            else:
-                                out.append((guard, steps + (Require(outside, True),), key))
-                    for n_v, v in enumerate(_values(t)):
-                        if self.budget is not None and n_v & 1023 == 1023:
-                            self.budget.check(f"lowering scenario `{self.name}`")
-                        test = simplify(Op("==", (val, Lit(v))))
-                        if isinstance(test, Lit) and not test.value:
-                            continue
-                        env2 = dict(env)
-                        env2[name] = v
-                        if event_only(test):
-                            self._run(pc + 1, env2, binder, case, _and(guard, test), steps, out, count)
-                        else:
-                            self._run(pc + 1, env2, binder, case, guard, steps + (Require(test, True),), out, count)
-                    return
-                pc += 1
-                continue
-            if ins.kind in ("branch", "assert"):
-                test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
-                got = self._fail_paths(pc, test, guard, steps, out)
-                if got is None:
-                    return
-                guard, steps = got
-                yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
-                if isinstance(test, Lit):
-                    if test.value:
-                        pc = yes
-                        continue
-                    if ins.kind == "assert":
-                        out.append((guard, steps, self.key(pc, env, binder, case)))
-                        return
-                    pc = no
+                assigned = self._assign(pc, env, binder, event, guard, steps, out)
+                if isinstance(assigned, tuple):
+                    guard, steps = assigned
+                    pc += 1
                     continue
-                for outcome, target in ((True, yes), (False, no)):
-                    if event_only(test):
-                        g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
-                        s2 = steps
+                forks = assigned
+            elif ins.kind in ("branch", "assert"):
+                jump = self._test(pc, env, binder, event, guard, steps, out)
+                if isinstance(jump, tuple):
+                    pc, guard, steps = jump
+                    continue
+                forks = jump
+            else:
+                raise AssertionError(ins.kind)
+            for f in forks:
+                if f.pc == -1:
+                    out.append((f.guard, f.steps, self.key(pc, f.env, binder, case)))
+                else:
+                    self._run(f.pc, f.env, binder, case, f.guard, f.steps, out, count)
+            return
+
+    def _bind_case(self, env: dict[str, object], binder: str, case: Match) -> None:
+        """Bind the event of the match that woke the scenario: its finite fields known for this case, a
+        symbolic local that read the event this run rebinds untracked."""
+        for k, v in list(env.items()):     # a symbolic local read the event this run rebinds: untracked
+            if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
+                env[k] = UNKNOWN
+        ev = self.ctx.checked.events.get(case.event or "")
+        if ev is None:
+            env[binder] = UNKNOWN
+        else:  # the finite fields are known for this case; real ones are read symbolically
+            fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
+            known = tuple((k, v) for k, v in case.fixed if k in fin)
+            env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
+
+    def _assign(self, pc: int, env: dict[str, object], binder: str | None,
+                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
+                ) -> tuple[IExpr | None, tuple[Step, ...]] | list[_Fork] | Iterator[_Fork]:
+        """``x = e`` at ``pc``: the new value in ``env`` (or a `SetLocal` step where it is untracked), a
+        branch to the range violation in ``out`` where it can fall outside the domain.  The path's
+        (guard, steps) going on in place, or the forks it splits into: one per value where a finite local
+        is computed from the payload, none where the path ends here."""
+        ins = self.code[pc]
+        name = str(ins.a)
+        val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
+        got = self._fail_paths(pc, val, guard, steps, out)
+        if got is None:
+            return []
+        guard, steps = got
+        t = self.ctx.locals.get(name)
+        if t is None or not is_finite(t):
+            env[name] = UNKNOWN
+            steps = steps + (SetLocal(name, val),)
+        elif isinstance(val, Lit):
+            if not contains(t, val.value):      # a range violation: never a value outside the domain
+                out.append((guard, steps, self.range_key(pc, name, val.value)))
+                return []
+            env[name] = val.value
+        elif is_wide(t):
+            # a wide int local computed from a payload or an untracked local: never one branch per
+            # value.  The runtime tracks it (SetLocal); the range check is a guarded (or Require)
+            # branch; within this run a payload-only value stays symbolic (exact edge guards).
+            self.untracked.add(name)
+            assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
+            outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+            inside: IExpr = simplify(Op("not", (outside,)))
+            if not (isinstance(outside, Lit) and not outside.value):
+                key = self.range_key(pc, name, None)
+                if event_only(outside):
+                    out.append((_and(guard, outside), steps, key))
+                    guard = _and(guard, inside)
+                else:
+                    out.append((guard, steps + (Require(outside, True),), key))
+                    steps = steps + (Require(outside, False),)
+            if isinstance(guard, Lit) and not guard.value:
+                return []
+            steps = steps + (SetLocal(name, val),)
+            env[name] = _Sym(val) if _pure(val) else UNKNOWN
+        else:
+            # a finite local computed from the payload or from a real local: one branch per value,
+            # and one to the range violation where the value can fall outside the domain
+            if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+                outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+                if not (isinstance(outside, Lit) and not outside.value):
+                    key = self.range_key(pc, name, None)
+                    if event_only(outside):
+                        out.append((_and(guard, outside), steps, key))
                     else:
-                        g2, s2 = guard, steps + (Require(test, outcome),)
-                    if target == -1:
-                        out.append((g2, s2, self.key(pc, env, binder, case)))
-                    else:
-                        self._run(target, dict(env), binder, case, g2, s2, out, count)
-                return
-            raise AssertionError(ins.kind)
+                        out.append((guard, steps + (Require(outside, True),), key))
+            return self._per_value(pc, name, val, t, env, guard, steps)
+        return guard, steps
+
+    def _per_value(self, pc: int, name: str, val: IExpr, t: Type, env: dict[str, object], guard: IExpr | None,
+                   steps: tuple[Step, ...]) -> Iterator[_Fork]:
+        """The forks of a finite local ``name`` computed from the payload (or a real local): one per value
+        ``val`` can take, with the test that picks it as an edge guard or a `Require` step."""
+        for n_v, v in enumerate(_values(t)):
+            if self.budget is not None and n_v & 1023 == 1023:
+                self.budget.check(f"lowering scenario `{self.name}`")
+            test = simplify(Op("==", (val, Lit(v))))
+            if isinstance(test, Lit) and not test.value:
+                continue
+            env2 = dict(env)
+            env2[name] = v
+            if event_only(test):
+                yield _Fork(pc + 1, env2, _and(guard, test), steps)
+            else:
+                yield _Fork(pc + 1, env2, guard, steps + (Require(test, True),))
+
+
+    def _test(self, pc: int, env: dict[str, object], binder: str | None,
+              event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
+              ) -> tuple[int, IExpr | None, tuple[Step, ...]] | list[_Fork]:
+        """A `branch` or `assert` at ``pc``: where the path goes on in place when the test is known (pc,
+        guard, steps), else its forks, one per outcome (none where a failed assertion ends the path)."""
+        ins = self.code[pc]
+        test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
+        got = self._fail_paths(pc, test, guard, steps, out)
+        if got is None:
+            return []
+        guard, steps = got
+        yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
+        if isinstance(test, Lit):
+            if test.value:
+                return yes, guard, steps
+            if ins.kind == "assert":
+                return [_Fork(-1, env, guard, steps)]
+            return no, guard, steps
+        forks: list[_Fork] = []
+        for outcome, target in ((True, yes), (False, no)):
+            if event_only(test):
+                g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
+                s2 = steps
+            else:
+                g2, s2 = guard, steps + (Require(test, outcome),)
+            forks.append(_Fork(target, env if target == -1 else dict(env), g2, s2))
+        return forks
 
 
 def _covers(first: Match, later: Match) -> bool:
