@@ -827,32 +827,8 @@ class _Alphabet:
                                   "range and monotonicity facts; every class's witness is checked on the "
                                   "program's own evaluator")
         dom = _domain(info, ea.variables)
-        # group predicates (and facts, and domain bounds) by shared variables
         from .cubes import _collect_consts
-        parent: dict[str, str] = {}
-
-        def find(x: str) -> str:
-            while parent.setdefault(x, x) != x:
-                parent[x] = parent[parent[x]]
-                x = parent[x]
-            return x
-
-        def union(names: Iterable[str]) -> None:
-            ns = list(names)
-            for n in ns[1:]:
-                ra, rb = find(ns[0]), find(n)
-                if ra != rb:
-                    parent[rb] = ra
-
-        pred_vars = [set(_collect_consts([p_])) for p_ in preds]
-        fact_vars = [set(_collect_consts([f])) for f in ea.facts]
-        for vs in pred_vars + fact_vars:
-            union(sorted(vs))
-        groups: dict[str, list[int]] = {}
-        for i, vs in enumerate(pred_vars):
-            root = find(sorted(vs)[0]) if vs else f"#const{i}"
-            groups.setdefault(root, []).append(i)
-        order = sorted(groups.values(), key=lambda g: g[0])
+        order, pred_vars, fact_vars = _variable_groups(preds, ea.facts)
         ea.groups = order
         consts_all = _collect_consts([*dom, *preds, *ea.facts])
         named = {n: v for n, v in consts_all.items()}
@@ -888,23 +864,7 @@ class _Alphabet:
                 return only
             return CubeSet(dom + ea.facts, preds, all_vars, list(only.cubes), only.n_queries, only.seconds,
                            only.method, only.unknown_reason)
-        cubes: list[Cube] = []
-        if all(cs.cubes for _, cs in parts) and parts:
-            for choice in itertools.product(*(cs.cubes for _, cs in parts)):
-                signs = [False] * len(preds)
-                wit: dict[str, object] = {}
-                status = "sat"
-                exact = True
-                for (g, _), c in zip(parts, choice, strict=True):
-                    for i, sgn in zip(g, c.signs, strict=True):
-                        signs[i] = sgn
-                    wit.update(c.witness)
-                    status = "unknown" if c.status == "unknown" else status
-                    exact = exact and c.exact
-                cubes.append(Cube(tuple(signs), status, wit, exact, " ∧ ".join(c.description for c in choice)))  # type: ignore[arg-type]
-        elif not parts:
-            cubes.append(Cube((), "sat", {}, True, "⊤"))
-        cubes.sort(key=lambda c: c.signs)
+        cubes = _product_cubes(parts, len(preds))
         return CubeSet(dom + ea.facts, preds, all_vars, cubes, sum(cs.n_queries for _, cs in parts),
                        sum(cs.seconds for _, cs in parts), "product",
                        next((cs.unknown_reason for _, cs in parts if cs.unknown_reason), None))
@@ -1455,6 +1415,61 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
     return out
 
 
+def _variable_groups(preds: list[z3.BoolRef], facts: list[z3.BoolRef]
+                     ) -> tuple[list[list[int]], list[set[str]], list[set[str]]]:
+    """Predicates grouped by shared variables (facts join the groups of the variables they relate):
+    the groups as predicate indices, ordered by their first one; and each predicate's and fact's
+    variables."""
+    from .cubes import _collect_consts
+    parent: dict[str, str] = {}
+
+    def find(x: str) -> str:
+        while parent.setdefault(x, x) != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    def union(names: Iterable[str]) -> None:
+        ns = list(names)
+        for n in ns[1:]:
+            ra, rb = find(ns[0]), find(n)
+            if ra != rb:
+                parent[rb] = ra
+
+    pred_vars = [set(_collect_consts([p_])) for p_ in preds]
+    fact_vars = [set(_collect_consts([f])) for f in facts]
+    for vs in pred_vars + fact_vars:
+        union(sorted(vs))
+    groups: dict[str, list[int]] = {}
+    for i, vs in enumerate(pred_vars):
+        root = find(sorted(vs)[0]) if vs else f"#const{i}"
+        groups.setdefault(root, []).append(i)
+    return sorted(groups.values(), key=lambda g: g[0]), pred_vars, fact_vars
+
+
+def _product_cubes(parts: list[tuple[list[int], CubeSet]], n_preds: int) -> list[Cube]:
+    """The cubes of an event as the product of its groups' cubes (none when a group has none; the one
+    true cube without groups), sorted by signs."""
+    cubes: list[Cube] = []
+    if all(cs.cubes for _, cs in parts) and parts:
+        for choice in itertools.product(*(cs.cubes for _, cs in parts)):
+            signs = [False] * n_preds
+            wit: dict[str, object] = {}
+            status = "sat"
+            exact = True
+            for (g, _), c in zip(parts, choice, strict=True):
+                for i, sgn in zip(g, c.signs, strict=True):
+                    signs[i] = sgn
+                wit.update(c.witness)
+                status = "unknown" if c.status == "unknown" else status
+                exact = exact and c.exact
+            cubes.append(Cube(tuple(signs), status, wit, exact, " ∧ ".join(c.description for c in choice)))  # type: ignore[arg-type]
+    elif not parts:
+        cubes.append(Cube((), "sat", {}, True, "⊤"))
+    cubes.sort(key=lambda c: c.signs)
+    return cubes
+
+
 def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int
                   ) -> tuple[ThreadTable, list[AState]]:
     """One automaton's tables.  A state that reads an event bound at an earlier sync (``carries``)
@@ -1540,6 +1555,14 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
             row[i] = list(dict.fromkeys([*row[i], k]))
         rows.append((req, blk, row, st))
         k += 1
+    return _pack_table(a, alpha, keys, rows, n, W)
+
+
+def _pack_table(a: Automaton, alpha: _Alphabet, keys: list[tuple[int, tuple[tuple[str, int], ...]]], rows: list[tuple[np.ndarray, np.ndarray, dict[int, list[int]], AState]], n: int,
+                W: int) -> tuple[ThreadTable, list[AState]]:
+    """The table states found by ``_thread_table`` (its (state, classes) ``keys`` and, per key, the
+    request and block masks, the targets per event and the IR state) packed into a ThreadTable's
+    arrays: one successor per (state, event), or an alternative list where several are possible."""
     S = len(keys)
     req_a = np.zeros((S, W), dtype=np.uint64)
     blk_a = np.zeros((S, W), dtype=np.uint64)

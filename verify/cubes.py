@@ -1361,6 +1361,47 @@ def _dfs(
     return leaves, n_queries, reason
 
 
+def _solver_leaves(domain: list[z3.BoolRef], atoms: list[z3.BoolRef], variables: list[z3.ExprRef], t0: float, *,
+                   timeout_ms: int, nice: bool, total_timeout_ms: int | None, budget: Budget | None, phase: str,
+                   max_cubes: int | None) -> tuple[list[tuple[tuple[bool, ...], Status, Env, bool]], int, str | None]:
+    """The feasible sign vectors of the normalised ``atoms`` found by the solver (depth first), each
+    with a witness checked (and, with ``nice``, simplified) on the formulas: (leaves, queries, why some
+    are unknown)."""
+    leaves: list[tuple[tuple[bool, ...], Status, Env, bool]] = []
+    solver = z3.Solver()
+    solver.set("timeout", int(timeout_ms))
+    solver.add(*domain)
+    bs = [z3.FreshBool("cube_b") for _ in atoms]
+    for b, a in zip(bs, atoms, strict=True):
+        solver.add(b == a)
+    deadline = None if total_timeout_ms is None else t0 + total_timeout_ms / 1000
+    raw, n_queries, reason = _dfs(solver, bs, deadline, budget=budget, phase=phase, max_cubes=max_cubes,
+                                  timeout_ms=int(timeout_ms))
+    checker = _CubeChecker(domain, atoms, variables)
+    named = _named(variables)
+    interior: _Interior | None = None
+    for base, m in raw:
+        if budget is not None:
+            budget.check(phase)
+        if m is None:
+            leaves.append((base, "unknown", {}, False))
+            continue
+        env, exact = _witness_from_model(m, named)
+        exact = exact and checker.ok(env, base)
+        if nice:
+            exact = checker.nicen(env, base, exact)
+            if _ugliness(env) > (_UGLY, 0):  # stuck on a vertex: restart from an interior point
+                interior = interior or _Interior(domain, atoms, min(int(timeout_ms), 200))
+                env2 = interior.find(base, named)
+                if env2 is not None and checker.ok(env2, base):
+                    checker.nicen(env2, base, True)
+                    if _ugliness(env2) < _ugliness(env) or not exact:
+                        env, exact = env2, True
+        leaves.append((base, "sat", env, exact))
+    n_queries += interior.n_queries if interior else 0
+    return leaves, n_queries, reason
+
+
 def enumerate_cubes(
     domain: Sequence[z3.BoolRef],
     predicates: Sequence[z3.BoolRef],
@@ -1427,37 +1468,9 @@ def enumerate_cubes(
             env[name] = x
             leaves.append((base, "sat", env, True))
     else:
-        solver = z3.Solver()
-        solver.set("timeout", int(timeout_ms))
-        solver.add(*domain)
-        bs = [z3.FreshBool("cube_b") for _ in atoms]
-        for b, a in zip(bs, atoms, strict=True):
-            solver.add(b == a)
-        deadline = None if total_timeout_ms is None else t0 + total_timeout_ms / 1000
-        raw, n_queries, reason = _dfs(solver, bs, deadline, budget=budget, phase=phase, max_cubes=max_cubes,
-                                      timeout_ms=int(timeout_ms))
-        checker = _CubeChecker(domain, atoms, variables)
-        named = _named(variables)
-        interior: _Interior | None = None
-        for base, m in raw:
-            if budget is not None:
-                budget.check(phase)
-            if m is None:
-                leaves.append((base, "unknown", {}, False))
-                continue
-            env, exact = _witness_from_model(m, named)
-            exact = exact and checker.ok(env, base)
-            if nice:
-                exact = checker.nicen(env, base, exact)
-                if _ugliness(env) > (_UGLY, 0):  # stuck on a vertex: restart from an interior point
-                    interior = interior or _Interior(domain, atoms, min(int(timeout_ms), 200))
-                    env2 = interior.find(base, named)
-                    if env2 is not None and checker.ok(env2, base):
-                        checker.nicen(env2, base, True)
-                        if _ugliness(env2) < _ugliness(env) or not exact:
-                            env, exact = env2, True
-            leaves.append((base, "sat", env, exact))
-        n_queries += interior.n_queries if interior else 0
+        leaves, n_queries, reason = _solver_leaves(domain, atoms, variables, t0, timeout_ms=timeout_ms, nice=nice,
+                                                   total_timeout_ms=total_timeout_ms, budget=budget, phase=phase,
+                                                   max_cubes=max_cubes)
 
     cubes = []
     texts = _texts(predicates)
@@ -1495,6 +1508,30 @@ def simplex(scores: Sequence[z3.ArithRef]) -> list[z3.BoolRef]:
     return out
 
 
+def _group_solver(groups: Sequence[tuple[Sequence[z3.BoolRef], CubeSet]], coupling: Sequence[z3.BoolRef],
+                  timeout_ms: int) -> tuple[z3.Solver, list[list[z3.BoolRef]], list[list[list[z3.BoolRef]]],
+                                            list[tuple[str, z3.ExprRef]]]:
+    """One solver over every group's domain and the coupling, with an indicator per group predicate:
+    (solver, indicators per group, each cube's literals over them per group, the named variables)."""
+    solver = z3.Solver()
+    solver.set("timeout", int(timeout_ms))
+    solver.add(*coupling)
+    g_bs: list[list[z3.BoolRef]] = []
+    g_lits: list[list[list[z3.BoolRef]]] = []
+    variables: dict[str, z3.ExprRef] = {}
+    for g, (dom, cs) in enumerate(groups):
+        solver.add(*dom, *cs.domain)
+        bs = [z3.FreshBool(f"grp{g}_b") for _ in cs.predicates]
+        for b, p in zip(bs, cs.predicates, strict=True):
+            solver.add(b == p)
+        g_bs.append(bs)
+        g_lits.append([[b if s else z3.Not(b) for b, s in zip(bs, c.signs, strict=True)] for c in cs.cubes])
+        for v in cs.variables:
+            variables.setdefault(_name(v), v)
+    variables.update({n: v for n, v in _collect_consts(list(coupling)).items() if n not in variables})
+    return solver, g_bs, g_lits, [(n, variables[n]) for n in sorted(variables)]
+
+
 def enumerate_combinations(
     groups: Sequence[tuple[Sequence[z3.BoolRef], CubeSet]],
     coupling: Sequence[z3.BoolRef],
@@ -1521,23 +1558,7 @@ def enumerate_combinations(
     if isinstance(hit, Combinations):
         return hit
     t0 = time.perf_counter()
-    solver = z3.Solver()
-    solver.set("timeout", int(timeout_ms))
-    solver.add(*coupling)
-    g_bs: list[list[z3.BoolRef]] = []
-    g_lits: list[list[list[z3.BoolRef]]] = []
-    variables: dict[str, z3.ExprRef] = {}
-    for g, (dom, cs) in enumerate(groups):
-        solver.add(*dom, *cs.domain)
-        bs = [z3.FreshBool(f"grp{g}_b") for _ in cs.predicates]
-        for b, p in zip(bs, cs.predicates, strict=True):
-            solver.add(b == p)
-        g_bs.append(bs)
-        g_lits.append([[b if s else z3.Not(b) for b, s in zip(bs, c.signs, strict=True)] for c in cs.cubes])
-        for v in cs.variables:
-            variables.setdefault(_name(v), v)
-    variables.update({n: v for n, v in _collect_consts(list(coupling)).items() if n not in variables})
-    var_list = [(n, variables[n]) for n in sorted(variables)]
+    solver, g_bs, g_lits, var_list = _group_solver(groups, coupling, timeout_ms)
     n_queries = 0
 
     def check(lits: list[z3.BoolRef]) -> tuple[bool, z3.ModelRef | None]:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from ..compiler.check import EventInfo
+from ..compiler.check import EventInfo, FieldInfo
 from ..compiler.errors import BpcError, IncompleteError
 from ..compiler.ir import (
     AState,
@@ -545,45 +545,11 @@ class _Replayer:
         free = [f for f in info.fields if f.name in c.free]
         wide = [f for f in free if isinstance(f.type, IntT) and _finite_options(f.type) is None]
         finite_free = [f for f in free if is_finite(f.type) and f not in wide]
-        opts = []
-        for f in finite_free:
-            o = _finite_options(f.type)
-            if o is None:
-                try:
-                    o = list(domain(f.type))
-                except Exception:  # noqa: BLE001
-                    raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search") from None
-                if len(o) > 4096:
-                    raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search")
-            opts.append(o)
-        combos = list(itertools.product(*opts))
-        if len(combos) > 4096:
-            raise Undecided(f"too many value combinations of `{info.name}` to search")
         undecided = False
-        for combo in combos:
+        for combo in _value_combinations(info, finite_free):
             p = dict(base)
             p.update({f.name: v for f, v in zip(finite_free, combo, strict=True)})
-            vars_: dict[str, z3.ExprRef] = {}
-            dom: list[z3.BoolRef] = []
-            for f in wide:
-                t = f.type
-                xi = z3.Int(f"{info.name}.{f.name}")
-                vars_[f.name] = xi
-                if t.lo is not None:
-                    dom.append(xi >= t.lo)
-                if t.hi is not None:
-                    dom.append(xi <= t.hi)
-            for f in free:
-                t = f.type
-                if isinstance(t, RealT | VecT):
-                    keys = [f.name] if isinstance(t, RealT) else [f"{f.name}[{k}]" for k in range(t.size)]
-                    for key in keys:
-                        x = z3.Real(f"{info.name}.{key}")
-                        vars_[key] = x
-                        if t.lo is not None:
-                            dom.append(x >= z3.RealVal(f"{t.lo.numerator}/{t.lo.denominator}"))
-                        if t.hi is not None:
-                            dom.append(x <= z3.RealVal(f"{t.hi.numerator}/{t.hi.denominator}"))
+            vars_, dom = _z3_fields(info, free, wide)
             placeholder = make_event(info.name, p)
             s = z3.Solver()
             s.set("timeout", self.timeout_ms)
@@ -601,16 +567,7 @@ class _Replayer:
                 continue
             verdict = s.check()
             if verdict == z3.sat:
-                model = s.model()
-                for f in free:
-                    t = f.type
-                    if f in wide:
-                        p[f.name] = int(_frac_val(model.eval(vars_[f.name], model_completion=True)))
-                    elif isinstance(t, RealT):
-                        p[f.name] = _frac_val(model.eval(vars_[f.name], model_completion=True))
-                    elif isinstance(t, VecT):
-                        p[f.name] = tuple(_frac_val(model.eval(vars_[f"{f.name}[{k}]"], model_completion=True))
-                                          for k in range(t.size))
+                _fields_from_model(s.model(), free, wide, vars_, p)
                 ev = make_event(info.name, p)
                 try:
                     if not w.blockers(ev):
@@ -749,6 +706,65 @@ ATTEMPTS = 6   # the witnesses first, then other points of the same classes
 CYCLE_REPEATS = 25  # how often a cycle whose locals change is replayed before the replay gives up
 
 
+def _value_combinations(info: EventInfo, finite_free: list[FieldInfo]) -> list[tuple[Value, ...]]:
+    """Every combination of values of an event's free finite fields (Undecided past 4096)."""
+    opts = []
+    for f in finite_free:
+        o = _finite_options(f.type)
+        if o is None:
+            try:
+                o = list(domain(f.type))
+            except Exception:  # noqa: BLE001
+                raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search") from None
+            if len(o) > 4096:
+                raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search")
+        opts.append(o)
+    combos = list(itertools.product(*opts))
+    if len(combos) > 4096:
+        raise Undecided(f"too many value combinations of `{info.name}` to search")
+    return combos
+
+
+def _z3_fields(info: EventInfo, free: list[FieldInfo], wide: list[FieldInfo]) -> tuple[dict[str, z3.ExprRef], list[z3.BoolRef]]:
+    """z3 variables for an event's wide int and real (vector) free fields, with their bounds."""
+    vars_: dict[str, z3.ExprRef] = {}
+    dom: list[z3.BoolRef] = []
+    for f in wide:
+        t = f.type
+        xi = z3.Int(f"{info.name}.{f.name}")
+        vars_[f.name] = xi
+        if t.lo is not None:
+            dom.append(xi >= t.lo)
+        if t.hi is not None:
+            dom.append(xi <= t.hi)
+    for f in free:
+        t = f.type
+        if isinstance(t, RealT | VecT):
+            keys = [f.name] if isinstance(t, RealT) else [f"{f.name}[{k}]" for k in range(t.size)]
+            for key in keys:
+                x = z3.Real(f"{info.name}.{key}")
+                vars_[key] = x
+                if t.lo is not None:
+                    dom.append(x >= z3.RealVal(f"{t.lo.numerator}/{t.lo.denominator}"))
+                if t.hi is not None:
+                    dom.append(x <= z3.RealVal(f"{t.hi.numerator}/{t.hi.denominator}"))
+    return vars_, dom
+
+
+def _fields_from_model(model: z3.ModelRef, free: list[FieldInfo], wide: list[FieldInfo], vars_: Mapping[str, z3.ExprRef],
+                       p: dict[str, Any]) -> None:
+    """The z3-solved free fields written into payload ``p``."""
+    for f in free:
+        t = f.type
+        if f in wide:
+            p[f.name] = int(_frac_val(model.eval(vars_[f.name], model_completion=True)))
+        elif isinstance(t, RealT):
+            p[f.name] = _frac_val(model.eval(vars_[f.name], model_completion=True))
+        elif isinstance(t, VecT):
+            p[f.name] = tuple(_frac_val(model.eval(vars_[f"{f.name}[{k}]"], model_completion=True))
+                              for k in range(t.size))
+
+
 def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS) -> Replay:
     """Replay one explorer violation (``steps``: its trace) concretely; see the module docstring.
 
@@ -858,93 +874,118 @@ def _control_locals(autos: Sequence[Automaton]) -> set[tuple[int, str]]:
 
 
 def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
+    """Check that the state the replay reached (after ``n`` steps) shows the violation ``v``; raise
+    _Diverged (it does not) or Undecided (it cannot tell)."""
     kind = v.kind
-    end = n  # the final check is about the state the last step reached
     names = [a.name for a in w.autos]
     threads = [i for i in getattr(v, "threads", ()) if i < len(w.autos)]
     if kind in ("assertion", "range", "expression-error"):
-        errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
-                and (kind == "assertion" or w.state(i).error_kind == kind)]
-        if not errs:
-            who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
-            raise _Diverged(n, f"no error state is reached ({who})")
+        _final_error(w, kind, names, threads, n)
+    elif kind in ("deadlock", "hot-termination", "stall"):
+        _final_end(r, w, kind, n)
+    elif kind in ("hot-cycle", "hot-system", "livelock"):
+        _final_cycle(r, w, v, kind, names, threads, n)
+    elif kind == "blocked-modification":
+        _final_blocked_modification(r, w, v, n)
+    else:
+        raise Undecided(f"replay does not know the violation kind `{kind}`")
+
+
+def _final_error(w: _World, kind: str, names: list[str], threads: list[int], n: int) -> None:
+    """An error state of the violation's kind is reached."""
+    errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
+            and (kind == "assertion" or w.state(i).error_kind == kind)]
+    if not errs:
+        who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
+        raise _Diverged(n, f"no error state is reached ({who})")
+
+
+def _final_end(r: _Replayer, w: _World, kind: str, n: int) -> None:
+    """A deadlock (something requested, nothing enabled), a hot termination or a stall (nothing
+    requested; some scenario hot, or the environment waiting for an output) in the state reached."""
+    end = n  # the final check is about the state the last step reached
+    cands = w.requested(None, None)
+    if kind == "deadlock":
+        if not cands:
+            raise _Diverged(end, "in the state reached, nothing is requested: the program ends instead")
+        for c in cands:
+            ok, ev = r.some_unblocked(w, c)
+            if ok:
+                assert ev is not None
+                raise _Diverged(end, f"in the state reached, {ev.key()} is requested and not blocked")
         return
-    if kind in ("deadlock", "hot-termination", "stall"):
-        cands = w.requested(None, None)
-        if kind == "deadlock":
-            if not cands:
-                raise _Diverged(end, "in the state reached, nothing is requested: the program ends instead")
-            for c in cands:
-                ok, ev = r.some_unblocked(w, c)
-                if ok:
-                    assert ev is not None
-                    raise _Diverged(end, f"in the state reached, {ev.key()} is requested and not blocked")
-            return
-        if cands:
-            raise _Diverged(end, f"in the state reached, {cands[0].event.key()} is still requested")
-        if kind == "hot-termination":
-            hot = [i for i in range(w.n_threads) if w.hot(i)]
-            if not hot:
-                raise _Diverged(end, "in the state reached, no scenario is hot")
-            return
-        envs = [i for i in range(w.n_threads) if w.autos[i].kind == "environment"]
-        if not envs or all(w.cur[i] == 0 for i in envs):
-            raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
+    if cands:
+        raise _Diverged(end, f"in the state reached, {cands[0].event.key()} is still requested")
+    if kind == "hot-termination":
+        hot = [i for i in range(w.n_threads) if w.hot(i)]
+        if not hot:
+            raise _Diverged(end, "in the state reached, no scenario is hot")
         return
-    if kind in ("hot-cycle", "hot-system", "livelock"):
-        cycle = list(getattr(v, "cycle", ()) or ())
-        if not cycle:
-            raise Undecided(f"the {kind} has no cycle to replay")
-        hot_thread = threads[0] if threads else None
-        start = w.snapshot()
-        prev = start
-        seen = {start}
-        for rep in range(CYCLE_REPEATS):
-            base = n + rep * len(cycle)
-            again = f" (repetition {rep + 1} of the cycle)" if rep else ""
-            for j, st in enumerate(cycle, 1):
-                if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
-                    raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
-                if kind == "hot-system" and not any(w.hot(i) for i in range(w.n_threads)):
-                    raise _Diverged(base + j, f"no scenario is hot here{again}")
-                # an environment step: the environment itself requests the input it delivers (a
-                # `request ... replay` by a scenario puts an input back in play without one)
-                env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"
-                            for rq in w.autos[i].states[w.cur[i]].requests}
-                try:
-                    fin = r.step(w, base + j, int(st.selected), int(st.event))
-                except _Diverged as d:
-                    raise _Diverged(d.step, d.reason + again) from None
-                if kind == "livelock" and fin.name in w.inputs and fin.name in env_asks:
-                    raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
-            snap = w.snapshot()
-            if snap[0] != start[0]:
-                raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
-            if snap in seen:
-                return  # periodic: the same concrete state again, so it repeats forever
-            changed = {(i, x) for i, (a, b) in enumerate(zip(prev[1], snap[1], strict=True))
-                       for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
-            if snap[2] == prev[2] and not changed & _control_locals(w.autos):
-                return  # only locals nothing reads changed: the same steps are possible again, forever
-            seen.add(snap)
-            prev = snap   # kept events may differ after the first round (a capture made in the cycle)
-        who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
-        raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
-                        f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
-                        "values")
-    if kind == "blocked-modification":
-        ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
-        if ev0 is None or fe is None or ev0 < 0:
-            raise Undecided("the violation does not say which event was modified")
-        ab = r.ab
-        cands = w.requested(ab.events[ev0].event, r.witness(ev0))
-        ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[r.in_class(c.event, ev0)])
-        for c in ranked:
-            if w.blockers(c.event):
-                continue
-            enabled = r._enabled_events(w, fe)
-            final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
-            if by and w.blockers(final):
-                return
-        raise _Diverged(end, f"no modifier turns {ab.events[ev0].label} into a blocked event here")
-    raise Undecided(f"replay does not know the violation kind `{kind}`")
+    envs = [i for i in range(w.n_threads) if w.autos[i].kind == "environment"]
+    if not envs or all(w.cur[i] == 0 for i in envs):
+        raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
+
+
+def _final_cycle(r: _Replayer, w: _World, v: Any, kind: str, names: list[str], threads: list[int], n: int) -> None:
+    """The violation's cycle replayed (up to CYCLE_REPEATS times) from the state reached: it stays hot
+    (hot-cycle, hot-system) or gives the environment no step (livelock), and comes back to a state it
+    can repeat from forever."""
+    cycle = list(getattr(v, "cycle", ()) or ())
+    if not cycle:
+        raise Undecided(f"the {kind} has no cycle to replay")
+    hot_thread = threads[0] if threads else None
+    start = w.snapshot()
+    prev = start
+    seen = {start}
+    for rep in range(CYCLE_REPEATS):
+        base = n + rep * len(cycle)
+        again = f" (repetition {rep + 1} of the cycle)" if rep else ""
+        for j, st in enumerate(cycle, 1):
+            if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
+                raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
+            if kind == "hot-system" and not any(w.hot(i) for i in range(w.n_threads)):
+                raise _Diverged(base + j, f"no scenario is hot here{again}")
+            # an environment step: the environment itself requests the input it delivers (a
+            # `request ... replay` by a scenario puts an input back in play without one)
+            env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"
+                        for rq in w.autos[i].states[w.cur[i]].requests}
+            try:
+                fin = r.step(w, base + j, int(st.selected), int(st.event))
+            except _Diverged as d:
+                raise _Diverged(d.step, d.reason + again) from None
+            if kind == "livelock" and fin.name in w.inputs and fin.name in env_asks:
+                raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
+        snap = w.snapshot()
+        if snap[0] != start[0]:
+            raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
+        if snap in seen:
+            return  # periodic: the same concrete state again, so it repeats forever
+        changed = {(i, x) for i, (a, b) in enumerate(zip(prev[1], snap[1], strict=True))
+                   for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
+        if snap[2] == prev[2] and not changed & _control_locals(w.autos):
+            return  # only locals nothing reads changed: the same steps are possible again, forever
+        seen.add(snap)
+        prev = snap   # kept events may differ after the first round (a capture made in the cycle)
+    who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
+    raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
+                    f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
+                    "values")
+
+
+def _final_blocked_modification(r: _Replayer, w: _World, v: Any, n: int) -> None:
+    """Some modifier turns the selected event into a blocked one in the state reached."""
+    end = n  # the final check is about the state the last step reached
+    ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
+    if ev0 is None or fe is None or ev0 < 0:
+        raise Undecided("the violation does not say which event was modified")
+    ab = r.ab
+    cands = w.requested(ab.events[ev0].event, r.witness(ev0))
+    ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[r.in_class(c.event, ev0)])
+    for c in ranked:
+        if w.blockers(c.event):
+            continue
+        enabled = r._enabled_events(w, fe)
+        final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
+        if by and w.blockers(final):
+            return
+    raise _Diverged(end, f"no modifier turns {ab.events[ev0].label} into a blocked event here")
