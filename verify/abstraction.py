@@ -1470,6 +1470,22 @@ def _product_cubes(parts: list[tuple[list[int], CubeSet]], n_preds: int) -> list
     return cubes
 
 
+def _carried(a: Automaton, alpha: _Alphabet, t: int, kappa: dict[str, int], bind: str | None, ev: int
+             ) -> list[tuple[tuple[str, int], ...]]:
+    """The classes of the events state ``t`` carries, entered on abstract event ``ev`` bound to ``bind``:
+    the new binding's class, the known classes ``kappa``, else every class of the event (one tuple per
+    combination)."""
+    options: list[list[tuple[str, int]]] = []
+    for b, name in a.states[t].carries:
+        if bind == b:
+            options.append([(b, ev)])
+        elif b in kappa:
+            options.append([(b, kappa[b])])
+        else:  # not known here: any class of its event
+            options.append([(b, i) for i in alpha.per_event[name].ids])
+    return [tuple(c) for c in itertools.product(*options)]
+
+
 def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int
                   ) -> tuple[ThreadTable, list[AState]]:
     """One automaton's tables.  A state that reads an event bound at an earlier sync (``carries``)
@@ -1486,17 +1502,6 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
             index[k] = len(keys)
             keys.append(k)
         return index[k]
-
-    def carried(t: int, kappa: dict[str, int], bind: str | None, ev: int) -> list[tuple[tuple[str, int], ...]]:
-        options: list[list[tuple[str, int]]] = []
-        for b, name in a.states[t].carries:
-            if bind == b:
-                options.append([(b, ev)])
-            elif b in kappa:
-                options.append([(b, kappa[b])])
-            else:  # not known here: any class of its event
-                options.append([(b, i) for i in alpha.per_event[name].ids])
-        return [tuple(c) for c in itertools.product(*options)]
 
     if combos is not None:
         for s in range(1 + len(combos)):
@@ -1544,7 +1549,7 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
                         if not all(alpha.require_possible(x.cond, x.expect, kappa) for x in br.steps
                                    if isinstance(x, Require)):
                             continue
-                        for kap2 in carried(br.target, kappa, e.bind, i):
+                        for kap2 in _carried(a, alpha, br.target, kappa, e.bind, i):
                             targets.append(state_id(br.target, kap2))
                     if e.may_skip:
                         open_skip.add(i)
@@ -1693,7 +1698,7 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstr
 
 
 def _choice_meta(program: Program, alpha: _Alphabet) -> dict[str, object]:
-    """What the livelock check needs to tell random choices from adversarial ones (verify/explore.py):
+    """What the livelock check needs to tell random choices from adversarial ones (verify/liveness.py):
     ``choice_groups``, per abstract event, one id per (event, finite payload): classes that differ only
     in real fields stand for one concrete event whose values are unknown; ``argmax_threads``, the
     indices of the DNN threads with `select argmax` (their scores, hence their choice, are unknown)."""

@@ -1361,6 +1361,21 @@ def _dfs(
     return leaves, n_queries, reason
 
 
+def _threshold_leaves(fast: tuple[str, list[tuple[tuple[bool, ...], Fraction | int]]], variables: list[z3.ExprRef],
+                      max_cubes: int | None) -> list[tuple[tuple[bool, ...], Status, Env, bool]]:
+    """The solver-free cubes of single-variable thresholds: one exact witness per cell (the variable
+    at the cell's value, every other one at its sort's default)."""
+    name, cells = fast
+    if max_cubes is not None and len(cells) > max_cubes:
+        raise TooManyCubes(len(cells), max_cubes)
+    leaves: list[tuple[tuple[bool, ...], Status, Env, bool]] = []
+    for base, x in cells:
+        env: Env = {_name(v): _default(v.sort()) for v in variables}
+        env[name] = x
+        leaves.append((base, "sat", env, True))
+    return leaves
+
+
 def _solver_leaves(domain: list[z3.BoolRef], atoms: list[z3.BoolRef], variables: list[z3.ExprRef], t0: float, *,
                    timeout_ms: int, nice: bool, total_timeout_ms: int | None, budget: Budget | None, phase: str,
                    max_cubes: int | None) -> tuple[list[tuple[tuple[bool, ...], Status, Env, bool]], int, str | None]:
@@ -1448,26 +1463,19 @@ def enumerate_cubes(
         variables = [found[n] for n in sorted(found)]
     variables = list(variables)
     atoms, mapping = _normalise(predicates)
-    leaves: list[tuple[tuple[bool, ...], Status, Env, bool]] = []
-    n_queries = 0
-    reason: str | None = None
-    method = "dfs"
     fast = (
         _threshold_cubes(domain, atoms)
         if fast_path
         and all(v.sort().kind() in (z3.Z3_REAL_SORT, z3.Z3_INT_SORT, z3.Z3_BOOL_SORT) for v in variables)
         else None
     )
+    n_queries: int = 0
+    reason: str | None = None
     if fast is not None:
         method = "threshold"
-        name, cells = fast
-        if max_cubes is not None and len(cells) > max_cubes:
-            raise TooManyCubes(len(cells), max_cubes)
-        for base, x in cells:
-            env: Env = {_name(v): _default(v.sort()) for v in variables}
-            env[name] = x
-            leaves.append((base, "sat", env, True))
+        leaves = _threshold_leaves(fast, variables, max_cubes)
     else:
+        method = "dfs"
         leaves, n_queries, reason = _solver_leaves(domain, atoms, variables, t0, timeout_ms=timeout_ms, nice=nice,
                                                    total_timeout_ms=total_timeout_ms, budget=budget, phase=phase,
                                                    max_cubes=max_cubes)

@@ -216,7 +216,14 @@ def reference_explore(tables: ProductTables) -> RefResult:
     res.depth = max(dist.values())
     res.dist = dist
     res.edges = edges
+    _cycle_checks(tables, res, choices)
+    return res
 
+
+def _cycle_checks(tables: ProductTables, res: RefResult, choices: dict[State, Choices]) -> None:
+    """Hot cycles, hot systems and livelocks over the enumerated graph (``res.edges``, ``res.dist``)."""
+    threads = tables.threads
+    edges, dist = res.edges, res.dist
     # hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle
     for i, t in enumerate(threads):
         if t.hot is None:
@@ -237,8 +244,9 @@ def reference_explore(tables: ProductTables) -> RefResult:
         res.hot_system_sccs += _mark_cycles(res, "hot-system", g, dist)
 
     # livelocks: with an environment, the states the program can stay in forever with positive
-    # probability without an environment step (verify/liveness.py's ``find_livelocks``), by naive iterated removal
-    # inside each strongly connected piece of the graph of the non-environment transitions
+    # probability without an environment step (verify/liveness.py's ``find_livelocks``), by naive
+    # iterated removal inside each strongly connected piece of the graph of the non-environment
+    # transitions
     if any(t.kind == "environment" for t in threads):
         g = nx.DiGraph()
         for a, f, b in edges:
@@ -256,7 +264,6 @@ def reference_explore(tables: ProductTables) -> RefResult:
                     res.violations.setdefault("livelock", set()).add(x)
                 d = min(dist[x] for x in comp)
                 res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
-    return res
 
 
 def _mark_cycles(res: RefResult, kind: str, g: nx.DiGraph, dist: dict[State, int]) -> int:
