@@ -11,6 +11,8 @@ not one.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .product import ProductModel, has_bit
@@ -304,6 +306,7 @@ def _remove_failing(model: ProductModel, alive: np.ndarray,
     ptr_sf = np.searchsorted(pair_sf[by_sf], np.arange(usf.size + 1))
     frontier = np.flatnonzero(alive & failing)
     whole = bool(alive[ea].all()) and frontier.size == 0      # nothing fails: the SCCs stay as they are
+    counters = _Counters(cnt_sf, cnt_se, cnt_sg, e_sf, by_dst, ptr_dst, pair_se, by_sf, ptr_sf, se_sg, sg_src)
     while frontier.size:
         if budget is not None:
             budget.check("looking for livelocks")
@@ -311,8 +314,7 @@ def _remove_failing(model: ProductModel, alive: np.ndarray,
         if frontier.size < SCALAR_FRONTIER:
             # a thin front (a long cycle unravelling state by state): whole rounds cost more in numpy
             # calls than walking the few counters one by one
-            frontier = _unravel(frontier.tolist(), alive, cnt_sf, cnt_se, cnt_sg, e_sf, by_dst, ptr_dst, pair_se,
-                                by_sf, ptr_sf, se_sg, sg_src, budget)
+            frontier = _unravel(frontier.tolist(), alive, counters, budget)
             continue
         zero_sf = _drop(cnt_sf, e_sf[by_dst[_ranges(ptr_dst, frontier)]])
         zero_se = _drop(cnt_se, pair_se[by_sf[_ranges(ptr_sf, zero_sf)]])
@@ -356,12 +358,34 @@ SCALAR_FRONTIER = 16       # fewer removed states than this: the livelock check 
 SCALAR_STACK = 4096        # ... until this many wait, then it goes back to whole vectorized rounds
 
 
-def _unravel(stack: list[int], alive: np.ndarray, cnt_sf: np.ndarray, cnt_se: np.ndarray, cnt_sg: np.ndarray,
-             e_sf: np.ndarray, by_dst: np.ndarray, ptr_dst: np.ndarray, pair_se: np.ndarray, by_sf: np.ndarray,
-             ptr_sf: np.ndarray, se_sg: np.ndarray, sg_src: np.ndarray, budget: Budget | None) -> np.ndarray:
+@dataclass(frozen=True)
+class _Counters:
+    """The livelock check's removal counters and the indexes that walk them (``_remove_failing``).
+
+    A state survives while each of its random choices (``sg``: state and choice group) keeps a
+    selected event (``se``: state and e0) with some final event (``sf``: state and final event) that
+    still has a live edge.  The counts live in mutable arrays; the record itself never changes."""
+
+    cnt_sf: np.ndarray      # live edges per (state, final event)
+    cnt_se: np.ndarray      # (state, final event) pairs with live edges per (state, e0)
+    cnt_sg: np.ndarray      # live (state, e0) pairs per (state, choice group)
+    e_sf: np.ndarray        # per live edge: its (state, final event) pair
+    by_dst: np.ndarray      # live edges sorted by target ...
+    ptr_dst: np.ndarray     # ... and where each target's run starts (CSR)
+    pair_se: np.ndarray     # per recorded choice: its (state, e0) pair
+    by_sf: np.ndarray       # recorded choices sorted by (state, final event) pair ...
+    ptr_sf: np.ndarray      # ... and where each pair's run starts (CSR)
+    se_sg: np.ndarray       # per (state, e0) pair: its (state, choice group)
+    sg_src: np.ndarray      # per (state, choice group): its state
+
+
+def _unravel(stack: list[int], alive: np.ndarray, counters: _Counters, budget: Budget | None) -> np.ndarray:
     """The removal of ``find_livelocks`` state by state (depth first), for removed states whose counters are
     already updated except for their in-edges; returns the states still to process (as a vectorized
     frontier, already marked dead) when too many pile up, else an empty array."""
+    c = counters
+    cnt_sf, cnt_se, cnt_sg, e_sf, by_dst, ptr_dst = c.cnt_sf, c.cnt_se, c.cnt_sg, c.e_sf, c.by_dst, c.ptr_dst
+    pair_se, by_sf, ptr_sf, se_sg, sg_src = c.pair_se, c.by_sf, c.ptr_sf, c.se_sg, c.sg_src
     done = 0
     while stack:
         if len(stack) >= SCALAR_STACK:
