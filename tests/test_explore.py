@@ -3,6 +3,7 @@ reference enumerator on random small programs (every count, every violation kind
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -20,12 +21,14 @@ from bench import spin  # noqa: E402
 from bench.models import St, counters, hot_cold, modifier, program, random_model, thread  # noqa: E402
 
 try:
+    from bpc.verify import explore as explore_module
     from bpc.verify import liveness, product, violations
     from bpc.verify.explore import explore, state_space_size
     from bpc.verify.reference import RefResult, reference_explore
     from bpc.verify.results import ExploreResult, Violation
     from bpc.verify.tables import NONE, ModifierTable, ProductTables, ThreadTable, bitset, members, words
 except ImportError:  # source tree, not installed
+    from verify import explore as explore_module
     from verify import liveness, product, violations
     from verify.explore import explore, state_space_size
     from verify.reference import RefResult, reference_explore
@@ -495,3 +498,16 @@ def test_livelock_removal_vectorized_and_scalar_agree(scalar: int, monkeypatch: 
         assert {v.state for v in res.violations if v.kind == "livelock"} <= ref.violations.get("livelock", set())
         seen += ref.livelock_sccs > 0
     assert seen >= 5
+
+
+def test_the_abstract_selection_states_the_sync_rules_of_the_architecture_page() -> None:
+    """verify/explore.py's docstring gives every rule of docs/architecture.md's "One synchronization" in
+    the same words (then what it is on the abstract tables) and cites the runtime module that owns them."""
+    section = (ROOT / "docs" / "architecture.md").read_text().split("## One synchronization", 1)[1]
+    section = section.split("\n## ", 1)[0]
+    rules = re.findall(r"^\d\. (.*?)(?=^\d\. |^\S|\Z)", section, flags=re.M | re.S)
+    doc = " ".join((explore_module.__doc__ or "").split())
+    assert len(rules) == 6
+    for rule in rules:
+        assert " ".join(rule.split()) in doc
+    assert ":mod:`bpc.runtime.sync`" in doc
