@@ -8,10 +8,11 @@ violations with their traces and messages (verify/violations.py), and what one e
 (verify/results.py).
 
 **The abstract selection.**  The checker applies the rules of one synchronization that
-:mod:`bpc.runtime.sync` owns for the run time (docs/architecture.md, "One synchronization"), in the
-same order and the same words; under each rule, what it is on the abstract tables (events are the
-payload classes of verify/abstraction.py, ``R``/``B``/``E`` bit sets over them), where every choice the
-run time makes from a seeded stream or a DNN's scores is explored instead of drawn:
+:mod:`bpc.runtime.sync` owns for the run time (docs/architecture.md, "One synchronization"; the
+language: docs/reference.md §2, §7, §10, §12), in the same order and the same words.  Under each
+rule, what it is on the abstract tables (events are the payload classes of verify/abstraction.py,
+``R``/``B``/``E`` bit sets over them), where every choice the run time makes from a seeded stream or
+a DNN's scores is explored instead of drawn:
 
 1. **Enabled events.** Every automaton's current state contributes its requested events (its
    *sites*: static events, computed payloads, the environment's inputs, a DNN's outputs, a `replay`)
