@@ -12,7 +12,8 @@ import pytest
 from bpc.compiler.frontend import load
 from bpc.compiler.lower import lower
 from bpc.verify.abstraction import abstract
-from bpc.verify.explore import ExploreResult, explore
+from bpc.verify.explore import explore
+from bpc.verify.results import ExploreResult
 
 CASES = Path(__file__).resolve().parent / "cases" / "explore"
 
