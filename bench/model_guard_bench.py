@@ -40,9 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     import torch
 
-    from bpc.compiler.frontend import check_source
-    from bpc.compiler.lower import lower
-    from bpc.runtime import build_plan
+    from bpc.runtime.compile import compile_text
     from bpc.runtime.dnn import Guarded, load_model
 
     torch.set_num_threads(1)
@@ -50,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, rules in (("turtlebot 9-32-32-3 (state_dict)", "rules/turtlebot/plain.bp"),
                         ("aurora rate (TorchScript)", "rules/aurora/plain.bp")):
         path = ROOT / rules
-        plan = build_plan(lower(check_source(path.read_text(encoding="utf-8"), str(path))))
+        plan = compile_text(path.read_text(encoding="utf-8"), str(path))
         dp = plan.dnns[0]
         model_file = ROOT / str(dp.model)
         bare = load_model(model_file, dp)

@@ -179,12 +179,11 @@ def bppy_events_per_second(make: Callable[[], list[Any]], limit: int) -> tuple[i
 # ---------------------------------------------------------------- our side
 
 def ours_events_per_second(text: str, limit: int) -> tuple[int, float, float]:
-    from bpc.compiler.frontend import check_source
-    from bpc.compiler.lower import lower
-    from bpc.runtime import Executor, UniformStream, build_plan, episode_generator
+    from bpc.runtime import Executor, UniformStream, episode_generator
+    from bpc.runtime.compile import compile_text
 
     t0 = time.perf_counter()
-    plan = build_plan(lower(check_source(text, "<bench>")))
+    plan = compile_text(text, "<bench>")
     lowering = time.perf_counter() - t0
     total, runs, cache = 0, 0, {}  # type: ignore[var-annotated]
     t0 = time.perf_counter()
@@ -230,10 +229,9 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
     from bpc.casestudies.turtlebot.runtime_env import TurtlebotVec
     from bpc.casestudies.turtlebot.train import run_episodes as raw_episodes
     from bpc.casestudies.turtlebot.train import torch_prob_fn
-    from bpc.compiler.frontend import check_source
     from bpc.compiler.gcpause import freeze_built
-    from bpc.compiler.lower import lower
-    from bpc.runtime import BatchExecutor, build_plan, load_models
+    from bpc.runtime import BatchExecutor, load_models
+    from bpc.runtime.compile import compile_text
     from bpc.runtime.selection import episode_generator
 
     torch.set_num_threads(1)
@@ -246,7 +244,7 @@ def turtlebot_step_times(episodes: int, step_limit: int, agent: str, repeats: in
         path = ROOT / "rules/turtlebot" / f"{name}.bp"
         text = re.sub(r"agent-\d+", agent, path.read_text())
         text = re.sub(r"select \w+", "select sample", text)     # the raw loop samples, as the paper's agent
-        plan = build_plan(lower(check_source(text, str(path))))
+        plan = compile_text(text, str(path))
         plans[name] = (plan, load_models(plan))
 
     freeze_built()              # as `bpc run` does: collections skip what was built before the episodes

@@ -16,8 +16,7 @@ The hierarchy (``exit_code`` is a class attribute; see docs/cli.md for what each
     │   ├── runtime.dnn.ModelError              a model file that cannot serve a dnn binding
     │   ├── runtime.env.EnvNotFound             no such environment (also LookupError)
     │   ├── runtime.runfolder.FolderError       an --out folder that cannot be used as asked
-    │   ├── runtime.cli_run.RunUsageError       a bad `bpc run` option value
-    │   └── bpc.cli.UsageError                  a bad option value (any command)
+    │   └── UsageError                          a bad option value or combination (any command)
     ├── IncompleteError            3  a bound was hit or a question is undecided: an honest "incomplete"
     │   ├── compiler.budget.Exhausted           time, memory, states or classes bound hit
     │   ├── verify.report.BoundHit              Exhausted, with the statistics gathered so far
@@ -28,7 +27,7 @@ The hierarchy (``exit_code`` is a class attribute; see docs/cli.md for what each
         compiler.check.FoldError                a constant that cannot be folded: becomes a diagnostic
         runtime.exprs.Unsupported, runtime.vm._Unfit   the fast path declines; the slower one runs
         runtime.shield.ShieldDeadlock           every output is blocked (Python API; also RuntimeError)
-        verify.cubes._Undecided, verify.abstraction._NoZ3, verify.replay._Diverged, bpc.graphcmd._DotFailed
+        verify.cubes._Undecided, verify.abstraction._NoZ3, verify.replay._Diverged, bpc.commands.graph._DotFailed
 
 ``bpc run`` uses exit 1 for an episode that failed; that is a result, not an exception.
 tests/test_errors.py checks that every exception class in the package derives from ``BpcError`` and
@@ -62,3 +61,14 @@ class IncompleteError(BpcError):
     """A bound was hit or a question could not be decided: exit 3, never a wrong answer."""
 
     exit_code = EXIT_INCOMPLETE
+
+
+class UsageError(InputError):
+    """A bad option value or combination, in any command: exit 2 with the message and a ``help:`` line.
+
+    One class for every command (the runtime raises it for `bpc run`'s options too), so the CLI has one
+    handler; ``help`` None means "run `bpc COMMAND --help`", filled in by the CLI."""
+
+    def __init__(self, message: str, help: str | None = None) -> None:
+        super().__init__(message)
+        self.help = help

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .batch import BatchExecutor
+    from .compile import Compiled, compile_plan, compile_text, plan_of
     from .dnn import CallableModel, ModelError, load_model
     from .env import Environment, OutputBatch, VecEnvironment, get_env, known_envs, register_env
     from .executor import EpisodeResult, Executor
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
 # public name -> the submodule that defines it (loaded on first access)
 _LAZY = {
     "BatchExecutor": "batch",
+    "Compiled": "compile", "compile_plan": "compile", "compile_text": "compile", "plan_of": "compile",
     "CallableModel": "dnn", "ModelError": "dnn", "load_model": "dnn",
     "Environment": "env", "OutputBatch": "env", "VecEnvironment": "env", "get_env": "env",
     "known_envs": "env", "register_env": "env",
@@ -63,14 +65,11 @@ def run_file(path: str | Path, *, env: str | None = None, episodes: int = 1, see
              models: dict[str, Any] | None = None, sets: dict[str, Any] | None = None,
              **options: Any) -> list[EpisodeResult]:
     """Compile and run a .bp file (the Python twin of `bpc run`); ``options`` go to :class:`RunOptions`."""
-    from bpc.compiler.frontend import load
-    from bpc.compiler.lower import lower
-
+    from .compile import compile_plan
     from .env import get_env
-    from .plan import build_plan
     from .runner import RunOptions, load_models, run_episodes
 
-    plan = build_plan(lower(load(path, sets)[1]))
+    plan = compile_plan(path, sets)
     entry = None
     if plan.inputs:
         name = env or plan.program.environment
@@ -81,8 +80,8 @@ def run_file(path: str | Path, *, env: str | None = None, episodes: int = 1, see
 
 
 __all__ = [
-    "BatchExecutor", "CallableModel", "Environment", "EpisodeResult", "Event", "Executor", "ModelError",
-    "OutputBatch", "Plan", "PlanError", "RunOptions", "Shield", "ShieldDeadlock", "UniformStream",
-    "VecEnvironment", "build_plan", "episode_generator", "get_env", "known_envs", "load_model", "load_models",
-    "register_env", "run_episodes", "run_file",
+    "BatchExecutor", "CallableModel", "Compiled", "Environment", "EpisodeResult", "Event", "Executor",
+    "ModelError", "OutputBatch", "Plan", "PlanError", "RunOptions", "Shield", "ShieldDeadlock", "UniformStream",
+    "VecEnvironment", "build_plan", "compile_plan", "compile_text", "episode_generator", "get_env", "known_envs",
+    "load_model", "load_models", "plan_of", "register_env", "run_episodes", "run_file",
 ]

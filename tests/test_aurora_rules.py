@@ -22,9 +22,8 @@ from bpc.casestudies.aurora.policy import act_fn, load_policy
 from bpc.casestudies.aurora.runtime_env import AuroraRuntimeEnv
 from bpc.cli import main
 from bpc.compiler.frontend import load
-from bpc.compiler.lower import lower
+from bpc.runtime.compile import compile_plan
 from bpc.runtime.env import EnvEntry, get_env
-from bpc.runtime.plan import build_plan
 from bpc.runtime.runner import RunOptions, load_models, run_episodes
 from bpc.verify.report import check_program, to_json
 
@@ -80,7 +79,7 @@ def test_plain_checks_clean() -> None:
 # ------------------------------------------------------------------------------------ plain == raw agent
 def _bpc_run(path: Path, sets: dict[str, Any], seeds: range, env_options: dict[str, str] | None = None,
              trace: bool = False) -> tuple[list[AuroraRuntimeEnv], list[Any]]:
-    plan = build_plan(lower(load(path, sets)[1]))
+    plan = compile_plan(path, sets)
     envs: list[AuroraRuntimeEnv] = []
 
     def factory(program: Any, options: Any) -> AuroraRuntimeEnv:

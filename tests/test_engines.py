@@ -20,10 +20,10 @@ from hypothesis import strategies as st
 
 import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
 from bpc.compiler.diagnostics import CompileError
-from bpc.compiler.frontend import check_source, load
-from bpc.compiler.lower import lower
-from bpc.runtime import CallableModel, RunOptions, build_plan, load_models
+from bpc.compiler.frontend import check_source
+from bpc.runtime import CallableModel, RunOptions, load_models
 from bpc.runtime.batch import batch_program
+from bpc.runtime.compile import compile_plan, compile_text, plan_of
 from bpc.runtime.env import get_env
 from bpc.runtime.exprs import Unsupported
 from bpc.runtime.plan import Plan, PlanError
@@ -63,7 +63,7 @@ def run(plan: Plan, engine: str, seed: int, env: str | None, env_options: dict[s
 
 @pytest.mark.parametrize("path", PROGRAMS, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_batched_engine_is_the_scalar_engine(path: Path) -> None:
-    plan = build_plan(lower(load(path)[1]))
+    plan = compile_plan(path)
     env: str | None
     try:
         batch_program(plan)
@@ -108,7 +108,7 @@ property Bound { loop { e = wait B
 
 def test_engines_agree_on_chained_modifiers() -> None:
     """A later modifier sees the type an earlier one made (Swap turns A into B, Cap caps B when on)."""
-    plan = build_plan(lower(load_text(CHAINED)))
+    plan = plan_of(load_text(CHAINED))
     for seed in (0, 3):
         a_all = run(plan, "scalar", seed, "random", {"steps": "30"})
         b_all = run(plan, "batch", seed, "random", {"steps": "30"})
@@ -124,7 +124,7 @@ def test_engines_agree_on_chained_modifiers() -> None:
 def test_per_automaton_transitions_match_the_stacked_table() -> None:
     """Programs where padding every automaton to the largest would cost too much take one gather per
     automaton instead of the stacked table; both give the same runs."""
-    plan = build_plan(lower(load(ROOT / "rules/turtlebot/guarded.bp")[1]))
+    plan = compile_plan(ROOT / "rules/turtlebot/guarded.bp")
     stacked = run(plan, "batch", 3, "turtlebot", {"step_limit": "60"})
     bp = batch_program(plan)
     assert bp.TT is not None
@@ -170,7 +170,7 @@ def _mutate(text: str, rnd: random.Random) -> str:
 def test_engines_agree_on_mutated_programs(path: Path, rnd: random.Random, seed: int) -> None:
     text = _mutate(path.read_text(), rnd)
     try:
-        plan = build_plan(lower(check_source(text, str(path))))
+        plan = compile_text(text, str(path))
         batch_program(plan)
     except (CompileError, PlanError, Unsupported):
         assume(False)
@@ -203,7 +203,7 @@ PICKS = [
 def test_engines_agree_on_every_form_of_a_fast_pick(clause: str) -> None:
     text = re.sub(r"modify Act as a if a\.score < THRESHOLD -> pick [^\n]*", clause, GUARDED)
     assert clause in text
-    plan = build_plan(lower(load_text(text)))
+    plan = plan_of(load_text(text))
     (r,) = [r for _, states in batch_program(plan).mod_states for _, rules in states for _, r, _ in rules]
     assert r.fast is not None                                   # the kernel path, not the general one
     for seed in (0, 1):
@@ -219,7 +219,7 @@ def test_engines_agree_on_every_form_of_a_fast_pick(clause: str) -> None:
 def test_override_counts_do_not_depend_on_tracing(name: str) -> None:
     """Without a trace the batched engine credits blocks straight into the counts (no per-rule masks)."""
     path = ROOT / "rules/turtlebot" / f"{name}.bp"
-    plan = build_plan(lower(check_source(path.read_text(), str(path))))
+    plan = compile_text(path.read_text(), str(path))
     models = load_models(plan)                                  # the real agent: the rules do override it
     got = []
     for trace in (False, True):

@@ -19,10 +19,10 @@ import pytest
 from bpc.cli import main
 from bpc.compiler.frontend import check_source
 from bpc.compiler.ir import EvField, Lit, Op
-from bpc.compiler.lower import lower
 from bpc.compiler.machine import failures
-from bpc.runtime import RunOptions, build_plan
+from bpc.runtime import RunOptions
 from bpc.runtime.batch import BatchProgram, Unsupported, unchecked_partial
+from bpc.runtime.compile import compile_text, plan_of
 from bpc.runtime.env import get_env
 from bpc.runtime.executor import VIOLATION_OUTCOMES
 from bpc.runtime.runner import run_episodes
@@ -178,7 +178,7 @@ scenario Rule { block Act as a if 6 / (a.v - 1) > 0 }
 def test_where_no_branch_can_be_placed_the_scalar_engine_runs_and_stops(tmp_path: Path) -> None:
     """A block's guard on candidate events: the scalar engine raises there; the batched one would
     compute NaN, so it hands the program to the scalar one (same rows)."""
-    plan = build_plan(lower(check_source(BLOCK_GUARD, "b.bp")))
+    plan = compile_text(BLOCK_GUARD, "b.bp")
     assert unchecked_partial(plan) == "in a block guard of `Rule`"
     with pytest.raises(Unsupported):
         BatchProgram(plan)
@@ -201,7 +201,7 @@ def test_a_request_guard_that_fails_for_a_member_fails_on_entering_the_sync_poin
     rep = check_program(program)
     (v,) = rep.violations
     assert v["kind"] == "expression-error" and "r.bp:2:43" in v["message"] and not v["possibly_spurious"]
-    plan = build_plan(lower(program))
+    plan = plan_of(program)
     res = []
     for engine in ("scalar", "batch"):
         opts = RunOptions(episodes=3, seed=0, batch=3, engine=engine)
@@ -216,5 +216,5 @@ def test_case_study_rules_stay_on_the_batched_engine() -> None:
 
     for f in sorted(root.glob("*/*.bp")):
         got = load(f)
-        plan = build_plan(lower(got[1]))
+        plan = plan_of(got[1])
         assert unchecked_partial(plan) is None, f

@@ -12,10 +12,9 @@ import dataclasses
 
 import pytest
 
-from bpc.compiler.frontend import check_source
-from bpc.compiler.lower import lower
-from bpc.runtime import RunOptions, build_plan, executor, get_env
+from bpc.runtime import RunOptions, executor, get_env
 from bpc.runtime import batch as batch_mod
+from bpc.runtime.compile import compile_text
 from bpc.runtime.runner import choose_engine, run_episodes
 
 
@@ -30,7 +29,7 @@ def rows(plan: object, env: object, opts: RunOptions) -> list[tuple[object, ...]
 
 
 def test_a_large_enum_runs_on_the_scalar_engine_with_indexed_edges() -> None:
-    plan = build_plan(lower(check_source(program(3000), "big.bp")))
+    plan = compile_text(program(3000), "big.bp")
     env = get_env("random")
     opts = RunOptions(episodes=4, seed=3, batch=64, trace=True, max_events=200)
     assert choose_engine(plan, env, opts) == "scalar"     # the tables would hold 3001 x 3001 cells
@@ -49,7 +48,7 @@ def test_a_large_enum_runs_on_the_scalar_engine_with_indexed_edges() -> None:
 
 @pytest.mark.parametrize("n", [5, 40])
 def test_small_enums_stay_batched_and_agree(n: int) -> None:
-    plan = build_plan(lower(check_source(program(n), "small.bp")))
+    plan = compile_text(program(n), "small.bp")
     env = get_env("random")
     opts = RunOptions(episodes=6, seed=1, batch=4, trace=True, max_events=60)
     assert choose_engine(plan, env, opts) == "batch"
@@ -59,7 +58,7 @@ def test_small_enums_stay_batched_and_agree(n: int) -> None:
 
 
 def test_the_table_bound_is_what_sends_a_program_to_the_scalar_engine(monkeypatch: pytest.MonkeyPatch) -> None:
-    plan = build_plan(lower(check_source(program(40), "small.bp")))
+    plan = compile_text(program(40), "small.bp")
     monkeypatch.setattr(batch_mod, "TABLE_CELLS", 10)
     monkeypatch.setattr(batch_mod, "_PROGRAMS", {})
     assert choose_engine(plan, get_env("random"), RunOptions(episodes=2, batch=4)) == "scalar"

@@ -23,9 +23,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bpc.compiler.frontend import check_source
-from bpc.compiler.lower import lower
-from bpc.runtime import CallableModel, RunOptions, build_plan, get_env, run_episodes
+from bpc.runtime import CallableModel, RunOptions, get_env, run_episodes
+from bpc.runtime.compile import compile_text
 from bpc.runtime.dnn import ModelError, archive_kind, load_model, manifest_of, shipped_hashes
 from bpc.runtime.runner import load_models
 
@@ -50,7 +49,7 @@ scenario Step { loop { wait Observe
 
 
 def plan_of(text: str) -> Any:
-    return build_plan(lower(check_source(text, "m.bp")))
+    return compile_text(text, "m.bp")
 
 
 def bpc(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -145,8 +144,8 @@ def test_shipped_models_are_trusted_by_the_manifest() -> None:
     have = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
     assert have == want, "models/manifest.json is stale: run `python -m bpc.models`"
     assert "aurora/aurora-rate.pt" in have["sha256"] and set(shipped_hashes().values()) == set(have["sha256"])
-    plan = build_plan(lower(check_source((ROOT / "rules/aurora/plain.bp").read_text(encoding="utf-8"),
-                                         str(ROOT / "rules/aurora/plain.bp"))))
+    plan = compile_text((ROOT / "rules/aurora/plain.bp").read_text(encoding="utf-8"),
+                                         str(ROOT / "rules/aurora/plain.bp"))
     (m,) = load_models(plan)                                # TorchScript, shipped: no flag needed
     assert m(np.zeros((2, plan.dnns[0].n_in)) + 1.0).shape == (2, 1)
 
@@ -161,8 +160,8 @@ def test_a_copy_of_a_shipped_archive_that_was_edited_is_not_trusted(tmp_path: Pa
     with zipfile.ZipFile(edited, "w", zipfile.ZIP_STORED) as z:
         for n in names:
             z.writestr(n, blobs[n] + (b"\n" if n.endswith("code/__torch__.py") else b""))
-    plan = build_plan(lower(check_source((ROOT / "rules/aurora/plain.bp").read_text(encoding="utf-8"),
-                                         str(ROOT / "rules/aurora/plain.bp"))))
+    plan = compile_text((ROOT / "rules/aurora/plain.bp").read_text(encoding="utf-8"),
+                                         str(ROOT / "rules/aurora/plain.bp"))
     with pytest.raises(ModelError, match=r"dnn `Aurora`: .*aurora-rate.pt is a TorchScript archive.*--allow-torchscript"):
         load_models(plan, {"Aurora": str(edited)})
 
@@ -297,11 +296,10 @@ def test_a_load_that_holds_the_gil_forever_is_ended_by_the_alarm_backstop(tmp_pa
 def test_a_python_model_that_never_returns_is_stopped_too(tmp_path: Path) -> None:
     script = tmp_path / "spin.py"
     script.write_text(f"""
-from bpc.compiler.frontend import check_source
-from bpc.compiler.lower import lower
-from bpc.runtime import RunOptions, build_plan, get_env, run_episodes
+from bpc.runtime import RunOptions, get_env, run_episodes
+from bpc.runtime.compile import compile_text
 from bpc.runtime.runner import load_models
-plan = build_plan(lower(check_source({PROGRAM!r}, "m.bp")))
+plan = compile_text({PROGRAM!r}, "m.bp")
 def spin(x):
     while True:
         pass

@@ -21,7 +21,8 @@ import pytest
 from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source
 from bpc.compiler.lower import lower
-from bpc.runtime import RunOptions, build_plan
+from bpc.runtime import RunOptions
+from bpc.runtime.compile import compile_text
 from bpc.runtime.env import get_env
 from bpc.runtime.executor import LEGACY_OUTCOMES
 from bpc.runtime.runner import run_episodes
@@ -96,7 +97,7 @@ RUN_KINDS = {"deadlock": "deadlock", "stall": "stall", "livelock": "livelock", "
 
 def run_failures(text: str) -> set[str]:
     """The failure kinds of a few seeded episodes of the program (empty if it does not compile)."""
-    plan = build_plan(lower(check_source(text, "diff.bp")))
+    plan = compile_text(text, "diff.bp")
     opts = RunOptions(episodes=6, seed=1, batch=6, max_events=2_000, max_events_per_step=200,
                       env_options={"steps": "12"}, trace=True)
     out: set[str] = set()

@@ -15,10 +15,11 @@ import torch
 from scipy import stats
 
 import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
-from bpc.compiler.frontend import check_source, load
+from bpc.compiler.frontend import check_source
 from bpc.compiler.lower import lower
-from bpc.runtime import CallableModel, Executor, RunOptions, UniformStream, build_plan, episode_generator
+from bpc.runtime import CallableModel, Executor, RunOptions, UniformStream, episode_generator
 from bpc.runtime.cli_run import RunWriter, add_run_parser, cmd_run
+from bpc.runtime.compile import compile_plan, compile_text
 from bpc.runtime.dnn import ModelError, load_model
 from bpc.runtime.env import get_env, register_env
 from bpc.runtime.runner import run_episodes
@@ -32,11 +33,11 @@ output event Act(action: Action, score: real 0..1)
 
 
 def plan_of(text: str, file: str = "<test>"):
-    return build_plan(lower(check_source(text, file)))
+    return compile_text(text, file)
 
 
 def plan_file(path: str | Path):
-    return build_plan(lower(load(path)[1]))
+    return compile_plan(path)
 
 
 def run_one(plan, seed: int = 0, max_events: int | None = 1000, **kw: Any):

@@ -167,9 +167,7 @@ _COMPILED: dict[tuple[str, tuple[tuple[str, Fraction], ...]], tuple[Any, list[An
 def compiled(rules: Path, consts: dict[str, Fraction]) -> tuple[Any, list[Any]]:
     """The run plan and models of ``rules`` with ``consts``, built once per process: at paper-time
     thresholds the finite counters unroll into ~17,000 automaton states, ~20 s to lower and plan."""
-    from bpc.compiler.frontend import load
-    from bpc.compiler.lower import lower
-    from bpc.runtime.plan import build_plan
+    from bpc.runtime.compile import compile_plan
     from bpc.runtime.runner import load_models
 
     declared = _declared(rules)
@@ -177,8 +175,7 @@ def compiled(rules: Path, consts: dict[str, Fraction]) -> tuple[Any, list[Any]]:
     key = (str(rules.resolve()), tuple(sorted(sets.items())))
     hit = _COMPILED.pop(key, None)
     if hit is None:
-        checked = load(rules, {k: int(v) if v.denominator == 1 else v for k, v in sets.items()})[1]
-        plan = build_plan(lower(checked))
+        plan = compile_plan(rules, {k: int(v) if v.denominator == 1 else v for k, v in sets.items()})
         hit = (plan, load_models(plan))
     _COMPILED[key] = hit                   # most recent last; keep two (a plan is ~100s of MB at paper time)
     while len(_COMPILED) > 2:

@@ -173,17 +173,15 @@ def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> st
 
 def runtime_runner(batch: int = 100) -> Runner:
     """The experiment's runner: `bpc run`'s engine on the Turtlebot world, all episodes batched."""
-    from bpc.compiler.frontend import load
-    from bpc.compiler.lower import lower
+    from bpc.runtime.compile import compile_plan
     from bpc.runtime.env import get_env
-    from bpc.runtime.plan import build_plan
     from bpc.runtime.runner import RunOptions, load_models, run_episodes
 
     plans: dict[Path, Any] = {}
 
     def run(rules: Path, weights: Path, episodes: int, seed: int, step_limit: int) -> dict[str, Any]:
         if rules not in plans:
-            plans[rules] = build_plan(lower(load(rules)[1]))
+            plans[rules] = compile_plan(rules)
         plan = plans[rules]
         models = load_models(plan, {d.name: str(weights) for d in plan.dnns})
         opts = RunOptions(episodes=episodes, seed=seed, batch=min(batch, episodes),
