@@ -1,4 +1,5 @@
-"""`bpc run FILE.bp`: execute a program against an environment and its DNNs, and report what the rules did.
+"""The body of `bpc run FILE.bp` (its options: bpc/commands/run.py): execute a program against an
+environment and its DNNs, and report what the rules did.
 
 Without input events the program runs on its own, like BPpy's ``BProgram.run()``: one episode prints
 every triggered event, then how it ended (terminated, deadlock, ``--max-events``).  With input events
@@ -24,17 +25,20 @@ locked, cannot be written or does not verify on --resume).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from bpc.compiler.errors import EXIT_INPUT, EXIT_OK, EXIT_VIOLATION, InputError
+from bpc.compiler.errors import EXIT_INPUT, EXIT_INTERRUPTED, EXIT_OK, EXIT_VIOLATION, UsageError
 from bpc.compiler.safeio import printable
+
+if TYPE_CHECKING:
+    from bpc.compiler.types import Value
 
 # --batch bound: every row of a batch is allocated when the batch starts (state, payloads, the model's
 # input), and the model's forward gains nothing per row beyond a few thousand rows
@@ -42,51 +46,30 @@ MAX_BATCH = 65_536
 CSV_BASE = ["episode", "seed", "outcome", "events", "env_steps", "reward", "overrides", "violations"]
 
 
-def add_run_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the `run` sub-command to the `bpc` parser."""
-    r: argparse.ArgumentParser = subparsers.add_parser(
-        "run", help="run a .bp program (with its DNN and environment) and report what the rules changed",
-        description="Execute a .bp program with concrete payloads: standalone like BPpy, or against an "
-        "environment (a simulator) with its DNN bindings, many episodes batched.",
-        epilog="exit codes: 0 ok, 1 an episode deadlocked or violated something, 2 usage or input error",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    r.add_argument("file", metavar="FILE.bp", help="the program to run")
-    r.add_argument("--env", metavar="NAME", help="environment (default: the program's `environment`); "
-                   "`random` draws inputs from the declared domains; `gym:ID` is any gymnasium environment "
-                   "(e.g. gym:CartPole-v1); `module:factory` loads your own")
-    r.add_argument("--env-opt", metavar="KEY=VALUE", action="append", default=[],
-                   help="an environment option (repeatable), e.g. --env-opt step_limit=300")
-    r.add_argument("--model", metavar="[DNN=]PATH", action="append", default=[],
-                   help="model file for a dnn (repeatable; the dnn name may be left out when there is one)")
-    r.add_argument("--allow-torchscript", action="store_true",
-                   help="load TorchScript models bpc does not ship: they are code, run at load and in every "
-                   "forward (a state_dict needs no trust)")
-    r.add_argument("--model-timeout", type=float, metavar="S",
-                   help="seconds a model's load and each forward may take before the run stops with exit 2 "
-                   "(default 60; 0: no limit)")
-    r.add_argument("--episodes", type=int, metavar="N", help="episodes to run (default 1 standalone, 100 with "
-                   "an environment)")
-    r.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0); episode j uses s + j")
-    r.add_argument("--out", metavar="DIR", help="write episodes.csv, summary.json (and trace.jsonl) here")
-    r.add_argument("--trace", action="store_true", help="write trace.jsonl: one line per triggered event")
-    r.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
-                   help="override a `const` (repeatable), e.g. --set FRONT=0.3")
-    r.add_argument("--max-events", type=int, metavar="N",
-                   help="stop an episode after N events (default 10000 standalone, 1000000 with an environment)")
-    r.add_argument("--max-events-per-step", type=int, metavar="N",
-                   help="end an episode as `livelock` after N events without an environment step "
-                   "(default 10000; 0: no bound)")
-    r.add_argument("--resume", action="store_true", help="continue the run recorded in --out")
-    r.add_argument("--batch", type=int, default=64, metavar="N",
-                   help="episodes stepped together (default 64, at most 65536)")
-    r.add_argument("--engine", choices=("auto", "scalar", "batch"), default="auto",
-                   help="auto: batched with an environment, else one episode at a time")
-    r.add_argument("-q", "--quiet", action="store_true", help="no progress and no event listing")
-    return r
+@dataclass(frozen=True)
+class RunRequest:
+    """`bpc run`'s command line, read (bpc/commands/run.py makes it): what :func:`run_command` runs on.
 
+    Values are as given; the defaults that depend on the program (episodes, the event bounds) and the
+    checks of their ranges are the body's, so a bad program is reported before a bad number."""
 
-class RunUsageError(InputError):
-    """A `bpc run` option value or combination that cannot be used: exit 2 with the message."""
+    file: str
+    sets: Mapping[str, Value] = field(default_factory=dict)     # `--set`, parsed
+    env: str | None = None                 # None: the program's `environment`
+    env_opt: tuple[str, ...] = ()          # `--env-opt KEY=VALUE`, as given
+    model: tuple[str, ...] = ()            # `--model [DNN=]PATH`, as given
+    allow_torchscript: bool = False
+    model_timeout: float | None = None     # None: DEFAULT_MODEL_TIMEOUT
+    episodes: int | None = None            # None: 1 standalone, 100 with an environment
+    seed: int = 0
+    out: str | None = None
+    trace: bool = False
+    max_events: int | None = None
+    max_events_per_step: int | None = None
+    resume: bool = False
+    batch: int = 64
+    engine: str = "auto"                   # auto, scalar or batch
+    quiet: bool = False
 
 
 def _probe_env(env: Any, plan: Any, options: dict[str, str]) -> None:
@@ -98,7 +81,7 @@ def _probe_env(env: Any, plan: Any, options: dict[str, str]) -> None:
             env.single(plan.program, options)
     except (ValueError, TypeError, KeyError) as exc:
         opts = ", ".join(f"{k}={v}" for k, v in options.items())
-        raise RunUsageError(f"the environment `{env.name}` cannot run this program"
+        raise UsageError(f"the environment `{env.name}` cannot run this program"
                             f"{f' with {opts}' if opts else ''}: {exc}") from None
 
 
@@ -106,166 +89,135 @@ def _kv(items: Sequence[str], what: str) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items:
         if "=" not in item:
-            raise RunUsageError(f"{what} expects KEY=VALUE, got `{item}`")
+            raise UsageError(f"{what} expects KEY=VALUE, got `{item}`")
         k, _, v = item.partition("=")
         out[k.strip()] = v.strip()
     return out
 
 
-def _sets(items: Sequence[str]) -> dict[str, Any]:
-    from bpc.compiler.check import parse_sets
-
-    try:
-        return parse_sets(items)
-    except ValueError as exc:
-        raise RunUsageError(str(exc)) from None
-
-
-def _render(diags: Any, file: str, text: str | dict[str, str] | None) -> None:
+def _render(diags: Any, files: Mapping[str, str]) -> None:
     from bpc.compiler.diagnostics import Sources, render_all
 
     sources = Sources()
-    if isinstance(text, dict):
-        for name, src in text.items():
-            sources.add(name, src)
-    elif text is not None:
-        sources.add(file, text)
+    for name, src in files.items():
+        sources.add(name, src)
     sys.stderr.write(render_all(sorted(diags, key=lambda d: (d.span.file, d.span.line, d.span.column)), sources)
                      + "\n")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    """The body of `bpc run`; returns the exit code."""
+def run_command(req: RunRequest) -> int:
+    """The body of `bpc run`; returns the exit code (its usage and folder errors are raised)."""
     import gc
-
-    from bpc.compiler.safeio import OutputError
-
-    from .runfolder import FolderError
 
     was = gc.isenabled()
     gc.disable()            # building a large program makes millions of objects: see compiler/gcpause.py
     try:
-        return _cmd_run(args, gc_was_enabled=was)
-    except (RunUsageError, FolderError) as exc:
-        sys.stderr.write(f"bpc run: error: {printable(str(exc), keep_newlines=True)}\n")
-        return EXIT_INPUT
-    except OutputError as exc:
-        sys.stderr.write(f"bpc run: error: {printable(str(exc))}" + (
-            f"; every episode recorded in {printable(args.out)} is intact: {_room(exc)} and continue with "
-            f"--resume --out {printable(args.out)}\n" if getattr(args, "out", None) else "\n"))
-        return EXIT_INPUT
+        return _run(req, gc_was_enabled=was)
     finally:
         if was:
             gc.enable()
 
 
-def _room(exc: Exception) -> str:
+def room(exc: Exception) -> str:
     """What to do about a write error: a full disk or a size limit wants room, anything else a fix."""
     full = any(code in str(exc) for code in ("ENOSPC", "EFBIG", "EDQUOT"))
     return "make room" if full else "fix that"
 
 
-def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
+def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
     from bpc.compiler.diagnostics import CompileError
-    from bpc.compiler.frontend import load
     from bpc.compiler.gcpause import freeze_built
-    from bpc.compiler.lower import lower
     from bpc.compiler.safeio import OutputError
 
+    from .compile import compile_program
     from .dnn import DEFAULT_MODEL_TIMEOUT, ModelError
     from .env import EnvNotFound, get_env
     from .executor import DEFAULT_MAX_EVENTS_PER_STEP
-    from .plan import PlanError, build_plan
+    from .plan import PlanError
     from .runfolder import model_digests, text_sha256
     from .runner import RunOptions, choose_engine, load_models, run_episodes
 
-    sets = _sets(args.set)
-    text: str | None = None
+    sets = req.sets
     try:
-        text, checked = load(args.file, sets)
-        program = lower(checked)
-    except CompileError as exc:
-        sources = dict(exc.sources)       # every file the front end read (never re-read: it may be a device)
-        if text is not None:
-            sources.setdefault(args.file, text)
-        _render(exc.diagnostics, args.file, sources)
+        compiled = compile_program(req.file, sets)
+    except CompileError as exc:       # its sources: every file read (never re-read: it may be a device)
+        _render(exc.diagnostics, exc.sources)
         return EXIT_INPUT
-    try:
-        plan = build_plan(program)
     except PlanError as exc:
-        raise RunUsageError(str(exc)) from None
+        raise UsageError(str(exc)) from None
+    text, checked, plan = compiled.text, compiled.checked, compiled.plan
     standalone = not plan.inputs
-    env_name = args.env or program.environment
+    env_name = req.env or plan.program.environment
     env = None
     if not standalone:
         if env_name is None:
-            raise RunUsageError(f"{args.file} has input events ({', '.join(plan.inputs)}) but no environment: "
+            raise UsageError(f"{req.file} has input events ({', '.join(plan.inputs)}) but no environment: "
                                 "give one with --env NAME (e.g. --env random)")
         try:
             env = get_env(env_name)
         except EnvNotFound as exc:
-            raise RunUsageError(str(exc)) from None
-    elif args.env and not args.quiet:
-        sys.stderr.write(f"bpc run: note: {args.file} has no input events; --env {args.env} is not used\n")
-    if args.trace and not args.out:
-        raise RunUsageError("--trace writes trace.jsonl into the --out folder: give --out DIR")
-    model_args = _models(args.model, plan)
+            raise UsageError(str(exc)) from None
+    elif req.env and not req.quiet:
+        sys.stderr.write(f"bpc run: note: {req.file} has no input events; --env {req.env} is not used\n")
+    if req.trace and not req.out:
+        raise UsageError("--trace writes trace.jsonl into the --out folder: give --out DIR")
+    model_args = _models(req.model, plan)
     if plan.dnns or model_args or not standalone:    # a pure program never loads torch (start-up: ~1 s)
         _torch_threads()
     try:
-        timeout = DEFAULT_MODEL_TIMEOUT if args.model_timeout is None else args.model_timeout
+        timeout = DEFAULT_MODEL_TIMEOUT if req.model_timeout is None else req.model_timeout
         if not timeout >= 0 or timeout == float("inf"):
-            raise RunUsageError(f"--model-timeout must be a number of seconds, 0 for no limit; got {timeout:g}")
-        models = load_models(plan, model_args, allow_torchscript=args.allow_torchscript, model_timeout=timeout)
+            raise UsageError(f"--model-timeout must be a number of seconds, 0 for no limit; got {timeout:g}")
+        models = load_models(plan, model_args, allow_torchscript=req.allow_torchscript, model_timeout=timeout)
     except ModelError as exc:
-        raise RunUsageError(str(exc)) from None
-    episodes = args.episodes if args.episodes is not None else (1 if standalone else 100)
-    if episodes < 0 or args.seed < 0 or args.batch < 1:
-        raise RunUsageError("--episodes and --seed must not be negative, --batch must be at least 1")
-    if args.batch > MAX_BATCH:
-        raise RunUsageError(f"--batch {args.batch} is too large: at most {MAX_BATCH:,} episodes are stepped "
+        raise UsageError(str(exc)) from None
+    episodes = req.episodes if req.episodes is not None else (1 if standalone else 100)
+    if episodes < 0 or req.seed < 0 or req.batch < 1:
+        raise UsageError("--episodes and --seed must not be negative, --batch must be at least 1")
+    if req.batch > MAX_BATCH:
+        raise UsageError(f"--batch {req.batch} is too large: at most {MAX_BATCH:,} episodes are stepped "
                             "together (every row is allocated up front, and a model forward is no faster per row "
                             "beyond a few thousand); give a smaller --batch")
-    max_events = args.max_events if args.max_events is not None else (10_000 if standalone else 1_000_000)
-    per_step = args.max_events_per_step if args.max_events_per_step is not None else DEFAULT_MAX_EVENTS_PER_STEP
+    max_events = req.max_events if req.max_events is not None else (10_000 if standalone else 1_000_000)
+    per_step = req.max_events_per_step if req.max_events_per_step is not None else DEFAULT_MAX_EVENTS_PER_STEP
     if per_step < 0:
-        raise RunUsageError("--max-events-per-step must not be negative (0: no bound)")
-    env_options = _kv(args.env_opt, "--env-opt")
+        raise UsageError("--max-events-per-step must not be negative (0: no bound)")
+    env_options = _kv(req.env_opt, "--env-opt")
     if env is not None and (bad := env.unknown_options(env_options)):
-        raise RunUsageError("; ".join(bad))
+        raise UsageError("; ".join(bad))
     if env is not None and plan.inputs:
         _probe_env(env, plan, env_options)
-    opts = RunOptions(episodes=episodes, seed=args.seed, batch=args.batch, trace=args.trace,
-                      max_events=max_events, max_events_per_step=per_step or None, engine=args.engine,
+    opts = RunOptions(episodes=episodes, seed=req.seed, batch=req.batch, trace=req.trace,
+                      max_events=max_events, max_events_per_step=per_step or None, engine=req.engine,
                       env_options=env_options,
-                      record=standalone and episodes == 1 and not args.quiet)
+                      record=standalone and episodes == 1 and not req.quiet)
     import hashlib
 
-    config = {"file": args.file, "sha256": hashlib.sha256((text or "").encode()).hexdigest(),
+    config = {"file": req.file, "sha256": hashlib.sha256(text.encode()).hexdigest(),
               "sets": {k: str(v) for k, v in sorted(sets.items())}, "env": env_name if env else None,
               "env_options": dict(sorted(env_options.items())),
               "models": {d.name: model_args.get(d.name, d.model) for d in plan.dnns},
-              "seed": args.seed, "max_events": max_events, "trace": bool(args.trace),
+              "seed": req.seed, "max_events": max_events, "trace": bool(req.trace),
               "max_events_per_step": per_step if not standalone else None,
-              "batch": args.batch, "engine": choose_engine(plan, env, opts)}
+              "batch": req.batch, "engine": choose_engine(plan, env, opts)}
     # the program, plan and tables live as long as the run: keep the GC off them, and on for the episodes
     freeze_built(enable=gc_was_enabled)
-    if args.resume and not args.out:
-        raise RunUsageError("--resume needs --out DIR (the folder of the run to continue)")
+    if req.resume and not req.out:
+        raise UsageError("--resume needs --out DIR (the folder of the run to continue)")
     try:
-        writer = RunWriter(Path(args.out), plan, config, episodes, args.resume,
+        writer = RunWriter(Path(req.out), plan, config, episodes, req.resume,
                            sources={f: text_sha256(t) for f, t in checked.sources.items()},
                            models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
-                                                 for d in plan.dnns})) if args.out else None
+                                                 for d in plan.dnns})) if req.out else None
     except OutputError as exc:      # before the first episode: nothing new was recorded
-        raise RunUsageError(f"{exc}; {_room(exc)} and run the command again") from None
-    if writer is not None and writer.repaired and not args.quiet:
+        raise UsageError(f"{exc}; {room(exc)} and run the command again") from None
+    if writer is not None and writer.repaired and not req.quiet:
         for what in writer.repaired:
-            sys.stderr.write(f"bpc run: note: {printable(args.out)}/{what} "
+            sys.stderr.write(f"bpc run: note: {printable(req.out)}/{what} "
                              "(left by an interrupted run; those episodes run again)\n")
     start = writer.done if writer is not None else 0
     opts.start = start
-    progress = Progress(episodes, start, quiet=args.quiet or (standalone and episodes == 1))
+    progress = Progress(episodes, start, quiet=req.quiet or (standalone and episodes == 1))
     agg = writer.agg if writer is not None else Aggregate(plan)
     listing = opts.record
 
@@ -280,17 +232,17 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
 
     t0 = time.perf_counter()
     events_before = agg.events
-    if episodes == 0 and not args.quiet:
+    if episodes == 0 and not req.quiet:
         sys.stderr.write("bpc run: --episodes 0: nothing to run\n")
-    elif start >= episodes and not args.quiet and args.out:
-        sys.stderr.write(f"bpc run: all {episodes} episodes are already in {printable(args.out)}\n")
+    elif start >= episodes and not req.quiet and req.out:
+        sys.stderr.write(f"bpc run: all {episodes} episodes are already in {printable(req.out)}\n")
     try:
         try:
             run_episodes(plan, env, models, opts, on_result)
         except MemoryError:
-            raise RunUsageError(f"out of memory with --batch {args.batch} after {agg.n} episodes; give a smaller "
+            raise UsageError(f"out of memory with --batch {req.batch} after {agg.n} episodes; give a smaller "
                                 "--batch" + (f" (the folder is intact: continue with --resume --out "
-                                            f"{printable(args.out)})" if args.out else "")) from None
+                                            f"{printable(req.out)})" if req.out else "")) from None
         if writer is not None:
             writer.finish()
     except KeyboardInterrupt:
@@ -299,14 +251,14 @@ def _cmd_run(args: argparse.Namespace, gc_was_enabled: bool = True) -> int:
             with contextlib.suppress(OutputError, KeyboardInterrupt):
                 writer.finish()
         sys.stderr.write(f"bpc run: interrupted after {agg.n} episodes" +
-                         (f"; continue with --resume --out {printable(args.out)}\n" if args.out else "\n"))
-        return 130
+                         (f"; continue with --resume --out {printable(req.out)}\n" if req.out else "\n"))
+        return EXIT_INTERRUPTED
     finally:
         if writer is not None:
             writer.close()
     progress.close()
     seconds = time.perf_counter() - t0
-    _summary(agg, plan, seconds, agg.events - events_before, standalone and episodes == 1, args.out)
+    _summary(agg, plan, seconds, agg.events - events_before, standalone and episodes == 1, req.out)
     return EXIT_VIOLATION if agg.failed else EXIT_OK
 
 
@@ -327,9 +279,9 @@ def _models(items: Sequence[str], plan: Any) -> dict[str, str]:
         elif len(names) == 1:
             out[names[0]] = item
         elif not names:
-            raise RunUsageError("--model given, but the program has no dnn")
+            raise UsageError("--model given, but the program has no dnn")
         else:
-            raise RunUsageError(f"the program has several dnns ({', '.join(names)}): write --model NAME=PATH")
+            raise UsageError(f"the program has several dnns ({', '.join(names)}): write --model NAME=PATH")
     return out
 
 

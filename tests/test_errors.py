@@ -13,9 +13,8 @@ import pytest
 from bpc.cli import main
 from bpc.compiler.budget import Exhausted
 from bpc.compiler.diagnostics import CompileError
-from bpc.compiler.errors import BpcError, IncompleteError, InputError
+from bpc.compiler.errors import BpcError, IncompleteError, InputError, UsageError
 from bpc.compiler.safeio import OutputError
-from bpc.runtime.cli_run import RunUsageError
 from bpc.runtime.env import EnvNotFound
 
 PACKAGES = ("bpc", "bpc.compiler", "bpc.verify", "bpc.runtime", "bpc.casestudies")
@@ -87,26 +86,26 @@ def test_output_error_is_exit_2(tmp_path: Path) -> None:
 def test_run_usage_error_is_exit_2(tmp_path: Path) -> None:
     prog = tmp_path / "p.bp"
     prog.write_text("input event O\noutput event A\nscenario S { loop { wait O\n request A } }\n")
-    assert main(["run", str(prog), "--env", "no-such-env"]) == RunUsageError.exit_code == EnvNotFound.exit_code
+    assert main(["run", str(prog), "--env", "no-such-env"]) == UsageError.exit_code == EnvNotFound.exit_code
 
 
 def test_internal_bpc_error_is_exit_70(monkeypatch: pytest.MonkeyPatch) -> None:
     """A BpcError of the internal kind that escapes is a bug: exit 70, not a traceback."""
-    import bpc.cli
+    import bpc.commands.check
 
     def boom(args: object) -> int:
         raise BpcError("an internal control-flow exception escaped")
 
-    monkeypatch.setattr(bpc.cli, "cmd_check", boom)
+    monkeypatch.setattr(bpc.commands.check, "execute", boom)
     assert main(["check", str(HOT_COLD)]) == BpcError.exit_code == 70
 
 
 @pytest.mark.parametrize("cls", [InputError, IncompleteError])
 def test_cli_maps_any_bpc_error_to_its_exit_code(cls: type[BpcError], monkeypatch: pytest.MonkeyPatch) -> None:
-    import bpc.cli
+    import bpc.commands.check
 
     def boom(args: object) -> int:
         raise cls("raised where no handler names the class")
 
-    monkeypatch.setattr(bpc.cli, "cmd_check", boom)
+    monkeypatch.setattr(bpc.commands.check, "execute", boom)
     assert main(["check", str(HOT_COLD)]) == cls.exit_code

@@ -46,7 +46,7 @@ def test_rule_forms() -> None:
 
 
 def test_dot_golden(tmp_path: Path) -> None:
-    from bpc.graphcmd import to_dot
+    from bpc.commands.graph import to_dot
 
     a = next(a for a in lower(load(HERE.parent / "rules/examples/hot_cold.bp")[1]).automata if a.name == "Control")
     expected = HERE / "golden" / "control.dot"

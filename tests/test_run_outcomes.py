@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import torch
 
+from bpc.commands.run import add_parser, execute
 from bpc.compiler.frontend import check_source
 from bpc.compiler.ir import EvField, Lit, Local, Match, Op, Program
 from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, RunOptions, build_plan, load_model
-from bpc.runtime.cli_run import add_run_parser, cmd_run
 from bpc.runtime.env import get_env
 from bpc.runtime.executor import SCORE_TOLERANCE, livelock_message
 from bpc.runtime.plan import Plan
@@ -128,8 +128,8 @@ def cli(*argv: str) -> int:
     import argparse
 
     p = argparse.ArgumentParser()
-    add_run_parser(p.add_subparsers(dest="cmd"))
-    return cmd_run(p.parse_args(["run", *argv]))
+    add_parser(p.add_subparsers(dest="cmd"))
+    return execute(p.parse_args(["run", *argv]))
 
 
 def test_cli_livelock_is_a_failure_and_documented_in_the_summary(tmp_path: Path, unsure_model: Path,

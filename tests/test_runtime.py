@@ -15,10 +15,11 @@ import torch
 from scipy import stats
 
 import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
+from bpc.commands.run import add_parser, execute
 from bpc.compiler.frontend import check_source
 from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, Executor, RunOptions, UniformStream, episode_generator
-from bpc.runtime.cli_run import RunWriter, add_run_parser, cmd_run
+from bpc.runtime.cli_run import RunWriter
 from bpc.runtime.compile import compile_plan, compile_text
 from bpc.runtime.dnn import ModelError, load_model
 from bpc.runtime.env import get_env, register_env
@@ -416,8 +417,8 @@ def test_shield_raises_on_deadlock() -> None:
 
 def cli(*argv: str) -> int:
     p = argparse.ArgumentParser(prog="bpc")
-    add_run_parser(p.add_subparsers(dest="command"))
-    return cmd_run(p.parse_args(["run", *argv]))
+    add_parser(p.add_subparsers(dest="command"))
+    return execute(p.parse_args(["run", *argv]))
 
 
 def test_cli_standalone_prints_events_and_how_it_ended(capsys: pytest.CaptureFixture[str]) -> None:

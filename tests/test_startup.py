@@ -57,18 +57,18 @@ def test_version_and_help_import_nothing_heavy(tmp_path: Path, argv: list[str]) 
     assert code == 0
     assert not top(mods) & set(HEAVY), sorted(top(mods) & set(HEAVY))
     assert "lark" not in mods
-    # the parsers of every command, and nothing of the compiler, the checker or the runtime (safeio's
-    # `printable` and the exception root are plain Python)
+    # the parsers of every command (bpc/commands/), and nothing of the compiler, the checker or the
+    # runtime (safeio's `printable` and the exception root are plain Python)
     assert {m for m in mods if m.startswith(("bpc.compiler.", "bpc.verify", "bpc.casestudies"))} <= {
         "bpc.compiler.safeio", "bpc.compiler.errors"}
-    assert {m for m in mods if m.startswith("bpc.runtime.")} == {"bpc.runtime.cli_run"}
+    assert not {m for m in mods if m.startswith("bpc.runtime.")}
 
 
 def test_check_without_payloads_imports_no_runtime_torch_or_z3(tmp_path: Path) -> None:
     code, mods = loaded(tmp_path, "check", "-q", str(HOT_COLD))
     assert code == 1                                  # hot/cold deadlocks
     assert not top(mods) & {"torch", "z3", "numba", "networkx", "matplotlib", "gymnasium", "rich"}
-    assert {m for m in mods if m.startswith("bpc.runtime.")} == {"bpc.runtime.cli_run"}   # the parser only
+    assert not {m for m in mods if m.startswith("bpc.runtime.")}     # the parsers live in bpc/commands/
     assert "bpc.verify.explore" in mods and "numpy" in mods    # it did check
 
 
@@ -77,7 +77,7 @@ def test_check_with_payloads_imports_z3(tmp_path: Path) -> None:
     assert code == 0
     assert "z3" in mods                               # the probe sees a lazy import once it happens
     assert not top(mods) & {"torch", "numba", "networkx"}
-    assert {m for m in mods if m.startswith("bpc.runtime.")} == {"bpc.runtime.cli_run"}
+    assert not {m for m in mods if m.startswith("bpc.runtime.")}
 
 
 def test_run_without_dnn_imports_no_torch(tmp_path: Path) -> None:

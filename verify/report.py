@@ -1,4 +1,5 @@
-"""`bpc check`: lower, abstract, explore, and report (text, JSON, SARIF) with the CLI's exit codes."""
+"""The verifier's report: lower, abstract, explore, and report (text, JSON, SARIF) with the CLI's exit codes
+(`bpc check`'s options and the writing of its outputs: bpc/commands/check.py)."""
 
 from __future__ import annotations
 
@@ -754,11 +755,15 @@ def to_sarif(rep: Report) -> dict[str, Any]:
                           notes=[("warning", bound["message"])] if bound else None)
 
 
-def budget_from_args(args: Any) -> Budget:
-    """One Budget for every phase, from --timeout, --max-states, --max-memory and --max-classes."""
-    mm = getattr(args, "max_memory", None)
-    return Budget(timeout=getattr(args, "timeout", None), max_states=getattr(args, "max_states", None),
-                  max_memory=mm, max_classes=getattr(args, "max_classes", None))
+@dataclass(frozen=True)
+class CheckOptions:
+    """What the verifier is asked besides the program and its bounds (`bpc check`'s --all, -q, --reduce
+    and --dot; the CLI builds it from its command line, a Python caller directly)."""
+
+    collect_all: bool = False         # every violating state, not the first of each kind
+    progress: bool = True             # progress lines on stderr
+    reduce: bool = False              # merge states with identical behaviour first
+    dot_dir: str | None = None        # write the product graph (small programs) as DOT here
 
 
 @dataclass
@@ -775,22 +780,29 @@ class Outcome:
     sarif: dict[str, Any] | None = None
 
 
-def run_check(args: Any, checked: Checked, sources: Sources, budget: Budget | None = None) -> Outcome:
+def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget: Budget) -> Outcome:
     """The body of `bpc check` after the front end succeeded: the report in every form, nothing printed."""
-    budget = budget or budget_from_args(args)
     file = checked.module.file
     try:
-        rep = check_program(checked, collect_all=args.all, progress=not getattr(args, "quiet", False),
-                            reduce=getattr(args, "reduce", False), dot_dir=args.dot, budget=budget)
+        rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
+                            reduce=options.reduce, dot_dir=options.dot_dir, budget=budget)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
-        bound = bound_json(hit)
-        doc = check_envelope(file, "incomplete", EXIT_INCOMPLETE, bound=bound, stats=hit.stats)
-        return Outcome(EXIT_INCOMPLETE, doc, bound_text(hit),
-                       sarif=sarif_document([], exit_code=EXIT_INCOMPLETE, success=True,
-                                            notes=[("warning", bound["message"])]))
+        return incomplete_outcome(hit)
     return Outcome(rep.exit_code, to_json(rep), to_text(rep, sources), sarif=to_sarif(rep))
+
+
+def incomplete_outcome(hit: BoundHit) -> Outcome:
+    """A bound hit before a report existed (in the front end, the lowering, the abstraction or the
+    search): exit 3 with which bound, where, how to raise it, and the statistics gathered so far; the
+    one place its JSON envelope, text and SARIF are made (the CLI wraps a front end's bound in a
+    :class:`BoundHit` with no statistics)."""
+    bound = bound_json(hit)
+    doc = check_envelope(hit.file, "incomplete", EXIT_INCOMPLETE, bound=bound, stats=hit.stats)
+    return Outcome(EXIT_INCOMPLETE, doc, bound_text(hit),
+                   sarif=sarif_document([], exit_code=EXIT_INCOMPLETE, success=True,
+                                        notes=[("warning", bound["message"])]))
 
 
 def diagnostics_outcome(file: str, diags: Any, sources: Sources) -> Outcome:
@@ -851,5 +863,5 @@ def sarif_document(results: list[dict[str, Any]], *, exit_code: int, success: bo
                       "results": results}]}
 
 
-__all__ = ["BoundHit", "Outcome", "check_program", "diagnostics_outcome", "run_check", "sarif_document",
-           "sarif_from_diagnostics", "to_json", "to_text", "to_sarif", "members"]
+__all__ = ["BoundHit", "CheckOptions", "Outcome", "check_program", "diagnostics_outcome", "incomplete_outcome",
+           "run_check", "sarif_document", "sarif_from_diagnostics", "to_json", "to_text", "to_sarif", "members"]

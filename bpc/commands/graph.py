@@ -1,4 +1,4 @@
-"""`bpc graph`: one DOT (and PNG when graphviz's `dot` is installed) per lowered automaton."""
+"""`bpc graph FILE.bp`: one DOT (and PNG when graphviz's `dot` is installed) per lowered automaton."""
 
 from __future__ import annotations
 
@@ -7,13 +7,18 @@ import re
 import shutil
 import subprocess
 import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from .compiler.diagnostics import CompileError, Sources, render_all
-from .compiler.errors import BpcError
-from .compiler.ir import Automaton
-from .compiler.lower import lower
-from .compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
+from ..compiler.errors import EXIT_INPUT, EXIT_OK, BpcError
+from ..compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
+from .common import add_set_option, parse_sets
+
+if TYPE_CHECKING:
+    from ..compiler.ir import Automaton
+    from ..compiler.types import Value
 
 _COLORS = {"scenario": "black", "rule": "firebrick", "modifier": "darkorchid", "dnn": "steelblue",
            "property": "darkgreen", "environment": "gray40"}
@@ -50,21 +55,49 @@ def to_dot(a: Automaton) -> str:
     return "\n".join(lines) + "\n"
 
 
-def cmd_graph(args: argparse.Namespace) -> int:
-    from .cli import parse_sets
-    from .compiler.frontend import load
+def add_parser(sub: Any) -> None:
+    g = sub.add_parser("graph", help="draw each scenario's automaton as DOT (and PNG when graphviz is installed)")
+    g.add_argument("file", metavar="FILE.bp")
+    g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
+    add_set_option(g, "override a `const` (repeatable)")
+    g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
+
+
+@dataclass(frozen=True)
+class GraphRequest:
+    """`bpc graph`'s command line: the program, its `--set` overrides and the output folder."""
+
+    file: str
+    sets: Mapping[str, Value]
+    out: str = "graphs"
+    reduce: bool = False
+
+
+def execute(args: argparse.Namespace) -> int:
+    return graph(GraphRequest(args.file, parse_sets(args.set), out=args.out, reduce=args.reduce))
+
+
+def graph(req: GraphRequest) -> int:
+    """The body of `bpc graph`; returns the exit code."""
+    from ..compiler.diagnostics import CompileError, Sources, render_all
+    from ..compiler.frontend import load
+    from ..compiler.lower import lower
 
     sources = Sources()
     try:
-        text, checked = load(args.file, parse_sets(args.set))
-        sources.add(args.file, text)
+        text, checked = load(req.file, req.sets)
+        sources.add(req.file, text)
         program = lower(checked)
     except CompileError as exc:
         for name, src in exc.sources.items():     # every file the front end read; never re-read the program
             sources.add(name, src)
         sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
-        return 2
-    out = Path(args.out)
+        return EXIT_INPUT
+    if req.reduce:
+        from ..compiler.reduce import reduce_program
+
+        program = reduce_program(program)
+    out = Path(req.out)
     make_dir(out)
     dot = shutil.which("dot")
     written = []
@@ -83,7 +116,7 @@ def cmd_graph(args: argparse.Namespace) -> int:
     print(f"wrote {len(written)} DOT file{'s' if len(written) != 1 else ''} to {printable(str(out))}/"
           + ((" with PNGs" if not failed else f" ({failed} PNG{'s' if failed != 1 else ''} failed)") if dot
              else " (no PNGs: install graphviz for the `dot` command)"))
-    return 0
+    return EXIT_OK
 
 
 class _DotFailed(BpcError):

@@ -1,0 +1,244 @@
+"""`bpc check FILE.bp`: its options, the one record they become, and the command's body around the
+verifier (verify/report.py's :func:`~bpc.verify.report.run_check`): read and check the program, make
+the report, write the SARIF, print the text or the one `--json` document.
+
+A failure that stops the command (a usage error, an unwritable output, an interrupt, a bug) still
+owes a `--json` reader one document and a `--sarif` reader a file that says the run failed:
+:func:`fail` writes both, for every such path (bpc/cli.py calls it)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ..compiler.errors import UsageError
+from .common import EXIT_CODES, add_set_option, parse_sets, probe_writable
+
+if TYPE_CHECKING:
+    from ..compiler.budget import Budget
+    from ..compiler.diagnostics import Diagnostic
+    from ..compiler.types import Value
+    from ..verify.report import Outcome
+
+
+def add_parser(sub: Any) -> None:
+    c = sub.add_parser("check", help="prove a .bp program free of deadlocks and violations, or show a counterexample",
+                       description="Parse and check a .bp program, abstract its event payloads with z3 and explore "
+                       "every reachable state.  Reports deadlocks, assertion, range, hot, stall, livelock and modifier "
+                       "violations and dead rules, each with a shortest trace and concrete witness payloads; every "
+                       "trace is replayed concretely before it is called definite.",
+                       epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("file", metavar="FILE.bp", help="the program to check")
+    c.add_argument("--json", action="store_true", help="print the report as JSON (schema in docs/) on stdout")
+    c.add_argument("--sarif", metavar="FILE", help="also write the report as SARIF 2.1.0 to FILE")
+    c.add_argument("--dot", metavar="DIR", help="write the product graph (small programs) as DOT into DIR")
+    add_set_option(c, "override a `const` (repeatable), e.g. --set FRONT=0.3")
+    c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
+    c.add_argument("--timeout", type=float, metavar="S",
+                   help="stop after S seconds, in every phase: lowering, cube enumeration, search (exit 3)")
+    c.add_argument("--max-memory", metavar="SIZE",
+                   help="stop when the process's resident memory reaches SIZE, e.g. 4G or 512M (exit 3); default: "
+                   "the smallest of 80%% of the available memory, 85%% of the cgroup's memory.max and of the "
+                   "address-space limit (ulimit -v)")
+    c.add_argument("--max-classes", type=int, metavar="N",
+                   help="stop when the guards on one event type split it into more than N abstract events (exit 3)")
+    c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
+    c.add_argument("--reduce", action="store_true",
+                   help="merge states with identical behaviour in each automaton first (counts then differ "
+                   "from the program as written; the report says so)")
+    c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
+    c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
+
+
+@dataclass(frozen=True)
+class CheckRequest:
+    """`bpc check`'s command line, read and validated: what the body runs on (never a Namespace, so the
+    body can be called from Python with the same meaning, and a misspelt option is a type error)."""
+
+    file: str
+    sets: Mapping[str, Value]
+    json: bool = False
+    sarif: str | None = None
+    dot: str | None = None
+    max_states: int | None = None
+    timeout: float | None = None
+    max_memory: int | None = None          # bytes; None: the default bound (see compiler/budget.py)
+    max_classes: int | None = None
+    all: bool = False
+    reduce: bool = False
+    quiet: bool = False
+    front_end_only: bool = False
+
+    def budget(self) -> Budget:
+        """One Budget for every phase; its clock starts now."""
+        from ..compiler.budget import Budget
+
+        return Budget(timeout=self.timeout, max_states=self.max_states, max_memory=self.max_memory,
+                      max_classes=self.max_classes)
+
+
+def request(args: argparse.Namespace) -> CheckRequest:
+    """The record of a parsed command line; a bad value is a :class:`UsageError` (exit 2)."""
+    from ..compiler.budget import parse_size
+
+    sets = parse_sets(args.set)
+    if args.max_states is not None and args.max_states < 1:
+        raise UsageError(f"--max-states must be at least 1, got {args.max_states}")
+    if args.timeout is not None and not 0 < args.timeout < 1e9:
+        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
+    if args.max_classes is not None and args.max_classes < 1:
+        raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
+    max_memory = None
+    if args.max_memory is not None:
+        try:
+            max_memory = parse_size(args.max_memory)
+        except ValueError as exc:
+            raise UsageError(f"--max-memory: {exc}") from None
+    return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, dot=args.dot,
+                        max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
+                        max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
+                        front_end_only=args.front_end_only)
+
+
+def execute(args: argparse.Namespace) -> int:
+    return check(request(args))
+
+
+def check(req: CheckRequest) -> int:
+    """The body of `bpc check`; returns the exit code."""
+    from ..compiler.budget import Exhausted, memory_error
+    from ..compiler.diagnostics import CompileError, Sources
+    from ..compiler.frontend import load
+    from ..compiler.safeio import printable
+    from ..verify.report import BoundHit, CheckOptions, diagnostics_outcome, incomplete_outcome, run_check
+
+    preflight(req)            # an unwritable --sarif or --dot is found before the work, not after the report
+    budget = req.budget()
+    sources = Sources()
+    outcome: Outcome
+    try:
+        text, checked = load(req.file, req.sets)
+    except (Exhausted, MemoryError) as exc:
+        hit = exc if isinstance(exc, Exhausted) else memory_error("reading and type-checking the program", budget)
+        outcome = incomplete_outcome(BoundHit(hit, {}, req.file))
+    except CompileError as exc:
+        for name, src in exc.sources.items():      # every file the front end read (imports too)
+            sources.add(name, src)
+        outcome = diagnostics_outcome(req.file, exc.diagnostics, sources)
+    else:
+        for name, src in checked.sources.items():
+            sources.add(name, src)
+        sources.add(req.file, text)
+        if req.front_end_only:
+            outcome = diagnostics_outcome(req.file, checked.warnings, sources)
+            n = len(checked.scenarios) + len(checked.rules) + len(checked.dnns)
+            outcome.text = (f"{printable(req.file)}: front end ok ({len(checked.events)} events, {n} scenarios, "
+                            "rules and dnns)")
+        else:
+            options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot)
+            outcome = run_check(checked, sources, options, budget)
+    return _finish(req, outcome)
+
+
+def _finish(req: CheckRequest, outcome: Outcome) -> int:
+    """Write the SARIF (atomically), then show the report: a write that fails is exit 2 before anything
+    was printed, and `--json` prints exactly one document."""
+    import json
+
+    from ..compiler.safeio import atomic_write_text
+
+    if outcome.doc.get("exit_code") != outcome.exit_code:   # pragma: no cover - a bug in the report layer
+        raise AssertionError(f"JSON exit_code {outcome.doc.get('exit_code')} != exit code {outcome.exit_code}")
+    if req.sarif and outcome.sarif is not None:
+        atomic_write_text(req.sarif, json.dumps(outcome.sarif, indent=2) + "\n")
+    if req.json:
+        print_json(outcome.doc)
+    else:
+        if outcome.errors:
+            sys.stderr.write(outcome.errors)
+        if outcome.text:
+            print(outcome.text)
+    return outcome.exit_code
+
+
+def sarif_refusal(path: str, source: str | None) -> str | None:
+    """Why `path` must not be replaced by a SARIF file (it is a folder, the program, a `.bp` source), or None."""
+    p = Path(path)
+    if p.is_dir():
+        return "it is a directory"
+    if p.exists():
+        if source is not None and os.path.exists(source) and os.path.samefile(p, source):
+            return "it is the program being checked"
+        if p.suffix == ".bp":
+            return "it is a `.bp` source; a SARIF file is not written over one"
+    return None
+
+
+def preflight(req: CheckRequest) -> None:
+    """Check that `--sarif FILE` and `--dot DIR` can be written, before any work is done."""
+    from ..compiler.safeio import OutputError, make_dir
+
+    if req.sarif:
+        reason = sarif_refusal(req.sarif, req.file)
+        if reason:
+            raise UsageError(f"--sarif {req.sarif}: {reason}",
+                             help="name a new file for the SARIF report, e.g. --sarif report.sarif")
+        folder = Path(req.sarif).parent
+        if not folder.is_dir():
+            raise OutputError(req.sarif, f"its folder {folder} does not exist")
+        probe_writable(Path(req.sarif))
+    if req.dot:
+        make_dir(Path(req.dot))
+        probe_writable(Path(req.dot) / "product.dot")
+
+
+class _Stdout:
+    """Whether this process already printed its `--json` document (so an error after it adds none)."""
+
+    printed = False
+
+
+def start() -> None:
+    """A new command line in this process: nothing printed yet (main() calls it first)."""
+    _Stdout.printed = False
+
+
+def print_json(doc: dict[str, Any]) -> None:
+    """The one JSON document on stdout: built first, written at once; ASCII, so a control character in
+    program text is an escape (`\\u001b`) and never reaches the terminal raw."""
+    import json
+
+    sys.stdout.write(json.dumps(doc, indent=2, ensure_ascii=True) + "\n")
+    sys.stdout.flush()
+    _Stdout.printed = True
+
+
+def fail(file: str | None, sarif: str | None, as_json: bool, code: int, result: str, diag: Diagnostic, *,
+         error: str | None = None, write_sarif: bool = True) -> int:
+    """One exit for every failure of `bpc check`: the JSON error envelope (with `--json`, unless the
+    report was already printed) and, with `--sarif FILE`, a SARIF saying the run did not succeed (so a
+    previous run's file never survives naming a run that did not happen).  Returns ``code``."""
+    import json
+
+    from ..compiler.diagnostics import check_envelope
+    from ..compiler.safeio import OutputError, atomic_write_text, printable
+
+    if as_json and not _Stdout.printed:
+        try:
+            print_json(check_envelope(file, result, code, diagnostics=[diag], error=error or diag.message))
+        except (OSError, ValueError):
+            pass
+    if write_sarif and sarif and sarif_refusal(sarif, file) is None:
+        from ..verify.report import sarif_from_diagnostics
+
+        try:
+            doc = sarif_from_diagnostics([], code, success=False, message=diag.message)   # no findings: a failed run
+            atomic_write_text(sarif, json.dumps(doc, indent=2) + "\n")
+        except OutputError as exc:
+            sys.stderr.write(f"bpc: error: {printable(str(exc))}\n")
+    return code
