@@ -16,9 +16,11 @@ Either may offer ``selection_generators()`` / ``selection_generator()``: the num
 agent's sampling should draw from (the Turtlebot world's own, so a program with no rules replays the
 raw agent's evaluation exactly).  Otherwise each episode draws from ``SeedSequence([seed, episode])``.
 
-Registry: :func:`register_env` (name -> factories).  Case studies register themselves in a module
-``bpc.casestudies.<study>.runtime_env``, found by :func:`get_env` without the runtime naming any case
-study; ``--env module:attr`` loads any other factory and ``--env gym:ID`` any gymnasium environment
+Registry: :func:`register_env` (name -> factories).  The case studies' environments are listed in
+one table, ``bpc.casestudies.ENVIRONMENTS`` (name -> the module and attribute of its
+:class:`EnvEntry`), whose module :func:`get_env` imports when that name is asked for, so the runtime
+names no case study; installed packages register through the entry-point group ``bpc.environments``;
+``--env module:attr`` loads any other factory and ``--env gym:ID`` any gymnasium environment
 (:mod:`.gym_env`).  Built in: ``random`` (uniform inputs from the declared domains, ``steps=100`` per
 episode, outputs ignored).
 """
@@ -30,7 +32,6 @@ import importlib.machinery
 import importlib.util
 import inspect
 import os
-import pkgutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -104,7 +105,7 @@ class EnvEntry:
 
 
 _REGISTRY: dict[str, EnvEntry] = {}
-_DISCOVERED = False
+_PLUGINS_LOADED = False
 
 
 def register_env(name: str, *, single: SingleFactory | None = None, vec: VecFactory | None = None,
@@ -118,40 +119,48 @@ def register_env(name: str, *, single: SingleFactory | None = None, vec: VecFact
     _REGISTRY[name] = EnvEntry(name, single, vec, description, None if options is None else tuple(options))
 
 
-def _discover() -> None:
-    """Import every ``bpc.casestudies.*.runtime_env`` module (they call :func:`register_env`)."""
-    global _DISCOVERED
-    if _DISCOVERED:
-        return
-    _DISCOVERED = True
+def _case_studies() -> dict[str, str]:
+    """The case studies' registry (``bpc.casestudies.ENVIRONMENTS``: name -> "module:attribute")."""
     try:
-        pkg = importlib.import_module("bpc.casestudies")
-    except ImportError:
-        return
-    for info in pkgutil.iter_modules(getattr(pkg, "__path__", [])):
-        if not info.ispkg:
-            continue
-        mod = f"bpc.casestudies.{info.name}.runtime_env"
-        try:
-            if importlib.util.find_spec(mod) is not None:
-                importlib.import_module(mod)
-        except ImportError:
-            continue
-    try:
-        from importlib.metadata import entry_points
+        from bpc.casestudies import ENVIRONMENTS
+    except ImportError:         # an installation without the case studies
+        return {}
+    return ENVIRONMENTS
 
-        for ep in entry_points(group="bpc.environments"):
-            try:
-                ep.load()
-            except Exception:  # a broken third-party plugin must not break `bpc run`
-                continue
-    except ImportError:
-        pass
+
+def _case_study(name: str) -> EnvEntry | None:
+    """The case study's environment ``name``, its module imported now (and only its own)."""
+    target = _case_studies().get(name)
+    if target is None:
+        return None
+    mod, _, attr = target.partition(":")
+    entry = getattr(importlib.import_module(mod), attr)
+    if not isinstance(entry, EnvEntry):  # pragma: no cover - a wrong line in the registry
+        raise TypeError(f"{target} is not an EnvEntry")
+    _REGISTRY.setdefault(name, entry)
+    return _REGISTRY[name]
+
+
+def _load_plugins() -> None:
+    """Load every entry point of the group ``bpc.environments`` once (installed packages call
+    :func:`register_env` when imported); one that fails to load is skipped."""
+    global _PLUGINS_LOADED
+    if _PLUGINS_LOADED:
+        return
+    _PLUGINS_LOADED = True
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="bpc.environments"):
+        try:
+            ep.load()
+        except Exception:  # a broken third-party plugin must not break `bpc run`
+            continue
 
 
 def known_envs() -> list[str]:
-    _discover()
-    return sorted(_REGISTRY)
+    """Every environment name `--env` takes as it is (besides ``gym:ID`` and ``module:factory``)."""
+    _load_plugins()
+    return sorted(set(_REGISTRY) | set(_case_studies()))
 
 
 class EnvNotFound(InputError, LookupError):
@@ -162,7 +171,10 @@ def get_env(name: str) -> EnvEntry:
     """The registered environment ``name``, or ``module:attr`` naming a factory (class or function)."""
     if name in _REGISTRY:
         return _REGISTRY[name]
-    _discover()
+    entry = _case_study(name)
+    if entry is not None:
+        return entry
+    _load_plugins()
     if name in _REGISTRY:
         return _REGISTRY[name]
     if name.startswith("gym:"):         # any gymnasium environment by id (runtime/gym_env.py)

@@ -18,7 +18,6 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
 from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source
 from bpc.runtime import CallableModel, RunOptions, load_models

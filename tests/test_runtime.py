@@ -14,7 +14,6 @@ import pytest
 import torch
 from scipy import stats
 
-import bpc.casestudies.turtlebot.runtime_env  # noqa: F401  (registers --env turtlebot)
 from bpc.commands.run import add_parser, execute
 from bpc.compiler.frontend import check_source
 from bpc.compiler.lower import lower

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from bpc.compiler.ir import Program
-from bpc.runtime.env import register_env
+from bpc.runtime.env import EnvEntry
 
 from .env import draw_episode
 from .packet import EPISODE_MIS, START_RATE_RANGE, MonitorInterval, PacketNetwork, Sender
@@ -165,7 +165,9 @@ class AuroraRuntimeEnv:
         return row
 
 
-register_env("aurora", single=lambda program, options: AuroraRuntimeEnv(program, options),
-             description="packet-level Aurora link (MonitorInterval -> any output with a `rate`); options "
-             "mis=N (400), competitor=pcc-ixp, competitors=K, competitor_start=S, competitor_stop=S",
-             options=("mis", "competitor", "competitors", "competitor_start", "competitor_stop", "input"))
+#: `--env aurora` (listed in bpc.casestudies.ENVIRONMENTS)
+ENVIRONMENT = EnvEntry("aurora", single=lambda program, options: AuroraRuntimeEnv(program, options), vec=None,
+                       description="packet-level Aurora link (MonitorInterval -> any output with a `rate`); "
+                       "options mis=N (400), competitor=pcc-ixp, competitors=K, competitor_start=S, "
+                       "competitor_stop=S",
+                       options=("mis", "competitor", "competitors", "competitor_start", "competitor_stop", "input"))

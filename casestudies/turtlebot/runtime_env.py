@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from bpc.compiler.ir import Program
-from bpc.runtime.env import OutputBatch, register_env
+from bpc.runtime.env import EnvEntry, OutputBatch
 
 from .world import ACTION_NAMES, EVAL_STEP_LIMIT, N_RAYS, OUTCOME_NAMES, World
 
@@ -87,7 +87,8 @@ def _row(fields: Mapping[str, np.ndarray]) -> dict[str, Any]:
             "distance": float(fields["distance"][0])}
 
 
-register_env("turtlebot", single=lambda program, options: TurtlebotSingle(program, options),
-             vec=lambda program, n, options: TurtlebotVec(program, n, options),
-             description="2-D Turtlebot3 mapless navigation (Observe -> Act); option step_limit=N (1500)",
-             options=("step_limit", "input", "output"))
+#: `--env turtlebot` (listed in bpc.casestudies.ENVIRONMENTS)
+ENVIRONMENT = EnvEntry("turtlebot", single=lambda program, options: TurtlebotSingle(program, options),
+                       vec=lambda program, n, options: TurtlebotVec(program, n, options),
+                       description="2-D Turtlebot3 mapless navigation (Observe -> Act); option step_limit=N (1500)",
+                       options=("step_limit", "input", "output"))
