@@ -7,7 +7,9 @@ Namespace, and verify/ and runtime/ import no argparse.  :mod:`bpc.cli` assemble
 :data:`COMMANDS` and maps what escapes to an exit code.
 
 Start-up: importing a command module imports argparse and plain Python only (`bpc --version` and
-`bpc --help` build every parser); each body's imports happen inside ``execute``.
+`bpc --help` build every parser); each body's imports happen inside ``execute``.  That is why the
+records here are ``typing.NamedTuple`` (immutable and typed like a frozen dataclass): the
+``dataclasses`` module imports ``inspect``, ``ast`` and ``tokenize``, 5 ms of every `bpc --version`.
 """
 
 from __future__ import annotations

@@ -12,9 +12,8 @@ import argparse
 import os
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..compiler.errors import UsageError
 from .common import EXIT_CODES, add_set_option, parse_sets, probe_writable
@@ -55,8 +54,7 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
 
-@dataclass(frozen=True)
-class CheckRequest:
+class CheckRequest(NamedTuple):
     """`bpc check`'s command line, read and validated: what the body runs on (never a Namespace, so the
     body can be called from Python with the same meaning, and a misspelt option is a type error)."""
 

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ..compiler.errors import EXIT_OK
 from .common import claim_out, package_root
@@ -27,8 +26,7 @@ def add_parser(sub: Any) -> None:
     e.add_argument("--seed", type=int, default=0, metavar="S")
 
 
-@dataclass(frozen=True)
-class ExperimentRequest:
+class ExperimentRequest(NamedTuple):
     """`bpc experiment`'s command line."""
 
     name: str                         # one of CASE_STUDIES

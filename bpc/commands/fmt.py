@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from ..compiler.errors import EXIT_INPUT, EXIT_OK, EXIT_VIOLATION
 
@@ -21,8 +20,7 @@ def add_parser(sub: Any) -> None:
     mode.add_argument("--check", action="store_true", help="exit 1 if the file is not formatted (CI)")
 
 
-@dataclass(frozen=True)
-class FmtRequest:
+class FmtRequest(NamedTuple):
     """`bpc fmt`'s command line: the file, and at most one of rewriting it or testing it."""
 
     file: str

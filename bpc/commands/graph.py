@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
-import subprocess
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..compiler.errors import EXIT_INPUT, EXIT_OK, BpcError
 from ..compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
@@ -63,8 +60,7 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
 
 
-@dataclass(frozen=True)
-class GraphRequest:
+class GraphRequest(NamedTuple):
     """`bpc graph`'s command line: the program, its `--set` overrides and the output folder."""
 
     file: str
@@ -79,6 +75,8 @@ def execute(args: argparse.Namespace) -> int:
 
 def graph(req: GraphRequest) -> int:
     """The body of `bpc graph`; returns the exit code."""
+    import shutil
+
     from ..compiler.diagnostics import CompileError, Sources, render_all
     from ..compiler.frontend import load
     from ..compiler.lower import lower
@@ -125,6 +123,8 @@ class _DotFailed(BpcError):
 
 def _png(dot: str, src: Path, tmp: Path) -> None:
     """Let graphviz write the PNG to the temp name that `atomic_save` then renames over the old one."""
+    import subprocess
+
     res = subprocess.run([dot, "-Tpng", str(src), "-o", str(tmp)], check=False, capture_output=True, text=True)
     if res.returncode != 0:
         raise _DotFailed(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ..compiler.errors import EXIT_OK
 from .common import claim_out
@@ -21,8 +20,7 @@ def add_parser(sub: Any) -> None:
     t.add_argument("--seed", type=int, default=0, metavar="S")
 
 
-@dataclass(frozen=True)
-class TrainRequest:
+class TrainRequest(NamedTuple):
     """`bpc train`'s command line."""
 
     name: str                         # one of CASE_STUDIES
