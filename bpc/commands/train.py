@@ -1,14 +1,21 @@
-"""`bpc train NAME`: train a case study's agents with bpc's own PPO (casestudies/ppo.py), writing checkpoints."""
+"""`bpc train NAME`: train a case study's agents with bpc's own PPO (casestudies/ppo.py), writing
+checkpoints; the one command line of the case studies' training (their train.py modules have no
+command line of their own)."""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ..compiler.errors import EXIT_OK
+from ..compiler.errors import EXIT_OK, UsageError
 from .common import claim_out
 from .experiment import CASE_STUDIES
+
+#: option -> the one case study it belongs to
+_ONLY = {"ladder": "turtlebot", "checkpoint_every": "turtlebot", "bc_samples": "turtlebot",
+         "ship": "aurora", "bc_rounds": "aurora", "train_sim": "aurora", "no_final_eval": "aurora", "ppo": "aurora"}
 
 
 def add_parser(sub: Any) -> None:
@@ -18,31 +25,96 @@ def add_parser(sub: Any) -> None:
     t.add_argument("--out", metavar="DIR", default="out/train", help="output folder (default out/train)")
     t.add_argument("--steps", type=int, metavar="N", help="environment steps to train")
     t.add_argument("--seed", type=int, default=0, metavar="S")
+    tb = t.add_argument_group("turtlebot")
+    tb.add_argument("--ladder", metavar="DIR", help="also build a graded ladder of agents (agent-XX.pt/json) here")
+    tb.add_argument("--checkpoint-every", type=int, metavar="N", help="steps between checkpoints (default 8192)")
+    tb.add_argument("--bc-samples", type=int, metavar="N", help="teacher labels for a warm start (default 0)")
+    au = t.add_argument_group("aurora")
+    au.add_argument("--ship", metavar="DIR", help="copy aurora.pt and aurora.json here (e.g. models/aurora)")
+    au.add_argument("--bc-rounds", type=int, metavar="N", help="behaviour-cloning rounds (default 6)")
+    au.add_argument("--train-sim", choices=("fluid", "packet"), help="training simulator (default packet)")
+    au.add_argument("--no-final-eval", action="store_true", help="skip the 50-link evaluation")
+    au.add_argument("--ppo", metavar="FIELD=VALUE", action="append", default=[],
+                    help="override a PPOConfig field (repeatable; VALUE is JSON)")
 
 
 class TrainRequest(NamedTuple):
-    """`bpc train`'s command line."""
+    """`bpc train`'s command line; the options of the other case study are refused, not ignored."""
 
     name: str                         # one of CASE_STUDIES
     out: Path
     steps: int | None = None          # None: the case study's default
     seed: int = 0
+    ladder: Path | None = None        # turtlebot
+    checkpoint_every: int | None = None
+    bc_samples: int | None = None
+    ship: Path | None = None          # aurora
+    bc_rounds: int | None = None
+    train_sim: str | None = None
+    final_eval: bool = True
+    ppo: Mapping[str, str] = {}       # PPOConfig field -> JSON text
 
 
 def execute(args: argparse.Namespace) -> int:
-    return train(TrainRequest(args.name, Path(args.out), steps=args.steps, seed=args.seed))
+    for option, study in _ONLY.items():
+        if getattr(args, option) not in (None, False, []) and args.name != study:
+            raise UsageError(f"--{option.replace('_', '-')} is an option of `bpc train {study}`")
+    ppo: dict[str, str] = {}
+    for item in args.ppo:
+        field, eq, text = item.partition("=")
+        if not eq:
+            raise UsageError(f"--ppo expects FIELD=VALUE, got `{item}`")
+        ppo[field.strip()] = text
+    return train(TrainRequest(args.name, Path(args.out), steps=args.steps, seed=args.seed,
+                              ladder=Path(args.ladder) if args.ladder else None,
+                              checkpoint_every=args.checkpoint_every, bc_samples=args.bc_samples,
+                              ship=Path(args.ship) if args.ship else None, bc_rounds=args.bc_rounds,
+                              train_sim=args.train_sim, final_eval=not args.no_final_eval, ppo=ppo))
 
 
 def train(req: TrainRequest) -> int:
     """The body of `bpc train`; returns the exit code."""
     claim_out(req.out, "train_log.json")
     if req.name == "turtlebot":
-        from ..casestudies.turtlebot.train import train as train_tb
+        return _turtlebot(req)
+    return _aurora(req)
 
-        paths = train_tb(req.out, total_steps=req.steps or 500_000, seed=req.seed)
-    else:
-        from ..casestudies.aurora.train import train as train_au
 
-        paths = train_au(req.out, seed=req.seed, **({"total_steps": req.steps} if req.steps else {}))
-    print(f"wrote {len(paths) if isinstance(paths, list) else 1} checkpoint(s) to {req.out}")
+def _turtlebot(req: TrainRequest) -> int:
+    import json
+
+    from ..casestudies.turtlebot.train import build_ladder
+    from ..casestudies.turtlebot.train import train as train_tb
+
+    kw: dict[str, Any] = {}
+    if req.checkpoint_every is not None:
+        kw["checkpoint_every"] = req.checkpoint_every
+    if req.bc_samples is not None:
+        kw["bc_samples"] = req.bc_samples
+    paths = train_tb(req.out, total_steps=req.steps or 500_000, seed=req.seed, **kw)
+    print(f"wrote {len(paths)} checkpoint(s) to {req.out}")
+    if req.ladder is not None:
+        for card in build_ladder(paths, req.ladder, train_seed=req.seed):
+            print(json.dumps(card))
+    return EXIT_OK
+
+
+def _aurora(req: TrainRequest) -> int:
+    from ..casestudies.aurora.train import ppo_config, ship
+    from ..casestudies.aurora.train import train as train_au
+
+    try:
+        cfg = ppo_config(req.ppo)
+    except ValueError as exc:
+        raise UsageError(f"--ppo: {exc}") from None
+    kw: dict[str, Any] = {"total_steps": req.steps} if req.steps else {}
+    if req.bc_rounds is not None:
+        kw["bc_rounds"] = req.bc_rounds
+    if req.train_sim is not None:
+        kw["train_sim"] = req.train_sim
+    train_au(req.out, seed=req.seed, ppo=cfg, final_eval=req.final_eval, **kw)
+    print(f"wrote 1 checkpoint(s) to {req.out}")
+    if req.ship is not None:
+        ship(req.out, req.ship)
+        print(f"copied aurora.pt and aurora.json to {req.ship}")
     return EXIT_OK

@@ -19,17 +19,16 @@
   links 0..49) on the packet simulator and reports mean return, link utilisation (ACKed packets /
   (bandwidth x time)), latency ratio (mean RTT / (2 x delay)) and loss (lost / learned packets).
 
-Run ``python -m bpc.casestudies.aurora.train --out DIR --ship models/aurora`` (the shipped model came
-from that with ``--steps 800000``, seed 0, under ``nice -n 19`` with one torch thread; ``--set FIELD=VALUE``
-overrides a ``PPOConfig`` field, ``--train-sim fluid`` trains on the fluid model).
+Run ``bpc train aurora --out DIR --ship models/aurora`` (the shipped model came from that with
+``--steps 800000``, seed 0, under ``nice -n 19`` with one torch thread; ``--ppo FIELD=VALUE`` overrides a
+``PPOConfig`` field, ``--train-sim fluid`` trains on the fluid model).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -531,43 +530,24 @@ def compare(
     return result
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: train one model; ``--ship DIR`` copies ``aurora.pt`` and ``aurora.json`` there."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    ap.add_argument("--out", required=True, help="folder for the model, card and training log")
-    ap.add_argument("--ship", help="copy aurora.pt and aurora.json here (e.g. models/aurora)")
-    ap.add_argument("--steps", type=int, default=1_500_000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--bc-rounds", type=int, default=6)
-    ap.add_argument("--train-sim", choices=("fluid", "packet"), default=None, help="training simulator")
-    ap.add_argument("--no-final-eval", action="store_true", help="skip the 50-link evaluation")
-    ap.add_argument(
-        "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a PPOConfig field"
-    )
-    args = ap.parse_args(argv)
+def ppo_config(overrides: Mapping[str, str]) -> PPOConfig | None:
+    """A PPOConfig with some fields given as JSON text (`bpc train aurora --ppo FIELD=VALUE`); None
+    when there are none (the default configuration).  A field it does not have is a ValueError."""
+    if not overrides:
+        return None
     cfg = PPOConfig()
-    for item in args.set:
-        name, _, text = item.partition("=")
+    for name, text in overrides.items():
         if name not in PPOConfig.__dataclass_fields__:
-            ap.error(f"--set: no PPOConfig field {name!r}")
-        setattr(cfg, name, json.loads(text))
-    kw: dict[str, Any] = {"train_sim": args.train_sim} if args.train_sim else {}
-    card = train(
-        args.out,
-        args.steps,
-        args.seed,
-        ppo=cfg,
-        bc_rounds=args.bc_rounds,
-        final_eval=not args.no_final_eval,
-        **kw,
-    )
-    print(json.dumps(card.get("evaluation", {}), indent=1))
-    if args.ship:
-        dest = make_dir(args.ship)
-        for name in ("aurora.pt", "aurora.json"):
-            atomic_write_bytes(dest / name, (Path(args.out) / name).read_bytes())
-    return 0
+            raise ValueError(f"no PPOConfig field {name!r}")
+        try:
+            setattr(cfg, name, json.loads(text))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{name}: {text!r} is not JSON ({exc})") from None
+    return cfg
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def ship(out: str | Path, dest: str | Path) -> None:
+    """Copy a run's ``aurora.pt`` and ``aurora.json`` into ``dest`` (e.g. models/aurora), each atomically."""
+    folder = make_dir(dest)
+    for name in ("aurora.pt", "aurora.json"):
+        atomic_write_bytes(folder / name, (Path(out) / name).read_bytes())

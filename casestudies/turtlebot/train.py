@@ -9,13 +9,12 @@
 * ``build_ladder`` evaluates the checkpoints of one run on fixed seeds and keeps a graded set of agents
   (``agent-XX.pt`` + ``agent-XX.json``), the paper's "agents of varying quality".
 
-Run ``python -m bpc.casestudies.turtlebot.train --out DIR --ladder models/turtlebot`` for a run plus a
-ladder (the shipped ladder came from exactly that: seed 0, 500k steps, a checkpoint per PPO update).
+Run ``bpc train turtlebot --out DIR --ladder models/turtlebot`` for a run plus a ladder (the shipped
+ladder came from exactly that: seed 0, 500k steps, a checkpoint per PPO update).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -469,24 +468,3 @@ def build_ladder(
     # The evaluation of every checkpoint goes next to the checkpoints, so the ladder folder holds cards only.
     atomic_write_text(paths[0].parent / "ladder_evals.json", json.dumps(all_evals, indent=1) + "\n")
     return cards
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: train one run and build a ladder from its checkpoints."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
-    ap.add_argument("--out", required=True, help="folder for checkpoints and the training log")
-    ap.add_argument("--ladder", help="folder for agent-XX.pt/json (default: no ladder)")
-    ap.add_argument("--steps", type=int, default=500_000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--checkpoint-every", type=int, default=8192)
-    ap.add_argument("--bc-samples", type=int, default=0)
-    args = ap.parse_args(argv)
-    ckpts = train(args.out, args.steps, args.seed, args.checkpoint_every, bc_samples=args.bc_samples)
-    if args.ladder:
-        for card in build_ladder(ckpts, args.ladder, train_seed=args.seed):
-            print(json.dumps(card))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
