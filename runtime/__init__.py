@@ -9,9 +9,9 @@ them.  :func:`run_episodes` picks between them; :class:`Shield` guards any gymna
     results = run_file("rules/turtlebot/guarded.bp", episodes=10)
 
 Import-light on purpose: importing this package loads nothing but this file.  Each public name is
-loaded from its module on first use (module ``__getattr__``, PEP 562), so `bpc --help` can build
-`bpc run`'s parser from :mod:`.cli_run` without numpy and numba (which :mod:`.batch` and
-:mod:`.kernels` need), and torch and gymnasium load only when a model or the shield is used.
+loaded from its module on first use (module ``__getattr__``, PEP 562), so ``from bpc.runtime import
+compile_plan`` loads no numpy or numba (which :mod:`.batch` and :mod:`.kernels` need), and torch and
+gymnasium load only when a model or the shield is used.
 """
 
 from __future__ import annotations
