@@ -30,7 +30,8 @@ def add_parser(sub: Any) -> None:
     tb.add_argument("--checkpoint-every", type=int, metavar="N", help="steps between checkpoints (default 8192)")
     tb.add_argument("--bc-samples", type=int, metavar="N", help="teacher labels for a warm start (default 0)")
     au = t.add_argument_group("aurora")
-    au.add_argument("--ship", metavar="DIR", help="copy aurora.pt and aurora.json here (e.g. models/aurora)")
+    au.add_argument("--ship", metavar="DIR", help="copy aurora.pt and aurora.json here (e.g. models/aurora) and "
+                    "export the rules' rate model aurora-rate.pt")
     au.add_argument("--bc-rounds", type=int, metavar="N", help="behaviour-cloning rounds (default 6)")
     au.add_argument("--train-sim", choices=("fluid", "packet"), help="training simulator (default packet)")
     au.add_argument("--no-final-eval", action="store_true", help="skip the 50-link evaluation")
@@ -116,5 +117,5 @@ def _aurora(req: TrainRequest) -> int:
     print(f"wrote 1 checkpoint(s) to {req.out}")
     if req.ship is not None:
         ship(req.out, req.ship)
-        print(f"copied aurora.pt and aurora.json to {req.ship}")
+        print(f"copied aurora.pt and aurora.json to {req.ship} and exported aurora-rate.pt there")
     return EXIT_OK

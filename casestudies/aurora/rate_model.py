@@ -15,6 +15,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ...compiler.safeio import atomic_save
 from .packet import DELTA_SCALE, MAX_RATE, MIN_RATE, OBS_DIM
 from .policy import PolicyNet, load_policy
 
@@ -42,15 +43,10 @@ class RateModel(nn.Module):
 
 
 def export(policy_path: str | Path, out_path: str | Path) -> Path:
-    """Write the TorchScript rate model for an agent file (a policy state_dict)."""
+    """Write the TorchScript rate model for an agent file (a policy state_dict), atomically
+    (`bpc train aurora --ship DIR` writes DIR/aurora-rate.pt with it)."""
     model = RateModel(load_policy(policy_path)).eval()
     scripted = torch.jit.script(model)
     out = Path(out_path)
-    scripted.save(str(out))
+    atomic_save(out, lambda tmp: scripted.save(str(tmp)))
     return out
-
-
-if __name__ == "__main__":  # pragma: no cover
-    import sys
-
-    print(export(sys.argv[1], sys.argv[2]))

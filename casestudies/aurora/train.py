@@ -547,7 +547,12 @@ def ppo_config(overrides: Mapping[str, str]) -> PPOConfig | None:
 
 
 def ship(out: str | Path, dest: str | Path) -> None:
-    """Copy a run's ``aurora.pt`` and ``aurora.json`` into ``dest`` (e.g. models/aurora), each atomically."""
+    """Copy a run's ``aurora.pt`` and ``aurora.json`` into ``dest`` (e.g. models/aurora), and export
+    ``aurora-rate.pt`` there, the TorchScript model rules/aurora/*.bp bind (:mod:`.rate_model`); each
+    file is written atomically."""
+    from .rate_model import export
+
     folder = make_dir(dest)
     for name in ("aurora.pt", "aurora.json"):
         atomic_write_bytes(folder / name, (Path(out) / name).read_bytes())
+    export(folder / "aurora.pt", folder / "aurora-rate.pt")
