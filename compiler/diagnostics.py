@@ -110,13 +110,27 @@ def check_envelope(file: str | None, result: str, exit_code: int, *, diagnostics
     """
     if (result in ("error", "internal-error") and exit_code == 0) or (result == "ok" and exit_code != 0):
         raise ValueError(f"result {result!r} cannot come with exit code {exit_code}")
-    out: dict[str, Any] = {"version": 1, "file": file, "complete": False, "result": result, "verdict": result,
-                           "exit_code": exit_code, "stop_reason": bound["reason"] if bound else None,
-                           "possibly_spurious": False, "stats": stats or {}, "violations": [],
-                           "warnings": [d.to_json() for d in warnings], "imprecision": [],
-                           "diagnostics": [d.to_json() for d in
-                                           sorted(diagnostics, key=lambda d: (d.span.file, d.span.line,
-                                                                              d.span.column))]}
+    return check_document(file, result, exit_code, stop_reason=bound["reason"] if bound else None,
+                          stats=stats or {}, warnings=warnings,
+                          diagnostics=sorted(diagnostics, key=lambda d: (d.span.file, d.span.line, d.span.column)),
+                          bound=bound, error=error)
+
+
+def check_document(file: str | None, result: str, exit_code: int, *, verdict: str | None = None,
+                   complete: bool = False, stop_reason: str | None = None, possibly_spurious: bool = False,
+                   stats: dict[str, Any] | None = None, violations: Sequence[Any] = (),
+                   warnings: Iterable[Diagnostic] = (), imprecision: Sequence[Any] = (),
+                   diagnostics: Iterable[Diagnostic] = (), bound: dict[str, Any] | None = None,
+                   error: str | None = None) -> dict[str, Any]:
+    """Every `bpc check --json` document, a full report (verify/report.py's ``to_json``) or
+    :func:`check_envelope`'s: its keys, in their order, in one place (``verdict`` defaults to
+    ``result``; ``bound`` and ``error`` only when there is one)."""
+    out: dict[str, Any] = {"version": 1, "file": file, "complete": complete, "result": result,
+                           "verdict": result if verdict is None else verdict, "exit_code": exit_code,
+                           "stop_reason": stop_reason, "possibly_spurious": possibly_spurious,
+                           "stats": stats or {}, "violations": list(violations),
+                           "warnings": [d.to_json() for d in warnings], "imprecision": list(imprecision),
+                           "diagnostics": [d.to_json() for d in diagnostics]}
     if bound is not None:
         out["bound"] = bound
     if error is not None:

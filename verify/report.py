@@ -23,6 +23,7 @@ from ..compiler.diagnostics import (
     Label,
     Sources,
     Span,
+    check_document,
     check_envelope,
     render,
     render_all,
@@ -527,26 +528,13 @@ def to_json(rep: Report) -> dict[str, Any]:
     for extra in ("bytes_per_state", "memory_bytes"):
         if hasattr(r, extra):
             stats[extra] = getattr(r, extra)
-    out: dict[str, Any] = {
-        "version": 1,
-        "file": rep.file,
-        "complete": r.complete,
-        "result": "violation" if rep.violations else ("ok" if r.complete else "incomplete"),
-        "verdict": _result_word(rep),
-        "exit_code": rep.exit_code,
-        "stop_reason": r.stop_reason,
-        "possibly_spurious": rep.abstraction.possibly_spurious,
-        "stats": stats,
-        "violations": rep.violations,
-        "warnings": [d.to_json() for d in rep.warnings],
-        "imprecision": rep.imprecision if rep.imprecision or not rep.abstraction.imprecise
-        else rep.abstraction.imprecise,
-        "diagnostics": [],
-    }
-    bound = _stop_json(rep)
-    if bound is not None:
-        out["bound"] = bound
-    return out
+    return check_document(
+        rep.file, "violation" if rep.violations else ("ok" if r.complete else "incomplete"), rep.exit_code,
+        verdict=_result_word(rep), complete=r.complete, stop_reason=r.stop_reason,
+        possibly_spurious=rep.abstraction.possibly_spurious, stats=stats, violations=rep.violations,
+        warnings=rep.warnings,
+        imprecision=rep.imprecision if rep.imprecision or not rep.abstraction.imprecise else rep.abstraction.imprecise,
+        bound=_stop_json(rep))
 
 
 def bound_json(hit: BoundHit) -> dict[str, Any]:
