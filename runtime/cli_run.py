@@ -82,7 +82,7 @@ def _probe_env(env: Any, plan: Any, options: dict[str, str]) -> None:
     except (ValueError, TypeError, KeyError) as exc:
         opts = ", ".join(f"{k}={v}" for k, v in options.items())
         raise UsageError(f"the environment `{env.name}` cannot run this program"
-                            f"{f' with {opts}' if opts else ''}: {exc}") from None
+                         f"{f' with {opts}' if opts else ''}: {exc}") from None
 
 
 def _kv(items: Sequence[str], what: str) -> dict[str, str]:
@@ -152,7 +152,7 @@ def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
     if not standalone:
         if env_name is None:
             raise UsageError(f"{req.file} has input events ({', '.join(plan.inputs)}) but no environment: "
-                                "give one with --env NAME (e.g. --env random)")
+                             "give one with --env NAME (e.g. --env random)")
         try:
             env = get_env(env_name)
         except EnvNotFound as exc:
@@ -176,8 +176,8 @@ def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
         raise UsageError("--episodes and --seed must not be negative, --batch must be at least 1")
     if req.batch > MAX_BATCH:
         raise UsageError(f"--batch {req.batch} is too large: at most {MAX_BATCH:,} episodes are stepped "
-                            "together (every row is allocated up front, and a model forward is no faster per row "
-                            "beyond a few thousand); give a smaller --batch")
+                         "together (every row is allocated up front, and a model forward is no faster per row "
+                         "beyond a few thousand); give a smaller --batch")
     max_events = req.max_events if req.max_events is not None else (10_000 if standalone else 1_000_000)
     per_step = req.max_events_per_step if req.max_events_per_step is not None else DEFAULT_MAX_EVENTS_PER_STEP
     if per_step < 0:
@@ -241,8 +241,8 @@ def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
             run_episodes(plan, env, models, opts, on_result)
         except MemoryError:
             raise UsageError(f"out of memory with --batch {req.batch} after {agg.n} episodes; give a smaller "
-                                "--batch" + (f" (the folder is intact: continue with --resume --out "
-                                            f"{printable(req.out)})" if req.out else "")) from None
+                             "--batch" + (f" (the folder is intact: continue with --resume --out "
+                                         f"{printable(req.out)})" if req.out else "")) from None
         if writer is not None:
             writer.finish()
     except KeyboardInterrupt:
