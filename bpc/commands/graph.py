@@ -1,19 +1,21 @@
-"""`bpc graph`: one DOT (and PNG when graphviz's `dot` is installed) per lowered automaton."""
+"""`bpc graph FILE.bp`: one DOT (and PNG when graphviz's `dot` is installed) per lowered automaton."""
 
 from __future__ import annotations
 
 import argparse
 import re
-import shutil
-import subprocess
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-from .compiler.diagnostics import CompileError, Sources, render_all
-from .compiler.errors import BpcError
-from .compiler.ir import Automaton
-from .compiler.lower import lower
-from .compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
+from ..compiler.errors import EXIT_INPUT, EXIT_OK, BpcError
+from ..compiler.safeio import atomic_save, atomic_write_text, make_dir, printable
+from .common import add_set_option, parse_sets
+
+if TYPE_CHECKING:
+    from ..compiler.ir import Automaton
+    from ..compiler.types import Value
 
 _COLORS = {"scenario": "black", "rule": "firebrick", "modifier": "darkorchid", "dnn": "steelblue",
            "property": "darkgreen", "environment": "gray40"}
@@ -50,21 +52,50 @@ def to_dot(a: Automaton) -> str:
     return "\n".join(lines) + "\n"
 
 
-def cmd_graph(args: argparse.Namespace) -> int:
-    from .cli import parse_sets
-    from .compiler.frontend import load
+def add_parser(sub: Any) -> None:
+    g = sub.add_parser("graph", help="draw each scenario's automaton as DOT (and PNG when graphviz is installed)")
+    g.add_argument("file", metavar="FILE.bp")
+    g.add_argument("--out", metavar="DIR", default="graphs", help="output folder (default: graphs)")
+    add_set_option(g, "override a `const` (repeatable)")
+    g.add_argument("--reduce", action="store_true", help="merge states with identical behaviour first")
+
+
+class GraphRequest(NamedTuple):
+    """`bpc graph`'s command line: the program, its `--set` overrides and the output folder."""
+
+    file: str
+    sets: Mapping[str, Value]
+    out: str = "graphs"
+    reduce: bool = False
+
+
+def execute(args: argparse.Namespace) -> int:
+    return graph(GraphRequest(args.file, parse_sets(args.set), out=args.out, reduce=args.reduce))
+
+
+def graph(req: GraphRequest) -> int:
+    """The body of `bpc graph`; returns the exit code."""
+    import shutil
+
+    from ..compiler.diagnostics import CompileError, Sources, render_all
+    from ..compiler.frontend import load
+    from ..compiler.lower import lower
 
     sources = Sources()
     try:
-        text, checked = load(args.file, parse_sets(args.set))
-        sources.add(args.file, text)
+        text, checked = load(req.file, req.sets)
+        sources.add(req.file, text)
         program = lower(checked)
     except CompileError as exc:
         for name, src in exc.sources.items():     # every file the front end read; never re-read the program
             sources.add(name, src)
         sys.stderr.write(render_all(exc.diagnostics, sources) + "\n")
-        return 2
-    out = Path(args.out)
+        return EXIT_INPUT
+    if req.reduce:
+        from ..compiler.reduce import reduce_program
+
+        program = reduce_program(program)
+    out = Path(req.out)
     make_dir(out)
     dot = shutil.which("dot")
     written = []
@@ -83,7 +114,7 @@ def cmd_graph(args: argparse.Namespace) -> int:
     print(f"wrote {len(written)} DOT file{'s' if len(written) != 1 else ''} to {printable(str(out))}/"
           + ((" with PNGs" if not failed else f" ({failed} PNG{'s' if failed != 1 else ''} failed)") if dot
              else " (no PNGs: install graphviz for the `dot` command)"))
-    return 0
+    return EXIT_OK
 
 
 class _DotFailed(BpcError):
@@ -92,6 +123,8 @@ class _DotFailed(BpcError):
 
 def _png(dot: str, src: Path, tmp: Path) -> None:
     """Let graphviz write the PNG to the temp name that `atomic_save` then renames over the old one."""
+    import subprocess
+
     res = subprocess.run([dot, "-Tpng", str(src), "-o", str(tmp)], check=False, capture_output=True, text=True)
     if res.returncode != 0:
         raise _DotFailed(res.stderr.strip().splitlines()[-1] if res.stderr.strip() else f"exit {res.returncode}")
