@@ -128,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, Value]:
-    from .compiler.check import parse_sets as parse
+    from .compiler.semantics import parse_sets as parse
 
     try:
         return parse(items)

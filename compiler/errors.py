@@ -25,7 +25,7 @@ The hierarchy (``exit_code`` is a class attribute; see docs/cli.md for what each
     │   └── verify.replay.Undecided             the replay of a witness cannot tell
     └── (internal, 70)            control flow inside one module, caught there; never reach the CLI
         runtime.exprs.RunError, ExprError       an expression failed: becomes an episode outcome
-        compiler.check.FoldError                a constant that cannot be folded: becomes a diagnostic
+        compiler.semantics.FoldError            a constant that cannot be folded: becomes a diagnostic
         runtime.exprs.Unsupported, runtime.vm._Unfit   the fast path declines; the slower one runs
         runtime.shield.ShieldDeadlock           every output is blocked (Python API; also RuntimeError)
         verify.cubes._Undecided, verify.abstraction._NoZ3, verify.replay._Diverged, bpc.graphcmd._DotFailed

@@ -16,9 +16,10 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from . import ast as A
-from .check import Checked, check
+from .check import check
 from .diagnostics import CompileError, Diagnostic, Label, Span, error
 from .parse import parse
+from .program import Checked
 from .types import Value
 
 #: how deep imports may nest (main file -> a -> b -> ...)

@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Union
 
-from .check import EventInfo, apply_binop, apply_call, num
 from .diagnostics import Span
+from .program import EventInfo
+from .semantics import apply_binop, apply_call, num
 from .types import EnumVal, Value, show
 
 # ---------------------------------------------------------------- expressions

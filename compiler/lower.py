@@ -18,7 +18,6 @@ from fractions import Fraction
 
 from . import ast as A
 from .budget import Budget, memory_error
-from .check import Checked, EventInfo, FoldError, apply_binop, apply_call, num
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .gcpause import without_gc
 from .ir import (
@@ -40,6 +39,8 @@ from .ir import (
     Request,
 )
 from .machine import UNKNOWN, Ctx, Machine, domain_size, remap_state
+from .program import Checked, EventInfo
+from .semantics import FoldError, apply_binop, apply_call, num
 from .types import EnumT, EnumVal, EventT, Type, Value, contains, domain, is_finite, show
 
 # ---------------------------------------------------------------- pass 1-2: instances and expressions

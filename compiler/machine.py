@@ -39,7 +39,7 @@ from fractions import Fraction
 
 from . import ast as A
 from .budget import Budget, default_memory_limit, rss_bytes
-from .check import Checked, Checker, FoldError, fold
+from .check import Checker
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
     AState,
@@ -60,6 +60,8 @@ from .ir import (
     SetLocal,
     Step,
 )
+from .program import Checked
+from .semantics import FoldError, fold
 from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, is_wide, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock

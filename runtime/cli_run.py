@@ -113,7 +113,7 @@ def _kv(items: Sequence[str], what: str) -> dict[str, str]:
 
 
 def _sets(items: Sequence[str]) -> dict[str, Any]:
-    from bpc.compiler.check import parse_sets
+    from bpc.compiler.semantics import parse_sets
 
     try:
         return parse_sets(items)

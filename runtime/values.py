@@ -19,7 +19,7 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import Any
 
-from bpc.compiler.check import EventInfo
+from bpc.compiler.program import EventInfo
 from bpc.compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, VecT, domain, is_finite, is_wide
 
 

@@ -13,10 +13,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bpc.compiler.budget import Budget, Exhausted
-from bpc.compiler.check import FoldError
 from bpc.compiler.frontend import check_source
 from bpc.compiler.ir import EvField, Lit, Match, Op, Program, Request, evaluate
 from bpc.compiler.lower import lower
+from bpc.compiler.semantics import FoldError
 from bpc.compiler.types import DomainTooLarge, IntT, domain, domain_size, is_wide
 from bpc.verify import cubes as C
 from bpc.verify.abstraction import DEFAULT_MAX_CLASSES, Abstraction, _cube_text, abstract

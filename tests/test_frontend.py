@@ -23,10 +23,10 @@ from pathlib import Path
 import pytest
 
 from bpc.compiler.astdump import dump
-from bpc.compiler.check import parse_override
 from bpc.compiler.diagnostics import CompileError, Sources, render_all
 from bpc.compiler.frontend import check_source
 from bpc.compiler.parse import parse
+from bpc.compiler.semantics import parse_override
 from bpc.compiler.types import Value
 
 CASES = Path(__file__).resolve().parent / "cases"

@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..compiler.budget import Budget, Exhausted, memory_error
-from ..compiler.check import EventInfo, apply_binop
 from ..compiler.diagnostics import Span
 from ..compiler.errors import BpcError
 from ..compiler.ir import (
@@ -39,6 +38,8 @@ from ..compiler.ir import (
     evaluate,
 )
 from ..compiler.lazy import lazy_module, when_loaded
+from ..compiler.program import EventInfo
+from ..compiler.semantics import apply_binop
 from ..compiler.types import (
     BoolT,
     EnumVal,
@@ -233,7 +234,7 @@ class _Z3Ctx:
     """Translation state: applications outside z3's fragment become fresh reals with sound facts.
 
     A monotone function -- ``exp``, ``log`` and ``x ** c`` for a constant ``c`` that is not a small
-    integer -- gets the range of the run-time function (``compiler.check.apply_call`` /
+    integer -- gets the range of the run-time function (``compiler.semantics.apply_call`` /
     ``apply_binop``, e.g. ``Fraction(math.exp(float(t)))``) over its argument's bounds, widened by
     one part in 2^40, and monotonicity between applications of the same function, each only where
     the run-time function is defined; other powers and ``%`` by a non-constant are uninterpreted.

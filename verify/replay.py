@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from ..compiler.check import EventInfo
 from ..compiler.errors import BpcError, IncompleteError
 from ..compiler.ir import (
     AState,
@@ -46,6 +45,7 @@ from ..compiler.ir import (
     matches,
 )
 from ..compiler.lazy import lazy_module
+from ..compiler.program import EventInfo
 from ..compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
 from .abstraction import _NoZ3, to_z3_with
 

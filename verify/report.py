@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from ..compiler.budget import Budget, Exhausted, human_bytes, memory_error
-from ..compiler.check import Checked
 from ..compiler.diagnostics import (
     CompileError,
     Diagnostic,
@@ -30,6 +29,7 @@ from ..compiler.diagnostics import (
 from ..compiler.errors import EXIT_INCOMPLETE, EXIT_INPUT, EXIT_OK, EXIT_VIOLATION, IncompleteError
 from ..compiler.gcpause import without_gc
 from ..compiler.lower import lower
+from ..compiler.program import Checked
 from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
 from .explore import ExploreResult, Violation, explore
