@@ -14,7 +14,19 @@ from fractions import Fraction
 
 from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, did_you_mean, error, warning
-from .program import Binding, Checked, DnnInfo, EventInfo, FieldInfo, Scope
+from .program import (
+    SCORE_FIELD,
+    Binding,
+    Checked,
+    Classifier,
+    Direction,
+    DnnInfo,
+    EventInfo,
+    FieldInfo,
+    Scope,
+    Select,
+    Strategy,
+)
 from .semantics import BUILTINS, FoldError, as_value, fold, show
 from .types import (
     BoolT,
@@ -36,7 +48,7 @@ DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
                "layers": "layer widths, e.g. `layers 9, 32, 32, 3`",
                "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`",
                "inputs": "the input event's fields the model reads, in order (default: all of them)"}
-STRATEGIES = ("uniform", "priority")
+STRATEGIES = tuple(Strategy)
 
 VECTOR_LIMIT = 1 << 16   # elements of one `real[K]` field: each is a model input and a z3 variable
 
@@ -58,7 +70,7 @@ class Checker:
         self.dnn_output_spans: dict[str, Span] = {}
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
-        self.strategy = "uniform"
+        self.strategy = Strategy.UNIFORM
         self.priority_warned = False
         self.loop_depth = 0
         self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
@@ -129,7 +141,7 @@ class Checker:
     # -- declarations
     def run(self) -> Checked:
         decls = self.module.decls
-        strategy = "uniform"
+        strategy = Strategy.UNIFORM
         environment: str | None = None
         for d in decls:
             if isinstance(d, A.EnumDecl):
@@ -158,8 +170,8 @@ class Checker:
                 if d.name not in STRATEGIES:
                     self.err("unknown-strategy", f"unknown strategy `{d.name}`", _tail_span(d.span, d.name),
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
-                strategy = d.name
-                self.strategy = d.name
+                strategy = Strategy(d.name) if d.name in STRATEGIES else Strategy.UNIFORM
+                self.strategy = strategy
             elif isinstance(d, A.Environment):
                 environment = d.name
         for d in decls:
@@ -371,7 +383,7 @@ class Checker:
             if isinstance(t, IntT) and t.lo is None:
                 t = IntT(0, 0)
             fields.append(FieldInfo(f.name, t, f.span))
-        self.events[d.name] = EventInfo(d.name, d.direction, tuple(fields), d.span)
+        self.events[d.name] = EventInfo(d.name, Direction(d.direction), tuple(fields), d.span)
 
     def check_dnn(self, d: A.DnnDecl) -> DnnInfo | None:
         if not self.declare_global(d.name, d.name_span, "dnn"):
@@ -382,12 +394,12 @@ class Checker:
             self.err("unknown-event", f"unknown event `{d.input}`", d.input_span,
                      help=did_you_mean(d.input, self.events) or ["declare it: `input event NAME(...)`"])
             ok = False
-        elif inp.direction != "input":
+        elif inp.direction != Direction.INPUT:
             self.err("dnn-input", f"the input of dnn `{d.name}` must be an `input event`; `{d.input}` is "
-                     f"{'an output' if inp.direction == 'output' else 'an internal'} event", d.input_span,
+                     f"{'an output' if inp.direction == Direction.OUTPUT else 'an internal'} event", d.input_span,
                      labels=[Label(inp.span, "declared here")], help=f"declare it as `input event {d.input}(...)`")
             ok = False
-        classifier: tuple[str, str] | None = None
+        classifier: Classifier | None = None
         for o, sp in zip(d.outputs, d.output_spans, strict=True):
             ev = self.events.get(o)
             if ev is None:
@@ -395,7 +407,7 @@ class Checker:
                          help=did_you_mean(o, self.events) or ["declare it: `output event NAME(...)`"])
                 ok = False
                 continue
-            if ev.direction == "input":  # an internal output is a proxy (paper §4.2): scenarios pass it on
+            if ev.direction == Direction.INPUT:  # an internal output is a proxy (paper §4.2): scenarios pass it on
                 self.err("dnn-output", f"dnn `{d.name}` cannot output the input event `{o}`", sp,
                          labels=[Label(ev.span, "declared here")],
                          help=f"declare it as `output event {o}(...)` (actuated) or `event {o}(...)` (a proxy)")
@@ -409,9 +421,9 @@ class Checker:
                 self.dnn_outputs[o] = d.name
                 self.dnn_output_spans[o] = sp
             enum_fields = [f for f in ev.fields if isinstance(f.type, EnumT)]
-            score = ev.field("score")
+            score = ev.field(SCORE_FIELD)
             if len(enum_fields) == 1 and score is not None and isinstance(score.type, RealT):
-                classifier = (enum_fields[0].name, "score")
+                classifier = Classifier(enum_fields[0].name, SCORE_FIELD)
         opts: dict[str, tuple[Value, ...]] = {}
         opt_spans: dict[str, Span] = {}
         for opt in d.options:
@@ -443,8 +455,8 @@ class Checker:
         if model is not None and not isinstance(model, str):
             model = None
         select_opt = opts.get("select", ("argmax",))
-        select = str(select_opt[0]) if select_opt else "argmax"
-        if select not in ("sample", "argmax"):
+        select = str(select_opt[0]) if select_opt else Select.ARGMAX
+        if select not in tuple(Select):
             self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
                      help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
         if inp is not None and "inputs" in opts:
@@ -455,7 +467,8 @@ class Checker:
                              help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
         if not ok:
             return None
-        return DnnInfo(d, d.input, d.outputs, model, select, opts, classifier)
+        return DnnInfo(d, d.input, d.outputs, model, Select(select) if select in tuple(Select) else Select.ARGMAX,
+                       opts, classifier)
 
     # -- patterns
     def event_or_set(self, name: str, span: Span) -> str | None:
@@ -956,7 +969,7 @@ class Checker:
         self.check_blocks(p.blocks, scope)
         if p.priority is not None:
             self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
-            if self.strategy != "priority" and not self.priority_warned:
+            if self.strategy != Strategy.PRIORITY and not self.priority_warned:
                 self.priority_warned = True
                 self.warn("priority-ignored", "`priority` has no effect: the program's strategy is `uniform`",
                           _expr_span(p.priority), label="ignored",
@@ -983,11 +996,11 @@ class Checker:
                          r.span, label="requested by a scenario",
                          notes=["the DNN decides its outputs (O_DNN); scenarios may wait for or block them"],
                          help="block the outputs you want to forbid, or change them with a `modify` rule")
-            if ev.direction == "input" and not replay:
+            if ev.direction == Direction.INPUT and not replay:
                 self.err("request-input", f"`{n}` is an input event; only the environment produces it", r.span,
                          help=f"to re-query the environment with the last input, write `request {n} replay`")
-            if ev.direction != "input" and replay:
-                inputs = [e for e, x in self.events.items() if x.direction == "input"]
+            if ev.direction != Direction.INPUT and replay:
+                inputs = [e for e, x in self.events.items() if x.direction == Direction.INPUT]
                 self.err("replay", f"`replay` re-issues an input event; `{n}` is {_direction(ev.direction)}", r.span,
                          label="not an input", help=f"`replay` puts the last input back in play: `request {inputs[0]} replay`"
                          if inputs else "this program has no input events to replay; remove `replay`")
@@ -998,7 +1011,7 @@ class Checker:
             names = self.check_patterns((b,), scope, "block")
             for n in names:
                 ev = self.events.get(n)
-                if ev is not None and ev.direction == "input":
+                if ev is not None and ev.direction == Direction.INPUT:
                     self.err("block-input", f"`{n}` is an input event and cannot be blocked", b.span,
                              label="blocks an input", labels=[Label(ev.span, "declared as input here")],
                              notes=["inputs come from the environment (the sensor); a scenario may wait for them"],
@@ -1072,7 +1085,7 @@ class Checker:
             names = self.check_event_pattern(ev, scope, "replace")
             for n in names:
                 e = self.events.get(n)
-                if e is not None and e.direction == "input":
+                if e is not None and e.direction == Direction.INPUT:
                     self.err("modify-input", f"a modification cannot produce the input event `{n}`", ev.span,
                              label="an input", notes=["inputs come only from the environment"],
                              help="replace the event by an output or an internal event")

@@ -8,21 +8,68 @@ scenario locals.  The checker turns them into z3 terms, the runtime evaluates th
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
 from fractions import Fraction
 from typing import Any, Union
 
 from .diagnostics import Span
-from .program import EventInfo
-from .semantics import apply_binop, apply_call, num
+from .program import Classifier, Direction, EventInfo, Select, Strategy
+from .semantics import OPERATORS, Role, apply
 from .types import EnumVal, Value, show
+
+# ---------------------------------------------------------------- names the IR gives to events
+
+#: the event being matched (or requested, for a request's guard): what a clause's `as` name
+#: becomes in the IR, so ``EvField("x")`` reads field ``x`` of the event under test
+EVENT = "e"
+#: inside a `modify`'s replacement, the modified (source) event, whatever its binder was called
+SOURCE = "src"
+
+
+class AutomatonKind(StrEnum):
+    """What an automaton came from; the back ends treat the environment and DNNs specially."""
+
+    SCENARIO = "scenario"
+    PROPERTY = "property"
+    MODIFIER = "modifier"
+    RULE = "rule"
+    DNN = "dnn"
+    ENVIRONMENT = "environment"
+
+
+class ErrorKind(StrEnum):
+    """The violation an error state (``AState.error``) reports."""
+
+    ASSERTION = "assertion"          # an `assert` failed
+    RANGE = "range"                  # a value assigned to a finite local is outside its domain
+    EXPRESSION = "expression-error"  # a partial operation failed (division by zero, `log` of 0...)
+
+
+class ReplacementKind(StrEnum):
+    """What a `modify` turns the selected event into."""
+
+    EVENT = "event"                  # a new event (``Replacement.request``)
+    SELF = "self"                    # the event itself (a no-op replacement)
+    PICK = "pick"                    # one of the enabled events matching ``Replacement.pick``
+
+
+#: the environment automaton (:func:`bpc.compiler.lower.environment`): state ``SENSE_STATE``
+#: requests every input; state ``ACT_STATE`` (only when there are outputs) waits for an output
+SENSE_STATE, ACT_STATE = 0, 1
+#: a DNN's automaton (:func:`bpc.compiler.lower.lower_dnn`): state ``DNN_WAIT_STATE`` waits for the
+#: input event, state ``DNN_DECIDE_STATE`` requests the outputs (``AState.dnn_choice``)
+DNN_WAIT_STATE, DNN_DECIDE_STATE = 0, 1
+
 
 # ---------------------------------------------------------------- expressions
 
 
 @dataclass(frozen=True, slots=True)
 class Lit:
+    """A constant: parameters, consts and enum literals are folded to these when compiling."""
+
     value: Value
 
     def __str__(self) -> str:
@@ -35,7 +82,8 @@ class EvField:
 
     field: str
     index: int | None = None
-    var: str = "e"
+    #: which event: :data:`EVENT` (the one being matched), :data:`SOURCE`, or an ``Edge.bind`` name
+    var: str = EVENT
 
     def __str__(self) -> str:
         return f"{self.var}.{self.field}" + (f"[{self.index}]" if self.index is not None else "")
@@ -43,6 +91,8 @@ class EvField:
 
 @dataclass(frozen=True, slots=True)
 class Local:
+    """A scenario local (real-valued at run time; finite ones are substituted when lowering)."""
+
     name: str
 
     def __str__(self) -> str:
@@ -50,8 +100,22 @@ class Local:
 
 
 @dataclass(frozen=True, slots=True)
+class EventRef:
+    """A whole event as a value (its name and payload, compared with ``==``): the event named ``var``
+    (:data:`EVENT`, the one being matched, or an ``Edge.bind`` name)."""
+
+    var: str
+
+    def __str__(self) -> str:
+        return "@" + self.var
+
+
+@dataclass(frozen=True, slots=True)
 class Op:
-    op: str                      # binary/unary operators, `if`, and builtin function names
+    """An operator applied to arguments; ``op`` is a key of :data:`bpc.compiler.semantics.OPERATORS`
+    (binary and unary operators, ``not``, ``neg``, ``if`` and the builtin functions)."""
+
+    op: str
     args: tuple[IExpr, ...]
     #: where the operator stands in the source (expression errors name it); never part of equality
     span: Span | None = field(default=None, compare=False, repr=False)
@@ -68,13 +132,54 @@ class Op:
 
 @dataclass(frozen=True, slots=True)
 class IsMatch:
+    """Whether the event being matched (:data:`EVENT`) is in ``match``; false where there is none."""
+
     match: Match
 
     def __str__(self) -> str:
         return f"is {self.match}"
 
 
-IExpr = Union[Lit, EvField, Local, Op, IsMatch]
+@dataclass(frozen=True, slots=True)
+class IsEvent:
+    """`x is P` for the event named ``var`` (the matched event :data:`EVENT`, :data:`SOURCE` or an
+    ``Edge.bind`` name); ``match``'s guard reads that event as :data:`EVENT`.  The lowering
+    replaces it by a literal or an :class:`IsMatch` where the event is known."""
+
+    var: str
+    match: Match
+
+    def __str__(self) -> str:
+        return f"{self.var} is {self.match}"
+
+
+IExpr = Union[Lit, EvField, Local, EventRef, Op, IsMatch, IsEvent]
+
+
+# ---------------------------------------------------------------- the expression visitor
+
+def children(e: IExpr) -> tuple[IExpr, ...]:
+    """The sub-expressions of ``e`` (an operator's arguments; leaves and `is` tests have none: a
+    match's guard belongs to the match, not to the expression that tests it)."""
+    return e.args if isinstance(e, Op) else ()
+
+
+def walk(e: IExpr | None) -> Iterator[IExpr]:
+    """Every node of ``e``, parents before children, in argument order (nothing for None)."""
+    stack = [e] if e is not None else []
+    while stack:
+        x = stack.pop()
+        yield x
+        if isinstance(x, Op):
+            stack.extend(reversed(x.args))
+
+
+def map_children(e: IExpr, f: Callable[[IExpr], IExpr]) -> IExpr:
+    """``e`` with ``f`` applied to each argument (the same object where nothing changed)."""
+    if not isinstance(e, Op):
+        return e
+    args = tuple(f(a) for a in e.args)
+    return e if all(x is y for x, y in zip(args, e.args, strict=True)) else Op(e.op, args, e.span)
 
 
 # ---------------------------------------------------------------- patterns, requests
@@ -109,7 +214,7 @@ class Request:
     computed: tuple[tuple[str, IExpr], ...] = ()
     replay: bool = False
     #: `request E as e if g`: only the payloads satisfying ``g`` are requested (``g`` names the candidate
-    #: event through ``EvField(var="e")``; finite locals are already substituted).  None: every payload.
+    #: event through ``EvField(var=EVENT)``; finite locals are already substituted).  None: every payload.
     guard: IExpr | None = None
 
     def __str__(self) -> str:
@@ -122,15 +227,15 @@ class Request:
 class Replacement:
     """What a `modify` turns an event into: a new event, the event itself, or a pick among enabled ones."""
 
-    kind: str                               # "event" | "self" | "pick"
-    request: Request | None = None          # for "event"
-    pick: tuple[Match, ...] = ()            # for "pick"
-    orelse: Replacement | None = None       # for "pick"
+    kind: ReplacementKind
+    request: Request | None = None          # for EVENT
+    pick: tuple[Match, ...] = ()            # for PICK
+    orelse: Replacement | None = None       # for PICK
 
     def __str__(self) -> str:
-        if self.kind == "self":
+        if self.kind == ReplacementKind.SELF:
             return "itself"
-        if self.kind == "event":
+        if self.kind == ReplacementKind.EVENT:
             return str(self.request)
         return "pick " + ", ".join(map(str, self.pick)) + (f" else {self.orelse}" if self.orelse else "")
 
@@ -203,20 +308,20 @@ class AState:
     edges: tuple[Edge, ...] = ()
     hot: bool = False
     priority: int = 0
-    error: str | None = None                 # an assertion failed here (or another error_kind)
+    error: str | None = None                 # the message of the violation this state reports
     modifies: tuple[ModifyRule, ...] = ()
     dnn_choice: bool = False                 # the DNN chooses its outputs here (black box)
     span: Span | None = None
     request_span: Span | None = None
     block_span: Span | None = None
     carries: tuple[tuple[str, str], ...] = ()  # (binder, event): data events read here, bound at an earlier sync
-    error_kind: str = "assertion"            # the violation kind of ``error``: "assertion" | "range" | "expression-error"
+    error_kind: ErrorKind = ErrorKind.ASSERTION   # the violation kind of ``error``
 
 
 @dataclass(frozen=True)
 class Automaton:
     name: str                                # instance name, e.g. "Phil[0]"
-    kind: str                                # scenario | property | modifier | rule | dnn | environment
+    kind: AutomatonKind
     states: tuple[AState, ...]
     source: str                              # the declaration it came from (rule name for reports)
     span: Span | None = None
@@ -230,8 +335,8 @@ class DnnBinding:
     input: str
     outputs: tuple[str, ...]
     model: str | None
-    select: str
-    classifier: tuple[str, str] | None
+    select: Select
+    classifier: Classifier | None
     options: Mapping[str, tuple[Value, ...]] = field(default_factory=dict)
     span: Span | None = None
 
@@ -244,17 +349,17 @@ class Program:
     automata: tuple[Automaton, ...]          # scenarios, rules' scenarios, dnns, properties, environment
     modifiers: tuple[Automaton, ...]         # in declaration order
     dnns: tuple[DnnBinding, ...]
-    strategy: str
+    strategy: Strategy
     environment: str | None
     warnings: tuple[Any, ...] = ()
 
     @property
     def inputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "input")
+        return tuple(n for n, e in self.events.items() if e.direction == Direction.INPUT)
 
     @property
     def outputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "output")
+        return tuple(n for n, e in self.events.items() if e.direction == Direction.OUTPUT)
 
 
 # ---------------------------------------------------------------- evaluation (runtime, lowering)
@@ -263,7 +368,8 @@ Payload = Mapping[str, Any]
 
 
 def evaluate(e: IExpr, event: tuple[str, Payload] | None, local: Callable[[str], Value]) -> Value:
-    """Value of an expression for a concrete event (name, payload) and locals."""
+    """Exact value of an expression for a concrete event (name, payload) and locals, by the operator
+    table's ``exact`` semantics (an event read by name must have been substituted first)."""
     if isinstance(e, Lit):
         return e.value
     if isinstance(e, EvField):
@@ -277,23 +383,23 @@ def evaluate(e: IExpr, event: tuple[str, Payload] | None, local: Callable[[str],
         return local(e.name)
     if isinstance(e, IsMatch):
         return event is not None and matches(e.match, event, local)
-    if e.op == "not":
-        return not evaluate(e.args[0], event, local)
-    if e.op == "neg":
-        return -num(evaluate(e.args[0], event, local))
-    if e.op == "if":
+    if isinstance(e, EventRef | IsEvent):
+        raise KeyError(str(e))
+    o = OPERATORS[e.op]
+    if o.role == Role.CHOICE:
         return evaluate(e.args[1] if evaluate(e.args[0], event, local) else e.args[2], event, local)
-    if e.op == "and":
-        return bool(evaluate(e.args[0], event, local)) and bool(evaluate(e.args[1], event, local))
-    if e.op == "or":
-        return bool(evaluate(e.args[0], event, local)) or bool(evaluate(e.args[1], event, local))
+    if o.role == Role.LOGIC and e.op != "not":
+        first = bool(evaluate(e.args[0], event, local))
+        if first is (e.op == "or"):
+            return first
+        return bool(evaluate(e.args[1], event, local))
     if e.op == "len":
         assert isinstance(e.args[0], EvField) and event is not None
         return len(event[1][e.args[0].field])
-    args = [evaluate(a, event, local) for a in e.args]
-    if e.op in ("min", "max", "abs", "clip", "exp", "log"):
-        return apply_call(e.op, args, Span("<ir>", 0, 0, 0, 0))
-    return apply_binop(e.op, args[0], args[1], Span("<ir>", 0, 0, 0, 0))
+    return apply(e.op, [evaluate(a, event, local) for a in e.args], _NOWHERE)
+
+
+_NOWHERE = Span("<ir>", 0, 0, 0, 0)
 
 
 def matches(m: Match, event: tuple[str, Payload], local: Callable[[str], Value]) -> bool:

@@ -21,14 +21,18 @@ from .budget import Budget, memory_error
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .gcpause import without_gc
 from .ir import (
+    EVENT,
+    SOURCE,
     AState,
     Automaton,
+    AutomatonKind,
     Branch,
     DnnBinding,
     Edge,
+    EventRef,
     EvField,
     IExpr,
-    IsMatch,
+    IsEvent,
     Lit,
     Local,
     Match,
@@ -36,11 +40,13 @@ from .ir import (
     Op,
     Program,
     Replacement,
+    ReplacementKind,
     Request,
+    map_children,
 )
 from .machine import UNKNOWN, Ctx, Machine, domain_size, remap_state
-from .program import Checked, EventInfo
-from .semantics import FoldError, apply_binop, apply_call, num
+from .program import Checked, Direction, EventInfo
+from .semantics import FoldError, apply
 from .types import EnumT, EnumVal, EventT, Type, Value, contains, domain, is_finite, show
 
 # ---------------------------------------------------------------- pass 1-2: instances and expressions
@@ -96,7 +102,7 @@ def _compile(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
         return Lit(e.value)
     if isinstance(e, A.Name):
         if e.id in ctx.binders:
-            return Local(e.id)
+            return EventRef(e.id)
         if e.id in ctx.locals:
             return Local(e.id)
         if e.id in ctx.params:
@@ -129,23 +135,18 @@ def _compile(e: A.Expr, ctx: Ctx, expected: Type | None = None) -> IExpr:
     if isinstance(e, A.BinOp):
         return Op(e.op, (_compile(e.left, ctx), _compile(e.right, ctx)), e.span)
     if isinstance(e, A.Is):
-        var = e.value.id if isinstance(e.value, A.Name) else "e"
+        var = e.value.id if isinstance(e.value, A.Name) else EVENT
         ms = compile_patterns((e.pattern,), ctx, var)
-        parts: list[IExpr] = [IsMatch(m) for m in ms]
+        parts: list[IExpr] = [IsEvent(var, m) for m in ms]
         out: IExpr = parts[0] if parts else Lit(False)
         for p in parts[1:]:
             out = Op("or", (out, p))
-        return _retarget(out, var)
+        return out
     raise CompileError([error("unsupported", "unsupported expression", getattr(e, "span", Span("?", 0, 0, 0, 0)))])
 
 
-def _retarget(e: IExpr, var: str) -> IExpr:
-    """`x is P`: the pattern's own guard refers to x."""
-    if isinstance(e, IsMatch):
-        return Op("is@" + var, (e,))
-    if isinstance(e, Op):
-        return Op(e.op, tuple(_retarget(a, var) for a in e.args), e.span)
-    return e
+#: the span of an operation folded while lowering (its failure, if any, is reported where it stands)
+_NOWHERE = Span("<ir>", 0, 0, 0, 0)
 
 
 def simplify(e: IExpr) -> IExpr:
@@ -165,17 +166,10 @@ def simplify(e: IExpr) -> IExpr:
         return Lit(False) if not rest else rest[0] if len(rest) == 1 else Op("or", rest)
     if e.op == "if" and isinstance(args[0], Lit):
         return args[1] if args[0].value else args[2]
-    if all(isinstance(a, Lit) for a in args) and not e.op.startswith("is@") and e.op != "len":
+    if all(isinstance(a, Lit) for a in args) and e.op != "len":
         vals = [a.value for a in args if isinstance(a, Lit)]
         try:
-            if e.op == "not":
-                return Lit(not vals[0])
-            if e.op == "neg":
-                v = -num(vals[0])
-                return Lit(int(v) if v.denominator == 1 else v)
-            if e.op in ("min", "max", "abs", "clip", "exp", "log"):
-                return Lit(apply_call(e.op, vals, Span("<ir>", 0, 0, 0, 0)))
-            return Lit(apply_binop(e.op, vals[0], vals[1], Span("<ir>", 0, 0, 0, 0)))
+            return Lit(apply(e.op, vals, _NOWHERE))
         except (FoldError, TypeError, ZeroDivisionError):
             return Op(e.op, args, e.span)
     return Op(e.op, args, e.span)
@@ -200,7 +194,7 @@ def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard
         fixed, computed = pattern_args(p, ev, ctx)
         extra: IExpr | None = None
         for fname, ex in computed:
-            cond = Op("==", (EvField(fname, None, "e"), ex))
+            cond = Op("==", (EvField(fname, None, EVENT), ex))
             extra = cond if extra is None else Op("and", (extra, cond))
         out.append(Match(p.name, fixed, (), _and(extra, _bind(g, var))))
     return out
@@ -231,23 +225,20 @@ def pattern_args(p: A.EventPattern, ev: EventInfo, ctx: Ctx) -> tuple[tuple[tupl
 
 
 def _bind(g: IExpr | None, var: str | None) -> IExpr | None:
-    """Guards name the matched event by its `as` name; the IR calls it `e`."""
+    """Guards name the matched event by its `as` name; the IR calls it :data:`EVENT`."""
     if g is None or var is None:
         return g
-    return _rename(g, var, "e")
+    return _rename(g, var, EVENT)
 
 
 def _rename(x: IExpr, old: str, new: str) -> IExpr:
     if isinstance(x, EvField) and x.var == old:
         return EvField(x.field, x.index, new)
-    if isinstance(x, Local) and x.name == old:
-        return Local("@" + new)
-    if isinstance(x, Op):
-        op = x.op
-        if op == "is@" + old:
-            op = "is@" + new
-        return Op(op, tuple(_rename(a, old, new) for a in x.args), x.span)
-    return x
+    if isinstance(x, EventRef) and x.var == old:
+        return EventRef(new)
+    if isinstance(x, IsEvent) and x.var == old:
+        return IsEvent(new, x.match)
+    return map_children(x, lambda a: _rename(a, old, new))
 
 
 def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
@@ -270,19 +261,19 @@ def lower_modify(m: A.Modify, ctx: Ctx) -> ModifyRule:
 def _lower_replacement(r: A.Replacement, ctx: Ctx, source: str | None) -> Replacement:
     if isinstance(r, A.Replace):
         if source is not None and r.event.name == source and not r.event.has_args:
-            return Replacement("self")
+            return Replacement(ReplacementKind.SELF)
         ev = ctx.checked.events[r.event.name]
         fixed, computed = pattern_args(r.event, ev, ctx)
-        comp = tuple((k, _rename(e, source, "src") if source else e) for k, e in computed)
-        return Replacement("event", Request(r.event.name, fixed, comp))
+        comp = tuple((k, _rename(e, source, SOURCE) if source else e) for k, e in computed)
+        return Replacement(ReplacementKind.EVENT, Request(r.event.name, fixed, comp))
     if r.binder:
         ctx.binders[r.binder] = EventT(())
     picks = tuple(compile_patterns(r.patterns, ctx, r.binder, r.guard))
-    if source is not None:  # the modified event is `src` everywhere in a replacement
-        picks = tuple(Match(m.event, m.fixed, m.excepts, _rename(m.guard, source, "src") if m.guard else None)
+    if source is not None:  # the modified event is SOURCE everywhere in a replacement
+        picks = tuple(Match(m.event, m.fixed, m.excepts, _rename(m.guard, source, SOURCE) if m.guard else None)
                       for m in picks)
     orelse = _lower_replacement(r.orelse, ctx, source) if r.orelse is not None else None
-    return Replacement("pick", None, picks, orelse)
+    return Replacement(ReplacementKind.PICK, None, picks, orelse)
 
 
 # ---------------------------------------------------------------- pass 4: rules
@@ -297,8 +288,8 @@ def lower_rule(rule: A.RuleDecl, name: str, ctx: Ctx, prog_dnns: tuple[DnnBindin
     for m in rule.modifies:
         guarded.extend(p.name for p in m.patterns if isinstance(p, A.EventPattern))
     outputs = sorted({o for d in prog_dnns for o in d.outputs if o in guarded}) or \
-        sorted({n for n in guarded if ck.events.get(n) and ck.events[n].direction == "output"}) or \
-        [n for n, e in ck.events.items() if e.direction == "output"]
+        sorted({n for n in guarded if ck.events.get(n) and ck.events[n].direction == Direction.OUTPUT}) or \
+        [n for n, e in ck.events.items() if e.direction == Direction.OUTPUT]
     if rule.when is not None and rule.when.binder:
         ctx.binders[rule.when.binder] = EventT(())
     release = tuple(Match(o) for o in outputs) if outputs else (Match(None),)
@@ -308,7 +299,7 @@ def lower_rule(rule: A.RuleDecl, name: str, ctx: Ctx, prog_dnns: tuple[DnnBindin
         first, last = rule.blocks[0].span, rule.blocks[-1].span
         block_span = Span(first.file, first.line, first.column, last.end_line, last.end_column)
     mods = tuple(lower_modify(m, ctx) for m in rule.modifies)
-    kind = "modifier" if mods else "rule"
+    kind = AutomatonKind.MODIFIER if mods else AutomatonKind.RULE
     if rule.when is None:
         armed = AState("armed", blocks=blocks, modifies=mods, span=rule.span, block_span=block_span)
         return Automaton(name, kind, (armed,), rule.name, rule.span)
@@ -325,27 +316,27 @@ def lower_rule(rule: A.RuleDecl, name: str, ctx: Ctx, prog_dnns: tuple[DnnBindin
 
 def lower_dnn(d: DnnBinding, events: Mapping[str, EventInfo]) -> Automaton:
     """O_DNN: wait for the input; then request the outputs, blocking all but inputs and outputs."""
-    inputs = tuple(Match(n) for n, e in events.items() if e.direction == "input")
+    inputs = tuple(Match(n) for n, e in events.items() if e.direction == Direction.INPUT)
     keep = inputs + tuple(Match(o) for o in d.outputs)
     wait = AState("wait-input", edges=(Edge(Match(d.input), (Branch(1),)),), span=d.span)
     decide = AState("decide", requests=tuple(Request(o) for o in d.outputs), blocks=(Match(None, (), keep),),
                     edges=tuple(Edge(Match(o), (Branch(0),)) for o in d.outputs), dnn_choice=True, span=d.span)
-    return Automaton(d.name, "dnn", (wait, decide), d.name, d.span)
+    return Automaton(d.name, AutomatonKind.DNN, (wait, decide), d.name, d.span)
 
 
 def environment(events: Mapping[str, EventInfo]) -> Automaton | None:
     """The implicit sensor/actuator loop: sense requests every input; act waits for an output."""
-    ins = [n for n, e in events.items() if e.direction == "input"]
-    outs = [n for n, e in events.items() if e.direction == "output"]
+    ins = [n for n, e in events.items() if e.direction == Direction.INPUT]
+    outs = [n for n, e in events.items() if e.direction == Direction.OUTPUT]
     if not ins:
         return None
     if not outs:
         sense = AState("sense", requests=tuple(Request(n) for n in ins))
-        return Automaton("environment", "environment", (sense,), "environment")
+        return Automaton("environment", AutomatonKind.ENVIRONMENT, (sense,), "environment")
     sense = AState("sense", requests=tuple(Request(n) for n in ins),
                    edges=tuple(Edge(Match(n), (Branch(1),)) for n in ins))
     act = AState("act", edges=tuple(Edge(Match(n), (Branch(0),)) for n in outs))
-    return Automaton("environment", "environment", (sense, act), "environment")
+    return Automaton("environment", AutomatonKind.ENVIRONMENT, (sense, act), "environment")
 
 
 # ---------------------------------------------------------------- the pipeline
@@ -374,13 +365,13 @@ def _lower(checked: Checked, budget: Budget | None) -> Program:
         if isinstance(decl, A.ScenarioDecl) and decl in checked.scenarios:
             for name, params in instances(decl.params, checked, decl.name, budget):
                 ctx = Ctx(checked, params, diags=diags)
-                a = Machine(decl, name, decl.kind, ctx, budget).run()
-                (modifiers if decl.kind == "modifier" else automata).append(a)
+                a = Machine(decl, name, AutomatonKind(decl.kind), ctx, budget).run()
+                (modifiers if a.kind == AutomatonKind.MODIFIER else automata).append(a)
         elif isinstance(decl, A.RuleDecl) and decl in checked.rules:
             for name, params in instances(decl.params, checked, decl.name, budget):
                 ctx = Ctx(checked, params, diags=diags)
                 a = lower_rule(decl, name, ctx, dnns)
-                (modifiers if a.kind == "modifier" else automata).append(a)
+                (modifiers if a.kind == AutomatonKind.MODIFIER else automata).append(a)
     for d in dnns:
         automata.append(lower_dnn(d, checked.events))
     env = environment(checked.events)
@@ -412,7 +403,7 @@ def _drop_unreachable(a: Automaton, diags: list[Diagnostic]) -> Automaton:
     if len(seen) == len(a.states):
         return a
     for i, s in enumerate(a.states):
-        if i not in seen and s.span is not None and a.kind in ("scenario", "modifier", "property"):
+        if i not in seen and s.span is not None and a.kind in (AutomatonKind.SCENARIO, AutomatonKind.MODIFIER, AutomatonKind.PROPERTY):
             diags.append(warning("unreachable-state", f"state `{s.name}` of `{a.name}` can never be reached",
                                  s.span, help="no `on` clause leads here; remove it or add a transition"))
     order = sorted(seen)

@@ -35,6 +35,7 @@ import dataclasses
 import itertools
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from fractions import Fraction
 
 from . import ast as A
@@ -42,12 +43,17 @@ from .budget import Budget, default_memory_limit, rss_bytes
 from .check import Checker
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
+    EVENT,
     AState,
     Automaton,
+    AutomatonKind,
     Branch,
     Edge,
+    ErrorKind,
+    EventRef,
     EvField,
     IExpr,
+    IsEvent,
     IsMatch,
     Lit,
     Local,
@@ -55,21 +61,33 @@ from .ir import (
     ModifyRule,
     Op,
     Replacement,
+    ReplacementKind,
     Request,
     Require,
     SetLocal,
     Step,
+    map_children,
+    walk,
 )
 from .program import Checked
-from .semantics import FoldError, fold
+from .semantics import (
+    DIVISION_BY_ZERO,
+    EXP_LIMIT,
+    EXP_OVERFLOWS,
+    LOG_NOT_POSITIVE,
+    MODULO_BY_ZERO,
+    NEGATIVE_TO_FRACTION,
+    ZERO_TO_NEGATIVE,
+    FoldError,
+    failure_message,
+    fold,
+)
 from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, is_wide, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
 RANGE = "#range"            # key of the marker that makes a lowered state a range violation
 EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
-EXP_LIMIT = Fraction(70978, 100)   # `exp` of a number above this overflows (a double ends near 709.78)
-EXP_LIMIT_TEXT = "709.78"
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -121,24 +139,18 @@ def _pure(x: IExpr) -> bool:
     rebound (a symbolic wide local)."""
     if isinstance(x, Lit | EvField):
         return True
-    return isinstance(x, Op) and not x.op.startswith("is@") and all(_pure(a) for a in x.args)
+    return isinstance(x, Op) and all(_pure(a) for a in x.args)
 
 
 def _sym_binders(x: IExpr) -> set[str]:
-    """The events a symbolic value reads (``e``: the triggering one)."""
-    if isinstance(x, EvField):
-        return {x.var}
-    if isinstance(x, Op):
-        return set().union(*(_sym_binders(a) for a in x.args)) if x.args else set()
-    return set()
+    """The events a symbolic value reads (:data:`EVENT`: the triggering one)."""
+    return {y.var for y in walk(x) if isinstance(y, EvField)}
 
 
 def _rename_event(x: IExpr, binder: str) -> IExpr:
     if isinstance(x, EvField):
-        return EvField(x.field, x.index, binder) if x.var == "e" else x
-    if isinstance(x, Op):
-        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args), x.span)
-    return x
+        return EvField(x.field, x.index, binder) if x.var == EVENT else x
+    return map_children(x, lambda a: _rename_event(a, binder))
 
 
 def _tracked(v: object) -> bool:
@@ -194,9 +206,22 @@ class SyncSpec:
         return self.block_guards[i] if i < len(self.block_guards) else None
 
 
+class Opcode(StrEnum):
+    """The instructions a scenario body is flattened to (loops, branches and sync points)."""
+
+    SYNC = "sync"            # a = SyncSpec: the sync point of a `request`/`wait`/`block` statement
+    ASSIGN = "assign"        # a = local name, b = value
+    INC = "inc"              # a = the counter of a `repeat`
+    BRANCH = "branch"        # a = test, b = target when true, c = target when false
+    REPEAT = "repeat"        # a = counter, b = count, c = the target when done
+    JUMP = "jump"            # a = target
+    ASSERT = "assert"        # a = test, b = message
+    END = "end"              # the thread finishes
+
+
 @dataclass(frozen=True)
 class Ins:
-    kind: str                        # sync | assign | inc | branch | repeat | jump | assert | end
+    kind: Opcode
     a: object = None
     b: object = None
     c: object = None
@@ -219,7 +244,7 @@ class Flattener:
     # -- sequential form
     def sequential(self, body: tuple[A.Stmt, ...]) -> list[Ins]:
         self.block(body, None)
-        self.emit(Ins("end"))
+        self.emit(Ins(Opcode.END))
         return self.code
 
     def block(self, stmts: tuple[A.Stmt, ...], breaks: list[int] | None) -> None:
@@ -232,23 +257,23 @@ class Flattener:
             at = len(self.code)
             clauses = [Clause((r,), p.request_guard(i), p.binder, at + 1, r.span) for i, r in enumerate(p.requests)]
             clauses += [Clause(w.patterns, w.guard, p.binder, at + 1, w.span) for w in p.waits]
-            self.emit(Ins("sync", SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
+            self.emit(Ins(Opcode.SYNC, SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
                                            p.span, p.request_span, p.block_span, None, p.request_guards,
                                            p.block_guards, p.binder), span=p.span))
         elif isinstance(s, A.VarDecl):
-            self.emit(Ins("assign", s.name, s.init, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, s.name, s.init, span=s.span))
         elif isinstance(s, A.Assign):
-            self.emit(Ins("assign", s.name, s.value, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, s.name, s.value, span=s.span))
         elif isinstance(s, A.Assert):
-            self.emit(Ins("assert", s.test, s.message, span=s.span))
+            self.emit(Ins(Opcode.ASSERT, s.test, s.message, span=s.span))
         elif isinstance(s, A.Break):
             if breaks is not None:
-                breaks.append(self.emit(Ins("jump", None, span=s.span)))
+                breaks.append(self.emit(Ins(Opcode.JUMP, None, span=s.span)))
         elif isinstance(s, A.Loop):
             top = len(self.code)
             inner: list[int] = []
             self.block(s.body, inner)
-            self.emit(Ins("jump", top, span=s.span))
+            self.emit(Ins(Opcode.JUMP, top, span=s.span))
             self._close(inner)
         elif isinstance(s, A.Repeat):
             name = f"#rep{next(self.counter)}"
@@ -260,48 +285,48 @@ class Flattener:
                 n = 0
             count = n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else 0
             self.ctx.locals[name] = IntT(0, count)
-            self.emit(Ins("assign", name, A.Num(Fraction(0), "0", s.span), span=s.span))
-            top = self.emit(Ins("repeat", name, count, None, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, name, A.Num(Fraction(0), "0", s.span), span=s.span))
+            top = self.emit(Ins(Opcode.REPEAT, name, count, None, span=s.span))
             inner2: list[int] = []
             self.block(s.body, inner2)
-            self.emit(Ins("inc", name, span=s.span))
-            self.emit(Ins("jump", top, span=s.span))
-            self.patch(top, Ins("repeat", name, count, len(self.code), span=s.span))
+            self.emit(Ins(Opcode.INC, name, span=s.span))
+            self.emit(Ins(Opcode.JUMP, top, span=s.span))
+            self.patch(top, Ins(Opcode.REPEAT, name, count, len(self.code), span=s.span))
             self._close(inner2)
         elif isinstance(s, A.If):
-            at = self.emit(Ins("branch", s.test, None, None, span=s.span))
+            at = self.emit(Ins(Opcode.BRANCH, s.test, None, None, span=s.span))
             self.block(s.then, breaks)
             if s.orelse:
-                j = self.emit(Ins("jump", None, span=s.span))
-                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+                j = self.emit(Ins(Opcode.JUMP, None, span=s.span))
+                self.patch(at, Ins(Opcode.BRANCH, s.test, at + 1, len(self.code), span=s.span))
                 self.block(s.orelse, breaks)
-                self.patch(j, Ins("jump", len(self.code), span=s.span))
+                self.patch(j, Ins(Opcode.JUMP, len(self.code), span=s.span))
             else:
-                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+                self.patch(at, Ins(Opcode.BRANCH, s.test, at + 1, len(self.code), span=s.span))
 
     def _close(self, breaks: list[int]) -> None:
         for b in breaks:
-            self.patch(b, Ins("jump", len(self.code), span=self.code[b].span))
+            self.patch(b, Ins(Opcode.JUMP, len(self.code), span=self.code[b].span))
 
     # -- state form
     def states(self, decl: A.ScenarioDecl) -> tuple[list[Ins], dict[str, int]]:
         for s in decl.body:
             if isinstance(s, A.VarDecl):
-                self.emit(Ins("assign", s.name, s.init, span=s.span))
-        start = self.emit(Ins("jump", None))
+                self.emit(Ins(Opcode.ASSIGN, s.name, s.init, span=s.span))
+        start = self.emit(Ins(Opcode.JUMP, None))
         entry: dict[str, int] = {}
         pending: list[tuple[int, str]] = []
         for st in decl.states:
             entry[st.name] = len(self.code)
             for a in st.asserts:
-                self.emit(Ins("assert", a.test, a.message, span=a.span))
-            at = self.emit(Ins("sync", None))
+                self.emit(Ins(Opcode.ASSERT, a.test, a.message, span=a.span))
+            at = self.emit(Ins(Opcode.SYNC, None))
             clauses = []
             for on in st.ons:
                 cont = len(self.code)
                 for u in on.updates:
-                    self.emit(Ins("assign", u.name, u.value, span=u.span))
-                pending.append((self.emit(Ins("jump", None, span=on.span)), on.target))
+                    self.emit(Ins(Opcode.ASSIGN, u.name, u.value, span=u.span))
+                pending.append((self.emit(Ins(Opcode.JUMP, None, span=on.span)), on.target))
                 clauses.append(Clause(on.patterns, on.guard, on.binder, cont, on.span))
             reqs = tuple(r for p in st.points for r in p.requests)
             rguards = tuple(p.request_guard(i) for p in st.points for i in range(len(p.requests)))
@@ -313,7 +338,7 @@ class Flattener:
                 self.ctx.diags.append(error("duplicate-clause", f"state `{st.name}` names its candidate events "
                                             "with two `as` names", st.name_span,
                                             help=f"use one name in every guard of the state, e.g. `as {binders[0]}`"))
-            self.patch(at, Ins("sync", SyncSpec(
+            self.patch(at, Ins(Opcode.SYNC, SyncSpec(
                 reqs, any(p.replay for p in st.points), blocks, tuple(clauses), any(p.hot for p in st.points), prio,
                 st.modifies, st.span, next((p.request_span for p in st.points if p.request_span), None),
                 next((p.block_span for p in st.points if p.block_span), None), st.name,
@@ -321,10 +346,10 @@ class Flattener:
                 bguards if any(g is not None for g in bguards) else (),
                 binders[0] if binders else None), span=st.span))
         for at, target in pending:
-            self.patch(at, Ins("jump", entry[target], span=self.code[at].span))
+            self.patch(at, Ins(Opcode.JUMP, entry[target], span=self.code[at].span))
         first = decl.states[0].name
-        self.patch(start, Ins("jump", entry[first]))
-        self.emit(Ins("end"))
+        self.patch(start, Ins(Opcode.JUMP, entry[first]))
+        self.emit(Ins(Opcode.END))
         return self.code, entry
 
 
@@ -350,17 +375,17 @@ def reads(x: object) -> set[str]:
 
 def successors(code: list[Ins], i: int) -> list[int]:
     ins = code[i]
-    if ins.kind == "jump":
+    if ins.kind == Opcode.JUMP:
         return [ins.a] if isinstance(ins.a, int) else []
-    if ins.kind == "branch":
+    if ins.kind == Opcode.BRANCH:
         return [x for x in (ins.b, ins.c) if isinstance(x, int)]
-    if ins.kind == "repeat":
+    if ins.kind == Opcode.REPEAT:
         return [i + 1] + ([ins.c] if isinstance(ins.c, int) else [])
-    if ins.kind == "sync":
+    if ins.kind == Opcode.SYNC:
         spec = ins.a
         assert isinstance(spec, SyncSpec)
         return list(dict.fromkeys(c.cont for c in spec.clauses))
-    if ins.kind == "end":
+    if ins.kind == Opcode.END:
         return []
     return [i + 1]
 
@@ -376,13 +401,13 @@ def liveness(code: list[Ins]) -> list[set[str]]:
             out: set[str] = set()
             for s in successors(code, i):
                 out |= live[s]
-            if ins.kind == "assign":
+            if ins.kind == Opcode.ASSIGN:
                 new = (out - {str(ins.a)}) | reads(ins.b)
-            elif ins.kind in ("inc", "repeat"):
+            elif ins.kind in (Opcode.INC, Opcode.REPEAT):
                 new = out | {str(ins.a)}
-            elif ins.kind in ("branch", "assert"):
+            elif ins.kind in (Opcode.BRANCH, Opcode.ASSERT):
                 new = out | reads(ins.a)
-            elif ins.kind == "sync":
+            elif ins.kind == Opcode.SYNC:
                 spec = ins.a
                 assert isinstance(spec, SyncSpec)
                 binders = {c.binder for c in spec.clauses if c.binder}
@@ -424,10 +449,10 @@ def event_only(x: IExpr) -> bool:
     if isinstance(x, Lit):
         return True
     if isinstance(x, EvField):
-        return x.var == "e"
-    if isinstance(x, Local):
+        return x.var == EVENT
+    if isinstance(x, Local | EventRef):
         return False
-    if isinstance(x, IsMatch):
+    if isinstance(x, IsMatch | IsEvent):
         return True
     return all(event_only(a) for a in x.args)
 
@@ -461,36 +486,40 @@ def subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[
 
 def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[str, dict[str, Value]] | None
            ) -> IExpr:
+    if isinstance(x, EventRef):
+        if x.var in (binder, EVENT):
+            return EventRef(EVENT)
+        v = env.get(x.var, UNKNOWN)
+        if isinstance(v, _Sym):
+            return v.expr
+        return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
     if isinstance(x, Local):
-        if x.name in (binder, "@e"):
-            return Local("@e")
+        if x.name == binder:
+            return EventRef(EVENT)
         v = env.get(x.name, UNKNOWN)
         if isinstance(v, _Sym):
             return v.expr
         return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
     if isinstance(x, EvField):
-        if x.var in (binder, "e"):
+        if x.var in (binder, EVENT):
             if event is not None and x.field in event[1] and x.index is None:
                 return Lit(event[1][x.field])
-            return EvField(x.field, x.index, "e")
+            return EvField(x.field, x.index, EVENT)
         v = env.get(x.var, UNKNOWN)
         if isinstance(v, tuple) and x.index is None and x.field in dict(v[1]):
             return Lit(dict(v[1])[x.field])
         return x
+    if isinstance(x, IsEvent):
+        m = x.match
+        if x.var in (binder, EVENT):
+            if event is not None and decidable(m, event[1]):
+                return Lit(concrete_in(m, event[0], event[1]))
+            return IsMatch(m)  # decided on the payload: an edge guard
+        v = env.get(x.var, UNKNOWN)
+        if isinstance(v, tuple) and decidable(m, dict(v[1])):
+            return Lit(concrete_in(m, v[0], dict(v[1])))
+        return x  # needs the kept event's real fields: a run-time test
     if isinstance(x, Op):
-        if x.op.startswith("is@"):
-            var = x.op[3:]
-            inner = x.args[0]
-            assert isinstance(inner, IsMatch)
-            m = inner.match
-            if var in (binder, "e"):
-                if event is not None and decidable(m, event[1]):
-                    return Lit(concrete_in(m, event[0], event[1]))
-                return IsMatch(m)  # decided on the payload: an edge guard
-            v = env.get(var, UNKNOWN)
-            if isinstance(v, tuple) and decidable(m, dict(v[1])):
-                return Lit(concrete_in(m, v[0], dict(v[1])))
-            return x  # needs the kept event's real fields: a run-time test
         return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args), x.span)
     return x
 
@@ -505,26 +534,20 @@ def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
 
 # ---------------------------------------------------------------- partial operations (expression errors)
 
-def failure_message(what: str, op: str, span: Span | None) -> str:
-    """The text of an expression error, the same in the checker and both engines."""
-    return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
-
-
 def _conditions(x: Op) -> list[tuple[IExpr, str]]:
     """When the partial operation ``x`` fails, given its arguments evaluated (docs/language.md, "Partial
     operators"): conditions over its arguments and what the message says."""
     op, args = x.op, x.args
     if op in ("/", "%") and len(args) == 2:
-        return [(Op("==", (args[1], Lit(0))), "division by zero" if op == "/" else "modulo by zero")]
+        return [(Op("==", (args[1], Lit(0))), DIVISION_BY_ZERO if op == "/" else MODULO_BY_ZERO)]
     if op == "log" and len(args) == 1:
-        return [(Op("<=", (args[0], Lit(0))), "`log` of a number that is not positive")]
+        return [(Op("<=", (args[0], Lit(0))), LOG_NOT_POSITIVE)]
     if op == "exp" and len(args) == 1:
-        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {EXP_LIMIT_TEXT} (the result "
-                 "overflows)")]
+        return [(Op(">", (args[0], Lit(EXP_LIMIT))), EXP_OVERFLOWS)]
     if op == "**" and len(args) == 2:
         a, b = args
-        zero = "zero to a negative power"
-        neg = "a negative number to a power that is not an integer"
+        zero = ZERO_TO_NEGATIVE
+        neg = NEGATIVE_TO_FRACTION
         if isinstance(b, Lit) and isinstance(b.value, int | Fraction) and not isinstance(b.value, bool):
             c = Fraction(b.value)
             out: list[tuple[IExpr, str]] = []
@@ -549,7 +572,7 @@ def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
     # ``reach`` is a tuple of conjuncts, joined (and simplified) once per failure: a long `a and b and
     # ...` chain stays linear, not one simplification of the whole prefix per operand
     def walk(e: IExpr, reach: tuple[IExpr, ...]) -> None:
-        if not isinstance(e, Op) or e.op.startswith("is@"):
+        if not isinstance(e, Op):
             return
         a = e.args
         if e.op == "and" and len(a) >= 2:
@@ -591,20 +614,15 @@ def may_fail(x: IExpr | None) -> bool:
 
 
 def _reads_real_local(x: IExpr | None) -> bool:
-    if isinstance(x, Local):
-        return not x.name.startswith("@")
-    if isinstance(x, Op):
-        return any(_reads_real_local(a) for a in x.args)
-    return False
+    """Whether ``x`` reads a real local or a whole event kept at an earlier sync (values the checker
+    does not track)."""
+    return any(isinstance(y, Local) or (isinstance(y, EventRef) and y.var != EVENT) for y in walk(x))
 
 
 def _ir_locals(x: IExpr | None) -> set[str]:
-    """The locals a compiled expression reads."""
-    if isinstance(x, Local):
-        return {x.name}
-    if isinstance(x, Op):
-        return set().union(*(_ir_locals(a) for a in x.args)) if x.args else set()
-    return set()
+    """The locals and kept events a compiled expression reads."""
+    return {y.name if isinstance(y, Local) else y.var for y in walk(x)
+            if isinstance(y, Local) or (isinstance(y, EventRef) and y.var != EVENT)}
 
 
 def _unalias(env: dict[str, object], binder: str | None) -> dict[str, object]:
@@ -620,7 +638,7 @@ def _reads_kept(x: IExpr | None, binder: str | None) -> bool:
     symbolic `n = p.i`): the edge's events are not decided by their own class, so later clauses still
     get them (``may_skip``; only for a guard on a symbolic local, other kept-event guards as before)."""
     if isinstance(x, EvField):
-        return x.var not in ("e", binder)
+        return x.var not in (EVENT, binder)
     if isinstance(x, Op):
         return any(_reads_kept(a, binder) for a in x.args)
     return False
@@ -647,7 +665,7 @@ _Shape = tuple[tuple[Request, ...], tuple[Match, ...], int, tuple[ModifyRule, ..
 class Machine:
     """Finds the reachable (instruction, live finite locals) states of one scenario instance."""
 
-    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx, budget: Budget | None = None):
+    def __init__(self, decl: A.ScenarioDecl, name: str, kind: AutomatonKind, ctx: Ctx, budget: Budget | None = None):
         self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
         self.budget = budget
         self._exprs: dict[tuple[int, Type | None], IExpr] = {}
@@ -724,8 +742,8 @@ class Machine:
 
     def key(self, pc: int, env: dict[str, object], binder: str | None = None, case: Match | None = None) -> int:
         live = self.live[pc]
-        declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
-        aliases = self._aliases(pc, env, binder, case) if self.code[pc].kind == "sync" else {}
+        declared = self.declared if self.code[pc].kind == Opcode.SYNC else frozenset()   # a finished thread has none
+        aliases = self._aliases(pc, env, binder, case) if self.code[pc].kind == Opcode.SYNC else {}
         needs = {b for v in aliases.values() for b in _sym_binders(v.expr)}
         kept = tuple(sorted([(k, v) for k, v in env.items()
                              if (k in live or k in declared or k in needs) and _tracked(v) and self.finite(k)]
@@ -751,7 +769,7 @@ class Machine:
             if not isinstance(v, _Sym) or not (k in self.live[pc] or k in self.declared):
                 continue
             expr = v.expr
-            if _sym_binders(expr) & {"e"}:
+            if EVENT in _sym_binders(expr):
                 ev = ck.events.get(case.event or "") if case is not None else None
                 if binder is None or ev is None or not _symbolic(ev) or not isinstance(env.get(binder), tuple):
                     continue
@@ -845,7 +863,7 @@ class Machine:
         out = []
         for combo in itertools.product(*(domain(f.type) for f in free)):
             payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
-            out.append(subst(req.guard, {}, "e", (req.event, payload)))
+            out.append(subst(req.guard, {}, EVENT, (req.event, payload)))
         return out
 
     def _grow(self) -> None:
@@ -910,7 +928,7 @@ class Machine:
             msg: str = marker_e[0]
             at: Span | None = marker_e[1] or ins.span or self.decl.span
             where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
-            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind="expression-error")
+            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind=ErrorKind.EXPRESSION)
         if RANGE in env:
             marker = env[RANGE]
             assert isinstance(marker, tuple)
@@ -922,11 +940,11 @@ class Machine:
             where = f"{ins.span.line}:{ins.span.column}" if ins.span is not None and ins.span.line else f"@{pc}"
             return AState(f"range@{where} [{shown}={show(value) if value is not None else '?'}]",
                           error=f"`{shown}` gets {got} outside its domain `{ltype}`", span=ins.span or self.decl.span,
-                          error_kind="range")
+                          error_kind=ErrorKind.RANGE)
         label = self.label(pc, env)
-        if ins.kind == "end":
+        if ins.kind == Opcode.END:
             return AState(label, span=self.decl.span)
-        if ins.kind == "assert":
+        if ins.kind == Opcode.ASSERT:
             return AState(label, error=str(ins.b or "assertion failed"), span=ins.span)
         spec = ins.a
         assert isinstance(spec, SyncSpec)
@@ -1026,8 +1044,8 @@ class Machine:
 
     def label(self, pc: int, env: dict[str, object]) -> str:
         ins = self.code[pc]
-        spec = ins.a if ins.kind == "sync" else None
-        if ins.kind == "end":
+        spec = ins.a if ins.kind == Opcode.SYNC else None
+        if ins.kind == Opcode.END:
             where = "end"
         elif isinstance(spec, SyncSpec) and spec.name:
             where = spec.name
@@ -1035,10 +1053,10 @@ class Machine:
             where = f"{ins.span.line}:{ins.span.column}"
         else:
             where = f"@{pc}"
-        if ins.kind == "assert":
+        if ins.kind == Opcode.ASSERT:
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync"))
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == Opcode.SYNC))
                  and (_tracked(v) or isinstance(v, _Sym)) and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
@@ -1096,7 +1114,7 @@ class Machine:
         out = []
         for combo in itertools.product(*(domain(f.type) for f in free)):
             payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
-            test = subst(req.guard, {}, "e", (req.event, payload))
+            test = subst(req.guard, {}, EVENT, (req.event, payload))
             if not isinstance(test, Lit):
                 return [req]            # reads a real local: the guard stays
             if test.value:
@@ -1149,7 +1167,7 @@ class Machine:
                 for combo in itertools.product(*(d for _, d in doms)):
                     part = dict(m.fixed)
                     part.update({f: v for (f, _), v in zip(doms, combo, strict=True)})
-                    g = subst(m.guard, {}, "e", (n, part)) if m.guard is not None else None
+                    g = subst(m.guard, {}, EVENT, (n, part)) if m.guard is not None else None
                     if isinstance(g, Lit) and not g.value:
                         continue
                     out.append(Match(n, tuple(part.items()), (), None if isinstance(g, Lit) else g))
@@ -1158,7 +1176,7 @@ class Machine:
                 payload = {f: v for (f, _), v in zip(doms, combo, strict=True)}
                 if m.event is None and any(concrete_in(x, n, payload) for x in m.excepts):
                     continue
-                g = subst(m.guard, {}, "e", (n, payload)) if m.guard is not None else None
+                g = subst(m.guard, {}, EVENT, (n, payload)) if m.guard is not None else None
                 if isinstance(g, Lit) and not g.value:
                     continue
                 out.append(Match(n, tuple(payload.items()), (), None if isinstance(g, Lit) else g))
@@ -1176,7 +1194,7 @@ class Machine:
             seen.add(i)
             ins = self.code[i]
             yield i, ins
-            if ins.kind == "sync" or (ins.kind == "assign" and str(ins.a) == rebinds):
+            if ins.kind == Opcode.SYNC or (ins.kind == Opcode.ASSIGN and str(ins.a) == rebinds):
                 continue
             stack.extend(successors(self.code, i))
 
@@ -1187,7 +1205,7 @@ class Machine:
         key = (cl.cont, cl.binder, -1)
         got = self._flow.get(key)
         if got is None:
-            got = self._flow[key] = any(ins.kind == "sync" and cl.binder in self.live[i]
+            got = self._flow[key] = any(ins.kind == Opcode.SYNC and cl.binder in self.live[i]
                                         for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
         return got
 
@@ -1198,8 +1216,8 @@ class Machine:
         got = self._flow.get(key)
         if got is None:
             got = self._flow[key] = any(
-                (ins.kind in ("branch", "assert") and name in reads(ins.a))
-                or (ins.kind == "assign" and name in reads(ins.b)) for _, ins in self._until_sync(pc))
+                (ins.kind in (Opcode.BRANCH, Opcode.ASSERT) and name in reads(ins.a))
+                or (ins.kind == Opcode.ASSIGN and name in reads(ins.b)) for _, ins in self._until_sync(pc))
         return got
 
     # -- running the code between sync points
@@ -1224,8 +1242,8 @@ class Machine:
                                           "a synchronization point", self.code[pc].span or self.decl.span,
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
-            if ins.kind in ("sync", "end"):
-                if ins.kind == "sync":
+            if ins.kind in (Opcode.SYNC, Opcode.END):
+                if ins.kind == Opcode.SYNC:
                     for x in self._sync_failures(pc, env, binder, event):
                         got = self._fail_paths(pc, x, guard, steps, out)
                         if got is None:
@@ -1233,19 +1251,19 @@ class Machine:
                         guard, steps = got
                 out.append((guard, steps, self.key(pc, env, binder, case)))
                 return
-            if ins.kind == "jump":
+            if ins.kind == Opcode.JUMP:
                 pc = int(ins.a)  # type: ignore[call-overload]
                 continue
-            if ins.kind == "inc":
+            if ins.kind == Opcode.INC:
                 cur = env.get(str(ins.a))
                 env[str(ins.a)] = cur + 1 if isinstance(cur, int) and not isinstance(cur, bool) else UNKNOWN
                 pc += 1
                 continue
-            if ins.kind == "repeat":
+            if ins.kind == Opcode.REPEAT:
                 cur = env.get(str(ins.a))
                 pc = pc + 1 if isinstance(cur, int) and cur < int(ins.b) else int(ins.c)  # type: ignore[call-overload]
                 continue
-            if ins.kind == "assign":
+            if ins.kind == Opcode.ASSIGN:
                 name = str(ins.a)
                 val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
                 got = self._fail_paths(pc, val, guard, steps, out)
@@ -1307,18 +1325,18 @@ class Machine:
                     return
                 pc += 1
                 continue
-            if ins.kind in ("branch", "assert"):
+            if ins.kind in (Opcode.BRANCH, Opcode.ASSERT):
                 test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
                 got = self._fail_paths(pc, test, guard, steps, out)
                 if got is None:
                     return
                 guard, steps = got
-                yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
+                yes, no = (int(ins.b), int(ins.c)) if ins.kind == Opcode.BRANCH else (pc + 1, -1)  # type: ignore[call-overload]
                 if isinstance(test, Lit):
                     if test.value:
                         pc = yes
                         continue
-                    if ins.kind == "assert":
+                    if ins.kind == Opcode.ASSERT:
                         out.append((guard, steps, self.key(pc, env, binder, case)))
                         return
                     pc = no
@@ -1357,14 +1375,14 @@ def _modify_binders(m: A.Modify) -> list[str]:
 
 
 def _subst_replacement(r: Replacement, env: Mapping[str, object], machine: Machine) -> Replacement:
-    if r.kind == "pick":
-        return Replacement("pick", None, tuple(machine.subst_match(m, env) for m in r.pick),
+    if r.kind == ReplacementKind.PICK:
+        return Replacement(ReplacementKind.PICK, None, tuple(machine.subst_match(m, env) for m in r.pick),
                            _subst_replacement(r.orelse, env, machine) if r.orelse else None)
-    if r.kind == "event" and r.request is not None:
+    if r.kind == ReplacementKind.EVENT and r.request is not None:
         comp = tuple((k, subst(e, env, None, None)) for k, e in r.request.computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
         rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
-        return Replacement("event", Request(r.request.event, r.request.fixed + lits, rest, r.request.replay))
+        return Replacement(ReplacementKind.EVENT, Request(r.request.event, r.request.fixed + lits, rest, r.request.replay))
     return r
 
 

@@ -9,10 +9,47 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import NamedTuple
 
 from . import ast as A
 from .diagnostics import Diagnostic, Span
 from .types import EnumT, Type, Value, is_finite
+
+
+class Direction(StrEnum):
+    """Who produces an event: the program itself, the environment (inputs) or the controller (outputs)."""
+
+    INTERNAL = "internal"
+    INPUT = "input"
+    OUTPUT = "output"
+
+
+class Select(StrEnum):
+    """How a DNN's output is chosen among the enabled ones."""
+
+    SAMPLE = "sample"                # draw by the scores (inverse CDF over the enabled ones)
+    ARGMAX = "argmax"                # the highest enabled score; no draw
+
+
+class Strategy(StrEnum):
+    """How one sync chooses among the enabled events that no DNN decides."""
+
+    UNIFORM = "uniform"
+    PRIORITY = "priority"            # only the highest `priority` tier, then uniform
+
+
+class Classifier(NamedTuple):
+    """A DNN output that is a classifier: one enum field (the class) and the real field that carries
+    its score (:data:`SCORE_FIELD`); the model gives one score per enum member."""
+
+    label: str
+    score: str
+
+
+#: the real field of a classifier output event that carries the chosen class's score
+SCORE_FIELD = "score"
+
 
 
 @dataclass(frozen=True)
@@ -25,7 +62,7 @@ class FieldInfo:
 @dataclass(frozen=True)
 class EventInfo:
     name: str
-    direction: str                  # internal | input | output
+    direction: Direction
     fields: tuple[FieldInfo, ...]
     span: Span
 
@@ -44,9 +81,9 @@ class DnnInfo:
     input: str
     outputs: tuple[str, ...]
     model: str | None
-    select: str
+    select: Select
     options: Mapping[str, tuple[Value, ...]]
-    classifier: tuple[str, str] | None   # (enum field, score field) when the output is a classifier
+    classifier: Classifier | None        # when the output is a classifier
 
 
 @dataclass(frozen=True)
@@ -59,7 +96,7 @@ class Checked:
     scenarios: tuple[A.ScenarioDecl, ...]
     rules: tuple[A.RuleDecl, ...]
     dnns: tuple[DnnInfo, ...]
-    strategy: str
+    strategy: Strategy
     environment: str | None
     warnings: tuple[Diagnostic, ...] = ()
     overrides: Mapping[str, Value] = field(default_factory=dict)
@@ -71,11 +108,11 @@ class Checked:
 
     @property
     def inputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "input")
+        return tuple(n for n, e in self.events.items() if e.direction == Direction.INPUT)
 
     @property
     def outputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "output")
+        return tuple(n for n, e in self.events.items() if e.direction == Direction.OUTPUT)
 
 
 

@@ -9,19 +9,47 @@ evaluates user text); the lowering folds IR operators with the same :func:`apply
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import operator
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
 from fractions import Fraction
+from functools import reduce
+from typing import TYPE_CHECKING, Any
 
 from . import ast as A
 from .diagnostics import Span
 from .errors import BpcError
+from .lazy import lazy_module
 from .types import EnumT, EnumVal, Value
 from .types import show as _show_value
 
-#: builtin functions -> (least, most) number of arguments (None: any number)
-BUILTINS = {"min": (1, None), "max": (1, None), "abs": (1, 1), "exp": (1, 1), "log": (1, 1),
-            "clip": (3, 3), "len": (1, 1)}
+if TYPE_CHECKING:
+    import numpy as np
+    import z3
+else:
+    np = lazy_module("numpy")          # the batched engine's semantics: loaded where something is vectorized
+    z3 = lazy_module("z3")             # the abstraction's
 
+#: an operator's exact semantics: (argument values, where it stands) -> value
+Exact = Callable[[Sequence[Value], Span], Value]
+
+#: the messages of the partial operations' failures, the same in the checker and both engines
+DIVISION_BY_ZERO = "division by zero"
+MODULO_BY_ZERO = "modulo by zero"
+ZERO_TO_NEGATIVE = "zero to a negative power"
+NEGATIVE_TO_FRACTION = "a negative number to a power that is not an integer"
+LOG_NOT_POSITIVE = "`log` of a number that is not positive"
+#: `exp` of a number above this overflows (a double ends near 709.78)
+EXP_LIMIT = Fraction(70978, 100)
+EXP_LIMIT_TEXT = "709.78"
+EXP_OVERFLOWS = f"`exp` of a number above {EXP_LIMIT_TEXT} (the result overflows)"
+_EXP_LIMIT_FLOAT = float(EXP_LIMIT)
+
+
+def failure_message(what: str, op: str, span: Span | None) -> str:
+    """The text of an expression error, the same in the checker and both engines."""
+    return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
 
 class FoldError(BpcError):
     """An expression is not constant, or its value is undefined (division by zero...).
@@ -59,55 +87,7 @@ def normalize(v: Fraction) -> int | Fraction:
     return int(v) if v.denominator == 1 else v
 
 
-def apply_binop(op: str, a: Value, b: Value, span: Span) -> Value:
-    """Exact semantics of a binary operator on concrete values (shared by checker, lowering, runtime)."""
-    if op == "and":
-        return bool(a) and bool(b)
-    if op == "or":
-        return bool(a) or bool(b)
-    if op == "==":
-        return _eq(a, b)
-    if op == "!=":
-        return not _eq(a, b)
-    x, y = num(a), num(b)
-    if op == "+":
-        return normalize(_bounded(x + y, span))
-    if op == "-":
-        return normalize(_bounded(x - y, span))
-    if op == "*":
-        return normalize(_bounded(x * y, span))
-    if op == "/":
-        if y == 0:
-            raise FoldError("division by zero", span, "arith")
-        return normalize(_bounded(x / y, span))
-    if op == "%":
-        if y == 0:
-            raise FoldError("modulo by zero", span, "arith")
-        return normalize(x - y * math.floor(x / y))
-    if op == "**":
-        if y.denominator == 1:
-            if x == 0 and y < 0:
-                raise FoldError("zero to a negative power", span, "arith")
-            if x not in (0, 1, -1) and abs(y) * max(x.numerator.bit_length(), x.denominator.bit_length()) > MAX_BITS:
-                raise FoldError("the number is too large", span, "arith")
-            return normalize(x ** int(y))
-        try:
-            r = float(x) ** float(y)
-            if isinstance(r, complex):
-                raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, "arith")
-            return normalize(_bounded(Fraction(r), span))
-        except (OverflowError, ValueError):
-            raise FoldError("the number is too large", span, "arith") from None
-    if op == "<":
-        return x < y
-    if op == "<=":
-        return x <= y
-    if op == ">":
-        return x > y
-    if op == ">=":
-        return x >= y
-    raise FoldError(f"unknown operator {op}", span)
-
+# ---------------------------------------------------------------- exact semantics, one function per operator
 
 def _eq(a: Value, b: Value) -> bool:
     if isinstance(a, EnumVal) or isinstance(b, EnumVal) or isinstance(a, str) or isinstance(b, str):
@@ -117,29 +97,379 @@ def _eq(a: Value, b: Value) -> bool:
     return Fraction(a) == Fraction(b)
 
 
+def _arith(fn: Callable[[Fraction, Fraction], Fraction]) -> Exact:
+    def exact(args: Sequence[Value], span: Span) -> Value:
+        return normalize(_bounded(fn(num(args[0]), num(args[1])), span))
+    return exact
+
+
+def _compare(fn: Callable[[Fraction, Fraction], bool]) -> Exact:
+    def exact(args: Sequence[Value], span: Span) -> Value:
+        return fn(num(args[0]), num(args[1]))
+    return exact
+
+
+def _div(args: Sequence[Value], span: Span) -> Value:
+    x, y = num(args[0]), num(args[1])
+    if y == 0:
+        raise FoldError(DIVISION_BY_ZERO, span, "arith")
+    return normalize(_bounded(x / y, span))
+
+
+def _mod(args: Sequence[Value], span: Span) -> Value:
+    x, y = num(args[0]), num(args[1])
+    if y == 0:
+        raise FoldError(MODULO_BY_ZERO, span, "arith")
+    return normalize(x - y * math.floor(x / y))
+
+
+def _pow(args: Sequence[Value], span: Span) -> Value:
+    x, y = num(args[0]), num(args[1])
+    if y.denominator == 1:
+        if x == 0 and y < 0:
+            raise FoldError(ZERO_TO_NEGATIVE, span, "arith")
+        if x not in (0, 1, -1) and abs(y) * max(x.numerator.bit_length(), x.denominator.bit_length()) > MAX_BITS:
+            raise FoldError("the number is too large", span, "arith")
+        return normalize(x ** int(y))
+    try:
+        r = float(x) ** float(y)
+        if isinstance(r, complex):
+            raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, "arith")
+        return normalize(_bounded(Fraction(r), span))
+    except (OverflowError, ValueError):
+        raise FoldError("the number is too large", span, "arith") from None
+
+
+def _exp(args: Sequence[Value], span: Span) -> Value:
+    try:
+        return _bounded(Fraction(math.exp(float(num(args[0])))), span)
+    except OverflowError:
+        raise FoldError("`exp` of this number is too large", span, "arith") from None
+
+
+def _log(args: Sequence[Value], span: Span) -> Value:
+    if num(args[0]) <= 0:
+        raise FoldError(LOG_NOT_POSITIVE, span, "arith")
+    return Fraction(math.log(float(num(args[0]))))
+
+
+def _clip(args: Sequence[Value], span: Span) -> Value:
+    x, lo, hi = (num(a) for a in args)
+    return normalize(min(max(x, lo), hi))
+
+
+def _not_folded(args: Sequence[Value], span: Span) -> Value:
+    raise FoldError("`len` cannot be folded", span, "not-constant")
+
+
+# ---------------------------------------------------------------- IEEE semantics (the engines, on doubles)
+
+def div(a: Any, b: Any) -> float:
+    if b == 0:
+        if a == 0 or a != a:
+            return math.nan
+        return math.copysign(math.inf, a) * math.copysign(1.0, b)
+    return float(a / b)
+
+
+def mod(a: Any, b: Any) -> Any:
+    if b == 0:
+        return math.nan
+    return a % b
+
+
+def power(a: Any, b: Any) -> Any:
+    try:
+        r = a ** b
+    except ZeroDivisionError:
+        return math.inf
+    except OverflowError:
+        return math.inf
+    if isinstance(r, complex):
+        return math.nan
+    return r
+
+
+def exp(x: Any) -> float:
+    try:
+        return math.exp(x)
+    except OverflowError:
+        return math.inf
+
+
+def log(x: Any) -> float:
+    if x != x:
+        return math.nan
+    if x > 0:
+        return math.log(x)
+    return -math.inf if x == 0 else math.nan
+
+
+def smin(*xs: Any) -> Any:
+    """NaN-propagating min, folded left (numpy's ``minimum.reduce``)."""
+    r = xs[0]
+    if r != r:
+        return r
+    for x in xs[1:]:
+        if x != x:
+            return x
+        if x < r:
+            r = x
+    return r
+
+
+def smax(*xs: Any) -> Any:
+    """NaN-propagating max, folded left (numpy's ``maximum.reduce``)."""
+    r = xs[0]
+    if r != r:
+        return r
+    for x in xs[1:]:
+        if x != x:
+            return x
+        if x > r:
+            r = x
+    return r
+
+
+def sclip(x: Any, lo: Any, hi: Any) -> Any:
+    return smin(smax(x, lo), hi)
+
+
+# -- where a partial operation fails, on the engines' doubles (None: it does not); the lowering states
+#    the same conditions over IR terms (bpc.compiler.machine.failures)
+
+def _fails_div(a: Any, b: Any) -> str | None:
+    return DIVISION_BY_ZERO if b == 0 else None
+
+
+def _fails_mod(a: Any, b: Any) -> str | None:
+    return MODULO_BY_ZERO if b == 0 else None
+
+
+def _fails_pow(a: Any, b: Any) -> str | None:
+    if a == 0 and b < 0:
+        return ZERO_TO_NEGATIVE
+    if a < 0 and b % 1 != 0:
+        return NEGATIVE_TO_FRACTION
+    return None
+
+
+def _fails_exp(x: Any) -> str | None:
+    return EXP_OVERFLOWS if x > _EXP_LIMIT_FLOAT else None
+
+
+def _fails_log(x: Any) -> str | None:
+    return LOG_NOT_POSITIVE if x <= 0 else None
+
+
+# ---------------------------------------------------------------- numpy semantics (the batched engine)
+
+def vdiv(a: Any, b: Any) -> Any:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.true_divide(a, b)
+
+
+def vmod(a: Any, b: Any) -> Any:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bz = np.equal(b, 0)
+        r = np.mod(a, np.where(bz, 1, b))
+        return np.where(bz, np.nan, r) if np.any(bz) else r
+
+
+def vmin(*xs: Any) -> Any:
+    return reduce(np.minimum, xs)
+
+
+def vmax(*xs: Any) -> Any:
+    return reduce(np.maximum, xs)
+
+
+def vclip(x: Any, lo: Any, hi: Any) -> Any:
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _vfloat(x: Any) -> Any:
+    """frompyfunc gives object arrays; bring them back to float64."""
+    if isinstance(x, np.ndarray):
+        return x.astype(np.float64)
+    return float(x)
+
+
+def _by_scalar(fn: Callable[..., Any], nargs: int) -> Callable[[], Callable[..., Any]]:
+    """numpy semantics computed through the scalar function itself (``exp``, ``log``, ``**``), so both
+    engines give bit-identical values."""
+    def make() -> Callable[..., Any]:
+        ufunc = np.frompyfunc(fn, nargs, 1)
+        return lambda *xs: _vfloat(ufunc(*xs))
+    return make
+
+
+def _np(name: str) -> Callable[[], Callable[..., Any]]:
+    return lambda: getattr(np, name)
+
+
+def _const(fn: Callable[..., Any]) -> Callable[[], Callable[..., Any]]:
+    return lambda: fn
+
+
+# ---------------------------------------------------------------- z3 semantics (the checker's abstraction)
+
+def _z3_and(*xs: Any) -> Any:
+    return z3.And(*xs)
+
+
+def _z3_or(*xs: Any) -> Any:
+    return z3.Or(*xs)
+
+
+def _z3_not(x: Any) -> Any:
+    return z3.Not(x)
+
+
+def _z3_if(c: Any, t: Any, o: Any) -> Any:
+    return z3.If(c, t, o)
+
+
+def _z3_min(*xs: Any) -> Any:
+    out = xs[0]
+    for x in xs[1:]:
+        out = z3.If(x < out, x, out)
+    return out
+
+
+def _z3_max(*xs: Any) -> Any:
+    out = xs[0]
+    for x in xs[1:]:
+        out = z3.If(x > out, x, out)
+    return out
+
+
+def _z3_abs(x: Any) -> Any:
+    return z3.If(x >= 0, x, -x)
+
+
+def _z3_clip(x: Any, lo: Any, hi: Any) -> Any:
+    return z3.If(x < lo, lo, z3.If(x > hi, hi, x))
+
+
+# ---------------------------------------------------------------- the table
+
+class Role(StrEnum):
+    """How evaluators treat an operator's arguments."""
+
+    ARITH = "arith"          # numbers -> a number
+    COMPARE = "compare"      # two values -> a bool
+    LOGIC = "logic"          # `and`, `or`, `not`: truthiness (`and`/`or` evaluate lazily)
+    CHOICE = "choice"        # `if c then a else b`: only one branch is evaluated (scalar evaluators)
+    CALL = "call"            # a builtin function
+
+
+@dataclass(frozen=True)
+class Operator:
+    """One operator of the expression language and its meaning in every evaluator that has one.
+
+    ``exact`` is the reference: exact rationals, raising :class:`FoldError` where the value is
+    undefined (the checker's folding, the lowering, the replay).  ``ieee`` is the engines' value on
+    doubles (positional arguments) and ``fails`` where that value is not used (the episode ends as
+    ``expression-error``); ``vector`` makes the numpy function of the batched engine (a factory, so
+    numpy loads only where something is vectorized); ``z3`` builds the solver's term where it maps
+    directly (the abstraction handles division, powers, `%`, `exp` and `log` itself).
+    """
+
+    symbol: str
+    role: Role
+    arity: tuple[int, int | None]                  # least, most arguments (None: any number)
+    exact: Exact
+    ieee: Callable[..., Any] | None = None
+    fails: Callable[..., str | None] | None = None
+    vector: Callable[[], Callable[..., Any]] | None = None
+    z3: Callable[..., Any] | None = None
+
+    @property
+    def partial(self) -> bool:
+        """Whether the operation can fail on some arguments (division by zero...)."""
+        return self.fails is not None
+
+
+def _and(args: Sequence[Value], span: Span) -> Value:
+    return bool(args[0]) and bool(args[1])
+
+
+def _or(args: Sequence[Value], span: Span) -> Value:
+    return bool(args[0]) or bool(args[1])
+
+
+def _if(args: Sequence[Value], span: Span) -> Value:
+    return args[1] if args[0] else args[2]
+
+
+_UNARY, _BINARY, _TERNARY, _VARIADIC = (1, 1), (2, 2), (3, 3), (1, None)
+
+#: every operator an IR :class:`~bpc.compiler.ir.Op` may carry, by its symbol
+OPERATORS: dict[str, Operator] = {o.symbol: o for o in (
+    Operator("+", Role.ARITH, _BINARY, _arith(operator.add), operator.add, None, _np("add"), operator.add),
+    Operator("-", Role.ARITH, _BINARY, _arith(operator.sub), operator.sub, None, _np("subtract"), operator.sub),
+    Operator("*", Role.ARITH, _BINARY, _arith(operator.mul), operator.mul, None, _np("multiply"), operator.mul),
+    Operator("/", Role.ARITH, _BINARY, _div, div, _fails_div, _const(vdiv)),
+    Operator("%", Role.ARITH, _BINARY, _mod, mod, _fails_mod, _const(vmod)),
+    Operator("**", Role.ARITH, _BINARY, _pow, power, _fails_pow, _by_scalar(power, 2)),
+    Operator("neg", Role.ARITH, _UNARY, lambda a, s: normalize(-num(a[0])), operator.neg, None, _np("negative"),
+             operator.neg),
+    Operator("<", Role.COMPARE, _BINARY, _compare(operator.lt), operator.lt, None, _np("less"), operator.lt),
+    Operator("<=", Role.COMPARE, _BINARY, _compare(operator.le), operator.le, None, _np("less_equal"), operator.le),
+    Operator(">", Role.COMPARE, _BINARY, _compare(operator.gt), operator.gt, None, _np("greater"), operator.gt),
+    Operator(">=", Role.COMPARE, _BINARY, _compare(operator.ge), operator.ge, None, _np("greater_equal"),
+             operator.ge),
+    Operator("==", Role.COMPARE, _BINARY, lambda a, s: _eq(a[0], a[1]), operator.eq, None, _np("equal"),
+             operator.eq),
+    Operator("!=", Role.COMPARE, _BINARY, lambda a, s: not _eq(a[0], a[1]), operator.ne, None, _np("not_equal"),
+             operator.ne),
+    Operator("and", Role.LOGIC, _BINARY, _and, None, None, _np("logical_and"), _z3_and),
+    Operator("or", Role.LOGIC, _BINARY, _or, None, None, _np("logical_or"), _z3_or),
+    Operator("not", Role.LOGIC, _UNARY, lambda a, s: not a[0], operator.not_, None, _np("logical_not"), _z3_not),
+    Operator("if", Role.CHOICE, _TERNARY, _if, None, None, _np("where"), _z3_if),
+    Operator("min", Role.CALL, _VARIADIC, lambda a, s: min(a, key=num), smin, None, _const(vmin), _z3_min),
+    Operator("max", Role.CALL, _VARIADIC, lambda a, s: max(a, key=num), smax, None, _const(vmax), _z3_max),
+    Operator("abs", Role.CALL, _UNARY, lambda a, s: normalize(abs(num(a[0]))), abs, None, _np("abs"), _z3_abs),
+    Operator("clip", Role.CALL, _TERNARY, _clip, sclip, None, _const(vclip), _z3_clip),
+    Operator("exp", Role.CALL, _UNARY, _exp, exp, _fails_exp, _by_scalar(exp, 1)),
+    Operator("log", Role.CALL, _UNARY, _log, log, _fails_log, _by_scalar(log, 1)),
+    Operator("len", Role.CALL, _UNARY, _not_folded, len, None, _const(lambda v: np.shape(v)[-1])),
+)}
+
+#: builtin functions -> (least, most) number of arguments (None: any number)
+BUILTINS = {o.symbol: o.arity for o in OPERATORS.values() if o.role == Role.CALL}
+
+
+def apply_binop(op: str, a: Value, b: Value, span: Span) -> Value:
+    """Exact semantics of a binary operator on concrete values (shared by checker, lowering, runtime)."""
+    o = OPERATORS.get(op)
+    if o is None or o.arity != _BINARY:
+        num(a), num(b)
+        raise FoldError(f"unknown operator {op}", span)
+    return o.exact((a, b), span)
+
+
 def apply_call(func: str, args: list[Value], span: Span) -> Value:
+    """Exact value of a builtin function (``len`` cannot be folded: it needs the event)."""
     least, most = BUILTINS.get(func, (0, None))
     if len(args) < least or (most is not None and len(args) > most):
         raise FoldError(f"`{func}` takes {least if least == most else f'at least {least}'} argument(s)", span, "type")
-    if func == "min":
-        return min(args, key=num)
-    if func == "max":
-        return max(args, key=num)
-    if func == "abs":
-        return normalize(abs(num(args[0])))
-    if func == "clip":
-        x, lo, hi = (num(a) for a in args)
-        return normalize(min(max(x, lo), hi))
-    if func == "exp":
-        try:
-            return _bounded(Fraction(math.exp(float(num(args[0])))), span)
-        except OverflowError:
-            raise FoldError("`exp` of this number is too large", span, "arith") from None
-    if func == "log":
-        if num(args[0]) <= 0:
-            raise FoldError("`log` of a number that is not positive", span, "arith")
-        return Fraction(math.log(float(num(args[0]))))
-    raise FoldError(f"`{func}` cannot be folded", span, "type" if func not in BUILTINS else "not-constant")
+    if func not in BUILTINS:
+        raise FoldError(f"`{func}` cannot be folded", span, "type")
+    return OPERATORS[func].exact(args, span)
+
+
+def apply(op: str, args: Sequence[Value], span: Span) -> Value:
+    """Exact value of any operator of the table on concrete arguments."""
+    if op in BUILTINS:
+        return apply_call(op, list(args), span)
+    if len(args) == 2:
+        return apply_binop(op, args[0], args[1], span)
+    o = OPERATORS.get(op)
+    if o is None:
+        raise FoldError(f"unknown operator {op}", span)
+    return o.exact(args, span)
 
 
 def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Value:

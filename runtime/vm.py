@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from bpc.compiler.errors import BpcError
-from bpc.compiler.ir import EvField, IExpr, Lit, Local, Op
+from bpc.compiler.ir import EVENT, EvField, IExpr, Lit, Local, Op
 
 from .kernels import njit
 
@@ -186,7 +186,7 @@ def compile_guard(e: IExpr, codes: Any) -> VmGuard | None:
             consts.append(float(v))
             push(CONST, len(consts) - 1, 1)
         elif isinstance(x, EvField):
-            if x.var != "e":
+            if x.var != EVENT:
                 raise _Unfit
             k = array("e", x.field, x.index is not None)
             push(LOAD, k * 1024 + (x.index or 0), 1)

@@ -21,11 +21,17 @@ from ..compiler.budget import Budget, Exhausted, memory_error
 from ..compiler.diagnostics import Span
 from ..compiler.errors import BpcError
 from ..compiler.ir import (
+    EVENT,
+    SOURCE,
     AState,
     Automaton,
+    AutomatonKind,
     Branch,
+    ErrorKind,
+    EventRef,
     EvField,
     IExpr,
+    IsEvent,
     IsMatch,
     Lit,
     Local,
@@ -33,13 +39,17 @@ from ..compiler.ir import (
     Op,
     Program,
     Replacement,
+    ReplacementKind,
     Request,
     Require,
+    Select,
+    Strategy,
     evaluate,
+    walk,
 )
 from ..compiler.lazy import lazy_module, when_loaded
 from ..compiler.program import EventInfo
-from ..compiler.semantics import apply_binop
+from ..compiler.semantics import OPERATORS, Role, apply_binop
 from ..compiler.types import (
     BoolT,
     EnumVal,
@@ -61,7 +71,7 @@ if TYPE_CHECKING:
 else:
     z3 = lazy_module("z3")          # imported by the first program with payloads to abstract
 
-COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+COMPARE = tuple(k for k, o in OPERATORS.items() if o.role == Role.COMPARE)   # "<", "<=", ..., "!="
 
 # Abstract events per event type when the budget sets no bound (``--max-classes``).  Why 4096: the
 # explorer's tables hold one column per abstract event, and z3 finds cubes at roughly 1 ms each, so
@@ -145,19 +155,12 @@ def _real_leaves(e: IExpr, info: EventInfo) -> bool:
 
 
 def _has_local(e: IExpr) -> bool:
-    if isinstance(e, Local):
-        return True
-    if isinstance(e, Op):
-        return any(_has_local(a) for a in e.args)
-    return False
+    """Whether an expression reads a local or a whole event (neither is a field of the class)."""
+    return any(isinstance(x, Local | EventRef) for x in walk(e))
 
 
 def _has_match(e: IExpr) -> bool:
-    if isinstance(e, IsMatch):
-        return True
-    if isinstance(e, Op):
-        return any(_has_match(a) for a in e.args)
-    return False
+    return any(isinstance(x, IsMatch | IsEvent) for x in walk(e))
 
 
 def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | None = None,
@@ -368,8 +371,6 @@ def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef], ctx: _Z3Ctx |
         op = e.op
         if op == "/":
             return _real(a[0]) / _real(a[1])
-        if op in ("+", "-", "*"):
-            return {"+": lambda: a[0] + a[1], "-": lambda: a[0] - a[1], "*": lambda: a[0] * a[1]}[op]()
         if op == "**":
             y = e.args[1]
             if isinstance(y, Lit) and isinstance(y.value, int) and not isinstance(y.value, bool) \
@@ -388,31 +389,11 @@ def to_z3_with(e: IExpr, resolve: Callable[[EvField], z3.ExprRef], ctx: _Z3Ctx |
             if ctx is None:
                 raise _NoZ3(str(e))
             return ctx.apply(op, e.args, a)
-        if op == "neg":
-            return -a[0]
-        if op in COMPARE:
-            x, y2 = a[0], a[1]
-            if z3.is_arith(x) and z3.is_arith(y2) and z3.is_int(x) != z3.is_int(y2):
-                x, y2 = _real(x), _real(y2)
-            return {"<": lambda: x < y2, "<=": lambda: x <= y2, ">": lambda: x > y2,
-                    ">=": lambda: x >= y2, "==": lambda: x == y2, "!=": lambda: x != y2}[op]()
-        if op == "and":
-            return z3.And(*a)
-        if op == "or":
-            return z3.Or(*a)
-        if op == "not":
-            return z3.Not(a[0])
-        if op == "if":
-            return z3.If(a[0], a[1], a[2])
-        if op in ("min", "max"):
-            out = a[0]
-            for x in a[1:]:
-                out = z3.If(x < out, x, out) if op == "min" else z3.If(x > out, x, out)
-            return out
-        if op == "abs":
-            return z3.If(a[0] >= 0, a[0], -a[0])
-        if op == "clip":
-            return z3.If(a[0] < a[1], a[1], z3.If(a[0] > a[2], a[2], a[0]))
+        if op in COMPARE and z3.is_arith(a[0]) and z3.is_arith(a[1]) and z3.is_int(a[0]) != z3.is_int(a[1]):
+            a = [_real(a[0]), _real(a[1])]
+        o = OPERATORS.get(op)
+        if o is not None and o.z3 is not None:      # the table's z3 column: +, -, *, neg, comparisons, logic...
+            return o.z3(*a)
     raise _NoZ3(str(e))
 
 
@@ -509,11 +490,9 @@ def _expand(m: Match) -> Iterable[Match]:
 
 
 def _guard_matches(e: IExpr) -> Iterable[Match]:
-    if isinstance(e, IsMatch):
-        yield from _expand(e.match)
-    elif isinstance(e, Op):
-        for a in e.args:
-            yield from _guard_matches(a)
+    for x in walk(e):
+        if isinstance(x, IsMatch | IsEvent):
+            yield from _expand(x.match)
 
 
 def _all_requests(p: Program) -> Iterable[Request]:
@@ -587,7 +566,7 @@ def _fields_symbolic(e: IExpr, info: EventInfo) -> bool:
     """Every field the expression reads is symbolic (so z3 can translate it without fixed values)."""
     if isinstance(e, EvField):
         f = info.field(e.field)
-        return f is not None and _symbolic(f.type) and e.var == "e"
+        return f is not None and _symbolic(f.type) and e.var == EVENT
     if isinstance(e, Op):
         return all(_fields_symbolic(a, info) for a in e.args)
     return isinstance(e, Lit)
@@ -636,8 +615,8 @@ def _eval3(e: IExpr, ev: EventAbstraction, finite: dict[str, Value], signs: tupl
     if isinstance(e, Lit):
         return e.value
     if isinstance(e, EvField):
-        return finite.get(e.field) if e.index is None and e.var == "e" else None
-    if isinstance(e, Local):
+        return finite.get(e.field) if e.index is None and e.var == EVENT else None
+    if isinstance(e, Local | EventRef | IsEvent):
         return None
     if isinstance(e, IsMatch):
         return ctx.contains(e.match, ev.info.name, finite, signs)
@@ -1132,16 +1111,16 @@ class _Alphabet:
 
 
 def _reads_real_local(x: IExpr) -> bool:
-    if isinstance(x, Local):
-        return not x.name.startswith("@")
-    return isinstance(x, Op) and any(_reads_real_local(y) for y in x.args)
+    """Whether ``x`` reads a real local or a whole event kept at an earlier sync (values the checker
+    does not track)."""
+    return any(isinstance(y, Local) or (isinstance(y, EventRef) and y.var != EVENT) for y in walk(x))
 
 
 def _unchecked_error(a: Automaton, br: Branch) -> bool:
     """A branch to an expression error that only a real-valued local's value can take (`exp(0 - k * t)`
     with `t` counting up): the checker, which does not track such locals, would take it on every path
     and report every such expression.  It leaves them to `bpc run`, and says so (an imprecision)."""
-    return a.states[br.target].error_kind == "expression-error" and any(
+    return a.states[br.target].error_kind == ErrorKind.EXPRESSION and any(
         isinstance(x, Require) and x.expect and _reads_real_local(x.cond) for x in br.steps)
 
 
@@ -1422,7 +1401,7 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
         return None
     out_ev = d.outputs[0]
     ea = alpha.per_event[out_ev]
-    enum_field, score = d.classifier
+    enum_field, score = d.classifier.label, d.classifier.score
     members = [a_.id for a_ in (alpha.events[i] for i in ea.ids)]
     by_value: dict[Value, list[int]] = {}
     for i in members:
@@ -1462,7 +1441,7 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
     is split into one table state per abstract class of that event (docs/reference.md §10), so requests
     computed from it and tests on it are decided per class.  A classifier DNN's decide state is
     split into one table state per feasible joint choice of scores."""
-    combos = _dnn_combos(alpha, a, program) if a.kind == "dnn" else None
+    combos = _dnn_combos(alpha, a, program) if a.kind == AutomatonKind.DNN else None
     index: dict[tuple[int, tuple[tuple[str, int], ...]], int] = {}
     keys: list[tuple[int, tuple[tuple[str, int], ...]]] = []
 
@@ -1504,13 +1483,13 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
         bl: set[int] = set()
         for m in st.blocks:
             bl |= alpha.ids(m, over=False)
-        blk = _mask(bl - inputs if a.kind != "environment" else bl, n)
+        blk = _mask(bl - inputs if a.kind != AutomatonKind.ENVIRONMENT else bl, n)
         row: dict[int, list[int]] = {}
         decided: set[int] = set()
         open_skip: set[int] = set()   # events an earlier may-skip clause may pass on to the later clauses
         for e in st.edges:
             if e.match.guard is not None and _reads_real_local(e.match.guard) and all(
-                    a.states[br.target].error_kind == "expression-error" for br in e.branches):
+                    a.states[br.target].error_kind == ErrorKind.EXPRESSION for br in e.branches):
                 alpha.imprecise.append(f"{a.states[e.branches[0].target].error}: it reads a real-valued local, "
                                        "which the checker does not track (bpc run stops there)")
                 continue
@@ -1643,19 +1622,19 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstr
                 done |= ids
                 r = mr.replacement
                 for i in ids:
-                    if r.kind == "self":
+                    if r.kind == ReplacementKind.SELF:
                         continue
-                    if r.kind == "event":
+                    if r.kind == ReplacementKind.EVENT:
                         assert r.request is not None
                         kind[s, i] = 1
-                        mask[s, i] = _mask(alpha.request_ids(r.request, {"src": i, "e": i}), n)
+                        mask[s, i] = _mask(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}), n)
                     else:
                         kind[s, i] = 2
                         cand: set[int] = set()
                         for m in r.pick:
                             cand |= alpha.ids(m)
                         mask[s, i] = _mask(cand, n)
-                        if r.orelse is not None and r.orelse.kind == "event" and r.orelse.request is not None:
+                        if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
                             fb[s, i] = _mask(alpha.request_ids(r.orelse.request), n)
         mods.append(ModifierTable(a.name, tuple(st.name for st in a.states), nxt, kind, mask, fb, (),
                                   tuple(st.span for st in a.states)))
@@ -1663,7 +1642,7 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstr
     # the environment's input requests are the only "low" ones; a scenario's `replay` request is not
     env_only = _env_only_low(program, alpha, inputs)
     tables = ProductTables(tuple(e.label for e in alpha.events), tuple(threads), tuple(mods),
-                           low if env_only else low, program.strategy == "priority",
+                           low if env_only else low, program.strategy == Strategy.PRIORITY,
                            meta=_choice_meta(program, alpha))
     return Abstraction(program, alpha.events, alpha.per_event, tables, program.automata, program.modifiers,
                        state_of, sorted(set(alpha.imprecise)) + alpha.witness_problems, alpha.unknown,
@@ -1679,7 +1658,7 @@ def _choice_meta(program: Program, alpha: _Alphabet) -> dict[str, object]:
     groups = tuple(keys.setdefault((e.event, e.finite), len(keys)) for e in alpha.events)
     select = {d.name: d.select for d in program.dnns}
     argmax = tuple(i for i, a in enumerate(program.automata)
-                   if a.kind == "dnn" and select.get(a.source, "argmax") != "sample")
+                   if a.kind == AutomatonKind.DNN and select.get(a.source, Select.ARGMAX) != Select.SAMPLE)
     return {"choice_groups": groups, "argmax_threads": argmax}
 
 

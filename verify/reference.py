@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
+from ..compiler.ir import AutomatonKind, ErrorKind
 from .tables import NONE, ModifierTable, ProductTables, ThreadTable, members
 
 State = tuple[int, ...]
@@ -67,12 +68,12 @@ def _error(t: ThreadTable, s: int) -> bool:
 def _error_kind(t: ThreadTable, s: int) -> str:
     assert t.error is not None
     k = int(t.error[s])
-    return t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else "assertion"
+    return t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else ErrorKind.ASSERTION
 
 
 def _env_step(threads: tuple[ThreadTable, ...], s: State, f: int) -> bool:
     """An environment step: an environment thread requests the triggered event in its current state."""
-    return any(t.kind == "environment" and f in _events(t.req[s[i]]) for i, t in enumerate(threads))
+    return any(t.kind == AutomatonKind.ENVIRONMENT and f in _events(t.req[s[i]]) for i, t in enumerate(threads))
 
 
 def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[int],
@@ -107,7 +108,7 @@ def _stay_forever(tables: ProductTables, comp: set[State], choices: dict[State, 
     time can make and every random choice (per choice group; one choice in an argmax DNN's state) has an
     outcome (final event, successor) in S over a non-environment transition."""
     threads = tables.threads
-    dnns = [i for i, t in enumerate(threads) if t.kind == "dnn"]
+    dnns = [i for i, t in enumerate(threads) if t.kind == AutomatonKind.DNN]
     argmax = {int(i) for i in tables.meta.get("argmax_threads", ())}  # type: ignore[attr-defined]
     cg = tables.meta.get("choice_groups")
     groups_of = list(range(tables.n_events)) if cg is None else [int(x) for x in cg]  # type: ignore[attr-defined]
@@ -176,7 +177,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
         R = set().union(*req_by) if req_by else set()
         B = set().union(*(_events(t.blk[s[i]]) for i, t in enumerate(threads))) if threads else set()
         en = R - B
-        if not R and any(t.kind == "environment" and not _events(t.req[s[i]]) for i, t in enumerate(threads)):
+        if not R and any(t.kind == AutomatonKind.ENVIRONMENT and not _events(t.req[s[i]]) for i, t in enumerate(threads)):
             hit("stall", s)     # the environment waits for an output and nothing is requested
             continue
         if not R:
@@ -239,7 +240,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
     # livelocks: with an environment, the states the program can stay in forever with positive
     # probability without an environment step (explore's ``_livelocks``), by naive iterated removal
     # inside each strongly connected piece of the graph of the non-environment transitions
-    if any(t.kind == "environment" for t in threads):
+    if any(t.kind == AutomatonKind.ENVIRONMENT for t in threads):
         g = nx.DiGraph()
         for a, f, b in edges:
             if not _env_step(threads, a, f):

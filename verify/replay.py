@@ -27,10 +27,16 @@ from typing import TYPE_CHECKING, Any
 
 from ..compiler.errors import BpcError, IncompleteError
 from ..compiler.ir import (
+    EVENT,
+    SOURCE,
     AState,
     Automaton,
+    AutomatonKind,
+    ErrorKind,
+    EventRef,
     EvField,
     IExpr,
+    IsEvent,
     IsMatch,
     Lit,
     Local,
@@ -38,11 +44,14 @@ from ..compiler.ir import (
     Op,
     Program,
     Replacement,
+    ReplacementKind,
     Request,
     Require,
     SetLocal,
+    Strategy,
     evaluate,
     matches,
+    walk,
 )
 from ..compiler.lazy import lazy_module
 from ..compiler.program import EventInfo
@@ -144,11 +153,11 @@ class _Env:
 
 
 def _event_of(var: str, env: _Env, current: ConcreteEvent | None) -> ConcreteEvent:
-    if var == "e":
+    if var == EVENT:
         if current is None:
             raise Undecided("an event field is read where there is no event")
         return current
-    if var == "src" and env.src is not None:
+    if var == SOURCE and env.src is not None:
         return env.src
     if var in env.caps:
         return env.caps[var]
@@ -173,28 +182,25 @@ def _subst(e: IExpr, env: _Env, current: ConcreteEvent | None) -> IExpr:
     if isinstance(e, Lit):
         return e
     if isinstance(e, EvField):
-        if e.var == "e":
+        if e.var == EVENT:
             return e
         return _field_lit(_event_of(e.var, env, current), e.field, e.index)
     if isinstance(e, Local):
         if e.name in env.locals:
             return Lit(env.locals[e.name])
-        if e.name == "@e":
-            return Lit(_event_of("e", env, current).key())
         return Lit(_event_of(e.name, env, current).key())
+    if isinstance(e, EventRef):
+        return Lit(_event_of(e.var, env, current).key())
     if isinstance(e, IsMatch):
         return IsMatch(_subst_match(e.match, env, current))
-    if e.op.startswith("is@"):
-        inner = e.args[0]
-        assert isinstance(inner, IsMatch)
-        var = e.op[3:]
-        if var == "e":
-            return IsMatch(_subst_match(inner.match, env, current))
+    if isinstance(e, IsEvent):
+        if e.var == EVENT:
+            return IsMatch(_subst_match(e.match, env, current))
         try:
-            ev = _event_of(var, env, current)
+            ev = _event_of(e.var, env, current)
         except Undecided:
             return Lit(False)
-        return Lit(bool(_matches(inner.match, ev, env)))
+        return Lit(bool(_matches(e.match, ev, env)))
     return Op(e.op, tuple(_subst(a, env, current) for a in e.args), e.span)
 
 
@@ -332,7 +338,7 @@ class _World:
                 free.append(f.name)
                 payload[f.name] = (fill or {}).get(f.name, _first_value(f.type))
         bb = None
-        if free and a.kind == "dnn":
+        if free and a.kind == AutomatonKind.DNN:
             bb = f"the DNN `{a.source}` may output {{}}"
         return _Cand(make_event(r.event, payload), [i], st.priority, tuple(free), bb)
 
@@ -342,7 +348,7 @@ class _World:
         is_input = ev.name in self.inputs
         for i in range(self.n_threads):
             a = self.autos[i]
-            if is_input and a.kind != "environment":
+            if is_input and a.kind != AutomatonKind.ENVIRONMENT:
                 continue
             env = self.env(i)
             if any(_matches(b, ev, env) for b in self.state(i).blocks):
@@ -369,9 +375,9 @@ class _World:
     def _replace(self, r: Replacement, src: ConcreteEvent, j: int, fill: Mapping[str, Any],
                  enabled: Sequence[ConcreteEvent], prefer: Any) -> ConcreteEvent:
         env = self.env(j, src=src, modify=True)
-        if r.kind == "self":
+        if r.kind == ReplacementKind.SELF:
             return src
-        if r.kind == "event":
+        if r.kind == ReplacementKind.EVENT:
             assert r.request is not None
             info = self.program.events[r.request.event]
             fixed = dict(r.request.fixed)
@@ -591,7 +597,7 @@ class _Replayer:
             try:
                 for i in range(w.n_threads):
                     a = w.autos[i]
-                    if info.name in w.inputs and a.kind != "environment":
+                    if info.name in w.inputs and a.kind != AutomatonKind.ENVIRONMENT:
                         continue
                     env = w.env(i)
                     for b in w.state(i).blocks:
@@ -696,7 +702,7 @@ class _Replayer:
     def _selectable(self, w: _World, k: int, chosen: _Cand) -> None:
         """Inputs come last (only when no internal event is enabled); `strategy priority` picks the highest."""
         is_input = chosen.event.name in w.inputs
-        prio = self.program.strategy == "priority"
+        prio = self.program.strategy == Strategy.PRIORITY
         if not is_input and not prio:
             return
         for c in w.requested(None, None):
@@ -738,7 +744,7 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
         return e
     if isinstance(e, Op):
         return Op(e.op, tuple(_bind_fields(a, p, vars_) for a in e.args), e.span)
-    if isinstance(e, IsMatch):
+    if isinstance(e, IsMatch | IsEvent):
         raise _NoZ3("is")
     return e
 
@@ -797,13 +803,11 @@ def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int) -> Replay:
 
 
 def _locals_in(e: IExpr | None, out: set[str]) -> None:
-    if isinstance(e, Local):
-        out.add(e.name)
-    elif isinstance(e, Op):
-        for a in e.args:
-            _locals_in(a, out)
-    elif isinstance(e, IsMatch):
-        _locals_in_match(e.match, out)
+    for x in walk(e):
+        if isinstance(x, Local):
+            out.add(x.name)
+        elif isinstance(x, IsMatch | IsEvent):
+            _locals_in_match(x.match, out)
 
 
 def _locals_in_match(m: Match, out: set[str]) -> None:
@@ -862,9 +866,9 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
     end = n  # the final check is about the state the last step reached
     names = [a.name for a in w.autos]
     threads = [i for i in getattr(v, "threads", ()) if i < len(w.autos)]
-    if kind in ("assertion", "range", "expression-error"):
+    if kind in tuple(ErrorKind):
         errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
-                and (kind == "assertion" or w.state(i).error_kind == kind)]
+                and (kind == ErrorKind.ASSERTION or w.state(i).error_kind == kind)]
         if not errs:
             who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
             raise _Diverged(n, f"no error state is reached ({who})")
@@ -887,7 +891,7 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
             if not hot:
                 raise _Diverged(end, "in the state reached, no scenario is hot")
             return
-        envs = [i for i in range(w.n_threads) if w.autos[i].kind == "environment"]
+        envs = [i for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT]
         if not envs or all(w.cur[i] == 0 for i in envs):
             raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
         return
@@ -909,7 +913,7 @@ def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
                     raise _Diverged(base + j, f"no scenario is hot here{again}")
                 # an environment step: the environment itself requests the input it delivers (a
                 # `request ... replay` by a scenario puts an input back in play without one)
-                env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"
+                env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT
                             for rq in w.autos[i].states[w.cur[i]].requests}
                 try:
                     fin = r.step(w, base + j, int(st.selected), int(st.event))

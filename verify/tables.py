@@ -50,7 +50,7 @@ class ThreadTable:
     """
 
     name: str                      # instance name for reports, e.g. "Phil[0]"
-    kind: str                      # "scenario" | "rule" | "dnn" | "property" | "environment"
+    kind: str                      # the automaton's AutomatonKind (compiler/ir.py)
     state_names: tuple[str, ...]   # printable local-state names; index 0 is the initial state
     req: np.ndarray                # (S, W) uint64: requested events per state
     blk: np.ndarray                # (S, W) uint64: blocked events per state
@@ -60,7 +60,7 @@ class ThreadTable:
     hot: np.ndarray | None = None    # (S,) bool: a liveness obligation holds in this state
     error: np.ndarray | None = None  # (S,) int32: index into ``errors`` or NONE
     errors: tuple[str, ...] = ()     # assertion messages for error states
-    error_kinds: tuple[str, ...] = ()  # violation kind per entry of ``errors`` ("assertion" when absent)
+    error_kinds: tuple[str, ...] = ()  # ErrorKind per entry of ``errors`` (ASSERTION when absent)
     spans: tuple[object, ...] = ()   # optional per-state source span (compiler Span), for reports
 
     @property
