@@ -17,6 +17,7 @@ from .diagnostics import CompileError, Diagnostic, Label, Span, did_you_mean, er
 from .program import (
     SCORE_FIELD,
     Binding,
+    BindingKind,
     Checked,
     Classifier,
     Direction,
@@ -27,7 +28,7 @@ from .program import (
     Select,
     Strategy,
 )
-from .semantics import BUILTINS, FoldError, as_value, fold, show
+from .semantics import BUILTINS, FoldError, FoldErrorKind, as_value, fold, show
 from .types import (
     BoolT,
     EnumT,
@@ -102,12 +103,12 @@ class Checker:
         except FoldError as exc:
             if exc.name is not None and exc.name in self.bad_consts:
                 return None                         # already reported at the constant
-            if exc.kind == "arith":
+            if exc.kind == FoldErrorKind.ARITH:
                 problem = "too large to compute" if "too large" in str(exc) else f"undefined: {exc}"
                 self.err("arith", f"{what} is {problem}", exc.span, label=str(exc))
                 return None
             before = len(self.diags)
-            if exc.kind == "type" or (exc.name is not None and exc.name not in self.events):
+            if exc.kind == FoldErrorKind.TYPE or (exc.name is not None and exc.name not in self.events):
                 self.expr_type(e, Scope())          # explains unknown names, functions, arity
             if len(self.diags) == before:
                 self.err("not-constant", f"{what} must be a constant: {exc}", exc.span,
@@ -214,7 +215,7 @@ class Checker:
                 try:
                     self.consts[d.name] = fold(d.value, self.consts, self.enums)
                 except FoldError as exc:
-                    if exc.kind == "not-constant" and exc.name is not None and \
+                    if exc.kind == FoldErrorKind.NOT_CONSTANT and exc.name is not None and \
                             any(p.name == exc.name for p in pending):
                         continue                    # it needs a constant not folded yet
                     failed[d.name] = exc
@@ -229,7 +230,7 @@ class Checker:
             if not progress:
                 self.report_const_cycles(pending)
                 for d in pending:
-                    failed.setdefault(d.name, FoldError("cycle", d.value.span, "cycle"))
+                    failed.setdefault(d.name, FoldError("cycle", d.value.span, FoldErrorKind.CYCLE))
                 break
         for d in consts:
             if d.name in failed:
@@ -251,8 +252,8 @@ class Checker:
             t = self.expr_type(d.value, Scope())
             reported = len(self.diags) > before
             why = failed.get(d.name)
-            if d.name in failed and not reported and why is not None and why.kind != "cycle":
-                if why.kind == "arith":
+            if d.name in failed and not reported and why is not None and why.kind != FoldErrorKind.CYCLE:
+                if why.kind == FoldErrorKind.ARITH:
                     what = "too large to compute" if "too large" in str(why) else f"undefined: {why}"
                     self.err("arith", f"the value of constant `{d.name}` is {what}", why.span, label=str(why))
                 elif why.name is not None and why.name in self.bad_consts and why.name in by_name:
@@ -388,6 +389,31 @@ class Checker:
     def check_dnn(self, d: A.DnnDecl) -> DnnInfo | None:
         if not self.declare_global(d.name, d.name_span, "dnn"):
             return None
+        inp, input_ok = self._dnn_input(d)
+        classifier, outputs_ok = self._dnn_outputs(d)
+        opts, opt_spans = self._dnn_options(d)
+        model_opt = opts.get("model", (None,))
+        model = model_opt[0] if model_opt else None
+        if model is not None and not isinstance(model, str):
+            model = None
+        select_opt = opts.get("select", ("argmax",))
+        select = str(select_opt[0]) if select_opt else Select.ARGMAX
+        if select not in tuple(Select):
+            self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
+                     help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
+        if inp is not None and "inputs" in opts:
+            names = [f.name for f in inp.fields]
+            for item in opts["inputs"]:
+                if not isinstance(item, str) or item not in names:
+                    self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
+                             help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
+        if not (input_ok and outputs_ok):
+            return None
+        return DnnInfo(d, d.input, d.outputs, model, Select(select) if select in tuple(Select) else Select.ARGMAX,
+                       opts, classifier)
+
+    def _dnn_input(self, d: A.DnnDecl) -> tuple[EventInfo | None, bool]:
+        """The dnn's input event, and whether it is a declared `input event`."""
         ok = True
         inp = self.events.get(d.input)
         if inp is None:
@@ -399,6 +425,12 @@ class Checker:
                      f"{'an output' if inp.direction == Direction.OUTPUT else 'an internal'} event", d.input_span,
                      labels=[Label(inp.span, "declared here")], help=f"declare it as `input event {d.input}(...)`")
             ok = False
+        return inp, ok
+
+    def _dnn_outputs(self, d: A.DnnDecl) -> tuple[Classifier | None, bool]:
+        """Check the dnn's output events (each declared, not an input, of one dnn only); whether the
+        output is a classifier (one enum field and a real ``score``)."""
+        ok = True
         classifier: Classifier | None = None
         for o, sp in zip(d.outputs, d.output_spans, strict=True):
             ev = self.events.get(o)
@@ -424,6 +456,10 @@ class Checker:
             score = ev.field(SCORE_FIELD)
             if len(enum_fields) == 1 and score is not None and isinstance(score.type, RealT):
                 classifier = Classifier(enum_fields[0].name, SCORE_FIELD)
+        return classifier, ok
+
+    def _dnn_options(self, d: A.DnnDecl) -> tuple[dict[str, tuple[Value, ...]], dict[str, Span]]:
+        """The dnn's options folded to values (names stay names), and where each option's name stands."""
         opts: dict[str, tuple[Value, ...]] = {}
         opt_spans: dict[str, Span] = {}
         for opt in d.options:
@@ -450,25 +486,7 @@ class Checker:
                     if fv is not None:
                         values.append(fv)
             opts[opt.name] = tuple(values)
-        model_opt = opts.get("model", (None,))
-        model = model_opt[0] if model_opt else None
-        if model is not None and not isinstance(model, str):
-            model = None
-        select_opt = opts.get("select", ("argmax",))
-        select = str(select_opt[0]) if select_opt else Select.ARGMAX
-        if select not in tuple(Select):
-            self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
-                     help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
-        if inp is not None and "inputs" in opts:
-            names = [f.name for f in inp.fields]
-            for item in opts["inputs"]:
-                if not isinstance(item, str) or item not in names:
-                    self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
-                             help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
-        if not ok:
-            return None
-        return DnnInfo(d, d.input, d.outputs, model, Select(select) if select in tuple(Select) else Select.ARGMAX,
-                       opts, classifier)
+        return opts, opt_spans
 
     # -- patterns
     def event_or_set(self, name: str, span: Span) -> str | None:
@@ -667,7 +685,7 @@ class Checker:
             s = s.parent
         for sc in reversed(chain):
             for n, b in sc.names.items():
-                if b.kind == "const" and b.value is not None:
+                if b.kind == BindingKind.CONST and b.value is not None:
                     env[n] = b.value
                 elif n in env:
                     del env[n]
@@ -825,7 +843,7 @@ class Checker:
             if first is not None:
                 self.err("duplicate", f"parameter `{p.name}` is declared twice", p.span,
                          labels=[Label(first.span, "first declared here")], help="rename one of them")
-            scope.names[p.name] = Binding("param", t, p.span)
+            scope.names[p.name] = Binding(BindingKind.PARAM, t, p.span)
         return scope
 
     def check_scenario(self, d: A.ScenarioDecl) -> None:
@@ -849,74 +867,15 @@ class Checker:
         if isinstance(s, A.Sync):
             self.check_sync(s.point, scope, state_form=False)
         elif isinstance(s, A.VarDecl):
-            t = self.resolve_type(s.type, f"local `{s.name}`")
-            if t is None:
-                return
-            if isinstance(t, VecT):
-                self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
-                         help="keep the event bound instead (`o = wait E`, then `o.v[i]`), or use scalar locals")
-                return
-            first = scope.get(s.name)
-            if first is not None and first.kind != "const":
-                first_what = {"param": "a parameter", "event": "a bound event"}.get(first.kind, "a local")
-                self.err("duplicate", f"`{s.name}` is already declared in this scenario, as {first_what}", s.span,
-                         labels=[Label(first.span, "first declared here")],
-                         help=f"assign it instead: `{s.name} = ...`" if first.kind == "local" else "rename one of them")
-            it = self.expr_type(s.init, scope, t)
-            if it is not None and not _assignable(t, it):
-                self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
-            try:
-                v = fold(s.init, self._scope_consts(scope), self.enums)
-                if not contains(t, v):
-                    self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
-                             s.init.span, label="outside the domain",
-                             help="start inside the domain, or widen the type after `:`")
-            except (FoldError, TypeError):
-                pass
-            scope.names[s.name] = Binding("local", t, s.span)
+            self._check_var(s, scope)
         elif isinstance(s, A.Assign):
-            b = scope.get(s.name)
-            if b is None or b.kind != "local":
-                kinds = {"param": "a parameter", "event": "a bound event", "const": "a constant"}
-                what = kinds.get(b.kind) if b is not None else None
-                if what is None and s.name in self.consts:
-                    what = "a constant"
-                if what is None:
-                    locals_ = [n for n in scope.all_names() if getattr(scope.get(n), "kind", "") == "local"]
-                    self.err("assign", f"`{s.name}` is not declared", s.span, label="assigned here",
-                             help=did_you_mean(s.name, locals_)
-                             or [f"declare it first, with its type: `var {s.name}: int 0..9 = 0`"])
-                else:
-                    fixed = {"a constant": "constants are fixed; to change a value, declare a local: "
-                             f"`var x: int 0..9 = {s.name}`",
-                             "a parameter": "parameters are fixed for each instance; copy it into a local to change it",
-                             "a bound event": "a bound event cannot change; copy the field you need into a local"}
-                    self.err("assign", f"cannot assign to `{s.name}`: it is {what}", s.span, help=fixed[what])
-                self.expr_type(s.value, scope)
-                return
-            t = self.expr_type(s.value, scope, b.type)
-            if t is not None and not _assignable(b.type, t):
-                self.err("type", f"`{s.name}` is `{b.type}`, this is `{t}`", s.value.span)
+            self._check_assign(s, scope)
         elif isinstance(s, A.Loop):
             self.loop_depth += 1
             self.check_block(s.body, scope)
             self.loop_depth -= 1
         elif isinstance(s, A.Repeat):
-            t = self.expr_type(s.count, scope)
-            if t is not None and not isinstance(t, IntT):
-                self.err("type", f"`repeat` needs an integer count, this is `{t}`", s.count.span)
-            else:
-                try:
-                    n = fold(s.count, self._scope_consts(scope), self.enums)
-                    if isinstance(n, int) and n < 0:
-                        self.err("domain", f"`repeat {n}`: the count cannot be negative", s.count.span)
-                except (FoldError, TypeError):
-                    if not _depends_only_on(s.count, scope, ("param", "const")):
-                        self.err("not-constant", "`repeat` count must be known at compile time", s.count.span,
-                                 help="use a `const` or a parameter; for a data-dependent loop use `loop` with `if`/`break`")
-            self.loop_depth += 1
-            self.check_block(s.body, scope)
-            self.loop_depth -= 1
+            self._check_repeat(s, scope)
         elif isinstance(s, A.If):
             self.check_bool(s.test, scope, "the condition of `if`")
             self.check_block(s.then, scope)
@@ -926,6 +885,77 @@ class Checker:
                 self.err("break", "`break` outside a loop", s.span, help="`break` leaves the innermost `loop` or `repeat`")
         elif isinstance(s, A.Assert):
             self.check_bool(s.test, scope, "an assertion")
+
+    def _check_var(self, s: A.VarDecl, scope: Scope) -> None:
+        """A local declaration: its type, that the name is new, the initial value in the domain."""
+        t = self.resolve_type(s.type, f"local `{s.name}`")
+        if t is None:
+            return
+        if isinstance(t, VecT):
+            self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
+                     help="keep the event bound instead (`o = wait E`, then `o.v[i]`), or use scalar locals")
+            return
+        first = scope.get(s.name)
+        if first is not None and first.kind != BindingKind.CONST:
+            first_what = {"param": "a parameter", "event": "a bound event"}.get(first.kind, "a local")
+            self.err("duplicate", f"`{s.name}` is already declared in this scenario, as {first_what}", s.span,
+                     labels=[Label(first.span, "first declared here")],
+                     help=f"assign it instead: `{s.name} = ...`" if first.kind == BindingKind.LOCAL else "rename one of them")
+        it = self.expr_type(s.init, scope, t)
+        if it is not None and not _assignable(t, it):
+            self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
+        try:
+            v = fold(s.init, self._scope_consts(scope), self.enums)
+            if not contains(t, v):
+                self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
+                         s.init.span, label="outside the domain",
+                         help="start inside the domain, or widen the type after `:`")
+        except (FoldError, TypeError):
+            pass
+        scope.names[s.name] = Binding(BindingKind.LOCAL, t, s.span)
+
+    def _check_assign(self, s: A.Assign, scope: Scope) -> None:
+        """An assignment: to a declared local, of a value of its type."""
+        b = scope.get(s.name)
+        if b is None or b.kind != BindingKind.LOCAL:
+            kinds = {"param": "a parameter", "event": "a bound event", "const": "a constant"}
+            what = kinds.get(b.kind) if b is not None else None
+            if what is None and s.name in self.consts:
+                what = "a constant"
+            if what is None:
+                locals_ = [n for n in scope.all_names() if getattr(scope.get(n), "kind", "") == BindingKind.LOCAL]
+                self.err("assign", f"`{s.name}` is not declared", s.span, label="assigned here",
+                         help=did_you_mean(s.name, locals_)
+                         or [f"declare it first, with its type: `var {s.name}: int 0..9 = 0`"])
+            else:
+                fixed = {"a constant": "constants are fixed; to change a value, declare a local: "
+                         f"`var x: int 0..9 = {s.name}`",
+                         "a parameter": "parameters are fixed for each instance; copy it into a local to change it",
+                         "a bound event": "a bound event cannot change; copy the field you need into a local"}
+                self.err("assign", f"cannot assign to `{s.name}`: it is {what}", s.span, help=fixed[what])
+            self.expr_type(s.value, scope)
+            return
+        t = self.expr_type(s.value, scope, b.type)
+        if t is not None and not _assignable(b.type, t):
+            self.err("type", f"`{s.name}` is `{b.type}`, this is `{t}`", s.value.span)
+
+    def _check_repeat(self, s: A.Repeat, scope: Scope) -> None:
+        """`repeat N { ... }`: an integer count known at compile time, not negative."""
+        t = self.expr_type(s.count, scope)
+        if t is not None and not isinstance(t, IntT):
+            self.err("type", f"`repeat` needs an integer count, this is `{t}`", s.count.span)
+        else:
+            try:
+                n = fold(s.count, self._scope_consts(scope), self.enums)
+                if isinstance(n, int) and n < 0:
+                    self.err("domain", f"`repeat {n}`: the count cannot be negative", s.count.span)
+            except (FoldError, TypeError):
+                if not _depends_only_on(s.count, scope, ("param", "const")):
+                    self.err("not-constant", "`repeat` count must be known at compile time", s.count.span,
+                             help="use a `const` or a parameter; for a data-dependent loop use `loop` with `if`/`break`")
+        self.loop_depth += 1
+        self.check_block(s.body, scope)
+        self.loop_depth -= 1
 
     def check_sync(self, p: A.SyncPoint, scope: Scope, *, state_form: bool) -> None:
         kind = self.scenario_kind
@@ -962,8 +992,8 @@ class Checker:
                 self.check_bool(g, self._guard_scope(scope, p, blocked), "a `block` guard")
         if p.binder is not None:
             evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
-            inner.names[p.binder] = Binding("event", EventT(evs), p.span)
-            scope.names[p.binder] = Binding("event", EventT(evs), p.span)
+            inner.names[p.binder] = Binding(BindingKind.EVENT, EventT(evs), p.span)
+            scope.names[p.binder] = Binding(BindingKind.EVENT, EventT(evs), p.span)
         for w in p.waits:
             self.check_bool(w.guard, inner, "a `wait` guard")
         self.check_blocks(p.blocks, scope)
@@ -982,7 +1012,7 @@ class Checker:
     def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: Iterable[str]) -> Scope:
         inner = scope.child()
         if p.binder is not None:
-            inner.names[p.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), p.span)
+            inner.names[p.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), p.span)
         return inner
 
     def check_request(self, r: A.EventPattern, scope: Scope, replay: bool) -> list[str]:
@@ -1045,7 +1075,7 @@ class Checker:
                 handled.extend(ons)
                 inner = scope.child()
                 if on.binder is not None:
-                    inner.names[on.binder] = Binding("event", EventT(tuple(dict.fromkeys(ons))), on.span)
+                    inner.names[on.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(ons))), on.span)
                 self.check_bool(on.guard, inner, "an `on` guard")
                 for u in on.updates:
                     self.check_stmt(u, inner)
@@ -1072,7 +1102,7 @@ class Checker:
         names = self.check_patterns(m.patterns, scope, "wait")
         inner = scope.child()
         if m.binder is not None:
-            inner.names[m.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), m.span)
+            inner.names[m.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), m.span)
         self.check_bool(m.guard, inner, "a `modify` condition")
         self.check_replacement(m.replacement, inner)
 
@@ -1080,7 +1110,7 @@ class Checker:
         if isinstance(r, A.Replace):
             ev = r.event
             b = scope.get(ev.name)
-            if b is not None and b.kind == "event" and not ev.has_args:
+            if b is not None and b.kind == BindingKind.EVENT and not ev.has_args:
                 return  # the bound event itself: `else a`
             names = self.check_event_pattern(ev, scope, "replace")
             for n in names:
@@ -1093,7 +1123,7 @@ class Checker:
         names = self.check_patterns(r.patterns, scope, "wait")
         inner = scope.child()
         if r.binder is not None:
-            inner.names[r.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), r.span)
+            inner.names[r.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), r.span)
         self.check_bool(r.guard, inner, "a `pick` condition")
         if r.orelse is not None:
             self.check_replacement(r.orelse, scope)
@@ -1106,7 +1136,7 @@ class Checker:
             names = self.check_patterns(d.when.patterns, scope, "wait")
             inner = scope.child()
             if d.when.binder is not None:
-                inner.names[d.when.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), d.when.span)
+                inner.names[d.when.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), d.when.span)
             self.check_bool(d.when.guard, inner, "the condition of `when`")
         if not d.blocks and not d.modifies:
             self.err("empty-rule", f"rule `{d.name}` neither blocks nor modifies anything", d.name_span,

@@ -117,9 +117,20 @@ class Checked:
 
 
 
+class BindingKind(StrEnum):
+    """What a name in a scenario's scope stands for."""
+
+    CONST = "const"
+    PARAM = "param"          # a template parameter (fixed per instance)
+    LOCAL = "local"          # a `var`
+    EVENT = "event"          # an event bound with `as` (or `x = wait E`)
+
+
 @dataclass
 class Binding:
-    kind: str        # const | param | local | event
+    """A name in a scope: what it is, its type, where it is declared, and its value where known."""
+
+    kind: BindingKind
     type: Type
     span: Span
     value: Value | None = None

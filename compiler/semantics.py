@@ -51,15 +51,20 @@ def failure_message(what: str, op: str, span: Span | None) -> str:
     """The text of an expression error, the same in the checker and both engines."""
     return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
 
+class FoldErrorKind(StrEnum):
+    """Why a constant expression has no value (the checker words its diagnostic by it)."""
+
+    NOT_CONSTANT = "not-constant"    # a name that is not a known constant, or an operation that cannot be folded
+    ARITH = "arith"                  # the operation is undefined or too large
+    TYPE = "type"                    # a misuse the type checker explains better (a wrong number of arguments)
+    CYCLE = "cycle"                  # constants defined through each other
+
+
 class FoldError(BpcError):
-    """An expression is not constant, or its value is undefined (division by zero...).
+    """An expression is not constant, or its value is undefined (division by zero...); ``kind`` says which."""
 
-    ``kind`` says which: ``"not-constant"`` (a name that is not a known constant, or an operation
-    that cannot be folded), ``"arith"`` (the operation is undefined or too large) or ``"type"`` (a
-    misuse the type checker explains better, such as a wrong number of arguments).
-    """
-
-    def __init__(self, message: str, span: Span, kind: str = "not-constant", name: str | None = None):
+    def __init__(self, message: str, span: Span, kind: FoldErrorKind = FoldErrorKind.NOT_CONSTANT,
+                 name: str | None = None):
         super().__init__(message)
         self.span = span
         self.kind = kind
@@ -72,7 +77,7 @@ MAX_BITS = 4096
 
 def _bounded(v: Fraction, span: Span) -> Fraction:
     if v.numerator.bit_length() > MAX_BITS or v.denominator.bit_length() > MAX_BITS:
-        raise FoldError("the number is too large", span, "arith")
+        raise FoldError("the number is too large", span, FoldErrorKind.ARITH)
     return v
 
 
@@ -112,14 +117,14 @@ def _compare(fn: Callable[[Fraction, Fraction], bool]) -> Exact:
 def _div(args: Sequence[Value], span: Span) -> Value:
     x, y = num(args[0]), num(args[1])
     if y == 0:
-        raise FoldError(DIVISION_BY_ZERO, span, "arith")
+        raise FoldError(DIVISION_BY_ZERO, span, FoldErrorKind.ARITH)
     return normalize(_bounded(x / y, span))
 
 
 def _mod(args: Sequence[Value], span: Span) -> Value:
     x, y = num(args[0]), num(args[1])
     if y == 0:
-        raise FoldError(MODULO_BY_ZERO, span, "arith")
+        raise FoldError(MODULO_BY_ZERO, span, FoldErrorKind.ARITH)
     return normalize(x - y * math.floor(x / y))
 
 
@@ -127,29 +132,29 @@ def _pow(args: Sequence[Value], span: Span) -> Value:
     x, y = num(args[0]), num(args[1])
     if y.denominator == 1:
         if x == 0 and y < 0:
-            raise FoldError(ZERO_TO_NEGATIVE, span, "arith")
+            raise FoldError(ZERO_TO_NEGATIVE, span, FoldErrorKind.ARITH)
         if x not in (0, 1, -1) and abs(y) * max(x.numerator.bit_length(), x.denominator.bit_length()) > MAX_BITS:
-            raise FoldError("the number is too large", span, "arith")
+            raise FoldError("the number is too large", span, FoldErrorKind.ARITH)
         return normalize(x ** int(y))
     try:
         r = float(x) ** float(y)
         if isinstance(r, complex):
-            raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, "arith")
+            raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, FoldErrorKind.ARITH)
         return normalize(_bounded(Fraction(r), span))
     except (OverflowError, ValueError):
-        raise FoldError("the number is too large", span, "arith") from None
+        raise FoldError("the number is too large", span, FoldErrorKind.ARITH) from None
 
 
 def _exp(args: Sequence[Value], span: Span) -> Value:
     try:
         return _bounded(Fraction(math.exp(float(num(args[0])))), span)
     except OverflowError:
-        raise FoldError("`exp` of this number is too large", span, "arith") from None
+        raise FoldError("`exp` of this number is too large", span, FoldErrorKind.ARITH) from None
 
 
 def _log(args: Sequence[Value], span: Span) -> Value:
     if num(args[0]) <= 0:
-        raise FoldError(LOG_NOT_POSITIVE, span, "arith")
+        raise FoldError(LOG_NOT_POSITIVE, span, FoldErrorKind.ARITH)
     return Fraction(math.log(float(num(args[0]))))
 
 
@@ -159,7 +164,7 @@ def _clip(args: Sequence[Value], span: Span) -> Value:
 
 
 def _not_folded(args: Sequence[Value], span: Span) -> Value:
-    raise FoldError("`len` cannot be folded", span, "not-constant")
+    raise FoldError("`len` cannot be folded", span, FoldErrorKind.NOT_CONSTANT)
 
 
 # ---------------------------------------------------------------- IEEE semantics (the engines, on doubles)
@@ -454,9 +459,9 @@ def apply_call(func: str, args: list[Value], span: Span) -> Value:
     """Exact value of a builtin function (``len`` cannot be folded: it needs the event)."""
     least, most = BUILTINS.get(func, (0, None))
     if len(args) < least or (most is not None and len(args) > most):
-        raise FoldError(f"`{func}` takes {least if least == most else f'at least {least}'} argument(s)", span, "type")
+        raise FoldError(f"`{func}` takes {least if least == most else f'at least {least}'} argument(s)", span, FoldErrorKind.TYPE)
     if func not in BUILTINS:
-        raise FoldError(f"`{func}` cannot be folded", span, "type")
+        raise FoldError(f"`{func}` cannot be folded", span, FoldErrorKind.TYPE)
     return OPERATORS[func].exact(args, span)
 
 
@@ -486,7 +491,7 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
         owners = [t for t in enums.values() if e.id in t.members]
         if len(owners) == 1:
             return EnumVal(owners[0].name, e.id)
-        raise FoldError(f"`{e.id}` is not a constant", e.span, "type" if owners else "not-constant", e.id)
+        raise FoldError(f"`{e.id}` is not a constant", e.span, FoldErrorKind.TYPE if owners else FoldErrorKind.NOT_CONSTANT, e.id)
     if isinstance(e, A.Attr) and isinstance(e.obj, A.Name) and e.obj.id in enums:
         if e.name in enums[e.obj.id].members:
             return EnumVal(e.obj.id, e.name)
@@ -506,7 +511,7 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
     if isinstance(e, A.Call) and e.func in ("min", "max", "abs", "clip", "exp", "log"):
         return apply_call(e.func, [fold(a, env, enums) for a in e.args], e.span)
     if isinstance(e, A.Call) and e.func not in BUILTINS:
-        raise FoldError(f"unknown function `{e.func}`", e.span, "type")
+        raise FoldError(f"unknown function `{e.func}`", e.span, FoldErrorKind.TYPE)
     raise FoldError("this expression is not constant", e.span)
 
 
