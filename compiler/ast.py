@@ -6,6 +6,7 @@ The tree says what was written, nothing more; names are resolved and types check
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Union
@@ -91,6 +92,32 @@ class Is:
 
 
 Expr = Union[Num, Bool, Str, Name, Attr, Index, Call, Unary, BinOp, Cond, Is]
+
+
+def children(e: Expr) -> tuple[Expr, ...]:
+    """The sub-expressions of ``e`` (an `is` test's pattern is not an expression: none there)."""
+    if isinstance(e, BinOp):
+        return (e.left, e.right)
+    if isinstance(e, Unary):
+        return (e.operand,)
+    if isinstance(e, Cond):
+        return (e.test, e.then, e.orelse)
+    if isinstance(e, Call):
+        return tuple(e.args)
+    if isinstance(e, Attr):
+        return (e.obj,)
+    if isinstance(e, Index):
+        return (e.obj, e.index)
+    return ()
+
+
+def walk(e: Expr) -> Iterator[Expr]:
+    """Every node of ``e``, parents before children, left to right."""
+    stack = [e]
+    while stack:
+        x = stack.pop()
+        yield x
+        stack.extend(reversed(children(x)))
 
 
 # ---------------------------------------------------------------- patterns

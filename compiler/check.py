@@ -1175,9 +1175,7 @@ def _file_span(file: str) -> Span:
 
 
 def _names_in(e: A.Expr) -> list[str]:
-    if isinstance(e, A.Name):
-        return [e.id]
-    return [n for c in _children(e) for n in _names_in(c)]
+    return [x.id for x in A.walk(e) if isinstance(x, A.Name)]
 
 
 def _type_of_value(v: Value, enums: Mapping[str, EnumT]) -> Type:
@@ -1219,26 +1217,7 @@ def _src_name(e: A.Expr) -> str:
 
 
 def _depends_only_on(e: A.Expr, scope: Scope, kinds: tuple[str, ...]) -> bool:
-    if isinstance(e, A.Name):
-        b = scope.get(e.id)
-        return b is None or b.kind in kinds
-    return all(_depends_only_on(c, scope, kinds) for c in _children(e))
-
-
-def _children(e: A.Expr) -> list[A.Expr]:
-    if isinstance(e, A.BinOp):
-        return [e.left, e.right]
-    if isinstance(e, A.Unary):
-        return [e.operand]
-    if isinstance(e, A.Cond):
-        return [e.test, e.then, e.orelse]
-    if isinstance(e, A.Call):
-        return list(e.args)
-    if isinstance(e, A.Attr):
-        return [e.obj]
-    if isinstance(e, A.Index):
-        return [e.obj, e.index]
-    return []
+    return all((b := scope.get(x.id)) is None or b.kind in kinds for x in A.walk(e) if isinstance(x, A.Name))
 
 
 def check(module: A.Module, overrides: Mapping[str, Value] | None = None) -> Checked:

@@ -637,11 +637,7 @@ def _reads_kept(x: IExpr | None, binder: str | None) -> bool:
     """Whether a guard reads an event captured at an earlier sync point (`on Tick if p.i > 100` for a
     symbolic `n = p.i`): the edge's events are not decided by their own class, so later clauses still
     get them (``may_skip``; only for a guard on a symbolic local, other kept-event guards as before)."""
-    if isinstance(x, EvField):
-        return x.var not in (EVENT, binder)
-    if isinstance(x, Op):
-        return any(_reads_kept(a, binder) for a in x.args)
-    return False
+    return any(isinstance(y, EvField) and y.var not in (EVENT, binder) for y in walk(x))
 
 
 # ---------------------------------------------------------------- the machine

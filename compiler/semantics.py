@@ -491,14 +491,15 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
         owners = [t for t in enums.values() if e.id in t.members]
         if len(owners) == 1:
             return EnumVal(owners[0].name, e.id)
-        raise FoldError(f"`{e.id}` is not a constant", e.span, FoldErrorKind.TYPE if owners else FoldErrorKind.NOT_CONSTANT, e.id)
+        raise FoldError(f"`{e.id}` is not a constant", e.span,
+                        FoldErrorKind.TYPE if owners else FoldErrorKind.NOT_CONSTANT, e.id)
     if isinstance(e, A.Attr) and isinstance(e.obj, A.Name) and e.obj.id in enums:
         if e.name in enums[e.obj.id].members:
             return EnumVal(e.obj.id, e.name)
         raise FoldError(f"`{e.obj.id}` has no member `{e.name}`", e.span)
     if isinstance(e, A.Unary):
         v = fold(e.operand, env, enums)
-        return (not v) if e.op == "not" else normalize(-num(v))
+        return OPERATORS["not" if e.op == "not" else "neg"].exact((v,), e.span)
     if isinstance(e, A.BinOp):
         a = fold(e.left, env, enums)
         if e.op == "and" and not a:
@@ -508,7 +509,7 @@ def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Val
         return apply_binop(e.op, a, fold(e.right, env, enums), e.span)
     if isinstance(e, A.Cond):
         return fold(e.then if fold(e.test, env, enums) else e.orelse, env, enums)
-    if isinstance(e, A.Call) and e.func in ("min", "max", "abs", "clip", "exp", "log"):
+    if isinstance(e, A.Call) and e.func in BUILTINS and e.func != "len":
         return apply_call(e.func, [fold(a, env, enums) for a in e.args], e.span)
     if isinstance(e, A.Call) and e.func not in BUILTINS:
         raise FoldError(f"unknown function `{e.func}`", e.span, FoldErrorKind.TYPE)

@@ -45,6 +45,7 @@ from ..compiler.ir import (
     Select,
     Strategy,
     evaluate,
+    map_children,
     walk,
 )
 from ..compiler.lazy import lazy_module, when_loaded
@@ -146,12 +147,8 @@ def _enumerated(t: object) -> bool:
 
 def _real_leaves(e: IExpr, info: EventInfo) -> bool:
     """Whether an expression reads a symbolic (real, vector or wide int) field of the matched event."""
-    if isinstance(e, EvField):
-        f = info.field(e.field)
-        return f is not None and _symbolic(f.type)
-    if isinstance(e, Op):
-        return any(_real_leaves(a, info) for a in e.args)
-    return False
+    return any(isinstance(x, EvField) and (f := info.field(x.field)) is not None and _symbolic(f.type)
+               for x in walk(e))
 
 
 def _has_local(e: IExpr) -> bool:
@@ -527,8 +524,7 @@ def _fold_len(e: IExpr, info: EventInfo) -> IExpr:
             f = info.field(e.args[0].field)
             if f is not None and isinstance(f.type, VecT):
                 return Lit(f.type.size)
-        args = tuple(_fold_len(a, info) for a in e.args)
-        return e if args == e.args else Op(e.op, args, e.span)
+        return map_children(e, lambda a: _fold_len(a, info))
     return e
 
 
@@ -564,12 +560,13 @@ def _leaf_count(e: IExpr) -> int:
 
 def _fields_symbolic(e: IExpr, info: EventInfo) -> bool:
     """Every field the expression reads is symbolic (so z3 can translate it without fixed values)."""
-    if isinstance(e, EvField):
-        f = info.field(e.field)
-        return f is not None and _symbolic(f.type) and e.var == EVENT
-    if isinstance(e, Op):
-        return all(_fields_symbolic(a, info) for a in e.args)
-    return isinstance(e, Lit)
+    def symbolic(x: IExpr) -> bool:
+        if isinstance(x, EvField):
+            f = info.field(x.field)
+            return f is not None and _symbolic(f.type) and x.var == EVENT
+        return isinstance(x, Op | Lit)
+
+    return all(symbolic(x) for x in walk(e))
 
 
 def _compounds(guards: list[IExpr], info: EventInfo, others: list[IExpr]) -> set[int]:
