@@ -21,7 +21,11 @@ from .budget import Budget, memory_error
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .gcpause import without_gc
 from .ir import (
+    ACT_STATE,
+    DNN_DECIDE_STATE,
+    DNN_WAIT_STATE,
     EVENT,
+    SENSE_STATE,
     SOURCE,
     AState,
     Automaton,
@@ -318,10 +322,12 @@ def lower_dnn(d: DnnBinding, events: Mapping[str, EventInfo]) -> Automaton:
     """O_DNN: wait for the input; then request the outputs, blocking all but inputs and outputs."""
     inputs = tuple(Match(n) for n, e in events.items() if e.direction == Direction.INPUT)
     keep = inputs + tuple(Match(o) for o in d.outputs)
-    wait = AState("wait-input", edges=(Edge(Match(d.input), (Branch(1),)),), span=d.span)
+    wait = AState("wait-input", edges=(Edge(Match(d.input), (Branch(DNN_DECIDE_STATE),)),), span=d.span)
     decide = AState("decide", requests=tuple(Request(o) for o in d.outputs), blocks=(Match(None, (), keep),),
-                    edges=tuple(Edge(Match(o), (Branch(0),)) for o in d.outputs), dnn_choice=True, span=d.span)
-    return Automaton(d.name, AutomatonKind.DNN, (wait, decide), d.name, d.span)
+                    edges=tuple(Edge(Match(o), (Branch(DNN_WAIT_STATE),)) for o in d.outputs), dnn_choice=True,
+                    span=d.span)
+    states = {DNN_WAIT_STATE: wait, DNN_DECIDE_STATE: decide}
+    return Automaton(d.name, AutomatonKind.DNN, tuple(states[i] for i in sorted(states)), d.name, d.span)
 
 
 def environment(events: Mapping[str, EventInfo]) -> Automaton | None:
@@ -334,9 +340,10 @@ def environment(events: Mapping[str, EventInfo]) -> Automaton | None:
         sense = AState("sense", requests=tuple(Request(n) for n in ins))
         return Automaton("environment", AutomatonKind.ENVIRONMENT, (sense,), "environment")
     sense = AState("sense", requests=tuple(Request(n) for n in ins),
-                   edges=tuple(Edge(Match(n), (Branch(1),)) for n in ins))
-    act = AState("act", edges=tuple(Edge(Match(n), (Branch(0),)) for n in outs))
-    return Automaton("environment", AutomatonKind.ENVIRONMENT, (sense, act), "environment")
+                   edges=tuple(Edge(Match(n), (Branch(ACT_STATE),)) for n in ins))
+    act = AState("act", edges=tuple(Edge(Match(n), (Branch(SENSE_STATE),)) for n in outs))
+    states = {SENSE_STATE: sense, ACT_STATE: act}
+    return Automaton("environment", AutomatonKind.ENVIRONMENT, tuple(states[i] for i in sorted(states)), "environment")
 
 
 # ---------------------------------------------------------------- the pipeline

@@ -15,12 +15,23 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from enum import StrEnum
 from fractions import Fraction
 from functools import lru_cache
 from typing import Any
 
-from bpc.compiler.program import EventInfo
+from bpc.compiler.program import Direction, EventInfo
 from bpc.compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, VecT, domain, is_finite, is_wide
+
+
+class FieldKind(StrEnum):
+    """A payload field's run-time representation."""
+
+    BOOL = "bool"
+    INT = "int"
+    ENUM = "enum"            # an :class:`EnumVal` (the batched engine: its member index)
+    REAL = "real"            # a float
+    VEC = "vec"              # a tuple of ``size`` floats (`real[K]`)
 
 
 @dataclass(frozen=True)
@@ -28,7 +39,7 @@ class FieldSpec:
     """One payload field; ``size`` is the number of model inputs it flattens to."""
 
     name: str
-    kind: str                         # bool | int | enum | real | vec
+    kind: FieldKind
     size: int
     lo: float | None
     hi: float | None
@@ -39,9 +50,9 @@ class FieldSpec:
     def default(self) -> Any:
         """The value of an unset real field in a request that is not a DNN's: its lower bound, else 0."""
         lo = 0.0 if self.lo is None else self.lo
-        if self.kind == "vec":
+        if self.kind == FieldKind.VEC:
             return (lo,) * self.size
-        if self.kind == "int":
+        if self.kind == FieldKind.INT:
             return int(lo) if math.isfinite(lo) else 0
         return lo
 
@@ -77,7 +88,7 @@ class EventSpec:
 
     code: int
     name: str
-    direction: str
+    direction: Direction
     fields: tuple[FieldSpec, ...]
 
     @property
@@ -105,20 +116,20 @@ def _int_bound(v: int) -> float:
 
 def field_spec(name: str, t: Any) -> FieldSpec:
     if isinstance(t, BoolT):
-        return FieldSpec(name, "bool", 1, 0.0, 1.0, finite_domain=domain(t))
+        return FieldSpec(name, FieldKind.BOOL, 1, 0.0, 1.0, finite_domain=domain(t))
     if isinstance(t, IntT):
         lo = None if t.lo is None else _int_bound(t.lo)
         hi = None if t.hi is None else _int_bound(t.hi)
         # a wide int field (more than WIDE_INT values, abstracted by the checker) is never listed value by value
         small = is_finite(t) and not is_wide(t)
-        return FieldSpec(name, "int", 1, lo, hi, finite_domain=domain(t) if small else None)
+        return FieldSpec(name, FieldKind.INT, 1, lo, hi, finite_domain=domain(t) if small else None)
     if isinstance(t, EnumT):
         members = _members(t)
-        return FieldSpec(name, "enum", 1, None, None, t.name, members, members)
+        return FieldSpec(name, FieldKind.ENUM, 1, None, None, t.name, members, members)
     if isinstance(t, RealT):
-        return FieldSpec(name, "real", 1, _f(t.lo), _f(t.hi))
+        return FieldSpec(name, FieldKind.REAL, 1, _f(t.lo), _f(t.hi))
     if isinstance(t, VecT):
-        return FieldSpec(name, "vec", t.size, _f(t.lo), _f(t.hi))
+        return FieldSpec(name, FieldKind.VEC, t.size, _f(t.lo), _f(t.hi))
     raise TypeError(f"field `{name}` has a type the runtime cannot carry: {t}")
 
 
@@ -208,12 +219,12 @@ def outside_domain(spec: EventSpec, p: Mapping[str, Any]) -> int:
     """How many real values of an input payload lie outside the declared bounds."""
     bad = 0
     for f in spec.fields:
-        if f.kind not in ("real", "vec") or (f.lo is None and f.hi is None):
+        if f.kind not in (FieldKind.REAL, FieldKind.VEC) or (f.lo is None and f.hi is None):
             continue
         v = p.get(f.name)
         if v is None:
             continue
-        vals: tuple[float, ...] = tuple(float(x) for x in v) if f.kind == "vec" else (float(v),)
+        vals: tuple[float, ...] = tuple(float(x) for x in v) if f.kind == FieldKind.VEC else (float(v),)
         lo, hi = f.lo, f.hi
         for x in vals:
             if (lo is not None and x < lo) or (hi is not None and x > hi):
@@ -228,9 +239,9 @@ def flatten(spec: EventSpec, p: Mapping[str, Any], out: list[float], fields: tup
     for f in chosen:
         assert f is not None
         v = p[f.name]
-        if f.kind == "vec":
+        if f.kind == FieldKind.VEC:
             out.extend(float(x) for x in v)
-        elif f.kind == "enum":
+        elif f.kind == FieldKind.ENUM:
             out.append(float(f.member_index(v)))
         else:
             out.append(float(v))
