@@ -137,9 +137,7 @@ def _symbolic(ev: object) -> bool:
 def _pure(x: IExpr) -> bool:
     """Literals, payload fields and arithmetic on them: a value that cannot change before its event is
     rebound (a symbolic wide local)."""
-    if isinstance(x, Lit | EvField):
-        return True
-    return isinstance(x, Op) and all(_pure(a) for a in x.args)
+    return all(isinstance(y, Lit | EvField | Op) for y in walk(x))
 
 
 def _sym_binders(x: IExpr) -> set[str]:
@@ -446,15 +444,8 @@ def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard
 
 def event_only(x: IExpr) -> bool:
     """True when an expression depends only on the triggering event's payload (it becomes an edge guard)."""
-    if isinstance(x, Lit):
-        return True
-    if isinstance(x, EvField):
-        return x.var == EVENT
-    if isinstance(x, Local | EventRef):
-        return False
-    if isinstance(x, IsMatch | IsEvent):
-        return True
-    return all(event_only(a) for a in x.args)
+    return all(not isinstance(y, Local | EventRef) and (not isinstance(y, EvField) or y.var == EVENT)
+               for y in walk(x))
 
 
 def concrete_in(m: Match, name: str, payload: Mapping[str, Value]) -> bool:

@@ -1207,17 +1207,11 @@ def _grid_search(ea: EventAbstraction, signs: tuple[bool, ...], name: str, fin: 
     0, 1, halves, quarters, tenths of each range), at most ``limit`` tried.  Why: for an
     uninterpreted application (``x ** y``) z3's models say nothing about the real value."""
     used: list[str] = []
-
-    def walk(e: IExpr) -> None:
-        if isinstance(e, EvField):
-            key = e.field + (f"[{e.index}]" if e.index is not None else "")
+    for x in (x for a in ea.atoms for x in walk(a)):
+        if isinstance(x, EvField):
+            key = x.field + (f"[{x.index}]" if x.index is not None else "")
             if key in ea.variables and key not in used:
                 used.append(key)
-        elif isinstance(e, Op):
-            for a in e.args:
-                walk(a)
-    for a in ea.atoms:
-        walk(a)
     if not used:
         return None
     box = _box(ea.info)
@@ -1251,8 +1245,7 @@ def _grid_search(ea: EventAbstraction, signs: tuple[bool, ...], name: str, fin: 
 
 def _abstract_ops(atoms: list[IExpr]) -> set[str]:
     out: set[str] = set()
-
-    def walk(e: IExpr) -> None:
+    for e in (x for a in atoms for x in walk(a)):
         if isinstance(e, Op):
             if e.op in ("exp", "log"):
                 out.add(f"`{e.op}`")
@@ -1261,10 +1254,6 @@ def _abstract_ops(atoms: list[IExpr]) -> set[str]:
                 out.add("`**`")
             elif e.op == "%" and not isinstance(e.args[1], Lit):
                 out.add("`%`")
-            for a in e.args:
-                walk(a)
-    for a in atoms:
-        walk(a)
     return out
 
 
