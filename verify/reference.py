@@ -148,12 +148,28 @@ def _stay_forever(tables: ProductTables, comp: set[State], choices: dict[State, 
 
 def reference_explore(tables: ProductTables) -> RefResult:
     """Breadth-first enumeration with a dict visited set."""
+    res = RefResult()
+    res.reached = [set() for _ in range(len(tables.threads) + len(tables.modifiers))]
+    res.applied = [set() for _ in tables.modifiers]
+    dist, edges, choices = _search(tables, res)
+    res.states = len(dist)
+    res.transitions = len(edges)
+    res.depth = max(dist.values())
+    res.dist = dist
+    res.edges = edges
+    _hot_cycles(res, tables.threads, edges, dist)
+    if any(t.kind == AutomatonKind.ENVIRONMENT for t in tables.threads):
+        _livelocks(res, tables, edges, choices, dist)
+    return res
+
+
+def _search(tables: ProductTables, res: RefResult
+            ) -> tuple[dict[State, int], set[tuple[State, int, State]], dict[State, Choices]]:
+    """The breadth-first search itself: every state's depth, every transition, and per state the
+    outcomes of each candidate (for the livelock check); the safety violations go into ``res``."""
     threads, mods = tables.threads, tables.modifiers
     N = len(threads)
     low = set() if tables.low is None else _events(tables.low)
-    res = RefResult()
-    res.reached = [set() for _ in range(N + len(mods))]
-    res.applied = [set() for _ in mods]
     init: State = tuple(0 for _ in range(N + len(mods)))
     dist = {init: 0}
     queue = deque([init])
@@ -212,13 +228,14 @@ def reference_explore(tables: ProductTables) -> RefResult:
                         dist[succ] = dist[s] + 1
                         queue.append(succ)
 
-    res.states = len(dist)
-    res.transitions = len(edges)
-    res.depth = max(dist.values())
-    res.dist = dist
-    res.edges = edges
+    return dist, edges, choices
 
-    # hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle
+
+def _hot_cycles(res: RefResult, threads: tuple[ThreadTable, ...], edges: set[tuple[State, int, State]],
+                dist: dict[State, int]) -> None:
+    """Hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle; then hot
+    systems (only without hot cycles): a piece of the sub-graph where some thread is hot in every
+    state, with a cycle."""
     for i, t in enumerate(threads):
         if t.hot is None:
             continue
@@ -228,8 +245,6 @@ def reference_explore(tables: ProductTables) -> RefResult:
                 g.add_edge(a, b)
         res.hot_cycle_sccs += _mark_cycles(res, "hot-cycle", g, dist)
 
-    # hot systems (only without hot cycles): a strongly connected piece of the sub-graph where some
-    # thread is hot in every state, with a cycle
     if not res.hot_cycle_sccs:
         g = nx.DiGraph()
         for a, _f, b in edges:
@@ -237,27 +252,29 @@ def reference_explore(tables: ProductTables) -> RefResult:
                 g.add_edge(a, b)
         res.hot_system_sccs += _mark_cycles(res, "hot-system", g, dist)
 
-    # livelocks: with an environment, the states the program can stay in forever with positive
-    # probability without an environment step (explore's ``_livelocks``), by naive iterated removal
-    # inside each strongly connected piece of the graph of the non-environment transitions
-    if any(t.kind == AutomatonKind.ENVIRONMENT for t in threads):
-        g = nx.DiGraph()
-        for a, f, b in edges:
-            if not _env_step(threads, a, f):
-                g.add_edge(a, b)
-        alive: set[State] = set()
-        for comp in nx.strongly_connected_components(g):
-            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
-                alive |= _stay_forever(tables, set(comp), choices)
-        h = g.subgraph(alive)
-        for comp in nx.strongly_connected_components(h):
-            if len(comp) > 1 or any(h.has_edge(x, x) for x in comp):
-                res.livelock_sccs += 1
-                for x in comp:
-                    res.violations.setdefault("livelock", set()).add(x)
-                d = min(dist[x] for x in comp)
-                res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
-    return res
+
+def _livelocks(res: RefResult, tables: ProductTables, edges: set[tuple[State, int, State]],
+               choices: dict[State, Choices], dist: dict[State, int]) -> None:
+    """With an environment, the states the program can stay in forever with positive probability
+    without an environment step (explore's ``_livelocks``), by naive iterated removal inside each
+    strongly connected piece of the graph of the non-environment transitions."""
+    threads = tables.threads
+    g = nx.DiGraph()
+    for a, f, b in edges:
+        if not _env_step(threads, a, f):
+            g.add_edge(a, b)
+    alive: set[State] = set()
+    for comp in nx.strongly_connected_components(g):
+        if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+            alive |= _stay_forever(tables, set(comp), choices)
+    h = g.subgraph(alive)
+    for comp in nx.strongly_connected_components(h):
+        if len(comp) > 1 or any(h.has_edge(x, x) for x in comp):
+            res.livelock_sccs += 1
+            for x in comp:
+                res.violations.setdefault("livelock", set()).add(x)
+            d = min(dist[x] for x in comp)
+            res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
 
 
 def _mark_cycles(res: RefResult, kind: str, g: nx.DiGraph, dist: dict[State, int]) -> int:
