@@ -862,93 +862,118 @@ def _control_locals(autos: Sequence[Automaton]) -> set[tuple[int, str]]:
 
 
 def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
+    """The last check of a replay: the state reached (or the cycle from it) shows the violation."""
     kind = v.kind
-    end = n  # the final check is about the state the last step reached
-    names = [a.name for a in w.autos]
     threads = [i for i in getattr(v, "threads", ()) if i < len(w.autos)]
     if kind in tuple(ErrorKind):
-        errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
-                and (kind == ErrorKind.ASSERTION or w.state(i).error_kind == kind)]
-        if not errs:
-            who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
-            raise _Diverged(n, f"no error state is reached ({who})")
+        _final_error(w, kind, threads, n)
+    elif kind in ("deadlock", "hot-termination", "stall"):
+        _final_end(r, w, kind, n)
+    elif kind in ("hot-cycle", "hot-system", "livelock"):
+        _final_cycle(r, w, v, threads, n)
+    elif kind == "blocked-modification":
+        _final_blocked_modification(r, w, v, n)
+    else:
+        raise Undecided(f"replay does not know the violation kind `{kind}`")
+
+
+def _final_error(w: _World, kind: str, threads: list[int], n: int) -> None:
+    """An error state of the violation's kind is reached."""
+    names = [a.name for a in w.autos]
+    errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
+            and (kind == ErrorKind.ASSERTION or w.state(i).error_kind == kind)]
+    if not errs:
+        who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
+        raise _Diverged(n, f"no error state is reached ({who})")
+
+
+def _final_end(r: _Replayer, w: _World, kind: str, n: int) -> None:
+    """A deadlock, hot termination or stall: what is (not) requested in the state reached."""
+    end = n  # the final check is about the state the last step reached
+    cands = w.requested(None, None)
+    if kind == "deadlock":
+        if not cands:
+            raise _Diverged(end, "in the state reached, nothing is requested: the program ends instead")
+        for c in cands:
+            ok, ev = r.some_unblocked(w, c)
+            if ok:
+                assert ev is not None
+                raise _Diverged(end, f"in the state reached, {ev.key()} is requested and not blocked")
         return
-    if kind in ("deadlock", "hot-termination", "stall"):
-        cands = w.requested(None, None)
-        if kind == "deadlock":
-            if not cands:
-                raise _Diverged(end, "in the state reached, nothing is requested: the program ends instead")
-            for c in cands:
-                ok, ev = r.some_unblocked(w, c)
-                if ok:
-                    assert ev is not None
-                    raise _Diverged(end, f"in the state reached, {ev.key()} is requested and not blocked")
-            return
-        if cands:
-            raise _Diverged(end, f"in the state reached, {cands[0].event.key()} is still requested")
-        if kind == "hot-termination":
-            hot = [i for i in range(w.n_threads) if w.hot(i)]
-            if not hot:
-                raise _Diverged(end, "in the state reached, no scenario is hot")
-            return
-        envs = [i for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT]
-        if not envs or all(w.cur[i] == 0 for i in envs):
-            raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
+    if cands:
+        raise _Diverged(end, f"in the state reached, {cands[0].event.key()} is still requested")
+    if kind == "hot-termination":
+        hot = [i for i in range(w.n_threads) if w.hot(i)]
+        if not hot:
+            raise _Diverged(end, "in the state reached, no scenario is hot")
         return
-    if kind in ("hot-cycle", "hot-system", "livelock"):
-        cycle = list(getattr(v, "cycle", ()) or ())
-        if not cycle:
-            raise Undecided(f"the {kind} has no cycle to replay")
-        hot_thread = threads[0] if threads else None
-        start = w.snapshot()
-        prev = start
-        seen = {start}
-        for rep in range(CYCLE_REPEATS):
-            base = n + rep * len(cycle)
-            again = f" (repetition {rep + 1} of the cycle)" if rep else ""
-            for j, st in enumerate(cycle, 1):
-                if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
-                    raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
-                if kind == "hot-system" and not any(w.hot(i) for i in range(w.n_threads)):
-                    raise _Diverged(base + j, f"no scenario is hot here{again}")
-                # an environment step: the environment itself requests the input it delivers (a
-                # `request ... replay` by a scenario puts an input back in play without one)
-                env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT
-                            for rq in w.autos[i].states[w.cur[i]].requests}
-                try:
-                    fin = r.step(w, base + j, int(st.selected), int(st.event))
-                except _Diverged as d:
-                    raise _Diverged(d.step, d.reason + again) from None
-                if kind == "livelock" and fin.name in w.inputs and fin.name in env_asks:
-                    raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
-            snap = w.snapshot()
-            if snap[0] != start[0]:
-                raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
-            if snap in seen:
-                return  # periodic: the same concrete state again, so it repeats forever
-            changed = {(i, x) for i, (a, b) in enumerate(zip(prev[1], snap[1], strict=True))
-                       for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
-            if snap[2] == prev[2] and not changed & _control_locals(w.autos):
-                return  # only locals nothing reads changed: the same steps are possible again, forever
-            seen.add(snap)
-            prev = snap   # kept events may differ after the first round (a capture made in the cycle)
-        who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
-        raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
-                        f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
-                        "values")
-    if kind == "blocked-modification":
-        ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
-        if ev0 is None or fe is None or ev0 < 0:
-            raise Undecided("the violation does not say which event was modified")
-        ab = r.ab
-        cands = w.requested(ab.events[ev0].event, r.witness(ev0))
-        ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[r.in_class(c.event, ev0)])
-        for c in ranked:
-            if w.blockers(c.event):
-                continue
-            enabled = r._enabled_events(w, fe)
-            final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
-            if by and w.blockers(final):
-                return
-        raise _Diverged(end, f"no modifier turns {ab.events[ev0].label} into a blocked event here")
-    raise Undecided(f"replay does not know the violation kind `{kind}`")
+    envs = [i for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT]
+    if not envs or all(w.cur[i] == 0 for i in envs):
+        raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
+    return
+
+
+def _final_cycle(r: _Replayer, w: _World, v: Any, threads: list[int], n: int) -> None:
+    """A hot cycle, hot system or livelock: the cycle replays from the state reached, until the same
+    concrete state comes again (or only locals nothing reads change)."""
+    kind = v.kind
+    names = [a.name for a in w.autos]
+    cycle = list(getattr(v, "cycle", ()) or ())
+    if not cycle:
+        raise Undecided(f"the {kind} has no cycle to replay")
+    hot_thread = threads[0] if threads else None
+    start = w.snapshot()
+    prev = start
+    seen = {start}
+    for rep in range(CYCLE_REPEATS):
+        base = n + rep * len(cycle)
+        again = f" (repetition {rep + 1} of the cycle)" if rep else ""
+        for j, st in enumerate(cycle, 1):
+            if kind == "hot-cycle" and hot_thread is not None and not w.hot(hot_thread):
+                raise _Diverged(base + j, f"{names[hot_thread]} is not hot here{again}")
+            if kind == "hot-system" and not any(w.hot(i) for i in range(w.n_threads)):
+                raise _Diverged(base + j, f"no scenario is hot here{again}")
+            # an environment step: the environment itself requests the input it delivers (a
+            # `request ... replay` by a scenario puts an input back in play without one)
+            env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT
+                        for rq in w.autos[i].states[w.cur[i]].requests}
+            try:
+                fin = r.step(w, base + j, int(st.selected), int(st.event))
+            except _Diverged as d:
+                raise _Diverged(d.step, d.reason + again) from None
+            if kind == "livelock" and fin.name in w.inputs and fin.name in env_asks:
+                raise _Diverged(base + j, f"{fin.key()} is an environment step inside the cycle")
+        snap = w.snapshot()
+        if snap[0] != start[0]:
+            raise _Diverged(base + len(cycle), f"the cycle does not return to the state it started in{again}")
+        if snap in seen:
+            return  # periodic: the same concrete state again, so it repeats forever
+        changed = {(i, x) for i, (a, b) in enumerate(zip(prev[1], snap[1], strict=True))
+                   for x in {y for y, _ in a} | {y for y, _ in b} if dict(a).get(x) != dict(b).get(x)}
+        if snap[2] == prev[2] and not changed & _control_locals(w.autos):
+            return  # only locals nothing reads changed: the same steps are possible again, forever
+        seen.add(snap)
+        prev = snap   # kept events may differ after the first round (a capture made in the cycle)
+    who = ", ".join(sorted(f"{names[i]}.{x}" for i, x in changed))
+    raise Undecided(f"the cycle changes real locals that guards or tests read ({who}); replayed "
+                    f"{CYCLE_REPEATS} times, it still goes on, but whether it repeats forever depends on their "
+                    "values")
+
+
+def _final_blocked_modification(r: _Replayer, w: _World, v: Any, n: int) -> None:
+    """Some modifier turns the selected event into a blocked one in the state reached."""
+    end = n
+    ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
+    if ev0 is None or fe is None or ev0 < 0:
+        raise Undecided("the violation does not say which event was modified")
+    ab = r.ab
+    cands = w.requested(ab.events[ev0].event, r.witness(ev0))
+    ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[r.in_class(c.event, ev0)])
+    for c in ranked:
+        if w.blockers(c.event):
+            continue
+        enabled = r._enabled_events(w, fe)
+        final, by = w.modify(c.event, r.witness(fe), enabled, lambda e: r.in_class(e, fe))
+        if by and w.blockers(final):
+            return
+    raise _Diverged(end, f"no modifier turns {ab.events[ev0].label} into a blocked event here")
