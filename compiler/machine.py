@@ -1210,17 +1210,10 @@ class Machine:
     # -- running the code between sync points
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
              steps: tuple[Step, ...], out: Out, count: int) -> None:
+        """Run the code from ``pc`` until every path reaches a sync point (or the end, or an error), for
+        the triggering ``case``; each path adds (edge guard, steps, target state key) to ``out``."""
         if binder is not None and case is not None and count == 0:
-            for k, v in list(env.items()):     # a symbolic local read the event this run rebinds: untracked
-                if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
-                    env[k] = UNKNOWN
-            ev = self.ctx.checked.events.get(case.event or "")
-            if ev is None:
-                env[binder] = UNKNOWN
-            else:  # the finite fields are known for this case; real ones are read symbolically
-                fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
-                known = tuple((k, v) for k, v in case.fixed if k in fin)
-                env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
+            self._bind_case(env, binder, case)
         event = None if case is None or case.event is None else (case.event, dict(case.fixed))
         while True:
             count += 1
@@ -1251,95 +1244,137 @@ class Machine:
                 pc = pc + 1 if isinstance(cur, int) and cur < int(ins.b) else int(ins.c)  # type: ignore[call-overload]
                 continue
             if ins.kind == Opcode.ASSIGN:
-                name = str(ins.a)
-                val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
-                got = self._fail_paths(pc, val, guard, steps, out)
+                got = self._assign(pc, ins, env, binder, case, event, guard, steps, out, count)
                 if got is None:
                     return
                 guard, steps = got
-                t = self.ctx.locals.get(name)
-                if t is None or not is_finite(t):
-                    env[name] = UNKNOWN
-                    steps = steps + (SetLocal(name, val),)
-                elif isinstance(val, Lit):
-                    if not contains(t, val.value):      # a range violation: never a value outside the domain
-                        out.append((guard, steps, self.range_key(pc, name, val.value)))
-                        return
-                    env[name] = val.value
-                elif is_wide(t):
-                    # a wide int local computed from a payload or an untracked local: never one branch per
-                    # value.  The runtime tracks it (SetLocal); the range check is a guarded (or Require)
-                    # branch; within this run a payload-only value stays symbolic (exact edge guards).
-                    self.untracked.add(name)
-                    assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
-                    outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-                    inside: IExpr = simplify(Op("not", (outside,)))
-                    if not (isinstance(outside, Lit) and not outside.value):
-                        key = self.range_key(pc, name, None)
-                        if event_only(outside):
-                            out.append((_and(guard, outside), steps, key))
-                            guard = _and(guard, inside)
-                        else:
-                            out.append((guard, steps + (Require(outside, True),), key))
-                            steps = steps + (Require(outside, False),)
-                    if isinstance(guard, Lit) and not guard.value:
-                        return
-                    steps = steps + (SetLocal(name, val),)
-                    env[name] = _Sym(val) if _pure(val) else UNKNOWN
-                else:
-                    # a finite local computed from the payload or from a real local: one branch per value,
-                    # and one to the range violation where the value can fall outside the domain
-                    if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
-                        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-                        if not (isinstance(outside, Lit) and not outside.value):
-                            key = self.range_key(pc, name, None)
-                            if event_only(outside):
-                                out.append((_and(guard, outside), steps, key))
-                            else:
-                                out.append((guard, steps + (Require(outside, True),), key))
-                    for n_v, v in enumerate(_values(t)):
-                        if self.budget is not None and n_v & 1023 == 1023:
-                            self.budget.check(f"lowering scenario `{self.name}`")
-                        test = simplify(Op("==", (val, Lit(v))))
-                        if isinstance(test, Lit) and not test.value:
-                            continue
-                        env2 = dict(env)
-                        env2[name] = v
-                        if event_only(test):
-                            self._run(pc + 1, env2, binder, case, _and(guard, test), steps, out, count)
-                        else:
-                            self._run(pc + 1, env2, binder, case, guard, steps + (Require(test, True),), out, count)
-                    return
                 pc += 1
                 continue
             if ins.kind in (Opcode.BRANCH, Opcode.ASSERT):
-                test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
-                got = self._fail_paths(pc, test, guard, steps, out)
-                if got is None:
+                moved = self._branch(pc, ins, env, binder, case, event, guard, steps, out, count)
+                if moved is None:
                     return
-                guard, steps = got
-                yes, no = (int(ins.b), int(ins.c)) if ins.kind == Opcode.BRANCH else (pc + 1, -1)  # type: ignore[call-overload]
-                if isinstance(test, Lit):
-                    if test.value:
-                        pc = yes
-                        continue
-                    if ins.kind == Opcode.ASSERT:
-                        out.append((guard, steps, self.key(pc, env, binder, case)))
-                        return
-                    pc = no
-                    continue
-                for outcome, target in ((True, yes), (False, no)):
-                    if event_only(test):
-                        g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
-                        s2 = steps
-                    else:
-                        g2, s2 = guard, steps + (Require(test, outcome),)
-                    if target == -1:
-                        out.append((g2, s2, self.key(pc, env, binder, case)))
-                    else:
-                        self._run(target, dict(env), binder, case, g2, s2, out, count)
-                return
+                pc, guard, steps = moved
+                continue
             raise AssertionError(ins.kind)
+
+    def _bind_case(self, env: dict[str, object], binder: str, case: Match) -> None:
+        """The event this run binds as ``binder``: its finite fields are known for this case, real ones are
+        read symbolically; a symbolic local that read the event this run rebinds becomes untracked."""
+        for k, v in list(env.items()):
+            if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
+                env[k] = UNKNOWN
+        ev = self.ctx.checked.events.get(case.event or "")
+        if ev is None:
+            env[binder] = UNKNOWN
+        else:
+            fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
+            known = tuple((k, v) for k, v in case.fixed if k in fin)
+            env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
+
+    def _assign(self, pc: int, ins: Ins, env: dict[str, object], binder: str | None, case: Match | None,
+                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...],
+                out: Out, count: int) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """``x = e``: a known value updates ``env``; a real local becomes a run-time step; a wide int stays
+        symbolic; a finite local computed from the payload splits the run, one path per value (then
+        this run is done: None, as for a path that ends here)."""
+        name = str(ins.a)
+        val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
+        got = self._fail_paths(pc, val, guard, steps, out)
+        if got is None:
+            return None
+        guard, steps = got
+        t = self.ctx.locals.get(name)
+        if t is None or not is_finite(t):
+            env[name] = UNKNOWN
+            return guard, steps + (SetLocal(name, val),)
+        if isinstance(val, Lit):
+            if not contains(t, val.value):      # a range violation: never a value outside the domain
+                out.append((guard, steps, self.range_key(pc, name, val.value)))
+                return None
+            env[name] = val.value
+            return guard, steps
+        if is_wide(t):
+            return self._assign_wide(pc, name, t, val, env, guard, steps, out)
+        self._assign_cases(pc, name, t, val, env, binder, case, guard, steps, out, count)
+        return None
+
+    def _assign_wide(self, pc: int, name: str, t: Type, val: IExpr, env: dict[str, object], guard: IExpr | None,
+                     steps: tuple[Step, ...], out: Out) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """A wide int local computed from a payload or an untracked local: never one branch per value.
+        The runtime tracks it (SetLocal); the range check is a guarded (or Require) branch; within this
+        run a payload-only value stays symbolic (exact edge guards)."""
+        self.untracked.add(name)
+        assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
+        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+        inside: IExpr = simplify(Op("not", (outside,)))
+        if not (isinstance(outside, Lit) and not outside.value):
+            key = self.range_key(pc, name, None)
+            if event_only(outside):
+                out.append((_and(guard, outside), steps, key))
+                guard = _and(guard, inside)
+            else:
+                out.append((guard, steps + (Require(outside, True),), key))
+                steps = steps + (Require(outside, False),)
+        if isinstance(guard, Lit) and not guard.value:
+            return None
+        env[name] = _Sym(val) if _pure(val) else UNKNOWN
+        return guard, steps + (SetLocal(name, val),)
+
+    def _assign_cases(self, pc: int, name: str, t: Type, val: IExpr, env: dict[str, object], binder: str | None,
+                      case: Match | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out, count: int) -> None:
+        """A finite local computed from the payload or from a real local: one branch per value, and one
+        to the range violation where the value can fall outside the domain."""
+        if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
+            outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+            if not (isinstance(outside, Lit) and not outside.value):
+                key = self.range_key(pc, name, None)
+                if event_only(outside):
+                    out.append((_and(guard, outside), steps, key))
+                else:
+                    out.append((guard, steps + (Require(outside, True),), key))
+        for n_v, v in enumerate(_values(t)):
+            if self.budget is not None and n_v & 1023 == 1023:
+                self.budget.check(f"lowering scenario `{self.name}`")
+            test = simplify(Op("==", (val, Lit(v))))
+            if isinstance(test, Lit) and not test.value:
+                continue
+            env2 = dict(env)
+            env2[name] = v
+            if event_only(test):
+                self._run(pc + 1, env2, binder, case, _and(guard, test), steps, out, count)
+            else:
+                self._run(pc + 1, env2, binder, case, guard, steps + (Require(test, True),), out, count)
+
+    def _branch(self, pc: int, ins: Ins, env: dict[str, object], binder: str | None, case: Match | None,
+                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...],
+                out: Out, count: int) -> tuple[int, IExpr | None, tuple[Step, ...]] | None:
+        """`if` / `assert`: a decided test moves on (the new pc, guard and steps); an undecided one runs
+        both ways (a guard on the event, or a Require on real locals), and this run is done (None)."""
+        test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
+        got = self._fail_paths(pc, test, guard, steps, out)
+        if got is None:
+            return None
+        guard, steps = got
+        yes, no = (int(ins.b), int(ins.c)) if ins.kind == Opcode.BRANCH else (pc + 1, -1)  # type: ignore[call-overload]
+        if isinstance(test, Lit):
+            if test.value:
+                return yes, guard, steps
+            if ins.kind == Opcode.ASSERT:
+                out.append((guard, steps, self.key(pc, env, binder, case)))
+                return None
+            return no, guard, steps
+        for outcome, target in ((True, yes), (False, no)):
+            if event_only(test):
+                g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
+                s2 = steps
+            else:
+                g2, s2 = guard, steps + (Require(test, outcome),)
+            if target == -1:
+                out.append((g2, s2, self.key(pc, env, binder, case)))
+            else:
+                self._run(target, dict(env), binder, case, g2, s2, out, count)
+        return None
 
 
 def _covers(first: Match, later: Match) -> bool:
