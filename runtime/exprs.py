@@ -24,6 +24,7 @@ guards).
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
@@ -179,14 +180,37 @@ def _scalar_op(e: Op, scope: Scope) -> SFn:
         raise RunError(f"`{e.op}` takes {lo if lo == hi else f'at least {lo}'} argument(s)")
     if len(args) == 1:
         a0 = args[0]
+        if fn is operator.not_:
+            return lambda ev, loc, caps, src: not a0(ev, loc, caps, src)
+        if fn is operator.neg:
+            return lambda ev, loc, caps, src: -a0(ev, loc, caps, src)
         return lambda ev, loc, caps, src: fn(a0(ev, loc, caps, src))
     if len(args) == 2:
         a0, a1 = args
+        inline = _INLINE.get(fn)
+        if inline is not None:
+            return inline(a0, a1)
         return lambda ev, loc, caps, src: fn(a0(ev, loc, caps, src), a1(ev, loc, caps, src))
     if len(args) == 3:
         x0, x1, x2 = args
         return lambda ev, loc, caps, src: fn(x0(ev, loc, caps, src), x1(ev, loc, caps, src), x2(ev, loc, caps, src))
     return lambda ev, loc, caps, src: fn(*(a(ev, loc, caps, src) for a in args))
+
+
+#: the table's Python operators written inline (one call less per operation in the scalar engine's
+#: hottest closures; `not` and `-` likewise above); keyed by the table's function, so the meaning
+#: stays the table's
+_INLINE: dict[Callable[..., Any], Callable[[SFn, SFn], SFn]] = {
+    operator.lt: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) < a1(ev, loc, caps, src),
+    operator.le: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) <= a1(ev, loc, caps, src),
+    operator.gt: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) > a1(ev, loc, caps, src),
+    operator.ge: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) >= a1(ev, loc, caps, src),
+    operator.eq: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) == a1(ev, loc, caps, src),
+    operator.ne: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) != a1(ev, loc, caps, src),
+    operator.add: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) + a1(ev, loc, caps, src),
+    operator.sub: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) - a1(ev, loc, caps, src),
+    operator.mul: lambda a0, a1: lambda ev, loc, caps, src: a0(ev, loc, caps, src) * a1(ev, loc, caps, src),
+}
 
 
 def _compile_checked(e: Op, o: Operator, scope: Scope) -> SFn:
