@@ -37,6 +37,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from fractions import Fraction
+from typing import NamedTuple
 
 from . import ast as A
 from .budget import Budget, default_memory_limit, rss_bytes
@@ -86,8 +87,8 @@ from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
-RANGE = "#range"            # key of the marker that makes a lowered state a range violation
-EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
+RANGE = "#range"            # key of the marker (a RangeMarker) that makes a lowered state a range violation
+EXPR = "#expr"              # key of the marker (an ExprMarker) that makes a lowered state an expression error
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -107,6 +108,21 @@ def domain_size(t: Type) -> int:
     if isinstance(t, EnumT):
         return len(t.members)
     return 2 if isinstance(t, BoolT) else 1
+
+
+class RangeMarker(NamedTuple):
+    """In a lowered state's key: the assignment to ``local`` of ``value`` (None: one computed from a
+    payload) fell outside the local's domain."""
+
+    local: str
+    value: Value | None
+
+
+class ExprMarker(NamedTuple):
+    """In a lowered state's key: a partial operation failed (``message``; ``span``: where it stands)."""
+
+    message: str
+    span: Span | None
 
 
 class _Unknown:
@@ -768,12 +784,12 @@ class Machine:
     def range_key(self, pc: int, name: str, value: Value | None) -> int:
         """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
         outside its declared domain at instruction ``pc``: a violation of kind `range`."""
-        return self._error_state(pc, ((RANGE, (name, value)),))
+        return self._error_state(pc, ((RANGE, RangeMarker(name, value)),))
 
     def error_key(self, pc: int, message: str, span: Span | None) -> int:
         """The error state for an expression that fails at instruction ``pc`` (``message`` says which
         operation, ``span`` where it stands): a violation of kind `expression-error`."""
-        return self._error_state(pc, ((EXPR, (message, span)),))
+        return self._error_state(pc, ((EXPR, ExprMarker(message, span)),))
 
     def _error_state(self, pc: int, marker: tuple[tuple[str, object], ...]) -> int:
         """The state keyed ``(pc, marker)``, made and queued the first time it is asked for."""
@@ -911,16 +927,15 @@ class Machine:
         ins = self.code[pc]
         if EXPR in env:
             marker_e = env[EXPR]
-            assert isinstance(marker_e, tuple)
-            msg: str = marker_e[0]
-            at: Span | None = marker_e[1] or ins.span or self.decl.span
+            assert isinstance(marker_e, ExprMarker)
+            msg = marker_e.message
+            at: Span | None = marker_e.span or ins.span or self.decl.span
             where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
             return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind=ErrorKind.EXPRESSION)
         if RANGE in env:
             marker = env[RANGE]
-            assert isinstance(marker, tuple)
-            name: str = marker[0]
-            value: Value | None = marker[1]
+            assert isinstance(marker, RangeMarker)
+            name, value = marker.local, marker.value
             ltype = self.ctx.locals.get(name)
             shown = name.lstrip("#")
             got = f"the value `{show(value)}`" if value is not None else "a value"
