@@ -1,9 +1,16 @@
 """The IR both engines share: automata with states (R, B, hot, priority, modify) and ordered edges.
 
 Expressions are compiled once from the AST into the small tree below: parameters and constants
-are already folded into literals, names are resolved to the triggering event's fields or to
-scenario locals.  The checker turns them into z3 terms, the runtime evaluates them with
-:func:`evaluate`; nothing ever evaluates user text.
+are already folded into literals, names are resolved to the triggering event's fields, whole
+events (:class:`EventRef`, :class:`IsEvent`) or scenario locals.  What each operator means is one
+row of :data:`bpc.compiler.semantics.OPERATORS`: the checker turns expressions into z3 terms, the
+engines compile them into closures (runtime/exprs.py), the replay evaluates them exactly with
+:func:`evaluate`; nothing ever evaluates user text.  :func:`walk` and :func:`map_children` are the
+one visitor over the expression union.
+
+Every convention between the lowering and the back ends is named here: the event names
+:data:`EVENT` and :data:`SOURCE`, the kinds (:class:`AutomatonKind`, :class:`ErrorKind`,
+:class:`ReplacementKind`) and the states of the environment's and a DNN's automaton.
 """
 
 from __future__ import annotations
