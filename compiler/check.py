@@ -2,20 +2,33 @@
 
 The checker reports every problem it can find in one pass (it does not stop at the first), then
 raises :class:`CompileError` if any was an error.  It never evaluates user text: constants are
-folded by :func:`fold`, a small interpreter over the AST.
+folded by :func:`bpc.compiler.semantics.fold`, a small interpreter over the AST; the records it
+produces are in :mod:`bpc.compiler.program`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping
 from difflib import get_close_matches
 from fractions import Fraction
 
 from . import ast as A
 from .diagnostics import CompileError, Diagnostic, Label, Span, did_you_mean, error, warning
-from .errors import BpcError
+from .program import (
+    SCORE_FIELD,
+    Binding,
+    BindingKind,
+    Checked,
+    Classifier,
+    Direction,
+    DnnInfo,
+    EventInfo,
+    FieldInfo,
+    Scope,
+    Select,
+    Strategy,
+)
+from .semantics import BUILTINS, FoldError, FoldErrorKind, as_value, fold, show
 from .types import (
     BoolT,
     EnumT,
@@ -31,15 +44,12 @@ from .types import (
     is_finite,
     is_numeric,
 )
-from .types import show as _show_value
 
-BUILTINS = {"min": (1, None), "max": (1, None), "abs": (1, 1), "exp": (1, 1), "log": (1, 1),
-            "clip": (3, 3), "len": (1, 1)}
 DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
                "layers": "layer widths, e.g. `layers 9, 32, 32, 3`",
                "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`",
                "inputs": "the input event's fields the model reads, in order (default: all of them)"}
-STRATEGIES = ("uniform", "priority")
+STRATEGIES = tuple(Strategy)
 
 VECTOR_LIMIT = 1 << 16   # elements of one `real[K]` field: each is a model input and a z3 variable
 
@@ -47,294 +57,10 @@ VECTOR_LIMIT = 1 << 16   # elements of one `real[K]` field: each is a model inpu
 
 # ---------------------------------------------------------------- checked program
 
-@dataclass(frozen=True)
-class FieldInfo:
-    name: str
-    type: Type
-    span: Span
-
-
-@dataclass(frozen=True)
-class EventInfo:
-    name: str
-    direction: str                  # internal | input | output
-    fields: tuple[FieldInfo, ...]
-    span: Span
-
-    def field(self, name: str) -> FieldInfo | None:
-        return next((f for f in self.fields if f.name == name), None)
-
-    @property
-    def finite(self) -> bool:
-        """A family: every field is finite, so each value combination is one concrete event."""
-        return all(is_finite(f.type) for f in self.fields)
-
-
-@dataclass(frozen=True)
-class DnnInfo:
-    decl: A.DnnDecl
-    input: str
-    outputs: tuple[str, ...]
-    model: str | None
-    select: str
-    options: Mapping[str, tuple[Value, ...]]
-    classifier: tuple[str, str] | None   # (enum field, score field) when the output is a classifier
-
-
-@dataclass(frozen=True)
-class Checked:
-    module: A.Module
-    consts: Mapping[str, Value]
-    enums: Mapping[str, EnumT]
-    events: Mapping[str, EventInfo]
-    sets: Mapping[str, tuple[A.Pattern, ...]]
-    scenarios: tuple[A.ScenarioDecl, ...]
-    rules: tuple[A.RuleDecl, ...]
-    dnns: tuple[DnnInfo, ...]
-    strategy: str
-    environment: str | None
-    warnings: tuple[Diagnostic, ...] = ()
-    overrides: Mapping[str, Value] = field(default_factory=dict)
-    sources: Mapping[str, str] = field(default_factory=dict)     # file name -> text of every file read
-
-    @property
-    def dnn_outputs(self) -> frozenset[str]:
-        return frozenset(o for d in self.dnns for o in d.outputs)
-
-    @property
-    def inputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "input")
-
-    @property
-    def outputs(self) -> tuple[str, ...]:
-        return tuple(n for n, e in self.events.items() if e.direction == "output")
-
-
-# ---------------------------------------------------------------- constant folding
-
-class FoldError(BpcError):
-    """An expression is not constant, or its value is undefined (division by zero...).
-
-    ``kind`` says which: ``"not-constant"`` (a name that is not a known constant, or an operation
-    that cannot be folded), ``"arith"`` (the operation is undefined or too large) or ``"type"`` (a
-    misuse the type checker explains better, such as a wrong number of arguments).
-    """
-
-    def __init__(self, message: str, span: Span, kind: str = "not-constant", name: str | None = None):
-        super().__init__(message)
-        self.span = span
-        self.kind = kind
-        self.name = name
-
-
-#: the largest magnitude a folded number may reach (a guard against `10 ** 10 ** 10`)
-MAX_BITS = 4096
-
-
-def _bounded(v: Fraction, span: Span) -> Fraction:
-    if v.numerator.bit_length() > MAX_BITS or v.denominator.bit_length() > MAX_BITS:
-        raise FoldError("the number is too large", span, "arith")
-    return v
-
-
-def num(v: Value) -> Fraction:
-    if isinstance(v, bool) or not isinstance(v, int | Fraction):
-        raise TypeError(f"not a number: {v!r}")
-    return Fraction(v)
-
-
-def normalize(v: Fraction) -> int | Fraction:
-    """Integral fractions become ints so `3` and `6/2` are the same value."""
-    return int(v) if v.denominator == 1 else v
-
-
-def apply_binop(op: str, a: Value, b: Value, span: Span) -> Value:
-    """Exact semantics of a binary operator on concrete values (shared by checker, lowering, runtime)."""
-    if op == "and":
-        return bool(a) and bool(b)
-    if op == "or":
-        return bool(a) or bool(b)
-    if op == "==":
-        return _eq(a, b)
-    if op == "!=":
-        return not _eq(a, b)
-    x, y = num(a), num(b)
-    if op == "+":
-        return normalize(_bounded(x + y, span))
-    if op == "-":
-        return normalize(_bounded(x - y, span))
-    if op == "*":
-        return normalize(_bounded(x * y, span))
-    if op == "/":
-        if y == 0:
-            raise FoldError("division by zero", span, "arith")
-        return normalize(_bounded(x / y, span))
-    if op == "%":
-        if y == 0:
-            raise FoldError("modulo by zero", span, "arith")
-        return normalize(x - y * math.floor(x / y))
-    if op == "**":
-        if y.denominator == 1:
-            if x == 0 and y < 0:
-                raise FoldError("zero to a negative power", span, "arith")
-            if x not in (0, 1, -1) and abs(y) * max(x.numerator.bit_length(), x.denominator.bit_length()) > MAX_BITS:
-                raise FoldError("the number is too large", span, "arith")
-            return normalize(x ** int(y))
-        try:
-            r = float(x) ** float(y)
-            if isinstance(r, complex):
-                raise FoldError(f"{show(x)} ** {show(y)} is not a real number", span, "arith")
-            return normalize(_bounded(Fraction(r), span))
-        except (OverflowError, ValueError):
-            raise FoldError("the number is too large", span, "arith") from None
-    if op == "<":
-        return x < y
-    if op == "<=":
-        return x <= y
-    if op == ">":
-        return x > y
-    if op == ">=":
-        return x >= y
-    raise FoldError(f"unknown operator {op}", span)
-
-
-def _eq(a: Value, b: Value) -> bool:
-    if isinstance(a, EnumVal) or isinstance(b, EnumVal) or isinstance(a, str) or isinstance(b, str):
-        return a == b
-    if isinstance(a, bool) or isinstance(b, bool):
-        return bool(a) == bool(b) if isinstance(a, bool) and isinstance(b, bool) else False
-    return Fraction(a) == Fraction(b)
-
-
-def apply_call(func: str, args: list[Value], span: Span) -> Value:
-    least, most = BUILTINS.get(func, (0, None))
-    if len(args) < least or (most is not None and len(args) > most):
-        raise FoldError(f"`{func}` takes {least if least == most else f'at least {least}'} argument(s)", span, "type")
-    if func == "min":
-        return min(args, key=num)
-    if func == "max":
-        return max(args, key=num)
-    if func == "abs":
-        return normalize(abs(num(args[0])))
-    if func == "clip":
-        x, lo, hi = (num(a) for a in args)
-        return normalize(min(max(x, lo), hi))
-    if func == "exp":
-        try:
-            return _bounded(Fraction(math.exp(float(num(args[0])))), span)
-        except OverflowError:
-            raise FoldError("`exp` of this number is too large", span, "arith") from None
-    if func == "log":
-        if num(args[0]) <= 0:
-            raise FoldError("`log` of a number that is not positive", span, "arith")
-        return Fraction(math.log(float(num(args[0]))))
-    raise FoldError(f"`{func}` cannot be folded", span, "type" if func not in BUILTINS else "not-constant")
-
-
-def fold(e: A.Expr, env: Mapping[str, Value], enums: Mapping[str, EnumT]) -> Value:
-    """Value of a constant expression; names resolve in ``env`` then as enum literals."""
-    if isinstance(e, A.Num):
-        return normalize(e.value)
-    if isinstance(e, A.Bool):
-        return e.value
-    if isinstance(e, A.Str):
-        return e.value
-    if isinstance(e, A.Name):
-        if e.id in env:
-            return env[e.id]
-        owners = [t for t in enums.values() if e.id in t.members]
-        if len(owners) == 1:
-            return EnumVal(owners[0].name, e.id)
-        raise FoldError(f"`{e.id}` is not a constant", e.span, "type" if owners else "not-constant", e.id)
-    if isinstance(e, A.Attr) and isinstance(e.obj, A.Name) and e.obj.id in enums:
-        if e.name in enums[e.obj.id].members:
-            return EnumVal(e.obj.id, e.name)
-        raise FoldError(f"`{e.obj.id}` has no member `{e.name}`", e.span)
-    if isinstance(e, A.Unary):
-        v = fold(e.operand, env, enums)
-        return (not v) if e.op == "not" else normalize(-num(v))
-    if isinstance(e, A.BinOp):
-        a = fold(e.left, env, enums)
-        if e.op == "and" and not a:
-            return False
-        if e.op == "or" and a:
-            return True
-        return apply_binop(e.op, a, fold(e.right, env, enums), e.span)
-    if isinstance(e, A.Cond):
-        return fold(e.then if fold(e.test, env, enums) else e.orelse, env, enums)
-    if isinstance(e, A.Call) and e.func in ("min", "max", "abs", "clip", "exp", "log"):
-        return apply_call(e.func, [fold(a, env, enums) for a in e.args], e.span)
-    if isinstance(e, A.Call) and e.func not in BUILTINS:
-        raise FoldError(f"unknown function `{e.func}`", e.span, "type")
-    raise FoldError("this expression is not constant", e.span)
-
-
-def parse_sets(items: Sequence[str]) -> dict[str, Value]:
-    """`--set NAME=VALUE` options (every command that takes them) -> const overrides.
-
-    A ValueError says which option is wrong; each command turns it into its own usage error."""
-    out: dict[str, Value] = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects NAME=VALUE, got `{item}`")
-        name, _, value = item.partition("=")
-        try:
-            out[name.strip()] = parse_override(value)
-        except ValueError as exc:
-            raise ValueError(f"--set {name.strip()}: {exc}") from None
-    return out
-
-
-def parse_override(text: str) -> Value:
-    """A `--set NAME=VALUE` value: a number, `true` or `false`."""
-    t = text.strip()
-    if t in ("true", "false"):
-        return t == "true"
-    try:
-        return normalize(Fraction(t))
-    except (ValueError, ZeroDivisionError):
-        raise ValueError(f"`{text}` is not a number, `true` or `false`") from None
-
-
-# ---------------------------------------------------------------- the checker
-
-@dataclass
-class Binding:
-    kind: str        # const | param | local | event
-    type: Type
-    span: Span
-    value: Value | None = None
-
-
-class Scope:
-    def __init__(self, parent: Scope | None = None):
-        self.names: dict[str, Binding] = {}
-        self.parent = parent
-
-    def get(self, name: str) -> Binding | None:
-        s: Scope | None = self
-        while s is not None:
-            if name in s.names:
-                return s.names[name]
-            s = s.parent
-        return None
-
-    def all_names(self) -> set[str]:
-        out: set[str] = set()
-        s: Scope | None = self
-        while s is not None:
-            out |= set(s.names)
-            s = s.parent
-        return out
-
-    def child(self) -> Scope:
-        return Scope(self)
-
-
 class Checker:
     def __init__(self, module: A.Module, overrides: Mapping[str, Value]):
         self.module = module
-        self.overrides = {k: _as_value(v) for k, v in overrides.items()}
+        self.overrides = {k: as_value(v) for k, v in overrides.items()}
         self.diags: list[Diagnostic] = []
         self.consts: dict[str, Value] = {}
         self.const_types: dict[str, Type] = {}
@@ -345,7 +71,7 @@ class Checker:
         self.dnn_output_spans: dict[str, Span] = {}
         self.globals: dict[str, Span] = {}
         self.scenario_kind = "scenario"
-        self.strategy = "uniform"
+        self.strategy = Strategy.UNIFORM
         self.priority_warned = False
         self.loop_depth = 0
         self.bad_consts: set[str] = set()          # constants whose value is in error (reported once)
@@ -377,12 +103,12 @@ class Checker:
         except FoldError as exc:
             if exc.name is not None and exc.name in self.bad_consts:
                 return None                         # already reported at the constant
-            if exc.kind == "arith":
+            if exc.kind == FoldErrorKind.ARITH:
                 problem = "too large to compute" if "too large" in str(exc) else f"undefined: {exc}"
                 self.err("arith", f"{what} is {problem}", exc.span, label=str(exc))
                 return None
             before = len(self.diags)
-            if exc.kind == "type" or (exc.name is not None and exc.name not in self.events):
+            if exc.kind == FoldErrorKind.TYPE or (exc.name is not None and exc.name not in self.events):
                 self.expr_type(e, Scope())          # explains unknown names, functions, arity
             if len(self.diags) == before:
                 self.err("not-constant", f"{what} must be a constant: {exc}", exc.span,
@@ -416,7 +142,7 @@ class Checker:
     # -- declarations
     def run(self) -> Checked:
         decls = self.module.decls
-        strategy = "uniform"
+        strategy = Strategy.UNIFORM
         environment: str | None = None
         for d in decls:
             if isinstance(d, A.EnumDecl):
@@ -445,8 +171,8 @@ class Checker:
                 if d.name not in STRATEGIES:
                     self.err("unknown-strategy", f"unknown strategy `{d.name}`", _tail_span(d.span, d.name),
                              help=did_you_mean(d.name, STRATEGIES) or ["use `strategy uniform` or `strategy priority`"])
-                strategy = d.name
-                self.strategy = d.name
+                strategy = Strategy(d.name) if d.name in STRATEGIES else Strategy.UNIFORM
+                self.strategy = strategy
             elif isinstance(d, A.Environment):
                 environment = d.name
         for d in decls:
@@ -489,7 +215,7 @@ class Checker:
                 try:
                     self.consts[d.name] = fold(d.value, self.consts, self.enums)
                 except FoldError as exc:
-                    if exc.kind == "not-constant" and exc.name is not None and \
+                    if exc.kind == FoldErrorKind.NOT_CONSTANT and exc.name is not None and \
                             any(p.name == exc.name for p in pending):
                         continue                    # it needs a constant not folded yet
                     failed[d.name] = exc
@@ -504,7 +230,7 @@ class Checker:
             if not progress:
                 self.report_const_cycles(pending)
                 for d in pending:
-                    failed.setdefault(d.name, FoldError("cycle", d.value.span, "cycle"))
+                    failed.setdefault(d.name, FoldError("cycle", d.value.span, FoldErrorKind.CYCLE))
                 break
         for d in consts:
             if d.name in failed:
@@ -526,8 +252,8 @@ class Checker:
             t = self.expr_type(d.value, Scope())
             reported = len(self.diags) > before
             why = failed.get(d.name)
-            if d.name in failed and not reported and why is not None and why.kind != "cycle":
-                if why.kind == "arith":
+            if d.name in failed and not reported and why is not None and why.kind != FoldErrorKind.CYCLE:
+                if why.kind == FoldErrorKind.ARITH:
                     what = "too large to compute" if "too large" in str(why) else f"undefined: {why}"
                     self.err("arith", f"the value of constant `{d.name}` is {what}", why.span, label=str(why))
                 elif why.name is not None and why.name in self.bad_consts and why.name in by_name:
@@ -658,23 +384,54 @@ class Checker:
             if isinstance(t, IntT) and t.lo is None:
                 t = IntT(0, 0)
             fields.append(FieldInfo(f.name, t, f.span))
-        self.events[d.name] = EventInfo(d.name, d.direction, tuple(fields), d.span)
+        self.events[d.name] = EventInfo(d.name, Direction(d.direction), tuple(fields), d.span)
 
     def check_dnn(self, d: A.DnnDecl) -> DnnInfo | None:
         if not self.declare_global(d.name, d.name_span, "dnn"):
             return None
+        inp, input_ok = self._dnn_input(d)
+        classifier, outputs_ok = self._dnn_outputs(d)
+        opts, opt_spans = self._dnn_options(d)
+        model_opt = opts.get("model", (None,))
+        model = model_opt[0] if model_opt else None
+        if model is not None and not isinstance(model, str):
+            model = None
+        select_opt = opts.get("select", ("argmax",))
+        select = str(select_opt[0]) if select_opt else Select.ARGMAX
+        if select not in tuple(Select):
+            self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
+                     help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
+        if inp is not None and "inputs" in opts:
+            names = [f.name for f in inp.fields]
+            for item in opts["inputs"]:
+                if not isinstance(item, str) or item not in names:
+                    self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
+                             help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
+        if not (input_ok and outputs_ok):
+            return None
+        return DnnInfo(d, d.input, d.outputs, model, Select(select) if select in tuple(Select) else Select.ARGMAX,
+                       opts, classifier)
+
+    def _dnn_input(self, d: A.DnnDecl) -> tuple[EventInfo | None, bool]:
+        """The dnn's input event, and whether it is a declared `input event`."""
         ok = True
         inp = self.events.get(d.input)
         if inp is None:
             self.err("unknown-event", f"unknown event `{d.input}`", d.input_span,
                      help=did_you_mean(d.input, self.events) or ["declare it: `input event NAME(...)`"])
             ok = False
-        elif inp.direction != "input":
+        elif inp.direction != Direction.INPUT:
             self.err("dnn-input", f"the input of dnn `{d.name}` must be an `input event`; `{d.input}` is "
-                     f"{'an output' if inp.direction == 'output' else 'an internal'} event", d.input_span,
+                     f"{'an output' if inp.direction == Direction.OUTPUT else 'an internal'} event", d.input_span,
                      labels=[Label(inp.span, "declared here")], help=f"declare it as `input event {d.input}(...)`")
             ok = False
-        classifier: tuple[str, str] | None = None
+        return inp, ok
+
+    def _dnn_outputs(self, d: A.DnnDecl) -> tuple[Classifier | None, bool]:
+        """Check the dnn's output events (each declared, not an input, of one dnn only); whether the
+        output is a classifier (one enum field and a real ``score``)."""
+        ok = True
+        classifier: Classifier | None = None
         for o, sp in zip(d.outputs, d.output_spans, strict=True):
             ev = self.events.get(o)
             if ev is None:
@@ -682,7 +439,7 @@ class Checker:
                          help=did_you_mean(o, self.events) or ["declare it: `output event NAME(...)`"])
                 ok = False
                 continue
-            if ev.direction == "input":  # an internal output is a proxy (paper §4.2): scenarios pass it on
+            if ev.direction == Direction.INPUT:  # an internal output is a proxy (paper §4.2): scenarios pass it on
                 self.err("dnn-output", f"dnn `{d.name}` cannot output the input event `{o}`", sp,
                          labels=[Label(ev.span, "declared here")],
                          help=f"declare it as `output event {o}(...)` (actuated) or `event {o}(...)` (a proxy)")
@@ -696,9 +453,13 @@ class Checker:
                 self.dnn_outputs[o] = d.name
                 self.dnn_output_spans[o] = sp
             enum_fields = [f for f in ev.fields if isinstance(f.type, EnumT)]
-            score = ev.field("score")
+            score = ev.field(SCORE_FIELD)
             if len(enum_fields) == 1 and score is not None and isinstance(score.type, RealT):
-                classifier = (enum_fields[0].name, "score")
+                classifier = Classifier(enum_fields[0].name, SCORE_FIELD)
+        return classifier, ok
+
+    def _dnn_options(self, d: A.DnnDecl) -> tuple[dict[str, tuple[Value, ...]], dict[str, Span]]:
+        """The dnn's options folded to values (names stay names), and where each option's name stands."""
         opts: dict[str, tuple[Value, ...]] = {}
         opt_spans: dict[str, Span] = {}
         for opt in d.options:
@@ -725,24 +486,7 @@ class Checker:
                     if fv is not None:
                         values.append(fv)
             opts[opt.name] = tuple(values)
-        model_opt = opts.get("model", (None,))
-        model = model_opt[0] if model_opt else None
-        if model is not None and not isinstance(model, str):
-            model = None
-        select_opt = opts.get("select", ("argmax",))
-        select = str(select_opt[0]) if select_opt else "argmax"
-        if select not in ("sample", "argmax"):
-            self.err("dnn-option", f"`select {select}` is not a selection", opt_spans["select"],
-                     help=did_you_mean(select, ("sample", "argmax")) or ["use `select sample` or `select argmax`"])
-        if inp is not None and "inputs" in opts:
-            names = [f.name for f in inp.fields]
-            for item in opts["inputs"]:
-                if not isinstance(item, str) or item not in names:
-                    self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
-                             help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
-        if not ok:
-            return None
-        return DnnInfo(d, d.input, d.outputs, model, select, opts, classifier)
+        return opts, opt_spans
 
     # -- patterns
     def event_or_set(self, name: str, span: Span) -> str | None:
@@ -941,7 +685,7 @@ class Checker:
             s = s.parent
         for sc in reversed(chain):
             for n, b in sc.names.items():
-                if b.kind == "const" and b.value is not None:
+                if b.kind == BindingKind.CONST and b.value is not None:
                     env[n] = b.value
                 elif n in env:
                     del env[n]
@@ -1099,7 +843,7 @@ class Checker:
             if first is not None:
                 self.err("duplicate", f"parameter `{p.name}` is declared twice", p.span,
                          labels=[Label(first.span, "first declared here")], help="rename one of them")
-            scope.names[p.name] = Binding("param", t, p.span)
+            scope.names[p.name] = Binding(BindingKind.PARAM, t, p.span)
         return scope
 
     def check_scenario(self, d: A.ScenarioDecl) -> None:
@@ -1123,74 +867,15 @@ class Checker:
         if isinstance(s, A.Sync):
             self.check_sync(s.point, scope, state_form=False)
         elif isinstance(s, A.VarDecl):
-            t = self.resolve_type(s.type, f"local `{s.name}`")
-            if t is None:
-                return
-            if isinstance(t, VecT):
-                self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
-                         help="keep the event bound instead (`o = wait E`, then `o.v[i]`), or use scalar locals")
-                return
-            first = scope.get(s.name)
-            if first is not None and first.kind != "const":
-                first_what = {"param": "a parameter", "event": "a bound event"}.get(first.kind, "a local")
-                self.err("duplicate", f"`{s.name}` is already declared in this scenario, as {first_what}", s.span,
-                         labels=[Label(first.span, "first declared here")],
-                         help=f"assign it instead: `{s.name} = ...`" if first.kind == "local" else "rename one of them")
-            it = self.expr_type(s.init, scope, t)
-            if it is not None and not _assignable(t, it):
-                self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
-            try:
-                v = fold(s.init, self._scope_consts(scope), self.enums)
-                if not contains(t, v):
-                    self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
-                             s.init.span, label="outside the domain",
-                             help="start inside the domain, or widen the type after `:`")
-            except (FoldError, TypeError):
-                pass
-            scope.names[s.name] = Binding("local", t, s.span)
+            self._check_var(s, scope)
         elif isinstance(s, A.Assign):
-            b = scope.get(s.name)
-            if b is None or b.kind != "local":
-                kinds = {"param": "a parameter", "event": "a bound event", "const": "a constant"}
-                what = kinds.get(b.kind) if b is not None else None
-                if what is None and s.name in self.consts:
-                    what = "a constant"
-                if what is None:
-                    locals_ = [n for n in scope.all_names() if getattr(scope.get(n), "kind", "") == "local"]
-                    self.err("assign", f"`{s.name}` is not declared", s.span, label="assigned here",
-                             help=did_you_mean(s.name, locals_)
-                             or [f"declare it first, with its type: `var {s.name}: int 0..9 = 0`"])
-                else:
-                    fixed = {"a constant": "constants are fixed; to change a value, declare a local: "
-                             f"`var x: int 0..9 = {s.name}`",
-                             "a parameter": "parameters are fixed for each instance; copy it into a local to change it",
-                             "a bound event": "a bound event cannot change; copy the field you need into a local"}
-                    self.err("assign", f"cannot assign to `{s.name}`: it is {what}", s.span, help=fixed[what])
-                self.expr_type(s.value, scope)
-                return
-            t = self.expr_type(s.value, scope, b.type)
-            if t is not None and not _assignable(b.type, t):
-                self.err("type", f"`{s.name}` is `{b.type}`, this is `{t}`", s.value.span)
+            self._check_assign(s, scope)
         elif isinstance(s, A.Loop):
             self.loop_depth += 1
             self.check_block(s.body, scope)
             self.loop_depth -= 1
         elif isinstance(s, A.Repeat):
-            t = self.expr_type(s.count, scope)
-            if t is not None and not isinstance(t, IntT):
-                self.err("type", f"`repeat` needs an integer count, this is `{t}`", s.count.span)
-            else:
-                try:
-                    n = fold(s.count, self._scope_consts(scope), self.enums)
-                    if isinstance(n, int) and n < 0:
-                        self.err("domain", f"`repeat {n}`: the count cannot be negative", s.count.span)
-                except (FoldError, TypeError):
-                    if not _depends_only_on(s.count, scope, ("param", "const")):
-                        self.err("not-constant", "`repeat` count must be known at compile time", s.count.span,
-                                 help="use a `const` or a parameter; for a data-dependent loop use `loop` with `if`/`break`")
-            self.loop_depth += 1
-            self.check_block(s.body, scope)
-            self.loop_depth -= 1
+            self._check_repeat(s, scope)
         elif isinstance(s, A.If):
             self.check_bool(s.test, scope, "the condition of `if`")
             self.check_block(s.then, scope)
@@ -1200,6 +885,77 @@ class Checker:
                 self.err("break", "`break` outside a loop", s.span, help="`break` leaves the innermost `loop` or `repeat`")
         elif isinstance(s, A.Assert):
             self.check_bool(s.test, scope, "an assertion")
+
+    def _check_var(self, s: A.VarDecl, scope: Scope) -> None:
+        """A local declaration: its type, that the name is new, the initial value in the domain."""
+        t = self.resolve_type(s.type, f"local `{s.name}`")
+        if t is None:
+            return
+        if isinstance(t, VecT):
+            self.err("local-type", f"local `{s.name}`: vector locals are not supported", s.type.span,
+                     help="keep the event bound instead (`o = wait E`, then `o.v[i]`), or use scalar locals")
+            return
+        first = scope.get(s.name)
+        if first is not None and first.kind != BindingKind.CONST:
+            first_what = {"param": "a parameter", "event": "a bound event"}.get(first.kind, "a local")
+            self.err("duplicate", f"`{s.name}` is already declared in this scenario, as {first_what}", s.span,
+                     labels=[Label(first.span, "first declared here")],
+                     help=f"assign it instead: `{s.name} = ...`" if first.kind == BindingKind.LOCAL else "rename one of them")
+        it = self.expr_type(s.init, scope, t)
+        if it is not None and not _assignable(t, it):
+            self.err("type", f"local `{s.name}` is `{t}`, its initial value is `{it}`", s.init.span)
+        try:
+            v = fold(s.init, self._scope_consts(scope), self.enums)
+            if not contains(t, v):
+                self.err("domain", f"initial value `{show(v)}` is outside the domain `{t}` of `{s.name}`",
+                         s.init.span, label="outside the domain",
+                         help="start inside the domain, or widen the type after `:`")
+        except (FoldError, TypeError):
+            pass
+        scope.names[s.name] = Binding(BindingKind.LOCAL, t, s.span)
+
+    def _check_assign(self, s: A.Assign, scope: Scope) -> None:
+        """An assignment: to a declared local, of a value of its type."""
+        b = scope.get(s.name)
+        if b is None or b.kind != BindingKind.LOCAL:
+            kinds = {"param": "a parameter", "event": "a bound event", "const": "a constant"}
+            what = kinds.get(b.kind) if b is not None else None
+            if what is None and s.name in self.consts:
+                what = "a constant"
+            if what is None:
+                locals_ = [n for n in scope.all_names() if getattr(scope.get(n), "kind", "") == BindingKind.LOCAL]
+                self.err("assign", f"`{s.name}` is not declared", s.span, label="assigned here",
+                         help=did_you_mean(s.name, locals_)
+                         or [f"declare it first, with its type: `var {s.name}: int 0..9 = 0`"])
+            else:
+                fixed = {"a constant": "constants are fixed; to change a value, declare a local: "
+                         f"`var x: int 0..9 = {s.name}`",
+                         "a parameter": "parameters are fixed for each instance; copy it into a local to change it",
+                         "a bound event": "a bound event cannot change; copy the field you need into a local"}
+                self.err("assign", f"cannot assign to `{s.name}`: it is {what}", s.span, help=fixed[what])
+            self.expr_type(s.value, scope)
+            return
+        t = self.expr_type(s.value, scope, b.type)
+        if t is not None and not _assignable(b.type, t):
+            self.err("type", f"`{s.name}` is `{b.type}`, this is `{t}`", s.value.span)
+
+    def _check_repeat(self, s: A.Repeat, scope: Scope) -> None:
+        """`repeat N { ... }`: an integer count known at compile time, not negative."""
+        t = self.expr_type(s.count, scope)
+        if t is not None and not isinstance(t, IntT):
+            self.err("type", f"`repeat` needs an integer count, this is `{t}`", s.count.span)
+        else:
+            try:
+                n = fold(s.count, self._scope_consts(scope), self.enums)
+                if isinstance(n, int) and n < 0:
+                    self.err("domain", f"`repeat {n}`: the count cannot be negative", s.count.span)
+            except (FoldError, TypeError):
+                if not _depends_only_on(s.count, scope, ("param", "const")):
+                    self.err("not-constant", "`repeat` count must be known at compile time", s.count.span,
+                             help="use a `const` or a parameter; for a data-dependent loop use `loop` with `if`/`break`")
+        self.loop_depth += 1
+        self.check_block(s.body, scope)
+        self.loop_depth -= 1
 
     def check_sync(self, p: A.SyncPoint, scope: Scope, *, state_form: bool) -> None:
         kind = self.scenario_kind
@@ -1236,14 +992,14 @@ class Checker:
                 self.check_bool(g, self._guard_scope(scope, p, blocked), "a `block` guard")
         if p.binder is not None:
             evs = tuple(dict.fromkeys(n for n in names if n != "*")) if "*" not in names else ()
-            inner.names[p.binder] = Binding("event", EventT(evs), p.span)
-            scope.names[p.binder] = Binding("event", EventT(evs), p.span)
+            inner.names[p.binder] = Binding(BindingKind.EVENT, EventT(evs), p.span)
+            scope.names[p.binder] = Binding(BindingKind.EVENT, EventT(evs), p.span)
         for w in p.waits:
             self.check_bool(w.guard, inner, "a `wait` guard")
         self.check_blocks(p.blocks, scope)
         if p.priority is not None:
             self.fold_int(p.priority, self._scope_consts(scope), "`priority`")
-            if self.strategy != "priority" and not self.priority_warned:
+            if self.strategy != Strategy.PRIORITY and not self.priority_warned:
                 self.priority_warned = True
                 self.warn("priority-ignored", "`priority` has no effect: the program's strategy is `uniform`",
                           _expr_span(p.priority), label="ignored",
@@ -1256,7 +1012,7 @@ class Checker:
     def _guard_scope(self, scope: Scope, p: A.SyncPoint, names: Iterable[str]) -> Scope:
         inner = scope.child()
         if p.binder is not None:
-            inner.names[p.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), p.span)
+            inner.names[p.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), p.span)
         return inner
 
     def check_request(self, r: A.EventPattern, scope: Scope, replay: bool) -> list[str]:
@@ -1270,11 +1026,11 @@ class Checker:
                          r.span, label="requested by a scenario",
                          notes=["the DNN decides its outputs (O_DNN); scenarios may wait for or block them"],
                          help="block the outputs you want to forbid, or change them with a `modify` rule")
-            if ev.direction == "input" and not replay:
+            if ev.direction == Direction.INPUT and not replay:
                 self.err("request-input", f"`{n}` is an input event; only the environment produces it", r.span,
                          help=f"to re-query the environment with the last input, write `request {n} replay`")
-            if ev.direction != "input" and replay:
-                inputs = [e for e, x in self.events.items() if x.direction == "input"]
+            if ev.direction != Direction.INPUT and replay:
+                inputs = [e for e, x in self.events.items() if x.direction == Direction.INPUT]
                 self.err("replay", f"`replay` re-issues an input event; `{n}` is {_direction(ev.direction)}", r.span,
                          label="not an input", help=f"`replay` puts the last input back in play: `request {inputs[0]} replay`"
                          if inputs else "this program has no input events to replay; remove `replay`")
@@ -1285,7 +1041,7 @@ class Checker:
             names = self.check_patterns((b,), scope, "block")
             for n in names:
                 ev = self.events.get(n)
-                if ev is not None and ev.direction == "input":
+                if ev is not None and ev.direction == Direction.INPUT:
                     self.err("block-input", f"`{n}` is an input event and cannot be blocked", b.span,
                              label="blocks an input", labels=[Label(ev.span, "declared as input here")],
                              notes=["inputs come from the environment (the sensor); a scenario may wait for them"],
@@ -1319,7 +1075,7 @@ class Checker:
                 handled.extend(ons)
                 inner = scope.child()
                 if on.binder is not None:
-                    inner.names[on.binder] = Binding("event", EventT(tuple(dict.fromkeys(ons))), on.span)
+                    inner.names[on.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(ons))), on.span)
                 self.check_bool(on.guard, inner, "an `on` guard")
                 for u in on.updates:
                     self.check_stmt(u, inner)
@@ -1346,7 +1102,7 @@ class Checker:
         names = self.check_patterns(m.patterns, scope, "wait")
         inner = scope.child()
         if m.binder is not None:
-            inner.names[m.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), m.span)
+            inner.names[m.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), m.span)
         self.check_bool(m.guard, inner, "a `modify` condition")
         self.check_replacement(m.replacement, inner)
 
@@ -1354,12 +1110,12 @@ class Checker:
         if isinstance(r, A.Replace):
             ev = r.event
             b = scope.get(ev.name)
-            if b is not None and b.kind == "event" and not ev.has_args:
+            if b is not None and b.kind == BindingKind.EVENT and not ev.has_args:
                 return  # the bound event itself: `else a`
             names = self.check_event_pattern(ev, scope, "replace")
             for n in names:
                 e = self.events.get(n)
-                if e is not None and e.direction == "input":
+                if e is not None and e.direction == Direction.INPUT:
                     self.err("modify-input", f"a modification cannot produce the input event `{n}`", ev.span,
                              label="an input", notes=["inputs come only from the environment"],
                              help="replace the event by an output or an internal event")
@@ -1367,7 +1123,7 @@ class Checker:
         names = self.check_patterns(r.patterns, scope, "wait")
         inner = scope.child()
         if r.binder is not None:
-            inner.names[r.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), r.span)
+            inner.names[r.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), r.span)
         self.check_bool(r.guard, inner, "a `pick` condition")
         if r.orelse is not None:
             self.check_replacement(r.orelse, scope)
@@ -1380,7 +1136,7 @@ class Checker:
             names = self.check_patterns(d.when.patterns, scope, "wait")
             inner = scope.child()
             if d.when.binder is not None:
-                inner.names[d.when.binder] = Binding("event", EventT(tuple(dict.fromkeys(names))), d.when.span)
+                inner.names[d.when.binder] = Binding(BindingKind.EVENT, EventT(tuple(dict.fromkeys(names))), d.when.span)
             self.check_bool(d.when.guard, inner, "the condition of `when`")
         if not d.blocks and not d.modifies:
             self.err("empty-rule", f"rule `{d.name}` neither blocks nor modifies anything", d.name_span,
@@ -1395,23 +1151,6 @@ class Checker:
 
 
 # ---------------------------------------------------------------- helpers
-
-def show(v: Value) -> str:
-    """A value as a user writes it: `0.22` rather than `11/50` when the decimal is exact."""
-    if isinstance(v, Fraction) and v.denominator != 1:
-        d, twos, fives = v.denominator, 0, 0
-        while d % 2 == 0:
-            d, twos = d // 2, twos + 1
-        while d % 5 == 0:
-            d, fives = d // 5, fives + 1
-        if d == 1 and max(twos, fives) <= 30:
-            places = max(twos, fives)
-            scaled = abs(v.numerator) * (10 ** places // v.denominator)
-            digits = str(scaled).rjust(places + 1, "0")
-            return ("-" if v < 0 else "") + digits[:-places] + "." + digits[-places:]
-    return _show_value(v)
-
-
 def _direction(direction: str) -> str:
     return {"input": "an input event", "output": "an output event"}.get(direction, "an internal event")
 
@@ -1436,9 +1175,7 @@ def _file_span(file: str) -> Span:
 
 
 def _names_in(e: A.Expr) -> list[str]:
-    if isinstance(e, A.Name):
-        return [e.id]
-    return [n for c in _children(e) for n in _names_in(c)]
+    return [x.id for x in A.walk(e) if isinstance(x, A.Name)]
 
 
 def _type_of_value(v: Value, enums: Mapping[str, EnumT]) -> Type:
@@ -1480,37 +1217,7 @@ def _src_name(e: A.Expr) -> str:
 
 
 def _depends_only_on(e: A.Expr, scope: Scope, kinds: tuple[str, ...]) -> bool:
-    if isinstance(e, A.Name):
-        b = scope.get(e.id)
-        return b is None or b.kind in kinds
-    return all(_depends_only_on(c, scope, kinds) for c in _children(e))
-
-
-def _children(e: A.Expr) -> list[A.Expr]:
-    if isinstance(e, A.BinOp):
-        return [e.left, e.right]
-    if isinstance(e, A.Unary):
-        return [e.operand]
-    if isinstance(e, A.Cond):
-        return [e.test, e.then, e.orelse]
-    if isinstance(e, A.Call):
-        return list(e.args)
-    if isinstance(e, A.Attr):
-        return [e.obj]
-    if isinstance(e, A.Index):
-        return [e.obj, e.index]
-    return []
-
-
-def _as_value(v: object) -> Value:
-    """A `--set` value from Python: floats become exact (0.3 is 3/10, via its shortest repr), strings parse."""
-    if isinstance(v, bool | int | Fraction | EnumVal):
-        return v
-    if isinstance(v, float):
-        return normalize(Fraction(repr(v)))
-    if isinstance(v, str):
-        return parse_override(v)
-    raise TypeError(f"cannot use {v!r} as a constant")
+    return all((b := scope.get(x.id)) is None or b.kind in kinds for x in A.walk(e) if isinstance(x, A.Name))
 
 
 def check(module: A.Module, overrides: Mapping[str, Value] | None = None) -> Checked:

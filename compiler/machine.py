@@ -35,19 +35,26 @@ import dataclasses
 import itertools
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from fractions import Fraction
+from typing import NamedTuple
 
 from . import ast as A
 from .budget import Budget, default_memory_limit, rss_bytes
-from .check import Checked, Checker, FoldError, fold
+from .check import Checker
 from .diagnostics import CompileError, Diagnostic, Span, error, warning
 from .ir import (
+    EVENT,
     AState,
     Automaton,
+    AutomatonKind,
     Branch,
     Edge,
+    ErrorKind,
+    EventRef,
     EvField,
     IExpr,
+    IsEvent,
     IsMatch,
     Lit,
     Local,
@@ -55,19 +62,33 @@ from .ir import (
     ModifyRule,
     Op,
     Replacement,
+    ReplacementKind,
     Request,
     Require,
     SetLocal,
     Step,
+    map_children,
+    walk,
+)
+from .program import Checked
+from .semantics import (
+    DIVISION_BY_ZERO,
+    EXP_LIMIT,
+    EXP_OVERFLOWS,
+    LOG_NOT_POSITIVE,
+    MODULO_BY_ZERO,
+    NEGATIVE_TO_FRACTION,
+    ZERO_TO_NEGATIVE,
+    FoldError,
+    failure_message,
+    fold,
 )
 from .types import BoolT, EnumT, EventT, IntT, Type, Value, contains, domain, is_finite, is_wide, show
 
 MAX_STEPS = 10_000          # instructions run between two sync points before we call it a livelock
 MAX_STATES = 1_000_000      # local states of one automaton when no Budget bounds the lowering
-RANGE = "#range"            # key of the marker that makes a lowered state a range violation
-EXPR = "#expr"              # key of the marker that makes a lowered state an expression error
-EXP_LIMIT = Fraction(70978, 100)   # `exp` of a number above this overflows (a double ends near 709.78)
-EXP_LIMIT_TEXT = "709.78"
+RANGE = "#range"            # key of the marker (a RangeMarker) that makes a lowered state a range violation
+EXPR = "#expr"              # key of the marker (an ExprMarker) that makes a lowered state an expression error
 EXPAND_LIMIT = 4096         # a guarded request of a family event is expanded into members up to this many
 CASE_LIMIT = 100_000        # a bound family event is split into at most this many concrete cases per edge
 
@@ -89,6 +110,21 @@ def domain_size(t: Type) -> int:
     return 2 if isinstance(t, BoolT) else 1
 
 
+class RangeMarker(NamedTuple):
+    """In a lowered state's key: the assignment to ``local`` of ``value`` (None: one computed from a
+    payload) fell outside the local's domain."""
+
+    local: str
+    value: Value | None
+
+
+class ExprMarker(NamedTuple):
+    """In a lowered state's key: a partial operation failed (``message``; ``span``: where it stands)."""
+
+    message: str
+    span: Span | None
+
+
 class _Unknown:
     """A value the lowering does not track (real locals, payloads of earlier data events)."""
 
@@ -108,18 +144,6 @@ class _Sym:
     expr: IExpr
 
 
-@dataclass(frozen=True)
-class _Fork:
-    """One path a run splits into where it cannot decide a test or a finite local's value: where it goes
-    on (``pc``; -1: a failed assertion ends it there), with its own locals, guard and steps.  Forks are
-    followed by ``Machine._run`` itself, so a run's recursion is one frame per fork."""
-
-    pc: int
-    env: dict[str, object]
-    guard: IExpr | None
-    steps: tuple[Step, ...]
-
-
 def _symbolic(ev: object) -> bool:
     """Whether an event has fields the checker splits into classes (reals, vectors, wide ints): a
     captured one read at a later sync point is carried as its class."""
@@ -129,26 +153,18 @@ def _symbolic(ev: object) -> bool:
 def _pure(x: IExpr) -> bool:
     """Literals, payload fields and arithmetic on them: a value that cannot change before its event is
     rebound (a symbolic wide local)."""
-    if isinstance(x, Lit | EvField):
-        return True
-    return isinstance(x, Op) and not x.op.startswith("is@") and all(_pure(a) for a in x.args)
+    return all(isinstance(y, Lit | EvField | Op) for y in walk(x))
 
 
 def _sym_binders(x: IExpr) -> set[str]:
-    """The events a symbolic value reads (``e``: the triggering one)."""
-    if isinstance(x, EvField):
-        return {x.var}
-    if isinstance(x, Op):
-        return set().union(*(_sym_binders(a) for a in x.args)) if x.args else set()
-    return set()
+    """The events a symbolic value reads (:data:`EVENT`: the triggering one)."""
+    return {y.var for y in walk(x) if isinstance(y, EvField)}
 
 
 def _rename_event(x: IExpr, binder: str) -> IExpr:
     if isinstance(x, EvField):
-        return EvField(x.field, x.index, binder) if x.var == "e" else x
-    if isinstance(x, Op):
-        return Op(x.op, tuple(_rename_event(a, binder) for a in x.args), x.span)
-    return x
+        return EvField(x.field, x.index, binder) if x.var == EVENT else x
+    return map_children(x, lambda a: _rename_event(a, binder))
 
 
 def _tracked(v: object) -> bool:
@@ -204,9 +220,22 @@ class SyncSpec:
         return self.block_guards[i] if i < len(self.block_guards) else None
 
 
+class Opcode(StrEnum):
+    """The instructions a scenario body is flattened to (loops, branches and sync points)."""
+
+    SYNC = "sync"            # a = SyncSpec: the sync point of a `request`/`wait`/`block` statement
+    ASSIGN = "assign"        # a = local name, b = value
+    INC = "inc"              # a = the counter of a `repeat`
+    BRANCH = "branch"        # a = test, b = target when true, c = target when false
+    REPEAT = "repeat"        # a = counter, b = count, c = the target when done
+    JUMP = "jump"            # a = target
+    ASSERT = "assert"        # a = test, b = message
+    END = "end"              # the thread finishes
+
+
 @dataclass(frozen=True)
 class Ins:
-    kind: str                        # sync | assign | inc | branch | repeat | jump | assert | end
+    kind: Opcode
     a: object = None
     b: object = None
     c: object = None
@@ -229,7 +258,7 @@ class Flattener:
     # -- sequential form
     def sequential(self, body: tuple[A.Stmt, ...]) -> list[Ins]:
         self.block(body, None)
-        self.emit(Ins("end"))
+        self.emit(Ins(Opcode.END))
         return self.code
 
     def block(self, stmts: tuple[A.Stmt, ...], breaks: list[int] | None) -> None:
@@ -242,23 +271,23 @@ class Flattener:
             at = len(self.code)
             clauses = [Clause((r,), p.request_guard(i), p.binder, at + 1, r.span) for i, r in enumerate(p.requests)]
             clauses += [Clause(w.patterns, w.guard, p.binder, at + 1, w.span) for w in p.waits]
-            self.emit(Ins("sync", SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
+            self.emit(Ins(Opcode.SYNC, SyncSpec(p.requests, p.replay, p.blocks, tuple(clauses), p.hot, p.priority, (),
                                            p.span, p.request_span, p.block_span, None, p.request_guards,
                                            p.block_guards, p.binder), span=p.span))
         elif isinstance(s, A.VarDecl):
-            self.emit(Ins("assign", s.name, s.init, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, s.name, s.init, span=s.span))
         elif isinstance(s, A.Assign):
-            self.emit(Ins("assign", s.name, s.value, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, s.name, s.value, span=s.span))
         elif isinstance(s, A.Assert):
-            self.emit(Ins("assert", s.test, s.message, span=s.span))
+            self.emit(Ins(Opcode.ASSERT, s.test, s.message, span=s.span))
         elif isinstance(s, A.Break):
             if breaks is not None:
-                breaks.append(self.emit(Ins("jump", None, span=s.span)))
+                breaks.append(self.emit(Ins(Opcode.JUMP, None, span=s.span)))
         elif isinstance(s, A.Loop):
             top = len(self.code)
             inner: list[int] = []
             self.block(s.body, inner)
-            self.emit(Ins("jump", top, span=s.span))
+            self.emit(Ins(Opcode.JUMP, top, span=s.span))
             self._close(inner)
         elif isinstance(s, A.Repeat):
             name = f"#rep{next(self.counter)}"
@@ -270,48 +299,48 @@ class Flattener:
                 n = 0
             count = n if isinstance(n, int) and not isinstance(n, bool) and n > 0 else 0
             self.ctx.locals[name] = IntT(0, count)
-            self.emit(Ins("assign", name, A.Num(Fraction(0), "0", s.span), span=s.span))
-            top = self.emit(Ins("repeat", name, count, None, span=s.span))
+            self.emit(Ins(Opcode.ASSIGN, name, A.Num(Fraction(0), "0", s.span), span=s.span))
+            top = self.emit(Ins(Opcode.REPEAT, name, count, None, span=s.span))
             inner2: list[int] = []
             self.block(s.body, inner2)
-            self.emit(Ins("inc", name, span=s.span))
-            self.emit(Ins("jump", top, span=s.span))
-            self.patch(top, Ins("repeat", name, count, len(self.code), span=s.span))
+            self.emit(Ins(Opcode.INC, name, span=s.span))
+            self.emit(Ins(Opcode.JUMP, top, span=s.span))
+            self.patch(top, Ins(Opcode.REPEAT, name, count, len(self.code), span=s.span))
             self._close(inner2)
         elif isinstance(s, A.If):
-            at = self.emit(Ins("branch", s.test, None, None, span=s.span))
+            at = self.emit(Ins(Opcode.BRANCH, s.test, None, None, span=s.span))
             self.block(s.then, breaks)
             if s.orelse:
-                j = self.emit(Ins("jump", None, span=s.span))
-                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+                j = self.emit(Ins(Opcode.JUMP, None, span=s.span))
+                self.patch(at, Ins(Opcode.BRANCH, s.test, at + 1, len(self.code), span=s.span))
                 self.block(s.orelse, breaks)
-                self.patch(j, Ins("jump", len(self.code), span=s.span))
+                self.patch(j, Ins(Opcode.JUMP, len(self.code), span=s.span))
             else:
-                self.patch(at, Ins("branch", s.test, at + 1, len(self.code), span=s.span))
+                self.patch(at, Ins(Opcode.BRANCH, s.test, at + 1, len(self.code), span=s.span))
 
     def _close(self, breaks: list[int]) -> None:
         for b in breaks:
-            self.patch(b, Ins("jump", len(self.code), span=self.code[b].span))
+            self.patch(b, Ins(Opcode.JUMP, len(self.code), span=self.code[b].span))
 
     # -- state form
     def states(self, decl: A.ScenarioDecl) -> tuple[list[Ins], dict[str, int]]:
         for s in decl.body:
             if isinstance(s, A.VarDecl):
-                self.emit(Ins("assign", s.name, s.init, span=s.span))
-        start = self.emit(Ins("jump", None))
+                self.emit(Ins(Opcode.ASSIGN, s.name, s.init, span=s.span))
+        start = self.emit(Ins(Opcode.JUMP, None))
         entry: dict[str, int] = {}
         pending: list[tuple[int, str]] = []
         for st in decl.states:
             entry[st.name] = len(self.code)
             for a in st.asserts:
-                self.emit(Ins("assert", a.test, a.message, span=a.span))
-            at = self.emit(Ins("sync", None))
+                self.emit(Ins(Opcode.ASSERT, a.test, a.message, span=a.span))
+            at = self.emit(Ins(Opcode.SYNC, None))
             clauses = []
             for on in st.ons:
                 cont = len(self.code)
                 for u in on.updates:
-                    self.emit(Ins("assign", u.name, u.value, span=u.span))
-                pending.append((self.emit(Ins("jump", None, span=on.span)), on.target))
+                    self.emit(Ins(Opcode.ASSIGN, u.name, u.value, span=u.span))
+                pending.append((self.emit(Ins(Opcode.JUMP, None, span=on.span)), on.target))
                 clauses.append(Clause(on.patterns, on.guard, on.binder, cont, on.span))
             reqs = tuple(r for p in st.points for r in p.requests)
             rguards = tuple(p.request_guard(i) for p in st.points for i in range(len(p.requests)))
@@ -323,7 +352,7 @@ class Flattener:
                 self.ctx.diags.append(error("duplicate-clause", f"state `{st.name}` names its candidate events "
                                             "with two `as` names", st.name_span,
                                             help=f"use one name in every guard of the state, e.g. `as {binders[0]}`"))
-            self.patch(at, Ins("sync", SyncSpec(
+            self.patch(at, Ins(Opcode.SYNC, SyncSpec(
                 reqs, any(p.replay for p in st.points), blocks, tuple(clauses), any(p.hot for p in st.points), prio,
                 st.modifies, st.span, next((p.request_span for p in st.points if p.request_span), None),
                 next((p.block_span for p in st.points if p.block_span), None), st.name,
@@ -331,10 +360,10 @@ class Flattener:
                 bguards if any(g is not None for g in bguards) else (),
                 binders[0] if binders else None), span=st.span))
         for at, target in pending:
-            self.patch(at, Ins("jump", entry[target], span=self.code[at].span))
+            self.patch(at, Ins(Opcode.JUMP, entry[target], span=self.code[at].span))
         first = decl.states[0].name
-        self.patch(start, Ins("jump", entry[first]))
-        self.emit(Ins("end"))
+        self.patch(start, Ins(Opcode.JUMP, entry[first]))
+        self.emit(Ins(Opcode.END))
         return self.code, entry
 
 
@@ -360,17 +389,17 @@ def reads(x: object) -> set[str]:
 
 def successors(code: list[Ins], i: int) -> list[int]:
     ins = code[i]
-    if ins.kind == "jump":
+    if ins.kind == Opcode.JUMP:
         return [ins.a] if isinstance(ins.a, int) else []
-    if ins.kind == "branch":
+    if ins.kind == Opcode.BRANCH:
         return [x for x in (ins.b, ins.c) if isinstance(x, int)]
-    if ins.kind == "repeat":
+    if ins.kind == Opcode.REPEAT:
         return [i + 1] + ([ins.c] if isinstance(ins.c, int) else [])
-    if ins.kind == "sync":
+    if ins.kind == Opcode.SYNC:
         spec = ins.a
         assert isinstance(spec, SyncSpec)
         return list(dict.fromkeys(c.cont for c in spec.clauses))
-    if ins.kind == "end":
+    if ins.kind == Opcode.END:
         return []
     return [i + 1]
 
@@ -386,13 +415,13 @@ def liveness(code: list[Ins]) -> list[set[str]]:
             out: set[str] = set()
             for s in successors(code, i):
                 out |= live[s]
-            if ins.kind == "assign":
+            if ins.kind == Opcode.ASSIGN:
                 new = (out - {str(ins.a)}) | reads(ins.b)
-            elif ins.kind in ("inc", "repeat"):
+            elif ins.kind in (Opcode.INC, Opcode.REPEAT):
                 new = out | {str(ins.a)}
-            elif ins.kind in ("branch", "assert"):
+            elif ins.kind in (Opcode.BRANCH, Opcode.ASSERT):
                 new = out | reads(ins.a)
-            elif ins.kind == "sync":
+            elif ins.kind == Opcode.SYNC:
                 spec = ins.a
                 assert isinstance(spec, SyncSpec)
                 binders = {c.binder for c in spec.clauses if c.binder}
@@ -431,15 +460,8 @@ def compile_patterns(pats: Iterable[A.Pattern], ctx: Ctx, var: str | None, guard
 
 def event_only(x: IExpr) -> bool:
     """True when an expression depends only on the triggering event's payload (it becomes an edge guard)."""
-    if isinstance(x, Lit):
-        return True
-    if isinstance(x, EvField):
-        return x.var == "e"
-    if isinstance(x, Local):
-        return False
-    if isinstance(x, IsMatch):
-        return True
-    return all(event_only(a) for a in x.args)
+    return all(not isinstance(y, Local | EventRef) and (not isinstance(y, EvField) or y.var == EVENT)
+               for y in walk(x))
 
 
 def concrete_in(m: Match, name: str, payload: Mapping[str, Value]) -> bool:
@@ -471,36 +493,40 @@ def subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[
 
 def _subst(x: IExpr, env: Mapping[str, object], binder: str | None, event: tuple[str, dict[str, Value]] | None
            ) -> IExpr:
+    if isinstance(x, EventRef):
+        if x.var in (binder, EVENT):
+            return EventRef(EVENT)
+        v = env.get(x.var, UNKNOWN)
+        if isinstance(v, _Sym):
+            return v.expr
+        return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
     if isinstance(x, Local):
-        if x.name in (binder, "@e"):
-            return Local("@e")
+        if x.name == binder:
+            return EventRef(EVENT)
         v = env.get(x.name, UNKNOWN)
         if isinstance(v, _Sym):
             return v.expr
         return x if v is UNKNOWN or isinstance(v, tuple) else Lit(v)  # type: ignore[arg-type]
     if isinstance(x, EvField):
-        if x.var in (binder, "e"):
+        if x.var in (binder, EVENT):
             if event is not None and x.field in event[1] and x.index is None:
                 return Lit(event[1][x.field])
-            return EvField(x.field, x.index, "e")
+            return EvField(x.field, x.index, EVENT)
         v = env.get(x.var, UNKNOWN)
         if isinstance(v, tuple) and x.index is None and x.field in dict(v[1]):
             return Lit(dict(v[1])[x.field])
         return x
+    if isinstance(x, IsEvent):
+        m = x.match
+        if x.var in (binder, EVENT):
+            if event is not None and decidable(m, event[1]):
+                return Lit(concrete_in(m, event[0], event[1]))
+            return IsMatch(m)  # decided on the payload: an edge guard
+        v = env.get(x.var, UNKNOWN)
+        if isinstance(v, tuple) and decidable(m, dict(v[1])):
+            return Lit(concrete_in(m, v[0], dict(v[1])))
+        return x  # needs the kept event's real fields: a run-time test
     if isinstance(x, Op):
-        if x.op.startswith("is@"):
-            var = x.op[3:]
-            inner = x.args[0]
-            assert isinstance(inner, IsMatch)
-            m = inner.match
-            if var in (binder, "e"):
-                if event is not None and decidable(m, event[1]):
-                    return Lit(concrete_in(m, event[0], event[1]))
-                return IsMatch(m)  # decided on the payload: an edge guard
-            v = env.get(var, UNKNOWN)
-            if isinstance(v, tuple) and decidable(m, dict(v[1])):
-                return Lit(concrete_in(m, v[0], dict(v[1])))
-            return x  # needs the kept event's real fields: a run-time test
         return Op(x.op, tuple(_subst(a, env, binder, event) for a in x.args), x.span)
     return x
 
@@ -515,26 +541,20 @@ def _and(a: IExpr | None, b: IExpr | None) -> IExpr | None:
 
 # ---------------------------------------------------------------- partial operations (expression errors)
 
-def failure_message(what: str, op: str, span: Span | None) -> str:
-    """The text of an expression error, the same in the checker and both engines."""
-    return f"{what} (`{op}` at {span})" if span is not None else f"{what} (`{op}`)"
-
-
 def _conditions(x: Op) -> list[tuple[IExpr, str]]:
     """When the partial operation ``x`` fails, given its arguments evaluated (docs/language.md, "Partial
     operators"): conditions over its arguments and what the message says."""
     op, args = x.op, x.args
     if op in ("/", "%") and len(args) == 2:
-        return [(Op("==", (args[1], Lit(0))), "division by zero" if op == "/" else "modulo by zero")]
+        return [(Op("==", (args[1], Lit(0))), DIVISION_BY_ZERO if op == "/" else MODULO_BY_ZERO)]
     if op == "log" and len(args) == 1:
-        return [(Op("<=", (args[0], Lit(0))), "`log` of a number that is not positive")]
+        return [(Op("<=", (args[0], Lit(0))), LOG_NOT_POSITIVE)]
     if op == "exp" and len(args) == 1:
-        return [(Op(">", (args[0], Lit(EXP_LIMIT))), f"`exp` of a number above {EXP_LIMIT_TEXT} (the result "
-                 "overflows)")]
+        return [(Op(">", (args[0], Lit(EXP_LIMIT))), EXP_OVERFLOWS)]
     if op == "**" and len(args) == 2:
         a, b = args
-        zero = "zero to a negative power"
-        neg = "a negative number to a power that is not an integer"
+        zero = ZERO_TO_NEGATIVE
+        neg = NEGATIVE_TO_FRACTION
         if isinstance(b, Lit) and isinstance(b.value, int | Fraction) and not isinstance(b.value, bool):
             c = Fraction(b.value)
             out: list[tuple[IExpr, str]] = []
@@ -559,7 +579,7 @@ def failures(x: IExpr | None) -> list[tuple[IExpr, str, Span | None]]:
     # ``reach`` is a tuple of conjuncts, joined (and simplified) once per failure: a long `a and b and
     # ...` chain stays linear, not one simplification of the whole prefix per operand
     def walk(e: IExpr, reach: tuple[IExpr, ...]) -> None:
-        if not isinstance(e, Op) or e.op.startswith("is@"):
+        if not isinstance(e, Op):
             return
         a = e.args
         if e.op == "and" and len(a) >= 2:
@@ -601,20 +621,15 @@ def may_fail(x: IExpr | None) -> bool:
 
 
 def _reads_real_local(x: IExpr | None) -> bool:
-    if isinstance(x, Local):
-        return not x.name.startswith("@")
-    if isinstance(x, Op):
-        return any(_reads_real_local(a) for a in x.args)
-    return False
+    """Whether ``x`` reads a real local or a whole event kept at an earlier sync (values the checker
+    does not track)."""
+    return any(isinstance(y, Local) or (isinstance(y, EventRef) and y.var != EVENT) for y in walk(x))
 
 
 def _ir_locals(x: IExpr | None) -> set[str]:
-    """The locals a compiled expression reads."""
-    if isinstance(x, Local):
-        return {x.name}
-    if isinstance(x, Op):
-        return set().union(*(_ir_locals(a) for a in x.args)) if x.args else set()
-    return set()
+    """The locals and kept events a compiled expression reads."""
+    return {y.name if isinstance(y, Local) else y.var for y in walk(x)
+            if isinstance(y, Local) or (isinstance(y, EventRef) and y.var != EVENT)}
 
 
 def _unalias(env: dict[str, object], binder: str | None) -> dict[str, object]:
@@ -629,11 +644,7 @@ def _reads_kept(x: IExpr | None, binder: str | None) -> bool:
     """Whether a guard reads an event captured at an earlier sync point (`on Tick if p.i > 100` for a
     symbolic `n = p.i`): the edge's events are not decided by their own class, so later clauses still
     get them (``may_skip``; only for a guard on a symbolic local, other kept-event guards as before)."""
-    if isinstance(x, EvField):
-        return x.var not in ("e", binder)
-    if isinstance(x, Op):
-        return any(_reads_kept(a, binder) for a in x.args)
-    return False
+    return any(isinstance(y, EvField) and y.var not in (EVENT, binder) for y in walk(x))
 
 
 # ---------------------------------------------------------------- the machine
@@ -657,7 +668,7 @@ _Shape = tuple[tuple[Request, ...], tuple[Match, ...], int, tuple[ModifyRule, ..
 class Machine:
     """Finds the reachable (instruction, live finite locals) states of one scenario instance."""
 
-    def __init__(self, decl: A.ScenarioDecl, name: str, kind: str, ctx: Ctx, budget: Budget | None = None):
+    def __init__(self, decl: A.ScenarioDecl, name: str, kind: AutomatonKind, ctx: Ctx, budget: Budget | None = None):
         self.decl, self.name, self.kind, self.ctx = decl, name, kind, ctx
         self.budget = budget
         self._exprs: dict[tuple[int, Type | None], IExpr] = {}
@@ -734,8 +745,8 @@ class Machine:
 
     def key(self, pc: int, env: dict[str, object], binder: str | None = None, case: Match | None = None) -> int:
         live = self.live[pc]
-        declared = self.declared if self.code[pc].kind == "sync" else frozenset()   # a finished thread has none
-        aliases = self._aliases(pc, env, binder, case) if self.code[pc].kind == "sync" else {}
+        declared = self.declared if self.code[pc].kind == Opcode.SYNC else frozenset()   # a finished thread has none
+        aliases = self._aliases(pc, env, binder, case) if self.code[pc].kind == Opcode.SYNC else {}
         needs = {b for v in aliases.values() for b in _sym_binders(v.expr)}
         kept = tuple(sorted([(k, v) for k, v in env.items()
                              if (k in live or k in declared or k in needs) and _tracked(v) and self.finite(k)]
@@ -761,7 +772,7 @@ class Machine:
             if not isinstance(v, _Sym) or not (k in self.live[pc] or k in self.declared):
                 continue
             expr = v.expr
-            if _sym_binders(expr) & {"e"}:
+            if EVENT in _sym_binders(expr):
                 ev = ck.events.get(case.event or "") if case is not None else None
                 if binder is None or ev is None or not _symbolic(ev) or not isinstance(env.get(binder), tuple):
                     continue
@@ -773,12 +784,12 @@ class Machine:
     def range_key(self, pc: int, name: str, value: Value | None) -> int:
         """The error state for assigning ``value`` (None: a value computed from a payload) to ``name``
         outside its declared domain at instruction ``pc``: a violation of kind `range`."""
-        return self._error_state(pc, ((RANGE, (name, value)),))
+        return self._error_state(pc, ((RANGE, RangeMarker(name, value)),))
 
     def error_key(self, pc: int, message: str, span: Span | None) -> int:
         """The error state for an expression that fails at instruction ``pc`` (``message`` says which
         operation, ``span`` where it stands): a violation of kind `expression-error`."""
-        return self._error_state(pc, ((EXPR, (message, span)),))
+        return self._error_state(pc, ((EXPR, ExprMarker(message, span)),))
 
     def _error_state(self, pc: int, marker: tuple[tuple[str, object], ...]) -> int:
         """The state keyed ``(pc, marker)``, made and queued the first time it is asked for."""
@@ -855,7 +866,7 @@ class Machine:
         out = []
         for combo in itertools.product(*(domain(f.type) for f in free)):
             payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
-            out.append(subst(req.guard, {}, "e", (req.event, payload)))
+            out.append(subst(req.guard, {}, EVENT, (req.event, payload)))
         return out
 
     def _grow(self) -> None:
@@ -916,27 +927,26 @@ class Machine:
         ins = self.code[pc]
         if EXPR in env:
             marker_e = env[EXPR]
-            assert isinstance(marker_e, tuple)
-            msg: str = marker_e[0]
-            at: Span | None = marker_e[1] or ins.span or self.decl.span
+            assert isinstance(marker_e, ExprMarker)
+            msg = marker_e.message
+            at: Span | None = marker_e.span or ins.span or self.decl.span
             where = f"{at.line}:{at.column}" if at is not None and at.line else f"@{pc}"
-            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind="expression-error")
+            return AState(f"expression-error@{where}", error=str(msg), span=at, error_kind=ErrorKind.EXPRESSION)
         if RANGE in env:
             marker = env[RANGE]
-            assert isinstance(marker, tuple)
-            name: str = marker[0]
-            value: Value | None = marker[1]
+            assert isinstance(marker, RangeMarker)
+            name, value = marker.local, marker.value
             ltype = self.ctx.locals.get(name)
             shown = name.lstrip("#")
             got = f"the value `{show(value)}`" if value is not None else "a value"
             where = f"{ins.span.line}:{ins.span.column}" if ins.span is not None and ins.span.line else f"@{pc}"
             return AState(f"range@{where} [{shown}={show(value) if value is not None else '?'}]",
                           error=f"`{shown}` gets {got} outside its domain `{ltype}`", span=ins.span or self.decl.span,
-                          error_kind="range")
+                          error_kind=ErrorKind.RANGE)
         label = self.label(pc, env)
-        if ins.kind == "end":
+        if ins.kind == Opcode.END:
             return AState(label, span=self.decl.span)
-        if ins.kind == "assert":
+        if ins.kind == Opcode.ASSERT:
             return AState(label, error=str(ins.b or "assertion failed"), span=ins.span)
         spec = ins.a
         assert isinstance(spec, SyncSpec)
@@ -1036,8 +1046,8 @@ class Machine:
 
     def label(self, pc: int, env: dict[str, object]) -> str:
         ins = self.code[pc]
-        spec = ins.a if ins.kind == "sync" else None
-        if ins.kind == "end":
+        spec = ins.a if ins.kind == Opcode.SYNC else None
+        if ins.kind == Opcode.END:
             where = "end"
         elif isinstance(spec, SyncSpec) and spec.name:
             where = spec.name
@@ -1045,10 +1055,10 @@ class Machine:
             where = f"{ins.span.line}:{ins.span.column}"
         else:
             where = f"@{pc}"
-        if ins.kind == "assert":
+        if ins.kind == Opcode.ASSERT:
             where = f"assert@{where}"
         shown = [f"{k.lstrip('#')}={_show_env(v)}" for k, v in sorted(env.items())
-                 if (k in self.live[pc] or (k in self.declared and ins.kind == "sync"))
+                 if (k in self.live[pc] or (k in self.declared and ins.kind == Opcode.SYNC))
                  and (_tracked(v) or isinstance(v, _Sym)) and self.finite(k)]
         return where + (" [" + ", ".join(shown) + "]" if shown else "")
 
@@ -1106,7 +1116,7 @@ class Machine:
         out = []
         for combo in itertools.product(*(domain(f.type) for f in free)):
             payload = {**fixed, **{f.name: v for f, v in zip(free, combo, strict=True)}}
-            test = subst(req.guard, {}, "e", (req.event, payload))
+            test = subst(req.guard, {}, EVENT, (req.event, payload))
             if not isinstance(test, Lit):
                 return [req]            # reads a real local: the guard stays
             if test.value:
@@ -1159,7 +1169,7 @@ class Machine:
                 for combo in itertools.product(*(d for _, d in doms)):
                     part = dict(m.fixed)
                     part.update({f: v for (f, _), v in zip(doms, combo, strict=True)})
-                    g = subst(m.guard, {}, "e", (n, part)) if m.guard is not None else None
+                    g = subst(m.guard, {}, EVENT, (n, part)) if m.guard is not None else None
                     if isinstance(g, Lit) and not g.value:
                         continue
                     out.append(Match(n, tuple(part.items()), (), None if isinstance(g, Lit) else g))
@@ -1168,7 +1178,7 @@ class Machine:
                 payload = {f: v for (f, _), v in zip(doms, combo, strict=True)}
                 if m.event is None and any(concrete_in(x, n, payload) for x in m.excepts):
                     continue
-                g = subst(m.guard, {}, "e", (n, payload)) if m.guard is not None else None
+                g = subst(m.guard, {}, EVENT, (n, payload)) if m.guard is not None else None
                 if isinstance(g, Lit) and not g.value:
                     continue
                 out.append(Match(n, tuple(payload.items()), (), None if isinstance(g, Lit) else g))
@@ -1186,7 +1196,7 @@ class Machine:
             seen.add(i)
             ins = self.code[i]
             yield i, ins
-            if ins.kind == "sync" or (ins.kind == "assign" and str(ins.a) == rebinds):
+            if ins.kind == Opcode.SYNC or (ins.kind == Opcode.ASSIGN and str(ins.a) == rebinds):
                 continue
             stack.extend(successors(self.code, i))
 
@@ -1197,7 +1207,7 @@ class Machine:
         key = (cl.cont, cl.binder, -1)
         got = self._flow.get(key)
         if got is None:
-            got = self._flow[key] = any(ins.kind == "sync" and cl.binder in self.live[i]
+            got = self._flow[key] = any(ins.kind == Opcode.SYNC and cl.binder in self.live[i]
                                         for i, ins in self._until_sync(cl.cont, rebinds=cl.binder))
         return got
 
@@ -1208,16 +1218,15 @@ class Machine:
         got = self._flow.get(key)
         if got is None:
             got = self._flow[key] = any(
-                (ins.kind in ("branch", "assert") and name in reads(ins.a))
-                or (ins.kind == "assign" and name in reads(ins.b)) for _, ins in self._until_sync(pc))
+                (ins.kind in (Opcode.BRANCH, Opcode.ASSERT) and name in reads(ins.a))
+                or (ins.kind == Opcode.ASSIGN and name in reads(ins.b)) for _, ins in self._until_sync(pc))
         return got
 
     # -- running the code between sync points
     def _run(self, pc: int, env: dict[str, object], binder: str | None, case: Match | None, guard: IExpr | None,
              steps: tuple[Step, ...], out: Out, count: int) -> None:
-        """Run the scenario's code from ``pc`` to its next sync point (or end) on every path, appending
-        (guard, steps, target state) per path to ``out``; ``case``: the match that woke it, bound to
-        ``binder``; ``count``: instructions run so far (bounded by MAX_STEPS)."""
+        """Run the code from ``pc`` until every path reaches a sync point (or the end, or an error), for
+        the triggering ``case``; each path adds (edge guard, steps, target state key) to ``out``."""
         if binder is not None and case is not None and count == 0:
             self._bind_case(env, binder, case)
         event = None if case is None or case.event is None else (case.event, dict(case.fixed))
@@ -1228,8 +1237,8 @@ class Machine:
                                           "a synchronization point", self.code[pc].span or self.decl.span,
                                           help="every `loop` needs a `request`, `wait` or `block` on each path")])
             ins = self.code[pc]
-            if ins.kind in ("sync", "end"):
-                if ins.kind == "sync":
+            if ins.kind in (Opcode.SYNC, Opcode.END):
+                if ins.kind == Opcode.SYNC:
                     for x in self._sync_failures(pc, env, binder, event):
                         got = self._fail_paths(pc, x, guard, steps, out)
                         if got is None:
@@ -1237,116 +1246,108 @@ class Machine:
                         guard, steps = got
                 out.append((guard, steps, self.key(pc, env, binder, case)))
                 return
-            if ins.kind == "jump":
+            if ins.kind == Opcode.JUMP:
                 pc = int(ins.a)  # type: ignore[call-overload]
                 continue
-            if ins.kind == "inc":
+            if ins.kind == Opcode.INC:
                 cur = env.get(str(ins.a))
                 env[str(ins.a)] = cur + 1 if isinstance(cur, int) and not isinstance(cur, bool) else UNKNOWN
                 pc += 1
                 continue
-            if ins.kind == "repeat":
+            if ins.kind == Opcode.REPEAT:
                 cur = env.get(str(ins.a))
                 pc = pc + 1 if isinstance(cur, int) and cur < int(ins.b) else int(ins.c)  # type: ignore[call-overload]
                 continue
-            forks: Iterable[_Fork]
-            if ins.kind == "assign":
-                assigned = self._assign(pc, env, binder, event, guard, steps, out)
-                if isinstance(assigned, tuple):
-                    guard, steps = assigned
-                    pc += 1
-                    continue
-                forks = assigned
-            elif ins.kind in ("branch", "assert"):
-                jump = self._test(pc, env, binder, event, guard, steps, out)
-                if isinstance(jump, tuple):
-                    pc, guard, steps = jump
-                    continue
-                forks = jump
-            else:
-                raise AssertionError(ins.kind)
-            for f in forks:
-                if f.pc == -1:
-                    out.append((f.guard, f.steps, self.key(pc, f.env, binder, case)))
-                else:
-                    self._run(f.pc, f.env, binder, case, f.guard, f.steps, out, count)
-            return
+            if ins.kind == Opcode.ASSIGN:
+                got = self._assign(pc, ins, env, binder, case, event, guard, steps, out, count)
+                if got is None:
+                    return
+                guard, steps = got
+                pc += 1
+                continue
+            if ins.kind in (Opcode.BRANCH, Opcode.ASSERT):
+                moved = self._branch(pc, ins, env, binder, case, event, guard, steps, out, count)
+                if moved is None:
+                    return
+                pc, guard, steps = moved
+                continue
+            raise AssertionError(ins.kind)
 
     def _bind_case(self, env: dict[str, object], binder: str, case: Match) -> None:
-        """Bind the event of the match that woke the scenario: its finite fields known for this case, a
-        symbolic local that read the event this run rebinds untracked."""
-        for k, v in list(env.items()):     # a symbolic local read the event this run rebinds: untracked
+        """The event this run binds as ``binder``: its finite fields are known for this case, real ones are
+        read symbolically; a symbolic local that read the event this run rebinds becomes untracked."""
+        for k, v in list(env.items()):
             if isinstance(v, _Sym) and binder in _sym_binders(v.expr):
                 env[k] = UNKNOWN
         ev = self.ctx.checked.events.get(case.event or "")
         if ev is None:
             env[binder] = UNKNOWN
-        else:  # the finite fields are known for this case; real ones are read symbolically
+        else:
             fin = {f.name for f in ev.fields if is_finite(f.type) and not is_wide(f.type)}
             known = tuple((k, v) for k, v in case.fixed if k in fin)
             env[binder] = (case.event, known) if len(known) == len(fin) else UNKNOWN
 
-    def _assign(self, pc: int, env: dict[str, object], binder: str | None,
-                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
-                ) -> tuple[IExpr | None, tuple[Step, ...]] | list[_Fork] | Iterator[_Fork]:
-        """``x = e`` at ``pc``: the new value in ``env`` (or a `SetLocal` step where it is untracked), a
-        branch to the range violation in ``out`` where it can fall outside the domain.  The path's
-        (guard, steps) going on in place, or the forks it splits into: one per value where a finite local
-        is computed from the payload, none where the path ends here."""
-        ins = self.code[pc]
+    def _assign(self, pc: int, ins: Ins, env: dict[str, object], binder: str | None, case: Match | None,
+                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...],
+                out: Out, count: int) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """``x = e``: a known value updates ``env``; a real local becomes a run-time step; a wide int stays
+        symbolic; a finite local computed from the payload splits the run, one path per value (then
+        this run is done: None, as for a path that ends here)."""
         name = str(ins.a)
         val = subst(self.expr(ins.b, self.ctx.locals.get(name)), env, binder, event)  # type: ignore[arg-type]
         got = self._fail_paths(pc, val, guard, steps, out)
         if got is None:
-            return []
+            return None
         guard, steps = got
         t = self.ctx.locals.get(name)
         if t is None or not is_finite(t):
             env[name] = UNKNOWN
-            steps = steps + (SetLocal(name, val),)
-        elif isinstance(val, Lit):
+            return guard, steps + (SetLocal(name, val),)
+        if isinstance(val, Lit):
             if not contains(t, val.value):      # a range violation: never a value outside the domain
                 out.append((guard, steps, self.range_key(pc, name, val.value)))
-                return []
+                return None
             env[name] = val.value
-        elif is_wide(t):
-            # a wide int local computed from a payload or an untracked local: never one branch per
-            # value.  The runtime tracks it (SetLocal); the range check is a guarded (or Require)
-            # branch; within this run a payload-only value stays symbolic (exact edge guards).
-            self.untracked.add(name)
-            assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
+            return guard, steps
+        if is_wide(t):
+            return self._assign_wide(pc, name, t, val, env, guard, steps, out)
+        self._assign_cases(pc, name, t, val, env, binder, case, guard, steps, out, count)
+        return None
+
+    def _assign_wide(self, pc: int, name: str, t: Type, val: IExpr, env: dict[str, object], guard: IExpr | None,
+                     steps: tuple[Step, ...], out: Out) -> tuple[IExpr | None, tuple[Step, ...]] | None:
+        """A wide int local computed from a payload or an untracked local: never one branch per value.
+        The runtime tracks it (SetLocal); the range check is a guarded (or Require) branch; within this
+        run a payload-only value stays symbolic (exact edge guards)."""
+        self.untracked.add(name)
+        assert isinstance(t, IntT) and t.lo is not None and t.hi is not None
+        outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
+        inside: IExpr = simplify(Op("not", (outside,)))
+        if not (isinstance(outside, Lit) and not outside.value):
+            key = self.range_key(pc, name, None)
+            if event_only(outside):
+                out.append((_and(guard, outside), steps, key))
+                guard = _and(guard, inside)
+            else:
+                out.append((guard, steps + (Require(outside, True),), key))
+                steps = steps + (Require(outside, False),)
+        if isinstance(guard, Lit) and not guard.value:
+            return None
+        env[name] = _Sym(val) if _pure(val) else UNKNOWN
+        return guard, steps + (SetLocal(name, val),)
+
+    def _assign_cases(self, pc: int, name: str, t: Type, val: IExpr, env: dict[str, object], binder: str | None,
+                      case: Match | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out, count: int) -> None:
+        """A finite local computed from the payload or from a real local: one branch per value, and one
+        to the range violation where the value can fall outside the domain."""
+        if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
             outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-            inside: IExpr = simplify(Op("not", (outside,)))
             if not (isinstance(outside, Lit) and not outside.value):
                 key = self.range_key(pc, name, None)
                 if event_only(outside):
                     out.append((_and(guard, outside), steps, key))
-                    guard = _and(guard, inside)
                 else:
                     out.append((guard, steps + (Require(outside, True),), key))
-                    steps = steps + (Require(outside, False),)
-            if isinstance(guard, Lit) and not guard.value:
-                return []
-            steps = steps + (SetLocal(name, val),)
-            env[name] = _Sym(val) if _pure(val) else UNKNOWN
-        else:
-            # a finite local computed from the payload or from a real local: one branch per value,
-            # and one to the range violation where the value can fall outside the domain
-            if isinstance(t, IntT) and t.lo is not None and t.hi is not None:
-                outside = simplify(Op("or", (Op("<", (val, Lit(t.lo))), Op(">", (val, Lit(t.hi))))))
-                if not (isinstance(outside, Lit) and not outside.value):
-                    key = self.range_key(pc, name, None)
-                    if event_only(outside):
-                        out.append((_and(guard, outside), steps, key))
-                    else:
-                        out.append((guard, steps + (Require(outside, True),), key))
-            return self._per_value(pc, name, val, t, env, guard, steps)
-        return guard, steps
-
-    def _per_value(self, pc: int, name: str, val: IExpr, t: Type, env: dict[str, object], guard: IExpr | None,
-                   steps: tuple[Step, ...]) -> Iterator[_Fork]:
-        """The forks of a finite local ``name`` computed from the payload (or a real local): one per value
-        ``val`` can take, with the test that picks it as an edge guard or a `Require` step."""
         for n_v, v in enumerate(_values(t)):
             if self.budget is not None and n_v & 1023 == 1023:
                 self.budget.check(f"lowering scenario `{self.name}`")
@@ -1356,38 +1357,39 @@ class Machine:
             env2 = dict(env)
             env2[name] = v
             if event_only(test):
-                yield _Fork(pc + 1, env2, _and(guard, test), steps)
+                self._run(pc + 1, env2, binder, case, _and(guard, test), steps, out, count)
             else:
-                yield _Fork(pc + 1, env2, guard, steps + (Require(test, True),))
+                self._run(pc + 1, env2, binder, case, guard, steps + (Require(test, True),), out, count)
 
-
-    def _test(self, pc: int, env: dict[str, object], binder: str | None,
-              event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...], out: Out
-              ) -> tuple[int, IExpr | None, tuple[Step, ...]] | list[_Fork]:
-        """A `branch` or `assert` at ``pc``: where the path goes on in place when the test is known (pc,
-        guard, steps), else its forks, one per outcome (none where a failed assertion ends the path)."""
-        ins = self.code[pc]
+    def _branch(self, pc: int, ins: Ins, env: dict[str, object], binder: str | None, case: Match | None,
+                event: tuple[str, dict[str, Value]] | None, guard: IExpr | None, steps: tuple[Step, ...],
+                out: Out, count: int) -> tuple[int, IExpr | None, tuple[Step, ...]] | None:
+        """`if` / `assert`: a decided test moves on (the new pc, guard and steps); an undecided one runs
+        both ways (a guard on the event, or a Require on real locals), and this run is done (None)."""
         test = subst(self.expr(ins.a), env, binder, event)  # type: ignore[arg-type]
         got = self._fail_paths(pc, test, guard, steps, out)
         if got is None:
-            return []
+            return None
         guard, steps = got
-        yes, no = (int(ins.b), int(ins.c)) if ins.kind == "branch" else (pc + 1, -1)  # type: ignore[call-overload]
+        yes, no = (int(ins.b), int(ins.c)) if ins.kind == Opcode.BRANCH else (pc + 1, -1)  # type: ignore[call-overload]
         if isinstance(test, Lit):
             if test.value:
                 return yes, guard, steps
-            if ins.kind == "assert":
-                return [_Fork(-1, env, guard, steps)]
+            if ins.kind == Opcode.ASSERT:
+                out.append((guard, steps, self.key(pc, env, binder, case)))
+                return None
             return no, guard, steps
-        forks: list[_Fork] = []
         for outcome, target in ((True, yes), (False, no)):
             if event_only(test):
                 g2 = _and(guard, test if outcome else simplify(Op("not", (test,))))
                 s2 = steps
             else:
                 g2, s2 = guard, steps + (Require(test, outcome),)
-            forks.append(_Fork(target, env if target == -1 else dict(env), g2, s2))
-        return forks
+            if target == -1:
+                out.append((g2, s2, self.key(pc, env, binder, case)))
+            else:
+                self._run(target, dict(env), binder, case, g2, s2, out, count)
+        return None
 
 
 def _covers(first: Match, later: Match) -> bool:
@@ -1410,14 +1412,14 @@ def _modify_binders(m: A.Modify) -> list[str]:
 
 
 def _subst_replacement(r: Replacement, env: Mapping[str, object], machine: Machine) -> Replacement:
-    if r.kind == "pick":
-        return Replacement("pick", None, tuple(machine.subst_match(m, env) for m in r.pick),
+    if r.kind == ReplacementKind.PICK:
+        return Replacement(ReplacementKind.PICK, None, tuple(machine.subst_match(m, env) for m in r.pick),
                            _subst_replacement(r.orelse, env, machine) if r.orelse else None)
-    if r.kind == "event" and r.request is not None:
+    if r.kind == ReplacementKind.EVENT and r.request is not None:
         comp = tuple((k, subst(e, env, None, None)) for k, e in r.request.computed)
         lits = tuple((k, e.value) for k, e in comp if isinstance(e, Lit))
         rest = tuple((k, e) for k, e in comp if not isinstance(e, Lit))
-        return Replacement("event", Request(r.request.event, r.request.fixed + lits, rest, r.request.replay))
+        return Replacement(ReplacementKind.EVENT, Request(r.request.event, r.request.fixed + lits, rest, r.request.replay))
     return r
 
 

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 from bpc.compiler.diagnostics import CompileError
 
 if TYPE_CHECKING:
-    from bpc.compiler.check import Checked
+    from bpc.compiler.program import Checked
     from bpc.compiler.types import Value
 
     from .plan import Plan

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
+from ..compiler.ir import AutomatonKind, ErrorKind
 from .tables import NONE, ModifierTable, ProductTables, ThreadTable, members
 
 State = tuple[int, ...]
@@ -67,12 +68,12 @@ def _error(t: ThreadTable, s: int) -> bool:
 def _error_kind(t: ThreadTable, s: int) -> str:
     assert t.error is not None
     k = int(t.error[s])
-    return t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else "assertion"
+    return t.error_kinds[k] if 0 <= k < len(t.error_kinds) and t.error_kinds[k] else ErrorKind.ASSERTION
 
 
 def _env_step(threads: tuple[ThreadTable, ...], s: State, f: int) -> bool:
     """An environment step: an environment thread requests the triggered event in its current state."""
-    return any(t.kind == "environment" and f in _events(t.req[s[i]]) for i, t in enumerate(threads))
+    return any(t.kind == AutomatonKind.ENVIRONMENT and f in _events(t.req[s[i]]) for i, t in enumerate(threads))
 
 
 def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[int],
@@ -107,7 +108,7 @@ def _stay_forever(tables: ProductTables, comp: set[State], choices: dict[State, 
     time can make and every random choice (per choice group; one choice in an argmax DNN's state) has an
     outcome (final event, successor) in S over a non-environment transition."""
     threads = tables.threads
-    dnns = [i for i, t in enumerate(threads) if t.kind == "dnn"]
+    dnns = [i for i, t in enumerate(threads) if t.kind == AutomatonKind.DNN]
     argmax = {int(i) for i in tables.meta.get("argmax_threads", ())}  # type: ignore[attr-defined]
     cg = tables.meta.get("choice_groups")
     groups_of = list(range(tables.n_events)) if cg is None else [int(x) for x in cg]  # type: ignore[attr-defined]
@@ -147,12 +148,28 @@ def _stay_forever(tables: ProductTables, comp: set[State], choices: dict[State, 
 
 def reference_explore(tables: ProductTables) -> RefResult:
     """Breadth-first enumeration with a dict visited set."""
+    res = RefResult()
+    res.reached = [set() for _ in range(len(tables.threads) + len(tables.modifiers))]
+    res.applied = [set() for _ in tables.modifiers]
+    dist, edges, choices = _search(tables, res)
+    res.states = len(dist)
+    res.transitions = len(edges)
+    res.depth = max(dist.values())
+    res.dist = dist
+    res.edges = edges
+    _hot_cycles(res, tables.threads, edges, dist)
+    if any(t.kind == AutomatonKind.ENVIRONMENT for t in tables.threads):
+        _livelocks(res, tables, edges, choices, dist)
+    return res
+
+
+def _search(tables: ProductTables, res: RefResult
+            ) -> tuple[dict[State, int], set[tuple[State, int, State]], dict[State, Choices]]:
+    """The breadth-first search itself: every state's depth, every transition, and per state the
+    outcomes of each candidate (for the livelock check); the safety violations go into ``res``."""
     threads, mods = tables.threads, tables.modifiers
     N = len(threads)
     low = set() if tables.low is None else _events(tables.low)
-    res = RefResult()
-    res.reached = [set() for _ in range(N + len(mods))]
-    res.applied = [set() for _ in mods]
     init: State = tuple(0 for _ in range(N + len(mods)))
     dist = {init: 0}
     queue = deque([init])
@@ -176,7 +193,7 @@ def reference_explore(tables: ProductTables) -> RefResult:
         R = set().union(*req_by) if req_by else set()
         B = set().union(*(_events(t.blk[s[i]]) for i, t in enumerate(threads))) if threads else set()
         en = R - B
-        if not R and any(t.kind == "environment" and not _events(t.req[s[i]]) for i, t in enumerate(threads)):
+        if not R and any(t.kind == AutomatonKind.ENVIRONMENT and not _events(t.req[s[i]]) for i, t in enumerate(threads)):
             hit("stall", s)     # the environment waits for an output and nothing is requested
             continue
         if not R:
@@ -211,20 +228,14 @@ def reference_explore(tables: ProductTables) -> RefResult:
                         dist[succ] = dist[s] + 1
                         queue.append(succ)
 
-    res.states = len(dist)
-    res.transitions = len(edges)
-    res.depth = max(dist.values())
-    res.dist = dist
-    res.edges = edges
-    _cycle_checks(tables, res, choices)
-    return res
+    return dist, edges, choices
 
 
-def _cycle_checks(tables: ProductTables, res: RefResult, choices: dict[State, Choices]) -> None:
-    """Hot cycles, hot systems and livelocks over the enumerated graph (``res.edges``, ``res.dist``)."""
-    threads = tables.threads
-    edges, dist = res.edges, res.dist
-    # hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle
+def _hot_cycles(res: RefResult, threads: tuple[ThreadTable, ...], edges: set[tuple[State, int, State]],
+                dist: dict[State, int]) -> None:
+    """Hot cycles: per thread, a strongly connected piece of its hot sub-graph with a cycle; then hot
+    systems (only without hot cycles): a piece of the sub-graph where some thread is hot in every
+    state, with a cycle."""
     for i, t in enumerate(threads):
         if t.hot is None:
             continue
@@ -234,8 +245,6 @@ def _cycle_checks(tables: ProductTables, res: RefResult, choices: dict[State, Ch
                 g.add_edge(a, b)
         res.hot_cycle_sccs += _mark_cycles(res, "hot-cycle", g, dist)
 
-    # hot systems (only without hot cycles): a strongly connected piece of the sub-graph where some
-    # thread is hot in every state, with a cycle
     if not res.hot_cycle_sccs:
         g = nx.DiGraph()
         for a, _f, b in edges:
@@ -243,27 +252,29 @@ def _cycle_checks(tables: ProductTables, res: RefResult, choices: dict[State, Ch
                 g.add_edge(a, b)
         res.hot_system_sccs += _mark_cycles(res, "hot-system", g, dist)
 
-    # livelocks: with an environment, the states the program can stay in forever with positive
-    # probability without an environment step (verify/liveness.py's ``find_livelocks``), by naive
-    # iterated removal inside each strongly connected piece of the graph of the non-environment
-    # transitions
-    if any(t.kind == "environment" for t in threads):
-        g = nx.DiGraph()
-        for a, f, b in edges:
-            if not _env_step(threads, a, f):
-                g.add_edge(a, b)
-        alive: set[State] = set()
-        for comp in nx.strongly_connected_components(g):
-            if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
-                alive |= _stay_forever(tables, set(comp), choices)
-        h = g.subgraph(alive)
-        for comp in nx.strongly_connected_components(h):
-            if len(comp) > 1 or any(h.has_edge(x, x) for x in comp):
-                res.livelock_sccs += 1
-                for x in comp:
-                    res.violations.setdefault("livelock", set()).add(x)
-                d = min(dist[x] for x in comp)
-                res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
+
+def _livelocks(res: RefResult, tables: ProductTables, edges: set[tuple[State, int, State]],
+               choices: dict[State, Choices], dist: dict[State, int]) -> None:
+    """With an environment, the states the program can stay in forever with positive probability
+    without an environment step (explore's ``_livelocks``), by naive iterated removal inside each
+    strongly connected piece of the graph of the non-environment transitions."""
+    threads = tables.threads
+    g = nx.DiGraph()
+    for a, f, b in edges:
+        if not _env_step(threads, a, f):
+            g.add_edge(a, b)
+    alive: set[State] = set()
+    for comp in nx.strongly_connected_components(g):
+        if len(comp) > 1 or any(g.has_edge(x, x) for x in comp):
+            alive |= _stay_forever(tables, set(comp), choices)
+    h = g.subgraph(alive)
+    for comp in nx.strongly_connected_components(h):
+        if len(comp) > 1 or any(h.has_edge(x, x) for x in comp):
+            res.livelock_sccs += 1
+            for x in comp:
+                res.violations.setdefault("livelock", set()).add(x)
+            d = min(dist[x] for x in comp)
+            res.first_depth["livelock"] = min(res.first_depth.get("livelock", d), d)
 
 
 def _mark_cycles(res: RefResult, kind: str, g: nx.DiGraph, dist: dict[State, int]) -> int:

@@ -25,13 +25,18 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import TYPE_CHECKING, Any
 
-from ..compiler.check import EventInfo, FieldInfo
 from ..compiler.errors import BpcError, IncompleteError
 from ..compiler.ir import (
+    EVENT,
+    SOURCE,
     AState,
     Automaton,
+    AutomatonKind,
+    ErrorKind,
+    EventRef,
     EvField,
     IExpr,
+    IsEvent,
     IsMatch,
     Lit,
     Local,
@@ -39,13 +44,17 @@ from ..compiler.ir import (
     Op,
     Program,
     Replacement,
+    ReplacementKind,
     Request,
     Require,
     SetLocal,
+    Strategy,
     evaluate,
     matches,
+    walk,
 )
 from ..compiler.lazy import lazy_module
+from ..compiler.program import EventInfo
 from ..compiler.types import BoolT, EnumT, EnumVal, IntT, RealT, Value, VecT, domain, is_finite, show
 from .abstraction import _NoZ3, to_z3_with
 
@@ -144,11 +153,11 @@ class _Env:
 
 
 def _event_of(var: str, env: _Env, current: ConcreteEvent | None) -> ConcreteEvent:
-    if var == "e":
+    if var == EVENT:
         if current is None:
             raise Undecided("an event field is read where there is no event")
         return current
-    if var == "src" and env.src is not None:
+    if var == SOURCE and env.src is not None:
         return env.src
     if var in env.caps:
         return env.caps[var]
@@ -173,28 +182,25 @@ def _subst(e: IExpr, env: _Env, current: ConcreteEvent | None) -> IExpr:
     if isinstance(e, Lit):
         return e
     if isinstance(e, EvField):
-        if e.var == "e":
+        if e.var == EVENT:
             return e
         return _field_lit(_event_of(e.var, env, current), e.field, e.index)
     if isinstance(e, Local):
         if e.name in env.locals:
             return Lit(env.locals[e.name])
-        if e.name == "@e":
-            return Lit(_event_of("e", env, current).key())
         return Lit(_event_of(e.name, env, current).key())
+    if isinstance(e, EventRef):
+        return Lit(_event_of(e.var, env, current).key())
     if isinstance(e, IsMatch):
         return IsMatch(_subst_match(e.match, env, current))
-    if e.op.startswith("is@"):
-        inner = e.args[0]
-        assert isinstance(inner, IsMatch)
-        var = e.op[3:]
-        if var == "e":
-            return IsMatch(_subst_match(inner.match, env, current))
+    if isinstance(e, IsEvent):
+        if e.var == EVENT:
+            return IsMatch(_subst_match(e.match, env, current))
         try:
-            ev = _event_of(var, env, current)
+            ev = _event_of(e.var, env, current)
         except Undecided:
             return Lit(False)
-        return Lit(bool(_matches(inner.match, ev, env)))
+        return Lit(bool(_matches(e.match, ev, env)))
     return Op(e.op, tuple(_subst(a, env, current) for a in e.args), e.span)
 
 
@@ -332,7 +338,7 @@ class _World:
                 free.append(f.name)
                 payload[f.name] = (fill or {}).get(f.name, _first_value(f.type))
         bb = None
-        if free and a.kind == "dnn":
+        if free and a.kind == AutomatonKind.DNN:
             bb = f"the DNN `{a.source}` may output {{}}"
         return _Cand(make_event(r.event, payload), [i], st.priority, tuple(free), bb)
 
@@ -342,7 +348,7 @@ class _World:
         is_input = ev.name in self.inputs
         for i in range(self.n_threads):
             a = self.autos[i]
-            if is_input and a.kind != "environment":
+            if is_input and a.kind != AutomatonKind.ENVIRONMENT:
                 continue
             env = self.env(i)
             if any(_matches(b, ev, env) for b in self.state(i).blocks):
@@ -369,9 +375,9 @@ class _World:
     def _replace(self, r: Replacement, src: ConcreteEvent, j: int, fill: Mapping[str, Any],
                  enabled: Sequence[ConcreteEvent], prefer: Any) -> ConcreteEvent:
         env = self.env(j, src=src, modify=True)
-        if r.kind == "self":
+        if r.kind == ReplacementKind.SELF:
             return src
-        if r.kind == "event":
+        if r.kind == ReplacementKind.EVENT:
             assert r.request is not None
             info = self.program.events[r.request.event]
             fixed = dict(r.request.fixed)
@@ -545,11 +551,45 @@ class _Replayer:
         free = [f for f in info.fields if f.name in c.free]
         wide = [f for f in free if isinstance(f.type, IntT) and _finite_options(f.type) is None]
         finite_free = [f for f in free if is_finite(f.type) and f not in wide]
+        opts = []
+        for f in finite_free:
+            o = _finite_options(f.type)
+            if o is None:
+                try:
+                    o = list(domain(f.type))
+                except Exception:  # noqa: BLE001
+                    raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search") from None
+                if len(o) > 4096:
+                    raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search")
+            opts.append(o)
+        combos = list(itertools.product(*opts))
+        if len(combos) > 4096:
+            raise Undecided(f"too many value combinations of `{info.name}` to search")
         undecided = False
-        for combo in _value_combinations(info, finite_free):
+        for combo in combos:
             p = dict(base)
             p.update({f.name: v for f, v in zip(finite_free, combo, strict=True)})
-            vars_, dom = _z3_fields(info, free, wide)
+            vars_: dict[str, z3.ExprRef] = {}
+            dom: list[z3.BoolRef] = []
+            for f in wide:
+                t = f.type
+                xi = z3.Int(f"{info.name}.{f.name}")
+                vars_[f.name] = xi
+                if t.lo is not None:
+                    dom.append(xi >= t.lo)
+                if t.hi is not None:
+                    dom.append(xi <= t.hi)
+            for f in free:
+                t = f.type
+                if isinstance(t, RealT | VecT):
+                    keys = [f.name] if isinstance(t, RealT) else [f"{f.name}[{k}]" for k in range(t.size)]
+                    for key in keys:
+                        x = z3.Real(f"{info.name}.{key}")
+                        vars_[key] = x
+                        if t.lo is not None:
+                            dom.append(x >= z3.RealVal(f"{t.lo.numerator}/{t.lo.denominator}"))
+                        if t.hi is not None:
+                            dom.append(x <= z3.RealVal(f"{t.hi.numerator}/{t.hi.denominator}"))
             placeholder = make_event(info.name, p)
             s = z3.Solver()
             s.set("timeout", self.timeout_ms)
@@ -557,7 +597,7 @@ class _Replayer:
             try:
                 for i in range(w.n_threads):
                     a = w.autos[i]
-                    if info.name in w.inputs and a.kind != "environment":
+                    if info.name in w.inputs and a.kind != AutomatonKind.ENVIRONMENT:
                         continue
                     env = w.env(i)
                     for b in w.state(i).blocks:
@@ -567,7 +607,16 @@ class _Replayer:
                 continue
             verdict = s.check()
             if verdict == z3.sat:
-                _fields_from_model(s.model(), free, wide, vars_, p)
+                model = s.model()
+                for f in free:
+                    t = f.type
+                    if f in wide:
+                        p[f.name] = int(_frac_val(model.eval(vars_[f.name], model_completion=True)))
+                    elif isinstance(t, RealT):
+                        p[f.name] = _frac_val(model.eval(vars_[f.name], model_completion=True))
+                    elif isinstance(t, VecT):
+                        p[f.name] = tuple(_frac_val(model.eval(vars_[f"{f.name}[{k}]"], model_completion=True))
+                                          for k in range(t.size))
                 ev = make_event(info.name, p)
                 try:
                     if not w.blockers(ev):
@@ -653,7 +702,7 @@ class _Replayer:
     def _selectable(self, w: _World, k: int, chosen: _Cand) -> None:
         """Inputs come last (only when no internal event is enabled); `strategy priority` picks the highest."""
         is_input = chosen.event.name in w.inputs
-        prio = self.program.strategy == "priority"
+        prio = self.program.strategy == Strategy.PRIORITY
         if not is_input and not prio:
             return
         for c in w.requested(None, None):
@@ -695,7 +744,7 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
         return e
     if isinstance(e, Op):
         return Op(e.op, tuple(_bind_fields(a, p, vars_) for a in e.args), e.span)
-    if isinstance(e, IsMatch):
+    if isinstance(e, IsMatch | IsEvent):
         raise _NoZ3("is")
     return e
 
@@ -704,65 +753,6 @@ def _bind_fields(e: IExpr, p: Mapping[str, Any], vars_: Mapping[str, z3.ExprRef]
 
 ATTEMPTS = 6   # the witnesses first, then other points of the same classes
 CYCLE_REPEATS = 25  # how often a cycle whose locals change is replayed before the replay gives up
-
-
-def _value_combinations(info: EventInfo, finite_free: list[FieldInfo]) -> list[tuple[Value, ...]]:
-    """Every combination of values of an event's free finite fields (Undecided past 4096)."""
-    opts = []
-    for f in finite_free:
-        o = _finite_options(f.type)
-        if o is None:
-            try:
-                o = list(domain(f.type))
-            except Exception:  # noqa: BLE001
-                raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search") from None
-            if len(o) > 4096:
-                raise Undecided(f"the domain of `{info.name}.{f.name}` is too wide to search")
-        opts.append(o)
-    combos = list(itertools.product(*opts))
-    if len(combos) > 4096:
-        raise Undecided(f"too many value combinations of `{info.name}` to search")
-    return combos
-
-
-def _z3_fields(info: EventInfo, free: list[FieldInfo], wide: list[FieldInfo]) -> tuple[dict[str, z3.ExprRef], list[z3.BoolRef]]:
-    """z3 variables for an event's wide int and real (vector) free fields, with their bounds."""
-    vars_: dict[str, z3.ExprRef] = {}
-    dom: list[z3.BoolRef] = []
-    for f in wide:
-        t = f.type
-        xi = z3.Int(f"{info.name}.{f.name}")
-        vars_[f.name] = xi
-        if t.lo is not None:
-            dom.append(xi >= t.lo)
-        if t.hi is not None:
-            dom.append(xi <= t.hi)
-    for f in free:
-        t = f.type
-        if isinstance(t, RealT | VecT):
-            keys = [f.name] if isinstance(t, RealT) else [f"{f.name}[{k}]" for k in range(t.size)]
-            for key in keys:
-                x = z3.Real(f"{info.name}.{key}")
-                vars_[key] = x
-                if t.lo is not None:
-                    dom.append(x >= z3.RealVal(f"{t.lo.numerator}/{t.lo.denominator}"))
-                if t.hi is not None:
-                    dom.append(x <= z3.RealVal(f"{t.hi.numerator}/{t.hi.denominator}"))
-    return vars_, dom
-
-
-def _fields_from_model(model: z3.ModelRef, free: list[FieldInfo], wide: list[FieldInfo], vars_: Mapping[str, z3.ExprRef],
-                       p: dict[str, Any]) -> None:
-    """The z3-solved free fields written into payload ``p``."""
-    for f in free:
-        t = f.type
-        if f in wide:
-            p[f.name] = int(_frac_val(model.eval(vars_[f.name], model_completion=True)))
-        elif isinstance(t, RealT):
-            p[f.name] = _frac_val(model.eval(vars_[f.name], model_completion=True))
-        elif isinstance(t, VecT):
-            p[f.name] = tuple(_frac_val(model.eval(vars_[f"{f.name}[{k}]"], model_completion=True))
-                              for k in range(t.size))
 
 
 def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS) -> Replay:
@@ -813,13 +803,11 @@ def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int) -> Replay:
 
 
 def _locals_in(e: IExpr | None, out: set[str]) -> None:
-    if isinstance(e, Local):
-        out.add(e.name)
-    elif isinstance(e, Op):
-        for a in e.args:
-            _locals_in(a, out)
-    elif isinstance(e, IsMatch):
-        _locals_in_match(e.match, out)
+    for x in walk(e):
+        if isinstance(x, Local):
+            out.add(x.name)
+        elif isinstance(x, IsMatch | IsEvent):
+            _locals_in_match(x.match, out)
 
 
 def _locals_in_match(m: Match, out: set[str]) -> None:
@@ -874,35 +862,33 @@ def _control_locals(autos: Sequence[Automaton]) -> set[tuple[int, str]]:
 
 
 def _final(r: _Replayer, w: _World, v: Any, n: int) -> None:
-    """Check that the state the replay reached (after ``n`` steps) shows the violation ``v``; raise
-    _Diverged (it does not) or Undecided (it cannot tell)."""
+    """The last check of a replay: the state reached (or the cycle from it) shows the violation."""
     kind = v.kind
-    names = [a.name for a in w.autos]
     threads = [i for i in getattr(v, "threads", ()) if i < len(w.autos)]
-    if kind in ("assertion", "range", "expression-error"):
-        _final_error(w, kind, names, threads, n)
+    if kind in tuple(ErrorKind):
+        _final_error(w, kind, threads, n)
     elif kind in ("deadlock", "hot-termination", "stall"):
         _final_end(r, w, kind, n)
     elif kind in ("hot-cycle", "hot-system", "livelock"):
-        _final_cycle(r, w, v, kind, names, threads, n)
+        _final_cycle(r, w, v, threads, n)
     elif kind == "blocked-modification":
         _final_blocked_modification(r, w, v, n)
     else:
         raise Undecided(f"replay does not know the violation kind `{kind}`")
 
 
-def _final_error(w: _World, kind: str, names: list[str], threads: list[int], n: int) -> None:
+def _final_error(w: _World, kind: str, threads: list[int], n: int) -> None:
     """An error state of the violation's kind is reached."""
+    names = [a.name for a in w.autos]
     errs = [i for i in range(len(w.autos)) if w.state(i).error is not None
-            and (kind == "assertion" or w.state(i).error_kind == kind)]
+            and (kind == ErrorKind.ASSERTION or w.state(i).error_kind == kind)]
     if not errs:
         who = ", ".join(f"{names[i]} is in `{w.state(i).name}`" for i in threads) or "no automaton errs"
         raise _Diverged(n, f"no error state is reached ({who})")
 
 
 def _final_end(r: _Replayer, w: _World, kind: str, n: int) -> None:
-    """A deadlock (something requested, nothing enabled), a hot termination or a stall (nothing
-    requested; some scenario hot, or the environment waiting for an output) in the state reached."""
+    """A deadlock, hot termination or stall: what is (not) requested in the state reached."""
     end = n  # the final check is about the state the last step reached
     cands = w.requested(None, None)
     if kind == "deadlock":
@@ -921,15 +907,17 @@ def _final_end(r: _Replayer, w: _World, kind: str, n: int) -> None:
         if not hot:
             raise _Diverged(end, "in the state reached, no scenario is hot")
         return
-    envs = [i for i in range(w.n_threads) if w.autos[i].kind == "environment"]
+    envs = [i for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT]
     if not envs or all(w.cur[i] == 0 for i in envs):
         raise _Diverged(end, "in the state reached, the environment is not waiting for an output")
+    return
 
 
-def _final_cycle(r: _Replayer, w: _World, v: Any, kind: str, names: list[str], threads: list[int], n: int) -> None:
-    """The violation's cycle replayed (up to CYCLE_REPEATS times) from the state reached: it stays hot
-    (hot-cycle, hot-system) or gives the environment no step (livelock), and comes back to a state it
-    can repeat from forever."""
+def _final_cycle(r: _Replayer, w: _World, v: Any, threads: list[int], n: int) -> None:
+    """A hot cycle, hot system or livelock: the cycle replays from the state reached, until the same
+    concrete state comes again (or only locals nothing reads change)."""
+    kind = v.kind
+    names = [a.name for a in w.autos]
     cycle = list(getattr(v, "cycle", ()) or ())
     if not cycle:
         raise Undecided(f"the {kind} has no cycle to replay")
@@ -947,7 +935,7 @@ def _final_cycle(r: _Replayer, w: _World, v: Any, kind: str, names: list[str], t
                 raise _Diverged(base + j, f"no scenario is hot here{again}")
             # an environment step: the environment itself requests the input it delivers (a
             # `request ... replay` by a scenario puts an input back in play without one)
-            env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == "environment"
+            env_asks = {rq.event for i in range(w.n_threads) if w.autos[i].kind == AutomatonKind.ENVIRONMENT
                         for rq in w.autos[i].states[w.cur[i]].requests}
             try:
                 fin = r.step(w, base + j, int(st.selected), int(st.event))
@@ -974,7 +962,7 @@ def _final_cycle(r: _Replayer, w: _World, v: Any, kind: str, names: list[str], t
 
 def _final_blocked_modification(r: _Replayer, w: _World, v: Any, n: int) -> None:
     """Some modifier turns the selected event into a blocked one in the state reached."""
-    end = n  # the final check is about the state the last step reached
+    end = n
     ev0, fe = getattr(v, "event", None), getattr(v, "final_event", None)
     if ev0 is None or fe is None or ev0 < 0:
         raise Undecided("the violation does not say which event was modified")

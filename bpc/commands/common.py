@@ -32,7 +32,7 @@ def add_set_option(parser: argparse.ArgumentParser, help: str) -> None:
 
 def parse_sets(items: Sequence[str]) -> dict[str, Value]:
     """The `--set` values, parsed by the front end's own reader; a bad one is a usage error (exit 2)."""
-    from ..compiler.check import parse_sets as parse
+    from ..compiler.semantics import parse_sets as parse
 
     try:
         return parse(items)
