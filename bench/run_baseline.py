@@ -5,6 +5,10 @@ program (rules/**/*.bp) with fixed seeds through both engines, hashes episodes.c
 summary.json, and compares the hashes with bench/baselines/run_outputs.json (``--record`` rewrites the
 record; do that only for a change meant to alter outputs, and say so in the commit).  Exit 1 when
 something differs, with the program, the settings and the file.
+
+The record depends on the machine: a DNN's float32 arithmetic in torch rounds differently on CPUs with
+different vector units, so trace bytes of programs with a model differ between machines.  Before a
+refactoring, record on the machine you will compare on, from the commit you start from.
 """
 
 from __future__ import annotations
