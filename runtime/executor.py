@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .exprs import ExprError, RunError
+from .outcome import STALL_MESSAGE, Advance, Outcome, state_outcome
 from .plan import (
     ComputedSite,
     DnnPlan,
@@ -363,7 +364,7 @@ class Executor:
         """Run to the end: models are called inline, ``env`` (already reset, see :mod:`.env`) is stepped."""
         while not self.done:
             status = self.advance()
-            if status == "dnn":
+            if status is Advance.DNN:
                 for d, ev in self.pending_dnn:
                     x = self.dnn_input(d, ev)
                     model = self.models[d] if d < len(self.models) else None
@@ -377,7 +378,7 @@ class Executor:
                         break
                     self.provide_dnn(d, y)
                 self.pending_dnn = []
-            elif status == "env":
+            elif status is Advance.ENV:
                 out = self.pending_output
                 self.pending_output = None
                 self.env_wants_step = False
@@ -394,25 +395,26 @@ class Executor:
         flatten(dp.input, ev.p, vals, dp.input_fields)
         return np.asarray(vals, dtype=np.float64)
 
-    def advance(self) -> str:
-        """Trigger events until the outside world is needed: ``"dnn"``, ``"env"`` or ``"done"``."""
+    def advance(self) -> Advance:
+        """Trigger events until the outside world is needed (a DNN's forward pass, an environment step)
+        or the episode ends."""
         if self.done:
-            return "done"
+            return Advance.DONE
         if self.plan.static and self.res.trace is None:
             self._run_static()
-            return "done"
+            return Advance.DONE
         while not self.done:
             if self.pending_dnn:
-                return "dnn"
+                return Advance.DNN
             if self.env_wants_step:
-                return "env"
+                return Advance.ENV
             try:
                 self._step()
             except ExprError as exc:
                 self._finish("expression-error", str(exc))
             except (RunError, TypeError, KeyError, ValueError, IndexError) as exc:
                 self._finish("error", f"{type(exc).__name__}: {exc}" if not isinstance(exc, RunError) else str(exc))
-        return "done"
+        return Advance.DONE
 
     def _finish(self, outcome: str, message: str = "") -> None:
         if not self.done:
@@ -485,6 +487,18 @@ class Executor:
                 enabled.append(c)
         enabled.sort(key=lambda c: c.ev.slot)
         return cands, enabled, blockers
+
+    def _env_waits_output(self) -> bool:
+        """Whether the environment automaton is away from its sense state, waiting for an output."""
+        plan = self.plan
+        return plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0
+
+    def _stop(self, state: Outcome, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> None:
+        """End the episode in a state with nothing to select (:func:`.outcome.state_outcome`)."""
+        if state is Outcome.DEADLOCK:
+            self._finish(state.label, self._deadlock_message(cands, blockers))
+        else:
+            self._finish(state.label, STALL_MESSAGE if state is Outcome.STALL else "")
 
     def _deadlock_message(self, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> str:
         parts = []
@@ -564,14 +578,9 @@ class Executor:
     def _step(self) -> None:
         plan = self.plan
         cands, enabled, blockers = self._collect()
-        if not cands:
-            if plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0:
-                self._finish("stall", "the environment waits for an output event, but nothing is requested")
-            else:
-                self._finish("terminal")
-            return
-        if not enabled:
-            self._finish("deadlock", self._deadlock_message(cands, blockers))
+        state = state_outcome(bool(cands), bool(enabled), self._env_waits_output())
+        if state is not Outcome.LIVE:
+            self._stop(state, cands, blockers)
             return
         chosen, dnn, raw = self._select(enabled)
         ev = chosen.ev
@@ -856,11 +865,9 @@ class Executor:
                 dirty = False
                 if not enabled:
                     res.events = n_events
-                    if any(c > 0 for c in req_count.values()):
-                        cands, _, blockers = self._collect()
-                        self._finish("deadlock", self._deadlock_message(cands, blockers))
-                    else:
-                        self._finish("terminal")
+                    state = state_outcome(any(c > 0 for c in req_count.values()), False, False)
+                    cands, _, blockers = self._collect() if state is Outcome.DEADLOCK else ({}, [], [])
+                    self._stop(state, cands, blockers)
                     return
             n = len(enabled)
             ev = enabled[uniform_index(draw(), n)] if n > 1 else enabled[0]

@@ -70,7 +70,7 @@ def choose_engine(plan: Plan, env: EnvEntry | None, opts: RunOptions) -> str:
         return "scalar"
     if opts.engine != "batch" and (env is None or opts.batch <= 1):
         return "scalar"
-    from .batch import batch_program  # here: a scalar run never loads the batched engine (numba)
+    from .batchplan import batch_program  # here: a scalar run never loads the batched engine
 
     try:
         batch_program(plan)

@@ -40,6 +40,7 @@ from bpc.compiler.ir import Program
 
 from .executor import Executor
 from .gym_env import action_of, payload_from_flat
+from .outcome import Advance
 from .plan import Plan, build_plan
 from .selection import UniformStream
 from .values import Event, json_payload
@@ -115,7 +116,7 @@ class Shield(gym.Wrapper):
         self.obs = obs
         self.ex.provide_inputs({self.dnn.input.name: self.obs_to_input(obs)})
         status = self.ex.advance()
-        if status == "done":
+        if status is Advance.DONE:
             self._ended()
 
     def _ended(self) -> None:
@@ -158,7 +159,7 @@ class Shield(gym.Wrapper):
                 for s in line.get("changed_by", []):
                     report["changed_by"].append(s)
                     self.overrides[s] = self.overrides.get(s, 0) + 1
-            if status == "env" and ex.pending_output is not None:
+            if status is Advance.ENV and ex.pending_output is not None:
                 out = ex.pending_output
                 executed = self.output_to_action(out)
                 report["event"] = {"event": out.name, "payload": json_payload(out.p)}

@@ -23,7 +23,7 @@ from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source, load
 from bpc.compiler.lower import lower
 from bpc.runtime import CallableModel, RunOptions, build_plan, load_models
-from bpc.runtime.batch import batch_program
+from bpc.runtime.batchplan import batch_program
 from bpc.runtime.env import get_env
 from bpc.runtime.exprs import Unsupported
 from bpc.runtime.plan import Plan, PlanError

@@ -22,7 +22,7 @@ from bpc.compiler.ir import EvField, Lit, Op
 from bpc.compiler.lower import lower
 from bpc.compiler.machine import failures
 from bpc.runtime import RunOptions, build_plan
-from bpc.runtime.batch import BatchProgram, Unsupported, unchecked_partial
+from bpc.runtime.batchplan import BatchProgram, Unsupported, unchecked_partial
 from bpc.runtime.env import get_env
 from bpc.runtime.executor import VIOLATION_OUTCOMES
 from bpc.runtime.runner import run_episodes
