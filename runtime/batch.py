@@ -46,8 +46,10 @@ from .executor import (
     trace_line,
 )
 from .exprs import Scope, Unsupported, compile_vec
-from .plan import ComputedSite, DnnSite, Plan
+from .outcome import STALL_MESSAGE, Outcome
+from .plan import PICK_WEIGHT, ComputedSite, DnnSite, Plan, Restart
 from .selection import UniformBuffers
+from .sync import Draws, SyncOut, SyncRows, select
 from .values import INPUT_DOMAIN, Event, EventSpec, make_event, show_event
 
 
@@ -61,9 +63,6 @@ def _kth_true(m: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Per column of a (slots, rows) mask: the index of its k-th True entry."""
     cs = np.cumsum(m, axis=0)
     return np.argmax((cs > k[None, :]) & m, axis=0)
-
-
-_LOW = int(np.iinfo(np.int64).min)
 
 
 def _member(x: np.ndarray, values: Sequence[int], size: int) -> np.ndarray:
@@ -82,6 +81,29 @@ def _as_bool(x: Any, n: int) -> np.ndarray:
     return np.broadcast_to(a, (n,))
 
 
+class _Rows:
+    """The rows of one sync and their ``state == s`` masks, each computed once per (automaton, state)."""
+
+    __slots__ = ("part", "cur", "cache")
+
+    def __init__(self, part: np.ndarray, cur: list[np.ndarray]) -> None:
+        self.part = part
+        self.cur = cur
+        self.cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def at(self, a: int, s: int) -> np.ndarray:
+        """The rows of the sync where automaton ``a`` is in state ``s``."""
+        m = self.cache.get((a, s))
+        if m is None:
+            m = self.cache[(a, s)] = (self.cur[a] == s) & self.part
+        return m
+
+    def restrict(self, part: np.ndarray) -> None:
+        """Fewer rows take part (some ended before any event)."""
+        self.part = part
+        self.cache.clear()
+
+
 class BatchExecutor:
     """N episodes stepped together; drive with :meth:`run` (models and a VecEnvironment)."""
 
@@ -97,8 +119,8 @@ class BatchExecutor:
         self.max_per_step = max_events_per_step if plan.env is not None and max_events_per_step else None
         self.step_base = np.zeros(n, dtype=np.int64)     # a row's event count at its last environment step
         self._recent: dict[int, list[str]] = {}
-        self._micros = 0
-        self._ll_next = 0                                # the first micro step at which a row can be near
+        self._syncs = 0
+        self._ll_next = 0                                # the first sync at which a row can be near the bound
         self._range_rows = np.zeros(n, dtype=bool)       # rows that reached a range error this transition
         self._range_msg: dict[int, tuple[str, str]] = {}   # row -> (outcome, message) of its first one
         self._bounds = [output_bounds(dp) for dp in plan.dnns]
@@ -110,8 +132,8 @@ class BatchExecutor:
         self.row_index = np.arange(n)
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
         self._no_prio = np.zeros((1, 1), dtype=np.int64)  # ... and the others a program may not have
-        self._no_sc = np.zeros((1, n))
-        self._no_ds = np.zeros(0, dtype=np.int64)
+        self._no_sc = np.zeros((0, n))
+        self._zero_sc = [np.zeros((len(ds), n)) for ds in bp.dnn_slots]   # a regression DNN has no scores
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
         self._ones: dict[int, np.ndarray] = {}
         self._mod_slot_buf = np.zeros(n, dtype=np.int64)
@@ -307,7 +329,7 @@ class BatchExecutor:
                 # IEEE arithmetic on the rows: an overflow is an inf (caught where a payload is declared),
                 # never a warning; partial operations are decided by the program's own branches
                 with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                    self._micro(part)
+                    self.sync_rows(part)
                 self._run_dnns()
                 continue
             if env is None:
@@ -361,45 +383,61 @@ class BatchExecutor:
             self.provide_inputs(rows[keep], sub)
 
     # ------------------------------------------------------------------ one sync for the rows `part`
-    def _micro(self, part: np.ndarray) -> None:
-        plan, bp = self.plan, self.bp
-        n, S = self.n, bp.S
-        cur = self.cur
-        eqc: dict[tuple[int, int], np.ndarray] = {}
-
-        def eq(a: int, s: int) -> np.ndarray:
-            m = eqc.get((a, s))
-            if m is None:
-                m = eqc[(a, s)] = (cur[a] == s) & part
-            return m
-
+    def sync_rows(self, part: np.ndarray) -> None:
+        """One synchronization of the rows of ``part`` (the others wait for the environment or have
+        ended), in the order of :mod:`.sync`: requests and blocks, the selection, the modifiers, the
+        override credits, then every automaton's move and the counts the event adds to."""
         self._sc: dict[int, np.ndarray] = {}
         self._mod_slot: np.ndarray | None = None
-        self._nonfinite = np.zeros(n, dtype=bool)     # rows a computed payload ended (expression-error)
-        views = list(bp.static_views)
-        if bp.fast_select:
-            req = np.empty((S, n), dtype=bool)
-            prio = np.empty((S, n), dtype=np.int64) if plan.strategy == "priority" else None
-            site_any = np.empty(len(bp.sites), dtype=bool)
-            kernels.requests(self.C, part, bp.site_auto, bp.site_state, bp.site_flag, bp.site_prio, bp.site_ptr,
-                             bp.site_slots, self.flags, prio is not None, req,
-                             self._no_prio if prio is None else prio, site_any)
-            for vs, hit in zip(bp.sites, site_any.tolist(), strict=True):
-                if vs.kind == "env":
-                    views[int(vs.slots[0])] = self.env_obs[vs.site.spec.name]
-                elif vs.kind == "replay":
-                    views[int(vs.slots[0])] = self.last_in[vs.site.spec.name]
-                elif vs.kind == "dnn":
-                    if hit:                    # no row requests these slots: their views are never read
-                        self._dnn_views(vs.site, views)
-                elif vs.kind == "computed":
-                    self._computed_views(vs, views, eq(vs.auto, vs.state))
-        else:
-            req, prio = self._requests_numpy(eq, views)
+        self._nonfinite = np.zeros(self.n, dtype=bool)     # rows a computed payload ended (expression-error)
+        rows = _Rows(part, self.cur)
+        views = list(self.bp.static_views)
+        req, prio = self._requests(rows, views)
         if self._nonfinite.any():           # those rows ended here, before any event (as in the scalar engine)
-            part = part & ~self._nonfinite
-            eqc.clear()
-        if bp.BT is not None:                # every always-block at once; only guarded ones one by one
+            rows.restrict(part & ~self._nonfinite)
+        blocked = self._blocks(rows, req, views)
+        picked = self._select(rows.part, req, blocked, prio, views)
+        if picked is None:
+            return
+        E, live, chosen, raw, deciding = picked
+        present_slots = self._write_selected(live, chosen, views)
+        order, diff = self._modify(rows, live, E, views, present_slots)
+        live = self._blocked_modifications(rows, live, diff, order)
+        if diff is None or self._mod_slot is None:
+            slot_of, eventless = chosen, False
+        else:
+            slot_of = np.where(diff, self._mod_slot, chosen)
+            eventless = self.bp.mod_eventless and bool((slot_of[live] == self.bp.S).any())
+        credit_order = self._credit_overrides(rows, live, chosen, raw, deciding, diff, slot_of, order,
+                                              present_slots, views)
+        self._trigger(live, chosen, raw, deciding, views, slot_of, eventless, credit_order)
+
+    def _requests(self, rows: _Rows, views: list[dict[str, Any] | None]) -> tuple[np.ndarray, np.ndarray | None]:
+        """Every request site's slots on the rows whose automaton is in its state (and the highest
+        priority of each), and the payload views of the slots they request."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        req = np.empty((S, n), dtype=bool)
+        prio = np.empty((S, n), dtype=np.int64) if self.plan.strategy == "priority" else None
+        site_any = np.empty(len(bp.sites), dtype=bool)
+        kernels.requests(self.C, rows.part, bp.site_auto, bp.site_state, bp.site_flag, bp.site_prio, bp.site_ptr,
+                         bp.site_slots, self.flags, prio is not None, req, self._no_prio if prio is None else prio,
+                         site_any)
+        for vs, hit in zip(bp.sites, site_any.tolist(), strict=True):
+            if vs.kind == "env":
+                views[int(vs.slots[0])] = self.env_obs[vs.site.spec.name]
+            elif vs.kind == "replay":
+                views[int(vs.slots[0])] = self.last_in[vs.site.spec.name]
+            elif vs.kind == "dnn":
+                if hit:                    # no row requests these slots: their views are never read
+                    self._dnn_views(vs.site, views)
+            elif vs.kind == "computed":
+                self._computed_views(vs, views, rows.at(vs.auto, vs.state))
+        return req, prio
+
+    def _blocks(self, rows: _Rows, req: np.ndarray, views: list[dict[str, Any] | None]) -> np.ndarray:
+        """``blocked[slot, row]``: every always-block by table at once, guarded ones one by one."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        if bp.BT is not None:
             blocked = np.empty((S, n), dtype=bool)
             kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
             loop_blocks = bp.guarded_blocks
@@ -407,7 +445,7 @@ class BatchExecutor:
             blocked = np.zeros((S, n), dtype=bool)
             loop_blocks = bp.live_blocks
         for b in loop_blocks:
-            act = eq(b.auto, b.state)
+            act = rows.at(b.auto, b.state)
             if not act.any():
                 continue
             if bp.BT is None:
@@ -419,22 +457,76 @@ class BatchExecutor:
                 v = views[j]
                 if v is not None and req[j].any():
                     blocked[j] |= act & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
-        picked = (self._select_kernel if bp.fast_select else self._select_numpy)(part, req, blocked, prio, views)
-        if picked is None:
-            return
-        E, live, chosen, raw, deciding = picked
-        # the triggered record, written on every row: a row that is not live now is never read from it
-        # (it is written again before it is), and whole-array writes cost a mask less than partial ones
+        return blocked
+
+    def _select(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
+                views: list[dict[str, Any] | None]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The selection of :func:`.sync.select`, then the outcomes of the rows that cannot go on:
+        (enabled, live, chosen, raw, deciding), None if no row is live."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        E = np.empty((S, n), dtype=bool)
+        merged = bool(bp.dup_pairs)
+        if merged:                           # slots that carry the same event are one candidate
+            np.logical_and(req, ~blocked, out=E)
+            self._dedup(E, req, views, prio)
+        out = SyncOut(E, np.empty((S, n), dtype=bool), np.empty((len(bp.sync.dnn_slots), n), dtype=bool),
+                      np.empty(n, dtype=bool), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+                      np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.zeros(4, dtype=np.int64))
+        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C,
+                        merged)
+        draws = Draws(self.unif.buf, self.unif.pos)
+        while not select(bp.sync, rows, out, draws):
+            self.unif.refill(part)
+        counts = out.counts
+        if counts[Outcome.STALL]:
+            self._finish(out.outcome == Outcome.STALL, Outcome.STALL.label, STALL_MESSAGE)
+        if counts[Outcome.TERMINAL]:
+            self._finish(out.outcome == Outcome.TERMINAL, Outcome.TERMINAL.label)
+        if counts[Outcome.DEADLOCK]:
+            dead = out.outcome == Outcome.DEADLOCK
+            self._finish(dead, Outcome.DEADLOCK.label,
+                         [self._deadlock_message(int(i), req, views) for i in np.flatnonzero(dead)])
+        if not counts[Outcome.LIVE]:
+            return None
+        return E, out.live, out.chosen, out.raw, out.deciding
+
+    def _sync_scores(self) -> np.ndarray:
+        """The classifier scores the selection reads, in :attr:`.sync.SyncProgram.dnn_slots` order
+        (each DNN's also kept in ``_sc`` for the modifiers of this sync)."""
+        bp = self.bp
+        blocks = []
+        for d, dp in enumerate(self.plan.dnns):
+            if dp.classifier is not None:
+                blocks.append(self._sc.setdefault(d, self.scores[d][:, bp.dnn_out[d]].T))
+            else:
+                blocks.append(self._zero_sc[d])
+        if len(blocks) == 1:
+            return blocks[0]
+        return np.concatenate(blocks) if blocks else self._no_sc
+
+    def _write_selected(self, live: np.ndarray, chosen: np.ndarray, views: list[dict[str, Any] | None]
+                        ) -> np.ndarray:
+        """The selected events into the triggered record; returns the slots some row selected.
+
+        Written on every row: a row that is not live now is never read from it (it is written again
+        before it is), and whole-array writes cost a mask less than partial ones."""
         rec = self.rec
-        present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=S))
+        present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=self.bp.S))
         if present_slots.size == 1:
             j0 = int(present_slots[0])
-            self._write(rec, self.all_rows, views[j0], plan.slots[j0].spec)
+            self._write(rec, self.all_rows, views[j0], self.plan.slots[j0].spec)
         else:
             self._write_many(rec, self.all_rows, chosen, present_slots, views)
         rec.masks = None
-        proposed = chosen
-        # modifiers
+        return present_slots
+
+    def _modify(self, rows: _Rows, live: np.ndarray, E: np.ndarray, views: list[dict[str, Any] | None],
+                present_slots: np.ndarray) -> tuple[list[tuple[str, np.ndarray]], np.ndarray | None]:
+        """Every modifier in declaration order maps the triggered record: (who changed which rows, in
+        order; the rows whose event changed, None when no clause applied)."""
+        plan, bp, n = self.plan, self.bp, self.n
+        rec = self.rec
         order: list[tuple[str, np.ndarray]] = []
         present_types = set(bp.slot_type[present_slots].tolist())
         snap: dict[str, np.ndarray] | None = None
@@ -446,7 +538,7 @@ class BatchExecutor:
         for mi, states in bp.mod_states:
             one_state = len(plan.autos[mi].states) == 1
             for si, rules in states:
-                rows_s = live if one_state else live & eq(mi, si)
+                rows_s = live if one_state else live & rows.at(mi, si)
                 if not one_state and not rows_s.any():
                     continue
                 done_r: np.ndarray | None = None
@@ -486,41 +578,49 @@ class BatchExecutor:
                         present_types |= repl.types        # what later clauses may now see
         rec.masks = None
         if snap is None:
-            diff = None
-        elif applied == 1 and last_changed is not None:
-            diff = last_changed & live
-        else:
-            diff = self._differs(rec, snap) & live
-        # a modified event is blocked only if no slot made it: a `pick` takes enabled slots only
+            return order, None
+        if applied == 1 and last_changed is not None:
+            return order, last_changed & live
+        return order, self._differs(rec, snap) & live
+
+    def _blocked_modifications(self, rows: _Rows, live: np.ndarray, diff: np.ndarray | None,
+                               order: list[tuple[str, np.ndarray]]) -> np.ndarray:
+        """Rows whose modified event is blocked end as ``blocked-modification``; returns the rows still
+        live.  Only an event no slot made is checked: a `pick` takes enabled slots only."""
+        plan, bp, n, rec = self.plan, self.bp, self.n, self.rec
         if not bp.mod_eventless:
-            check = None
-        else:
-            check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == S)
-        if check is not None and check.any():
-            bad = np.zeros(n, dtype=bool)
-            who = np.full(n, -1, dtype=np.int64)
-            for b in bp.blocks:
-                act = eq(b.auto, b.state)
-                m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
-                who = np.where(m & (who < 0), b.auto, who)
-                bad |= m
-            if bad.any():
-                msgs = []
-                for i in np.flatnonzero(bad):
-                    by = [s for s, msk in order if msk[i]]
-                    ev = self._row_event(rec, int(i))
-                    msgs.append(f"modifier {', '.join(by)} produced {show_event(ev.name, ev.p)}, blocked by "
-                                f"{plan.autos[int(who[i])].name}")
-                self._finish(bad, "blocked-modification", msgs)
-                live = live & ~bad
-        # overrides: blocks of the DNN's own choice, modifiers that changed the event, replays
+            return live
+        check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == bp.S)
+        if check is None or not check.any():
+            return live
+        bad = np.zeros(n, dtype=bool)
+        who = np.full(n, -1, dtype=np.int64)
+        for b in bp.blocks:
+            act = rows.at(b.auto, b.state)
+            m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
+            who = np.where(m & (who < 0), b.auto, who)
+            bad |= m
+        if not bad.any():
+            return live
+        msgs = []
+        for i in np.flatnonzero(bad):
+            by = [s for s, msk in order if msk[i]]
+            ev = self._row_event(rec, int(i))
+            msgs.append(f"modifier {', '.join(by)} produced {show_event(ev.name, ev.p)}, blocked by "
+                        f"{plan.autos[int(who[i])].name}")
+        self._finish(bad, "blocked-modification", msgs)
+        return live & ~bad
+
+    def _credit_overrides(self, rows: _Rows, live: np.ndarray, chosen: np.ndarray, raw: np.ndarray,
+                          deciding: np.ndarray, diff: np.ndarray | None, slot_of: np.ndarray,
+                          order: list[tuple[str, np.ndarray]], present_slots: np.ndarray,
+                          views: list[dict[str, Any] | None]) -> list[tuple[str, np.ndarray]]:
+        """Overrides, counted per source: the blocks of a DNN's own choice, the modifiers that changed
+        the event, the replays.  Returns them in order (the trace names them), except the block
+        credits counted straight from the table when there is no trace."""
+        plan, bp, n = self.plan, self.bp, self.n
         credit_order: list[tuple[str, np.ndarray]] = []
         credit: np.ndarray | None = None
-        if diff is None or self._mod_slot is None:
-            slot_of, eventless = chosen, False
-        else:
-            slot_of = np.where(diff, self._mod_slot, chosen)
-            eventless = bp.mod_eventless and bool((slot_of[live] == S).any())
         if plan.dnns:
             dec = live & (deciding >= 0)
             if bp.fast_override:             # every final event is a slot's: identity by table
@@ -529,7 +629,7 @@ class BatchExecutor:
                     if not bp.live_blocks:
                         pass                 # nothing blocks a slot: the DNN's choice is never blocked away
                     elif self.trace or bp.guarded_blocks or bp.BT is None:
-                        credit_order = self._block_credits(over, raw, eq, views)
+                        credit_order = self._block_credits(over, raw, rows.at, views)
                     else:                    # no trace to name them in: straight into the counts
                         credit = np.zeros((len(bp.sources), n), dtype=bool)
                         kernels.table_block_credits_into(bp.BT, self.C, bp.block_autos, bp.block_src, raw, over,
@@ -537,25 +637,32 @@ class BatchExecutor:
             else:
                 maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
                 if maybe.any():
-                    over = maybe & ~self._same_identity(rec, raw, chosen, diff, maybe, views)
+                    over = maybe & ~self._same_identity(self.rec, raw, chosen, diff, maybe, views)
                     if over.any():
-                        credit_order = self._block_credits(over, raw, eq, views)
+                        credit_order = self._block_credits(over, raw, rows.at, views)
         credit_order.extend((s, m & live) for s, m in order)
         for jr in present_slots.tolist():
             if bp.slot_kind[jr] == "replay":
-                credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (proposed == jr)))
+                credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (chosen == jr)))
         if credit_order or credit is not None:
             if credit is None:
                 credit = np.zeros((len(bp.sources), n), dtype=bool)
             for s, m in credit_order:
                 credit[bp.src_index[s]] |= m
             self.credit_counts += credit.T
+        return credit_order
+
+    def _trigger(self, live: np.ndarray, proposed: np.ndarray, raw: np.ndarray, deciding: np.ndarray,
+                 views: list[dict[str, Any] | None], slot_of: np.ndarray, eventless: bool,
+                 credit_order: list[tuple[str, np.ndarray]]) -> None:
+        """The event happens on the live rows: traced and recorded, every automaton moves, and the
+        bounds on events (``max-events``, the livelock bound) are checked."""
         pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
         if self.record:
             for pos, row in enumerate(np.flatnonzero(live).tolist()):
                 got = self.results[row].triggered
                 assert got is not None
-                got.append(pre[pos][1] if pre is not None else self._row_event(rec, row))
+                got.append(pre[pos][1] if pre is not None else self._row_event(self.rec, row))
         viol: list[tuple[int, np.ndarray, int]] = []
         self._transitions(live, viol, slot_of, eventless)
         self.events += live
@@ -567,8 +674,8 @@ class BatchExecutor:
                 self._finish(over_m, "max-events", [f"stopped after {int(self.events[i])} events"
                                                     for i in np.flatnonzero(over_m)])
         if self.max_per_step is not None:
-            self._micros += 1
-            if self._micros >= self._ll_next:
+            self._syncs += 1
+            if self._syncs >= self._ll_next:
                 self._livelock(live)
 
     def _livelock(self, live: np.ndarray) -> None:
@@ -593,154 +700,7 @@ class BatchExecutor:
                                                 for i in np.flatnonzero(over).tolist()])
         alive_since = since[self.alive]
         slack = lo + 1 - int(alive_since.max()) if alive_since.size else 1
-        self._ll_next = self._micros + max(slack, 1)
-
-    def _requests_numpy(self, eq: Callable[[int, int], np.ndarray], views: list[dict[str, Any] | None]
-                        ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The requests of every site, site by site (the way of :meth:`_select_numpy`)."""
-        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
-        low = _LOW
-        req = np.zeros((S, n), dtype=bool)
-        prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
-        for vs in bp.sites:
-            act = eq(vs.auto, vs.state)
-            kind = vs.kind
-            if kind == "env":
-                name = vs.site.spec.name
-                act = act & self.env_has[name]
-                views[int(vs.slots[0])] = self.env_obs[name]
-            elif kind == "dnn":
-                act = act & self.dnn_has[vs.site.dnn]
-                if not act.any():          # no row requests these slots: their views are never read
-                    continue
-                self._dnn_views(vs.site, views)
-            elif kind == "replay":
-                name = vs.site.spec.name
-                act = act & self.last_has[name]
-                views[int(vs.slots[0])] = self.last_in[name]
-            elif kind == "computed":
-                self._computed_views(vs, views, act)
-            if not act.any():
-                continue
-            if len(vs.slots) == 1:
-                j = int(vs.slots[0])
-                req[j] |= act
-                if prio is not None:
-                    prio[j] = np.maximum(prio[j], np.where(act, vs.prio, low))
-            else:
-                req[vs.slots] |= act
-                if prio is not None:
-                    prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
-        return req, prio
-
-    def _select_numpy(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
-                      views: list[dict[str, Any] | None]
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """The selection in numpy, for programs :func:`.kernels.select` does not cover (slots that may
-        carry the same event, several DNNs): (E, live, chosen, raw, deciding), None if no row is live."""
-        plan, bp = self.plan, self.bp
-        n = self.n
-        cur = self.cur
-        low = _LOW
-        E = req & ~blocked
-        if bp.dup_pairs:
-            self._dedup(E, req, views, prio)
-        requested = req.any(axis=0)
-        enabled = E.any(axis=0)
-        term = part & ~requested
-        if term.any():
-            if plan.env is not None and plan.has_outputs:
-                st = term & (cur[plan.env] != 0)
-                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
-                term &= ~st
-            self._finish(term, "terminal")
-        dead = part & requested & ~enabled
-        if dead.any():
-            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views)
-                                            for i in np.flatnonzero(dead)])
-        live = part & enabled
-        if not live.any():
-            return None
-        # selection: inputs last, priority, a deciding DNN, else uniform
-        nonin = E & ~bp.is_input[:, None]
-        has_nonin = nonin.any(axis=0)
-        C = np.where(has_nonin[None, :], nonin, E) if not has_nonin.all() else nonin
-        if prio is not None:
-            P = np.where(C, prio, low)
-            C = C & (P == P.max(axis=0)[None, :])
-        chosen = np.zeros(n, dtype=np.int64)
-        raw = np.full(n, -1, dtype=np.int64)
-        deciding = np.full(n, -1, dtype=np.int64)
-        remaining = live
-        for d, dp in enumerate(plan.dnns):
-            ds = bp.dnn_slots[d]
-            if ds.size == 0:
-                continue
-            Dm = C[ds]
-            rows = remaining & Dm.any(axis=0)
-            if not rows.any():
-                continue
-            remaining = remaining & ~rows
-            deciding[rows] = d
-            if dp.classifier is not None:
-                Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-                if dp.select == "sample":
-                    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-                    while not kernels.dnn_choice(self.unif.buf, self.unif.pos, rows, Sc, Dm, k, kraw):
-                        self.unif.refill(rows)
-                else:
-                    k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
-                    kraw = Sc.argmax(axis=0)
-            else:
-                cnt = Dm.sum(axis=0)
-                need = rows & (cnt > 1)
-                u = self.unif.draw(need) if need.any() else np.zeros(n)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                k = _kth_true(Dm, kk)
-                kraw = k if ds.size > 1 else np.zeros(n, dtype=np.int64)
-            chosen = np.where(rows, ds[k], chosen)
-            raw = np.where(rows, ds[kraw], raw)
-        if remaining.any():
-            cnt = C.sum(axis=0)
-            need = remaining & (cnt > 1)
-            if need.any():
-                u = self.unif.draw(need)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                chosen = np.where(remaining, _kth_true(C, kk), chosen)
-            else:
-                chosen = np.where(remaining, C.argmax(axis=0), chosen)
-        return E, live, chosen, raw, deciding
-
-    def _select_kernel(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
-                       views: list[dict[str, Any] | None]
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """:meth:`_select_numpy` as one kernel call, then the outcomes of rows that cannot go on."""
-        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
-        E = np.empty((S, n), dtype=bool)
-        live, term, dead = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
-        chosen, raw, deciding = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        counts = np.zeros(3, dtype=np.int64)
-        if bp.dkind in (1, 2):
-            Sc = self._sc[0] = self.scores[0][:, bp.dnn_out[0]].T
-        else:
-            Sc = self._no_sc
-        ds = bp.dnn_slots[0] if bp.dkind else self._no_ds
-        Dm, Cand = np.empty((len(ds), n), dtype=bool), np.empty((S, n), dtype=bool)
-        while not kernels.select(req, blocked, part, bp.is_input, self._no_prio if prio is None else prio,
-                                 prio is not None, ds, bp.dkind, Sc, Dm, Cand, self.unif.buf, self.unif.pos, E, live,
-                                 term, dead, chosen, raw, deciding, counts):
-            self.unif.refill(part)
-        if counts[1]:
-            if plan.env is not None and plan.has_outputs:
-                st = term & (self.cur[plan.env] != 0)
-                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
-                term &= ~st
-            self._finish(term, "terminal")
-        if counts[2]:
-            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views) for i in np.flatnonzero(dead)])
-        if not counts[0]:
-            return None
-        return E, live, chosen, raw, deciding
+        self._ll_next = self._syncs + max(slack, 1)
 
     # ------------------------------------------------------------------ helpers of a sync
     def _dnn_views(self, site: DnnSite, views: list[dict[str, Any] | None]) -> None:
@@ -755,7 +715,7 @@ class BatchExecutor:
                 if x is not None:
                     v[f.name] = f.member_index(x) if f.kind == "enum" else x
             if k >= 0 and dp.classifier is not None:
-                v[dp.classifier[1]] = sc[:, k]
+                v[dp.score] = sc[:, k]
             elif k < 0:
                 j = 0
                 for f in spec.fields:
@@ -947,7 +907,7 @@ class BatchExecutor:
             for j in range(S):
                 vj2 = views[j]
                 if self.bp.has_score[j] and PM[j].any() and vj2 is not None:
-                    W[j] = np.where(PM[j], np.asarray(vj2["score"], dtype=np.float64), 0.0)
+                    W[j] = np.where(PM[j], np.asarray(vj2[PICK_WEIGHT], dtype=np.float64), 0.0)
             ks = np.zeros(n, dtype=np.int64)
             kernels.sample_columns(u, W, PM, True, np.ones(n, dtype=bool), many, ks)
             kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
@@ -1027,8 +987,8 @@ class BatchExecutor:
         Sc = self._sc.get(d)
         if Sc is None:
             Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-        view = dict(bp.group_view(spec, d, ds, dp.classifier[1]))
-        view[dp.classifier[1]] = Sc
+        view = dict(bp.group_view(spec, d, ds, dp.score))
+        view[dp.score] = Sc
         loc, caps = self.loc[mi], self.caps[mi]
         M = E[ds] & rows[None, :]
         try:
@@ -1049,7 +1009,7 @@ class BatchExecutor:
             chosen = ds[k]
             self._made(sel, chosen)
             for f in spec.fields:
-                if f.name == dp.classifier[1]:
+                if f.name == dp.score:
                     rec[f.name][sel] = Sc[k, self.row_index][sel]
                 else:
                     rec[f.name][sel] = bp.static_val[f.name][chosen][sel]
@@ -1078,7 +1038,7 @@ class BatchExecutor:
             assert v is not None
             same = rec["@type"] == slot.spec.code
             for f in slot.spec.fields:
-                if dp.classifier is not None and f.name == dp.classifier[1]:
+                if dp.classifier is not None and f.name == dp.score:
                     continue
                 x = np.asarray(v[f.name])
                 same = same & (np.all(rec[f.name] == x, axis=1) if f.kind == "vec" else rec[f.name] == x)
@@ -1269,7 +1229,8 @@ class BatchExecutor:
         n = self.n
         if a == plan.env:
             back = np.empty(n, dtype=bool)
-            nb = kernels.env_moves(old, new, live, self.flags, len(plan.inputs), self.waiting, back)
+            nb = kernels.env_moves(old, new, live, bp.sync.env_sense, self.flags, len(plan.inputs), self.waiting,
+                                   back)
             if nb:                                   # what the environment gets: the output just triggered
                 for k in ("@type", *bp.output_fields):
                     if nb == n:
@@ -1294,21 +1255,26 @@ class BatchExecutor:
                     self._range_rows |= rows
                     continue
                 self.viol_counts[rows, bp.auto_src[a]] += 1
-                if plan.autos[a].kind == "property" and si != 0:   # a monitor starts over (see executor)
-                    new[rows] = 0
-                    self._reset_locals(a, rows)
+                restart = plan.autos[a].restart
+                if restart is not None and si != restart.state:   # a monitor starts over
+                    self._restart_rows(a, rows, new, restart)
 
-    def _reset_locals(self, a: int, rows: np.ndarray) -> None:
+    def _restart_rows(self, a: int, rows: np.ndarray, new: np.ndarray, restart: Restart) -> None:
+        """What the scalar engine's ``_restart`` does, on the rows ``rows`` (:class:`.plan.Restart`)."""
         ap = self.plan.autos[a]
-        if not ap.locals:
-            return
-        scope = Scope(ap.captures, frozenset(ap.locals))
-        fresh: dict[str, np.ndarray] = {name: np.zeros(self.n) for name in ap.locals}
-        for name, x in ap.ir.initial_locals:
-            val = compile_vec(x, scope, self.bp.codes)(None, fresh, self.caps[a], None)
-            fresh[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
-        for name in ap.locals:
-            self.loc[a][name] = np.where(rows, fresh[name], self.loc[a][name])
+        new[rows] = restart.state
+        if restart.locals_reset and ap.locals:
+            scope = Scope(ap.captures, frozenset(ap.locals))
+            fresh: dict[str, np.ndarray] = {name: np.zeros(self.n) for name in ap.locals}
+            for name, x in ap.ir.initial_locals:
+                val = compile_vec(x, scope, self.bp.codes)(None, fresh, self.caps[a], None)
+                fresh[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
+            for name in ap.locals:
+                self.loc[a][name] = np.where(rows, fresh[name], self.loc[a][name])
+        if restart.captures_cleared:
+            for view in self.caps[a].values():     # as a fresh view holds (_new_view)
+                for arr in view.values():
+                    arr[rows] = 0
 
     def _flatten_input(self, d: int, rows: np.ndarray) -> None:
         dp = self.plan.dnns[d]

@@ -24,6 +24,7 @@ from .executor import (
 )
 from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vguard, compile_vmatch, event_only
 from .plan import (
+    PICK_WEIGHT,
     BlockPlan,
     ComputedSite,
     DnnSite,
@@ -34,6 +35,7 @@ from .plan import (
     SlotPlan,
     StaticSite,
 )
+from .sync import DnnKind, SyncProgram
 from .values import EventSpec, FieldSpec, lit
 
 
@@ -246,7 +248,7 @@ class BatchProgram:
             ids = sorted(x.id for x in plan.slots if x.dnn == dp.index)
             self.dnn_slots.append(np.array(ids, dtype=np.int64))
             self.dnn_out.append(np.array([plan.slots[i].out_index for i in ids], dtype=np.int64))
-        self.has_score = np.array([x.spec.field("score") is not None for x in plan.slots], dtype=bool)
+        self.has_score = np.array([x.spec.field(PICK_WEIGHT) is not None for x in plan.slots], dtype=bool)
         # slot pairs that may carry the same concrete event (then they are one candidate)
         self.dup_pairs: list[tuple[int, int]] = []
         same_type: dict[int, list[int]] = {}        # earlier slots by event type: all, and the non-static
@@ -268,7 +270,7 @@ class BatchProgram:
         self.same_key = np.full(S + 1, -1, dtype=np.int64)
         groups: dict[Any, int] = {}
         for dp, arr in zip(plan.dnns, self.dnn_slots, strict=True):
-            score = dp.classifier[1] if dp.classifier is not None else None
+            score = dp.score if dp.classifier is not None else None
             for ia in arr.tolist():
                 ka = {k: v for k, v in self.known[ia].items() if k != score}
                 whole = score is not None and len(ka) == len(plan.slots[ia].spec.fields) - 1
@@ -283,8 +285,8 @@ class BatchProgram:
         return (ka >= 0) & (ka == self.same_key[b])
 
     def _site_tables(self) -> None:
-        """The request sites as flat arrays for :func:`.kernels.requests`, and whether a sync's selection
-        can run as the one kernel :func:`.kernels.select` (no duplicate-event slots, at most one DNN).
+        """The request sites as flat arrays for :func:`.kernels.requests`, and what every sync's
+        selection (:func:`.sync.select`) reads of the program (:class:`.sync.SyncProgram`).
 
         Flag rows (the executor's ``flags``): one per input for "an observation is here", one per input
         for "a value to replay", one per DNN for "its outputs are ready"."""
@@ -310,11 +312,15 @@ class BatchProgram:
         self.site_ptr = np.cumsum([0] + [len(vs.slots) for vs in self.sites]).astype(np.int64)
         self.site_slots = (np.concatenate([vs.slots for vs in self.sites]) if self.sites
                            else np.zeros(0)).astype(np.int64)
-        self.fast_select = not self.dup_pairs and len(plan.dnns) <= 1
-        self.dkind = 0
-        if plan.dnns and self.dnn_slots[0].size:
-            dp = plan.dnns[0]
-            self.dkind = 3 if dp.classifier is None else (1 if dp.select == "sample" else 2)
+        kinds = [DnnKind.REGRESSION if dp.classifier is None else
+                 DnnKind.SAMPLE if dp.select == "sample" else DnnKind.ARGMAX for dp in plan.dnns]
+        role = plan.env_role
+        env = role.automaton if role is not None and plan.has_outputs else -1
+        self.sync = SyncProgram(
+            self.is_input, plan.strategy == "priority",
+            np.concatenate([np.zeros(0, dtype=np.int64), *self.dnn_slots]).astype(np.int64),
+            np.cumsum([0] + [len(ds) for ds in self.dnn_slots]).astype(np.int64),
+            np.array([int(k) for k in kinds], dtype=np.int64), env, role.sense if role is not None else 0)
 
     def _mod_facts(self) -> None:
         """What the modifiers can make, known before any episode: which syncs need the general path."""
@@ -338,11 +344,11 @@ class BatchProgram:
             dp = self.plan.dnns[d]
             assert dp.classifier is not None
             spec = self.plan.slots[int(ds[0])].spec
-            rest = [f for f in spec.fields if f.name != dp.classifier[1]]
+            rest = [f for f in spec.fields if f.name != dp.score]
             if len(rest) <= 1 and all(f.kind == "enum" and self.static_has[f.name][ds].all() for f in rest):
                 enum = rest[0].name if rest else None
                 vals = self.static_val[enum][ds].astype(np.int64) if enum else np.zeros(0, dtype=np.int64)
-                r.fast = (dp.classifier[1], enum, vals)
+                r.fast = (dp.score, enum, vals)
 
     def group_view(self, spec: EventSpec, d: int, ds: np.ndarray, score: str) -> dict[str, Any]:
         """The static part of a classifier DNN's K candidates as one (K, 1) view (cached per DNN)."""
@@ -453,7 +459,7 @@ class BatchProgram:
                 for sl in plan.slots:
                     if sl.dnn == dp.index and sl.out_index >= 0:
                         self.score_of[sl.id] = sl.out_index
-                        self.score_field[sl.id] = dp.classifier[1]
+                        self.score_field[sl.id] = dp.score
         self.type_fields = {s.code: [f.name for f in s.fields] for s in plan.specs.values()}
         # the identity of a DNN's choice by table, when every DNN is a classifier of non-vector outputs
         id_fields: list[str] | None = []
@@ -462,7 +468,7 @@ class BatchProgram:
                 if sl.dnn != dp.index:
                     continue
                 for f in sl.spec.fields:
-                    if dp.classifier is not None and f.name == dp.classifier[1]:
+                    if dp.classifier is not None and f.name == dp.score:
                         continue
                     if dp.classifier is None or f.kind == "vec" or not self.static_has[f.name][sl.id]:
                         id_fields = None

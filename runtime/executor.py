@@ -34,6 +34,7 @@ import numpy as np
 from .exprs import ExprError, RunError
 from .outcome import STALL_MESSAGE, Advance, Outcome, state_outcome
 from .plan import (
+    PICK_WEIGHT,
     ComputedSite,
     DnnPlan,
     DnnSite,
@@ -41,6 +42,7 @@ from .plan import (
     Plan,
     ReplacementPlan,
     ReplaySite,
+    Restart,
     StatePlan,
     StaticSite,
 )
@@ -198,14 +200,13 @@ def note_hot_termination(res: EpisodeResult, sources: Sequence[str]) -> None:
 
 
 def normalize_inputs(plan: Plan, obs: Any) -> dict[str, Mapping[str, Any]]:
-    """An environment's observation as {input event: payload}; a bare payload is the only input's."""
-    inputs = plan.inputs
+    """An environment's observation as {input event: payload} (:class:`.plan.Observation`)."""
+    ob = plan.observation
     if isinstance(obs, Mapping):
-        if obs and all(k in plan.specs and plan.specs[k].direction == "input" for k in obs) \
-                and all(isinstance(v, Mapping) for v in obs.values()):
+        if obs and all(k in ob.inputs for k in obs) and all(isinstance(v, Mapping) for v in obs.values()):
             return dict(obs)
-        if len(inputs) == 1:
-            return {inputs[0]: obs}
+        if ob.bare is not None:
+            return {ob.bare: obs}
     raise TypeError("an environment must return {input event name: payload dict} "
                     f"(or one payload dict when the program has one input event); got {type(obs).__name__}")
 
@@ -329,7 +330,7 @@ class Executor:
     def _dnn_events(self, dp: DnnPlan, y: list[float]) -> list[Event]:
         out: list[Event] = []
         ap = self.plan.autos[dp.automaton]
-        st = ap.states[1] if len(ap.states) > 1 else ap.states[0]
+        st = ap.states[dp.layout.choosing]
         for site in st.sites:
             if not isinstance(site, DnnSite):
                 continue
@@ -337,7 +338,7 @@ class Executor:
             for slot, fixed, k in site.entries:
                 p = dict(fixed)
                 if k >= 0 and dp.classifier is not None:
-                    p[dp.classifier[1]] = y[k]
+                    p[dp.score] = y[k]
                 elif k < 0:
                     j = 0
                     for f in spec.fields:
@@ -490,8 +491,8 @@ class Executor:
 
     def _env_waits_output(self) -> bool:
         """Whether the environment automaton is away from its sense state, waiting for an output."""
-        plan = self.plan
-        return plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0
+        role = self.plan.env_role
+        return role is not None and self.plan.has_outputs and self.cur[role.automaton] != role.sense
 
     def _stop(self, state: Outcome, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> None:
         """End the episode in a state with nothing to select (:func:`.outcome.state_outcome`)."""
@@ -531,17 +532,17 @@ class Executor:
                 wanted = [e for e in allev if slots[e.slot].out_index == forced]
                 if hit:
                     return hit[0], dp.index, wanted[0] if wanted else None
-                k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
+                k = argmax_index([c.ev.p[dp.score] for c in mine])
                 return mine[k], dp.index, wanted[0] if wanted else None
             if dp.classifier is not None:
                 if dp.select == "sample":
                     u = self.stream.next()
-                    scores = [c.ev.p[dp.classifier[1]] for c in mine]
+                    scores = [c.ev.p[dp.score] for c in mine]
                     k = sample_index(u, scores, len(mine) != len(allev))
-                    raw = allev[sample_index(u, [e.p[dp.classifier[1]] for e in allev], False)] if allev else None
+                    raw = allev[sample_index(u, [e.p[dp.score] for e in allev], False)] if allev else None
                 else:
-                    k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
-                    raw = allev[argmax_index([e.p[dp.classifier[1]] for e in allev])] if allev else None
+                    k = argmax_index([c.ev.p[dp.score] for c in mine])
+                    raw = allev[argmax_index([e.p[dp.score] for e in allev])] if allev else None
                 return mine[k], dp.index, raw
             k = uniform_index(self.stream.next(), len(mine)) if len(mine) > 1 else 0
             raw = allev[0] if len(allev) == 1 else mine[k].ev
@@ -571,8 +572,8 @@ class Executor:
         if len(picks) == 1:
             return picks[0]
         u = self.stream.next()
-        if all(self.plan.specs[e.name].field("score") is not None for e in picks):
-            return picks[sample_index(u, [float(e.p["score"]) for e in picks], True)]
+        if all(self.plan.specs[e.name].field(PICK_WEIGHT) is not None for e in picks):
+            return picks[sample_index(u, [float(e.p[PICK_WEIGHT]) for e in picks], True)]
         return picks[uniform_index(u, len(picks))]
 
     def _step(self) -> None:
@@ -709,10 +710,11 @@ class Executor:
     def _after_move(self, ai: int, old: int, new: int, ev: Event, violations: list[str]) -> None:
         plan = self.plan
         ap = plan.autos[ai]
-        if ai == plan.env:
-            if old == 0 and new != 0:
+        role = plan.env_role
+        if role is not None and ai == role.automaton:
+            if old == role.sense and new != role.sense:
                 self.env_obs = {}
-            elif old != 0 and new == 0:
+            elif old != role.sense and new == role.sense:
                 self.pending_output = ev
                 self.env_wants_step = True
         d = plan.dnn_by_auto.get(ai)
@@ -741,18 +743,20 @@ class Executor:
             violations.append(f"{ap.name}: {msg}")
         elif self.res.trace is not None:
             self.res.trace.append({"episode": self.res.episode, "i": -1, "violations": [f"{ap.name}: {msg}"]})
-        if ap.kind == "property" and violations is not None and si != 0 and ending is None:
-            self._restart(ai)
+        if ap.restart is not None and violations is not None and si != ap.restart.state and ending is None:
+            self._restart(ai, ap.restart)
 
-    def _restart(self, ai: int) -> None:
-        """A property is a monitor: after a violation it starts over, to count the next one too."""
+    def _restart(self, ai: int, restart: Restart) -> None:
+        """A property is a monitor: after a violation it starts over (:class:`.plan.Restart`)."""
         ap = self.plan.autos[ai]
-        self.cur[ai] = 0
-        loc: dict[str, Any] = {}
-        for name, fn in ap.initial:
-            loc[name] = fn(None, loc, {}, None)
-        self.loc[ai] = loc
-        self.caps[ai] = {}
+        self.cur[ai] = restart.state
+        if restart.locals_reset:
+            loc: dict[str, Any] = {}
+            for name, fn in ap.initial:
+                loc[name] = fn(None, loc, {}, None)
+            self.loc[ai] = loc
+        if restart.captures_cleared:
+            self.caps[ai] = {}
 
     # ------------------------------------------------------------------ the incremental path
     def _run_static(self) -> None:
@@ -909,11 +913,13 @@ class Executor:
                 elif msg is not None:
                     src = autos[ai].source
                     res.violations[src] = res.violations.get(src, 0) + 1
-                    if autos[ai].kind == "property" and target != 0:   # a monitor starts over
-                        dl = deltas.get((ai, target, 0))
+                    restart = autos[ai].restart
+                    if restart is not None and target != restart.state:   # a monitor starts over
+                        r0 = restart.state           # (a static program has no locals or captures)
+                        dl = deltas.get((ai, target, r0))
                         if dl is None:
-                            dl = deltas[(ai, target, 0)] = delta(ai, target, 0)
-                        cur[ai] = 0
+                            dl = deltas[(ai, target, r0)] = delta(ai, target, r0)
+                        cur[ai] = r0
                         for x in dl[2]:
                             listen[x].discard(ai)
                         for x in dl[3]:
@@ -944,7 +950,7 @@ def _identity(plan: Plan, d: int, ev: Event) -> tuple[Any, ...]:
     dp = plan.dnns[d]
     if dp.classifier is None:
         return ev.key
-    score = dp.classifier[1]
+    score = dp.score
     return (ev.name, *(v for k, v in ev.p.items() if k != score))
 
 

@@ -291,7 +291,7 @@ def table_block_credits_into(BT: np.ndarray, C: np.ndarray, autos: np.ndarray, s
                 credit[s, i] = True
 
 
-_LOW = -9223372036854775808          # the lowest priority: no request
+LOW = -9223372036854775808           # the lowest priority: no request
 
 
 @njit(cache=True, nogil=True)
@@ -306,7 +306,7 @@ def requests(C: np.ndarray, part: np.ndarray, site_auto: np.ndarray, site_state:
         for i in range(n):
             req[j, i] = False
             if use_prio:
-                prio[j, i] = _LOW
+                prio[j, i] = LOW
     for v in range(site_auto.shape[0]):
         a, s, f, pr = site_auto[v], site_state[v], site_flag[v], site_prio[v]
         hit = False
@@ -343,106 +343,6 @@ def _kth(mask: np.ndarray, i: int, u: float, draw: bool) -> int:
     return 0
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _count(mask: np.ndarray, i: int) -> int:
-    c = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            c += 1
-    return c
-
-
-@njit(cache=True, nogil=True)
-def select(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray, prio: np.ndarray,
-           use_prio: bool, ds: np.ndarray, dkind: int, Sc: np.ndarray, Dm: np.ndarray, Cand: np.ndarray,
-           buf: np.ndarray, pos: np.ndarray, E: np.ndarray, live: np.ndarray, term: np.ndarray, dead: np.ndarray,
-           chosen: np.ndarray, raw: np.ndarray, deciding: np.ndarray, counts: np.ndarray) -> bool:
-    """One sync's event selection on every row of ``part`` (see :mod:`.selection`): the enabled
-    events ``E = req & ~blocked``; rows with no request (``term``) or none enabled (``dead``); then
-    inputs last, the highest priority (``use_prio``), the DNN's choice when one of its outputs is a
-    candidate (``dkind``: 0 none, 1 classifier `sample`, 2 classifier `argmax`, 3 regression;
-    ``raw`` is what it would have chosen unconstrained), else uniform.  ``counts``: live, terminal
-    and deadlocked rows.  False, touching nothing, if a row's uniforms are used up."""
-    S, n = req.shape
-    block = buf.shape[1]
-    for i in range(n):
-        if part[i] and pos[i] >= block:
-            return False
-    K = ds.shape[0]
-    counts[0] = counts[1] = counts[2] = 0
-    for i in range(n):
-        live[i] = term[i] = dead[i] = False
-        chosen[i], raw[i], deciding[i] = 0, -1, -1
-        requested = enabled = nonin = False
-        for j in range(S):
-            e = req[j, i] and not blocked[j, i]
-            E[j, i] = e
-            requested = requested or req[j, i]
-            enabled = enabled or e
-            nonin = nonin or (e and not is_input[j])
-        if not part[i]:
-            continue
-        if not requested:
-            term[i] = True
-            counts[1] += 1
-            continue
-        if not enabled:
-            dead[i] = True
-            counts[2] += 1
-            continue
-        live[i] = True
-        counts[0] += 1
-        best = _LOW
-        for j in range(S):
-            c = E[j, i] and (not nonin or not is_input[j])
-            Cand[j, i] = c
-            if c and use_prio and prio[j, i] > best:
-                best = prio[j, i]
-        if use_prio:
-            for j in range(S):
-                if Cand[j, i] and prio[j, i] != best:
-                    Cand[j, i] = False
-        anyd = False
-        for k in range(K):
-            Dm[k, i] = Cand[ds[k], i]
-            anyd = anyd or Dm[k, i]
-        if dkind > 0 and anyd:
-            deciding[i] = 0
-            if dkind == 1:                       # sample: one draw, renormalized when some are blocked
-                u = buf[i, pos[i]]
-                pos[i] += 1
-                kr = _sample_col(u, Sc, Dm, False, False, i)
-                every = _count(Dm, i) == K
-                k = kr if every else _sample_col(u, Sc, Dm, True, True, i)
-            elif dkind == 2:                     # argmax: the first best, among the enabled and overall
-                k, bv = 0, Sc[0, i] if Dm[0, i] else -np.inf
-                kr, br = 0, Sc[0, i]
-                for j in range(1, K):
-                    v = Sc[j, i] if Dm[j, i] else -np.inf
-                    if v > bv:
-                        k, bv = j, v
-                    if Sc[j, i] > br:
-                        kr, br = j, Sc[j, i]
-            else:                                # a regression DNN's candidates: uniform
-                draw = _count(Dm, i) > 1
-                u = 0.0
-                if draw:
-                    u = buf[i, pos[i]]
-                    pos[i] += 1
-                k = _kth(Dm, i, u, draw)
-                kr = k if K > 1 else 0
-            chosen[i] = ds[k]
-            raw[i] = ds[kr]
-            continue
-        draw = _count(Cand, i) > 1
-        u = 0.0
-        if draw:
-            u = buf[i, pos[i]]
-            pos[i] += 1
-        chosen[i] = _kth(Cand, i, u, draw)
-    return True
-
-
 @njit(cache=True, nogil=True)
 def advance(TT: np.ndarray, C: np.ndarray, slot_of: np.ndarray, live: np.ndarray, NEW: np.ndarray, dyn: np.ndarray,
             dyn_any: np.ndarray, moved: np.ndarray) -> None:
@@ -474,20 +374,20 @@ def advance(TT: np.ndarray, C: np.ndarray, slot_of: np.ndarray, live: np.ndarray
 
 
 @njit(cache=True, nogil=True)
-def env_moves(old: np.ndarray, new: np.ndarray, live: np.ndarray, flags: np.ndarray, n_inputs: int,
+def env_moves(old: np.ndarray, new: np.ndarray, live: np.ndarray, sense: int, flags: np.ndarray, n_inputs: int,
               waiting: np.ndarray, back: np.ndarray) -> int:
-    """The environment automaton moved from ``old`` to ``new``: rows that left its start state have
-    used their observations (flag rows ``0..n_inputs``); rows back in it (``back``) now wait for the
-    environment.  Returns how many came back."""
+    """The environment automaton moved from ``old`` to ``new``: rows that left its sense state
+    (:class:`.plan.EnvRole`) have used their observations (flag rows ``0..n_inputs``); rows back in
+    it (``back``) now wait for the environment.  Returns how many came back."""
     nb = 0
     for i in range(live.shape[0]):
         back[i] = False
         if not live[i]:
             continue
-        if old[i] == 0 and new[i] != 0:
+        if old[i] == sense and new[i] != sense:
             for r in range(n_inputs):
                 flags[r, i] = False
-        elif old[i] != 0 and new[i] == 0:
+        elif old[i] != sense and new[i] == sense:
             back[i] = True
             waiting[i] = True
             nb += 1

@@ -169,6 +169,25 @@ class StatePlan:
     ir: AState
 
 
+@dataclass(frozen=True)
+class Restart:
+    """What a property does after a violation: it is a monitor (docs/reference.md §9), so it starts
+    over to count the next violation too.  Both engines reset exactly this (the scalar engine's
+    ``_restart``, the batched engine's ``_restart_rows``), the same as the automaton's start.
+
+    Not for an error state that ends the episode (``range``, ``expression-error``), nor for a
+    violation in the start state itself (nothing to start over from)."""
+
+    state: int = 0
+    """The state it starts over in: its initial state."""
+    locals_reset: bool = True
+    """Every local takes its initial value again (``AutoPlan.initial``)."""
+    captures_cleared: bool = True
+    """No captured event stays bound.  Not observable by the program (a capture is read only after
+    an edge bound it on every path from the start), but the restarted automaton is then exactly a
+    fresh one, in both engines."""
+
+
 @dataclass
 class AutoPlan:
     index: int
@@ -180,6 +199,27 @@ class AutoPlan:
     initial: list[tuple[str, SFn]]
     captures: frozenset[str]
     ir: Automaton
+    restart: Restart | None = None
+    """A property's :class:`Restart` after a violation; None: a violation leaves the automaton where it is."""
+
+
+@dataclass(frozen=True)
+class DnnOutputs:
+    """Where a DNN's outputs are in the plan, and how its model output becomes their payloads.
+
+    The DNN's automaton requests them in its ``choosing`` state; a classifier (an output event with
+    an enum field and a score field) has one slot per enum member, each taking the model's column
+    ``out_index`` as its score; a regression DNN has its real fields filled from the columns in
+    declaration order (``real`` one column, ``real[K]`` K columns)."""
+
+    choosing: int
+    """The state of the DNN's automaton whose sites request the outputs (the lowering's second state,
+    after the one that waits for the input; a one-state automaton's only state)."""
+    member: str | None
+    """A classifier's enum field (None: a regression DNN)."""
+    score: str | None
+    """A classifier's score field: written from the model's output, not part of an output's identity
+    when overrides are counted (the same action with another score is the DNN's own choice)."""
 
 
 @dataclass
@@ -197,6 +237,14 @@ class DnnPlan:
     n_out: int
     out_layout: str
     input_fields: tuple[str, ...] = ()       # the input fields the model reads, in order (`inputs` option)
+    layout: DnnOutputs = DnnOutputs(0, None, None)
+    """Its outputs' place in the plan (set once the automata are built)."""
+
+    @property
+    def score(self) -> str:
+        """A classifier's score field (:attr:`DnnOutputs.score`); asked only of a classifier."""
+        assert self.layout.score is not None, f"dnn `{self.name}` is not a classifier"
+        return self.layout.score
 
 
 @dataclass
@@ -208,6 +256,36 @@ class SlotPlan:
     site_auto: int = -1                # the automaton of a computed/replay site
     dnn: int = -1                      # the DNN whose output this is
     out_index: int = -1                # its score's index in the model output (classifiers)
+
+
+@dataclass(frozen=True)
+class EnvRole:
+    """The automaton that plays the environment (the program's input and output events), and its
+    sense state: while it is there the environment's observation is offered as the input events;
+    leaving it uses them up; coming back to it (after an output event) asks the environment for a
+    step with that output.  Away from it, nothing requested is a ``stall``: the environment waits
+    for an output nobody requests."""
+
+    automaton: int
+    sense: int = 0
+    """The lowering starts the environment automaton in its sense state."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """How an environment's observation maps onto the input events (:func:`.executor.normalize_inputs`):
+    ``{input event name: payload}``, or one bare payload for ``bare``."""
+
+    inputs: tuple[str, ...]
+    """The program's input events, in declaration order."""
+    bare: str | None
+    """The input event a bare payload (a dict of fields, no event name) is for: the only input event
+    when there is exactly one, else None (a bare payload is then an error)."""
+
+
+PICK_WEIGHT = "score"
+"""The field that weights a modifier's `pick` when every picked event has it (docs/reference.md §7:
+"weighted by the DNN score where there is one"), else the pick is uniform."""
 
 
 @dataclass
@@ -223,6 +301,10 @@ class Plan:
     static: bool
     has_outputs: bool
     dnn_by_auto: dict[int, int]
+    env_role: EnvRole | None = None
+    """Which automaton plays the environment (None: the program has no environment)."""
+    observation: Observation = Observation((), None)
+    """How observations become input events."""
 
     @property
     def inputs(self) -> list[str]:
@@ -342,7 +424,11 @@ def build_plan(program: Program) -> Plan:
             states.append(StatePlan(s.name, s.error, s.priority, sites, blocks, edges, mods, s.dnn_choice, by_name,
                                     static, s))
         initial = [(n, compile_scalar(x, scope)) for n, x in a.initial_locals]
-        autos.append(AutoPlan(ai, a.name, a.kind, a.source, states, tuple(a.locals), initial, captures, a))
+        autos.append(AutoPlan(ai, a.name, a.kind, a.source, states, tuple(a.locals), initial, captures, a,
+                              Restart() if a.kind == "property" else None))
+    for dp in dnns:
+        n_states = len(autos[dp.automaton].states) if dp.automaton >= 0 else 1
+        dp.layout = DnnOutputs(1 if n_states > 1 else 0, *(dp.classifier or (None, None)))
 
     # slot ids: static events by value, then dynamic ones in site order
     order: list[tuple[tuple[Any, ...], Callable[[int], None] | list[Callable[[int], None]], EventSpec, str,
@@ -380,8 +466,10 @@ def build_plan(program: Program) -> Plan:
     modifiers = [i for i, a in enumerate(autos_ir) if i >= len(program.automata)]
     static = (env is None and not dnns and all(not ap.locals for ap in autos)
               and all(sp.static for ap in autos for sp in ap.states))
+    inputs = tuple(n for n, sp in specs.items() if sp.direction == "input")
     return Plan(program, specs, autos, modifiers, env, dnns, slots, program.strategy, static,
-                bool(program.outputs), dnn_by_auto)
+                bool(program.outputs), dnn_by_auto, EnvRole(env) if env is not None else None,
+                Observation(inputs, inputs[0] if len(inputs) == 1 else None))
 
 
 def _site(a: Automaton, ai: int, s: AState, r: Request, spec: EventSpec, scope: Scope, mk: _SlotMaker,
@@ -632,4 +720,5 @@ def _replacement(r: Replacement, scope: Scope, specs: dict[str, EventSpec]) -> R
     return ReplacementPlan("pick", picks=picks, orelse=orelse, ir=r)
 
 
-__all__ = ["Plan", "PlanError", "build_plan", "RunError"]
+__all__ = ["DnnOutputs", "EnvRole", "Observation", "PICK_WEIGHT", "Plan", "PlanError", "Restart", "RunError",
+           "build_plan"]

@@ -132,7 +132,7 @@ def test_per_automaton_transitions_match_the_stacked_table() -> None:
     try:
         each = run(plan, "batch", 3, "turtlebot", {"step_limit": "60"})
     finally:
-        from bpc.runtime import batch as batch_mod
+        from bpc.runtime import batchplan as batch_mod
 
         batch_mod._PROGRAMS.pop(id(plan), None)           # later runs rebuild the table
     assert [r.trace for r in stacked] == [r.trace for r in each]

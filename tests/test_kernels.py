@@ -7,7 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bpc.runtime import kernels
+from bpc.runtime.outcome import Outcome
 from bpc.runtime.selection import argmax_index, sample_index, uniform_index
+from bpc.runtime.sync import Draws, SyncOut, SyncProgram, SyncRows, select
 
 SCORES = st.sampled_from([0.0, 0.0, 1e-300, 0.1, 0.2, 0.25, 0.5, 1.0, float("nan")])
 
@@ -196,17 +198,23 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
     u = rng.random(n)
     buf, pos = np.tile(u[:, None], (1, 2)), np.zeros(n, dtype=np.int64)
     E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((K, n), dtype=bool)
-    live, term, dead = (np.empty(n, dtype=bool) for _ in range(3))
+    live, outcome = np.empty(n, dtype=bool), np.empty(n, dtype=np.int64)
     chosen, raw, deciding = (np.empty(n, dtype=np.int64) for _ in range(3))
-    counts = np.zeros(3, dtype=np.int64)
-    assert kernels.select(req, blocked, part, is_input, prio, use_prio, ds, dkind, Sc, Dm, Cand, buf, pos, E, live,
-                          term, dead, chosen, raw, deciding, counts)
+    counts = np.zeros(4, dtype=np.int64)
+    kinds = np.array([dkind] if dkind else [], dtype=np.int64)
+    prog = SyncProgram(is_input, use_prio, ds if dkind else ds[:0], np.array([0, K if dkind else 0])[:len(kinds) + 1],
+                       kinds, -1, 0)
+    rows = SyncRows(part, req, blocked, prio, Sc if dkind else Sc[:0], np.zeros((1, n), dtype=np.int64), False)
+    out = SyncOut(E, Cand, Dm if dkind else Dm[:0], live, outcome, chosen, raw, deciding, counts)
+    assert select(prog, rows, out, Draws(buf, pos))
     want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, ds, dkind, Sc, u)
+    label = {int(Outcome.TERMINAL): "terminal", int(Outcome.DEADLOCK): "deadlock"}
     got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
-           ("terminal" if term[i] else "deadlock" if dead[i] else "-", 0, -1, -1) for i in range(n)]
+           (label.get(int(outcome[i]), "-") if part[i] else "-", 0, -1, -1) for i in range(n)]
     assert got == want
     assert (E == (req & ~blocked)).all()
-    assert counts.tolist() == [int(live.sum()), int(term.sum()), int(dead.sum())]
+    assert counts.tolist() == [int(live.sum()), int((part & ~req.any(axis=0)).sum()),
+                               int((part & req.any(axis=0) & ~E.any(axis=0)).sum()), 0]
     assert pos.max() <= 1                                      # at most one draw per row and sync
 
 

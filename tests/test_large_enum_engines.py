@@ -15,7 +15,7 @@ import pytest
 from bpc.compiler.frontend import check_source
 from bpc.compiler.lower import lower
 from bpc.runtime import RunOptions, build_plan, executor, get_env
-from bpc.runtime import batch as batch_mod
+from bpc.runtime import batchplan as batch_mod
 from bpc.runtime.runner import choose_engine, run_episodes
 
 
