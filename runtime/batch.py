@@ -466,15 +466,14 @@ class BatchExecutor:
         (enabled, live, chosen, raw, deciding), None if no row is live."""
         bp, n, S = self.bp, self.n, self.bp.S
         E = np.empty((S, n), dtype=bool)
-        merged = bool(bp.dup_pairs)
-        if merged:                           # slots that carry the same event are one candidate
+        if bp.dup_pairs:                     # slots that carry the same event are one candidate
             np.logical_and(req, ~blocked, out=E)
             self._dedup(E, req, views, prio)
+            blocked = ~E                     # what the selection then finds enabled: E (E <= req)
         out = SyncOut(E, np.empty((S, n), dtype=bool), np.empty((len(bp.sync.dnn_slots), n), dtype=bool),
                       np.empty(n, dtype=bool), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                       np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.zeros(4, dtype=np.int64))
-        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C,
-                        merged)
+        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C)
         draws = Draws(self.unif.buf, self.unif.pos)
         while not select(bp.sync, rows, out, draws):
             self.unif.refill(part)

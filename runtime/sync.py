@@ -4,7 +4,8 @@ The rules (docs/architecture.md, "One synchronization"; docs/reference.md §2, �
 
 1. **Enabled events**: ``E = requested & ~blocked`` per slot.  Slots that may carry the same
    concrete event are one candidate (the lower slot keeps it, with the higher priority): the batched
-   engine merges them before the call (``SyncRows.merged``), the scalar engine collects events by key.
+   engine merges them before the call (the merged-away slot passed as blocked), the scalar engine
+   collects events by key.
 2. **Outcome of the state** (:func:`.outcome.state_outcome`, the one rule, also compiled in here):
    nothing requested is ``terminal``, or ``stall`` when the environment automaton is away from its
    sense state (:attr:`.plan.EnvRole.sense`) and the program has output events; something requested
@@ -34,9 +35,11 @@ which the kernels here repeat operation for operation, ``tests/test_kernels.py``
 ``tests/test_engines.py`` compares the two engines' traces on shipped and mutated programs.
 
 The kernel's arguments are three named records (:class:`SyncProgram`, :class:`SyncRows`,
-:class:`SyncOut`) and the stream (:class:`Draws`): numba passes a NamedTuple of arrays as a tuple,
-at the cost of its fields (``python -m bench.runtime_bench``: no change, see the closing note of
-issue 14).
+:class:`SyncOut`) and the stream (:class:`Draws`).  They cross into compiled code as their fields
+(:func:`select` spreads them): numba types a NamedTuple argument on every call, and counts a
+reference each time a compiled loop reads an array out of one (60 µs a sync at 64 rows, where the
+fields cost about 10 µs on the loaded machine, as the 21 arguments did; /tmp-free bench in the
+closing note of issue 14).
 """
 
 from __future__ import annotations
@@ -47,12 +50,15 @@ from typing import NamedTuple
 import numpy as np
 
 from .kernels import LOW, _kth, _sample_col, njit
-from .outcome import Outcome
+from .outcome import Outcome, state_outcome
 
 __all__ = ["DnnKind", "Draws", "SyncOut", "SyncProgram", "SyncRows", "select"]
 
 _LIVE, _TERMINAL, _DEADLOCK, _STALL = (int(Outcome.LIVE), int(Outcome.TERMINAL), int(Outcome.DEADLOCK),
                                       int(Outcome.STALL))
+
+
+_state_outcome = njit(cache=True, nogil=True, inline="always")(state_outcome)   # the scalar engine's rule, compiled
 
 
 class DnnKind(IntEnum):
@@ -100,15 +106,13 @@ class SyncRows(NamedTuple):
     """(sum of the DNNs' outputs, rows): classifier scores in ``dnn_slots`` order (unread for others)."""
     states: np.ndarray
     """(automata, rows): every automaton's state (the environment's decides a stall)."""
-    merged: bool
-    """``SyncOut.enabled`` already holds the enabled slots, with equal events merged (see step 1)."""
 
 
 class SyncOut(NamedTuple):
     """What the kernel writes (every array is overwritten on every row)."""
 
     enabled: np.ndarray
-    """(slots, rows) bool: requested and not blocked (an input when ``SyncRows.merged``)."""
+    """(slots, rows) bool: requested and not blocked."""
     cand: np.ndarray
     """(slots, rows) bool: scratch, the candidate tiers."""
     dnn_cand: np.ndarray
@@ -144,70 +148,49 @@ def _count(mask: np.ndarray, i: int) -> int:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _row_outcome(prog: SyncProgram, rows: SyncRows, out: SyncOut, i: int) -> tuple[int, bool]:
-    """Step 1 and 2 on row ``i``: the enabled slots, the row's :class:`.Outcome`, and whether a
-    non-input event is enabled."""
-    S = rows.req.shape[0]
-    requested = enabled = nonin = False
-    for j in range(S):
-        if rows.merged:
-            e = out.enabled[j, i]
-        else:
-            e = rows.req[j, i] and not rows.blocked[j, i]
-            out.enabled[j, i] = e
-        requested = requested or rows.req[j, i]
-        enabled = enabled or e
-        nonin = nonin or (e and not prog.is_input[j])
-    if not requested:
-        if prog.env_auto >= 0 and rows.states[prog.env_auto, i] != prog.env_sense:
-            return _STALL, nonin
-        return _TERMINAL, nonin
-    if not enabled:
-        return _DEADLOCK, nonin
-    return _LIVE, nonin
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _tiers(prog: SyncProgram, rows: SyncRows, out: SyncOut, i: int, nonin: bool) -> None:
-    """Step 3's first two tiers on row ``i``: inputs last, then the highest priority (``out.cand``)."""
-    S = rows.req.shape[0]
+def _tiers(E: np.ndarray, is_input: np.ndarray, use_prio: bool, prio: np.ndarray, cand: np.ndarray, i: int,
+           nonin: bool) -> None:
+    """Step 3's first two tiers on row ``i``: inputs last, then the highest priority (``cand``)."""
+    S = E.shape[0]
     best = LOW
     for j in range(S):
-        c = out.enabled[j, i] and (not nonin or not prog.is_input[j])
-        out.cand[j, i] = c
-        if c and prog.use_prio and rows.prio[j, i] > best:
-            best = rows.prio[j, i]
-    if prog.use_prio:
+        c = E[j, i] and (not nonin or not is_input[j])
+        cand[j, i] = c
+        if c and use_prio and prio[j, i] > best:
+            best = prio[j, i]
+    if use_prio:
         for j in range(S):
-            if out.cand[j, i] and rows.prio[j, i] != best:
-                out.cand[j, i] = False
+            if cand[j, i] and prio[j, i] != best:
+                cand[j, i] = False
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _draw(draws: Draws, i: int) -> float:
-    u = draws.buf[i, draws.pos[i]]
-    draws.pos[i] += 1
+def _draw(buf: np.ndarray, pos: np.ndarray, i: int) -> float:
+    u = buf[i, pos[i]]
+    pos[i] += 1
     return u
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _dnn_decides(prog: SyncProgram, rows: SyncRows, out: SyncOut, draws: Draws, i: int) -> bool:
-    """Step 3's DNN tier and step 4 on row ``i``: the first DNN with a candidate output chooses (its
-    choice in ``out.chosen``, its unconstrained one in ``out.raw``); False when none has one."""
-    for d in range(prog.dnn_kind.shape[0]):
-        p0, p1 = prog.dnn_ptr[d], prog.dnn_ptr[d + 1]
-        Dm = out.dnn_cand[p0:p1]
-        Sc = rows.scores[p0:p1]
+def _dnn_decides(dnn_slots: np.ndarray, dnn_ptr: np.ndarray, dnn_kind: np.ndarray, scores: np.ndarray,
+                 cand: np.ndarray, dnn_cand: np.ndarray, buf: np.ndarray, pos: np.ndarray, i: int
+                 ) -> tuple[int, int, int]:
+    """Step 3's DNN tier and step 4 on row ``i``: the first DNN with a candidate output chooses;
+    (the DNN, its choice, its unconstrained choice), (-1, 0, -1) when none has a candidate."""
+    for d in range(dnn_kind.shape[0]):
+        p0, p1 = dnn_ptr[d], dnn_ptr[d + 1]
+        Dm = dnn_cand[p0:p1]
+        Sc = scores[p0:p1]
         K = p1 - p0
         anyd = False
         for k in range(K):
-            Dm[k, i] = out.cand[prog.dnn_slots[p0 + k], i]
+            Dm[k, i] = cand[dnn_slots[p0 + k], i]
             anyd = anyd or Dm[k, i]
         if not anyd:
             continue
-        kind = prog.dnn_kind[d]
+        kind = dnn_kind[d]
         if kind == 1:                            # sample: one draw, renormalized when some are blocked
-            u = _draw(draws, i)
+            u = _draw(buf, pos, i)
             kr = _sample_col(u, Sc, Dm, False, False, i)
             k = kr if _count(Dm, i) == K else _sample_col(u, Sc, Dm, True, True, i)
         elif kind == 2:                          # argmax: the first best, among the enabled and overall
@@ -221,41 +204,60 @@ def _dnn_decides(prog: SyncProgram, rows: SyncRows, out: SyncOut, draws: Draws, 
                     kr, br = j, Sc[j, i]
         else:                                    # a regression DNN's candidates: uniform
             many = _count(Dm, i) > 1
-            k = _kth(Dm, i, _draw(draws, i) if many else 0.0, many)
+            k = _kth(Dm, i, _draw(buf, pos, i) if many else 0.0, many)
             kr = k if K > 1 else 0
-        out.deciding[i] = d
-        out.chosen[i] = prog.dnn_slots[p0 + k]
-        out.raw[i] = prog.dnn_slots[p0 + kr]
-        return True
-    return False
+        return d, dnn_slots[p0 + k], dnn_slots[p0 + kr]
+    return -1, 0, -1
+
+
+def select(prog: SyncProgram, rows: SyncRows, out: SyncOut, draws: Draws) -> bool:
+    """One sync's event selection on every row of ``rows.part`` (the module docstring's steps 1-4).
+    False, touching nothing, if a row's uniforms are used up (refill them and call again).
+
+    The records cross into compiled code as their fields: inside, numba would count a reference
+    each time a loop reads an array out of a record (60 µs a sync at 64 rows, against 2 µs)."""
+    return _select(*prog, *rows, *out, *draws)
 
 
 @njit(cache=True, nogil=True)
-def select(prog: SyncProgram, rows: SyncRows, out: SyncOut, draws: Draws) -> bool:
-    """One sync's event selection on every row of ``rows.part`` (the module docstring's steps 1-4).
-    False, touching nothing, if a row's uniforms are used up (refill them and call again)."""
-    S, n = rows.req.shape
-    block = draws.buf.shape[1]
+def _select(is_input: np.ndarray, use_prio: bool, dnn_slots: np.ndarray, dnn_ptr: np.ndarray,
+            dnn_kind: np.ndarray, env_auto: int, env_sense: int, part: np.ndarray, req: np.ndarray,
+            blocked: np.ndarray, prio: np.ndarray, scores: np.ndarray, states: np.ndarray, E: np.ndarray, cand: np.ndarray, dnn_cand: np.ndarray, live: np.ndarray, outcome: np.ndarray,
+            chosen: np.ndarray, raw: np.ndarray, deciding: np.ndarray, counts: np.ndarray, buf: np.ndarray,
+            pos: np.ndarray) -> bool:
+    """:func:`select`, the records' fields in their order."""
+    n = req.shape[1]
+    block = buf.shape[1]
     for i in range(n):
-        if rows.part[i] and draws.pos[i] >= block:
+        if part[i] and pos[i] >= block:
             return False
     for c in range(4):
-        out.counts[c] = 0
+        counts[c] = 0
     for i in range(n):
-        out.live[i] = False
-        out.outcome[i] = _LIVE
-        out.chosen[i], out.raw[i], out.deciding[i] = 0, -1, -1
-        state, nonin = _row_outcome(prog, rows, out, i)
-        if not rows.part[i]:
+        live[i] = False
+        outcome[i] = _LIVE
+        chosen[i], raw[i], deciding[i] = 0, -1, -1
+        requested = enabled = nonin = False
+        for j in range(req.shape[0]):
+            e = req[j, i] and not blocked[j, i]
+            E[j, i] = e
+            requested = requested or req[j, i]
+            enabled = enabled or e
+            nonin = nonin or (e and not is_input[j])
+        state = _state_outcome(requested, enabled, env_auto >= 0 and states[env_auto, i] != env_sense).value
+        if not part[i]:
             continue
-        out.outcome[i] = state
-        out.counts[state] += 1
+        outcome[i] = state
+        counts[state] += 1
         if state != _LIVE:
             continue
-        out.live[i] = True
-        _tiers(prog, rows, out, i, nonin)
-        if _dnn_decides(prog, rows, out, draws, i):
-            continue
-        many = _count(out.cand, i) > 1
-        out.chosen[i] = _kth(out.cand, i, _draw(draws, i) if many else 0.0, many)
+        live[i] = True
+        _tiers(E, is_input, use_prio, prio, cand, i, nonin)
+        if dnn_kind.shape[0]:
+            d, k, kr = _dnn_decides(dnn_slots, dnn_ptr, dnn_kind, scores, cand, dnn_cand, buf, pos, i)
+            if d >= 0:
+                deciding[i], chosen[i], raw[i] = d, k, kr
+                continue
+        many = _count(cand, i) > 1
+        chosen[i] = _kth(cand, i, _draw(buf, pos, i) if many else 0.0, many)
     return True

@@ -204,7 +204,7 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
     kinds = np.array([dkind] if dkind else [], dtype=np.int64)
     prog = SyncProgram(is_input, use_prio, ds if dkind else ds[:0], np.array([0, K if dkind else 0])[:len(kinds) + 1],
                        kinds, -1, 0)
-    rows = SyncRows(part, req, blocked, prio, Sc if dkind else Sc[:0], np.zeros((1, n), dtype=np.int64), False)
+    rows = SyncRows(part, req, blocked, prio, Sc if dkind else Sc[:0], np.zeros((1, n), dtype=np.int64))
     out = SyncOut(E, Cand, Dm if dkind else Dm[:0], live, outcome, chosen, raw, deciding, counts)
     assert select(prog, rows, out, Draws(buf, pos))
     want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, ds, dkind, Sc, u)
