@@ -763,105 +763,35 @@ class Executor:
         """Static programs (every event known at compile time): incremental candidate bookkeeping.
 
         Per automaton state the requested slots, the blocked slots and a slot -> target table are
-        computed once (lazily, shared across episodes through ``cache``).  A step then touches only
-        the automata that react to the triggered event, and the enabled list is rebuilt only when a
-        request or a block changed.
+        computed once (lazily, shared across episodes through ``cache``: :class:`_StaticBook`).  A
+        step then touches only the automata that react to the triggered event, and the enabled list
+        is rebuilt only when a request or a block changed.  The tiers of :mod:`.sync` reduce here to
+        priority and uniform (a static program has no inputs and no DNN).
         """
-        tables: dict[tuple[int, int], tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]] = \
-            self._cache.setdefault("static", {})
         plan = self.plan
         slots = plan.slots
         autos = plan.autos
         res = self.res
         rec = res.triggered
-        stream = self.stream
         priority = plan.strategy == "priority"
         max_events = self.max_events if self.max_events is not None else -1
         cur = self.cur
-        req_count: dict[int, int] = {}
-        prio_of: dict[int, list[int]] = {}
-        block_count: dict[int, int] = {}
-        listen: dict[int, set[int]] = {}
-        by_name: dict[str, list[Any]] = {}
-        for sl in slots:
-            by_name.setdefault(sl.spec.name, []).append(sl)
-
-        def table(ai: int, si: int) -> tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]:
-            t = tables.get((ai, si))
-            if t is None:
-                st = autos[ai].states[si]
-                reqs = tuple((ev.slot, site.prio) for site in st.sites for ev in site.entries)  # type: ignore[union-attr]
-                blocked = tuple(sl.id for sl in slots if sl.event is not None
-                                and any(b.smatch(sl.event, {}, {}, None) for b in st.blocks))
-                trans: dict[int, int] = {}
-                names = set(st.by_name)
-                for sl in (slots if None in names else [x for nm in names if nm is not None
-                                                         for x in by_name.get(nm, ())]):
-                    ev = sl.event
-                    assert ev is not None
-                    for k in self._edges_for(ai, si, st, ev):
-                        if st.edges[k].smatch(ev, {}, {}, None):
-                            trans[sl.id] = st.edges[k].branches[0].target
-                            break
-                t = (reqs, blocked, trans)
-                tables[(ai, si)] = t
-            return t
-
-        def enter(ai: int, si: int, sign: int) -> None:
-            reqs, blocked, trans = table(ai, si)
-            for sid, pr in reqs:
-                req_count[sid] = req_count.get(sid, 0) + sign
-                if priority:
-                    lst = prio_of.setdefault(sid, [])
-                    if sign > 0:
-                        lst.append(pr)
-                    else:
-                        lst.remove(pr)
-            for sid in blocked:
-                block_count[sid] = block_count.get(sid, 0) + sign
-            for sid in trans:
-                if sign > 0:
-                    listen.setdefault(sid, set()).add(ai)
-                else:
-                    listen[sid].discard(ai)
-
-        deltas: dict[tuple[int, int, int], tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
-                                                 tuple[int, ...], tuple[int, ...]]] = self._cache.setdefault("deltas", {})
-
-        def delta(ai: int, si: int, ti: int) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
-                                                      tuple[int, ...], tuple[int, ...]]:
-            """What moving ai from si to ti changes: requests, blocks, listened-to slots."""
-            a, b = table(ai, si), table(ai, ti)
-            dr: dict[int, int] = {}
-            for x, _ in a[0]:
-                dr[x] = dr.get(x, 0) - 1
-            for x, _ in b[0]:
-                dr[x] = dr.get(x, 0) + 1
-            db: dict[int, int] = {}
-            for x in a[1]:
-                db[x] = db.get(x, 0) - 1
-            for x in b[1]:
-                db[x] = db.get(x, 0) + 1
-            return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
-                    tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
-
+        book = _StaticBook(self, priority)
+        tables, deltas = book.tables, book.deltas
+        req_count, block_count, listen = book.req_count, book.block_count, book.listen
         for ap in autos:
-            enter(ap.index, cur[ap.index], 1)
+            book.enter(ap.index, cur[ap.index], 1)
         n_events = res.events
         enabled: list[Event] = []
         dirty = True
         syncs: dict[tuple[int, ...], list[Event]] = self._cache.setdefault("syncs", {})
-        draw = stream.next
+        draw = self.stream.next
         while True:
             if dirty:
                 key = tuple(cur)
                 got = syncs.get(key)
                 if got is None:
-                    ids = sorted(sid for sid, c in req_count.items() if c > 0 and not block_count.get(sid, 0))
-                    if priority and ids:
-                        top = max(max(prio_of[sid]) for sid in ids)
-                        ids = [sid for sid in ids if max(prio_of[sid]) == top]
-                    got = [slots[sid].event for sid in ids]  # type: ignore[misc]
+                    got = book.enabled_events(slots)
                     if len(syncs) > 100_000:
                         syncs.clear()
                     syncs[key] = got
@@ -883,13 +813,13 @@ class Executor:
                     continue
                 cur[ai] = target
                 if priority:
-                    enter(ai, si, -1)
-                    enter(ai, target, 1)
+                    book.enter(ai, si, -1)
+                    book.enter(ai, target, 1)
                     dirty = True
                 else:
                     dl = deltas.get((ai, si, target))
                     if dl is None:
-                        dl = deltas[(ai, si, target)] = delta(ai, si, target)
+                        dl = deltas[(ai, si, target)] = book.delta(ai, si, target)
                     dreq, dblk, lrem, ladd = dl
                     if dreq or dblk:
                         dirty = True
@@ -905,25 +835,8 @@ class Executor:
                             listen[x] = {ai}
                         else:
                             lst2.add(ai)
-                msg = autos[ai].states[target].error
-                if msg is not None and autos[ai].states[target].ir.error_kind in ENDING_KINDS:
-                    if self._range is None:
-                        self._range = (ENDING_KINDS[autos[ai].states[target].ir.error_kind],
-                                       f"{autos[ai].name}: {msg}")
-                elif msg is not None:
-                    src = autos[ai].source
-                    res.violations[src] = res.violations.get(src, 0) + 1
-                    restart = autos[ai].restart
-                    if restart is not None and target != restart.state:   # a monitor starts over
-                        r0 = restart.state           # (a static program has no locals or captures)
-                        dl = deltas.get((ai, target, r0))
-                        if dl is None:
-                            dl = deltas[(ai, target, r0)] = delta(ai, target, r0)
-                        cur[ai] = r0
-                        for x in dl[2]:
-                            listen[x].discard(ai)
-                        for x in dl[3]:
-                            listen.setdefault(x, set()).add(ai)
+                if autos[ai].states[target].error is not None:
+                    self._static_error(book, ai, target)
             n_events += 1
             if rec is not None:
                 rec.append(ev)
@@ -935,6 +848,127 @@ class Executor:
                 res.events = n_events
                 self._finish("max-events", f"stopped after {n_events} events")
                 return
+
+    def _static_error(self, book: _StaticBook, ai: int, target: int) -> None:
+        """Automaton ``ai`` of a static program entered the error state ``target``: an ending error is
+        noted for the end of the event, another counts a violation (and a property starts over)."""
+        ap = self.plan.autos[ai]
+        st = ap.states[target]
+        ending = ENDING_KINDS.get(st.ir.error_kind)
+        if ending is not None:
+            if self._range is None:
+                self._range = (ending, f"{ap.name}: {st.error}")
+            return
+        res = self.res
+        res.violations[ap.source] = res.violations.get(ap.source, 0) + 1
+        restart = ap.restart
+        if restart is not None and target != restart.state:   # a monitor starts over
+            r0 = restart.state               # (a static program has no locals or captures)
+            dl = book.deltas.get((ai, target, r0))
+            if dl is None:
+                dl = book.deltas[(ai, target, r0)] = book.delta(ai, target, r0)
+            self.cur[ai] = r0
+            for x in dl[2]:
+                book.listen[x].discard(ai)
+            for x in dl[3]:
+                book.listen.setdefault(x, set()).add(ai)
+
+
+_Table = tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]
+_Delta = tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...], tuple[int, ...], tuple[int, ...]]
+
+
+class _StaticBook:
+    """The incremental bookkeeping of a static program's run (:meth:`Executor._run_static`): per
+    slot how many automata request it (and at which priorities), how many block it, and which
+    automata have an edge for it; per automaton state its table (requests, blocks, slot -> target),
+    and per move what it changes, both cached across the episodes of a run."""
+
+    __slots__ = ("ex", "priority", "tables", "deltas", "req_count", "prio_of", "block_count", "listen", "by_name")
+
+    def __init__(self, ex: Executor, priority: bool) -> None:
+        self.ex = ex
+        self.priority = priority
+        self.tables: dict[tuple[int, int], _Table] = ex._cache.setdefault("static", {})
+        self.deltas: dict[tuple[int, int, int], _Delta] = ex._cache.setdefault("deltas", {})
+        self.req_count: dict[int, int] = {}
+        self.prio_of: dict[int, list[int]] = {}
+        self.block_count: dict[int, int] = {}
+        self.listen: dict[int, set[int]] = {}
+        self.by_name: dict[str, list[Any]] = {}
+        for sl in ex.plan.slots:
+            self.by_name.setdefault(sl.spec.name, []).append(sl)
+
+    def table(self, ai: int, si: int) -> _Table:
+        """State ``si`` of automaton ``ai``: its requests (slot, priority), its blocked slots, and the
+        target of every slot it has an edge for."""
+        t = self.tables.get((ai, si))
+        if t is None:
+            ex = self.ex
+            slots = ex.plan.slots
+            st = ex.plan.autos[ai].states[si]
+            reqs = tuple((ev.slot, site.prio) for site in st.sites for ev in site.entries)  # type: ignore[union-attr]
+            blocked = tuple(sl.id for sl in slots if sl.event is not None
+                            and any(b.smatch(sl.event, {}, {}, None) for b in st.blocks))
+            trans: dict[int, int] = {}
+            names = set(st.by_name)
+            for sl in (slots if None in names else [x for nm in names if nm is not None
+                                                     for x in self.by_name.get(nm, ())]):
+                ev = sl.event
+                assert ev is not None
+                for k in ex._edges_for(ai, si, st, ev):
+                    if st.edges[k].smatch(ev, {}, {}, None):
+                        trans[sl.id] = st.edges[k].branches[0].target
+                        break
+            t = (reqs, blocked, trans)
+            self.tables[(ai, si)] = t
+        return t
+
+    def enter(self, ai: int, si: int, sign: int) -> None:
+        """Automaton ``ai`` enters (``sign`` 1) or leaves (-1) state ``si``."""
+        reqs, blocked, trans = self.table(ai, si)
+        req_count, block_count, listen = self.req_count, self.block_count, self.listen
+        for sid, pr in reqs:
+            req_count[sid] = req_count.get(sid, 0) + sign
+            if self.priority:
+                lst = self.prio_of.setdefault(sid, [])
+                if sign > 0:
+                    lst.append(pr)
+                else:
+                    lst.remove(pr)
+        for sid in blocked:
+            block_count[sid] = block_count.get(sid, 0) + sign
+        for sid in trans:
+            if sign > 0:
+                listen.setdefault(sid, set()).add(ai)
+            else:
+                listen[sid].discard(ai)
+
+    def delta(self, ai: int, si: int, ti: int) -> _Delta:
+        """What moving ai from si to ti changes: requests, blocks, listened-to slots."""
+        a, b = self.table(ai, si), self.table(ai, ti)
+        dr: dict[int, int] = {}
+        for x, _ in a[0]:
+            dr[x] = dr.get(x, 0) - 1
+        for x, _ in b[0]:
+            dr[x] = dr.get(x, 0) + 1
+        db: dict[int, int] = {}
+        for x in a[1]:
+            db[x] = db.get(x, 0) - 1
+        for x in b[1]:
+            db[x] = db.get(x, 0) + 1
+        return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
+                tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
+
+    def enabled_events(self, slots: Sequence[Any]) -> list[Event]:
+        """The candidates now, in slot order: requested, not blocked, the highest priority only
+        under ``strategy priority`` (:mod:`.sync`'s tiers for a program without inputs or DNNs)."""
+        block_count, prio_of = self.block_count, self.prio_of
+        ids = sorted(sid for sid, c in self.req_count.items() if c > 0 and not block_count.get(sid, 0))
+        if self.priority and ids:
+            top = max(max(prio_of[sid]) for sid in ids)
+            ids = [sid for sid in ids if max(prio_of[sid]) == top]
+        return [slots[sid].event for sid in ids]
 
 
 def c_has_dnn(tier: list[_Cand], slots: Sequence[Any]) -> bool:
