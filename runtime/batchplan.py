@@ -362,7 +362,15 @@ class BatchProgram:
         return got
 
     def _tables(self, plan: Plan) -> None:
-        """Per-slot constants: static transitions, static field values, where a DNN score comes from.
+        """Per-slot constants, in four parts: the moves, the blocks, the known field values, the
+        identity of a DNN's choice."""
+        self._move_tables(plan)
+        self._block_tables(plan)
+        self._field_tables(plan)
+        self._identity_table(plan)
+
+    def _move_tables(self, plan: Plan) -> None:
+        """Static transitions, every automaton's and all in one table, and the hot states.
 
         ``trans[a][state, slot]`` is the target when the slot's event decides the edge (the state itself
         when no edge fires, -2 when it depends on the payload or the edge keeps the event, so the edges
@@ -422,8 +430,11 @@ class BatchProgram:
                 self.simple.append(SimpleReplacement(one.guard, one.branches[0][0]))
             else:
                 self.simple.append(None)
-        # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
-        # so one gather finds every rule's blocks (the rules' cost then does not grow with their number)
+    def _block_tables(self, plan: Plan) -> None:
+        """Blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot)
+        -> blocked, so one gather finds every rule's blocks (the rules' cost then does not grow with
+        their number)."""
+        S = self.S
         self.guarded_blocks = [b for b in self.blocks if b.guarded]
         # blocks that can block a slot's event (the others only ever block what a modifier makes)
         self.live_blocks = [b for b in self.blocks if b.always.size or b.guarded]
@@ -438,6 +449,10 @@ class BatchProgram:
                 if b.always.size:
                     BT[autos.index(b.auto), b.state, b.always] = True
             self.BT = BT
+    def _field_tables(self, plan: Plan) -> None:
+        """The field values a slot fixes (``static_val``/``static_has``), where a classifier slot's
+        score comes from, and every event type's fields."""
+        S = self.S
         self.static_val: dict[str, np.ndarray] = {}
         self.static_has: dict[str, np.ndarray] = {}
         for name, (kind, size) in self.fields.items():
@@ -461,7 +476,9 @@ class BatchProgram:
                         self.score_of[sl.id] = sl.out_index
                         self.score_field[sl.id] = dp.score
         self.type_fields = {s.code: [f.name for f in s.fields] for s in plan.specs.values()}
-        # the identity of a DNN's choice by table, when every DNN is a classifier of non-vector outputs
+    def _identity_table(self, plan: Plan) -> None:
+        """The fields that make a DNN's choice's identity (scores aside), when it can be decided by
+        table: every DNN a classifier of non-vector outputs whose other fields the slots fix."""
         id_fields: list[str] | None = []
         for dp in plan.dnns:
             for sl in plan.slots:
