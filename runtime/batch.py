@@ -6,18 +6,19 @@ requests are (slot x episode) masks, blocks and guards are evaluated on whole co
 one forward pass over the whole batch, and the environment steps all waiting episodes at once.  Its
 per-event cost therefore shrinks with N, which is what keeps rules cheap next to a batched simulator
 and policy.  The row-by-row decisions (requests and blocks by table, the event selection, a group
-`pick`, override credits, transitions and their side effects) are compiled loops in :mod:`.kernels`,
-and guards of a few operations a compiled stack machine (:mod:`.vm`): at 64 rows a numpy call costs
-about a microsecond whatever it computes, so one call per decision instead of one per operation is
-what keeps a rule's cost near its guard's.  Programs the kernels do not cover (slots that may carry
-the same event, several DNNs) take the numpy path for the selection, with the same results.
+`pick`, override credits, transitions and their side effects) are compiled loops in :mod:`.kernels`
+and :mod:`.sync` (the selection, one kernel for every program), and guards of a few operations a
+compiled stack machine (:mod:`.vm`): at 64 rows a numpy call costs about a microsecond whatever it
+computes, so one call per decision instead of one per operation is what keeps a rule's cost near
+its guard's.  One sync over the rows that take part is :meth:`BatchExecutor.sync_rows`, in the
+steps of :mod:`.sync`; the tables it reads are compiled from the Plan in :mod:`.batchplan`.
 
 Representation: a triggered event is a column of a *record*: ``rec["@type"]`` (event-type code) and
 one array per field name (unified over event types; enums as member indices).  Slot payloads are
 *views* of the same shape (scalars where a value is the same in every episode).  What a match can
 decide from a slot's known fields (name, enum values, static events) is decided once, when the
-program is compiled.  Programs that use something this engine does not vectorize raise
-:class:`~.exprs.Unsupported` at construction; the runner then uses the scalar engine.
+program is compiled (:mod:`.batchplan`).  Programs that use something this engine does not vectorize
+raise :class:`~.exprs.Unsupported` there; the runner then uses the scalar engine.
 
 The model always sees the whole batch, padded to the batch size (every row, in a fixed order), so a
 row's scores do not depend on which other episodes happen to need the DNN, nor on how many episodes

@@ -1,9 +1,10 @@
 """The scalar engine: one episode of a lowered program with concrete payloads (docs/reference.md §2, §4-§8).
 
-Each sync: every automaton's current state contributes its requested events (:mod:`.plan` sites) and
-its blocks; the enabled events are the requested ones no block matches.  Selection: inputs only when
-nothing else is enabled; under ``strategy priority`` only the highest priority; a deciding DNN's
-outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
+Each sync, in the steps :mod:`.sync` states for both engines: every automaton's current state
+contributes its requested events (:mod:`.plan` sites) and its blocks; the enabled events are the
+requested ones no block matches; the state's outcome is :func:`.outcome.state_outcome`.  Selection:
+inputs only when nothing else is enabled; under ``strategy priority`` only the highest priority; a
+deciding DNN's outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
 the event (``modify``); a blocked result ends the episode (``blocked-modification``).  Every automaton
 and modifier then takes its first matching edge, the first branch whose ``require`` steps hold
 (applying its ``x = e`` steps), and keeps the triggering event where the edge says ``bind``.
