@@ -143,10 +143,13 @@ def test_table_blocks_and_their_credits_are_the_table_gathered(data: st.DataObje
     assert (hit == want_hit).all() and got == int(want_hit.any(axis=1).sum())
 
 
+Dnn = tuple[np.ndarray, int, np.ndarray]      # (its output slots, its DnnKind, its scores (outputs, rows))
+
+
 def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray,
-                      prio: np.ndarray | None, ds: np.ndarray, dkind: int, Sc: np.ndarray, u: np.ndarray
+                      prio: np.ndarray | None, dnns: list[Dnn], u: np.ndarray, stalled: np.ndarray
                       ) -> list[tuple[str, int, int, int]]:
-    """The selection rules of bpc.runtime.selection, row by row in plain Python."""
+    """The selection rules of bpc.runtime.sync's docstring, row by row in plain Python."""
     out = []
     for i in range(req.shape[1]):
         if not part[i]:
@@ -154,7 +157,7 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
             continue
         E = [bool(req[j, i] and not blocked[j, i]) for j in range(req.shape[0])]
         if not req[:, i].any():
-            out.append(("terminal", 0, -1, -1))
+            out.append(("stall" if stalled[i] else "terminal", 0, -1, -1))
             continue
         if not any(E):
             out.append(("deadlock", 0, -1, -1))
@@ -165,8 +168,10 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
         if prio is not None:
             top = max(prio[j, i] for j in cand)
             cand = [j for j in cand if prio[j, i] == top]
-        mine = [k for k, j in enumerate(ds) if j in cand]
-        if dkind and mine:
+        for d, (ds, dkind, Sc) in enumerate(dnns):               # the first DNN with a candidate decides
+            mine = [k for k, j in enumerate(ds) if j in cand]
+            if not mine:
+                continue
             if dkind == 1:
                 kr = sample_index(u[i], Sc[:, i].tolist(), False)
                 k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), True)]
@@ -176,45 +181,54 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
             else:
                 k = mine[uniform_index(u[i], len(mine))] if len(mine) > 1 else mine[0]
                 kr = k if len(ds) > 1 else 0
-            out.append(("live", int(ds[k]), int(ds[kr]), 0))
-            continue
-        out.append(("live", cand[uniform_index(u[i], len(cand))] if len(cand) > 1 else cand[0], -1, -1))
+            out.append(("live", int(ds[k]), int(ds[kr]), d))
+            break
+        else:
+            out.append(("live", cand[uniform_index(u[i], len(cand))] if len(cand) > 1 else cand[0], -1, -1))
     return out
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.data())
 def test_select_is_the_documented_selection(data: st.DataObject) -> None:
+    """Several DNNs (disjoint output slots, each of any kind), priorities, inputs, and a stall when
+    the environment automaton (automaton 0 here) is away from its sense state."""
     S, n = data.draw(st.integers(1, 6)), data.draw(st.integers(1, 7))
     rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
     req, blocked = rng.random((S, n)) < 0.6, rng.random((S, n)) < 0.3
     part, is_input = rng.random(n) < 0.8, rng.random(S) < 0.3
     use_prio = data.draw(st.booleans())
     prio = rng.integers(0, 3, size=(S, n)).astype(np.int64)
-    K = data.draw(st.integers(0, S))
-    ds = np.array(sorted(rng.choice(S, size=K, replace=False)), dtype=np.int64)
-    dkind = data.draw(st.sampled_from([0, 1, 2, 3])) if K else 0
-    Sc = rng.dirichlet(np.ones(max(K, 1)), size=n).T.copy() if K else np.zeros((1, n))
+    free = list(rng.permutation(S))
+    dnns: list[Dnn] = []
+    for _ in range(data.draw(st.integers(0, 3))):
+        K = data.draw(st.integers(0, len(free)))
+        ds = np.array(sorted(free[:K]), dtype=np.int64)
+        free = free[K:]
+        dnns.append((ds, data.draw(st.sampled_from([1, 2, 3])), rng.dirichlet(np.ones(max(K, 1)), size=n).T[:K].copy()))
+    env = data.draw(st.sampled_from([-1, 0]))
+    states = rng.integers(0, 2, size=(1, n)).astype(np.int64)
+    stalled = (states[0] != 1) if env >= 0 else np.zeros(n, dtype=bool)      # its sense state: 1
     u = rng.random(n)
     buf, pos = np.tile(u[:, None], (1, 2)), np.zeros(n, dtype=np.int64)
-    E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((K, n), dtype=bool)
+    total = sum(len(ds) for ds, _, _ in dnns)
+    E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((total, n), dtype=bool)
     live, outcome = np.empty(n, dtype=bool), np.empty(n, dtype=np.int64)
     chosen, raw, deciding = (np.empty(n, dtype=np.int64) for _ in range(3))
     counts = np.zeros(4, dtype=np.int64)
-    kinds = np.array([dkind] if dkind else [], dtype=np.int64)
-    prog = SyncProgram(is_input, use_prio, ds if dkind else ds[:0], np.array([0, K if dkind else 0])[:len(kinds) + 1],
-                       kinds, -1, 0)
-    rows = SyncRows(part, req, blocked, prio, Sc if dkind else Sc[:0], np.zeros((1, n), dtype=np.int64))
-    out = SyncOut(E, Cand, Dm if dkind else Dm[:0], live, outcome, chosen, raw, deciding, counts)
+    prog = SyncProgram(is_input, use_prio, np.concatenate([np.zeros(0, dtype=np.int64)] + [ds for ds, _, _ in dnns]),
+                       np.cumsum([0] + [len(ds) for ds, _, _ in dnns]).astype(np.int64),
+                       np.array([k for _, k, _ in dnns], dtype=np.int64), env, 1)
+    scores = np.concatenate([np.zeros((0, n))] + [sc for _, _, sc in dnns])
+    rows = SyncRows(part, req, blocked, prio, scores, states)
+    out = SyncOut(E, Cand, Dm, live, outcome, chosen, raw, deciding, counts)
     assert select(prog, rows, out, Draws(buf, pos))
-    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, ds, dkind, Sc, u)
-    label = {int(Outcome.TERMINAL): "terminal", int(Outcome.DEADLOCK): "deadlock"}
+    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled)
     got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
-           (label.get(int(outcome[i]), "-") if part[i] else "-", 0, -1, -1) for i in range(n)]
+           (Outcome(int(outcome[i])).label if part[i] else "-", 0, -1, -1) for i in range(n)]
     assert got == want
     assert (E == (req & ~blocked)).all()
-    assert counts.tolist() == [int(live.sum()), int((part & ~req.any(axis=0)).sum()),
-                               int((part & req.any(axis=0) & ~E.any(axis=0)).sum()), 0]
+    assert counts.tolist() == [sum(1 for w in want if w[0] == o.label) for o in Outcome]
     assert pos.max() <= 1                                      # at most one draw per row and sync
 
 
