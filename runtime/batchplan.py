@@ -152,6 +152,19 @@ class BatchProgram:
         where = unchecked_partial(plan)
         if where is not None:
             raise Unsupported(f"a partial operation {where} may fail where the program has no branch for it")
+        self._record_layout(plan)
+        self._slot_facts(plan)
+        self._compile_automata(plan)
+        self._dnn_facts(plan)
+        self._duplicate_slots()
+        self._tables(plan)
+        self._same_keys(plan)
+        self._mod_facts()
+        self._site_tables()
+
+    def _record_layout(self, plan: Plan) -> None:
+        """Event-type codes and the record's fields, unified over event types (a field name has one
+        type in every event, else :class:`Unsupported`); refuses a program whose tables are too big."""
         specs = plan.specs
         self.codes = Codes(specs)
         self.type_code = {n: s.code for n, s in specs.items()}
@@ -168,6 +181,11 @@ class BatchProgram:
         if cells > TABLE_CELLS:
             raise Unsupported(f"its transition tables would hold {cells:,} state x slot cells "
                               f"(more than {TABLE_CELLS:,}: a large enum carried in a state, say)")
+
+    def _slot_facts(self, plan: Plan) -> None:
+        """Per slot: its type, input or not, kind, known fields and view; the sources overrides and
+        violations are counted by; the output events the environment gets."""
+        specs, S = plan.specs, self.S
         self.slot_type = np.array([s.spec.code for s in plan.slots], dtype=np.int64)
         self.is_input = np.array([s.spec.direction == "input" for s in plan.slots], dtype=bool)
         self.slot_kind = [s.kind for s in plan.slots]
@@ -188,6 +206,9 @@ class BatchProgram:
         self.enum_members = {f.name: tuple(m.member for m in f.members)
                              for sp in specs.values() for f in sp.fields if f.kind == "enum"}
 
+    def _compile_automata(self, plan: Plan) -> None:
+        """Every automaton's sites, blocks, edges and `modify` clauses as vectorized records."""
+        specs = plan.specs
         self.mod_fields: list[str] = ["@type"]          # what any modifier may write
         self._group_views: dict[int, dict[str, Any]] = {}
         self.sites: list[VSite] = []
@@ -242,6 +263,10 @@ class BatchProgram:
         # automata whose moves have side effects (_after_moves): the environment, DNNs, error states
         self.special = np.array([ap.index == plan.env or self.choice[ap.index] is not None or bool(self.errors[ap.index])
                                  for ap in plan.autos], dtype=bool)
+
+    def _dnn_facts(self, plan: Plan) -> None:
+        """Every DNN's output slots (ascending) and the model column of each; which slots' events carry
+        the field that weights a `pick` (:data:`.plan.PICK_WEIGHT`)."""
         self.dnn_slots: list[np.ndarray] = []
         self.dnn_out: list[np.ndarray] = []
         for dp in plan.dnns:
@@ -249,7 +274,10 @@ class BatchProgram:
             self.dnn_slots.append(np.array(ids, dtype=np.int64))
             self.dnn_out.append(np.array([plan.slots[i].out_index for i in ids], dtype=np.int64))
         self.has_score = np.array([x.spec.field(PICK_WEIGHT) is not None for x in plan.slots], dtype=bool)
-        # slot pairs that may carry the same concrete event (then they are one candidate)
+
+    def _duplicate_slots(self) -> None:
+        """Slot pairs that may carry the same concrete event (then they are one candidate)."""
+        S = self.S
         self.dup_pairs: list[tuple[int, int]] = []
         same_type: dict[int, list[int]] = {}        # earlier slots by event type: all, and the non-static
         loose: dict[int, list[int]] = {}            # (two static slots never pair: linear in static slots)
@@ -263,10 +291,12 @@ class BatchProgram:
             same_type.setdefault(t, []).append(k)
             if not static:
                 loose.setdefault(t, []).append(k)
-        self._tables(plan)
-        # whether two DNN output slots are the same output but for the score (override counting): one key per
-        # slot, equal for such slots (-1: not a DNN's), so :meth:`same_id` needs no S x S table (a 100,000-member
-        # enum made it 9 GiB)
+
+    def _same_keys(self, plan: Plan) -> None:
+        """Whether two DNN output slots are the same output but for the score (override counting):
+        one key per slot, equal for such slots (-1: not a DNN's), so :meth:`same_id` needs no S x S
+        table (a 100,000-member enum made it 9 GiB)."""
+        S = self.S
         self.same_key = np.full(S + 1, -1, dtype=np.int64)
         groups: dict[Any, int] = {}
         for dp, arr in zip(plan.dnns, self.dnn_slots, strict=True):
@@ -276,8 +306,6 @@ class BatchProgram:
                 whole = score is not None and len(ka) == len(plan.slots[ia].spec.fields) - 1
                 key = (dp.index, tuple(sorted(ka.items(), key=lambda kv: kv[0]))) if whole else ("slot", ia)
                 self.same_key[ia] = groups.setdefault(key, len(groups))
-        self._mod_facts()
-        self._site_tables()
 
     def same_id(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Per row: whether DNN output slots ``a`` and ``b`` are the same output but for the score."""
