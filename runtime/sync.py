@@ -36,10 +36,11 @@ which the kernels here repeat operation for operation, ``tests/test_kernels.py``
 
 The kernel's arguments are three named records (:class:`SyncProgram`, :class:`SyncRows`,
 :class:`SyncOut`) and the stream (:class:`Draws`).  They cross into compiled code as their fields
-(:func:`select` spreads them): numba types a NamedTuple argument on every call, and counts a
-reference each time a compiled loop reads an array out of one (60 µs a sync at 64 rows, where the
-fields cost about 10 µs on the loaded machine, as the 21 arguments did; /tmp-free bench in the
-closing note of issue 14).
+(:func:`select` spreads them): passed whole, numba types a NamedTuple argument on every call and
+counts a reference each time a compiled loop reads an array out of one, 60-94 µs a sync at 64 rows
+and 8 slots, against 11 µs for the fields and 7-9 µs for the 21 arguments of the kernel this one
+replaced (same loaded machine, 2026-12-17); in ``bench.runtime_bench``'s Turtlebot steps the
+difference is within the noise (0.64 against 0.63 ms a step of 64 episodes).
 """
 
 from __future__ import annotations
