@@ -6,18 +6,19 @@ requests are (slot x episode) masks, blocks and guards are evaluated on whole co
 one forward pass over the whole batch, and the environment steps all waiting episodes at once.  Its
 per-event cost therefore shrinks with N, which is what keeps rules cheap next to a batched simulator
 and policy.  The row-by-row decisions (requests and blocks by table, the event selection, a group
-`pick`, override credits, transitions and their side effects) are compiled loops in :mod:`.kernels`,
-and guards of a few operations a compiled stack machine (:mod:`.vm`): at 64 rows a numpy call costs
-about a microsecond whatever it computes, so one call per decision instead of one per operation is
-what keeps a rule's cost near its guard's.  Programs the kernels do not cover (slots that may carry
-the same event, several DNNs) take the numpy path for the selection, with the same results.
+`pick`, override credits, transitions and their side effects) are compiled loops in :mod:`.kernels`
+and :mod:`.sync` (the selection, one kernel for every program), and guards of a few operations a
+compiled stack machine (:mod:`.vm`): at 64 rows a numpy call costs about a microsecond whatever it
+computes, so one call per decision instead of one per operation is what keeps a rule's cost near
+its guard's.  One sync over the rows that take part is :meth:`BatchExecutor.sync_rows`, in the
+steps of :mod:`.sync`; the tables it reads are compiled from the Plan in :mod:`.batchplan`.
 
 Representation: a triggered event is a column of a *record*: ``rec["@type"]`` (event-type code) and
 one array per field name (unified over event types; enums as member indices).  Slot payloads are
 *views* of the same shape (scalars where a value is the same in every episode).  What a match can
 decide from a slot's known fields (name, enum values, static events) is decided once, when the
-program is compiled.  Programs that use something this engine does not vectorize raise
-:class:`~.exprs.Unsupported` at construction; the runner then uses the scalar engine.
+program is compiled (:mod:`.batchplan`).  Programs that use something this engine does not vectorize
+raise :class:`~.exprs.Unsupported` there; the runner then uses the scalar engine.
 
 The model always sees the whole batch, padded to the batch size (every row, in a fixed order), so a
 row's scores do not depend on which other episodes happen to need the DNN, nor on how many episodes
@@ -27,18 +28,13 @@ the last batch of a run holds (BLAS kernels round differently for other shapes).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from bpc.compiler.gcpause import without_gc
-from bpc.compiler.ir import Match, Replacement
-from bpc.compiler.machine import may_fail
-
 from . import kernels
+from .batchplan import BatchProgram, VEdge, VRepl, VSite, batch_program
 from .executor import (
-    ENDING_KINDS,
     LIVELOCK_WINDOW,
     EpisodeResult,
     bad_outputs,
@@ -50,20 +46,12 @@ from .executor import (
     output_bounds,
     trace_line,
 )
-from .exprs import Codes, Scope, Unsupported, VFn, compile_vec, compile_vguard, compile_vmatch, event_only
-from .plan import (
-    BlockPlan,
-    ComputedSite,
-    DnnSite,
-    EnvSite,
-    Plan,
-    ReplacementPlan,
-    ReplaySite,
-    SlotPlan,
-    StaticSite,
-)
+from .exprs import Scope, Unsupported, compile_vec
+from .outcome import STALL_MESSAGE, Outcome
+from .plan import PICK_WEIGHT, ComputedSite, DnnSite, Plan, Restart
 from .selection import UniformBuffers
-from .values import INPUT_DOMAIN, Event, EventSpec, FieldSpec, lit, make_event, show_event
+from .sync import Draws, SyncOut, SyncRows, select
+from .values import INPUT_DOMAIN, Event, EventSpec, make_event, show_event
 
 
 class Rec(dict[str, Any]):
@@ -72,595 +60,10 @@ class Rec(dict[str, Any]):
     masks: dict[int, np.ndarray] | None = None
 
 
-# ---------------------------------------------------------------- the compiled, vectorized program
-
-
-@dataclass
-class _VSite:
-    auto: int
-    state: int
-    kind: str
-    slots: np.ndarray
-    prio: int
-    site: Any
-    computed: list[tuple[str, VFn, FieldSpec]]
-
-
-@dataclass
-class _VBlock:
-    auto: int
-    state: int
-    always: np.ndarray                 # slot ids this block matches whatever the payload
-    always_mask: np.ndarray            # the same as a mask over slots
-    guarded: list[tuple[int, VFn]]     # slots matched through an expression on the slot's view
-    vmatch: VFn                        # the same match on a record (a modifier's result)
-    plan: BlockPlan
-
-
-@dataclass
-class _VStep:
-    kind: str
-    name: str
-    fn: VFn
-    expect: bool
-
-
-@dataclass
-class _VEdge:
-    type_code: int | None
-    vmatch: VFn
-    branches: list[tuple[int, list[_VStep]]]
-    bind: str | None
-    bind_fields: list[str]
-    guard: VFn | None = None           # the match's guard alone, when the match is `E [as x] if guard`
-
-
-@dataclass(frozen=True)
-class _Simple:
-    """An automaton whose every payload-dependent move is one guarded edge to a plain target."""
-
-    guard: VFn
-    target: int
-
-
-@dataclass
-class _VRepl:
-    kind: str
-    spec: EventSpec | None
-    values: list[tuple[str, Any, bool]]          # (field, value or fn, is_fn)
-    picks: list[VFn]
-    orelse: _VRepl | None
-    fields: list[str]                             # what the replacement may write (besides @type)
-    group: tuple[int, np.ndarray] | None = None   # pick among one classifier DNN's outputs only
-    types: frozenset[int] = frozenset()           # the event types it can make (with its `else`)
-    fast: tuple[str, str | None, np.ndarray] | None = None   # group pick by one kernel: score, enum, values
-    bare: tuple[str, list[VFn | None]] | None = None        # a pick of one event type by its conditions alone
-
-
-def _known(slot: SlotPlan, plan: Plan) -> dict[str, Any]:
-    """Field values of a slot that are the same in every episode."""
-    if slot.event is not None:
-        return dict(slot.event.p)
-    for ap in plan.autos:
-        for sp in ap.states:
-            for site in sp.sites:
-                if isinstance(site, DnnSite):
-                    for sid, fixed, _ in site.entries:
-                        if sid == slot.id:
-                            return {k: v for k, v in fixed.items() if v is not None}
-                elif isinstance(site, ComputedSite):
-                    comp = {k for k, _, _ in site.computed}
-                    for sid, fixed in site.combos:
-                        if sid == slot.id:
-                            return {k: v for k, v in fixed.items() if k not in comp and v is not None}
-    return {}
-
-
-def static_match(m: Match, slot: SlotPlan, known: dict[str, Any]) -> bool | None:
-    """Whether a match holds for every event of a slot (True), none (False), or it depends (None)."""
-    if m.event is None:
-        if m.guard is not None:
-            return None
-        for x in m.excepts:
-            r = static_match(x, slot, known)
-            if r is True:
-                return False
-            if r is None:
-                return None
-        return True
-    if m.event != slot.spec.name:
-        return False
-    for k, v in m.fixed:
-        if k not in known:
-            return None
-        if known[k] != lit(v):
-            return False
-    if m.guard is None:
-        return True
-    return None
-
-
-class BatchProgram:
-    """Everything the batched engine needs, compiled once per plan."""
-
-    def __init__(self, plan: Plan) -> None:
-        self.plan = plan
-        where = unchecked_partial(plan)
-        if where is not None:
-            raise Unsupported(f"a partial operation {where} may fail where the program has no branch for it")
-        specs = plan.specs
-        self.codes = Codes(specs)
-        self.type_code = {n: s.code for n, s in specs.items()}
-        self.spec_by_code = {s.code: s for s in specs.values()}
-        fields: dict[str, tuple[str, int]] = {}
-        for es_ in specs.values():
-            for f in es_.fields:
-                fk = ("num" if f.kind in ("real", "int") else f.kind, f.size if f.kind == "vec" else 1)
-                if fields.setdefault(f.name, fk) != fk:
-                    raise Unsupported(f"field `{f.name}` has different types in different events")
-        self.fields = fields
-        self.S = S = len(plan.slots)
-        cells = sum(sum(1 for sp in ap.states if sp.edges) for ap in plan.autos) * (S + 1)
-        if cells > TABLE_CELLS:
-            raise Unsupported(f"its transition tables would hold {cells:,} state x slot cells "
-                              f"(more than {TABLE_CELLS:,}: a large enum carried in a state, say)")
-        self.slot_type = np.array([s.spec.code for s in plan.slots], dtype=np.int64)
-        self.is_input = np.array([s.spec.direction == "input" for s in plan.slots], dtype=bool)
-        self.slot_kind = [s.kind for s in plan.slots]
-        self.known = [_known(s, plan) for s in plan.slots]
-        self.static_views: list[dict[str, Any] | None] = [None] * S
-        for sl in plan.slots:
-            if sl.event is not None:
-                self.static_views[sl.id] = self.view_of_payload(sl.spec, sl.event.p)
-        sources: list[str] = []
-        for ap in plan.autos:
-            if ap.source not in sources:
-                sources.append(ap.source)
-        self.sources = sources
-        self.src_index = {src: i for i, src in enumerate(sources)}
-        self.auto_src = [self.src_index[ap.source] for ap in plan.autos]
-        self.output_names = [n for n, sp in specs.items() if sp.direction == "output"]
-        self.output_fields = list(dict.fromkeys(f.name for n in self.output_names for f in specs[n].fields))
-        self.enum_members = {f.name: tuple(m.member for m in f.members)
-                             for sp in specs.values() for f in sp.fields if f.kind == "enum"}
-
-        self.mod_fields: list[str] = ["@type"]          # what any modifier may write
-        self._group_views: dict[int, dict[str, Any]] = {}
-        self.sites: list[_VSite] = []
-        self.blocks: list[_VBlock] = []
-        self.edges: list[list[list[_VEdge]]] = []
-        self.mods: list[list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]]] = []
-        self.choice: list[np.ndarray | None] = []
-        self.errors: list[list[int]] = []
-        self.range_states: list[dict[int, str]] = []     # error states that end the episode -> outcome
-        for ap in plan.autos:
-            scope = Scope(ap.captures, frozenset(ap.locals))
-            mscope = Scope(ap.captures, frozenset(ap.locals), modify=True)
-            a_edges: list[list[_VEdge]] = []
-            a_mods: list[list[tuple[list[VFn], _VRepl, frozenset[int] | None]]] = []
-            for si, sp in enumerate(ap.states):
-                for site in sp.sites:
-                    self.sites.append(self._site(ap.index, si, site, scope))
-                for b in sp.blocks:
-                    self.blocks.append(self._block(ap.index, si, b, scope))
-                es: list[_VEdge] = []
-                for e in sp.edges:
-                    tc = self.type_code[e.match.event] if e.match.event is not None else None
-                    vm = compile_vmatch(e.match, scope, self.codes, self.type_code)
-                    brs = [(br.target, [_VStep(st.kind, st.name, compile_vec(st.expr, scope, self.codes), st.expect)
-                                        for st in br.steps]) for br in e.branches]
-                    bf = [f.name for f in specs[e.match.event].fields] if e.match.event is not None \
-                        else list(self.fields)
-                    bare = e.match.event is not None and not e.match.fixed and not e.match.excepts and \
-                        e.match.guard is not None
-                    es.append(_VEdge(tc, vm, brs, e.bind, bf,
-                                     compile_vguard(e.match.guard, scope, self.codes) if bare else None))
-                a_edges.append(es)
-                a_mods.append([([compile_vmatch(m, mscope, self.codes, self.type_code) for m, _ in mp.matches],
-                                self._repl(mp.replacement, mscope), _match_types(mp.matches, self.type_code))
-                               for mp in sp.modifies])
-            self.edges.append(a_edges)
-            self.mods.append(a_mods)
-            for rules in a_mods:
-                for _, repl, _ in rules:
-                    r: _VRepl | None = repl
-                    while r is not None:
-                        self.mod_fields.extend(f for f in r.fields if f not in self.mod_fields)
-                        r = r.orelse
-            self.choice.append(np.array([x.dnn_choice for x in ap.states]) if ap.index in plan.dnn_by_auto else None)
-            self.errors.append([i for i, x in enumerate(ap.states) if x.error])
-            # error states that end the episode (range, expression-error), with their outcome
-            self.range_states.append({i: ENDING_KINDS[x.ir.error_kind] for i, x in enumerate(ap.states)
-                                      if x.error and x.ir.error_kind in ENDING_KINDS})
-        # per modifier, only the states that modify something
-        self.mod_states = [(mi, [(si, rules) for si, rules in enumerate(self.mods[mi]) if rules])
-                           for mi in plan.modifiers]
-        # automata whose moves have side effects (_after_moves): the environment, DNNs, error states
-        self.special = np.array([ap.index == plan.env or self.choice[ap.index] is not None or bool(self.errors[ap.index])
-                                 for ap in plan.autos], dtype=bool)
-        self.dnn_slots: list[np.ndarray] = []
-        self.dnn_out: list[np.ndarray] = []
-        for dp in plan.dnns:
-            ids = sorted(x.id for x in plan.slots if x.dnn == dp.index)
-            self.dnn_slots.append(np.array(ids, dtype=np.int64))
-            self.dnn_out.append(np.array([plan.slots[i].out_index for i in ids], dtype=np.int64))
-        self.has_score = np.array([x.spec.field("score") is not None for x in plan.slots], dtype=bool)
-        # slot pairs that may carry the same concrete event (then they are one candidate)
-        self.dup_pairs: list[tuple[int, int]] = []
-        same_type: dict[int, list[int]] = {}        # earlier slots by event type: all, and the non-static
-        loose: dict[int, list[int]] = {}            # (two static slots never pair: linear in static slots)
-        for k in range(S):
-            t, static = int(self.slot_type[k]), self.slot_kind[k] == "static"
-            for j in (loose if static else same_type).get(t, ()):
-                kj, kk = self.known[j], self.known[k]
-                if any(f in kk and kj[f] != kk[f] for f in kj):
-                    continue
-                self.dup_pairs.append((j, k))
-            same_type.setdefault(t, []).append(k)
-            if not static:
-                loose.setdefault(t, []).append(k)
-        self._tables(plan)
-        # whether two DNN output slots are the same output but for the score (override counting): one key per
-        # slot, equal for such slots (-1: not a DNN's), so :meth:`same_id` needs no S x S table (a 100,000-member
-        # enum made it 9 GiB)
-        self.same_key = np.full(S + 1, -1, dtype=np.int64)
-        groups: dict[Any, int] = {}
-        for dp, arr in zip(plan.dnns, self.dnn_slots, strict=True):
-            score = dp.classifier[1] if dp.classifier is not None else None
-            for ia in arr.tolist():
-                ka = {k: v for k, v in self.known[ia].items() if k != score}
-                whole = score is not None and len(ka) == len(plan.slots[ia].spec.fields) - 1
-                key = (dp.index, tuple(sorted(ka.items(), key=lambda kv: kv[0]))) if whole else ("slot", ia)
-                self.same_key[ia] = groups.setdefault(key, len(groups))
-        self._mod_facts()
-        self._site_tables()
-
-    def same_id(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Per row: whether DNN output slots ``a`` and ``b`` are the same output but for the score."""
-        ka = self.same_key[a]
-        return (ka >= 0) & (ka == self.same_key[b])
-
-    def _site_tables(self) -> None:
-        """The request sites as flat arrays for :func:`.kernels.requests`, and whether a sync's selection
-        can run as the one kernel :func:`.kernels.select` (no duplicate-event slots, at most one DNN).
-
-        Flag rows (the executor's ``flags``): one per input for "an observation is here", one per input
-        for "a value to replay", one per DNN for "its outputs are ready"."""
-        plan = self.plan
-        inputs = list(plan.inputs)
-        flag: list[int] = []
-        for vs in self.sites:
-            if vs.kind == "env":
-                flag.append(inputs.index(vs.site.spec.name))
-            elif vs.kind == "replay":
-                flag.append(len(inputs) + inputs.index(vs.site.spec.name))
-            elif vs.kind == "dnn":
-                flag.append(2 * len(inputs) + vs.site.dnn)
-            else:
-                flag.append(-1)
-        self.n_flags = 2 * len(inputs) + len(plan.dnns)
-        self.replayed = [name for name in inputs if any(vs.kind == "replay" and vs.site.spec.name == name
-                                                        for vs in self.sites)]
-        self.site_auto = np.array([vs.auto for vs in self.sites], dtype=np.int64)
-        self.site_state = np.array([vs.state for vs in self.sites], dtype=np.int64)
-        self.site_flag = np.array(flag, dtype=np.int64)
-        self.site_prio = np.array([vs.prio for vs in self.sites], dtype=np.int64)
-        self.site_ptr = np.cumsum([0] + [len(vs.slots) for vs in self.sites]).astype(np.int64)
-        self.site_slots = (np.concatenate([vs.slots for vs in self.sites]) if self.sites
-                           else np.zeros(0)).astype(np.int64)
-        self.fast_select = not self.dup_pairs and len(plan.dnns) <= 1
-        self.dkind = 0
-        if plan.dnns and self.dnn_slots[0].size:
-            dp = plan.dnns[0]
-            self.dkind = 3 if dp.classifier is None else (1 if dp.select == "sample" else 2)
-
-    def _mod_facts(self) -> None:
-        """What the modifiers can make, known before any episode: which syncs need the general path."""
-        chains: list[_VRepl] = []
-        for _, states in self.mod_states:
-            for _, rules in states:
-                for _, repl, _ in rules:
-                    r: _VRepl | None = repl
-                    while r is not None:
-                        chains.append(r)
-                        r = r.orelse
-        self.n_clauses = sum(len(rules) for _, states in self.mod_states for _, rules in states)
-        self.mod_eventless = any(r.kind == "event" for r in chains)      # an event no slot has
-        only_groups = all(r.kind == "self" or (r.kind == "pick" and r.group is not None) for r in chains)
-        # overrides by slot identity alone: every modified event is one of the single DNN's slots
-        self.fast_override = len(self.plan.dnns) == 1 and self.id_fields is not None and only_groups
-        for r in chains:
-            if r.group is None or (r.orelse is not None and r.orelse.kind != "self"):
-                continue
-            d, ds = r.group
-            dp = self.plan.dnns[d]
-            assert dp.classifier is not None
-            spec = self.plan.slots[int(ds[0])].spec
-            rest = [f for f in spec.fields if f.name != dp.classifier[1]]
-            if len(rest) <= 1 and all(f.kind == "enum" and self.static_has[f.name][ds].all() for f in rest):
-                enum = rest[0].name if rest else None
-                vals = self.static_val[enum][ds].astype(np.int64) if enum else np.zeros(0, dtype=np.int64)
-                r.fast = (dp.classifier[1], enum, vals)
-
-    def group_view(self, spec: EventSpec, d: int, ds: np.ndarray, score: str) -> dict[str, Any]:
-        """The static part of a classifier DNN's K candidates as one (K, 1) view (cached per DNN)."""
-        got = self._group_views.get(d)
-        if got is None:
-            got = {"@type": spec.code}
-            for f in spec.fields:
-                if f.name != score:
-                    got[f.name] = self.static_val[f.name][ds][:, None]
-            self._group_views[d] = got
-        return got
-
-    def _tables(self, plan: Plan) -> None:
-        """Per-slot constants: static transitions, static field values, where a DNN score comes from.
-
-        ``trans[a][state, slot]`` is the target when the slot's event decides the edge (the state itself
-        when no edge fires, -2 when it depends on the payload or the edge keeps the event, so the edges
-        are evaluated); column ``S`` stands for an event a modifier made.
-        """
-        S = self.S
-        self.trans: list[np.ndarray | None] = []
-        for ap in plan.autos:
-            if not any(sp.edges for sp in ap.states):
-                self.trans.append(None)
-                continue
-            T = np.full((len(ap.states), S + 1), -1, dtype=np.int64)
-            for si, sp in enumerate(ap.states):
-                if not sp.edges:
-                    continue
-                T[si, S] = -2
-                for slot in plan.slots:
-                    for e in sp.edges:
-                        r = static_match(e.match, slot, self.known[slot.id])
-                        if r is None and slot.event is not None and event_only(e.match):
-                            r = bool(e.smatch(slot.event, {}, {}, None))
-                        if r is False:
-                            continue
-                        simple = r is True and e.bind is None and len(e.branches) == 1 and not e.branches[0].steps
-                        T[si, slot.id] = e.branches[0].target if simple else -2
-                        break
-            stay = T == -1
-            T[stay] = np.broadcast_to(np.arange(len(ap.states))[:, None], T.shape)[stay]   # no edge: stays
-            self.trans.append(T)
-        # all automata in one table, (automaton, state, slot) -> target, so one gather moves them all
-        A = len(plan.autos)
-        width = max((len(ap.states) for ap in plan.autos), default=1)
-        self.any_edges = any(T is not None for T in self.trans)
-        self.TT: np.ndarray | None = None
-        padded = A * width * (S + 1)
-        if self.any_edges and (padded <= 1 << 20 or padded <= 4 * sum(T.size for T in self.trans if T is not None)):
-            TT = np.broadcast_to(np.arange(width)[None, :, None], (A, width, S + 1)).copy()
-            for a, Ta in enumerate(self.trans):
-                if Ta is not None:
-                    TT[a, : Ta.shape[0]] = Ta
-            self.TT = TT        # else (one huge automaton among many small ones) one gather per automaton
-        self.auto_col = np.arange(A)[:, None]
-        self.HOT = np.zeros((A, width), dtype=bool)                      # (automaton, state) -> hot
-        for ap in plan.autos:
-            self.HOT[ap.index, : len(ap.states)] = [st.ir.hot for st in ap.states]
-        self.dyn_states = [[] if Ta is None else np.flatnonzero((Ta == -2).any(axis=1)).tolist() for Ta in self.trans]
-        # ... and without the column of events a modifier made (the usual sync has none)
-        self.dyn_states_slots = [[] if Ta is None else np.flatnonzero((Ta[:, :S] == -2).any(axis=1)).tolist()
-                                 for Ta in self.trans]
-        # automata whose payload-dependent moves (on slots' events) are all one `on E if guard -> s`
-        self.simple: list[_Simple | None] = []
-        for a, states in enumerate(self.dyn_states_slots):
-            edges = [self.edges[a][si] for si in states]
-            one = len(edges) == 1 and len(edges[0]) == 1 and edges[0][0]
-            if one and one.guard is not None and one.bind is None and len(one.branches) == 1 \
-                    and not one.branches[0][1]:
-                self.simple.append(_Simple(one.guard, one.branches[0][0]))
-            else:
-                self.simple.append(None)
-        # blocks that hold whatever the payload, by table: (automaton with such blocks, state, slot) -> blocked,
-        # so one gather finds every rule's blocks (the rules' cost then does not grow with their number)
-        self.guarded_blocks = [b for b in self.blocks if b.guarded]
-        # blocks that can block a slot's event (the others only ever block what a modifier makes)
-        self.live_blocks = [b for b in self.blocks if b.always.size or b.guarded]
-        autos = sorted({b.auto for b in self.blocks if b.always.size})
-        self.block_autos = np.array(autos, dtype=np.int64)
-        self.block_src = np.array([self.auto_src[a] for a in autos], dtype=np.int64)
-        bw = max((len(plan.autos[a].states) for a in autos), default=1)
-        self.BT: np.ndarray | None = None
-        if autos and len(autos) * bw * S <= 1 << 20:
-            BT = np.zeros((len(autos), bw, S), dtype=bool)
-            for b in self.blocks:
-                if b.always.size:
-                    BT[autos.index(b.auto), b.state, b.always] = True
-            self.BT = BT
-        self.static_val: dict[str, np.ndarray] = {}
-        self.static_has: dict[str, np.ndarray] = {}
-        for name, (kind, size) in self.fields.items():
-            dt = np.int64 if kind == "enum" else (bool if kind == "bool" else np.float64)
-            vals = np.zeros((S, size) if kind == "vec" else S, dtype=dt)
-            has = np.zeros(S, dtype=bool)
-            for slot in plan.slots:
-                f = slot.spec.field(name)
-                if f is None or name not in self.known[slot.id]:
-                    continue
-                x = self.known[slot.id][name]
-                vals[slot.id] = f.member_index(x) if f.kind == "enum" else x
-                has[slot.id] = True
-            self.static_val[name], self.static_has[name] = vals, has
-        self.score_of = np.full(S, -1, dtype=np.int64)       # classifier DNN slot -> its output index
-        self.score_field: dict[int, str] = {}
-        for dp in plan.dnns:
-            if dp.classifier is not None:
-                for sl in plan.slots:
-                    if sl.dnn == dp.index and sl.out_index >= 0:
-                        self.score_of[sl.id] = sl.out_index
-                        self.score_field[sl.id] = dp.classifier[1]
-        self.type_fields = {s.code: [f.name for f in s.fields] for s in plan.specs.values()}
-        # the identity of a DNN's choice by table, when every DNN is a classifier of non-vector outputs
-        id_fields: list[str] | None = []
-        for dp in plan.dnns:
-            for sl in plan.slots:
-                if sl.dnn != dp.index:
-                    continue
-                for f in sl.spec.fields:
-                    if dp.classifier is not None and f.name == dp.classifier[1]:
-                        continue
-                    if dp.classifier is None or f.kind == "vec" or not self.static_has[f.name][sl.id]:
-                        id_fields = None
-                        break
-                    if id_fields is not None and f.name not in id_fields:
-                        id_fields.append(f.name)
-                if id_fields is None:
-                    break
-            if id_fields is None:
-                break
-        self.id_fields = id_fields
-
-    def view_of_payload(self, spec: EventSpec, p: dict[str, Any]) -> dict[str, Any]:
-        v: dict[str, Any] = {"@type": spec.code}
-        for f in spec.fields:
-            x = p[f.name]
-            v[f.name] = f.member_index(x) if f.kind == "enum" else (np.array(x)[None, :] if f.kind == "vec" else x)
-        return v
-
-    def _site(self, a: int, s: int, site: Any, scope: Scope) -> _VSite:
-        def ids(xs: Sequence[int]) -> np.ndarray:
-            return np.array(list(xs), dtype=np.int64)
-
-        if isinstance(site, StaticSite):
-            return _VSite(a, s, "static", ids([e.slot for e in site.entries]), site.prio, site, [])
-        if isinstance(site, ComputedSite):
-            comp = [(k, compile_vec(x, scope, self.codes), f)
-                    for (k, _, f), (_, x) in zip(site.computed, site.request.computed, strict=True)]
-            return _VSite(a, s, "computed", ids([sid for sid, _ in site.combos]), site.prio, site, comp)
-        if isinstance(site, EnvSite):
-            return _VSite(a, s, "env", ids([site.slot]), site.prio, site, [])
-        if isinstance(site, DnnSite):
-            return _VSite(a, s, "dnn", ids([sid for sid, _, _ in site.entries]), site.prio, site, [])
-        assert isinstance(site, ReplaySite)
-        return _VSite(a, s, "replay", ids([site.slot]), site.prio, site, [])
-
-    def _block(self, a: int, s: int, b: BlockPlan, scope: Scope) -> _VBlock:
-        always: list[int] = []
-        guarded: list[tuple[int, VFn]] = []
-        vm = compile_vmatch(b.match, scope, self.codes, self.type_code)
-        for slot in self.plan.slots:
-            r = static_match(b.match, slot, self.known[slot.id])
-            if r is None and slot.event is not None and event_only(b.match):
-                r = bool(b.smatch(slot.event, {}, {}, None))
-            if r is True:
-                always.append(slot.id)
-            elif r is None:
-                guarded.append((slot.id, vm))
-        mask = np.zeros(self.S, dtype=bool)
-        mask[always] = True
-        return _VBlock(a, s, np.array(always, dtype=np.int64), mask, guarded, vm, b)
-
-    def _repl(self, rp: ReplacementPlan, scope: Scope) -> _VRepl:
-        if rp.kind == "self":
-            return _VRepl("self", None, [], [], None, [])      # makes nothing new: no types
-        if rp.kind == "event":
-            spec = rp.spec
-            assert spec is not None and rp.ir is not None and rp.ir.request is not None
-            exprs = dict(rp.ir.request.computed)
-            vals: list[tuple[str, Any, bool]] = []
-            for f in spec.fields:
-                if f.name in exprs:
-                    vals.append((f.name, compile_vec(exprs[f.name], scope, self.codes), True))
-                elif f.name in rp.fixed:
-                    x = f.convert(rp.fixed[f.name])
-                    vals.append((f.name, f.member_index(x) if f.kind == "enum" else x, False))
-                else:
-                    vals.append((f.name, f.default(), False))
-            return _VRepl("event", spec, vals, [], None, [f.name for f in spec.fields], types=frozenset({spec.code}))
-        picks = [compile_vmatch(m, scope, self.codes, self.type_code) for m, _ in rp.picks]
-        orelse = self._repl(rp.orelse, scope) if rp.orelse is not None else None
-        cands = [sl for sl in self.plan.slots if any(static_match(m, sl, self.known[sl.id]) is not False
-                                                      for m, _ in rp.picks)]
-        fields = list(dict.fromkeys([f.name for sl in cands for f in sl.spec.fields] + (orelse.fields if orelse else [])))
-        group = None
-        dnn_ids = {sl.dnn for sl in cands}
-        if len(dnn_ids) == 1 and -1 not in dnn_ids and cands:
-            d = cands[0].dnn
-            dp = self.plan.dnns[d]
-            ds = self.dnn_slots_of(d)
-            one_type = len({sl.spec.code for sl in cands}) == 1
-            if dp.classifier is not None and one_type and all(f.kind != "vec" for f in cands[0].spec.fields):
-                group = (d, ds)
-        types = frozenset(sl.spec.code for sl in cands) | (orelse.types if orelse else frozenset())
-        bare = None                 # `pick E as b if cond`, no fixed fields: the conditions alone, by type
-        if all(m.event is not None and not m.fixed and not m.excepts for m, _ in rp.picks) and \
-                len({m.event for m, _ in rp.picks}) == 1:
-            bare = (rp.picks[0][0].event, [compile_vec(m.guard, scope, self.codes) if m.guard is not None else None
-                                           for m, _ in rp.picks])
-        return _VRepl("pick", None, [], picks, orelse, fields, group, types, bare=bare)
-
-    def dnn_slots_of(self, d: int) -> np.ndarray:
-        return np.array(sorted(x.id for x in self.plan.slots if x.dnn == d), dtype=np.int64)
-
-
-_PROGRAMS: dict[int, BatchProgram] = {}
-
-
-@without_gc
-def unchecked_partial(plan: Plan) -> str | None:
-    """Where a partial operation (``/``, ``%``, ``**``, ``exp``, ``log``) may fail with no branch of the
-    lowering before it (:func:`bpc.compiler.machine.failures`): a block's guard on the candidate
-    events, a `modify`, a real local's initial value, a request of the initial state.  (A request's
-    own guard is decided when the plan is built, the same for both engines.)  The scalar engine stops there with
-    ``expression-error`` (:class:`~.exprs.ExprError`); these vectors would compute NaN and go on, so
-    such a program runs on the scalar engine (same rows).  None when there is no such place."""
-    def matches(ms: Sequence[Match]) -> bool:
-        return any(may_fail(m.guard) or matches(m.excepts) for m in ms)
-
-    def replacement(r: Replacement | None) -> bool:
-        if r is None:
-            return False
-        if r.request is not None and (may_fail(r.request.guard) or any(may_fail(x) for _, x in r.request.computed)):
-            return True
-        return matches(r.pick) or replacement(r.orelse)
-
-    for ap in plan.autos:
-        if any(may_fail(x) for _, x in ap.ir.initial_locals):
-            return f"in an initial value of `{ap.name}`"
-        if ap.ir.states and any(may_fail(x) for r in ap.ir.states[0].requests for _, x in r.computed):
-            return f"in a request of `{ap.name}` before its first event"
-        for st in ap.ir.states:
-            if matches(st.blocks):
-                return f"in a block guard of `{ap.name}`"
-            if any(matches(m.matches) or replacement(m.replacement) for m in st.modifies):
-                return f"in a `modify` of `{ap.name}`"
-    return None
-
-
-TABLE_CELLS = 4_000_000
-"""The batched engine precomputes, per automaton, the target of every (state, slot) pair: quadratic in
-a program whose states and slots both grow with one large enum (a 10,000-member enum carried from an
-input to an output: 10^4 states x 10^4 slots took minutes).  Past this many cells the run goes to the
-scalar engine, which gives the same rows and needs no such table."""
-
-
-def batch_program(plan: Plan) -> BatchProgram:
-    bp = _PROGRAMS.get(id(plan))
-    if bp is None or bp.plan is not plan:
-        bp = BatchProgram(plan)
-        _PROGRAMS[id(plan)] = bp
-    return bp
-
-
-# ---------------------------------------------------------------- the engine
-
 def _kth_true(m: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Per column of a (slots, rows) mask: the index of its k-th True entry."""
     cs = np.cumsum(m, axis=0)
     return np.argmax((cs > k[None, :]) & m, axis=0)
-
-
-_LOW = int(np.iinfo(np.int64).min)
-
-
-def _match_types(matches: Sequence[tuple[Any, Any]], type_code: dict[str, int]) -> frozenset[int] | None:
-    """The event types a modify clause can match (``None``: `any`, every type)."""
-    if any(m.event is None for m, _ in matches):
-        return None
-    return frozenset(type_code[m.event] for m, _ in matches)
 
 
 def _member(x: np.ndarray, values: Sequence[int], size: int) -> np.ndarray:
@@ -679,6 +82,29 @@ def _as_bool(x: Any, n: int) -> np.ndarray:
     return np.broadcast_to(a, (n,))
 
 
+class _Rows:
+    """The rows of one sync and their ``state == s`` masks, each computed once per (automaton, state)."""
+
+    __slots__ = ("part", "cur", "cache")
+
+    def __init__(self, part: np.ndarray, cur: list[np.ndarray]) -> None:
+        self.part = part
+        self.cur = cur
+        self.cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def at(self, a: int, s: int) -> np.ndarray:
+        """The rows of the sync where automaton ``a`` is in state ``s``."""
+        m = self.cache.get((a, s))
+        if m is None:
+            m = self.cache[(a, s)] = (self.cur[a] == s) & self.part
+        return m
+
+    def restrict(self, part: np.ndarray) -> None:
+        """Fewer rows take part (some ended before any event)."""
+        self.part = part
+        self.cache.clear()
+
+
 class BatchExecutor:
     """N episodes stepped together; drive with :meth:`run` (models and a VecEnvironment)."""
 
@@ -694,8 +120,8 @@ class BatchExecutor:
         self.max_per_step = max_events_per_step if plan.env is not None and max_events_per_step else None
         self.step_base = np.zeros(n, dtype=np.int64)     # a row's event count at its last environment step
         self._recent: dict[int, list[str]] = {}
-        self._micros = 0
-        self._ll_next = 0                                # the first micro step at which a row can be near
+        self._syncs = 0
+        self._ll_next = 0                                # the first sync at which a row can be near the bound
         self._range_rows = np.zeros(n, dtype=bool)       # rows that reached a range error this transition
         self._range_msg: dict[int, tuple[str, str]] = {}   # row -> (outcome, message) of its first one
         self._bounds = [output_bounds(dp) for dp in plan.dnns]
@@ -707,8 +133,8 @@ class BatchExecutor:
         self.row_index = np.arange(n)
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
         self._no_prio = np.zeros((1, 1), dtype=np.int64)  # ... and the others a program may not have
-        self._no_sc = np.zeros((1, n))
-        self._no_ds = np.zeros(0, dtype=np.int64)
+        self._no_sc = np.zeros((0, n))
+        self._zero_sc = [np.zeros((len(ds), n)) for ds in bp.dnn_slots]   # a regression DNN has no scores
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
         self._ones: dict[int, np.ndarray] = {}
         self._mod_slot_buf = np.zeros(n, dtype=np.int64)
@@ -904,7 +330,7 @@ class BatchExecutor:
                 # IEEE arithmetic on the rows: an overflow is an inf (caught where a payload is declared),
                 # never a warning; partial operations are decided by the program's own branches
                 with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-                    self._micro(part)
+                    self.sync_rows(part)
                 self._run_dnns()
                 continue
             if env is None:
@@ -958,45 +384,61 @@ class BatchExecutor:
             self.provide_inputs(rows[keep], sub)
 
     # ------------------------------------------------------------------ one sync for the rows `part`
-    def _micro(self, part: np.ndarray) -> None:
-        plan, bp = self.plan, self.bp
-        n, S = self.n, bp.S
-        cur = self.cur
-        eqc: dict[tuple[int, int], np.ndarray] = {}
-
-        def eq(a: int, s: int) -> np.ndarray:
-            m = eqc.get((a, s))
-            if m is None:
-                m = eqc[(a, s)] = (cur[a] == s) & part
-            return m
-
+    def sync_rows(self, part: np.ndarray) -> None:
+        """One synchronization of the rows of ``part`` (the others wait for the environment or have
+        ended), in the order of :mod:`.sync`: requests and blocks, the selection, the modifiers, the
+        override credits, then every automaton's move and the counts the event adds to."""
         self._sc: dict[int, np.ndarray] = {}
         self._mod_slot: np.ndarray | None = None
-        self._nonfinite = np.zeros(n, dtype=bool)     # rows a computed payload ended (expression-error)
-        views = list(bp.static_views)
-        if bp.fast_select:
-            req = np.empty((S, n), dtype=bool)
-            prio = np.empty((S, n), dtype=np.int64) if plan.strategy == "priority" else None
-            site_any = np.empty(len(bp.sites), dtype=bool)
-            kernels.requests(self.C, part, bp.site_auto, bp.site_state, bp.site_flag, bp.site_prio, bp.site_ptr,
-                             bp.site_slots, self.flags, prio is not None, req,
-                             self._no_prio if prio is None else prio, site_any)
-            for vs, hit in zip(bp.sites, site_any.tolist(), strict=True):
-                if vs.kind == "env":
-                    views[int(vs.slots[0])] = self.env_obs[vs.site.spec.name]
-                elif vs.kind == "replay":
-                    views[int(vs.slots[0])] = self.last_in[vs.site.spec.name]
-                elif vs.kind == "dnn":
-                    if hit:                    # no row requests these slots: their views are never read
-                        self._dnn_views(vs.site, views)
-                elif vs.kind == "computed":
-                    self._computed_views(vs, views, eq(vs.auto, vs.state))
-        else:
-            req, prio = self._requests_numpy(eq, views)
+        self._nonfinite = np.zeros(self.n, dtype=bool)     # rows a computed payload ended (expression-error)
+        rows = _Rows(part, self.cur)
+        views = list(self.bp.static_views)
+        req, prio = self._requests(rows, views)
         if self._nonfinite.any():           # those rows ended here, before any event (as in the scalar engine)
-            part = part & ~self._nonfinite
-            eqc.clear()
-        if bp.BT is not None:                # every always-block at once; only guarded ones one by one
+            rows.restrict(part & ~self._nonfinite)
+        blocked = self._blocks(rows, req, views)
+        picked = self._select(rows.part, req, blocked, prio, views)
+        if picked is None:
+            return
+        E, live, chosen, raw, deciding = picked
+        present_slots = self._write_selected(live, chosen, views)
+        order, diff = self._modify(rows, live, E, views, present_slots)
+        live = self._blocked_modifications(rows, live, diff, order)
+        if diff is None or self._mod_slot is None:
+            slot_of, eventless = chosen, False
+        else:
+            slot_of = np.where(diff, self._mod_slot, chosen)
+            eventless = self.bp.mod_eventless and bool((slot_of[live] == self.bp.S).any())
+        credit_order = self._credit_overrides(rows, live, chosen, raw, deciding, diff, slot_of, order,
+                                              present_slots, views)
+        self._trigger(live, chosen, raw, deciding, views, slot_of, eventless, credit_order)
+
+    def _requests(self, rows: _Rows, views: list[dict[str, Any] | None]) -> tuple[np.ndarray, np.ndarray | None]:
+        """Every request site's slots on the rows whose automaton is in its state (and the highest
+        priority of each), and the payload views of the slots they request."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        req = np.empty((S, n), dtype=bool)
+        prio = np.empty((S, n), dtype=np.int64) if self.plan.strategy == "priority" else None
+        site_any = np.empty(len(bp.sites), dtype=bool)
+        kernels.requests(self.C, rows.part, bp.site_auto, bp.site_state, bp.site_flag, bp.site_prio, bp.site_ptr,
+                         bp.site_slots, self.flags, prio is not None, req, self._no_prio if prio is None else prio,
+                         site_any)
+        for vs, hit in zip(bp.sites, site_any.tolist(), strict=True):
+            if vs.kind == "env":
+                views[int(vs.slots[0])] = self.env_obs[vs.site.spec.name]
+            elif vs.kind == "replay":
+                views[int(vs.slots[0])] = self.last_in[vs.site.spec.name]
+            elif vs.kind == "dnn":
+                if hit:                    # no row requests these slots: their views are never read
+                    self._dnn_views(vs.site, views)
+            elif vs.kind == "computed":
+                self._computed_views(vs, views, rows.at(vs.auto, vs.state))
+        return req, prio
+
+    def _blocks(self, rows: _Rows, req: np.ndarray, views: list[dict[str, Any] | None]) -> np.ndarray:
+        """``blocked[slot, row]``: every always-block by table at once, guarded ones one by one."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        if bp.BT is not None:
             blocked = np.empty((S, n), dtype=bool)
             kernels.table_blocks(bp.BT, self.C, bp.block_autos, blocked)
             loop_blocks = bp.guarded_blocks
@@ -1004,7 +446,7 @@ class BatchExecutor:
             blocked = np.zeros((S, n), dtype=bool)
             loop_blocks = bp.live_blocks
         for b in loop_blocks:
-            act = eq(b.auto, b.state)
+            act = rows.at(b.auto, b.state)
             if not act.any():
                 continue
             if bp.BT is None:
@@ -1016,22 +458,75 @@ class BatchExecutor:
                 v = views[j]
                 if v is not None and req[j].any():
                     blocked[j] |= act & _as_bool(vm(v, self.loc[b.auto], self.caps[b.auto], None), n)
-        picked = (self._select_kernel if bp.fast_select else self._select_numpy)(part, req, blocked, prio, views)
-        if picked is None:
-            return
-        E, live, chosen, raw, deciding = picked
-        # the triggered record, written on every row: a row that is not live now is never read from it
-        # (it is written again before it is), and whole-array writes cost a mask less than partial ones
+        return blocked
+
+    def _select(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
+                views: list[dict[str, Any] | None]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """The selection of :func:`.sync.select`, then the outcomes of the rows that cannot go on:
+        (enabled, live, chosen, raw, deciding), None if no row is live."""
+        bp, n, S = self.bp, self.n, self.bp.S
+        E = np.empty((S, n), dtype=bool)
+        if bp.dup_pairs:                     # slots that carry the same event are one candidate
+            np.logical_and(req, ~blocked, out=E)
+            self._dedup(E, req, views, prio)
+            blocked = ~E                     # what the selection then finds enabled: E (E <= req)
+        out = SyncOut(E, np.empty((S, n), dtype=bool), np.empty((len(bp.sync.dnn_slots), n), dtype=bool),
+                      np.empty(n, dtype=bool), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+                      np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.zeros(4, dtype=np.int64))
+        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C)
+        draws = Draws(self.unif.buf, self.unif.pos)
+        while not select(bp.sync, rows, out, draws):
+            self.unif.refill(part)
+        counts = out.counts
+        if counts[Outcome.STALL]:
+            self._finish(out.outcome == Outcome.STALL, Outcome.STALL.label, STALL_MESSAGE)
+        if counts[Outcome.TERMINAL]:
+            self._finish(out.outcome == Outcome.TERMINAL, Outcome.TERMINAL.label)
+        if counts[Outcome.DEADLOCK]:
+            dead = out.outcome == Outcome.DEADLOCK
+            self._finish(dead, Outcome.DEADLOCK.label,
+                         [self._deadlock_message(int(i), req, views) for i in np.flatnonzero(dead)])
+        if not counts[Outcome.LIVE]:
+            return None
+        return E, out.live, out.chosen, out.raw, out.deciding
+
+    def _sync_scores(self) -> np.ndarray:
+        """The classifier scores the selection reads, in :attr:`.sync.SyncProgram.dnn_slots` order
+        (each DNN's also kept in ``_sc`` for the modifiers of this sync)."""
+        bp = self.bp
+        blocks = []
+        for d, dp in enumerate(self.plan.dnns):
+            if dp.classifier is not None:
+                blocks.append(self._sc.setdefault(d, self.scores[d][:, bp.dnn_out[d]].T))
+            else:
+                blocks.append(self._zero_sc[d])
+        if len(blocks) == 1:
+            return blocks[0]
+        return np.concatenate(blocks) if blocks else self._no_sc
+
+    def _write_selected(self, live: np.ndarray, chosen: np.ndarray, views: list[dict[str, Any] | None]
+                        ) -> np.ndarray:
+        """The selected events into the triggered record; returns the slots some row selected.
+
+        Written on every row: a row that is not live now is never read from it (it is written again
+        before it is), and whole-array writes cost a mask less than partial ones."""
         rec = self.rec
-        present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=S))
+        present_slots = np.flatnonzero(np.bincount(chosen[live], minlength=self.bp.S))
         if present_slots.size == 1:
             j0 = int(present_slots[0])
-            self._write(rec, self.all_rows, views[j0], plan.slots[j0].spec)
+            self._write(rec, self.all_rows, views[j0], self.plan.slots[j0].spec)
         else:
             self._write_many(rec, self.all_rows, chosen, present_slots, views)
         rec.masks = None
-        proposed = chosen
-        # modifiers
+        return present_slots
+
+    def _modify(self, rows: _Rows, live: np.ndarray, E: np.ndarray, views: list[dict[str, Any] | None],
+                present_slots: np.ndarray) -> tuple[list[tuple[str, np.ndarray]], np.ndarray | None]:
+        """Every modifier in declaration order maps the triggered record: (who changed which rows, in
+        order; the rows whose event changed, None when no clause applied)."""
+        plan, bp, n = self.plan, self.bp, self.n
+        rec = self.rec
         order: list[tuple[str, np.ndarray]] = []
         present_types = set(bp.slot_type[present_slots].tolist())
         snap: dict[str, np.ndarray] | None = None
@@ -1043,7 +538,7 @@ class BatchExecutor:
         for mi, states in bp.mod_states:
             one_state = len(plan.autos[mi].states) == 1
             for si, rules in states:
-                rows_s = live if one_state else live & eq(mi, si)
+                rows_s = live if one_state else live & rows.at(mi, si)
                 if not one_state and not rows_s.any():
                     continue
                 done_r: np.ndarray | None = None
@@ -1083,41 +578,49 @@ class BatchExecutor:
                         present_types |= repl.types        # what later clauses may now see
         rec.masks = None
         if snap is None:
-            diff = None
-        elif applied == 1 and last_changed is not None:
-            diff = last_changed & live
-        else:
-            diff = self._differs(rec, snap) & live
-        # a modified event is blocked only if no slot made it: a `pick` takes enabled slots only
+            return order, None
+        if applied == 1 and last_changed is not None:
+            return order, last_changed & live
+        return order, self._differs(rec, snap) & live
+
+    def _blocked_modifications(self, rows: _Rows, live: np.ndarray, diff: np.ndarray | None,
+                               order: list[tuple[str, np.ndarray]]) -> np.ndarray:
+        """Rows whose modified event is blocked end as ``blocked-modification``; returns the rows still
+        live.  Only an event no slot made is checked: a `pick` takes enabled slots only."""
+        plan, bp, n, rec = self.plan, self.bp, self.n, self.rec
         if not bp.mod_eventless:
-            check = None
-        else:
-            check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == S)
-        if check is not None and check.any():
-            bad = np.zeros(n, dtype=bool)
-            who = np.full(n, -1, dtype=np.int64)
-            for b in bp.blocks:
-                act = eq(b.auto, b.state)
-                m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
-                who = np.where(m & (who < 0), b.auto, who)
-                bad |= m
-            if bad.any():
-                msgs = []
-                for i in np.flatnonzero(bad):
-                    by = [s for s, msk in order if msk[i]]
-                    ev = self._row_event(rec, int(i))
-                    msgs.append(f"modifier {', '.join(by)} produced {show_event(ev.name, ev.p)}, blocked by "
-                                f"{plan.autos[int(who[i])].name}")
-                self._finish(bad, "blocked-modification", msgs)
-                live = live & ~bad
-        # overrides: blocks of the DNN's own choice, modifiers that changed the event, replays
+            return live
+        check = diff if diff is None or self._mod_slot is None else diff & (self._mod_slot == bp.S)
+        if check is None or not check.any():
+            return live
+        bad = np.zeros(n, dtype=bool)
+        who = np.full(n, -1, dtype=np.int64)
+        for b in bp.blocks:
+            act = rows.at(b.auto, b.state)
+            m = check & act & _as_bool(b.vmatch(rec, self.loc[b.auto], self.caps[b.auto], None), n)
+            who = np.where(m & (who < 0), b.auto, who)
+            bad |= m
+        if not bad.any():
+            return live
+        msgs = []
+        for i in np.flatnonzero(bad):
+            by = [s for s, msk in order if msk[i]]
+            ev = self._row_event(rec, int(i))
+            msgs.append(f"modifier {', '.join(by)} produced {show_event(ev.name, ev.p)}, blocked by "
+                        f"{plan.autos[int(who[i])].name}")
+        self._finish(bad, "blocked-modification", msgs)
+        return live & ~bad
+
+    def _credit_overrides(self, rows: _Rows, live: np.ndarray, chosen: np.ndarray, raw: np.ndarray,
+                          deciding: np.ndarray, diff: np.ndarray | None, slot_of: np.ndarray,
+                          order: list[tuple[str, np.ndarray]], present_slots: np.ndarray,
+                          views: list[dict[str, Any] | None]) -> list[tuple[str, np.ndarray]]:
+        """Overrides, counted per source: the blocks of a DNN's own choice, the modifiers that changed
+        the event, the replays.  Returns them in order (the trace names them), except the block
+        credits counted straight from the table when there is no trace."""
+        plan, bp, n = self.plan, self.bp, self.n
         credit_order: list[tuple[str, np.ndarray]] = []
         credit: np.ndarray | None = None
-        if diff is None or self._mod_slot is None:
-            slot_of, eventless = chosen, False
-        else:
-            slot_of = np.where(diff, self._mod_slot, chosen)
-            eventless = bp.mod_eventless and bool((slot_of[live] == S).any())
         if plan.dnns:
             dec = live & (deciding >= 0)
             if bp.fast_override:             # every final event is a slot's: identity by table
@@ -1126,7 +629,7 @@ class BatchExecutor:
                     if not bp.live_blocks:
                         pass                 # nothing blocks a slot: the DNN's choice is never blocked away
                     elif self.trace or bp.guarded_blocks or bp.BT is None:
-                        credit_order = self._block_credits(over, raw, eq, views)
+                        credit_order = self._block_credits(over, raw, rows.at, views)
                     else:                    # no trace to name them in: straight into the counts
                         credit = np.zeros((len(bp.sources), n), dtype=bool)
                         kernels.table_block_credits_into(bp.BT, self.C, bp.block_autos, bp.block_src, raw, over,
@@ -1134,25 +637,32 @@ class BatchExecutor:
             else:
                 maybe = dec & ((chosen != raw) | (diff if diff is not None else False))
                 if maybe.any():
-                    over = maybe & ~self._same_identity(rec, raw, chosen, diff, maybe, views)
+                    over = maybe & ~self._same_identity(self.rec, raw, chosen, diff, maybe, views)
                     if over.any():
-                        credit_order = self._block_credits(over, raw, eq, views)
+                        credit_order = self._block_credits(over, raw, rows.at, views)
         credit_order.extend((s, m & live) for s, m in order)
         for jr in present_slots.tolist():
             if bp.slot_kind[jr] == "replay":
-                credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (proposed == jr)))
+                credit_order.append((plan.autos[plan.slots[jr].site_auto].source, live & (chosen == jr)))
         if credit_order or credit is not None:
             if credit is None:
                 credit = np.zeros((len(bp.sources), n), dtype=bool)
             for s, m in credit_order:
                 credit[bp.src_index[s]] |= m
             self.credit_counts += credit.T
+        return credit_order
+
+    def _trigger(self, live: np.ndarray, proposed: np.ndarray, raw: np.ndarray, deciding: np.ndarray,
+                 views: list[dict[str, Any] | None], slot_of: np.ndarray, eventless: bool,
+                 credit_order: list[tuple[str, np.ndarray]]) -> None:
+        """The event happens on the live rows: traced and recorded, every automaton moves, and the
+        bounds on events (``max-events``, the livelock bound) are checked."""
         pre = self._trace_pre(np.flatnonzero(live), proposed, raw, deciding, views) if self.trace else None
         if self.record:
             for pos, row in enumerate(np.flatnonzero(live).tolist()):
                 got = self.results[row].triggered
                 assert got is not None
-                got.append(pre[pos][1] if pre is not None else self._row_event(rec, row))
+                got.append(pre[pos][1] if pre is not None else self._row_event(self.rec, row))
         viol: list[tuple[int, np.ndarray, int]] = []
         self._transitions(live, viol, slot_of, eventless)
         self.events += live
@@ -1164,8 +674,8 @@ class BatchExecutor:
                 self._finish(over_m, "max-events", [f"stopped after {int(self.events[i])} events"
                                                     for i in np.flatnonzero(over_m)])
         if self.max_per_step is not None:
-            self._micros += 1
-            if self._micros >= self._ll_next:
+            self._syncs += 1
+            if self._syncs >= self._ll_next:
                 self._livelock(live)
 
     def _livelock(self, live: np.ndarray) -> None:
@@ -1190,154 +700,7 @@ class BatchExecutor:
                                                 for i in np.flatnonzero(over).tolist()])
         alive_since = since[self.alive]
         slack = lo + 1 - int(alive_since.max()) if alive_since.size else 1
-        self._ll_next = self._micros + max(slack, 1)
-
-    def _requests_numpy(self, eq: Callable[[int, int], np.ndarray], views: list[dict[str, Any] | None]
-                        ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The requests of every site, site by site (the way of :meth:`_select_numpy`)."""
-        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
-        low = _LOW
-        req = np.zeros((S, n), dtype=bool)
-        prio = np.full((S, n), low, dtype=np.int64) if plan.strategy == "priority" else None
-        for vs in bp.sites:
-            act = eq(vs.auto, vs.state)
-            kind = vs.kind
-            if kind == "env":
-                name = vs.site.spec.name
-                act = act & self.env_has[name]
-                views[int(vs.slots[0])] = self.env_obs[name]
-            elif kind == "dnn":
-                act = act & self.dnn_has[vs.site.dnn]
-                if not act.any():          # no row requests these slots: their views are never read
-                    continue
-                self._dnn_views(vs.site, views)
-            elif kind == "replay":
-                name = vs.site.spec.name
-                act = act & self.last_has[name]
-                views[int(vs.slots[0])] = self.last_in[name]
-            elif kind == "computed":
-                self._computed_views(vs, views, act)
-            if not act.any():
-                continue
-            if len(vs.slots) == 1:
-                j = int(vs.slots[0])
-                req[j] |= act
-                if prio is not None:
-                    prio[j] = np.maximum(prio[j], np.where(act, vs.prio, low))
-            else:
-                req[vs.slots] |= act
-                if prio is not None:
-                    prio[vs.slots] = np.maximum(prio[vs.slots], np.where(act, vs.prio, low)[None, :])
-        return req, prio
-
-    def _select_numpy(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
-                      views: list[dict[str, Any] | None]
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """The selection in numpy, for programs :func:`.kernels.select` does not cover (slots that may
-        carry the same event, several DNNs): (E, live, chosen, raw, deciding), None if no row is live."""
-        plan, bp = self.plan, self.bp
-        n = self.n
-        cur = self.cur
-        low = _LOW
-        E = req & ~blocked
-        if bp.dup_pairs:
-            self._dedup(E, req, views, prio)
-        requested = req.any(axis=0)
-        enabled = E.any(axis=0)
-        term = part & ~requested
-        if term.any():
-            if plan.env is not None and plan.has_outputs:
-                st = term & (cur[plan.env] != 0)
-                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
-                term &= ~st
-            self._finish(term, "terminal")
-        dead = part & requested & ~enabled
-        if dead.any():
-            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views)
-                                            for i in np.flatnonzero(dead)])
-        live = part & enabled
-        if not live.any():
-            return None
-        # selection: inputs last, priority, a deciding DNN, else uniform
-        nonin = E & ~bp.is_input[:, None]
-        has_nonin = nonin.any(axis=0)
-        C = np.where(has_nonin[None, :], nonin, E) if not has_nonin.all() else nonin
-        if prio is not None:
-            P = np.where(C, prio, low)
-            C = C & (P == P.max(axis=0)[None, :])
-        chosen = np.zeros(n, dtype=np.int64)
-        raw = np.full(n, -1, dtype=np.int64)
-        deciding = np.full(n, -1, dtype=np.int64)
-        remaining = live
-        for d, dp in enumerate(plan.dnns):
-            ds = bp.dnn_slots[d]
-            if ds.size == 0:
-                continue
-            Dm = C[ds]
-            rows = remaining & Dm.any(axis=0)
-            if not rows.any():
-                continue
-            remaining = remaining & ~rows
-            deciding[rows] = d
-            if dp.classifier is not None:
-                Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-                if dp.select == "sample":
-                    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-                    while not kernels.dnn_choice(self.unif.buf, self.unif.pos, rows, Sc, Dm, k, kraw):
-                        self.unif.refill(rows)
-                else:
-                    k = np.where(Dm, Sc, -np.inf).argmax(axis=0)
-                    kraw = Sc.argmax(axis=0)
-            else:
-                cnt = Dm.sum(axis=0)
-                need = rows & (cnt > 1)
-                u = self.unif.draw(need) if need.any() else np.zeros(n)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                k = _kth_true(Dm, kk)
-                kraw = k if ds.size > 1 else np.zeros(n, dtype=np.int64)
-            chosen = np.where(rows, ds[k], chosen)
-            raw = np.where(rows, ds[kraw], raw)
-        if remaining.any():
-            cnt = C.sum(axis=0)
-            need = remaining & (cnt > 1)
-            if need.any():
-                u = self.unif.draw(need)
-                kk = np.where(need, np.minimum((u * cnt).astype(np.int64), cnt - 1), 0)
-                chosen = np.where(remaining, _kth_true(C, kk), chosen)
-            else:
-                chosen = np.where(remaining, C.argmax(axis=0), chosen)
-        return E, live, chosen, raw, deciding
-
-    def _select_kernel(self, part: np.ndarray, req: np.ndarray, blocked: np.ndarray, prio: np.ndarray | None,
-                       views: list[dict[str, Any] | None]
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """:meth:`_select_numpy` as one kernel call, then the outcomes of rows that cannot go on."""
-        plan, bp, n, S = self.plan, self.bp, self.n, self.bp.S
-        E = np.empty((S, n), dtype=bool)
-        live, term, dead = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
-        chosen, raw, deciding = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        counts = np.zeros(3, dtype=np.int64)
-        if bp.dkind in (1, 2):
-            Sc = self._sc[0] = self.scores[0][:, bp.dnn_out[0]].T
-        else:
-            Sc = self._no_sc
-        ds = bp.dnn_slots[0] if bp.dkind else self._no_ds
-        Dm, Cand = np.empty((len(ds), n), dtype=bool), np.empty((S, n), dtype=bool)
-        while not kernels.select(req, blocked, part, bp.is_input, self._no_prio if prio is None else prio,
-                                 prio is not None, ds, bp.dkind, Sc, Dm, Cand, self.unif.buf, self.unif.pos, E, live,
-                                 term, dead, chosen, raw, deciding, counts):
-            self.unif.refill(part)
-        if counts[1]:
-            if plan.env is not None and plan.has_outputs:
-                st = term & (self.cur[plan.env] != 0)
-                self._finish(st, "stall", "the environment waits for an output event, but nothing is requested")
-                term &= ~st
-            self._finish(term, "terminal")
-        if counts[2]:
-            self._finish(dead, "deadlock", [self._deadlock_message(int(i), req, views) for i in np.flatnonzero(dead)])
-        if not counts[0]:
-            return None
-        return E, live, chosen, raw, deciding
+        self._ll_next = self._syncs + max(slack, 1)
 
     # ------------------------------------------------------------------ helpers of a sync
     def _dnn_views(self, site: DnnSite, views: list[dict[str, Any] | None]) -> None:
@@ -1352,7 +715,7 @@ class BatchExecutor:
                 if x is not None:
                     v[f.name] = f.member_index(x) if f.kind == "enum" else x
             if k >= 0 and dp.classifier is not None:
-                v[dp.classifier[1]] = sc[:, k]
+                v[dp.score] = sc[:, k]
             elif k < 0:
                 j = 0
                 for f in spec.fields:
@@ -1364,7 +727,7 @@ class BatchExecutor:
                         j += f.size
             views[sid] = v
 
-    def _check_finite(self, vs: _VSite, k: str, val: np.ndarray, act: np.ndarray, vec: bool) -> None:
+    def _check_finite(self, vs: VSite, k: str, val: np.ndarray, act: np.ndarray, vec: bool) -> None:
         """Rows of ``act`` whose computed field ``k`` is not a finite number end with ``expression-error``
         here, before the sync selects anything (the scalar engine raises while collecting requests)."""
         n = self.n
@@ -1385,7 +748,7 @@ class BatchExecutor:
         self._finish(bad, "expression-error", msgs)
         self._nonfinite |= bad
 
-    def _computed_views(self, vs: _VSite, views: list[dict[str, Any] | None], act: np.ndarray) -> None:
+    def _computed_views(self, vs: VSite, views: list[dict[str, Any] | None], act: np.ndarray) -> None:
         site = vs.site
         assert isinstance(site, ComputedSite)
         vals: dict[str, Any] = {}
@@ -1502,7 +865,7 @@ class BatchExecutor:
             out |= np.any(v != o, axis=1) if v.ndim == 2 else (v != o)
         return out
 
-    def _apply(self, r: _VRepl, rows: np.ndarray, mi: int, E: np.ndarray, views: list[dict[str, Any] | None]
+    def _apply(self, r: VRepl, rows: np.ndarray, mi: int, E: np.ndarray, views: list[dict[str, Any] | None]
                ) -> None:
         rec = self.rec
         loc, caps = self.loc[mi], self.caps[mi]
@@ -1544,7 +907,7 @@ class BatchExecutor:
             for j in range(S):
                 vj2 = views[j]
                 if self.bp.has_score[j] and PM[j].any() and vj2 is not None:
-                    W[j] = np.where(PM[j], np.asarray(vj2["score"], dtype=np.float64), 0.0)
+                    W[j] = np.where(PM[j], np.asarray(vj2[PICK_WEIGHT], dtype=np.float64), 0.0)
             ks = np.zeros(n, dtype=np.int64)
             kernels.sample_columns(u, W, PM, True, np.ones(n, dtype=bool), many, ks)
             kk = np.minimum((u * cnt).astype(np.int64), np.maximum(cnt - 1, 0))
@@ -1558,7 +921,7 @@ class BatchExecutor:
                 self._write(rec, rows_j, views[int(j)], self.plan.slots[int(j)].spec)
                 self._made(rows_j, int(j))
 
-    def _pick_fast(self, r: _VRepl, rows: np.ndarray, E: np.ndarray, mi: int) -> np.ndarray | None:
+    def _pick_fast(self, r: VRepl, rows: np.ndarray, E: np.ndarray, mi: int) -> np.ndarray | None:
         """A group `pick` (else the event itself) by one kernel: candidates, choice, the record's
         new fields, the slot it came from, and the rows whose event changed.  ``None``: a pick
         expression that does not broadcast over the candidates (the general path then runs)."""
@@ -1612,7 +975,7 @@ class BatchExecutor:
             self._mod_slot = np.full(self.n, self.bp.S, dtype=np.int64)
         self._mod_slot[rows] = slot if isinstance(slot, int) else slot[rows]
 
-    def _apply_group(self, r: _VRepl, rows: np.ndarray, mi: int, E: np.ndarray,
+    def _apply_group(self, r: VRepl, rows: np.ndarray, mi: int, E: np.ndarray,
                      views: list[dict[str, Any] | None]) -> bool:
         """`pick` among one classifier DNN's outputs: all K candidates at once, as a (K, rows) block."""
         assert r.group is not None
@@ -1624,8 +987,8 @@ class BatchExecutor:
         Sc = self._sc.get(d)
         if Sc is None:
             Sc = self._sc[d] = self.scores[d][:, bp.dnn_out[d]].T
-        view = dict(bp.group_view(spec, d, ds, dp.classifier[1]))
-        view[dp.classifier[1]] = Sc
+        view = dict(bp.group_view(spec, d, ds, dp.score))
+        view[dp.score] = Sc
         loc, caps = self.loc[mi], self.caps[mi]
         M = E[ds] & rows[None, :]
         try:
@@ -1646,7 +1009,7 @@ class BatchExecutor:
             chosen = ds[k]
             self._made(sel, chosen)
             for f in spec.fields:
-                if f.name == dp.classifier[1]:
+                if f.name == dp.score:
                     rec[f.name][sel] = Sc[k, self.row_index][sel]
                 else:
                     rec[f.name][sel] = bp.static_val[f.name][chosen][sel]
@@ -1675,7 +1038,7 @@ class BatchExecutor:
             assert v is not None
             same = rec["@type"] == slot.spec.code
             for f in slot.spec.fields:
-                if dp.classifier is not None and f.name == dp.classifier[1]:
+                if dp.classifier is not None and f.name == dp.score:
                     continue
                 x = np.asarray(v[f.name])
                 same = same & (np.all(rec[f.name] == x, axis=1) if f.kind == "vec" else rec[f.name] == x)
@@ -1831,7 +1194,7 @@ class BatchExecutor:
                     for fname in e.bind_fields:
                         cv[fname][moved] = rec[fname][moved]
 
-    def _branches(self, a: int, e: _VEdge, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _branches(self, a: int, e: VEdge, cand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if len(e.branches) == 1 and not e.branches[0][1]:
             return np.full(self.n, e.branches[0][0], dtype=np.int64), cand
         target = np.full(self.n, -1, dtype=np.int64)
@@ -1866,7 +1229,8 @@ class BatchExecutor:
         n = self.n
         if a == plan.env:
             back = np.empty(n, dtype=bool)
-            nb = kernels.env_moves(old, new, live, self.flags, len(plan.inputs), self.waiting, back)
+            nb = kernels.env_moves(old, new, live, bp.sync.env_sense, self.flags, len(plan.inputs), self.waiting,
+                                   back)
             if nb:                                   # what the environment gets: the output just triggered
                 for k in ("@type", *bp.output_fields):
                     if nb == n:
@@ -1891,21 +1255,26 @@ class BatchExecutor:
                     self._range_rows |= rows
                     continue
                 self.viol_counts[rows, bp.auto_src[a]] += 1
-                if plan.autos[a].kind == "property" and si != 0:   # a monitor starts over (see executor)
-                    new[rows] = 0
-                    self._reset_locals(a, rows)
+                restart = plan.autos[a].restart
+                if restart is not None and si != restart.state:   # a monitor starts over
+                    self._restart_rows(a, rows, new, restart)
 
-    def _reset_locals(self, a: int, rows: np.ndarray) -> None:
+    def _restart_rows(self, a: int, rows: np.ndarray, new: np.ndarray, restart: Restart) -> None:
+        """What the scalar engine's ``_restart`` does, on the rows ``rows`` (:class:`.plan.Restart`)."""
         ap = self.plan.autos[a]
-        if not ap.locals:
-            return
-        scope = Scope(ap.captures, frozenset(ap.locals))
-        fresh: dict[str, np.ndarray] = {name: np.zeros(self.n) for name in ap.locals}
-        for name, x in ap.ir.initial_locals:
-            val = compile_vec(x, scope, self.bp.codes)(None, fresh, self.caps[a], None)
-            fresh[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
-        for name in ap.locals:
-            self.loc[a][name] = np.where(rows, fresh[name], self.loc[a][name])
+        new[rows] = restart.state
+        if restart.locals_reset and ap.locals:
+            scope = Scope(ap.captures, frozenset(ap.locals))
+            fresh: dict[str, np.ndarray] = {name: np.zeros(self.n) for name in ap.locals}
+            for name, x in ap.ir.initial_locals:
+                val = compile_vec(x, scope, self.bp.codes)(None, fresh, self.caps[a], None)
+                fresh[name] = np.broadcast_to(np.asarray(val, dtype=np.float64), (self.n,)).copy()
+            for name in ap.locals:
+                self.loc[a][name] = np.where(rows, fresh[name], self.loc[a][name])
+        if restart.captures_cleared:
+            for view in self.caps[a].values():     # as a fresh view holds (_new_view)
+                for arr in view.values():
+                    arr[rows] = 0
 
     def _flatten_input(self, d: int, rows: np.ndarray) -> None:
         dp = self.plan.dnns[d]

@@ -1,9 +1,10 @@
 """The scalar engine: one episode of a lowered program with concrete payloads (docs/reference.md §2, §4-§8).
 
-Each sync: every automaton's current state contributes its requested events (:mod:`.plan` sites) and
-its blocks; the enabled events are the requested ones no block matches.  Selection: inputs only when
-nothing else is enabled; under ``strategy priority`` only the highest priority; a deciding DNN's
-outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
+Each sync, in the steps :mod:`.sync` states for both engines: every automaton's current state
+contributes its requested events (:mod:`.plan` sites) and its blocks; the enabled events are the
+requested ones no block matches; the state's outcome is :func:`.outcome.state_outcome`.  Selection:
+inputs only when nothing else is enabled; under ``strategy priority`` only the highest priority; a
+deciding DNN's outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
 the event (``modify``); a blocked result ends the episode (``blocked-modification``).  Every automaton
 and modifier then takes its first matching edge, the first branch whose ``require`` steps hold
 (applying its ``x = e`` steps), and keeps the triggering event where the edge says ``bind``.
@@ -32,7 +33,9 @@ from typing import Any
 import numpy as np
 
 from .exprs import ExprError, RunError
+from .outcome import STALL_MESSAGE, Advance, Outcome, state_outcome
 from .plan import (
+    PICK_WEIGHT,
     ComputedSite,
     DnnPlan,
     DnnSite,
@@ -40,6 +43,7 @@ from .plan import (
     Plan,
     ReplacementPlan,
     ReplaySite,
+    Restart,
     StatePlan,
     StaticSite,
 )
@@ -197,14 +201,13 @@ def note_hot_termination(res: EpisodeResult, sources: Sequence[str]) -> None:
 
 
 def normalize_inputs(plan: Plan, obs: Any) -> dict[str, Mapping[str, Any]]:
-    """An environment's observation as {input event: payload}; a bare payload is the only input's."""
-    inputs = plan.inputs
+    """An environment's observation as {input event: payload} (:class:`.plan.Observation`)."""
+    ob = plan.observation
     if isinstance(obs, Mapping):
-        if obs and all(k in plan.specs and plan.specs[k].direction == "input" for k in obs) \
-                and all(isinstance(v, Mapping) for v in obs.values()):
+        if obs and all(k in ob.inputs for k in obs) and all(isinstance(v, Mapping) for v in obs.values()):
             return dict(obs)
-        if len(inputs) == 1:
-            return {inputs[0]: obs}
+        if ob.bare is not None:
+            return {ob.bare: obs}
     raise TypeError("an environment must return {input event name: payload dict} "
                     f"(or one payload dict when the program has one input event); got {type(obs).__name__}")
 
@@ -328,7 +331,7 @@ class Executor:
     def _dnn_events(self, dp: DnnPlan, y: list[float]) -> list[Event]:
         out: list[Event] = []
         ap = self.plan.autos[dp.automaton]
-        st = ap.states[1] if len(ap.states) > 1 else ap.states[0]
+        st = ap.states[dp.layout.choosing]
         for site in st.sites:
             if not isinstance(site, DnnSite):
                 continue
@@ -336,7 +339,7 @@ class Executor:
             for slot, fixed, k in site.entries:
                 p = dict(fixed)
                 if k >= 0 and dp.classifier is not None:
-                    p[dp.classifier[1]] = y[k]
+                    p[dp.score] = y[k]
                 elif k < 0:
                     j = 0
                     for f in spec.fields:
@@ -363,7 +366,7 @@ class Executor:
         """Run to the end: models are called inline, ``env`` (already reset, see :mod:`.env`) is stepped."""
         while not self.done:
             status = self.advance()
-            if status == "dnn":
+            if status is Advance.DNN:
                 for d, ev in self.pending_dnn:
                     x = self.dnn_input(d, ev)
                     model = self.models[d] if d < len(self.models) else None
@@ -377,7 +380,7 @@ class Executor:
                         break
                     self.provide_dnn(d, y)
                 self.pending_dnn = []
-            elif status == "env":
+            elif status is Advance.ENV:
                 out = self.pending_output
                 self.pending_output = None
                 self.env_wants_step = False
@@ -394,25 +397,26 @@ class Executor:
         flatten(dp.input, ev.p, vals, dp.input_fields)
         return np.asarray(vals, dtype=np.float64)
 
-    def advance(self) -> str:
-        """Trigger events until the outside world is needed: ``"dnn"``, ``"env"`` or ``"done"``."""
+    def advance(self) -> Advance:
+        """Trigger events until the outside world is needed (a DNN's forward pass, an environment step)
+        or the episode ends."""
         if self.done:
-            return "done"
+            return Advance.DONE
         if self.plan.static and self.res.trace is None:
             self._run_static()
-            return "done"
+            return Advance.DONE
         while not self.done:
             if self.pending_dnn:
-                return "dnn"
+                return Advance.DNN
             if self.env_wants_step:
-                return "env"
+                return Advance.ENV
             try:
                 self._step()
             except ExprError as exc:
                 self._finish("expression-error", str(exc))
             except (RunError, TypeError, KeyError, ValueError, IndexError) as exc:
                 self._finish("error", f"{type(exc).__name__}: {exc}" if not isinstance(exc, RunError) else str(exc))
-        return "done"
+        return Advance.DONE
 
     def _finish(self, outcome: str, message: str = "") -> None:
         if not self.done:
@@ -486,6 +490,18 @@ class Executor:
         enabled.sort(key=lambda c: c.ev.slot)
         return cands, enabled, blockers
 
+    def _env_waits_output(self) -> bool:
+        """Whether the environment automaton is away from its sense state, waiting for an output."""
+        role = self.plan.env_role
+        return role is not None and self.plan.has_outputs and self.cur[role.automaton] != role.sense
+
+    def _stop(self, state: Outcome, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> None:
+        """End the episode in a state with nothing to select (:func:`.outcome.state_outcome`)."""
+        if state is Outcome.DEADLOCK:
+            self._finish(state.label, self._deadlock_message(cands, blockers))
+        else:
+            self._finish(state.label, STALL_MESSAGE if state is Outcome.STALL else "")
+
     def _deadlock_message(self, cands: Mapping[Any, _Cand], blockers: list[tuple[Any, int]]) -> str:
         parts = []
         names = self.plan.autos
@@ -517,17 +533,17 @@ class Executor:
                 wanted = [e for e in allev if slots[e.slot].out_index == forced]
                 if hit:
                     return hit[0], dp.index, wanted[0] if wanted else None
-                k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
+                k = argmax_index([c.ev.p[dp.score] for c in mine])
                 return mine[k], dp.index, wanted[0] if wanted else None
             if dp.classifier is not None:
                 if dp.select == "sample":
                     u = self.stream.next()
-                    scores = [c.ev.p[dp.classifier[1]] for c in mine]
+                    scores = [c.ev.p[dp.score] for c in mine]
                     k = sample_index(u, scores, len(mine) != len(allev))
-                    raw = allev[sample_index(u, [e.p[dp.classifier[1]] for e in allev], False)] if allev else None
+                    raw = allev[sample_index(u, [e.p[dp.score] for e in allev], False)] if allev else None
                 else:
-                    k = argmax_index([c.ev.p[dp.classifier[1]] for c in mine])
-                    raw = allev[argmax_index([e.p[dp.classifier[1]] for e in allev])] if allev else None
+                    k = argmax_index([c.ev.p[dp.score] for c in mine])
+                    raw = allev[argmax_index([e.p[dp.score] for e in allev])] if allev else None
                 return mine[k], dp.index, raw
             k = uniform_index(self.stream.next(), len(mine)) if len(mine) > 1 else 0
             raw = allev[0] if len(allev) == 1 else mine[k].ev
@@ -557,21 +573,16 @@ class Executor:
         if len(picks) == 1:
             return picks[0]
         u = self.stream.next()
-        if all(self.plan.specs[e.name].field("score") is not None for e in picks):
-            return picks[sample_index(u, [float(e.p["score"]) for e in picks], True)]
+        if all(self.plan.specs[e.name].field(PICK_WEIGHT) is not None for e in picks):
+            return picks[sample_index(u, [float(e.p[PICK_WEIGHT]) for e in picks], True)]
         return picks[uniform_index(u, len(picks))]
 
     def _step(self) -> None:
         plan = self.plan
         cands, enabled, blockers = self._collect()
-        if not cands:
-            if plan.env is not None and plan.has_outputs and self.cur[plan.env] != 0:
-                self._finish("stall", "the environment waits for an output event, but nothing is requested")
-            else:
-                self._finish("terminal")
-            return
-        if not enabled:
-            self._finish("deadlock", self._deadlock_message(cands, blockers))
+        state = state_outcome(bool(cands), bool(enabled), self._env_waits_output())
+        if state is not Outcome.LIVE:
+            self._stop(state, cands, blockers)
             return
         chosen, dnn, raw = self._select(enabled)
         ev = chosen.ev
@@ -700,10 +711,11 @@ class Executor:
     def _after_move(self, ai: int, old: int, new: int, ev: Event, violations: list[str]) -> None:
         plan = self.plan
         ap = plan.autos[ai]
-        if ai == plan.env:
-            if old == 0 and new != 0:
+        role = plan.env_role
+        if role is not None and ai == role.automaton:
+            if old == role.sense and new != role.sense:
                 self.env_obs = {}
-            elif old != 0 and new == 0:
+            elif old != role.sense and new == role.sense:
                 self.pending_output = ev
                 self.env_wants_step = True
         d = plan.dnn_by_auto.get(ai)
@@ -732,123 +744,55 @@ class Executor:
             violations.append(f"{ap.name}: {msg}")
         elif self.res.trace is not None:
             self.res.trace.append({"episode": self.res.episode, "i": -1, "violations": [f"{ap.name}: {msg}"]})
-        if ap.kind == "property" and violations is not None and si != 0 and ending is None:
-            self._restart(ai)
+        if ap.restart is not None and violations is not None and si != ap.restart.state and ending is None:
+            self._restart(ai, ap.restart)
 
-    def _restart(self, ai: int) -> None:
-        """A property is a monitor: after a violation it starts over, to count the next one too."""
+    def _restart(self, ai: int, restart: Restart) -> None:
+        """A property is a monitor: after a violation it starts over (:class:`.plan.Restart`)."""
         ap = self.plan.autos[ai]
-        self.cur[ai] = 0
-        loc: dict[str, Any] = {}
-        for name, fn in ap.initial:
-            loc[name] = fn(None, loc, {}, None)
-        self.loc[ai] = loc
-        self.caps[ai] = {}
+        self.cur[ai] = restart.state
+        if restart.locals_reset:
+            loc: dict[str, Any] = {}
+            for name, fn in ap.initial:
+                loc[name] = fn(None, loc, {}, None)
+            self.loc[ai] = loc
+        if restart.captures_cleared:
+            self.caps[ai] = {}
 
     # ------------------------------------------------------------------ the incremental path
     def _run_static(self) -> None:
         """Static programs (every event known at compile time): incremental candidate bookkeeping.
 
         Per automaton state the requested slots, the blocked slots and a slot -> target table are
-        computed once (lazily, shared across episodes through ``cache``).  A step then touches only
-        the automata that react to the triggered event, and the enabled list is rebuilt only when a
-        request or a block changed.
+        computed once (lazily, shared across episodes through ``cache``: :class:`_StaticBook`).  A
+        step then touches only the automata that react to the triggered event, and the enabled list
+        is rebuilt only when a request or a block changed.  The tiers of :mod:`.sync` reduce here to
+        priority and uniform (a static program has no inputs and no DNN).
         """
-        tables: dict[tuple[int, int], tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]] = \
-            self._cache.setdefault("static", {})
         plan = self.plan
         slots = plan.slots
         autos = plan.autos
         res = self.res
         rec = res.triggered
-        stream = self.stream
         priority = plan.strategy == "priority"
         max_events = self.max_events if self.max_events is not None else -1
         cur = self.cur
-        req_count: dict[int, int] = {}
-        prio_of: dict[int, list[int]] = {}
-        block_count: dict[int, int] = {}
-        listen: dict[int, set[int]] = {}
-        by_name: dict[str, list[Any]] = {}
-        for sl in slots:
-            by_name.setdefault(sl.spec.name, []).append(sl)
-
-        def table(ai: int, si: int) -> tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]:
-            t = tables.get((ai, si))
-            if t is None:
-                st = autos[ai].states[si]
-                reqs = tuple((ev.slot, site.prio) for site in st.sites for ev in site.entries)  # type: ignore[union-attr]
-                blocked = tuple(sl.id for sl in slots if sl.event is not None
-                                and any(b.smatch(sl.event, {}, {}, None) for b in st.blocks))
-                trans: dict[int, int] = {}
-                names = set(st.by_name)
-                for sl in (slots if None in names else [x for nm in names if nm is not None
-                                                         for x in by_name.get(nm, ())]):
-                    ev = sl.event
-                    assert ev is not None
-                    for k in self._edges_for(ai, si, st, ev):
-                        if st.edges[k].smatch(ev, {}, {}, None):
-                            trans[sl.id] = st.edges[k].branches[0].target
-                            break
-                t = (reqs, blocked, trans)
-                tables[(ai, si)] = t
-            return t
-
-        def enter(ai: int, si: int, sign: int) -> None:
-            reqs, blocked, trans = table(ai, si)
-            for sid, pr in reqs:
-                req_count[sid] = req_count.get(sid, 0) + sign
-                if priority:
-                    lst = prio_of.setdefault(sid, [])
-                    if sign > 0:
-                        lst.append(pr)
-                    else:
-                        lst.remove(pr)
-            for sid in blocked:
-                block_count[sid] = block_count.get(sid, 0) + sign
-            for sid in trans:
-                if sign > 0:
-                    listen.setdefault(sid, set()).add(ai)
-                else:
-                    listen[sid].discard(ai)
-
-        deltas: dict[tuple[int, int, int], tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
-                                                 tuple[int, ...], tuple[int, ...]]] = self._cache.setdefault("deltas", {})
-
-        def delta(ai: int, si: int, ti: int) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...],
-                                                      tuple[int, ...], tuple[int, ...]]:
-            """What moving ai from si to ti changes: requests, blocks, listened-to slots."""
-            a, b = table(ai, si), table(ai, ti)
-            dr: dict[int, int] = {}
-            for x, _ in a[0]:
-                dr[x] = dr.get(x, 0) - 1
-            for x, _ in b[0]:
-                dr[x] = dr.get(x, 0) + 1
-            db: dict[int, int] = {}
-            for x in a[1]:
-                db[x] = db.get(x, 0) - 1
-            for x in b[1]:
-                db[x] = db.get(x, 0) + 1
-            return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
-                    tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
-
+        book = _StaticBook(self, priority)
+        tables, deltas = book.tables, book.deltas
+        req_count, block_count, listen = book.req_count, book.block_count, book.listen
         for ap in autos:
-            enter(ap.index, cur[ap.index], 1)
+            book.enter(ap.index, cur[ap.index], 1)
         n_events = res.events
         enabled: list[Event] = []
         dirty = True
         syncs: dict[tuple[int, ...], list[Event]] = self._cache.setdefault("syncs", {})
-        draw = stream.next
+        draw = self.stream.next
         while True:
             if dirty:
                 key = tuple(cur)
                 got = syncs.get(key)
                 if got is None:
-                    ids = sorted(sid for sid, c in req_count.items() if c > 0 and not block_count.get(sid, 0))
-                    if priority and ids:
-                        top = max(max(prio_of[sid]) for sid in ids)
-                        ids = [sid for sid in ids if max(prio_of[sid]) == top]
-                    got = [slots[sid].event for sid in ids]  # type: ignore[misc]
+                    got = book.enabled_events(slots)
                     if len(syncs) > 100_000:
                         syncs.clear()
                     syncs[key] = got
@@ -856,11 +800,9 @@ class Executor:
                 dirty = False
                 if not enabled:
                     res.events = n_events
-                    if any(c > 0 for c in req_count.values()):
-                        cands, _, blockers = self._collect()
-                        self._finish("deadlock", self._deadlock_message(cands, blockers))
-                    else:
-                        self._finish("terminal")
+                    state = state_outcome(any(c > 0 for c in req_count.values()), False, False)
+                    cands, _, blockers = self._collect() if state is Outcome.DEADLOCK else ({}, [], [])
+                    self._stop(state, cands, blockers)
                     return
             n = len(enabled)
             ev = enabled[uniform_index(draw(), n)] if n > 1 else enabled[0]
@@ -872,13 +814,13 @@ class Executor:
                     continue
                 cur[ai] = target
                 if priority:
-                    enter(ai, si, -1)
-                    enter(ai, target, 1)
+                    book.enter(ai, si, -1)
+                    book.enter(ai, target, 1)
                     dirty = True
                 else:
                     dl = deltas.get((ai, si, target))
                     if dl is None:
-                        dl = deltas[(ai, si, target)] = delta(ai, si, target)
+                        dl = deltas[(ai, si, target)] = book.delta(ai, si, target)
                     dreq, dblk, lrem, ladd = dl
                     if dreq or dblk:
                         dirty = True
@@ -894,23 +836,8 @@ class Executor:
                             listen[x] = {ai}
                         else:
                             lst2.add(ai)
-                msg = autos[ai].states[target].error
-                if msg is not None and autos[ai].states[target].ir.error_kind in ENDING_KINDS:
-                    if self._range is None:
-                        self._range = (ENDING_KINDS[autos[ai].states[target].ir.error_kind],
-                                       f"{autos[ai].name}: {msg}")
-                elif msg is not None:
-                    src = autos[ai].source
-                    res.violations[src] = res.violations.get(src, 0) + 1
-                    if autos[ai].kind == "property" and target != 0:   # a monitor starts over
-                        dl = deltas.get((ai, target, 0))
-                        if dl is None:
-                            dl = deltas[(ai, target, 0)] = delta(ai, target, 0)
-                        cur[ai] = 0
-                        for x in dl[2]:
-                            listen[x].discard(ai)
-                        for x in dl[3]:
-                            listen.setdefault(x, set()).add(ai)
+                if autos[ai].states[target].error is not None:
+                    self._static_error(book, ai, target)
             n_events += 1
             if rec is not None:
                 rec.append(ev)
@@ -922,6 +849,127 @@ class Executor:
                 res.events = n_events
                 self._finish("max-events", f"stopped after {n_events} events")
                 return
+
+    def _static_error(self, book: _StaticBook, ai: int, target: int) -> None:
+        """Automaton ``ai`` of a static program entered the error state ``target``: an ending error is
+        noted for the end of the event, another counts a violation (and a property starts over)."""
+        ap = self.plan.autos[ai]
+        st = ap.states[target]
+        ending = ENDING_KINDS.get(st.ir.error_kind)
+        if ending is not None:
+            if self._range is None:
+                self._range = (ending, f"{ap.name}: {st.error}")
+            return
+        res = self.res
+        res.violations[ap.source] = res.violations.get(ap.source, 0) + 1
+        restart = ap.restart
+        if restart is not None and target != restart.state:   # a monitor starts over
+            r0 = restart.state               # (a static program has no locals or captures)
+            dl = book.deltas.get((ai, target, r0))
+            if dl is None:
+                dl = book.deltas[(ai, target, r0)] = book.delta(ai, target, r0)
+            self.cur[ai] = r0
+            for x in dl[2]:
+                book.listen[x].discard(ai)
+            for x in dl[3]:
+                book.listen.setdefault(x, set()).add(ai)
+
+
+_Table = tuple[tuple[tuple[int, int], ...], tuple[int, ...], dict[int, int]]
+_Delta = tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...], tuple[int, ...], tuple[int, ...]]
+
+
+class _StaticBook:
+    """The incremental bookkeeping of a static program's run (:meth:`Executor._run_static`): per
+    slot how many automata request it (and at which priorities), how many block it, and which
+    automata have an edge for it; per automaton state its table (requests, blocks, slot -> target),
+    and per move what it changes, both cached across the episodes of a run."""
+
+    __slots__ = ("ex", "priority", "tables", "deltas", "req_count", "prio_of", "block_count", "listen", "by_name")
+
+    def __init__(self, ex: Executor, priority: bool) -> None:
+        self.ex = ex
+        self.priority = priority
+        self.tables: dict[tuple[int, int], _Table] = ex._cache.setdefault("static", {})
+        self.deltas: dict[tuple[int, int, int], _Delta] = ex._cache.setdefault("deltas", {})
+        self.req_count: dict[int, int] = {}
+        self.prio_of: dict[int, list[int]] = {}
+        self.block_count: dict[int, int] = {}
+        self.listen: dict[int, set[int]] = {}
+        self.by_name: dict[str, list[Any]] = {}
+        for sl in ex.plan.slots:
+            self.by_name.setdefault(sl.spec.name, []).append(sl)
+
+    def table(self, ai: int, si: int) -> _Table:
+        """State ``si`` of automaton ``ai``: its requests (slot, priority), its blocked slots, and the
+        target of every slot it has an edge for."""
+        t = self.tables.get((ai, si))
+        if t is None:
+            ex = self.ex
+            slots = ex.plan.slots
+            st = ex.plan.autos[ai].states[si]
+            reqs = tuple((ev.slot, site.prio) for site in st.sites for ev in site.entries)  # type: ignore[union-attr]
+            blocked = tuple(sl.id for sl in slots if sl.event is not None
+                            and any(b.smatch(sl.event, {}, {}, None) for b in st.blocks))
+            trans: dict[int, int] = {}
+            names = set(st.by_name)
+            for sl in (slots if None in names else [x for nm in names if nm is not None
+                                                     for x in self.by_name.get(nm, ())]):
+                ev = sl.event
+                assert ev is not None
+                for k in ex._edges_for(ai, si, st, ev):
+                    if st.edges[k].smatch(ev, {}, {}, None):
+                        trans[sl.id] = st.edges[k].branches[0].target
+                        break
+            t = (reqs, blocked, trans)
+            self.tables[(ai, si)] = t
+        return t
+
+    def enter(self, ai: int, si: int, sign: int) -> None:
+        """Automaton ``ai`` enters (``sign`` 1) or leaves (-1) state ``si``."""
+        reqs, blocked, trans = self.table(ai, si)
+        req_count, block_count, listen = self.req_count, self.block_count, self.listen
+        for sid, pr in reqs:
+            req_count[sid] = req_count.get(sid, 0) + sign
+            if self.priority:
+                lst = self.prio_of.setdefault(sid, [])
+                if sign > 0:
+                    lst.append(pr)
+                else:
+                    lst.remove(pr)
+        for sid in blocked:
+            block_count[sid] = block_count.get(sid, 0) + sign
+        for sid in trans:
+            if sign > 0:
+                listen.setdefault(sid, set()).add(ai)
+            else:
+                listen[sid].discard(ai)
+
+    def delta(self, ai: int, si: int, ti: int) -> _Delta:
+        """What moving ai from si to ti changes: requests, blocks, listened-to slots."""
+        a, b = self.table(ai, si), self.table(ai, ti)
+        dr: dict[int, int] = {}
+        for x, _ in a[0]:
+            dr[x] = dr.get(x, 0) - 1
+        for x, _ in b[0]:
+            dr[x] = dr.get(x, 0) + 1
+        db: dict[int, int] = {}
+        for x in a[1]:
+            db[x] = db.get(x, 0) - 1
+        for x in b[1]:
+            db[x] = db.get(x, 0) + 1
+        return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
+                tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
+
+    def enabled_events(self, slots: Sequence[Any]) -> list[Event]:
+        """The candidates now, in slot order: requested, not blocked, the highest priority only
+        under ``strategy priority`` (:mod:`.sync`'s tiers for a program without inputs or DNNs)."""
+        block_count, prio_of = self.block_count, self.prio_of
+        ids = sorted(sid for sid, c in self.req_count.items() if c > 0 and not block_count.get(sid, 0))
+        if self.priority and ids:
+            top = max(max(prio_of[sid]) for sid in ids)
+            ids = [sid for sid in ids if max(prio_of[sid]) == top]
+        return [slots[sid].event for sid in ids]
 
 
 def c_has_dnn(tier: list[_Cand], slots: Sequence[Any]) -> bool:
@@ -937,7 +985,7 @@ def _identity(plan: Plan, d: int, ev: Event) -> tuple[Any, ...]:
     dp = plan.dnns[d]
     if dp.classifier is None:
         return ev.key
-    score = dp.classifier[1]
+    score = dp.score
     return (ev.name, *(v for k, v in ev.p.items() if k != score))
 
 

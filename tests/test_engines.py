@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from bpc.compiler.diagnostics import CompileError
 from bpc.compiler.frontend import check_source
 from bpc.runtime import CallableModel, RunOptions, load_models
-from bpc.runtime.batch import batch_program
+from bpc.runtime.batchplan import batch_program
 from bpc.runtime.compile import compile_plan, compile_text, plan_of
 from bpc.runtime.env import get_env
 from bpc.runtime.exprs import Unsupported
@@ -131,7 +131,7 @@ def test_per_automaton_transitions_match_the_stacked_table() -> None:
     try:
         each = run(plan, "batch", 3, "turtlebot", {"step_limit": "60"})
     finally:
-        from bpc.runtime import batch as batch_mod
+        from bpc.runtime import batchplan as batch_mod
 
         batch_mod._PROGRAMS.pop(id(plan), None)           # later runs rebuild the table
     assert [r.trace for r in stacked] == [r.trace for r in each]

@@ -21,7 +21,7 @@ from bpc.compiler.frontend import check_source
 from bpc.compiler.ir import EvField, Lit, Op
 from bpc.compiler.machine import failures
 from bpc.runtime import RunOptions
-from bpc.runtime.batch import BatchProgram, Unsupported, unchecked_partial
+from bpc.runtime.batchplan import BatchProgram, Unsupported, unchecked_partial
 from bpc.runtime.compile import compile_text, plan_of
 from bpc.runtime.env import get_env
 from bpc.runtime.executor import VIOLATION_OUTCOMES

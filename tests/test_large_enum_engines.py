@@ -13,7 +13,7 @@ import dataclasses
 import pytest
 
 from bpc.runtime import RunOptions, executor, get_env
-from bpc.runtime import batch as batch_mod
+from bpc.runtime import batchplan as batch_mod
 from bpc.runtime.compile import compile_text
 from bpc.runtime.runner import choose_engine, run_episodes
 
