@@ -37,6 +37,7 @@ from bpc.compiler.ir import (
     Request,
     Require,
 )
+from bpc.compiler.program import SCORE_FIELD
 
 from .exprs import (
     ExprError,
@@ -283,7 +284,7 @@ class Observation:
     when there is exactly one, else None (a bare payload is then an error)."""
 
 
-PICK_WEIGHT = "score"
+PICK_WEIGHT = SCORE_FIELD
 """The field that weights a modifier's `pick` when every picked event has it (docs/reference.md §7:
 "weighted by the DNN score where there is one"), else the pick is uniform."""
 
