@@ -19,8 +19,9 @@ a DNN's scores is explored instead of drawn:
    and its blocks. An event is enabled when it is requested and no block matches it.
    Here: ``R`` = OR of the threads' requests, ``B`` = OR of their blocks, enabled ``E = R & ~B``.
 2. **Outcome of the state.** Nothing requested: `terminal` (with an environment waiting for an
-   output: `stall`). Something requested, nothing enabled: `deadlock`, with who blocked what. An error
-   state (assertion, range, expression-error) reports its kind at its span.
+   output: `stall`; `outcome.Outcome`). Something requested, nothing enabled: `deadlock`, with who
+   blocked what. An error state (assertion, range, expression-error) reports its kind at its span; a
+   property then starts over as `plan.Restart` says (initial state, locals, no captures).
    Here: a state where some thread is in an error state is a violation of that error's kind
    (``ThreadTable.error_kinds``: "assertion" by default, "range" for an out-of-domain assignment,
    "expression-error" for a partial operation that fails): the run ended there, it is not expanded and
@@ -28,7 +29,8 @@ a DNN's scores is explored instead of drawn:
    thread is hot), a *stall* when an environment thread waits for an output there (a state of it that
    requests nothing); ``R`` non-empty and ``E`` empty: *deadlock* (``blocked_requests``: who blocked what).
 3. **Candidate tiers.** Input events only when nothing else is enabled. Under `strategy priority`
-   only the highest priority. Where a DNN decides, its outputs by its `select`.
+   only the highest priority. Where a DNN decides (the first, in declaration order, with a candidate
+   output), its outputs by its `select` (`sync.DnnKind`).
    Here: with ``tables.low``, the low (input) events of ``E`` only when ``E`` has no other event; then,
    with ``tables.priority``, only the candidates requested by a thread whose state priority is the
    highest among the threads requesting a candidate.  Every candidate of the tier is kept, a superset
