@@ -1,0 +1,314 @@
+"""Decide "is there an input in this class where the outputs satisfy this condition?" for an MLP.
+
+The route (what the issue's prototype measured as fast): sample the class for a quick witness; then
+branch and bound on the inputs over CROWN-style bounds (bounds.py): a box where some atom is false
+everywhere is pruned, a box where every atom is true everywhere yields its inner point as a witness,
+and a box whose bounds leave few unstable ReLUs (``leaf_unstable``) goes to the exact MILP leaf
+(milp.py).  Everything else is split in two along the input with the largest width x sensitivity.
+Answers:
+
+* ``sat``: with a concrete input, rounded to float32 (what the runtime feeds torch), inside the class
+  (strict constraints strictly), the condition holding on the outputs of **the real torch model**
+  (``Mlp.torch_outputs``).  A witness whose float64 and torch outputs differ by more than
+  ``REPLAY_TOL`` raises :class:`WitnessMismatch` (the extraction would be wrong: a bug).
+* ``unsat``: every box pruned by sound bounds or an infeasible (outer) MILP.  Exact for ReLU nets up
+  to floating point: bounds and MILP reason about the float64 network of the float32 weights with
+  HiGHS's tolerances (1e-6 feasibility); decisions closer to a boundary than that can go either way.
+* ``unknown``: the budget (seconds, boxes) ran out, or a box became too small to split with the
+  question still open (tanh nets, where no exact leaf exists; a witness only at a strict boundary).
+
+Leaf solver choice, measured here (2-core CPU, agent-10, 9 -> 32 -> 32 -> 3 ReLU, whole input box,
+``python -m bench.nn_bench``; see the report in the commit log for the full table):
+MEASUREMENTS
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from .bounds import concretize, crown, linear_bounds
+from .milp import ExpAtom, LinAtom, lp_point, solve_leaf
+from .network import Mlp
+from .query import Condition, Order, Region, Threshold
+
+Verdict = Literal["sat", "unsat", "unknown"]
+REPLAY_TOL = 1e-3          # float64 vs torch outputs at a witness: more than this is a bug
+MIN_WIDTH = 1e-7           # a box narrower than this in every input is not split further
+
+
+class WitnessMismatch(AssertionError):
+    """The float64 network and the torch model disagree at a witness (an extraction bug)."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Per query: wall seconds, boxes examined, seconds per MILP leaf."""
+
+    seconds: float = 30.0
+    boxes: int = 500_000
+    leaf_seconds: float = 5.0
+
+
+@dataclass(frozen=True)
+class Answer:
+    """One query's verdict, with its witness (sat) and what it cost.
+
+    ``outputs`` are the torch model's outputs at ``witness``; ``exact`` is False when an ``unsat``
+    rests on more than the exact ReLU encoding (never, today: the tanh relaxation is sound, so
+    ``unsat`` is a proof either way; the flag says whether ``unknown`` could have been decided)."""
+
+    verdict: Verdict
+    witness: tuple[float, ...] | None = None
+    outputs: tuple[float, ...] | None = None
+    boxes: int = 0
+    leaves: int = 0
+    seconds: float = 0.0
+    reason: str = ""
+    exact: bool = True
+
+    def to_json(self) -> dict[str, object]:
+        return {"verdict": self.verdict, "witness": list(self.witness) if self.witness else None,
+                "outputs": list(self.outputs) if self.outputs else None, "boxes": self.boxes,
+                "leaves": self.leaves, "seconds": round(self.seconds, 6), "reason": self.reason,
+                "exact": self.exact}
+
+    @staticmethod
+    def from_json(d: dict[str, object]) -> Answer:
+        w, o = d.get("witness"), d.get("outputs")
+        return Answer(str(d["verdict"]), tuple(w) if isinstance(w, list) else None,  # type: ignore[arg-type]
+                      tuple(o) if isinstance(o, list) else None, int(d.get("boxes", 0)),  # type: ignore[arg-type]
+                      int(d.get("leaves", 0)), float(d.get("seconds", 0.0)), str(d.get("reason", "")),  # type: ignore[arg-type]
+                      bool(d.get("exact", True)))
+
+
+@dataclass(frozen=True)
+class _Compiled:
+    """The condition as linear forms of the logits: ``rows`` (R, n_out) whose values the atoms test."""
+
+    rows: np.ndarray
+    atoms: tuple[tuple[str, tuple[int, ...], str, float], ...]   # (lin|exp|const, row ids, op, rhs)
+
+
+def compile_condition(net: Mlp, cond: Condition) -> _Compiled:
+    """Each atom over the outputs as a test on linear functions of the logits (query.py's module
+    docstring; softmax thresholds as sums of exponentials of logit differences)."""
+    n = net.n_out
+    rows: list[np.ndarray] = []
+    atoms: list[tuple[str, tuple[int, ...], str, float]] = []
+
+    def row(v: np.ndarray) -> int:
+        rows.append(v)
+        return len(rows) - 1
+
+    for a in cond.atoms:
+        if isinstance(a, Order):
+            v = np.zeros(n)
+            v[a.i] += 1.0
+            v[a.j] -= 1.0
+            atoms.append(("lin", (row(v),), a.op, 0.0))
+            continue
+        k, op, t = a.k, a.op, float(a.t)
+        if net.output == "linear" or (net.output == "tanh" and -1 < t < 1):
+            v = np.zeros(n)
+            v[k] = 1.0
+            atoms.append(("lin", (row(v),), op, t if net.output == "linear" else math.atanh(t)))
+        elif net.output == "tanh":            # tanh(z) lies in (-1, 1)
+            atoms.append(("const", (), op, float(_const_truth(op, t, -1.0, 1.0))))
+        elif n == 1 or t <= 0 or t >= 1:      # a softmax score lies in (0, 1), a single one is 1
+            lo_y, hi_y = (1.0, 1.0) if n == 1 else (0.0, 1.0)
+            atoms.append(("const", (), op, float(_const_truth(op, t, lo_y, hi_y, closed=n == 1))))
+        else:
+            ids = []
+            for j in range(n):
+                if j != k:
+                    v = np.zeros(n)
+                    v[j] += 1.0
+                    v[k] -= 1.0
+                    ids.append(row(v))
+            flip = {">=": "<=", ">": "<", "<": ">", "<=": ">="}[op]   # y_k >= t <=> sum exp(d) <= 1/t - 1
+            atoms.append(("exp", tuple(ids), flip, 1.0 / t - 1.0))
+    return _Compiled(np.array(rows).reshape(len(rows), n), tuple(atoms))
+
+
+def _const_truth(op: str, t: float, lo: float, hi: float, closed: bool = False) -> bool:
+    """Whether ``y op t`` holds for every ``y`` in ``(lo, hi)`` (``[lo, hi]`` when ``closed``); the
+    caller calls it only where it holds for all or for none."""
+    y = lo if closed else (lo if t >= hi else hi)
+    return bool({"<": y < t, "<=": y <= t, ">": y > t, ">=": y >= t}[op])
+
+
+def _status(op: str, lo: float, hi: float, rhs: float) -> int:
+    """+1: ``v op rhs`` for every ``v`` in ``[lo, hi]``; -1: for none; 0: open."""
+    if op == ">":
+        return 1 if lo > rhs else (-1 if hi <= rhs else 0)
+    if op == ">=":
+        return 1 if lo >= rhs else (-1 if hi < rhs else 0)
+    if op == "<":
+        return 1 if hi < rhs else (-1 if lo >= rhs else 0)
+    return 1 if hi <= rhs else (-1 if lo > rhs else 0)
+
+
+def _exp_sum(v: np.ndarray) -> float:
+    return float(np.sum(np.exp(np.minimum(v, 700.0))))
+
+
+@dataclass
+class Solver:
+    """Decides queries on one network (``leaf_unstable``: at most this many unstable ReLUs send a box
+    to the MILP leaf; ``samples``: random points tried first)."""
+
+    net: Mlp
+    leaf_unstable: int = 24
+    samples: int = 256
+    seed: int = 0
+    stats: dict[str, float] = field(default_factory=dict)
+
+    def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
+        budget = budget or Budget()
+        t0 = time.monotonic()
+        comp = compile_condition(self.net, cond)
+        for kind, _, op, rhs in comp.atoms:
+            if kind == "const" and not rhs:
+                return Answer("unsat", seconds=time.monotonic() - t0, reason="an atom never holds")
+        lo0, hi0 = region.lo_array, region.hi_array
+        if np.any(lo0 > hi0):
+            return Answer("unsat", seconds=time.monotonic() - t0, reason="empty box")
+        a_all, b_all = region.a_array, region.b_array
+        hit = self._sample(region, cond, lo0, hi0)
+        if hit is not None:
+            return self._sat(hit, 0, 0, t0, "sampling")
+        relu = self.net.activation == "relu"
+        stack: list[tuple[np.ndarray, np.ndarray]] = [(lo0, hi0)]
+        boxes = leaves = 0
+        open_reason = ""
+        while stack:
+            if time.monotonic() - t0 > budget.seconds:
+                return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
+                              reason=f"time budget of {budget.seconds:g} s", exact=relu)
+            if boxes >= budget.boxes:
+                return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
+                              reason=f"box budget of {budget.boxes}", exact=relu)
+            lo, hi = stack.pop()
+            boxes += 1
+            a, b = a_all, b_all
+            point = 0.5 * (lo + hi)
+            if a.shape[0]:
+                amin, amax = concretize(a, -b, lo, hi)
+                if np.any(amin > 1e-12):
+                    continue
+                keep = amax > 0
+                a, b = a[keep], b[keep]
+                if a.shape[0]:
+                    p = lp_point(lo, hi, a, b)
+                    if p is None:
+                        continue
+                    point = p
+            lb = crown(self.net, lo, hi)
+            if comp.rows.shape[0]:
+                al, cl, ah, ch = linear_bounds(self.net, lb, comp.rows)
+                rlo, _ = concretize(al, cl, lo, hi)
+                _, rhi = concretize(ah, ch, lo, hi)
+            else:
+                al = ah = np.zeros((0, lo.shape[0]))
+                rlo = rhi = np.zeros(0)
+            states = []
+            for kind, ids, op, rhs in comp.atoms:
+                if kind == "const":
+                    states.append(1)
+                elif kind == "lin":
+                    states.append(_status(op, float(rlo[ids[0]]), float(rhi[ids[0]]), rhs))
+                else:
+                    states.append(_status(op, _exp_sum(rlo[list(ids)]), _exp_sum(rhi[list(ids)]), rhs))
+            if -1 in states:
+                continue
+            if self._try(point, region, cond):
+                return self._sat(point, boxes, leaves, t0, "branch and bound")
+            if all(s == 1 for s in states):
+                if not a.shape[0]:
+                    open_reason = "a witness only at a boundary float32 cannot hit"
+                    if np.max(hi - lo) < MIN_WIDTH:
+                        continue
+            if relu and lb.unstable <= self.leaf_unstable:
+                leaves += 1
+                lin: list[LinAtom | ExpAtom] = []
+                erow: list[int] = []
+                for kind, ids, op, rhs in comp.atoms:
+                    if kind == "lin":
+                        lin.append(LinAtom(comp.rows[ids[0]], op, rhs))
+                    elif kind == "exp":
+                        lin.append(ExpAtom(comp.rows[list(ids)], op, rhs))
+                        erow.extend(ids)
+                left = budget.seconds - (time.monotonic() - t0)
+                verdict, x = solve_leaf(self.net, lb, lo, hi, a, b, lin, rlo[erow], rhi[erow],
+                                        time_limit=max(0.05, min(budget.leaf_seconds, left)))
+                if verdict == "unsat":
+                    continue
+                if verdict == "candidate" and x is not None and self._try(x, region, cond):
+                    return self._sat(x, boxes, leaves, t0, "MILP leaf")
+            if np.max(hi - lo) < MIN_WIDTH:
+                open_reason = open_reason or "a box too small to split"
+                continue
+            dim = self._split_dim(lo, hi, al, ah, comp, states)
+            mid = 0.5 * (lo[dim] + hi[dim])
+            left_hi, right_lo = hi.copy(), lo.copy()
+            left_hi[dim] = mid
+            right_lo[dim] = mid
+            stack.append((right_lo, hi))
+            stack.append((lo, left_hi))
+        if open_reason:
+            return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
+                          reason=open_reason, exact=relu)
+        return Answer("unsat", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
+                      reason="every box pruned")
+
+    def _split_dim(self, lo: np.ndarray, hi: np.ndarray, al: np.ndarray, ah: np.ndarray, comp: _Compiled,
+                   states: list[int]) -> int:
+        """The input whose width times the open atoms' sensitivity to it is largest."""
+        ids = [i for (kind, rows, _, _), s in zip(comp.atoms, states, strict=True) if s == 0 and kind != "const"
+               for i in rows]
+        width = hi - lo
+        if ids:
+            score = width * (np.abs(al[ids]).sum(axis=0) + np.abs(ah[ids]).sum(axis=0))
+            if np.max(score) > 0:
+                return int(np.argmax(score))
+        return int(np.argmax(width))
+
+    def _sample(self, region: Region, cond: Condition, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+        if self.samples <= 0:
+            return None
+        rng = np.random.default_rng(self.seed)
+        xs = lo + rng.random((self.samples, lo.shape[0])) * (hi - lo)
+        xs = np.vstack([xs, 0.5 * (lo + hi)]).astype(np.float32).astype(np.float64)
+        ok = cond.holds(self.net.outputs(xs))
+        for x in xs[ok]:
+            if self._try(x, region, cond):
+                return np.asarray(x, dtype=np.float64)
+        return None
+
+    def _try(self, x: np.ndarray, region: Region, cond: Condition) -> bool:
+        """Whether ``x`` (rounded to float32) is a witness: in the region, the condition true on the
+        float64 outputs and on the torch model's."""
+        xr = np.asarray(x, dtype=np.float32).astype(np.float64)
+        if not region.contains(xr) or not bool(cond.holds(self.net.outputs(xr))[0]):
+            return False
+        yt = self.net.torch_outputs(xr)
+        gap = float(np.max(np.abs(yt - self.net.outputs(xr))))
+        if gap > REPLAY_TOL:
+            raise WitnessMismatch(f"the torch model and its extracted MLP differ by {gap:g} at {xr.tolist()}")
+        return bool(cond.holds(yt)[0])
+
+    def _sat(self, x: np.ndarray, boxes: int, leaves: int, t0: float, how: str) -> Answer:
+        xr = np.asarray(x, dtype=np.float32).astype(np.float64)
+        yt = self.net.torch_outputs(xr)[0]
+        return Answer("sat", tuple(float(v) for v in xr), tuple(float(v) for v in yt), boxes, leaves,
+                      time.monotonic() - t0, how)
+
+
+def decide(net: Mlp, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
+    """One query with the default solver settings."""
+    return Solver(net).decide(region, cond, budget)
