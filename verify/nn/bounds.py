@@ -64,8 +64,9 @@ def _act(name: str, z: np.ndarray) -> np.ndarray:
     return np.maximum(z, 0.0) if name == "relu" else np.tanh(z)
 
 
-def relaxation(name: str, l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def relaxation(name: str, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per neuron ``(aL, bL, aU, bU)`` with ``aL z + bL <= act(z) <= aU z + bU`` on ``[l, u]``."""
+    l, u = lo, hi  # noqa: E741
     if name == "relu":
         active, inactive = l >= 0, u <= 0
         unstable = ~active & ~inactive
@@ -77,7 +78,8 @@ def relaxation(name: str, l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.
     return _tanh_relaxation(l, u)
 
 
-def _tanh_relaxation(l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _tanh_relaxation(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    l, u = lo, hi  # noqa: E741
     width = u - l
     narrow = width < 1e-9
     k = np.where(narrow, 1.0 - np.tanh(l) ** 2, (np.tanh(u) - np.tanh(l)) / np.where(narrow, 1.0, width))
@@ -99,33 +101,52 @@ def _tanh_relaxation(l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def crown(net: Mlp, lo: np.ndarray, hi: np.ndarray) -> LayerBounds:
     """Pre-activation bounds of every layer: CROWN back-substitution intersected with intervals."""
-    ib = interval_bounds(net, lo, hi)
-    los: list[np.ndarray] = [ib.lo[0]]
-    his: list[np.ndarray] = [ib.hi[0]]
-    for layer in range(1, len(net.weights)):
-        n = net.weights[layer].shape[0]
-        eye = np.eye(n)
-        a_lo, c_lo, a_hi, c_hi = _back(net, layer, eye, los, his)
-        l1, _ = concretize(a_lo, c_lo, lo, hi)
-        _, u1 = concretize(a_hi, c_hi, lo, hi)
-        los.append(np.maximum(l1, ib.lo[layer]) if layer < len(net.weights) - 1 else l1)
-        his.append(np.minimum(u1, ib.hi[layer]) if layer < len(net.weights) - 1 else u1)
-    return LayerBounds(tuple(los), tuple(his))
+    los, his = crown_batch(net, np.atleast_2d(lo), np.atleast_2d(hi))
+    return LayerBounds(tuple(v[0] for v in los), tuple(v[0] for v in his))
 
 
-def _back(net: Mlp, layer: int, c: np.ndarray, los: list[np.ndarray], his: list[np.ndarray]
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Linear lower and upper bounds of ``c @ z_layer`` as functions of the input."""
+def crown_batch(net: Mlp, lo: np.ndarray, hi: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """:func:`crown` for a batch of boxes ``(B, n_in)`` at once: per layer ``(B, width)`` arrays.
+
+    Why batched: branch and bound examines tens of thousands of small boxes, and numpy's per-call
+    overhead, not the arithmetic, dominates one box of a 32-wide net."""
+    w0, b0 = net.weights[0], net.biases[0]
+    wp, wn = np.maximum(w0, 0), np.minimum(w0, 0)
+    los: list[np.ndarray] = [lo @ wp.T + hi @ wn.T + b0]
+    his: list[np.ndarray] = [hi @ wp.T + lo @ wn.T + b0]
+    a_lo, a_hi = _act(net.activation, los[0]), _act(net.activation, his[0])
+    last = len(net.weights) - 1
+    for layer in range(1, last + 1):
+        w, b = net.weights[layer], net.biases[layer]
+        wp, wn = np.maximum(w, 0), np.minimum(w, 0)
+        i_lo = a_lo @ wp.T + a_hi @ wn.T + b
+        i_hi = a_hi @ wp.T + a_lo @ wn.T + b
+        al, cl, ah, ch = back_batch(net, layer, np.eye(w.shape[0]), los, his)
+        l1, _ = concretize_batch(al, cl, lo, hi)
+        _, u1 = concretize_batch(ah, ch, lo, hi)
+        los.append(np.maximum(l1, i_lo))
+        his.append(np.minimum(u1, i_hi))
+        if layer < last:
+            a_lo, a_hi = _act(net.activation, los[-1]), _act(net.activation, his[-1])
+    return los, his
+
+
+def back_batch(net: Mlp, layer: int, c: np.ndarray, los: list[np.ndarray], his: list[np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Linear lower and upper bounds of ``c @ z_layer`` as functions of the input, per box:
+    ``(A_lo (B, R, n_in), c_lo (B, R), A_hi, c_hi)``."""
+    nb = los[0].shape[0]
+    rel = [relaxation(net.activation, los[k], his[k]) for k in range(layer)]
     out = []
     for sign in (1.0, -1.0):
-        lam = sign * c @ net.weights[layer]
-        const = sign * c @ net.biases[layer]
+        lam = np.broadcast_to(sign * c @ net.weights[layer], (nb,) + (c.shape[0], net.weights[layer].shape[1]))
+        const = np.broadcast_to(sign * c @ net.biases[layer], (nb, c.shape[0])).copy()
         for k in range(layer - 1, -1, -1):
-            a_l, b_l, a_u, b_u = relaxation(net.activation, los[k], his[k])
+            a_l, b_l, a_u, b_u = rel[k]
             pos, neg = np.maximum(lam, 0), np.minimum(lam, 0)
-            const = const + pos @ b_l + neg @ b_u
-            lam = pos * a_l + neg * a_u
-            const = const + lam @ net.biases[k]
+            const += np.einsum("brn,bn->br", pos, b_l) + np.einsum("brn,bn->br", neg, b_u)
+            lam = pos * a_l[:, None, :] + neg * a_u[:, None, :]
+            const += lam @ net.biases[k]
             lam = lam @ net.weights[k]
         out.append((sign * lam, sign * const))
     (a_lo, c_lo), (a_hi, c_hi) = out
@@ -135,7 +156,16 @@ def _back(net: Mlp, layer: int, c: np.ndarray, los: list[np.ndarray], his: list[
 def linear_bounds(net: Mlp, lb: LayerBounds, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(A_lo, c_lo, A_hi, c_hi)``: ``A_lo x + c_lo <= c @ logits(x) <= A_hi x + c_hi`` on the box
     ``lb`` was computed for (rows of ``c``: linear functions of the logits)."""
-    return _back(net, len(net.weights) - 1, np.atleast_2d(c), list(lb.lo), list(lb.hi))
+    al, cl, ah, ch = back_batch(net, len(net.weights) - 1, np.atleast_2d(c), [v[None] for v in lb.lo],
+                                [v[None] for v in lb.hi])
+    return al[0], cl[0], ah[0], ch[0]
+
+
+def concretize_batch(a: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`concretize` per box: ``a (B, R, n)``, ``c (B, R)``, ``lo``/``hi`` ``(B, n)``."""
+    pos, neg = np.maximum(a, 0), np.minimum(a, 0)
+    lo3, hi3 = lo[:, :, None], hi[:, :, None]
+    return ((pos @ lo3 + neg @ hi3)[..., 0] + c, (pos @ hi3 + neg @ lo3)[..., 0] + c)
 
 
 def concretize(a: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

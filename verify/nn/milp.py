@@ -117,7 +117,7 @@ def solve_leaf(net: Mlp, lb: LayerBounds, lo: np.ndarray, hi: np.ndarray, a: np.
     last = len(net.weights) - 1
     for layer in range(last):
         w, bias = net.weights[layer], net.biases[layer]
-        l, u = lb.lo[layer], lb.hi[layer]
+        l, u = lb.lo[layer], lb.hi[layer]  # noqa: E741
         cur: list[tuple[int, float]] = []
         rl = relaxation(net.activation, l, u)
         for j in range(w.shape[0]):
@@ -222,10 +222,10 @@ def solve_leaf(net: Mlp, lb: LayerBounds, lo: np.ndarray, hi: np.ndarray, a: np.
         z = net.logits(x)[0]
         added = False
         for s, row in cut_rows:       # the candidate's true exp sums: cut those the tangents underrate
-            d = float(row @ z)
-            if math.exp(min(d, EXP_CAP)) > sol[s] + 1e-9:
+            dv = float(row @ z)
+            if math.exp(min(dv, EXP_CAP)) > sol[s] + 1e-9:
                 nz = [(zs[i], float(v)) for i, v in enumerate(row) if v != 0.0]
-                p = min(max(d, -EXP_CAP), EXP_CAP)
+                p = min(max(dv, -EXP_CAP), EXP_CAP)
                 h.addRow(math.exp(p) * (1 - p), INF, len(nz) + 1, np.array([s] + [i for i, _ in nz], dtype=np.int32),
                          np.array([1.0] + [-math.exp(p) * v for _, v in nz]))
                 added = True

@@ -26,15 +26,16 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 import numpy as np
 
-from .bounds import concretize, crown, linear_bounds
+from .bounds import LayerBounds, back_batch, concretize_batch, crown_batch, interval_bounds
 from .milp import ExpAtom, LinAtom, lp_point, solve_leaf
 from .network import Mlp
-from .query import Condition, Order, Region, Threshold
+from .query import Condition, Order, Region
 
 Verdict = Literal["sat", "unsat", "unknown"]
 REPLAY_TOL = 1e-3          # float64 vs torch outputs at a witness: more than this is a bug
@@ -78,11 +79,13 @@ class Answer:
                 "exact": self.exact}
 
     @staticmethod
-    def from_json(d: dict[str, object]) -> Answer:
-        w, o = d.get("witness"), d.get("outputs")
-        return Answer(str(d["verdict"]), tuple(w) if isinstance(w, list) else None,  # type: ignore[arg-type]
-                      tuple(o) if isinstance(o, list) else None, int(d.get("boxes", 0)),  # type: ignore[arg-type]
-                      int(d.get("leaves", 0)), float(d.get("seconds", 0.0)), str(d.get("reason", "")),  # type: ignore[arg-type]
+    def from_json(d: dict[str, Any]) -> Answer:
+        w, o, v = d.get("witness"), d.get("outputs"), str(d["verdict"])
+        if v not in ("sat", "unsat", "unknown"):
+            raise ValueError(f"verdict {v!r}")
+        return Answer(v, tuple(float(x) for x in w) if isinstance(w, list) else None,  # type: ignore[arg-type]
+                      tuple(float(x) for x in o) if isinstance(o, list) else None, int(d.get("boxes", 0)),
+                      int(d.get("leaves", 0)), float(d.get("seconds", 0.0)), str(d.get("reason", "")),
                       bool(d.get("exact", True)))
 
 
@@ -142,19 +145,17 @@ def _const_truth(op: str, t: float, lo: float, hi: float, closed: bool = False) 
     return bool({"<": y < t, "<=": y <= t, ">": y > t, ">=": y >= t}[op])
 
 
-def _status(op: str, lo: float, hi: float, rhs: float) -> int:
-    """+1: ``v op rhs`` for every ``v`` in ``[lo, hi]``; -1: for none; 0: open."""
+def _status_v(op: str, lo: np.ndarray, hi: np.ndarray, rhs: float) -> np.ndarray:
+    """Per box: +1 when ``v op rhs`` for every ``v`` in ``[lo, hi]``, -1 for none, 0 open."""
     if op == ">":
-        return 1 if lo > rhs else (-1 if hi <= rhs else 0)
-    if op == ">=":
-        return 1 if lo >= rhs else (-1 if hi < rhs else 0)
-    if op == "<":
-        return 1 if hi < rhs else (-1 if lo >= rhs else 0)
-    return 1 if hi <= rhs else (-1 if lo > rhs else 0)
-
-
-def _exp_sum(v: np.ndarray) -> float:
-    return float(np.sum(np.exp(np.minimum(v, 700.0))))
+        yes, no = lo > rhs, hi <= rhs
+    elif op == ">=":
+        yes, no = lo >= rhs, hi < rhs
+    elif op == "<":
+        yes, no = hi < rhs, lo >= rhs
+    else:
+        yes, no = hi <= rhs, lo > rhs
+    return np.where(yes, 1, np.where(no, -1, 0)).astype(np.int8)
 
 
 @dataclass
@@ -166,13 +167,14 @@ class Solver:
     leaf_unstable: int = 24
     samples: int = 256
     seed: int = 0
+    batch: int = 128
     stats: dict[str, float] = field(default_factory=dict)
 
     def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
         budget = budget or Budget()
         t0 = time.monotonic()
         comp = compile_condition(self.net, cond)
-        for kind, _, op, rhs in comp.atoms:
+        for kind, _, _, rhs in comp.atoms:
             if kind == "const" and not rhs:
                 return Answer("unsat", seconds=time.monotonic() - t0, reason="an atom never holds")
         lo0, hi0 = region.lo_array, region.hi_array
@@ -183,83 +185,93 @@ class Solver:
         if hit is not None:
             return self._sat(hit, 0, 0, t0, "sampling")
         relu = self.net.activation == "relu"
-        stack: list[tuple[np.ndarray, np.ndarray]] = [(lo0, hi0)]
+        net = self.net
+        stack_lo: list[np.ndarray] = [lo0]
+        stack_hi: list[np.ndarray] = [hi0]
         boxes = leaves = 0
         open_reason = ""
-        while stack:
+        while stack_lo:
             if time.monotonic() - t0 > budget.seconds:
                 return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
                               reason=f"time budget of {budget.seconds:g} s", exact=relu)
             if boxes >= budget.boxes:
                 return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
                               reason=f"box budget of {budget.boxes}", exact=relu)
-            lo, hi = stack.pop()
-            boxes += 1
-            a, b = a_all, b_all
-            point = 0.5 * (lo + hi)
-            if a.shape[0]:
-                amin, amax = concretize(a, -b, lo, hi)
-                if np.any(amin > 1e-12):
-                    continue
-                keep = amax > 0
-                a, b = a[keep], b[keep]
-                if a.shape[0]:
-                    p = lp_point(lo, hi, a, b)
-                    if p is None:
-                        continue
-                    point = p
-            lb = crown(self.net, lo, hi)
+            take = min(self.batch, len(stack_lo), budget.boxes - boxes)
+            lo = np.array(stack_lo[-take:])
+            hi = np.array(stack_hi[-take:])
+            del stack_lo[-take:], stack_hi[-take:]
+            boxes += take
+            los, his = crown_batch(net, lo, hi)
+            nb = lo.shape[0]
             if comp.rows.shape[0]:
-                al, cl, ah, ch = linear_bounds(self.net, lb, comp.rows)
-                rlo, _ = concretize(al, cl, lo, hi)
-                _, rhi = concretize(ah, ch, lo, hi)
+                al, cl, ah, ch = back_batch(net, len(net.weights) - 1, comp.rows, los, his)
+                rlo, _ = concretize_batch(al, cl, lo, hi)
+                _, rhi = concretize_batch(ah, ch, lo, hi)
             else:
-                al = ah = np.zeros((0, lo.shape[0]))
-                rlo = rhi = np.zeros(0)
-            states = []
-            for kind, ids, op, rhs in comp.atoms:
-                if kind == "const":
-                    states.append(1)
-                elif kind == "lin":
-                    states.append(_status(op, float(rlo[ids[0]]), float(rhi[ids[0]]), rhs))
-                else:
-                    states.append(_status(op, _exp_sum(rlo[list(ids)]), _exp_sum(rhi[list(ids)]), rhs))
-            if -1 in states:
-                continue
-            if self._try(point, region, cond):
-                return self._sat(point, boxes, leaves, t0, "branch and bound")
-            if all(s == 1 for s in states):
-                if not a.shape[0]:
+                al = ah = np.zeros((nb, 0, lo.shape[1]))
+                rlo = rhi = np.zeros((nb, 0))
+            states = np.ones((nb, len(comp.atoms)), dtype=np.int8)
+            for i, (kind, ids, op, rhs) in enumerate(comp.atoms):
+                if kind == "lin":
+                    states[:, i] = _status_v(op, rlo[:, ids[0]], rhi[:, ids[0]], rhs)
+                elif kind == "exp":
+                    sl = np.exp(np.minimum(rlo[:, list(ids)], 700.0)).sum(axis=1)
+                    sh = np.exp(np.minimum(rhi[:, list(ids)], 700.0)).sum(axis=1)
+                    states[:, i] = _status_v(op, sl, sh, rhs)
+            alive = ~np.any(states == -1, axis=1)
+            points = 0.5 * (lo + hi)
+            if a_all.shape[0]:
+                amin = (np.maximum(a_all, 0) @ lo.T + np.minimum(a_all, 0) @ hi.T).T - b_all
+                amax = (np.maximum(a_all, 0) @ hi.T + np.minimum(a_all, 0) @ lo.T).T - b_all
+                alive &= ~np.any(amin > 1e-12, axis=1)
+            cand = alive & cond.holds(net.outputs(points.astype(np.float32).astype(np.float64)))
+            for bi in np.nonzero(cand)[0]:
+                if self._try(points[bi], region, cond):
+                    return self._sat(points[bi], boxes, leaves, t0, "branch and bound")
+            unstable = sum(((l_ < 0) & (h_ > 0)).sum(axis=1) for l_, h_ in zip(los[:-1], his[:-1], strict=True))
+            for bi in np.nonzero(alive)[0]:
+                blo, bhi = lo[bi], hi[bi]
+                a, b = a_all, b_all
+                if a_all.shape[0]:
+                    keep = amax[bi] > 0
+                    a, b = a_all[keep], b_all[keep]
+                    if a.shape[0]:
+                        p = lp_point(blo, bhi, a, b)
+                        if p is None:
+                            continue
+                        if self._try(p, region, cond):
+                            return self._sat(p, boxes, leaves, t0, "branch and bound")
+                if np.all(states[bi] == 1) and not a.shape[0]:
                     open_reason = "a witness only at a boundary float32 cannot hit"
-                    if np.max(hi - lo) < MIN_WIDTH:
+                if relu and unstable[bi] <= self.leaf_unstable:
+                    leaves += 1
+                    atoms: list[LinAtom | ExpAtom] = []
+                    erow: list[int] = []
+                    for kind, ids, op, rhs in comp.atoms:
+                        if kind == "lin":
+                            atoms.append(LinAtom(comp.rows[ids[0]], op, rhs))
+                        elif kind == "exp":
+                            atoms.append(ExpAtom(comp.rows[list(ids)], op, rhs))
+                            erow.extend(ids)
+                    left = budget.seconds - (time.monotonic() - t0)
+                    lb = LayerBounds(tuple(v[bi] for v in los), tuple(v[bi] for v in his))
+                    verdict, x = solve_leaf(net, lb, blo, bhi, a, b, atoms, rlo[bi, erow], rhi[bi, erow],
+                                            time_limit=max(0.05, min(budget.leaf_seconds, left)))
+                    if verdict == "unsat":
                         continue
-            if relu and lb.unstable <= self.leaf_unstable:
-                leaves += 1
-                lin: list[LinAtom | ExpAtom] = []
-                erow: list[int] = []
-                for kind, ids, op, rhs in comp.atoms:
-                    if kind == "lin":
-                        lin.append(LinAtom(comp.rows[ids[0]], op, rhs))
-                    elif kind == "exp":
-                        lin.append(ExpAtom(comp.rows[list(ids)], op, rhs))
-                        erow.extend(ids)
-                left = budget.seconds - (time.monotonic() - t0)
-                verdict, x = solve_leaf(self.net, lb, lo, hi, a, b, lin, rlo[erow], rhi[erow],
-                                        time_limit=max(0.05, min(budget.leaf_seconds, left)))
-                if verdict == "unsat":
+                    if verdict == "candidate" and x is not None and self._try(x, region, cond):
+                        return self._sat(x, boxes, leaves, t0, "MILP leaf")
+                if np.max(bhi - blo) < MIN_WIDTH:
+                    open_reason = open_reason or "a box too small to split"
                     continue
-                if verdict == "candidate" and x is not None and self._try(x, region, cond):
-                    return self._sat(x, boxes, leaves, t0, "MILP leaf")
-            if np.max(hi - lo) < MIN_WIDTH:
-                open_reason = open_reason or "a box too small to split"
-                continue
-            dim = self._split_dim(lo, hi, al, ah, comp, states)
-            mid = 0.5 * (lo[dim] + hi[dim])
-            left_hi, right_lo = hi.copy(), lo.copy()
-            left_hi[dim] = mid
-            right_lo[dim] = mid
-            stack.append((right_lo, hi))
-            stack.append((lo, left_hi))
+                dim = self._split_dim(blo, bhi, al[bi], ah[bi], comp, list(states[bi]))
+                mid = 0.5 * (blo[dim] + bhi[dim])
+                left_hi, right_lo = bhi.copy(), blo.copy()
+                left_hi[dim] = mid
+                right_lo[dim] = mid
+                stack_lo.extend((right_lo, blo))
+                stack_hi.extend((bhi, left_hi))
         if open_reason:
             return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
                           reason=open_reason, exact=relu)
@@ -307,6 +319,60 @@ class Solver:
         yt = self.net.torch_outputs(xr)[0]
         return Answer("sat", tuple(float(v) for v in xr), tuple(float(v) for v in yt), boxes, leaves,
                       time.monotonic() - t0, how)
+
+
+    def decide_any(self, regions: Sequence[Region], cond: Condition, budget: Budget | None = None) -> Answer:
+        """The query on a union of regions (an input class whose predicates hold a disjunction, e.g.
+        ``min(a, b) <= t``): sat as soon as one part is, unsat when every part is; the budget's
+        seconds and boxes are shared."""
+        budget = budget or Budget()
+        t0 = time.monotonic()
+        boxes = leaves = 0
+        unknown: Answer | None = None
+        for r in regions:
+            left = Budget(budget.seconds - (time.monotonic() - t0), budget.boxes - boxes, budget.leaf_seconds)
+            if left.seconds <= 0 or left.boxes <= 0:
+                return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
+                              reason="budget spent on the earlier parts", exact=self.net.activation == "relu")
+            got = self.decide(r, cond, left)
+            boxes, leaves = boxes + got.boxes, leaves + got.leaves
+            if got.verdict == "sat":
+                return replace(got, boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0)
+            if got.verdict == "unknown":
+                unknown = got
+        if unknown is not None:
+            return replace(unknown, boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0)
+        return Answer("unsat", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0, reason="every part unsat")
+
+    def naive(self, region: Region, cond: Condition, seconds: float) -> Answer:
+        """The baseline the issue measured: one MILP on the whole region with interval bounds as
+        big-M, no splitting (bench/nn_bench.py compares it with :meth:`decide`)."""
+        t0 = time.monotonic()
+        comp = compile_condition(self.net, cond)
+        lo, hi = region.lo_array, region.hi_array
+        ib = interval_bounds(self.net, lo, hi)
+        atoms: list[LinAtom | ExpAtom] = []
+        erow: list[int] = []
+        for kind, ids, op, rhs in comp.atoms:
+            if kind == "const" and not rhs:
+                return Answer("unsat", seconds=time.monotonic() - t0, reason="an atom never holds")
+            if kind == "lin":
+                atoms.append(LinAtom(comp.rows[ids[0]], op, rhs))
+            elif kind == "exp":
+                atoms.append(ExpAtom(comp.rows[list(ids)], op, rhs))
+                erow.extend(ids)
+        zl, zh = ib.lo[-1], ib.hi[-1]
+        rows = comp.rows
+        rlo = np.maximum(rows, 0) @ zl + np.minimum(rows, 0) @ zh
+        rhi = np.maximum(rows, 0) @ zh + np.minimum(rows, 0) @ zl
+        verdict, x = solve_leaf(self.net, ib, lo, hi, region.a_array, region.b_array, atoms, rlo[erow], rhi[erow],
+                                time_limit=seconds)
+        if verdict == "unsat":
+            return Answer("unsat", leaves=1, seconds=time.monotonic() - t0, reason="MILP infeasible")
+        if verdict == "candidate" and x is not None and self._try(x, region, cond):
+            return self._sat(x, 0, 1, t0, "MILP")
+        return Answer("unknown", leaves=1, seconds=time.monotonic() - t0,
+                      reason="MILP time limit" if verdict == "unknown" else "candidate not a witness")
 
 
 def decide(net: Mlp, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
