@@ -19,7 +19,9 @@ Softmax thresholds are not linear; with ``d_r`` the logit differences of a thres
   on its interval and above ``C`` past it), ``sum s_r >= c``.
 
 Both are outer approximations (every true solution is feasible), so infeasible means UNSAT; a
-feasible point is only a candidate, which the caller evaluates exactly.
+feasible point is only a candidate, which the caller evaluates exactly.  The objective maximises a
+common slack of every atom (up to ``MARGIN``), stopping at the first point with a tenth of it: a
+candidate exactly on a boundary would not survive the float32 rounding of the runtime's input.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from .bounds import LayerBounds, relaxation
 from .network import Mlp
 
 EXP_CAP = 60.0           # exponents above this are clipped in the tangents (exp(60) ~ 1e26)
+MARGIN = 1e-4            # the slack the MILP maximises, up to this: a candidate off the boundary survives
+                         # float32 rounding; a zero optimum still proves nothing false (closure)
 
 
 @dataclass(frozen=True)
@@ -152,12 +156,14 @@ def solve_leaf(net: Mlp, lb: LayerBounds, lo: np.ndarray, hi: np.ndarray, a: np.
         prog.row([col] + idx, [1.0] + [-v for v in val], float(bias[j]) + const, float(bias[j]) + const)
         zs.append(col)
     cut_rows: list[tuple[int, np.ndarray]] = []        # (s column, row over z) of "<=" exp atoms
+    margin = prog.col(0.0, MARGIN)                     # every atom holds with this much to spare
     k = 0
     for atom in atoms:
         if isinstance(atom, LinAtom):
             nz = [(zs[i], float(v)) for i, v in enumerate(atom.c) if v != 0.0]
-            lo_r, hi_r = (atom.rhs, INF) if atom.op in (">", ">=") else (-INF, atom.rhs)
-            prog.row([i for i, _ in nz], [v for _, v in nz], lo_r, hi_r)
+            up = atom.op in (">", ">=")
+            lo_r, hi_r = (atom.rhs, INF) if up else (-INF, atom.rhs)
+            prog.row([i for i, _ in nz] + [margin], [v for _, v in nz] + [-1.0 if up else 1.0], lo_r, hi_r)
             continue
         scols: list[int] = []
         for row in atom.rows:
@@ -179,16 +185,20 @@ def solve_leaf(net: Mlp, lb: LayerBounds, lo: np.ndarray, hi: np.ndarray, a: np.
                     prog.row([s] + [i for i, _ in nz], [1.0] + [-slope * v for _, v in nz], -INF, el - slope * lr)
             scols.append(s)
         if atom.op in ("<", "<="):
-            prog.row(scols, [1.0] * len(scols), -INF, atom.c)
+            prog.row(scols + [margin], [1.0] * len(scols) + [1.0], -INF, atom.c)
         else:
-            prog.row(scols, [1.0] * len(scols), atom.c, INF)
+            prog.row(scols + [margin], [1.0] * len(scols) + [-1.0], atom.c, INF)
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("threads", 1)
+    h.setOptionValue("mip_abs_gap", 0.9 * MARGIN)     # any point with a tenth of the margin will do
+    h.setOptionValue("mip_rel_gap", 0.9)
     lp = highspy.HighsLp()
     lp.num_col_ = len(prog.lo)
     lp.num_row_ = len(prog.row_lo)
-    lp.col_cost_ = np.zeros(len(prog.lo))
+    cost = np.zeros(len(prog.lo))
+    cost[margin] = -1.0
+    lp.col_cost_ = cost
     lp.col_lower_ = np.array(prog.lo)
     lp.col_upper_ = np.array(prog.hi)
     lp.row_lower_ = np.array(prog.row_lo)

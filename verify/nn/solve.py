@@ -227,8 +227,8 @@ class Solver:
                 alive &= ~np.any(amin > 1e-12, axis=1)
             cand = alive & cond.holds(net.outputs(points.astype(np.float32).astype(np.float64)))
             for bi in np.nonzero(cand)[0]:
-                if self._try(points[bi], region, cond):
-                    return self._sat(points[bi], boxes, leaves, t0, "branch and bound")
+                if (w := self._try(points[bi], region, cond)) is not None:
+                    return self._sat(w, boxes, leaves, t0, "branch and bound")
             unstable = sum(((l_ < 0) & (h_ > 0)).sum(axis=1) for l_, h_ in zip(los[:-1], his[:-1], strict=True))
             for bi in np.nonzero(alive)[0]:
                 blo, bhi = lo[bi], hi[bi]
@@ -240,8 +240,8 @@ class Solver:
                         p = lp_point(blo, bhi, a, b)
                         if p is None:
                             continue
-                        if self._try(p, region, cond):
-                            return self._sat(p, boxes, leaves, t0, "branch and bound")
+                        if (w := self._try(p, region, cond)) is not None:
+                            return self._sat(w, boxes, leaves, t0, "branch and bound")
                 if np.all(states[bi] == 1) and not a.shape[0]:
                     open_reason = "a witness only at a boundary float32 cannot hit"
                 if relu and unstable[bi] <= self.leaf_unstable:
@@ -260,8 +260,8 @@ class Solver:
                                             time_limit=max(0.05, min(budget.leaf_seconds, left)))
                     if verdict == "unsat":
                         continue
-                    if verdict == "candidate" and x is not None and self._try(x, region, cond):
-                        return self._sat(x, boxes, leaves, t0, "MILP leaf")
+                    if (w := self._try(x, region, cond)) is not None:
+                        return self._sat(w, boxes, leaves, t0, "MILP leaf")
                 if np.max(bhi - blo) < MIN_WIDTH:
                     open_reason = open_reason or "a box too small to split"
                     continue
@@ -298,24 +298,27 @@ class Solver:
         xs = np.vstack([xs, 0.5 * (lo + hi)]).astype(np.float32).astype(np.float64)
         ok = cond.holds(self.net.outputs(xs))
         for x in xs[ok]:
-            if self._try(x, region, cond):
-                return np.asarray(x, dtype=np.float64)
+            got = self._try(x, region, cond)
+            if got is not None:
+                return got
         return None
 
-    def _try(self, x: np.ndarray, region: Region, cond: Condition) -> bool:
+    def _try(self, x: np.ndarray | None, region: Region, cond: Condition) -> np.ndarray | None:
         """Whether ``x`` (rounded to float32) is a witness: in the region, the condition true on the
         float64 outputs and on the torch model's."""
-        xr = np.asarray(x, dtype=np.float32).astype(np.float64)
+        if x is None:
+            return None
+        xr = to_float32_inside(x, region)
         if not region.contains(xr) or not bool(cond.holds(self.net.outputs(xr))[0]):
-            return False
+            return None
         yt = self.net.torch_outputs(xr)
         gap = float(np.max(np.abs(yt - self.net.outputs(xr))))
         if gap > REPLAY_TOL:
             raise WitnessMismatch(f"the torch model and its extracted MLP differ by {gap:g} at {xr.tolist()}")
-        return bool(cond.holds(yt)[0])
+        return xr if bool(cond.holds(yt)[0]) else None
 
     def _sat(self, x: np.ndarray, boxes: int, leaves: int, t0: float, how: str) -> Answer:
-        xr = np.asarray(x, dtype=np.float32).astype(np.float64)
+        xr = np.asarray(x, dtype=np.float64)
         yt = self.net.torch_outputs(xr)[0]
         return Answer("sat", tuple(float(v) for v in xr), tuple(float(v) for v in yt), boxes, leaves,
                       time.monotonic() - t0, how)
@@ -369,10 +372,21 @@ class Solver:
                                 time_limit=seconds)
         if verdict == "unsat":
             return Answer("unsat", leaves=1, seconds=time.monotonic() - t0, reason="MILP infeasible")
-        if verdict == "candidate" and x is not None and self._try(x, region, cond):
-            return self._sat(x, 0, 1, t0, "MILP")
+        if (w := self._try(x, region, cond)) is not None:
+            return self._sat(w, 0, 1, t0, "MILP")
         return Answer("unknown", leaves=1, seconds=time.monotonic() - t0,
                       reason="MILP time limit" if verdict == "unknown" else "candidate not a witness")
+
+
+def to_float32_inside(x: np.ndarray, region: Region | None) -> np.ndarray:
+    """``x`` rounded to float32 (what the runtime feeds torch), stepped one float32 ulp back inside
+    the region's box where the rounding left it (a bound like 0.22 is no float32)."""
+    xr = np.asarray(x, dtype=np.float32)
+    if region is not None:
+        lo, hi = region.lo_array, region.hi_array
+        xr = np.where(xr.astype(np.float64) > hi, np.nextafter(xr, np.float32(-np.inf)), xr)
+        xr = np.where(xr.astype(np.float64) < lo, np.nextafter(xr, np.float32(np.inf)), xr)
+    return np.asarray(xr, dtype=np.float32).astype(np.float64)
 
 
 def decide(net: Mlp, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
