@@ -177,6 +177,8 @@ class Solver:
         for kind, _, _, rhs in comp.atoms:
             if kind == "const" and not rhs:
                 return Answer("unsat", seconds=time.monotonic() - t0, reason="an atom never holds")
+        if self.net.output == "softmax" and not simplex_feasible(cond, self.net.n_out):
+            return Answer("unsat", seconds=time.monotonic() - t0, reason="no scores on the simplex satisfy it")
         lo0, hi0 = region.lo_array, region.hi_array
         if np.any(lo0 > hi0):
             return Answer("unsat", seconds=time.monotonic() - t0, reason="empty box")
@@ -376,6 +378,33 @@ class Solver:
             return self._sat(w, 0, 1, t0, "MILP")
         return Answer("unknown", leaves=1, seconds=time.monotonic() - t0,
                       reason="MILP time limit" if verdict == "unknown" else "candidate not a witness")
+
+
+def simplex_feasible(cond: Condition, n: int) -> bool:
+    """Whether some scores ``y >= 0, sum y = 1`` satisfy the closure of ``cond`` (an LP): score
+    combinations no softmax can give (every score below 1/n) are unsat without looking at the net."""
+    from scipy.optimize import linprog
+
+    rows: list[np.ndarray] = []
+    rhs: list[float] = []
+    for a in cond.atoms:
+        v = np.zeros(n)
+        if isinstance(a, Order):
+            v[a.i] += 1.0
+            v[a.j] -= 1.0
+            t = 0.0
+        else:
+            v[a.k] = 1.0
+            t = float(a.t)
+        if a.op in (">", ">="):
+            v, t = -v, -t
+        rows.append(v)
+        rhs.append(t)
+    if not rows:
+        return True
+    res = linprog(np.zeros(n), A_ub=np.array(rows), b_ub=np.array(rhs) + 1e-12, A_eq=np.ones((1, n)), b_eq=[1.0],
+                  bounds=[(0.0, 1.0)] * n, method="highs")
+    return bool(res.status != 2)        # 2: infeasible; anything else (solved, a numerical doubt) may be
 
 
 def to_float32_inside(x: np.ndarray, region: Region | None) -> np.ndarray:
