@@ -28,6 +28,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -35,7 +36,7 @@ import numpy as np
 from .bounds import LayerBounds, back_batch, concretize_batch, crown_batch, interval_bounds
 from .milp import ExpAtom, LinAtom, lp_point, solve_leaf
 from .network import Mlp
-from .query import Condition, Order, Region
+from .query import Condition, Order, Region, Threshold
 
 Verdict = Literal["sat", "unsat", "unknown"]
 REPLAY_TOL = 1e-3          # float64 vs torch outputs at a witness: more than this is a bug
@@ -164,7 +165,7 @@ class Solver:
     to the MILP leaf; ``samples``: random points tried first)."""
 
     net: Mlp
-    leaf_unstable: int = 24
+    leaf_unstable: int = 8
     samples: int = 256
     seed: int = 0
     batch: int = 128
@@ -173,12 +174,16 @@ class Solver:
     def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
         budget = budget or Budget()
         t0 = time.monotonic()
-        comp = compile_condition(self.net, cond)
+        search = cond
+        if self.net.output == "softmax" and self.net.n_out > 1:
+            implied = simplex_implied(cond, self.net.n_out)
+            if implied is None:
+                return Answer("unsat", seconds=time.monotonic() - t0, reason="no scores on the simplex satisfy it")
+            search = Condition(cond.atoms + implied)
+        comp = compile_condition(self.net, search)
         for kind, _, _, rhs in comp.atoms:
             if kind == "const" and not rhs:
                 return Answer("unsat", seconds=time.monotonic() - t0, reason="an atom never holds")
-        if self.net.output == "softmax" and not simplex_feasible(cond, self.net.n_out):
-            return Answer("unsat", seconds=time.monotonic() - t0, reason="no scores on the simplex satisfy it")
         lo0, hi0 = region.lo_array, region.hi_array
         if np.any(lo0 > hi0):
             return Answer("unsat", seconds=time.monotonic() - t0, reason="empty box")
@@ -380,11 +385,8 @@ class Solver:
                       reason="MILP time limit" if verdict == "unknown" else "candidate not a witness")
 
 
-def simplex_feasible(cond: Condition, n: int) -> bool:
-    """Whether some scores ``y >= 0, sum y = 1`` satisfy the closure of ``cond`` (an LP): score
-    combinations no softmax can give (every score below 1/n) are unsat without looking at the net."""
-    from scipy.optimize import linprog
-
+def _simplex_rows(cond: Condition, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The closure of ``cond`` as ``rows @ y <= rhs`` over the scores."""
     rows: list[np.ndarray] = []
     rhs: list[float] = []
     for a in cond.atoms:
@@ -400,11 +402,45 @@ def simplex_feasible(cond: Condition, n: int) -> bool:
             v, t = -v, -t
         rows.append(v)
         rhs.append(t)
-    if not rows:
-        return True
-    res = linprog(np.zeros(n), A_ub=np.array(rows), b_ub=np.array(rhs) + 1e-12, A_eq=np.ones((1, n)), b_eq=[1.0],
-                  bounds=[(0.0, 1.0)] * n, method="highs")
-    return bool(res.status != 2)        # 2: infeasible; anything else (solved, a numerical doubt) may be
+    return np.array(rows).reshape(len(rows), n), np.array(rhs)
+
+
+def simplex_feasible(cond: Condition, n: int) -> bool:
+    """Whether some scores ``y >= 0, sum y = 1`` satisfy the closure of ``cond`` (an LP): score
+    combinations no softmax can give (every score below 1/n) are unsat without looking at the net."""
+    return simplex_implied(cond, n) is not None
+
+
+@lru_cache(maxsize=4096)
+def simplex_implied(cond: Condition, n: int) -> tuple[Threshold, ...] | None:
+    """None when no scores on the simplex satisfy the closure of ``cond``; else the bounds on each
+    score it implies there, as thresholds (``y_0 >= 0.2, y_1 < 0.2, y_2 < 0.2`` implies ``y_0 >= 0.6``).
+
+    Why: the branch and bound refutes atoms one at a time, and such a conjunction is often false only
+    jointly; the implied bound is one atom that the linear bounds refute alone.  Implied by the
+    closure, so adding them changes no answer (witnesses are still checked against ``cond``)."""
+    from scipy.optimize import linprog
+
+    rows, rhs = _simplex_rows(cond, n)
+    if not rows.shape[0]:
+        return ()
+    out: list[Threshold] = []
+    for k in range(n):
+        for sign in (1.0, -1.0):
+            cost = np.zeros(n)
+            cost[k] = sign
+            res = linprog(cost, A_ub=rows, b_ub=rhs + 1e-12, A_eq=np.ones((1, n)), b_eq=[1.0],
+                          bounds=[(0.0, 1.0)] * n, method="highs")
+            if res.status == 2:
+                return None
+            if res.status != 0:
+                continue
+            v = float(res.x[k])
+            if sign > 0 and v > 1e-9:
+                out.append(Threshold(k, ">=", v - 1e-9))
+            elif sign < 0 and v < 1 - 1e-9:
+                out.append(Threshold(k, "<=", v + 1e-9))
+    return tuple(out)
 
 
 def to_float32_inside(x: np.ndarray, region: Region | None) -> np.ndarray:
