@@ -130,6 +130,44 @@ def marabou_decide(net: Mlp, region: Region, cond: Condition, seconds: float) ->
     return Answer("unknown", seconds=took, reason=f"Marabou: {code}")
 
 
+def leaf_comparison(net: Mlp, n: int, seconds: float) -> None:
+    """The leaf solver choice: HiGHS (milp.py, CROWN bounds as big-M) vs Marabou on ``n`` random
+    leaf-sized boxes (4 to 24 unstable ReLUs after CROWN), every argmax query on each."""
+    from bpc.verify.nn.bounds import crown
+    from bpc.verify.nn.milp import ExpAtom, LinAtom, solve_leaf
+    from bpc.verify.nn.solve import compile_condition
+
+    rng = np.random.default_rng(2)
+    times: dict[str, list[float]] = {"HiGHS": [], "Marabou": []}
+    agree = done = 0
+    while done < n:
+        w = rng.uniform(0.05, 0.3)
+        c = rng.uniform(0, 1, 9) * np.array(HI)
+        lo, hi = np.clip(c - w / 2, 0, None), np.minimum(c + w / 2, HI)
+        lb = crown(net, lo, hi)
+        if not 4 <= lb.unstable <= 24:
+            continue
+        for k in range(3):
+            cond = argmax(k, 3)
+            comp = compile_condition(net, cond)
+            atoms: list[LinAtom | ExpAtom] = [LinAtom(comp.rows[i[0]], op, r) for _, i, op, r in comp.atoms]
+            t0 = time.monotonic()
+            v, _ = solve_leaf(net, lb, lo, hi, np.zeros((0, 9)), np.zeros(0), atoms, np.zeros(0), np.zeros(0),
+                              time_limit=seconds)
+            times["HiGHS"].append(time.monotonic() - t0)
+            t0 = time.monotonic()
+            m = marabou_decide(net, Region.box(lo, hi), cond, seconds)
+            times["Marabou"].append(time.monotonic() - t0)
+            hv = {"unsat": "unsat", "candidate": "sat"}.get(v, "unknown")
+            agree += hv == m.verdict
+            done += 1
+            print(f"unstable={lb.unstable:2d} argmax={ACTIONS[k]:7} HiGHS {hv:7} {times['HiGHS'][-1]:.3f}s   "
+                  f"Marabou {m.verdict:7} {times['Marabou'][-1]:.3f}s")
+    for name, v in times.items():
+        print(f"{name}: median {np.median(v):.3f} s, mean {np.mean(v):.3f} s, max {np.max(v):.3f} s")
+    print(f"same verdict on {agree} of {done} (Marabou 'unknown': its point did not reproduce in torch)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agent", default=str(Path(__file__).resolve().parent.parent / "models/turtlebot/agent-10.pt"))
@@ -138,8 +176,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--naive-timeout", type=float, default=20.0, help="per naive query (s)")
     ap.add_argument("--hard-boxes", type=int, default=200)
     ap.add_argument("--no-marabou", action="store_true")
+    ap.add_argument("--leaves", type=int, default=0, help="only compare the leaf solvers on N boxes x 3 queries")
     args = ap.parse_args(argv)
     net = load_mlp(args.agent)
+    if args.leaves:
+        leaf_comparison(net, args.leaves, args.naive_timeout)
+        return 0
     solver = Solver(net)
     cls, conds = classes(), conditions()
     print(f"agent {Path(args.agent).name} ({net.sha256[:12]}), {len(cls)} input classes x {len(conds)} conditions")
