@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -141,9 +142,11 @@ def compare(lhs: np.ndarray, op: Op, rhs: np.ndarray | float) -> np.ndarray:
     return np.asarray(lhs >= rhs)
 
 
-def argmax(k: int, n: int) -> Condition:
-    """``argmax y = k``: ``y_k`` above every earlier output and at least every later one."""
-    return Condition(tuple(Order(k, ">" if j < k else ">=", j) for j in range(n) if j != k))
+def argmax(k: int, n: int, among: Sequence[int] | None = None) -> Condition:
+    """``argmax y = k`` (over the outputs ``among``, default all: runtime/selection.py picks the first
+    highest *enabled* score): ``y_k`` above every earlier output and at least every later one."""
+    pool = range(n) if among is None else among
+    return Condition(tuple(Order(k, ">" if j < k else ">=", j) for j in pool if j != k))
 
 
 def conj(*parts: Condition | Atom) -> Condition:

@@ -60,9 +60,10 @@ class Budget:
 class Answer:
     """One query's verdict, with its witness (sat) and what it cost.
 
-    ``outputs`` are the torch model's outputs at ``witness``; ``exact`` is False when an ``unsat``
-    rests on more than the exact ReLU encoding (never, today: the tanh relaxation is sound, so
-    ``unsat`` is a proof either way; the flag says whether ``unknown`` could have been decided)."""
+    ``outputs`` are the torch model's outputs at ``witness``.  ``exact``: whether the route is
+    complete for this network (ReLU: a larger budget decides an ``unknown``; tanh: only sound bounds,
+    so an ``unknown`` may stay one and a verdict resting on it is "possibly spurious").  ``sat`` and
+    ``unsat`` are definite either way."""
 
     verdict: Verdict
     witness: tuple[float, ...] | None = None
