@@ -6,8 +6,9 @@ as big-M; Marabou 2.0 the same way when ``maraboupy`` is importable), each with 
 The queries are those of rules/turtlebot/guarded.bp: every input class (a cube of its five
 predicates over the lidar and heading, as a union of boxes) x every output condition the checker
 asks (``argmax = a`` for each action, and each combination of ``score_a < 0.2`` / ``>= 0.2``).
-Hard queries: those the route needed more than ``--hard-boxes`` boxes for (or any unsat one); only
-those go to the naive solvers (``--naive N`` of them, ``--naive-timeout S`` each).  A naive answer
+Hard queries: the unsat ones the route needed more than ``--hard-boxes`` boxes for (a sat one is
+found by sampling in milliseconds either way); the slowest ``--naive N`` go to the naive solvers
+(``--naive-timeout S`` each, per part of the class).  A naive answer
 that disagrees with a decided one is printed as a mismatch.  Not part of ``make bench`` yet.
 """
 
@@ -195,10 +196,10 @@ def main(argv: list[str] | None = None) -> int:
             rows.append((cname, qname, parts, cond, ans))
     total = time.monotonic() - t_all
     print(f"our route: {len(rows)} queries in {total:.1f} s: {tally}")
-    hard = sorted((r for r in rows if r[4].boxes > args.hard_boxes or r[4].verdict != "sat"),
+    hard = sorted((r for r in rows if r[4].verdict == "unsat" and r[4].boxes > args.hard_boxes),
                   key=lambda r: -r[4].seconds)
-    hard = [r for r in hard if r[4].reason != "no scores on the simplex satisfy it"]
-    print(f"hard queries: {len(hard)}; the naive route on the {min(args.naive, len(hard))} slowest")
+    print(f"hard queries (unsat after more than {args.hard_boxes} boxes): {len(hard)}; the naive route on the "
+          f"{min(args.naive, len(hard))} slowest")
     try:
         import maraboupy  # noqa: F401
         marabou = not args.no_marabou
