@@ -221,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             mb = [marabou_decide(net, p, cond, args.naive_timeout) for p in parts]
             mt = time.monotonic() - t1
             mv = "sat" if any(m.verdict == "sat" for m in mb) else (
-                "unsat" if all(m.verdict == "unsat" for m in mb) else "unknown")
+                "unsat" if all(m.verdict == "unsat" for m in mb) else
+                "n/a" if any(m.reason.startswith("not encoded") for m in mb) else "unknown")
             line += f" {mv:>11} {mt:9.2f}s"
         if nv != "unknown" and ans.verdict != "unknown" and nv != ans.verdict:
             line += "  MISMATCH"

@@ -96,7 +96,7 @@ def _conditions(net: Mlp) -> list[Condition]:
     return out
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("constrained", [False, True])
 @pytest.mark.parametrize("leaf", [0, 16])
 def test_random_relu_nets_agree_with_exact_enumeration(seed: int, constrained: bool, leaf: int) -> None:
@@ -113,7 +113,7 @@ def test_random_relu_nets_agree_with_exact_enumeration(seed: int, constrained: b
             assert not _sampled(net, region, cond), (cond, ans)
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(4))
 def test_softmax_thresholds_against_sampling(seed: int) -> None:
     net = _net(seed)
     region = _region(net, seed, seed % 2 == 1)

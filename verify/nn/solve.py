@@ -17,9 +17,26 @@ Answers:
 * ``unknown``: the budget (seconds, boxes) ran out, or a box became too small to split with the
   question still open (tanh nets, where no exact leaf exists; a witness only at a strict boundary).
 
-Leaf solver choice, measured here (2-core CPU, agent-10, 9 -> 32 -> 32 -> 3 ReLU, whole input box,
-``python -m bench.nn_bench``; see the report in the commit log for the full table):
-MEASUREMENTS
+Leaf solver choice, measured here (shared 2-core CPU, agent-10, 9 -> 32 -> 32 -> 3 ReLU + softmax):
+
+* On leaf-sized boxes (4-24 unstable ReLUs after CROWN), argmax queries
+  (``python -m bench.nn_bench --leaves 10``, 12 queries): HiGHS (milp.py) median 21 ms, mean 25,
+  max 85; Marabou 2.0.0 (``maraboupy``, same bounds) median 14 ms, mean 15, max 31.  Same verdicts,
+  except 2 of 12 where Marabou's "sat" point did not reproduce on the torch model (it stops on the
+  decision boundary; the MILP maximises a margin, so its points survive float32 rounding).
+* So HiGHS: within 1.5x of Marabou on a leaf, its witnesses replay, softmax thresholds go in as
+  tangent/secant rows with cuts added between solves of one model (Marabou's input query has no
+  objective and no such incremental rows), and ``highspy`` is one small wheel with a stable API.
+  The leaf is used only at <= 8 unstable ReLUs (``leaf_unstable``): on the hardest score query,
+  8679 boxes took 4.5 s at 8 and 7.7 s at 0, and ran out of a 30 s budget at 24 (leaves too dear).
+* The whole route, guarded.bp's 30 input classes x 11 conditions (3 argmax, 8 score combinations
+  at ``THRESHOLD = 0.2``) for agent-10 (``python -m bench.nn_bench --timeout 10``): 330 queries in
+  51 s (76 s with the machine shared): 179 sat, 150 unsat, 1 unknown at 10 s.  The 5 slowest
+  unsat ones took 1.2-2.4 s each (8.3 s together); the naive route (one MILP in HiGHS on each whole
+  class with interval big-M, 30 s per part) decided none of them in 342 s: at least 41x.  Sat
+  queries are found by sampling in 1-14 ms, where the naive MILP takes 1-9 s.
+* Implied score bounds (``simplex_implied``) matter most: ``y0 >= .2, y1 < .2, y2 < .2`` implies
+  ``y0 >= .6``, which bounds refute alone: one such query went from 18,147 boxes (5.3 s) to 633.
 """
 
 from __future__ import annotations
