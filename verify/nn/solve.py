@@ -50,6 +50,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from bpc.compiler.errors import BpcError
+
 from .bounds import LayerBounds, back_batch, concretize_batch, crown_batch, interval_bounds
 from .milp import ExpAtom, LinAtom, lp_point, solve_leaf
 from .network import Mlp
@@ -60,8 +62,8 @@ REPLAY_TOL = 1e-3          # float64 vs torch outputs at a witness: more than th
 MIN_WIDTH = 1e-7           # a box narrower than this in every input is not split further
 
 
-class WitnessMismatch(AssertionError):
-    """The float64 network and the torch model disagree at a witness (an extraction bug)."""
+class WitnessMismatch(BpcError):
+    """The float64 network and the torch model disagree at a witness (an extraction bug: exit 70)."""
 
 
 @dataclass(frozen=True)
