@@ -27,6 +27,7 @@ candidate exactly on a boundary would not survive the float32 rounding of the ru
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -213,8 +214,6 @@ def solve_leaf(net: Mlp, lb: LayerBounds, lo: np.ndarray, hi: np.ndarray, a: np.
             kinds[i] = highspy.HighsVarType.kInteger
         lp.integrality_ = kinds
     h.passModel(lp)
-    import time
-
     deadline = time.monotonic() + time_limit
     for _ in range(cuts + 1):
         left = deadline - time.monotonic()

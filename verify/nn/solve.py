@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -182,14 +182,14 @@ def _status_v(op: str, lo: np.ndarray, hi: np.ndarray, rhs: float) -> np.ndarray
 @dataclass
 class Solver:
     """Decides queries on one network (``leaf_unstable``: at most this many unstable ReLUs send a box
-    to the MILP leaf; ``samples``: random points tried first)."""
+    to the MILP leaf; ``samples``: random points tried first; ``batch``: boxes bounded per numpy call).
+    Stateless between queries, so one solver serves every class of a dnn."""
 
     net: Mlp
     leaf_unstable: int = 8
     samples: int = 256
     seed: int = 0
     batch: int = 128
-    stats: dict[str, float] = field(default_factory=dict)
 
     def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
         budget = budget or Budget()
