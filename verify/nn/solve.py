@@ -166,6 +166,23 @@ def _const_truth(op: str, t: float, lo: float, hi: float, closed: bool = False) 
     return bool({"<": y < t, "<=": y <= t, ">": y > t, ">=": y >= t}[op])
 
 
+def _attack_points(comp: _Compiled, states: np.ndarray, al: np.ndarray, ah: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per box, the vertex the linear bounds say pushes every open atom towards holding, and the
+    point halfway to it from the centre (why: a witness of a rare output lies near a corner the
+    bounds point at, where the centre and random samples miss it; two batched evaluations)."""
+    direction = np.zeros_like(lo)
+    for i, (kind, ids, op, _) in enumerate(comp.atoms):
+        if kind == "const":
+            continue
+        high = op in (">", ">=")          # lin: the row up; exp: the sum (so the rows) up
+        grad = ah[:, list(ids), :].sum(axis=1) if high else -al[:, list(ids), :].sum(axis=1)
+        scale = np.abs(grad).sum(axis=1, keepdims=True)
+        direction += (states[:, i] == 0)[:, None] * grad / np.where(scale > 0, scale, 1.0)
+    vertex = np.where(direction > 0, hi, np.where(direction < 0, lo, centers))
+    return vertex, 0.5 * (vertex + centers)
+
+
 def _status_v(op: str, lo: np.ndarray, hi: np.ndarray, rhs: float) -> np.ndarray:
     """Per box: +1 when ``v op rhs`` for every ``v`` in ``[lo, hi]``, -1 for none, 0 open."""
     if op == ">":
@@ -252,10 +269,11 @@ class Solver:
                 amin = (np.maximum(a_all, 0) @ lo.T + np.minimum(a_all, 0) @ hi.T).T - b_all
                 amax = (np.maximum(a_all, 0) @ hi.T + np.minimum(a_all, 0) @ lo.T).T - b_all
                 alive &= ~np.any(amin > 1e-12, axis=1)
-            cand = alive & cond.holds(net.outputs(points.astype(np.float32).astype(np.float64)))
-            for bi in np.nonzero(cand)[0]:
-                if (w := self._try(points[bi], region, cond)) is not None:
-                    return self._sat(w, boxes, leaves, t0, "branch and bound")
+            for pts in (points, *_attack_points(comp, states, al, ah, lo, hi, points)):
+                cand = alive & cond.holds(net.outputs(pts.astype(np.float32).astype(np.float64)))
+                for bi in np.nonzero(cand)[0]:
+                    if (w := self._try(pts[bi], region, cond)) is not None:
+                        return self._sat(w, boxes, leaves, t0, "branch and bound")
             unstable = sum(((l_ < 0) & (h_ > 0)).sum(axis=1) for l_, h_ in zip(los[:-1], his[:-1], strict=True))
             for bi in np.nonzero(alive)[0]:
                 blo, bhi = lo[bi], hi[bi]
