@@ -29,6 +29,10 @@ def test_round_trip_and_keys(tmp_path: Path) -> None:
     assert got is not None and got.verdict == "unsat"
     assert again.get("aa", REGION, argmax(1, 3)) is None
     assert (again.hits, again.misses) == (2, 1)
+    union = [REGION, Region.box([0.0, 0.5], [1.0, 1.0])]
+    again.put("aa", union, argmax(0, 3), sat)
+    assert again.get("aa", union, argmax(0, 3)) == sat and again.get("aa", union[:1], argmax(0, 3)) == sat
+    assert again.get("aa", union[1:], argmax(0, 3)) is None
 
 
 def test_foreign_file_is_ignored(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ with the reason in :attr:`QueryCache.note`.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,7 +56,7 @@ class QueryCache:
             except (KeyError, TypeError, ValueError):
                 continue
 
-    def get(self, sha256: str, region: Region, cond: Condition) -> Answer | None:
+    def get(self, sha256: str, region: Region | Sequence[Region], cond: Condition) -> Answer | None:
         got = self.entries.get(model_key(sha256, region, cond))
         if got is None:
             self.misses += 1
@@ -63,7 +64,7 @@ class QueryCache:
             self.hits += 1
         return got
 
-    def put(self, sha256: str, region: Region, cond: Condition, answer: Answer) -> None:
+    def put(self, sha256: str, region: Region | Sequence[Region], cond: Condition, answer: Answer) -> None:
         if answer.verdict in ("sat", "unsat"):
             self.entries[model_key(sha256, region, cond)] = answer
 

@@ -157,7 +157,9 @@ def conj(*parts: Condition | Atom) -> Condition:
     return Condition(tuple(atoms))
 
 
-def model_key(sha256: str, region: Region, cond: Condition) -> str:
-    """The cache key of one query: the model's hash, the class and the condition."""
-    h = hashlib.sha256(region.key().encode()).hexdigest()[:32]
+def model_key(sha256: str, region: Region | Sequence[Region], cond: Condition) -> str:
+    """The cache key of one query: the model's hash, the class (a region or a union of them) and the
+    condition."""
+    text = region.key() if isinstance(region, Region) else "|".join(r.key() for r in region)
+    h = hashlib.sha256(text.encode()).hexdigest()[:32]
     return f"{sha256}|{h}|{cond.key()}"
