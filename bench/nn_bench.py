@@ -209,6 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     head = f"{'class':42} {'condition':22} {'ours':>16} {'HiGHS whole':>20}" + (f" {'Marabou whole':>22}" if marabou else "")
     print(head)
     ours_t = naive_t = 0.0
+    decided = 0
     for cname, qname, parts, cond, ans in hard[: args.naive]:
         t0 = time.monotonic()
         naive = [solver.naive(p, cond, args.naive_timeout) for p in parts]
@@ -229,9 +230,12 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
         ours_t += ans.seconds
         naive_t += nt
+        decided += nv != "unknown"
     if ours_t > 0:
-        print(f"on these queries: ours {ours_t:.2f} s, naive HiGHS {naive_t:.2f} s (timeouts counted at their "
-              f"limit): {naive_t / ours_t:.0f}x")
+        shown = min(args.naive, len(hard))
+        print(f"on these {shown} queries: ours {ours_t:.2f} s, naive HiGHS {naive_t:.2f} s as spent, deciding "
+              f"{decided} of {shown} (an undecided one counts its time spent, so the ratio is a lower bound "
+              f"when it is not all): {naive_t / ours_t:.0f}x")
     return 0
 
 
