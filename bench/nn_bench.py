@@ -8,7 +8,9 @@ predicates over the lidar and heading, as a union of boxes) x every output condi
 asks (``argmax = a`` for each action, and each combination of ``score_a < 0.2`` / ``>= 0.2``).
 Hard queries: the unsat ones the route needed more than ``--hard-boxes`` boxes for (a sat one is
 found by sampling in milliseconds either way); the slowest ``--naive N`` go to the naive solvers
-(``--naive-timeout S`` each, per part of the class).  A naive answer
+(``--naive-timeout S`` each, per part of the class).  Then the first ``--naive`` argmax queries,
+where both naive solvers are exact (a softmax threshold is not linear: the naive MILP has only its
+outer bounds, Marabou no encoding of it here).  A naive answer
 that disagrees with a decided one is printed as a mismatch.  Not part of ``make bench`` yet.
 """
 
@@ -169,6 +171,40 @@ def leaf_comparison(net: Mlp, n: int, seconds: float) -> None:
     print(f"same verdict on {agree} of {done} (Marabou 'unknown': its point did not reproduce in torch)")
 
 
+def _compare(net: Mlp, solver: Solver, rows: list[tuple[str, str, list[Region], Condition, Answer]], seconds: float,
+             marabou: bool) -> None:
+    """Our answers next to the naive route's on the same queries, with the total ratio."""
+    head = f"{'class':42} {'condition':22} {'ours':>16} {'HiGHS whole':>20}" + (f" {'Marabou whole':>22}" if marabou else "")
+    print(head)
+    ours_t = naive_t = 0.0
+    decided = 0
+    for cname, qname, parts, cond, ans in rows:
+        t0 = time.monotonic()
+        naive = [solver.naive(p, cond, seconds) for p in parts]
+        nt = time.monotonic() - t0
+        nv = "sat" if any(n.verdict == "sat" for n in naive) else (
+            "unsat" if all(n.verdict == "unsat" for n in naive) else "unknown")
+        line = f"{cname:42} {qname:22} {ans.verdict:>7} {ans.seconds:7.2f}s {nv:>9} {nt:9.2f}s"
+        if marabou:
+            t1 = time.monotonic()
+            mb = [marabou_decide(net, p, cond, seconds) for p in parts]
+            mt = time.monotonic() - t1
+            mv = "sat" if any(m.verdict == "sat" for m in mb) else (
+                "unsat" if all(m.verdict == "unsat" for m in mb) else
+                "n/a" if any(m.reason.startswith("not encoded") for m in mb) else "unknown")
+            line += f" {mv:>11} {mt:9.2f}s"
+        if nv != "unknown" and ans.verdict != "unknown" and nv != ans.verdict:
+            line += "  MISMATCH"
+        print(line)
+        ours_t += ans.seconds
+        naive_t += nt
+        decided += nv != "unknown"
+    if ours_t > 0:
+        print(f"on these {len(rows)} queries: ours {ours_t:.2f} s, naive HiGHS {naive_t:.2f} s as spent, deciding "
+              f"{decided} of {len(rows)} (an undecided one counts its time spent, so the ratio is a lower bound "
+              f"when it is not all): {naive_t / ours_t:.0f}x")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agent", default=str(Path(__file__).resolve().parent.parent / "models/turtlebot/agent-10.pt"))
@@ -206,36 +242,10 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         marabou = False
         print("(maraboupy not installed: Marabou column skipped)")
-    head = f"{'class':42} {'condition':22} {'ours':>16} {'HiGHS whole':>20}" + (f" {'Marabou whole':>22}" if marabou else "")
-    print(head)
-    ours_t = naive_t = 0.0
-    decided = 0
-    for cname, qname, parts, cond, ans in hard[: args.naive]:
-        t0 = time.monotonic()
-        naive = [solver.naive(p, cond, args.naive_timeout) for p in parts]
-        nt = time.monotonic() - t0
-        nv = "sat" if any(n.verdict == "sat" for n in naive) else (
-            "unsat" if all(n.verdict == "unsat" for n in naive) else "unknown")
-        line = f"{cname:42} {qname:22} {ans.verdict:>7} {ans.seconds:7.2f}s {nv:>9} {nt:9.2f}s"
-        if marabou:
-            t1 = time.monotonic()
-            mb = [marabou_decide(net, p, cond, args.naive_timeout) for p in parts]
-            mt = time.monotonic() - t1
-            mv = "sat" if any(m.verdict == "sat" for m in mb) else (
-                "unsat" if all(m.verdict == "unsat" for m in mb) else
-                "n/a" if any(m.reason.startswith("not encoded") for m in mb) else "unknown")
-            line += f" {mv:>11} {mt:9.2f}s"
-        if nv != "unknown" and ans.verdict != "unknown" and nv != ans.verdict:
-            line += "  MISMATCH"
-        print(line)
-        ours_t += ans.seconds
-        naive_t += nt
-        decided += nv != "unknown"
-    if ours_t > 0:
-        shown = min(args.naive, len(hard))
-        print(f"on these {shown} queries: ours {ours_t:.2f} s, naive HiGHS {naive_t:.2f} s as spent, deciding "
-              f"{decided} of {shown} (an undecided one counts its time spent, so the ratio is a lower bound "
-              f"when it is not all): {naive_t / ours_t:.0f}x")
+    _compare(net, solver, hard[: args.naive], args.naive_timeout, marabou)
+    exact = [r for r in rows if r[1].startswith("argmax")][: args.naive]
+    print(f"argmax queries (linear: the naive MILP and Marabou are exact on them), the first {len(exact)}:")
+    _compare(net, solver, exact, args.naive_timeout, marabou)
     return 0
 
 
