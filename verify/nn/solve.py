@@ -30,11 +30,12 @@ Leaf solver choice, measured here (shared 2-core CPU, agent-10, 9 -> 32 -> 32 ->
   The leaf is used only at <= 8 unstable ReLUs (``leaf_unstable``): on the hardest score query,
   8679 boxes took 4.5 s at 8 and 7.7 s at 0, and ran out of a 30 s budget at 24 (leaves too dear).
 * The whole route, guarded.bp's 30 input classes x 11 conditions (3 argmax, 8 score combinations
-  at ``THRESHOLD = 0.2``) for agent-10 (``python -m bench.nn_bench --timeout 10``): 330 queries in
-  51 s (76 s with the machine shared): 179 sat, 150 unsat, 1 unknown at 10 s.  The 5 slowest
-  unsat ones took 1.2-2.4 s each (8.3 s together); the naive route (one MILP in HiGHS on each whole
-  class with interval big-M, 30 s per part) decided none of them in 342 s: at least 41x.  Sat
-  queries are found by sampling in 1-14 ms, where the naive MILP takes 1-9 s.
+  at ``THRESHOLD = 0.2``; ``python -m bench.nn_bench --timeout 10``): agent-10, 330 queries in
+  19-24 s, 180 sat, 150 unsat, none unknown; agent-00 in 2.2 s, none unknown; agent-19 (the weakest)
+  with 5 s per query 272 s, 207 sat, 87 unsat, 36 unknown.  The 4 slowest unsat ones of agent-10 took
+  0.8-1.9 s each (5.0 s together); the naive route (one MILP in HiGHS on each whole class with
+  interval big-M, 30 s per part) decided none of them and spent 259 s: at least 52x.  Sat queries
+  are found by sampling or at a box's bound-guided vertex in 1-14 ms, where the naive MILP takes 1-9 s.
 * Implied score bounds (``simplex_implied``) matter most: ``y0 >= .2, y1 < .2, y2 < .2`` implies
   ``y0 >= .6``, which bounds refute alone: one such query went from 18,147 boxes (5.3 s) to 633.
 """
