@@ -134,6 +134,7 @@ class BatchExecutor:
         self._no_enum = np.zeros(n, dtype=np.int64)     # the enum argument of a kernel with no enum field
         self._no_prio = np.zeros((1, 1), dtype=np.int64)  # ... and the others a program may not have
         self._no_sc = np.zeros((0, n))
+        self._no_forced = np.full((len(plan.dnns), n), -1, dtype=np.int64)   # no policy outside chooses here
         self._zero_sc = [np.zeros((len(ds), n)) for ds in bp.dnn_slots]   # a regression DNN has no scores
         self._none_buf = np.zeros(n, dtype=bool)        # scratch of the fast pick: its rows left to `else`
         self._ones: dict[int, np.ndarray] = {}
@@ -471,10 +472,10 @@ class BatchExecutor:
             np.logical_and(req, ~blocked, out=E)
             self._dedup(E, req, views, prio)
             blocked = ~E                     # what the selection then finds enabled: E (E <= req)
-        out = SyncOut(E, np.empty((S, n), dtype=bool), np.empty((len(bp.sync.dnn_slots), n), dtype=bool),
-                      np.empty(n, dtype=bool), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+        out = SyncOut(E, np.empty(n, dtype=bool), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                       np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.zeros(4, dtype=np.int64))
-        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C)
+        rows = SyncRows(part, req, blocked, self._no_prio if prio is None else prio, self._sync_scores(), self.C,
+                        self._no_forced)
         draws = Draws(self.unif.buf, self.unif.pos)
         while not select(bp.sync, rows, out, draws):
             self.unif.refill(part)

@@ -348,7 +348,9 @@ class BatchProgram:
             self.is_input, plan.strategy == "priority",
             np.concatenate([np.zeros(0, dtype=np.int64), *self.dnn_slots]).astype(np.int64),
             np.cumsum([0] + [len(ds) for ds in self.dnn_slots]).astype(np.int64),
-            np.array([int(k) for k in kinds], dtype=np.int64), env, role.sense if role is not None else 0)
+            np.array([int(k) for k in kinds], dtype=np.int64),
+            np.concatenate([np.zeros(0, dtype=np.int64), *self.dnn_out]).astype(np.int64),
+            env, role.sense if role is not None else 0)
 
     def _mod_facts(self) -> None:
         """What the modifiers can make, known before any episode: which syncs need the general path."""

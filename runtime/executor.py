@@ -47,7 +47,8 @@ from .plan import (
     StatePlan,
     StaticSite,
 )
-from .selection import UniformStream, argmax_index, sample_index, uniform_index
+from .selection import UniformStream
+from .sync import DnnKind, pick_row, sample_index, tier_row, uniform_index
 from .values import (
     INPUT_DOMAIN,
     Event,
@@ -235,6 +236,39 @@ class _Cand:
         self.by = by
 
 
+@dataclass(frozen=True)
+class _SyncFacts:
+    """What the one-row selection (:func:`.sync.tier_row`, :func:`.sync.pick_row`) reads of a
+    program: the same facts the batched kernel reads from :class:`.sync.SyncProgram`, indexed the
+    scalar engine's way (by event name and slot), built once a run rather than once an event."""
+
+    is_input: dict[str, bool]
+    """Per event name: an input event (tier 1)."""
+    use_prio: bool
+    """``strategy priority`` (tier 2)."""
+    slot_dnn: list[int]
+    """Per slot: the DNN whose output it carries (-1: none)."""
+    slot_out: list[int]
+    """Per slot: its place among its DNN's outputs in slot order (the order of their scores)."""
+    dnn_kind: list[int]
+    """Per DNN: its :class:`.sync.DnnKind` code."""
+    dnn_col: list[list[int]]
+    """Per DNN: the model column of each output, in slot order (what a forced choice names)."""
+
+    @staticmethod
+    def of(plan: Plan) -> _SyncFacts:
+        outs = [sorted(sl.id for sl in plan.slots if sl.dnn == dp.index) for dp in plan.dnns]
+        slot_out = [-1] * len(plan.slots)
+        for ids in outs:
+            for k, sid in enumerate(ids):
+                slot_out[sid] = k
+        kinds = [DnnKind.REGRESSION if dp.classifier is None else
+                 DnnKind.SAMPLE if dp.select == "sample" else DnnKind.ARGMAX for dp in plan.dnns]
+        return _SyncFacts({name: sp.direction == "input" for name, sp in plan.specs.items()},
+                          plan.strategy == "priority", [sl.dnn for sl in plan.slots], slot_out,
+                          [int(k) for k in kinds], [[plan.slots[sid].out_index for sid in ids] for ids in outs])
+
+
 class Executor:
     """Runs one episode.  Drive it with :meth:`run`, or step it with :meth:`advance` and the ``provide_*``."""
 
@@ -269,7 +303,7 @@ class Executor:
         self.done = False
         self._edge_lists: dict[tuple[int, int, str], list[int] | tuple[str, dict[Any, list[int]]]] = {}
         self._cache = cache if cache is not None else {}
-        self.forced: dict[int, int] = {}     # dnn -> output index chosen outside (see shield.py)
+        self.forced = [-1] * len(plan.dnns)  # per DNN: the model column a policy outside chose (shield.py)
         for ap in plan.autos:
             loc = self.loc[ap.index]
             try:
@@ -350,6 +384,7 @@ class Executor:
                             p[f.name] = tuple(y[j:j + f.size])
                             j += f.size
                 out.append(make_event(spec, p, slot))
+        out.sort(key=_slot_of)               # slot order: the order of the outputs' scores (:mod:`.sync`)
         return out
 
     def _env_slot(self, name: str) -> int:
@@ -513,43 +548,36 @@ class Executor:
         return "; ".join(parts)
 
     def _select(self, enabled: list[_Cand]) -> tuple[_Cand, int, Event | None]:
-        """The chosen candidate, the deciding DNN (-1) and the DNN's own choice ignoring blocks."""
-        plan = self.plan
-        specs = plan.specs
-        tier = [c for c in enabled if specs[c.ev.name].direction != "input"] or enabled
-        if plan.strategy == "priority":
-            top = max(c.prio for c in tier)
-            tier = [c for c in tier if c.prio == top]
-        slots = plan.slots
-        for dp in plan.dnns:
-            mine = [c for c in tier if slots[c.ev.slot].dnn == dp.index] if c_has_dnn(tier, slots) else []
-            if not mine:
-                continue
-            allev = self.dnn_events.get(dp.index, [])
-            forced = self.forced.get(dp.index)
-            if forced is not None and dp.classifier is not None:
-                # a policy outside chose (the Shield): its action if enabled, else the best enabled score
-                hit = [c for c in mine if slots[c.ev.slot].out_index == forced]
-                wanted = [e for e in allev if slots[e.slot].out_index == forced]
-                if hit:
-                    return hit[0], dp.index, wanted[0] if wanted else None
-                k = argmax_index([c.ev.p[dp.score] for c in mine])
-                return mine[k], dp.index, wanted[0] if wanted else None
-            if dp.classifier is not None:
-                if dp.select == "sample":
-                    u = self.stream.next()
-                    scores = [c.ev.p[dp.score] for c in mine]
-                    k = sample_index(u, scores, len(mine) != len(allev))
-                    raw = allev[sample_index(u, [e.p[dp.score] for e in allev], False)] if allev else None
-                else:
-                    k = argmax_index([c.ev.p[dp.score] for c in mine])
-                    raw = allev[argmax_index([e.p[dp.score] for e in allev])] if allev else None
-                return mine[k], dp.index, raw
-            k = uniform_index(self.stream.next(), len(mine)) if len(mine) > 1 else 0
-            raw = allev[0] if len(allev) == 1 else mine[k].ev
-            return mine[k], dp.index, raw
-        k = uniform_index(self.stream.next(), len(tier)) if len(tier) > 1 else 0
-        return tier[k], -1, None
+        """The chosen candidate, the deciding DNN (-1) and the DNN's own choice ignoring blocks:
+        :func:`.sync.tier_row` and :func:`.sync.pick_row` on this one row (its enabled candidates
+        in slot order)."""
+        facts = self._sync_facts()
+        n = len(enabled)
+        is_input = facts.is_input
+        inp = [is_input[c.ev.name] for c in enabled]
+        prio = [c.prio for c in enabled] if facts.use_prio else inp
+        slot_dnn = facts.slot_dnn
+        dnn = [slot_dnn[c.ev.slot] if c.ev.slot >= 0 else -1 for c in enabled] if facts.dnn_kind else inp
+        keep = [0] * n
+        m, d, kind, draw = tier_row(n, inp, prio, facts.use_prio, dnn, facts.dnn_kind, self.forced, keep)
+        u = self.stream.next() if draw else 0.0
+        if d < 0:
+            return enabled[pick_row(u, kind, d, self.forced, m, keep, inp, 0, (), (), [])[0]], -1, None
+        outs = self.dnn_events.get(d, [])
+        K = len(outs)
+        score = self.plan.dnns[d].layout.score
+        sc = [e.p[score] for e in outs] if score is not None else [0.0] * K
+        slot_out = facts.slot_out
+        opos = [slot_out[c.ev.slot] if c.ev.slot >= 0 else -1 for c in enabled]
+        c, kr = pick_row(u, kind, d, self.forced, m, keep, opos, K, sc, facts.dnn_col[d], [0.0] * m)
+        return enabled[c], d, outs[kr] if kr >= 0 else None
+
+    def _sync_facts(self) -> _SyncFacts:
+        """What :func:`.sync.tier_row` reads of the program, per candidate (built once a run)."""
+        facts = self._cache.get("sync")
+        if facts is None:
+            facts = self._cache["sync"] = _SyncFacts.of(self.plan)
+        return facts
 
     def _replace(self, rp: ReplacementPlan, src: Event, mi: int, enabled: list[_Cand]) -> Event:
         loc, caps = self.loc[mi], self.caps[mi]
@@ -574,7 +602,7 @@ class Executor:
             return picks[0]
         u = self.stream.next()
         if all(self.plan.specs[e.name].field(PICK_WEIGHT) is not None for e in picks):
-            return picks[sample_index(u, [float(e.p[PICK_WEIGHT]) for e in picks], True)]
+            return picks[sample_index(u, [float(e.p[PICK_WEIGHT]) for e in picks], len(picks), True)]
         return picks[uniform_index(u, len(picks))]
 
     def _step(self) -> None:
@@ -766,8 +794,10 @@ class Executor:
         Per automaton state the requested slots, the blocked slots and a slot -> target table are
         computed once (lazily, shared across episodes through ``cache``: :class:`_StaticBook`).  A
         step then touches only the automata that react to the triggered event, and the enabled list
-        is rebuilt only when a request or a block changed.  The tiers of :mod:`.sync` reduce here to
-        priority and uniform (a static program has no inputs and no DNN).
+        is rebuilt only when a request or a block changed: :func:`.sync.tier_row` once per product
+        state (cached), then per event the draw it asks for through :func:`.sync.uniform_index`
+        (:func:`.sync.pick_row`'s branch for a row no DNN decides, written out: a static program has
+        no inputs and no DNN).
         """
         plan = self.plan
         slots = plan.slots
@@ -783,29 +813,29 @@ class Executor:
         for ap in autos:
             book.enter(ap.index, cur[ap.index], 1)
         n_events = res.events
-        enabled: list[Event] = []
+        kept: list[Event] = []
+        draws = False
         dirty = True
-        syncs: dict[tuple[int, ...], list[Event]] = self._cache.setdefault("syncs", {})
+        syncs: dict[tuple[int, ...], tuple[list[Event], bool]] = self._cache.setdefault("syncs", {})
         draw = self.stream.next
         while True:
             if dirty:
                 key = tuple(cur)
                 got = syncs.get(key)
                 if got is None:
-                    got = book.enabled_events(slots)
+                    got = book.candidates(slots)
                     if len(syncs) > 100_000:
                         syncs.clear()
                     syncs[key] = got
-                enabled = got
+                kept, draws = got
                 dirty = False
-                if not enabled:
+                if not kept:
                     res.events = n_events
                     state = state_outcome(any(c > 0 for c in req_count.values()), False, False)
                     cands, _, blockers = self._collect() if state is Outcome.DEADLOCK else ({}, [], [])
                     self._stop(state, cands, blockers)
                     return
-            n = len(enabled)
-            ev = enabled[uniform_index(draw(), n)] if n > 1 else enabled[0]
+            ev = kept[uniform_index(draw(), len(kept))] if draws else kept[0]   # pick_row's uniform branch
             sid = ev.slot
             for ai in tuple(listen.get(sid, ())):
                 si = cur[ai]
@@ -961,23 +991,20 @@ class _StaticBook:
         return (tuple((x, d) for x, d in dr.items() if d), tuple((x, d) for x, d in db.items() if d),
                 tuple(x for x in a[2] if x not in b[2]), tuple(x for x in b[2] if x not in a[2]))
 
-    def enabled_events(self, slots: Sequence[Any]) -> list[Event]:
-        """The candidates now, in slot order: requested, not blocked, the highest priority only
-        under ``strategy priority`` (:mod:`.sync`'s tiers for a program without inputs or DNNs)."""
+    def candidates(self, slots: Sequence[Any]) -> tuple[list[Event], bool]:
+        """The candidates now, in slot order, and whether the choice draws: requested, not blocked,
+        then :func:`.sync.tier_row` (the highest priority only under ``strategy priority``)."""
         block_count, prio_of = self.block_count, self.prio_of
         ids = sorted(sid for sid, c in self.req_count.items() if c > 0 and not block_count.get(sid, 0))
-        if self.priority and ids:
-            top = max(max(prio_of[sid]) for sid in ids)
-            ids = [sid for sid in ids if max(prio_of[sid]) == top]
-        return [slots[sid].event for sid in ids]
+        n = len(ids)
+        prio = [max(prio_of[sid]) for sid in ids] if self.priority else ids
+        keep = [0] * n
+        m, _, _, draw = tier_row(n, [False] * n, prio, self.priority, ids, (), (), keep)
+        return [slots[ids[keep[t]]].event for t in range(m)], draw
 
 
-def c_has_dnn(tier: list[_Cand], slots: Sequence[Any]) -> bool:
-    for c in tier:
-        s = c.ev.slot
-        if s >= 0 and slots[s].dnn >= 0:
-            return True
-    return False
+def _slot_of(ev: Event) -> int:
+    return ev.slot
 
 
 def _identity(plan: Plan, d: int, ev: Event) -> tuple[Any, ...]:

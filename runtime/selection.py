@@ -1,6 +1,7 @@
-"""Event selection: seeded uniform streams and the choice rules both engines share.
+"""Event selection's randomness: the seeded uniform streams both engines draw from.
 
-Every random choice consumes exactly one double ``u`` in [0, 1) from the episode's stream, at fixed
+The choice rules that read them (the tiers and the index functions) are :mod:`.sync`'s.  Every
+random choice consumes exactly one double ``u`` in [0, 1) from the episode's stream, at fixed
 decision points, so the scalar and the batched engine make the same choices from the same seed:
 
 * ``uniform`` (and ties under ``priority``): draw only when there are two or more candidates;
@@ -48,36 +49,6 @@ class UniformStream:
 def episode_generator(seed: int, episode: int) -> np.random.Generator:
     """The selection generator of episode ``episode`` of a run seeded ``seed`` (independent of batching)."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(episode)]))
-
-
-def uniform_index(u: float, n: int) -> int:
-    k = int(u * n)
-    return k if k < n else n - 1
-
-
-def sample_index(u: float, scores: Sequence[float], scale: bool) -> int:
-    """Inverse CDF: the first index whose cumulative score exceeds ``u`` (times the total if ``scale``)."""
-    total = 0.0
-    cum = []
-    for s in scores:
-        total += s
-        cum.append(total)
-    if not total > 0.0:
-        return uniform_index(u, len(scores))
-    target = u * total if scale else u
-    for i, c in enumerate(cum):
-        if target < c:
-            return i
-    return len(scores) - 1
-
-
-def argmax_index(scores: Sequence[float]) -> int:
-    best, bi = scores[0], 0
-    for i in range(1, len(scores)):
-        s = scores[i]
-        if s > best or (best != best and s == s):
-            best, bi = s, i
-    return bi
 
 
 class UniformBuffers:

@@ -1,4 +1,4 @@
-"""One synchronization's event selection, slot by slot: the rules both engines follow, compiled once.
+"""One synchronization's event selection: the rules both engines follow, written once.
 
 The rules (docs/architecture.md, "One synchronization"; docs/reference.md §2, §4-§8), in order:
 
@@ -10,29 +10,41 @@ The rules (docs/architecture.md, "One synchronization"; docs/reference.md §2, �
    nothing requested is ``terminal``, or ``stall`` when the environment automaton is away from its
    sense state (:attr:`.plan.EnvRole.sense`) and the program has output events; something requested
    and nothing enabled is ``deadlock``; else the row is live.
-3. **Candidate tiers**: input events only when nothing else is enabled; under ``strategy priority``
-   only the highest priority; then the first DNN (in declaration order) with a candidate output
-   decides among its candidates by its ``select`` (:class:`DnnKind`).
-4. **The draw** from the episode's seeded stream (:mod:`.selection` holds the streams and the
-   scalar index functions): uniform ``int(u * n)`` over the candidates in slot order when two or
-   more; a classifier's ``sample`` always draws once (inverse CDF over its enabled scores,
-   renormalized when some output is blocked); ``argmax`` draws nothing.  ``raw`` is what the DNN
-   would have chosen with nothing blocked (its override is credited to the blocks that hit it).
+3. **Candidate tiers** (:func:`tier_row`): input events only when nothing else is enabled; under
+   ``strategy priority`` only the highest priority; then the first DNN (in declaration order) with a
+   candidate output decides among its candidates by its ``select`` (:class:`DnnKind`), or by the
+   output a policy outside chose (the Shield, :mod:`.shield`: that output when it is a candidate,
+   else the best-scoring candidate; no draw).
+4. **The draw** (:func:`pick_row`) from the episode's seeded stream (:mod:`.selection` holds the
+   streams): uniform ``int(u * n)`` over the candidates in slot order when two or more
+   (:func:`uniform_index`); a classifier's ``sample`` always draws once (inverse CDF over its
+   enabled scores, renormalized when some output is blocked, :func:`sample_index`); ``argmax``
+   draws nothing (:func:`argmax_index`).  ``raw`` is what the DNN would have chosen with nothing
+   blocked (its override is credited to the blocks that hit it).
 5. **Modifiers** then map the selected event (in the engines: :mod:`.batch`'s modifier step, the
    executor's ``_step``), and 6. every automaton moves by the event (:func:`.kernels.advance`).
 
-Why one compiled kernel, and why the scalar engine does not call it per event (measured on this
+**Written once, run by both engines.**  Steps 3 and 4 are plain Python functions of one row
+(:func:`tier_row`, :func:`pick_row` and the index functions they call), written in the subset of
+Python that numba compiles: the scalar engine (:mod:`.executor`) calls them as they are on its one
+row, a row being its enabled candidates in slot order (Python lists); the batched engine's kernel
+(:func:`select`, every row of a sync in one compiled call) is compiled from the same source, the
+functions inlined, on their first use (:func:`_kernel`; numba binds a function's calls of the others
+to their compiled forms through its globals).  The kernel gathers each live row's enabled slots into
+the same one-row lists (arrays) first, so a row's candidates, their order and every comparison and
+sum are the same in both engines, bit for bit.  Step 2 is :func:`.outcome.state_outcome`, the same
+way.
+
+Why the scalar engine calls the Python functions and not the kernel at one row (measured on this
 2-core machine, 2026-12-17): a call of the compiled selection on one row costs about 2.6 µs from
 Python (the numba dispatcher checks every argument), while the scalar engine's whole event on a
 looping hot/cold costs 1.6 µs (611,000 events/s, ``python -m bench.runtime_bench --quick``), and
 importing numba costs 0.35 s of start-up, the whole of a 100,000-event ``bpc run`` of that program
-(``python -m bench.startup_bench --quick``: 0.34 s), against a target of 20x BPpy whole-process.  So
-the scalar engine keeps its per-product-state cache of the enabled list (static programs:
-priority then uniform, the only tiers such a program has) and its event-keyed collection; both
-state the tiers of this docstring in the same order and draw through the same index arithmetic
-(:func:`.selection.uniform_index`, :func:`.selection.sample_index`, :func:`.selection.argmax_index`,
-which the kernels here repeat operation for operation, ``tests/test_kernels.py``), and
-``tests/test_engines.py`` compares the two engines' traces on shipped and mutated programs.
+(``python -m bench.startup_bench --quick``: 0.34 s), against a target of 20x BPpy whole-process.
+Importing this module therefore imports no numba (``tests/test_startup.py``).  A static program's
+scalar run (:meth:`.executor.Executor._run_static`) calls :func:`tier_row` once per distinct product
+state (its cache) and draws per event with :func:`uniform_index`, :func:`pick_row`'s uniform branch
+written out (a call of :func:`pick_row` per event would add a fifth to that event's cost).
 
 The kernel's arguments are three named records (:class:`SyncProgram`, :class:`SyncRows`,
 :class:`SyncOut`) and the stream (:class:`Draws`).  They cross into compiled code as their fields
@@ -45,21 +57,25 @@ difference is within the noise (0.64 against 0.63 ms a step of 64 episodes).
 
 from __future__ import annotations
 
+import types
+from collections.abc import Callable
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from .kernels import LOW, _kth, _sample_col, njit
 from .outcome import Outcome, state_outcome
 
-__all__ = ["DnnKind", "Draws", "SyncOut", "SyncProgram", "SyncRows", "select"]
+__all__ = ["DnnKind", "Draws", "SyncOut", "SyncProgram", "SyncRows", "argmax_index", "pick_row",
+           "sample_index", "select", "tier_row", "uniform_index"]
 
-_LIVE, _TERMINAL, _DEADLOCK, _STALL = (int(Outcome.LIVE), int(Outcome.TERMINAL), int(Outcome.DEADLOCK),
-                                      int(Outcome.STALL))
+_LIVE = int(Outcome.LIVE)
 
-
-_state_outcome = njit(cache=True, nogil=True, inline="always")(state_outcome)   # the scalar engine's rule, compiled
+Row = Any
+"""One row's values, one per candidate (or per DNN, per output), indexed by int: a list in the
+scalar engine, a numpy array in the kernel (so no narrower static type fits both)."""
+OutRow = Any
+"""Scratch a row rule writes into (a list or an array)."""
 
 
 class DnnKind(IntEnum):
@@ -73,6 +89,130 @@ class DnnKind(IntEnum):
     """A regression DNN's outputs (no scores): uniform among its candidates."""
 
 
+# The decision a row's tiers end in (:func:`tier_row`'s third result), as plain ints: compiled code
+# and the scalar engine's per-event comparisons read them as constants.
+UNIFORM = 0
+"""No DNN decides: uniform among the candidates."""
+SAMPLE, ARGMAX, REGRESSION = int(DnnKind.SAMPLE), int(DnnKind.ARGMAX), int(DnnKind.REGRESSION)
+FORCED = 4
+"""A classifier whose output a policy outside chose (the Shield): that output, else the best score."""
+
+
+# ---------------------------------------------------------------------- one row: the shared rules
+def uniform_index(u: float, n: int) -> int:
+    """The uniform choice among ``n`` candidates: ``int(u * n)`` (0 when nothing was drawn)."""
+    k = int(u * n)
+    return k if k < n else n - 1
+
+
+def sample_index(u: float, scores: Row, n: int, scale: bool) -> int:
+    """Inverse CDF over ``scores[:n]``: the first index whose cumulative score exceeds ``u`` (times
+    the total if ``scale``: renormalized); uniform when no score is positive."""
+    total = 0.0
+    for i in range(n):
+        total += scores[i]
+    if not total > 0.0:
+        return uniform_index(u, n)
+    target = u * total if scale else u
+    cum = 0.0
+    for i in range(n):
+        cum += scores[i]
+        if target < cum:
+            return i
+    return n - 1                                 # rounding: the last one
+
+
+def argmax_index(scores: Row, n: int) -> int:
+    """The first highest of ``scores[:n]`` (a NaN loses to any number)."""
+    best, bi = scores[0], 0
+    for i in range(1, n):
+        s = scores[i]
+        if s > best or (best != best and s == s):
+            best, bi = s, i
+    return bi
+
+
+def tier_row(n: int, is_input: Row, prio: Row, use_prio: bool, dnn: Row, dnn_kind: Row, forced: Row,
+             keep: OutRow) -> tuple[int, int, int, bool]:
+    """Step 3 on one row of ``n`` enabled candidates in slot order, each with ``is_input``, ``prio``
+    (read under ``use_prio``) and ``dnn`` (the DNN whose output it is, -1: none; read when the
+    program has DNNs, ``dnn_kind`` per DNN; ``forced`` per DNN: the model column a policy outside
+    chose, -1: none).  Writes the candidates that stay into ``keep`` (their indices, ascending) and
+    returns (how many, the deciding DNN or -1, the decision: :data:`UNIFORM`, a :class:`DnnKind` or
+    :data:`FORCED`, whether it draws a uniform).  Where a DNN decides, only its candidates stay."""
+    nonin = False
+    for c in range(n):
+        if not is_input[c]:
+            nonin = True
+            break
+    m = 0
+    best = 0
+    for c in range(n):
+        if nonin and is_input[c]:
+            continue                             # inputs last
+        if use_prio:                             # the highest priority only
+            p = prio[c]
+            if m > 0 and p < best:
+                continue
+            if m == 0 or p > best:
+                best = p
+                m = 0
+        keep[m] = c
+        m += 1
+    if len(dnn_kind) == 0:
+        return m, -1, UNIFORM, m > 1
+    d = -1
+    for t in range(m):                           # the first DNN (declaration order) with a candidate
+        x = dnn[keep[t]]
+        if x >= 0 and (d < 0 or x < d):
+            d = x
+    if d < 0:
+        return m, -1, UNIFORM, m > 1
+    md = 0
+    for t in range(m):
+        c = keep[t]
+        if dnn[c] == d:
+            keep[md] = c
+            md += 1
+    kind = dnn_kind[d]
+    if forced[d] >= 0 and kind != REGRESSION:
+        return md, d, FORCED, False
+    return md, d, kind, kind == SAMPLE or (kind == REGRESSION and md > 1)
+
+
+def pick_row(u: float, kind: int, d: int, forced: Row, m: int, keep: Row, opos: Row, K: int, sc: Row,
+             col: Row, w: OutRow) -> tuple[int, int]:
+    """Step 4 on one row, after :func:`tier_row` (``u``: the uniform it asked for, else 0.0): (the
+    chosen candidate, the deciding DNN's raw choice as a position among its ``K`` outputs, -1: none).
+    A DNN's outputs are in slot order: ``opos`` per candidate is its position there, ``sc`` the
+    scores (classifiers), ``col`` the model column of each; ``w`` is scratch of ``m`` scores."""
+    if kind == UNIFORM:
+        return keep[uniform_index(u, m)], -1
+    if kind == REGRESSION:
+        c = keep[uniform_index(u, m)]
+        return c, opos[c]
+    for t in range(m):
+        w[t] = sc[opos[keep[t]]]
+    if kind == FORCED:                           # the policy's output if it is a candidate, else the best
+        f = forced[d]
+        raw = -1
+        for k in range(K):
+            if col[k] == f:
+                raw = k
+                break
+        for t in range(m):
+            if col[opos[keep[t]]] == f:
+                return keep[t], raw
+        return keep[argmax_index(w, m)], raw
+    if kind == ARGMAX:
+        return keep[argmax_index(w, m)], argmax_index(sc, K)
+    raw = sample_index(u, sc, K, False)          # sample: one draw, renormalized when some are blocked
+    if m == K:
+        return keep[raw], raw
+    return keep[sample_index(u, w, m, True)], raw
+
+
+# ---------------------------------------------------------------------- every row: the kernel
 class SyncProgram(NamedTuple):
     """What a program fixes about every sync, built once (:class:`.batchplan.BatchProgram`)."""
 
@@ -81,11 +221,13 @@ class SyncProgram(NamedTuple):
     use_prio: bool
     """``strategy priority``: tier 2 keeps only the highest priority."""
     dnn_slots: np.ndarray
-    """Every DNN's output slots, DNN after DNN, each in the order of its scores (``dnn_ptr``)."""
+    """Every DNN's output slots, DNN after DNN, each ascending (``dnn_ptr``)."""
     dnn_ptr: np.ndarray
     """(DNNs + 1,): DNN ``d``'s outputs are ``dnn_slots[dnn_ptr[d]:dnn_ptr[d + 1]]``."""
     dnn_kind: np.ndarray
     """(DNNs,) :class:`DnnKind` codes."""
+    dnn_col: np.ndarray
+    """The model column of each of ``dnn_slots`` (a classifier's score; what ``SyncRows.forced`` names)."""
     env_auto: int
     """The automaton that plays the environment (-1: none, or a program without output events)."""
     env_sense: int
@@ -107,6 +249,8 @@ class SyncRows(NamedTuple):
     """(sum of the DNNs' outputs, rows): classifier scores in ``dnn_slots`` order (unread for others)."""
     states: np.ndarray
     """(automata, rows): every automaton's state (the environment's decides a stall)."""
+    forced: np.ndarray
+    """(DNNs, rows) int64: the model column a policy outside chose for a classifier (-1: none)."""
 
 
 class SyncOut(NamedTuple):
@@ -114,10 +258,6 @@ class SyncOut(NamedTuple):
 
     enabled: np.ndarray
     """(slots, rows) bool: requested and not blocked."""
-    cand: np.ndarray
-    """(slots, rows) bool: scratch, the candidate tiers."""
-    dnn_cand: np.ndarray
-    """(sum of the DNNs' outputs, rows) bool: scratch, a DNN's candidate outputs."""
     live: np.ndarray
     """(rows,) bool: a row of ``part`` whose state is :attr:`.Outcome.LIVE`."""
     outcome: np.ndarray
@@ -125,7 +265,8 @@ class SyncOut(NamedTuple):
     chosen: np.ndarray
     """(rows,) int64: the selected slot of a live row."""
     raw: np.ndarray
-    """(rows,) int64: the deciding DNN's unconstrained choice (-1: no DNN decided)."""
+    """(rows,) int64: the deciding DNN's unconstrained choice (-1: no DNN decided, or a forced
+    column no output has)."""
     deciding: np.ndarray
     """(rows,) int64: the deciding DNN (-1: none)."""
     counts: np.ndarray
@@ -139,113 +280,73 @@ class Draws(NamedTuple):
     pos: np.ndarray
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _count(mask: np.ndarray, i: int) -> int:
-    c = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            c += 1
-    return c
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _tiers(E: np.ndarray, is_input: np.ndarray, use_prio: bool, prio: np.ndarray, cand: np.ndarray, i: int,
-           nonin: bool) -> None:
-    """Step 3's first two tiers on row ``i``: inputs last, then the highest priority (``cand``)."""
-    S = E.shape[0]
-    best = LOW
-    for j in range(S):
-        c = E[j, i] and (not nonin or not is_input[j])
-        cand[j, i] = c
-        if c and use_prio and prio[j, i] > best:
-            best = prio[j, i]
-    if use_prio:
-        for j in range(S):
-            if cand[j, i] and prio[j, i] != best:
-                cand[j, i] = False
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _draw(buf: np.ndarray, pos: np.ndarray, i: int) -> float:
-    u = buf[i, pos[i]]
-    pos[i] += 1
-    return u
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _dnn_decides(dnn_slots: np.ndarray, dnn_ptr: np.ndarray, dnn_kind: np.ndarray, scores: np.ndarray,
-                 cand: np.ndarray, dnn_cand: np.ndarray, buf: np.ndarray, pos: np.ndarray, i: int
-                 ) -> tuple[int, int, int]:
-    """Step 3's DNN tier and step 4 on row ``i``: the first DNN with a candidate output chooses;
-    (the DNN, its choice, its unconstrained choice), (-1, 0, -1) when none has a candidate."""
-    for d in range(dnn_kind.shape[0]):
-        p0, p1 = dnn_ptr[d], dnn_ptr[d + 1]
-        Dm = dnn_cand[p0:p1]
-        Sc = scores[p0:p1]
-        K = p1 - p0
-        anyd = False
-        for k in range(K):
-            Dm[k, i] = cand[dnn_slots[p0 + k], i]
-            anyd = anyd or Dm[k, i]
-        if not anyd:
-            continue
-        kind = dnn_kind[d]
-        if kind == 1:                            # sample: one draw, renormalized when some are blocked
-            u = _draw(buf, pos, i)
-            kr = _sample_col(u, Sc, Dm, False, False, i)
-            k = kr if _count(Dm, i) == K else _sample_col(u, Sc, Dm, True, True, i)
-        elif kind == 2:                          # argmax: the first best, among the enabled and overall
-            k, bv = 0, Sc[0, i] if Dm[0, i] else -np.inf
-            kr, br = 0, Sc[0, i]
-            for j in range(1, K):
-                v = Sc[j, i] if Dm[j, i] else -np.inf
-                if v > bv:
-                    k, bv = j, v
-                if Sc[j, i] > br:
-                    kr, br = j, Sc[j, i]
-        else:                                    # a regression DNN's candidates: uniform
-            many = _count(Dm, i) > 1
-            k = _kth(Dm, i, _draw(buf, pos, i) if many else 0.0, many)
-            kr = k if K > 1 else 0
-        return d, dnn_slots[p0 + k], dnn_slots[p0 + kr]
-    return -1, 0, -1
-
-
 def select(prog: SyncProgram, rows: SyncRows, out: SyncOut, draws: Draws) -> bool:
     """One sync's event selection on every row of ``rows.part`` (the module docstring's steps 1-4).
     False, touching nothing, if a row's uniforms are used up (refill them and call again).
 
     The records cross into compiled code as their fields: inside, numba would count a reference
     each time a loop reads an array out of a record (60 µs a sync at 64 rows, against 2 µs)."""
-    return _select(*prog, *rows, *out, *draws)
+    kernel = _KERNEL or _kernel()
+    return bool(kernel(*prog, *rows, *out, *draws))
 
 
-@njit(cache=True, nogil=True)
-def _select(is_input: np.ndarray, use_prio: bool, dnn_slots: np.ndarray, dnn_ptr: np.ndarray,
-            dnn_kind: np.ndarray, env_auto: int, env_sense: int, part: np.ndarray, req: np.ndarray,
-            blocked: np.ndarray, prio: np.ndarray, scores: np.ndarray, states: np.ndarray, E: np.ndarray, cand: np.ndarray, dnn_cand: np.ndarray, live: np.ndarray, outcome: np.ndarray,
-            chosen: np.ndarray, raw: np.ndarray, deciding: np.ndarray, counts: np.ndarray, buf: np.ndarray,
-            pos: np.ndarray) -> bool:
-    """:func:`select`, the records' fields in their order."""
-    n = req.shape[1]
+def _select_rows(is_input: np.ndarray, use_prio: bool, dnn_slots: np.ndarray, dnn_ptr: np.ndarray,
+                 dnn_kind: np.ndarray, dnn_col: np.ndarray, env_auto: int, env_sense: int, part: np.ndarray,
+                 req: np.ndarray, blocked: np.ndarray, prio: np.ndarray, scores: np.ndarray, states: np.ndarray,
+                 forced: np.ndarray, E: np.ndarray, live: np.ndarray, outcome: np.ndarray, chosen: np.ndarray,
+                 raw: np.ndarray, deciding: np.ndarray, counts: np.ndarray, buf: np.ndarray, pos: np.ndarray
+                 ) -> bool:
+    """:func:`select`, the records' fields in their order (compiled by :func:`_kernel`): each live
+    row's enabled slots gathered into one-row arrays, then :func:`tier_row` and :func:`pick_row`."""
+    S, n = req.shape
     block = buf.shape[1]
     for i in range(n):
         if part[i] and pos[i] >= block:
             return False
+    D = dnn_kind.shape[0]
+    slot_dnn = np.empty(S, dtype=np.int64)       # per slot: its DNN (-1) and its place among its outputs
+    slot_out = np.zeros(S, dtype=np.int64)
+    for j in range(S):
+        slot_dnn[j] = -1
+    K_max = 1
+    for d in range(D):
+        p0, p1 = dnn_ptr[d], dnn_ptr[d + 1]
+        K_max = max(K_max, p1 - p0)
+        for k in range(p0, p1):
+            slot_dnn[dnn_slots[k]] = d
+            slot_out[dnn_slots[k]] = k - p0
+    cslot = np.empty(S, dtype=np.int64)          # one row: its enabled candidates in slot order
+    cin = np.empty(S, dtype=np.bool_)
+    cprio = np.zeros(S, dtype=np.int64)
+    cdnn = np.empty(S, dtype=np.int64)
+    copos = np.empty(S, dtype=np.int64)
+    keep = np.empty(S, dtype=np.int64)
+    frow = np.empty(D, dtype=np.int64)
+    sc = np.empty(K_max, dtype=np.float64)       # the deciding DNN's scores and columns, and scratch
+    col = np.empty(K_max, dtype=np.int64)
+    w = np.empty(K_max, dtype=np.float64)
     for c in range(4):
         counts[c] = 0
     for i in range(n):
         live[i] = False
         outcome[i] = _LIVE
         chosen[i], raw[i], deciding[i] = 0, -1, -1
-        requested = enabled = nonin = False
-        for j in range(req.shape[0]):
+        requested = enabled = False
+        nc = 0
+        for j in range(S):
             e = req[j, i] and not blocked[j, i]
             E[j, i] = e
             requested = requested or req[j, i]
             enabled = enabled or e
-            nonin = nonin or (e and not is_input[j])
-        state = _state_outcome(requested, enabled, env_auto >= 0 and states[env_auto, i] != env_sense).value
+            if e and part[i]:
+                cslot[nc] = j
+                cin[nc] = is_input[j]
+                if use_prio:
+                    cprio[nc] = prio[j, i]
+                cdnn[nc] = slot_dnn[j]
+                copos[nc] = slot_out[j]
+                nc += 1
+        state = state_outcome(requested, enabled, env_auto >= 0 and states[env_auto, i] != env_sense).value
         if not part[i]:
             continue
         outcome[i] = state
@@ -253,12 +354,44 @@ def _select(is_input: np.ndarray, use_prio: bool, dnn_slots: np.ndarray, dnn_ptr
         if state != _LIVE:
             continue
         live[i] = True
-        _tiers(E, is_input, use_prio, prio, cand, i, nonin)
-        if dnn_kind.shape[0]:
-            d, k, kr = _dnn_decides(dnn_slots, dnn_ptr, dnn_kind, scores, cand, dnn_cand, buf, pos, i)
-            if d >= 0:
-                deciding[i], chosen[i], raw[i] = d, k, kr
-                continue
-        many = _count(cand, i) > 1
-        chosen[i] = _kth(cand, i, _draw(buf, pos, i) if many else 0.0, many)
+        for d in range(D):
+            frow[d] = forced[d, i]
+        m, d, kind, draw = tier_row(nc, cin, cprio, use_prio, cdnn, dnn_kind, frow, keep)
+        K = 0
+        p0 = 0
+        if d >= 0:
+            p0 = dnn_ptr[d]
+            K = dnn_ptr[d + 1] - p0
+            for k in range(K):
+                sc[k] = scores[p0 + k, i]
+                col[k] = dnn_col[p0 + k]
+        u = 0.0
+        if draw:
+            u = buf[i, pos[i]]
+            pos[i] += 1
+        c, kr = pick_row(u, kind, d, frow, m, keep, copos, K, sc, col, w)
+        chosen[i] = cslot[c]
+        if d >= 0:
+            deciding[i] = d
+            raw[i] = dnn_slots[p0 + kr] if kr >= 0 else -1
     return True
+
+
+_ROW_RULES = (uniform_index, sample_index, argmax_index, tier_row, pick_row)
+_KERNEL: Callable[..., Any] | None = None
+
+
+def _kernel() -> Callable[..., Any]:
+    """:func:`_select_rows` compiled, on the first :func:`select` (numba is imported here, never by
+    the scalar engine).  Every row rule is compiled from its own code, inlined, in one namespace
+    where the names of the others (and :func:`.outcome.state_outcome`) are their compiled forms."""
+    global _KERNEL
+    from .kernels import njit
+
+    ns: dict[str, Any] = dict(globals())
+    for fn in _ROW_RULES:
+        ns[fn.__name__] = njit(cache=False, nogil=True, inline="always")(
+            types.FunctionType(fn.__code__, ns, fn.__name__))
+    ns["state_outcome"] = njit(cache=False, nogil=True, inline="always")(state_outcome)
+    _KERNEL = njit(cache=True, nogil=True)(types.FunctionType(_select_rows.__code__, ns, _select_rows.__name__))
+    return _KERNEL

@@ -8,8 +8,16 @@ from hypothesis import strategies as st
 
 from bpc.runtime import kernels
 from bpc.runtime.outcome import Outcome
-from bpc.runtime.selection import argmax_index, sample_index, uniform_index
-from bpc.runtime.sync import Draws, SyncOut, SyncProgram, SyncRows, select
+from bpc.runtime.sync import (
+    Draws,
+    SyncOut,
+    SyncProgram,
+    SyncRows,
+    argmax_index,
+    sample_index,
+    select,
+    uniform_index,
+)
 
 SCORES = st.sampled_from([0.0, 0.0, 1e-300, 0.1, 0.2, 0.25, 0.5, 1.0, float("nan")])
 
@@ -31,7 +39,7 @@ def _scalar(u: float, col: np.ndarray, en: np.ndarray, scale: bool) -> int:
     idx = np.flatnonzero(en)
     if idx.size == 0:
         return 0
-    return int(idx[sample_index(u, col[idx].tolist(), scale)])
+    return int(idx[sample_index(u, col[idx].tolist(), idx.size, scale)])
 
 
 @settings(max_examples=300, deadline=None)
@@ -173,11 +181,11 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
             if not mine:
                 continue
             if dkind == 1:
-                kr = sample_index(u[i], Sc[:, i].tolist(), False)
-                k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), True)]
+                kr = sample_index(u[i], Sc[:, i].tolist(), len(ds), False)
+                k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), len(mine), True)]
             elif dkind == 2:
-                kr = argmax_index(Sc[:, i].tolist())
-                k = mine[argmax_index(Sc[mine, i].tolist())]
+                kr = argmax_index(Sc[:, i].tolist(), len(ds))
+                k = mine[argmax_index(Sc[mine, i].tolist(), len(mine))]
             else:
                 k = mine[uniform_index(u[i], len(mine))] if len(mine) > 1 else mine[0]
                 kr = k if len(ds) > 1 else 0
@@ -211,17 +219,18 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
     stalled = (states[0] != 1) if env >= 0 else np.zeros(n, dtype=bool)      # its sense state: 1
     u = rng.random(n)
     buf, pos = np.tile(u[:, None], (1, 2)), np.zeros(n, dtype=np.int64)
-    total = sum(len(ds) for ds, _, _ in dnns)
-    E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((total, n), dtype=bool)
+    E = np.empty((S, n), dtype=bool)
     live, outcome = np.empty(n, dtype=bool), np.empty(n, dtype=np.int64)
     chosen, raw, deciding = (np.empty(n, dtype=np.int64) for _ in range(3))
     counts = np.zeros(4, dtype=np.int64)
     prog = SyncProgram(is_input, use_prio, np.concatenate([np.zeros(0, dtype=np.int64)] + [ds for ds, _, _ in dnns]),
                        np.cumsum([0] + [len(ds) for ds, _, _ in dnns]).astype(np.int64),
-                       np.array([k for _, k, _ in dnns], dtype=np.int64), env, 1)
+                       np.array([k for _, k, _ in dnns], dtype=np.int64),
+                       np.concatenate([np.zeros(0, dtype=np.int64)] + [np.arange(len(ds)) for ds, _, _ in dnns]),
+                       env, 1)
     scores = np.concatenate([np.zeros((0, n))] + [sc for _, _, sc in dnns])
-    rows = SyncRows(part, req, blocked, prio, scores, states)
-    out = SyncOut(E, Cand, Dm, live, outcome, chosen, raw, deciding, counts)
+    rows = SyncRows(part, req, blocked, prio, scores, states, np.full((len(dnns), n), -1, dtype=np.int64))
+    out = SyncOut(E, live, outcome, chosen, raw, deciding, counts)
     assert select(prog, rows, out, Draws(buf, pos))
     want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled)
     got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
