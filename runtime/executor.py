@@ -2,9 +2,12 @@
 
 Each sync, in the steps :mod:`.sync` states for both engines: every automaton's current state
 contributes its requested events (:mod:`.plan` sites) and its blocks; the enabled events are the
-requested ones no block matches; the state's outcome is :func:`.outcome.state_outcome`.  Selection:
-inputs only when nothing else is enabled; under ``strategy priority`` only the highest priority; a
-deciding DNN's outputs by its ``select``; otherwise uniform (seeded).  Then every modifier in declaration order maps
+requested ones no block matches; the state's outcome is :func:`.outcome.state_outcome`.  Selection
+(inputs last, the highest priority, a deciding DNN's ``select`` or the Shield's forced choice, else
+uniform, seeded) is :func:`.sync.tier_row` and :func:`.sync.pick_row` called on this one row, its
+enabled candidates in slot order: the same Python functions the batched engine's kernel compiles,
+so the rules exist once (:mod:`.sync` says why the scalar engine runs them in Python rather than
+calling the kernel).  Then every modifier in declaration order maps
 the event (``modify``); a blocked result ends the episode (``blocked-modification``).  Every automaton
 and modifier then takes its first matching edge, the first branch whose ``require`` steps hold
 (applying its ``x = e`` steps), and keeps the triggering event where the edge says ``bind``.
@@ -20,7 +23,8 @@ or a model that does not fit the program), or the environment's own (``goal``, `
 failures are counted per scenario/property and the run goes on.
 
 Programs made only of static states (no payload expressions, locals, DNNs or environment) run on a
-cached path: candidates and transitions are computed once per product state.
+cached path: candidates (through :func:`.sync.tier_row`) and transitions are computed once per
+product state, and each event draws through :func:`.sync.uniform_index`.
 """
 
 from __future__ import annotations

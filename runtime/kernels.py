@@ -3,9 +3,10 @@
 At 64 rows a numpy call costs about a microsecond whatever it computes, so a sync written as numpy
 calls pays per call, and the rules' share of a step grows with the number of calls a rule needs, not
 with the work.  The loops here do a whole decision (draw, sample, pick) per row in one call.  Each
-one is the exact arithmetic of :mod:`.selection` (same sums in the same order, same comparisons), so
-the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py`` checks every
-kernel against its numpy statement.
+one is the exact arithmetic of :mod:`.sync`'s index functions (same sums in the same order, same
+comparisons), so the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py``
+checks every kernel against its numpy statement.  (The sync's own selection, :func:`.sync.select`,
+is compiled from those functions themselves.)
 
 Compiled code is cached by numba next to this file (``__pycache__``, like Python's own byte code),
 or in ``NUMBA_CACHE_DIR`` when that is set.  Where neither can be written (a read-only install) the
@@ -47,7 +48,7 @@ def _ready(pos: np.ndarray, rows: np.ndarray, block: int, need: int) -> bool:
 
 @njit(cache=True, nogil=True, inline="always")
 def _sample_col(u: float, Sc: np.ndarray, mask: np.ndarray, use_mask: bool, scale: bool, i: int) -> int:
-    """Inverse CDF down column ``i`` (see :func:`bpc.runtime.selection.sample_index`)."""
+    """Inverse CDF down column ``i`` (see :func:`bpc.runtime.sync.sample_index`)."""
     K = Sc.shape[0]
     total = 0.0
     for j in range(K):

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bpc.runtime import kernels
+from bpc.runtime import kernels, sync
 from bpc.runtime.outcome import Outcome
 from bpc.runtime.sync import (
     Draws,
@@ -155,9 +155,10 @@ Dnn = tuple[np.ndarray, int, np.ndarray]      # (its output slots, its DnnKind, 
 
 
 def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray,
-                      prio: np.ndarray | None, dnns: list[Dnn], u: np.ndarray, stalled: np.ndarray
-                      ) -> list[tuple[str, int, int, int]]:
-    """The selection rules of bpc.runtime.sync's docstring, row by row in plain Python."""
+                      prio: np.ndarray | None, dnns: list[Dnn], u: np.ndarray, stalled: np.ndarray,
+                      forced: np.ndarray) -> list[tuple[str, int, int, int]]:
+    """The selection rules of bpc.runtime.sync's docstring, row by row in plain Python (``forced``:
+    per DNN and row the model column a policy outside chose, -1: none; column k is output k here)."""
     out = []
     for i in range(req.shape[1]):
         if not part[i]:
@@ -180,6 +181,11 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
             mine = [k for k, j in enumerate(ds) if j in cand]
             if not mine:
                 continue
+            f = int(forced[d, i])
+            if f >= 0 and dkind != 3:                            # the Shield: its output, else the best
+                k = f if f in mine else mine[argmax_index(Sc[mine, i].tolist(), len(mine))]
+                out.append(("live", int(ds[k]), int(ds[f]) if f < len(ds) else -1, d))
+                break
             if dkind == 1:
                 kr = sample_index(u[i], Sc[:, i].tolist(), len(ds), False)
                 k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), len(mine), True)]
@@ -229,10 +235,17 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
                        np.concatenate([np.zeros(0, dtype=np.int64)] + [np.arange(len(ds)) for ds, _, _ in dnns]),
                        env, 1)
     scores = np.concatenate([np.zeros((0, n))] + [sc for _, _, sc in dnns])
-    rows = SyncRows(part, req, blocked, prio, scores, states, np.full((len(dnns), n), -1, dtype=np.int64))
+    forced = np.array([[data.draw(st.integers(-1, len(ds))) if data.draw(st.booleans()) else -1 for _ in range(n)]
+                       for ds, _, _ in dnns], dtype=np.int64).reshape(len(dnns), n)
+    rows = SyncRows(part, req, blocked, prio, scores, states, forced)
     out = SyncOut(E, live, outcome, chosen, raw, deciding, counts)
+    plain = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in (*out, buf, pos))
     assert select(prog, rows, out, Draws(buf, pos))
-    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled)
+    # the same source run as plain Python (what the scalar engine runs) writes the same
+    assert sync._select_rows(*prog, *rows, *plain)
+    for a, b in zip((*out, buf, pos), plain, strict=True):
+        assert (a == b).all()
+    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled, forced)
     got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
            (Outcome(int(outcome[i])).label if part[i] else "-", 0, -1, -1) for i in range(n)]
     assert got == want
