@@ -308,6 +308,7 @@ class Executor:
         self._edge_lists: dict[tuple[int, int, str], list[int] | tuple[str, dict[Any, list[int]]]] = {}
         self._cache = cache if cache is not None else {}
         self.forced = [-1] * len(plan.dnns)  # per DNN: the model column a policy outside chose (shield.py)
+        self._facts: _SyncFacts | None = None
         for ap in plan.autos:
             loc = self.loc[ap.index]
             try:
@@ -555,7 +556,7 @@ class Executor:
         """The chosen candidate, the deciding DNN (-1) and the DNN's own choice ignoring blocks:
         :func:`.sync.tier_row` and :func:`.sync.pick_row` on this one row (its enabled candidates
         in slot order)."""
-        facts = self._sync_facts()
+        facts = self._facts or self._sync_facts()
         n = len(enabled)
         is_input = facts.is_input
         inp = [is_input[c.ev.name] for c in enabled]
@@ -581,6 +582,7 @@ class Executor:
         facts = self._cache.get("sync")
         if facts is None:
             facts = self._cache["sync"] = _SyncFacts.of(self.plan)
+        self._facts = facts
         return facts
 
     def _replace(self, rp: ReplacementPlan, src: Event, mi: int, enabled: list[_Cand]) -> Event:

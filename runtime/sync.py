@@ -384,7 +384,11 @@ _KERNEL: Callable[..., Any] | None = None
 def _kernel() -> Callable[..., Any]:
     """:func:`_select_rows` compiled, on the first :func:`select` (numba is imported here, never by
     the scalar engine).  Every row rule is compiled from its own code, inlined, in one namespace
-    where the names of the others (and :func:`.outcome.state_outcome`) are their compiled forms."""
+    where the names of the others (and :func:`.outcome.state_outcome`) are their compiled forms.
+
+    numba's on-disk cache of the kernel is keyed by this file's time stamp: the row rules live here
+    so that changing one recompiles the kernel (a change of :func:`.outcome.state_outcome` alone
+    does not: clear ``runtime/__pycache__`` then)."""
     global _KERNEL
     from .kernels import njit
 
