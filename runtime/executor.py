@@ -258,6 +258,10 @@ class _SyncFacts:
     """Per DNN: its :class:`.sync.DnnKind` code."""
     dnn_col: list[list[int]]
     """Per DNN: the model column of each output, in slot order (what a forced choice names)."""
+    has_inputs: bool
+    """The program has input events (else ``no_inputs`` stands for every row's ``is_input``)."""
+    no_inputs: list[bool]
+    """False per slot, and one more."""
 
     @staticmethod
     def of(plan: Plan) -> _SyncFacts:
@@ -268,9 +272,11 @@ class _SyncFacts:
                 slot_out[sid] = k
         kinds = [DnnKind.REGRESSION if dp.classifier is None else
                  DnnKind.SAMPLE if dp.select == "sample" else DnnKind.ARGMAX for dp in plan.dnns]
-        return _SyncFacts({name: sp.direction == "input" for name, sp in plan.specs.items()},
-                          plan.strategy == "priority", [sl.dnn for sl in plan.slots], slot_out,
-                          [int(k) for k in kinds], [[plan.slots[sid].out_index for sid in ids] for ids in outs])
+        is_input = {name: sp.direction == "input" for name, sp in plan.specs.items()}
+        S = len(plan.slots)
+        return _SyncFacts(is_input, plan.strategy == "priority", [sl.dnn for sl in plan.slots], slot_out,
+                          [int(k) for k in kinds], [[plan.slots[sid].out_index for sid in ids] for ids in outs],
+                          any(is_input.values()), [False] * (S + 1))
 
 
 class Executor:
@@ -309,6 +315,7 @@ class Executor:
         self._cache = cache if cache is not None else {}
         self.forced = [-1] * len(plan.dnns)  # per DNN: the model column a policy outside chose (shield.py)
         self._facts: _SyncFacts | None = None
+        self._keep: list[int] = []           # scratch: a row's candidates that stay (sync.tier_row)
         for ap in plan.autos:
             loc = self.loc[ap.index]
             try:
@@ -558,12 +565,16 @@ class Executor:
         in slot order)."""
         facts = self._facts or self._sync_facts()
         n = len(enabled)
-        is_input = facts.is_input
-        inp = [is_input[c.ev.name] for c in enabled]
+        if facts.has_inputs or n > len(self._keep):
+            is_input = facts.is_input
+            inp = [is_input[c.ev.name] for c in enabled]
+            keep = [0] * n
+        else:                                # (a candidate per slot at most: scratch of S + 1 will do)
+            inp = facts.no_inputs
+            keep = self._keep
         prio = [c.prio for c in enabled] if facts.use_prio else inp
         slot_dnn = facts.slot_dnn
         dnn = [slot_dnn[c.ev.slot] if c.ev.slot >= 0 else -1 for c in enabled] if facts.dnn_kind else inp
-        keep = [0] * n
         m, d, kind, draw = tier_row(n, inp, prio, facts.use_prio, dnn, facts.dnn_kind, self.forced, keep)
         u = self.stream.next() if draw else 0.0
         if d < 0:
@@ -583,6 +594,7 @@ class Executor:
         if facts is None:
             facts = self._cache["sync"] = _SyncFacts.of(self.plan)
         self._facts = facts
+        self._keep = [0] * len(facts.no_inputs)
         return facts
 
     def _replace(self, rp: ReplacementPlan, src: Event, mi: int, enabled: list[_Cand]) -> Event:
