@@ -44,7 +44,15 @@ importing numba costs 0.35 s of start-up, the whole of a 100,000-event ``bpc run
 Importing this module therefore imports no numba (``tests/test_startup.py``).  A static program's
 scalar run (:meth:`.executor.Executor._run_static`) calls :func:`tier_row` once per distinct product
 state (its cache) and draws per event with :func:`uniform_index`, :func:`pick_row`'s uniform branch
-written out (a call of :func:`pick_row` per event would add a fifth to that event's cost).
+written out (a call of :func:`pick_row` per event, 0.2 µs, would add a fifth to that event's cost).
+
+What sharing the source cost (process CPU time, best of 7 runs of 4 x 20,000 events, before and
+after side by side on the same loaded machine, 2026-12-17): the scalar engine's general path
+(``--trace``) 17.9 -> 18.0 µs an event on 5 philosophers, 6.8 -> 7.1 µs on a looping hot/cold
+(its selection 0.7-1.0 -> 0.9-1.3 µs, :func:`tier_row` 0.35 µs and :func:`pick_row` 0.2 µs of it);
+the static path unchanged (0.76 -> 0.77 µs, 1.82 -> 1.83 µs); ``bpc run`` of 200,000 hot/cold events
+whole-process 0.424 -> 0.438 s (29.8x -> 28.9x BPpy, ``bench.startup_bench``); the kernel on 64
+rows, 8 slots and a ``sample`` DNN 11.9 µs a call before and after.
 
 The kernel's arguments are three named records (:class:`SyncProgram`, :class:`SyncRows`,
 :class:`SyncOut`) and the stream (:class:`Draws`).  They cross into compiled code as their fields
