@@ -33,7 +33,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     options["cache"] = options.get("cache", True) and _CACHE
     return numba.njit(**options)
 
-__all__ = ["bad_outputs", "dnn_choice", "group_pick", "group_pick_write", "sample_columns",
+__all__ = ["bad_outputs", "group_pick", "group_pick_write", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
@@ -94,32 +94,6 @@ def sample_columns(u: np.ndarray, Sc: np.ndarray, mask: np.ndarray, use_mask: bo
     """Per listed column of (slots, rows) scores: the sampled slot (0 for rows not listed)."""
     for i in range(rows.shape[0]):
         out[i] = _sample_col(u[i], Sc, mask, use_mask, scale[i], i) if rows[i] else 0
-
-
-@njit(cache=True, nogil=True)
-def dnn_choice(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, enabled: np.ndarray,
-               k: np.ndarray, kraw: np.ndarray) -> bool:
-    """A classifier DNN's `select sample` on every listed row: one draw, the unconstrained choice
-    (``kraw``: what the DNN would have done) and the choice among the enabled outputs (``k``,
-    renormalized).  False, touching nothing, if a row's uniforms are used up."""
-    block = buf.shape[1]
-    if not _ready(pos, rows, block, 1):
-        return False
-    K = Sc.shape[0]
-    for i in range(rows.shape[0]):
-        if not rows[i]:
-            continue
-        u = buf[i, pos[i]]
-        pos[i] += 1
-        r = _sample_col(u, Sc, enabled, False, False, i)
-        kraw[i] = r
-        every = True
-        for j in range(K):
-            if not enabled[j, i]:
-                every = False
-                break
-        k[i] = r if every else _sample_col(u, Sc, enabled, True, True, i)
-    return True
 
 
 @njit(cache=True, nogil=True, inline="always")

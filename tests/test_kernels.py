@@ -58,25 +58,6 @@ def test_sample_columns_is_the_scalar_inverse_cdf(p: tuple[np.ndarray, np.ndarra
 
 @settings(max_examples=200, deadline=None)
 @given(problems())
-def test_dnn_choice_draws_once_and_renormalizes_only_when_blocked(p: tuple[np.ndarray, np.ndarray, np.ndarray]
-                                                                  ) -> None:
-    Sc, mask, u = p
-    n = Sc.shape[1]
-    buf = np.tile(u[:, None], (1, 4))
-    pos = np.zeros(n, dtype=np.int64)
-    rows = mask.any(axis=0)
-    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    assert kernels.dnn_choice(buf, pos, rows, Sc, mask, k, kraw)
-    assert pos.tolist() == rows.astype(int).tolist()           # one draw per deciding row, none elsewhere
-    ones = np.ones(Sc.shape[0], dtype=bool)
-    for i in np.flatnonzero(rows):
-        assert kraw[i] == _scalar(u[i], Sc[:, i], ones, False)
-        want = kraw[i] if mask[:, i].all() else _scalar(u[i], Sc[:, i], mask[:, i], True)
-        assert k[i] == want
-
-
-@settings(max_examples=200, deadline=None)
-@given(problems())
 def test_group_pick_write_takes_one_samples_many_and_reports_changes(
         p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     Sc, P, u = p
@@ -120,15 +101,13 @@ def test_kernels_that_draw_touch_nothing_when_a_buffer_is_used_up() -> None:
     buf = np.array([[0.1, 0.2], [0.3, 0.4]])
     pos = np.array([1, 2], dtype=np.int64)                 # row 1 has no uniform left
     rows = np.ones(2, dtype=bool)
-    k, kraw = np.full(2, 3, dtype=np.int64), np.full(2, 3, dtype=np.int64)
-    assert not kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
-    assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
+    k = np.full(2, 3, dtype=np.int64)
     sel, none = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
     assert not kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
-    assert pos.tolist() == [1, 2]
+    assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
     pos[1] = 0                                             # refilled: now both draw, row 1 from its start
-    assert kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
-    assert pos.tolist() == [2, 1] and kraw.tolist() == [0, 0]     # u = 0.2 and 0.3, below the first half
+    assert kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
+    assert pos.tolist() == [2, 1] and k.tolist() == [0, 0]        # u = 0.2 and 0.3, below the first half
 
 
 @settings(max_examples=100, deadline=None)
