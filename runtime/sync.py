@@ -33,7 +33,11 @@ functions inlined, on their first use (:func:`_kernel`; numba binds a function's
 to their compiled forms through its globals).  The kernel gathers each live row's enabled slots into
 the same one-row lists (arrays) first, so a row's candidates, their order and every comparison and
 sum are the same in both engines, bit for bit.  Step 2 is :func:`.outcome.state_outcome`, the same
-way.
+way.  ``tests/test_kernels.py`` runs the kernel's source compiled and as plain Python on random rows
+(several DNNs of every kind, forced choices, priorities, inputs, stalls) and compares both with a
+statement of the rules.  Still stated once per engine: step 1's merge of slots that carry the same
+event (event keys in the scalar engine, slot pairs in the batched one), and a modifier's ``pick``
+(:func:`.kernels.group_pick` and the executor's ``_replace``, the latter through :func:`sample_index`).
 
 Why the scalar engine calls the Python functions and not the kernel at one row (measured on this
 2-core machine, 2026-12-17): a call of the compiled selection on one row costs about 2.6 µs from
