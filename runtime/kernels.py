@@ -296,28 +296,6 @@ def requests(C: np.ndarray, part: np.ndarray, site_auto: np.ndarray, site_state:
         site_any[v] = hit
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _kth(mask: np.ndarray, i: int, u: float, draw: bool) -> int:
-    """The uniform choice among the True entries of column ``i``: entry ``int(u * count)`` when
-    ``draw`` (two or more), else the first (0 when there is none)."""
-    cnt = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            cnt += 1
-    kk = 0
-    if draw:
-        kk = int(u * cnt)
-        if kk > cnt - 1:
-            kk = cnt - 1
-    seen = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            if seen == kk:
-                return j
-            seen += 1
-    return 0
-
-
 @njit(cache=True, nogil=True)
 def advance(TT: np.ndarray, C: np.ndarray, slot_of: np.ndarray, live: np.ndarray, NEW: np.ndarray, dyn: np.ndarray,
             dyn_any: np.ndarray, moved: np.ndarray) -> None:
