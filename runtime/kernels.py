@@ -3,9 +3,10 @@
 At 64 rows a numpy call costs about a microsecond whatever it computes, so a sync written as numpy
 calls pays per call, and the rules' share of a step grows with the number of calls a rule needs, not
 with the work.  The loops here do a whole decision (draw, sample, pick) per row in one call.  Each
-one is the exact arithmetic of :mod:`.selection` (same sums in the same order, same comparisons), so
-the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py`` checks every
-kernel against its numpy statement.
+one is the exact arithmetic of :mod:`.sync`'s index functions (same sums in the same order, same
+comparisons), so the batched engine stays bit-identical to the scalar one; ``tests/test_kernels.py``
+checks every kernel against its numpy statement.  (The sync's own selection, :func:`.sync.select`,
+is compiled from those functions themselves.)
 
 Compiled code is cached by numba next to this file (``__pycache__``, like Python's own byte code),
 or in ``NUMBA_CACHE_DIR`` when that is set.  Where neither can be written (a read-only install) the
@@ -32,7 +33,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     options["cache"] = options.get("cache", True) and _CACHE
     return numba.njit(**options)
 
-__all__ = ["bad_outputs", "dnn_choice", "group_pick", "group_pick_write", "sample_columns",
+__all__ = ["bad_outputs", "group_pick", "group_pick_write", "sample_columns",
            "table_block_credits", "table_block_credits_into", "table_blocks"]
 
 
@@ -47,7 +48,7 @@ def _ready(pos: np.ndarray, rows: np.ndarray, block: int, need: int) -> bool:
 
 @njit(cache=True, nogil=True, inline="always")
 def _sample_col(u: float, Sc: np.ndarray, mask: np.ndarray, use_mask: bool, scale: bool, i: int) -> int:
-    """Inverse CDF down column ``i`` (see :func:`bpc.runtime.selection.sample_index`)."""
+    """Inverse CDF down column ``i`` (see :func:`bpc.runtime.sync.sample_index`)."""
     K = Sc.shape[0]
     total = 0.0
     for j in range(K):
@@ -93,32 +94,6 @@ def sample_columns(u: np.ndarray, Sc: np.ndarray, mask: np.ndarray, use_mask: bo
     """Per listed column of (slots, rows) scores: the sampled slot (0 for rows not listed)."""
     for i in range(rows.shape[0]):
         out[i] = _sample_col(u[i], Sc, mask, use_mask, scale[i], i) if rows[i] else 0
-
-
-@njit(cache=True, nogil=True)
-def dnn_choice(buf: np.ndarray, pos: np.ndarray, rows: np.ndarray, Sc: np.ndarray, enabled: np.ndarray,
-               k: np.ndarray, kraw: np.ndarray) -> bool:
-    """A classifier DNN's `select sample` on every listed row: one draw, the unconstrained choice
-    (``kraw``: what the DNN would have done) and the choice among the enabled outputs (``k``,
-    renormalized).  False, touching nothing, if a row's uniforms are used up."""
-    block = buf.shape[1]
-    if not _ready(pos, rows, block, 1):
-        return False
-    K = Sc.shape[0]
-    for i in range(rows.shape[0]):
-        if not rows[i]:
-            continue
-        u = buf[i, pos[i]]
-        pos[i] += 1
-        r = _sample_col(u, Sc, enabled, False, False, i)
-        kraw[i] = r
-        every = True
-        for j in range(K):
-            if not enabled[j, i]:
-                every = False
-                break
-        k[i] = r if every else _sample_col(u, Sc, enabled, True, True, i)
-    return True
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -319,28 +294,6 @@ def requests(C: np.ndarray, part: np.ndarray, site_auto: np.ndarray, site_state:
                     if use_prio and pr > prio[j, i]:
                         prio[j, i] = pr
         site_any[v] = hit
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _kth(mask: np.ndarray, i: int, u: float, draw: bool) -> int:
-    """The uniform choice among the True entries of column ``i``: entry ``int(u * count)`` when
-    ``draw`` (two or more), else the first (0 when there is none)."""
-    cnt = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            cnt += 1
-    kk = 0
-    if draw:
-        kk = int(u * cnt)
-        if kk > cnt - 1:
-            kk = cnt - 1
-    seen = 0
-    for j in range(mask.shape[0]):
-        if mask[j, i]:
-            if seen == kk:
-                return j
-            seen += 1
-    return 0
 
 
 @njit(cache=True, nogil=True)

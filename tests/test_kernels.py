@@ -6,10 +6,18 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bpc.runtime import kernels
+from bpc.runtime import kernels, sync
 from bpc.runtime.outcome import Outcome
-from bpc.runtime.selection import argmax_index, sample_index, uniform_index
-from bpc.runtime.sync import Draws, SyncOut, SyncProgram, SyncRows, select
+from bpc.runtime.sync import (
+    Draws,
+    SyncOut,
+    SyncProgram,
+    SyncRows,
+    argmax_index,
+    sample_index,
+    select,
+    uniform_index,
+)
 
 SCORES = st.sampled_from([0.0, 0.0, 1e-300, 0.1, 0.2, 0.25, 0.5, 1.0, float("nan")])
 
@@ -31,7 +39,7 @@ def _scalar(u: float, col: np.ndarray, en: np.ndarray, scale: bool) -> int:
     idx = np.flatnonzero(en)
     if idx.size == 0:
         return 0
-    return int(idx[sample_index(u, col[idx].tolist(), scale)])
+    return int(idx[sample_index(u, col[idx].tolist(), idx.size, scale)])
 
 
 @settings(max_examples=300, deadline=None)
@@ -46,25 +54,6 @@ def test_sample_columns_is_the_scalar_inverse_cdf(p: tuple[np.ndarray, np.ndarra
             kernels.sample_columns(u, Sc, mask, use_mask, np.full(n, scale), rows, out)
             en = mask if use_mask else np.ones_like(mask)
             assert out.tolist() == [_scalar(u[i], Sc[:, i], en[:, i], scale) for i in range(n)]
-
-
-@settings(max_examples=200, deadline=None)
-@given(problems())
-def test_dnn_choice_draws_once_and_renormalizes_only_when_blocked(p: tuple[np.ndarray, np.ndarray, np.ndarray]
-                                                                  ) -> None:
-    Sc, mask, u = p
-    n = Sc.shape[1]
-    buf = np.tile(u[:, None], (1, 4))
-    pos = np.zeros(n, dtype=np.int64)
-    rows = mask.any(axis=0)
-    k, kraw = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
-    assert kernels.dnn_choice(buf, pos, rows, Sc, mask, k, kraw)
-    assert pos.tolist() == rows.astype(int).tolist()           # one draw per deciding row, none elsewhere
-    ones = np.ones(Sc.shape[0], dtype=bool)
-    for i in np.flatnonzero(rows):
-        assert kraw[i] == _scalar(u[i], Sc[:, i], ones, False)
-        want = kraw[i] if mask[:, i].all() else _scalar(u[i], Sc[:, i], mask[:, i], True)
-        assert k[i] == want
 
 
 @settings(max_examples=200, deadline=None)
@@ -112,15 +101,13 @@ def test_kernels_that_draw_touch_nothing_when_a_buffer_is_used_up() -> None:
     buf = np.array([[0.1, 0.2], [0.3, 0.4]])
     pos = np.array([1, 2], dtype=np.int64)                 # row 1 has no uniform left
     rows = np.ones(2, dtype=bool)
-    k, kraw = np.full(2, 3, dtype=np.int64), np.full(2, 3, dtype=np.int64)
-    assert not kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
-    assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
+    k = np.full(2, 3, dtype=np.int64)
     sel, none = np.zeros(2, dtype=bool), np.zeros(2, dtype=bool)
     assert not kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
-    assert pos.tolist() == [1, 2]
+    assert k.tolist() == [3, 3] and pos.tolist() == [1, 2]
     pos[1] = 0                                             # refilled: now both draw, row 1 from its start
-    assert kernels.dnn_choice(buf, pos, rows, Sc, M, k, kraw)
-    assert pos.tolist() == [2, 1] and kraw.tolist() == [0, 0]     # u = 0.2 and 0.3, below the first half
+    assert kernels.group_pick(buf, pos, rows, Sc, M, k, sel, none)
+    assert pos.tolist() == [2, 1] and k.tolist() == [0, 0]        # u = 0.2 and 0.3, below the first half
 
 
 @settings(max_examples=100, deadline=None)
@@ -147,9 +134,10 @@ Dnn = tuple[np.ndarray, int, np.ndarray]      # (its output slots, its DnnKind, 
 
 
 def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is_input: np.ndarray,
-                      prio: np.ndarray | None, dnns: list[Dnn], u: np.ndarray, stalled: np.ndarray
-                      ) -> list[tuple[str, int, int, int]]:
-    """The selection rules of bpc.runtime.sync's docstring, row by row in plain Python."""
+                      prio: np.ndarray | None, dnns: list[Dnn], u: np.ndarray, stalled: np.ndarray,
+                      forced: np.ndarray) -> list[tuple[str, int, int, int]]:
+    """The selection rules of bpc.runtime.sync's docstring, row by row in plain Python (``forced``:
+    per DNN and row the model column a policy outside chose, -1: none; column k is output k here)."""
     out = []
     for i in range(req.shape[1]):
         if not part[i]:
@@ -172,12 +160,17 @@ def _select_reference(req: np.ndarray, blocked: np.ndarray, part: np.ndarray, is
             mine = [k for k, j in enumerate(ds) if j in cand]
             if not mine:
                 continue
+            f = int(forced[d, i])
+            if f >= 0 and dkind != 3:                            # the Shield: its output, else the best
+                k = f if f in mine else mine[argmax_index(Sc[mine, i].tolist(), len(mine))]
+                out.append(("live", int(ds[k]), int(ds[f]) if f < len(ds) else -1, d))
+                break
             if dkind == 1:
-                kr = sample_index(u[i], Sc[:, i].tolist(), False)
-                k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), True)]
+                kr = sample_index(u[i], Sc[:, i].tolist(), len(ds), False)
+                k = kr if len(mine) == len(ds) else mine[sample_index(u[i], Sc[mine, i].tolist(), len(mine), True)]
             elif dkind == 2:
-                kr = argmax_index(Sc[:, i].tolist())
-                k = mine[argmax_index(Sc[mine, i].tolist())]
+                kr = argmax_index(Sc[:, i].tolist(), len(ds))
+                k = mine[argmax_index(Sc[mine, i].tolist(), len(mine))]
             else:
                 k = mine[uniform_index(u[i], len(mine))] if len(mine) > 1 else mine[0]
                 kr = k if len(ds) > 1 else 0
@@ -211,19 +204,27 @@ def test_select_is_the_documented_selection(data: st.DataObject) -> None:
     stalled = (states[0] != 1) if env >= 0 else np.zeros(n, dtype=bool)      # its sense state: 1
     u = rng.random(n)
     buf, pos = np.tile(u[:, None], (1, 2)), np.zeros(n, dtype=np.int64)
-    total = sum(len(ds) for ds, _, _ in dnns)
-    E, Cand, Dm = np.empty((S, n), dtype=bool), np.empty((S, n), dtype=bool), np.empty((total, n), dtype=bool)
+    E = np.empty((S, n), dtype=bool)
     live, outcome = np.empty(n, dtype=bool), np.empty(n, dtype=np.int64)
     chosen, raw, deciding = (np.empty(n, dtype=np.int64) for _ in range(3))
     counts = np.zeros(4, dtype=np.int64)
     prog = SyncProgram(is_input, use_prio, np.concatenate([np.zeros(0, dtype=np.int64)] + [ds for ds, _, _ in dnns]),
                        np.cumsum([0] + [len(ds) for ds, _, _ in dnns]).astype(np.int64),
-                       np.array([k for _, k, _ in dnns], dtype=np.int64), env, 1)
+                       np.array([k for _, k, _ in dnns], dtype=np.int64),
+                       np.concatenate([np.zeros(0, dtype=np.int64)] + [np.arange(len(ds)) for ds, _, _ in dnns]),
+                       env, 1)
     scores = np.concatenate([np.zeros((0, n))] + [sc for _, _, sc in dnns])
-    rows = SyncRows(part, req, blocked, prio, scores, states)
-    out = SyncOut(E, Cand, Dm, live, outcome, chosen, raw, deciding, counts)
+    forced = np.array([[data.draw(st.integers(-1, len(ds))) if data.draw(st.booleans()) else -1 for _ in range(n)]
+                       for ds, _, _ in dnns], dtype=np.int64).reshape(len(dnns), n)
+    rows = SyncRows(part, req, blocked, prio, scores, states, forced)
+    out = SyncOut(E, live, outcome, chosen, raw, deciding, counts)
+    plain = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in (*out, buf, pos))
     assert select(prog, rows, out, Draws(buf, pos))
-    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled)
+    # the same source run as plain Python (what the scalar engine runs) writes the same
+    assert sync._select_rows(*prog, *rows, *plain)
+    for a, b in zip((*out, buf, pos), plain, strict=True):
+        assert (a == b).all()
+    want = _select_reference(req, blocked, part, is_input, prio if use_prio else None, dnns, u, stalled, forced)
     got = [("live", int(chosen[i]), int(raw[i]), int(deciding[i])) if live[i] else
            (Outcome(int(outcome[i])).label if part[i] else "-", 0, -1, -1) for i in range(n)]
     assert got == want
