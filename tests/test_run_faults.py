@@ -188,7 +188,7 @@ def test_ctrl_c_on_a_real_process_leaves_a_current_summary_and_resumes(
 
     prog = ref[0]
     out = tmp_path / "int"
-    proc = subprocess.Popen([sys.executable, "-m", "bpc", *argv(prog, out, episodes=10**6)],
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "bpc", *argv(prog, out, episodes=10**6)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
@@ -197,7 +197,12 @@ def test_ctrl_c_on_a_real_process_leaves_a_current_summary_and_resumes(
             assert time.monotonic() < deadline, "no rows appeared"
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        try:
+            _, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:       # say where it hangs: faulthandler dumps every thread on SIGABRT
+            proc.send_signal(signal.SIGABRT)
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f"bpc run did not end 120 s after SIGINT; its threads:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
