@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -1340,8 +1340,28 @@ def _mask(ids: Iterable[int], n: int) -> np.ndarray:
     return bitset(sorted(set(ids)), n)
 
 
-def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[int, ...]] | None:
-    """For a classifier DNN: the jointly feasible (one class per enum value) score choices."""
+#: per value of a classifier's enum (in the order the combination lists them): the value, its score
+#: variable and the literals (a predicate over that variable and its sign) of its score class
+#: (z3 terms, typed Any so that this module's import does not load z3)
+ComboLiterals = tuple[tuple[Value, Any, tuple[tuple[Any, bool], ...]], ...]
+
+
+class DnnOracle(Protocol):
+    """What `bpc check --dnn` asks while the tables are built (verify/dnnaware.py answers): whether the
+    network of dnn ``dnn`` can, on some input of abstract class ``input_id``, give scores in the joint
+    score choice ``combo`` (its abstract output events ``ids``, its literals ``literals``).  A DNN the
+    oracle does not ``covers`` stays a black box."""
+
+    def covers(self, dnn: str) -> bool: ...
+
+    def producible(self, alpha: Any, dnn: str, input_id: int, combo: int, ids: tuple[int, ...],
+                   literals: ComboLiterals) -> bool: ...
+
+
+def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program
+                ) -> tuple[list[tuple[int, ...]], list[ComboLiterals]] | None:
+    """For a classifier DNN: the jointly feasible (one class per enum value) score choices, each as
+    its abstract output events and its literals (what a DNN-aware check asks the network)."""
     d = next((x for x in program.dnns if x.name == a.source), None)
     if d is None or d.classifier is None or len(d.outputs) != 1:
         return None
@@ -1358,6 +1378,7 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
     values = list(by_value)
     groups = []
     scores = []
+    pred_lists = []
     for v in values:
         var = z3.Real(f"{out_ev}.{score}#{show(v)}")
         scores.append(var)
@@ -1368,17 +1389,22 @@ def _dnn_combos(alpha: _Alphabet, a: Automaton, program: Program) -> list[tuple[
         except _NoZ3:
             return None  # a predicate on another field: no joint split, every combination stays possible
         dom = [var >= 0, var <= 1, *ctx.facts]
+        pred_lists.append(preds)
         groups.append((dom, enumerate_cubes(dom, preds, timeout_ms=alpha.timeout_ms, variables=[var])))
     combos = feasible_combinations(groups, simplex(scores), timeout_ms=alpha.timeout_ms)
     out = []
+    lits: list[ComboLiterals] = []
     for combo in combos:
         ids = []
-        for v, (_, cs), ci in zip(values, groups, combo, strict=True):
+        mine = []
+        for v, var, (_, cs), ci, preds in zip(values, scores, groups, combo, pred_lists, strict=True):
             signs = cs.cubes[ci].signs
             hit = [i for i in by_value[v] if ea.cubes.cubes[alpha.events[i].cube].signs == signs]
             ids.extend(hit)
+            mine.append((v, var, tuple(zip(preds, signs, strict=True))))
         out.append(tuple(ids))
-    return out
+        lits.append(tuple(mine))
+    return out, lits
 
 
 def _variable_groups(preds: list[z3.BoolRef], facts: list[z3.BoolRef]
@@ -1452,13 +1478,16 @@ def _carried(a: Automaton, alpha: _Alphabet, t: int, kappa: dict[str, int], bind
     return [tuple(c) for c in itertools.product(*options)]
 
 
-def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int
-                  ) -> tuple[ThreadTable, list[AState]]:
+def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[int], n: int, W: int,
+                  oracle: DnnOracle | None = None) -> tuple[ThreadTable, list[AState]]:
     """One automaton's tables.  A state that reads an event bound at an earlier sync (``carries``)
     is split into one table state per abstract class of that event (docs/reference.md §10), so requests
     computed from it and tests on it are decided per class.  A classifier DNN's decide state is
-    split into one table state per feasible joint choice of scores."""
-    combos = _dnn_combos(alpha, a, program) if a.kind == AutomatonKind.DNN else None
+    split into one table state per feasible joint choice of scores; with an ``oracle`` that covers the
+    DNN, an input class leads only to the choices the network can produce there."""
+    split = _dnn_combos(alpha, a, program) if a.kind == AutomatonKind.DNN else None
+    combos, literals = split if split is not None else (None, [])
+    asked = oracle is not None and combos is not None and oracle.covers(a.source)
     index: dict[tuple[int, tuple[tuple[str, int], ...]], int] = {}
     keys: list[tuple[int, tuple[tuple[str, int], ...]]] = []
 
@@ -1505,7 +1534,12 @@ def _thread_table(a: Automaton, alpha: _Alphabet, program: Program, inputs: set[
             for i in sorted(ids):
                 targets: list[int] = list(row.get(i, ()))
                 if combos is not None:
-                    targets = [state_id(t, ()) for t in range(1, 1 + len(combos))] if s == 0 else [state_id(0, ())]
+                    choices: list[int] = list(range(len(combos)))
+                    if s == 0 and asked:
+                        assert oracle is not None
+                        choices = [c for c in choices
+                                   if oracle.producible(alpha, a.source, i, c, combos[c], literals[c])]
+                    targets = [state_id(t + 1, ()) for t in choices] if s == 0 else [state_id(0, ())]
                 else:
                     for br in e.branches:
                         if _unchecked_error(a, br):
@@ -1575,7 +1609,8 @@ def _pack_table(a: Automaton, alpha: _Alphabet, keys: list[tuple[int, tuple[tupl
     return table, states
 
 
-def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None = None) -> Abstraction:
+def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None = None,
+             oracle: DnnOracle | None = None) -> Abstraction:
     """Build the abstract alphabet and the explorer's tables for a lowered program.
 
     With a ``budget``, cube enumeration checks it between queries (time and memory), cuts each z3
@@ -1588,7 +1623,7 @@ def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None 
         # z3 is imported by the first event with payloads to abstract: a program without any never pays for it
         when_loaded(z3, "memory_max_size", lambda module: module.set_param("memory_max_size", mb))
     try:
-        return _abstract(program, timeout_ms, budget)
+        return _abstract(program, timeout_ms, budget, oracle)
     except MemoryError:
         raise memory_error("building the abstract events", budget) from None
     except z3.Z3Exception as e:
@@ -1597,7 +1632,8 @@ def abstract(program: Program, *, timeout_ms: int = 2000, budget: Budget | None 
         raise
 
 
-def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstraction:
+def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: DnnOracle | None = None
+              ) -> Abstraction:
     alpha = _Alphabet(program, timeout_ms, budget)
     alpha.build()
     n = len(alpha.events)
@@ -1606,7 +1642,7 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None) -> Abstr
     threads: list[ThreadTable] = []
     state_of: list[list[AState]] = []
     for a in program.automata:
-        table, states = _thread_table(a, alpha, program, inputs, n, W)
+        table, states = _thread_table(a, alpha, program, inputs, n, W, oracle)
         threads.append(table)
         state_of.append(states)
     if not threads:  # nothing but declarations: one terminal state

@@ -461,8 +461,10 @@ def _finite_options(t: Any) -> list[Any] | None:
 
 
 class _Replayer:
-    def __init__(self, ab: Any, timeout_ms: int = 2000, attempt: int = 0) -> None:
+    def __init__(self, ab: Any, timeout_ms: int = 2000, attempt: int = 0,
+                 fills: Mapping[int, Mapping[str, Any]] | None = None) -> None:
         self.ab = ab
+        self.fills = dict(fills or {})
         self.program: Program = ab.program
         self.timeout_ms = timeout_ms
         self.assumptions: list[str] = []
@@ -657,7 +659,8 @@ class _Replayer:
         """Take step ``k`` (1-based) selecting abstract event ``sel``, triggering ``fin``."""
         ab = self.ab
         name = ab.events[sel].event
-        cands = w.requested(name, self.fill_for(w, name, sel))
+        fill = {a: _freeze(b) for a, b in self.fills[k].items()} if k in self.fills else self.fill_for(w, name, sel)
+        cands = w.requested(name, fill)
         if not cands:
             raise _Diverged(k, f"{ab.events[sel].label} is not requested by any scenario in this state")
         ranked = sorted(cands, key=lambda c: {True: 0, None: 1, False: 2}[self.in_class(c.event, sel)])
@@ -755,16 +758,19 @@ ATTEMPTS = 6   # the witnesses first, then other points of the same classes
 CYCLE_REPEATS = 25  # how often a cycle whose locals change is replayed before the replay gives up
 
 
-def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS) -> Replay:
+def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS,
+                     fills: Mapping[int, Mapping[str, Any]] | None = None) -> Replay:
     """Replay one explorer violation (``steps``: its trace) concretely; see the module docstring.
 
     Where a request leaves a payload free, the first attempt uses the abstract events' witnesses and
     later attempts other values of the same classes; the first attempt that reproduces wins (every
     attempt is a real run of the program, so this stays sound), else the first attempt's divergence
-    is reported."""
+    is reported.  ``fills`` (step, 1-based -> payload values) fix the free values of those steps in
+    every attempt: `bpc check --dnn` gives a DNN's input step the input the network was run on, and
+    its output step the scores the torch model gave there."""
     first: Replay | None = None
     for attempt in range(max(1, attempts)):
-        rp = _replay_once(ab, v, steps, attempt)
+        rp = _replay_once(ab, v, steps, attempt, fills)
         if rp.reproduced:
             return rp
         if first is None:
@@ -784,8 +790,9 @@ def _has_free_choice(ab: Any, steps: Sequence[Any]) -> bool:
     return False
 
 
-def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int) -> Replay:
-    r = _Replayer(ab, attempt=attempt)
+def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int,
+                 fills: Mapping[int, Mapping[str, Any]] | None = None) -> Replay:
+    r = _Replayer(ab, attempt=attempt, fills=fills)
     k = 0
     try:
         w = _World(ab.program)

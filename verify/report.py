@@ -34,6 +34,7 @@ from ..compiler.lower import lower
 from ..compiler.program import Checked
 from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
+from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle
 from .explore import explore
 from .replay import Replay, replay_violation
 from .results import ExploreResult, Violation
@@ -51,6 +52,7 @@ class Report:
     reduced: bool = False
     budget: Budget | None = None
     imprecision: list[str] = field(default_factory=list)   # abstraction notes plus the report's own
+    dnn: NetworkOracle | None = None  # `--dnn`: what the networks were asked and answered
 
     @property
     def exit_code(self) -> int:
@@ -252,23 +254,68 @@ def _describe(ab: Abstraction, res: ExploreResult, v: Violation) -> dict[str, An
 REPLAY_LIMIT = 200   # violations replayed concretely (with --all there may be thousands)
 
 
+def _dnn_steps(ab: Abstraction, oracle: NetworkOracle, steps: list[Any], entry: dict[str, Any]
+               ) -> dict[int, dict[str, Any]]:
+    """Under `--dnn`: the replay's payloads for the trace's DNN steps (the input a sat answer found and
+    the torch model's scores there), noted in ``entry["dnn"]``; a step whose output choice rests on an
+    answer that is not sat (unknown, or not asked) makes the entry possibly spurious."""
+    fills: dict[int, dict[str, Any]] = {}
+    notes: list[dict[str, Any]] = []
+    for t, a in enumerate(ab.automata):
+        if a.kind != "dnn" or not oracle.covers(a.source):
+            continue
+        use = oracle.use_of(a.source)
+        d = next(x for x in ab.program.dnns if x.name == a.source)
+        assert use is not None and d.classifier is not None
+        pending: tuple[int, list[float]] | None = None
+        for k, st in enumerate(steps, 1):
+            ev = ab.events[st.selected]
+            if ev.event == d.input and st.state[t] >= 1:
+                combo = st.state[t] - 1
+                got = oracle.witness(a.source, st.selected, combo)
+                if got is None:
+                    pending = None
+                    if use.unsure(st.selected, combo):
+                        entry["possibly_spurious"] = True
+                        notes.append({"step": k, "dnn": a.source, "proved": False,
+                                      "reason": use.why_kept.get((st.selected, combo), "not decided")})
+                    continue
+                payload, scores = got
+                fills[k] = {**{x: y for x, y in ev.witness.items()}, **payload}
+                pending = (k, scores)
+                notes.append({"step": k, "dnn": a.source, "proved": True, "input": _json_value(payload),
+                              "scores": [round(y, 6) for y in scores]})
+            elif pending is not None and ev.event in d.outputs:
+                label = dict(ev.finite).get(d.classifier.label)
+                labels = oracle.labels_of(a.source)
+                if label in labels:
+                    fills[k] = {d.classifier.score: Fraction(pending[1][labels.index(label)])}
+                pending = None
+    if notes:
+        entry["dnn"] = notes
+    return fills
+
+
 def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict[str, Any], k: int,
-                  late: bool = False) -> None:
+                  late: bool = False, oracle: NetworkOracle | None = None) -> None:
     """Replay one violation concretely and mark the entry (see replay.py)."""
+    fills = _dnn_steps(ab, oracle, res.trace(v), entry) if oracle is not None else {}
+    unsure = oracle is not None and entry.get("possibly_spurious", False) and any(
+        not n["proved"] for n in entry.get("dnn", []))
     if k >= REPLAY_LIMIT:
         rp = Replay(False, None, f"not replayed (only the first {REPLAY_LIMIT} violations are)", True)
     elif late:
         rp = Replay(False, None, "not replayed (the time limit was reached first)", True)
     else:
         try:
-            rp = replay_violation(ab, v, res.trace(v))
+            rp = replay_violation(ab, v, res.trace(v), fills=fills) if fills else replay_violation(ab, v, res.trace(v))
         except MemoryError:
             raise
         except Exception as exc:  # noqa: BLE001 - never let the second opinion crash the first
             rp = Replay(False, None, f"cannot decide: the replay failed ({type(exc).__name__}: {exc})", True)
     entry["replay"] = rp.to_json()
     if rp.reproduced:
-        entry["possibly_spurious"] = False
+        entry["possibly_spurious"] = unsure   # a DNN step the network was not proved to take stays unsure
         for item, p in zip(entry["trace"], rp.payloads, strict=False):
             concrete = {a: _json_value(b) for a, b in p.items()}
             if item["payload"] and concrete != item["payload"]:
@@ -361,11 +408,14 @@ def _real_local_notes(program: Any) -> list[str]:
 @without_gc
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
-                  dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True) -> Report:
+                  dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
+                  dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
-    Raises :class:`BoundHit` when a bound of ``budget`` (built from ``max_states``/``timeout`` when not
-    given) is hit in any phase, with the statistics gathered so far."""
+    With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
+    (verify/dnnaware.py; ``dnn_timeout`` seconds per query).  Raises :class:`BoundHit` when a bound of
+    ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
+    statistics gathered so far."""
     t0 = time.perf_counter()
     if budget is None:
         budget = Budget(timeout=timeout, max_states=max_states)
@@ -385,6 +435,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         sys.stderr.write(("\r" + line + "\x1b[K") if tty else line + "\n")
         sys.stderr.flush()
 
+    oracle: NetworkOracle | None = None
     try:
         program = _call(lower, checked, budget=budget)
         stats["automata"] = len(program.automata) + len(program.modifiers)
@@ -393,8 +444,12 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
 
             phase = "reducing the automata"
             program = reduce_program(program)
+        if dnn:
+            phase = "loading the networks (--dnn)"
+            oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress)
         phase = "abstracting event payloads (cube enumeration)"
-        ab = _call(abstract, program, budget=budget)
+        ab = _call(abstract, program, budget=budget, oracle=oracle) if oracle else _call(abstract, program,
+                                                                                          budget=budget)
         stats["abstract_events"] = len(ab.events)
         phase = "exploring the state space"
         res = _call(explore, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
@@ -406,10 +461,12 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         for k, v in enumerate(res.violations):
             entry = _describe(ab, res, v)
             if replay:
-                _apply_replay(ab, res, v, entry, k, late=budget.expired())
+                _apply_replay(ab, res, v, entry, k, late=budget.expired(), oracle=oracle)
             violations.append(entry)
     except Exhausted as exc:
         _clear_progress(progress, tty)
+        if dnn and oracle is not None:      # what the networks decided before the bound stopped the check
+            stats["dnn"] = oracle.to_json()
         raise BoundHit(exc, _partial(stats, last, exc, t0), file) from None
     except MemoryError:
         _clear_progress(progress, tty)
@@ -422,7 +479,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
     if exhaustive:
         warnings += _unreached_warnings(ab, res)
     imprecision = sorted(set(ab.imprecise) | set(_real_local_notes(program)))
-    rep = Report(file, ab, res, violations, warnings, time.perf_counter() - t0, reduce, budget, imprecision)
+    rep = Report(file, ab, res, violations, warnings, time.perf_counter() - t0, reduce, budget, imprecision, oracle)
     if dot_dir:
         write_product_dot(rep, Path(dot_dir))
     return rep
@@ -753,6 +810,8 @@ class CheckOptions:
     progress: bool = True             # progress lines on stderr
     reduce: bool = False              # merge states with identical behaviour first
     dot_dir: str | None = None        # write the product graph (small programs) as DOT here
+    dnn: bool = False                 # --dnn: the networks decide the DNNs' outputs (verify/dnnaware.py)
+    dnn_timeout: float = DEFAULT_QUERY_SECONDS   # --dnn-timeout: seconds per network query
 
 
 @dataclass
@@ -774,12 +833,43 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
     file = checked.module.file
     try:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
-                            reduce=options.reduce, dot_dir=options.dot_dir, budget=budget)
+                            reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
+                            dnn_timeout=options.dnn_timeout)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
         return incomplete_outcome(hit)
-    return Outcome(rep.exit_code, to_json(rep), to_text(rep, sources), sarif=to_sarif(rep))
+    doc, text = to_json(rep), to_text(rep, sources)
+    if rep.dnn is not None:   # only under --dnn, so every black-box report stays as it was
+        doc["dnn"] = rep.dnn.to_json()
+        text += "\n\n" + dnn_text(rep.dnn)
+    return Outcome(rep.exit_code, doc, text, sarif=to_sarif(rep))
+
+
+def dnn_text(oracle: NetworkOracle) -> str:
+    """The `--dnn` section of the text report: per dnn the model, the queries, and input class ->
+    the output choices the network can produce there."""
+    lines = ["DNN-aware check (--dnn): the networks decided which outputs each dnn can produce"]
+    for u in oracle.uses:
+        if not u.used:
+            lines.append(f"  dnn `{u.name}`: black box ({printable(u.reason)})")
+            continue
+        c = u.counts
+        lines.append(f"  dnn `{u.name}`: model {printable(str(u.model))} (sha256 {u.sha256}), "
+                     f"{sum(c.values())} queries: {c['sat']} sat, {c['unsat']} unsat, {c['unknown']} unknown"
+                     + (f", {c['not-asked']} not asked" if c["not-asked"] else "") + f", {u.seconds:.2f} s"
+                     + ("" if u.exact else "; tanh network: bounds only, unknowns kept"))
+        rows: dict[int, list[str]] = {}
+        for (i, k), ans in sorted(u.answers.items()):
+            if ans is None or ans.verdict != "unsat":
+                mark = "" if ans is not None and ans.verdict == "sat" else " (kept: not decided)"
+                rows.setdefault(i, []).append(u.words[(i, k)] + mark)
+            else:
+                rows.setdefault(i, [])
+        for i, outs in sorted(rows.items()):
+            lines.append(f"    {printable(u.labels.get(i, str(i)))}")
+            lines.append("      -> " + (printable(" | ".join(outs)) if outs else "(no output: the class is empty)"))
+    return "\n".join(lines)
 
 
 def incomplete_outcome(hit: BoundHit) -> Outcome:

@@ -9,6 +9,7 @@ owes a `--json` reader one document and a `--sarif` reader a file that says the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from collections.abc import Mapping
@@ -50,6 +51,12 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--reduce", action="store_true",
                    help="merge states with identical behaviour in each automaton first (counts then differ "
                    "from the program as written; the report says so)")
+    c.add_argument("--dnn", action="store_true",
+                   help="check against the real networks: per input class, only the outputs the model file can "
+                   "produce (classifier MLPs of Linear + ReLU/tanh layers; docs/check.md)")
+    c.add_argument("--dnn-timeout", type=float, metavar="S",
+                   help="with --dnn: seconds per network query (default 10); an undecided query keeps the output "
+                   "and marks what rests on it possibly spurious")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
@@ -71,6 +78,8 @@ class CheckRequest(NamedTuple):
     reduce: bool = False
     quiet: bool = False
     front_end_only: bool = False
+    dnn: bool = False
+    dnn_timeout: float | None = None       # seconds per network query; None: the default
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -91,6 +100,10 @@ def request(args: argparse.Namespace) -> CheckRequest:
         raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
     if args.max_classes is not None and args.max_classes < 1:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
+    if args.dnn_timeout is not None and not 0 < args.dnn_timeout < 1e9:
+        raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {args.dnn_timeout}")
+    if args.dnn_timeout is not None and not args.dnn:
+        raise UsageError("--dnn-timeout needs --dnn", help="add --dnn to check against the networks")
     max_memory = None
     if args.max_memory is not None:
         try:
@@ -100,7 +113,7 @@ def request(args: argparse.Namespace) -> CheckRequest:
     return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, dot=args.dot,
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
-                        front_end_only=args.front_end_only)
+                        front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -138,7 +151,10 @@ def check(req: CheckRequest) -> int:
             outcome.text = (f"{printable(req.file)}: front end ok ({len(checked.events)} events, {n} scenarios, "
                             "rules and dnns)")
         else:
-            options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot)
+            options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
+                                   dnn=req.dnn)
+            if req.dnn_timeout is not None:
+                options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             outcome = run_check(checked, sources, options, budget)
     return _finish(req, outcome)
 

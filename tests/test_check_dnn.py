@@ -1,0 +1,123 @@
+"""`bpc check --dnn` (issue 16): the shipped Turtlebot agent decides which outputs its dnn can produce
+per input class; a violation's DNN steps use an input the network was run on (and replay), a proof
+holds for that network, a model that is not an MLP is refused, and without --dnn nothing changes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bpc.cli import main
+from bpc.verify.nn.network import load_mlp
+
+ROOT = Path(__file__).resolve().parent.parent
+AGENT = ROOT / "models" / "turtlebot" / "agent-10.pt"
+
+HEADER = """environment turtlebot
+enum Action {{ Forward, Left, Right }}
+input event Observe(lidar: real[7] 0..1, heading: real 0..1, distance: real 0..2)
+output event Act(action: Action, score: real 0..1)
+
+dnn Policy: Observe -> Act {{
+  model "{model}"
+  select sample
+}}
+"""
+
+OBSTACLE_AHEAD = """
+rule ObstacleAhead {
+  when Observe as o if min(o.lidar[2], o.lidar[3], o.lidar[4]) <= 0.22
+  block Act(Forward)
+}
+"""
+
+NEVER_FORWARD = """
+property NeverForwardIntoObstacle {
+  wait Observe as o
+  if min(o.lidar[2], o.lidar[3], o.lidar[4]) <= 0.22 {
+    wait Act as a
+    assert a.action != Forward
+  }
+}
+"""
+
+# agent-10 never gives Forward a score under 0.2 when all three central rays read 0.22 or less
+# (tests/test_nn_turtlebot.py): a black box may, so only the network proves this
+FORWARD_CONFIDENT = """
+property ForwardConfidentInFrontOfObstacle {
+  wait Observe as o
+  if max(o.lidar[2], o.lidar[3], o.lidar[4]) <= 0.22 {
+    wait Act as a
+    if a.action == Forward {
+      assert a.score >= 0.2
+    }
+  }
+}
+"""
+
+
+def _check(tmp_path: Path, body: str, *argv: str, model: Path = AGENT, capsys: pytest.CaptureFixture[str]
+           ) -> tuple[int, dict]:
+    path = tmp_path / "prog.bp"
+    path.write_text(HEADER.format(model=model.as_posix()) + body, encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(path), "-q", "--json", *argv])
+    return code, json.loads(capsys.readouterr().out)
+
+
+def test_plain_agent_drives_forward_into_an_obstacle_on_a_real_input(tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _check(tmp_path, NEVER_FORWARD, "--dnn", capsys=capsys)
+    assert code == 1 and doc["dnn"]["mode"] == "dnn-aware"
+    use = doc["dnn"]["dnns"][0]
+    assert use["used"] and use["sha256"] == load_mlp(AGENT).sha256 and use["unknown"] == 0
+    v = doc["violations"][0]
+    assert v["kind"] == "assertion" and v["replay"]["reproduced"] and not v["possibly_spurious"]
+    step = next(n for n in v["dnn"] if n["proved"])
+    obs, act = v["trace"][step["step"] - 1], v["trace"][step["step"]]
+    x = np.array([*obs["payload"]["lidar"], obs["payload"]["heading"], obs["payload"]["distance"]], dtype=np.float32)
+    assert min(x[2:5]) <= 0.22 and act["payload"]["action"] == "Forward"
+    scores = load_mlp(AGENT).torch_outputs(x[None])[0]     # the real agent on the trace's input
+    assert abs(scores[0] - act["payload"]["score"]) < 1e-6
+
+
+def test_obstacle_ahead_is_proved_with_the_network(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _check(tmp_path, OBSTACLE_AHEAD + NEVER_FORWARD, "--dnn", capsys=capsys)
+    assert code == 0 and doc["result"] == "ok" and doc["dnn"]["dnns"][0]["used"]
+
+
+def test_network_proves_what_a_black_box_cannot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _check(tmp_path, FORWARD_CONFIDENT, capsys=capsys)
+    assert code == 1 and "dnn" not in doc          # a black box may score Forward below 0.2
+    code, doc = _check(tmp_path, FORWARD_CONFIDENT, "--dnn", "--dnn-timeout", "4", capsys=capsys)
+    assert code == 0, doc["violations"]     # undecided queries of the other class keep outputs it never asserts on
+    use = doc["dnn"]["dnns"][0]
+    assert use["unsat"] > 0
+    front = [c for c in use["classes"] if "max(lidar[2], lidar[3], lidar[4]) <= 0.22" in c["input"]]
+    assert front and all(not o["producible"] for c in front for o in c["outputs"]
+                         if "Act(Forward, score < 0.2)" in o["outputs"])
+
+
+def test_without_dnn_the_report_is_the_black_box_one(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _check(tmp_path, NEVER_FORWARD, capsys=capsys)
+    assert code == 1 and "dnn" not in doc
+    assert any("may output" in a for a in doc["violations"][0]["replay"].get("assumptions", []))
+
+
+def test_a_model_that_is_not_an_mlp_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    model = tmp_path / "conv.pt"
+    torch.save(torch.nn.Conv1d(1, 3, 9).state_dict(), model)
+    code, doc = _check(tmp_path, NEVER_FORWARD, "--dnn", model=model, capsys=capsys)
+    assert code == 2 and doc["result"] == "error"
+    assert "--dnn" in doc["error"] and "conv.pt" in doc["error"]
+    code, doc = _check(tmp_path, NEVER_FORWARD, model=model, capsys=capsys)   # the black box never loads it
+    assert code == 1
+
+
+def test_dnn_timeout_needs_dnn(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, doc = _check(tmp_path, NEVER_FORWARD, "--dnn-timeout", "5", capsys=capsys)
+    assert code == 2 and "--dnn-timeout needs --dnn" in doc["error"]

@@ -1,0 +1,301 @@
+"""`bpc check --dnn`: the network itself decides which abstract outputs a DNN can produce per input class.
+
+Why its own module: the black-box check (verify/abstraction.py) lets a classifier DNN, after any
+input, take every jointly feasible choice of score classes (one *combination* per table state).  With
+``--dnn`` the tables ask :class:`NetworkOracle` instead, once per (input class, combination): the
+input class becomes a union of regions over the model's inputs (verify/nn/region.py), the
+combination a :class:`~bpc.verify.nn.query.Condition` on the softmax scores, and the query engine
+(verify/nn/solve.py) answers.  A combination is dropped only on ``unsat``; ``unknown`` keeps it and
+marks it, so a violation resting on it is "possibly spurious"; ``sat`` carries an input replayed on
+the torch model, which the report puts into the trace (verify/report.py).
+
+What is covered: classifier DNNs whose model file loads as an MLP (verify/nn/network.py) and whose
+score predicates are thresholds (``a.score < 0.2``).  Everything else (a regression output, another
+network shape, a class with terms outside linear arithmetic) stays a black box, and the report says
+why.  ``select argmax`` is covered only through the score classes: which action the argmax picks
+among the enabled ones is still the checker's free choice (see docs/check.md).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+from ..compiler.budget import Budget
+from ..compiler.errors import InputError
+from ..compiler.ir import Program
+from ..compiler.types import VecT
+from .abstraction import ComboLiterals, _box
+from .nn.query import Condition, Op, Region, Threshold
+from .nn.solve import Answer
+from .nn.solve import Budget as QueryBudget
+
+DEFAULT_QUERY_SECONDS = 10.0
+
+
+class NoNetworkError(InputError):
+    """`--dnn` was asked for, but no dnn of the program has a network the checker can read."""
+
+
+@dataclass
+class DnnUse:
+    """One dnn binding under `--dnn`: the model it used (or why it stayed a black box), what was asked
+    and answered, and the table input class -> producible combinations."""
+
+    name: str
+    model: str | None
+    sha256: str | None = None
+    reason: str = ""                  # why it stays a black box ("" when the network is used)
+    exact: bool = True                # False for tanh networks: bounds only
+    seconds: float = 0.0
+    counts: dict[str, int] = field(default_factory=lambda: {"sat": 0, "unsat": 0, "unknown": 0, "not-asked": 0})
+    # (input class id, combination index) -> the answer (None: not asked, kept)
+    answers: dict[tuple[int, int], Answer | None] = field(default_factory=dict)
+    words: dict[tuple[int, int], str] = field(default_factory=dict)     # the combination, in words
+    why_kept: dict[tuple[int, int], str] = field(default_factory=dict)
+    input_fields: tuple[tuple[str, int | None], ...] = ()               # model input order: (field, index)
+    labels: dict[int, str] = field(default_factory=dict)                # input class id -> its words
+
+    @property
+    def used(self) -> bool:
+        return not self.reason
+
+    def unsure(self, input_id: int, combo: int) -> bool:
+        """Whether the combination is kept without a proof that the network produces it."""
+        ans = self.answers.get((input_id, combo))
+        return (input_id, combo) in self.answers and (ans is None or ans.verdict != "sat")
+
+    def to_json(self) -> dict[str, Any]:
+        rows: dict[int, list[dict[str, Any]]] = {}
+        for (i, c), ans in sorted(self.answers.items()):
+            rows.setdefault(i, []).append({
+                "outputs": self.words[(i, c)], "verdict": ans.verdict if ans is not None else "not-asked",
+                "producible": ans is None or ans.verdict != "unsat",
+                **({"witness": list(ans.witness)} if ans is not None and ans.witness else {}),
+                **({"reason": self.why_kept[(i, c)]} if (i, c) in self.why_kept else {})})
+        return {"name": self.name, "model": self.model, "sha256": self.sha256, "used": self.used,
+                "reason": self.reason or None, "exact": self.exact, "queries": sum(self.counts.values()),
+                **self.counts, "seconds": round(self.seconds, 3),
+                "classes": [{"input": self.labels.get(i, str(i)), "outputs": r} for i, r in sorted(rows.items())]}
+
+
+@dataclass
+class _Net:
+    """A loaded network and what the queries need of its binding."""
+
+    use: DnnUse
+    solver: Any
+    inputs: tuple[str, ...]           # the class variables' keys in model input order ("lidar[0]", "heading")
+    labels: tuple[Any, ...]           # the classifier's enum values in output order
+    regions: dict[int, list[Region] | str] = field(default_factory=dict)   # per input class (str: why none)
+
+
+class NetworkOracle:
+    """The :class:`~bpc.verify.abstraction.DnnOracle` of `bpc check --dnn` (see the module docstring)."""
+
+    def __init__(self, program: Program, *, query_seconds: float = DEFAULT_QUERY_SECONDS,
+                 budget: Budget | None = None, progress: bool = False) -> None:
+        from ..runtime.plan import build_plan
+
+        self.program = program
+        self.query_seconds = query_seconds
+        self.budget = budget
+        self.progress = progress
+        self.uses: list[DnnUse] = []
+        self._nets: dict[str, _Net] = {}
+        plans = {d.name: d for d in build_plan(program).dnns}
+        for d in program.dnns:
+            use = DnnUse(d.name, d.model)
+            self.uses.append(use)
+            try:
+                self._nets[d.name] = self._load(d, plans[d.name], use)
+            except InputError as exc:
+                use.reason = str(exc)
+        if not self._nets:
+            why = "; ".join(f"`{u.name}`: {u.reason}" for u in self.uses) or "the program has no dnn binding"
+            raise NoNetworkError(f"--dnn: no dnn of this program can be checked against its network ({why})",
+                                 help="DNN-aware checking needs a classifier dnn whose model is an MLP of Linear "
+                                 "and ReLU/tanh layers; drop --dnn for the black-box check")
+
+    def _load(self, d: Any, plan: Any, use: DnnUse) -> _Net:
+        from ..runtime.dnn import resolve_model_path
+        from .nn.network import load_mlp
+        from .nn.solve import Solver
+
+        if d.classifier is None:
+            raise InputError("its output is not a classifier (only classifier outputs are checked "
+                             "against the network); it stays a black box")
+        if not d.model:
+            raise InputError("it names no model file; it stays a black box")
+        path = resolve_model_path(d.model, self.program.file)
+        net = load_mlp(path, plan)
+        use.sha256 = net.sha256
+        use.exact = net.activation == "relu"
+        info = self.program.events[d.input]
+        types = {f.name: f.type for f in info.fields}
+        keys: list[str] = []
+        order: list[tuple[str, int | None]] = []
+        for name in plan.input_fields:
+            t = types[name]
+            if isinstance(t, VecT):
+                keys += [f"{name}[{k}]" for k in range(t.size)]
+                order += [(name, k) for k in range(t.size)]
+            else:
+                keys.append(name)
+                order.append((name, None))
+        use.input_fields = tuple(order)
+        out_info = self.program.events[d.outputs[0]]
+        label_t = next(f.type for f in out_info.fields if f.name == d.classifier.label)
+        from ..compiler.types import EnumVal
+        labels = tuple(EnumVal(label_t.name, m) for m in label_t.members)
+        return _Net(use, Solver(net), tuple(keys), labels)
+
+    # ---------------------------------------------------------------- DnnOracle
+
+    def covers(self, dnn: str) -> bool:
+        return dnn in self._nets
+
+    def producible(self, alpha: Any, dnn: str, input_id: int, combo: int, ids: tuple[int, ...],
+                   literals: ComboLiterals) -> bool:
+        net = self._nets[dnn]
+        use = net.use
+        key = (input_id, combo)
+        use.labels[input_id] = alpha.events[input_id].label
+        use.words[key] = ", ".join(alpha.events[i].label for i in ids)
+        regions = self._regions(alpha, net, input_id)
+        cond = _condition(net.labels, literals)
+        if isinstance(regions, str) or cond is None:
+            use.answers[key] = None
+            use.counts["not-asked"] += 1
+            use.why_kept[key] = regions if isinstance(regions, str) else \
+                "a score predicate is not a threshold `score op constant`"
+            return True
+        if self.budget is not None:
+            self.budget.check(f"deciding the outputs of dnn `{dnn}` (--dnn)")
+        seconds = self.query_seconds
+        left = self.budget.remaining() if self.budget is not None else None
+        if left is not None:
+            seconds = max(0.01, min(seconds, left))
+        t0 = time.perf_counter()
+        ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
+        use.seconds += time.perf_counter() - t0
+        use.answers[key] = ans
+        use.counts[ans.verdict] += 1
+        if ans.verdict == "unknown":
+            use.why_kept[key] = ans.reason or "undecided within --dnn-timeout"
+        if self.progress:
+            done = sum(use.counts.values())
+            sys.stderr.write(f"bpc: dnn `{dnn}`: {done} queries ({use.counts['sat']} sat, {use.counts['unsat']} "
+                             f"unsat, {use.counts['unknown']} unknown), {use.seconds:.1f} s\n")
+        return ans.verdict != "unsat"
+
+    def _regions(self, alpha: Any, net: _Net, input_id: int) -> list[Region] | str:
+        if input_id in net.regions:
+            return net.regions[input_id]
+        from .nn.region import RegionError, regions_of
+
+        ev = alpha.events[input_id]
+        formula, fresh, finite = alpha.class_formula(input_id, prefix=f"nn{input_id}")
+        box = _box(alpha.per_event[ev.event].info)
+        lo: list[float] = []
+        hi: list[float] = []
+        xs = []
+        out: list[Region] | str
+        for key in net.inputs:
+            if key in finite:       # a finite field the model reads: its value in this class
+                v = finite[key]
+                if not isinstance(v, bool | int | Fraction):
+                    net.regions[input_id] = out = f"the model reads the non-numeric field `{key}`"
+                    return out
+                lo.append(float(v))
+                hi.append(float(v))
+                xs.append(fresh.get(key))
+                continue
+            b = box.get(key)
+            if b is None or b[0] is None or b[1] is None or key not in fresh:
+                net.regions[input_id] = out = f"the model input `{key}` has no bounded declared domain"
+                return out
+            lo.append(float(b[0]))
+            hi.append(float(b[1]))
+            xs.append(fresh[key])
+        import z3
+
+        xs = [x if x is not None else z3.Real(f"nn{input_id}:#unused{k}") for k, x in enumerate(xs)]
+        try:
+            out = regions_of(formula, xs, lo, hi)
+        except RegionError as exc:
+            out = f"the class has no exact linear form ({exc})"
+        net.regions[input_id] = out
+        return out
+
+    # ---------------------------------------------------------------- traces
+
+    def use_of(self, dnn: str) -> DnnUse | None:
+        return next((u for u in self.uses if u.name == dnn), None)
+
+    def witness(self, dnn: str, input_id: int, combo: int) -> tuple[dict[str, Any], list[float]] | None:
+        """The payload fields a sat answer's input gives the dnn's input event, and the torch scores."""
+        use = self.use_of(dnn)
+        if use is None:
+            return None
+        ans = use.answers.get((input_id, combo))
+        if ans is None or ans.verdict != "sat" or ans.witness is None or ans.outputs is None:
+            return None
+        payload: dict[str, Any] = {}
+        for (name, k), x in zip(use.input_fields, ans.witness, strict=True):
+            value = Fraction(float(x))
+            if k is None:
+                payload[name] = value
+            else:
+                payload.setdefault(name, []).append(value)
+        return {n: tuple(v) if isinstance(v, list) else v for n, v in payload.items()}, list(ans.outputs)
+
+    def labels_of(self, dnn: str) -> tuple[Any, ...]:
+        return self._nets[dnn].labels if dnn in self._nets else ()
+
+    def to_json(self) -> dict[str, Any]:
+        return {"mode": "dnn-aware", "query_seconds": self.query_seconds, "dnns": [u.to_json() for u in self.uses]}
+
+
+_FLIP: dict[str, Op] = {"<": ">=", "<=": ">", ">": "<=", ">=": "<"}
+_MIRROR: dict[str, Op] = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
+
+
+def _condition(labels: tuple[Any, ...], literals: ComboLiterals) -> Condition | None:
+    """The combination as a condition on the scores (``y_k op t`` per literal), or None when a literal
+    is not a threshold on one score."""
+    import z3
+
+    atoms: list[Threshold] = []
+    for value, var, lits in literals:
+        if value not in labels:
+            return None
+        k = labels.index(value)
+        for pred, sign in lits:
+            if z3.is_lt(pred):
+                op: Op = "<"
+            elif z3.is_le(pred):
+                op = "<="
+            elif z3.is_gt(pred):
+                op = ">"
+            elif z3.is_ge(pred):
+                op = ">="
+            else:
+                return None
+            lhs, rhs = pred.arg(0), pred.arg(1)
+            if lhs.eq(var) and z3.is_rational_value(rhs):
+                t = rhs
+            elif rhs.eq(var) and z3.is_rational_value(lhs):
+                t, op = lhs, _MIRROR[op]
+            else:
+                return None
+            if not sign:
+                op = _FLIP[op]
+            atoms.append(Threshold(k, op, float(Fraction(t.as_fraction()))))
+    return Condition(tuple(atoms))
+
+
+__all__ = ["DEFAULT_QUERY_SECONDS", "DnnUse", "NetworkOracle", "NoNetworkError"]
