@@ -44,3 +44,17 @@ def test_nonlinear_is_refused() -> None:
     x, y = z3.Reals("x y")
     with pytest.raises(RegionError, match="not linear"):
         regions_of(x * y <= 0.5, [x, y], [0.0, 0.0], [1.0, 1.0])
+
+
+def test_min_and_max_against_a_bound_stay_boxes() -> None:
+    """`max(a, b, c) <= t` is one box and `min(a, b, c) <= t` three, not the If's relational pieces
+    (rows on one variable are the strict bounds a region keeps for its witnesses)."""
+    a, b, c = z3.Reals("a b c")
+    xs, lo, hi = [a, b, c], [0.0] * 3, [1.0] * 3
+    mn = z3.If(c < z3.If(b < a, b, a), c, z3.If(b < a, b, a))
+    mx = z3.If(c > z3.If(a >= b, a, b), c, z3.If(a >= b, a, b))
+    for f, parts in [(mx <= 0.22, 1), (mn <= 0.22, 3), (z3.Not(mn <= 0.22), 1), (0.3 < mx, 3), (mn >= 0.5, 1)]:
+        got = regions_of(f, xs, lo, hi)
+        single = all((np.count_nonzero(row) == 1) for r in got for row in r.a_array)   # strict bounds only
+        assert len(got) == parts and single, (f, got)
+        _agree(f, xs, lo, hi)

@@ -25,7 +25,7 @@ from fractions import Fraction
 from typing import Any
 
 from ..compiler.budget import Budget
-from ..compiler.errors import InputError
+from ..compiler.errors import InputError, UsageError
 from ..compiler.ir import Program
 from ..compiler.types import VecT
 from .abstraction import ComboLiterals, _box
@@ -36,8 +36,9 @@ from .nn.solve import Budget as QueryBudget
 DEFAULT_QUERY_SECONDS = 10.0
 
 
-class NoNetworkError(InputError):
-    """`--dnn` was asked for, but no dnn of the program has a network the checker can read."""
+class NoNetworkError(UsageError):
+    """`--dnn` was asked for, but no dnn of the program has a network the checker can read (exit 2:
+    the user asked for a check that cannot be made, so a black-box verdict would answer another question)."""
 
 
 @dataclass

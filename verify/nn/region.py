@@ -77,6 +77,9 @@ def _dnf(f: Any, positive: bool, index: dict[str, int], cap: int, z3: Any) -> li
     kind = f.decl().kind()
     ops = {z3.Z3_OP_LE: "<=", z3.Z3_OP_LT: "<", z3.Z3_OP_GE: ">=", z3.Z3_OP_GT: ">", z3.Z3_OP_EQ: "==",
            z3.Z3_OP_DISTINCT: "!="}
+    split = _min_max_split(f, z3)
+    if split is not None:
+        return _dnf(split, positive, index, cap, z3)
     if kind not in ops or f.num_args() != 2 or not z3.is_arith(f.arg(0)):
         raise RegionError(f"`{f}` is not a linear comparison of the model's inputs")
     op = ops[kind]
@@ -91,6 +94,34 @@ def _dnf(f: Any, positive: bool, index: dict[str, int], cap: int, z3: Any) -> li
     if len(out) > cap:
         raise RegionError(f"the class has more than {cap} parts")
     return out
+
+
+def _min_max_split(f: Any, z3: Any) -> Any:
+    """``min(p, q) <= t`` as ``p <= t or q <= t`` (and the three other exact identities of min and max
+    against a bound), or None when ``f`` is no such comparison.  Why: an ``If`` split into its cases
+    gives polytopes with relational rows (``p <= q``) that the branch and bound splits slowly, where
+    the identity keeps boxes (``max(l2, l3, l4) <= 0.22`` is one box, not six pieces)."""
+    lt, le, gt, ge = z3.Z3_OP_LT, z3.Z3_OP_LE, z3.Z3_OP_GT, z3.Z3_OP_GE
+    if f.num_args() != 2 or f.decl().kind() not in (lt, le, gt, ge):
+        return None
+    below = f.decl().kind() in (lt, le)        # term below the bound
+    for side in (0, 1):
+        t = f.arg(side)
+        if not z3.is_app_of(t, z3.Z3_OP_ITE):
+            continue
+        c, p, q = t.children()
+        if not (z3.is_app(c) and c.num_args() == 2 and c.decl().kind() in (lt, le, gt, ge)):
+            continue
+        u, v = c.arg(0), c.arg(1)
+        if not ((u.eq(p) and v.eq(q)) or (u.eq(q) and v.eq(p))):
+            continue
+        then_smaller = (u.eq(p)) == (c.decl().kind() in (lt, le))
+        parts = [f.decl()(x, f.arg(1)) if side == 0 else f.decl()(f.arg(0), x) for x in (p, q)]
+        on_lhs_below = below if side == 0 else not below     # the ITE term lies below the other side
+        # min below / max above: either branch suffices; min above / max below: both must hold
+        either = then_smaller == on_lhs_below
+        return z3.Or(*parts) if either else z3.And(*parts)
+    return None
 
 
 def _compare(d: Linear, op: str) -> list[Conj]:
