@@ -698,7 +698,15 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
             notes.append(f"replay diverged{where}: {rp.get('reason', '')}; this trace may be spurious")
     elif v.get("possibly_spurious"):
         notes.append("this trace rests on a z3 `unknown` answer and may be spurious")
-    if isinstance(rp, dict):
+    proved = [n for n in v.get("dnn", []) if n["proved"]]
+    for n in v.get("dnn", []):
+        if n["proved"]:
+            notes.append(f"--dnn: step {n['step']}'s input was run through dnn `{n['dnn']}`'s model, which "
+                         f"scores it {n['scores']}; the next output step uses those scores")
+        else:
+            notes.append(f"--dnn: step {n['step']} rests on an output choice of dnn `{n['dnn']}` the network was not "
+                         f"shown to make ({n['reason']}); this trace may be spurious")
+    if isinstance(rp, dict) and not proved:
         for a in rp.get("assumptions", [])[:3]:
             notes.append(f"the trace assumes: {a}")
     return Diagnostic(v["kind"], "error", v["message"], _span_of(v.get("span"), file), tuple(labels), tuple(notes),
