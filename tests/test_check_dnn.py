@@ -121,3 +121,27 @@ def test_a_model_that_is_not_an_mlp_is_refused(tmp_path: Path, capsys: pytest.Ca
 def test_dnn_timeout_needs_dnn(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, doc = _check(tmp_path, NEVER_FORWARD, "--dnn-timeout", "5", capsys=capsys)
     assert code == 2 and "--dnn-timeout needs --dnn" in doc["error"]
+
+
+def test_an_undecided_query_keeps_the_output_and_marks_the_trace(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """At a per-query time too short to prove anything, the unsat queries stay unknown: the outputs
+    are kept (sound) and the violation resting on one is possibly spurious (exit 3), never definite."""
+    code, doc = _check(tmp_path, FORWARD_CONFIDENT, "--dnn", "--dnn-timeout", "0.001", capsys=capsys)
+    assert code == 3 and doc["verdict"] == "possibly-spurious"
+    v = doc["violations"][0]
+    assert v["possibly_spurious"] and any(not n["proved"] for n in v["dnn"])
+    assert doc["dnn"]["dnns"][0]["unknown"] > 0
+
+
+def test_the_global_timeout_stops_the_queries_with_exit_3(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    guarded = (ROOT / "rules" / "turtlebot" / "guarded.bp").read_text(encoding="utf-8")
+    path = tmp_path / "guarded.bp"
+    path.write_text(guarded.replace('"models/turtlebot/agent-10.pt"', f'"{AGENT.as_posix()}"'), encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(path), "-q", "--json", "--dnn", "--timeout", "2"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 3 and doc["result"] == "incomplete" and doc["bound"]["reason"] == "timeout"
+    assert "--dnn" in doc["bound"]["phase"]
+    done = doc["stats"]["dnn"]["dnns"][0]
+    assert 0 < done["queries"] < 210 and done["sha256"] == load_mlp(AGENT).sha256

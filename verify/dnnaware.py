@@ -106,6 +106,7 @@ class NetworkOracle:
         self.budget = budget
         self.progress = progress
         self.uses: list[DnnUse] = []
+        self._next_progress = 0.0
         self._nets: dict[str, _Net] = {}
         plans = {d.name: d for d in build_plan(program).dnns}
         for d in program.dnns:
@@ -128,9 +129,9 @@ class NetworkOracle:
 
         if d.classifier is None:
             raise InputError("its output is not a classifier (only classifier outputs are checked "
-                             "against the network); it stays a black box")
+                             "against the network)")
         if not d.model:
-            raise InputError("it names no model file; it stays a black box")
+            raise InputError("it names no model file")
         path = resolve_model_path(d.model, self.program.file)
         net = load_mlp(path, plan)
         use.sha256 = net.sha256
@@ -187,7 +188,8 @@ class NetworkOracle:
         use.counts[ans.verdict] += 1
         if ans.verdict == "unknown":
             use.why_kept[key] = ans.reason or "undecided within --dnn-timeout"
-        if self.progress:
+        if self.progress and time.monotonic() >= self._next_progress:   # a line every ~2 s, as the search does
+            self._next_progress = time.monotonic() + 2.0
             done = sum(use.counts.values())
             sys.stderr.write(f"bpc: dnn `{dnn}`: {done} queries ({use.counts['sat']} sat, {use.counts['unsat']} "
                              f"unsat, {use.counts['unknown']} unknown), {use.seconds:.1f} s\n")
