@@ -81,6 +81,7 @@ def test_plain_agent_drives_forward_into_an_obstacle_on_a_real_input(tmp_path: P
     obs, act = v["trace"][step["step"] - 1], v["trace"][step["step"]]
     x = np.array([*obs["payload"]["lidar"], obs["payload"]["heading"], obs["payload"]["distance"]], dtype=np.float32)
     assert min(x[2:5]) <= 0.22 and act["payload"]["action"] == "Forward"
+    assert step["input"]["lidar"] == obs["payload"]["lidar"]      # the trace shows the network's input
     scores = load_mlp(AGENT).torch_outputs(x[None])[0]     # the real agent on the trace's input
     assert abs(scores[0] - act["payload"]["score"]) < 1e-6
 

@@ -283,7 +283,8 @@ def _dnn_steps(ab: Abstraction, oracle: NetworkOracle, steps: list[Any], entry: 
                 payload, scores = got
                 fills[k] = {**{x: y for x, y in ev.witness.items()}, **payload}
                 pending = (k, scores)
-                notes.append({"step": k, "dnn": a.source, "proved": True, "input": _json_value(payload),
+                notes.append({"step": k, "dnn": a.source, "proved": True, "input": {x: [float(z) for z in y] if isinstance(y, tuple) else float(y)
+                                                                for x, y in payload.items()},
                               "scores": [round(y, 6) for y in scores]})
             elif pending is not None and ev.event in d.outputs:
                 label = dict(ev.finite).get(d.classifier.label)
