@@ -146,3 +146,13 @@ def test_the_global_timeout_stops_the_queries_with_exit_3(tmp_path: Path, capsys
     assert "--dnn" in doc["bound"]["phase"]
     done = doc["stats"]["dnn"]["dnns"][0]
     assert 0 < done["queries"] < 210 and done["sha256"] == load_mlp(AGENT).sha256
+
+
+def test_the_cache_answers_a_re_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cache = tmp_path / "cache"
+    code, first = _check(tmp_path, NEVER_FORWARD, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    assert code == 1 and (cache / "nn-cache.json").is_file() and first["dnn"]["dnns"][0]["cached"] == 0
+    code, again = _check(tmp_path, NEVER_FORWARD, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    use = again["dnn"]["dnns"][0]
+    assert code == 1 and use["cached"] == use["queries"] == first["dnn"]["dnns"][0]["queries"]
+    assert again["violations"][0]["trace"] == first["violations"][0]["trace"]

@@ -22,6 +22,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 from ..compiler.budget import Budget
@@ -59,6 +60,7 @@ class DnnUse:
     why_kept: dict[tuple[int, int], str] = field(default_factory=dict)
     input_fields: tuple[tuple[str, int | None], ...] = ()               # model input order: (field, index)
     labels: dict[int, str] = field(default_factory=dict)                # input class id -> its words
+    cached: int = 0                   # answers taken from --dnn-cache
 
     @property
     def used(self) -> bool:
@@ -79,7 +81,7 @@ class DnnUse:
                 **({"reason": self.why_kept[(i, c)]} if (i, c) in self.why_kept else {})})
         return {"name": self.name, "model": self.model, "sha256": self.sha256, "used": self.used,
                 "reason": self.reason or None, "exact": self.exact, "queries": sum(self.counts.values()),
-                **self.counts, "seconds": round(self.seconds, 3),
+                **self.counts, "cached": self.cached, "seconds": round(self.seconds, 3),
                 "classes": [{"input": self.labels.get(i, str(i)), "outputs": r} for i, r in sorted(rows.items())]}
 
 
@@ -98,8 +100,11 @@ class NetworkOracle:
     """The :class:`~bpc.verify.abstraction.DnnOracle` of `bpc check --dnn` (see the module docstring)."""
 
     def __init__(self, program: Program, *, query_seconds: float = DEFAULT_QUERY_SECONDS,
-                 budget: Budget | None = None, progress: bool = False) -> None:
+                 budget: Budget | None = None, progress: bool = False, cache_dir: str | None = None) -> None:
         from ..runtime.plan import build_plan
+        from .nn.cache import QueryCache
+
+        self.cache = QueryCache(Path(cache_dir) if cache_dir else None)
 
         self.program = program
         self.query_seconds = query_seconds
@@ -182,7 +187,14 @@ class NetworkOracle:
         if left is not None:
             seconds = max(0.01, min(seconds, left))
         t0 = time.perf_counter()
-        ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
+        assert use.sha256 is not None
+        got = self.cache.get(use.sha256, regions, cond)
+        if got is not None:
+            use.cached += 1
+            ans = got
+        else:
+            ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
+            self.cache.put(use.sha256, regions, cond, ans)
         use.seconds += time.perf_counter() - t0
         use.answers[key] = ans
         use.counts[ans.verdict] += 1
@@ -258,6 +270,10 @@ class NetworkOracle:
 
     def labels_of(self, dnn: str) -> tuple[Any, ...]:
         return self._nets[dnn].labels if dnn in self._nets else ()
+
+    def save(self) -> None:
+        """Write the answers to ``--dnn-cache`` (when given; ``OutputError`` when it cannot be written)."""
+        self.cache.save()
 
     def to_json(self) -> dict[str, Any]:
         return {"mode": "dnn-aware", "query_seconds": self.query_seconds, "dnns": [u.to_json() for u in self.uses]}

@@ -410,7 +410,8 @@ def _real_local_notes(program: Any) -> list[str]:
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
-                  dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS) -> Report:
+                  dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None
+                  ) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
@@ -447,10 +448,13 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
             program = reduce_program(program)
         if dnn:
             phase = "loading the networks (--dnn)"
-            oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress)
+            oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress,
+                                   cache_dir=dnn_cache)
         phase = "abstracting event payloads (cube enumeration)"
         ab = _call(abstract, program, budget=budget, oracle=oracle) if oracle else _call(abstract, program,
                                                                                           budget=budget)
+        if oracle is not None:
+            oracle.save()
         stats["abstract_events"] = len(ab.events)
         phase = "exploring the state space"
         res = _call(explore, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
@@ -468,6 +472,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         _clear_progress(progress, tty)
         if dnn and oracle is not None:      # what the networks decided before the bound stopped the check
             stats["dnn"] = oracle.to_json()
+            oracle.save()
         raise BoundHit(exc, _partial(stats, last, exc, t0), file) from None
     except MemoryError:
         _clear_progress(progress, tty)
@@ -821,6 +826,7 @@ class CheckOptions:
     dot_dir: str | None = None        # write the product graph (small programs) as DOT here
     dnn: bool = False                 # --dnn: the networks decide the DNNs' outputs (verify/dnnaware.py)
     dnn_timeout: float = DEFAULT_QUERY_SECONDS   # --dnn-timeout: seconds per network query
+    dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
 
 
 @dataclass
@@ -843,7 +849,7 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
     try:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
-                            dnn_timeout=options.dnn_timeout)
+                            dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
@@ -866,7 +872,8 @@ def dnn_text(oracle: NetworkOracle) -> str:
         c = u.counts
         lines.append(f"  dnn `{u.name}`: model {printable(str(u.model))} (sha256 {u.sha256}), "
                      f"{sum(c.values())} queries: {c['sat']} sat, {c['unsat']} unsat, {c['unknown']} unknown"
-                     + (f", {c['not-asked']} not asked" if c["not-asked"] else "") + f", {u.seconds:.2f} s"
+                     + (f", {c['not-asked']} not asked" if c["not-asked"] else "")
+                     + (f", {u.cached} from the cache" if u.cached else "") + f", {u.seconds:.2f} s"
                      + ("" if u.exact else "; tanh network: bounds only, unknowns kept"))
         rows: dict[int, list[str]] = {}
         for (i, k), ans in sorted(u.answers.items()):

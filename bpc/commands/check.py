@@ -57,6 +57,9 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--dnn-timeout", type=float, metavar="S",
                    help="with --dnn: seconds per network query (default 10); an undecided query keeps the output "
                    "and marks what rests on it possibly spurious")
+    c.add_argument("--dnn-cache", metavar="DIR",
+                   help="with --dnn: keep the network's answers in DIR/nn-cache.json (per model hash, input class "
+                   "and output condition), so a re-check asks only what changed")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
@@ -80,6 +83,7 @@ class CheckRequest(NamedTuple):
     front_end_only: bool = False
     dnn: bool = False
     dnn_timeout: float | None = None       # seconds per network query; None: the default
+    dnn_cache: str | None = None           # folder of the answers kept between checks
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -102,8 +106,9 @@ def request(args: argparse.Namespace) -> CheckRequest:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
     if args.dnn_timeout is not None and not 0 < args.dnn_timeout < 1e9:
         raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {args.dnn_timeout}")
-    if args.dnn_timeout is not None and not args.dnn:
-        raise UsageError("--dnn-timeout needs --dnn", help="add --dnn to check against the networks")
+    for given, name in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache")):
+        if given is not None and not args.dnn:
+            raise UsageError(f"{name} needs --dnn", help="add --dnn to check against the networks")
     max_memory = None
     if args.max_memory is not None:
         try:
@@ -113,7 +118,8 @@ def request(args: argparse.Namespace) -> CheckRequest:
     return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, dot=args.dot,
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
-                        front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout)
+                        front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
+                        dnn_cache=args.dnn_cache)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -152,7 +158,7 @@ def check(req: CheckRequest) -> int:
                             "rules and dnns)")
         else:
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
-                                   dnn=req.dnn)
+                                   dnn=req.dnn, dnn_cache=req.dnn_cache)
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             outcome = run_check(checked, sources, options, budget)
@@ -209,6 +215,9 @@ def preflight(req: CheckRequest) -> None:
     if req.dot:
         make_dir(Path(req.dot))
         probe_writable(Path(req.dot) / "product.dot")
+    if req.dnn_cache:
+        make_dir(Path(req.dnn_cache))
+        probe_writable(Path(req.dnn_cache) / "nn-cache.json")
 
 
 class _Stdout:
