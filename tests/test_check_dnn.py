@@ -98,9 +98,22 @@ def test_network_proves_what_a_black_box_cannot(tmp_path: Path, capsys: pytest.C
     assert code == 0, doc["violations"]     # undecided queries of the other class keep outputs it never asserts on
     use = doc["dnn"]["dnns"][0]
     assert use["unsat"] > 0
-    front = [c for c in use["classes"] if "max(lidar[2], lidar[3], lidar[4]) <= 0.22" in c["input"]]
-    assert front and all(not o["producible"] for c in front for o in c["outputs"]
-                         if "Act(Forward, score < 0.2)" in o["outputs"])
+    front = next(c for c in use["classes"] if "max(lidar[2], lidar[3], lidar[4]) <= 0.22" in c["input"])
+    low = [o for o in front["outputs"] if "Act(Forward; score < 0.2)" in o["outputs"]]
+    assert low and all(o["verdict"] == "unsat" and not o["producible"] for o in low)
+    # dense sampling never contradicts an unsat: the torch scores of random inputs of each class fall in
+    # a choice the check kept (this also pins the literal -> threshold and label -> output index mapping)
+    net = load_mlp(AGENT)
+    rng = np.random.default_rng(1)
+    x = (rng.random((20000, 9)) * np.array([1.0] * 8 + [2.0])).astype(np.float32)
+    x[:10000, 2:5] *= 0.22                                     # half of them in front of an obstacle
+    y = net.torch_outputs(x)
+    by_class = {c["input"]: {o["outputs"]: o["verdict"] for o in c["outputs"]} for c in use["classes"]}
+    for xi, yi in zip(x, y, strict=True):
+        cls = f"Observe(max(lidar[2], lidar[3], lidar[4]) {'<=' if max(xi[2:5]) <= 0.22 else '>'} 0.22)"
+        words = ", ".join(f"Act({a}; score {'<' if s < 0.2 else '>='} 0.2)"
+                          for a, s in zip(("Forward", "Left", "Right"), yi, strict=True))
+        assert by_class[cls][words] != "unsat", (xi, yi)
 
 
 def test_without_dnn_the_report_is_the_black_box_one(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
