@@ -268,6 +268,10 @@ class _Cand:
     black_box: str | None = None    # a DNN or the environment chose the free fields
 
 
+#: what the model scored on a DNN's input: its label field, its score field, label value -> score
+DnnScores = tuple[str, str, Mapping[Any, Any]]
+
+
 class _World:
     """The concrete state of every automaton: IR state, real locals, kept events; plus the last inputs."""
 
@@ -281,6 +285,9 @@ class _World:
         self.last_input: dict[str, ConcreteEvent] = {}
         self.inputs = set(program.inputs)
         self.last_errors: list[tuple[int, str]] = []
+        # `bpc check --dnn`: per dnn, (label field, score field, label -> score) the model gave on the
+        # current step's input, so each output the DNN requests carries its own real score
+        self.dnn_scores: dict[str, DnnScores] = {}
         for a in self.autos:
             loc: dict[str, Value] = {}
             for name, ex in a.initial_locals:
@@ -337,6 +344,9 @@ class _World:
             else:
                 free.append(f.name)
                 payload[f.name] = (fill or {}).get(f.name, _first_value(f.type))
+        known = self.dnn_scores.get(a.source) if a.kind == AutomatonKind.DNN else None
+        if known is not None and known[1] in free and payload.get(known[0]) in known[2]:
+            payload[known[1]] = known[2][payload[known[0]]]     # the score the model gave this label
         bb = None
         if free and a.kind == AutomatonKind.DNN:
             bb = f"the DNN `{a.source}` may output {{}}"
@@ -462,9 +472,11 @@ def _finite_options(t: Any) -> list[Any] | None:
 
 class _Replayer:
     def __init__(self, ab: Any, timeout_ms: int = 2000, attempt: int = 0,
-                 fills: Mapping[int, Mapping[str, Any]] | None = None) -> None:
+                 fills: Mapping[int, Mapping[str, Any]] | None = None,
+                 scores: Mapping[int, Mapping[str, DnnScores]] | None = None) -> None:
         self.ab = ab
         self.fills = dict(fills or {})
+        self.scores = dict(scores or {})
         self.program: Program = ab.program
         self.timeout_ms = timeout_ms
         self.assumptions: list[str] = []
@@ -659,6 +671,7 @@ class _Replayer:
         """Take step ``k`` (1-based) selecting abstract event ``sel``, triggering ``fin``."""
         ab = self.ab
         name = ab.events[sel].event
+        w.dnn_scores = dict(self.scores.get(k, {}))
         fill = {a: _freeze(b) for a, b in self.fills[k].items()} if k in self.fills else self.fill_for(w, name, sel)
         cands = w.requested(name, fill)
         if not cands:
@@ -759,18 +772,20 @@ CYCLE_REPEATS = 25  # how often a cycle whose locals change is replayed before t
 
 
 def replay_violation(ab: Any, v: Any, steps: Sequence[Any], attempts: int = ATTEMPTS,
-                     fills: Mapping[int, Mapping[str, Any]] | None = None) -> Replay:
+                     fills: Mapping[int, Mapping[str, Any]] | None = None,
+                     scores: Mapping[int, Mapping[str, DnnScores]] | None = None) -> Replay:
     """Replay one explorer violation (``steps``: its trace) concretely; see the module docstring.
 
     Where a request leaves a payload free, the first attempt uses the abstract events' witnesses and
     later attempts other values of the same classes; the first attempt that reproduces wins (every
     attempt is a real run of the program, so this stays sound), else the first attempt's divergence
     is reported.  ``fills`` (step, 1-based -> payload values) fix the free values of those steps in
-    every attempt: `bpc check --dnn` gives a DNN's input step the input the network was run on, and
-    its output step the scores the torch model gave there."""
+    every attempt: `bpc check --dnn` gives a DNN's input step the input the network was run on;
+    ``scores`` (step -> dnn -> what the torch model scored there) give each output the DNN requests
+    at that step its own score, for the selection and for a modifier's `pick` alike."""
     first: Replay | None = None
     for attempt in range(max(1, attempts)):
-        rp = _replay_once(ab, v, steps, attempt, fills)
+        rp = _replay_once(ab, v, steps, attempt, fills, scores)
         if rp.reproduced:
             return rp
         if first is None:
@@ -791,8 +806,9 @@ def _has_free_choice(ab: Any, steps: Sequence[Any]) -> bool:
 
 
 def _replay_once(ab: Any, v: Any, steps: Sequence[Any], attempt: int,
-                 fills: Mapping[int, Mapping[str, Any]] | None = None) -> Replay:
-    r = _Replayer(ab, attempt=attempt, fills=fills)
+                 fills: Mapping[int, Mapping[str, Any]] | None = None,
+                 scores: Mapping[int, Mapping[str, DnnScores]] | None = None) -> Replay:
+    r = _Replayer(ab, attempt=attempt, fills=fills, scores=scores)
     k = 0
     try:
         w = _World(ab.program)

@@ -36,7 +36,7 @@ from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
 from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle
 from .explore import explore
-from .replay import Replay, replay_violation
+from .replay import DnnScores, Replay, replay_violation
 from .results import ExploreResult, Violation
 from .tables import members
 
@@ -255,11 +255,13 @@ REPLAY_LIMIT = 200   # violations replayed concretely (with --all there may be t
 
 
 def _dnn_steps(ab: Abstraction, oracle: NetworkOracle, steps: list[Any], entry: dict[str, Any]
-               ) -> dict[int, dict[str, Any]]:
-    """Under `--dnn`: the replay's payloads for the trace's DNN steps (the input a sat answer found and
-    the torch model's scores there), noted in ``entry["dnn"]``; a step whose output choice rests on an
-    answer that is not sat (unknown, or not asked) makes the entry possibly spurious."""
+               ) -> tuple[dict[int, dict[str, Any]], dict[int, dict[str, DnnScores]]]:
+    """Under `--dnn`: the replay's payloads for the trace's DNN input steps (the input a sat answer
+    found) and, for the output steps after them, the torch model's scores there per label, noted in
+    ``entry["dnn"]``; a step whose output choice rests on an answer that is not sat (unknown, or not
+    asked) makes the entry possibly spurious."""
     fills: dict[int, dict[str, Any]] = {}
+    scored: dict[int, dict[str, DnnScores]] = {}
     notes: list[dict[str, Any]] = []
     for t, a in enumerate(ab.automata):
         if a.kind != "dnn" or not oracle.covers(a.source):
@@ -287,20 +289,18 @@ def _dnn_steps(ab: Abstraction, oracle: NetworkOracle, steps: list[Any], entry: 
                                                                 for x, y in payload.items()},
                               "scores": [round(y, 6) for y in scores]})
             elif pending is not None and ev.event in d.outputs:
-                label = dict(ev.finite).get(d.classifier.label)
-                labels = oracle.labels_of(a.source)
-                if label in labels:
-                    fills[k] = {d.classifier.score: Fraction(pending[1][labels.index(label)])}
+                per_label = {lab: Fraction(y) for lab, y in zip(oracle.labels_of(a.source), pending[1], strict=True)}
+                scored.setdefault(k, {})[a.source] = (d.classifier.label, d.classifier.score, per_label)
                 pending = None
     if notes:
         entry["dnn"] = notes
-    return fills
+    return fills, scored
 
 
 def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict[str, Any], k: int,
                   late: bool = False, oracle: NetworkOracle | None = None) -> None:
     """Replay one violation concretely and mark the entry (see replay.py)."""
-    fills = _dnn_steps(ab, oracle, res.trace(v), entry) if oracle is not None else {}
+    fills, scores = _dnn_steps(ab, oracle, res.trace(v), entry) if oracle is not None else ({}, {})
     unsure = oracle is not None and entry.get("possibly_spurious", False) and any(
         not n["proved"] for n in entry.get("dnn", []))
     if k >= REPLAY_LIMIT:
@@ -309,7 +309,8 @@ def _apply_replay(ab: Abstraction, res: ExploreResult, v: Violation, entry: dict
         rp = Replay(False, None, "not replayed (the time limit was reached first)", True)
     else:
         try:
-            rp = replay_violation(ab, v, res.trace(v), fills=fills) if fills else replay_violation(ab, v, res.trace(v))
+            rp = replay_violation(ab, v, res.trace(v), fills=fills, scores=scores) if fills else \
+                replay_violation(ab, v, res.trace(v))
         except MemoryError:
             raise
         except Exception as exc:  # noqa: BLE001 - never let the second opinion crash the first
