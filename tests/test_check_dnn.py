@@ -101,9 +101,14 @@ def test_network_proves_what_a_black_box_cannot(tmp_path: Path, capsys: pytest.C
     front = next(c for c in use["classes"] if "max(lidar[2], lidar[3], lidar[4]) <= 0.22" in c["input"])
     low = [o for o in front["outputs"] if "Act(Forward; score < 0.2)" in o["outputs"]]
     assert low and all(o["verdict"] == "unsat" and not o["producible"] for o in low)
-    # dense sampling never contradicts an unsat: the torch scores of random inputs of each class fall in
-    # a choice the check kept (this also pins the literal -> threshold and label -> output index mapping)
-    net = load_mlp(AGENT)
+    _sampling_agrees(use, AGENT)
+
+
+def _sampling_agrees(use: dict, model: Path, activation: str | None = None) -> None:
+    """Dense sampling never contradicts an unsat of FORWARD_CONFIDENT's table: the torch scores of
+    random inputs of each class fall in a choice the check kept (this also pins the literal ->
+    threshold and the label -> output index mappings)."""
+    net = load_mlp(model, activation=activation)
     rng = np.random.default_rng(1)
     x = (rng.random((20000, 9)) * np.array([1.0] * 8 + [2.0])).astype(np.float32)
     x[:10000, 2:5] *= 0.22                                     # half of them in front of an obstacle
@@ -169,3 +174,26 @@ def test_the_cache_answers_a_re_check(tmp_path: Path, capsys: pytest.CaptureFixt
     use = again["dnn"]["dnns"][0]
     assert code == 1 and use["cached"] == use["queries"] == first["dnn"]["dnns"][0]["queries"]
     assert again["violations"][0]["trace"] == first["violations"][0]["trace"]
+
+
+def test_a_tanh_network_gets_sound_bounds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A tanh classifier: the engine has bounds but no exact leaf, so the report says so; every sat
+    still replays, and what is not decided stays (never a wrong proof)."""
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(9, 8), torch.nn.Tanh(), torch.nn.Linear(8, 3))
+    model = tmp_path / "tanh.pt"
+    torch.save(net.state_dict(), model)
+    body = "\n".join(["dnn Policy: Observe -> Act {", f'  model "{model.as_posix()}"', "  select sample",
+                      "  activation tanh", "}"])
+    header = HEADER.format(model=model.as_posix()).split("dnn Policy")[0]
+    path = tmp_path / "tanh.bp"
+    path.write_text(header + body + FORWARD_CONFIDENT, encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(path), "-q", "--json", "--dnn", "--dnn-timeout", "2"])
+    doc = json.loads(capsys.readouterr().out)
+    use = doc["dnn"]["dnns"][0]
+    assert use["used"] and not use["exact"] and use["queries"] > 0
+    for v in doc["violations"]:
+        assert v["possibly_spurious"] or (v["replay"]["reproduced"] and all(n["proved"] for n in v["dnn"]))
+    _sampling_agrees(use, model, activation="tanh")
+    assert code in (0, 1, 3) and use["sat"] + use["unsat"] + use["unknown"] == use["queries"]
