@@ -188,8 +188,11 @@ def test_ctrl_c_on_a_real_process_leaves_a_current_summary_and_resumes(
 
     prog = ref[0]
     out = tmp_path / "int"
+    # SIGINT as a terminal delivers it: a test run started in the background (`pytest &`, `nohup`) has
+    # SIGINT ignored, the child would inherit that, and Python keeps an ignored SIGINT ignored
     proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "bpc", *argv(prog, out, episodes=10**6)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while (not (out / "episodes.csv").exists()

@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..compiler.budget import Budget
 from ..compiler.errors import InputError, UsageError
@@ -31,8 +31,9 @@ from ..compiler.ir import Program
 from ..compiler.types import VecT
 from .abstraction import ComboLiterals, _box
 from .nn.query import Condition, Op, Region, Threshold
-from .nn.solve import Answer
-from .nn.solve import Budget as QueryBudget
+
+if TYPE_CHECKING:     # the solver loads the model reader (bpc.runtime.dnn): only when a network is asked
+    from .nn.solve import Answer
 
 DEFAULT_QUERY_SECONDS = 10.0
 
@@ -193,6 +194,8 @@ class NetworkOracle:
             use.cached += 1
             ans = got
         else:
+            from .nn.solve import Budget as QueryBudget
+
             ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
             self.cache.put(use.sha256, regions, cond, ans)
         use.seconds += time.perf_counter() - t0
