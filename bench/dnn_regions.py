@@ -134,12 +134,12 @@ def draw(setup: Setup, reg: Regions, out: Path, agent: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
-    from matplotlib.patches import Patch
+    from matplotlib.patches import Patch, Rectangle
 
     c = setup.consts
     cmap = ListedColormap(COLOURS[: len(setup.actions)])
     ext = (reg.rays[0], reg.rays[-1], reg.headings[0], reg.headings[-1])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.0), sharey=True, constrained_layout=True)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), sharey=True, constrained_layout=True)
     plt.rcParams["hatch.linewidth"] = 0.6
 
     def hatch(ax: Any, mask: np.ndarray, pattern: str) -> None:
@@ -164,8 +164,7 @@ def draw(setup: Setup, reg: Regions, out: Path, agent: str) -> None:
     hatch(ax, reg.raw_low, "///")
     lines(ax)
     ax.set_ylabel("heading (0.5 = target straight ahead)")
-    ax.set_title(f"{agent} alone: argmax action\n/// some action scores < THRESHOLD={c['THRESHOLD']:g}",
-                 fontsize=9, pad=22)
+    ax.set_title(f"{agent} alone: its argmax action", fontsize=10, pad=22)
 
     ax = axes[1]
     ax.imshow(reg.final, origin="lower", extent=ext, aspect="auto", cmap=cmap, vmin=-0.5,
@@ -173,12 +172,17 @@ def draw(setup: Setup, reg: Regions, out: Path, agent: str) -> None:
     hatch(ax, reg.final != reg.raw, "xx")
     hatch(ax, reg.conservative, "..")
     lines(ax)
-    ax.set_title("under guarded.bp (argmax): final action\n"
-                 "xx a blocking rule changed it   .. ConservativeAction replaces a sampled low-score draw",
-                 fontsize=9, pad=22)
+    ax.add_patch(Rectangle((c["CLEAR_CENTER"], 0.5 - c["ALIGNED"]), 1.0 - c["CLEAR_CENTER"], 2 * c["ALIGNED"],
+                           fill=False, lw=1.6, ec="k"))
+    ax.text(0.02, 0.5, "ObstacleAhead\nblocks Forward", fontsize=8, va="center")
+    ax.text(0.99, 0.5, "AvoidTurningWhenClear blocks Left, Right ", fontsize=8, ha="right", va="center")
+    ax.set_title("under guarded.bp (select argmax): the final action", fontsize=10, pad=22)
 
     handles = [Patch(color=COLOURS[i], label=a) for i, a in enumerate(setup.actions)]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9)
+    handles += [Patch(fc="white", ec="k", hatch="///", label=f"some score < THRESHOLD={c['THRESHOLD']:g}"),
+                Patch(fc="white", ec="k", hatch="xx", label="a blocking rule changed the action"),
+                Patch(fc="white", ec="k", hatch="..", label="ConservativeAction replaces a sampled low-score draw")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9)
     fx = setup.fixed
     fig.suptitle(f"{setup.model_path.name}: other rays lidar[0,1,2,4,5,6] = {fx[0]:g}, distance = {fx[8]:g}; "
                  f"thresholds from {PROGRAM}", fontsize=10)
