@@ -11,7 +11,8 @@ found by sampling in milliseconds either way); the slowest ``--naive N`` go to t
 (``--naive-timeout S`` each, per part of the class).  Then the first ``--naive`` argmax queries,
 where both naive solvers are exact (a softmax threshold is not linear: the naive MILP has only its
 outer bounds, Marabou no encoding of it here).  A naive answer
-that disagrees with a decided one is printed as a mismatch.  Not part of ``make bench`` yet.
+that disagrees with a decided one is printed as a mismatch.  ``make bench`` runs it with 10 s per query
+and 3 hard queries for the naive route (20 s each).
 """
 
 from __future__ import annotations
