@@ -56,6 +56,8 @@ runs, on a noisy 2-core machine; the shipped 9-32-32-3 policy takes ~47 µs a ro
   whole forward of a small MLP); a child process per TorchScript model (a pipe round trip per step and
   the batch's tensors copied each way, for the one case the watchdog already covers).
 
+ONNX files (``*.onnx``) are data and load with onnxruntime: see :mod:`bpc.runtime.onnx_model`.
+
 MLPs loaded from a state_dict run bpc's own ``F.linear``/activation code, whose time is bounded by the
 weights' size, so they are not guarded.
 """
@@ -447,6 +449,10 @@ def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = Fals
     p = Path(path)
     shown = show_path(p)
     data = read_model_file(p, where)
+    from .onnx_model import is_onnx_path, load_onnx
+
+    if is_onnx_path(p):
+        return load_onnx(data, dnn, shown, timeout)
     try:
         import torch
     except ImportError:
