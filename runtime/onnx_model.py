@@ -3,8 +3,10 @@
 An ONNX file is data: a protobuf graph of standard operators and their weights, with no code that runs
 when it loads, so unlike TorchScript it needs no trust (no entry in ``models/manifest.json``, no
 ``--allow-torchscript``).  It is read like every model file (:func:`bpc.runtime.dnn.read_model_file`:
-a regular file, not empty, bounded) and handed to onnxruntime as bytes, so a graph that names external
-weight files cannot make bpc read them: such a model is refused (save it with the weights inside).
+a regular file, not empty, bounded), parsed with onnx's protobuf classes, and handed to onnxruntime as
+bytes.  A graph whose tensors live in external data files is refused before onnxruntime sees it: given
+bytes, onnxruntime reads such files relative to the working folder (measured), files bpc never opened
+or bounded (save the model with its weights inside).
 
 * **Shapes**: the graph must have one input and gives its first output; the input's feature size
   (its last dimension, when the file declares it) and the output size (from a probe with a zero row)
@@ -21,12 +23,13 @@ weight files cannot make bpc read them: such a model is refused (save it with th
 * **Time**: a graph may hold a ``Loop`` with a huge trip count, so with a time limit (``--model-timeout``)
   the load, the probe and every run are guarded as a TorchScript model's are.
 
-onnxruntime is imported only when an ``.onnx`` model loads (``pip install 'bpc[onnx]'``).
+onnx and onnxruntime are imported only when an ``.onnx`` model loads (``pip install 'bpc[onnx]'``).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -72,6 +75,43 @@ class OnnxModel:
         return np.asarray(y, dtype=np.float64).reshape(x.shape[0], -1)
 
 
+def _tensors(graph: Any) -> Iterator[Any]:
+    """Every tensor a graph holds: initializers, sparse ones, constants in attributes, subgraphs'."""
+    yield from graph.initializer
+    for sparse in graph.sparse_initializer:
+        yield from (sparse.values, sparse.indices)
+    for node in graph.node:
+        for attr in node.attribute:
+            if attr.HasField("t"):
+                yield attr.t
+            yield from attr.tensors
+            if attr.HasField("g"):
+                yield from _tensors(attr.g)
+            for sub in attr.graphs:
+                yield from _tensors(sub)
+
+
+def _parse(data: bytes, where: str, shown: str) -> None:
+    """Refuse what is not an ONNX model, and a model whose weights lie in other files: onnxruntime
+    would read those relative to the working folder (measured), a file bpc never opened or bounded."""
+    import onnx
+    from google.protobuf.message import DecodeError
+
+    model = onnx.ModelProto()
+    try:
+        model.ParseFromString(data)
+    except (DecodeError, ValueError, RuntimeError) as exc:
+        raise ModelError(f"{where}: cannot load {shown} as an ONNX model ({len(data)} bytes): it is not an ONNX "
+                         f"protobuf ({_reason(exc)})") from None
+    if not model.HasField("graph"):
+        raise ModelError(f"{where}: cannot load {shown} as an ONNX model ({len(data)} bytes): it holds no graph")
+    for t in _tensors(model.graph):
+        if t.data_location == onnx.TensorProto.EXTERNAL:
+            raise ModelError(f"{where}: the ONNX model {shown} keeps the tensor `{t.name}` in an external data "
+                             "file; bpc loads self-contained models only (onnx.save_model(model, path) without "
+                             "save_as_external_data)")
+
+
 def _reason(exc: BaseException) -> str:
     from bpc.compiler.safeio import printable
 
@@ -87,9 +127,11 @@ def load_onnx(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -> A
     """An ONNX model from a file's bytes, its shapes checked against ``dnn`` (raises :class:`ModelError`)."""
     where = f"dnn `{dnn.name}`"
     try:
+        import onnx  # noqa: F401  (its protobuf classes read the file before onnxruntime does)
         import onnxruntime as ort
     except ImportError:
-        raise ModelError(f"{where}: loading {shown} needs onnxruntime (pip install 'bpc[onnx]')") from None
+        raise ModelError(f"{where}: loading {shown} needs onnx and onnxruntime (pip install 'bpc[onnx]')") from None
+    _parse(data, where, shown)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = _threads()
     opts.inter_op_num_threads = 1

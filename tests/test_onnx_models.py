@@ -219,3 +219,19 @@ def test_load_model_raises_a_model_error_for_a_graph_with_two_inputs(tmp_path: P
     plan = compile_text(PROGRAM % "", "m.bp")
     with pytest.raises(ModelError, match=r"has 2 inputs and 1 outputs"):
         load_model(tmp_path / "two.onnx", plan.dnns[0])
+
+
+def test_weights_in_an_external_file_are_refused_before_onnxruntime_reads_them(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    w = numpy_helper.from_array(np.full((3, 3), 1 / 3, np.float32), "w")
+    graph = helper.make_graph([helper.make_node("MatMul", ["x", "w"], ["y"])], "ext",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, ["n", 3])], [w])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save_model(model, str(tmp_path / "e.onnx"), save_as_external_data=True, location="e.data",
+                    size_threshold=0)
+    monkeypatch.chdir(tmp_path)           # where onnxruntime would find e.data, given the bytes
+    plan = compile_text(PROGRAM % "", "m.bp")
+    with pytest.raises(ModelError, match=r"keeps the tensor `w` in an external data file"):
+        load_model(tmp_path / "e.onnx", plan.dnns[0])
