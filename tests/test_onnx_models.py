@@ -26,6 +26,7 @@ pytest.importorskip("onnxruntime")
 
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
+ROOT = Path(__file__).resolve().parent.parent
 PROGRAM = """enum Action { Forward, Left, Right }
 input  event Observe(x: real[2] 0..1, t: real 0..1)
 output event Act(action: Action, score: real 0..1)
@@ -235,3 +236,27 @@ def test_weights_in_an_external_file_are_refused_before_onnxruntime_reads_them(
     plan = compile_text(PROGRAM % "", "m.bp")
     with pytest.raises(ModelError, match=r"keeps the tensor `w` in an external data file"):
         load_model(tmp_path / "e.onnx", plan.dnns[0])
+
+
+def shipped_agent_as_onnx(name: str, path: Path) -> Path:
+    """A shipped Turtlebot agent's state_dict (``net.0``, ``net.2``, ``net.4``), exported to ONNX."""
+    sd = torch.load(ROOT / "models" / "turtlebot" / name, weights_only=True)
+    net = mlp((9, 32, 32, 3), torch.nn.ReLU)
+    net.load_state_dict({k.removeprefix("net."): v for k, v in sd.items()})
+    return exported(net, 9, path)
+
+
+@pytest.mark.parametrize(("agent", "engine"), [("agent-10.pt", "batch"), ("agent-03.pt", "scalar")])
+def test_a_shipped_turtlebot_agent_as_onnx_runs_its_20_episodes_as_the_state_dict(
+        agent: str, engine: str, tmp_path: Path) -> None:
+    from bpc.cli import main
+
+    onnx_file = shipped_agent_as_onnx(agent, tmp_path / "agent.onnx")
+    prog = ROOT / "rules" / "turtlebot" / "guarded.bp"
+    for name, model in (("pt", ROOT / "models" / "turtlebot" / agent), ("onnx", onnx_file)):
+        assert main(["run", str(prog), "--episodes", "20", "--seed", "1", "--engine", engine, "--trace", "-q",
+                     "--model", str(model), "--out", str(tmp_path / name)]) in (0, 1)
+    assert (tmp_path / "onnx" / "episodes.csv").read_bytes() == (tmp_path / "pt" / "episodes.csv").read_bytes()
+    pt_steps, onnx_steps = (trace(tmp_path / k / "trace.jsonl") for k in ("pt", "onnx"))
+    assert [s[:2] for s in onnx_steps] == [s[:2] for s in pt_steps]
+    np.testing.assert_allclose([s[2] for s in onnx_steps], [s[2] for s in pt_steps], rtol=0, atol=1e-6)
