@@ -91,7 +91,7 @@ def _tensors(graph: Any) -> Iterator[Any]:
                 yield from _tensors(sub)
 
 
-def _parse(data: bytes, where: str, shown: str) -> None:
+def parse_onnx(data: bytes, where: str, shown: str) -> Any:
     """Refuse what is not an ONNX model, and a model whose weights lie in other files: onnxruntime
     would read those relative to the working folder (measured), a file bpc never opened or bounded."""
     import onnx
@@ -110,6 +110,7 @@ def _parse(data: bytes, where: str, shown: str) -> None:
             raise ModelError(f"{where}: the ONNX model {shown} keeps the tensor `{t.name}` in an external data "
                              "file; bpc loads self-contained models only (onnx.save_model(model, path) without "
                              "save_as_external_data)")
+    return model
 
 
 def _reason(exc: BaseException) -> str:
@@ -123,21 +124,20 @@ def _reason(exc: BaseException) -> str:
     return printable(text)[:300]
 
 
-def load_onnx(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -> Any:
-    """An ONNX model from a file's bytes, its shapes checked against ``dnn`` (raises :class:`ModelError`)."""
-    where = f"dnn `{dnn.name}`"
+def open_onnx(data: bytes, where: str, shown: str, g: Guarded | None = None) -> OnnxModel:
+    """A session over a file's bytes, its one float input checked (``n_in`` set when the file declares
+    it); ``g`` guards the load when a time limit is set."""
     try:
         import onnx  # noqa: F401  (its protobuf classes read the file before onnxruntime does)
         import onnxruntime as ort
     except ImportError:
         raise ModelError(f"{where}: loading {shown} needs onnx and onnxruntime (pip install 'bpc[onnx]')") from None
-    _parse(data, where, shown)
+    parse_onnx(data, where, shown)
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = _threads()
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.log_severity_level = 3                  # errors only: its warnings are not the user's business
-    g = Guarded(None, f"{where} ({shown})", timeout) if timeout is not None and timeout > 0 else None
 
     def session() -> Any:
         return ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
@@ -162,11 +162,19 @@ def load_onnx(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -> A
     dims = list(inputs[0].shape or [])
     if len(dims) != 2:
         raise ModelError(f"{where}: the ONNX model {shown} takes an input of shape {dims}; bpc feeds "
-                         f"[batch, {dnn.n_in}]")
-    n_in = dims[1] if isinstance(dims[1], int) else None
-    check_shapes(dnn, n_in, None, shown)
+                         "[batch, features]")
     model = OnnxModel(sess, np.float64 if kind == "tensor(double)" else np.float32,
                       batched=not isinstance(dims[0], int) or dims[0] <= 0)
+    model.n_in = dims[1] if isinstance(dims[1], int) else None
+    return model
+
+
+def load_onnx(data: bytes, dnn: DnnPlan, shown: str, timeout: float | None) -> Any:
+    """An ONNX model from a file's bytes, its shapes checked against ``dnn`` (raises :class:`ModelError`)."""
+    where = f"dnn `{dnn.name}`"
+    g = Guarded(None, f"{where} ({shown})", timeout) if timeout is not None and timeout > 0 else None
+    model = open_onnx(data, where, shown, g)
+    check_shapes(dnn, model.n_in, None, shown)
     call: Any = model
     if g is not None:
         g.model, g.phase = model, "first forward (the probe)"
