@@ -260,3 +260,51 @@ def test_a_shipped_turtlebot_agent_as_onnx_runs_its_20_episodes_as_the_state_dic
     pt_steps, onnx_steps = (trace(tmp_path / k / "trace.jsonl") for k in ("pt", "onnx"))
     assert [s[:2] for s in onnx_steps] == [s[:2] for s in pt_steps]
     np.testing.assert_allclose([s[2] for s in onnx_steps], [s[2] for s in pt_steps], rtol=0, atol=1e-6)
+
+
+# ---------------------------------------------------------------- bpc check --dnn reads the same file
+
+
+def test_the_dnn_aware_checker_reads_the_same_layers_from_onnx(tmp_path: Path) -> None:
+    from bpc.verify.nn.network import NetworkShapeError, load_mlp
+
+    agent = ROOT / "models" / "turtlebot" / "agent-10.pt"
+    pt = load_mlp(agent)
+    for onnx_file in (shipped_agent_as_onnx("agent-10.pt", tmp_path / "a.onnx"),):
+        net = load_mlp(onnx_file)
+        assert (net.activation, net.output, net.widths) == (pt.activation, pt.output, pt.widths)
+        for a, b in zip(net.weights + net.biases, pt.weights + pt.biases, strict=True):
+            assert np.array_equal(a, b)
+    tanh = mlp((3, 6, 6, 3), torch.nn.Tanh, seed=2)
+    net = load_mlp(built(tanh, tmp_path / "t.onnx"))            # MatMul + Add, Tanh, Softmax
+    assert (net.activation, net.output, net.widths) == ("tanh", "softmax", (3, 6, 6, 3))
+    x = np.random.default_rng(0).random((5, 3))
+    np.testing.assert_allclose(net.torch_outputs(x), net.outputs(x), atol=1e-6)
+    graph = helper.make_graph([helper.make_node("Sigmoid", ["x"], ["y"])], "sig",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, ["n", 3])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    (tmp_path / "s.onnx").write_bytes(model.SerializeToString())
+    with pytest.raises(NetworkShapeError, match=r"node 1 \(`Sigmoid`\) is not part of an MLP's chain"):
+        load_mlp(tmp_path / "s.onnx")
+
+
+def test_check_dnn_proves_obstacle_ahead_with_the_onnx_agent(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from test_check_dnn import HEADER, NEVER_FORWARD, OBSTACLE_AHEAD
+
+    from bpc.cli import main
+
+    onnx_file = shipped_agent_as_onnx("agent-10.pt", tmp_path / "agent.onnx")
+    prog = tmp_path / "prog.bp"
+    prog.write_text(HEADER.format(model=onnx_file.as_posix()) + OBSTACLE_AHEAD + NEVER_FORWARD, encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(prog), "-q", "--json", "--dnn"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and doc["result"] == "ok" and doc["dnn"]["dnns"][0]["used"]
+    prog.write_text(HEADER.format(model=onnx_file.as_posix()) + NEVER_FORWARD, encoding="utf-8")
+    code = main(["check", str(prog), "-q", "--json", "--dnn"])
+    doc = json.loads(capsys.readouterr().out)
+    v = doc["violations"][0]                # replayed by onnxruntime, the model bpc run would use
+    assert code == 1 and v["replay"]["reproduced"] and not v["possibly_spurious"]

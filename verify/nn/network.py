@@ -10,7 +10,10 @@ hashed are the bytes loaded.
 Accepted shapes: Linear layers with ReLU or tanh between them, the output softmax, tanh or linear --
 a state_dict (architecture from the dnn's options, as runtime/dnn.py reads them), or a TorchScript
 ``nn.Sequential`` of ``Linear``/``ReLU``/``Tanh`` (and a final ``Softmax``/``Tanh``) whose extracted
-weights reproduce the scripted forward.  Anything else is refused with an :class:`InputError`.
+weights reproduce the scripted forward, or an ONNX graph (``*.onnx``) that is a chain of ``Gemm`` (or
+``MatMul`` + ``Add``) nodes with ``Relu``/``Tanh`` between them and an optional final ``Softmax``/``Tanh``,
+whose extracted weights reproduce onnxruntime's outputs (its replay model is the onnxruntime session
+``bpc run`` uses).  Anything else is refused with an :class:`InputError`.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 
 from bpc.compiler.errors import InputError
 from bpc.runtime import dnn as rdnn
+from bpc.runtime.onnx_model import is_onnx_path, open_onnx, parse_onnx
 
 ACTIVATIONS = ("relu", "tanh")
 OUTPUTS = ("softmax", "tanh", "linear")
@@ -145,13 +149,18 @@ def load_mlp(path: str | Path, dnn: Any = None, *, activation: str | None = None
     shown = rdnn.show_path(path)
     data = rdnn.read_model_file(path, where)
     digest = hashlib.sha256(data).hexdigest()
+    options: Mapping[str, tuple[Any, ...]] = getattr(dnn, "options", {}) or {}
+    act = str((options.get("activation") or (activation or "relu",))[0])
+    if is_onnx_path(path):
+        mlp = _from_onnx(data, digest, where, shown)
+        if dnn is not None:
+            rdnn.check_shapes(dnn, mlp.n_in, mlp.n_out, shown)
+        return mlp
     try:
         import torch
     except ImportError:
         raise rdnn.ModelError(f"{where}: DNN-aware checking of {shown} needs torch (pip install 'bpc[torch]')") \
             from None
-    options: Mapping[str, tuple[Any, ...]] = getattr(dnn, "options", {}) or {}
-    act = str((options.get("activation") or (activation or "relu",))[0])
     classifier = getattr(dnn, "classifier", None) is not None if dnn is not None else True
     out = str((options.get("output") or (output or ("softmax" if classifier else "linear"),))[0])
     kind = rdnn.archive_kind(data)
@@ -226,4 +235,77 @@ def _from_script(module: Any, digest: str, what: str) -> Mlp:
         raise NetworkShapeError(f"{what}: its forward does not take {mlp.n_in} inputs: {exc}") from None
     if got.shape != (16, mlp.n_out) or not np.allclose(got, mlp.outputs(probe), atol=1e-4, rtol=1e-4):
         raise NetworkShapeError(f"{what}: its forward is not the Sequential of its layers")
+    return mlp
+
+
+def _onnx_layers(graph: Any, what: str) -> tuple[list[np.ndarray], list[np.ndarray], list[str], str]:
+    """The affine layers, the activations between them and the output of a chain-of-nodes ONNX MLP."""
+    from onnx import numpy_helper
+
+    init = {t.name: numpy_helper.to_array(t) for t in graph.initializer}
+    feeds = [i.name for i in graph.input if i.name not in init]
+    if len(feeds) != 1 or not graph.output:
+        raise NetworkShapeError(f"{what}: the graph has {len(feeds)} inputs; DNN-aware checking reads one")
+    h = feeds[0]
+    ws: list[np.ndarray] = []
+    bs: list[np.ndarray | None] = []
+    acts: list[str] = []
+    out = "linear"
+    help_ = ("help: DNN-aware checking reads Gemm (or MatMul + Add) nodes with Relu or Tanh between them "
+             "and a final Softmax or Tanh")
+    for i, node in enumerate(graph.node):
+        attrs = {a.name: a for a in node.attribute}
+        ins = list(node.input)
+        op = node.op_type
+        if out != "linear":
+            raise NetworkShapeError(f"{what}: node {i + 1} (`{op}`) comes after the output's {out}\n{help_}")
+        if op == "Gemm" and ins[0] == h and len(ins) >= 2 and ins[1] in init:
+            if any(attrs[k].f != 1.0 for k in ("alpha", "beta") if k in attrs) or \
+                    ("transA" in attrs and attrs["transA"].i):
+                raise NetworkShapeError(f"{what}: node {i + 1} is a Gemm with alpha, beta or transA\n{help_}")
+            b_mat = np.asarray(init[ins[1]], dtype=np.float64)
+            ws.append(b_mat if "transB" in attrs and attrs["transB"].i else b_mat.T)
+            bs.append(np.asarray(init[ins[2]], dtype=np.float64).reshape(-1) if len(ins) > 2 and ins[2] else None)
+        elif op == "MatMul" and ins[0] == h and ins[1] in init:
+            ws.append(np.asarray(init[ins[1]], dtype=np.float64).T)
+            bs.append(None)
+        elif op == "Add" and h in ins and bs and bs[-1] is None and len(acts) == len(ws) - 1 \
+                and (set(ins) - {h}) <= set(init):
+            bs[-1] = np.asarray(init[next(n for n in ins if n != h)], dtype=np.float64).reshape(-1)
+        elif op in ("Relu", "Tanh") and ins[0] == h and ws and len(acts) == len(ws) - 1:
+            acts.append(op.lower())
+        elif op == "Softmax" and ins[0] == h and ws and len(acts) == len(ws) - 1 \
+                and ("axis" not in attrs or attrs["axis"].i in (-1, 1)):
+            out = "softmax"
+        else:
+            raise NetworkShapeError(f"{what}: node {i + 1} (`{op}`) is not part of an MLP's chain\n{help_}")
+        h = node.output[0]
+    if out == "linear" and acts and len(acts) == len(ws) and acts[-1] == "tanh":
+        acts, out = acts[:-1], "tanh"           # a Tanh after the last layer is the output's
+    if h != graph.output[0].name or len(acts) != max(len(ws) - 1, 0):
+        raise NetworkShapeError(f"{what}: the graph's output is not the end of an MLP's chain\n{help_}")
+    if len(set(acts)) > 1:
+        raise NetworkShapeError(f"{what}: mixes Relu and Tanh layers")
+    return ws, [np.zeros(w.shape[0]) if b is None else b for b, w in zip(bs, ws, strict=True)], acts, out
+
+
+def _from_onnx(data: bytes, digest: str, where: str, shown: str) -> Mlp:
+    """The MLP in an ONNX graph, checked against onnxruntime's outputs (the replay model)."""
+    what = f"{where} ({shown})"
+    graph = parse_onnx(data, where, shown).graph
+    ws, bs, acts, out = _onnx_layers(graph, what)
+    ws = [np.asarray(w, dtype=np.float32).astype(np.float64) for w in ws]
+    bs = [np.asarray(b, dtype=np.float32).astype(np.float64) for b in bs]
+    act = acts[0] if acts else "relu"
+    _check(ws, bs, act, out, what)
+    model = open_onnx(data, where, shown)
+    mlp = Mlp(tuple(ws), tuple(bs), act, out, digest, model)
+    probe = np.random.default_rng(0).uniform(-1, 1, size=(16, mlp.n_in))
+    try:
+        got = mlp.torch_outputs(probe)
+    except Exception as exc:  # onnxruntime, on the extracted input size
+        raise NetworkShapeError(f"{what}: the graph does not take {mlp.n_in} inputs: {exc}") from None
+    if got.shape != (16, mlp.n_out) or not np.allclose(got, mlp.outputs(probe), atol=1e-4, rtol=1e-4):
+        raise NetworkShapeError(f"{what}: onnxruntime's outputs are not those of the extracted layers")
+    model.n_in, model.n_out = mlp.n_in, mlp.n_out
     return mlp
