@@ -308,3 +308,21 @@ def test_check_dnn_proves_obstacle_ahead_with_the_onnx_agent(tmp_path: Path,
     doc = json.loads(capsys.readouterr().out)
     v = doc["violations"][0]                # replayed by onnxruntime, the model bpc run would use
     assert code == 1 and v["replay"]["reproduced"] and not v["possibly_spurious"]
+
+
+def test_a_regression_reads_its_real_fields_and_a_wrong_count_is_a_model_error(tmp_path: Path) -> None:
+    plan = compile_text("""input  event Observe(x: real[2] 0..1, t: real 0..1)
+output event Move(v: real -1..1, w: real -1..1)
+dnn Pilot: Observe -> Move { }
+scenario Step { loop { wait Observe
+  wait Move } }
+""", "r.bp")
+    net = mlp((3, 8, 2), torch.nn.ReLU)
+    m = load_model(exported(torch.nn.Sequential(net, torch.nn.Tanh()), 3, tmp_path / "r.onnx", softmax=False),
+                   plan.dnns[0])
+    x = np.random.default_rng(1).random((4, 3))
+    with torch.no_grad():
+        want = torch.tanh(net(torch.as_tensor(x, dtype=torch.float32))).double().numpy()
+    np.testing.assert_allclose(m(x), want, rtol=0, atol=1e-6)
+    with pytest.raises(ModelError, match=r"w.onnx gives 3 outputs, but `Move` needs 2"):
+        load_model(exported(mlp((3, 8, 3), torch.nn.ReLU), 3, tmp_path / "w.onnx", softmax=False), plan.dnns[0])
