@@ -326,3 +326,31 @@ scenario Step { loop { wait Observe
     np.testing.assert_allclose(m(x), want, rtol=0, atol=1e-6)
     with pytest.raises(ModelError, match=r"w.onnx gives 3 outputs, but `Move` needs 2"):
         load_model(exported(mlp((3, 8, 3), torch.nn.ReLU), 3, tmp_path / "w.onnx", softmax=False), plan.dnns[0])
+
+
+def test_a_graph_that_loops_for_ever_is_stopped_by_the_model_timeout(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    vec = [helper.make_tensor_value_info("v_in", TensorProto.FLOAT, ["n", 3])]
+    body = helper.make_graph(
+        [helper.make_node("Identity", ["c_in"], ["c_out"]), helper.make_node("Identity", ["v_in"], ["v_out"])], "body",
+        [helper.make_tensor_value_info("i", TensorProto.INT64, []),
+         helper.make_tensor_value_info("c_in", TensorProto.BOOL, []), *vec],
+        [helper.make_tensor_value_info("c_out", TensorProto.BOOL, []),
+         helper.make_tensor_value_info("v_out", TensorProto.FLOAT, ["n", 3])])
+    nodes = [helper.make_node("Constant", [], ["m"], value=helper.make_tensor("m", TensorProto.INT64, [], [10**15])),
+             helper.make_node("Constant", [], ["c"], value=helper.make_tensor("c", TensorProto.BOOL, [], [True])),
+             helper.make_node("Loop", ["m", "c", "obs"], ["v"], body=body),
+             helper.make_node("Softmax", ["v"], ["scores"], axis=-1)]
+    graph = helper.make_graph(nodes, "forever", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["n", 3])],
+                              [helper.make_tensor_value_info("scores", TensorProto.FLOAT, ["n", 3])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    (tmp_path / "loop.onnx").write_bytes(model.SerializeToString())
+    prog = tmp_path / "p.bp"
+    prog.write_text(PROGRAM % "", encoding="utf-8")
+    r = subprocess.run([str(Path(sys.executable).parent / "bpc"), "run", str(prog), "--env", "random", "--episodes",
+                        "1", "-q", "--model", str(tmp_path / "loop.onnx"), "--model-timeout", "0.5"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "dnn `Policy`" in r.stderr and "time limit of 0.5 s" in r.stderr, r.stderr
