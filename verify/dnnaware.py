@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -33,6 +34,7 @@ from .abstraction import ComboLiterals, _box
 from .nn.query import Condition, Op, Region, Threshold
 
 if TYPE_CHECKING:     # the solver loads the model reader (bpc.runtime.dnn): only when a network is asked
+    from .nn.cache import QueryCache
     from .nn.solve import Answer
 
 DEFAULT_QUERY_SECONDS = 10.0
@@ -101,11 +103,15 @@ class NetworkOracle:
     """The :class:`~bpc.verify.abstraction.DnnOracle` of `bpc check --dnn` (see the module docstring)."""
 
     def __init__(self, program: Program, *, query_seconds: float = DEFAULT_QUERY_SECONDS,
-                 budget: Budget | None = None, progress: bool = False, cache_dir: str | None = None) -> None:
+                 budget: Budget | None = None, progress: bool = False, cache_dir: str | None = None,
+                 models: Mapping[str, str] | None = None, cache: QueryCache | None = None) -> None:
+        """``models`` replaces the model file of the dnns it names (`--models`); ``cache``, when given, is
+        shared with other checks (`--models` shares one across the models: its keys start with the model's
+        sha256, so two models share an answer only when their files are the same)."""
         from ..runtime.plan import build_plan
         from .nn.cache import QueryCache
 
-        self.cache = QueryCache(Path(cache_dir) if cache_dir else None)
+        self.cache = cache if cache is not None else QueryCache(Path(cache_dir) if cache_dir else None)
 
         self.program = program
         self.query_seconds = query_seconds
@@ -115,11 +121,13 @@ class NetworkOracle:
         self._next_progress = 0.0
         self._nets: dict[str, _Net] = {}
         plans = {d.name: d for d in build_plan(program).dnns}
+        models = models or {}
         for d in program.dnns:
-            use = DnnUse(d.name, d.model)
+            model = models.get(d.name, d.model)
+            use = DnnUse(d.name, model)
             self.uses.append(use)
             try:
-                self._nets[d.name] = self._load(d, plans[d.name], use)
+                self._nets[d.name] = self._load(d, model, plans[d.name], use)
             except InputError as exc:
                 use.reason = str(exc)
         if not self._nets:
@@ -128,7 +136,7 @@ class NetworkOracle:
                                  help="DNN-aware checking needs a classifier dnn whose model is an MLP of Linear "
                                  "and ReLU/tanh layers; drop --dnn for the black-box check")
 
-    def _load(self, d: Any, plan: Any, use: DnnUse) -> _Net:
+    def _load(self, d: Any, model: str | None, plan: Any, use: DnnUse) -> _Net:
         from ..runtime.dnn import resolve_model_path
         from .nn.network import load_mlp
         from .nn.solve import Solver
@@ -136,9 +144,9 @@ class NetworkOracle:
         if d.classifier is None:
             raise InputError("its output is not a classifier (only classifier outputs are checked "
                              "against the network)")
-        if not d.model:
+        if not model:
             raise InputError("it names no model file")
-        path = resolve_model_path(d.model, self.program.file)
+        path = resolve_model_path(model, self.program.file)
         net = load_mlp(path, plan)
         use.sha256 = net.sha256
         use.exact = net.activation == "relu"

@@ -7,11 +7,11 @@ import inspect
 import re
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from .explore import explore
 from .replay import DnnScores, Replay, replay_violation
 from .results import ExploreResult, Violation
 from .tables import members
+
+if TYPE_CHECKING:       # the cache module stays unimported unless a network is asked (tests/test_startup.py)
+    from .nn.cache import QueryCache
 
 
 @dataclass
@@ -411,12 +414,14 @@ def _real_local_notes(program: Any) -> list[str]:
 def check_program(checked: Checked, *, max_states: int | None = None, timeout: float | None = None,
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
-                  dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None
+                  dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None,
+                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None
                   ) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
-    (verify/dnnaware.py; ``dnn_timeout`` seconds per query).  Raises :class:`BoundHit` when a bound of
+    (verify/dnnaware.py; ``dnn_timeout`` seconds per query; ``dnn_models`` replaces the model file of
+    the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks).  Raises :class:`BoundHit` when a bound of
     ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
     statistics gathered so far."""
     t0 = time.perf_counter()
@@ -450,7 +455,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         if dnn:
             phase = "loading the networks (--dnn)"
             oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress,
-                                   cache_dir=dnn_cache)
+                                   cache_dir=dnn_cache, models=dnn_models, cache=dnn_query_cache)
         phase = "abstracting event payloads (cube enumeration)"
         ab = _call(abstract, program, budget=budget, oracle=oracle) if oracle else _call(abstract, program,
                                                                                           budget=budget)
@@ -828,6 +833,8 @@ class CheckOptions:
     dnn: bool = False                 # --dnn: the networks decide the DNNs' outputs (verify/dnnaware.py)
     dnn_timeout: float = DEFAULT_QUERY_SECONDS   # --dnn-timeout: seconds per network query
     dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
+    dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
+    dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
 
 
 @dataclass
@@ -842,6 +849,7 @@ class Outcome:
     text: str = ""                    # stdout without --json
     errors: str = ""                  # stderr without --json (rendered diagnostics)
     sarif: dict[str, Any] | None = None
+    rules: tuple[str, ...] = ()       # the rules and modifiers a dead-rule report could name (`--models`)
 
 
 def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget: Budget) -> Outcome:
@@ -850,7 +858,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
     try:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
-                            dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache)
+                            dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache,
+                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
@@ -859,7 +868,13 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
     if rep.dnn is not None:   # only under --dnn, so every black-box report stays as it was
         doc["dnn"] = rep.dnn.to_json()
         text += "\n\n" + dnn_text(rep.dnn)
-    return Outcome(rep.exit_code, doc, text, sarif=to_sarif(rep))
+    return Outcome(rep.exit_code, doc, text, sarif=to_sarif(rep), rules=_rule_names(rep.abstraction))
+
+
+def _rule_names(ab: Abstraction) -> tuple[str, ...]:
+    """The rules and modifiers the dead-rule report looks at (so: those that can be reported dead)."""
+    return tuple([a.source for a in ab.automata if a.kind == "rule" and len(a.states) > 1]
+                 + [m.source for m in ab.modifiers if any(s.modifies for s in m.states)])
 
 
 def dnn_text(oracle: NetworkOracle) -> str:
@@ -961,3 +976,85 @@ def sarif_document(results: list[dict[str, Any]], *, exit_code: int, success: bo
 
 __all__ = ["BoundHit", "CheckOptions", "Outcome", "check_program", "diagnostics_outcome", "incomplete_outcome",
            "run_check", "sarif_document", "sarif_from_diagnostics", "to_json", "to_text", "to_sarif", "members"]
+
+
+# ---------------------------------------------------------------- --models: one table over many models
+
+
+@dataclass(frozen=True)
+class ModelRow:
+    """One model's line of the `--models` table, read off its single-model report (so the table says
+    nothing the per-model JSON does not)."""
+
+    model: str
+    outcome: Outcome
+    dnn: str                          # the dnn binding the model replaced
+
+    def use(self) -> dict[str, Any] | None:
+        dnns = self.outcome.doc.get("dnn", {}).get("dnns", [])
+        return next((u for u in dnns if u.get("name") == self.dnn), None)
+
+    def verdict(self) -> str:
+        doc = self.outcome.doc
+        kinds = sorted({v["kind"] for v in doc.get("violations", []) if v["kind"] != "dead-rule"})
+        if doc.get("result") == "error":
+            return "error"
+        if kinds:
+            spurious = all(v.get("possibly_spurious") for v in doc["violations"] if v["kind"] != "dead-rule")
+            return "+".join(kinds) + (" (possibly spurious)" if spurious else "")
+        return "ok" if doc.get("complete") else "incomplete"
+
+    def matters(self) -> str:
+        """The rules and modifiers that change this network's decision somewhere: every candidate the
+        dead-rule report does not name; "?" when the search was not exhaustive (no dead-rule report)."""
+        doc = self.outcome.doc
+        if not doc.get("complete") or doc.get("result") == "error":
+            return "?"
+        dead = {v.get("rule") for v in doc.get("violations", []) if v["kind"] == "dead-rule"}
+        live = [r for r in self.outcome.rules if r not in dead]
+        return ", ".join(live) if live else "none"
+
+    def witness(self) -> str:
+        """The first violation's network input (replayed on the torch model), in short."""
+        for v in self.outcome.doc.get("violations", []):
+            for n in v.get("dnn", []):
+                if n.get("proved") and n.get("dnn") == self.dnn:
+                    return " ".join(f"{k}={_short(x)}" for k, x in n["input"].items())
+        return ""
+
+
+def _short(x: Any) -> str:
+    if isinstance(x, list):
+        return "[" + ",".join(f"{y:.2f}" for y in x) + "]"
+    return f"{x:.2f}"
+
+
+def models_exit_code(codes: list[int]) -> int:
+    """The worst exit code over the models: usage/input error, then violation, then incomplete."""
+    for code in (EXIT_INPUT, EXIT_VIOLATION, EXIT_INCOMPLETE):
+        if code in codes:
+            return code
+    return EXIT_OK
+
+
+def models_outcome(file: str, rows: list[ModelRow]) -> Outcome:
+    """`bpc check --dnn --models GLOB`: the per-model reports in one JSON document and one table."""
+    code = models_exit_code([r.outcome.exit_code for r in rows])
+    header = ("model", "sha256", "verdict", "sat", "unsat", "unknown", "s", "rules that change its decision",
+              "witness input")
+    table: list[tuple[str, ...]] = []
+    for r in rows:
+        u = r.use() or {}
+        sha = (u.get("sha256") or "")[:12]
+        table.append((printable(Path(r.model).name), sha, r.verdict(), str(u.get("sat", "-")),
+                      str(u.get("unsat", "-")), str(u.get("unknown", "-")),
+                      f"{u['seconds']:.1f}" if "seconds" in u else "-", printable(r.matters()),
+                      printable(r.witness())))
+    widths = [max(len(h), *(len(t[k]) for t in table)) for k, h in enumerate(header)] if table else []
+    lines = [f"{printable(file)}: {len(rows)} models for dnn `{printable(rows[0].dnn)}` (--models)" if rows
+             else f"{printable(file)}: no models"]
+    for t in (header, *table):
+        lines.append("  " + "  ".join(c.ljust(w) for c, w in zip(t, widths, strict=True)).rstrip())
+    doc = {"file": file, "exit_code": code, "models": [r.outcome.doc for r in rows]}
+    errors = "".join(r.outcome.errors for r in rows)
+    return Outcome(code, doc, "\n".join(lines), errors=errors)

@@ -60,6 +60,9 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--dnn-cache", metavar="DIR",
                    help="with --dnn: keep the network's answers in DIR/nn-cache.json (per model hash, input class "
                    "and output condition), so a re-check asks only what changed")
+    c.add_argument("--models", metavar="[DNN=]GLOB",
+                   help="with --dnn: check the program once per model file GLOB matches (in place of the dnn's "
+                   "model; DNN= names the dnn when the program has several) and print one table")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
@@ -84,6 +87,7 @@ class CheckRequest(NamedTuple):
     dnn: bool = False
     dnn_timeout: float | None = None       # seconds per network query; None: the default
     dnn_cache: str | None = None           # folder of the answers kept between checks
+    models: str | None = None              # --models [DNN=]GLOB: one check per model file
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -106,9 +110,18 @@ def request(args: argparse.Namespace) -> CheckRequest:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
     if args.dnn_timeout is not None and not 0 < args.dnn_timeout < 1e9:
         raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {args.dnn_timeout}")
-    for given, name in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache")):
+    for given, name in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache"),
+                        (args.models, "--models")):
         if given is not None and not args.dnn:
             raise UsageError(f"{name} needs --dnn", help="add --dnn to check against the networks")
+    if args.models is not None:
+        for given, name in ((args.sarif, "--sarif"), (args.dot, "--dot"), (args.front_end_only or None,
+                                                                            "--front-end-only")):
+            if given:
+                raise UsageError(f"{name} cannot be combined with --models",
+                                 help="check one model (drop --models) for a SARIF file or the product graph")
+        if not args.models.split("=", 1)[-1].strip():
+            raise UsageError("--models needs a file pattern, e.g. --models 'models/turtlebot/agent-*.pt'")
     max_memory = None
     if args.max_memory is not None:
         try:
@@ -119,7 +132,7 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
-                        dnn_cache=args.dnn_cache)
+                        dnn_cache=args.dnn_cache, models=args.models)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -161,8 +174,68 @@ def check(req: CheckRequest) -> int:
                                    dnn=req.dnn, dnn_cache=req.dnn_cache)
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
-            outcome = run_check(checked, sources, options, budget)
+            if req.models is not None:
+                outcome = check_models(req, checked, sources, options)
+            else:
+                outcome = run_check(checked, sources, options, budget)
     return _finish(req, outcome)
+
+
+def models_target(spec: str, dnns: list[str]) -> tuple[str, str]:
+    """`--models [DNN=]GLOB` read against the program's dnns: (the dnn whose model is replaced, the glob).
+    Without DNN= the program must have exactly one dnn (which of several is meant is not guessed)."""
+    name, sep, pattern = spec.partition("=")
+    if sep and name in dnns:
+        return name, pattern
+    if sep and name.isidentifier():
+        raise UsageError(f"--models {spec}: the program has no dnn `{name}`",
+                         help="its dnns: " + (", ".join(dnns) or "none"))
+    if len(dnns) != 1:
+        raise UsageError(f"--models {spec}: the program has {len(dnns)} dnns, so which model to replace is not "
+                         "clear" if dnns else f"--models {spec}: the program has no dnn binding",
+                         help="name the dnn: --models DNN=GLOB" if dnns else "drop --models")
+    return dnns[0], spec
+
+
+def check_models(req: CheckRequest, checked: Any, sources: Any, options: Any) -> Outcome:
+    """`--models`: the program checked once per matching model file (each with its own bounds, so
+    --timeout is per model), one answer cache shared across them by model hash, one line per model on
+    stderr, and one table (verify/report.py's :func:`~bpc.verify.report.models_outcome`)."""
+    import glob
+    import time
+
+    from ..compiler.diagnostics import check_envelope
+    from ..compiler.errors import InputError
+    from ..compiler.safeio import printable
+    from ..verify.nn.cache import QueryCache
+    from ..verify.report import ModelRow, Outcome, models_outcome, run_check
+
+    assert req.models is not None
+    dnn, pattern = models_target(req.models, [d.decl.name for d in checked.dnns])
+    paths = sorted(glob.glob(pattern))
+    if not paths:
+        raise UsageError(f"--models {req.models}: no file matches {pattern!r}",
+                         help="quote the pattern so the shell leaves it to bpc, e.g. 'models/turtlebot/agent-*.pt'")
+    shared = QueryCache(Path(req.dnn_cache) if req.dnn_cache else None)
+    options = dataclasses.replace(options, progress=False, dnn_cache=None, dnn_query_cache=shared)
+    rows: list[ModelRow] = []
+    for k, path in enumerate(paths, 1):
+        t0 = time.perf_counter()
+        model = os.path.abspath(path)
+        try:
+            out = run_check(checked, sources, dataclasses.replace(options, dnn_models=((dnn, model),)),
+                            req.budget())
+        except InputError as exc:     # this model does not load: its row says why, the others still run
+            out = Outcome(exc.exit_code, check_envelope(req.file, "error", exc.exit_code, error=str(exc)),
+                          errors=f"bpc: error: {printable(path)}: {printable(str(exc))}\n")
+        rows.append(ModelRow(path, out, dnn))
+        shared.save()
+        if not req.quiet:
+            row = rows[-1]
+            sys.stderr.write(f"bpc: model {k}/{len(paths)} {printable(path)}: {row.verdict()} "
+                             f"({time.perf_counter() - t0:.1f} s)\n")
+            sys.stderr.flush()
+    return models_outcome(req.file, rows)
 
 
 def _finish(req: CheckRequest, outcome: Outcome) -> int:
