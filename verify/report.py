@@ -1006,8 +1006,10 @@ class ModelRow:
 
     def matters(self) -> str:
         """The rules and modifiers that change this network's decision somewhere: every candidate the
-        dead-rule report does not name; "?" when the search was not exhaustive (no dead-rule report)."""
+        dead-rule report does not name; "-" when there is none to ask about, "?" when the search was not exhaustive (no dead-rule report)."""
         doc = self.outcome.doc
+        if not self.outcome.rules:
+            return "-"                # the program has no rule or modifier to ask about
         if not doc.get("complete") or doc.get("result") == "error":
             return "?"
         dead = {v.get("rule") for v in doc.get("violations", []) if v["kind"] == "dead-rule"}
