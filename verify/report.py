@@ -996,11 +996,11 @@ class ModelRow:
 
     def verdict(self) -> str:
         doc = self.outcome.doc
-        kinds = sorted({v["kind"] for v in doc.get("violations", []) if v["kind"] != "dead-rule"})
+        kinds = sorted({v["kind"] for v in doc.get("violations", [])})   # dead-rule too: it is exit 1
         if doc.get("result") == "error":
             return "error"
         if kinds:
-            spurious = all(v.get("possibly_spurious") for v in doc["violations"] if v["kind"] != "dead-rule")
+            spurious = all(v.get("possibly_spurious") for v in doc["violations"])
             return "+".join(kinds) + (" (possibly spurious)" if spurious else "")
         return "ok" if doc.get("complete") else "incomplete"
 
