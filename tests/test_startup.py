@@ -91,6 +91,16 @@ def test_run_without_dnn_imports_no_torch(tmp_path: Path) -> None:
     assert "bpc.runtime.executor" in mods and "bpc.runtime.batch" not in mods
 
 
+def test_run_with_the_random_environment_imports_no_torch(tmp_path: Path) -> None:
+    """Input events fed by the built-in `random` environment (numpy only): no torch either."""
+    src = tmp_path / "inputs.bp"
+    src.write_text("input event Tick\nevent A\nscenario S { loop { wait Tick\n request A } }\n", encoding="utf-8")
+    code, mods = loaded(tmp_path, "run", "-q", str(src), "--env", "random", "--env-opt", "steps=3",
+                        "--episodes", "5", "--engine", "scalar")
+    assert code == 0
+    assert "torch" not in top(mods)
+
+
 # ---------------------------------------------------------------- the lazy pieces, in this process
 
 
