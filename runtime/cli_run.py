@@ -162,9 +162,9 @@ def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
     if req.trace and not req.out:
         raise UsageError("--trace writes trace.jsonl into the --out folder: give --out DIR")
     model_args = _models(req.model, plan)
-    # torch's threads are set where torch may run: a dnn, a --model, an environment other than the
-    # built-in `random` (which is numpy); a pure program never loads torch (start-up: ~1 s)
-    if plan.dnns or model_args or (not standalone and env_name != "random"):
+    # torch's threads are set where torch runs: a dnn, a --model, or an environment whose module loaded
+    # it (get_env above imported it); a pure program, or one fed by `random`, never loads torch (~1 s)
+    if plan.dnns or model_args or "torch" in sys.modules:
         _torch_threads()
     try:
         timeout = DEFAULT_MODEL_TIMEOUT if req.model_timeout is None else req.model_timeout
