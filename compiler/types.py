@@ -205,13 +205,25 @@ def _decimal(f: Fraction) -> str | None:
     return f"{sign}{text[:-digits]}.{text[-digits:]}"
 
 
+def _integer(n: int) -> str:
+    """A huge round integer as `1e300` rather than 301 digits (still valid `.bp` number syntax)."""
+    text = str(abs(n))
+    zeros = len(text) - len(text.rstrip("0"))
+    if len(text) <= 16 or zeros < 6:
+        return str(n)
+    mantissa = text[: len(text) - zeros]
+    return ("-" if n < 0 else "") + f"{mantissa}e{zeros}"
+
+
 def show(v: Value) -> str:
     """Source-like text of a value: `0.22`, `1/3`, `Left`, `true`."""
     if isinstance(v, bool):
         return "true" if v else "false"
+    if isinstance(v, int):
+        return _integer(v)
     if isinstance(v, Fraction):
         if v.denominator == 1:
-            return str(v.numerator)
+            return _integer(v.numerator)
         return _decimal(v) or str(v)
     if isinstance(v, str):
         return f'"{v}"'
