@@ -315,6 +315,15 @@ def test_powers_outside_the_fragment_get_checked_witnesses(guard: str) -> None:
     assert_witnesses_in_class(ab)
 
 
+@pytest.mark.parametrize("guard", ["log(o.x) > 0", "exp(o.x - 1) > 1", "o.x ** 0.5 > 1", "exp(0 - o.x) > 1"])
+def test_exact_points_need_no_slack(guard: str) -> None:
+    """log(1) = 0, exp(0) = 1, 1 ** c = 1 are exact doubles: a guard just past them over [0, 1] is empty,
+    not a sliver of width 2^-80 with a witness that fails (docs/check.md, "How `exp`, `log` and powers are abstracted")."""
+    src = HEAD + f"input event Obs(x: real 0..1)\nrule R1 {{ when Obs as o if {guard} block Act }}\n"
+    rep = check_program(check_source(src, "t.bp"))
+    assert [v["kind"] for v in rep.violations] == ["dead-rule"]
+
+
 def test_power_range_facts_make_impossible_guards_dead() -> None:
     ab = abstract(rule_program("x: real 0..1", "o.x ** 0.5 > 1.5"))
     assert labels(ab, "Obs") == ["Obs(x ** 0.5 <= 1.5)"]

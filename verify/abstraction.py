@@ -218,6 +218,16 @@ class _App:
             return True
         return x > 0 if self.op == "log" or not self.incr else x >= 0
 
+    def exact_at(self, x: Fraction) -> bool:
+        """Whether the run-time double at `x` is the exact value, so a bound there needs no slack:
+        exp(0) = 1, log(1) = 0, 0 ** c = 0 (c > 0) and 1 ** c = 1 (why: without this, `log(v) > 0`
+        over `v <= 1` keeps a sliver of width 2^-80 that no payload inhabits)."""
+        if self.op == "exp":
+            return x == 0
+        if self.op == "log":
+            return x == 1
+        return x == 1 or (x == 0 and self.incr)
+
 
 def _monotone_spec(op: str, args: tuple[IExpr, ...]) -> tuple[object, bool, Callable[[Fraction], Fraction | None]] | None:
     """(family, increasing, run-time function) of a monotone application, None for an opaque one."""
@@ -282,7 +292,8 @@ class _Z3Ctx:
                 continue
             t, c = _real(app.term), _lit_z3(Fraction(t0))
             d = app.dom(t)
-            lo, hi = _lit_z3(_down(v0)), _lit_z3(_up(v0))
+            exact = app.exact_at(Fraction(t0))
+            lo, hi = _lit_z3(v0 if exact else _down(v0)), _lit_z3(v0 if exact else _up(v0))
             if app.incr:
                 out += [z3.Implies(z3.And(d, t >= c), app.var >= lo), z3.Implies(z3.And(d, t <= c), app.var <= hi)]
             else:
@@ -329,10 +340,11 @@ def _range_facts(app: _App, lo: Fraction | None, hi: Fraction | None) -> list[z3
         v = app.fn(end)
         if v is None:
             continue
+        exact = app.exact_at(end)
         if is_lo == app.incr:   # increasing from lo / decreasing to hi: a lower bound
-            out.append(z3.Implies(d, app.var >= _lit_z3(_down(v))))
+            out.append(z3.Implies(d, app.var >= _lit_z3(v if exact else _down(v))))
         else:
-            out.append(z3.Implies(d, app.var <= _lit_z3(_up(v))))
+            out.append(z3.Implies(d, app.var <= _lit_z3(v if exact else _up(v))))
     return out
 
 
