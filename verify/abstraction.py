@@ -160,6 +160,12 @@ def _has_match(e: IExpr) -> bool:
     return any(isinstance(x, IsMatch | IsEvent) for x in walk(e))
 
 
+def _reads_source(e: IExpr) -> bool:
+    """Whether an expression reads the modified event of a `modify` (a `pick` guard such as
+    ``b.score > a.score``): such a guard relates two events, so it is no predicate of either's class."""
+    return any(isinstance(x, EvField) and x.var == SOURCE for x in walk(e))
+
+
 def to_z3(e: IExpr, vars_: dict[str, z3.ArithRef], fixed: dict[str, Value] | None = None,
           ctx: _Z3Ctx | None = None) -> z3.ExprRef:
     """z3 term of an expression over one event's fields (``vars_`` keyed `field` / `field[k]`)."""
@@ -466,7 +472,8 @@ def _atoms(e: IExpr | None, info: EventInfo, out: list[IExpr]) -> None:
         for a in e.args:
             _atoms(a, info, out)
         return
-    if isinstance(e, Op) and e.op in COMPARE and _real_leaves(e, info) and not _has_local(e) and e not in out:
+    if isinstance(e, Op) and e.op in COMPARE and _real_leaves(e, info) and not _has_local(e) \
+            and not _reads_source(e) and e not in out:
         out.append(e)
 
 
@@ -665,6 +672,7 @@ class _Alphabet:
         self.limit = budget.max_classes if budget is not None and budget.max_classes else DEFAULT_MAX_CLASSES
         self._cache: dict[tuple[Match, str], frozenset[int]] = {}
         self._images: dict[tuple[Request, tuple[tuple[str, int], ...]], frozenset[int]] = {}
+        self._relations: dict[tuple[IExpr, int, int], bool | None] = {}
 
     # ---------------------------------------------------------------- bounds
 
@@ -985,6 +993,60 @@ class _Alphabet:
         res = frozenset(out)
         self._cache[key] = res
         return res
+
+    def pick_candidates(self, picks: tuple[Match, ...], source: int, who: str = ""
+                        ) -> tuple[frozenset[int], frozenset[int]]:
+        """The classes a `pick` may choose for a modified event of class ``source``, and those among
+        them it surely may (every payload pair satisfies the guard): while one of the sure ones is
+        enabled the `else` is never taken; otherwise a possible one being enabled leaves both open.
+
+        A guard on the candidate alone is decided per class (undecided, e.g. reading a local: a
+        candidate, and the `else` stays possible).  A guard that relates the candidate to the modified
+        event (``pick Act as b if b.score > a.score``) is decided per pair of classes with z3: a class
+        where it holds for some pair is a candidate; where it holds for some pairs only, the `else`
+        stays possible too, so both outcomes are explored (the replay settles a trace through them)."""
+        out: set[int] = set()
+        sure: set[int] = set()
+        for m in picks:
+            if m.guard is None or not _reads_source(m.guard):
+                out |= self.ids(m)
+                sure |= self.ids(m, over=False)
+                continue
+            for c in sorted(self.ids(Match(m.event, m.fixed, m.excepts, None))):
+                holds = self._relation(m.guard, source, c, who)
+                if holds is not False:
+                    out.add(c)
+                if holds is True:
+                    sure.add(c)
+        return frozenset(out), frozenset(sure)
+
+    def _relation(self, guard: IExpr, source: int, candidate: int, who: str = "") -> bool | None:
+        """A guard over a modified event of class ``source`` and a candidate of class ``candidate``:
+        True / False when it holds for every / no pair of payloads, None when it depends on them (or
+        z3 cannot tell)."""
+        key = (guard, source, candidate)
+        if key in self._relations:
+            return self._relations[key]
+        solver, resolve = self._with_sources({SOURCE: source, EVENT: candidate})
+        ctx = _Z3Ctx("pick:", None)
+        out: bool | None = None
+        try:
+            g = to_z3_with(guard, resolve, ctx)
+        except _NoZ3:
+            g = None
+        if g is not None and z3.is_bool(g):
+            solver.add(*ctx.facts)
+            can_hold = solver.check(g)
+            if can_hold == z3.unsat:
+                out = False
+            elif can_hold == z3.sat and solver.check(z3.Not(g)) == z3.unsat:
+                out = True
+        if out is None:
+            self.imprecise.append(f"modifier `{who}`: the pick guard `{guard}` (`{EVENT}` the candidate, `{SOURCE}` "
+                                  "the modified event) is not decided by their classes: where no surely matching "
+                                  "candidate is enabled, both the pick and its `else` are explored")
+        self._relations[key] = out
+        return out
 
     def request_ids(self, r: Request, sources: dict[str, int] | None = None) -> frozenset[int]:
         """Classes a request can produce; a computed payload maps the classes of its sources (the
@@ -1668,6 +1730,7 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: 
         kind = np.zeros((S, n), dtype=np.int8)
         mask = np.zeros((S, n, W), dtype=np.uint64)
         fb = np.zeros((S, n, W), dtype=np.uint64)
+        sure = np.zeros((S, n, W), dtype=np.uint64)
         for s, st in enumerate(a.states):
             taken: set[int] = set()
             for e in st.edges:
@@ -1691,15 +1754,15 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: 
                         kind[s, i] = 1
                         mask[s, i] = _mask(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}), n)
                     else:
-                        kind[s, i] = 2
-                        cand: set[int] = set()
-                        for m in r.pick:
-                            cand |= alpha.ids(m)
+                        cand, surely = alpha.pick_candidates(r.pick, i, a.name)
+                        kind[s, i] = 2 if cand == surely else 3
                         mask[s, i] = _mask(cand, n)
+                        if cand != surely:
+                            sure[s, i] = _mask(surely, n)
                         if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
                             fb[s, i] = _mask(alpha.request_ids(r.orelse.request), n)
         mods.append(ModifierTable(a.name, tuple(st.name for st in a.states), nxt, kind, mask, fb, (),
-                                  tuple(st.span for st in a.states)))
+                                  tuple(st.span for st in a.states), sure))
     low = _mask(inputs, n) if inputs else None
     # the environment's input requests are the only "low" ones; a scenario's `replay` request is not
     env_only = _env_only_low(program, alpha, inputs)

@@ -207,12 +207,15 @@ class ProductModel:
         self.mkind_col: list[np.ndarray] = []
         self.mmask: list[np.ndarray] = []
         self.mfall: list[np.ndarray] = []
+        self.msure: list[np.ndarray] = []
         for m in tables.modifiers:
             S = m.n_states
             self.mkind.append(np.asarray(m.kind, dtype=np.int8).reshape(S, E))
             self.mkind_col.append(np.ascontiguousarray(self.mkind[-1].T))
             self.mmask.append(np.asarray(m.mask, dtype=U64).reshape(S, E, W))
             self.mfall.append(np.asarray(m.fallback, dtype=U64).reshape(S, E, W))
+            self.msure.append(np.zeros((S, E, W), dtype=U64) if m.sure is None
+                              else np.asarray(m.sure, dtype=U64).reshape(S, E, W))
 
     # ---------------------------------------------------------------------------------------
 

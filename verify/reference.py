@@ -91,6 +91,10 @@ def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[in
                 out.add(e)
             elif k == 1:
                 out |= _events(m.mask[q, e])
+            elif k == 3:    # a pick the classes do not decide: its enabled candidates and maybe its `else`
+                out |= _events(m.mask[q, e]) & enabled
+                if m.sure is None or not (_events(m.sure[q, e]) & enabled):
+                    out |= _events(m.fallback[q, e]) or {e}
             else:
                 picks = _events(m.mask[q, e]) & enabled
                 if picks:

@@ -430,6 +430,19 @@ class Search:
                 parts_r.append(p_row[i2][same])
                 parts_e.append(p_e0[i2][same])
                 parts_c.append(p_cur[i2][same])
+            i3 = np.flatnonzero(k == 3)
+            if i3.size:     # a pick whose guard the classes do not decide: its candidates and its `else`
+                pm = m.mmask[j][q[i3], p_cur[i3]] & En[p_row[i3]]
+                fb = m.mfall[j][q[i3], p_cur[i3]]
+                open_else = ~(m.msure[j][q[i3], p_cur[i3]] & En[p_row[i3]]).any(axis=1)
+                pos, ev = expand_bits(np.where(open_else[:, None], pm | fb, pm), E)
+                parts_r.append(p_row[i3][pos])
+                parts_e.append(p_e0[i3][pos])
+                parts_c.append(ev)
+                same = np.flatnonzero(open_else & ~fb.any(axis=1))
+                parts_r.append(p_row[i3][same])
+                parts_e.append(p_e0[i3][same])
+                parts_c.append(p_cur[i3][same])
             p_row = np.concatenate(parts_r)
             p_e0 = np.concatenate(parts_e)
             p_cur = np.concatenate(parts_c)
