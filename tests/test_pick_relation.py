@@ -1,10 +1,13 @@
-"""A `pick` whose guard relates the candidate to the modified event (`pick E as b if b.v > a.v`).
+"""Modifier guards the abstract classes do not decide: a `pick` whose guard relates the candidate to
+the modified event (`pick E as b if b.v > a.v`), and `modify` and `on` guards that read a real local.
 
 Such a guard is no predicate of either event's class; the checker decides it per pair of classes with
 z3 (docs/language.md, "Modifier scenarios"; docs/check.md, "Modifiers that pick"). Before, it was read as a
 predicate of one event (`v > v`, never true), so the checker never took the pick: a program whose only
 violation goes through it was reported proved (a false proof that `bpc run` contradicted). Each program
-here is checked and run, and the two must agree.
+here is checked and run, and the two must agree. The same held for a modifier's `modify` or `on`
+guard on a real local (the search does not track it): the rule was taken as always applying, so the
+runs where it does not were never explored; now both outcomes are.
 """
 
 from __future__ import annotations
@@ -51,6 +54,36 @@ property P { loop { x = wait Act ; assert x.score >= 0.3 or x.score > 0.2, "low 
 """
 
 
+# the modify guard reads a real local the search does not track: at first the event passes unchanged
+MODIFY_ON_LOCAL = """event E(v: real 0..1)
+event Tick
+scenario R { loop { request E(v = 0.2) ; request Tick } }
+modifier M {
+  var t: real = 0
+  state s {
+    modify E as a if a.v < t -> E(v = 0.9)
+    on Tick do t = t + 0.15 -> s
+  }
+}
+property P { loop { x = wait E ; assert x.v != 0.2, "unmodified" } }
+"""
+
+# the `on` guard reads it: the modifier is armed only after a few ticks
+ON_LOCAL = """event E(v: real 0..1)
+event Tick
+scenario R { loop { request Tick ; request E(v = 0.2) } }
+modifier M {
+  var t: real = 0
+  state idle {
+    on Tick if t > 0.2 -> armed
+    on Tick do t = t + 0.15 -> idle
+  }
+  state armed { modify E as a -> E(v = 0.9) }
+}
+property P { loop { x = wait E ; assert x.v != 0.2, "unmodified" } }
+"""
+
+
 def verdict(text: str) -> tuple[list[str], int]:
     rep = check_program(check_source(text, "pick.bp"))
     return sorted(v["kind"] for v in rep.violations), rep.exit_code
@@ -66,6 +99,8 @@ def run_violations(text: str) -> int:
     (PICKED, ["assertion"], True),
     (NEVER_ELSE, [], False),
     (ELSE_TAKEN, ["assertion"], True),
+    (MODIFY_ON_LOCAL, ["assertion"], True),
+    (ON_LOCAL, ["assertion"], True),
 ])
 def test_check_and_run_agree(text: str, kinds: list[str], failing: bool) -> None:
     got, code = verdict(text)

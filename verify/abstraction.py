@@ -1731,37 +1731,63 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: 
         mask = np.zeros((S, n, W), dtype=np.uint64)
         fb = np.zeros((S, n, W), dtype=np.uint64)
         sure = np.zeros((S, n, W), dtype=np.uint64)
+        alts: list[tuple[int, ...]] = []
+        alt_index: dict[tuple[int, ...], int] = {}
         for s, st in enumerate(a.states):
-            taken: set[int] = set()
+            # `on` clauses, first match wins; a guard the class does not decide (it reads an untracked
+            # local) may or may not hold, so the clause's target and what follows are both possible
+            moves: dict[int, list[int]] = {}
+            settled: set[int] = set()
             for e in st.edges:
-                eids = alpha.ids(e.match) - taken
-                taken |= eids
-                for i in eids:
-                    nxt[s, i] = e.targets[0]
+                for i in alpha.ids(e.match) - settled:
+                    moves.setdefault(i, []).append(e.targets[0])
+                settled |= alpha.ids(e.match, over=False)
+            for i, targets in moves.items():
+                options = tuple(sorted(set(targets + ([] if i in settled else [s]))))
+                if len(options) == 1:
+                    nxt[s, i] = options[0]
+                else:
+                    if options not in alt_index:
+                        alt_index[options] = len(alts)
+                        alts.append(options)
+                    nxt[s, i] = -alt_index[options] - 1
+            # `modify` rules, first match wins, the same way
+            rules: dict[int, list[Replacement]] = {}
             done: set[int] = set()
             for mr in st.modifies:
-                ids: set[int] = set()
+                over: set[int] = set()
+                under: set[int] = set()
                 for m in mr.matches:
-                    ids |= alpha.ids(m)
-                ids -= done
-                done |= ids
-                r = mr.replacement
-                for i in ids:
-                    if r.kind == ReplacementKind.SELF:
-                        continue
-                    if r.kind == ReplacementKind.EVENT:
-                        assert r.request is not None
-                        kind[s, i] = 1
-                        mask[s, i] = _mask(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}), n)
-                    else:
-                        cand, surely = alpha.pick_candidates(r.pick, i, a.name)
-                        kind[s, i] = 2 if cand == surely else 3
-                        mask[s, i] = _mask(cand, n)
-                        if cand != surely:
-                            sure[s, i] = _mask(surely, n)
-                        if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
-                            fb[s, i] = _mask(alpha.request_ids(r.orelse.request), n)
-        mods.append(ModifierTable(a.name, tuple(st.name for st in a.states), nxt, kind, mask, fb, (),
+                    over |= alpha.ids(m)
+                    under |= alpha.ids(m, over=False)
+                for i in over - done:
+                    rules.setdefault(i, []).append(mr.replacement)
+                done |= under
+            for i, rs in rules.items():
+                r = rs[0]
+                if len(rs) > 1 or i not in done:
+                    # undecided: every rule that may apply, or none (the event unchanged)
+                    finals: set[int] = set() if i in done else {i}
+                    for r in rs:
+                        finals |= _replacement_events(alpha, r, i, a.name)
+                    kind[s, i] = 1
+                    mask[s, i] = _mask(finals, n)
+                    continue
+                if r.kind == ReplacementKind.SELF:
+                    continue
+                if r.kind == ReplacementKind.EVENT:
+                    assert r.request is not None
+                    kind[s, i] = 1
+                    mask[s, i] = _mask(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}), n)
+                else:
+                    cand, surely = alpha.pick_candidates(r.pick, i, a.name)
+                    kind[s, i] = 2 if cand == surely else 3
+                    mask[s, i] = _mask(cand, n)
+                    if cand != surely:
+                        sure[s, i] = _mask(surely, n)
+                    if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
+                        fb[s, i] = _mask(alpha.request_ids(r.orelse.request), n)
+        mods.append(ModifierTable(a.name, tuple(st.name for st in a.states), nxt, kind, mask, fb, tuple(alts),
                                   tuple(st.span for st in a.states), sure))
     low = _mask(inputs, n) if inputs else None
     # the environment's input requests are the only "low" ones; a scenario's `replay` request is not
@@ -1772,6 +1798,24 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: 
     return Abstraction(program, alpha.events, alpha.per_event, tables, program.automata, program.modifiers,
                        state_of, sorted(set(alpha.imprecise)) + alpha.witness_problems, alpha.unknown,
                        list(alpha.witness_problems))
+
+
+def _replacement_events(alpha: _Alphabet, r: Replacement, i: int, who: str) -> set[int]:
+    """Every event a replacement may give the modified event of class ``i``, whatever is enabled (an
+    over-approximation for a rule whose guard the class does not decide: a trace through a candidate
+    that was not enabled does not replay, and is marked possibly spurious)."""
+    if r.kind == ReplacementKind.SELF:
+        return {i}
+    if r.kind == ReplacementKind.EVENT:
+        assert r.request is not None
+        return set(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}))
+    cand, _ = alpha.pick_candidates(r.pick, i, who)
+    out = set(cand)
+    if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
+        out |= alpha.request_ids(r.orelse.request)
+    else:
+        out.add(i)
+    return out
 
 
 def _choice_meta(program: Program, alpha: _Alphabet) -> dict[str, object]:
