@@ -57,6 +57,8 @@ runs, on a noisy 2-core machine; the shipped 9-32-32-3 policy takes ~47 µs a ro
   the batch's tensors copied each way, for the one case the watchdog already covers).
 
 ONNX files (``*.onnx``) are data and load with onnxruntime: see :mod:`bpc.runtime.onnx_model`.
+Stable-Baselines3 zips (told by their ``data`` and ``policy.pth`` members) are data too, read without
+SB3: see :mod:`bpc.runtime.sb3_model`.
 
 MLPs loaded from a state_dict run bpc's own ``F.linear``/activation code, whose time is bounded by the
 weights' size, so they are not guarded.
@@ -461,6 +463,12 @@ def load_model(path: str | Path, dnn: DnnPlan, *, allow_torchscript: bool = Fals
     if kind == "bad-zip":
         raise ModelError(f"{where}: the model file {shown} ({len(data)} bytes) is a corrupted zip archive "
                          "(neither a torch state_dict nor a TorchScript archive can be read from it)")
+    from .sb3_model import is_sb3_zip, load_sb3, not_a_model_zip
+
+    if kind == "zip" and is_sb3_zip(data):
+        return load_sb3(data, dnn, shown)
+    if kind == "zip":
+        not_a_model_zip(data, where, shown)
     if kind == "torchscript":
         digest = hashlib.sha256(data).hexdigest()
         if not allow_torchscript and digest not in shipped_hashes():

@@ -13,7 +13,8 @@ a state_dict (architecture from the dnn's options, as runtime/dnn.py reads them)
 weights reproduce the scripted forward, or an ONNX graph (``*.onnx``) that is a chain of ``Gemm`` (or
 ``MatMul`` + ``Add``) nodes with ``Relu``/``Tanh`` between them and an optional final ``Softmax``/``Tanh``,
 whose extracted weights reproduce onnxruntime's outputs (its replay model is the onnxruntime session
-``bpc run`` uses).  Anything else is refused with an :class:`InputError`.
+``bpc run`` uses), or a Stable-Baselines3 zip with a Discrete action space (its actor, read by
+runtime/sb3_model.py: the ``data`` JSON's readable keys and ``policy.pth``, weights only).  Anything else is refused with an :class:`InputError`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from bpc.compiler.errors import InputError
 from bpc.runtime import dnn as rdnn
 from bpc.runtime.onnx_model import is_onnx_path, open_onnx, parse_onnx
+from bpc.runtime.sb3_model import check_spaces, is_sb3_zip, read_sb3
 
 ACTIVATIONS = ("relu", "tanh")
 OUTPUTS = ("softmax", "tanh", "linear")
@@ -166,6 +168,8 @@ def load_mlp(path: str | Path, dnn: Any = None, *, activation: str | None = None
     kind = rdnn.archive_kind(data)
     if kind == "bad-zip":
         raise rdnn.ModelError(f"{where}: the model file {shown} is a corrupted zip archive")
+    if kind == "zip" and is_sb3_zip(data):
+        return _from_sb3(data, digest, dnn, where, shown)
     if kind == "torchscript":
         if not allow_torchscript and digest not in rdnn.shipped_hashes():
             raise rdnn.ModelError(f"{where}: {shown} is a TorchScript archive, which is code; bpc loads only the "
@@ -309,3 +313,19 @@ def _from_onnx(data: bytes, digest: str, where: str, shown: str) -> Mlp:
         raise NetworkShapeError(f"{what}: onnxruntime's outputs are not those of the extracted layers")
     model.n_in, model.n_out = mlp.n_in, mlp.n_out
     return mlp
+
+
+def _from_sb3(data: bytes, digest: str, dnn: Any, where: str, shown: str) -> Mlp:
+    """The actor of a Stable-Baselines3 zip (PPO/A2C logits or DQN Q-values, then softmax), read as
+    ``bpc run`` reads it, so its replay model is the runtime's own ``TorchMLP``."""
+    actor = read_sb3(data, where, shown)
+    if actor.action != "discrete":
+        raise NetworkShapeError(f"{where} ({shown}): the policy acts in {actor.space}; DNN-aware checking "
+                                "reads classifiers (a Discrete action space)")
+    if dnn is not None:
+        check_spaces(actor, dnn, shown)
+    ws = tuple(w.detach().float().double().numpy() for w, _ in actor.layers)
+    bs = tuple(np.zeros(w.shape[0]) if b is None else b.detach().float().double().numpy()
+               for (_, b), w in zip(actor.layers, ws, strict=True))
+    _check(ws, bs, actor.activation, "softmax", f"{where} ({shown})")
+    return Mlp(ws, bs, actor.activation, "softmax", digest, rdnn.TorchMLP(actor.layers, actor.activation, "softmax"))
