@@ -835,6 +835,7 @@ class CheckOptions:
     dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
     dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
     dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
+    html: bool = False                # --html: also compute the page's views (verify/html_report.py)
 
 
 @dataclass
@@ -850,6 +851,7 @@ class Outcome:
     errors: str = ""                  # stderr without --json (rendered diagnostics)
     sarif: dict[str, Any] | None = None
     rules: tuple[str, ...] = ()       # the rules and modifiers a dead-rule report could name (`--models`)
+    views: dict[str, Any] | None = None   # --html: per-step positions and drawn automata (verify/html_report.py)
 
 
 def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget: Budget) -> Outcome:
@@ -868,7 +870,12 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
     if rep.dnn is not None:   # only under --dnn, so every black-box report stays as it was
         doc["dnn"] = rep.dnn.to_json()
         text += "\n\n" + dnn_text(rep.dnn)
-    return Outcome(rep.exit_code, doc, text, sarif=to_sarif(rep), rules=_rule_names(rep.abstraction))
+    views = None
+    if options.html:
+        from .html_report import page_views
+
+        views = page_views(rep)
+    return Outcome(rep.exit_code, doc, text, sarif=to_sarif(rep), rules=_rule_names(rep.abstraction), views=views)
 
 
 def _rule_names(ab: Abstraction) -> tuple[str, ...]:

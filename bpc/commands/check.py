@@ -21,7 +21,7 @@ from .common import EXIT_CODES, add_set_option, parse_sets, probe_writable
 
 if TYPE_CHECKING:
     from ..compiler.budget import Budget
-    from ..compiler.diagnostics import Diagnostic
+    from ..compiler.diagnostics import Diagnostic, Sources
     from ..compiler.types import Value
     from ..verify.report import Outcome
 
@@ -36,6 +36,9 @@ def add_parser(sub: Any) -> None:
     c.add_argument("file", metavar="FILE.bp", help="the program to check")
     c.add_argument("--json", action="store_true", help="print the report as JSON (schema in docs/) on stdout")
     c.add_argument("--sarif", metavar="FILE", help="also write the report as SARIF 2.1.0 to FILE")
+    c.add_argument("--html", metavar="FILE",
+                   help="also write the report as one self-contained HTML page to FILE: each trace step by step "
+                   "beside the source, the automata drawn (docs/check.md)")
     c.add_argument("--dot", metavar="DIR", help="write the product graph (small programs) as DOT into DIR")
     add_set_option(c, "override a `const` (repeatable), e.g. --set FRONT=0.3")
     c.add_argument("--max-states", type=int, metavar="N", help="stop after N states (exit 3)")
@@ -75,6 +78,7 @@ class CheckRequest(NamedTuple):
     sets: Mapping[str, Value]
     json: bool = False
     sarif: str | None = None
+    html: str | None = None                # --html FILE: the report as one page
     dot: str | None = None
     max_states: int | None = None
     timeout: float | None = None
@@ -115,7 +119,8 @@ def request(args: argparse.Namespace) -> CheckRequest:
         if given is not None and not args.dnn:
             raise UsageError(f"{name} needs --dnn", help="add --dnn to check against the networks")
     if args.models is not None:
-        for given, name in ((args.sarif, "--sarif"), (args.dot, "--dot"), (args.front_end_only or None,
+        for given, name in ((args.sarif, "--sarif"), (args.html, "--html"), (args.dot, "--dot"),
+                            (args.front_end_only or None,
                                                                             "--front-end-only")):
             if given:
                 raise UsageError(f"{name} cannot be combined with --models",
@@ -128,7 +133,7 @@ def request(args: argparse.Namespace) -> CheckRequest:
             max_memory = parse_size(args.max_memory)
         except ValueError as exc:
             raise UsageError(f"--max-memory: {exc}") from None
-    return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, dot=args.dot,
+    return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, html=args.html, dot=args.dot,
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
@@ -171,14 +176,14 @@ def check(req: CheckRequest) -> int:
                             "rules and dnns)")
         else:
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
-                                   dnn=req.dnn, dnn_cache=req.dnn_cache)
+                                   dnn=req.dnn, dnn_cache=req.dnn_cache, html=req.html is not None)
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             if req.models is not None:
                 outcome = check_models(req, checked, sources, options)
             else:
                 outcome = run_check(checked, sources, options, budget)
-    return _finish(req, outcome)
+    return _finish(req, outcome, sources)
 
 
 def models_target(spec: str, dnns: list[str]) -> tuple[str, str]:
@@ -238,9 +243,9 @@ def check_models(req: CheckRequest, checked: Any, sources: Any, options: Any) ->
     return models_outcome(req.file, rows)
 
 
-def _finish(req: CheckRequest, outcome: Outcome) -> int:
-    """Write the SARIF (atomically), then show the report: a write that fails is exit 2 before anything
-    was printed, and `--json` prints exactly one document."""
+def _finish(req: CheckRequest, outcome: Outcome, sources: Sources | None = None) -> int:
+    """Write the SARIF and the HTML page (atomically), then show the report: a write that fails is exit 2
+    before anything was printed, and `--json` prints exactly one document."""
     import json
 
     from ..compiler.safeio import atomic_write_text
@@ -249,6 +254,10 @@ def _finish(req: CheckRequest, outcome: Outcome) -> int:
         raise AssertionError(f"JSON exit_code {outcome.doc.get('exit_code')} != exit code {outcome.exit_code}")
     if req.sarif and outcome.sarif is not None:
         atomic_write_text(req.sarif, json.dumps(outcome.sarif, indent=2) + "\n")
+    if req.html:
+        from ..verify.html_report import write_page
+
+        write_page(req.html, outcome.doc, outcome.views, sources)
     if req.json:
         print_json(outcome.doc)
     else:
@@ -273,7 +282,7 @@ def sarif_refusal(path: str, source: str | None) -> str | None:
 
 
 def preflight(req: CheckRequest) -> None:
-    """Check that `--sarif FILE` and `--dot DIR` can be written, before any work is done."""
+    """Check that `--sarif FILE`, `--html FILE` and `--dot DIR` can be written, before any work is done."""
     from ..compiler.safeio import OutputError, make_dir
 
     if req.sarif:
@@ -285,6 +294,17 @@ def preflight(req: CheckRequest) -> None:
         if not folder.is_dir():
             raise OutputError(req.sarif, f"its folder {folder} does not exist")
         probe_writable(Path(req.sarif))
+    if req.html:
+        reason = sarif_refusal(req.html, req.file)
+        if reason is None and req.sarif and Path(req.html).resolve() == Path(req.sarif).resolve():
+            reason = "it is the --sarif file too"
+        if reason:
+            raise UsageError(f"--html {req.html}: {reason.replace('a SARIF file', 'a report')}",
+                             help="name a new file for the page, e.g. --html report.html")
+        folder = Path(req.html).parent
+        if not folder.is_dir():
+            raise OutputError(req.html, f"its folder {folder} does not exist")
+        probe_writable(Path(req.html))
     if req.dot:
         make_dir(Path(req.dot))
         probe_writable(Path(req.dot) / "product.dot")
