@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e ".[test,runtime,bench,nn,onnx,ray,lsp,sb3]"
+	$(BIN)/pip install -q -e ".[test,runtime,bench,nn,onnx,ray,lsp,sb3,browser]"
 	touch $(STAMP)
 
 install: $(STAMP)
