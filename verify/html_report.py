@@ -38,6 +38,7 @@ if TYPE_CHECKING:
 DOT_TIMEOUT = 20.0          # seconds for one `dot -Tsvg` call
 MAX_DRAWN_STATES = 120      # an automaton with more states is listed, not drawn
 MAX_EDGE_LABELS = 3         # abstract events named on one drawn edge (then "+N more")
+MAX_STEPPED = 200           # violations whose steps the page shows (the others: their JSON entry only)
 TEMPLATE = "html_report.html"
 
 
@@ -108,6 +109,9 @@ def page_views(rep: Report) -> dict[str, Any]:
     initial = res.state_at(0) if res.states else tuple(0 for _ in names)
     for k, v in enumerate(res.violations):
         entry = rep.violations[k]
+        if k >= MAX_STEPPED:                 # `--all` may find thousands: the page steps through the first
+            views.append({"index": k, "positions": None, "final": None, "involved": []})
+            continue
         steps = res.trace(v)
         states = [tuple(initial)] + [tuple(st.state) for st in steps]
         positions = [_position(rep, states[j], steps[j].selected) for j in range(len(steps))]
@@ -138,12 +142,15 @@ def automaton_graph(rep: Report, i: int) -> tuple[list[dict[str, Any]], list[dic
     states = [{"id": s, "name": t.state_names[s], "hot": bool(t.hot[s]) if t.hot is not None else False,
                "error": bool(t.error is not None and int(t.error[s]) >= 0)} for s in range(n_states)]
     edges: dict[tuple[int, int], list[str]] = {}
+    if n_states > MAX_DRAWN_STATES:          # listed, not drawn: the states alone
+        return states, []
     for s in range(n_states):
+        requested = set(members(t.req[s]))
         for e in range(n_events):
             d = int(t.nxt[s, e])
             targets = [d] if d >= 0 else list(t.alts[-d - 1])
             for x in targets:
-                if x != s or e in members(t.req[s]):       # a self-loop only where the event is requested
+                if x != s or e in requested:       # a self-loop only where the event is requested
                     edges.setdefault((s, x), []).append(_label(rep.abstraction, e))
     return states, [{"from": a, "to": b, "events": evs} for (a, b), evs in edges.items()]
 

@@ -283,34 +283,35 @@ def sarif_refusal(path: str, source: str | None) -> str | None:
 
 def preflight(req: CheckRequest) -> None:
     """Check that `--sarif FILE`, `--html FILE` and `--dot DIR` can be written, before any work is done."""
-    from ..compiler.safeio import OutputError, make_dir
+    from ..compiler.safeio import make_dir
 
     if req.sarif:
-        reason = sarif_refusal(req.sarif, req.file)
-        if reason:
-            raise UsageError(f"--sarif {req.sarif}: {reason}",
-                             help="name a new file for the SARIF report, e.g. --sarif report.sarif")
-        folder = Path(req.sarif).parent
-        if not folder.is_dir():
-            raise OutputError(req.sarif, f"its folder {folder} does not exist")
-        probe_writable(Path(req.sarif))
+        _preflight_file(req.sarif, "--sarif", sarif_refusal(req.sarif, req.file),
+                        "name a new file for the SARIF report, e.g. --sarif report.sarif")
     if req.html:
         reason = sarif_refusal(req.html, req.file)
         if reason is None and req.sarif and Path(req.html).resolve() == Path(req.sarif).resolve():
             reason = "it is the --sarif file too"
-        if reason:
-            raise UsageError(f"--html {req.html}: {reason.replace('a SARIF file', 'a report')}",
-                             help="name a new file for the page, e.g. --html report.html")
-        folder = Path(req.html).parent
-        if not folder.is_dir():
-            raise OutputError(req.html, f"its folder {folder} does not exist")
-        probe_writable(Path(req.html))
+        _preflight_file(req.html, "--html", reason and reason.replace("a SARIF file", "a report"),
+                        "name a new file for the page, e.g. --html report.html")
     if req.dot:
         make_dir(Path(req.dot))
         probe_writable(Path(req.dot) / "product.dot")
     if req.dnn_cache:
         make_dir(Path(req.dnn_cache))
         probe_writable(Path(req.dnn_cache) / "nn-cache.json")
+
+
+def _preflight_file(path: str, flag: str, refusal: str | None, help: str) -> None:
+    """One output file of `bpc check`: refused (``refusal``), or its folder must exist and take it."""
+    from ..compiler.safeio import OutputError
+
+    if refusal:
+        raise UsageError(f"{flag} {path}: {refusal}", help=help)
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise OutputError(path, f"its folder {folder} does not exist")
+    probe_writable(Path(path))
 
 
 class _Stdout:
