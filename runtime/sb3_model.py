@@ -7,9 +7,9 @@ It reads two members of the archive:
 * ``policy.pth``, the policy's ``state_dict``, with ``torch.load(weights_only=True)`` (tensors only, as
   for every torch file, :func:`bpc.runtime.dnn.load_model`);
 * ``data``, the JSON of the algorithm's attributes, of which only the readable keys SB3 writes next to
-  each ``:serialized:`` blob are used: the policy class's name, ``policy_kwargs``' ``net_arch``,
-  ``activation_fn``, ``squash_output``, ``features_extractor_class``, and the spaces' ``_shape``,
-  ``n``, ``start``, ``low``, ``high``.  The serialized blobs are never decoded.
+  each ``:serialized:`` blob are used: the policy class's name, ``policy_kwargs``' ``net_arch`` (checked
+  against the weights), ``activation_fn``, ``squash_output``, ``features_extractor_class``, and the
+  spaces' ``_shape``, ``n``, ``low``, ``high``.  The serialized blobs are never decoded.
 
 What is loaded: the deterministic actor, which is an MLP.
 
@@ -265,6 +265,11 @@ def read_sb3(data: bytes, where: str, shown: str) -> Sb3Actor:
     act = default_act if act_name is None else ACTIVATIONS.get(_class_name(act_name) or "", "")
     if not act:
         raise ModelError(f"{where}: {shown}: the policy's activation is {act_name}; bpc runs ReLU or Tanh")
+    hidden = [int(w.shape[0]) for w, _ in layers[:-1]]
+    arch = _pi_arch(kwargs.get("net_arch"))
+    if arch is not None and arch != hidden:
+        raise ModelError(f"{where}: {shown} is inconsistent: its policy_kwargs say net_arch "
+                         f"{kwargs.get('net_arch')} but the actor's hidden layers are {hidden}")
     n_net_in = int(layers[0][0].shape[1])
     n_net_out = int(layers[-1][0].shape[0])
     n_obs = math.prod(obs_shape)
@@ -295,6 +300,19 @@ def read_sb3(data: bytes, where: str, shown: str) -> Sb3Actor:
         raise ModelError(f"{where}: {shown} is inconsistent: its action space is {out.space} but the policy's "
                          f"last layer gives {n_net_out} values")
     return out
+
+
+def _pi_arch(arch: Any) -> list[int] | None:
+    """The actor's hidden widths as ``net_arch`` states them (``[64, 64]``, ``{"pi": [...], "vf": [...]}``,
+    SB3 < 1.8's ``[128, {"pi": [...]}]``), or None when it is absent or in another form (not checked)."""
+    if isinstance(arch, dict):
+        arch = arch.get("pi")
+    if isinstance(arch, list) and arch and isinstance(arch[-1], dict):
+        tail = arch[-1].get("pi", [])
+        arch = arch[:-1] + (tail if isinstance(tail, list) else [])
+    if isinstance(arch, list) and all(isinstance(w, int) and not isinstance(w, bool) for w in arch):
+        return list(arch)
+    return None
 
 
 def _layer_index(key: str, prefix: str) -> tuple[int, str]:

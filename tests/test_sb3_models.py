@@ -207,6 +207,10 @@ CASES: dict[str, tuple[Callable[[Path], str], str]] = {
         r"has weights bpc does not know: `features_extractor.cnn.0.weight`"),
     "NaN weights": (lambda tmp: _with(tmp, "nan.zip", lambda sd: sd["action_net.bias"].fill_(float("nan"))),
                     r"the entry `action_net.bias` holds NaN"),
+    "net_arch and weights disagree": (lambda tmp: str(turtle_zip(tmp / "arch.zip", (9, 16, 3), kwargs=_kw(
+        net_arch={"pi": [32, 32], "vf": [64]}))),
+        r"arch.zip is inconsistent: its policy_kwargs say net_arch \{'pi': \[32, 32\], 'vf': \[64\]\} but the "
+        r"actor's hidden layers are \[16\]"),
     "a dict observation": (
         lambda tmp: str(write_zip(tmp / "d.zip", data_json({":type:": "<class 'gymnasium.spaces.dict.Dict'>",
                                                             ":serialized:": "x"}, discrete(3)), actor_sd((9, 3)))),
@@ -233,6 +237,14 @@ def test_a_bad_or_mismatched_zip_is_exit_2_naming_the_dnn_and_the_file(case: str
     assert code == 2, (case, code, err)
     assert "Traceback" not in err and "internal error" not in err
     assert "dnn `Policy`" in err and re.search(message, err), err
+
+
+def test_a_member_that_unpacks_past_the_bound_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import bpc.runtime.sb3_model as sb3_model
+
+    monkeypatch.setattr(sb3_model, "MAX_DATA_BYTES", 100)        # the real bound is 64 MiB
+    with pytest.raises(ModelError, match=r"the zip member `data` unpacks to \d+ bytes, more than the bound of 100"):
+        load_model(turtle_zip(tmp_path / "big.zip"), compile_text(PROGRAM, "p.bp").dnns[0])
 
 
 def test_declared_options_must_agree_with_the_zip(tmp_path: Path) -> None:
