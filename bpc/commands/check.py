@@ -78,7 +78,6 @@ class CheckRequest(NamedTuple):
     sets: Mapping[str, Value]
     json: bool = False
     sarif: str | None = None
-    html: str | None = None                # --html FILE: the report as one page
     dot: str | None = None
     max_states: int | None = None
     timeout: float | None = None
@@ -92,6 +91,7 @@ class CheckRequest(NamedTuple):
     dnn_timeout: float | None = None       # seconds per network query; None: the default
     dnn_cache: str | None = None           # folder of the answers kept between checks
     models: str | None = None              # --models [DNN=]GLOB: one check per model file
+    html: str | None = None                # --html FILE: the report as one page
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
