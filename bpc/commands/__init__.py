@@ -19,7 +19,7 @@ from types import ModuleType
 
 #: command name -> its module under bpc.commands, in the order `bpc --help` lists them
 COMMANDS = {"check": "check", "run": "run", "experiment": "experiment", "train": "train", "fmt": "fmt",
-            "graph": "graph"}
+            "graph": "graph", "lsp": "lsp"}
 
 
 def command_module(name: str) -> ModuleType:
