@@ -6,7 +6,6 @@ runs: `bpc --version` and the other commands never load it."""
 from __future__ import annotations
 
 import argparse
-import importlib.util
 from typing import Any
 
 from ..compiler.errors import EXIT_OK, UsageError
@@ -22,10 +21,14 @@ def add_parser(sub: Any) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    if importlib.util.find_spec("pygls") is None or importlib.util.find_spec("lsprotocol") is None:
-        raise UsageError("`bpc lsp` needs pygls, which is not installed",
-                         help="install bpc[lsp]: pip install 'bpc[lsp]' (pygls 2.1.1)")
-    from ..lsp.server import serve
+    try:
+        from ..lsp.server import serve
+    except ImportError as exc:
+        if (exc.name or "").partition(".")[0] not in ("pygls", "lsprotocol", "cattrs"):
+            raise
+        missing = (exc.name or "pygls").partition(".")[0]
+        raise UsageError(f"`bpc lsp` needs pygls, which is not installed (no module `{missing}`)",
+                         help="install bpc[lsp]: pip install 'bpc[lsp]' (pygls 2.1.1)") from None
 
     serve()
     return EXIT_OK

@@ -56,17 +56,17 @@ def complete(ix: Index, prefix: str, file: str, line: int, column: int) -> list[
     dot = re.search(r"([A-Za-z_]\w*)\.(\w*)$", prefix)
     if dot:
         return _after_dot(ix, dot[1], scope, line, column)
+    stripped = _IDENT.sub("", prefix)
+    if re.search(r":\s*$", stripped) and (re.match(r"\s*((input|output)\s+)?event\b", prefix)
+                                           or re.search(r"\bvar\b", prefix) or _in_params(prefix)):
+        return [Item(t, "type") for t in ("bool", "int", "real")] + _items(ix.of_kind("enum"))
     args = _open_pattern(prefix)
     if args is not None and ("event", args[0]) in ix.symbols:
         return _in_pattern(ix, args[0], args[1])
-    stripped = _IDENT.sub("", prefix)
     if re.search(r"->\s*$", stripped) and re.search(r"\bon\b", prefix) and scope:
         return _items([ix.symbols[k] for k in ix.symbols[("scenario", scope)].children if k[0] == "state"])
     if re.match(r"\s*dnn\s+\w+\s*:", prefix) and re.search(r"(:|->|,)\s*$", stripped):
         return _items(ix.of_kind("event"))
-    if re.search(r":\s*$", stripped) and (re.match(r"\s*((input|output)\s+)?event\b", prefix)
-                                           or re.search(r"\bvar\b", prefix) or _in_params(prefix)):
-        return [Item(t, "type") for t in ("bool", "int", "real")] + _items(ix.of_kind("enum"))
     if _pattern_position(stripped):
         return _items(ix.of_kind("event", "set")) + [Item("any", "keyword")]
     return _expression(ix, scope)
@@ -110,7 +110,10 @@ def _in_pattern(ix: Index, event: str, inside: str) -> list[Item]:
     given = {m[1] for p in parts[:-1] if (m := re.match(r"\s*(\w+)\s*=", p))}
     out = [Item(f.name, "field", f.type, insert=f"{f.name}=") for f in fields if f.name not in given]
     pos = len(parts) - 1
-    if pos < len(fields) and ("enum", fields[pos].type) in ix.symbols:
+    if given:            # after a `field=` argument the position says nothing: every enum field left
+        out += [m for f in fields if f.name not in given and ("enum", f.type) in ix.symbols
+                for m in _items(ix.members(f.type))]
+    elif pos < len(fields) and ("enum", fields[pos].type) in ix.symbols:
         out += _items(ix.members(fields[pos].type))
     return out + [Item("_", "keyword", "any value")]
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..compiler.diagnostics import Diagnostic, Span, error
+from ..compiler.errors import InputError
 from ..compiler.semantics import parse_override
 from ..compiler.types import Value
 
@@ -55,8 +56,8 @@ class Settings:
         return out
 
 
-class SettingsError(ValueError):
-    """A setting that cannot be used; ``diagnostic`` says where and why."""
+class SettingsError(InputError, ValueError):
+    """A setting that cannot be used (exit 2 if it ever reached the CLI); ``diagnostic`` says where and why."""
 
     def __init__(self, diagnostic: Diagnostic) -> None:
         super().__init__(diagnostic.message)
