@@ -328,3 +328,17 @@ async def test_a_newer_save_or_closing_cancels_the_check(client: LanguageClient,
     await logged(client, f"bpc check {path}: cancelled by closing the document")
     assert await diagnostics(client, uri, lambda ds: not ds) == []
     assert not any(m.message.startswith(f"bpc check {path}: incomplete") for m in client.log_messages)
+
+
+async def test_an_error_in_an_imported_file_is_shown_at_its_import(client: LanguageClient, tmp_path: Path) -> None:
+    lib = tmp_path / "lib.bp"
+    lib.write_text("event Tap(temp: real 0..100)\nscenario NoCold { block Tap as t if t.tempp <= 50 }\n")
+    main = tmp_path / "main.bp"
+    main.write_text('event Other\nimport "lib.bp"\nscenario Ask { request Tap }\n')
+    uri = open_doc(client, main)
+    got = await diagnostics(client, uri, lambda ds: bool(ds))
+    assert len(got) == 1 and got[0].range.start == T.Position(1, 7)       # at `"lib.bp"`
+    assert got[0].message.startswith(f"{lib}:2:")
+    assert any(path_of(r.location.uri) == str(lib) and r.location.range.start.line == 1
+               for r in got[0].related_information or [])
+    close_doc(client, uri)

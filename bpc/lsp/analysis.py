@@ -39,6 +39,9 @@ class Analysis:
     #: the module as parsed (imports resolved where they could be); None when the text does not parse
     module: A.Module | None = None
     files: tuple[str, ...] = field(default_factory=tuple)
+    #: a file this one imports directly -> the span of its `import` path here (where that file's
+    #: diagnostics are shown in this document)
+    imports: Mapping[str, Span] = field(default_factory=dict)
 
 
 def _whole(file: str, exc: BaseException) -> Diagnostic:
@@ -70,6 +73,8 @@ def analyze(text: str, file: str, client: Settings) -> Analysis:
         diags.extend(exc.diagnostics)
         module = parsed
     index = build(module, sources)
+    here = Path(file).parent
+    imports = {str((here / d.path).resolve()): d.path_span for d in parsed.decls if isinstance(d, A.Import)}
     checked: Checked | None = None
     if not diags or all(d.code == "settings" for d in diags):
         try:
@@ -81,4 +86,4 @@ def analyze(text: str, file: str, client: Settings) -> Analysis:
         else:
             diags.extend(checked.warnings)
     files = module.files or (file,)
-    return Analysis(file, tuple(diags), sources, settings, index, checked, module, tuple(files))
+    return Analysis(file, tuple(diags), sources, settings, index, checked, module, tuple(files), imports)

@@ -64,18 +64,23 @@ def message(d: Diagnostic) -> str:
 
 
 def diagnostic(d: Diagnostic, codec: PositionCodec, lines: Lines, *, here: str,
-               related: Sequence[T.DiagnosticRelatedInformation] = (),
-               severity: T.DiagnosticSeverity | None = None) -> T.Diagnostic:
-    """One diagnostic for the document ``here``: a span in another file (or none) is shown at the
-    file's start with where it is in the message."""
-    rng = to_range(d.span, codec, lines) if d.span.file == here else T.Range(T.Position(0, 0), T.Position(0, 0))
+               anchors: Mapping[str, Span] | None = None) -> T.Diagnostic:
+    """One diagnostic for the document ``here``: a span in another file is shown at the `import` of
+    that file (``anchors``: file -> the span of its import here) or else at the file's start, with
+    where it is in the message and as related information."""
+    if d.span.file == here:
+        rng = to_range(d.span, codec, lines)
+    elif anchors and d.span.file in anchors:
+        rng = to_range(anchors[d.span.file], codec, lines)
+    else:
+        rng = T.Range(T.Position(0, 0), T.Position(0, 0))
     text = message(d)
     info = []
     if d.span.file != here and d.span.line > 0:
         text = f"{d.span}: {text}"
         info.append(T.DiagnosticRelatedInformation(location(d.span, codec, lines), d.primary_label or d.message))
     info += [T.DiagnosticRelatedInformation(location(lb.span, codec, lines), lb.message)
-            for lb in d.labels if lb.span.line > 0] + list(related)
+            for lb in d.labels if lb.span.line > 0]
     tags = [T.DiagnosticTag.Unnecessary] if d.code in ("dead-rule", "dead-clause") else None
-    return T.Diagnostic(range=rng, message=text, severity=severity or _SEVERITY.get(d.severity),
+    return T.Diagnostic(range=rng, message=text, severity=_SEVERITY.get(d.severity),
                         code=d.code, source=SOURCE, related_information=info or None, tags=tags)

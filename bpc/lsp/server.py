@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,7 +22,7 @@ from lsprotocol import types as T
 from pygls.lsp.server import LanguageServer
 
 from .. import __version__
-from ..compiler.diagnostics import CompileError
+from ..compiler.diagnostics import CompileError, Diagnostic, Span, error
 from ..compiler.fmt import format_source
 from . import convert, savecheck
 from .analysis import Analysis, analyze
@@ -29,6 +30,16 @@ from .complete import complete
 from .hover import describe
 from .index import Index, Symbol
 from .settings import Settings, SettingsError, from_client
+
+logger = logging.getLogger(__name__)
+
+
+def internal_error(file: str, exc: Exception) -> Diagnostic:
+    """A bug in bpc met while analysing a document, as a diagnostic at its start."""
+    return error("internal", f"internal error in bpc's language server: {type(exc).__name__}: {exc}",
+                 Span(file, 0, 0, 0, 0), help="this is a bug in bpc: please report it with the file (the "
+                 "server's log has the traceback)")
+
 
 _SYMBOL_KINDS = {"event": T.SymbolKind.Event, "field": T.SymbolKind.Field, "const": T.SymbolKind.Constant,
                  "enum": T.SymbolKind.Enum, "member": T.SymbolKind.EnumMember, "set": T.SymbolKind.Array,
@@ -78,13 +89,18 @@ class BpcServer(LanguageServer):
         if doc.timer is not None and doc.timer is not asyncio.current_task():
             doc.timer.cancel()
         doc.timer = None
-        a = analyze(td.source, convert.path_of(uri), self.settings)
+        path = convert.path_of(uri)
+        try:
+            a = analyze(td.source, path, self.settings)
+        except Exception as exc:            # a bug in bpc: said in the editor, the session goes on
+            logger.exception("analysing %s", path)
+            a = Analysis(path, (internal_error(path, exc),), {path: td.source}, self.settings)
         doc.analysis, doc.version = a, td.version
         if a.index is not None:
             doc.index = a.index
         lines = convert.lines_from(a.sources)
         codec = self.workspace.position_codec
-        doc.typing = [convert.diagnostic(d, codec, lines, here=a.file) for d in a.diagnostics]
+        doc.typing = [convert.diagnostic(d, codec, lines, here=a.file, anchors=a.imports) for d in a.diagnostics]
         if self.settings_error:
             doc.typing.append(T.Diagnostic(T.Range(T.Position(0, 0), T.Position(0, 0)), self.settings_error,
                                            severity=T.DiagnosticSeverity.Error, code="settings",
@@ -130,7 +146,7 @@ class BpcServer(LanguageServer):
         doc = self.docs.setdefault(uri, _Doc())
         self.cancel_check(uri, "a newer save")
         a = self.refresh(uri)
-        if not a.settings.check_on_save:
+        if not a.settings.check_on_save or not uri.startswith("file:"):
             return
         root = self.workspace.root_path
         cwd = root if root and os.path.isdir(root) else os.path.dirname(a.file)
@@ -140,7 +156,8 @@ class BpcServer(LanguageServer):
                                          cwd=cwd, front_end=a.diagnostics)
             lines = convert.lines_from(a.sources)
             codec = self.workspace.position_codec
-            doc.checked = [convert.diagnostic(d, codec, lines, here=a.file) for d in result.diagnostics]
+            doc.checked = [convert.diagnostic(d, codec, lines, here=a.file, anchors=a.imports)
+                           for d in result.diagnostics]
             self.log(f"bpc check {a.file}: {result.result} ({len(result.diagnostics)} diagnostics)")
             self.publish(uri)
 
