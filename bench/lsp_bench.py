@@ -6,7 +6,8 @@ appears) and repairing it (it goes), and waits for the publication that carries 
 before the next one, so every measurement is one whole round: the debounce timer, parse, imports,
 check, index, the conversion and both pipes.  Two rows side by side in one run: the server's
 default debounce (0.1 s of quiet before the analysis starts) and no debounce (the analysis alone);
-and, for scale, the front end on the same text in this process (`analyze`, no server).
+and, for scale, the front end on the same text in this process (`analyze`, no server), parsing the
+whole file and, as the server does, only the declaration an edit changed (bpc/lsp/incremental.py).
 
     python -m bench.lsp_bench [--lines 500] [--edits 40]
 
@@ -29,6 +30,7 @@ from pygls.lsp.client import LanguageClient
 
 from bpc.lsp.analysis import analyze
 from bpc.lsp.convert import uri_of
+from bpc.lsp.incremental import IncrementalParser
 from bpc.lsp.settings import DEFAULT_DEBOUNCE, Settings
 
 TARGET_MS = 300.0
@@ -106,15 +108,22 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "big.bp"
         path.write_text(text)
-        inproc = []
-        for _ in range(10):
+        inproc, inproc_incremental = [], []
+        parser = IncrementalParser()
+        analyze(text, str(path), Settings(), parser)
+        for k in range(10):
             t0 = time.perf_counter()
             analyze(text, str(path), Settings())
             inproc.append((time.perf_counter() - t0) * 1000)
+            edited = text.replace("request E3(1)", f"request E3({k % 2})")
+            t0 = time.perf_counter()
+            analyze(edited, str(path), Settings(), parser)
+            inproc_incremental.append((time.perf_counter() - t0) * 1000)
         rows = [(f"server, debounce {DEFAULT_DEBOUNCE:g} s (default)",
                  asyncio.run(latencies(path, text, args.edits, DEFAULT_DEBOUNCE))),
                 ("server, no debounce", asyncio.run(latencies(path, text, args.edits, 0.0))),
-                ("front end in process (analyze)", inproc)]
+                ("front end in process, whole parse", inproc),
+                ("front end in process, incremental", inproc_incremental)]
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"didChange -> publishDiagnostics, {text.count(chr(10))}-line program, {args.edits} edits "
           f"(target {TARGET_MS:g} ms; {os.cpu_count()} cores, load average {load}: timings on a shared machine "

@@ -548,8 +548,9 @@ _DECL_START = re.compile(r"^(?:import|environment|const|strategy|enum|input|outp
                          r"property)\b")
 
 
-def _decl_lines(text: str) -> list[int]:
-    """0-based numbers of the lines that start a top-level declaration (a keyword in column 1)."""
+def decl_lines(text: str) -> list[int]:
+    """0-based numbers of the lines that start a top-level declaration (a keyword in column 1); the
+    recovery below and the language server's incremental parse (bpc/lsp/incremental.py) split by them."""
     return [i for i, line in enumerate(text.split("\n")) if _DECL_START.match(line)]
 
 
@@ -565,7 +566,7 @@ def more_syntax_errors(text: str, file: str, first: UnexpectedInput, diag: Diagn
     line = diag.span.line
     while len(out) + 1 < MAX_SYNTAX_ERRORS:
         lines = text.split("\n")
-        starts = _decl_lines(text)
+        starts = decl_lines(text)
         if line <= 0 or isinstance(exc, UnexpectedEOF) or getattr(getattr(exc, "token", None), "type", "") == "$END":
             break
         row = line - 1

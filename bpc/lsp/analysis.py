@@ -22,6 +22,7 @@ from ..compiler.errors import InputError
 from ..compiler.frontend import resolve_imports
 from ..compiler.parse import parse
 from ..compiler.program import Checked
+from .incremental import IncrementalParser
 from .index import Index, build
 from .settings import Settings, SettingsError, for_document
 
@@ -50,9 +51,10 @@ def _whole(file: str, exc: BaseException) -> Diagnostic:
                  help=getattr(exc, "hint", None) or getattr(exc, "help", None) or ())
 
 
-def analyze(text: str, file: str, client: Settings) -> Analysis:
+def analyze(text: str, file: str, client: Settings, parser: IncrementalParser | None = None) -> Analysis:
     """Parse, resolve the imports and check ``text`` as the file ``file`` (an absolute path), with the
-    client's settings and the nearest `bpc.toml` over them."""
+    client's settings and the nearest `bpc.toml` over them; ``parser`` keeps the document's earlier
+    parse, so an edit re-parses only the declarations it touched."""
     diags: list[Diagnostic] = []
     try:
         settings = for_document(Path(file), client)
@@ -62,7 +64,7 @@ def analyze(text: str, file: str, client: Settings) -> Analysis:
         diags.append(error(d.code, d.message, Span(file, 0, 0, 0, 0), help=d.help))
     sources: dict[str, str] = {file: text}
     try:
-        parsed = parse(text, file)
+        parsed = parser.parse(text, file) if parser is not None else parse(text, file)
     except CompileError as exc:
         sources.update(exc.sources)
         return Analysis(file, tuple(diags) + exc.diagnostics, sources, settings)

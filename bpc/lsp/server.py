@@ -28,6 +28,7 @@ from . import convert, savecheck
 from .analysis import Analysis, analyze
 from .complete import complete
 from .hover import describe
+from .incremental import IncrementalParser
 from .index import Index, Symbol
 from .settings import Settings, SettingsError, from_client
 
@@ -67,6 +68,7 @@ class _Doc:
     check: asyncio.Task[None] | None = None
     typing: list[T.Diagnostic] = field(default_factory=list)
     checked: list[T.Diagnostic] = field(default_factory=list)
+    parser: IncrementalParser = field(default_factory=IncrementalParser)
 
 
 class BpcServer(LanguageServer):
@@ -91,7 +93,7 @@ class BpcServer(LanguageServer):
         doc.timer = None
         path = convert.path_of(uri)
         try:
-            a = analyze(td.source, path, self.settings)
+            a = analyze(td.source, path, self.settings, doc.parser)
         except Exception as exc:            # a bug in bpc: said in the editor, the session goes on
             logger.exception("analysing %s", path)
             a = Analysis(path, (internal_error(path, exc),), {path: td.source}, self.settings)
