@@ -342,3 +342,18 @@ async def test_an_error_in_an_imported_file_is_shown_at_its_import(client: Langu
     assert any(path_of(r.location.uri) == str(lib) and r.location.range.start.line == 1
                for r in got[0].related_information or [])
     close_doc(client, uri)
+
+
+async def test_definition_on_an_import_path_opens_the_file(client: LanguageClient, tmp_path: Path) -> None:
+    (tmp_path / "lib.bp").write_text("event Tap\n")
+    main = tmp_path / "main.bp"
+    text = 'import "lib.bp"\nscenario Ask { request Tap }\n'
+    main.write_text(text)
+    uri = open_doc(client, main)
+    got = await client.text_document_definition_async(T.DefinitionParams(
+        T.TextDocumentIdentifier(uri), position(text, "lib.bp")))
+    assert isinstance(got, T.Location) and path_of(got.uri) == str(tmp_path / "lib.bp")
+    nothing = await client.text_document_definition_async(T.DefinitionParams(
+        T.TextDocumentIdentifier(uri), position(text, "scenario")))
+    assert nothing is None
+    close_doc(client, uri)

@@ -29,7 +29,7 @@ from .analysis import Analysis, analyze
 from .complete import complete
 from .hover import describe
 from .incremental import IncrementalParser
-from .index import Index, Symbol
+from .index import Index, Occurrence, Symbol, contains
 from .settings import Settings, SettingsError, from_client
 
 logger = logging.getLogger(__name__)
@@ -132,7 +132,8 @@ class BpcServer(LanguageServer):
         a = self.refresh(uri)
         return a, a.index or self.docs[uri].index
 
-    def symbol_at(self, uri: str, pos: T.Position) -> tuple[Analysis, Index, Symbol] | None:
+    def symbol_at(self, uri: str, pos: T.Position) -> tuple[Analysis, Index, Occurrence, Symbol] | None:
+        """The symbol named at a position, and that occurrence of it."""
         a, ix = self.index(uri)
         if ix is None:
             return None
@@ -140,7 +141,16 @@ class BpcServer(LanguageServer):
         occ = ix.at(a.file, line, col)
         if occ is None or occ.key not in ix.symbols:
             return None
-        return a, ix, ix.symbols[occ.key]
+        return a, ix, occ, ix.symbols[occ.key]
+
+    def imported_file(self, uri: str, pos: T.Position) -> T.Location | None:
+        """On an `import`'s path: the start of the file it names."""
+        a = self.refresh(uri)
+        line, col = convert.from_position(pos, self.workspace.position_codec, a.sources[a.file].split("\n"))
+        for target, span in a.imports.items():
+            if contains(span, a.file, line, col) and os.path.isfile(target):
+                return T.Location(convert.uri_of(target), T.Range(T.Position(0, 0), T.Position(0, 0)))
+        return None
 
     # -- the check on save
 
@@ -243,18 +253,16 @@ def build_server() -> BpcServer:
         found = ls.symbol_at(params.text_document.uri, params.position)
         if found is None:
             return None
-        a, ix, sym = found
-        occ = ix.at(a.file, *convert.from_position(params.position, ls.workspace.position_codec,
-                                                   a.sources[a.file].split("\n")))
-        rng = _range(ls.workspace.position_codec, a, occ.span) if occ else None
-        return T.Hover(T.MarkupContent(T.MarkupKind.Markdown, describe(a, sym)), rng)
+        a, _, occ, sym = found
+        return T.Hover(T.MarkupContent(T.MarkupKind.Markdown, describe(a, sym)),
+                       _range(ls.workspace.position_codec, a, occ.span))
 
     @server.feature(T.TEXT_DOCUMENT_DEFINITION)
     def definition(ls: BpcServer, params: T.DefinitionParams) -> T.Location | None:
         found = ls.symbol_at(params.text_document.uri, params.position)
         if found is None:
-            return None
-        a, _, sym = found
+            return ls.imported_file(params.text_document.uri, params.position)
+        a, _, _, sym = found
         return convert.location(sym.span, ls.workspace.position_codec, _lines(ls, a))
 
     @server.feature(T.TEXT_DOCUMENT_REFERENCES)
@@ -262,7 +270,7 @@ def build_server() -> BpcServer:
         found = ls.symbol_at(params.text_document.uri, params.position)
         if found is None:
             return None
-        a, ix, sym = found
+        a, ix, _, sym = found
         spans = ix.references(sym.key, include_declaration=params.context.include_declaration)
         return [convert.location(s, ls.workspace.position_codec, _lines(ls, a)) for s in spans]
 

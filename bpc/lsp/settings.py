@@ -117,13 +117,25 @@ def from_client(options: Any, base: Settings | None = None) -> Settings:
     for name, value in items:
         sets[str(name)] = _override(str(name), value, where)
         origin[str(name)] = "the editor's settings"
-    s = replace(s, sets=sets, origin=origin)
-    if "checkOnSave" in opts:
-        s = replace(s, check_on_save=_flag("checkOnSave", opts["checkOnSave"], where))
-    if "checkTimeout" in opts:
-        s = replace(s, check_timeout=_number("checkTimeout", opts["checkTimeout"], where, low=0.1))
-    if "debounce" in opts:
-        s = replace(s, debounce=_number("debounce", opts["debounce"], where))
+    return _options(replace(s, sets=sets, origin=origin), opts, where, client=True)
+
+
+#: the server's options: the Settings field (and its key in `bpc.toml`'s [lsp]) -> the client's key
+_OPTIONS = {"check_on_save": "checkOnSave", "check_timeout": "checkTimeout", "debounce": "debounce"}
+
+
+def _options(s: Settings, table: Mapping[str, Any], where: Span, *, client: bool) -> Settings:
+    """``s`` with the options ``table`` gives (the client's keys, or `bpc.toml`'s)."""
+    for name, client_key in _OPTIONS.items():
+        key = client_key if client else name
+        if key not in table:
+            continue
+        if name == "check_on_save":
+            s = replace(s, check_on_save=_flag(key, table[key], where))
+        elif name == "check_timeout":
+            s = replace(s, check_timeout=_number(key, table[key], where, low=0.1))
+        else:
+            s = replace(s, debounce=_number(key, table[key], where))
     return s
 
 
@@ -163,19 +175,12 @@ def for_document(document: Path, client: Settings) -> Settings:
     for name, value in table.items():
         sets[name] = _override(name, value, whole)
         origin[name] = str(path)
-    s = replace(s, sets=sets, origin=origin)
     lsp = data.get("lsp", {})
     if not isinstance(lsp, dict):
         raise SettingsError(error("settings", f"{path}: [lsp] must be a table", whole,
                                   help="[lsp]\ncheck_timeout = 5"))
-    if "check_on_save" in lsp:
-        s = replace(s, check_on_save=_flag("check_on_save", lsp["check_on_save"], whole))
-    if "check_timeout" in lsp:
-        s = replace(s, check_timeout=_number("check_timeout", lsp["check_timeout"], whole, low=0.1))
-    if "debounce" in lsp:
-        s = replace(s, debounce=_number("debounce", lsp["debounce"], whole))
-    unknown = sorted(set(data) - {"set", "lsp"}) + sorted(f"lsp.{k}" for k in set(lsp) - {
-        "check_on_save", "check_timeout", "debounce"})
+    s = _options(replace(s, sets=sets, origin=origin), lsp, whole, client=False)
+    unknown = sorted(set(data) - {"set", "lsp"}) + sorted(f"lsp.{k}" for k in set(lsp) - set(_OPTIONS))
     if unknown:
         raise SettingsError(error("settings", f"{path}: unknown setting `{unknown[0]}`", whole,
                                   help="known: [set] NAME = VALUE; [lsp] check_on_save, check_timeout, debounce"))
