@@ -55,6 +55,28 @@ def describe(a: Analysis, sym: Symbol) -> str:
         parts.append(f"**set** `{sym.name}`" + (f" of {', '.join(f'`{e}`' for e in events)} events" if events else ""))
     elif key[0] == "local":
         parts.append(f"**{kind}** `{sym.name}` of `{key[1]}`: `{sym.type}`")
+    elif key[0] == "enum":
+        parts.append(f"**enum** `{sym.name}`: " + ", ".join(f"`{k[2]}`" for k in sym.children))
+    elif key[0] == "dnn":
+        info = next((d for d in c.dnns if d.decl.name == sym.name), None) if c else None
+        if info is not None:
+            outs = ", ".join(f"`{o}`" for o in info.outputs)
+            model = f"model `{info.model}`" if info.model else "no model (a black box to the checker)"
+            parts.append(f"**dnn** `{sym.name}`: reads `{info.input}`, decides {outs}; {model}; select "
+                         f"`{info.select.value}`" + (f"; a classifier of `{info.classifier.label}`"
+                                                     if info.classifier else ""))
+        else:
+            parts.append(f"**dnn** `{sym.name}`")
+    elif key[0] in ("scenario", "rule"):
+        params = [a.index.symbols[k] for k in sym.children if k[0] == "local" and a.index and
+                  a.index.symbols[k].kind == "template parameter"] if a.index else []
+        states = [k[2] for k in sym.children if k[0] == "state"]
+        line = f"**{kind}** `{sym.name}`"
+        if params:
+            line += ": a template, one instance per value of " + ", ".join(f"`{p.name}: {p.type}`" for p in params)
+        if states:
+            line += ("; " if params else ": ") + f"state form, {len(states)} states (initial `{states[0]}`)"
+        parts.append(line)
     else:
         parts.append(f"**{kind}** `{sym.name}`")
     parts.append(_where(a, sym))
