@@ -357,3 +357,29 @@ async def test_definition_on_an_import_path_opens_the_file(client: LanguageClien
         T.TextDocumentIdentifier(uri), position(text, "scenario")))
     assert nothing is None
     close_doc(client, uri)
+
+
+async def test_rename_across_an_import_and_its_refusals(client: LanguageClient, tmp_path: Path) -> None:
+    lib = tmp_path / "lib.bp"
+    lib.write_text("event Tap(temp: real 0..100)\nscenario NoCold { block Tap as t if t.temp <= 50 }\n")
+    main = tmp_path / "main.bp"
+    text = 'import "lib.bp"\nscenario Ask { var  n: int 0..2 = 0\n  request Tap(temp=1)\n  n = n + 1 }\n'
+    main.write_text(text)
+    uri = open_doc(client, main)
+    doc = T.TextDocumentIdentifier(uri)
+    prep = await client.text_document_prepare_rename_async(T.PrepareRenameParams(doc, position(text, "Tap(")))
+    assert prep == T.Range(position(text, "Tap("), position(text, "Tap(", offset=3))
+    edit = await client.text_document_rename_async(T.RenameParams(doc, position(text, "Tap("), "Touch"))
+    assert edit is not None and edit.changes is not None
+    got = {Path(path_of(u)).name: sorted((e.range.start.line, e.range.start.character) for e in es)
+           for u, es in edit.changes.items()}
+    assert got == {"lib.bp": [(0, 6), (1, 24)], "main.bp": [(2, 10)]}
+    assert all(e.new_text == "Touch" for es in edit.changes.values() for e in es)
+    local = await client.text_document_rename_async(T.RenameParams(doc, position(text, "n = n", offset=4), "count"))
+    assert local is not None and local.changes is not None
+    assert sorted((e.range.start.line, e.range.start.character) for e in local.changes[uri]) == [
+        (1, 20), (3, 2), (3, 6)]
+    for new, words in (("NoCold", "already the name of scenario"), ("request", "keyword"), ("2x", "not a name")):
+        with pytest.raises(Exception, match=words):
+            await client.text_document_rename_async(T.RenameParams(doc, position(text, "Tap("), new))
+    close_doc(client, uri)

@@ -158,3 +158,17 @@ def test_without_pygls_bpc_lsp_is_exit_2_with_help() -> None:
     assert proc.returncode == 2, proc.stderr
     assert "needs pygls" in proc.stderr and "help: install bpc[lsp]" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_columns_are_converted_to_the_clients_units() -> None:
+    from pygls.workspace.position_codec import PositionCodec
+
+    from bpc.compiler.diagnostics import Span
+    from bpc.lsp.convert import from_position, lines_from, to_range
+
+    text = 'scenario S { assert true, "\U0001f642 é" request X }\n'
+    codec = PositionCodec()           # UTF-16, the protocol's default
+    col = text.index("request") + 1   # 1-based, in code points, as spans count
+    rng = to_range(Span("f", 1, col, 1, col + 7), codec, lines_from({"f": text}))
+    assert (rng.start.character, rng.end.character) == (col, col + 7)     # the emoji is 2 UTF-16 units
+    assert from_position(rng.start, codec, text.split("\n")) == (1, col)

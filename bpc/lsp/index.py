@@ -12,6 +12,7 @@ A name the checker would reject is simply not indexed: the diagnostics say what 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -213,13 +214,14 @@ def _locals(ix: Index, owner: str, names: list[tuple[str, Span, Span]], sources:
             params: set[str]) -> None:
     for name, sp, type_span in names:
         what = "template parameter" if name in params else "local"
-        _add(ix, Symbol(("local", owner, name), name, what, head(sp, name) if what != "local" else _var_name(sp, name),
-                        sp, type=source_text(sources, type_span)))
+        at = head(sp, name) if what != "local" else _var_name(sp, name, sources)
+        _add(ix, Symbol(("local", owner, name), name, what, at, sp, type=source_text(sources, type_span)))
 
 
-def _var_name(span: Span, name: str) -> Span:
-    """`var x: T = e`: the span of `x` (after the keyword)."""
-    col = span.column + len("var ")
+def _var_name(span: Span, name: str, sources: dict[str, str]) -> Span:
+    """`var x: T = e`: the span of `x` (after the keyword and however many blanks)."""
+    m = re.match(rf"var\s+{re.escape(name)}\b", source_text(sources, span))
+    col = span.column + (m.end() - len(name) if m else len("var "))
     return Span(span.file, span.line, col, span.line, col + len(name))
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lsprotocol import types as T
+from pygls.exceptions import JsonRpcInvalidParams
 from pygls.lsp.server import LanguageServer
 
 from .. import __version__
@@ -30,6 +31,7 @@ from .complete import complete
 from .hover import describe
 from .incremental import IncrementalParser
 from .index import Index, Occurrence, Symbol, contains
+from .rename import RenameError, places
 from .settings import Settings, SettingsError, from_client
 
 logger = logging.getLogger(__name__)
@@ -273,6 +275,31 @@ def build_server() -> BpcServer:
         a, ix, _, sym = found
         spans = ix.references(sym.key, include_declaration=params.context.include_declaration)
         return [convert.location(s, ls.workspace.position_codec, _lines(ls, a)) for s in spans]
+
+    @server.feature(T.TEXT_DOCUMENT_PREPARE_RENAME)
+    def prepare_rename(ls: BpcServer, params: T.PrepareRenameParams) -> T.Range | None:
+        found = ls.symbol_at(params.text_document.uri, params.position)
+        if found is None:
+            return None
+        a, _, occ, _ = found
+        return _range(ls.workspace.position_codec, a, occ.span)
+
+    @server.feature(T.TEXT_DOCUMENT_RENAME)
+    def rename(ls: BpcServer, params: T.RenameParams) -> T.WorkspaceEdit | None:
+        found = ls.symbol_at(params.text_document.uri, params.position)
+        if found is None:
+            return None
+        a, ix, _, sym = found
+        try:
+            spans = places(ix, sym.key, params.new_name, a.sources)
+        except RenameError as exc:
+            raise JsonRpcInvalidParams(str(exc)) from None
+        changes: dict[str, list[T.TextEdit]] = {}
+        lines = _lines(ls, a)
+        for sp in spans:
+            changes.setdefault(convert.uri_of(sp.file), []).append(
+                T.TextEdit(convert.to_range(sp, ls.workspace.position_codec, lines), params.new_name))
+        return T.WorkspaceEdit(changes=changes)
 
     @server.feature(T.TEXT_DOCUMENT_COMPLETION, T.CompletionOptions(trigger_characters=[".", "(", ",", " "]))
     def completion(ls: BpcServer, params: T.CompletionParams) -> T.CompletionList | None:
