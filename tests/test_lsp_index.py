@@ -5,7 +5,9 @@ tests/test_lsp.py."""
 
 from __future__ import annotations
 
+import asyncio
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -172,3 +174,41 @@ def test_columns_are_converted_to_the_clients_units() -> None:
     rng = to_range(Span("f", 1, col, 1, col + 7), codec, lines_from({"f": text}))
     assert (rng.start.character, rng.end.character) == (col, col + 7)     # the emoji is 2 UTF-16 units
     assert from_position(rng.start, codec, text.split("\n")) == (1, col)
+
+
+def _children() -> set[int]:
+    """This process's child processes (Linux /proc)."""
+    out = set()
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            try:
+                stat = Path(f"/proc/{name}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid():
+                out.add(int(name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_a_cancelled_check_kills_its_process_and_a_stuck_one_is_killed_at_the_hard_limit(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from bpc.lsp import savecheck
+
+    file = str(ROOT / "rules" / "examples" / "philosophers.bp")
+
+    async def cancelled() -> set[int]:
+        task = asyncio.ensure_future(savecheck.run(file, ["--set", "N=14"], 60, None))
+        while not _children():
+            await asyncio.sleep(0.05)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return _children()
+
+    before = _children()
+    assert asyncio.run(cancelled()) <= before
+    monkeypatch.setattr(savecheck, "GRACE", 0.0)   # the hard limit = the bound: start-up alone passes it
+    got = asyncio.run(savecheck.run(file, ["--set", "N=14"], 0.3, None))
+    assert got.result == "killed" and "stopped after 0.3 s" in got.diagnostics[0].message
+    assert _children() <= before

@@ -50,9 +50,13 @@ def command(file: str, sets: Sequence[str], timeout: float) -> list[str]:
 async def run(file: str, sets: Sequence[str], timeout: float, index: Index | None, cwd: str | None = None,
               front_end: Sequence[Diagnostic] = ()) -> CheckResult:
     """Check ``file`` (as saved) in a child process; cancelling the task kills the process."""
-    proc = await asyncio.create_subprocess_exec(
-        *command(file, sets, timeout), stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE, cwd=cwd, env={**os.environ, "NO_COLOR": "1"})
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            *command(file, sets, timeout), stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE, cwd=cwd, env={**os.environ, "NO_COLOR": "1"})
+    except OSError as exc:
+        return CheckResult((_info(file, f"the check on save could not start `{sys.executable} -m bpc check`: "
+                                  f"{exc.strerror or exc}"),), "failed", None)
     try:
         out, err = await asyncio.wait_for(proc.communicate(), timeout + GRACE)
     except TimeoutError:

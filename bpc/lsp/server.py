@@ -166,8 +166,12 @@ class BpcServer(LanguageServer):
         cwd = root if root and os.path.isdir(root) else os.path.dirname(a.file)
 
         async def body() -> None:
-            result = await savecheck.run(a.file, a.settings.set_args(), a.settings.check_timeout, a.index,
-                                         cwd=cwd, front_end=a.diagnostics)
+            try:
+                result = await savecheck.run(a.file, a.settings.set_args(), a.settings.check_timeout, a.index,
+                                             cwd=cwd, front_end=a.diagnostics)
+            except Exception as exc:        # a bug in bpc: said in the editor, the session goes on
+                logger.exception("checking %s", a.file)
+                result = savecheck.CheckResult((internal_error(a.file, exc),), "failed", None)
             lines = convert.lines_from(a.sources)
             codec = self.workspace.position_codec
             doc.checked = [convert.diagnostic(d, codec, lines, here=a.file, anchors=a.imports)
