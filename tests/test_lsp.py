@@ -383,3 +383,14 @@ async def test_rename_across_an_import_and_its_refusals(client: LanguageClient, 
         with pytest.raises(Exception, match=words):
             await client.text_document_rename_async(T.RenameParams(doc, position(text, "Tap("), new))
     close_doc(client, uri)
+
+
+async def test_check_on_save_marks_a_dead_rule(client: LanguageClient) -> None:
+    path = ROOT / "tests" / "golden" / "check" / "dead_rule.bp"
+    uri = open_doc(client, path)
+    save(client, uri)
+    got = await diagnostics(client, uri, lambda ds: any(d.code == "dead-rule" for d in ds))
+    dead = next(d for d in got if d.code == "dead-rule")
+    assert dead.message.startswith("rule `BothSidesNear` can never fire")
+    assert list(dead.tags or []) == [T.DiagnosticTag.Unnecessary] and dead.range.start.line + 1 == 19
+    close_doc(client, uri)
