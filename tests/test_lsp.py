@@ -26,8 +26,11 @@ from bpc.lsp.convert import path_of, uri_of  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RULES = ROOT / "rules"
-#: a guard against a hang, not a timing: a check on save of the shipped rules takes 1-3 s
-WAIT = 60.0
+#: the check on save's bound for these tests: far beyond the 1-3 s a shipped program takes, so a loaded
+#: machine cannot turn a violation into "incomplete" (the bound itself is tested with bpc.toml's)
+CHECK_TIMEOUT = 120
+#: a guard against a hang, not a timing
+WAIT = CHECK_TIMEOUT + 60.0
 
 pytestmark = pytest.mark.asyncio(loop_scope="module")
 
@@ -35,7 +38,8 @@ pytestmark = pytest.mark.asyncio(loop_scope="module")
 @pytest_lsp.fixture(scope="module", config=ClientServerConfig(server_command=[sys.executable, "-m", "bpc", "lsp"]))
 async def client(lsp_client: LanguageClient):
     await lsp_client.initialize_session(T.InitializeParams(capabilities=T.ClientCapabilities(),
-                                                           initialization_options={"bpc": {"debounce": 0.05}}))
+                                                           initialization_options={"bpc": {
+                                                               "debounce": 0.05, "checkTimeout": CHECK_TIMEOUT}}))
     yield
     await lsp_client.shutdown_session()
 
