@@ -163,6 +163,7 @@ def test_without_pygls_bpc_lsp_is_exit_2_with_help() -> None:
 
 
 def test_columns_are_converted_to_the_clients_units() -> None:
+    pytest.importorskip("pygls")
     from pygls.workspace.position_codec import PositionCodec
 
     from bpc.compiler.diagnostics import Span
@@ -212,3 +213,13 @@ def test_a_cancelled_check_kills_its_process_and_a_stuck_one_is_killed_at_the_ha
     got = asyncio.run(savecheck.run(file, ["--set", "N=14"], 0.3, None))
     assert got.result == "killed" and "stopped after 0.3 s" in got.diagnostics[0].message
     assert _children() <= before
+
+
+def test_bpc_help_and_lsp_help_load_no_pygls() -> None:
+    for argv in (["--version"], ["lsp", "--help"]):
+        child = ("import sys\nfrom bpc.cli import main\n"
+                 f"sys.argv = ['bpc', *{argv!r}]\ntry:\n    main()\nexcept SystemExit:\n    pass\n"
+                 "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pygls', 'lsprotocol', 'cattrs')))\n")
+        proc = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip().splitlines()[-1] == "[]", argv
