@@ -13,6 +13,7 @@ import re
 from collections.abc import Mapping
 
 from ..compiler.diagnostics import Span
+from ..compiler.errors import InputError
 from .complete import keywords
 from .index import Index, Key, source_text
 
@@ -21,8 +22,8 @@ _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 GLOBAL = ("event", "const", "enum", "set", "scenario", "rule", "dnn")
 
 
-class RenameError(ValueError):
-    """Why a rename is refused."""
+class RenameError(InputError, ValueError):
+    """Why a rename is refused (the client shows the message)."""
 
 
 def _clashes(ix: Index, key: Key, new: str) -> Key | None:
