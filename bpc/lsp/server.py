@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from lsprotocol import types as T
 from pygls.exceptions import JsonRpcInvalidParams
@@ -202,6 +204,21 @@ class BpcServer(LanguageServer):
             self.settings_error = f"{d.message}" + "".join(f"\nhelp: {h}" for h in d.help)
 
 
+R = TypeVar("R")
+P = TypeVar("P", T.HoverParams, T.ReferenceParams, T.PrepareRenameParams, T.RenameParams)
+
+
+def _on_symbol(fn: Callable[[BpcServer, P, Analysis, Index, Occurrence, Symbol], R],
+               ) -> Callable[[BpcServer, P], R | None]:
+    """A request about the symbol under the cursor: ``fn`` gets it (and its analysis, index and that
+    occurrence); nothing named there is the answer None."""
+    @functools.wraps(fn)
+    def handler(ls: BpcServer, params: P) -> R | None:
+        found = ls.symbol_at(params.text_document.uri, params.position)
+        return None if found is None else fn(ls, params, *found)
+    return handler
+
+
 def _range(codec: Any, a: Analysis, span: Any) -> T.Range:
     return convert.to_range(span, codec, convert.lines_from(a.sources))
 
@@ -255,11 +272,9 @@ def build_server() -> BpcServer:
         ls.text_document_publish_diagnostics(T.PublishDiagnosticsParams(uri, []))
 
     @server.feature(T.TEXT_DOCUMENT_HOVER)
-    def hover(ls: BpcServer, params: T.HoverParams) -> T.Hover | None:
-        found = ls.symbol_at(params.text_document.uri, params.position)
-        if found is None:
-            return None
-        a, _, occ, sym = found
+    @_on_symbol
+    def hover(ls: BpcServer, params: T.HoverParams, a: Analysis, ix: Index, occ: Occurrence,
+              sym: Symbol) -> T.Hover:
         return T.Hover(T.MarkupContent(T.MarkupKind.Markdown, describe(a, sym)),
                        _range(ls.workspace.position_codec, a, occ.span))
 
@@ -272,28 +287,22 @@ def build_server() -> BpcServer:
         return convert.location(sym.span, ls.workspace.position_codec, _lines(ls, a))
 
     @server.feature(T.TEXT_DOCUMENT_REFERENCES)
-    def references(ls: BpcServer, params: T.ReferenceParams) -> list[T.Location] | None:
-        found = ls.symbol_at(params.text_document.uri, params.position)
-        if found is None:
-            return None
-        a, ix, _, sym = found
+    @_on_symbol
+    def references(ls: BpcServer, params: T.ReferenceParams, a: Analysis, ix: Index, occ: Occurrence,
+                   sym: Symbol) -> list[T.Location]:
         spans = ix.references(sym.key, include_declaration=params.context.include_declaration)
         return [convert.location(s, ls.workspace.position_codec, _lines(ls, a)) for s in spans]
 
     @server.feature(T.TEXT_DOCUMENT_PREPARE_RENAME)
-    def prepare_rename(ls: BpcServer, params: T.PrepareRenameParams) -> T.Range | None:
-        found = ls.symbol_at(params.text_document.uri, params.position)
-        if found is None:
-            return None
-        a, _, occ, _ = found
+    @_on_symbol
+    def prepare_rename(ls: BpcServer, params: T.PrepareRenameParams, a: Analysis, ix: Index, occ: Occurrence,
+                       sym: Symbol) -> T.Range:
         return _range(ls.workspace.position_codec, a, occ.span)
 
     @server.feature(T.TEXT_DOCUMENT_RENAME)
-    def rename(ls: BpcServer, params: T.RenameParams) -> T.WorkspaceEdit | None:
-        found = ls.symbol_at(params.text_document.uri, params.position)
-        if found is None:
-            return None
-        a, ix, _, sym = found
+    @_on_symbol
+    def rename(ls: BpcServer, params: T.RenameParams, a: Analysis, ix: Index, occ: Occurrence,
+               sym: Symbol) -> T.WorkspaceEdit:
         try:
             spans = places(ix, sym.key, params.new_name, a.sources)
         except RenameError as exc:
