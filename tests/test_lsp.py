@@ -71,6 +71,12 @@ def open_doc(client: LanguageClient, path: Path, text: str | None = None) -> str
     return uri
 
 
+def open_new(client: LanguageClient, path: Path, text: str) -> str:
+    """Write ``text`` to ``path`` and open it."""
+    path.write_text(text)
+    return open_doc(client, path)
+
+
 def close_doc(client: LanguageClient, uri: str) -> None:
     client.text_document_did_close(T.DidCloseTextDocumentParams(T.TextDocumentIdentifier(uri)))
 
@@ -123,8 +129,7 @@ async def test_diagnostics_follow_edits_with_the_clis_codes_spans_and_help(clien
 async def test_secondary_labels_are_related_information(client: LanguageClient, tmp_path: Path) -> None:
     path = tmp_path / "dup.bp"
     text = "event HOT\nevent HOT\nscenario S { request HOT }\n"
-    path.write_text(text)
-    uri = open_doc(client, path)
+    uri = open_new(client, path, text)
     got = await diagnostics(client, uri, lambda ds: bool(ds))
     dup = next(d for d in got if d.code == "duplicate")
     assert dup.related_information, dup
@@ -260,8 +265,7 @@ async def test_document_symbols_are_the_outline(client: LanguageClient) -> None:
 async def test_formatting_is_bpc_fmt(client: LanguageClient, tmp_path: Path) -> None:
     path = tmp_path / "messy.bp"
     text = "event   HOT\nscenario   S {\nrequest HOT   # asks\n}\n"
-    path.write_text(text)
-    uri = open_doc(client, path)
+    uri = open_new(client, path, text)
     edits = await client.text_document_formatting_async(T.DocumentFormattingParams(
         T.TextDocumentIdentifier(uri), T.FormattingOptions(tab_size=2, insert_spaces=True)))
     assert edits is not None and len(edits) == 1
@@ -309,11 +313,18 @@ async def test_check_on_save_hot_cold_and_a_clean_program(client: LanguageClient
     close_doc(client, uri)
 
 
-async def test_check_cut_by_its_bound_says_so(client: LanguageClient, tmp_path: Path) -> None:
+def save_big_philosophers(client: LanguageClient, tmp_path: Path, timeout: float) -> tuple[Path, str]:
+    """Open and save dining philosophers with N = 14 (far more states than `timeout` seconds explore)
+    and the check on save bounded by `timeout` in bpc.toml."""
     path = copy(tmp_path, "examples/philosophers.bp")
-    (tmp_path / "bpc.toml").write_text("[set]\nN = 14\n[lsp]\ncheck_timeout = 0.5\n")
+    (tmp_path / "bpc.toml").write_text(f"[set]\nN = 14\n[lsp]\ncheck_timeout = {timeout}\n")
     uri = open_doc(client, path)
     save(client, uri)
+    return path, uri
+
+
+async def test_check_cut_by_its_bound_says_so(client: LanguageClient, tmp_path: Path) -> None:
+    _, uri = save_big_philosophers(client, tmp_path, 0.5)
     got = await diagnostics(client, uri, lambda ds: any(d.code == "check" for d in ds))
     info = next(d for d in got if d.code == "check")
     assert info.severity == T.DiagnosticSeverity.Information
@@ -322,10 +333,7 @@ async def test_check_cut_by_its_bound_says_so(client: LanguageClient, tmp_path: 
 
 
 async def test_a_newer_save_or_closing_cancels_the_check(client: LanguageClient, tmp_path: Path) -> None:
-    path = copy(tmp_path, "examples/philosophers.bp")
-    (tmp_path / "bpc.toml").write_text("[set]\nN = 14\n[lsp]\ncheck_timeout = 60\n")
-    uri = open_doc(client, path)
-    save(client, uri)
+    path, uri = save_big_philosophers(client, tmp_path, 60)
     save(client, uri)
     await logged(client, f"bpc check {path}: cancelled by a newer save")
     close_doc(client, uri)

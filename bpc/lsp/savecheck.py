@@ -25,8 +25,8 @@ from typing import Any
 from ..compiler.diagnostics import Diagnostic, Label, Span, error
 from .index import Index
 
-#: seconds past `--timeout` before the process is killed: its start-up and its report
-GRACE = 3.0
+#: seconds past `--timeout` before the process is killed: its start-up and its report, on a loaded machine too
+GRACE = 10.0
 #: the result words of a finished check (`bpc check --json`'s `result`)
 FINISHED = ("ok", "violation", "incomplete", "error")
 
