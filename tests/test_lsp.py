@@ -406,3 +406,24 @@ async def test_check_on_save_marks_a_dead_rule(client: LanguageClient) -> None:
     assert dead.message.startswith("rule `BothSidesNear` can never fire")
     assert list(dead.tags or []) == [T.DiagnosticTag.Unnecessary] and dead.range.start.line + 1 == 19
     close_doc(client, uri)
+
+
+async def test_changed_settings_apply_to_open_documents(client: LanguageClient, tmp_path: Path) -> None:
+    path = copy(tmp_path, "turtlebot/conflict.bp")
+    text = path.read_text()
+    uri = open_doc(client, path)
+    at = T.HoverParams(T.TextDocumentIdentifier(uri), position(text, "<= FRONT", offset=4))
+    base = {"debounce": 0.05, "checkTimeout": CHECK_TIMEOUT}
+    try:
+        client.workspace_did_change_configuration(T.DidChangeConfigurationParams(
+            {"bpc": {**base, "set": {"FRONT": 0.4}}}))
+        front = await client.text_document_hover_async(at)
+        assert front is not None and "`FRONT` = `0.4` (set by the editor's settings" in front.contents.value  # type: ignore[union-attr]
+        client.workspace_did_change_configuration(T.DidChangeConfigurationParams({"bpc": {**base, "set": {"FRONT": "x"}}}))
+        got = await diagnostics(client, uri, lambda ds: any(d.code == "settings" for d in ds))
+        assert "set FRONT" in next(d for d in got if d.code == "settings").message
+    finally:
+        client.workspace_did_change_configuration(T.DidChangeConfigurationParams({"bpc": base}))
+    front = await client.text_document_hover_async(at)
+    assert front is not None and "`FRONT` = `0.22`" in front.contents.value  # type: ignore[union-attr]
+    close_doc(client, uri)
