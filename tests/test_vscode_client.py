@@ -20,17 +20,18 @@ VSCODE = ROOT / "editors" / "vscode"
 HARNESS = r"""
 const Module = require("module");
 const withClient = process.argv[2] === "client";
-const seen = { warnings: [], errors: [], commands: [] };
+const seen = { warnings: [], errors: [], commands: [], clients: [], stopped: 0 };
+const handlers = {};
 const settings = { serverPath: "/venv/bin/bpc", set: { FRONT: 0.3 }, checkOnSave: true, checkTimeout: 7, debounce: 0.2 };
 const vscode = {
   workspace: { getConfiguration: (section) => ({ get: (k) => (section === "bpc" ? settings[k] : undefined) }) },
   window: { showWarningMessage: (m) => seen.warnings.push(m), showErrorMessage: (m) => seen.errors.push(m) },
-  commands: { registerCommand: (name) => { seen.commands.push(name); return {}; } },
+  commands: { registerCommand: (name, fn) => { seen.commands.push(name); handlers[name] = fn; return {}; } },
 };
 class LanguageClient {
-  constructor(id, name, server, client) { seen.client = { id, name, server, client }; }
+  constructor(id, name, server, client) { seen.client = { id, name, server, client }; seen.clients.push(server.command); }
   async start() { seen.started = true; }
-  async stop() {}
+  async stop() { seen.stopped += 1; }
 }
 const lc = { LanguageClient, TransportKind: { stdio: 0 } };
 const load = Module._load;
@@ -43,7 +44,13 @@ Module._load = function (request, parent, isMain) {
   return load.apply(this, arguments);
 };
 const ext = require(process.argv[1]);
-ext.activate({ subscriptions: [] }).then(() => { console.log(JSON.stringify(seen)); });
+ext.activate({ subscriptions: [] }).then(async () => {
+  if (withClient) {           // a changed serverPath, then the restart command: a new client for it
+    settings.serverPath = "/other/bpc";
+    await handlers["bpc.restartServer"]();
+  }
+  console.log(JSON.stringify(seen));
+});
 """
 
 
@@ -57,11 +64,12 @@ def activate(with_client: bool) -> dict:  # type: ignore[type-arg]
     return json.loads(proc.stdout)
 
 
-def test_the_client_starts_bpc_lsp_with_the_settings() -> None:
+def test_the_client_starts_bpc_lsp_with_the_settings_and_restarts_with_new_ones() -> None:
     seen = activate(True)
     assert seen["started"] and not seen["warnings"] and not seen["errors"]
     c = seen["client"]
-    assert c["server"] == {"command": "/venv/bin/bpc", "args": ["lsp"], "transport": 0}
+    assert c["server"] == {"command": "/other/bpc", "args": ["lsp"], "transport": 0}
+    assert seen["clients"] == ["/venv/bin/bpc", "/other/bpc"] and seen["stopped"] == 1
     assert c["client"]["documentSelector"] == [{"scheme": "file", "language": "bp"}]
     assert c["client"]["initializationOptions"] == {"bpc": {"set": {"FRONT": 0.3}, "checkOnSave": True,
                                                             "checkTimeout": 7, "debounce": 0.2}}

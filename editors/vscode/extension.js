@@ -17,6 +17,26 @@ function serverSettings(config) {
   };
 }
 
+// A client for the settings as they are now (so a restart picks up a changed `bpc.serverPath`).
+async function start(lc) {
+  const config = vscode.workspace.getConfiguration("bpc");
+  const command = config.get("serverPath") || "bpc";
+  const serverOptions = { command, args: ["lsp"], transport: lc.TransportKind.stdio };
+  const clientOptions = {
+    documentSelector: [{ scheme: "file", language: "bp" }],
+    initializationOptions: { bpc: serverSettings(config) },
+    synchronize: { configurationSection: "bpc" },
+  };
+  client = new lc.LanguageClient("bpc", "bpc language server", serverOptions, clientOptions);
+  try {
+    await client.start();
+  } catch (err) {
+    vscode.window.showErrorMessage(
+      `bp: could not start \`${command} lsp\` (${err.message || err}). Set \`bpc.serverPath\` to the bpc ` +
+        "program of the virtual environment bpc is installed in (with its lsp extra: pip install 'bpc[lsp]').");
+  }
+}
+
 async function activate(context) {
   let lc;
   try {
@@ -27,26 +47,14 @@ async function activate(context) {
         "(diagnostics, hover, completion, check on save); see bpc's docs/editors.md.");
     return;
   }
-  const config = vscode.workspace.getConfiguration("bpc");
-  const command = config.get("serverPath") || "bpc";
-  const serverOptions = { command, args: ["lsp"], transport: lc.TransportKind.stdio };
-  const clientOptions = {
-    documentSelector: [{ scheme: "file", language: "bp" }],
-    initializationOptions: { bpc: serverSettings(config) },
-    synchronize: { configurationSection: "bpc" },
-  };
-  client = new lc.LanguageClient("bpc", "bpc language server", serverOptions, clientOptions);
   context.subscriptions.push(
     vscode.commands.registerCommand("bpc.restartServer", async () => {
-      await client.restart();
+      if (client) {
+        await client.stop();
+      }
+      await start(lc);
     }));
-  try {
-    await client.start();
-  } catch (err) {
-    vscode.window.showErrorMessage(
-      `bp: could not start \`${command} lsp\` (${err.message || err}). Set \`bpc.serverPath\` to the bpc ` +
-        "program of the virtual environment bpc is installed in (with its lsp extra: pip install 'bpc[lsp]').");
-  }
+  await start(lc);
 }
 
 function deactivate() {
