@@ -223,3 +223,10 @@ def test_bpc_help_and_lsp_help_load_no_pygls() -> None:
         proc = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
         assert proc.stdout.strip().splitlines()[-1] == "[]", argv
+
+
+def test_a_do_assignment_names_its_local(tmp_path: Path) -> None:
+    text = ("event Tick\nscenario Count {\n  var n: int 0..3 = 0\n  state counting {\n    request Tick\n"
+            "    on Tick if n < 2 do n = n + 1 -> counting\n  }\n}\n")
+    _, ix = index_of(text, tmp_path)
+    assert [(s.line, s.column) for s in ix.references(("local", "Count", "n"))] == [(3, 7), (6, 16), (6, 25), (6, 29)]

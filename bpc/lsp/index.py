@@ -276,6 +276,7 @@ class _Refs:
                         self.pattern(p)
                     self.opt(on.guard)
                     for u in on.updates:
+                        self.ref(("local", d.name, u.name), head(u.span, u.name))
                         self.expr(u.value)
                     self.ref(("state", d.name, on.target), on.target_span)
                 for m in st.modifies:
