@@ -75,6 +75,7 @@ except ImportError:  # the source tree's verify/ imported as a top-level package
 
 __all__ = [
     "explore",
+    "search_bounds",
     "state_space_size",
 ]
 
@@ -116,6 +117,15 @@ def explore(
     False keeps none (no hot-cycle or livelock check).  ``engine``: "auto", "dense", "bits", "hash"
     (one int64 per state) or "wide" (rows of words, forced even when one word would do).
     """
+    budget, limit, deadline, eff_timeout = search_bounds(budget, max_states, timeout, max_memory)
+    return Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
+                  progress_every).run()
+
+
+def search_bounds(budget: Budget | None, max_states: int | None, timeout: float | None, max_memory: int | None
+                  ) -> tuple[Budget, int | None, float | None, float | None]:
+    """:func:`explore`'s bounds as the search takes them: (budget, state bound, deadline, time limit); a
+    ``max_states`` or ``timeout`` given beside a budget tightens it (verify/distributed.py shares it)."""
     t0 = time.monotonic()
     if budget is None:
         budget = Budget(timeout=timeout, max_states=max_states, max_memory=max_memory, t0=t0)
@@ -125,5 +135,4 @@ def explore(
     if timeout is not None:
         deadline = t0 + timeout if deadline is None else min(deadline, t0 + timeout)
     eff_timeout = timeout if timeout is not None else budget.timeout
-    return Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
-                  progress_every).run()
+    return budget, limit, deadline, eff_timeout

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 import re
 import sys
@@ -41,6 +42,7 @@ from .results import ExploreResult, Violation
 from .tables import members
 
 if TYPE_CHECKING:       # the cache module stays unimported unless a network is asked (tests/test_startup.py)
+    from .distributed import Cluster
     from .nn.cache import QueryCache
 
 
@@ -415,15 +417,15 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
                   dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None,
-                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None
-                  ) -> Report:
+                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None,
+                  cluster: Cluster | None = None) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
     (verify/dnnaware.py; ``dnn_timeout`` seconds per query; ``dnn_models`` replaces the model file of
     the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks).  Raises :class:`BoundHit` when a bound of
     ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
-    statistics gathered so far."""
+    statistics gathered so far.  ``cluster``: explore over Ray actors (verify/distributed.py), same report."""
     t0 = time.perf_counter()
     if budget is None:
         budget = Budget(timeout=timeout, max_states=max_states)
@@ -463,7 +465,12 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
             oracle.save()
         stats["abstract_events"] = len(ab.events)
         phase = "exploring the state space"
-        res = _call(explore, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
+        search: Callable[..., Any] = explore
+        if cluster is not None:
+            from .distributed import explore_distributed
+
+            search = functools.partial(explore_distributed, cluster=cluster)
+        res = _call(search, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
                     collect_all=collect_all, progress=tick, store_edges=True if dot_dir else None)
         if progress and tty:
             sys.stderr.write("\r\x1b[K")
@@ -595,7 +602,7 @@ def to_json(rep: Report) -> dict[str, Any]:
         "states_per_s": round(r.states / r.seconds) if r.seconds > 0 else None,
         "engine": r.engine, "abstract_events": rep.abstraction.counts(),
         "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}}
-    for extra in ("bytes_per_state", "memory_bytes"):
+    for extra in ("bytes_per_state", "memory_bytes", "distributed"):
         if hasattr(r, extra):
             stats[extra] = getattr(r, extra)
     return check_document(
@@ -752,6 +759,9 @@ def to_text(rep: Report, sources: Sources) -> str:
     rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
     summary = [f"{printable(rep.file)}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
                f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
+    dist = getattr(r, "distributed", None)
+    if dist:
+        summary += distributed_lines(dist)
     if data:
         summary.append("  abstract events per data-carrying event: "
                        + printable(", ".join(f"{k} {n}" for k, n in data.items())))
@@ -777,6 +787,23 @@ def to_text(rep: Report, sources: Sources) -> str:
                            + ("none is definite" if spurious == len(rep.violations) else "the others are definite"))
     blocks.append("\n".join(summary))
     return "\n\n".join(blocks)
+
+
+def distributed_lines(dist: dict[str, Any]) -> list[str]:
+    """The text report's lines on a distributed search (``stats.distributed``): the exchange, per level
+    (the first 20) and in all, and each worker's share, memory and rate."""
+    levels = dist["levels"]
+    lines = [f"  distributed over {dist['workers']} Ray workers ({printable(dist['ray'])}): "
+             f"{human_bytes(dist['exchanged_bytes'])} exchanged in {len(levels)} levels "
+             f"({dist['exchanged_bytes_per_state']:g} bytes per state)"]
+    shown = ", ".join(human_bytes(lv["routed_bytes"] + lv["distributed_bytes"] + lv["coordinator_bytes"])
+                      for lv in levels[:20])
+    lines.append(f"    exchanged per level: {shown}" + (f", ... ({len(levels) - 20} more)" if len(levels) > 20 else ""))
+    for w in dist["per_worker"]:
+        rate = f", {w['states_per_s']:,} states/s" if w.get("states_per_s") else ""
+        lines.append(f"    worker {w['worker']} ({printable(str(w['host']))}): {w['states_owned']:,} states owned, "
+                     f"{w['states_expanded']:,} expanded{rate}, peak memory {human_bytes(w['peak_rss_bytes'])}")
+    return lines
 
 
 def _fmt(v: object) -> str:
@@ -835,6 +862,7 @@ class CheckOptions:
     dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
     dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
     dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
+    cluster: Cluster | None = None    # --workers/--ray: the search over Ray actors (verify/distributed.py)
 
 
 @dataclass
@@ -859,7 +887,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
                             dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache,
-                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache)
+                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache,
+                            cluster=options.cluster)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:

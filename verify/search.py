@@ -22,7 +22,7 @@ from .product import ProductModel, bit, expand_bits, has_bit
 from .results import ExploreResult, Step
 from .tables import ProductTables, members
 from .violations import Found, ViolationBuilder
-from .visited import DenseBits, DenseTags, RowSet, ids_of, make_visited
+from .visited import DenseBits, DenseTags, HashSet, RowSet, ids_of, make_visited
 
 try:
     from ..compiler.budget import HINTS, Budget, Exhausted
@@ -94,6 +94,7 @@ class Search:
         self.collect_all = collect_all
         self.progress = progress
         self.progress_every = progress_every
+        self.chunk_bytes = CHUNK_BYTES  # read when the search starts (verify/distributed.py sends it to its workers)
         self.visited = make_visited(engine, self.model, self.reserve, budget.memory_left())
         self.keep_all_edges = bool(store_edges)
         self.keep_hot_edges = self.model.has_hot and store_edges is not False
@@ -522,9 +523,8 @@ class Search:
             e0v = e0s if src is None else e0s[src]
         keep_edges = self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges
         sel = self._kept_edges(lv, prow, succ, f) if keep_edges else None
-        idx = self.visited.insert(succ)
+        idx, dst_all = self.admit(succ)
         if keep_edges:
-            dst_all = self.visited.last_ids if isinstance(self.visited, RowSet) else succ
             if sel is None:
                 sel = np.arange(n)
             if sel.size:
@@ -540,10 +540,22 @@ class Search:
         out.fin.append(np.full(idx.size, f, dtype=np.int32))
         out.count += idx.size
 
+    def admit(self, succ: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Insert successors into the visited set: (positions of the new ones, what a kept edge names as
+        its target: the codes, or the row ids on the wide path).
+
+        The new states' order (hence their BFS ids) depends on the batch alone, never on what else the
+        set holds: the hash set's probe rounds are sorted back into batch order.  verify/distributed.py
+        relies on it (its expanders override this method: there the hash partition's owner decides)."""
+        idx = self.visited.insert(succ)
+        if isinstance(self.visited, HashSet):
+            idx = np.sort(idx)
+        return idx, (self.visited.last_ids if isinstance(self.visited, RowSet) else succ)
+
     # -- the level loop ----------------------------------------------------------------------
 
     def chunk_rows(self) -> int:
-        return max(1024, CHUNK_BYTES // self.row_bytes())
+        return max(1024, self.chunk_bytes // self.row_bytes())
 
     def mark_reached(self, codes: np.ndarray) -> None:
         for c in range(self.model.K):
@@ -565,28 +577,7 @@ class Search:
             self.frontier_size = F
             self.level_base = offset + F
             self.out = _Out()
-            step = self.chunk_rows()
-            done = 0
-            while done < F and self.stop_reason is None:
-                sub = frontier[done: done + step]
-                need = self.estimate(sub.shape[0])
-                if need > self.budget.memory_left():
-                    self.stop("memory", detail=f"expanding the next {sub.shape[0]:,} states and assembling the result need about "
-                                               f"{need / 2**20:,.0f} MiB more")
-                    break
-                P: np.ndarray | None = None
-                if m.matrix:
-                    P = m.decode_matrix(sub)
-                    pcs = [P[:, c] for c in range(m.K)]
-                    self.reached_flat[P + m.all_off] = True
-                else:
-                    pcs = m.decode(sub)
-                    for c in range(m.K):
-                        self.reached[c][pcs[c]] = True
-                lv = _Level(sub, offset + done, pcs, self.out, P)
-                done += sub.shape[0]
-                self.expand(lv)
-                del lv, pcs, sub, P
+            done = self.expand_frontier(frontier, offset)
             # stored but unexpanded states count as reached only under a state bound (after a timeout
             # or at the memory bound, decoding them would overrun it)
             if done < F and self.stop_reason == "max_states":
@@ -598,6 +589,36 @@ class Search:
                     self.mark_reached(level)
                 break
             frontier = level
+
+    def expand_frontier(self, frontier: np.ndarray, offset: int) -> int:
+        """Expand ``frontier`` (first state id ``offset``) chunk by chunk into ``self.out``; returns the rows
+        expanded (fewer than all when a bound stopped the search).  The chunks start at multiples of
+        ``chunk_rows()``, so a slice of a level that starts at one is cut as the whole level would be."""
+        m = self.model
+        F = frontier.shape[0]
+        step = self.chunk_rows()
+        done = 0
+        while done < F and self.stop_reason is None:
+            sub = frontier[done: done + step]
+            need = self.estimate(sub.shape[0])
+            if need > self.budget.memory_left():
+                self.stop("memory", detail=f"expanding the next {sub.shape[0]:,} states and assembling the result need about "
+                                           f"{need / 2**20:,.0f} MiB more")
+                break
+            P: np.ndarray | None = None
+            if m.matrix:
+                P = m.decode_matrix(sub)
+                pcs = [P[:, c] for c in range(m.K)]
+                self.reached_flat[P + m.all_off] = True
+            else:
+                pcs = m.decode(sub)
+                for c in range(m.K):
+                    self.reached[c][pcs[c]] = True
+            lv = _Level(sub, offset + done, pcs, self.out, P)
+            done += sub.shape[0]
+            self.expand(lv)
+            del lv, pcs, sub, P
+        return done
 
     def commit(self) -> np.ndarray:
         """Append the level being built (cut at max_states) to the BFS tree; returns its codes."""
@@ -637,6 +658,11 @@ class Search:
         except Exhausted as exc:
             self.stored = sum(self.level_sizes)
             self.stop(exc.reason, exc.message)
+        return self.conclude()
+
+    def conclude(self) -> ExploreResult:
+        """The result from the stored levels: the cycle checks and the violations when memory allows, the
+        statistics alone when not (verify/distributed.py calls it on the levels it gathered)."""
         self.fit_for_finish()
         try:
             return self.finish(cycles=True)

@@ -63,6 +63,12 @@ def add_parser(sub: Any) -> None:
     c.add_argument("--models", metavar="[DNN=]GLOB",
                    help="with --dnn: check the program once per model file GLOB matches (in place of the dnn's "
                    "model; DNN= names the dnn when the program has several) and print one table")
+    c.add_argument("--workers", type=int, metavar="N",
+                   help="spread the search over N Ray workers (a local Ray with N CPUs, or N actors on the "
+                   "cluster of --ray); the same report as one process (docs/check.md, \"Distributed checking\")")
+    c.add_argument("--ray", metavar="ADDRESS",
+                   help="run the search on the Ray cluster at ADDRESS (e.g. 10.0.0.1:6379, or auto), one worker "
+                   "per CPU unless --workers says how many; needs bpc[ray]")
     c.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     c.add_argument("--front-end-only", action="store_true", help="only parse and type-check (no exploration)")
 
@@ -88,6 +94,8 @@ class CheckRequest(NamedTuple):
     dnn_timeout: float | None = None       # seconds per network query; None: the default
     dnn_cache: str | None = None           # folder of the answers kept between checks
     models: str | None = None              # --models [DNN=]GLOB: one check per model file
+    workers: int | None = None             # --workers N: the search over N Ray actors
+    ray: str | None = None                 # --ray ADDRESS: on that Ray cluster
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -122,6 +130,7 @@ def request(args: argparse.Namespace) -> CheckRequest:
                                  help="check one model (drop --models) for a SARIF file or the product graph")
         if not args.models.split("=", 1)[-1].strip():
             raise UsageError("--models needs a file pattern, e.g. --models 'models/turtlebot/agent-*.pt'")
+    distributed_options(args)
     max_memory = None
     if args.max_memory is not None:
         try:
@@ -132,7 +141,26 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
-                        dnn_cache=args.dnn_cache, models=args.models)
+                        dnn_cache=args.dnn_cache, models=args.models, workers=args.workers, ray=args.ray)
+
+
+def distributed_options(args: argparse.Namespace) -> None:
+    """`--workers` and `--ray` checked before any work: a count of at least 1, a search to distribute,
+    Ray installed (looked up, not imported: bpc's start-up stays as it is)."""
+    import importlib.util
+
+    if args.workers is None and args.ray is None:
+        return
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if args.ray is not None and not args.ray.strip():
+        raise UsageError("--ray needs the cluster's address, e.g. --ray 10.0.0.1:6379 or --ray auto")
+    if args.front_end_only:
+        raise UsageError("--workers/--ray cannot be combined with --front-end-only (there is no search to spread)",
+                         help="drop --front-end-only, or drop --workers and --ray")
+    if importlib.util.find_spec("ray") is None:
+        raise UsageError("--workers and --ray need Ray, which is not installed",
+                         help='install bpc[ray] (pip install "bpc[ray]"), or check without --workers')
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -172,6 +200,10 @@ def check(req: CheckRequest) -> int:
         else:
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
                                    dnn=req.dnn, dnn_cache=req.dnn_cache)
+            if req.workers is not None or req.ray is not None:
+                from ..verify.distributed import Cluster
+
+                options = dataclasses.replace(options, cluster=Cluster(workers=req.workers, address=req.ray))
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             if req.models is not None:
