@@ -330,6 +330,14 @@ class Partition:
         self.busy += time.perf_counter() - t
         return n
 
+    def receive_expand(self, depth: int, level_start: int, lo: int, hi: int, seconds_left: float | None,
+                       *parts: Part) -> tuple[Any, ...]:
+        """:meth:`receive` the new level's range, then :meth:`expand` it (one call: one round trip a level)."""
+        placed = self.receive(depth, level_start, lo, hi, False, *parts)
+        out = self.expand(depth, seconds_left)
+        out[-1]["placed"] = placed
+        return out
+
     def collect(self) -> dict[str, Any]:
         """Everything the coordinator concludes from: the tree part, what the expansion found, the kept
         edges and choices per level, and this worker's memory and time."""
@@ -446,7 +454,10 @@ def _get(ray: Any, refs: Any, coord: Search, doing: str) -> Any:
 def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[int, list[Any]], None] | None
                 ) -> list[dict[str, int]]:
     """The level loop; returns each level's exchange volume.  The coordinator's ``level_sizes``,
-    ``stored``, ``depth`` and ``transitions`` follow the levels as one process's do."""
+    ``stored``, ``depth`` and ``transitions`` follow the levels as one process's do.
+
+    One wait a level: the expansion, the routing and the insertion of level k are submitted as one
+    chain of Ray tasks, and the placement of level k + 1 runs in the same call as its expansion."""
     W = len(actors)
     step = coord.chunk_rows()
     _get(ray, [a.seed.remote() for a in actors], coord, "starting")
@@ -454,35 +465,30 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
     coord.stored = 1
     levels: list[dict[str, int]] = []
     level_start, F = 0, 1
-    bounds = chunk_ranges(F, step, W)
-    while F:
+    expanded = [a.expand.options(num_returns=W + 1).remote(0, _seconds_left(coord)) for a in actors]
+    sent_before: list[Any] = []        # the previous level's distribution: bytes each owner sent
+    while True:
         coord.frontier_size = F
         coord.level_base = level_start + F
-        left = None if coord.deadline is None else coord.deadline - time.monotonic()
-        if left is not None and left <= 0:
-            coord.stop("timeout")
-            break
-        try:
-            coord.budget.check(PHASE)
-        except Exhausted as exc:
-            coord.stop(exc.reason, exc.message)
-            break
-        refs = [a.expand.options(num_returns=W + 1).remote(coord.depth, left) for a in actors]
-        summaries = _get(ray, [r[W] for r in refs], coord, "expanding a level")
-        coord.transitions += sum(s["transitions"] for s in summaries)
-        coord.expanded += sum(s["expanded"] for s in summaries)
-        inserted = _get(ray, [actors[d].insert.remote(*[refs[w][d] for w in range(W)]) for d in range(W)],
-                        coord, "inserting a level")
-        for stop in [*summaries, *(st for _, st in inserted)]:
+        inserted = [actors[d].insert.remote(*[expanded[w][d] for w in range(W)]) for d in range(W)]
+        got = _get(ray, inserted + [e[W] for e in expanded] + sent_before, coord, "expanding a level")
+        keys = [k for k, _ in got[:W]]
+        summaries = got[W: 2 * W]
+        if levels:
+            levels[-1]["distributed_bytes"] = sum(got[2 * W:])
+        if levels and sum(sm["placed"] for sm in summaries) != F:
+            raise AssertionError(f"the workers placed {sum(sm['placed'] for sm in summaries)} of {F} states")
+        coord.transitions += sum(sm["transitions"] for sm in summaries)
+        coord.expanded += sum(sm["expanded"] for sm in summaries)
+        for stop in [*summaries, *(st for _, st in got[:W])]:
             if stop["reason"] is None or coord.stop_reason is not None:
                 continue
             if stop["reason"] == "timeout":       # the coordinator's words for its own --timeout
                 coord.stop("timeout")
             else:
                 coord.stop_reason, coord.stop_message = stop["reason"], stop["message"]
-        keys = [k for k, _ in inserted]
         counts = [int(k.size) for k in keys]
-        all_keys = np.concatenate(keys) if keys else np.zeros(0, dtype=I64)
+        all_keys = np.concatenate(keys)
         n = int(all_keys.size)
         rank = np.empty(n, dtype=I64)
         rank[np.argsort(all_keys, kind="stable")] = np.arange(n, dtype=I64)
@@ -495,14 +501,9 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
         offs = np.concatenate([[0], np.cumsum(counts)]).astype(I64)
         dist = [actors[d].distribute.options(num_returns=W + 1).remote(rank[offs[d]: offs[d + 1]], bounds)
                 for d in range(W)]
-        mark = coord.stop_reason == "max_states"
-        placed = _get(ray, [actors[r].receive.remote(coord.depth + 1, next_start, int(bounds[r]), int(bounds[r + 1]),
-                                                     mark, *[dist[d][r] for d in range(W)]) for r in range(W)]
-                      + [dist[d][W] for d in range(W)], coord, "distributing a level")
-        if sum(placed[:W]) != cut:
-            raise AssertionError(f"placed {sum(placed[:W])} of {cut} states")
-        levels.append({"depth": coord.depth + 1, "states": cut, "successors": sum(s["emitted"] for s in summaries),
-                       "routed_bytes": sum(s["sent_bytes"] for s in summaries), "distributed_bytes": sum(placed[W:]),
+        sent_before = [dist[d][W] for d in range(W)]
+        levels.append({"depth": coord.depth + 1, "states": cut, "successors": sum(sm["emitted"] for sm in summaries),
+                       "routed_bytes": sum(sm["sent_bytes"] for sm in summaries), "distributed_bytes": 0,
                        "coordinator_bytes": 16 * n})
         if cut:
             coord.level_sizes.append(cut)
@@ -513,10 +514,30 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
         coord.report(cut, coord.stored)
         if on_level is not None:
             on_level(coord.depth, actors)
-        if coord.stop_reason is not None:
-            break
+        left = _seconds_left(coord)
+        if left is not None and left <= 0:
+            coord.stop("timeout")
+        if not cut or coord.stop_reason is not None:
+            mark = coord.stop_reason == "max_states"
+            placed = _get(ray, [actors[r].receive.remote(coord.depth, next_start, int(bounds[r]), int(bounds[r + 1]),
+                                                         mark, *[dist[d][r] for d in range(W)]) for r in range(W)]
+                          + sent_before, coord, "distributing a level")
+            levels[-1]["distributed_bytes"] = sum(placed[W:])
+            if sum(placed[:W]) != cut:
+                raise AssertionError(f"placed {sum(placed[:W])} of {cut} states")
+            return levels
+        try:
+            coord.budget.check(PHASE)
+        except Exhausted as exc:
+            coord.stop(exc.reason, exc.message)
+        expanded = [actors[r].receive_expand.options(num_returns=W + 1).remote(
+            coord.depth, next_start, int(bounds[r]), int(bounds[r + 1]), left, *[dist[d][r] for d in range(W)])
+            for r in range(W)]
         level_start, F = next_start, cut
-    return levels
+
+
+def _seconds_left(coord: Search) -> float | None:
+    return None if coord.deadline is None else coord.deadline - time.monotonic()
 
 
 def _merge_found(found: Found, parts: Sequence[dict[str, Any]]) -> None:
