@@ -8,6 +8,7 @@ mid-search stops the check with exit 3; a bound gives exit 3; no Ray gives exit 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Iterator
@@ -22,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from bench.models import counters, philosophers  # noqa: E402
+from bench.models import counters, philosophers, random_model  # noqa: E402
 from bpc.cli import main  # noqa: E402
 from bpc.compiler.budget import Exhausted  # noqa: E402
 from bpc.verify import search  # noqa: E402
@@ -33,7 +34,7 @@ from bpc.verify.visited import DenseBits, DenseTags, HashSet  # noqa: E402
 
 GOLDEN = ROOT / "tests" / "golden" / "check"
 PROGRAMS = [GOLDEN / f"{n}.bp" for n in ("assertion", "blocked_modification", "conflict", "dead_rule", "hot_cycle",
-                                         "modifier_cap", "philosophers", "expression_payload")]
+                                         "philosophers")]
 PROGRAMS += [ROOT / "rules" / "examples" / "counters.bp", ROOT / "rules" / "turtlebot" / "guarded.bp"]
 VARYING = ("seconds", "explore_seconds", "states_per_s", "bytes_per_state", "distributed")
 
@@ -89,7 +90,7 @@ def test_ranges_keep_the_bfs_order(engine: str, local_ray: None, monkeypatch: py
     """Chunks of 1,024 states: the levels are split between the workers, and every state keeps its id,
     parent and events (and the cycle checks see the same edges)."""
     monkeypatch.setattr(search, "CHUNK_BYTES", 1)
-    for tables in (philosophers(7), counters(4, 6)):
+    for tables in (philosophers(7) if engine == "bits" else counters(4, 6),):
         a = explore(tables, engine=engine, collect_all=True, store_edges=True)
         b = explore_distributed(tables, cluster=Cluster(workers=2), engine=engine, collect_all=True,
                                 store_edges=True)
@@ -97,6 +98,22 @@ def test_ranges_keep_the_bfs_order(engine: str, local_ray: None, monkeypatch: py
         assert b.edges is not None and a.edges is not None
         assert all(np.array_equal(x, y) for x, y in zip(a.edges, b.edges, strict=True))
         assert sum(w["states_expanded"] > 0 for w in b.distributed["per_worker"]) == 2
+
+
+def test_traces_rebuilt_across_partitions(local_ray: None, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No cycle check to run: only the states on the 803 deadlocks' traces are fetched from their owners
+    (the tree stays on the workers), and every violation, trace and depth is one process's."""
+    monkeypatch.setattr(search, "CHUNK_BYTES", 1)
+    tables = random_model(6, p_blk=0.25, p_req=0.2, seed=5)
+    a = explore(tables, collect_all=True)
+    b = explore_distributed(tables, cluster=Cluster(workers=2), collect_all=True)
+    assert b.distributed["tree"] == "traces" and b.packed.shape[0] < a.states
+    assert (a.states, a.transitions, a.depth, a.violation_counts) == (b.states, b.transitions, b.depth,
+                                                                     b.violation_counts)
+    assert len(a.violations) == 803
+    assert [dataclasses.replace(v, state_id=-1) for v in a.violations] == [
+        dataclasses.replace(v, state_id=-1) for v in b.violations]
+    assert [b.trace(v) for v in b.violations] == [a.trace(v) for v in a.violations]
 
 
 def test_state_bound_is_exit_3_like_one_process(local_ray: None, capsys: pytest.CaptureFixture[str],

@@ -66,7 +66,7 @@ from .results import ExploreResult
 from .search import PHASE, PROGRESS_EVERY, Search, _Out
 from .tables import ProductTables
 from .violations import Found
-from .visited import RowSet, splitmix64
+from .visited import splitmix64
 
 try:
     from ..compiler.budget import Budget, Exhausted
@@ -338,13 +338,23 @@ class Partition:
         out[-1]["placed"] = placed
         return out
 
-    def collect(self) -> dict[str, Any]:
-        """Everything the coordinator concludes from: the tree part, what the expansion found, the kept
-        edges and choices per level, and this worker's memory and time."""
+    def lookup(self, depth: int, ids: np.ndarray) -> Part:
+        """Codes, parents, selected and final events of states ``ids`` of level ``depth`` in this range
+        (a trace rebuilt across partitions asks each owner for its states on the way)."""
+        for d, start, codes, parent, e0, fin in self.tree:
+            if d == depth:
+                at = ids - start
+                return codes[at], parent[at], e0[at], fin[at]
+        raise AssertionError(f"worker {self.index} holds no states of level {depth}")
+
+    def collect(self, whole_tree: bool) -> dict[str, Any]:
+        """Everything the coordinator concludes from: the tree part (only when ``whole_tree``: the cycle
+        checks and the product graph need every state), what the expansion found, the kept edges and
+        choices per level, and this worker's memory and time."""
         s = self.search
         tree_bytes = sum(sum(int(a.nbytes) for a in x[2:]) for x in self.tree)
         return {
-            "tree": self.tree, "hits": s.found.hits, "counts": s.found.counts,
+            "tree": self.tree if whole_tree else [], "hits": s.found.hits, "counts": s.found.counts,
             "terminal_states": s.terminal_states, "transitions": s.transitions, "reached": s.reached_flat,
             "applied": s.applied, "triggered": s.triggered, "selected": s.selected, "blocked_mod": s.blocked_mod,
             "edges": self.edge_levels, "cands": self.cand_levels,
@@ -411,7 +421,7 @@ def explore_distributed(
     ``"worker"`` when a worker dies, UsageError when Ray is missing or unreachable."""
     ray = _ray()
     budget, limit, deadline, eff_timeout = search_bounds(budget, max_states, timeout, max_memory)
-    coord = Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
+    coord = _Coordinator(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
                          progress_every)
     if coord.model.wide:
         raise UsageError("--workers: this program's states do not fit one 64-bit code (its product has "
@@ -428,9 +438,16 @@ def explore_distributed(
         tables_ref = ray.put(tables)
         actors = [actor_cls.remote(tables_ref, i, n_workers, engine, collect_all, store_edges, user_memory,
                                    coord.chunk_bytes) for i in range(n_workers)]
-        levels = _run_levels(ray, coord, actors, on_level)
-        gathered = _get(ray, [a.collect.remote() for a in actors], coord, "gathering the results")
-        return _conclude(coord, gathered, levels, cluster, n_workers)
+        levels, ranges = _run_levels(ray, coord, actors, on_level)
+        whole = coord.keep_all_edges or coord.keep_hot_edges or coord.keep_live_edges
+        gathered = _get(ray, [a.collect.remote(whole) for a in actors], coord, "gathering the results")
+        _merge(coord, gathered)
+        if whole:
+            _install_tree(coord, gathered)
+        else:
+            coord.compact = _rebuild_traces(ray, coord, actors, ranges)
+        res = coord.conclude()
+        return _with_stats(res, coord, gathered, levels, cluster, n_workers, whole)
     finally:
         for a in actors:
             try:
@@ -452,8 +469,9 @@ def _get(ray: Any, refs: Any, coord: Search, doing: str) -> Any:
 
 
 def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[int, list[Any]], None] | None
-                ) -> list[dict[str, int]]:
-    """The level loop; returns each level's exchange volume.  The coordinator's ``level_sizes``,
+                ) -> tuple[list[dict[str, int]], list[tuple[int, np.ndarray]]]:
+    """The level loop; returns each level's exchange volume, and each stored level's first id and range
+    boundaries (who holds which state).  The coordinator's ``level_sizes``,
     ``stored``, ``depth`` and ``transitions`` follow the levels as one process's do.
 
     One wait a level: the expansion, the routing and the insertion of level k are submitted as one
@@ -464,6 +482,7 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
     coord.level_sizes.append(1)
     coord.stored = 1
     levels: list[dict[str, int]] = []
+    ranges = [(0, np.array([0] + [1] * W, dtype=I64))]      # the initial state: the first worker's
     level_start, F = 0, 1
     expanded = [a.expand.options(num_returns=W + 1).remote(0, _seconds_left(coord)) for a in actors]
     sent_before: list[Any] = []        # the previous level's distribution: bytes each owner sent
@@ -506,6 +525,7 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
                        "routed_bytes": sum(sm["sent_bytes"] for sm in summaries), "distributed_bytes": 0,
                        "coordinator_bytes": 16 * n})
         if cut:
+            ranges.append((next_start, bounds))
             coord.level_sizes.append(cut)
             coord.stored = next_start + cut
             coord.depth += 1
@@ -525,7 +545,7 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
             levels[-1]["distributed_bytes"] = sum(placed[W:])
             if sum(placed[:W]) != cut:
                 raise AssertionError(f"placed {sum(placed[:W])} of {cut} states")
-            return levels
+            return levels, ranges
         try:
             coord.budget.check(PHASE)
         except Exhausted as exc:
@@ -554,24 +574,24 @@ def _merge_found(found: Found, parts: Sequence[dict[str, Any]]) -> None:
         found.hits[k] = ids if found.collect_all else ids[:1]
 
 
-def _conclude(coord: Search, gathered: list[dict[str, Any]], levels: list[dict[str, int]], cluster: Cluster,
-              n_workers: int) -> DistributedResult:
-    """Install the gathered levels in the coordinator's search and conclude there (Search.conclude)."""
-    m = coord.model
-    by_level: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
-    for g in gathered:
-        for depth, start, codes, parent, e0, fin in g["tree"]:
-            by_level.setdefault(depth, []).append((start, codes, parent, e0, fin))
-    for depth in sorted(by_level):
-        parts = sorted(by_level[depth], key=lambda x: x[0])
-        if not m.wide:
-            coord.lv_codes.append(np.concatenate([p[1] for p in parts]))
-        else:
-            assert isinstance(coord.visited, RowSet)
-            coord.visited.insert(np.concatenate([p[1] for p in parts]))
-        coord.lv_parent.append(np.concatenate([p[2] for p in parts]))
-        coord.lv_e0.append(np.concatenate([p[3] for p in parts]))
-        coord.lv_fin.append(np.concatenate([p[4] for p in parts]))
+class _Coordinator(Search):
+    """The coordinator's search record: bounds and progress during the levels; afterwards either the
+    whole gathered tree or, when no cycle check needs every state, only the states on the violations'
+    traces (``compact``), which ``conclude`` turns into the result as one process does."""
+
+    compact: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def fit_for_finish(self) -> None:
+        if self.compact is None:
+            super().fit_for_finish()
+
+    def _tree(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return super()._tree() if self.compact is None else self.compact
+
+
+def _merge(coord: Search, gathered: list[dict[str, Any]]) -> None:
+    """The workers' findings in the coordinator's search: counts, reached states, events, violations,
+    and the kept edges and choices in one process's order (level, then range)."""
     coord.terminal_states = sum(g["terminal_states"] for g in gathered)
     for g in gathered:
         coord.reached_flat |= g["reached"]
@@ -581,28 +601,73 @@ def _conclude(coord: Search, gathered: list[dict[str, Any]], levels: list[dict[s
         coord.selected |= g["selected"]
         coord.blocked_mod.update(g["blocked_mod"])
     _merge_found(coord.found, gathered)
-    edge_parts = sorted(((d, w, parts) for w, g in enumerate(gathered) for d, parts in g["edges"]),
-                        key=lambda x: (x[0], x[1]))
-    coord.edge_parts = [p for _, _, parts in edge_parts for p in parts]
-    if m.wide and coord.edge_parts:     # targets by row: their ids in the gathered tree
-        assert isinstance(coord.visited, RowSet)
-        fixed = []
-        for src, dst, ee, ff in coord.edge_parts:
-            coord.visited.insert(dst)
-            fixed.append((src, coord.visited.last_ids.copy(), ee, ff))
-        coord.edge_parts = fixed
-    cand_parts = sorted(((d, w, parts) for w, g in enumerate(gathered) for d, parts in g["cands"]),
-                        key=lambda x: (x[0], x[1]))
-    coord.cand_parts = [p for _, _, parts in cand_parts for p in parts]
-    edge_bytes = sum(sum(int(a.nbytes) for a in p) for p in coord.edge_parts)
-    res = coord.conclude()
+    for attr, key in (("edge_parts", "edges"), ("cand_parts", "cands")):
+        per_level = sorted(((d, w, parts) for w, g in enumerate(gathered) for d, parts in g[key]),
+                           key=lambda x: (x[0], x[1]))
+        setattr(coord, attr, [p for _, _, parts in per_level for p in parts])
+
+
+def _install_tree(coord: Search, gathered: list[dict[str, Any]]) -> None:
+    """The whole BFS tree, level by level, from the ranges the workers hold."""
+    by_level: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
+    for g in gathered:
+        for depth, start, codes, parent, e0, fin in g["tree"]:
+            by_level.setdefault(depth, []).append((start, codes, parent, e0, fin))
+    for depth in sorted(by_level):
+        parts = sorted(by_level[depth], key=lambda x: x[0])
+        coord.lv_codes.append(np.concatenate([p[1] for p in parts]))
+        coord.lv_parent.append(np.concatenate([p[2] for p in parts]))
+        coord.lv_e0.append(np.concatenate([p[3] for p in parts]))
+        coord.lv_fin.append(np.concatenate([p[4] for p in parts]))
+
+
+def _rebuild_traces(ray: Any, coord: Search, actors: list[Any], ranges: list[tuple[int, np.ndarray]]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The states on the shortest traces of every violation, fetched from their range owners one level
+    at a time (deepest first, following the parent links), as a compact tree: (codes, parents, e0,
+    final events, level offsets) over the ids in BFS order; the violations' ids are renumbered in it."""
+    found = coord.found
+    offsets = np.concatenate([[0], np.cumsum(coord.level_sizes)]).astype(I64)
+    hits = sorted({i for ids in found.hits.values() for i in ids} | set(coord.blocked_mod))
+    want = np.array(hits, dtype=I64)
+    depth_of = np.searchsorted(offsets, want, side="right") - 1
+    got: list[Part] = []
+    ids_at: list[np.ndarray] = []
+    carry = np.zeros(0, dtype=I64)
+    for depth in range(int(depth_of.max()) if want.size else 0, 0, -1):
+        cur = np.unique(np.concatenate([want[depth_of == depth], carry]))
+        start, bounds = ranges[depth]
+        owner = np.minimum(np.searchsorted(start + bounds, cur, side="right") - 1, len(actors) - 1)
+        asked = [(w, cur[owner == w]) for w in range(len(actors)) if (owner == w).any()]
+        answers = _get(ray, [actors[w].lookup.remote(depth, ids) for w, ids in asked], coord, "rebuilding the traces")
+        for (_, ids), part in zip(asked, answers, strict=True):
+            ids_at.append(ids)
+            got.append(part)
+        carry = np.unique(np.concatenate([p[1] for p in answers]))
+    init = coord.model.initial()
+    ids_at.append(np.zeros(1, dtype=I64))
+    got.append((init, np.full(1, -1, dtype=I64), np.full(1, -1, dtype=I32), np.full(1, -1, dtype=I32)))
+    gids = np.concatenate(ids_at)
+    order = np.argsort(gids, kind="stable")
+    gids = gids[order]
+    codes, parent, e0, fin = (np.concatenate([p[k] for p in got])[order] for k in range(4))
+    cparent = np.where(parent >= 0, np.searchsorted(gids, parent), -1).astype(I64)
+    for kind, ids in found.hits.items():
+        found.hits[kind] = np.searchsorted(gids, np.array(ids, dtype=I64)).tolist()
+    coord.blocked_mod = {int(np.searchsorted(gids, k)): v for k, v in coord.blocked_mod.items()}
+    return codes, cparent, e0.astype(I32), fin.astype(I32), np.searchsorted(gids, offsets).astype(I64)
+
+
+def _with_stats(res: ExploreResult, coord: Search, gathered: list[dict[str, Any]], levels: list[dict[str, int]],
+                cluster: Cluster, n_workers: int, whole: bool) -> DistributedResult:
+    """The result with the distribution's statistics, and memory per state over every worker."""
+    edge_bytes = 0 if res.edges is None else sum(int(a.nbytes) for a in res.edges)
     workers = [g["worker"] for g in gathered]
     stored = sum(w["visited_bytes"] + w["tree_bytes"] for w in workers) + edge_bytes
     exchanged = sum(lv["routed_bytes"] + lv["distributed_bytes"] + lv["coordinator_bytes"] for lv in levels)
     info = {"workers": n_workers, "ray": cluster.describe(), "exchanged_bytes": exchanged,
             "exchanged_bytes_per_state": round(exchanged / max(1, res.states), 2),
-            "levels": levels, "per_worker": workers}
+            "tree": "gathered" if whole else "traces", "levels": levels, "per_worker": workers}
     values = {f.name: getattr(res, f.name) for f in dataclasses.fields(res)}
     values["bytes_per_state"] = stored / max(1, res.states)
     return DistributedResult(**values, distributed=info)
-
