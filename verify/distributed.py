@@ -435,10 +435,15 @@ def explore_distributed(
         actor_cls = ray.remote(num_cpus=1, max_restarts=0)(Partition)
         # a bound the user gave holds on every worker; else each worker takes its own machine's default
         user_memory = budget.max_memory if budget.memory_source == "--max-memory" else None
+        t_start = time.monotonic()
         tables_ref = ray.put(tables)
         actors = [actor_cls.remote(tables_ref, i, n_workers, engine, collect_all, store_edges, user_memory,
                                    coord.chunk_bytes) for i in range(n_workers)]
-        levels, ranges = _run_levels(ray, coord, actors, on_level)
+        timing: dict[str, float] = {}
+        levels, ranges = _run_levels(ray, coord, actors, on_level, timing)
+        timing["start_seconds"] -= t_start
+        timing["levels_seconds"] = time.monotonic() - timing.pop("levels_from")
+        t_end = time.monotonic()
         whole = coord.keep_all_edges or coord.keep_hot_edges or coord.keep_live_edges
         gathered = _get(ray, [a.collect.remote(whole) for a in actors], coord, "gathering the results")
         _merge(coord, gathered)
@@ -447,7 +452,8 @@ def explore_distributed(
         else:
             coord.compact = _rebuild_traces(ray, coord, actors, ranges)
         res = coord.conclude()
-        return _with_stats(res, coord, gathered, levels, cluster, n_workers, whole)
+        timing["finish_seconds"] = time.monotonic() - t_end
+        return _with_stats(res, gathered, levels, cluster, n_workers, whole, timing)
     finally:
         for a in actors:
             try:
@@ -468,10 +474,10 @@ def _get(ray: Any, refs: Any, coord: Search, doing: str) -> Any:
                         f"{coord.stored:,} states ({type(exc).__name__}: {first[:200]})", WORKER_HINT) from None
 
 
-def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[int, list[Any]], None] | None
-                ) -> tuple[list[dict[str, int]], list[tuple[int, np.ndarray]]]:
+def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[int, list[Any]], None] | None,
+                timing: dict[str, float]) -> tuple[list[dict[str, int]], list[tuple[int, np.ndarray]]]:
     """The level loop; returns each level's exchange volume, and each stored level's first id and range
-    boundaries (who holds which state).  The coordinator's ``level_sizes``,
+    boundaries (who holds which state); ``timing`` gets when the workers were ready.  The coordinator's ``level_sizes``,
     ``stored``, ``depth`` and ``transitions`` follow the levels as one process's do.
 
     One wait a level: the expansion, the routing and the insertion of level k are submitted as one
@@ -479,6 +485,7 @@ def _run_levels(ray: Any, coord: Search, actors: list[Any], on_level: Callable[[
     W = len(actors)
     step = coord.chunk_rows()
     _get(ray, [a.seed.remote() for a in actors], coord, "starting")
+    timing["start_seconds"] = timing["levels_from"] = time.monotonic()
     coord.level_sizes.append(1)
     coord.stored = 1
     levels: list[dict[str, int]] = []
@@ -658,8 +665,8 @@ def _rebuild_traces(ray: Any, coord: Search, actors: list[Any], ranges: list[tup
     return codes, cparent, e0.astype(I32), fin.astype(I32), np.searchsorted(gids, offsets).astype(I64)
 
 
-def _with_stats(res: ExploreResult, coord: Search, gathered: list[dict[str, Any]], levels: list[dict[str, int]],
-                cluster: Cluster, n_workers: int, whole: bool) -> DistributedResult:
+def _with_stats(res: ExploreResult, gathered: list[dict[str, Any]], levels: list[dict[str, int]],
+                cluster: Cluster, n_workers: int, whole: bool, timing: dict[str, float]) -> DistributedResult:
     """The result with the distribution's statistics, and memory per state over every worker."""
     edge_bytes = 0 if res.edges is None else sum(int(a.nbytes) for a in res.edges)
     workers = [g["worker"] for g in gathered]
@@ -667,7 +674,8 @@ def _with_stats(res: ExploreResult, coord: Search, gathered: list[dict[str, Any]
     exchanged = sum(lv["routed_bytes"] + lv["distributed_bytes"] + lv["coordinator_bytes"] for lv in levels)
     info = {"workers": n_workers, "ray": cluster.describe(), "exchanged_bytes": exchanged,
             "exchanged_bytes_per_state": round(exchanged / max(1, res.states), 2),
-            "tree": "gathered" if whole else "traces", "levels": levels, "per_worker": workers}
+            "tree": "gathered" if whole else "traces", **{k: round(v, 4) for k, v in timing.items()},
+            "levels": levels, "per_worker": workers}
     values = {f.name: getattr(res, f.name) for f in dataclasses.fields(res)}
     values["bytes_per_state"] = stored / max(1, res.states)
     return DistributedResult(**values, distributed=info)
