@@ -28,6 +28,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from .__main__ import make_random, table
 from .models import counters, hot_cold, philosophers
 
@@ -139,6 +141,16 @@ def report(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+def rank_rate(workers: int, n: int = 2_000_000) -> float:
+    """Keys per second the coordinator ranks: the stable argsort of ``workers`` sorted runs (one per
+    hash owner), as each level does (the best of 3)."""
+    rng = np.random.default_rng(0)
+    runs = [np.sort(rng.integers(0, 1 << 50, size=n // workers)) for _ in range(workers)]
+    keys = np.concatenate(runs)
+    _, secs = best(3, lambda: np.argsort(keys, kind="stable"))
+    return n / secs
+
+
 def projection(r: Row) -> str:
     """States/s and the largest state space for 16 and 64 machines, from one model's measured numbers."""
     info = r.dist.distributed
@@ -151,15 +163,15 @@ def projection(r: Row) -> str:
              f"{lat * 1000:.1f} ms per level",
              f"assumptions: {MACHINE_CORES} workers per machine ({MACHINE_CORES} cores, {MACHINE_BYTES / 1e9:.0f} GB), "
              f"{USABLE:.0%} of memory usable, {NIC_BYTES_S * 8 / 1e9:.0f} Gbit/s per machine, a share (M-1)/M of "
-             f"the exchange leaving each machine, the coordinator {COORDINATOR_BYTES} B per state through its link, "
-             "the per-worker rate and bytes per state of this model, the per-level latency added per level"]
+             f"the exchange leaving each machine, the coordinator {COORDINATOR_BYTES} B per state through its link and "
+             "ranking each level's keys at the rate measured here, the per-worker rate and bytes per state of this model, the per-level latency added per level"]
     rows = []
     for machines in (16, 64):
         compute = MACHINE_CORES * machines * rate
         network = machines * NIC_BYTES_S / (b * (machines - 1) / machines)
-        coordinator = NIC_BYTES_S / COORDINATOR_BYTES
+        coordinator = min(NIC_BYTES_S / COORDINATOR_BYTES, rank_rate(MACHINE_CORES * machines))
         rate_m = min(compute, network, coordinator)
-        limit = {compute: "workers' CPU", network: "network", coordinator: "coordinator's link"}[rate_m]
+        limit = {compute: "workers' CPU", network: "network", coordinator: "coordinator (link, ranking)"}[rate_m]
         largest = machines * USABLE * MACHINE_BYTES / mem
         gathered = USABLE * MACHINE_BYTES / 24
         secs = largest / rate_m
