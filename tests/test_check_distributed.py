@@ -126,6 +126,15 @@ def test_state_bound_is_exit_3_like_one_process(local_ray: None, capsys: pytest.
     assert dist["bound"] == local["bound"] and dist["stop_reason"] == "max_states"
 
 
+def test_timeout_is_exit_3(local_ray: None, capsys: pytest.CaptureFixture[str]) -> None:
+    """The workers' start-up alone outlasts a timeout of 0.05 s (spawning a process and importing numpy take longer): the first level stops, and says so."""
+    tables = counters(4, 6)
+    res = explore_distributed(tables, cluster=Cluster(workers=2), timeout=0.05)
+    assert not res.complete and res.stop_reason == "timeout"
+    assert res.stop_message is not None and "time limit of 0.05 s" in res.stop_message
+    assert 1 <= res.states < explore(tables).states
+
+
 def test_a_dead_worker_stops_the_check(local_ray: None) -> None:
     def kill(depth: int, actors: list[Any]) -> None:
         if depth == 3:
