@@ -165,7 +165,8 @@ def test_without_ray_is_exit_2(capsys: pytest.CaptureFixture[str], monkeypatch: 
     assert "need Ray" in err and "install bpc[ray]" in err
 
 
-@pytest.mark.parametrize("args", [["--workers", "0"], ["--ray", " "], ["--workers", "2", "--front-end-only"]])
+@pytest.mark.parametrize("args", [["--workers", "0"], ["--ray", " "], ["--workers", "2", "--front-end-only"],
+                                  ["--ray", "127.0.0.1:1"], ["--ray", "nowhere"]])
 def test_bad_options_are_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", str(GOLDEN / "philosophers.bp"), *args]) == 2
     assert "error" in capsys.readouterr().err
@@ -186,7 +187,5 @@ def test_owners_and_ranges() -> None:
     codes = np.arange(10_000, dtype=np.int64)
     own = owner_of(codes, 4)
     assert set(own.tolist()) == {0, 1, 2, 3} and np.bincount(own).min() > 2000
-    rows = np.stack([codes, codes[::-1]], axis=1)
-    assert np.array_equal(owner_of(rows, 3), owner_of(rows.copy(), 3))
     assert chunk_ranges(5000, 1024, 2).tolist() == [0, 2048, 5000]
     assert chunk_ranges(100, 1024, 3).tolist() == [0, 0, 0, 100]

@@ -108,17 +108,9 @@ class DistributedResult(ExploreResult):
 
 
 def owner_of(codes: np.ndarray, n_workers: int) -> np.ndarray:
-    """The hash owner of each state code (an int64 array, or int64 rows of words on the wide path).
-
-    The high bits of splitmix64 pick the owner; a visited set's slots use the low bits, so each
-    owner's table stays evenly filled."""
-    if codes.ndim == 1:
-        h = splitmix64(codes)
-    else:
-        h = splitmix64(np.ascontiguousarray(codes[:, 0]))
-        for w in range(1, codes.shape[1]):
-            h = splitmix64((h ^ np.ascontiguousarray(codes[:, w]).view(U64)).view(I64))
-    return ((h >> U64(40)) % U64(n_workers)).astype(I64)
+    """The hash owner of each state code.  The high bits of splitmix64 pick the owner; a visited
+    set's slots use the low bits, so each owner's table stays evenly filled."""
+    return ((splitmix64(codes) >> U64(40)) % U64(n_workers)).astype(I64)
 
 
 def chunk_ranges(n: int, step: int, n_workers: int) -> np.ndarray:
@@ -130,14 +122,10 @@ def chunk_ranges(n: int, step: int, n_workers: int) -> np.ndarray:
 
 
 def _first_of_each(codes: np.ndarray) -> np.ndarray:
-    """Positions of the first occurrence of every distinct code (or row), in position order."""
+    """Positions of the first occurrence of every distinct code, in position order."""
     if codes.shape[0] == 0:
         return np.zeros(0, dtype=I64)
-    if codes.ndim == 1:
-        _, first = np.unique(codes, return_index=True)
-    else:
-        _, first = np.unique(codes, axis=0, return_index=True)
-    return np.sort(first).astype(I64)
+    return np.sort(np.unique(codes, return_index=True)[1]).astype(I64)
 
 
 def _nbytes(part: Sequence[np.ndarray]) -> int:
@@ -311,7 +299,7 @@ class Partition:
         ``mark``: the search stops at its state bound here, so these states count as reached unexpanded."""
         t = time.perf_counter()
         n = hi - lo
-        codes = np.zeros((n,) + self.empty.shape[1:], dtype=I64)
+        codes = np.zeros(n, dtype=I64)
         parent = np.zeros(n, dtype=I64)
         e0 = np.zeros(n, dtype=I32)
         fin = np.zeros(n, dtype=I32)
@@ -376,11 +364,31 @@ def _ray() -> Any:
     return ray
 
 
+def unreachable(address: str) -> str | None:
+    """Why a Ray address does not answer (None: its port accepts a connection, or it is "auto")."""
+    if address == "auto":
+        return None
+    host, sep, port = address.split("://", 1)[-1].rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return "not HOST:PORT (e.g. 10.0.0.1:6379)"
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as exc:
+        return str(exc) or type(exc).__name__
+    return None
+
+
 def _connect(ray: Any, cluster: Cluster) -> bool:
     """Join the Ray a caller already started, the cluster at ``cluster.address``, or start a local one
     with ``cluster.workers`` CPUs; True when this call started it (and must shut it down)."""
     if ray.is_initialized():
         return False
+    if cluster.address is not None:       # Ray itself retries an address that does not answer for minutes
+        why = unreachable(cluster.address)
+        if why is not None:
+            raise UsageError(f"--ray {cluster.address}: cannot connect: {why}",
+                             help="start the head with `ray start --head --port=6379` and pass HEAD_IP:6379, or "
+                             "use --workers N alone for a local Ray")
     kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                           "configure_logging": False}
     quiet = logging.getLogger("ray")
