@@ -381,14 +381,14 @@ def unreachable(address: str) -> str | None:
 def _connect(ray: Any, cluster: Cluster) -> bool:
     """Join the Ray a caller already started, the cluster at ``cluster.address``, or start a local one
     with ``cluster.workers`` CPUs; True when this call started it (and must shut it down)."""
-    if ray.is_initialized():
-        return False
     if cluster.address is not None:       # Ray itself retries an address that does not answer for minutes
         why = unreachable(cluster.address)
         if why is not None:
             raise UsageError(f"--ray {cluster.address}: cannot connect: {why}",
                              help="start the head with `ray start --head --port=6379` and pass HEAD_IP:6379, or "
                              "use --workers N alone for a local Ray")
+    if ray.is_initialized():
+        return False
     kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.ERROR,
                           "configure_logging": False}
     quiet = logging.getLogger("ray")
