@@ -16,32 +16,37 @@ because every state gets the same BFS id, parent, selected event and final event
 **One level** (the coordinator, :func:`explore_distributed`, moves only small arrays itself):
 
 1. *expand*: each actor expands its range with the single-process code (``Search.expand_frontier``,
-   the same chunks), numbering what it emits in emission order; the key of a successor is
-   ``(range index << 40) | emission number``.  Ranges are in id order and cut on the chunk grid, so
-   the keys sort exactly as the single process emits: the smallest key of a state is its first
-   discovery there.  Successors, deduplicated inside the batch (first occurrence), are routed to
-   their hash owner as one set of numpy arrays per destination (code, key, parent, e0, final event).
+   the same chunks), each batch of successors reduced as one process's visited set reduces it
+   (:func:`batch_winners`: which repeated occurrence wins, in what order), numbering what it keeps in
+   emission order; the key of a successor is ``(range index << 40) | emission number``.  Ranges are in
+   id order and cut on the chunk grid, so the keys sort exactly as one process discovers: the smallest
+   key of a state is its first discovery there.  Successors, deduplicated (first occurrence), are
+   routed to their hash owner as one set of numpy arrays per destination (code, key, parent, e0,
+   final event).
 2. *insert*: each hash owner merges its parts by key, keeps the smallest key per state, drops the
    states already visited; it sends the coordinator the keys of its new states (8 bytes a state).
 3. *rank*: the coordinator sorts the keys: the rank of a key is the new state's BFS id in the level
-   (cut at ``--max-states`` as the single process cuts it); it sends each owner the ranks of its states.
-4. *distribute*: each owner sends every new state to the range owner of its rank, which places it.
+   (cut at ``--max-states`` as one process cuts it); it sends each owner the ranks of its states.
+4. *distribute*: each owner sends every new state to the range owner of its rank, which places it and,
+   in the same call, expands it (step 1 of the next level): the coordinator waits once a level.
 
-Per level each actor ships about ``8 n_words + 24`` bytes per routed successor and ``8 n_words + 24``
-per new state, the coordinator 16 bytes per new state; ``stats.distributed`` counts them.
+Per level each actor ships 32 bytes per routed successor and 32 per new state, the coordinator 16
+bytes per new state; ``stats.distributed`` counts them.
 
-**After the search**, the coordinator gathers the BFS tree (codes, parents, events: 24 bytes a state
-on one word), the violations found, the reached local states, and the edges the cycle checks keep,
-and concludes exactly as one process does (``Search.conclude``): traces, hot cycles, hot systems,
-livelocks, dead rules and the product graph come from the same code, so every phase of ``bpc check``
-gives the same answer.  The coordinator therefore needs memory for the tree and the kept edges; the
-visited sets, the frontier and the expansion, the bulk of the search, stay on the workers.
+**After the search**, the coordinator gathers the counts, the violating ids, the reached local states
+and events, and concludes as one process does (``Search.conclude``: the violations, dead rules and
+unreached warnings come from the same code).  When a cycle check (hot cycles, hot systems, livelocks)
+or the product graph needs every state, the whole BFS tree (24 bytes a state) and the kept edges come
+back; otherwise only the states on the violations' traces, fetched level by level from their range
+owners (:func:`_rebuild_traces`), as a compact tree in which the violations' ids are renumbered.
 
 **Bounds.**  ``--timeout`` is checked by every worker inside its expansion (the time left is sent
 with each level) and by the coordinator between phases; ``--max-memory`` bounds every worker's and
 the coordinator's resident memory; ``--max-states`` cuts the level being built at the same state as
 one process.  A stopped search still gathers and reports what it found (exit 3, like one process;
-the counts of a stopped search may differ from one process's, which stops inside a level).  A worker
+its transitions and violations may differ from one process's, which stops inside a level).  A
+product that does not fit one 64-bit code is refused (UsageError): one process numbers such states in
+its row store's probe order, which a partitioned search cannot reproduce.  A worker
 that dies stops the check: :class:`~compiler.budget.Exhausted` with reason ``"worker"`` (exit 3).
 
 Ray is imported only here, and only when a distributed check starts (bpc's start-up is unchanged).
