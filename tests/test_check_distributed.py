@@ -30,7 +30,7 @@ from bpc.verify import search  # noqa: E402
 from bpc.verify.distributed import Cluster, batch_winners, chunk_ranges, explore_distributed, owner_of  # noqa: E402
 from bpc.verify.explore import explore  # noqa: E402
 from bpc.verify.results import ExploreResult  # noqa: E402
-from bpc.verify.visited import DenseBits, DenseTags, HashSet  # noqa: E402
+from bpc.verify.visited import DenseBits, DenseTags, HashSet, RowSet  # noqa: E402
 
 GOLDEN = ROOT / "tests" / "golden" / "check"
 PROGRAMS = [GOLDEN / f"{n}.bp" for n in ("assertion", "blocked_modification", "conflict", "dead_rule", "hot_cycle",
@@ -85,12 +85,12 @@ def _same_tree(a: ExploreResult, b: ExploreResult) -> None:
     assert a.violations == b.violations and a.violation_counts == b.violation_counts
 
 
-@pytest.mark.parametrize("engine", ["bits", "hash"])
+@pytest.mark.parametrize("engine", ["bits", "hash", "wide"])
 def test_ranges_keep_the_bfs_order(engine: str, local_ray: None, monkeypatch: pytest.MonkeyPatch) -> None:
     """Chunks of 1,024 states: the levels are split between the workers, and every state keeps its id,
-    parent and events (and the cycle checks see the same edges)."""
+    parent and events (and the cycle checks see the same edges); "wide": states as rows of words."""
     monkeypatch.setattr(search, "CHUNK_BYTES", 1)
-    for tables in (philosophers(7) if engine == "bits" else counters(4, 6),):
+    for tables in (counters(4, 6) if engine == "hash" else philosophers(7),):
         a = explore(tables, engine=engine, collect_all=True, store_edges=True)
         b = explore_distributed(tables, cluster=Cluster(workers=2), engine=engine, collect_all=True,
                                 store_edges=True)
@@ -100,13 +100,14 @@ def test_ranges_keep_the_bfs_order(engine: str, local_ray: None, monkeypatch: py
         assert sum(w["states_expanded"] > 0 for w in b.distributed["per_worker"]) == 2
 
 
-def test_traces_rebuilt_across_partitions(local_ray: None, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("engine", ["auto", "wide"])
+def test_traces_rebuilt_across_partitions(engine: str, local_ray: None, monkeypatch: pytest.MonkeyPatch) -> None:
     """No cycle check to run: only the states on the 803 deadlocks' traces are fetched from their owners
     (the tree stays on the workers), and every violation, trace and depth is one process's."""
     monkeypatch.setattr(search, "CHUNK_BYTES", 1)
     tables = random_model(6, p_blk=0.25, p_req=0.2, seed=5)
-    a = explore(tables, collect_all=True)
-    b = explore_distributed(tables, cluster=Cluster(workers=2), collect_all=True)
+    a = explore(tables, collect_all=True, engine=engine)
+    b = explore_distributed(tables, cluster=Cluster(workers=2), collect_all=True, engine=engine)
     assert b.distributed["tree"] == "traces" and b.packed.shape[0] < a.states
     assert (a.states, a.transitions, a.depth, a.violation_counts) == (b.states, b.transitions, b.depth,
                                                                      b.violation_counts)
@@ -181,11 +182,32 @@ def test_batch_winners_are_the_visited_sets() -> None:
         if name == "hash":
             got = np.sort(got)          # Search.admit's order
         assert np.array_equal(batch_winners(name, succ), got), name
+    rows = np.stack([succ, succ % 7], axis=1)
+    assert np.array_equal(batch_winners("wide", rows), RowSet(2).insert(rows))
+
+
+def test_row_store_numbers_a_batch_in_batch_order() -> None:
+    """The wide visited set's ids follow the batch (last occurrence of a repeated row), whatever the
+    table held before: what lets a partitioned search number wide states as one process does."""
+    rng = np.random.default_rng(1)
+    store = RowSet(2)
+    ids: dict[tuple[int, int], int] = {}
+    for _ in range(20):
+        keys = rng.integers(0, 40, size=(int(rng.integers(1, 300)), 2)).astype(np.int64)
+        new = store.insert(keys)
+        last = {tuple(r): p for p, r in enumerate(keys.tolist()) if tuple(r) not in ids}
+        assert new.tolist() == sorted(last.values())
+        for p in new.tolist():
+            ids[tuple(keys[p].tolist())] = len(ids)
+        assert store.last_ids.tolist() == [ids[tuple(r)] for r in keys.tolist()]
+    assert all(tuple(store.rows[i].tolist()) == r for r, i in ids.items())
 
 
 def test_owners_and_ranges() -> None:
     codes = np.arange(10_000, dtype=np.int64)
     own = owner_of(codes, 4)
     assert set(own.tolist()) == {0, 1, 2, 3} and np.bincount(own).min() > 2000
+    rows = np.stack([codes, codes[::-1]], axis=1)
+    assert np.array_equal(owner_of(rows, 3), owner_of(rows.copy(), 3)) and set(owner_of(rows, 3).tolist()) == {0, 1, 2}
     assert chunk_ranges(5000, 1024, 2).tolist() == [0, 2048, 5000]
     assert chunk_ranges(100, 1024, 3).tolist() == [0, 0, 0, 100]

@@ -44,9 +44,7 @@ owners (:func:`_rebuild_traces`), as a compact tree in which the violations' ids
 with each level) and by the coordinator between phases; ``--max-memory`` bounds every worker's and
 the coordinator's resident memory; ``--max-states`` cuts the level being built at the same state as
 one process.  A stopped search still gathers and reports what it found (exit 3, like one process;
-its transitions and violations may differ from one process's, which stops inside a level).  A
-product that does not fit one 64-bit code is refused (UsageError): one process numbers such states in
-its row store's probe order, which a partitioned search cannot reproduce.  A worker
+its transitions and violations may differ from one process's, which stops inside a level).  A worker
 that dies stops the check: :class:`~compiler.budget.Exhausted` with reason ``"worker"`` (exit 3).
 
 Ray is imported only here, and only when a distributed check starts (bpc's start-up is unchanged).
@@ -71,7 +69,7 @@ from .results import ExploreResult
 from .search import PHASE, PROGRESS_EVERY, Search, _Out
 from .tables import ProductTables
 from .violations import Found
-from .visited import splitmix64
+from .visited import RowSet, splitmix64
 
 try:
     from ..compiler.budget import Budget, Exhausted
@@ -113,9 +111,16 @@ class DistributedResult(ExploreResult):
 
 
 def owner_of(codes: np.ndarray, n_workers: int) -> np.ndarray:
-    """The hash owner of each state code.  The high bits of splitmix64 pick the owner; a visited
-    set's slots use the low bits, so each owner's table stays evenly filled."""
-    return ((splitmix64(codes) >> U64(40)) % U64(n_workers)).astype(I64)
+    """The hash owner of each state code (int64, or rows of int64 words on the wide path).  The high
+    bits of splitmix64 pick the owner; a visited set's slots use the low bits, so each owner's table
+    stays evenly filled."""
+    if codes.ndim == 1:
+        h = splitmix64(codes)
+    else:
+        h = splitmix64(np.ascontiguousarray(codes[:, 0]))
+        for w in range(1, codes.shape[1]):
+            h = splitmix64((h ^ np.ascontiguousarray(codes[:, w]).view(U64)).view(I64))
+    return ((h >> U64(40)) % U64(n_workers)).astype(I64)
 
 
 def chunk_ranges(n: int, step: int, n_workers: int) -> np.ndarray:
@@ -127,10 +132,11 @@ def chunk_ranges(n: int, step: int, n_workers: int) -> np.ndarray:
 
 
 def _first_of_each(codes: np.ndarray) -> np.ndarray:
-    """Positions of the first occurrence of every distinct code, in position order."""
+    """Positions of the first occurrence of every distinct code (or row), in position order."""
     if codes.shape[0] == 0:
         return np.zeros(0, dtype=I64)
-    return np.sort(np.unique(codes, return_index=True)[1]).astype(I64)
+    axis = None if codes.ndim == 1 else 0
+    return np.sort(np.unique(codes, axis=axis, return_index=True)[1]).astype(I64)
 
 
 def _nbytes(part: Sequence[np.ndarray]) -> int:
@@ -147,15 +153,14 @@ def _concat(parts: Sequence[Part], k: int, empty: np.ndarray) -> np.ndarray:
 def batch_winners(engine: str, succ: np.ndarray) -> np.ndarray:
     """The positions one process's visited set of kind ``engine`` returns for a batch none of whose
     states it holds yet: which occurrence of a repeated state wins and in what order (``Search.admit``).
-    "bits" keeps the first occurrence and orders by code; "dense" and "hash" keep the last occurrence
-    (its claim is written last) in batch order."""
+    "bits" keeps the first occurrence and orders by code; "dense", "hash" and "wide" keep the last
+    occurrence (its claim is written last) in batch order."""
     n = succ.shape[0]
     if n == 0:
         return np.zeros(0, dtype=I64)
     if engine == "bits":
         return np.unique(succ, return_index=True)[1].astype(I64)
-    rev = succ[::-1]
-    last = n - 1 - np.unique(rev, return_index=True)[1]
+    last = n - 1 - np.unique(succ[::-1], axis=None if succ.ndim == 1 else 0, return_index=True)[1]
     return np.sort(last).astype(I64)
 
 
@@ -304,7 +309,7 @@ class Partition:
         ``mark``: the search stops at its state bound here, so these states count as reached unexpanded."""
         t = time.perf_counter()
         n = hi - lo
-        codes = np.zeros(n, dtype=I64)
+        codes = np.zeros((n,) + self.empty.shape[1:], dtype=I64)
         parent = np.zeros(n, dtype=I64)
         e0 = np.zeros(n, dtype=I32)
         fin = np.zeros(n, dtype=I32)
@@ -436,11 +441,6 @@ def explore_distributed(
     budget, limit, deadline, eff_timeout = search_bounds(budget, max_states, timeout, max_memory)
     coord = _Coordinator(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
                          progress_every)
-    if coord.model.wide:
-        raise UsageError("--workers: this program's states do not fit one 64-bit code (its product has "
-                         f"{coord.model.product:,} states), and the row store of such a search numbers new states "
-                         "in an order a partitioned search cannot reproduce yet",
-                         help="check it in one process (drop --workers and --ray)")
     started = _connect(ray, cluster)
     actors: list[Any] = []
     try:
@@ -628,17 +628,28 @@ def _merge(coord: Search, gathered: list[dict[str, Any]]) -> None:
 
 
 def _install_tree(coord: Search, gathered: list[dict[str, Any]]) -> None:
-    """The whole BFS tree, level by level, from the ranges the workers hold."""
+    """The whole BFS tree, level by level, from the ranges the workers hold (wide rows go into the
+    coordinator's row store, in BFS order, where one process keeps them; the kept edges' targets,
+    rows there, become their ids)."""
     by_level: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]] = {}
     for g in gathered:
         for depth, start, codes, parent, e0, fin in g["tree"]:
             by_level.setdefault(depth, []).append((start, codes, parent, e0, fin))
     for depth in sorted(by_level):
         parts = sorted(by_level[depth], key=lambda x: x[0])
-        coord.lv_codes.append(np.concatenate([p[1] for p in parts]))
+        if isinstance(coord.visited, RowSet):
+            coord.visited.insert(np.concatenate([p[1] for p in parts]))
+        else:
+            coord.lv_codes.append(np.concatenate([p[1] for p in parts]))
         coord.lv_parent.append(np.concatenate([p[2] for p in parts]))
         coord.lv_e0.append(np.concatenate([p[3] for p in parts]))
         coord.lv_fin.append(np.concatenate([p[4] for p in parts]))
+    if isinstance(coord.visited, RowSet):
+        fixed = []
+        for src, dst, e0, fin in coord.edge_parts:
+            coord.visited.insert(dst)
+            fixed.append((src, coord.visited.last_ids.copy(), e0, fin))
+        coord.edge_parts = fixed
 
 
 def _rebuild_traces(ray: Any, coord: Search, actors: list[Any], ranges: list[tuple[int, np.ndarray]]

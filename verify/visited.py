@@ -187,7 +187,9 @@ class RowSet:
     probing; a probe that meets a stored id compares the stored row with the candidate word by word, so
     the hash only places rows and never decides equality.  A batch is resolved in rounds like
     :class:`HashSet`; a winner's row is appended at once so the losers of that slot compare against it
-    next round.  ``last_ids`` holds, after ``insert``, the id of every key of the batch.
+    next round, and the batch's new rows are renumbered in batch order at the end (of repeated rows, the
+    last occurrence is the one kept).  ``last_ids`` holds, after ``insert``, the id of every key of the
+    batch.
     """
 
     name = "wide"
@@ -250,6 +252,8 @@ class RowSet:
         slot = (_row_hash(keys) & self.mask).astype(I64)
         pending = np.arange(n, dtype=I64)
         won_all: list[np.ndarray] = []
+        slot_all: list[np.ndarray] = []
+        first_new = self.count
         table, claim, wrap = self.table, self.claim, int(self.mask)
         while pending.size:
             s = slot[pending]
@@ -276,10 +280,27 @@ class RowSet:
                 table[e_slot[won]] = new_ids + 1
                 ids_all[w_pos] = new_ids
                 won_all.append(w_pos)
+                slot_all.append(e_slot[won])
                 again.append(e_pos[~won])
             pending = np.concatenate(again) if again else pending[:0]
+        won_pos = np.concatenate(won_all) if won_all else np.zeros(0, dtype=I64)
+        if won_pos.size > 1:
+            self._renumber(first_new, won_pos, np.concatenate(slot_all), ids_all)
+            won_pos = np.sort(won_pos)
         self.last_ids = ids_all
-        return np.concatenate(won_all) if won_all else np.zeros(0, dtype=I64)
+        return won_pos
+
+    def _renumber(self, first_new: int, won_pos: np.ndarray, won_slot: np.ndarray, ids_all: np.ndarray) -> None:
+        """Number a batch's new rows in batch order (the probe rounds found them in another), so the ids
+        depend on the batch alone, not on what the table held (verify/distributed.py relies on it).
+        ``won_pos[i]`` is the batch position of id ``first_new + i``, stored in slot ``won_slot[i]``."""
+        order = np.argsort(won_pos, kind="stable")
+        new_of_old = np.empty(order.size, dtype=I64)
+        new_of_old[order] = np.arange(order.size, dtype=I64)
+        self.rows[first_new: self.count] = self.rows[first_new + order]
+        self.table[won_slot] = first_new + new_of_old + 1
+        fresh = ids_all >= first_new
+        ids_all[fresh] = first_new + new_of_old[ids_all[fresh] - first_new]
 
 
 def _mem_available() -> int:
