@@ -20,12 +20,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import json
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -103,6 +105,49 @@ def measure(specs: Sequence[tuple[str, Callable[[], ProductTables]]], repeats: i
         rows.append(Row(name, local, ls, dist, ds))
         print(f"  {name}: {local.states:,} states, {ls:.2f} s vs {ds:.2f} s", file=sys.stderr, flush=True)
     return rows
+
+
+PROGRAMS = ("bench/programs/ring200.bp", "bench/programs/tictactoe.bp", "rules/examples/philosophers.bp",
+            "rules/examples/hot_cold.bp", "rules/turtlebot/guarded.bp")
+VARYING = ("seconds", "explore_seconds", "states_per_s", "bytes_per_state", "distributed")
+
+
+def check_programs(paths: Sequence[str]) -> str:
+    """`bpc check` on .bp programs both ways (the shipped benchmark programs are wide: rows of words):
+    the JSON reports must be equal but for timings and the distribution's statistics."""
+    try:
+        from bpc.compiler.budget import Budget
+        from bpc.compiler.frontend import load
+        from bpc.verify.report import check_program, to_json
+    except ImportError:  # source tree, not installed
+        from compiler.budget import Budget
+        from compiler.frontend import load
+        from verify.report import check_program, to_json
+
+    def steady(doc: dict[str, Any]) -> str:
+        for k in VARYING:
+            doc["stats"].pop(k, None)
+        return json.dumps(doc, sort_keys=True)
+
+    rows = []
+    root = Path(__file__).resolve().parent.parent
+    for rel in paths:
+        _, checked = load(str(root / rel), {})
+        t0 = time.perf_counter()
+        local = check_program(checked, budget=Budget())
+        ls = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        dist = check_program(checked, budget=Budget(), cluster=Cluster(workers=2))
+        ds = time.perf_counter() - t0
+        assert isinstance(dist.result, DistributedResult)
+        info = dist.result.distributed
+        if steady(to_json(local)) != steady(to_json(dist)):
+            raise SystemExit(f"distributed_bench: {rel}: the distributed report differs from one process's")
+        rows.append([rel, f"{local.result.states:,}", local.result.engine, info["tree"], len(local.violations),
+                     f"{ls:.2f}", f"{ds:.2f}", "yes"])
+        print(f"  {rel}: {local.result.states:,} states, {ls:.2f} s vs {ds:.2f} s", file=sys.stderr, flush=True)
+    return table(["program", "states", "engine", "tree", "violations", "1 process s", "2 workers s",
+                  "same report"], rows)
 
 
 def worker_rate(r: Row) -> float:
@@ -196,9 +241,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         rows = measure(models(args.quick), args.repeats)
+        programs = check_programs(PROGRAMS)
     finally:
         ray.shutdown()
     print(report(rows))
+    print()
+    print("bpc check on .bp programs, 1 process vs 2 workers (whole check: lowering, abstraction, search, replay)")
+    print(programs)
     return 0
 
 
