@@ -19,6 +19,7 @@ from .program import (
     Binding,
     BindingKind,
     Checked,
+    CheckMode,
     Classifier,
     Direction,
     DnnInfo,
@@ -48,7 +49,8 @@ from .types import (
 DNN_OPTIONS = {"model": "a model path string", "select": "`sample` or `argmax`",
                "layers": "layer widths, e.g. `layers 9, 32, 32, 3`",
                "activation": "`relu` or `tanh`", "output": "`softmax`, `tanh` or `linear`",
-               "inputs": "the input event's fields the model reads, in order (default: all of them)"}
+               "inputs": "the input event's fields the model reads, in order (default: all of them)",
+               "check": "how `bpc check` treats it: `network` (DNN-aware by default) or `blackbox`"}
 STRATEGIES = tuple(Strategy)
 
 VECTOR_LIMIT = 1 << 16   # elements of one `real[K]` field: each is a model input and a z3 variable
@@ -407,10 +409,31 @@ class Checker:
                 if not isinstance(item, str) or item not in names:
                     self.err("dnn-option", f"`inputs`: `{item}` is not a field of `{inp.name}`", opt_spans["inputs"],
                              help=did_you_mean(str(item), names) or [f"fields of `{inp.name}`: " + ", ".join(names)])
+        check = self._dnn_check(d, opts, opt_spans, classifier is None and outputs_ok)
         if not (input_ok and outputs_ok):
             return None
         return DnnInfo(d, d.input, d.outputs, model, Select(select) if select in tuple(Select) else Select.ARGMAX,
-                       opts, classifier)
+                       opts, classifier, check, opt_spans.get("check"))
+
+    def _dnn_check(self, d: A.DnnDecl, opts: dict[str, tuple[Value, ...]], spans: dict[str, Span],
+                   no_classifier: bool) -> CheckMode | None:
+        """The binding's `check network|blackbox`, or None when not given (or wrong: reported)."""
+        if "check" not in opts:
+            return None
+        given = opts["check"]
+        modes = tuple(m.value for m in CheckMode)
+        if len(given) == 1 and given[0] in modes:
+            mode = CheckMode(str(given[0]))
+            if mode is CheckMode.NETWORK and no_classifier:
+                self.err("dnn-option", f"`check network`: dnn `{d.name}`'s output is not a classifier, so its "
+                         "network cannot decide it", spans["check"],
+                         help="only a classifier output (an enum field and a `score`) is checked against the "
+                         "network; write `check blackbox` or drop the option")
+            return mode
+        text = ", ".join(str(v) for v in given)
+        self.err("dnn-option", f"`check {text}` is not a check mode", spans["check"],
+                 help=did_you_mean(text, modes) or ["use `check network` (DNN-aware by default) or `check blackbox`"])
+        return None
 
     def _dnn_input(self, d: A.DnnDecl) -> tuple[EventInfo | None, bool]:
         """The dnn's input event, and whether it is a declared `input event`."""

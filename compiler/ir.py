@@ -22,7 +22,7 @@ from fractions import Fraction
 from typing import Any, Union
 
 from .diagnostics import Span
-from .program import Classifier, Direction, EventInfo, Select, Strategy
+from .program import CheckMode, Classifier, Direction, EventInfo, Select, Strategy
 from .semantics import OPERATORS, Role, apply
 from .types import EnumVal, Value, show
 
@@ -346,6 +346,8 @@ class DnnBinding:
     classifier: Classifier | None
     options: Mapping[str, tuple[Value, ...]] = field(default_factory=dict)
     span: Span | None = None
+    check: CheckMode | None = None           # the binding's `check network|blackbox` (None: not given)
+    check_span: Span | None = None
 
 
 @dataclass(frozen=True)

@@ -365,7 +365,7 @@ def lower(checked: Checked, budget: Budget | None = None) -> Program:
 def _lower(checked: Checked, budget: Budget | None) -> Program:
     diags: list[Diagnostic] = list(checked.warnings)
     dnns = tuple(DnnBinding(d.decl.name, d.input, d.outputs, d.model, d.select, d.classifier, d.options,
-                            d.decl.name_span) for d in checked.dnns)
+                            d.decl.name_span, d.check, d.check_span) for d in checked.dnns)
     automata: list[Automaton] = []
     modifiers: list[Automaton] = []
     for decl in checked.module.decls:

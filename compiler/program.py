@@ -32,6 +32,14 @@ class Select(StrEnum):
     ARGMAX = "argmax"                # the highest enabled score; no draw
 
 
+class CheckMode(StrEnum):
+    """How `bpc check` treats a DNN by default (its binding's `check` option; the command line's
+    `--dnn` and `--no-dnn` override it)."""
+
+    NETWORK = "network"              # DNN-aware: the model file decides the outputs (verify/dnnaware.py)
+    BLACKBOX = "blackbox"            # any output in its domain, even under --dnn
+
+
 class Strategy(StrEnum):
     """How one sync chooses among the enabled events that no DNN decides."""
 
@@ -84,6 +92,8 @@ class DnnInfo:
     select: Select
     options: Mapping[str, tuple[Value, ...]]
     classifier: Classifier | None        # when the output is a classifier
+    check: CheckMode | None = None       # the binding's `check` option (None: not given)
+    check_span: Span | None = None       # where `check` stands
 
 
 @dataclass(frozen=True)

@@ -197,3 +197,163 @@ def test_a_tanh_network_gets_sound_bounds(tmp_path: Path, capsys: pytest.Capture
         assert v["possibly_spurious"] or (v["replay"]["reproduced"] and all(n["proved"] for n in v["dnn"]))
     _sampling_agrees(use, model, activation="tanh")
     assert code in (0, 1, 3) and use["sat"] + use["unsat"] + use["unknown"] == use["queries"]
+
+
+def _tamper(cache: Path, edit: object) -> None:
+    """Apply ``edit(key, entry)`` to every entry of the cache file, digests left as they were."""
+    path = cache / "nn-cache.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    for k, e in data["answers"].items():
+        edit(k, e)  # type: ignore[operator]
+    path.write_text(json.dumps(data), encoding="utf-8")
+
+
+def test_a_tampered_cache_is_solved_again_never_trusted(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every sat answer rewritten as unsat (the digests not recomputed) would be a false proof if
+    trusted: each entry is dropped with a warning, solved again, and the violation is still found."""
+    cache = tmp_path / "cache"
+    code, first = _check(tmp_path, NEVER_FORWARD, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    assert code == 1
+
+    def to_unsat(_: str, e: dict) -> None:
+        if e["answer"]["verdict"] == "sat":
+            e["answer"].update(verdict="unsat", witness=None, outputs=None)
+
+    _tamper(cache, to_unsat)
+    path = tmp_path / "prog.bp"
+    capsys.readouterr()
+    code = main(["check", str(path), "-q", "--json", "--dnn", "--dnn-cache", str(cache)])
+    out = capsys.readouterr()
+    again = json.loads(out.out)
+    use, before = again["dnn"]["dnns"][0], first["dnn"]["dnns"][0]
+    assert code == 1 and again["violations"][0]["trace"] == first["violations"][0]["trace"]
+    assert use["sat"] == before["sat"] and use["unsat"] == before["unsat"] and use["cached"] == before["unsat"]
+    assert "did not verify" in out.err and "checksum" in out.err
+    assert any("did not verify" in w for w in again["dnn"]["cache_warnings"])
+
+
+def test_a_tampered_unsat_entry_is_solved_again(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The proof that rests on the network: an unsat entry edited (digest stale) is re-solved and the
+    proof is the same as without a cache."""
+    _, plain = _check(tmp_path, FORWARD_CONFIDENT, "--dnn", capsys=capsys)
+    cache = tmp_path / "cache"
+    _check(tmp_path, FORWARD_CONFIDENT, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+
+    def touch_unsat(_: str, e: dict) -> None:
+        if e["answer"]["verdict"] == "unsat":
+            e["answer"]["boxes"] += 1
+
+    _tamper(cache, touch_unsat)
+    code, again = _check(tmp_path, FORWARD_CONFIDENT, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    assert plain["exit_code"] == code == 0 and again["verdict"] == plain["verdict"]
+    use = again["dnn"]["dnns"][0]
+    ref = plain["dnn"]["dnns"][0]
+    assert use["cached"] == use["sat"] == ref["sat"]        # only the sat entries came from the cache
+    assert use["unsat"] + use["unknown"] == ref["unsat"] + ref["unknown"]   # the rest solved again
+
+
+def test_a_forged_witness_is_replayed_and_dropped(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A sat entry with a consistent digest but a witness outside its class: the torch replay refuses
+    it, the query is solved again (so a sat answer from the cache always has a real witness)."""
+    from bpc.verify.nn.cache import entry_digest, file_checksum
+
+    cache = tmp_path / "cache"
+    _, first = _check(tmp_path, NEVER_FORWARD, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    path = cache / "nn-cache.json"
+    data = json.loads(path.read_text(encoding="utf-8"))
+    for k, e in data["answers"].items():
+        if e["answer"]["verdict"] == "sat":
+            e["answer"]["witness"] = [5.0] * len(e["answer"]["witness"])    # outside every declared domain
+            e["digest"] = entry_digest(k, e["answer"])
+    data["checksum"] = file_checksum(data["answers"])
+    path.write_text(json.dumps(data), encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(tmp_path / "prog.bp"), "-q", "--json", "--dnn", "--dnn-cache", str(cache)])
+    out = capsys.readouterr()
+    again = json.loads(out.out)
+    assert code == 1 and "did not replay" in out.err
+    assert again["dnn"]["dnns"][0]["cached"] == first["dnn"]["dnns"][0]["unsat"]
+    assert again["violations"][0]["trace"] == first["violations"][0]["trace"]
+
+
+def test_a_truncated_cache_warns_and_works(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cache = tmp_path / "cache"
+    _, first = _check(tmp_path, NEVER_FORWARD, "--dnn", "--dnn-cache", str(cache), capsys=capsys)
+    path = cache / "nn-cache.json"
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text[: len(text) // 2], encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(tmp_path / "prog.bp"), "-q", "--json", "--dnn", "--dnn-cache", str(cache)])
+    out = capsys.readouterr()
+    again = json.loads(out.out)
+    assert code == 1 and "bpc: warning: --dnn-cache:" in out.err and "not read" in out.err
+    assert again["dnn"]["dnns"][0]["cached"] == 0
+    assert again["violations"][0]["trace"] == first["violations"][0]["trace"]
+    assert json.loads(path.read_text(encoding="utf-8"))["version"] == 2     # rewritten whole
+
+
+def _bound(tmp_path: Path, mode: str, body: str, model: Path = AGENT) -> Path:
+    path = tmp_path / "bound.bp"
+    path.write_text(HEADER.format(model=model.as_posix()).replace("  select sample\n", f"  select sample\n  check {mode}\n")
+                    + body, encoding="utf-8")
+    return path
+
+
+def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict, str]:
+    capsys.readouterr()
+    code = main(["check", *argv, "-q", "--json"])
+    out = capsys.readouterr()
+    return code, json.loads(out.out), out.err
+
+
+def test_check_network_in_the_binding_makes_the_check_dnn_aware(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """`check network` makes the proof only the network gives the default; `--no-dnn` overrides it."""
+    path = _bound(tmp_path, "network", FORWARD_CONFIDENT)
+    code, doc, _ = _run(capsys, str(path))
+    assert code == 0 and doc["dnn"]["mode"] == "dnn-aware" and doc["dnn"]["dnns"][0]["used"]
+    code, doc, _ = _run(capsys, str(path), "--no-dnn")
+    assert code == 1 and "dnn" not in doc and doc["violations"][0]["kind"] == "assertion"
+    code, doc, _ = _run(capsys, str(path), "--no-dnn", "--dnn-timeout", "3")
+    assert code == 2 and "--dnn-timeout cannot be combined with --no-dnn" in doc["error"]
+    code, doc, _ = _run(capsys, str(path), "--dnn", "--no-dnn")
+    assert code == 2 and "contradict" in doc["error"]
+
+
+def test_check_blackbox_keeps_the_dnn_a_black_box_under_dnn(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    path = _bound(tmp_path, "blackbox", FORWARD_CONFIDENT)
+    code, doc, _ = _run(capsys, str(path))
+    assert code == 1 and "dnn" not in doc
+    code, doc, _ = _run(capsys, str(path), "--dnn")
+    assert code == 2 and "check blackbox" in doc["error"]
+
+
+def test_a_bad_check_mode_and_an_unreadable_network_are_errors_at_the_binding(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _bound(tmp_path, "netwrok", NEVER_FORWARD)
+    code, doc, _ = _run(capsys, str(path))
+    d = doc["diagnostics"][0]
+    assert code == 2 and d["message"] == "`check netwrok` is not a check mode" and d["span"]["line"] == 9
+    assert any("network" in h for h in d["help"])
+    scripted = tmp_path / "conv.pt"
+    torch.jit.script(torch.nn.Sequential(torch.nn.Conv1d(1, 1, 3))).save(str(scripted))
+    path = _bound(tmp_path, "network", NEVER_FORWARD, model=scripted)
+    capsys.readouterr()
+    code = main(["check", str(path), "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{path}:9:3: error[dnn-check]: dnn `Policy` says `check network`" in err
+    assert "help:" in err and "--no-dnn" in err
+    code = main(["check", str(path), "-q", "--no-dnn"])
+    assert code == 1
+
+
+def test_check_mode_round_trips_through_fmt(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _bound(tmp_path, "network", NEVER_FORWARD)
+    capsys.readouterr()
+    assert main(["fmt", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "  check network\n" in out
+    again = tmp_path / "again.bp"
+    again.write_text(out, encoding="utf-8")
+    assert main(["fmt", "--check", str(again)]) == 0

@@ -27,8 +27,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..compiler.budget import Budget
+from ..compiler.diagnostics import CompileError, error
 from ..compiler.errors import InputError, UsageError
 from ..compiler.ir import Program
+from ..compiler.program import CheckMode
 from ..compiler.types import VecT
 from .abstraction import ComboLiterals, _box
 from .nn.query import Condition, Op, Region, Threshold
@@ -104,15 +106,22 @@ class NetworkOracle:
 
     def __init__(self, program: Program, *, query_seconds: float = DEFAULT_QUERY_SECONDS,
                  budget: Budget | None = None, progress: bool = False, cache_dir: str | None = None,
-                 models: Mapping[str, str] | None = None, cache: QueryCache | None = None) -> None:
+                 models: Mapping[str, str] | None = None, cache: QueryCache | None = None,
+                 force: bool = True) -> None:
         """``models`` replaces the model file of the dnns it names (`--models`); ``cache``, when given, is
         shared with other checks (`--models` shares one across the models: its keys start with the model's
-        sha256, so two models share an answer only when their files are the same)."""
+        sha256, so two models share an answer only when their files are the same).
+
+        ``force`` (`--dnn`): every dnn but those whose binding says `check blackbox` is checked against
+        its network, and none readable is an error; without it only the bindings that say `check
+        network` are, and such a binding whose network cannot be read is an error at its `check`."""
         from ..runtime.plan import build_plan
         from .nn.cache import QueryCache
 
         self.cache = cache if cache is not None else QueryCache(Path(cache_dir) if cache_dir else None)
 
+        self.cache_warnings: list[str] = []     # what this check's cache dropped, in the JSON report
+        self._warn_cache()
         self.program = program
         self.query_seconds = query_seconds
         self.budget = budget
@@ -122,14 +131,29 @@ class NetworkOracle:
         self._nets: dict[str, _Net] = {}
         plans = {d.name: d for d in build_plan(program).dnns}
         models = models or {}
+        refused = []
         for d in program.dnns:
             model = models.get(d.name, d.model)
             use = DnnUse(d.name, model)
             self.uses.append(use)
+            if d.check is CheckMode.BLACKBOX:
+                use.reason = "its binding says `check blackbox`"
+                continue
+            if not force and d.check is not CheckMode.NETWORK:
+                use.reason = "no `check network` in its binding and no --dnn"
+                continue
             try:
                 self._nets[d.name] = self._load(d, model, plans[d.name], use)
             except InputError as exc:
                 use.reason = str(exc)
+                if not force and d.check_span is not None:
+                    refused.append(error(
+                        "dnn-check", f"dnn `{d.name}` says `check network`, but its network cannot be checked: "
+                        f"{exc}", d.check_span, label="DNN-aware by default",
+                        help="give it a classifier MLP of Linear and ReLU/tanh layers, write `check blackbox`, "
+                        "or run `bpc check --no-dnn` for the black-box check"))
+        if refused:
+            raise CompileError(refused)
         if not self._nets:
             why = "; ".join(f"`{u.name}`: {u.reason}" for u in self.uses) or "the program has no dnn binding"
             raise NoNetworkError(f"--dnn: no dnn of this program can be checked against its network ({why})",
@@ -171,6 +195,12 @@ class NetworkOracle:
 
     # ---------------------------------------------------------------- DnnOracle
 
+    @staticmethod
+    def wanted(program: Program, *, on: bool, off: bool) -> bool:
+        """Whether `bpc check` runs DNN-aware: `--dnn` (``on``), or a binding that says `check network`
+        unless `--no-dnn` (``off``)."""
+        return on or (not off and any(d.check is CheckMode.NETWORK for d in program.dnns))
+
     def covers(self, dnn: str) -> bool:
         return dnn in self._nets
 
@@ -197,7 +227,9 @@ class NetworkOracle:
             seconds = max(0.01, min(seconds, left))
         t0 = time.perf_counter()
         assert use.sha256 is not None
-        got = self.cache.get(use.sha256, regions, cond)
+        parts: list[Region] = regions
+        got = self.cache.get(use.sha256, parts, cond, check=lambda a: net.solver.replay(parts, cond, a))
+        self._warn_cache()
         if got is not None:
             use.cached += 1
             ans = got
@@ -217,6 +249,18 @@ class NetworkOracle:
             sys.stderr.write(f"bpc: dnn `{dnn}`: {done} queries ({use.counts['sat']} sat, {use.counts['unsat']} "
                              f"unsat, {use.counts['unknown']} unknown), {use.seconds:.1f} s\n")
         return ans.verdict != "unsat"
+
+    def _warn_cache(self) -> None:
+        """The cache's new warnings (entries dropped, a file not read) on stderr, each once: a dropped
+        entry is solved again, so this is never an error, but the user should know the folder changed."""
+        from ..compiler.safeio import printable
+
+        while self.cache.shown < len(self.cache.warnings):
+            text = self.cache.warnings[self.cache.shown]
+            self.cache.shown += 1
+            self.cache_warnings.append(text)
+            sys.stderr.write(f"bpc: warning: --dnn-cache: {printable(text)}\n")
+            sys.stderr.flush()
 
     def _regions(self, alpha: Any, net: _Net, input_id: int) -> list[Region] | str:
         if input_id in net.regions:
@@ -287,7 +331,8 @@ class NetworkOracle:
         self.cache.save()
 
     def to_json(self) -> dict[str, Any]:
-        return {"mode": "dnn-aware", "query_seconds": self.query_seconds, "dnns": [u.to_json() for u in self.uses]}
+        return {"mode": "dnn-aware", "query_seconds": self.query_seconds, "dnns": [u.to_json() for u in self.uses],
+                **({"cache_warnings": list(self.cache_warnings)} if self.cache_warnings else {})}
 
 
 _FLIP: dict[str, Op] = {"<": ">=", "<=": ">", ">": "<=", ">=": "<"}

@@ -415,8 +415,8 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
                   dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None,
-                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None
-                  ) -> Report:
+                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None,
+                  dnn_off: bool = False) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
@@ -452,10 +452,11 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
 
             phase = "reducing the automata"
             program = reduce_program(program)
+        forced, dnn = dnn, NetworkOracle.wanted(program, on=dnn, off=dnn_off)   # --dnn, or `check network`
         if dnn:
             phase = "loading the networks (--dnn)"
             oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress,
-                                   cache_dir=dnn_cache, models=dnn_models, cache=dnn_query_cache)
+                                   cache_dir=dnn_cache, models=dnn_models, cache=dnn_query_cache, force=forced)
         phase = "abstracting event payloads (cube enumeration)"
         ab = _call(abstract, program, budget=budget, oracle=oracle) if oracle else _call(abstract, program,
                                                                                           budget=budget)
@@ -835,6 +836,7 @@ class CheckOptions:
     dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
     dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
     dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
+    dnn_off: bool = False             # --no-dnn: black box even where a binding says `check network`
 
 
 @dataclass
@@ -859,7 +861,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
                             dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache,
-                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache)
+                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache,
+                            dnn_off=options.dnn_off)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:

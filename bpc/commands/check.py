@@ -53,7 +53,10 @@ def add_parser(sub: Any) -> None:
                    "from the program as written; the report says so)")
     c.add_argument("--dnn", action="store_true",
                    help="check against the real networks: per input class, only the outputs the model file can "
-                   "produce (classifier MLPs of Linear + ReLU/tanh layers; docs/check.md)")
+                   "produce (classifier MLPs of Linear + ReLU/tanh layers; docs/check.md); the default for a dnn "
+                   "whose binding says `check network`")
+    c.add_argument("--no-dnn", action="store_true",
+                   help="the black-box check for every dnn, even one whose binding says `check network`")
     c.add_argument("--dnn-timeout", type=float, metavar="S",
                    help="with --dnn: seconds per network query (default 10); an undecided query keeps the output "
                    "and marks what rests on it possibly spurious")
@@ -85,6 +88,7 @@ class CheckRequest(NamedTuple):
     quiet: bool = False
     front_end_only: bool = False
     dnn: bool = False
+    no_dnn: bool = False                   # --no-dnn: black box even where a binding says `check network`
     dnn_timeout: float | None = None       # seconds per network query; None: the default
     dnn_cache: str | None = None           # folder of the answers kept between checks
     models: str | None = None              # --models [DNN=]GLOB: one check per model file
@@ -110,10 +114,12 @@ def request(args: argparse.Namespace) -> CheckRequest:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
     if args.dnn_timeout is not None and not 0 < args.dnn_timeout < 1e9:
         raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {args.dnn_timeout}")
-    for given, name in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache"),
-                        (args.models, "--models")):
-        if given is not None and not args.dnn:
-            raise UsageError(f"{name} needs --dnn", help="add --dnn to check against the networks")
+    if args.dnn and args.no_dnn:
+        raise UsageError("--dnn and --no-dnn contradict each other", help="give one of them")
+    for _, name in _dnn_only(args):
+        if args.no_dnn:
+            raise UsageError(f"{name} cannot be combined with --no-dnn", help="drop --no-dnn to check against the "
+                             "networks")
     if args.models is not None:
         for given, name in ((args.sarif, "--sarif"), (args.dot, "--dot"), (args.front_end_only or None,
                                                                             "--front-end-only")):
@@ -131,8 +137,26 @@ def request(args: argparse.Namespace) -> CheckRequest:
     return CheckRequest(file=args.file, sets=sets, json=args.json, sarif=args.sarif, dot=args.dot,
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
-                        front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
+                        front_end_only=args.front_end_only, dnn=args.dnn, no_dnn=args.no_dnn,
+                        dnn_timeout=args.dnn_timeout,
                         dnn_cache=args.dnn_cache, models=args.models)
+
+
+def _dnn_only(args: argparse.Namespace | CheckRequest) -> list[tuple[object, str]]:
+    """The options that mean something only in a DNN-aware check, as given."""
+    return [(v, n) for v, n in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache"),
+                                (args.models, "--models")) if v is not None]
+
+
+def _needs_dnn(req: CheckRequest, checked: Any) -> None:
+    """A DNN-only option on a check that stays black box (no --dnn, no `check network`) is a usage error."""
+    from ..compiler.program import CheckMode
+
+    if req.dnn or any(d.check is CheckMode.NETWORK for d in checked.dnns):
+        return
+    for _, name in _dnn_only(req):
+        raise UsageError(f"{name} needs --dnn (or `check network` in a dnn binding)",
+                         help="add --dnn to check against the networks")
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -170,8 +194,9 @@ def check(req: CheckRequest) -> int:
             outcome.text = (f"{printable(req.file)}: front end ok ({len(checked.events)} events, {n} scenarios, "
                             "rules and dnns)")
         else:
+            _needs_dnn(req, checked)
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
-                                   dnn=req.dnn, dnn_cache=req.dnn_cache)
+                                   dnn=req.dnn, dnn_cache=req.dnn_cache, dnn_off=req.no_dnn)
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             if req.models is not None:

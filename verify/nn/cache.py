@@ -5,17 +5,27 @@ model file's hash, a changed model never reuses an old answer, and a changed thr
 condition.  Only ``sat`` and ``unsat`` are kept (an ``unknown`` depends on the budget, so a later run
 with more time tries again).  The on-disk form is one JSON file, ``nn-cache.json``, inside a folder
 the user names (nothing is written anywhere else), replaced atomically (compiler/safeio.py) on
-:meth:`QueryCache.save`.  A cached ``sat`` is re-checked on load by the caller only if it asks
-(:meth:`QueryCache.get` returns what was stored); a file that is not a cache of this version is ignored
-with the reason in :attr:`QueryCache.note`.
+:meth:`QueryCache.save`.
+
+Why the digests: a cached ``unsat`` drops an output the network could produce if it is wrong, so a
+corrupted or edited entry would be a false proof.  Every entry carries the sha256 of (the engine's
+version, its key, which names the model's sha256, the class and the condition, and its answer), and
+the file the sha256 of all its entries; both are verified on read.  An entry that does not verify is
+dropped with a warning (:attr:`QueryCache.warnings`) and its query is solved again: never an error,
+never trusted.  A ``sat`` entry is trusted only after its witness is replayed on the torch model
+(``check`` of :meth:`QueryCache.get`; verify/dnnaware.py passes the solver's replay).  The digests
+find corruption and hand edits; they are no signature: whoever can write the folder can write a
+consistent file, so a cache folder is as trusted as its writers (docs/check.md).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from bpc.compiler.safeio import atomic_write_text, make_dir
 
@@ -23,18 +33,36 @@ from .query import Condition, Region, model_key
 from .solve import Answer
 
 FILE = "nn-cache.json"
-VERSION = 1
+VERSION = 2
+ENGINE = "bpc-nn-1"        # changes when the engine's answers may change meaning: old entries then drop
+
+
+def entry_digest(key: str, answer: dict[str, Any]) -> str:
+    """The digest an entry must carry: sha256 of the engine, the key and the answer's canonical JSON."""
+    text = json.dumps([ENGINE, key, answer], sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def file_checksum(answers: dict[str, Any]) -> str:
+    """The file's checksum: sha256 of every entry (key, answer, digest) in canonical JSON."""
+    return hashlib.sha256(json.dumps(answers, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 @dataclass
 class QueryCache:
-    """In-memory answers, loaded from and saved to ``folder/nn-cache.json`` when ``folder`` is given."""
+    """In-memory answers, loaded from and saved to ``folder/nn-cache.json`` when ``folder`` is given.
+
+    ``warnings``: why entries or the whole file were not used (each entry dropped is solved again);
+    the caller shows them (``shown`` counts those shown, so a cache shared by several checks shows
+    each once)."""
 
     folder: Path | None = None
     entries: dict[str, Answer] = field(default_factory=dict)
     hits: int = 0
     misses: int = 0
-    note: str = ""
+    dropped: int = 0
+    warnings: list[str] = field(default_factory=list)
+    shown: int = 0                    # how many of ``warnings`` a caller has shown already
 
     def __post_init__(self) -> None:
         if self.folder is None:
@@ -45,19 +73,43 @@ class QueryCache:
         except FileNotFoundError:
             return
         except (OSError, ValueError) as exc:
-            self.note = f"{path}: not read ({exc}); starting empty"
+            self.warnings.append(f"{path}: not read ({exc}); every query is solved again")
             return
         if not isinstance(data, dict) or data.get("version") != VERSION or not isinstance(data.get("answers"), dict):
-            self.note = f"{path}: not a bpc DNN query cache of version {VERSION}; starting empty"
+            self.warnings.append(f"{path}: not a bpc DNN query cache of version {VERSION}; every query is "
+                                 "solved again")
             return
-        for k, v in data["answers"].items():
+        answers: dict[str, Any] = data["answers"]
+        if data.get("checksum") != file_checksum(answers):
+            self.warnings.append(f"{path}: the file's checksum does not match its entries (changed or corrupted); "
+                                 "each entry is checked on its own")
+        bad = 0
+        for k, v in answers.items():
             try:
-                self.entries[str(k)] = Answer.from_json(v)
-            except (KeyError, TypeError, ValueError):
-                continue
+                if not isinstance(v, dict) or v.get("digest") != entry_digest(str(k), v["answer"]):
+                    raise ValueError("digest")
+                self.entries[str(k)] = Answer.from_json(v["answer"])
+            except (KeyError, TypeError, ValueError, AttributeError):
+                bad += 1
+        if bad:
+            self.dropped += bad
+            self.warnings.append(f"{path}: {bad} entr{'y' if bad == 1 else 'ies'} did not verify (digest of model, "
+                                 "query and answer) and are solved again")
 
-    def get(self, sha256: str, region: Region | Sequence[Region], cond: Condition) -> Answer | None:
-        got = self.entries.get(model_key(sha256, region, cond))
+    def get(self, sha256: str, region: Region | Sequence[Region], cond: Condition,
+            check: Callable[[Answer], Answer | None] | None = None) -> Answer | None:
+        """The stored answer, or None.  With ``check``, a ``sat`` answer is returned as ``check`` gives it
+        back (its witness replayed); when ``check`` returns None the entry is dropped with a warning."""
+        key = model_key(sha256, region, cond)
+        got = self.entries.get(key)
+        if got is not None and got.verdict == "sat" and check is not None:
+            replayed = check(got)
+            if replayed is None:
+                del self.entries[key]
+                self.dropped += 1
+                self.warnings.append(f"a cached witness of model {sha256[:12]} for `{cond}` did not replay on the "
+                                     "torch model; the query is solved again")
+            got = replayed
         if got is None:
             self.misses += 1
         else:
@@ -73,6 +125,10 @@ class QueryCache:
         if self.folder is None:
             return
         folder = make_dir(self.folder)
-        text = json.dumps({"version": VERSION, "answers": {k: a.to_json() for k, a in sorted(self.entries.items())}},
-                          indent=0, sort_keys=True)
+        answers: dict[str, Any] = {}
+        for k, a in sorted(self.entries.items()):
+            body = a.to_json()
+            answers[k] = {"answer": body, "digest": entry_digest(k, body)}
+        text = json.dumps({"version": VERSION, "engine": ENGINE, "checksum": file_checksum(answers),
+                           "answers": answers}, indent=0, sort_keys=True)
         atomic_write_text(folder / FILE, text + "\n")

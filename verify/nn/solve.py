@@ -370,6 +370,23 @@ class Solver:
                       time.monotonic() - t0, how)
 
 
+    def replay(self, regions: Sequence[Region], cond: Condition, ans: Answer) -> Answer | None:
+        """A stored ``sat`` answer re-checked from scratch: its witness must be float32 already, lie in one
+        of ``regions`` and satisfy ``cond`` on the torch model's outputs; the answer comes back with the
+        torch outputs recomputed, or None (why: a cached witness is data read from a file, so it counts
+        only after the same test a fresh one passes)."""
+        if ans.verdict != "sat" or ans.witness is None or len(ans.witness) != self.net.n_in:
+            return None
+        x = np.array(ans.witness, dtype=np.float64)
+        if not np.all(np.isfinite(x)) or not np.array_equal(x.astype(np.float32).astype(np.float64), x):
+            return None
+        for r in regions:
+            w = self._try(x, r, cond)
+            if w is not None and np.array_equal(w, x):
+                yt = self.net.torch_outputs(x)[0]
+                return replace(ans, outputs=tuple(float(v) for v in yt))
+        return None
+
     def decide_any(self, regions: Sequence[Region], cond: Condition, budget: Budget | None = None) -> Answer:
         """The query on a union of regions (an input class whose predicates hold a disjunction, e.g.
         ``min(a, b) <= t``): sat as soon as one part is, unsat when every part is; the budget's
