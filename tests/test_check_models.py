@@ -100,3 +100,57 @@ def test_models_needs_dnn(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     path.write_text(HEADER.format(model="m.pt") + NEVER_FORWARD, encoding="utf-8")
     assert main(["check", str(path), "--models", "x-*.pt", "--json"]) == 2
     assert "--models needs --dnn" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_the_overall_query_time_stops_the_run_with_partial_rows(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """`--dnn-timeout S,TOTAL`: TOTAL seconds for every query of the run; when they are spent the model
+    being checked is marked incomplete, the rest are listed as not checked, exit 3 (a program every
+    model satisfies, so no violation decides the exit code)."""
+    pattern = _models(tmp_path, "10", "11", "12")
+    code, out, err = _run(tmp_path, NEVER_FORWARD + OBSTACLE_AHEAD, "--models", pattern, "--dnn-timeout", "2,0.000001", "--json", "-q",
+                          capsys=capsys)
+    doc = json.loads(out)
+    assert code == doc["exit_code"] == 3
+    stopped = doc["stopped"]
+    assert stopped["reason"] == "dnn_total" and "--dnn-timeout S,TOTAL" in stopped["message"]
+    last = doc["models"][-1]
+    assert last["result"] == "incomplete" and last["stats"]["dnn"]["dnns"][0]["queries"] > 0
+    assert len(doc["models"]) + len(stopped["not_checked"]) == 3
+    code, out, err = _run(tmp_path, NEVER_FORWARD + OBSTACLE_AHEAD, "--models", pattern, "--dnn-timeout", "2,0.000001", capsys=capsys)
+    rows = [ln for ln in out.splitlines() if ln.startswith("  agent-")]
+    assert code == 3 and "incomplete (dnn_total)" in rows[-1] and "stopped:" in out and "marked incomplete" in out
+    assert rows[-1].split()[-1] == "?"                 # no dead-rule report for a check that did not finish
+    assert "help: raise TOTAL" in out and "s per query" in err       # progress lines of the queries
+
+
+def test_sigint_prints_the_models_done_and_marks_the_one_interrupted(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    from bpc.verify.nn.solve import Solver
+
+    pattern = _models(tmp_path, "00", "01", "02")
+    real = Solver.decide_any
+    seen: set[str] = set()
+
+    def interrupt_on_the_second_model(self: Solver, *a: object, **k: object) -> object:
+        seen.add(self.net.sha256)
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Solver, "decide_any", interrupt_on_the_second_model)
+    code, out, _ = _run(tmp_path, NEVER_FORWARD, "--models", pattern, "--json", "-q", capsys=capsys)
+    doc = json.loads(out)
+    assert code == doc["exit_code"] == 1          # the first model's violation was decided: the worst code
+    assert [m["result"] for m in doc["models"]] == ["violation", "incomplete"]
+    assert doc["stopped"]["reason"] == "interrupted" and len(doc["stopped"]["not_checked"]) == 1
+
+
+def test_dnn_timeout_values(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for bad in ("x", "1,-3", ",", "0"):
+        code, out, _ = _run(tmp_path, NEVER_FORWARD, "--dnn-timeout", bad, "--json", capsys=capsys)
+        assert code == 2 and "--dnn-timeout" in json.loads(out)["error"]
+    code, out, _ = _run(tmp_path, NEVER_FORWARD + OBSTACLE_AHEAD, "--dnn-timeout", ",0.000001", "--json", "-q",
+                        capsys=capsys)
+    doc = json.loads(out)
+    assert code == 3 and doc["bound"]["reason"] == "dnn_total" and doc["stats"]["dnn"]["dnns"][0]["queries"] >= 1

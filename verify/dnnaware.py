@@ -26,7 +26,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..compiler.budget import Budget
+from ..compiler.budget import Budget, Exhausted
 from ..compiler.diagnostics import CompileError, error
 from ..compiler.errors import InputError, UsageError
 from ..compiler.ir import Program
@@ -40,6 +40,31 @@ if TYPE_CHECKING:     # the solver loads the model reader (bpc.runtime.dnn): onl
     from .nn.solve import Answer
 
 DEFAULT_QUERY_SECONDS = 10.0
+HARD_SECONDS = 1.0          # a query that takes longer is "hard" in the progress lines and the report
+PROGRESS_SECONDS = 2.0      # at most one progress line this often, as the search does
+
+
+@dataclass
+class QueryClock:
+    """The overall seconds the network queries may take (`--dnn-timeout S,TOTAL`), shared by every check
+    of one command (`--models` hands one clock to each model's check, so TOTAL bounds the whole run).
+
+    Why its own bound: `--timeout` bounds one check, the per-query seconds one query; a long run over
+    many models needs a bound on the expensive part that stops cleanly with what was decided."""
+
+    total: float | None = None
+    spent: float = 0.0
+
+    def left(self) -> float | None:
+        return None if self.total is None else self.total - self.spent
+
+
+def total_exhausted(clock: QueryClock, dnn: str) -> Exhausted:
+    """The bound hit when the overall query seconds are spent (exit 3, with what was decided)."""
+    return Exhausted("dnn_total", f"deciding the outputs of dnn `{dnn}` (--dnn)",
+                     f"the overall network query time of {clock.total:g} s (--dnn-timeout S,TOTAL) was spent "
+                     f"while deciding the outputs of dnn `{dnn}`",
+                     "raise TOTAL in --dnn-timeout S,TOTAL, or keep the answers with --dnn-cache DIR and run again")
 
 
 class NoNetworkError(UsageError):
@@ -66,6 +91,8 @@ class DnnUse:
     input_fields: tuple[tuple[str, int | None], ...] = ()               # model input order: (field, index)
     labels: dict[int, str] = field(default_factory=dict)                # input class id -> its words
     cached: int = 0                   # answers taken from --dnn-cache
+    solved: int = 0                   # answers the engine computed (not from the cache)
+    hard: int = 0                     # queries that took over HARD_SECONDS
 
     @property
     def used(self) -> bool:
@@ -86,7 +113,7 @@ class DnnUse:
                 **({"reason": self.why_kept[(i, c)]} if (i, c) in self.why_kept else {})})
         return {"name": self.name, "model": self.model, "sha256": self.sha256, "used": self.used,
                 "reason": self.reason or None, "exact": self.exact, "queries": sum(self.counts.values()),
-                **self.counts, "cached": self.cached, "seconds": round(self.seconds, 3),
+                **self.counts, "cached": self.cached, "hard": self.hard, "seconds": round(self.seconds, 3),
                 "classes": [{"input": self.labels.get(i, str(i)), "outputs": r} for i, r in sorted(rows.items())]}
 
 
@@ -107,14 +134,15 @@ class NetworkOracle:
     def __init__(self, program: Program, *, query_seconds: float = DEFAULT_QUERY_SECONDS,
                  budget: Budget | None = None, progress: bool = False, cache_dir: str | None = None,
                  models: Mapping[str, str] | None = None, cache: QueryCache | None = None,
-                 force: bool = True) -> None:
+                 force: bool = True, clock: QueryClock | None = None) -> None:
         """``models`` replaces the model file of the dnns it names (`--models`); ``cache``, when given, is
         shared with other checks (`--models` shares one across the models: its keys start with the model's
         sha256, so two models share an answer only when their files are the same).
 
         ``force`` (`--dnn`): every dnn but those whose binding says `check blackbox` is checked against
         its network, and none readable is an error; without it only the bindings that say `check
-        network` are, and such a binding whose network cannot be read is an error at its `check`."""
+        network` are, and such a binding whose network cannot be read is an error at its `check`.
+        ``clock``: the overall query seconds, shared with other checks (a fresh unbounded one if None)."""
         from ..runtime.plan import build_plan
         from .nn.cache import QueryCache
 
@@ -122,12 +150,14 @@ class NetworkOracle:
 
         self.cache_warnings: list[str] = []     # what this check's cache dropped, in the JSON report
         self._warn_cache()
+        self.clock = clock if clock is not None else QueryClock()
         self.program = program
         self.query_seconds = query_seconds
         self.budget = budget
         self.progress = progress
         self.uses: list[DnnUse] = []
         self._next_progress = 0.0
+        self._asking: tuple[str, str, str, float] | None = None     # the query being solved, for progress
         self._nets: dict[str, _Net] = {}
         plans = {d.name: d for d in build_plan(program).dnns}
         models = models or {}
@@ -191,7 +221,7 @@ class NetworkOracle:
         label_t = next(f.type for f in out_info.fields if f.name == d.classifier.label)
         from ..compiler.types import EnumVal
         labels = tuple(EnumVal(label_t.name, m) for m in label_t.members)
-        return _Net(use, Solver(net), tuple(keys), labels)
+        return _Net(use, Solver(net, on_batch=self._on_box), tuple(keys), labels)
 
     # ---------------------------------------------------------------- DnnOracle
 
@@ -221,10 +251,13 @@ class NetworkOracle:
             return True
         if self.budget is not None:
             self.budget.check(f"deciding the outputs of dnn `{dnn}` (--dnn)")
+        total_left = self.clock.left()
+        if total_left is not None and total_left <= 0:
+            raise total_exhausted(self.clock, dnn)
         seconds = self.query_seconds
-        left = self.budget.remaining() if self.budget is not None else None
-        if left is not None:
-            seconds = max(0.01, min(seconds, left))
+        for left in (self.budget.remaining() if self.budget is not None else None, total_left):
+            if left is not None:
+                seconds = max(0.01, min(seconds, left))
         t0 = time.perf_counter()
         assert use.sha256 is not None
         parts: list[Region] = regions
@@ -236,19 +269,52 @@ class NetworkOracle:
         else:
             from .nn.solve import Budget as QueryBudget
 
-            ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
+            self._asking = (dnn, use.labels[input_id], use.words[key], time.monotonic())
+            try:
+                ans = net.solver.decide_any(regions, cond, QueryBudget(seconds=seconds, leaf_seconds=min(5.0, seconds)))
+            finally:
+                self._asking = None
             self.cache.put(use.sha256, regions, cond, ans)
-        use.seconds += time.perf_counter() - t0
+        took = time.perf_counter() - t0
+        self.clock.spent += took
+        use.seconds += took
+        use.solved += got is None
+        use.hard += took > HARD_SECONDS
         use.answers[key] = ans
         use.counts[ans.verdict] += 1
         if ans.verdict == "unknown":
             use.why_kept[key] = ans.reason or "undecided within --dnn-timeout"
-        if self.progress and time.monotonic() >= self._next_progress:   # a line every ~2 s, as the search does
-            self._next_progress = time.monotonic() + 2.0
-            done = sum(use.counts.values())
-            sys.stderr.write(f"bpc: dnn `{dnn}`: {done} queries ({use.counts['sat']} sat, {use.counts['unsat']} "
-                             f"unsat, {use.counts['unknown']} unknown), {use.seconds:.1f} s\n")
+        self._progress_line(use)
         return ans.verdict != "unsat"
+
+    def _progress_line(self, use: DnnUse, open_query: str = "") -> None:
+        """At most every ~2 s on stderr: the queries done, how many were hard (over 1 s) and are still
+        open (unknown), the mean time per query, and the query being solved when it is a long one."""
+        if not self.progress or time.monotonic() < self._next_progress:
+            return
+        self._next_progress = time.monotonic() + PROGRESS_SECONDS
+        c = use.counts
+        done = sum(c.values())
+        per = use.seconds / done if done else 0.0
+        total = f" of {self.clock.total:g}" if self.clock.total is not None else ""
+        sys.stderr.write(f"bpc: dnn `{use.name}`: {done} queries ({c['sat']} sat, {c['unsat']} unsat, "
+                         f"{c['unknown']} unknown, {use.cached} cached), {use.hard} hard (> {HARD_SECONDS:g} s), "
+                         f"{per:.2f} s per query, {self.clock.spent:.1f}{total} s{open_query}\n")
+        sys.stderr.flush()
+
+    def _on_box(self, boxes: int) -> None:
+        """Called by the solver between batches: a progress line naming a query open for long."""
+        if self._asking is None or not self.progress:
+            return
+        dnn, label, words, since = self._asking
+        if time.monotonic() - since < PROGRESS_SECONDS:
+            return
+        from ..compiler.safeio import printable
+
+        use = self.use_of(dnn)
+        if use is not None:
+            self._progress_line(use, f"; open: {printable(label)} -> {printable(words)} "
+                                     f"({time.monotonic() - since:.0f} s, {boxes:,} boxes)")
 
     def _warn_cache(self) -> None:
         """The cache's new warnings (entries dropped, a file not read) on stderr, each once: a dropped

@@ -7,7 +7,7 @@ import inspect
 import re
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -34,7 +34,7 @@ from ..compiler.lower import lower
 from ..compiler.program import Checked
 from ..compiler.safeio import atomic_write_text, make_dir, printable
 from .abstraction import Abstraction, abstract
-from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle
+from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle, QueryClock
 from .explore import explore
 from .replay import DnnScores, Replay, replay_violation
 from .results import ExploreResult, Violation
@@ -416,12 +416,16 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
                   dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None,
                   dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None,
-                  dnn_off: bool = False) -> Report:
+                  dnn_off: bool = False, dnn_clock: QueryClock | None = None, dnn_progress: bool = False,
+                  interrupt_stops: bool = False) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
     (verify/dnnaware.py; ``dnn_timeout`` seconds per query; ``dnn_models`` replaces the model file of
-    the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks).  Raises :class:`BoundHit` when a bound of
+    the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks, ``dnn_clock`` the
+    overall query seconds shared with them, ``dnn_progress`` progress lines for the queries even without
+    ``progress``; ``interrupt_stops``: SIGINT is a bound like the others, for `--models`' partial table).
+    Raises :class:`BoundHit` when a bound of
     ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
     statistics gathered so far."""
     t0 = time.perf_counter()
@@ -455,8 +459,9 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         forced, dnn = dnn, NetworkOracle.wanted(program, on=dnn, off=dnn_off)   # --dnn, or `check network`
         if dnn:
             phase = "loading the networks (--dnn)"
-            oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget, progress=progress,
-                                   cache_dir=dnn_cache, models=dnn_models, cache=dnn_query_cache, force=forced)
+            oracle = NetworkOracle(program, query_seconds=dnn_timeout, budget=budget,
+                                   progress=progress or dnn_progress, cache_dir=dnn_cache, models=dnn_models,
+                                   cache=dnn_query_cache, force=forced, clock=dnn_clock)
         phase = "abstracting event payloads (cube enumeration)"
         ab = _call(abstract, program, budget=budget, oracle=oracle) if oracle else _call(abstract, program,
                                                                                           budget=budget)
@@ -475,7 +480,12 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
             if replay:
                 _apply_replay(ab, res, v, entry, k, late=budget.expired(), oracle=oracle)
             violations.append(entry)
-    except Exhausted as exc:
+    except (Exhausted, KeyboardInterrupt) as caught:
+        if isinstance(caught, KeyboardInterrupt) and not interrupt_stops:
+            raise
+        exc = caught if isinstance(caught, Exhausted) else Exhausted(
+            "interrupted", phase, f"interrupted (SIGINT) while {phase}",
+            "run it again to finish; with --dnn-cache DIR the answers found so far are kept")
         _clear_progress(progress, tty)
         if dnn and oracle is not None:      # what the networks decided before the bound stopped the check
             stats["dnn"] = oracle.to_json()
@@ -837,6 +847,9 @@ class CheckOptions:
     dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
     dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
     dnn_off: bool = False             # --no-dnn: black box even where a binding says `check network`
+    dnn_clock: QueryClock | None = None   # --dnn-timeout S,TOTAL: the overall query seconds (shared by --models)
+    dnn_progress: bool = False        # progress lines for the network queries even without ``progress``
+    interrupt_stops: bool = False     # SIGINT ends the check as a bound (exit 3 with what was decided)
 
 
 @dataclass
@@ -862,7 +875,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
                             dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache,
                             dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache,
-                            dnn_off=options.dnn_off)
+                            dnn_off=options.dnn_off, dnn_clock=options.dnn_clock,
+                            dnn_progress=options.dnn_progress, interrupt_stops=options.interrupt_stops)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:
@@ -994,7 +1008,9 @@ class ModelRow:
     dnn: str                          # the dnn binding the model replaced
 
     def use(self) -> dict[str, Any] | None:
-        dnns = self.outcome.doc.get("dnn", {}).get("dnns", [])
+        """The dnn's part of the report: of the finished check, or what was decided before a bound."""
+        doc = self.outcome.doc
+        dnns = (doc.get("dnn") or doc.get("stats", {}).get("dnn") or {}).get("dnns", [])
         return next((u for u in dnns if u.get("name") == self.dnn), None)
 
     def verdict(self) -> str:
@@ -1005,12 +1021,16 @@ class ModelRow:
         if kinds:
             spurious = all(v.get("possibly_spurious") for v in doc["violations"])
             return "+".join(kinds) + (" (possibly spurious)" if spurious else "")
+        if doc.get("result") == "incomplete" and doc.get("bound"):
+            return f"incomplete ({doc['bound']['reason']})"
         return "ok" if doc.get("complete") else "incomplete"
 
     def matters(self) -> str:
         """The rules and modifiers that change this network's decision somewhere: every candidate the
         dead-rule report does not name; "-" when there is none to ask about, "?" when the search was not exhaustive (no dead-rule report)."""
         doc = self.outcome.doc
+        if doc.get("result") == "incomplete":
+            return "?"                # stopped by a bound: no dead-rule report
         if not self.outcome.rules:
             return "-"                # the program has no rule or modifier to ask about
         if not doc.get("complete") or doc.get("result") == "error":
@@ -1034,6 +1054,9 @@ def _short(x: Any) -> str:
     return f"{x:.2f}"
 
 
+RUN_BOUNDS = ("dnn_total", "interrupted")   # bounds that stop a `--models` run, not only one model's check
+
+
 def models_exit_code(codes: list[int]) -> int:
     """The worst exit code over the models: usage/input error, then violation, then incomplete."""
     for code in (EXIT_INPUT, EXIT_VIOLATION, EXIT_INCOMPLETE):
@@ -1042,8 +1065,11 @@ def models_exit_code(codes: list[int]) -> int:
     return EXIT_OK
 
 
-def models_outcome(file: str, rows: list[ModelRow]) -> Outcome:
-    """`bpc check --dnn --models GLOB`: the per-model reports in one JSON document and one table."""
+def models_outcome(file: str, rows: list[ModelRow], not_checked: Sequence[str] = ()) -> Outcome:
+    """`bpc check --dnn --models GLOB`: the per-model reports in one JSON document and one table.
+
+    ``not_checked``: the models a bound of the whole run (the overall query seconds, SIGINT) left out;
+    the last row is then the model it stopped, marked incomplete, and the exit code at least 3."""
     code = models_exit_code([r.outcome.exit_code for r in rows])
     header = ("model", "sha256", "verdict", "sat", "unsat", "unknown", "s", "rules that change its decision",
               "witness input")
@@ -1056,10 +1082,24 @@ def models_outcome(file: str, rows: list[ModelRow]) -> Outcome:
                       f"{u['seconds']:.1f}" if "seconds" in u else "-", printable(r.matters()),
                       printable(r.witness())))
     widths = [max(len(h), *(len(t[k]) for t in table)) for k, h in enumerate(header)] if table else []
-    lines = [f"{printable(file)}: {len(rows)} models for dnn `{printable(rows[0].dnn)}` (--models)" if rows
+    lines = [f"{printable(file)}: {len(rows) + len(not_checked)} models for dnn `{printable(rows[0].dnn)}` "
+             "(--models)" if rows
              else f"{printable(file)}: no models"]
     for t in (header, *table):
         lines.append("  " + "  ".join(c.ljust(w) for c, w in zip(t, widths, strict=True)).rstrip())
-    doc = {"file": file, "exit_code": code, "models": [r.outcome.doc for r in rows]}
+    doc: dict[str, Any] = {"file": file, "exit_code": code, "models": [r.outcome.doc for r in rows]}
+    if not_checked or (rows and rows[-1].outcome.doc.get("bound", {}).get("reason") in RUN_BOUNDS):
+        bound = rows[-1].outcome.doc.get("bound", {}) if rows else {}
+        code = code if code in (EXIT_INPUT, EXIT_VIOLATION) else EXIT_INCOMPLETE
+        doc["exit_code"] = code
+        doc["stopped"] = {"model": rows[-1].model if rows else None, "reason": bound.get("reason"),
+                          "message": bound.get("message"), "not_checked": list(not_checked)}
+        lines.append(f"  stopped: {printable(str(bound.get('message', 'a bound of the run')))}"
+                     + (f" ({printable(Path(rows[-1].model).name)} marked incomplete)" if rows else ""))
+        if not_checked:
+            lines.append(f"  not checked ({len(not_checked)}): "
+                         + ", ".join(printable(Path(p).name) for p in not_checked))
+        if bound.get("help"):
+            lines.append(f"  help: {printable(bound['help'])}")
     errors = "".join(r.outcome.errors for r in rows)
     return Outcome(code, doc, "\n".join(lines), errors=errors)

@@ -57,9 +57,10 @@ def add_parser(sub: Any) -> None:
                    "whose binding says `check network`")
     c.add_argument("--no-dnn", action="store_true",
                    help="the black-box check for every dnn, even one whose binding says `check network`")
-    c.add_argument("--dnn-timeout", type=float, metavar="S",
-                   help="with --dnn: seconds per network query (default 10); an undecided query keeps the output "
-                   "and marks what rests on it possibly spurious")
+    c.add_argument("--dnn-timeout", metavar="S[,TOTAL]",
+                   help="with --dnn: seconds per network query (default 10; an undecided query keeps the output "
+                   "and marks what rests on it possibly spurious) and, after a comma, seconds for all the queries "
+                   "of the run (--models: over every model), which stop it with exit 3 and what was decided")
     c.add_argument("--dnn-cache", metavar="DIR",
                    help="with --dnn: keep the network's answers in DIR/nn-cache.json (per model hash, input class "
                    "and output condition), so a re-check asks only what changed")
@@ -90,6 +91,7 @@ class CheckRequest(NamedTuple):
     dnn: bool = False
     no_dnn: bool = False                   # --no-dnn: black box even where a binding says `check network`
     dnn_timeout: float | None = None       # seconds per network query; None: the default
+    dnn_total: float | None = None         # seconds for every network query of the run (--dnn-timeout S,TOTAL)
     dnn_cache: str | None = None           # folder of the answers kept between checks
     models: str | None = None              # --models [DNN=]GLOB: one check per model file
 
@@ -112,8 +114,7 @@ def request(args: argparse.Namespace) -> CheckRequest:
         raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
     if args.max_classes is not None and args.max_classes < 1:
         raise UsageError(f"--max-classes must be at least 1, got {args.max_classes}")
-    if args.dnn_timeout is not None and not 0 < args.dnn_timeout < 1e9:
-        raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {args.dnn_timeout}")
+    dnn_timeout, dnn_total = _dnn_seconds(args.dnn_timeout)
     if args.dnn and args.no_dnn:
         raise UsageError("--dnn and --no-dnn contradict each other", help="give one of them")
     for _, name in _dnn_only(args):
@@ -138,13 +139,39 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, no_dnn=args.no_dnn,
-                        dnn_timeout=args.dnn_timeout,
+                        dnn_timeout=dnn_timeout, dnn_total=dnn_total,
                         dnn_cache=args.dnn_cache, models=args.models)
+
+
+def _dnn_seconds(text: str | None) -> tuple[float | None, float | None]:
+    """`--dnn-timeout S[,TOTAL]` read: (seconds per query, seconds for all of them); either may be left
+    out (`--dnn-timeout ,600` keeps the default per query)."""
+    if text is None:
+        return None, None
+    per, _, total = text.partition(",")
+    out: list[float | None] = []
+    for part, what in ((per, "S"), (total, "TOTAL")):
+        if not part.strip():
+            out.append(None)
+            continue
+        try:
+            v = float(part)
+        except ValueError:
+            v = float("nan")
+        if not 0 < v < 1e9:
+            raise UsageError(f"--dnn-timeout must be a positive number of seconds, got {text!r} ({what} is "
+                             f"{part.strip()!r})", help="e.g. --dnn-timeout 10 (per query) or --dnn-timeout 10,600 "
+                             "(and 600 s for all of them)")
+        out.append(v)
+    if out[0] is None and out[1] is None:
+        raise UsageError(f"--dnn-timeout needs seconds, got {text!r}", help="e.g. --dnn-timeout 10 or 10,600")
+    return out[0], out[1]
 
 
 def _dnn_only(args: argparse.Namespace | CheckRequest) -> list[tuple[object, str]]:
     """The options that mean something only in a DNN-aware check, as given."""
-    return [(v, n) for v, n in ((args.dnn_timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache"),
+    timeout = getattr(args, "dnn_total", None) or args.dnn_timeout
+    return [(v, n) for v, n in ((timeout, "--dnn-timeout"), (args.dnn_cache, "--dnn-cache"),
                                 (args.models, "--models")) if v is not None]
 
 
@@ -195,8 +222,11 @@ def check(req: CheckRequest) -> int:
                             "rules and dnns)")
         else:
             _needs_dnn(req, checked)
+            from ..verify.dnnaware import QueryClock
+
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
-                                   dnn=req.dnn, dnn_cache=req.dnn_cache, dnn_off=req.no_dnn)
+                                   dnn=req.dnn, dnn_cache=req.dnn_cache, dnn_off=req.no_dnn,
+                                   dnn_clock=QueryClock(req.dnn_total))
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             if req.models is not None:
@@ -233,7 +263,7 @@ def check_models(req: CheckRequest, checked: Any, sources: Any, options: Any) ->
     from ..compiler.errors import InputError
     from ..compiler.safeio import printable
     from ..verify.nn.cache import QueryCache
-    from ..verify.report import ModelRow, Outcome, models_outcome, run_check
+    from ..verify.report import RUN_BOUNDS, ModelRow, Outcome, models_outcome, run_check
 
     assert req.models is not None
     dnn, pattern = models_target(req.models, [d.decl.name for d in checked.dnns])
@@ -242,7 +272,8 @@ def check_models(req: CheckRequest, checked: Any, sources: Any, options: Any) ->
         raise UsageError(f"--models {req.models}: no file matches {pattern!r}",
                          help="quote the pattern so the shell leaves it to bpc, e.g. 'models/turtlebot/agent-*.pt'")
     shared = QueryCache(Path(req.dnn_cache) if req.dnn_cache else None)
-    options = dataclasses.replace(options, progress=False, dnn_cache=None, dnn_query_cache=shared)
+    options = dataclasses.replace(options, progress=False, dnn_cache=None, dnn_query_cache=shared,
+                                  dnn_progress=not req.quiet, interrupt_stops=True)
     rows: list[ModelRow] = []
     for k, path in enumerate(paths, 1):
         t0 = time.perf_counter()
@@ -260,6 +291,8 @@ def check_models(req: CheckRequest, checked: Any, sources: Any, options: Any) ->
             sys.stderr.write(f"bpc: model {k}/{len(paths)} {printable(path)}: {row.verdict()} "
                              f"({time.perf_counter() - t0:.1f} s)\n")
             sys.stderr.flush()
+        if out.doc.get("bound", {}).get("reason") in RUN_BOUNDS:   # the whole run's bound: the rest is not checked
+            return models_outcome(req.file, rows, paths[k:])
     return models_outcome(req.file, rows)
 
 

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any, Literal
@@ -208,6 +208,7 @@ class Solver:
     samples: int = 256
     seed: int = 0
     batch: int = 128
+    on_batch: Callable[[int], None] | None = None     # called with the boxes so far, between batches (progress)
 
     def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
         budget = budget or Budget()
@@ -242,6 +243,8 @@ class Solver:
             if boxes >= budget.boxes:
                 return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
                               reason=f"box budget of {budget.boxes}", exact=relu)
+            if self.on_batch is not None:
+                self.on_batch(boxes)
             take = min(self.batch, len(stack_lo), budget.boxes - boxes)
             lo = np.array(stack_lo[-take:])
             hi = np.array(stack_hi[-take:])
