@@ -21,7 +21,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,6 +92,7 @@ class DnnUse:
     labels: dict[int, str] = field(default_factory=dict)                # input class id -> its words
     cached: int = 0                   # answers taken from --dnn-cache
     solved: int = 0                   # answers the engine computed (not from the cache)
+    reused: int = 0                   # answered from other cached answers of the class (nn/reuse.py)
     hard: int = 0                     # queries that took over HARD_SECONDS
 
     @property
@@ -113,7 +114,7 @@ class DnnUse:
                 **({"reason": self.why_kept[(i, c)]} if (i, c) in self.why_kept else {})})
         return {"name": self.name, "model": self.model, "sha256": self.sha256, "used": self.used,
                 "reason": self.reason or None, "exact": self.exact, "queries": sum(self.counts.values()),
-                **self.counts, "cached": self.cached, "hard": self.hard, "seconds": round(self.seconds, 3),
+                **self.counts, "cached": self.cached, "reused": self.reused, "hard": self.hard, "seconds": round(self.seconds, 3),
                 "classes": [{"input": self.labels.get(i, str(i)), "outputs": r} for i, r in sorted(rows.items())]}
 
 
@@ -263,7 +264,11 @@ class NetworkOracle:
         parts: list[Region] = regions
         got = self.cache.get(use.sha256, parts, cond, check=lambda a: net.solver.replay(parts, cond, a))
         self._warn_cache()
-        if got is not None:
+        if got is None and (got := self._reuse(net, parts, cond)) is not None:
+            use.reused += 1
+            self.cache.put(use.sha256, parts, cond, got)
+            ans = got
+        elif got is not None:
             use.cached += 1
             ans = got
         else:
@@ -286,6 +291,26 @@ class NetworkOracle:
             use.why_kept[key] = ans.reason or "undecided within --dnn-timeout"
         self._progress_line(use)
         return ans.verdict != "unsat"
+
+    def _reuse(self, net: _Net, parts: list[Region], cond: Condition) -> Answer | None:
+        """The query answered from the cache's answers of the same model and class (verify/nn/reuse.py):
+        a cached witness whose torch scores satisfy ``cond``, or the cached unsat conditions covering it."""
+        from .nn.reuse import covered, parse_condition
+        from .nn.solve import Answer
+
+        assert net.use.sha256 is not None
+        pool = self.cache.of_class(net.use.sha256, parts)
+        if not pool:
+            return None
+        for _, a in pool:
+            if a.verdict == "sat" and (w := net.solver.replay(parts, cond, a)) is not None:
+                return replace(w, reason="a witness cached for this class", boxes=0, leaves=0, seconds=0.0)
+        unsat = [c for text, a in pool if a.verdict == "unsat" and (c := parse_condition(text)) is not None]
+        # conditions of one threshold are disjoint cells: only another threshold's cells can cover this one
+        if any(_thresholds(c) != _thresholds(cond) for c in unsat) and net.solver.net.output == "softmax" \
+                and covered(cond, unsat, net.solver.net.n_out):
+            return Answer("unsat", reason="covered by unsat answers cached for this class")
+        return None
 
     def _progress_line(self, use: DnnUse, open_query: str = "") -> None:
         """At most every ~2 s on stderr: the queries done, how many were hard (over 1 s) and are still
@@ -403,6 +428,10 @@ class NetworkOracle:
 
 _FLIP: dict[str, Op] = {"<": ">=", "<=": ">", ">": "<=", ">=": "<"}
 _MIRROR: dict[str, Op] = {"<": ">", "<=": ">=", ">": "<", ">=": "<="}
+
+
+def _thresholds(cond: Condition) -> frozenset[float]:
+    return frozenset(a.t for a in cond.atoms if isinstance(a, Threshold))
 
 
 def _condition(labels: tuple[Any, ...], literals: ComboLiterals) -> Condition | None:

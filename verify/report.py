@@ -906,7 +906,9 @@ def dnn_text(oracle: NetworkOracle) -> str:
         lines.append(f"  dnn `{u.name}`: model {printable(str(u.model))} (sha256 {u.sha256}), "
                      f"{sum(c.values())} queries: {c['sat']} sat, {c['unsat']} unsat, {c['unknown']} unknown"
                      + (f", {c['not-asked']} not asked" if c["not-asked"] else "")
-                     + (f", {u.cached} from the cache" if u.cached else "") + f", {u.seconds:.2f} s"
+                     + (f", {u.cached} from the cache" if u.cached else "")
+                     + (f", {u.reused} from cached answers of the same class" if u.reused else "")
+                     + f", {u.seconds:.2f} s"
                      + ("" if u.exact else "; tanh network: bounds only, unknowns kept"))
         rows: dict[int, list[str]] = {}
         for (i, k), ans in sorted(u.answers.items()):

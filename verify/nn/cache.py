@@ -37,6 +37,11 @@ VERSION = 2
 ENGINE = "bpc-nn-1"        # changes when the engine's answers may change meaning: old entries then drop
 
 
+def _class_of(key: str) -> str:
+    """The (model, input class) part of a key ``sha256|class|condition``."""
+    return "|".join(key.split("|", 2)[:2])
+
+
 def entry_digest(key: str, answer: dict[str, Any]) -> str:
     """The digest an entry must carry: sha256 of the engine, the key and the answer's canonical JSON."""
     text = json.dumps([ENGINE, key, answer], sort_keys=True, separators=(",", ":"))
@@ -63,6 +68,7 @@ class QueryCache:
     dropped: int = 0
     warnings: list[str] = field(default_factory=list)
     shown: int = 0                    # how many of ``warnings`` a caller has shown already
+    _by_class: dict[str, list[str]] | None = field(default=None, repr=False)   # "sha|class" -> keys
 
     def __post_init__(self) -> None:
         if self.folder is None:
@@ -118,7 +124,22 @@ class QueryCache:
 
     def put(self, sha256: str, region: Region | Sequence[Region], cond: Condition, answer: Answer) -> None:
         if answer.verdict in ("sat", "unsat"):
-            self.entries[model_key(sha256, region, cond)] = answer
+            key = model_key(sha256, region, cond)
+            if key not in self.entries:
+                self._index().setdefault(_class_of(key), []).append(key)
+            self.entries[key] = answer
+
+    def of_class(self, sha256: str, region: Region | Sequence[Region]) -> list[tuple[str, Answer]]:
+        """Every answer kept for this model and input class: (its condition's text, the answer)."""
+        prefix = _class_of(model_key(sha256, region, Condition(())))
+        return [(k[len(prefix) + 1:], self.entries[k]) for k in self._index().get(prefix, ()) if k in self.entries]
+
+    def _index(self) -> dict[str, list[str]]:
+        if self._by_class is None:
+            self._by_class = {}
+            for k in self.entries:
+                self._by_class.setdefault(_class_of(k), []).append(k)
+        return self._by_class
 
     def save(self) -> None:
         """Write the file (atomically) when a folder was given; raises ``OutputError`` on failure."""
