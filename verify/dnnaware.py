@@ -114,7 +114,7 @@ class DnnUse:
                 **({"reason": self.why_kept[(i, c)]} if (i, c) in self.why_kept else {})})
         return {"name": self.name, "model": self.model, "sha256": self.sha256, "used": self.used,
                 "reason": self.reason or None, "exact": self.exact, "queries": sum(self.counts.values()),
-                **self.counts, "cached": self.cached, "reused": self.reused, "hard": self.hard, "seconds": round(self.seconds, 3),
+                **self.counts, "cached": self.cached, "reused": self.reused, "solved": self.solved, "hard": self.hard, "seconds": round(self.seconds, 3),
                 "classes": [{"input": self.labels.get(i, str(i)), "outputs": r} for i, r in sorted(rows.items())]}
 
 
