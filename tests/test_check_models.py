@@ -154,3 +154,15 @@ def test_dnn_timeout_values(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
                         capsys=capsys)
     doc = json.loads(out)
     assert code == 3 and doc["bound"]["reason"] == "dnn_total" and doc["stats"]["dnn"]["dnns"][0]["queries"] >= 1
+
+
+def test_a_check_network_binding_needs_no_dnn_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pattern = _models(tmp_path, "00")
+    path = tmp_path / "bound.bp"
+    path.write_text(HEADER.format(model=(AGENTS / "agent-10.pt").as_posix()).replace(
+        "  select sample\n", "  select sample\n  check network\n") + NEVER_FORWARD, encoding="utf-8")
+    capsys.readouterr()
+    code = main(["check", str(path), "--models", pattern, "--dnn-timeout", "2", "--json", "-q"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 1 and doc["models"][0]["dnn"]["dnns"][0]["used"]
+    assert doc["models"][0]["violations"][0]["kind"] == "assertion"
