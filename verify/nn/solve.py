@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any, Literal
@@ -208,6 +208,7 @@ class Solver:
     samples: int = 256
     seed: int = 0
     batch: int = 128
+    on_batch: Callable[[int], None] | None = None     # called with the boxes so far, between batches (progress)
 
     def decide(self, region: Region, cond: Condition, budget: Budget | None = None) -> Answer:
         budget = budget or Budget()
@@ -242,6 +243,8 @@ class Solver:
             if boxes >= budget.boxes:
                 return Answer("unknown", boxes=boxes, leaves=leaves, seconds=time.monotonic() - t0,
                               reason=f"box budget of {budget.boxes}", exact=relu)
+            if self.on_batch is not None:
+                self.on_batch(boxes)
             take = min(self.batch, len(stack_lo), budget.boxes - boxes)
             lo = np.array(stack_lo[-take:])
             hi = np.array(stack_hi[-take:])
@@ -369,6 +372,23 @@ class Solver:
         return Answer("sat", tuple(float(v) for v in xr), tuple(float(v) for v in yt), boxes, leaves,
                       time.monotonic() - t0, how)
 
+
+    def replay(self, regions: Sequence[Region], cond: Condition, ans: Answer) -> Answer | None:
+        """A stored ``sat`` answer re-checked from scratch: its witness must be float32 already, lie in one
+        of ``regions`` and satisfy ``cond`` on the torch model's outputs; the answer comes back with the
+        torch outputs recomputed, or None (why: a cached witness is data read from a file, so it counts
+        only after the same test a fresh one passes)."""
+        if ans.verdict != "sat" or ans.witness is None or len(ans.witness) != self.net.n_in:
+            return None
+        x = np.array(ans.witness, dtype=np.float64)
+        if not np.all(np.isfinite(x)) or not np.array_equal(x.astype(np.float32).astype(np.float64), x):
+            return None
+        for r in regions:
+            w = self._try(x, r, cond)
+            if w is not None and np.array_equal(w, x):
+                yt = self.net.torch_outputs(x)[0]
+                return replace(ans, outputs=tuple(float(v) for v in yt))
+        return None
 
     def decide_any(self, regions: Sequence[Region], cond: Condition, budget: Budget | None = None) -> Answer:
         """The query on a union of regions (an input class whose predicates hold a disjunction, e.g.
