@@ -124,25 +124,49 @@ def room(exc: Exception) -> str:
     return "make room" if full else "fix that"
 
 
-def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
-    from bpc.compiler.diagnostics import CompileError
-    from bpc.compiler.gcpause import freeze_built
-    from bpc.compiler.safeio import OutputError
+@dataclass(frozen=True)
+class Prepared:
+    """A `bpc run` command line made ready to run: the program compiled, its environment found and probed,
+    its models loaded, the options and the configuration that summary.json and the manifest record.
 
+    `bpc sweep` prepares each of its runs with the same call (:func:`prepare_run`), so a sweep's run is
+    the `bpc run` of the same options: same defaults, same refusals, same bytes."""
+
+    text: str                          # the program's text (its digest is config["sha256"])
+    checked: Any                       # the checked program (``checked.sources``: every file read)
+    plan: Any
+    env: Any                           # the environment's EnvEntry; None standalone
+    models: list[Any]
+    opts: Any                          # the RunOptions
+    config: dict[str, Any]
+    model_args: dict[str, str]         # dnn -> model path given with --model
+    standalone: bool
+    episodes: int
+
+    def sources(self) -> dict[str, str]:
+        """sha256 of every file the front end read (the manifest's ``sources``)."""
+        from .runfolder import text_sha256
+
+        return {f: text_sha256(t) for f, t in self.checked.sources.items()}
+
+    def model_files(self) -> dict[str, Path | None]:
+        """Each dnn's model file (for its digest in the manifest)."""
+        return {d.name: _model_path(self.model_args.get(d.name, d.model), self.plan) for d in self.plan.dnns}
+
+
+def prepare_run(req: RunRequest) -> Prepared:
+    """Everything `bpc run` does before its first episode; a program with errors raises its CompileError
+    (the caller renders it), anything else wrong a :class:`UsageError`."""
     from .compile import compile_program
     from .dnn import DEFAULT_MODEL_TIMEOUT, ModelError
     from .env import EnvNotFound, get_env
     from .executor import DEFAULT_MAX_EVENTS_PER_STEP
     from .plan import PlanError
-    from .runfolder import model_digests, text_sha256
-    from .runner import RunOptions, choose_engine, load_models, run_episodes
+    from .runner import RunOptions, choose_engine, load_models
 
     sets = req.sets
     try:
         compiled = compile_program(req.file, sets)
-    except CompileError as exc:       # its sources: every file read (never re-read: it may be a device)
-        _render(exc.diagnostics, exc.sources)
-        return EXIT_INPUT
     except PlanError as exc:
         raise UsageError(str(exc)) from None
     text, checked, plan = compiled.text, compiled.checked, compiled.plan
@@ -202,15 +226,31 @@ def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
               "seed": req.seed, "max_events": max_events, "trace": bool(req.trace),
               "max_events_per_step": per_step if not standalone else None,
               "batch": req.batch, "engine": choose_engine(plan, env, opts)}
+    return Prepared(text, checked, plan, env, models, opts, config, model_args, standalone, episodes)
+
+
+def _run(req: RunRequest, gc_was_enabled: bool = True) -> int:
+    from bpc.compiler.diagnostics import CompileError
+    from bpc.compiler.gcpause import freeze_built
+    from bpc.compiler.safeio import OutputError
+
+    from .runfolder import model_digests
+    from .runner import run_episodes
+
+    try:
+        prep = prepare_run(req)
+    except CompileError as exc:       # its sources: every file read (never re-read: it may be a device)
+        _render(exc.diagnostics, exc.sources)
+        return EXIT_INPUT
+    plan, env, models, opts, config = prep.plan, prep.env, prep.models, prep.opts, prep.config
+    standalone, episodes = prep.standalone, prep.episodes
     # the program, plan and tables live as long as the run: keep the GC off them, and on for the episodes
     freeze_built(enable=gc_was_enabled)
     if req.resume and not req.out:
         raise UsageError("--resume needs --out DIR (the folder of the run to continue)")
     try:
         writer = RunWriter(Path(req.out), plan, config, episodes, req.resume,
-                           sources={f: text_sha256(t) for f, t in checked.sources.items()},
-                           models=model_digests({d.name: _model_path(model_args.get(d.name, d.model), plan)
-                                                 for d in plan.dnns})) if req.out else None
+                           sources=prep.sources(), models=model_digests(prep.model_files())) if req.out else None
     except OutputError as exc:      # before the first episode: nothing new was recorded
         raise UsageError(f"{exc}; {room(exc)} and run the command again") from None
     if writer is not None and writer.repaired and not req.quiet:
@@ -300,11 +340,18 @@ def _torch_threads() -> None:
 
 
 class Aggregate:
-    """Totals over episodes, rebuilt from episodes.csv on --resume."""
+    """Totals over episodes, rebuilt from episodes.csv on --resume.
 
-    def __init__(self, plan: Any) -> None:
-        self.sources = _sources(plan)
-        self.viol_sources = _viol_sources(plan)
+    Its rules and scenarios come from the plan, or (``plan=None``) from episodes.csv's ``columns``: `bpc
+    sweep` writes its runs' folders from rows a worker made, without the plan."""
+
+    def __init__(self, plan: Any, columns: Sequence[str] = ()) -> None:
+        if plan is not None:
+            self.sources = _sources(plan)
+            self.viol_sources = _viol_sources(plan)
+        else:
+            self.sources = [c.removeprefix("override.") for c in columns if c.startswith("override.")]
+            self.viol_sources = [c.removeprefix("violations.") for c in columns if c.startswith("violations.")]
         self.n = 0
         self.outcomes: dict[str, int] = {}
         self.events = 0
@@ -370,6 +417,18 @@ def _num(x: float) -> str:
     return repr(float(x))
 
 
+def csv_columns(plan: Any) -> list[str]:
+    """The columns of episodes.csv for ``plan``."""
+    agg = Aggregate(plan)
+    return CSV_BASE + [f"override.{s}" for s in agg.sources] + [f"violations.{s}" for s in agg.viol_sources] + \
+        ["hot", "message"]
+
+
+def episode_row(r: Any, plan: Any) -> dict[str, Any]:
+    """Episode ``r``'s row of episodes.csv (by column)."""
+    return _row(r, plan)
+
+
 def _row(r: Any, plan: Any) -> dict[str, Any]:
     row: dict[str, Any] = {"episode": r.episode, "seed": r.seed + r.episode, "outcome": r.outcome,
                            "events": r.events, "env_steps": r.env_steps, "reward": _num(r.reward),
@@ -383,7 +442,7 @@ def _row(r: Any, plan: Any) -> dict[str, Any]:
     return row
 
 
-def _row_bytes(row: dict[str, Any], columns: Sequence[str]) -> bytes:
+def _row_bytes(row: Mapping[str, Any], columns: Sequence[str]) -> bytes:
     import csv
     import io
 
@@ -402,16 +461,17 @@ class RunWriter:
     SUMMARY_EVERY = 64
 
     def __init__(self, out: Path, plan: Any, config: dict[str, Any], episodes: int, resume: bool, *,
-                 sources: dict[str, str] | None = None, models: dict[str, str | None] | None = None) -> None:
+                 sources: dict[str, str] | None = None, models: dict[str, str | None] | None = None,
+                 columns: Sequence[str] = ()) -> None:
+        """``plan=None``: the rows come ready made (:meth:`write_row`) with these ``columns``."""
         from .runfolder import Identity, RunFolder
 
         self.out = out
         self.plan = plan
         self.config = config
         self.episodes = episodes
-        self.agg = Aggregate(plan)
-        self.columns = CSV_BASE + [f"override.{s}" for s in self.agg.sources] + \
-            [f"violations.{s}" for s in self.agg.viol_sources] + ["hot", "message"]
+        self.agg = Aggregate(plan, columns)
+        self.columns = csv_columns(plan) if plan is not None else list(columns)
         ident = Identity(config, sources or {}, models or {}, self.columns)
         self.folder = RunFolder(out, ident, trace=bool(config["trace"]), resume=resume, episodes=episodes,
                                 on_row=self.agg.add)
@@ -423,9 +483,12 @@ class RunWriter:
     def write(self, r: Any) -> None:
         import json
 
-        row = _row(r, self.plan)
         trace = "".join(json.dumps(line) + "\n" for line in r.trace).encode() \
             if self.config["trace"] and r.trace is not None else None
+        self.write_row(_row(r, self.plan), trace)
+
+    def write_row(self, row: Mapping[str, Any], trace: bytes | None = None) -> None:
+        """Record one finished episode given as its row (and its trace lines, with --trace)."""
         self.folder.append(_row_bytes(row, self.columns), trace if self.config["trace"] else None)
         self.done = self.folder.done
         self.agg.add({k: str(v) for k, v in row.items()})
