@@ -18,8 +18,8 @@ import importlib
 from types import ModuleType
 
 #: command name -> its module under bpc.commands, in the order `bpc --help` lists them
-COMMANDS = {"check": "check", "run": "run", "experiment": "experiment", "train": "train", "fmt": "fmt",
-            "graph": "graph"}
+COMMANDS = {"check": "check", "run": "run", "sweep": "sweep", "experiment": "experiment", "train": "train",
+            "fmt": "fmt", "graph": "graph"}
 
 
 def command_module(name: str) -> ModuleType:
