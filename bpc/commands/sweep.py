@@ -50,6 +50,7 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--pareto", metavar="X,Y",
                    help="the Pareto plot's two metric columns (a leading - means larger is better); default "
                    "rate.collision,steps.goal where those exist, else failed_rate,mean_env_steps")
+    s.add_argument("--no-figures", action="store_true", help="write the table only (no matplotlib)")
     s.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: every core)")
     s.add_argument("--ray", metavar="auto|ADDRESS",
                    help="run on Ray: auto joins this machine's cluster (`ray start`) or starts a local one; "
@@ -69,5 +70,5 @@ def execute(args: argparse.Namespace) -> int:
         seed=args.seed, independent_seeds=args.independent_seeds, env=args.env, env_opt=tuple(args.env_opt),
         batch=args.batch, max_events=args.max_events, max_events_per_step=args.max_events_per_step,
         model_timeout=args.model_timeout, allow_torchscript=args.allow_torchscript, engine=args.engine,
-        check_timeout=args.check_timeout, pareto=args.pareto, resume=args.resume, workers=args.workers,
+        check_timeout=args.check_timeout, pareto=args.pareto, figures=not args.no_figures, resume=args.resume, workers=args.workers,
         ray=args.ray, quiet=args.quiet))

@@ -56,6 +56,33 @@ class Backend:
         """Free the workers (never raises)."""
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: a zombie (killed, not yet reaped by its parent) does not."""
+    try:
+        os.kill(pid, 0)
+    except (ProcessLookupError, PermissionError):     # gone, or the pid reused by another user's process
+        return False
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            return fh.read().rsplit(")", 1)[-1].split()[0] != "Z"
+    except (OSError, IndexError):                    # no /proc (not Linux): kill(0) is all we know
+        return True
+
+
+def _watch_driver(driver: int) -> None:
+    """A local worker ends itself within a second of its driver's death (a killed `bpc sweep` leaves no
+    process behind: a pool's workers would otherwise wait for tasks forever)."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while _alive(driver):
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="bpc-sweep-watch", daemon=True).start()
+
+
 class LocalBackend(Backend):
     """``workers`` processes of this machine, forked from a clean server process (forkserver) that has
     imported ``preload`` once (torch, z3, the engines: seconds), so a worker that replaces a dead one
@@ -75,7 +102,8 @@ class LocalBackend(Backend):
         if self.pool is None:
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload(self.preload)
-            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_watch_driver,
+                                            initargs=(os.getpid(),))
         return self.pool
 
     def run(self, tasks: Sequence[Task], log: Log) -> Iterator[tuple[int, Any]]:

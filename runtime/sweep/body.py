@@ -62,6 +62,7 @@ class SweepRequest:
     engine: str = "auto"
     check_timeout: float | None = None
     pareto: str | None = None
+    figures: bool = True
     resume: bool = False
     workers: int | None = None
     ray: str | None = None
@@ -159,6 +160,10 @@ def sweep_command(req: SweepRequest) -> int:
     from . import folder as sf
 
     axes = parse_grid(req.grid)
+    if req.pareto is not None:
+        from .figures import parse_pareto
+
+        parse_pareto(req.pareto)
     if req.episodes < 1 or req.seed < 0:
         raise UsageError("--episodes must be at least 1 and --seed must not be negative")
     checked = _front_end(req, axes)
@@ -294,7 +299,7 @@ def _sweep(req: SweepRequest, axes: Sequence[Axis], sources: dict[str, str], dnn
     parquet = write_parquet(out / "sweep.parquet", table)
     from .figures import figures
 
-    figs = figures(out / "figures", table, req.pareto)
+    figs = figures(out / "figures", table, req.pareto, log) if req.figures else []
     failed_runs = sum(1 for c in done if any(r["outcome"] in _failed() or int(r["violations"]) for r in c.rows))
     if not req.quiet:
         print(f"{printable(req.file)}: {len(configs)} configurations x {len(model_list)} models: "

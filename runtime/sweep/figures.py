@@ -15,7 +15,7 @@ Every file is written atomically (`safeio.atomic_save`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,24 +27,32 @@ from .table import Table
 HEATMAP_PREFIXES = ("rate.", "steps.", "mean_reward", "overrides.")
 
 
-def pareto_axes(table: Table, spec: str | None) -> tuple[tuple[str, bool], tuple[str, bool]]:
-    """The Pareto plot's (column, larger is better) for x and y; an unknown column is a usage error."""
-    cols = set(table.metric_columns)
-    if spec is None:
-        if {"rate.collision", "steps.goal"} <= cols:
-            return ("rate.collision", False), ("steps.goal", False)
-        return ("failed_rate", False), ("mean_env_steps", False)
+def parse_pareto(spec: str) -> tuple[tuple[str, bool], tuple[str, bool]]:
+    """`--pareto X,Y`: (column, larger is better) for x and y; malformed is a usage error, found before
+    the work (whether the columns exist is known only when the table is)."""
     parts = [p.strip() for p in spec.split(",")]
-    if len(parts) != 2 or not all(parts):
-        raise UsageError(f"--pareto {spec}: give two metric columns, X,Y", help="e.g. --pareto rate.collision,steps.goal")
-    out = []
-    for p in parts:
-        name = p.removeprefix("-")
-        if name not in cols and table.rows:
-            raise UsageError(f"--pareto {spec}: the table has no metric `{name}`",
-                             help="its metrics: " + ", ".join(table.metric_columns))
-        out.append((name, p.startswith("-")))
-    return out[0], out[1]
+    if len(parts) != 2 or not all(p.removeprefix("-") for p in parts):
+        raise UsageError(f"--pareto {spec}: give two metric columns, X,Y",
+                         help="e.g. --pareto rate.collision,steps.goal (a leading - means larger is better)")
+    return (parts[0].removeprefix("-"), parts[0].startswith("-")), (parts[1].removeprefix("-"), parts[1].startswith("-"))
+
+
+def pareto_axes(table: Table, spec: str | None) -> tuple[tuple[str, bool], tuple[str, bool], str]:
+    """The Pareto plot's axes and a note (non-empty when --pareto named a column the table lacks and the
+    default axes were used instead)."""
+    cols = set(table.metric_columns)
+    if spec is not None:
+        (x, xm), (y, ym) = parse_pareto(spec)
+        missing = [c for c in (x, y) if c not in cols]
+        if not missing:
+            return (x, xm), (y, ym), ""
+        note = (f"--pareto {spec}: the table has no metric {', '.join(missing)}; the default axes are drawn "
+                f"(its metrics: {', '.join(table.metric_columns)})")
+    else:
+        note = ""
+    if {"rate.collision", "steps.goal"} <= cols:
+        return ("rate.collision", False), ("steps.goal", False), note
+    return ("failed_rate", False), ("mean_env_steps", False), note
 
 
 def _num(v: str) -> float:
@@ -72,12 +80,14 @@ def _mean(recs: Sequence[dict[str, str]], col: str) -> float:
     return sum(xs) / len(xs) if xs else math.nan
 
 
-def figures(out: Path, table: Table, pareto: str | None) -> list[Path]:
+def figures(out: Path, table: Table, pareto: str | None, log: Callable[[str], None]) -> list[Path]:
     """Write the figures into ``out`` (made if needed); returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
-    (px, px_max), (py, py_max) = pareto_axes(table, pareto)
+    (px, px_max), (py, py_max), note = pareto_axes(table, pareto)
+    if note:
+        log(note)
     if not table.rows:
         return []
     make_dir(out)
@@ -182,4 +192,4 @@ def _heatmap(path: Path, table: Table, metric: str) -> Path:
     return path
 
 
-__all__ = ["figures", "pareto_axes"]
+__all__ = ["figures", "pareto_axes", "parse_pareto"]
