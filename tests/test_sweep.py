@@ -157,3 +157,48 @@ def test_a_value_the_program_refuses_is_its_diagnostic(tmp_path: Path, capsys: p
     assert main(["sweep", str(WALK), "--grid", "M=1,2", "--out", str(tmp_path / "o"), "-q"]) == 2
     assert "this program has no constant `M`" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def _without(text: str, column: str) -> list[list[str]]:
+    rows = list(csv.reader(io.StringIO(text)))
+    j = rows[0].index(column)
+    return [r[:j] + r[j + 1:] for r in rows]
+
+
+def test_the_turtlebot_experiment_on_ray_writes_the_same_files(tmp_path: Path, ray_cluster: None) -> None:
+    from bpc.casestudies.turtlebot.experiment import run_experiment, runtime_runner
+    from bpc.runtime.sweep.backend import RayBackend
+
+    kw = {"models_dir": ROOT / "models" / "turtlebot", "rules_dir": ROOT / "rules" / "turtlebot", "episodes": 2,
+          "step_limit": 40, "only": ["agent-00", "agent-19"]}
+    run_experiment(tmp_path / "local", runtime_runner(), **kw)      # type: ignore[arg-type]
+    backend = RayBackend("auto")
+    run_experiment(tmp_path / "ray", runtime_runner(), backend=backend, **kw)      # type: ignore[arg-type]
+    backend.close()
+    a, b = tmp_path / "local", tmp_path / "ray"
+    assert _without((a / "results.csv").read_text(), "seconds") == _without((b / "results.csv").read_text(), "seconds")
+    for name in ("report.md", "collisions.png", "solved.png", "steps.png"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_the_aurora_experiment_on_ray_writes_the_same_files(tmp_path: Path, ray_cluster: None) -> None:
+    import dataclasses
+
+    from bpc.casestudies.aurora.experiment import make_setup, run_experiment
+    from bpc.runtime.sweep.backend import RayBackend
+
+    rules = ROOT / "rules" / "aurora"
+    setup = dataclasses.replace(make_setup(rules, quick=True, links=1), mis=120, link_mis=60)
+    run_experiment(tmp_path / "local", setup, rules_dir=rules)
+    backend = RayBackend("auto")
+    run_experiment(tmp_path / "ray", setup, rules_dir=rules, backend=backend)
+    backend.close()
+    a, b = tmp_path / "local", tmp_path / "ray"
+    for name in ("rates.csv", "competition.csv", "policies.csv", "links.csv", "rates.png", "competition.png",
+                 "policies.png"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert _without((a / "summary.csv").read_text(), "wall_s") == _without((b / "summary.csv").read_text(), "wall_s")
+
+    def timeless(p: Path) -> list[str]:
+        return [line for line in p.read_text().splitlines() if not line.startswith("- wall time")]
+    assert timeless(a / "report.md") == timeless(b / "report.md")

@@ -24,6 +24,9 @@ def add_parser(sub: Any) -> None:
     e.add_argument("--episodes", type=int, metavar="N", help="episodes per agent and config (default 100; "
                    "aurora: links in the survey, default 8)")
     e.add_argument("--seed", type=int, default=0, metavar="S")
+    e.add_argument("--ray", metavar="auto|ADDRESS",
+                   help="run the experiment's runs on Ray (auto: this machine's cluster or a local one; ADDRESS: a "
+                   "cluster's head); the files are the same as without it, but for the times they state")
 
 
 class ExperimentRequest(NamedTuple):
@@ -34,18 +37,32 @@ class ExperimentRequest(NamedTuple):
     quick: bool = False
     episodes: int | None = None       # None: the case study's default
     seed: int = 0
+    ray: str | None = None            # --ray: the runs on a Ray cluster (bpc sweep's backend)
 
 
 def execute(args: argparse.Namespace) -> int:
     return experiment(ExperimentRequest(args.name, Path(args.out), quick=args.quick, episodes=args.episodes,
-                                        seed=args.seed))
+                                        seed=args.seed, ray=args.ray))
 
 
 def experiment(req: ExperimentRequest) -> int:
     """The body of `bpc experiment`; returns the exit code."""
     claim_out(req.out, "report.md")
-    if req.name == "aurora":
-        return _aurora(req)
+    backend = None
+    if req.ray is not None:
+        from ..runtime.sweep.backend import make_backend
+
+        backend = make_backend(req.ray, None)
+    try:
+        if req.name == "aurora":
+            return _aurora(req, backend)
+        return _turtlebot(req, backend)
+    finally:
+        if backend is not None:
+            backend.close()
+
+
+def _turtlebot(req: ExperimentRequest, backend: Any) -> int:
     from ..casestudies.turtlebot.experiment import agents, run_experiment, runtime_runner
 
     root = package_root()
@@ -60,17 +77,18 @@ def experiment(req: ExperimentRequest) -> int:
         step_limit = 500
     rows = run_experiment(req.out, runtime_runner(), models_dir=models, rules_dir=root / "rules" / "turtlebot",
                           episodes=episodes, seed=req.seed, step_limit=step_limit, only=only,
-                          progress=lambda s: sys.stderr.write(f"  {s}\n"))
+                          progress=lambda s: sys.stderr.write(f"  {s}\n"), backend=backend)
     print(f"wrote {len(rows)} rows to {req.out / 'results.csv'}, figures collisions.png, solved.png, steps.png "
           f"and {req.out / 'report.md'}")
     return EXIT_OK
 
 
-def _aurora(req: ExperimentRequest) -> int:
+def _aurora(req: ExperimentRequest, backend: Any) -> int:
     from ..casestudies.aurora.experiment import make_setup, run_experiment
 
     rules = package_root() / "rules" / "aurora"
     setup = make_setup(rules, quick=req.quick, seed=req.seed, links=req.episodes)
-    res = run_experiment(req.out, setup, rules_dir=rules, progress=lambda s: sys.stderr.write(f"  {s}\n"))
+    res = run_experiment(req.out, setup, rules_dir=rules, progress=lambda s: sys.stderr.write(f"  {s}\n"),
+                         backend=backend)
     print(f"wrote {', '.join(p.name for p in res.files)} to {req.out} in {res.seconds:.0f} s ({setup.label()})")
     return EXIT_OK

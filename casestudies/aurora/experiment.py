@@ -313,44 +313,75 @@ def _consts(setup: Setup, reduce: int, restore: int) -> dict[str, Fraction]:
 
 
 def run_experiment(out: Path, setup: Setup, *, rules_dir: Path, runner: Runner = run_rules,
-                   progress: Callable[[str], None] | None = None) -> Result:
+                   progress: Callable[[str], None] | None = None, backend: Any = None) -> Result:
     """All runs on the figures' link with PCC-IXP, the survey of other links, then CSVs, figures, report.
 
+    ``backend`` (a :class:`bpc.runtime.sweep.backend.Backend`, `bpc experiment --ray`): the runs go to
+    its workers and come back in any order; the files are made from them in this order, so they are the
+    in-process run's (but for the times the report states).
     Every file is replaced atomically (`safeio`): on a full disk the previous file stays whole and the
     error is an `OutputError` (exit 2)."""
     make_dir(out)
     t0 = time.perf_counter()
+    # (key, rules, consts, seed, MIs): the survey right after the runs with its two programs, so that
+    # in one process at most two compiled plans are alive
+    jobs: list[tuple[str, str, dict[str, Fraction], int, int]] = []
+    for key, rules, reduce, restore in CONFIGS[:2]:
+        jobs.append((key, rules, _consts(setup, reduce, restore), setup.seed, setup.mis))
+    for seed in range(setup.links):
+        jobs.append((f"sbm{seed}", "scavenger_modifier.bp", _consts(setup, 1, 1), seed, setup.link_mis))
+        jobs.append((f"plain{seed}", "plain.bp", _consts(setup, 0, 0), seed, setup.link_mis))
+    for key, rules, reduce, restore in CONFIGS[2:]:
+        jobs.append((key, rules, _consts(setup, reduce, restore), setup.seed, setup.mis))
+    got: dict[str, Run] = {}
+    reduces = {key: reduce for key, _rules, reduce, _restore in CONFIGS}
+
+    def arrived(k: int, run: Run) -> None:
+        key = jobs[k][0]
+        got[key] = run
+        if not progress:
+            return
+        if key in reduces:
+            st = mode_stats(run, _label(reduces[key]))
+            progress(f"{key}: {setup.mis} MIs, {st.sim_time:.0f} s simulated, {st.yields} yields, {run.seconds:.1f} s")
+        elif key.startswith("plain") and f"sbm{key[5:]}" in got or key.startswith("sbm") and f"plain{key[3:]}" in got:
+            seed = key.removeprefix("plain").removeprefix("sbm")
+            sbm, plain = got[f"sbm{seed}"], got[f"plain{seed}"]
+            progress(f"link {seed}: {setup.link_mis} MIs, {mode_stats(sbm, _label(1)).yields} yields, "
+                     f"{sbm.seconds + plain.seconds:.1f} s")
+
+    args = [(runner, rules_dir / rules, consts, seed, mis, ENV_OPTIONS) for _key, rules, consts, seed, mis in jobs]
+    if backend is None:
+        for k, arg in enumerate(args):
+            arrived(k, call_runner(arg))
+    else:
+        from ...runtime.sweep.backend import Task
+
+        for k, run in backend.run([Task(call_runner, a, j[0]) for a, j in zip(args, jobs, strict=True)],
+                                  progress or (lambda _s: None)):
+            arrived(k, run)
     runs: dict[str, Run] = {}
     stats: dict[str, Stats] = {}
-    survey: list[LinkRow] = []
-
-    def main_run(key: str, rules: str, reduce: int, restore: int) -> None:
-        run = runner(rules_dir / rules, _consts(setup, reduce, restore), setup.seed, setup.mis, ENV_OPTIONS)
+    for key, _rules, reduce, _restore in CONFIGS:
+        run = got[key]
         run.label = _label(reduce)
         runs[key] = run
         stats[key] = mode_stats(run, run.label)
-        if progress:
-            st = stats[key]
-            progress(f"{key}: {setup.mis} MIs, {st.sim_time:.0f} s simulated, {st.yields} yields, {run.seconds:.1f} s")
-
-    # the survey right after the runs with its two programs, so at most two compiled plans are alive
-    for cfg in CONFIGS[:2]:
-        main_run(*cfg)
-    for seed in range(setup.links):
-        sbm = runner(rules_dir / "scavenger_modifier.bp", _consts(setup, 1, 1), seed, setup.link_mis, ENV_OPTIONS)
-        plain = runner(rules_dir / "plain.bp", _consts(setup, 0, 0), seed, setup.link_mis, ENV_OPTIONS)
-        survey.append(LinkRow(seed, sbm.link, mode_stats(sbm, _label(1)), mode_stats(plain, _label(0))))
-        if progress:
-            progress(f"link {seed}: {setup.link_mis} MIs, {survey[-1].sbm.yields} yields, "
-                     f"{sbm.seconds + plain.seconds:.1f} s")
-    for cfg in CONFIGS[2:]:
-        main_run(*cfg)
+    survey = [LinkRow(seed, got[f"sbm{seed}"].link, mode_stats(got[f"sbm{seed}"], _label(1)),
+                      mode_stats(got[f"plain{seed}"], _label(0))) for seed in range(setup.links)]
     files = write_csvs(out, setup, runs, stats, survey)
     files += figures(out, setup, runs)
     seconds = time.perf_counter() - t0
     atomic_write_text(out / "report.md", report(setup, runs, stats, survey, seconds))
     files.append(out / "report.md")
     return Result(setup, runs, stats, survey, seconds, files)
+
+
+def call_runner(arg: tuple[Any, ...]) -> Run:
+    """One run: ``arg`` is (runner, rules, consts, seed, MIs, environment options)."""
+    runner, *rest = arg
+    result: Run = runner(*rest)
+    return result
 
 
 # ---------------------------------------------------------------------------------------- CSV

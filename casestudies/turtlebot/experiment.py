@@ -55,29 +55,51 @@ def agents(models_dir: Path) -> list[tuple[str, Path, float]]:
 
 def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Path, episodes: int = 100,
                    seed: int = 0, step_limit: int = 1500, only: Sequence[str] | None = None,
-                   progress: Callable[[str], None] | None = None) -> list[Row]:
+                   progress: Callable[[str], None] | None = None, backend: Any = None) -> list[Row]:
     """Run every (agent, config), writing results.csv as it goes, then the figures and the report.
 
+    ``backend`` (a :class:`bpc.runtime.sweep.backend.Backend`, `bpc experiment --ray`): the runs go to
+    its workers and come back in any order; results.csv, the figures and the report keep the agents'
+    order, so they are the in-process run's (but for the ``seconds`` column: each run's own time).
     Every file is replaced atomically (`safeio`): a full disk leaves the previous file whole and is an
     `OutputError` (exit 2), never a truncated CSV."""
     make_dir(out)
-    rows: list[Row] = []
     ladder = agents(models_dir)
     if only:
         ladder = [a for a in ladder if a[0] in only]
-    for name, weights, rate in ladder:
-        for config, rules, _ in CONFIGS:
-            t0 = time.perf_counter()
-            res = runner(rules_dir / rules, weights, episodes, seed, step_limit)
-            rows.append(Row(name, rate, config, episodes, int(res["solved"]), int(res["collisions"]),
-                            int(res["timeouts"]), float(res["avg_steps_to_solve"]), dict(res.get("overrides", {})),
-                            time.perf_counter() - t0))
-            write_csv(out / "results.csv", rows)
-            if progress:
-                progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
+    cases = [(name, weights, rate, config, rules) for name, weights, rate in ladder for config, rules, _ in CONFIGS]
+    done: list[Row | None] = [None] * len(cases)
+
+    def finish(k: int, res: dict[str, Any], seconds: float) -> None:
+        name, _weights, rate, config, _rules = cases[k]
+        done[k] = Row(name, rate, config, episodes, int(res["solved"]), int(res["collisions"]), int(res["timeouts"]),
+                      float(res["avg_steps_to_solve"]), dict(res.get("overrides", {})), seconds)
+        write_csv(out / "results.csv", [r for r in done if r is not None])
+        if progress:
+            progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
+
+    if backend is None:
+        for k, (_name, weights, _rate, _config, rules) in enumerate(cases):
+            finish(k, *timed_run((runner, rules_dir / rules, weights, episodes, seed, step_limit)))
+    else:
+        from ...runtime.sweep.backend import Task
+
+        tasks = [Task(timed_run, (runner, rules_dir / rules, weights, episodes, seed, step_limit), f"{name} {config}")
+                 for name, weights, _rate, config, rules in cases]
+        for k, (res, seconds) in backend.run(tasks, progress or (lambda _s: None)):
+            finish(k, res, seconds)
+    rows = [r for r in done if r is not None]
     figures(out, rows)
     atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit))
     return rows
+
+
+def timed_run(arg: tuple[Any, ...]) -> tuple[dict[str, Any], float]:
+    """One (agent, config) run and its seconds: ``arg`` is (runner, rules, weights, episodes, seed, step limit)."""
+    runner, *rest = arg
+    t0 = time.perf_counter()
+    res = runner(*rest)
+    return res, time.perf_counter() - t0
 
 
 def write_csv(path: Path, rows: Sequence[Row]) -> None:
