@@ -221,8 +221,9 @@ def _sweep(req: SweepRequest, axes: Sequence[Axis], sources: dict[str, str], dnn
         canon = json.dumps([src_key, [[k, str(_canon_value(v))] for k, v in consts]])
         name = ",".join(f"{k}={v}" for k, v in consts) or "program"
         configs.append(Config(consts, hashlib.sha256(canon.encode()).hexdigest()[:32], sf.slug(name)))
-    mode = f"{backend.workers} Ray CPUs" if backend.name == "ray" else f"{backend.workers} local workers"
-    log(f"{len(configs)} configurations x {max(len(models), 1)} models, {req.episodes} episodes each, on {mode}")
+    mode = _n(backend.workers, "Ray CPU" if backend.name == "ray" else "local worker")
+    log(f"{_n(len(configs), 'configuration')} x {_n(max(len(models), 1), 'model')}, "
+        f"{_n(req.episodes, 'episode')} each, on {mode}")
 
     # 1. every configuration checked once, the verdict kept by program digest
     todo = [c for c in dict.fromkeys(c.digest for c in configs) if c not in checks]
@@ -302,13 +303,17 @@ def _sweep(req: SweepRequest, axes: Sequence[Axis], sources: dict[str, str], dnn
     figs = figures(out / "figures", table, req.pareto, log) if req.figures else []
     failed_runs = sum(1 for c in done if any(r["outcome"] in _failed() or int(r["violations"]) for r in c.rows))
     if not req.quiet:
-        print(f"{printable(req.file)}: {len(configs)} configurations x {len(model_list)} models: "
+        print(f"{printable(req.file)}: {_n(len(configs), 'configuration')} x {_n(len(model_list), 'model')}: "
               f"{len(configs) - len(failing)} passed bpc check, {len(jobs)} runs now, {kept} kept; "
               f"{time.perf_counter() - t0:.1f} s")
         print(f"wrote {printable(str(out / 'sweep.csv'))} ({len(table.rows)} rows)"
               + (", sweep.parquet" if parquet else "") + (f" and {len(figs)} figures in "
                                                          f"{printable(str(out / 'figures'))}" if figs else ""))
     return EXIT_VIOLATION if failing or failed_runs else EXIT_OK
+
+
+def _n(k: int, what: str) -> str:
+    return f"{k} {what}{'' if k == 1 else 's'}"
 
 
 def _failed() -> frozenset[str]:

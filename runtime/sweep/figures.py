@@ -165,9 +165,10 @@ def _heatmap(path: Path, table: Table, metric: str) -> Path:
     lo, hi = (min(finite), max(finite)) if finite else (0.0, 1.0)
     ncols = min(len(panels), 6)
     nrows = math.ceil(len(panels) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols + 1, 2.4 * nrows + 0.6), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(2.7 * ncols + 1.2, 2.5 * nrows + 0.8), squeeze=False,
+                             constrained_layout=True)
     im = None
-    for ax, (title, val, bad) in zip(axes.ravel(), panels, strict=False):
+    for k, (ax, (title, val, bad)) in enumerate(zip(axes.ravel(), panels, strict=False)):
         im = ax.imshow(val, origin="lower", cmap="viridis", vmin=lo, vmax=hi if hi > lo else lo + 1, aspect="auto")
         for i, j in zip(*np.nonzero(bad), strict=True):
             ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, color="0.75"))
@@ -180,8 +181,10 @@ def _heatmap(path: Path, table: Table, metric: str) -> Path:
         ax.set_title(title, fontsize=8)
         ax.set_xticks(range(len(bv)), bv, fontsize=6, rotation=90)
         ax.set_yticks(range(len(av)), av, fontsize=6)
-        ax.set_xlabel(b, fontsize=7)
-        ax.set_ylabel(a, fontsize=7)
+        if k + ncols >= len(panels):              # the lowest panel of its column
+            ax.set_xlabel(b, fontsize=7)
+        if k % ncols == 0:
+            ax.set_ylabel(a, fontsize=7)
     for ax in axes.ravel()[len(panels):]:
         ax.axis("off")
     if im is not None:

@@ -6,8 +6,8 @@ kind, ``incomplete``, ``error``), ``check_message``, ``episodes`` (0 when the co
 run), ``seed`` (of episode 0), ``run`` (the run's folder under OUT), then the metrics, each computed
 from the episodes alone:
 
-* ``rate.<outcome>``: the share of episodes that ended in each outcome any run produced (Turtlebot:
-  ``rate.goal``, ``rate.collision``, ``rate.timeout``);
+* ``rate.<outcome>``: the share of episodes that ended in each outcome any run of the sweep produced
+  (0 where none of the run's did; Turtlebot: ``rate.goal``, ``rate.collision``, ``rate.timeout``);
 * ``steps.<outcome>``: the mean environment steps of those episodes (``steps.goal`` is the mean number
   of steps to solve), empty where none ended so;
 * ``failed_rate`` (episodes `bpc run` counts as failed), ``mean_env_steps``, ``mean_events``,
@@ -49,15 +49,15 @@ def _mean(xs: Sequence[float]) -> str:
     return repr(sum(xs) / len(xs)) if xs else ""
 
 
-def metrics(rows: Sequence[Mapping[str, str]]) -> dict[str, str]:
-    """The metric columns of one run, from its episodes.csv rows (see the module docstring)."""
+def metrics(rows: Sequence[Mapping[str, str]], outcomes: Sequence[str]) -> dict[str, str]:
+    """The metric columns of one run, from its episodes.csv rows (see the module docstring); ``outcomes``:
+    every outcome of the sweep (a run where none ended so has rate 0 for it)."""
     from ..executor import VIOLATION_OUTCOMES
 
     out: dict[str, str] = {}
     n = len(rows)
     if not n:
         return out
-    outcomes = sorted({r["outcome"] for r in rows})
     for o in outcomes:
         out[f"rate.{o}"] = repr(sum(r["outcome"] == o for r in rows) / n)
         out[f"steps.{o}"] = _mean([float(r["env_steps"]) for r in rows if r["outcome"] == o])
@@ -102,7 +102,8 @@ class Table:
 
 def build(consts: Sequence[str], cells: Sequence[Cell]) -> Table:
     """The table of ``cells``, in their order (the grid's, then the models')."""
-    per = [metrics(c.rows) for c in cells]
+    outcomes = sorted({r["outcome"] for c in cells for r in c.rows})
+    per = [metrics(c.rows, outcomes) for c in cells]
     names = _order({k for m in per for k in m})
     columns = (*consts, "model", "model_sha256", "check", "check_message", "episodes", "seed", "run", *names)
     rows = []
