@@ -3,11 +3,13 @@
 One sweep (default: the Turtlebot rules over a FRONT x THRESHOLD grid, two agents, a few short
 episodes each) is run end to end, in this process, once per backend: checks, runs, the table
 (figures off: they are the same work on every backend).  Each row is the wall time of the whole
-command, worker start-up included, and configurations (grid points x models) per second; the last
+command and configurations (grid points x models) per second; the last
 columns set 2 local workers against 1 (target: at least 1.8x) and Ray against local processes with
-the same number of CPUs (target: within 15 %).  Ray's own start (`ray.init`, ~2-3 s) is not counted:
-a cluster is started once and serves many sweeps; its workers' first imports are, as the local
-workers' are.  The tables of all backends are compared byte for byte before anything is reported.
+the same number of CPUs (target: within 15 %).  Start-up is not counted, on either side: a small
+untimed sweep first starts the local fork server (which imports bpc, torch and z3 once for every
+later pool) and Ray's workers (`ray.init` and their imports), as a cluster and a fork server serve
+many sweeps; what is timed is a sweep on a warm backend, its pool's start included.  The tables of
+all backends are compared byte for byte before anything is reported.
 
     python -m bench.sweep_bench                     # the default sweep (about a minute here)
     python -m bench.sweep_bench --episodes 2 --front 0.15:0.30:0.05   # smaller or larger
@@ -62,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[tuple[str, float]] = []
     with tempfile.TemporaryDirectory(prefix="bpc-sweep-bench-") as tmp:
         outs = []
+        warm = [str(GUARDED), "--grid", "FRONT=0.2", "--models", args.models, "--episodes", "1",
+                            "--env-opt", "step_limit=20"]
+        _sweep(warm + ["--workers", "2"], Path(tmp) / "warm-local")      # starts the fork server: not timed
         for label, extra in (("local, 1 worker", ["--workers", "1"]), ("local, 2 workers", ["--workers", "2"])):
             out = Path(tmp) / label.replace(" ", "").replace(",", "-")
             rows.append((label, _sweep(sweep + extra, out)))
@@ -74,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
                 try:
+                    _sweep(warm + ["--ray", "auto"], Path(tmp) / "warm-ray")     # Ray's workers start: not timed
                     out = Path(tmp) / "ray"
                     rows.append(("Ray, 2 CPUs", _sweep(sweep + ["--ray", "auto"], out)))
                     outs.append(out)
