@@ -109,9 +109,13 @@ def _model_files(req: SweepRequest, dnns: Sequence[str]) -> tuple[str, list[tupl
 
     if req.models is None:
         return "", []
-    from bpc.commands.check import models_target
-
-    dnn, pattern = models_target(req.models, list(dnns))
+    name, sep, pattern = req.models.partition("=")
+    if not (sep and name in dnns):            # `DNN=GLOB`, or a glob alone for the program's one dnn
+        if len(dnns) != 1:
+            raise UsageError(f"--models {req.models}: the program has {len(dnns)} dnns, so which model to replace "
+                             "is not clear", help="name the dnn: --models DNN=GLOB" if dnns else "drop --models")
+        name, pattern = dnns[0], req.models
+    dnn = name
     paths = sorted(glob.glob(pattern))
     if not paths:
         raise UsageError(f"--models {req.models}: no file matches {pattern!r}",
@@ -132,13 +136,13 @@ def _front_end(req: SweepRequest, axes: Sequence[Axis]) -> Any:
     from bpc.compiler.frontend import load
 
     from ..cli_run import _render
-    from .work import _sets
+    from .work import sets_of
 
     try:
         _text, checked = load(req.file, {})
         for a in axes:
             for v in a.values:
-                load(req.file, _sets(((a.name, v),)))
+                load(req.file, sets_of(((a.name, v),)))
     except CompileError as exc:
         _render(exc.diagnostics, exc.sources)
         return None
@@ -154,10 +158,7 @@ def _seed(req: SweepRequest, consts: tuple[tuple[str, str], ...], model: str) ->
 
 def sweep_command(req: SweepRequest) -> int:
     """The body of `bpc sweep`; returns the exit code (usage and folder errors are raised)."""
-    from bpc.commands.common import claim_out
-
-    from ..runfolder import FolderLock, text_sha256
-    from . import folder as sf
+    from ..runfolder import FolderError, FolderLock, prepare_folder, text_sha256
 
     axes = parse_grid(req.grid)
     if req.pareto is not None:
@@ -172,10 +173,13 @@ def sweep_command(req: SweepRequest) -> int:
     sources = {f: text_sha256(t) for f, t in checked.sources.items()}
     dnn, models = _model_files(req, [d.decl.name for d in checked.dnns])
     engines = ["bpc.verify.report", "bpc.runtime.cli_run", "bpc.runtime.batch"]
-    backend = make_backend(req.ray, req.workers, engines + (["torch"] if checked.dnns else []))
     out = Path(req.out)
+    if req.resume and not out.is_dir():
+        raise FolderError(f"--resume: {printable(req.out)} has no sweep to continue (there is no such folder); "
+                          "run without --resume to start one")
+    backend = make_backend(req.ray, req.workers, engines + (["torch"] if checked.dnns else []))
     try:
-        claim_out(out, sf.SWEEP_JSON)
+        prepare_folder(out)
         lock = FolderLock(out)
     except BaseException:
         backend.close()

@@ -74,9 +74,6 @@ def write_identity(out: Path, identity: Mapping[str, Any]) -> None:
 
 def verify_identity(out: Path, identity: Mapping[str, Any]) -> None:
     """--resume: the sweep recorded in OUT must be this one."""
-    if not out.is_dir():
-        raise FolderError(f"--resume: {printable(str(out))} has no sweep to continue (there is no such folder); "
-                          "run without --resume to start one")
     old = _read_sealed(out / SWEEP_JSON, "sweep to continue")
     diff = [f"{k}: the sweep has {_short(old.get(k))}, now {_short(v)}" for k, v in sorted(identity.items())
             if old.get(k) != json.loads(json.dumps(v))]

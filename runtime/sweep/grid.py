@@ -39,23 +39,10 @@ def _number(text: str, spec: str, what: str) -> Fraction:
 
 
 def show(x: Fraction) -> str:
-    """A value as decimal text: exact (ranges of decimals stay decimals), without trailing zeros."""
-    if x.denominator == 1:
-        return str(x.numerator)
-    d = x.denominator
-    twos = fives = 0
-    while d % 2 == 0:
-        d //= 2
-        twos += 1
-    while d % 5 == 0:
-        d //= 5
-        fives += 1
-    if d != 1:                         # 1/3: not a finite decimal; `--set` reads the fraction too
-        return f"{x.numerator}/{x.denominator}"
-    digits = max(twos, fives)
-    text = f"{abs(x.numerator) * 10 ** digits // x.denominator:0{digits + 1}d}"
-    text = f"{text[:-digits]}.{text[-digits:]}".rstrip("0").rstrip(".")
-    return ("-" if x < 0 else "") + text
+    """A value as decimal text, exact (ranges of decimals stay decimals): the front end's own `show`."""
+    from bpc.compiler.types import show as show_value
+
+    return show_value(x)
 
 
 def parse_axis(spec: str) -> Axis:

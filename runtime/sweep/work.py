@@ -81,7 +81,8 @@ def fault(key: int, attempt: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _sets(pairs: tuple[tuple[str, str], ...]) -> dict[str, Any]:
+def sets_of(pairs: tuple[tuple[str, str], ...]) -> dict[str, Any]:
+    """`--set` values from (const, text) pairs, read as `bpc run --set` reads them."""
     from bpc.compiler.semantics import parse_sets
 
     return parse_sets([f"{k}={v}" for k, v in pairs])
@@ -97,7 +98,7 @@ def check_configuration(task: CheckTask) -> CheckVerdict:
     budget = Budget(timeout=task.timeout)
     sources = Sources()
     try:
-        text, checked = load(task.file, _sets(task.sets))
+        text, checked = load(task.file, sets_of(task.sets))
     except (Exhausted, MemoryError) as exc:
         hit = exc if isinstance(exc, Exhausted) else memory_error("reading and type-checking the program", budget)
         outcome = incomplete_outcome(BoundHit(hit, {}, task.file))
@@ -126,7 +127,7 @@ def run_configuration(task: RunTask) -> RunResult:
     from ..runner import run_episodes
 
     t0 = time.perf_counter()
-    req = cli_run.RunRequest(file=task.file, sets=_sets(task.sets), env=task.env, env_opt=task.env_opt,
+    req = cli_run.RunRequest(file=task.file, sets=sets_of(task.sets), env=task.env, env_opt=task.env_opt,
                              model=(task.model,) if task.model else (), allow_torchscript=task.allow_torchscript,
                              model_timeout=task.model_timeout, episodes=task.episodes, seed=task.seed,
                              max_events=task.max_events, max_events_per_step=task.max_events_per_step,
