@@ -202,3 +202,27 @@ def test_the_aurora_experiment_on_ray_writes_the_same_files(tmp_path: Path, ray_
     def timeless(p: Path) -> list[str]:
         return [line for line in p.read_text().splitlines() if not line.startswith("- wall time")]
     assert timeless(a / "report.md") == timeless(b / "report.md")
+
+
+def test_models_sweep_each_model_file_and_name_it_by_its_digest(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    import hashlib
+
+    guarded = ROOT / "rules" / "turtlebot" / "guarded.bp"
+    pattern = str(ROOT / "models" / "turtlebot" / "agent-1[05].pt")
+    argv = ["sweep", str(guarded), "--grid", "THRESHOLD=0.1,0.3", "--models", pattern, "--episodes", "2",
+            "--env-opt", "step_limit=30", "--workers", "2", "--no-figures", "-q"]
+    assert main([*argv, "--out", str(tmp_path / "s")]) == 0
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "s" / "sweep.csv").read_text())))
+    models = sorted(str(p) for p in (ROOT / "models" / "turtlebot").glob("agent-1[05].pt"))
+    assert [(r["THRESHOLD"], r["model"]) for r in rows] == [(t, m) for t in ("0.1", "0.3") for m in models]
+    for r in rows:
+        assert r["model_sha256"] == hashlib.sha256(Path(r["model"]).read_bytes()).hexdigest()[:12]
+        assert r["check"] == "ok" and r["episodes"] == "2" and any(k.startswith("rate.") and v for k, v in r.items())
+    assert main(["run", str(guarded), "--set", "THRESHOLD=0.3", "--model", models[1], "--episodes", "2",
+                 "--env-opt", "step_limit=30", "--out", str(tmp_path / "run"), "-q"]) == 0
+    assert (tmp_path / "s" / rows[3]["run"] / "episodes.csv").read_bytes() == \
+        (tmp_path / "run" / "episodes.csv").read_bytes()
+    capsys.readouterr()
+    assert main([*argv[:6], "--models", str(tmp_path / "none-*.pt"), "--out", str(tmp_path / "t")]) == 2
+    assert "no file matches" in capsys.readouterr().err
