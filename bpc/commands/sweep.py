@@ -60,6 +60,7 @@ def add_parser(sub: Any) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     from ..runtime.sweep.body import SweepRequest, sweep_command
+    from ..runtime.sweep.work import RunSettings
 
     if args.check_timeout is not None and not 0 < args.check_timeout < 1e9:
         from ..compiler.errors import UsageError
@@ -67,8 +68,9 @@ def execute(args: argparse.Namespace) -> int:
         raise UsageError(f"--check-timeout must be a positive number of seconds, got {args.check_timeout}")
     return sweep_command(SweepRequest(
         file=args.file, out=args.out, grid=tuple(args.grid), models=args.models, episodes=args.episodes,
-        seed=args.seed, independent_seeds=args.independent_seeds, env=args.env, env_opt=tuple(args.env_opt),
-        batch=args.batch, max_events=args.max_events, max_events_per_step=args.max_events_per_step,
-        model_timeout=args.model_timeout, allow_torchscript=args.allow_torchscript, engine=args.engine,
+        seed=args.seed, independent_seeds=args.independent_seeds,
+        run=RunSettings(env=args.env, env_opt=tuple(args.env_opt), batch=args.batch, max_events=args.max_events,
+                        max_events_per_step=args.max_events_per_step, model_timeout=args.model_timeout,
+                        allow_torchscript=args.allow_torchscript, engine=args.engine),
         check_timeout=args.check_timeout, pareto=args.pareto, figures=not args.no_figures, resume=args.resume, workers=args.workers,
         ray=args.ray, quiet=args.quiet))

@@ -38,7 +38,15 @@ from bpc.compiler.safeio import printable
 
 from .backend import Task, make_backend
 from .grid import Axis, configurations, parse_grid
-from .work import CheckTask, CheckVerdict, RunResult, RunTask, check_configuration, run_configuration
+from .work import (
+    CheckTask,
+    CheckVerdict,
+    RunResult,
+    RunSettings,
+    RunTask,
+    check_configuration,
+    run_configuration,
+)
 
 
 @dataclass(frozen=True)
@@ -52,14 +60,7 @@ class SweepRequest:
     episodes: int = 100
     seed: int = 0
     independent_seeds: bool = False
-    env: str | None = None
-    env_opt: tuple[str, ...] = ()
-    batch: int = 64
-    max_events: int | None = None
-    max_events_per_step: int | None = None
-    model_timeout: float | None = None
-    allow_torchscript: bool = False
-    engine: str = "auto"
+    run: RunSettings = RunSettings()       # `bpc run`'s options, for every run
     check_timeout: float | None = None
     pareto: str | None = None
     figures: bool = True
@@ -200,8 +201,7 @@ def _identity(req: SweepRequest, axes: Sequence[Axis], sources: dict[str, str], 
     return {"file": req.file, "sources": dict(sorted(sources.items())),
             "grid": [[a.name, list(a.values)] for a in axes], "dnn": dnn, "models": [list(m) for m in models],
             "episodes": req.episodes, "seed": req.seed, "independent_seeds": req.independent_seeds,
-            "env": req.env, "env_opt": list(req.env_opt), "batch": req.batch, "max_events": req.max_events,
-            "max_events_per_step": req.max_events_per_step, "engine": req.engine,
+            **req.run.identity(),
             "check_timeout": req.check_timeout}
 
 
@@ -273,9 +273,7 @@ def _sweep(req: SweepRequest, axes: Sequence[Axis], sources: dict[str, str], dnn
                 cells.append(Cell(c.consts, m, sha or _model_sha(out / rel), "ok", "", seed, rel, tuple(rows)))
                 continue
             cells.append(None)
-            task = RunTask(req.file, c.consts, f"{dnn}={m}" if m and dnn else m, req.episodes, seed, req.env,
-                           req.env_opt, req.batch, req.max_events, req.max_events_per_step, req.model_timeout,
-                           req.allow_torchscript, req.engine)
+            task = RunTask(req.file, c.consts, f"{dnn}={m}" if m and dnn else m, req.episodes, seed, req.run)
             jobs.append((len(cells) - 1, task, out / rel, m, sha))
     kept = sum(1 for c in cells if c is not None and c.run)
     if kept:

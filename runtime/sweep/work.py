@@ -43,14 +43,9 @@ class CheckVerdict:
 
 
 @dataclass(frozen=True)
-class RunTask:
-    """Run one configuration with one model: the `bpc run` options a sweep shares, per task."""
+class RunSettings:
+    """The `bpc run` options every run of a sweep shares: its environment, its bounds, its engine."""
 
-    file: str
-    sets: tuple[tuple[str, str], ...]
-    model: str                            # `--model [DNN=]PATH`; "" when the program's own model is used
-    episodes: int
-    seed: int
     env: str | None = None
     env_opt: tuple[str, ...] = ()
     batch: int = 64
@@ -59,6 +54,23 @@ class RunTask:
     model_timeout: float | None = None
     allow_torchscript: bool = False
     engine: str = "auto"
+
+    def identity(self) -> dict[str, Any]:
+        """What of them a sweep's results depend on (sweep.json): not the time limit, not the trust."""
+        return {"env": self.env, "env_opt": list(self.env_opt), "batch": self.batch, "max_events": self.max_events,
+                "max_events_per_step": self.max_events_per_step, "engine": self.engine}
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """Run one configuration with one model."""
+
+    file: str
+    sets: tuple[tuple[str, str], ...]
+    model: str                            # `--model [DNN=]PATH`; "" when the program's own model is used
+    episodes: int
+    seed: int
+    settings: RunSettings = RunSettings()
 
 
 @dataclass(frozen=True)
@@ -127,11 +139,12 @@ def run_configuration(task: RunTask) -> RunResult:
     from ..runner import run_episodes
 
     t0 = time.perf_counter()
-    req = cli_run.RunRequest(file=task.file, sets=sets_of(task.sets), env=task.env, env_opt=task.env_opt,
-                             model=(task.model,) if task.model else (), allow_torchscript=task.allow_torchscript,
-                             model_timeout=task.model_timeout, episodes=task.episodes, seed=task.seed,
-                             max_events=task.max_events, max_events_per_step=task.max_events_per_step,
-                             batch=task.batch, engine=task.engine, quiet=True)
+    o = task.settings
+    req = cli_run.RunRequest(file=task.file, sets=sets_of(task.sets), env=o.env, env_opt=o.env_opt,
+                             model=(task.model,) if task.model else (), allow_torchscript=o.allow_torchscript,
+                             model_timeout=o.model_timeout, episodes=task.episodes, seed=task.seed,
+                             max_events=o.max_events, max_events_per_step=o.max_events_per_step,
+                             batch=o.batch, engine=o.engine, quiet=True)
     prep = cli_run.prepare_run(req)
     rows: list[dict[str, str]] = []
     run_episodes(prep.plan, prep.env, prep.models, prep.opts,
@@ -146,4 +159,4 @@ def call(fn: Any, key: int, attempt: int, arg: Any) -> Any:
     return fn(arg)
 
 
-__all__ = ["CheckTask", "CheckVerdict", "RunResult", "RunTask", "call", "check_configuration", "run_configuration"]
+__all__ = ["CheckTask", "CheckVerdict", "RunResult", "RunSettings", "RunTask", "call", "check_configuration", "run_configuration"]
