@@ -7,10 +7,13 @@ import sys
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ..compiler.errors import EXIT_OK
+from ..compiler.errors import EXIT_OK, UsageError
 from .common import claim_out, package_root
 
 CASE_STUDIES = ("turtlebot", "aurora")
+
+#: turtlebot's ladders: name -> folder under models/turtlebot (docs/turtlebot.md, "The agents")
+LADDERS = {"mixed": "ladder", "one-run": "."}
 
 
 def add_parser(sub: Any) -> None:
@@ -24,6 +27,9 @@ def add_parser(sub: Any) -> None:
     e.add_argument("--episodes", type=int, metavar="N", help="episodes per agent and config (default 100; "
                    "aurora: links in the survey, default 8)")
     e.add_argument("--seed", type=int, default=0, metavar="S")
+    e.add_argument("--ladder", choices=tuple(LADDERS), default="mixed",
+                   help="turtlebot: the agents, mixed (models/turtlebot/ladder: 20 agents from several training "
+                   "runs, the default) or one-run (models/turtlebot: 20 checkpoints of one run)")
 
 
 class ExperimentRequest(NamedTuple):
@@ -34,11 +40,14 @@ class ExperimentRequest(NamedTuple):
     quick: bool = False
     episodes: int | None = None       # None: the case study's default
     seed: int = 0
+    ladder: str = "mixed"             # turtlebot: a key of LADDERS
 
 
 def execute(args: argparse.Namespace) -> int:
+    if args.name != "turtlebot" and args.ladder != "mixed":
+        raise UsageError("--ladder is an option of `bpc experiment turtlebot`")
     return experiment(ExperimentRequest(args.name, Path(args.out), quick=args.quick, episodes=args.episodes,
-                                        seed=args.seed))
+                                        seed=args.seed, ladder=args.ladder))
 
 
 def experiment(req: ExperimentRequest) -> int:
@@ -49,7 +58,7 @@ def experiment(req: ExperimentRequest) -> int:
     from ..casestudies.turtlebot.experiment import agents, run_experiment, runtime_runner
 
     root = package_root()
-    models = root / "models" / "turtlebot"
+    models = (root / "models" / "turtlebot" / LADDERS[req.ladder]).resolve()
     only = None
     episodes = req.episodes or 100
     step_limit = 1500
@@ -61,8 +70,8 @@ def experiment(req: ExperimentRequest) -> int:
     rows = run_experiment(req.out, runtime_runner(), models_dir=models, rules_dir=root / "rules" / "turtlebot",
                           episodes=episodes, seed=req.seed, step_limit=step_limit, only=only,
                           progress=lambda s: sys.stderr.write(f"  {s}\n"))
-    print(f"wrote {len(rows)} rows to {req.out / 'results.csv'}, figures collisions.png, solved.png, steps.png "
-          f"and {req.out / 'report.md'}")
+    print(f"wrote {len(rows)} rows to {req.out / 'results.csv'}, figures collisions.png, solved.png, steps.png, "
+          f"improvement.png and {req.out / 'report.md'}")
     return EXIT_OK
 
 

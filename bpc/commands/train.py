@@ -9,12 +9,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from ..compiler.errors import EXIT_OK, UsageError
+from ..compiler.errors import EXIT_OK, EXIT_VIOLATION, UsageError
 from .common import claim_out
 from .experiment import CASE_STUDIES
 
 #: option -> the one case study it belongs to
 _ONLY = {"ladder": "turtlebot", "checkpoint_every": "turtlebot", "bc_samples": "turtlebot",
+         "from_card": "turtlebot", "mixed_ladder": "turtlebot",
          "ship": "aurora", "bc_rounds": "aurora", "train_sim": "aurora", "no_final_eval": "aurora", "ppo": "aurora"}
 
 
@@ -29,6 +30,10 @@ def add_parser(sub: Any) -> None:
     tb.add_argument("--ladder", metavar="DIR", help="also build a graded ladder of agents (agent-XX.pt/json) here")
     tb.add_argument("--checkpoint-every", type=int, metavar="N", help="steps between checkpoints (default 8192)")
     tb.add_argument("--bc-samples", type=int, metavar="N", help="teacher labels for a warm start (default 0)")
+    tb.add_argument("--from-card", metavar="CARD", help="re-make the agent a ladder card describes (its run, "
+                    "trained to its step) into --out and compare it with the agent beside the card")
+    tb.add_argument("--mixed-ladder", metavar="DIR", help="train every run of the mixed ladder (runs in --out) "
+                    "and write its cards here (e.g. models/turtlebot/ladder)")
     au = t.add_argument_group("aurora")
     au.add_argument("--ship", metavar="DIR", help="copy aurora.pt and aurora.json here (e.g. models/aurora) and "
                     "export the rules' rate model aurora-rate.pt")
@@ -49,6 +54,8 @@ class TrainRequest(NamedTuple):
     ladder: Path | None = None        # turtlebot
     checkpoint_every: int | None = None
     bc_samples: int | None = None
+    from_card: Path | None = None
+    mixed_ladder: Path | None = None
     ship: Path | None = None          # aurora
     bc_rounds: int | None = None
     train_sim: str | None = None
@@ -69,6 +76,8 @@ def execute(args: argparse.Namespace) -> int:
     return train(TrainRequest(args.name, Path(args.out), steps=args.steps, seed=args.seed,
                               ladder=Path(args.ladder) if args.ladder else None,
                               checkpoint_every=args.checkpoint_every, bc_samples=args.bc_samples,
+                              from_card=Path(args.from_card) if args.from_card else None,
+                              mixed_ladder=Path(args.mixed_ladder) if args.mixed_ladder else None,
                               ship=Path(args.ship) if args.ship else None, bc_rounds=args.bc_rounds,
                               train_sim=args.train_sim, final_eval=not args.no_final_eval, ppo=ppo))
 
@@ -87,6 +96,17 @@ def _turtlebot(req: TrainRequest) -> int:
     from ..casestudies.turtlebot.train import build_ladder
     from ..casestudies.turtlebot.train import train as train_tb
 
+    own = [o for o, v in (("--ladder", req.ladder), ("--steps", req.steps), ("--checkpoint-every",
+                                                                              req.checkpoint_every),
+                          ("--bc-samples", req.bc_samples)) if v is not None]
+    chosen = [o for o, v in (("--from-card", req.from_card), ("--mixed-ladder", req.mixed_ladder)) if v]
+    if len(chosen) > 1 or (chosen and own):
+        raise UsageError(f"{' and '.join(chosen + own)} cannot be combined",
+                         help="--from-card and --mixed-ladder take every setting from the card or the run table")
+    if req.from_card is not None:
+        return _remake(req.from_card, req.out)
+    if req.mixed_ladder is not None:
+        return _mixed(req.out, req.mixed_ladder)
     kw: dict[str, Any] = {}
     if req.checkpoint_every is not None:
         kw["checkpoint_every"] = req.checkpoint_every
@@ -97,6 +117,34 @@ def _turtlebot(req: TrainRequest) -> int:
     if req.ladder is not None:
         for card in build_ladder(paths, req.ladder, train_seed=req.seed):
             print(json.dumps(card))
+    return EXIT_OK
+
+
+def _remake(card: Path, out: Path) -> int:
+    from ..casestudies.turtlebot.ladder import remake
+
+    done = remake(card, out)
+    r = done.result
+    print(f"re-made {done.weights}: success {r.success_rate:.2f}, collisions {r.collision_rate:.2f}, "
+          f"mean chosen score {r.mean_chosen_score:.3f}, low-score share {r.low_score_share:.3f}")
+    if done.shipped is None:
+        print(f"no agent beside {card} to compare with")
+        return EXIT_OK
+    if not done.identical:
+        print(f"the re-made weights differ from {done.shipped}")
+        return EXIT_VIOLATION
+    print(f"identical to {done.shipped}")
+    return EXIT_OK
+
+
+def _mixed(out: Path, ladder: Path) -> int:
+    import json
+
+    from ..casestudies.turtlebot.ladder import build
+
+    for card in build(out, ladder, card_prefix=ladder.as_posix()):
+        print(json.dumps({k: card[k] for k in ("name", "success_rate", "mean_chosen_score", "low_score_share")}
+                         | {"run": card["made"]["run"], "step": card["made"]["step"]}))
     return EXIT_OK
 
 

@@ -1,9 +1,12 @@
-"""`bpc experiment turtlebot`: the paper's Turtlebot experiment on our ladder of agents.
+"""`bpc experiment turtlebot`: the paper's Turtlebot experiment on a ladder of agents.
 
-Every agent of ``models/turtlebot`` runs the same fixed starting points with the rules off (the plain
-O_DNN program) and on (ConservativeAction, as in the paper, and ObstacleAhead as its own column),
-step limit 1500.  Results: ``results.csv``, three figures like the paper's (collisions, solved,
-average steps to solve; off vs on per agent, ordered by success rate) and ``report.md``.
+Every agent of a ladder (``models/turtlebot/ladder``, the mixed ladder, by default; ``models/turtlebot``,
+the one-run ladder, on request) runs the same fixed starting points with the rules off (the plain O_DNN
+program) and on (ConservativeAction, as in the paper, and ObstacleAhead as its own column), step limit
+1500.  Results: ``results.csv``, three figures like the paper's (collisions, solved, average steps to
+solve; off vs on per agent, ordered by success rate), a fourth with each rule's gain against the raw
+agent's success rate (the paper's "the improvement rate decreases as success increases"), and
+``report.md``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,20 @@ Runner = Callable[[Path, Path, int, int, int], dict[str, Any]]
 avg_steps_to_solve, overrides}"""
 
 
+# The paper's claim the fourth figure is set against: the band of "mediocre" agents that gain most.
+MEDIOCRE = (0.16, 0.70)
+
+
+def profiles(models_dir: Path) -> dict[str, tuple[float, float]]:
+    """name -> (mean chosen-action score, share of steps below the threshold) for cards that report it."""
+    out = {}
+    for card in sorted(models_dir.glob("agent-*.json")):
+        info = json.loads(card.read_text(encoding="utf-8"))
+        if "mean_chosen_score" in info and "low_score_share" in info:
+            out[str(info.get("name", card.stem))] = (float(info["mean_chosen_score"]), float(info["low_score_share"]))
+    return out
+
+
 def agents(models_dir: Path) -> list[tuple[str, Path, float]]:
     """(name, weights, card success rate) for every agent with a card, weakest first."""
     out = []
@@ -76,7 +93,8 @@ def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Pa
             if progress:
                 progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
     figures(out, rows)
-    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit))
+    improvement_figure(out, rows)
+    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit, profiles(models_dir)))
     return rows
 
 
@@ -135,8 +153,57 @@ def figures(out: Path, rows: Sequence[Row]) -> list[Path]:
     return paths
 
 
-def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> str:
+def gains(rows: Sequence[Row], config: str) -> list[tuple[Row, int, int]]:
+    """(raw row, solved gain, collision change) per agent that ran both off and ``config``, weakest first."""
+    on = {r.agent: r for r in _by(rows, config)}
+    return [(r, on[r.agent].solved - r.solved, on[r.agent].collisions - r.collisions)
+            for r in sorted(_by(rows, "off"), key=lambda r: (r.solved, r.agent)) if r.agent in on]
+
+
+def _band(rate: float) -> str:
+    lo, hi = MEDIOCRE
+    return "weak" if rate < lo else ("mediocre" if rate <= hi else "strong")
+
+
+def improvement_figure(out: Path, rows: Sequence[Row]) -> Path | None:
+    """Gain in solved and change in collisions (per 100 episodes) against the raw agent's success rate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = [(c, label, gains(rows, c)) for c, _, label in CONFIGS[1:]]
+    if not any(g for _, _, g in series):
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    for ax, solved, title in ((axes[0], True, "gain in solved"), (axes[1], False, "change in collisions")):
+        ax.axvspan(100 * MEDIOCRE[0], 100 * MEDIOCRE[1], color="0.9", label="paper: mediocre agents gain most")
+        for config, label, g in series:
+            if not g:
+                continue
+            x = [100 * r.solved / r.episodes for r, _, _ in g]
+            y = [100 * (ds if solved else dc) / r.episodes for r, ds, dc in g]
+            ax.plot(x, y, "o-" if config == "conservative" else "s--", label=label, ms=4,
+                    alpha=1.0 if config == "conservative" else 0.6)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xlabel("raw agent's success rate (%, rules off)")
+        ax.set_ylabel(f"{title} (per 100 episodes)")
+        ax.set_title(f"Turtlebot: {title} against the raw agent's success")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "improvement.png"
+    try:
+        atomic_save(p, lambda tmp: fig.savefig(tmp, dpi=120))
+    finally:
+        plt.close(fig)
+    return p
+
+
+def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int,
+           profile: dict[str, tuple[float, float]] | None = None) -> str:
     """A short Markdown report stating what the figures show, with the numbers behind it."""
+    profile = profile or {}
     off = {r.agent: r for r in _by(rows, "off")}
     lines = ["# Turtlebot experiment", "",
              f"{len(off)} agents × {episodes} episodes (seeds {seed}..{seed + episodes - 1}), step limit {step_limit}; "
@@ -168,7 +235,49 @@ def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> st
             lines.append(f"- mean steps to solve over agents: {sum(steps_off) / len(steps_off):.1f} off, "
                          f"{sum(steps_on) / len(steps_on):.1f} on.")
             lines.append("")
+    lines += improvement_section(rows, profile)
     return "\n".join(lines) + "\n"
+
+
+def improvement_section(rows: Sequence[Row], profile: dict[str, tuple[float, float]]) -> list[str]:
+    """The fourth figure in numbers: each rule's gain per band of raw success, next to the paper's claim."""
+    from scipy import stats
+
+    lo, hi = MEDIOCRE
+    lines = ["## Improvement against the raw agent's success (improvement.png)", "",
+             f"The paper: the improvement rate decreases as success increases; mediocre agents "
+             f"({round(100 * lo)}-{round(100 * hi)} %) gain most.", ""]
+    for config, _, label in CONFIGS[1:]:
+        g = gains(rows, config)
+        if not g:
+            continue
+        lines.append(f"{label}, mean per agent and band (raw success rate):")
+        lines.append("")
+        lines.append("| band | agents | gain in solved | change in collisions |")
+        lines.append("|---|---|---|---|")
+        for band in ("weak", "mediocre", "strong"):
+            sel = [t for t in g if _band(t[0].solved / t[0].episodes) == band]
+            if sel:
+                lines.append(f"| {band} | {len(sel)} | {sum(t[1] for t in sel) / len(sel):+.1f} | "
+                             f"{sum(t[2] for t in sel) / len(sel):+.1f} |")
+        if len(g) >= 3 and len({t[0].solved for t in g}) > 1:
+            rho = stats.spearmanr([t[0].solved for t in g], [t[1] for t in g]).statistic
+            lines += ["", f"Spearman's rank correlation of the gain in solved with the raw success rate: "
+                      f"{rho:+.2f} over {len(g)} agents."]
+        lines.append("")
+    if profile:
+        lines += ["Confidence profile of the raw agents (from their cards) and how often ConservativeAction "
+                  "replaced an action:", "",
+                  "| agent | raw success | mean chosen score | steps below 0.2 | ConservativeAction overrides |",
+                  "|---|---|---|---|---|"]
+        on = {r.agent: r for r in _by(rows, "conservative")}
+        for r in sorted(_by(rows, "off"), key=lambda r: (r.solved, r.agent)):
+            if r.agent in profile:
+                m, share = profile[r.agent]
+                ov = on[r.agent].overrides.get("ConservativeAction", 0) if r.agent in on else "-"
+                lines.append(f"| {r.agent} | {r.solved}/{r.episodes} | {m:.3f} | {100 * share:.1f} % | {ov} |")
+        lines.append("")
+    return lines
 
 
 def runtime_runner(batch: int = 100) -> Runner:

@@ -44,6 +44,10 @@ BC_WORLD_SEEDS = 2_000_000_000
 
 ProbFn = Callable[[NDArray[np.float32]], NDArray[np.float64]]
 
+# ConservativeAction's threshold (rules/turtlebot/conservative_modifier.bp): an evaluation counts the steps
+# whose sampled action scores below it, the steps where that rule would act.
+LOW_SCORE = 0.2
+
 
 # ---------------------------------------------------------------------------------------- evaluation
 @dataclass
@@ -57,6 +61,8 @@ class EvalResult:
     collision_rate: float
     timeout_rate: float
     mean_steps_to_solve: float | None
+    mean_chosen_score: float      # the sampled action's probability, averaged over every step taken
+    low_score_share: float        # share of steps whose sampled action's probability is < LOW_SCORE
     outcomes: list[int]
     steps: list[int]
 
@@ -98,6 +104,7 @@ def run_episodes(
     batch = n_episodes if batch is None else max(1, batch)
     outcomes: list[int] = []
     steps: list[int] = []
+    score_sum, low, taken = 0.0, 0, 0
     for start in range(0, n_episodes, batch):
         n = min(batch, n_episodes - start)
         world = World(n, step_limit=step_limit, auto_reset=False, config=config)
@@ -110,6 +117,10 @@ def run_episodes(
                 actions = probs.argmax(axis=1).astype(np.int64)
             else:
                 actions = sample_actions(probs, uniforms[:, t])
+            chosen = probs[np.arange(n), actions][~world.done]
+            score_sum += float(chosen.sum())
+            low += int((chosen < LOW_SCORE).sum())
+            taken += len(chosen)
             obs = world.step(actions).obs
             t += 1
         outcomes.extend(int(o) for o in world.outcome)
@@ -125,6 +136,8 @@ def run_episodes(
         collision_rate=float((out == COLLISION).mean()),
         timeout_rate=float((out == TIMEOUT).mean()),
         mean_steps_to_solve=float(st[solved].mean()) if solved.any() else None,
+        mean_chosen_score=score_sum / max(taken, 1),
+        low_score_share=low / max(taken, 1),
         outcomes=outcomes,
         steps=steps,
     )
@@ -188,10 +201,11 @@ def behaviour_clone(
     epochs: int = 10,
     lr: float = 3e-3,
     n_envs: int = 64,
+    world: WorldConfig | None = None,
 ) -> float:
     """Fit the policy to teacher labels on states visited by an eps-noisy teacher; returns the accuracy."""
     rng = np.random.default_rng(seed + 10_000)
-    env = TurtlebotVecEnv(n_envs, auto_reset=True)
+    env = TurtlebotVecEnv(n_envs, auto_reset=True, config=world)
     obs, _ = env.reset(seed=BC_WORLD_SEEDS + seed * 10_000)
     xs, ys = [], []
     for _ in range(math.ceil(n_samples / n_envs)):
@@ -278,6 +292,8 @@ def train(
     ppo: PPOConfig | None = None,
     bc_samples: int = 0,
     bc_epochs: int = 10,
+    world: WorldConfig | None = None,
+    init: Path | None = None,
     log: Callable[[str], None] | None = print,
 ) -> list[Path]:
     """Train with PPO (after an optional warm start of ``bc_samples`` teacher labels); return checkpoints.
@@ -285,7 +301,10 @@ def train(
     Checkpoints ``ckpt-<steps>.pt`` hold ``policy.state_dict()``; the first is the policy before any
     PPO step (after the warm start, if any), the last the final one. ``train_log.json`` records the
     curve: steps, rolling success / collision rate of the last 200 training episodes (limit 300), and
-    the PPO losses. Sets ``torch.set_num_threads(1)``: these nets are too small to gain from threads.
+    the PPO losses. ``world`` is the training arena and reward (default: the case study's; agents are
+    always evaluated in the case study's); ``init`` a policy file to start from instead of a fresh
+    network (the critic starts fresh). Sets ``torch.set_num_threads(1)``: these nets are too small to
+    gain from threads.
     """
     cfg = ppo or PPOConfig()
     torch.set_num_threads(1)
@@ -293,11 +312,13 @@ def train(
     out = Path(out_dir)
     make_dir(out)
     policy, value = PolicyNet(), ValueNet()
-    bc_acc = behaviour_clone(policy, bc_samples, seed, epochs=bc_epochs) if bc_samples > 0 else None
+    if init is not None:
+        policy = load_policy(init).train()
+    bc_acc = behaviour_clone(policy, bc_samples, seed, epochs=bc_epochs, world=world) if bc_samples > 0 else None
     opt_pi = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     opt_v = torch.optim.Adam(value.parameters(), lr=cfg.value_lr)
     gen = torch.Generator().manual_seed(seed)
-    env = TurtlebotVecEnv(cfg.n_envs, auto_reset=True)
+    env = TurtlebotVecEnv(cfg.n_envs, auto_reset=True, config=world)
     obs_np, _ = env.reset(seed=TRAIN_WORLD_SEEDS + seed * 10_000)
     obs = torch.as_tensor(obs_np)
     n, t_len = cfg.n_envs, cfg.rollout_len
