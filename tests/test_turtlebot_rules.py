@@ -108,12 +108,14 @@ def test_plain_program_replays_the_raw_agent_card() -> None:
 def test_experiment_quick(tmp_path: Path) -> None:
     from bpc.casestudies.turtlebot.experiment import run_experiment, runtime_runner
 
-    rows = run_experiment(tmp_path, runtime_runner(), models_dir=ROOT / "models" / "turtlebot", rules_dir=RULES,
-                          episodes=8, step_limit=300, only=["agent-05", "agent-15"])
+    rows = run_experiment(tmp_path, runtime_runner(), models_dir=ROOT / "models" / "turtlebot" / "ladder",
+                          rules_dir=RULES, episodes=8, step_limit=300, only=["agent-05", "agent-15"])
     assert len(rows) == 6
-    for name in ("results.csv", "collisions.png", "solved.png", "steps.png", "report.md"):
+    for name in ("results.csv", "collisions.png", "solved.png", "steps.png", "improvement.png", "report.md"):
         assert (tmp_path / name).stat().st_size > 0
-    assert "ConservativeAction on" in (tmp_path / "report.md").read_text()
+    text = (tmp_path / "report.md").read_text()
+    assert "ConservativeAction on" in text and "mediocre agents (16-70 %) gain most" in text
+    assert "| agent-05 |" in text.split("Confidence profile")[1]          # the cards' profile, per agent
     on = [r for r in rows if r.config == "conservative"]
     assert all(r.solved + r.collisions + r.timeouts == 8 for r in rows)
     assert sum(r.overrides.get("ConservativeAction", 0) for r in on) > 0

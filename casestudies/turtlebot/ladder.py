@@ -38,7 +38,8 @@ EVAL_EPISODES, EVAL_SEED = 100, 0               # the card's success_rate: the e
 HELDOUT_EPISODES, HELDOUT_SEED = 200, 100_000   # an estimate not used to choose the agent
 FRESH_EPISODES = 100                            # the size of the evaluation the card's check range is for
 LADDER_LEVEL = 0.95                             # chance that every card's check holds for calibrated cards
-WINDOW = 3.0                                    # points around a target where run diversity decides
+WINDOW = 3.0                                    # points around a target where sharpness decides
+PER_RUN = 3                                     # at most this many agents of one run (while others fit)
 
 # Training arenas: the case study's, and the same walls without the four obstacles.
 ARENAS = ("standard", "open")
@@ -84,6 +85,19 @@ class RunRecipe:
         batch = cfg.n_envs * cfg.rollout_len
         return -(-self.total_steps // batch) * batch
 
+    def checkpoint_steps(self) -> list[int]:
+        """The steps `train` writes a checkpoint at over the whole run (its own schedule, replayed)."""
+        cfg = self.ppo_config()
+        batch = cfg.n_envs * cfg.rollout_len
+        out, steps, nxt = [0], 0, self.checkpoint_every
+        while steps < self.total_steps:
+            steps += batch
+            if steps >= nxt or steps >= self.total_steps:
+                out.append(steps)
+                while nxt <= steps:
+                    nxt += self.checkpoint_every
+        return out
+
     def to_json(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("start", "start_step")}
         d["ppo"], d["reward"] = dict(self.ppo), dict(self.reward)
@@ -98,15 +112,19 @@ _SURVIVE = RunRecipe("survive-s10", "a poor objective trained to convergence: st
 _AWAY = RunRecipe("away-s11", "a poor objective trained to convergence: moving away from the target pays",
                   11, 204_800, ppo={"entropy_coef": 0.0}, reward={"progress_weight": -3.0, "goal_reward": 0.0})
 
+_NEG_ENT = RunRecipe("neg-ent-s14", "a strongly negative entropy bonus: the policy turns deterministic (spins "
+                     "in place) before it is good", 14, 163_840, checkpoint_every=8192,
+                     ppo={"entropy_coef": -0.5, "lr": 1e-3})
+
 RUNS: tuple[RunRecipe, ...] = (
     RunRecipe("base-s1", "the case study's PPO settings, another seed than the one-run ladder", 1, 600_000),
-    RunRecipe("sharp-s2", "negative entropy bonus: sharpens the policy while it is still poor",
+    RunRecipe("sharp-s2", "a negative entropy bonus, meant to sharpen the policy while it is poor (it stayed soft)",
               2, 400_000, ppo={"entropy_coef": -0.02}),
-    RunRecipe("collapse-s3", "strongly negative entropy bonus and a high learning rate: collapses early",
+    RunRecipe("collapse-s3", "a more negative entropy bonus and a high learning rate: sharp from about 80 % on, no collapse",
               3, 200_000, checkpoint_every=8192, ppo={"entropy_coef": -0.1, "lr": 3e-3}),
     RunRecipe("zero-ent-s4", "no entropy bonus, a high learning rate", 4, 400_000,
               ppo={"entropy_coef": 0.0, "lr": 1e-3}),
-    RunRecipe("open-arena-s5", "trained without the obstacles: goes for the target, blind to obstacles",
+    RunRecipe("open-arena-s5", "trained without the obstacles, so blind to them in the case study's arena",
               5, 300_000, ppo={"entropy_coef": 0.0}, arena="open"),
     RunRecipe("no-crash-cost-s6", "a poor objective: collisions cost nothing, progress pays",
               6, 300_000, ppo={"entropy_coef": 0.0}, reward={"collision_reward": 0.0}),
@@ -121,12 +139,17 @@ RUNS: tuple[RunRecipe, ...] = (
     RunRecipe("refit-survive-s12", "the survive run's last policy retrained on the case study's reward: "
               "its sharp habits unlearned step by step", 12, 204_800, checkpoint_every=8192,
               ppo={"entropy_coef": 0.0}, start=_SURVIVE, start_step=204_800),
-    RunRecipe("refit-away-s13", "the away run's last policy retrained on the case study's reward",
+    RunRecipe("refit-away-s13", "the away run's last policy retrained on the case study's reward (stuck near 0 %)",
               13, 204_800, checkpoint_every=8192, ppo={"entropy_coef": 0.0}, start=_AWAY, start_step=204_800),
-    RunRecipe("neg-ent-s14", "a strongly negative entropy bonus: the policy turns deterministic before it "
-              "is good", 14, 163_840, checkpoint_every=8192, ppo={"entropy_coef": -0.5, "lr": 1e-3}),
+    _NEG_ENT,
     RunRecipe("bc-small-s15", "a warm start on only 1,000 teacher labels, then PPO without entropy bonus",
               15, 122_880, checkpoint_every=8192, ppo={"entropy_coef": 0.0}, bc_samples=1000),
+    RunRecipe("refit-neg-ent-s16", "the negative-entropy run, half collapsed (step 24576), retrained on the case "
+              "study's reward without entropy bonus", 16, 204_800, checkpoint_every=8192,
+              ppo={"entropy_coef": 0.0}, start=_NEG_ENT, start_step=24_576),
+    RunRecipe("refit-collapsed-s17", "the negative-entropy run, collapsed (step 32768), retrained on the case "
+              "study's reward with a higher learning rate", 17, 204_800, checkpoint_every=8192,
+              ppo={"entropy_coef": 0.0, "lr": 1e-3}, start=_NEG_ENT, start_step=32_768),
 )
 
 
@@ -147,8 +170,9 @@ def recipe_of(made: Mapping[str, Any], where: str) -> RunRecipe:
                          "total_steps, checkpoint_every, ppo, bc_samples, arena, reward and step") from None
     bad = [k for k in ppo if k not in {f.name for f in fields(PPOConfig)}]
     bad += [k for k in reward if k not in REWARD_FIELDS]
-    if bad or recipe.arena not in ARENAS:
-        raise UsageError(f"{where}: unknown setting(s) {', '.join(bad) or recipe.arena!r} in the card's `made`",
+    bad += [] if recipe.arena in ARENAS else [f"arena {recipe.arena}"]
+    if bad:
+        raise UsageError(f"{where}: unknown setting(s) {', '.join(bad)} in the card's `made`",
                          help=f"PPO fields: {', '.join(f.name for f in fields(PPOConfig))}; reward fields: "
                          f"{', '.join(REWARD_FIELDS)}; arenas: {', '.join(ARENAS)}")
     return recipe
@@ -212,18 +236,22 @@ class Candidate:
 def choose(cands: Sequence[Candidate], targets: Sequence[float] = PAPER_LADDER) -> list[Candidate]:
     """One distinct checkpoint per target success rate (in %), weakest target first.
 
-    Within ``WINDOW`` points of the target the run with the fewest picks so far wins (then the nearest
-    rate, then the sharper policy), so the ladder mixes runs; with nothing that near, the nearest."""
+    Candidates are those within ``WINDOW`` points of the target and inside the targets' range, from runs
+    with fewer than ``PER_RUN`` picks so far; the sharpest (highest mean chosen-action score) wins, then
+    the nearer rate. So the ladder mixes runs, and where a sharp policy is as good as a soft one it is
+    the one shown. With no such candidate, the nearest checkpoint of any run."""
+    lo, hi = min(targets), max(targets)
     chosen: list[Candidate] = []
     picks: dict[str, int] = {}
     for target in sorted(targets):
         free = [c for c in cands if c not in chosen]
         if not free:
             break
-        near = [c for c in free if abs(100 * c.result.success_rate - target) <= WINDOW]
-        pick = min(near or free, key=lambda c: (picks.get(c.run, 0) if near else 0,
-                                                abs(100 * c.result.success_rate - target),
-                                                -c.result.mean_chosen_score, c.run, c.step))
+        near = [c for c in free if abs(100 * c.result.success_rate - target) <= WINDOW
+                and lo <= 100 * c.result.success_rate <= hi and picks.get(c.run, 0) < PER_RUN]
+        pick = min(near, key=lambda c: (-round(c.result.mean_chosen_score, 3),
+                                        abs(100 * c.result.success_rate - target), c.run, c.step)) if near \
+            else min(free, key=lambda c: (abs(100 * c.result.success_rate - target), c.run, c.step))
         chosen.append(pick)
         picks[pick.run] = picks.get(pick.run, 0) + 1
     return sorted(chosen, key=lambda c: (c.result.success_rate, c.run, c.step))
@@ -366,22 +394,23 @@ def remake(card_path: Path, out: Path, log: Callable[[str], None] | None = print
     ``out/<that run>``), copy the checkpoint to ``out/<agent>.pt`` and compare it with the card's agent."""
     info = read_card(card_path)
     made = info["made"]
-    recipe = recipe_of(made, str(card_path))
+    recipe = recipe_of(made, f"{card_path}:1:1")
     try:
         step = int(made["step"])
     except (KeyError, TypeError, ValueError):
         raise UsageError(f"{card_path}:1:1: the card's `made` has no integer `step`",
                          help="`step` is the training step of the checkpoint the card describes") from None
-    if step < 0 or step > recipe.total_steps:
-        raise UsageError(f"{card_path}:1:1: `step` {step} lies outside the run (0..{recipe.total_steps})",
-                         help="the step must be one of the run's checkpoints")
-    paths = train_run(recipe, out / recipe.name, stop_at=step, log=log)   # a start run: out/<its name>
-    match = [p for p in paths if steps_of(p) == step]
-    if not match:
+    if step not in recipe.checkpoint_steps():
         raise UsageError(f"{card_path}:1:1: the run has no checkpoint at step {step} "
-                         f"(every {recipe.checkpoint_every} steps)", help="the card's step must be a checkpoint step")
-    weights = out / f"{info.get('name', card_path.stem)}.pt"
-    atomic_write_bytes(weights, match[0].read_bytes())
+                         f"(every {recipe.checkpoint_every} steps up to {recipe.last_step()})",
+                         help="the card's step must be one of its run's checkpoint steps")
+    if recipe.start is not None and recipe.start_step not in recipe.start.checkpoint_steps():
+        raise UsageError(f"{card_path}:1:1: the run {recipe.start.name} it starts from has no checkpoint at "
+                         f"step {recipe.start_step}", help="the start step must be one of that run's checkpoints")
+    paths = train_run(recipe, out / recipe.name, stop_at=step, log=log)   # a start run: out/<its name>
+    (match,) = [p for p in paths if steps_of(p) == step]
+    weights = out / f"{card_path.stem}.pt"          # the card file's name, never text from inside it
+    atomic_write_bytes(weights, match.read_bytes())
     shipped = card_path.with_suffix(".pt")
     ev = info.get("eval", {})
     result = evaluate_file(weights, int(ev.get("episodes", EVAL_EPISODES)), int(ev.get("seed", EVAL_SEED)),
@@ -389,3 +418,32 @@ def remake(card_path: Path, out: Path, log: Callable[[str], None] | None = print
     if not shipped.exists():
         return Remade(weights, None, None, result)
     return Remade(weights, shipped, same_weights(weights, shipped), result)
+
+
+# ---------------------------------------------------------------------------------------- tables
+def cards_table(ladder_dir: Path) -> str:
+    """The ladder's cards as the Markdown table docs/turtlebot.md shows (tests keep the two equal)."""
+    lines = ["| agent | run | step | success (95 % interval) | held-out | collisions | timeouts | "
+             "mean chosen score | steps below 0.2 | fresh check |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for path in sorted(ladder_dir.glob("agent-*.json")):
+        c = json.loads(path.read_text(encoding="utf-8"))
+        iv, fc = c["success_interval"], c["fresh_check"]
+        lines.append(f"| {c['name']} | {c['made']['run']} | {c['made']['step']} | "
+                     f"{round(100 * c['success_rate'])} % ({round(100 * iv['low'])}-{round(100 * iv['high'])}) | "
+                     f"{round(100 * c['heldout']['success_rate'])} % | {round(100 * c['collision_rate'])} % | "
+                     f"{round(100 * c['timeout_rate'])} % | {c['mean_chosen_score']:.3f} | "
+                     f"{100 * c['low_score_share']:.1f} % | {fc['solved_low']}-{fc['solved_high']} |")
+    return "\n".join(lines) + "\n"
+
+
+def runs_table(runs: Sequence[RunRecipe] = RUNS) -> str:
+    """The run table (RUNS) as Markdown: name, settings changed from the case study's, and why."""
+    lines = ["| run | seed | steps | settings (changed from the defaults) | why |", "|---|---|---|---|---|"]
+    for r in runs:
+        bits = [f"{k} {v:g}" for k, v in r.ppo.items()] + [f"{k} {v:g}" for k, v in r.reward.items()]
+        bits += [f"bc_samples {r.bc_samples}"] if r.bc_samples else []
+        bits += [f"arena {r.arena}"] if r.arena != "standard" else []
+        bits += [f"starts from {r.start.name} step {r.start_step}"] if r.start is not None else []
+        lines.append(f"| {r.name} | {r.seed} | {r.last_step():,} | {', '.join(bits) or '-'} | {r.about} |")
+    return "\n".join(lines) + "\n"
