@@ -15,10 +15,12 @@ from bpc.casestudies.turtlebot.ladder import (
     RUNS,
     Candidate,
     EvalResult,
+    cards_table,
     check_range,
     choose,
     evaluate_file,
     recipe_of,
+    runs_table,
     same_weights,
     wilson,
 )
@@ -51,6 +53,7 @@ def test_the_ladder_spans_the_papers_range_from_several_runs() -> None:
     assert any(c["mean_chosen_score"] > 0.6 for c in weak)
 
 
+@pytest.mark.slow          # 40 evaluations of 100 episodes: 1-2 min on a quiet 2-core machine; `make test` runs it
 @pytest.mark.parametrize("path", CARDS, ids=lambda p: p.stem)
 def test_card_is_reproduced_by_a_fresh_evaluation(path: Path) -> None:
     """The card's own evaluation exactly, and 100 other starts within the card's check range."""
@@ -164,3 +167,19 @@ def test_plain_program_replays_a_sharp_card() -> None:
                            ev["seed"], ev["step_limit"])
     assert res["solved"] == round(c["success_rate"] * ev["episodes"])
     assert res["collisions"] == round(c["collision_rate"] * ev["episodes"])
+
+
+def test_the_docs_show_the_cards_and_the_runs_as_they_are() -> None:
+    """docs/turtlebot.md's tables are the cards' and the run table's (a golden test on the page)."""
+    page = (ROOT / "docs" / "turtlebot.md").read_text(encoding="utf-8")
+    assert cards_table(LADDER) in page
+    assert runs_table() in page
+
+
+def test_results_csv_round_trips(tmp_path: Path) -> None:
+    from bpc.casestudies.turtlebot.experiment import read_csv, write_csv
+
+    rows = [Row("agent-00", 0.04, "off", 100, 4, 21, 75, 721.0, {}, 1.5),
+            Row("agent-00", 0.04, "conservative", 100, 0, 0, 100, 0.0, {"ConservativeAction": 27137}, 2.25)]
+    write_csv(tmp_path / "r.csv", rows)
+    assert read_csv(tmp_path / "r.csv") == rows

@@ -92,9 +92,7 @@ def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Pa
             write_csv(out / "results.csv", rows)
             if progress:
                 progress(f"{name} {config}: solved {res['solved']}/{episodes}, collisions {res['collisions']}")
-    figures(out, rows)
-    improvement_figure(out, rows)
-    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit, profiles(models_dir)))
+    render(out, rows, episodes, seed, step_limit, models_dir)
     return rows
 
 
@@ -165,39 +163,71 @@ def _band(rate: float) -> str:
     return "weak" if rate < lo else ("mediocre" if rate <= hi else "strong")
 
 
-def improvement_figure(out: Path, rows: Sequence[Row]) -> Path | None:
-    """Gain in solved and change in collisions (per 100 episodes) against the raw agent's success rate."""
+def improvement_figure(out: Path, rows: Sequence[Row], profile: dict[str, tuple[float, float]] | None = None
+                       ) -> Path | None:
+    """Gain in solved and change in collisions (per 100 episodes) against the raw agent's success rate.
+
+    One marker per agent and rule; with the cards' confidence profile, ConservativeAction's markers are
+    coloured by the raw agent's mean chosen-action score (how sharp it is)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    profile = profile or {}
     series = [(c, label, gains(rows, c)) for c, _, label in CONFIGS[1:]]
     if not any(g for _, _, g in series):
         return None
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), sharex=True)
+    scatter = None
     for ax, solved, title in ((axes[0], True, "gain in solved"), (axes[1], False, "change in collisions")):
-        ax.axvspan(100 * MEDIOCRE[0], 100 * MEDIOCRE[1], color="0.9", label="paper: mediocre agents gain most")
+        ax.axvspan(100 * MEDIOCRE[0], 100 * MEDIOCRE[1], color="0.92", label="paper: mediocre agents gain most")
         for config, label, g in series:
             if not g:
                 continue
             x = [100 * r.solved / r.episodes for r, _, _ in g]
             y = [100 * (ds if solved else dc) / r.episodes for r, ds, dc in g]
-            ax.plot(x, y, "o-" if config == "conservative" else "s--", label=label, ms=4,
-                    alpha=1.0 if config == "conservative" else 0.6)
+            if config == "conservative" and all(r.agent in profile for r, _, _ in g):
+                scatter = ax.scatter(x, y, c=[profile[r.agent][0] for r, _, _ in g], cmap="viridis", vmin=1 / 3,
+                                     vmax=1.0, marker="o", s=36, edgecolors="k", linewidths=0.5, label=label, zorder=3)
+            else:
+                ax.scatter(x, y, marker="o" if config == "conservative" else "s", s=22 if config != "conservative"
+                           else 36, alpha=0.55 if config != "conservative" else 1.0, label=label, zorder=2)
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xlabel("raw agent's success rate (%, rules off)")
         ax.set_ylabel(f"{title} (per 100 episodes)")
-        ax.set_title(f"Turtlebot: {title} against the raw agent's success")
+        ax.set_title(f"{title[0].upper()}{title[1:]} against raw success")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=7, loc="upper left", framealpha=0.9)
     fig.tight_layout()
+    if scatter is not None:
+        fig.colorbar(scatter, ax=axes, fraction=0.025, pad=0.015, label="raw agent's mean chosen score")
     p = out / "improvement.png"
     try:
-        atomic_save(p, lambda tmp: fig.savefig(tmp, dpi=120))
+        atomic_save(p, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
     finally:
         plt.close(fig)
     return p
+
+
+def read_csv(path: Path) -> list[Row]:
+    """The rows of a ``results.csv`` written by `write_csv` (to redraw figures and the report)."""
+    rows = []
+    with path.open(encoding="utf-8", newline="") as fh:
+        for d in csv.DictReader(fh):
+            ov = {k[len("overrides_"):]: int(v) for k, v in d.items() if k.startswith("overrides_") and int(v)}
+            rows.append(Row(d["agent"], float(d["success_rate"]), d["config"], int(d["episodes"]), int(d["solved"]),
+                            int(d["collisions"]), int(d["timeouts"]), float(d["avg_steps_to_solve"]), ov,
+                            float(d["seconds"])))
+    return rows
+
+
+def render(out: Path, rows: Sequence[Row], episodes: int, seed: int, step_limit: int, models_dir: Path) -> None:
+    """Every figure and the report of a finished set of rows (what `run_experiment` ends with)."""
+    prof = profiles(models_dir)
+    figures(out, rows)
+    improvement_figure(out, rows, prof)
+    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit, prof))
 
 
 def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int,
