@@ -53,7 +53,7 @@ def test_the_ladder_spans_the_papers_range_from_several_runs() -> None:
     assert any(c["mean_chosen_score"] > 0.6 for c in weak)
 
 
-@pytest.mark.slow          # 40 evaluations of 100 episodes: 1-2 min on a quiet 2-core machine; `make test` runs it
+@pytest.mark.slow          # 40 evaluations of 100 episodes, 150 s of CPU here (the weak agents run 1500 steps)
 @pytest.mark.parametrize("path", CARDS, ids=lambda p: p.stem)
 def test_card_is_reproduced_by_a_fresh_evaluation(path: Path) -> None:
     """The card's own evaluation exactly, and 100 other starts within the card's check range."""

@@ -98,7 +98,7 @@ def _turtlebot(req: TrainRequest) -> int:
 
     own = [o for o, v in (("--ladder", req.ladder), ("--steps", req.steps), ("--checkpoint-every",
                                                                               req.checkpoint_every),
-                          ("--bc-samples", req.bc_samples)) if v is not None]
+                          ("--bc-samples", req.bc_samples), ("--seed", req.seed or None)) if v is not None]
     chosen = [o for o, v in (("--from-card", req.from_card), ("--mixed-ladder", req.mixed_ladder)) if v]
     if len(chosen) > 1 or (chosen and own):
         raise UsageError(f"{' and '.join(chosen + own)} cannot be combined",

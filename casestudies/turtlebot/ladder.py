@@ -407,14 +407,19 @@ def remake(card_path: Path, out: Path, log: Callable[[str], None] | None = print
     if recipe.start is not None and recipe.start_step not in recipe.start.checkpoint_steps():
         raise UsageError(f"{card_path}:1:1: the run {recipe.start.name} it starts from has no checkpoint at "
                          f"step {recipe.start_step}", help="the start step must be one of that run's checkpoints")
+    try:
+        ev = dict(info.get("eval", {}))
+        protocol = (int(ev.get("episodes", EVAL_EPISODES)), int(ev.get("seed", EVAL_SEED)),
+                    int(ev.get("step_limit", EVAL_STEP_LIMIT)))
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"{card_path}:1:1: the card's `eval` section is malformed ({exc})",
+                         help="`eval` holds integer episodes, seed and step_limit") from None
     paths = train_run(recipe, out / recipe.name, stop_at=step, log=log)   # a start run: out/<its name>
     (match,) = [p for p in paths if steps_of(p) == step]
     weights = out / f"{card_path.stem}.pt"          # the card file's name, never text from inside it
     atomic_write_bytes(weights, match.read_bytes())
     shipped = card_path.with_suffix(".pt")
-    ev = info.get("eval", {})
-    result = evaluate_file(weights, int(ev.get("episodes", EVAL_EPISODES)), int(ev.get("seed", EVAL_SEED)),
-                           int(ev.get("step_limit", EVAL_STEP_LIMIT)))
+    result = evaluate_file(weights, *protocol)
     if not shipped.exists():
         return Remade(weights, None, None, result)
     return Remade(weights, shipped, same_weights(weights, shipped), result)

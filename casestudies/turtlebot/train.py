@@ -9,8 +9,9 @@
 * ``build_ladder`` evaluates the checkpoints of one run on fixed seeds and keeps a graded set of agents
   (``agent-XX.pt`` + ``agent-XX.json``), the paper's "agents of varying quality".
 
-Run ``bpc train turtlebot --out DIR --ladder models/turtlebot`` for a run plus a ladder (the shipped
-ladder came from exactly that: seed 0, 500k steps, a checkpoint per PPO update).
+Run ``bpc train turtlebot --out DIR --ladder models/turtlebot`` for a run plus a ladder (the one-run
+ladder came from exactly that: seed 0, 500k steps, a checkpoint per PPO update). The mixed ladder of
+``models/turtlebot/ladder``, drawn from several runs, is built by :mod:`.ladder`.
 """
 
 from __future__ import annotations
