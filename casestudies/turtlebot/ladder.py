@@ -444,11 +444,13 @@ def cards_table(ladder_dir: Path) -> str:
 
 def runs_table(runs: Sequence[RunRecipe] = RUNS) -> str:
     """The run table (RUNS) as Markdown: name, settings changed from the case study's, and why."""
-    lines = ["| run | seed | steps | settings (changed from the defaults) | why |", "|---|---|---|---|---|"]
+    lines = ["| run | seed | steps | checkpoint every | settings (changed from the defaults) | why |",
+             "|---|---|---|---|---|---|"]
     for r in runs:
         bits = [f"{k} {v:g}" for k, v in r.ppo.items()] + [f"{k} {v:g}" for k, v in r.reward.items()]
         bits += [f"bc_samples {r.bc_samples}"] if r.bc_samples else []
         bits += [f"arena {r.arena}"] if r.arena != "standard" else []
         bits += [f"starts from {r.start.name} step {r.start_step}"] if r.start is not None else []
-        lines.append(f"| {r.name} | {r.seed} | {r.last_step():,} | {', '.join(bits) or '-'} | {r.about} |")
+        lines.append(f"| {r.name} | {r.seed} | {r.last_step():,} | {r.checkpoint_every:,} | {', '.join(bits) or '-'} | "
+                     f"{r.about} |")
     return "\n".join(lines) + "\n"
