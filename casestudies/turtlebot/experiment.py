@@ -1,9 +1,12 @@
-"""`bpc experiment turtlebot`: the paper's Turtlebot experiment on our ladder of agents.
+"""`bpc experiment turtlebot`: the paper's Turtlebot experiment on a ladder of agents.
 
-Every agent of ``models/turtlebot`` runs the same fixed starting points with the rules off (the plain
-O_DNN program) and on (ConservativeAction, as in the paper, and ObstacleAhead as its own column),
-step limit 1500.  Results: ``results.csv``, three figures like the paper's (collisions, solved,
-average steps to solve; off vs on per agent, ordered by success rate) and ``report.md``.
+Every agent of a ladder (``models/turtlebot/ladder``, the mixed ladder, by default; ``models/turtlebot``,
+the one-run ladder, on request) runs the same fixed starting points with the rules off (the plain O_DNN
+program) and on (ConservativeAction, as in the paper, and ObstacleAhead as its own column), step limit
+1500.  Results: ``results.csv``, three figures like the paper's (collisions, solved, average steps to
+solve; off vs on per agent, ordered by success rate), a fourth with each rule's gain against the raw
+agent's success rate (the paper's "the improvement rate decreases as success increases"), and
+``report.md``.
 """
 
 from __future__ import annotations
@@ -42,6 +45,20 @@ class Row:
 Runner = Callable[[Path, Path, int, int, int], dict[str, Any]]
 """(rules file, agent file, episodes, seed, step limit) -> {solved, collisions, timeouts,
 avg_steps_to_solve, overrides}"""
+
+
+# The paper's claim the fourth figure is set against: the band of "mediocre" agents that gain most.
+MEDIOCRE = (0.16, 0.70)
+
+
+def profiles(models_dir: Path) -> dict[str, tuple[float, float]]:
+    """name -> (mean chosen-action score, share of steps below the threshold) for cards that report it."""
+    out = {}
+    for card in sorted(models_dir.glob("agent-*.json")):
+        info = json.loads(card.read_text(encoding="utf-8"))
+        if "mean_chosen_score" in info and "low_score_share" in info:
+            out[str(info.get("name", card.stem))] = (float(info["mean_chosen_score"]), float(info["low_score_share"]))
+    return out
 
 
 def agents(models_dir: Path) -> list[tuple[str, Path, float]]:
@@ -89,8 +106,7 @@ def run_experiment(out: Path, runner: Runner, *, models_dir: Path, rules_dir: Pa
         for k, (res, seconds) in backend.run(tasks, progress or (lambda _s: None)):
             finish(k, res, seconds)
     rows = [r for r in done if r is not None]
-    figures(out, rows)
-    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit))
+    render(out, rows, episodes, seed, step_limit, models_dir)
     return rows
 
 
@@ -157,8 +173,89 @@ def figures(out: Path, rows: Sequence[Row]) -> list[Path]:
     return paths
 
 
-def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> str:
+def gains(rows: Sequence[Row], config: str) -> list[tuple[Row, int, int]]:
+    """(raw row, solved gain, collision change) per agent that ran both off and ``config``, weakest first."""
+    on = {r.agent: r for r in _by(rows, config)}
+    return [(r, on[r.agent].solved - r.solved, on[r.agent].collisions - r.collisions)
+            for r in sorted(_by(rows, "off"), key=lambda r: (r.solved, r.agent)) if r.agent in on]
+
+
+def _band(rate: float) -> str:
+    lo, hi = MEDIOCRE
+    return "weak" if rate < lo else ("mediocre" if rate <= hi else "strong")
+
+
+def improvement_figure(out: Path, rows: Sequence[Row], profile: dict[str, tuple[float, float]] | None = None
+                       ) -> Path | None:
+    """Gain in solved and change in collisions (per 100 episodes) against the raw agent's success rate.
+
+    One marker per agent and rule; with the cards' confidence profile, ConservativeAction's markers are
+    coloured by the raw agent's mean chosen-action score (how sharp it is)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    profile = profile or {}
+    series = [(c, label, gains(rows, c)) for c, _, label in CONFIGS[1:]]
+    if not any(g for _, _, g in series):
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), sharex=True)
+    scatter = None
+    for ax, solved, title in ((axes[0], True, "gain in solved"), (axes[1], False, "change in collisions")):
+        ax.axvspan(100 * MEDIOCRE[0], 100 * MEDIOCRE[1], color="0.92", label="paper: mediocre agents gain most")
+        for config, label, g in series:
+            if not g:
+                continue
+            x = [100 * r.solved / r.episodes for r, _, _ in g]
+            y = [100 * (ds if solved else dc) / r.episodes for r, ds, dc in g]
+            if config == "conservative" and all(r.agent in profile for r, _, _ in g):
+                scatter = ax.scatter(x, y, c=[profile[r.agent][0] for r, _, _ in g], cmap="viridis", vmin=1 / 3,
+                                     vmax=1.0, marker="o", s=36, edgecolors="k", linewidths=0.5, label=label, zorder=3)
+            else:
+                ax.scatter(x, y, marker="o" if config == "conservative" else "s", s=22 if config != "conservative"
+                           else 36, alpha=0.55 if config != "conservative" else 1.0, label=label, zorder=2)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xlabel("raw agent's success rate (%, rules off)")
+        ax.set_ylabel(f"{title} (per 100 episodes)")
+        ax.set_title(f"{title[0].upper()}{title[1:]} against raw success")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper left", framealpha=0.9)
+    fig.tight_layout()
+    if scatter is not None:
+        fig.colorbar(scatter, ax=axes, fraction=0.025, pad=0.015, label="raw agent's mean chosen score")
+    p = out / "improvement.png"
+    try:
+        atomic_save(p, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight"))
+    finally:
+        plt.close(fig)
+    return p
+
+
+def read_csv(path: Path) -> list[Row]:
+    """The rows of a ``results.csv`` written by `write_csv` (to redraw figures and the report)."""
+    rows = []
+    with path.open(encoding="utf-8", newline="") as fh:
+        for d in csv.DictReader(fh):
+            ov = {k[len("overrides_"):]: int(v) for k, v in d.items() if k.startswith("overrides_") and int(v)}
+            rows.append(Row(d["agent"], float(d["success_rate"]), d["config"], int(d["episodes"]), int(d["solved"]),
+                            int(d["collisions"]), int(d["timeouts"]), float(d["avg_steps_to_solve"]), ov,
+                            float(d["seconds"])))
+    return rows
+
+
+def render(out: Path, rows: Sequence[Row], episodes: int, seed: int, step_limit: int, models_dir: Path) -> None:
+    """Every figure and the report of a finished set of rows (what `run_experiment` ends with)."""
+    prof = profiles(models_dir)
+    figures(out, rows)
+    improvement_figure(out, rows, prof)
+    atomic_write_text(out / "report.md", report(rows, episodes, seed, step_limit, prof))
+
+
+def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int,
+           profile: dict[str, tuple[float, float]] | None = None) -> str:
     """A short Markdown report stating what the figures show, with the numbers behind it."""
+    profile = profile or {}
     off = {r.agent: r for r in _by(rows, "off")}
     lines = ["# Turtlebot experiment", "",
              f"{len(off)} agents × {episodes} episodes (seeds {seed}..{seed + episodes - 1}), step limit {step_limit}; "
@@ -190,7 +287,49 @@ def report(rows: Sequence[Row], episodes: int, seed: int, step_limit: int) -> st
             lines.append(f"- mean steps to solve over agents: {sum(steps_off) / len(steps_off):.1f} off, "
                          f"{sum(steps_on) / len(steps_on):.1f} on.")
             lines.append("")
+    lines += improvement_section(rows, profile)
     return "\n".join(lines) + "\n"
+
+
+def improvement_section(rows: Sequence[Row], profile: dict[str, tuple[float, float]]) -> list[str]:
+    """The fourth figure in numbers: each rule's gain per band of raw success, next to the paper's claim."""
+    from scipy import stats
+
+    lo, hi = MEDIOCRE
+    lines = ["## Improvement against the raw agent's success (improvement.png)", "",
+             f"The paper: the improvement rate decreases as success increases; mediocre agents "
+             f"({round(100 * lo)}-{round(100 * hi)} %) gain most.", ""]
+    for config, _, label in CONFIGS[1:]:
+        g = gains(rows, config)
+        if not g:
+            continue
+        lines.append(f"{label}, mean per agent and band (raw success rate):")
+        lines.append("")
+        lines.append("| band | agents | gain in solved | change in collisions |")
+        lines.append("|---|---|---|---|")
+        for band in ("weak", "mediocre", "strong"):
+            sel = [t for t in g if _band(t[0].solved / t[0].episodes) == band]
+            if sel:
+                lines.append(f"| {band} | {len(sel)} | {sum(t[1] for t in sel) / len(sel):+.1f} | "
+                             f"{sum(t[2] for t in sel) / len(sel):+.1f} |")
+        if len(g) >= 3 and len({t[0].solved for t in g}) > 1:
+            rho = stats.spearmanr([t[0].solved for t in g], [t[1] for t in g]).statistic
+            lines += ["", f"Spearman's rank correlation of the gain in solved with the raw success rate: "
+                      f"{rho:+.2f} over {len(g)} agents."]
+        lines.append("")
+    if profile:
+        lines += ["Confidence profile of the raw agents (from their cards) and how often ConservativeAction "
+                  "replaced an action:", "",
+                  "| agent | raw success | mean chosen score | steps below 0.2 | ConservativeAction overrides |",
+                  "|---|---|---|---|---|"]
+        on = {r.agent: r for r in _by(rows, "conservative")}
+        for r in sorted(_by(rows, "off"), key=lambda r: (r.solved, r.agent)):
+            if r.agent in profile:
+                m, share = profile[r.agent]
+                ov = on[r.agent].overrides.get("ConservativeAction", 0) if r.agent in on else "-"
+                lines.append(f"| {r.agent} | {r.solved}/{r.episodes} | {m:.3f} | {100 * share:.1f} % | {ov} |")
+        lines.append("")
+    return lines
 
 
 def runtime_runner(batch: int = 100) -> Runner:
