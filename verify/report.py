@@ -954,9 +954,11 @@ def dnn_text(oracle: NetworkOracle) -> str:
                 rows.setdefault(i, []).append(u.words[(i, k)] + mark)
             else:
                 rows.setdefault(i, [])
-        for i, outs in sorted(rows.items()):
+        for i, outs in sorted(rows.items()):      # one output choice per line: a class may have dozens
             lines.append(f"    {printable(u.labels.get(i, str(i)))}")
-            lines.append("      -> " + (printable(" | ".join(outs)) if outs else "(no output: the class is empty)"))
+            lines.extend("      -> " + printable(o) for o in outs)
+            if not outs:
+                lines.append("      -> (no output: the class is empty)")
     return "\n".join(lines)
 
 
