@@ -101,6 +101,8 @@ def explore(
     progress_every: float = PROGRESS_EVERY,
     max_memory: int | None = None,
     budget: Budget | None = None,
+    fingerprint: bool = False,
+    spill_dir: str | None = None,
 ) -> ExploreResult:
     """Explore every reachable state breadth first; check errors (assertion, range), deadlocks, stalls,
     hot states, livelocks and modifier outputs.
@@ -115,6 +117,9 @@ def explore(
     states; not environment steps); True keeps all edges and returns them in ``ExploreResult.edges``;
     False keeps none (no hot-cycle or livelock check).  ``engine``: "auto", "dense", "bits", "hash"
     (one int64 per state) or "wide" (rows of words, forced even when one word would do).
+    ``fingerprint``: keep only 64-bit fingerprints of the states in memory and the BFS tree on disk, in a
+    temporary folder under ``spill_dir`` (default: the system's) removed before this returns; the
+    result's tree is then mapped from the removed files (verify/spill.py).  ``engine`` is then ignored.
     """
     t0 = time.monotonic()
     if budget is None:
@@ -126,4 +131,4 @@ def explore(
         deadline = t0 + timeout if deadline is None else min(deadline, t0 + timeout)
     eff_timeout = timeout if timeout is not None else budget.timeout
     return Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
-                  progress_every).run()
+                  progress_every, fingerprint=fingerprint, spill_dir=spill_dir).run()

@@ -57,6 +57,20 @@ class Violation:
     cycle: tuple[Step, ...] = ()              # hot-cycle, livelock: steps from ``state`` back to itself
 
 
+@dataclass(frozen=True)
+class FingerprintStats:
+    """What fingerprint mode traded for memory: the fingerprint width, whether it is a bijection of the
+    state (one-word states: no collision possible), the bound on the probability that a state was missed
+    (docs/check.md, "Fingerprint mode"), the table's bytes and the bytes spilled to disk, and where."""
+
+    bits: int
+    exact: bool
+    miss_probability: float
+    table_bytes: int
+    disk_bytes: int
+    spill_dir: str
+
+
 @dataclass(frozen=True, eq=False)
 class ExploreResult:
     """Statistics, violations and the BFS tree of one exploration."""
@@ -69,7 +83,7 @@ class ExploreResult:
     deadlock_states: int
     depth: int                                # deepest BFS level reached
     seconds: float
-    engine: str                               # visited set: "dense" | "bits" | "hash" | "wide"
+    engine: str                               # visited set: "dense" | "bits" | "hash" | "wide" | "fingerprint"
     violations: tuple[Violation, ...]         # first (shortest) per kind, or all with collect_all
     violation_counts: dict[str, int]          # violating states per kind (hot-cycle, livelock: cyclic SCCs)
     sizes: tuple[int, ...]                    # local state counts: threads, then modifiers
@@ -91,6 +105,7 @@ class ExploreResult:
     stop_message: str | None = None           # which bound stopped the search and how to raise it
     word_of: tuple[int, ...] = ()             # wide: the word holding each component
     word_radix: tuple[int, ...] = ()          # wide: each component's radix inside its word
+    fingerprint: FingerprintStats | None = None   # fingerprint mode's trade (None: the exact mode)
 
     @property
     def wide(self) -> bool:

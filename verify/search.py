@@ -8,6 +8,14 @@ event of every chunk of a frontier, not only between levels; big allocations (a 
 table growth, the next chunk) are estimated against ``budget.memory_left()`` first.  A bound, or a
 ``MemoryError``, ends the search with ``complete=False``, ``stop_reason`` and ``stop_message``, and the
 statistics gathered so far.
+
+**Fingerprint mode** (``fingerprint=True``; docs/check.md, "Fingerprint mode").  The visited set is a
+:class:`~.visited.FingerprintSet` (64-bit fingerprints only) and the BFS tree lives on disk
+(:class:`~.spill.SpillTree`): each level's new states are written out as they are found, the frontier is
+read back a chunk at a time, and the result maps the files read-only, so memory holds the fingerprints
+and one chunk's working arrays.  The new states of a batch are taken in increasing code order, the
+order of the ``bits`` visited set, so that on programs the exact mode explores with it both modes give
+every state the same id and every violation the same trace.
 """
 
 from __future__ import annotations
@@ -19,10 +27,21 @@ import numpy as np
 
 from .liveness import concat_choices, find_hot_cycles, find_hot_systems, find_livelocks
 from .product import ProductModel, bit, expand_bits, has_bit
-from .results import ExploreResult, Step
+from .results import ExploreResult, FingerprintStats, Step
+from .spill import SpillError, SpillTree
 from .tables import ProductTables, members
 from .violations import Found, ViolationBuilder
-from .visited import DenseBits, DenseTags, RowSet, ids_of, make_visited
+from .visited import (
+    DenseBits,
+    DenseTags,
+    FingerprintSet,
+    RowSet,
+    Visited,
+    ids_of,
+    make_visited,
+    miss_probability,
+    row_ids,
+)
 
 try:
     from ..compiler.budget import HINTS, Budget, Exhausted
@@ -32,6 +51,7 @@ except ImportError:  # the source tree's verify/ imported as a top-level package
 PROGRESS_EVERY = 2.0       # seconds between progress callbacks
 CHUNK_BYTES = 48 << 20     # per-chunk working memory a frontier is cut to
 PHASE = "exploring the state space"
+SPILL_ROWS = 1 << 18       # fingerprint mode: new states buffered before they are written to disk
 
 I64 = np.int64
 U64 = np.uint64
@@ -83,18 +103,25 @@ class Search:
 
     def __init__(self, tables: ProductTables, budget: Budget, max_states: int | None, deadline: float | None,
                  timeout: float | None, collect_all: bool, progress: Callable[[dict[str, float]], None] | None,
-                 store_edges: bool | None, engine: str, progress_every: float) -> None:
+                 store_edges: bool | None, engine: str, progress_every: float, fingerprint: bool = False,
+                 spill_dir: str | None = None) -> None:
         self.t0 = time.monotonic()
         self.tables = tables
         self.budget = budget
         self.model = ProductModel(tables, force_wide=engine == "wide")
+        self.spill: SpillTree | None = None
         self.max_states = max_states
         self.deadline = deadline
         self.timeout = timeout
         self.collect_all = collect_all
         self.progress = progress
         self.progress_every = progress_every
-        self.visited = make_visited(engine, self.model, self.reserve, budget.memory_left())
+        self.visited: Visited | FingerprintSet
+        if fingerprint:
+            self.visited = FingerprintSet(self.model.wide, self.reserve)
+            self.spill = SpillTree(spill_dir, self.model.n_words, self.model.wide)
+        else:
+            self.visited = make_visited(engine, self.model, self.reserve, budget.memory_left())
         self.keep_all_edges = bool(store_edges)
         self.keep_hot_edges = self.model.has_hot and store_edges is not False
         self.keep_live_edges = bool(self.model.env) and store_edges is not False
@@ -126,6 +153,8 @@ class Search:
         self.level_base = 0             # states stored before the level being built
         self.frontier_size = 0
         self.out = _Out()
+        self.spilled = 0                # fingerprint mode: rows of the level being built already on disk
+        self.loaded_bytes = 0           # fingerprint mode: codes read back into memory for the cycle checks
 
     # -- bounds ------------------------------------------------------------------------------
 
@@ -189,6 +218,8 @@ class Search:
         """Memory per stored state: BFS tree, visited set (table slots, row store)."""
         m = self.model
         code = 8 * m.n_words
+        if self.spill is not None:      # fingerprint mode: one table slot at a load of at least a half
+            return 16
         visited = 0 if isinstance(self.visited, DenseBits | DenseTags) else 32 + (code if m.wide else 0)
         return code + 16 + visited
 
@@ -200,6 +231,9 @@ class Search:
         edges = 24 * new if (self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges) else 0
         if self.keep_live_edges:
             edges += 16 * new
+        if self.spill is not None:     # fingerprint mode: new states wait in a buffer of SPILL_ROWS, then go to disk
+            buffered = min(new, SPILL_ROWS) * (8 * self.model.n_words + 16)
+            return rows * self.row_bytes() + new * self.state_bytes() + buffered + edges
         finish = 8 * (self.level_base + self.out.count + new)    # the largest array the final concatenation makes
         return rows * self.row_bytes() + new * (self.state_bytes() + 8 * self.model.n_words) + edges + finish
 
@@ -523,6 +557,8 @@ class Search:
         keep_edges = self.keep_all_edges or self.keep_hot_edges or self.keep_live_edges
         sel = self._kept_edges(lv, prow, succ, f) if keep_edges else None
         idx = self.visited.insert(succ)
+        if self.spill is not None and not self.model.wide and idx.size > 1:
+            idx = idx[np.argsort(succ[idx], kind="stable")]     # the bits set's order (see the module's docstring)
         if keep_edges:
             dst_all = self.visited.last_ids if isinstance(self.visited, RowSet) else succ
             if sel is None:
@@ -539,6 +575,20 @@ class Search:
         out.e0.append(np.full(idx.size, e0s, dtype=np.int32) if e0v is None else e0v[idx].astype(np.int32))
         out.fin.append(np.full(idx.size, f, dtype=np.int32))
         out.count += idx.size
+        if self.spill is not None and out.count - self.spilled >= SPILL_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Fingerprint mode: write the buffered new states of the level being built to disk."""
+        assert self.spill is not None
+        out = self.out
+        if not out.codes:
+            return
+        codes = _concat_free(out.codes, self.model.empty())
+        self.spill.append(codes, _concat_free(out.parent, np.zeros(0, dtype=I64)),
+                          _concat_free(out.e0, np.zeros(0, dtype=np.int32)),
+                          _concat_free(out.fin, np.zeros(0, dtype=np.int32)))
+        self.spilled = out.count
 
     # -- the level loop ----------------------------------------------------------------------
 
@@ -549,31 +599,54 @@ class Search:
         for c in range(self.model.K):
             self.reached[c][self.model.component(codes, c)] = True
 
+    def level_rows(self, level: np.ndarray | None, offset: int, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop) of the level whose first id is ``offset``: from memory, or (fingerprint mode,
+        ``level`` None) read back from disk."""
+        if level is not None:
+            return level[start:stop]
+        assert self.spill is not None
+        return self.spill.codes(offset + start, offset + stop)
+
+    def mark_level(self, level: np.ndarray | None, offset: int, start: int, stop: int) -> None:
+        """mark_reached over rows [start, stop) of a level, a chunk at a time."""
+        step = self.chunk_rows()
+        for a in range(start, stop, step):
+            self.mark_reached(self.level_rows(level, offset, a, min(stop, a + step)))
+
+    def store_initial(self, init: np.ndarray) -> None:
+        self.visited.insert(init)
+        parent, e0, fin = np.full(1, -1, dtype=I64), np.full(1, -1, dtype=np.int32), np.full(1, -1, dtype=np.int32)
+        if self.spill is not None:
+            self.spill.append(init, parent, e0, fin)
+        else:
+            self.lv_codes.append(init)
+            self.lv_parent.append(parent)
+            self.lv_e0.append(e0)
+            self.lv_fin.append(fin)
+        self.level_sizes.append(1)
+        self.stored = 1
+
     def levels(self) -> None:
         m = self.model
         init = m.initial()
-        self.visited.insert(init)
-        self.lv_codes.append(init)
-        self.lv_parent.append(np.full(1, -1, dtype=I64))
-        self.lv_e0.append(np.full(1, -1, dtype=np.int32))
-        self.lv_fin.append(np.full(1, -1, dtype=np.int32))
-        self.level_sizes.append(1)
-        self.stored = 1
-        frontier, offset = init, 0
-        while frontier.shape[0]:
-            F = frontier.shape[0]
+        self.store_initial(init)
+        level: np.ndarray | None = None if self.spill is not None else init
+        offset, F = 0, 1
+        while F:
             self.frontier_size = F
             self.level_base = offset + F
             self.out = _Out()
+            self.spilled = 0
             step = self.chunk_rows()
             done = 0
             while done < F and self.stop_reason is None:
-                sub = frontier[done: done + step]
-                need = self.estimate(sub.shape[0])
+                rows = min(step, F - done)
+                need = self.estimate(rows)
                 if need > self.budget.memory_left():
-                    self.stop("memory", detail=f"expanding the next {sub.shape[0]:,} states and assembling the result need about "
+                    self.stop("memory", detail=f"expanding the next {rows:,} states and assembling the result need about "
                                                f"{need / 2**20:,.0f} MiB more")
                     break
+                sub = self.level_rows(level, offset, done, done + rows)
                 P: np.ndarray | None = None
                 if m.matrix:
                     P = m.decode_matrix(sub)
@@ -584,24 +657,35 @@ class Search:
                     for c in range(m.K):
                         self.reached[c][pcs[c]] = True
                 lv = _Level(sub, offset + done, pcs, self.out, P)
-                done += sub.shape[0]
+                done += rows
                 self.expand(lv)
                 del lv, pcs, sub, P
             # stored but unexpanded states count as reached only under a state bound (after a timeout
             # or at the memory bound, decoding them would overrun it)
             if done < F and self.stop_reason == "max_states":
-                self.mark_reached(frontier[done:])
-            level = self.commit()
+                self.mark_level(level, offset, done, F)
+            level, n = self.commit()
             offset += F
             if self.stop_reason is not None:
                 if self.stop_reason == "max_states":
-                    self.mark_reached(level)
+                    self.mark_level(level, offset, 0, n)
                 break
-            frontier = level
+            F = n
 
-    def commit(self) -> np.ndarray:
-        """Append the level being built (cut at max_states) to the BFS tree; returns its codes."""
+    def commit(self) -> tuple[np.ndarray | None, int]:
+        """Append the level being built (cut at max_states) to the BFS tree; returns its codes (None in
+        fingerprint mode: they are on disk, from id ``level_base``) and its size."""
         m, out = self.model, self.out
+        if self.spill is not None:
+            self.flush()
+            self.out = _Out()
+            n = self.spill.count - self.level_base
+            if self.max_states is not None and self.level_base + n >= self.max_states and n:
+                self.spill.truncate(max(self.level_base, self.max_states))
+                n = self.spill.count - self.level_base
+                self.stop("max_states")
+            self.close_level(n)
+            return None, n
         level = _concat_free(out.codes, m.empty())
         parent = _concat_free(out.parent, np.zeros(0, dtype=I64))
         e0l = _concat_free(out.e0, np.zeros(0, dtype=np.int32))
@@ -619,15 +703,27 @@ class Search:
             self.lv_parent.append(parent)
             self.lv_e0.append(e0l)
             self.lv_fin.append(finl)
+        self.close_level(n)
+        return level, n
+
+    def close_level(self, n: int) -> None:
+        """Count a committed level of ``n`` states (none: the search is over)."""
+        if n:
             self.level_sizes.append(n)
             self.stored = self.level_base + n
             self.depth += 1
         else:
             self.stored = self.level_base
         self.report(n, self.stored)
-        return level
 
     def run(self) -> ExploreResult:
+        try:
+            return self._run()
+        finally:
+            if self.spill is not None:
+                self.spill.close()
+
+    def _run(self) -> ExploreResult:
         try:
             self.levels()
         except MemoryError:
@@ -637,6 +733,12 @@ class Search:
         except Exhausted as exc:
             self.stored = sum(self.level_sizes)
             self.stop(exc.reason, exc.message)
+        except SpillError as exc:
+            self.out = _Out()
+            self.stored = sum(self.level_sizes)
+            self.stop("disk", f"{exc} while {PHASE}")
+        if self.spill is not None and self.spill.count > self.stored:
+            self.spill.truncate(self.stored)      # a level cut short by a bound: only whole levels are kept
         self.fit_for_finish()
         try:
             return self.finish(cycles=True)
@@ -663,7 +765,10 @@ class Search:
 
     def fit_for_finish(self) -> None:
         """The result concatenates the levels into one array each: drop the deepest levels (the search is
-        incomplete anyway) until the largest of those arrays fits in the memory left."""
+        incomplete anyway) until the largest of those arrays fits in the memory left.  (Fingerprint mode
+        concatenates nothing: the result maps the files.)"""
+        if self.spill is not None:
+            return
         slack = 32 << 20
         while len(self.level_sizes) > 1 and not self.budget.fits(8 * self.stored + slack):
             self.stop("memory", detail="no room left to assemble the states found")
@@ -680,6 +785,7 @@ class Search:
             complete=False, stop_reason=self.stop_reason, states=int(self.stored), transitions=int(self.transitions),
             terminal_states=self.terminal_states, deadlock_states=self.found.counts.get("deadlock", 0),
             depth=self.depth, seconds=time.monotonic() - self.t0, engine=self.visited.name, violations=(),
+            bytes_per_state=self.visited.nbytes() / max(1, self.stored), fingerprint=self.fingerprint_stats(self.stored),
             violation_counts=dict(self.found.counts), sizes=tuple(m.sizes), radix=tuple(m.radix), n_threads=m.N,
             reached_thread_states=tuple(self.reached[: m.N]), reached_modifier_states=tuple(self.reached[m.N:]),
             applied_modifications=tuple(self.applied), triggered=self.triggered, selected=self.selected,
@@ -698,9 +804,12 @@ class Search:
         violations = ctx.build(self.found, self.blocked_mod, hot_cycles, livelocks, hot_systems)
         counts = dict(self.found.counts)
         counts.update(cycle_counts)
-        stored_bytes = self.visited.nbytes() + int(parents.nbytes + e0s_all.nbytes + fins_all.nbytes)
-        if not m.wide:
-            stored_bytes += int(packed.nbytes)
+        if self.spill is not None:     # the tree is on disk: memory per state is the fingerprint table's
+            stored_bytes = self.visited.nbytes() + self.loaded_bytes
+        else:
+            stored_bytes = self.visited.nbytes() + int(parents.nbytes + e0s_all.nbytes + fins_all.nbytes)
+            if not m.wide:
+                stored_bytes += int(packed.nbytes)
         return ExploreResult(
             complete=self.stop_reason is None,
             stop_reason=self.stop_reason,
@@ -732,12 +841,26 @@ class Search:
             stop_message=self.stop_message,
             word_of=tuple(m.word_of) if m.wide else (),
             word_radix=tuple(m.wradix) if m.wide else (),
+            fingerprint=self.fingerprint_stats(n),
         )
+
+    def fingerprint_stats(self, n: int) -> FingerprintStats | None:
+        """What fingerprint mode traded (None in the exact mode)."""
+        if self.spill is None:
+            return None
+        assert isinstance(self.visited, FingerprintSet)
+        return FingerprintStats(bits=64, exact=self.visited.exact, miss_probability=miss_probability(n, self.visited.exact),
+                                table_bytes=self.visited.nbytes(), disk_bytes=self.spill.nbytes,
+                                spill_dir=str(self.spill.dir.parent))
 
     def _tree(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The stored levels as one array each: (codes, parents, selected e0, final events, level offsets)."""
         m = self.model
         n = self.stored
+        if self.spill is not None:
+            packed, parents, e0s_all, fins_all = self.spill.arrays()
+            level_offsets = np.concatenate([[0], np.cumsum(self.level_sizes)]).astype(I64)
+            return packed, parents, e0s_all, fins_all, level_offsets
         if m.wide:
             assert isinstance(self.visited, RowSet)
             packed = self.visited.rows[:n]
@@ -766,7 +889,14 @@ class Search:
             e_e0 = np.concatenate([p[2] for p in self.edge_parts])
             e_fin = np.concatenate([p[3] for p in self.edge_parts])
             self.edge_parts = []
-            if m.wide:
+            if self.spill is not None:
+                # fingerprint mode: the cycle checks need the stored codes in memory, to give each edge its
+                # target's id (counted in bytes_per_state)
+                codes = np.array(packed)
+                self.loaded_bytes = int(codes.nbytes)
+                dst = row_ids(codes, dst_raw) if m.wide else ids_of(codes, dst_raw, m.product, self.budget)
+                known = (dst >= 0) & (src < n)
+            elif m.wide:
                 dst = dst_raw
                 known = (dst >= 0) & (dst < n) & (src < n)
             else:

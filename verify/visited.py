@@ -16,18 +16,25 @@ state costs (visited set, BFS tree, kept edges).
 
 from __future__ import annotations
 
+import mmap
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 if TYPE_CHECKING:
     from .product import ProductModel
 
 try:
     from ..compiler.budget import Budget
+    from ..runtime.kernels import njit
 except ImportError:  # the source tree's verify/ imported as a top-level package
     from compiler.budget import Budget
+    from runtime.kernels import njit
 
 DENSE_MAX = 1 << 33        # largest product indexed by a dense visited bit array (1 GiB)
 
@@ -334,4 +341,201 @@ def ids_of(codes: np.ndarray, query: np.ndarray, product: int, budget: Budget | 
     pos = np.minimum(np.searchsorted(codes[order], query), codes.size - 1)
     ids = order[pos].astype(I64)
     ids[codes[ids] != query] = -1
+    return ids
+
+
+# -- fingerprint mode (`bpc check --fingerprint`) -------------------------------------------------
+
+FP_MAX_LOAD = 0.75          # the table grows past this load ...
+FP_GROWTH = 1.5             # ... by this factor, so the load after a growth is 0.5: at most 16 bytes a state
+FP_MIN_CAPACITY = 1 << 10
+FP_MAX_CAPACITY = (1 << 32) - 1   # the slot is (high 32 bits of the fingerprint * capacity) >> 32
+FP_BITS = 64
+_REHASH_CHUNK = 1 << 23     # table entries moved per step of a growth (64 MiB)
+
+
+PREFETCH_AHEAD = 16        # the insert loop asks for the slot of the key this far ahead (measured best here)
+
+
+@intrinsic
+def _prefetch(typingctx: Any, arr: Any, idx: Any) -> Any:
+    """LLVM's prefetch of ``arr[idx]`` for writing: a probe misses the cache (the table is far bigger), and
+    asking early lets several misses overlap (13 against 6 million inserts a second on 20 million states)."""
+    sig = types.void(arr, idx)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]], wraparound=False)
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [ptr.type, i32, i32, i32]),
+                                            "llvm.prefetch.p0")
+        builder.call(fn, [ptr, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _home(f: np.uint64, cap: np.uint64) -> np.uint64:
+    """The first slot probed for fingerprint ``f``: its high half scaled to the capacity (monotone in f)."""
+    return ((f >> np.uint64(32)) * cap) >> np.uint64(32)
+
+
+@njit(cache=True, nogil=True)
+def _fp_insert(table: np.ndarray, zero: np.ndarray, fps: np.ndarray, out: np.ndarray) -> int:
+    """Insert fingerprints by linear probing; ``out[:n]`` gets the batch positions of those not seen
+    before (first occurrences, in batch order) and ``n`` is returned.  0 marks an empty slot, so the
+    fingerprint 0 is kept apart in ``zero[0]``."""
+    cap = np.uint64(table.size)
+    m = fps.size
+    n = 0
+    for i in range(m):
+        if i + PREFETCH_AHEAD < m:
+            _prefetch(table, _home(fps[i + PREFETCH_AHEAD], cap))  # type: ignore[call-arg]  # an intrinsic: typingctx is numba's
+        f = fps[i]
+        if f == 0:
+            if zero[0] == 0:
+                zero[0] = 1
+                out[n] = i
+                n += 1
+            continue
+        s = _home(f, cap)
+        while True:
+            cur = table[s]
+            if cur == 0:
+                table[s] = f
+                out[n] = i
+                n += 1
+                break
+            if cur == f:
+                break
+            s += np.uint64(1)
+            if s == cap:
+                s = np.uint64(0)
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _fp_move(table: np.ndarray, old: np.ndarray) -> None:
+    """Insert the fingerprints of a part of an old table (distinct, 0 = empty slot) into a bigger one."""
+    cap = np.uint64(table.size)
+    for i in range(old.size):
+        f = old[i]
+        if f == 0:
+            continue
+        s = _home(f, cap)
+        while table[s] != 0:
+            s += np.uint64(1)
+            if s == cap:
+                s = np.uint64(0)
+        table[s] = f
+
+
+class _Mapped:
+    """A zero-filled uint64 array in private anonymous memory, so that a part already read can be handed
+    back to the system (``release``) while the rest is still in use: a growth moves the old table into the
+    new one chunk by chunk and releases each chunk, so the two never fill memory together."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.map = mmap.mmap(-1, max(8, 8 * size), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        self.array = np.frombuffer(self.map, dtype=U64, count=size)
+
+    def release(self, start: int, stop: int) -> None:
+        """Give back the whole pages inside entries [start, stop) (their content becomes zeros)."""
+        page = mmap.PAGESIZE
+        lo = -(-8 * start // page) * page
+        hi = (8 * stop // page) * page
+        if hi > lo:
+            self.map.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
+
+def fingerprints(keys: np.ndarray) -> np.ndarray:
+    """64-bit fingerprints of state codes (splitmix64: a bijection of one int64 code, so one-word states
+    never collide) or of rows of words (splitmix64 chained over the words: collisions possible)."""
+    return splitmix64(keys) if keys.ndim == 1 else _row_hash(keys)
+
+
+class FingerprintSet:
+    """The visited set of fingerprint mode: one 64-bit fingerprint per state and nothing else.
+
+    Open addressing with linear probing over a uint64 table whose slot is the fingerprint's high half
+    scaled to the capacity (a monotone map, so a growth reads the old table and writes the new one in
+    the same order, a few pages at a time).  The table grows by FP_GROWTH when its load passes
+    FP_MAX_LOAD, so it is always between half and three quarters full: 10.7 to 16 bytes per state.
+    Inserts run in one compiled loop per batch.  ``exact`` says whether equal fingerprints imply equal
+    states (one-word states: the fingerprint is a bijection of the code)."""
+
+    name = "fingerprint"
+
+    def __init__(self, wide: bool, reserve: Reserve = _no_reserve, capacity: int = FP_MIN_CAPACITY) -> None:
+        self.reserve = reserve
+        self.exact = not wide
+        self.zero = np.zeros(1, dtype=np.uint8)
+        self.count = 0
+        self._store = _Mapped(capacity)
+        self.table = self._store.array
+
+    def nbytes(self) -> int:
+        return int(self.table.nbytes)
+
+    def _grow(self, needed: int) -> None:
+        cap = self.table.size
+        while cap * FP_MAX_LOAD < needed:
+            cap = int(cap * FP_GROWTH) + 1
+        if cap > FP_MAX_CAPACITY:
+            raise MemoryError(f"a fingerprint table of {cap:,} slots is beyond the {FP_MAX_CAPACITY:,} supported")
+        self.reserve(8 * (cap - self.table.size) + 8 * _REHASH_CHUNK, "growing the fingerprint table")
+        old, old_table = self._store, self.table
+        new = _Mapped(cap)
+        for start in range(0, old_table.size, _REHASH_CHUNK):
+            stop = min(start + _REHASH_CHUNK, old_table.size)
+            _fp_move(new.array, old_table[start:stop])
+            old.release(start, stop)
+        del old_table, old
+        self._store = new
+        self.table = new.array
+
+    def insert(self, keys: np.ndarray) -> np.ndarray:
+        """Positions in ``keys`` of the states not seen before (the first occurrence of each, in batch
+        order); marks them seen."""
+        return self.insert_fingerprints(fingerprints(keys))
+
+    def insert_fingerprints(self, fps: np.ndarray) -> np.ndarray:
+        if self.count + fps.size > self.table.size * FP_MAX_LOAD:
+            self._grow(self.count + fps.size)
+        out = np.empty(fps.size, dtype=I64)
+        n = _fp_insert(self.table, self.zero, fps, out)
+        self.count += n
+        return out[:n]
+
+
+def miss_probability(states: int, exact: bool, bits: int = FP_BITS) -> float:
+    """An upper bound on the probability that fingerprint mode missed a state: some two of ``states``
+    distinct states share a fingerprint, at most n(n-1)/2 pairs each 2^-bits likely (the birthday bound);
+    0 when the fingerprint is a bijection of the state (``exact``)."""
+    if exact or states < 2:
+        return 0.0
+    return min(1.0, states * (states - 1) / 2 / 2.0 ** bits)
+
+
+def row_ids(rows: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Ids (positions in ``rows``) of the query rows of int64 words, -1 where absent: a binary search over
+    the rows' hashes, every candidate compared word by word (rows sharing a hash are all looked at)."""
+    h = _row_hash(rows)
+    order = np.argsort(h, kind="stable")
+    hs = h[order]
+    hq = _row_hash(query)
+    lo = np.searchsorted(hs, hq, side="left")
+    hi = np.searchsorted(hs, hq, side="right")
+    ids = np.full(query.shape[0], -1, dtype=I64)
+    cand = order[np.minimum(lo, max(0, rows.shape[0] - 1))]
+    hit = (lo < hi) & (rows[cand] == query).all(axis=1)
+    ids[hit] = cand[hit]
+    for q in np.flatnonzero(~hit & (hi - lo > 1)).tolist():   # a shared hash: look at every row that has it
+        for k in order[lo[q]: hi[q]].tolist():
+            if (rows[k] == query[q]).all():
+                ids[q] = k
+                break
     return ids
