@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 	$(BIN)/python -m bench.runtime_bench
 	$(BIN)/python -m bench.startup_bench
+	$(BIN)/python -m bench.fingerprint_bench
 	$(BIN)/python -m bench.nn_bench --timeout 10 --naive 3 --naive-timeout 20
 
 demo: $(STAMP)

@@ -37,7 +37,8 @@ from .abstraction import Abstraction, abstract
 from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle
 from .explore import explore
 from .replay import DnnScores, Replay, replay_violation
-from .results import ExploreResult, Violation
+from .results import ExploreResult, FingerprintStats, Violation
+from .spill import SpillError
 from .tables import members
 
 if TYPE_CHECKING:       # the cache module stays unimported unless a network is asked (tests/test_startup.py)
@@ -415,13 +416,15 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
                   collect_all: bool = False, progress: bool = False, reduce: bool = False,
                   dot_dir: str | None = None, budget: Budget | None = None, replay: bool = True,
                   dnn: bool = False, dnn_timeout: float = DEFAULT_QUERY_SECONDS, dnn_cache: str | None = None,
-                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None
-                  ) -> Report:
+                  dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None,
+                  fingerprint: bool = False, spill_dir: str | None = None) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
     (verify/dnnaware.py; ``dnn_timeout`` seconds per query; ``dnn_models`` replaces the model file of
-    the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks).  Raises :class:`BoundHit` when a bound of
+    the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks).  With
+    ``fingerprint`` the search keeps 64-bit fingerprints in memory and its tree on disk under ``spill_dir``
+    (docs/check.md, "Fingerprint mode").  Raises :class:`BoundHit` when a bound of
     ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
     statistics gathered so far."""
     t0 = time.perf_counter()
@@ -464,7 +467,8 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         stats["abstract_events"] = len(ab.events)
         phase = "exploring the state space"
         res = _call(explore, ab.tables, budget=budget, max_states=budget.max_states, timeout=budget.remaining(),
-                    collect_all=collect_all, progress=tick, store_edges=True if dot_dir else None)
+                    collect_all=collect_all, progress=tick, store_edges=True if dot_dir else None,
+                    fingerprint=fingerprint, spill_dir=spill_dir)
         if progress and tty:
             sys.stderr.write("\r\x1b[K")
         phase = "replaying the counterexamples"
@@ -484,6 +488,10 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         _clear_progress(progress, tty)
         mem = memory_error(phase, budget)
         raise BoundHit(mem, _partial(stats, last, mem, t0), file) from None
+    except SpillError as exc:      # fingerprint mode could not create its folder on disk
+        _clear_progress(progress, tty)
+        disk = Exhausted("disk", phase, f"{exc} while {phase}", STOP_HELP["disk"][1])
+        raise BoundHit(disk, _partial(stats, last, disk, t0), file) from None
     exhaustive = _exhaustive(res)
     if exhaustive:
         violations += _dead_rules(ab, res)
@@ -557,6 +565,8 @@ STOP_HELP = {
     "memory": ("the memory bound (--max-memory)", "raise --max-memory (e.g. --max-memory 16G), or shrink the program"),
     "max_classes": ("the bound on abstract events per event type (--max-classes)",
                     "raise --max-classes, or simplify the guards on that event"),
+    "disk": ("the disk space for the spilled states (--fingerprint)",
+             "free space where the states are spilled, or name another folder with --spill-dir"),
 }
 
 
@@ -595,9 +605,13 @@ def to_json(rep: Report) -> dict[str, Any]:
         "states_per_s": round(r.states / r.seconds) if r.seconds > 0 else None,
         "engine": r.engine, "abstract_events": rep.abstraction.counts(),
         "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}}
-    for extra in ("bytes_per_state", "memory_bytes"):
-        if hasattr(r, extra):
-            stats[extra] = getattr(r, extra)
+    stats["bytes_per_state"] = round(r.bytes_per_state, 2)
+    if hasattr(r, "memory_bytes"):
+        stats["memory_bytes"] = r.memory_bytes  # type: ignore[attr-defined]  # results that measure it
+    fp = r.fingerprint
+    if fp is not None:
+        stats["fingerprint"] = {"bits": fp.bits, "exact": fp.exact, "miss_probability": fp.miss_probability,
+                                "table_bytes": fp.table_bytes, "disk_bytes": fp.disk_bytes, "spill_dir": fp.spill_dir}
     return check_document(
         rep.file, "violation" if rep.violations else ("ok" if r.complete else "incomplete"), rep.exit_code,
         verdict=_result_word(rep), complete=r.complete, stop_reason=r.stop_reason,
@@ -725,6 +739,15 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
                       tuple(helps), label)
 
 
+def fingerprint_text(states: int, fp: FingerprintStats, bytes_per_state: float) -> str:
+    """The text report's line on what fingerprint mode traded (docs/check.md, "Fingerprint mode")."""
+    head = (f"fingerprint mode: {states:,} states kept as {fp.bits}-bit fingerprints ({bytes_per_state:.1f} bytes/state "
+            f"in memory; {human_bytes(fp.disk_bytes)} spilled under {printable(fp.spill_dir)}, removed); ")
+    if fp.exact:
+        return head + "no state can have been missed (each fingerprint is a bijection of a one-word state)"
+    return head + f"probability that a state was missed: at most {fp.miss_probability:.2g} (n(n-1)/2^{fp.bits + 1})"
+
+
 def to_text(rep: Report, sources: Sources) -> str:
     r = rep.result
     ab = rep.abstraction
@@ -749,9 +772,14 @@ def to_text(rep: Report, sources: Sources) -> str:
     data = {k: n for k, n in counts.items() if ab.per_event[k].cubes is not None}
     status = "complete" if r.complete else f"INCOMPLETE (stopped: {r.stop_reason})"
     bound = _stop_json(rep)
+    # the rate and the memory per state only once they measure the search, not its start-up
     rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
+    if r.states >= 10_000:
+        rate += f", {r.bytes_per_state:.1f} bytes/state"
     summary = [f"{printable(rep.file)}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
                f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
+    if r.fingerprint is not None:
+        summary.append("  " + fingerprint_text(r.states, r.fingerprint, r.bytes_per_state))
     if data:
         summary.append("  abstract events per data-carrying event: "
                        + printable(", ".join(f"{k} {n}" for k, n in data.items())))
@@ -835,6 +863,8 @@ class CheckOptions:
     dnn_cache: str | None = None      # --dnn-cache: the folder of the answers kept between checks
     dnn_models: tuple[tuple[str, str], ...] = ()   # --models: (dnn, model file) replacing the binding's model
     dnn_query_cache: QueryCache | None = None      # --models: one answer cache for every model's check
+    fingerprint: bool = False         # --fingerprint: 64-bit fingerprints in memory, the BFS tree on disk
+    spill_dir: str | None = None      # --spill-dir: where fingerprint mode's temporary folder goes
 
 
 @dataclass
@@ -859,7 +889,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
         rep = check_program(checked, collect_all=options.collect_all, progress=options.progress,
                             reduce=options.reduce, dot_dir=options.dot_dir, budget=budget, dnn=options.dnn,
                             dnn_timeout=options.dnn_timeout, dnn_cache=options.dnn_cache,
-                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache)
+                            dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache,
+                            fingerprint=options.fingerprint, spill_dir=options.spill_dir)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:

@@ -35,7 +35,12 @@ class SpillTree:
     folder when None)."""
 
     def __init__(self, parent_dir: str | None, n_words: int, wide: bool) -> None:
-        self.dir = Path(tempfile.mkdtemp(prefix="bpc-fingerprint-", dir=parent_dir))
+        try:
+            self.dir = Path(tempfile.mkdtemp(prefix="bpc-fingerprint-", dir=parent_dir))
+        except OSError as exc:
+            where = parent_dir or tempfile.gettempdir()
+            raise SpillError(f"creating a folder for the spilled states in {where} failed: "
+                             f"{exc.strerror or exc}") from None
         self.n_words = n_words
         self.wide = wide                # codes are (n, n_words) rows, even of one word
         self.count = 0
@@ -44,9 +49,10 @@ class SpillTree:
         try:
             for name, _ in COLUMNS:
                 self.fds[name] = os.open(self.dir / f"{name}.bin", os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
-        except OSError:
+        except OSError as exc:
             self.close()
-            raise
+            raise SpillError(f"creating the files for the spilled states in {self.dir} failed: "
+                             f"{exc.strerror or exc}") from None
 
     @property
     def nbytes(self) -> int:

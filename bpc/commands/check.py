@@ -47,6 +47,13 @@ def add_parser(sub: Any) -> None:
                    "address-space limit (ulimit -v)")
     c.add_argument("--max-classes", type=int, metavar="N",
                    help="stop when the guards on one event type split it into more than N abstract events (exit 3)")
+    c.add_argument("--fingerprint", action="store_true",
+                   help="keep only a 64-bit fingerprint of each state in memory (about 11-16 bytes a state) and the "
+                   "search's frontier and trace links on disk; the report gives the probability that a state was "
+                   "missed (docs/check.md, \"Fingerprint mode\")")
+    c.add_argument("--spill-dir", metavar="DIR",
+                   help="with --fingerprint: the existing folder under which the states are spilled to disk (a "
+                   "temporary folder, removed at the end; default: the system's temporary folder, $TMPDIR)")
     c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
     c.add_argument("--reduce", action="store_true",
                    help="merge states with identical behaviour in each automaton first (counts then differ "
@@ -88,6 +95,8 @@ class CheckRequest(NamedTuple):
     dnn_timeout: float | None = None       # seconds per network query; None: the default
     dnn_cache: str | None = None           # folder of the answers kept between checks
     models: str | None = None              # --models [DNN=]GLOB: one check per model file
+    fingerprint: bool = False              # --fingerprint: fingerprints in memory, the BFS tree on disk
+    spill_dir: str | None = None           # --spill-dir: the folder fingerprint mode spills under
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -114,6 +123,8 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         (args.models, "--models")):
         if given is not None and not args.dnn:
             raise UsageError(f"{name} needs --dnn", help="add --dnn to check against the networks")
+    if args.spill_dir is not None and not args.fingerprint:
+        raise UsageError("--spill-dir needs --fingerprint", help="add --fingerprint to spill the search's states to disk")
     if args.models is not None:
         for given, name in ((args.sarif, "--sarif"), (args.dot, "--dot"), (args.front_end_only or None,
                                                                             "--front-end-only")):
@@ -132,7 +143,8 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         max_states=args.max_states, timeout=args.timeout, max_memory=max_memory,
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, dnn_timeout=args.dnn_timeout,
-                        dnn_cache=args.dnn_cache, models=args.models)
+                        dnn_cache=args.dnn_cache, models=args.models, fingerprint=args.fingerprint,
+                        spill_dir=args.spill_dir)
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -171,7 +183,8 @@ def check(req: CheckRequest) -> int:
                             "rules and dnns)")
         else:
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
-                                   dnn=req.dnn, dnn_cache=req.dnn_cache)
+                                   dnn=req.dnn, dnn_cache=req.dnn_cache, fingerprint=req.fingerprint,
+                                   spill_dir=req.spill_dir)
             if req.dnn_timeout is not None:
                 options = dataclasses.replace(options, dnn_timeout=req.dnn_timeout)
             if req.models is not None:
@@ -273,7 +286,8 @@ def sarif_refusal(path: str, source: str | None) -> str | None:
 
 
 def preflight(req: CheckRequest) -> None:
-    """Check that `--sarif FILE` and `--dot DIR` can be written, before any work is done."""
+    """Check that `--sarif FILE`, `--dot DIR`, `--dnn-cache DIR` and `--spill-dir DIR` can be written, before
+    any work is done."""
     from ..compiler.safeio import OutputError, make_dir
 
     if req.sarif:
@@ -291,6 +305,12 @@ def preflight(req: CheckRequest) -> None:
     if req.dnn_cache:
         make_dir(Path(req.dnn_cache))
         probe_writable(Path(req.dnn_cache) / "nn-cache.json")
+    if req.spill_dir:
+        if not Path(req.spill_dir).is_dir():
+            raise UsageError(f"--spill-dir {req.spill_dir}: no such folder",
+                             help="name an existing folder with room for the states (about 24 bytes each), "
+                             "or leave --spill-dir out to use the system's temporary folder")
+        probe_writable(Path(req.spill_dir) / "bpc-fingerprint-probe")
 
 
 class _Stdout:
