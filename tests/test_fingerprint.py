@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -129,7 +130,9 @@ def test_a_collision_loses_states_and_the_report_says_it_can(monkeypatch: pytest
     assert lossy.fingerprint.miss_probability > 0
 
 
-def test_the_spill_folder_holds_the_tree_while_the_search_runs(tmp_path: Path) -> None:
+def test_the_spill_folder_holds_the_tree_while_the_search_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+                                                               ) -> None:
+    monkeypatch.setattr(spill, "KEEP_NAMES", True)
     seen: list[set[str]] = []
     explore(counters(5, 7), fingerprint=True, spill_dir=str(tmp_path), progress_every=0.0,
             progress=lambda info: seen.append({p.name for d in tmp_path.iterdir() for p in d.iterdir()}))
@@ -138,6 +141,8 @@ def test_the_spill_folder_holds_the_tree_while_the_search_runs(tmp_path: Path) -
 
 
 def test_the_spill_folder_is_removed_on_an_interrupt(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(spill, "KEEP_NAMES", True)
+
     def interrupt(self: search.Search) -> None:
         assert list(tmp_path.iterdir())
         raise KeyboardInterrupt
@@ -145,6 +150,17 @@ def test_the_spill_folder_is_removed_on_an_interrupt(tmp_path: Path, monkeypatch
     monkeypatch.setattr(search.Search, "levels", interrupt)
     with pytest.raises(KeyboardInterrupt):
         explore(counters(3, 3), fingerprint=True, spill_dir=str(tmp_path))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_nothing_is_left_on_disk_even_after_a_kill(tmp_path: Path) -> None:
+    """The files are unlinked once open: a SIGKILL in the middle of a search leaves no folder behind."""
+    code = ("import sys, os, signal; sys.path.insert(0, sys.argv[2]); from bench.models import counters; "
+            "from bpc.verify.explore import explore; "
+            "explore(counters(6, 9), fingerprint=True, spill_dir=sys.argv[1], progress_every=0.0, "
+            "progress=lambda info: info['states'] > 50000 and os.kill(os.getpid(), signal.SIGKILL))")
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path), str(ROOT)], capture_output=True, timeout=300)
+    assert done.returncode == -9
     assert list(tmp_path.iterdir()) == []
 
 

@@ -607,7 +607,7 @@ def to_json(rep: Report) -> dict[str, Any]:
         "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}}
     stats["bytes_per_state"] = round(r.bytes_per_state, 2)
     if hasattr(r, "memory_bytes"):
-        stats["memory_bytes"] = r.memory_bytes  # type: ignore[attr-defined]  # results that measure it
+        stats["memory_bytes"] = r.memory_bytes
     fp = r.fingerprint
     if fp is not None:
         stats["fingerprint"] = {"bits": fp.bits, "exact": fp.exact, "miss_probability": fp.miss_probability,

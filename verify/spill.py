@@ -6,9 +6,11 @@ words), its parent's id (int64) and the two events that discovered it (selected 
 each).  One file per column in a private temporary folder: a level is a contiguous range of ids, so
 the frontier is read back a chunk at a time from the codes file, and a trace is rebuilt by following
 parent ids through the parent file.  At the end the files are mapped read-only (``np.memmap``: only
-the pages a trace touches are read) and the folder is removed at once: the mapped files stay readable
-until the result is dropped, and nothing is left behind, whether the search ends, fails or is
-interrupted (``close`` runs in a ``finally``).
+the pages a trace touches are read).
+
+The files are unlinked, and their folder removed, as soon as they are open: the search reaches them
+through its descriptors only, so nothing is left on disk however the process ends (an error, SIGINT,
+SIGTERM, even SIGKILL), and the space is freed when the last descriptor or mapping goes.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 I64 = np.int64
+KEEP_NAMES = False      # tests set it to look at the files while a search runs
 
 COLUMNS = (("codes", np.dtype(np.int64)), ("parent", np.dtype(np.int64)), ("e0", np.dtype(np.int32)),
            ("fin", np.dtype(np.int32)))
@@ -48,11 +51,17 @@ class SpillTree:
         self.itemsize = {name: dt.itemsize * (n_words if name == "codes" else 1) for name, dt in COLUMNS}
         try:
             for name, _ in COLUMNS:
-                self.fds[name] = os.open(self.dir / f"{name}.bin", os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+                path = self.dir / f"{name}.bin"
+                self.fds[name] = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+                if not KEEP_NAMES:
+                    os.unlink(path)
         except OSError as exc:
             self.close()
             raise SpillError(f"creating the files for the spilled states in {self.dir} failed: "
                              f"{exc.strerror or exc}") from None
+        finally:
+            if not KEEP_NAMES:
+                shutil.rmtree(self.dir, ignore_errors=True)
 
     @property
     def nbytes(self) -> int:
@@ -104,11 +113,13 @@ class SpillTree:
         out = []
         for name, dt in COLUMNS:
             shape: tuple[int, ...] = (self.count, self.n_words) if (name == "codes" and self.wide) else (self.count,)
-            out.append(np.memmap(self.dir / f"{name}.bin", dtype=dt, mode="r", shape=shape))
+            with open(self.fds[name], "rb", closefd=False) as fh:     # the mapping keeps its own descriptor
+                out.append(np.memmap(fh, dtype=dt, mode="r", shape=shape))
         return out[0], out[1], out[2], out[3]
 
     def close(self) -> None:
-        """Close the files and remove the folder (mapped columns stay readable until dropped)."""
+        """Close the files (mapped columns stay readable until dropped) and remove the folder if it is still
+        there."""
         for fd in self.fds.values():
             try:
                 os.close(fd)
