@@ -223,3 +223,10 @@ def test_text_report_states_the_trade(capsys: pytest.CaptureFixture[str], monkey
     assert "bytes/state" in out
     assert "fingerprint mode: 6,560 states kept as 64-bit fingerprints" in out
     assert "no state can have been missed" in out
+
+
+def test_the_time_bound_holds_inside_the_search() -> None:
+    r = explore(counters(7, 9), fingerprint=True, timeout=0.5)
+    assert not r.complete and r.stop_reason == "timeout"
+    assert 1 < r.states < 10**7 and r.states == int(r.level_offsets[-1])
+    assert r.trace(r.states - 1)      # the tree on disk still gives the deepest state's trace

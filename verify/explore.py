@@ -2,7 +2,8 @@
 
 The search is breadth first over whole arrays of mixed-radix state codes, so every reported trace is
 a shortest one.  Its parts, one module each: the tables arranged for vectorized lookups
-(verify/product.py), the visited sets (verify/visited.py), the level loop and its bounds
+(verify/product.py), the visited sets (verify/visited.py; fingerprint mode's BFS tree on disk:
+verify/spill.py), the level loop and its bounds
 (verify/search.py), the cycle checks: hot cycles, hot systems, livelocks (verify/liveness.py), the
 violations with their traces and messages (verify/violations.py), and what one exploration returns
 (verify/results.py).

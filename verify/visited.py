@@ -439,7 +439,10 @@ class _Mapped:
 
     def __init__(self, size: int) -> None:
         self.size = size
-        self.map = mmap.mmap(-1, max(8, 8 * size), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        try:
+            self.map = mmap.mmap(-1, max(8, 8 * size), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        except OSError as exc:     # ENOMEM (ulimit -v, overcommit): the search stops at its memory bound
+            raise MemoryError(f"mapping {8 * size:,} bytes for the fingerprint table failed: {exc}") from None
         self.array = np.frombuffer(self.map, dtype=U64, count=size)
 
     def release(self, start: int, stop: int) -> None:
