@@ -199,7 +199,8 @@ def test_bounds_hold_with_exit_3(bound: list[str], capsys: pytest.CaptureFixture
 def test_the_memory_bound_holds() -> None:
     from bpc.compiler.budget import rss_bytes
 
-    r = explore(counters(8, 9), fingerprint=True, max_memory=rss_bytes() + (24 << 20))
+    explore(counters(3, 3), fingerprint=True)       # the compiled loops are loaded before the bound is set
+    r = explore(counters(8, 9), fingerprint=True, max_memory=rss_bytes() + (64 << 20))
     assert not r.complete and r.stop_reason == "memory"
     assert 1 < r.states < 10**8
 
