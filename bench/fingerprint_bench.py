@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import subprocess
 import sys
@@ -88,10 +87,10 @@ def big(n: int, k: int, memory: str, timeout: float) -> int:
     """The counters program with (k+1)^n states through `bpc check --fingerprint` in a child process."""
     prog = ROOT / "rules" / "examples" / "counters.bp"
     cmd = [sys.executable, "-m", "bpc.cli", "check", str(prog), "--set", f"N={n}", "--set", f"K={k}", "--json",
-           "--fingerprint", "--max-memory", memory, "--timeout", str(timeout), "-q"]
+           "--fingerprint", "--max-memory", memory, "--timeout", f"{timeout:g}", "-q"]
     print(f"== {(k + 1) ** n:,} states: {' '.join(cmd[2:])}", flush=True)
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    done = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     doc = json.loads(done.stdout)
@@ -112,10 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--big", metavar="N,K", help="also explore counters N,K ((K+1)^N states) in fingerprint mode")
     ap.add_argument("--memory", default="17G", help="--max-memory of the --big run (default 17G)")
     ap.add_argument("--timeout", type=float, default=3600.0, help="--timeout of the --big run (seconds)")
+    ap.add_argument("--big-only", action="store_true", help="only the --big run, not the side-by-side table")
     args = ap.parse_args(argv)
-    print("== bpc check --fingerprint against the exact mode (explore, best of "
-          f"{args.repeats}; shared machine: noisy)")
-    ok = side_by_side(args.repeats, args.quick)
+    ok = True
+    if not args.big_only:
+        print("== bpc check --fingerprint against the exact mode (explore, best of "
+              f"{args.repeats}; shared machine: noisy)")
+        ok = side_by_side(args.repeats, args.quick)
     if args.big:
         n, k = (int(x) for x in args.big.split(","))
         big(n, k, args.memory, args.timeout)
