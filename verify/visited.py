@@ -443,6 +443,11 @@ class _Mapped:
             self.map = mmap.mmap(-1, max(8, 8 * size), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
         except OSError as exc:     # ENOMEM (ulimit -v, overcommit): the search stops at its memory bound
             raise MemoryError(f"mapping {8 * size:,} bytes for the fingerprint table failed: {exc}") from None
+        if hasattr(mmap, "MADV_HUGEPAGE"):  # 2 MiB pages where the system allows, as numpy asks for its big
+            try:                            # arrays: fewer TLB misses on random probes
+                self.map.madvise(mmap.MADV_HUGEPAGE)
+            except OSError:
+                pass
         self.array = np.frombuffer(self.map, dtype=U64, count=size)
 
     def release(self, start: int, stop: int) -> None:
