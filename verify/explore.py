@@ -2,7 +2,8 @@
 
 The search is breadth first over whole arrays of mixed-radix state codes, so every reported trace is
 a shortest one.  Its parts, one module each: the tables arranged for vectorized lookups
-(verify/product.py), the visited sets (verify/visited.py), the level loop and its bounds
+(verify/product.py), the visited sets (verify/visited.py; fingerprint mode's BFS tree on disk:
+verify/spill.py), the level loop and its bounds
 (verify/search.py), the cycle checks: hot cycles, hot systems, livelocks (verify/liveness.py), the
 violations with their traces and messages (verify/violations.py), and what one exploration returns
 (verify/results.py).
@@ -102,6 +103,8 @@ def explore(
     progress_every: float = PROGRESS_EVERY,
     max_memory: int | None = None,
     budget: Budget | None = None,
+    fingerprint: bool = False,
+    spill_dir: str | None = None,
 ) -> ExploreResult:
     """Explore every reachable state breadth first; check errors (assertion, range), deadlocks, stalls,
     hot states, livelocks and modifier outputs.
@@ -116,10 +119,13 @@ def explore(
     states; not environment steps); True keeps all edges and returns them in ``ExploreResult.edges``;
     False keeps none (no hot-cycle or livelock check).  ``engine``: "auto", "dense", "bits", "hash"
     (one int64 per state) or "wide" (rows of words, forced even when one word would do).
+    ``fingerprint``: keep only 64-bit fingerprints of the states in memory and the BFS tree on disk, in a
+    temporary folder under ``spill_dir`` (default: the system's) removed before this returns; the
+    result's tree is then mapped from the removed files (verify/spill.py).  ``engine`` is then ignored.
     """
     budget, limit, deadline, eff_timeout = search_bounds(budget, max_states, timeout, max_memory)
     return Search(tables, budget, limit, deadline, eff_timeout, collect_all, progress, store_edges, engine,
-                  progress_every).run()
+                  progress_every, fingerprint=fingerprint, spill_dir=spill_dir).run()
 
 
 def search_bounds(budget: Budget | None, max_states: int | None, timeout: float | None, max_memory: int | None

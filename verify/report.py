@@ -38,7 +38,8 @@ from .abstraction import Abstraction, abstract
 from .dnnaware import DEFAULT_QUERY_SECONDS, NetworkOracle, QueryClock
 from .explore import explore
 from .replay import DnnScores, Replay, replay_violation
-from .results import ExploreResult, Violation
+from .results import ExploreResult, FingerprintStats, Violation
+from .spill import SpillError
 from .tables import members
 
 if TYPE_CHECKING:       # the cache module stays unimported unless a network is asked (tests/test_startup.py)
@@ -420,7 +421,8 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
                   dnn_models: Mapping[str, str] | None = None, dnn_query_cache: QueryCache | None = None,
                   cluster: Cluster | None = None,
                   dnn_off: bool = False, dnn_clock: QueryClock | None = None, dnn_progress: bool = False,
-                  interrupt_stops: bool = False) -> Report:
+                  interrupt_stops: bool = False, fingerprint: bool = False, spill_dir: str | None = None
+                  ) -> Report:
     """Lower, abstract and explore one checked program; every violation is replayed concretely.
 
     With ``dnn`` the networks decide which outputs each classifier DNN can produce per input class
@@ -428,7 +430,8 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
     the dnns it names, ``dnn_query_cache`` is an answer cache shared with other checks, ``dnn_clock`` the
     overall query seconds shared with them, ``dnn_progress`` progress lines for the queries even without
     ``progress``; ``interrupt_stops``: SIGINT is a bound like the others, for `--models`' partial table).
-    Raises :class:`BoundHit` when a bound of
+    With ``fingerprint`` the search keeps 64-bit fingerprints in memory and its tree on disk under
+    ``spill_dir`` (docs/check.md, "Fingerprint mode").  Raises :class:`BoundHit` when a bound of
     ``budget`` (built from ``max_states``/``timeout`` when not given) is hit in any phase, with the
     statistics gathered so far.  ``cluster``: explore over Ray actors (verify/distributed.py), same report."""
     t0 = time.perf_counter()
@@ -472,7 +475,7 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
             oracle.save()
         stats["abstract_events"] = len(ab.events)
         phase = "exploring the state space"
-        search: Callable[..., Any] = explore
+        search: Callable[..., Any] = functools.partial(explore, fingerprint=fingerprint, spill_dir=spill_dir)
         if cluster is not None:
             from .distributed import explore_distributed
 
@@ -503,6 +506,10 @@ def check_program(checked: Checked, *, max_states: int | None = None, timeout: f
         _clear_progress(progress, tty)
         mem = memory_error(phase, budget)
         raise BoundHit(mem, _partial(stats, last, mem, t0), file) from None
+    except SpillError as exc:      # fingerprint mode could not create its folder on disk
+        _clear_progress(progress, tty)
+        disk = Exhausted("disk", phase, f"{exc} while {phase}", STOP_HELP["disk"][1])
+        raise BoundHit(disk, _partial(stats, last, disk, t0), file) from None
     exhaustive = _exhaustive(res)
     if exhaustive:
         violations += _dead_rules(ab, res)
@@ -576,6 +583,8 @@ STOP_HELP = {
     "memory": ("the memory bound (--max-memory)", "raise --max-memory (e.g. --max-memory 16G), or shrink the program"),
     "max_classes": ("the bound on abstract events per event type (--max-classes)",
                     "raise --max-classes, or simplify the guards on that event"),
+    "disk": ("the disk space for the spilled states (--fingerprint)",
+             "free space where the states are spilled, or name another folder with --spill-dir"),
 }
 
 
@@ -614,9 +623,15 @@ def to_json(rep: Report) -> dict[str, Any]:
         "states_per_s": round(r.states / r.seconds) if r.seconds > 0 else None,
         "engine": r.engine, "abstract_events": rep.abstraction.counts(),
         "automata": {t.name: t.n_states for t in rep.abstraction.tables.threads}}
-    for extra in ("bytes_per_state", "memory_bytes", "distributed"):
-        if hasattr(r, extra):
-            stats[extra] = getattr(r, extra)
+    stats["bytes_per_state"] = round(r.bytes_per_state, 2)
+    if hasattr(r, "memory_bytes"):
+        stats["memory_bytes"] = r.memory_bytes
+    fp = r.fingerprint
+    if fp is not None:
+        stats["fingerprint"] = {"bits": fp.bits, "exact": fp.exact, "miss_probability": fp.miss_probability,
+                                "table_bytes": fp.table_bytes, "disk_bytes": fp.disk_bytes, "spill_dir": fp.spill_dir}
+    if hasattr(r, "distributed"):
+        stats["distributed"] = r.distributed
     return check_document(
         rep.file, "violation" if rep.violations else ("ok" if r.complete else "incomplete"), rep.exit_code,
         verdict=_result_word(rep), complete=r.complete, stop_reason=r.stop_reason,
@@ -744,6 +759,15 @@ def violation_diagnostic(v: dict[str, Any], file: str) -> Diagnostic:
                       tuple(helps), label)
 
 
+def fingerprint_text(states: int, fp: FingerprintStats, bytes_per_state: float) -> str:
+    """The text report's line on what fingerprint mode traded (docs/check.md, "Fingerprint mode")."""
+    head = (f"fingerprint mode: {states:,} states kept as {fp.bits}-bit fingerprints ({bytes_per_state:.1f} bytes/state "
+            f"in memory; {human_bytes(fp.disk_bytes)} spilled under {printable(fp.spill_dir)}, removed); ")
+    if fp.exact:
+        return head + "no state can have been missed (each fingerprint is a bijection of a one-word state)"
+    return head + f"probability that a state was missed: at most {fp.miss_probability:.2g} (n(n-1)/2^{fp.bits + 1})"
+
+
 def to_text(rep: Report, sources: Sources) -> str:
     r = rep.result
     ab = rep.abstraction
@@ -768,12 +792,17 @@ def to_text(rep: Report, sources: Sources) -> str:
     data = {k: n for k, n in counts.items() if ab.per_event[k].cubes is not None}
     status = "complete" if r.complete else f"INCOMPLETE (stopped: {r.stop_reason})"
     bound = _stop_json(rep)
+    # the rate and the memory per state only once they measure the search, not its start-up
     rate = f", {r.states / r.seconds:,.0f} states/s" if r.seconds > 0 and r.states >= 10_000 else ""
+    if r.states >= 10_000:
+        rate += f", {r.bytes_per_state:.1f} bytes/state"
     summary = [f"{printable(rep.file)}: {r.states:,} states, {r.transitions:,} transitions, {r.terminal_states} terminal, "
                f"{len(ab.events)} abstract events; {status} in {rep.seconds:.2f} s{rate}"]
     dist = getattr(r, "distributed", None)
     if dist:
         summary += distributed_lines(dist)
+    if r.fingerprint is not None:
+        summary.append("  " + fingerprint_text(r.states, r.fingerprint, r.bytes_per_state))
     if data:
         summary.append("  abstract events per data-carrying event: "
                        + printable(", ".join(f"{k} {n}" for k, n in data.items())))
@@ -880,6 +909,8 @@ class CheckOptions:
     dnn_clock: QueryClock | None = None   # --dnn-timeout S,TOTAL: the overall query seconds (shared by --models)
     dnn_progress: bool = False        # progress lines for the network queries even without ``progress``
     interrupt_stops: bool = False     # SIGINT ends the check as a bound (exit 3 with what was decided)
+    fingerprint: bool = False         # --fingerprint: 64-bit fingerprints in memory, the BFS tree on disk
+    spill_dir: str | None = None      # --spill-dir: where fingerprint mode's temporary folder goes
 
 
 @dataclass
@@ -908,7 +939,8 @@ def run_check(checked: Checked, sources: Sources, options: CheckOptions, budget:
                             dnn_models=dict(options.dnn_models), dnn_query_cache=options.dnn_query_cache,
                             cluster=options.cluster,
                             dnn_off=options.dnn_off, dnn_clock=options.dnn_clock,
-                            dnn_progress=options.dnn_progress, interrupt_stops=options.interrupt_stops)
+                            dnn_progress=options.dnn_progress, interrupt_stops=options.interrupt_stops,
+                            fingerprint=options.fingerprint, spill_dir=options.spill_dir)
     except CompileError as exc:
         return diagnostics_outcome(file, exc.diagnostics, sources)
     except BoundHit as hit:

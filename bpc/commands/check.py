@@ -50,6 +50,13 @@ def add_parser(sub: Any) -> None:
                    "address-space limit (ulimit -v)")
     c.add_argument("--max-classes", type=int, metavar="N",
                    help="stop when the guards on one event type split it into more than N abstract events (exit 3)")
+    c.add_argument("--fingerprint", action="store_true",
+                   help="keep only a 64-bit fingerprint of each state in memory (about 11-16 bytes a state) and the "
+                   "search's frontier and trace links on disk; the report gives the probability that a state was "
+                   "missed (docs/check.md, \"Fingerprint mode\")")
+    c.add_argument("--spill-dir", metavar="DIR",
+                   help="with --fingerprint: the existing folder under which the states are spilled to disk (a "
+                   "temporary folder, removed at the end; default: the system's temporary folder, $TMPDIR)")
     c.add_argument("--all", action="store_true", help="report every violating state, not the first of each kind")
     c.add_argument("--reduce", action="store_true",
                    help="merge states with identical behaviour in each automaton first (counts then differ "
@@ -106,6 +113,8 @@ class CheckRequest(NamedTuple):
     html: str | None = None                # --html FILE: the report as one page
     workers: int | None = None             # --workers N: the search over N Ray actors
     ray: str | None = None                 # --ray ADDRESS: on that Ray cluster
+    fingerprint: bool = False              # --fingerprint: fingerprints in memory, the BFS tree on disk
+    spill_dir: str | None = None           # --spill-dir: the folder fingerprint mode spills under
 
     def budget(self) -> Budget:
         """One Budget for every phase; its clock starts now."""
@@ -133,6 +142,11 @@ def request(args: argparse.Namespace) -> CheckRequest:
         if args.no_dnn:
             raise UsageError(f"{name} cannot be combined with --no-dnn", help="drop --no-dnn to check against the "
                              "networks")
+    if args.spill_dir is not None and not args.fingerprint:
+        raise UsageError("--spill-dir needs --fingerprint", help="add --fingerprint to spill the search's states to disk")
+    if args.fingerprint and (args.workers is not None or args.ray is not None):
+        raise UsageError("--fingerprint cannot be combined with --workers/--ray (the workers keep exact visited sets)",
+                         help="drop --fingerprint to distribute the search, or drop --workers/--ray")
     if args.models is not None:
         for given, name in ((args.sarif, "--sarif"), (args.html, "--html"), (args.dot, "--dot"),
                             (args.front_end_only or None,
@@ -154,7 +168,8 @@ def request(args: argparse.Namespace) -> CheckRequest:
                         max_classes=args.max_classes, all=args.all, reduce=args.reduce, quiet=args.quiet,
                         front_end_only=args.front_end_only, dnn=args.dnn, no_dnn=args.no_dnn,
                         dnn_timeout=dnn_timeout, dnn_total=dnn_total,
-                        dnn_cache=args.dnn_cache, models=args.models, workers=args.workers, ray=args.ray)
+                        dnn_cache=args.dnn_cache, models=args.models, workers=args.workers, ray=args.ray,
+                        fingerprint=args.fingerprint, spill_dir=args.spill_dir)
 
 
 def distributed_options(args: argparse.Namespace) -> None:
@@ -259,7 +274,8 @@ def check(req: CheckRequest) -> int:
 
             options = CheckOptions(collect_all=req.all, progress=not req.quiet, reduce=req.reduce, dot_dir=req.dot,
                                    dnn=req.dnn, dnn_cache=req.dnn_cache, html=req.html is not None,
-                                   dnn_off=req.no_dnn, dnn_clock=QueryClock(req.dnn_total))
+                                   dnn_off=req.no_dnn, dnn_clock=QueryClock(req.dnn_total),
+                                   fingerprint=req.fingerprint, spill_dir=req.spill_dir)
             if req.workers is not None or req.ray is not None:
                 from ..verify.distributed import Cluster
 
@@ -372,7 +388,8 @@ def sarif_refusal(path: str, source: str | None) -> str | None:
 
 
 def preflight(req: CheckRequest) -> None:
-    """Check that `--sarif FILE`, `--html FILE` and `--dot DIR` can be written, before any work is done."""
+    """Check that `--sarif FILE`, `--html FILE`, `--dot DIR`, `--dnn-cache DIR` and `--spill-dir DIR` can be
+    written, before any work is done."""
     from ..compiler.safeio import make_dir
 
     if req.sarif:
@@ -390,6 +407,12 @@ def preflight(req: CheckRequest) -> None:
     if req.dnn_cache:
         make_dir(Path(req.dnn_cache))
         probe_writable(Path(req.dnn_cache) / "nn-cache.json")
+    if req.spill_dir:
+        if not Path(req.spill_dir).is_dir():
+            raise UsageError(f"--spill-dir {req.spill_dir}: no such folder",
+                             help="name an existing folder with room for the states (about 24 bytes each), "
+                             "or leave --spill-dir out to use the system's temporary folder")
+        probe_writable(Path(req.spill_dir) / "bpc-fingerprint-probe")
 
 
 def _preflight_file(path: str, flag: str, refusal: str | None, help: str) -> None:
