@@ -216,6 +216,15 @@ def test_spill_dir_needs_fingerprint_and_a_folder(capsys: pytest.CaptureFixture[
     assert "no such folder" in err and "help:" in err and "Traceback" not in err
 
 
+def test_fingerprint_with_workers_is_refused(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The distributed search keeps exact visited sets: the pair is a usage error, before any work."""
+    path = ROOT / "rules" / "examples" / "hot_cold.bp"
+    monkeypatch.chdir(path.parent)
+    assert main(["check", path.name, "-q", "--fingerprint", "--workers", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "--fingerprint cannot be combined with --workers" in err and "help:" in err
+
+
 def test_text_report_states_the_trade(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
     path = ROOT / "rules" / "examples" / "philosophers.bp"
     monkeypatch.chdir(path.parent)
