@@ -22,6 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    from ..compiler.errors import IncompleteError
+except ImportError:  # the source tree's verify/ imported as a top-level package
+    from compiler.errors import IncompleteError
+
 I64 = np.int64
 KEEP_NAMES = False      # tests set it to look at the files while a search runs
 
@@ -29,8 +34,9 @@ COLUMNS = (("codes", np.dtype(np.int64)), ("parent", np.dtype(np.int64)), ("e0",
            ("fin", np.dtype(np.int32)))
 
 
-class SpillError(Exception):
-    """Writing the spilled states failed (the disk is full, the folder went away); the message says which."""
+class SpillError(IncompleteError):
+    """Writing the spilled states failed (the disk is full, the folder went away); the message says which.
+    The search turns it into the stop reason "disk" (exit 3, with what was explored)."""
 
 
 class SpillTree:
