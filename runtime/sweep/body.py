@@ -173,7 +173,8 @@ def sweep_command(req: SweepRequest) -> int:
         return EXIT_INPUT
     sources = {f: text_sha256(t) for f, t in checked.sources.items()}
     dnn, models = _model_files(req, [d.decl.name for d in checked.dnns])
-    engines = ["bpc.verify.report", "bpc.runtime.cli_run", "bpc.runtime.batch"]
+    # imported once by the local fork server, so each worker starts with them (z3: every check needs it)
+    engines = ["bpc.verify.report", "bpc.runtime.cli_run", "bpc.runtime.batch", "z3"]
     out = Path(req.out)
     if req.resume and not out.is_dir():
         raise FolderError(f"--resume: {printable(req.out)} has no sweep to continue (there is no such folder); "
