@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
@@ -64,6 +65,22 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def special_file(path: Path) -> bool:
+    """Whether `path` exists as something other than a regular file, a folder or a link (a device such
+    as /dev/full, a pipe, a socket): replacing one by a file would destroy it, so writers refuse."""
+    try:
+        mode = os.lstat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode) or stat.S_ISLNK(mode))
+
+
+def _refuse_special(target: Path) -> None:
+    if special_file(target):
+        raise OutputError(target, "it is not a regular file (a device, a pipe or a socket); bpc replaces only "
+                          "regular files")
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike[str], mode: str = "w", *, encoding: str | None = "utf-8",
                 newline: str | None = None) -> Iterator[IO[str]]:
@@ -74,6 +91,7 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w", *, encoding: str 
     target = Path(path)
     if target.is_dir():
         raise OutputError(target, "it is a directory")
+    _refuse_special(target)
     tmp = temp_name(target)
     try:
         fh = open(tmp, mode, encoding=None if "b" in mode else encoding,  # noqa: SIM115
@@ -130,6 +148,7 @@ def atomic_save(path: str | os.PathLike[str], save: Callable[[Path], None]) -> N
     `save(tmp)` writes the temp file, which then replaces `path`.  The temp name keeps the suffix,
     since such libraries choose the format from it."""
     target = Path(path)
+    _refuse_special(target)
     tmp = temp_name(target).with_suffix(target.suffix)
     try:
         save(tmp)

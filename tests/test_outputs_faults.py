@@ -12,6 +12,7 @@ import errno
 import json
 import os
 import resource
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +23,7 @@ import pytest
 from bpc.cli import main
 from bpc.compiler import safeio
 from bpc.compiler.diagnostics import check_envelope
+from bpc.compiler.safeio import OutputError, atomic_write_text
 
 ROOT = Path(__file__).resolve().parent.parent
 HOT_COLD = str(ROOT / "rules" / "examples" / "hot_cold.bp")
@@ -169,6 +171,22 @@ def test_unwritable_sarif_is_exit_2_before_the_work(where: str, tmp_path: Path,
     doc, _ = _json(capsys)
     _assert_total(doc, 2)
     assert doc["violations"] == [] and str(target) in doc["diagnostics"][0]["message"]
+
+
+@pytest.mark.parametrize("flag", ["--sarif", "--html"])
+def test_a_device_or_pipe_is_never_replaced_by_a_report(flag: str, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """`--sarif /dev/full` replaced the device by a regular file (as root): now refused before the work,
+    and the shared atomic writer refuses such a target too."""
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    assert main(["check", HOT_COLD, "-q", flag, str(fifo)]) == 2
+    err = capsys.readouterr().err
+    assert "not a regular file" in err and "help:" in err
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    with pytest.raises(OutputError, match="not a regular file"):
+        atomic_write_text(fifo, "x")
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and _temps(tmp_path) == []
 
 
 def test_a_late_sarif_failure_is_exit_2_with_one_document(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -375,10 +375,15 @@ def _finish(req: CheckRequest, outcome: Outcome, sources: Sources | None = None)
 
 
 def sarif_refusal(path: str, source: str | None) -> str | None:
-    """Why `path` must not be replaced by a SARIF file (it is a folder, the program, a `.bp` source), or None."""
+    """Why `path` must not be replaced by a SARIF file (it is a folder, a device, the program, a `.bp`
+    source), or None."""
+    from ..compiler.safeio import special_file
+
     p = Path(path)
     if p.is_dir():
         return "it is a directory"
+    if special_file(p):
+        return "it is not a regular file (a device, a pipe or a socket)"
     if p.exists():
         if source is not None and os.path.exists(source) and os.path.samefile(p, source):
             return "it is the program being checked"
