@@ -19,16 +19,16 @@ import resource
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
+from .__main__ import best_of
 from .models import counters, philosophers, random_model
 
 try:
-    from bpc.verify.explore import ExploreResult, explore
+    from bpc.verify.explore import explore
     from bpc.verify.tables import ProductTables
 except ImportError:  # source tree, not installed
-    from verify.explore import ExploreResult, explore
+    from verify.explore import explore
     from verify.tables import ProductTables
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,16 +43,6 @@ def models(quick: bool) -> list[tuple[str, ProductTables]]:
                                               p_blk=0.02, seed=4)),
            ("philosophers 10", philosophers(8 if quick else 10))]
     return out
-
-
-def best_of(k: int, fn: Callable[[], ExploreResult]) -> tuple[ExploreResult, float]:
-    best, res = float("inf"), None
-    for _ in range(k):
-        t0 = time.perf_counter()
-        res = fn()
-        best = min(best, time.perf_counter() - t0)
-    assert res is not None
-    return res, best
 
 
 def side_by_side(repeats: int, quick: bool) -> bool:
