@@ -1781,10 +1781,9 @@ def _abstract(program: Program, timeout_ms: int, budget: Budget | None, oracle: 
                     mask[s, i] = _mask(alpha.request_ids(r.request, {SOURCE: i, EVENT: i}), n)
                 else:
                     cand, surely = alpha.pick_candidates(r.pick, i, a.name)
-                    kind[s, i] = 2 if cand == surely else 3
+                    kind[s, i] = 2
                     mask[s, i] = _mask(cand, n)
-                    if cand != surely:
-                        sure[s, i] = _mask(surely, n)
+                    sure[s, i] = _mask(surely, n)
                     if r.orelse is not None and r.orelse.kind == ReplacementKind.EVENT and r.orelse.request is not None:
                         fb[s, i] = _mask(alpha.request_ids(r.orelse.request), n)
         mods.append(ModifierTable(a.name, tuple(st.name for st in a.states), nxt, kind, mask, fb, tuple(alts),

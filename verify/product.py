@@ -214,8 +214,7 @@ class ProductModel:
             self.mkind_col.append(np.ascontiguousarray(self.mkind[-1].T))
             self.mmask.append(np.asarray(m.mask, dtype=U64).reshape(S, E, W))
             self.mfall.append(np.asarray(m.fallback, dtype=U64).reshape(S, E, W))
-            self.msure.append(np.zeros((S, E, W), dtype=U64) if m.sure is None
-                              else np.asarray(m.sure, dtype=U64).reshape(S, E, W))
+            self.msure.append(self.mmask[-1] if m.sure is None else np.asarray(m.sure, dtype=U64).reshape(S, E, W))
 
     # ---------------------------------------------------------------------------------------
 

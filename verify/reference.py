@@ -91,18 +91,11 @@ def _modify(mods: tuple[ModifierTable, ...], qs: State, e0: int, enabled: set[in
                 out.add(e)
             elif k == 1:
                 out |= _events(m.mask[q, e])
-            elif k == 3:    # a pick the classes do not decide: its enabled candidates and maybe its `else`
+            else:           # a pick: its enabled candidates; the `else` unless a sure candidate is enabled
                 out |= _events(m.mask[q, e]) & enabled
-                if m.sure is None or not (_events(m.sure[q, e]) & enabled):
+                sure = m.mask[q, e] if m.sure is None else m.sure[q, e]
+                if not (_events(sure) & enabled):
                     out |= _events(m.fallback[q, e]) or {e}
-            else:
-                picks = _events(m.mask[q, e]) & enabled
-                if picks:
-                    out |= picks
-                elif _events(m.fallback[q, e]):
-                    out |= _events(m.fallback[q, e])
-                else:
-                    out.add(e)
         current = out
     return current
 

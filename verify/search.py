@@ -453,32 +453,18 @@ class Search:
                 parts_e.append(p_e0[i1][pos])
                 parts_c.append(ev)
             i2 = np.flatnonzero(k == 2)
-            if i2.size:
+            if i2.size:     # a pick: its enabled candidates; the `else` unless a sure candidate is enabled
                 pm = m.mmask[j][q[i2], p_cur[i2]] & En[p_row[i2]]
                 fb = m.mfall[j][q[i2], p_cur[i2]]
-                has_pm = pm.any(axis=1)
-                has_fb = fb.any(axis=1)
-                pos, ev = expand_bits(np.where(has_pm[:, None], pm, fb), E)
+                open_else = ~(m.msure[j][q[i2], p_cur[i2]] & En[p_row[i2]]).any(axis=1)
+                pos, ev = expand_bits(np.where(open_else[:, None], pm | fb, pm), E)
                 parts_r.append(p_row[i2][pos])
                 parts_e.append(p_e0[i2][pos])
                 parts_c.append(ev)
-                same = np.flatnonzero(~has_pm & ~has_fb)
+                same = np.flatnonzero(open_else & ~fb.any(axis=1))
                 parts_r.append(p_row[i2][same])
                 parts_e.append(p_e0[i2][same])
                 parts_c.append(p_cur[i2][same])
-            i3 = np.flatnonzero(k == 3)
-            if i3.size:     # a pick whose guard the classes do not decide: its candidates and its `else`
-                pm = m.mmask[j][q[i3], p_cur[i3]] & En[p_row[i3]]
-                fb = m.mfall[j][q[i3], p_cur[i3]]
-                open_else = ~(m.msure[j][q[i3], p_cur[i3]] & En[p_row[i3]]).any(axis=1)
-                pos, ev = expand_bits(np.where(open_else[:, None], pm | fb, pm), E)
-                parts_r.append(p_row[i3][pos])
-                parts_e.append(p_e0[i3][pos])
-                parts_c.append(ev)
-                same = np.flatnonzero(open_else & ~fb.any(axis=1))
-                parts_r.append(p_row[i3][same])
-                parts_e.append(p_e0[i3][same])
-                parts_c.append(p_cur[i3][same])
             p_row = np.concatenate(parts_r)
             p_e0 = np.concatenate(parts_e)
             p_cur = np.concatenate(parts_c)

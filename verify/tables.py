@@ -78,12 +78,11 @@ class ModifierTable:
     - ``kind[s, e] == 0``: unchanged;
     - ``kind[s, e] == 1``: replaced by any event of ``mask[s, e]`` (a computed payload may land in
       several abstract classes, each is a separate successor);
-    - ``kind[s, e] == 2``: *pick*: any event of ``mask[s, e] & en``; if that is empty, any event of
-      ``fallback[s, e]``, or ``e`` itself when ``fallback[s, e]`` is empty;
-    - ``kind[s, e] == 3``: a pick whose guard the classes do not decide (it relates the candidate to
-      the modified event, or reads a local): any event of ``mask[s, e] & en``; and, unless an event of
-      ``sure[s, e] & en`` (candidates for every payload) is enabled, also the `else`
-      (``fallback[s, e]``, or ``e`` itself).
+    - ``kind[s, e] == 2``: *pick*: any event of ``mask[s, e] & en``; and, unless an event of
+      ``sure[s, e] & en`` is enabled, also the `else`: any event of ``fallback[s, e]``, or ``e`` itself
+      when ``fallback[s, e]`` is empty.  ``sure`` (candidates for every payload) is ``mask`` unless the
+      pick's guard is undecided by the classes (it relates the candidate to the modified event, or
+      reads a local); with ``sure == mask`` this is "the candidates if any is enabled, else the `else`".
 
     Then the modifier moves on the triggered (final) event with ``nxt`` like a thread.
     """
@@ -96,7 +95,7 @@ class ModifierTable:
     fallback: np.ndarray           # (S, E, W) uint64
     alts: tuple[tuple[int, ...], ...] = ()
     spans: tuple[object, ...] = ()
-    sure: np.ndarray | None = None  # (S, E, W) uint64, kind 3 only (None: no kind 3)
+    sure: np.ndarray | None = None  # (S, E, W) uint64, the picks' sure candidates (None: ``mask``)
 
     @property
     def n_states(self) -> int:
